@@ -1,0 +1,33 @@
+# Two commands from a fresh machine: `make demo` and `make test`.
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+DEMO    := demo
+WORKERS ?= 2
+
+.PHONY: demo test bench clean venv
+
+$(BIN)/.installed: requirements-torch.txt requirements.txt requirements-dev.txt pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip setuptools
+	$(BIN)/pip install -q -r requirements-torch.txt
+	$(BIN)/pip install -q -r requirements.txt -r requirements-dev.txt
+	$(BIN)/pip install -q --no-deps --no-build-isolation -e .
+	touch $@
+
+venv: $(BIN)/.installed
+
+# The main job on the embedded demo archive: generate it (once), then run every stage.
+demo: venv
+	test -f $(DEMO)/archive/truth.json || $(BIN)/amos-curator synth $(DEMO)/archive --workers $(WORKERS)
+	$(BIN)/amos-curator run-all $(DEMO)/archive --db $(DEMO)/store.db --workers $(WORKERS) \
+		--truth $(DEMO)/archive/truth.json
+
+test: venv
+	$(BIN)/python -m pytest -q
+
+bench: venv
+	$(BIN)/python bench/filters.py
+
+clean:
+	rm -rf $(DEMO) .pytest_cache

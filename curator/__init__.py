@@ -1,0 +1,1 @@
+"""AMOS Curator: the application (store, stage runners, CLI, web app)."""

@@ -1,0 +1,111 @@
+"""The filter stage: per-camera sample statistics (f1..f5) and the camera-selection verdict.
+
+Statistics are computed once per camera and settings fingerprint; `rethreshold` re-derives
+every verdict from the stored numbers without touching a pixel.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from typing import Callable, Iterable
+
+from curator.config import to_dict
+from curator.executor import Executor, SerialExecutor
+from curator.store import Store, now
+from pipeline.filters import (FilterConfig, ImageStats, camera_statistics, camera_verdict,
+                              image_verdict, repeated_frames, sample_images)
+
+
+@dataclass(frozen=True)
+class SelectionResult:
+    """What one filter run did."""
+
+    n_cameras: int
+    n_computed: int  # cameras whose pixels were (re)measured
+    n_kept: int
+    n_rejected: int
+
+
+def _camera_task(args):
+    camera_id, root, sample, stats_cfg = args
+    return camera_id, camera_statistics(root, sample, stats_cfg)
+
+
+def _plan(store: Store, camera: dict, cfg: FilterConfig):
+    """Which images a camera samples, and the counts its verdict needs."""
+    images = store.camera_images(camera["id"])
+    repeated = repeated_frames([im["sha1"] for im in images])
+    usable = [im for im, rep in zip(images, repeated) if not rep and not im["error"]]
+    ids = sample_images([im["id"] for im in usable], camera["id"], cfg.stats.sample_size,
+                        cfg.stats.seed)
+    chosen = set(ids)
+    counts = {"n_images": len(images), "n_unreadable": sum(1 for im in images if im["error"]),
+              "n_repeated": sum(repeated)}
+    return [(im["id"], im["path"]) for im in usable if im["id"] in chosen], counts, \
+        {im["id"]: im for im in images}
+
+
+def _verdicts(stats: list[ImageStats | dict], sizes: dict, counts: dict, cfg: FilterConfig):
+    th = cfg.thresholds
+    rows, fails = [], []
+    for s in stats:
+        s = s if isinstance(s, ImageStats) else ImageStats(**{k: s[k] for k in (
+            "image_id", "lap_var", "mean_luma", "sky_frac", "dyn_score", "error")})
+        w, h = sizes[s.image_id]
+        f = image_verdict(s, w, h, th)
+        fails.append(f)
+        rows.append({"image_id": s.image_id, "passed": int(not f), "fails": ",".join(f)})
+    v = camera_verdict(fails, counts["n_images"], counts["n_unreadable"], counts["n_repeated"],
+                       th, cfg.stats.sample_size)
+    cam = {**counts, "n_sampled": v.n_sampled, "n_passed": v.n_passed, "kept": int(v.kept),
+           "reason": v.reason, "codes": v.codes, "config_json": _config_json(cfg)}
+    return rows, cam
+
+
+def _config_json(cfg: FilterConfig) -> str:
+    return json.dumps(to_dict(cfg), sort_keys=True)
+
+
+def run_filter(store: Store, cfg: FilterConfig = FilterConfig(), executor: Executor | None = None,
+               progress: Callable[[Iterable, int], Iterable] = lambda it, n: it) -> SelectionResult:
+    """Measure every camera not yet measured with these settings, then decide all of them."""
+    started = now()
+    version = cfg.stats.fingerprint()
+    cameras = store.cameras()
+    plans, jobs = {}, []
+    for cam in cameras:
+        sample, counts, by_id = _plan(store, cam, cfg)
+        if store.filter_is_current(cam["id"], version, counts["n_images"]):
+            continue
+        plans[cam["id"]] = (counts, by_id)
+        jobs.append((cam["id"], cam["root"], sample, cfg.stats))
+    for camera_id, stats in progress((executor or SerialExecutor()).map(_camera_task, jobs),
+                                     len(jobs)):
+        counts, by_id = plans[camera_id]
+        sizes = {i: (by_id[i]["width"], by_id[i]["height"]) for i in by_id}
+        verdict_rows, cam = _verdicts(stats, sizes, counts, cfg)
+        stat_rows = [{**asdict(s), "stats_version": version} for s in stats]
+        store.save_camera_selection(camera_id, stat_rows, verdict_rows,
+                                    {**cam, "stats_version": version})
+    rethreshold(store, cfg)  # cameras measured earlier may have been judged by other thresholds
+    result = _summary(store, len(cameras), len(jobs))
+    store.record_stage_run("filter", to_dict(cfg), started, result.__dict__)
+    return result
+
+
+def rethreshold(store: Store, cfg: FilterConfig) -> SelectionResult:
+    """Re-derive all verdicts from stored statistics with `cfg.thresholds` (no decoding)."""
+    results = []
+    for cv, stats in store.selection_inputs():
+        sizes = {s["image_id"]: (s["width"], s["height"]) for s in stats}
+        counts = {k: cv[k] for k in ("n_images", "n_unreadable", "n_repeated")}
+        rows, cam = _verdicts(stats, sizes, counts, cfg)
+        results.append((cv["camera_id"], rows, {**cam, "stats_version": cv["stats_version"]}))
+    store.save_rethreshold(results)
+    return _summary(store, len(store.cameras()), 0)
+
+
+def _summary(store: Store, n_cameras: int, n_computed: int) -> SelectionResult:
+    kept = len(store.cameras("kept"))
+    rejected = len(store.cameras("rejected"))
+    return SelectionResult(n_cameras, n_computed, kept, rejected)

@@ -1,0 +1,167 @@
+"""`amos-curator`: one sub-command per stage, plus `run-all`. A thin layer over the stage
+functions: it parses arguments, builds typed configs, shows progress and prints results.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+from tqdm import tqdm
+
+from curator.camera_selection import rethreshold, run_filter
+from curator.config import apply_overrides, describe, to_dict
+from curator.executor import make_executor
+from curator.ingest import IngestConfig, run_ingest
+from curator.report import format_report, selection_report
+from curator.store import Store
+from pipeline.filters import FilterConfig
+from pipeline.synth import SynthConfig, generate_archive
+
+CONFIGS = {"synth": SynthConfig, "ingest": IngestConfig, "filter": FilterConfig}
+
+
+def _bar(desc: str):
+    return lambda it, n: tqdm(it, total=n, desc=desc, unit="camera", file=sys.stderr,
+                              disable=None if n > 1 else True)
+
+
+def _workers(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, default=None,
+                   help="parallel processes, one camera per task (default: one per core)")
+
+
+def _db(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--db", required=True, help="the SQLite store (created if missing)")
+
+
+def _settings(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
+                   help="override a setting, e.g. thresholds.min_lap_var=150 "
+                        "(see `amos-curator config`)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="amos-curator", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("synth", help="write a synthetic AMOS-like archive with truth.json")
+    p.add_argument("out")
+    p.add_argument("--cameras", type=int, default=SynthConfig.cameras)
+    p.add_argument("--images-per-camera", type=int, default=SynthConfig.images_per_camera)
+    p.add_argument("--seed", type=int, default=SynthConfig.seed)
+    _workers(p)
+
+    p = sub.add_parser("ingest", help="record the cameras and image files of an archive")
+    p.add_argument("archive")
+    _db(p), _workers(p), _settings(p)
+
+    p = sub.add_parser("filter", help="automatic filters f1..f5 and camera selection")
+    p.add_argument("--rethreshold", action="store_true",
+                   help="only re-apply thresholds to stored statistics (no decoding)")
+    _db(p), _workers(p), _settings(p)
+
+    p = sub.add_parser("config", help="print the settings of a stage with their defaults")
+    p.add_argument("stage", nargs="?", choices=sorted(CONFIGS), default=None)
+    p.add_argument("--json", action="store_true")
+    _settings(p)
+
+    p = sub.add_parser("report", help="accuracy against a synthetic archive's truth.json")
+    p.add_argument("--truth", required=True)
+    p.add_argument("--json", action="store_true")
+    _db(p)
+
+    p = sub.add_parser("run-all", help="ingest, filter and (with --truth) report")
+    p.add_argument("archive")
+    p.add_argument("--truth", default=None)
+    _db(p), _workers(p), _settings(p)
+    return ap
+
+
+def cmd_synth(a) -> int:
+    cfg = SynthConfig(cameras=a.cameras, images_per_camera=a.images_per_camera, seed=a.seed)
+    ex = make_executor(a.workers)
+    t0 = time.perf_counter()
+    try:
+        truth = generate_archive(a.out, cfg, ex.map, lambda it: tqdm(
+            it, total=cfg.cameras, desc="synth", unit="camera", file=sys.stderr))
+    finally:
+        ex.close()
+    n = sum(len(c["images"]) for c in truth["cameras"].values())
+    print(f"synth: {len(truth['cameras'])} cameras, {n} images in {a.out} "
+          f"({time.perf_counter() - t0:.1f} s); ground truth in "
+          f"{os.path.join(a.out, 'truth.json')}")
+    return 0
+
+
+def cmd_ingest(a) -> int:
+    cfg = apply_overrides(IngestConfig(), a.overrides)
+    store, ex = Store(a.db), make_executor(a.workers)
+    try:
+        r = run_ingest(store, a.archive, cfg, ex, _bar("ingest"))
+    finally:
+        ex.close()
+    print(f"ingest: {r.n_cameras} cameras, {r.n_new} new or changed files "
+          f"({r.n_errors} unreadable, {r.n_ignored} other files ignored)")
+    return 0
+
+
+def _filter_config(overrides) -> FilterConfig:
+    return apply_overrides(FilterConfig(), overrides)
+
+
+def cmd_filter(a) -> int:
+    cfg, store = _filter_config(a.overrides), Store(a.db)
+    if a.rethreshold:
+        r = rethreshold(store, cfg)
+    else:
+        ex = make_executor(a.workers)
+        try:
+            r = run_filter(store, cfg, ex, _bar("filter"))
+        finally:
+            ex.close()
+    print(f"filter: {r.n_cameras} cameras, {r.n_computed} measured now; "
+          f"kept {r.n_kept}, rejected {r.n_rejected}")
+    return 0
+
+
+def cmd_config(a) -> int:
+    stages = [a.stage] if a.stage else sorted(CONFIGS)
+    cfgs = {s: apply_overrides(CONFIGS[s](), a.overrides if a.stage else []) for s in stages}
+    if a.json:
+        print(json.dumps({s: to_dict(c) for s, c in cfgs.items()}, indent=2))
+        return 0
+    for s, c in cfgs.items():
+        print(f"[{s}]")
+        print("\n".join(describe(c)))
+    return 0
+
+
+def cmd_report(a) -> int:
+    with open(a.truth) as f:
+        truth = json.load(f)
+    rep = selection_report(Store(a.db), truth)
+    print(json.dumps(rep, indent=2) if a.json else format_report(rep))
+    return 0
+
+
+def cmd_run_all(a) -> int:
+    cmd_ingest(argparse.Namespace(**{**vars(a), "overrides": []}))  # --set is for the filter
+    cmd_filter(argparse.Namespace(**{**vars(a), "rethreshold": False}))
+    if a.truth:
+        cmd_report(argparse.Namespace(db=a.db, truth=a.truth, json=False))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `amos-curator` / `python -m curator`; returns the exit status."""
+    a = build_parser().parse_args(argv)
+    handler = {"synth": cmd_synth, "ingest": cmd_ingest, "filter": cmd_filter,
+               "config": cmd_config, "report": cmd_report, "run-all": cmd_run_all}[a.command]
+    try:
+        return handler(a)
+    except (FileNotFoundError, FileExistsError, ValueError, json.JSONDecodeError) as exc:
+        print(f"amos-curator {a.command}: error: {exc}", file=sys.stderr)
+        return 2

@@ -1,0 +1,235 @@
+"""The SQLite store: the only module that speaks SQL.
+
+One file, WAL journal (readers never block the writer), foreign keys on every connection,
+a 30 s busy timeout plus retries for two writers at once, and numbered migrations tracked in
+`PRAGMA user_version`. Write groups run in `BEGIN IMMEDIATE` transactions so a killed process
+leaves either all or nothing of a unit of work (one camera).
+"""
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import json
+import sqlite3
+import threading
+import time
+from typing import Iterable, Iterator
+
+import sqlite_utils
+
+
+def _now() -> str:
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _m1_foundation(db: sqlite_utils.Database) -> None:
+    db["cameras"].create({"id": str, "root": str, "n_images": int, "n_unreadable": int,
+                          "status": str, "reason": str}, pk="id",
+                         defaults={"n_images": 0, "n_unreadable": 0, "status": "pending"})
+    db["images"].create({"id": int, "camera_id": str, "path": str, "taken_at": str,
+                         "width": int, "height": int, "format": str, "bytes": int,
+                         "mtime_ns": int, "sha1": str, "error": str}, pk="id",
+                        foreign_keys=[("camera_id", "cameras", "id")])
+    db["images"].create_index(["camera_id", "path"], unique=True)
+    db["image_stats"].create({"image_id": int, "stats_version": str, "lap_var": float,
+                              "mean_luma": float, "sky_frac": float, "dyn_score": float,
+                              "error": str}, pk="image_id",
+                             foreign_keys=[("image_id", "images", "id")])
+    db["image_verdicts"].create({"image_id": int, "passed": int, "fails": str}, pk="image_id",
+                                foreign_keys=[("image_id", "image_stats", "image_id")])
+    db["camera_verdicts"].create({"camera_id": str, "stats_version": str, "config_json": str,
+                                  "n_images": int, "n_unreadable": int, "n_repeated": int,
+                                  "n_sampled": int, "n_passed": int, "kept": int,
+                                  "reason": str, "codes": str}, pk="camera_id",
+                                 foreign_keys=[("camera_id", "cameras", "id")])
+    db["stage_runs"].create({"id": int, "stage": str, "config_json": str, "started_at": str,
+                             "finished_at": str, "summary_json": str}, pk="id")
+
+
+MIGRATIONS = [_m1_foundation]  # append only; index + 1 is the schema version
+
+
+class Store:
+    """A handle on one store file; safe to share between threads (one connection each)."""
+
+    def __init__(self, path: str):
+        self.path = str(path)
+        self._local = threading.local()
+        self._migrate()
+
+    # -- connections and transactions ------------------------------------------------------
+    @property
+    def db(self) -> sqlite_utils.Database:
+        """This thread's sqlite-utils Database (created on first use)."""
+        db = getattr(self._local, "db", None)
+        if db is None:
+            conn = sqlite3.connect(self.path, timeout=30, check_same_thread=False)
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA foreign_keys=ON")
+            conn.execute("PRAGMA synchronous=NORMAL")  # WAL keeps this crash-safe
+            db = self._local.db = sqlite_utils.Database(conn)
+        return db
+
+    def close(self) -> None:
+        """Close this thread's connection."""
+        db = getattr(self._local, "db", None)
+        if db is not None:
+            db.close()
+            self._local.db = None
+
+    @contextlib.contextmanager
+    def write(self, retries: int = 5) -> Iterator[sqlite_utils.Database]:
+        """A write transaction (BEGIN IMMEDIATE), retried when another writer holds the lock."""
+        db = self.db
+        for attempt in range(retries):
+            try:
+                db.execute("BEGIN IMMEDIATE")
+                break
+            except sqlite3.OperationalError as exc:
+                if "locked" not in str(exc) or attempt == retries - 1:
+                    raise
+                time.sleep(0.2 * (attempt + 1))
+        try:
+            yield db
+        except BaseException:
+            db.conn.rollback()
+            raise
+        db.conn.commit()
+
+    def _migrate(self) -> None:
+        with self.write() as db:
+            version = db.execute("PRAGMA user_version").fetchone()[0]
+            for i, migration in enumerate(MIGRATIONS[version:], start=version + 1):
+                migration(db)
+                db.execute(f"PRAGMA user_version={i}")
+
+    def schema_version(self) -> int:
+        """The migration number this store is at."""
+        return self.db.execute("PRAGMA user_version").fetchone()[0]
+
+    def rows(self, sql: str, params: Iterable = ()) -> list[dict]:
+        """Query helper returning dicts (used by reports and tests)."""
+        cur = self.db.execute(sql, tuple(params))
+        cols = [c[0] for c in cur.description]
+        return [dict(zip(cols, r)) for r in cur.fetchall()]
+
+    # -- cameras and images (ingest) ---------------------------------------------------------
+    def add_cameras(self, cameras: list[tuple[str, str]]) -> None:
+        """Register (camera_id, root) pairs; existing cameras keep their state."""
+        with self.write() as db:
+            db.conn.executemany("INSERT INTO cameras (id, root) VALUES (?, ?) "
+                           "ON CONFLICT(id) DO UPDATE SET root = excluded.root", cameras)
+
+    def image_index(self, camera_id: str) -> dict[str, tuple[int, int]]:
+        """path -> (bytes, mtime_ns) of the images already known for a camera."""
+        cur = self.db.execute("SELECT path, bytes, mtime_ns FROM images WHERE camera_id = ?",
+                              (camera_id,))
+        return {p: (b, m) for p, b, m in cur}
+
+    def add_images(self, camera_id: str, records: Iterable) -> None:
+        """Insert new image records (or refresh changed files) and update camera counts.
+
+        One transaction per camera: a killed ingest keeps whole cameras only.
+        """
+        rows = [(camera_id, r.path, r.taken_at, r.width, r.height, r.format, r.bytes,
+                 r.mtime_ns, r.sha1, r.error) for r in records]
+        with self.write() as db:
+            # A changed file invalidates what was measured on it.
+            db.conn.executemany("DELETE FROM image_verdicts WHERE image_id IN (SELECT id FROM images "
+                           "WHERE camera_id = ? AND path = ?)", [(camera_id, r[1]) for r in rows])
+            db.conn.executemany("DELETE FROM image_stats WHERE image_id IN (SELECT id FROM images "
+                           "WHERE camera_id = ? AND path = ?)", [(camera_id, r[1]) for r in rows])
+            db.conn.executemany(
+                "INSERT INTO images (camera_id, path, taken_at, width, height, format, bytes, "
+                "mtime_ns, sha1, error) VALUES (?,?,?,?,?,?,?,?,?,?) "
+                "ON CONFLICT(camera_id, path) DO UPDATE SET taken_at=excluded.taken_at, "
+                "width=excluded.width, height=excluded.height, format=excluded.format, "
+                "bytes=excluded.bytes, mtime_ns=excluded.mtime_ns, sha1=excluded.sha1, "
+                "error=excluded.error", rows)
+            n, bad = db.execute("SELECT COUNT(*), COUNT(error) FROM images WHERE camera_id = ?",
+                                (camera_id,)).fetchone()
+            db.execute("UPDATE cameras SET n_images = ?, n_unreadable = ? WHERE id = ?",
+                       (n, bad, camera_id))
+            if n == 0:
+                db.execute("UPDATE cameras SET reason = ? WHERE id = ? AND status = 'pending'",
+                           ("camera folder contains no images", camera_id))
+
+    def cameras(self, status: str | None = None) -> list[dict]:
+        """Camera rows, optionally only those with a given status."""
+        if status is None:
+            return self.rows("SELECT * FROM cameras ORDER BY id")
+        return self.rows("SELECT * FROM cameras WHERE status = ? ORDER BY id", (status,))
+
+    def camera_images(self, camera_id: str) -> list[dict]:
+        """All image rows of a camera in time order (file name order when untimed)."""
+        return self.rows("SELECT * FROM images WHERE camera_id = ? "
+                         "ORDER BY taken_at IS NULL, taken_at, path", (camera_id,))
+
+    def image_errors(self) -> list[dict]:
+        """Every image recorded with an error, with its camera."""
+        return self.rows("SELECT camera_id, path, error FROM images WHERE error IS NOT NULL "
+                         "ORDER BY camera_id, path")
+
+    # -- camera selection (filter) ---------------------------------------------------------
+    def filter_is_current(self, camera_id: str, stats_version: str, n_images: int) -> bool:
+        """True if the camera's statistics were computed with these settings on these files."""
+        row = self.db.execute("SELECT stats_version, n_images FROM camera_verdicts "
+                              "WHERE camera_id = ?", (camera_id,)).fetchone()
+        return row is not None and row[0] == stats_version and row[1] == n_images
+
+    def save_camera_selection(self, camera_id: str, stats: list[dict], verdicts: list[dict],
+                              camera_verdict: dict) -> None:
+        """Replace a camera's statistics and verdicts in one transaction."""
+        with self.write() as db:
+            self._clear_selection(db, camera_id)
+            db["image_stats"].insert_all(stats)
+            db["image_verdicts"].insert_all(verdicts)
+            self._save_camera_verdict(db, camera_id, camera_verdict)
+
+    def save_rethreshold(self, results: list[tuple[str, list[dict], dict]]) -> None:
+        """New verdicts for many cameras (statistics untouched), atomically."""
+        with self.write() as db:
+            for camera_id, verdicts, camera_verdict in results:
+                db.conn.executemany("DELETE FROM image_verdicts WHERE image_id = ?",
+                               [(v["image_id"],) for v in verdicts])
+                db["image_verdicts"].insert_all(verdicts)
+                self._save_camera_verdict(db, camera_id, camera_verdict)
+
+    @staticmethod
+    def _clear_selection(db, camera_id):
+        ids = "SELECT id FROM images WHERE camera_id = ?"
+        db.execute(f"DELETE FROM image_verdicts WHERE image_id IN ({ids})", (camera_id,))
+        db.execute(f"DELETE FROM image_stats WHERE image_id IN ({ids})", (camera_id,))
+        db.execute("DELETE FROM camera_verdicts WHERE camera_id = ?", (camera_id,))
+
+    @staticmethod
+    def _save_camera_verdict(db, camera_id, v):
+        row = {**v, "camera_id": camera_id, "codes": ",".join(v.get("codes") or ())}
+        db["camera_verdicts"].upsert(row, pk="camera_id")
+        db.execute("UPDATE cameras SET status = ?, reason = ? WHERE id = ?",
+                   ("kept" if v["kept"] else "rejected", v["reason"], camera_id))
+
+    def selection_inputs(self) -> list[tuple[dict, list[dict]]]:
+        """Per filtered camera: its verdict row and its sampled images' stats with sizes."""
+        out = []
+        for cv in self.rows("SELECT * FROM camera_verdicts ORDER BY camera_id"):
+            stats = self.rows("SELECT s.*, i.width, i.height FROM image_stats s "
+                              "JOIN images i ON i.id = s.image_id WHERE i.camera_id = ? "
+                              "ORDER BY s.image_id", (cv["camera_id"],))
+            out.append((cv, stats))
+        return out
+
+    # -- bookkeeping -------------------------------------------------------------------------
+    def record_stage_run(self, stage: str, config: dict, started_at: str, summary: dict) -> None:
+        """Remember that a stage ran, when, with which resolved config and what it did."""
+        with self.write() as db:
+            db["stage_runs"].insert({"stage": stage, "config_json": json.dumps(config),
+                                     "started_at": started_at, "finished_at": _now(),
+                                     "summary_json": json.dumps(summary)})
+
+    def counts(self) -> dict[str, int]:
+        """Row count of every table."""
+        return {t: self.db[t].count for t in self.db.table_names()}
+
+
+now = _now

@@ -1,0 +1,1 @@
+"""Pure image processing for AMOS Curator: no store, no UI."""

@@ -1,0 +1,125 @@
+"""Reading webcam image files: header probing without decoding pixels, and guarded decoding.
+
+Every failure is returned (probe) or raised as `ImageError` with a sentence a user can act on;
+callers record it as a row with an error instead of crashing.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import warnings
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+SUPPORTED_FORMATS = ("JPEG", "PNG")
+DEFAULT_MAX_PIXELS = 100_000_000  # 100 MP: far above any webcam, far below a decompression bomb
+
+_REDUCED_GRAY = {1: cv2.IMREAD_GRAYSCALE, 2: cv2.IMREAD_REDUCED_GRAYSCALE_2,
+                 4: cv2.IMREAD_REDUCED_GRAYSCALE_4, 8: cv2.IMREAD_REDUCED_GRAYSCALE_8}
+
+
+class ImageError(Exception):
+    """A file that cannot be used as an image; the message says why."""
+
+
+@dataclass(frozen=True)
+class ImageHeader:
+    """What the file header says, plus the byte size and a content hash (for frozen streams)."""
+
+    width: int | None
+    height: int | None
+    format: str | None
+    nbytes: int
+    sha1: str | None
+    error: str | None = None
+
+
+def check_header(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS) -> tuple[int, int, str]:
+    """Parse width, height and format from the header in `data`; raise ImageError if unusable.
+
+    No pixels are decoded. JPEG files must end with the end-of-image marker and PNG files with
+    an IEND chunk, so truncated uploads (common on webcam servers) are caught here.
+    """
+    if not data:
+        raise ImageError("empty file (0 bytes)")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(io.BytesIO(data)) as im:
+                width, height, fmt = im.width, im.height, im.format
+    except Image.DecompressionBombError as exc:
+        raise ImageError(f"image too large (decompression-bomb guard): {exc}") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
+        raise ImageError("not an image: the content is not a recognised image format") from None
+    if fmt not in SUPPORTED_FORMATS:
+        raise ImageError(f"unsupported image format {fmt}: only JPEG and PNG are accepted")
+    if width * height > max_pixels:
+        raise ImageError(f"image too large: header declares {width}x{height} "
+                         f"({width * height / 1e6:.0f} MP, limit {max_pixels / 1e6:.0f} MP)")
+    if width <= 0 or height <= 0:
+        raise ImageError(f"invalid dimensions {width}x{height}")
+    # Some servers pad files with zero bytes after the end marker; that is harmless.
+    tail = data.rstrip(b"\x00")[-16:]
+    if fmt == "JPEG" and not tail.endswith(b"\xff\xd9"):
+        raise ImageError("truncated JPEG: no end-of-image marker")
+    if fmt == "PNG" and b"IEND" not in tail:
+        raise ImageError("truncated PNG: no IEND chunk")
+    return width, height, fmt
+
+
+def probe_file(path: str, max_pixels: int = DEFAULT_MAX_PIXELS) -> ImageHeader:
+    """Read one file and return its header facts, or the reason it cannot be used."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as exc:
+        return ImageHeader(None, None, None, 0, None, f"cannot read file: {exc.strerror or exc}")
+    sha1 = hashlib.sha1(data).hexdigest()
+    try:
+        width, height, fmt = check_header(data, max_pixels)
+    except ImageError as exc:
+        return ImageHeader(None, None, None, len(data), sha1, str(exc))
+    return ImageHeader(width, height, fmt, len(data), sha1)
+
+
+def reduction_factor(width: int, height: int, long_side: int) -> int:
+    """Largest DCT-domain reduction (1, 2, 4, 8) that keeps the long side >= `long_side`."""
+    longest = max(width, height)
+    for factor in (8, 4, 2):
+        if longest // factor >= long_side:
+            return factor
+    return 1
+
+
+def decode_gray(data: bytes, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
+    """Decode `data` to grayscale uint8 at a fixed working resolution (long side = `long_side`).
+
+    Uses libjpeg's reduced decoding where it can (cheaper than a full decode, no quality loss
+    at the target size), then an area resize to exactly the working resolution. Images smaller
+    than the working resolution are returned at their own size: upscaling would make
+    Var(Laplacian) meaningless.
+    """
+    width, height, _ = check_header(data, max_pixels)
+    flag = _REDUCED_GRAY[reduction_factor(width, height, long_side)]
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+    if img is None:
+        raise ImageError("cannot decode image data (corrupt file)")
+    h, w = img.shape
+    scale = long_side / max(h, w)
+    if scale < 1.0:
+        size = (max(1, round(w * scale)), max(1, round(h * scale)))
+        img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+    return img
+
+
+def read_gray(path: str, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
+    """`decode_gray` on a file; raises ImageError for unreadable files too."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as exc:
+        raise ImageError(f"cannot read file: {exc.strerror or exc}") from None
+    return decode_gray(data, long_side, max_pixels)

@@ -1,0 +1,247 @@
+"""A synthetic AMOS-like webcam archive with ground truth.
+
+Writes `<8-digit camera id>/<YYYY.MM>/<YYYYMMDD_HHMMSS>.jpg` for cameras of known kinds (good,
+jittering, switching viewpoints, sky-dominated, blurry, dark, low resolution, dynamic, frozen,
+broken) and a `truth.json` that says, per camera, whether it should be kept and why not, and
+per image its viewpoint, the true homography from the view frame to the image, and flags.
+
+Truth homographies: `H` maps pixel coordinates of the view's canonical frame to pixel
+coordinates of the image (`x_img ~ H @ x_view`); between two images a, b of one view the
+homography a -> b is `H_b @ inv(H_a)`.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Iterable
+
+import cv2
+import numpy as np
+
+from pipeline.synth_render import CameraStyle, Conditions, ViewRenderer
+from pipeline.synth_scene import build_scene
+
+# kind -> (weight, should be kept, reasons for rejection). Real AMOS is ~91 % low-resolution;
+# the demo caps that share so that enough usable cameras remain to show the later stages.
+KINDS: dict[str, tuple[float, bool, tuple[str, ...]]] = {
+    "static": (8, True, ()),
+    "jitter": (4, True, ()),
+    "switching": (3, True, ()),
+    "sky": (2, False, ("sky",)),
+    "blurry": (2, False, ("blur",)),
+    "dark": (2, False, ("dark",)),
+    "lowres": (3, False, ("size",)),
+    "traffic": (1.5, False, ("dynamic",)),
+    "water": (1.5, False, ("dynamic",)),
+    "frozen": (1, False, ("frozen",)),
+    "broken": (1, False, ("corrupt",)),
+}
+LARGE_SIZES = ((800, 720), (800, 800), (832, 736))
+SMALL_SIZES = ((640, 480), (352, 288), (704, 576))
+CORRUPTIONS = ("empty", "truncated", "html")
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Size and randomness of a synthetic archive."""
+
+    cameras: int = 32             # number of camera folders
+    images_per_camera: int = 60   # frames per camera, spread over one year
+    seed: int = 0                 # everything is deterministic for a seed
+    corrupt_rate: float = 0.015   # share of broken files in ordinary cameras
+    kinds: tuple[str, ...] = ()   # explicit kind per camera (overrides the proportions)
+
+
+@dataclass
+class CameraSpec:
+    """Everything needed to render one camera, independent of the others."""
+
+    camera_id: str
+    kind: str
+    index: int
+    config: SynthConfig = field(default_factory=SynthConfig)
+
+
+def allocate_kinds(n: int) -> list[str]:
+    """Kinds for `n` cameras in the proportions of KINDS (largest-remainder rounding)."""
+    names = list(KINDS)
+    weights = np.array([KINDS[k][0] for k in names], float)
+    exact = n * weights / weights.sum()
+    counts = np.floor(exact).astype(int)
+    for i in np.argsort(-(exact - counts), kind="stable")[: n - counts.sum()]:
+        counts[i] += 1
+    return [k for k, c in zip(names, counts) for _ in range(c)]
+
+
+def camera_specs(cfg: SynthConfig) -> list[CameraSpec]:
+    """Camera ids and kinds of an archive, shuffled so kinds are not grouped by id."""
+    rng = np.random.default_rng(cfg.seed)
+    kinds = list(cfg.kinds) if cfg.kinds else allocate_kinds(cfg.cameras)
+    unknown = set(kinds) - set(KINDS)
+    if unknown:
+        raise ValueError(f"unknown camera kinds {sorted(unknown)}; known: {sorted(KINDS)}")
+    order = rng.permutation(len(kinds))
+    ids = sorted(rng.choice(np.arange(1, 40000), size=len(kinds), replace=False))
+    return [CameraSpec(f"{cam:08d}", kinds[j], i, cfg) for i, (cam, j) in enumerate(zip(ids, order))]
+
+
+def _view_matrices(rng, kind, w, h, margin):
+    """view -> canvas homographies: one view, or 2-3 presets for a switching camera."""
+    centre = np.array([[1, 0, margin[0]], [0, 1, margin[1]], [0, 0, 1]], float)
+    if kind != "switching":
+        return [centre]
+    mats = [centre]
+    for _ in range(int(rng.integers(1, 3))):
+        ang = np.deg2rad(rng.uniform(-4, 4))
+        zoom = rng.uniform(0.9, 1.1)
+        dx = rng.choice([-1, 1]) * rng.uniform(0.5, 0.95) * margin[0]
+        dy = rng.uniform(-0.6, 0.6) * margin[1]
+        c, s = np.cos(ang) * zoom, np.sin(ang) * zoom
+        about = np.array([[1, 0, w / 2], [0, 1, h / 2], [0, 0, 1]])
+        rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        back = np.array([[1, 0, -w / 2], [0, 1, -h / 2], [0, 0, 1]])
+        shift = np.array([[1, 0, margin[0] + dx], [0, 1, margin[1] + dy], [0, 0, 1]])
+        mats.append(shift @ about @ rot @ back)
+    return mats
+
+
+def _jitter(rng, w, h):
+    """A small random homography (a few px at the corners) for a shaking camera."""
+    src = np.float32([[0, 0], [w, 0], [w, h], [0, h]])
+    shift = rng.normal(0, 1.2, 2)
+    dst = src + np.clip(shift + rng.normal(0, 0.6, (4, 2)), -4, 4).astype(np.float32)
+    return cv2.getPerspectiveTransform(src, dst).astype(float)  # image -> view frame
+
+
+def _timestamps(rng, n, start):
+    days = np.sort(rng.uniform(0, 365, n))
+    daytime = rng.random(n) < 0.92
+    hours = np.where(daytime, rng.uniform(7.0, 18.5, n), rng.uniform(18.5, 31.0, n) % 24)
+    stamps, seen = [], set()
+    for d, hr in zip(days, hours):
+        t = start + dt.timedelta(days=float(np.floor(d)), hours=float(hr))
+        t = t.replace(second=0, microsecond=0)
+        while t in seen:  # two frames cannot share a file name
+            t += dt.timedelta(minutes=10)
+        seen.add(t)
+        stamps.append(t)
+    return stamps
+
+
+def _weather(rng, month):
+    r = rng.random()
+    if r < 0.66:
+        return "clear"
+    if r < 0.89:
+        return "overcast"
+    if r < 0.93:
+        return "fog"
+    return "snow" if month in (12, 1, 2) else "rain"
+
+
+def _style(rng, kind):
+    return CameraStyle(gain=rng.uniform(0.10, 0.17) if kind == "dark" else 1.0,
+                       blur_sigma=rng.uniform(2.5, 3.5) if kind == "blurry" else 0.0,
+                       noise_sigma=rng.uniform(1.0, 2.5),
+                       traffic=int(rng.integers(8, 14)) if kind == "traffic" else
+                       int(rng.integers(0, 2)),
+                       water=kind == "water")
+
+
+def _corrupt(rng, data: bytes) -> tuple[bytes, str]:
+    how = CORRUPTIONS[int(rng.integers(0, len(CORRUPTIONS)))]
+    if how == "empty":
+        return b"", how
+    if how == "truncated":
+        return data[: int(len(data) * rng.uniform(0.3, 0.8))], how
+    return b"<html><body><h1>503 Service Unavailable</h1></body></html>\n", how
+
+
+def generate_camera(spec: CameraSpec, out_dir: str) -> dict:
+    """Render and write one camera folder; return its truth entry."""
+    cfg = spec.config
+    rng = np.random.default_rng([cfg.seed, spec.index, 7])
+    kind = spec.kind
+    sizes = SMALL_SIZES if kind == "lowres" else LARGE_SIZES
+    w, h = sizes[int(rng.integers(0, len(sizes)))]
+    margin = (int(w * 0.15), int(h * 0.15))
+    sky = kind == "sky"
+    scene = build_scene(rng, h + 2 * margin[1], w + 2 * margin[0],
+                        horizon_frac=rng.uniform(0.8, 0.86) if sky else rng.uniform(0.5, 0.6),
+                        building_frac=0.35 if sky else 0.85, water=kind == "water")
+    views = [ViewRenderer(scene, m, (w, h), rng) for m in _view_matrices(rng, kind, w, h, margin)]
+    style = _style(rng, kind)
+    quality = int(rng.integers(72, 92))
+    start = dt.datetime(2019, 1, 1) + dt.timedelta(days=int(rng.integers(0, 300)))
+    stamps = _timestamps(rng, cfg.images_per_camera, start)
+    block = max(3, cfg.images_per_camera // (3 * len(views)))
+    images, prev = {}, None
+    cam_dir = os.path.join(out_dir, spec.camera_id)
+    for i, t in enumerate(stamps):
+        view = (i // block) % len(views)
+        cond = Conditions(hour=t.hour + t.minute / 60, month=t.month, weather=_weather(rng, t.month))
+        flags = [cond.weather] if cond.weather != "clear" else []
+        if not 6.5 <= cond.hour <= 19.0:
+            flags.append("night")
+        if kind in ("blurry", "dark"):
+            flags.append({"blurry": "blurred", "dark": "underexposed"}[kind])
+        frozen = kind == "frozen" and prev is not None and i > len(stamps) * 0.3 \
+            and rng.random() < 0.85
+        if frozen:
+            data, view, H = prev["data"], prev["view"], prev["H"]
+            flags = prev["flags"] + ["frozen"]
+        else:
+            frame = views[view].render(cond, style, rng)
+            H = np.eye(3)
+            if kind == "jitter":
+                to_view = _jitter(rng, w, h)
+                frame = cv2.warpPerspective(frame, to_view, (w, h), flags=cv2.INTER_LINEAR |
+                                            cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+                H = np.linalg.inv(to_view)
+                H /= H[2, 2]
+            data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, quality])[1].tobytes()
+        prev = {"data": data, "view": view, "H": H, "flags": flags}
+        rate = 0.65 if kind == "broken" else cfg.corrupt_rate
+        if not frozen and rng.random() < rate:
+            data, how = _corrupt(rng, data)
+            flags = flags + ["corrupt:" + how]
+        rel = f"{t:%Y.%m}/{t:%Y%m%d_%H%M%S}.jpg"
+        os.makedirs(os.path.join(cam_dir, f"{t:%Y.%m}"), exist_ok=True)
+        with open(os.path.join(cam_dir, rel), "wb") as f:
+            f.write(data)
+        images[rel] = {"view": view, "H": np.round(H, 8).tolist(), "taken_at": t.isoformat(),
+                       "flags": flags}
+    keep = KINDS[kind][1]
+    return {"kind": kind, "keep": keep, "reasons": list(KINDS[kind][2]), "size": [w, h],
+            "jpeg_quality": quality, "n_views": len(views), "images": images}
+
+
+def generate_archive(out_dir: str, cfg: SynthConfig,
+                     map_fn: Callable[[Callable, Iterable], Iterable] = map,
+                     progress: Callable[[Iterable], Iterable] = lambda it: it) -> dict:
+    """Write the whole archive and `truth.json` into `out_dir` (which must be empty or new).
+
+    `map_fn` runs cameras in parallel (an executor's map); `progress` wraps the result
+    iterator (e.g. tqdm).
+    """
+    if os.path.isdir(out_dir) and os.listdir(out_dir):
+        raise FileExistsError(f"output folder is not empty: {out_dir}")
+    os.makedirs(out_dir, exist_ok=True)
+    specs = camera_specs(cfg)
+    jobs = [(s, out_dir) for s in specs]
+    cams = {}
+    for spec, entry in zip(specs, progress(map_fn(_generate_star, jobs))):
+        cams[spec.camera_id] = entry
+    truth = {"format": "amos-curator-synth/1", "config": asdict(cfg),
+             "homography": "H maps view-frame pixels to image pixels", "cameras": cams}
+    tmp = os.path.join(out_dir, ".truth.json.tmp")
+    with open(tmp, "w") as f:
+        json.dump(truth, f)
+    os.replace(tmp, os.path.join(out_dir, "truth.json"))
+    return truth
+
+
+def _generate_star(args):
+    return generate_camera(*args)

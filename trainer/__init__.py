@@ -1,0 +1,1 @@
+"""The embedded descriptor trainer (HardNet family); reads exported patch files only."""
