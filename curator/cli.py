@@ -12,7 +12,7 @@ import time
 from tqdm import tqdm
 
 from curator.camera_selection import rethreshold, run_filter
-from curator.config import apply_overrides, describe, to_dict
+from curator.config import ConfigError, apply_overrides, describe, to_dict
 from curator.executor import make_executor
 from curator.ingest import IngestConfig, run_ingest
 from curator.report import format_report, selection_report
@@ -162,6 +162,6 @@ def main(argv: list[str] | None = None) -> int:
                "config": cmd_config, "report": cmd_report, "run-all": cmd_run_all}[a.command]
     try:
         return handler(a)
-    except (FileNotFoundError, FileExistsError, ValueError, json.JSONDecodeError) as exc:
+    except (FileNotFoundError, FileExistsError, ConfigError, json.JSONDecodeError) as exc:
         print(f"amos-curator {a.command}: error: {exc}", file=sys.stderr)
         return 2

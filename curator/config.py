@@ -10,6 +10,10 @@ import re
 import typing
 from typing import Any
 
+class ConfigError(ValueError):
+    """A setting that does not exist or a value of the wrong type."""
+
+
 _COMMENT = re.compile(r"^\s+(\w+)\s*:[^=]+=.*?#\s*(.+)$")
 
 
@@ -24,7 +28,7 @@ def from_dict(cls: type, data: dict) -> Any:
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(data) - names
     if unknown:
-        raise ValueError(f"unknown {cls.__name__} setting(s): {', '.join(sorted(unknown))}; "
+        raise ConfigError(f"unknown {cls.__name__} setting(s): {', '.join(sorted(unknown))}; "
                          f"known: {', '.join(sorted(names))}")
     kwargs = {}
     for key, value in data.items():
@@ -44,7 +48,7 @@ def _parse(text: str, kind: Any) -> Any:
             return True
         if text.lower() in ("0", "false", "no", "off"):
             return False
-        raise ValueError(f"not a boolean: {text!r}")
+        raise ConfigError(f"not a boolean: {text!r}")
     if kind in (int, float, str):
         return kind(text)
     return json.loads(text)
@@ -55,20 +59,26 @@ def apply_overrides(cfg: Any, overrides: list[str]) -> Any:
     data = to_dict(cfg)
     for item in overrides:
         if "=" not in item:
-            raise ValueError(f"override must look like name=value, got {item!r}")
+            raise ConfigError(f"override must look like name=value, got {item!r}")
         path, text = item.split("=", 1)
         keys = path.strip().split(".")
         cls, node = type(cfg), data
         for key in keys[:-1]:
             hints = typing.get_type_hints(cls)
             if key not in hints or not dataclasses.is_dataclass(hints[key]):
-                raise ValueError(f"unknown setting section {key!r} in {path!r}")
+                raise ConfigError(f"unknown setting section {key!r} in {path!r}")
             cls, node = hints[key], node[key]
         hints = typing.get_type_hints(cls)
         if keys[-1] not in hints:
-            raise ValueError(f"unknown setting {path!r}; see `amos-curator config`")
-        node[keys[-1]] = _parse(text.strip(), hints[keys[-1]])
-    return from_dict(type(cfg), data)
+            raise ConfigError(f"unknown setting {path!r}; see `amos-curator config`")
+        try:
+            node[keys[-1]] = _parse(text.strip(), hints[keys[-1]])
+        except (ValueError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"bad value for {path}: {text!r} ({exc})") from None
+    try:
+        return from_dict(type(cfg), data)
+    except ValueError as exc:  # a config's own validation (__post_init__)
+        raise ConfigError(str(exc)) from None
 
 
 def comments(cls: type) -> dict[str, str]:

@@ -126,7 +126,7 @@ def camera_statistics(root: str, images: list[tuple[int, str]], cfg: StatsConfig
         small = cv2.resize(gray, (max(1, round(w * scale)), max(1, round(h * scale))),
                            interpolation=cv2.INTER_AREA) if scale < 1 else gray
         sky = sky_mask(small, cfg.sky)
-        out[image_id] = {"lap_var": laplacian_variance(gray), "mean_luma": float(gray.mean()),
+        out[image_id] = {"lap_var": laplacian_variance(gray), "mean_luma": cv2.mean(gray)[0],
                          "sky_frac": float(sky.mean())}
         small_frames.setdefault(small.shape, []).append((image_id, small, sky))
     for group in small_frames.values():

@@ -111,7 +111,10 @@ def decode_gray(data: bytes, long_side: int, max_pixels: int = DEFAULT_MAX_PIXEL
     scale = long_side / max(h, w)
     if scale < 1.0:
         size = (max(1, round(w * scale)), max(1, round(h * scale)))
-        img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+        # After the DCT reduction the remaining factor is below 2 (unless the decoder could
+        # not reduce, e.g. PNG): bilinear is 3x cheaper than area there and does not alias.
+        interp = cv2.INTER_LINEAR if scale >= 0.5 else cv2.INTER_AREA
+        img = cv2.resize(img, size, interpolation=interp)
     return img
 
 

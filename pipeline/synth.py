@@ -107,18 +107,26 @@ def _view_matrices(rng, kind, w, h, margin):
     return mats
 
 
-def _jitter(rng, w, h):
-    """A small random homography (a few px at the corners) for a shaking camera."""
+def jitter_frame(frame: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A shaking camera: `frame` (view frame) under a random homography of a few px.
+
+    Returns the jittered image and the true H with `x_img ~ H @ x_view`.
+    """
+    h, w = frame.shape[:2]
     src = np.float32([[0, 0], [w, 0], [w, h], [0, h]])
     shift = rng.normal(0, 1.2, 2)
     dst = src + np.clip(shift + rng.normal(0, 0.6, (4, 2)), -4, 4).astype(np.float32)
-    return cv2.getPerspectiveTransform(src, dst).astype(float)  # image -> view frame
+    to_view = cv2.getPerspectiveTransform(src, dst).astype(float)  # image -> view frame
+    img = cv2.warpPerspective(frame, to_view, (w, h), flags=cv2.INTER_LINEAR |
+                              cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    H = np.linalg.inv(to_view)
+    return img, H / H[2, 2]
 
 
 def _timestamps(rng, n, start):
     days = np.sort(rng.uniform(0, 365, n))
     daytime = rng.random(n) < 0.92
-    hours = np.where(daytime, rng.uniform(7.0, 18.5, n), rng.uniform(18.5, 31.0, n) % 24)
+    hours = np.where(daytime, rng.uniform(7.0, 17.5, n), rng.uniform(17.5, 31.0, n) % 24)
     stamps, seen = [], set()
     for d, hr in zip(days, hours):
         t = start + dt.timedelta(days=float(np.floor(d)), hours=float(hr))
@@ -196,11 +204,7 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> dict:
             frame = views[view].render(cond, style, rng)
             H = np.eye(3)
             if kind == "jitter":
-                to_view = _jitter(rng, w, h)
-                frame = cv2.warpPerspective(frame, to_view, (w, h), flags=cv2.INTER_LINEAR |
-                                            cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-                H = np.linalg.inv(to_view)
-                H /= H[2, 2]
+                frame, H = jitter_frame(frame, rng)
             data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, quality])[1].tobytes()
         prev = {"data": data, "view": view, "H": H, "flags": flags}
         rate = 0.65 if kind == "broken" else cfg.corrupt_rate

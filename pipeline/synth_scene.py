@@ -121,7 +121,9 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
     while x < w:
         bw = int(rng.integers(w // 9, w // 4))
         bh = int(rng.integers(max(30, max_height // 3), max_height))
-        _add_building(rng, sc, max(0, x), min(w, x + bw), max(0, ground - bh), ground)
+        x0, x1 = max(0, x), min(w, x + bw)
+        if x1 - x0 >= 20:  # the first building may start left of the canvas
+            _add_building(rng, sc, x0, x1, max(0, ground - bh), ground)
         x += bw + int(rng.integers(0, 25))
     _add_trees(rng, sc, trees, ground)
     # Ground: sidewalk, then road (or water), then foreground grass.

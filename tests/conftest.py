@@ -1,0 +1,65 @@
+"""Shared fixtures: a small seeded synthetic archive (generated once per session)."""
+from __future__ import annotations
+
+import os
+import shutil
+import sqlite3
+import sys
+
+import cv2
+import numpy as np
+import pytest
+
+from curator.executor import ProcessExecutor
+from pipeline.synth import SynthConfig, generate_archive
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SMALL = SynthConfig(cameras=16, images_per_camera=24, seed=3)
+
+
+@pytest.fixture(scope="session")
+def small_archive(tmp_path_factory):
+    """(archive folder, truth dict) of a 16-camera archive covering every camera kind."""
+    out = str(tmp_path_factory.mktemp("synth") / "archive")
+    ex = ProcessExecutor(2)
+    try:
+        truth = generate_archive(out, SMALL, ex.map)
+    finally:
+        ex.close()
+    return out, truth
+
+
+def run_cli(*args, **kw):
+    """Run `python -m curator ARGS` in a subprocess; returns CompletedProcess."""
+    import subprocess
+    return subprocess.run([sys.executable, "-m", "curator", *map(str, args)], cwd=REPO,
+                          capture_output=True, text=True, **kw)
+
+
+def jpeg_bytes(w=64, h=48, seed=0) -> bytes:
+    """A small valid JPEG with random content."""
+    img = np.random.default_rng(seed).integers(0, 255, (h, w, 3), dtype=np.uint8)
+    return cv2.imencode(".jpg", img)[1].tobytes()
+
+
+def dump(db_path: str, skip=("stage_runs",)) -> dict:
+    """Every row of every table (for comparing two stores)."""
+    conn = sqlite3.connect(db_path)
+    tables = [r[0] for r in conn.execute(
+        "SELECT name FROM sqlite_master WHERE type='table' AND name NOT LIKE 'sqlite_%'")]
+    out = {t: sorted(map(repr, conn.execute(f"SELECT * FROM [{t}]"))) for t in tables
+           if t not in skip}
+    conn.close()
+    return out
+
+
+def copy_db(src: str, dst: str) -> None:
+    """Consistent copy of a (WAL) store."""
+    a, b = sqlite3.connect(src), sqlite3.connect(dst)
+    a.backup(b)
+    a.close(), b.close()
+
+
+@pytest.fixture
+def copy_tree():
+    return shutil.copytree

@@ -1,0 +1,70 @@
+"""The command line: configs, overrides, errors, reports, and the executor behind --workers."""
+import json
+
+import pytest
+
+from curator.config import apply_overrides, comments, describe, from_dict, to_dict
+from curator.executor import ProcessExecutor, SerialExecutor
+from pipeline.filters import FilterConfig, Thresholds
+from tests.conftest import run_cli
+
+
+def test_config_round_trip_and_overrides():
+    cfg = FilterConfig()
+    assert from_dict(FilterConfig, to_dict(cfg)) == cfg
+    new = apply_overrides(cfg, ["thresholds.min_lap_var=150", "stats.sky.min_luma=80"])
+    assert new.thresholds.min_lap_var == 150.0 and new.stats.sky.min_luma == 80.0
+    assert new.stats.fingerprint() != cfg.stats.fingerprint()
+    assert apply_overrides(cfg, ["thresholds.min_lap_var=1"]).stats.fingerprint() == \
+        cfg.stats.fingerprint()  # thresholds do not invalidate statistics
+    with pytest.raises(ValueError, match="unknown setting"):
+        apply_overrides(cfg, ["thresholds.nope=1"])
+    with pytest.raises(ValueError, match="name=value"):
+        apply_overrides(cfg, ["thresholds.min_lap_var"])
+
+
+def test_every_default_has_a_comment():
+    assert set(comments(Thresholds)) == set(Thresholds.__dataclass_fields__)
+    assert "thresholds.min_lap_var = 180.0  # f3 sharp" in "\n".join(describe(FilterConfig()))
+
+
+def test_cli_config_json_and_bad_override():
+    r = run_cli("config", "filter", "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["filter"]["thresholds"]["min_passed"] == 14
+    r = run_cli("config", "filter", "--set", "thresholds.bogus=3")
+    assert r.returncode == 2 and "unknown setting" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_cli_run_all_and_report(small_archive, tmp_path):
+    archive, _ = small_archive
+    db = tmp_path / "s.db"
+    r = run_cli("run-all", archive, "--db", db, "--truth", f"{archive}/truth.json",
+                "--workers", "2")
+    assert r.returncode == 0, r.stderr
+    assert "precision" in r.stdout and "kept" in r.stdout
+    r = run_cli("filter", "--db", db, "--rethreshold", "--set", "thresholds.min_width=100",
+                "--set", "thresholds.min_height=100")
+    assert r.returncode == 0 and "0 measured now" in r.stdout
+    rep = json.loads(run_cli("report", "--db", db, "--truth", f"{archive}/truth.json",
+                             "--json").stdout)
+    assert rep["wrongly_kept"] and all(e["kind"] == "lowres" for e in rep["wrongly_kept"])
+
+
+def test_synth_refuses_a_non_empty_folder(tmp_path):
+    (tmp_path / "x").write_text("keep me")
+    r = run_cli("synth", tmp_path, "--cameras", "1", "--images-per-camera", "2")
+    assert r.returncode == 2 and "not empty" in r.stderr
+    assert (tmp_path / "x").read_text() == "keep me"
+
+
+def _square(x):
+    return x * x
+
+
+def test_process_executor_keeps_input_order():
+    items = list(range(20))
+    ex = ProcessExecutor(2)
+    try:
+        assert list(ex.map(_square, items)) == list(SerialExecutor().map(_square, items))
+    finally:
+        ex.close()

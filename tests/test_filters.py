@@ -1,0 +1,130 @@
+"""Per-image statistics, the verdict rules and the camera-selection rule."""
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.dynamic import DynamicConfig, dynamic_scores
+from pipeline.filters import (FilterConfig, ImageStats, Thresholds, camera_verdict,
+                              image_verdict, laplacian_variance, repeated_frames, sample_images)
+from pipeline.sky import sky_fraction
+from pipeline.synth_scene import value_noise
+
+TH = Thresholds()
+
+
+def textured(seed=0, shape=(360, 400)):
+    return (value_noise(np.random.default_rng(seed), shape, 4, 4) * 200 + 20).astype(np.uint8)
+
+
+def test_laplacian_variance_matches_float_reference_and_drops_with_blur():
+    img = textured()
+    ref = cv2.Laplacian(img, cv2.CV_64F).var()
+    assert laplacian_variance(img) == pytest.approx(ref, rel=1e-6)
+    assert laplacian_variance(cv2.GaussianBlur(img, (0, 0), 2)) < ref / 5
+
+
+def test_sample_is_reproducible_and_depends_on_camera_and_seed():
+    ids = list(range(100))
+    a = sample_images(ids, "00000001", 20, 0)
+    assert a == sample_images(ids, "00000001", 20, 0) and len(set(a)) == 20 and a == sorted(a)
+    assert a != sample_images(ids, "00000002", 20, 0)
+    assert a != sample_images(ids, "00000001", 20, 1)
+    assert sample_images(ids[:5], "00000001", 20, 0) == ids[:5]
+
+
+def test_repeated_frames():
+    assert repeated_frames(["a", "a", "b", None, None, "b", "b"]) == \
+        [False, True, False, False, False, False, True]
+
+
+def stats(**kw):
+    base = dict(image_id=1, lap_var=500.0, mean_luma=100.0, sky_frac=0.2, dyn_score=0.0)
+    return ImageStats(**{**base, **kw})
+
+
+@pytest.mark.parametrize("kw, size, fails", [
+    ({}, (800, 720), []),
+    ({"sky_frac": 0.5}, (800, 720), ["sky"]),            # f1: sky < 50 %, strictly
+    ({"sky_frac": 0.499}, (800, 720), []),
+    ({"dyn_score": 0.2}, (800, 720), ["dynamic"]),
+    ({"dyn_score": None}, (800, 720), []),               # no score is not "dynamic"
+    ({"lap_var": 179.9}, (800, 720), ["blur"]),           # f3: >= 180
+    ({"lap_var": 180.0}, (800, 720), []),
+    ({"mean_luma": 30.0, "lap_var": 20.0}, (800, 720), ["dark"]),  # dark, not also blurry
+    ({}, (700, 720), ["size"]),                           # f5: > 700 x 700, strictly
+    ({}, (701, 701), []),
+    ({"error": "cannot decode"}, (800, 720), ["unreadable"]),
+])
+def test_image_verdict(kw, size, fails):
+    assert image_verdict(stats(**kw), *size, TH) == fails
+
+
+def test_camera_rule_is_14_of_20():
+    ok, bad = [], ["sky"]
+    v = camera_verdict([ok] * 14 + [bad] * 6, 60, 0, 0, TH, 20)
+    assert v.kept and v.n_passed == 14
+    v = camera_verdict([ok] * 13 + [bad] * 7, 60, 0, 0, TH, 20)
+    assert not v.kept and v.codes == ("sky",) and "only 13 of 20" in v.reason
+
+
+def test_camera_health_rules():
+    ok = [[]] * 20
+    assert camera_verdict([], 0, 0, 0, TH, 20).codes == ("empty",)
+    assert camera_verdict(ok, 60, 13, 0, TH, 20).codes == ("corrupt",)
+    assert camera_verdict(ok, 60, 0, 31, TH, 20).codes == ("frozen",)
+    assert camera_verdict(ok[:12], 12, 0, 0, TH, 20).codes == ("too_few",)
+    assert camera_verdict(ok, 60, 12, 30, TH, 20).kept
+
+
+def test_config_rejects_impossible_rule():
+    with pytest.raises(ValueError, match="min_passed"):
+        FilterConfig(thresholds=Thresholds(min_passed=21))
+
+
+def busy(seed, shape):
+    """Strongly textured (facade-like) content."""
+    return np.random.default_rng(seed).integers(20, 230, shape).astype(np.uint8)
+
+
+def street(sky_rows, seed=0, h=90, w=100):
+    img = busy(seed, (h, w))
+    img[:sky_rows] = 200  # bright and smooth, touching the top border
+    return img
+
+
+def test_sky_detector_finds_top_connected_bright_smooth_region():
+    frac, mask = sky_fraction(street(60))
+    assert frac == pytest.approx(60 / 90, abs=0.05)
+    assert mask[:50].all() and not mask[70:].any()
+    bright_wall = busy(1, (90, 100))
+    bright_wall[60:] = 220  # smooth and bright, but not connected to the top: not sky
+    assert sky_fraction(bright_wall)[0] < 0.05
+    night = street(60)
+    night[:60] = 10
+    assert sky_fraction(night)[0] < 0.05  # documented failure mode: dark sky is missed
+
+
+def test_dynamic_score_separates_moving_objects_from_light_changes():
+    rng = np.random.default_rng(0)
+    base = textured(2, (90, 100)).astype(np.float32)
+    static, moving = [], []
+    for i in range(12):
+        gain = rng.uniform(0.5, 1.3)
+        static.append(np.clip(base * gain + 10, 0, 255).astype(np.uint8))
+        frame = base.copy()
+        for _ in range(6):  # "cars" at random places on a smooth road
+            x, y = rng.integers(0, 90), rng.integers(45, 85)
+            frame[y:y + 8, x:x + 14] = rng.uniform(0, 255)
+        moving.append(np.clip(frame * gain, 0, 255).astype(np.uint8))
+    s_static = dynamic_scores(static)
+    s_moving = dynamic_scores(moving)
+    assert np.nanmax(s_static) < 0.01
+    assert np.nanmin(s_moving) > TH.max_dyn_score
+
+
+def test_dynamic_score_groups_viewpoints_and_skips_dark_frames():
+    a, b = textured(3, (90, 100)), textured(4, (90, 100))  # two presets of a switching camera
+    frames = [a, b, a, b, a, b, np.full((90, 100), 5, np.uint8)]
+    s = dynamic_scores(frames, cfg=DynamicConfig())
+    assert np.all(s[:6] < 0.01) and np.isnan(s[6])
+    assert np.isnan(dynamic_scores([a, b])).all()  # no group large enough for a median

@@ -1,0 +1,72 @@
+"""Camera selection end to end on a small seeded synthetic archive, against its truth."""
+import pytest
+
+import pipeline.filters
+from curator.camera_selection import rethreshold, run_filter
+from curator.config import apply_overrides
+from curator.ingest import run_ingest
+from curator.report import format_report, selection_report
+from curator.store import Store
+from pipeline.filters import FilterConfig
+
+
+@pytest.fixture(scope="module")
+def selected(small_archive, tmp_path_factory):
+    archive, truth = small_archive
+    store = Store(str(tmp_path_factory.mktemp("sel") / "store.db"))
+    run_ingest(store, archive)
+    result = run_filter(store)
+    return store, truth, result
+
+
+def test_selection_precision_and_recall(selected):
+    store, truth, result = selected
+    rep = selection_report(store, truth)
+    assert rep["cameras"] == len(truth["cameras"]) and not rep["pending"]
+    assert rep["precision"] >= 0.95, format_report(rep)
+    assert rep["recall"] >= 0.9, format_report(rep)
+    assert result.n_kept + result.n_rejected == rep["cameras"]
+
+
+def test_rejected_cameras_are_rejected_for_their_true_reason(selected):
+    store, truth, _ = selected
+    cams = {c["id"]: c for c in store.cameras()}
+    verdicts = {v["camera_id"]: v for v in store.rows("SELECT * FROM camera_verdicts")}
+    expected = {"sky": "sky", "blurry": "blur", "dark": "dark", "lowres": "size",
+                "traffic": "dynamic", "water": "dynamic", "frozen": "frozen",
+                "broken": "corrupt"}
+    for cam, t in truth["cameras"].items():
+        if t["kind"] in expected:
+            assert cams[cam]["status"] == "rejected"
+            assert expected[t["kind"]] in verdicts[cam]["codes"].split(","), (t["kind"],
+                                                                            cams[cam]["reason"])
+
+
+def test_every_broken_file_is_recorded(selected):
+    store, truth, _ = selected
+    b = selection_report(store, truth)["broken_files"]
+    assert b["in_truth"] > 0 and b["recorded"] == b["in_truth"] and b["other_errors"] == 0
+
+
+def test_rerun_measures_nothing_again(selected):
+    store, _, _ = selected
+    before = store.rows("SELECT * FROM image_stats ORDER BY image_id")
+    assert run_filter(store).n_computed == 0
+    assert store.rows("SELECT * FROM image_stats ORDER BY image_id") == before
+
+
+def test_rethreshold_uses_stored_statistics_only(selected, monkeypatch):
+    store, _, _ = selected
+
+    def no_decoding(*a, **k):
+        raise AssertionError("rethreshold must not decode images")
+
+    monkeypatch.setattr(pipeline.filters, "read_gray", no_decoding)
+    loose = apply_overrides(FilterConfig(), ["thresholds.min_width=100",
+                                             "thresholds.min_height=100"])
+    kept_loose = rethreshold(store, loose).n_kept
+    strict = apply_overrides(FilterConfig(), ["thresholds.min_lap_var=100000"])
+    assert rethreshold(store, strict).n_kept == 0
+    assert kept_loose > rethreshold(store, FilterConfig()).n_kept  # low-res cameras come back
+    reasons = {v["fails"] for v in store.rows("SELECT fails FROM image_verdicts")}
+    assert "size" in reasons
