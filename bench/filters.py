@@ -19,7 +19,7 @@ import time
 import cv2
 import numpy as np
 
-from curator.camera_selection import run_filter
+from curator.camera_selection import _camera_task, run_filter
 from curator.executor import make_executor
 from curator.ingest import run_ingest
 from curator.store import Store
@@ -73,20 +73,24 @@ def main(archive: str) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         base = Store(os.path.join(tmp, "base.db"))
         run_ingest(base, archive)
-        n_sampled = None
         for workers in (1, 2):
-            path = os.path.join(tmp, f"w{workers}.db")
-            base.db.conn.execute(f"VACUUM INTO '{path}'")
-            store, ex = Store(path), make_executor(workers)
+            # Pool start-up (spawn + imports in each worker) is paid once per stage run.
             t0 = time.perf_counter()
-            try:
+            with make_executor(workers) as ex:
+                list(ex.map(_camera_task, [("warm-up", archive, [], cfg)] * workers))
+            startup = time.perf_counter() - t0
+            path = os.path.join(tmp, f"w{workers}.db")
+            base.backup(path)
+            store = Store(path)
+            t0 = time.perf_counter()
+            with make_executor(workers) as ex:
                 run_filter(store, executor=ex)
-            finally:
-                ex.close()
             dt = time.perf_counter() - t0
             n_sampled = store.db["image_stats"].count
             print(f"filter stage, {workers} worker(s): {n_sampled / dt:7.1f} images/s "
-                  f"({n_sampled} sampled images, {dt:.2f} s incl. process start and writes)")
+                  f"({n_sampled} images in {dt:.2f} s, store writes included); "
+                  f"{n_sampled / (dt - startup):6.1f} images/s after the {startup:.2f} s "
+                  "pool start")
 
 
 if __name__ == "__main__":

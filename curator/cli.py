@@ -82,13 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def cmd_synth(a) -> int:
     cfg = SynthConfig(cameras=a.cameras, images_per_camera=a.images_per_camera, seed=a.seed)
-    ex = make_executor(a.workers)
     t0 = time.perf_counter()
-    try:
+    with make_executor(a.workers) as ex:
         truth = generate_archive(a.out, cfg, ex.map, lambda it: tqdm(
             it, total=cfg.cameras, desc="synth", unit="camera", file=sys.stderr))
-    finally:
-        ex.close()
     n = sum(len(c["images"]) for c in truth["cameras"].values())
     print(f"synth: {len(truth['cameras'])} cameras, {n} images in {a.out} "
           f"({time.perf_counter() - t0:.1f} s); ground truth in "
@@ -98,11 +95,8 @@ def cmd_synth(a) -> int:
 
 def cmd_ingest(a) -> int:
     cfg = apply_overrides(IngestConfig(), a.overrides)
-    store, ex = Store(a.db), make_executor(a.workers)
-    try:
-        r = run_ingest(store, a.archive, cfg, ex, _bar("ingest"))
-    finally:
-        ex.close()
+    with make_executor(a.workers) as ex:
+        r = run_ingest(Store(a.db), a.archive, cfg, ex, _bar("ingest"))
     print(f"ingest: {r.n_cameras} cameras, {r.n_new} new or changed files "
           f"({r.n_errors} unreadable, {r.n_ignored} other files ignored)")
     return 0
@@ -117,11 +111,8 @@ def cmd_filter(a) -> int:
     if a.rethreshold:
         r = rethreshold(store, cfg)
     else:
-        ex = make_executor(a.workers)
-        try:
+        with make_executor(a.workers) as ex:
             r = run_filter(store, cfg, ex, _bar("filter"))
-        finally:
-            ex.close()
     print(f"filter: {r.n_cameras} cameras, {r.n_computed} measured now; "
           f"kept {r.n_kept}, rejected {r.n_rejected}")
     return 0

@@ -25,7 +25,17 @@ class Executor(Protocol):
     def close(self) -> None: ...
 
 
-class SerialExecutor:
+class _Closing:
+    """`with make_executor(n) as ex:` closes the pool on the way out."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class SerialExecutor(_Closing):
     """Runs tasks one after the other in this process."""
 
     workers = 1
@@ -37,7 +47,7 @@ class SerialExecutor:
         pass
 
 
-class ProcessExecutor:
+class ProcessExecutor(_Closing):
     """Runs tasks on `workers` spawned processes (or on a given futures executor)."""
 
     def __init__(self, workers: int, pool: _Futures | None = None):

@@ -103,6 +103,14 @@ class Store:
                 migration(db)
                 db.execute(f"PRAGMA user_version={i}")
 
+    def backup(self, path: str) -> None:
+        """A consistent copy of the whole store at `path` (safe while others write)."""
+        dst = sqlite3.connect(path)
+        try:
+            self.db.conn.backup(dst)
+        finally:
+            dst.close()
+
     def schema_version(self) -> int:
         """The migration number this store is at."""
         return self.db.execute("PRAGMA user_version").fetchone()[0]

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 import sqlite3
 import sys
 
@@ -11,6 +10,7 @@ import numpy as np
 import pytest
 
 from curator.executor import ProcessExecutor
+from curator.store import Store
 from pipeline.synth import SynthConfig, generate_archive
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -21,11 +21,8 @@ SMALL = SynthConfig(cameras=16, images_per_camera=24, seed=3)
 def small_archive(tmp_path_factory):
     """(archive folder, truth dict) of a 16-camera archive covering every camera kind."""
     out = str(tmp_path_factory.mktemp("synth") / "archive")
-    ex = ProcessExecutor(2)
-    try:
+    with ProcessExecutor(2) as ex:
         truth = generate_archive(out, SMALL, ex.map)
-    finally:
-        ex.close()
     return out, truth
 
 
@@ -55,11 +52,4 @@ def dump(db_path: str, skip=("stage_runs",)) -> dict:
 
 def copy_db(src: str, dst: str) -> None:
     """Consistent copy of a (WAL) store."""
-    a, b = sqlite3.connect(src), sqlite3.connect(dst)
-    a.backup(b)
-    a.close(), b.close()
-
-
-@pytest.fixture
-def copy_tree():
-    return shutil.copytree
+    Store(src).backup(dst)

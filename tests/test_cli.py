@@ -63,8 +63,5 @@ def _square(x):
 
 def test_process_executor_keeps_input_order():
     items = list(range(20))
-    ex = ProcessExecutor(2)
-    try:
+    with ProcessExecutor(2) as ex:
         assert list(ex.map(_square, items)) == list(SerialExecutor().map(_square, items))
-    finally:
-        ex.close()
