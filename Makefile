@@ -21,7 +21,7 @@ venv: $(BIN)/.installed
 demo: venv
 	test -f $(DEMO)/archive/truth.json || $(BIN)/amos-curator synth $(DEMO)/archive --workers $(WORKERS)
 	$(BIN)/amos-curator run-all $(DEMO)/archive --db $(DEMO)/store.db --workers $(WORKERS) \
-		--truth $(DEMO)/archive/truth.json
+		--truth $(DEMO)/archive/truth.json --sheet $(DEMO)/selection.png
 
 test: venv
 	$(BIN)/python -m pytest -q

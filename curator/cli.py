@@ -15,7 +15,7 @@ from curator.camera_selection import rethreshold, run_filter
 from curator.config import ConfigError, apply_overrides, describe, to_dict
 from curator.executor import make_executor
 from curator.ingest import IngestConfig, run_ingest
-from curator.report import format_report, selection_report
+from curator.report import format_report, selection_report, selection_sheet
 from curator.store import Store
 from pipeline.filters import FilterConfig
 from pipeline.synth import SynthConfig, generate_archive
@@ -69,13 +69,16 @@ def build_parser() -> argparse.ArgumentParser:
     _settings(p)
 
     p = sub.add_parser("report", help="accuracy against a synthetic archive's truth.json")
-    p.add_argument("--truth", required=True)
+    p.add_argument("--truth", default=None, help="truth.json of a synthetic archive")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--sheet", default=None, metavar="PNG",
+                   help="also draw every camera with its verdict into this PNG")
     _db(p)
 
-    p = sub.add_parser("run-all", help="ingest, filter and (with --truth) report")
+    p = sub.add_parser("run-all", help="ingest, filter and (with --truth/--sheet) report")
     p.add_argument("archive")
     p.add_argument("--truth", default=None)
+    p.add_argument("--sheet", default=None, metavar="PNG")
     _db(p), _workers(p), _settings(p)
     return ap
 
@@ -131,18 +134,27 @@ def cmd_config(a) -> int:
 
 
 def cmd_report(a) -> int:
-    with open(a.truth) as f:
-        truth = json.load(f)
-    rep = selection_report(Store(a.db), truth)
-    print(json.dumps(rep, indent=2) if a.json else format_report(rep))
+    if not a.truth and not a.sheet:
+        raise ConfigError("report needs --truth (accuracy) and/or --sheet (picture)")
+    truth = None
+    if a.truth:
+        with open(a.truth) as f:
+            truth = json.load(f)
+    store = Store(a.db)
+    if truth:
+        rep = selection_report(store, truth)
+        print(json.dumps(rep, indent=2) if a.json else format_report(rep))
+    if a.sheet:
+        print(f"contact sheet: {selection_sheet(store, a.sheet, truth)}",
+              file=sys.stderr if a.json else sys.stdout)
     return 0
 
 
 def cmd_run_all(a) -> int:
     cmd_ingest(argparse.Namespace(**{**vars(a), "overrides": []}))  # --set is for the filter
     cmd_filter(argparse.Namespace(**{**vars(a), "rethreshold": False}))
-    if a.truth:
-        cmd_report(argparse.Namespace(db=a.db, truth=a.truth, json=False))
+    if a.truth or a.sheet:
+        cmd_report(argparse.Namespace(db=a.db, truth=a.truth, json=False, sheet=a.sheet))
     return 0
 
 

@@ -1,7 +1,10 @@
 """Accuracy of the pipeline against a synthetic archive's `truth.json`."""
 from __future__ import annotations
 
+import os
+
 from curator.store import Store
+from pipeline.contact_sheet import Tile, contact_sheet, write_png
 
 
 def _ratio(a: int, b: int) -> float | None:
@@ -63,3 +66,29 @@ def format_report(rep: dict) -> str:
                  f"{', missed: ' + ', '.join(b['missed'][:5]) if b['missed'] else ''}; "
                  f"{b['other_errors']} other error rows")
     return "\n".join(lines)
+
+
+def selection_sheet(store: Store, out_png: str, truth: dict | None = None) -> str:
+    """A contact sheet of every camera (a passing sample image where there is one), green
+    when kept, red when rejected, amber where the decision disagrees with `truth`."""
+    tcams = (truth or {}).get("cameras", {})
+    tiles = []
+    for cam in store.cameras():
+        sample = store.sampled_images(cam["id"])
+        readable = [im for im in sample if not im["stats_error"]]
+        path = os.path.join(cam["root"], readable[0]["path"]) if readable else None
+        kept = cam["status"] == "kept"
+        status = "good" if kept else "bad" if cam["status"] == "rejected" else None
+        kind = tcams.get(cam["id"], {}).get("kind")
+        if cam["id"] in tcams and tcams[cam["id"]]["keep"] != kept:
+            status = "warn"
+        codes = store.rows("SELECT codes FROM camera_verdicts WHERE camera_id = ?", (cam["id"],))
+        why = "kept" if kept else (codes[0]["codes"] if codes and codes[0]["codes"] else
+                                   cam["reason"] or cam["status"])
+        tiles.append(Tile(path, f"{cam['id']}" + (f"  [{kind}]" if kind else ""),
+                          f"{why}  ({cam['n_images']} images)", status))
+    n_kept = sum(t.status in ("good",) for t in tiles)
+    title = f"camera selection: {len(tiles)} cameras - green kept, red rejected" + \
+        (", amber disagrees with truth.json" if truth else "")
+    write_png(out_png, contact_sheet(tiles, title=title))
+    return f"{out_png} ({len(tiles)} cameras, {n_kept} kept)"

@@ -227,6 +227,15 @@ class Store:
             out.append((cv, stats))
         return out
 
+    def sampled_images(self, camera_id: str) -> list[dict]:
+        """A camera's sampled images with their statistics and verdicts (passing first)."""
+        return self.rows("SELECT i.*, s.lap_var, s.mean_luma, s.sky_frac, s.dyn_score, "
+                         "s.error AS stats_error, v.passed, v.fails FROM image_stats s "
+                         "JOIN images i ON i.id = s.image_id "
+                         "LEFT JOIN image_verdicts v ON v.image_id = s.image_id "
+                         "WHERE i.camera_id = ? ORDER BY v.passed DESC, i.taken_at, i.path",
+                         (camera_id,))
+
     # -- bookkeeping -------------------------------------------------------------------------
     def record_stage_run(self, stage: str, config: dict, started_at: str, summary: dict) -> None:
         """Remember that a stage ran, when, with which resolved config and what it did."""

@@ -1,6 +1,8 @@
 """The command line: configs, overrides, errors, reports, and the executor behind --workers."""
 import json
 
+import cv2
+import numpy as np
 import pytest
 
 from curator.config import apply_overrides, comments, describe, from_dict, to_dict
@@ -38,16 +40,27 @@ def test_cli_config_json_and_bad_override():
 def test_cli_run_all_and_report(small_archive, tmp_path):
     archive, _ = small_archive
     db = tmp_path / "s.db"
+    sheet = tmp_path / "sheet.png"
     r = run_cli("run-all", archive, "--db", db, "--truth", f"{archive}/truth.json",
-                "--workers", "2")
+                "--workers", "2", "--sheet", sheet)
     assert r.returncode == 0, r.stderr
     assert "precision" in r.stdout and "kept" in r.stdout
+    img = cv2.imread(str(sheet))
+    assert img.shape[1] == 8 * 232 and img.shape[0] > 2 * 200  # 16 cameras, 8 per row
+    green = np.all(img == (60, 170, 60), axis=2).sum()
+    red = np.all(img == (50, 50, 210), axis=2).sum()
+    assert green > 0 and red > 0  # kept and rejected cameras are both drawn
     r = run_cli("filter", "--db", db, "--rethreshold", "--set", "thresholds.min_width=100",
                 "--set", "thresholds.min_height=100")
     assert r.returncode == 0 and "0 measured now" in r.stdout
     rep = json.loads(run_cli("report", "--db", db, "--truth", f"{archive}/truth.json",
                              "--json").stdout)
     assert rep["wrongly_kept"] and all(e["kind"] == "lowres" for e in rep["wrongly_kept"])
+
+
+def test_report_needs_something_to_do(tmp_path):
+    r = run_cli("report", "--db", tmp_path / "s.db")
+    assert r.returncode == 2 and "--truth" in r.stderr
 
 
 def test_synth_refuses_a_non_empty_folder(tmp_path):
