@@ -11,20 +11,34 @@ import time
 
 from tqdm import tqdm
 
+from curator.appearance_stage import ClusterConfig, run_cluster
 from curator.camera_selection import rethreshold, run_filter
+from curator.register_stage import RegisterConfig, run_register
+from curator.views_stage import ViewsConfig, run_views
 from curator.config import ConfigError, apply_overrides, describe, to_dict
 from curator.executor import make_executor
 from curator.ingest import IngestConfig, run_ingest
-from curator.report import format_report, selection_report, selection_sheet
+from curator.report import (format_report, format_views_report, selection_report,
+                            selection_sheet, views_report)
 from curator.store import Store
 from pipeline.filters import FilterConfig
 from pipeline.synth import SynthConfig, generate_archive
 
-CONFIGS = {"synth": SynthConfig, "ingest": IngestConfig, "filter": FilterConfig}
+# Stages that run over the store with nothing but a config: name -> (config, runner, unit, help)
+STORE_STAGES = {
+    "cluster": (ClusterConfig, run_cluster, "camera",
+                "appearance clustering (global descriptor + K-means) of kept cameras"),
+    "views": (ViewsConfig, run_views, "camera",
+              "viewpoint clustering (SIFT + MAGSAC, greedy) of each camera's representatives"),
+    "register": (RegisterConfig, run_register, "view",
+                 "precise registration (ECC) of every kept view, and its mask"),
+}
+CONFIGS = {"synth": SynthConfig, "ingest": IngestConfig, "filter": FilterConfig,
+           **{name: spec[0] for name, spec in STORE_STAGES.items()}}
 
 
-def _bar(desc: str):
-    return lambda it, n: tqdm(it, total=n, desc=desc, unit="camera", file=sys.stderr,
+def _bar(desc: str, unit: str = "camera"):
+    return lambda it, n: tqdm(it, total=n, desc=desc, unit=unit, file=sys.stderr,
                               disable=None if n > 1 else True)
 
 
@@ -63,6 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="only re-apply thresholds to stored statistics (no decoding)")
     _db(p), _workers(p), _settings(p)
 
+    for name, (_, _, _, text) in STORE_STAGES.items():
+        p = sub.add_parser(name, help=text)
+        _db(p), _workers(p), _settings(p)
+
     p = sub.add_parser("config", help="print the settings of a stage with their defaults")
     p.add_argument("stage", nargs="?", choices=sorted(CONFIGS), default=None)
     p.add_argument("--json", action="store_true")
@@ -75,7 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also draw every camera with its verdict into this PNG")
     _db(p)
 
-    p = sub.add_parser("run-all", help="ingest, filter and (with --truth/--sheet) report")
+    p = sub.add_parser("run-all", help="every stage in order, then (with --truth/--sheet) "
+                                       "the report")
     p.add_argument("archive")
     p.add_argument("--truth", default=None)
     p.add_argument("--sheet", default=None, metavar="PNG")
@@ -121,6 +140,16 @@ def cmd_filter(a) -> int:
     return 0
 
 
+def cmd_store_stage(a) -> int:
+    cls, runner, unit, _ = STORE_STAGES[a.command]
+    cfg = apply_overrides(cls(), a.overrides)
+    with make_executor(a.workers) as ex:
+        r = runner(Store(a.db), cfg, ex, _bar(a.command, unit))
+    details = ", ".join(f"{k} {v}" for k, v in r.summary.items())
+    print(f"{a.command}: {r.n_units} {unit}s, {r.n_computed} computed now; {details}")
+    return 0
+
+
 def cmd_config(a) -> int:
     stages = [a.stage] if a.stage else sorted(CONFIGS)
     cfgs = {s: apply_overrides(CONFIGS[s](), a.overrides if a.stage else []) for s in stages}
@@ -143,7 +172,13 @@ def cmd_report(a) -> int:
     store = Store(a.db)
     if truth:
         rep = selection_report(store, truth)
-        print(json.dumps(rep, indent=2) if a.json else format_report(rep))
+        views = views_report(store, truth) if store.views() else None
+        if a.json:
+            print(json.dumps({**rep, "views": views}, indent=2))
+        else:
+            print(format_report(rep))
+            if views:
+                print(format_views_report(views))
     if a.sheet:
         print(f"contact sheet: {selection_sheet(store, a.sheet, truth)}",
               file=sys.stderr if a.json else sys.stdout)
@@ -151,8 +186,16 @@ def cmd_report(a) -> int:
 
 
 def cmd_run_all(a) -> int:
-    cmd_ingest(argparse.Namespace(**{**vars(a), "overrides": []}))  # --set is for the filter
-    cmd_filter(argparse.Namespace(**{**vars(a), "rethreshold": False}))
+    # --set name=value applies to the stage whose config has that name (filter, views, ...)
+    def own(stage):
+        names = {f"{f}." for f in CONFIGS[stage].__dataclass_fields__}
+        return [o for o in a.overrides if any(o.startswith(n) for n in names)]
+
+    cmd_ingest(argparse.Namespace(**{**vars(a), "overrides": own("ingest")}))
+    cmd_filter(argparse.Namespace(**{**vars(a), "rethreshold": False, "overrides": own("filter")}))
+    for stage in STORE_STAGES:
+        cmd_store_stage(argparse.Namespace(**{**vars(a), "command": stage,
+                                              "overrides": own(stage)}))
     if a.truth or a.sheet:
         cmd_report(argparse.Namespace(db=a.db, truth=a.truth, json=False, sheet=a.sheet))
     return 0
@@ -161,8 +204,9 @@ def cmd_run_all(a) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `amos-curator` / `python -m curator`; returns the exit status."""
     a = build_parser().parse_args(argv)
-    handler = {"synth": cmd_synth, "ingest": cmd_ingest, "filter": cmd_filter,
-               "config": cmd_config, "report": cmd_report, "run-all": cmd_run_all}[a.command]
+    handlers = {"synth": cmd_synth, "ingest": cmd_ingest, "filter": cmd_filter,
+                "config": cmd_config, "report": cmd_report, "run-all": cmd_run_all}
+    handler = handlers.get(a.command, cmd_store_stage)
     try:
         return handler(a)
     except (FileNotFoundError, FileExistsError, ConfigError, json.JSONDecodeError) as exc:

@@ -4,6 +4,7 @@ printable description that reuses the one-line comments written beside each defa
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import inspect
 import json
 import re
@@ -102,3 +103,11 @@ def describe(cfg: Any, prefix: str = "") -> list[str]:
             note = f"  # {notes[f.name]}" if f.name in notes else ""
             lines.append(f"{prefix}{f.name} = {json.dumps(value)}{note}")
     return lines
+
+
+def fingerprint(cfg: Any) -> str:
+    """Short hash of a config's resolved values, or of any JSON-able value (stored with
+    results to detect stale ones)."""
+    data = to_dict(cfg) if dataclasses.is_dataclass(cfg) else cfg
+    text = json.dumps(data, sort_keys=True)
+    return hashlib.sha1(text.encode()).hexdigest()[:12]

@@ -1,10 +1,14 @@
 """Accuracy of the pipeline against a synthetic archive's `truth.json`."""
 from __future__ import annotations
 
+import json
 import os
+
+import numpy as np
 
 from curator.store import Store
 from pipeline.contact_sheet import Tile, contact_sheet, write_png
+from pipeline.register import corner_displacement
 
 
 def _ratio(a: int, b: int) -> float | None:
@@ -92,3 +96,88 @@ def selection_sheet(store: Store, out_png: str, truth: dict | None = None) -> st
         (", amber disagrees with truth.json" if truth else "")
     write_png(out_png, contact_sheet(tiles, title=title))
     return f"{out_png} ({len(tiles)} cameras, {n_kept} kept)"
+
+
+def _h(text):
+    return None if text is None else np.array(json.loads(text)).reshape(3, 3)
+
+
+def views_report(store: Store, truth: dict | None = None) -> dict:
+    """The funnel cameras -> kept -> views -> registered, and, with `truth`, the purity of
+    every kept view and the error of its homographies against the true ones."""
+    cams = store.cameras()
+    views = store.views()
+    registered = [v for v in views if v["registered"] == 1 and v["status"] != "dropped"]
+    summaries = {s["key"]: s for s in store.stage_summaries("views")}
+    rep = {"funnel": {
+        "cameras": len(cams), "kept_cameras": sum(c["status"] == "kept" for c in cams),
+        "clustered_cameras": len(store.clustered_cameras()),
+        "viewpoint_clusters": sum(s["clusters"] for s in summaries.values()),
+        "singletons": sum(s["singletons"] for s in summaries.values()),
+        # kept by the views stage = still auto, or dropped later by registration
+        "views_kept": sum(v["status"] != "dropped" or v["registered"] is not None
+                          for v in views),
+        "views_registered": len(registered)}}
+    if not truth:
+        return rep
+    tcams = truth["cameras"]
+    purity, err_init, err_ref, per_view = [], [], [], []
+    for v in registered:
+        timgs = tcams[v["camera_id"]]["images"]
+        members = [m for m in store.view_members(v["id"]) if m["status"] == "ok"]
+        labels = [timgs[m["path"]]["view"] for m in members]
+        major = max(set(labels), key=labels.count)
+        purity.append(labels.count(major) / len(labels))
+        ref = members[0]
+        H_ref = np.array(timgs[ref["path"]]["H"])
+        size = (ref["width"], ref["height"])
+        errs = []
+        for m in members[1:]:
+            if timgs[m["path"]]["view"] != major or timgs[ref["path"]]["view"] != major:
+                continue
+            H_true = np.array(timgs[m["path"]]["H"]) @ np.linalg.inv(H_ref)
+            err_init.append(corner_displacement(_h(m["h_initial"]), H_true, size))
+            errs.append(corner_displacement(_h(m["h_refined"]), H_true, size))
+        err_ref += errs
+        per_view.append({"view": v["id"], "camera": v["camera_id"],
+                         "kind": tcams[v["camera_id"]]["kind"], "purity": purity[-1],
+                         "max_err_px": max(errs) if errs else None})
+    q = lambda a, p: float(np.percentile(a, p)) if a else None  # noqa: E731
+    split, cluster_purity = {}, []
+    for v in views:  # every cluster the views stage found, kept or not
+        labels = [tcams[v["camera_id"]]["images"][m["path"]]["view"]
+                  for m in store.view_members(v["id"])]
+        major = max(set(labels), key=labels.count)
+        cluster_purity.append(labels.count(major) / len(labels))
+        t = tcams[v["camera_id"]]
+        if t["kind"] == "switching" and len(labels) >= 3:
+            s = split.setdefault(v["camera_id"], {"true_views": t["n_views"], "found": set()})
+            s["found"].add(major)
+    split = {c: {"true_views": s["true_views"], "true_views_found": len(s["found"])}
+             for c, s in split.items()}
+    rep.update({"min_purity": min(purity) if purity else None,
+                "min_purity_all_clusters": min(cluster_purity) if cluster_purity else None,
+                "mean_purity": float(np.mean(purity)) if purity else None,
+                "corner_err_initial_px": {"median": q(err_init, 50), "p95": q(err_init, 95)},
+                "corner_err_refined_px": {"median": q(err_ref, 50), "p95": q(err_ref, 95),
+                                          "max": q(err_ref, 100), "pairs": len(err_ref)},
+                "switching_cameras": split, "views": per_view})
+    return rep
+
+
+def format_views_report(rep: dict) -> str:
+    """The views report as text."""
+    f = rep["funnel"]
+    lines = ["views funnel: " + " -> ".join(f"{k.replace('_', ' ')} {v}" for k, v in f.items())]
+    if "min_purity" in rep:
+        num = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
+        ei, er = rep["corner_err_initial_px"], rep["corner_err_refined_px"]
+        lines += [f"  view purity: min {num(rep['min_purity'])}, mean {num(rep['mean_purity'])} "
+                  f"(registered views); min {num(rep['min_purity_all_clusters'])} (all clusters)",
+                  f"  corner error vs truth (px): features median {num(ei['median'])} "
+                  f"p95 {num(ei['p95'])}; refined median {num(er['median'])} "
+                  f"p95 {num(er['p95'])} max {num(er['max'])} over {er['pairs']} pairs"]
+        for c, s in rep["switching_cameras"].items():
+            lines.append(f"  switching camera {c}: {s['true_views_found']} of {s['true_views']} "
+                         "true viewpoints found as separate clusters")
+    return "\n".join(lines)

@@ -46,7 +46,30 @@ def _m1_foundation(db: sqlite_utils.Database) -> None:
                              "finished_at": str, "summary_json": str}, pk="id")
 
 
-MIGRATIONS = [_m1_foundation]  # append only; index + 1 is the schema version
+def _m2_views(db: sqlite_utils.Database) -> None:
+    db["stage_state"].create({"stage": str, "key": str, "version": str, "summary_json": str},
+                             pk=("stage", "key"))
+    db["appearance"].create({"image_id": int, "camera_id": str, "cluster": int,
+                             "is_representative": int, "descriptor": bytes}, pk="image_id",
+                            foreign_keys=[("image_id", "images", "id"),
+                                          ("camera_id", "cameras", "id")])
+    db["appearance"].create_index(["camera_id"])
+    db["views"].create({"id": int, "camera_id": str, "reference_image_id": int, "status": str,
+                        "split": str, "reason": str, "n_found": int, "n_images": int,
+                        "registered": int, "mask_path": str}, pk="id",
+                       foreign_keys=[("camera_id", "cameras", "id"),
+                                     ("reference_image_id", "images", "id")],
+                       defaults={"split": "none"})
+    db["views"].create_index(["camera_id"])
+    db["view_images"].create({"view_id": int, "image_id": int, "h_initial": str, "inliers": int,
+                              "sad": float, "corner_px": float, "h_refined": str,
+                              "ecc_rho": float, "corner_err": float, "status": str,
+                              "reason": str}, pk=("view_id", "image_id"),
+                             foreign_keys=[("view_id", "views", "id"),
+                                           ("image_id", "images", "id")])
+
+
+MIGRATIONS = [_m1_foundation, _m2_views]  # append only; index + 1 is the schema version
 
 
 class Store:
@@ -235,6 +258,110 @@ class Store:
                          "LEFT JOIN image_verdicts v ON v.image_id = s.image_id "
                          "WHERE i.camera_id = ? ORDER BY v.passed DESC, i.taken_at, i.path",
                          (camera_id,))
+
+    # -- stage progress ----------------------------------------------------------------------
+    def stage_version(self, stage: str, key: str) -> str | None:
+        """The settings fingerprint a unit of a stage (a camera, a view) was done with."""
+        row = self.db.execute("SELECT version FROM stage_state WHERE stage = ? AND key = ?",
+                              (stage, key)).fetchone()
+        return row[0] if row else None
+
+    def stage_summaries(self, stage: str) -> list[dict]:
+        """The per-unit summaries a stage left (e.g. singletons per camera)."""
+        return [{"key": r["key"], **json.loads(r["summary_json"] or "{}")}
+                for r in self.rows("SELECT key, summary_json FROM stage_state WHERE stage = ? "
+                                   "ORDER BY key", (stage,))]
+
+    @staticmethod
+    def _mark_done(db, stage, key, version, summary=None):
+        db["stage_state"].upsert({"stage": stage, "key": key, "version": version,
+                                  "summary_json": json.dumps(summary or {})},
+                                 pk=("stage", "key"))
+
+    @staticmethod
+    def _drop_views(db, camera_id):
+        views = "SELECT id FROM views WHERE camera_id = ?"
+        db.execute("DELETE FROM stage_state WHERE stage = 'register' AND key IN "
+                   "(SELECT CAST(id AS TEXT) FROM views WHERE camera_id = ?)", (camera_id,))
+        db.execute(f"DELETE FROM view_images WHERE view_id IN ({views})", (camera_id,))
+        db.execute("DELETE FROM views WHERE camera_id = ?", (camera_id,))
+        db.execute("DELETE FROM stage_state WHERE stage = 'views' AND key = ?", (camera_id,))
+
+    # -- appearance clustering ---------------------------------------------------------------
+    def save_appearance(self, camera_id: str, rows: list[dict], version: str,
+                        summary: dict) -> None:
+        """Replace a camera's clusters (and everything computed from them) atomically."""
+        with self.write() as db:
+            self._drop_views(db, camera_id)
+            db.execute("DELETE FROM appearance WHERE camera_id = ?", (camera_id,))
+            db["appearance"].insert_all(rows)
+            self._mark_done(db, "cluster", camera_id, version, summary)
+
+    def forget_clusters(self, camera_id: str) -> None:
+        """Remove a camera's clusters and views (it is no longer kept)."""
+        with self.write() as db:
+            self._drop_views(db, camera_id)
+            db.execute("DELETE FROM appearance WHERE camera_id = ?", (camera_id,))
+            db.execute("DELETE FROM stage_state WHERE stage = 'cluster' AND key = ?",
+                       (camera_id,))
+
+    def clustered_cameras(self) -> list[str]:
+        """Cameras that have appearance clusters."""
+        return [r["camera_id"] for r in
+                self.rows("SELECT DISTINCT camera_id FROM appearance ORDER BY camera_id")]
+
+    def representatives(self, camera_id: str) -> list[dict]:
+        """The representative images of a camera (time order), with their descriptors."""
+        return self.rows("SELECT i.*, a.descriptor FROM appearance a "
+                         "JOIN images i ON i.id = a.image_id "
+                         "WHERE a.camera_id = ? AND a.is_representative = 1 "
+                         "ORDER BY i.taken_at, i.path", (camera_id,))
+
+    # -- viewpoint clustering ----------------------------------------------------------------
+    def save_views(self, camera_id: str, views: list[dict], version: str,
+                   summary: dict) -> None:
+        """Replace a camera's views; each dict has the view columns plus `members` rows."""
+        with self.write() as db:
+            self._drop_views(db, camera_id)
+            for v in views:
+                members = v.pop("members")
+                view_id = db["views"].insert({**v, "camera_id": camera_id}).last_pk
+                db["view_images"].insert_all([{**m, "view_id": view_id} for m in members])
+            self._mark_done(db, "views", camera_id, version, summary)
+
+    def views(self, status: str | None = None, camera_id: str | None = None) -> list[dict]:
+        """View rows, optionally filtered."""
+        where, args = [], []
+        if status:
+            where.append("status = ?"), args.append(status)
+        if camera_id:
+            where.append("camera_id = ?"), args.append(camera_id)
+        clause = f"WHERE {' AND '.join(where)}" if where else ""
+        return self.rows(f"SELECT * FROM views {clause} ORDER BY id", args)
+
+    def views_to_register(self) -> list[dict]:
+        """Views the register stage works on: kept ones, and ones it dropped itself (so a
+        new setting can take them back); views dropped as too small are left alone."""
+        return self.rows("SELECT * FROM views WHERE status = 'auto' OR registered IS NOT NULL "
+                         "ORDER BY id")
+
+    def view_members(self, view_id: int) -> list[dict]:
+        """A view's images with their registration rows, the reference first."""
+        return self.rows("SELECT vi.*, i.path, i.taken_at, i.width, i.height, c.root "
+                         "FROM view_images vi JOIN images i ON i.id = vi.image_id "
+                         "JOIN views v ON v.id = vi.view_id JOIN cameras c ON c.id = v.camera_id "
+                         "WHERE vi.view_id = ? ORDER BY vi.image_id != v.reference_image_id, "
+                         "i.taken_at, i.path", (view_id,))
+
+    # -- precise registration ----------------------------------------------------------------
+    def save_registration(self, view_id: int, members: list[dict], view: dict,
+                          version: str) -> None:
+        """Store per-image refinement results and the view's outcome atomically."""
+        with self.write() as db:
+            for m in members:
+                db["view_images"].update((view_id, m.pop("image_id")), m)
+            db["views"].update(view_id, view)
+            self._mark_done(db, "register", str(view_id), version)
 
     # -- bookkeeping -------------------------------------------------------------------------
     def record_stage_run(self, stage: str, config: dict, started_at: str, summary: dict) -> None:

@@ -69,23 +69,21 @@ def group_frames(hps: np.ndarray, min_corr: float) -> list[list[int]]:
     return groups
 
 
-def dynamic_scores(frames: list[np.ndarray], exclude: list[np.ndarray] | None = None,
-                   cfg: DynamicConfig = DynamicConfig()) -> np.ndarray:
-    """Share of moving pixels per frame, (n,) float, NaN where no score can be given.
+def moving_pixels(frames: list[np.ndarray], cfg: DynamicConfig = DynamicConfig()
+                  ) -> list[np.ndarray | None]:
+    """Per frame, a boolean map of pixels that move (None where no judgement is possible).
 
-    `frames`: grayscale uint8 images of one camera, all the same shape (small, e.g. 100 px).
-    `exclude`: per frame, a boolean mask of pixels to ignore (sky), same shape.
+    `frames`: grayscale uint8 images of one camera or view, all the same shape (small).
     """
-    n = len(frames)
-    scores = np.full(n, np.nan)
-    if n == 0:
-        return scores
+    out: list[np.ndarray | None] = [None] * len(frames)
+    if not frames:
+        return out
     shape = frames[0].shape
     if any(f.shape != shape for f in frames):
-        raise ValueError("dynamic_scores needs frames of one shape; group them by size first")
+        raise ValueError("moving_pixels needs frames of one shape; group them by size first")
     lit = [i for i, f in enumerate(frames) if f.mean() > cfg.min_luma]
     if not lit:
-        return scores
+        return out
     hps = np.stack([highpass(frames[i], cfg.box_px) for i in lit])
     kernel = np.ones((2, 2), np.uint8)
     for members in group_frames(hps, cfg.group_min_corr):
@@ -98,9 +96,22 @@ def dynamic_scores(frames: list[np.ndarray], exclude: list[np.ndarray] | None = 
         sigma = 1.4826 * float(np.median(resid[:, ::2, ::2])) + 1e-3
         limit = cfg.k * sigma + cfg.structure_frac * np.abs(median)
         for j, member in enumerate(members):
-            i = lit[member]
-            moving = cv2.morphologyEx((resid[j] > limit).astype(np.uint8),
-                                      cv2.MORPH_OPEN, kernel).astype(bool)
-            valid = ~exclude[i] if exclude is not None else np.ones(shape, bool)
-            scores[i] = float(moving[valid].mean()) if valid.any() else 0.0
+            out[lit[member]] = cv2.morphologyEx((resid[j] > limit).astype(np.uint8),
+                                                cv2.MORPH_OPEN, kernel).astype(bool)
+    return out
+
+
+def dynamic_scores(frames: list[np.ndarray], exclude: list[np.ndarray] | None = None,
+                   cfg: DynamicConfig = DynamicConfig()) -> np.ndarray:
+    """Share of moving pixels per frame, (n,) float, NaN where no score can be given.
+
+    `frames`: grayscale uint8 images of one camera, all the same shape (small, e.g. 100 px).
+    `exclude`: per frame, a boolean mask of pixels to ignore (sky), same shape.
+    """
+    scores = np.full(len(frames), np.nan)
+    for i, moving in enumerate(moving_pixels(frames, cfg)):
+        if moving is None:
+            continue
+        valid = ~exclude[i] if exclude is not None else np.ones(moving.shape, bool)
+        scores[i] = float(moving[valid].mean()) if valid.any() else 0.0
     return scores

@@ -17,8 +17,11 @@ from PIL import Image, UnidentifiedImageError
 SUPPORTED_FORMATS = ("JPEG", "PNG")
 DEFAULT_MAX_PIXELS = 100_000_000  # 100 MP: far above any webcam, far below a decompression bomb
 
-_REDUCED_GRAY = {1: cv2.IMREAD_GRAYSCALE, 2: cv2.IMREAD_REDUCED_GRAYSCALE_2,
-                 4: cv2.IMREAD_REDUCED_GRAYSCALE_4, 8: cv2.IMREAD_REDUCED_GRAYSCALE_8}
+_REDUCED = {False: {1: cv2.IMREAD_GRAYSCALE, 2: cv2.IMREAD_REDUCED_GRAYSCALE_2,
+                    4: cv2.IMREAD_REDUCED_GRAYSCALE_4, 8: cv2.IMREAD_REDUCED_GRAYSCALE_8},
+            True: {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2,
+                   4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}}
+FULL = 0  # `long_side` meaning: decode at full resolution
 
 
 class ImageError(Exception):
@@ -94,8 +97,9 @@ def reduction_factor(width: int, height: int, long_side: int) -> int:
     return 1
 
 
-def decode_gray(data: bytes, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
-    """Decode `data` to grayscale uint8 at a fixed working resolution (long side = `long_side`).
+def decode_gray(data: bytes, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS,
+                color: bool = False) -> np.ndarray:
+    """Decode `data` to grayscale (or BGR) uint8 with long side `long_side` (FULL: as is).
 
     Uses libjpeg's reduced decoding where it can (cheaper than a full decode, no quality loss
     at the target size), then an area resize to exactly the working resolution. Images smaller
@@ -103,11 +107,12 @@ def decode_gray(data: bytes, long_side: int, max_pixels: int = DEFAULT_MAX_PIXEL
     Var(Laplacian) meaningless.
     """
     width, height, _ = check_header(data, max_pixels)
-    flag = _REDUCED_GRAY[reduction_factor(width, height, long_side)]
+    long_side = long_side or max(width, height)
+    flag = _REDUCED[color][reduction_factor(width, height, long_side)]
     img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
     if img is None:
         raise ImageError("cannot decode image data (corrupt file)")
-    h, w = img.shape
+    h, w = img.shape[:2]
     scale = long_side / max(h, w)
     if scale < 1.0:
         size = (max(1, round(w * scale)), max(1, round(h * scale)))
@@ -118,11 +123,12 @@ def decode_gray(data: bytes, long_side: int, max_pixels: int = DEFAULT_MAX_PIXEL
     return img
 
 
-def read_gray(path: str, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
+def read_gray(path: str, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS,
+              color: bool = False) -> np.ndarray:
     """`decode_gray` on a file; raises ImageError for unreadable files too."""
     try:
         with open(path, "rb") as f:
             data = f.read()
     except OSError as exc:
         raise ImageError(f"cannot read file: {exc.strerror or exc}") from None
-    return decode_gray(data, long_side, max_pixels)
+    return decode_gray(data, long_side, max_pixels, color)

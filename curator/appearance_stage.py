@@ -1,0 +1,82 @@
+"""The `cluster` stage: global descriptors and K-means per kept camera; the images nearest
+to the centroids become the camera's representatives."""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from curator.stage import Progress, StageResult, run_units
+from curator.executor import Executor
+from curator.store import Store
+from pipeline.appearance import AppearanceConfig, cluster_representatives, describe_image
+from pipeline.filters import repeated_frames
+from pipeline.imageio import ImageError, read_gray
+
+
+VERSION = 1  # bump when a code change alters this stage's results
+
+
+@dataclass(frozen=True)
+class ClusterConfig:
+    """Settings of the cluster stage."""
+
+    appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
+    model_path: str = ""  # optional TorchScript global-descriptor model (local file)
+
+
+def _describe_camera(root: str, images: list[tuple[int, str]], cfg: ClusterConfig):
+    """Descriptors of every decodable image, then clusters (runs in a worker)."""
+    model = None
+    if cfg.model_path:
+        from trainer.global_model import load_global_model  # torch only when asked for
+        model = load_global_model(cfg.model_path)
+    ids, frames, failed = [], [], 0
+    for image_id, rel in images:
+        try:
+            frames.append(read_gray(os.path.join(root, rel), 2 * cfg.appearance.size,
+                                    color=True))
+            ids.append(image_id)
+        except ImageError:
+            failed += 1
+    if model is not None and frames:
+        desc = model(frames)
+    else:
+        desc = np.stack([describe_image(f, cfg.appearance) for f in frames]) if frames \
+            else np.zeros((0, 1), np.float32)
+    labels, reps = cluster_representatives(desc, cfg.appearance)
+    return ids, desc.astype(np.float32), labels, set(reps), failed
+
+
+def run_cluster(store: Store, cfg: ClusterConfig = ClusterConfig(),
+                executor: Executor | None = None,
+                progress: Progress = lambda it, n: it) -> StageResult:
+    """Cluster every kept camera not yet clustered with these settings on these files."""
+    kept = {c["id"]: c for c in store.cameras("kept")}
+    for camera_id in store.clustered_cameras():
+        if camera_id not in kept:  # rejected since: its clusters and views are stale
+            store.forget_clusters(camera_id)
+    units = []
+    for cam in kept.values():
+        images = store.camera_images(cam["id"])
+        usable = [(im["id"], im["path"]) for im, rep in
+                  zip(images, repeated_frames([im["sha1"] for im in images]))
+                  if not rep and not im["error"]]
+        units.append((cam["id"], str(len(usable)), (cam["root"], usable, cfg)))
+
+    def save(camera_id, result, version):
+        ids, desc, labels, reps, failed = result
+        rows = [{"image_id": i, "camera_id": camera_id, "cluster": int(lab),
+                 "is_representative": int(k in reps), "descriptor": d.tobytes()}
+                for k, (i, d, lab) in enumerate(zip(ids, desc, labels))]
+        store.save_appearance(camera_id, rows, version,
+                              {"images": len(ids), "representatives": len(reps),
+                               "undecodable": failed})
+
+    def summarize():
+        s = store.stage_summaries("cluster")
+        return {"cameras": len(s), "representatives": sum(x["representatives"] for x in s)}
+
+    return run_units(store, "cluster", VERSION, cfg, units, _describe_camera, save, executor, progress,
+                     summarize)

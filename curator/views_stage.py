@@ -1,0 +1,103 @@
+"""The `views` stage: SIFT features (cached) of each camera's representatives and the greedy
+viewpoint clustering; the largest view is kept (status `auto`), the others are stored as
+`dropped` with the reason, so the split of a switching camera stays visible."""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from curator.cache import cache_path, cache_root, load_features, save_features
+from curator.config import fingerprint
+from curator.executor import Executor
+from curator.stage import Progress, StageResult, run_units
+from curator.store import Store
+from pipeline.imageio import FULL, ImageError, read_gray
+from pipeline.register import FeatureConfig, sift_features
+from pipeline.viewpoints import ViewpointConfig, greedy_viewpoints, reduce_view, typicality
+
+
+VERSION = 2  # bump when a code change alters this stage's results
+
+
+@dataclass(frozen=True)
+class ViewsConfig:
+    """Settings of the views stage."""
+
+    features: FeatureConfig = field(default_factory=FeatureConfig)
+    viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
+
+
+def h_json(H) -> str:
+    """A homography as JSON text (9 numbers, row-major)."""
+    return json.dumps([round(float(v), 10) for v in H.ravel()])
+
+
+def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, feature_dir):
+    """Features (from the cache when present), greedy clusters, the kept view (a worker)."""
+    ids, feats, desc = [], [], []
+    for (image_id, rel), d in zip(images, descriptors):
+        path = os.path.join(feature_dir, f"{image_id}.npz")
+        f = load_features(path)
+        if f is None:
+            try:
+                f = sift_features(read_gray(os.path.join(root, rel), FULL), cfg.features)
+            except ImageError:
+                continue
+            save_features(cache_path(path), f)
+        ids.append(image_id)
+        feats.append(f)
+        desc.append(d)
+    clusters = greedy_viewpoints(feats, typicality(np.array(desc)) if desc else None,
+                                 cfg.viewpoints)
+    min_size, size = cfg.viewpoints.sizes(len(images))
+    views = []
+    for rank, cl in enumerate(clusters):
+        if len(cl.members) == 1:
+            continue  # singletons (fog, rain, night) are counted, not stored
+        keep = rank == 0 and len(cl.members) > min_size
+        chosen = reduce_view(cl, size, camera_id, cfg.viewpoints.seed) if keep \
+            else sorted(cl.members)
+        reason = None if keep else (
+            f"not the largest view of its camera ({len(cl.members)} images)" if rank else
+            f"only {len(cl.members)} images (needs more than {min_size})")
+        views.append({"reference_image_id": ids[cl.reference], "status": "auto" if keep
+                      else "dropped", "reason": reason, "n_found": len(cl.members),
+                      "n_images": len(chosen), "members": [
+                          {"image_id": ids[i], "h_initial": h_json(cl.members[i].H),
+                           "inliers": cl.members[i].inliers, "sad": cl.members[i].sad,
+                           "corner_px": cl.members[i].corner_px, "status": "pending"}
+                          for i in chosen]})
+    singletons = sum(1 for cl in clusters if len(cl.members) == 1)
+    return views, {"images": len(ids), "clusters": len(clusters), "singletons": singletons,
+                   "kept": sum(v["status"] == "auto" for v in views)}
+
+
+def run_views(store: Store, cfg: ViewsConfig = ViewsConfig(), executor: Executor | None = None,
+              progress: Progress = lambda it, n: it) -> StageResult:
+    """Cluster the representatives of every clustered camera into viewpoints."""
+    feature_dir = os.path.join(cache_root(store.path), "features", fingerprint(cfg.features))
+    cams = {c["id"]: c for c in store.cameras("kept")}
+    units = []
+    for camera_id in store.clustered_cameras():
+        rows = store.representatives(camera_id)
+        reps = [(r["id"], r["path"]) for r in rows]
+        desc = [np.frombuffer(r["descriptor"], np.float32) for r in rows]
+        units.append((camera_id, fingerprint(reps), (camera_id, cams[camera_id]["root"], reps,
+                                                     desc, cfg,
+                                                     os.path.join(feature_dir, camera_id))))
+
+    def save(camera_id, result, version):
+        views, summary = result
+        store.save_views(camera_id, views, version, summary)
+
+    def summarize():
+        s = store.stage_summaries("views")
+        return {"cameras": len(s), "clusters": sum(x["clusters"] for x in s),
+                "singletons": sum(x["singletons"] for x in s),
+                "views_kept": sum(x["kept"] for x in s)}
+
+    return run_units(store, "views", VERSION, cfg, units, _camera_views, save, executor, progress,
+                     summarize)

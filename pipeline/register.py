@@ -1,0 +1,205 @@
+"""Two-view registration: RootSIFT + MAGSAC homographies (the MODS step of the thesis) and ECC
+refinement (replacing GDB-ICP), with the checks that make "converged" mean "correct".
+
+Homographies map reference pixel coordinates to image pixel coordinates, at full resolution:
+`x_img ~ H @ x_ref`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """SIFT features, computed once per image and cached."""
+
+    long_side: int = 400       # features are detected on a copy with this long side
+    n_features: int = 2000     # SIFT keypoints per image at most
+    clahe_below: float = 70.0  # dark frames (mean below this) get CLAHE first
+    root_sift: bool = True     # Hellinger-normalised descriptors (RootSIFT)
+
+
+@dataclass(frozen=True)
+class MatchConfig:
+    """Matching and homography estimation of one pair."""
+
+    ratio: float = 0.8           # Lowe's ratio test
+    ransac_px: float = 3.0       # MAGSAC threshold, full-resolution pixels
+    max_iters: int = 10000       # MAGSAC iterations at most
+    confidence: float = 0.999    # MAGSAC confidence
+
+
+@dataclass(frozen=True)
+class EccConfig:
+    """Precise registration and its acceptance tests."""
+
+    levels: int = 2               # pyramid levels (1/2, then full resolution)
+    iterations: int = 30          # ECC iterations per level at most
+    eps: float = 1e-4             # ECC stopping increment of the correlation
+    contrast_sigma: float = 6.0   # local contrast normalisation first (0: raw intensities)
+    min_rho: float = 0.7          # accept only with correlation (of the normalised images) >=
+    max_shift_px: float = 4.0     # and corners moving at most this far from the feature warp
+    det_range: tuple[float, float] = (0.8, 1.25)  # and a sane scale change
+    min_overlap: float = 0.8      # and the reference covering this share of the image
+
+
+@dataclass
+class Features:
+    """Keypoints (n, 2) in full-resolution pixels and (n, 128) descriptors."""
+
+    xy: np.ndarray
+    desc: np.ndarray
+    size: tuple[int, int]  # (width, height) of the full-resolution image
+
+
+@dataclass(frozen=True)
+class PairMatch:
+    """The outcome of matching a reference to an image."""
+
+    H: np.ndarray | None   # reference -> image, full resolution
+    inliers: int
+    matches: int
+    sad: float | None      # SAD(H/H[2,2], I) in normalised coordinates (resolution-free)
+    corner_px: float | None  # mean displacement of the image corners, full-res pixels
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """The outcome of ECC refinement of one pair."""
+
+    ok: bool
+    H: np.ndarray | None
+    rho: float | None
+    shift_px: float | None   # mean corner movement from the feature homography
+    reason: str              # why it failed ("" when ok)
+
+
+def sift_features(gray: np.ndarray, cfg: FeatureConfig = FeatureConfig()) -> Features:
+    """Detect SIFT (RootSIFT) on a `long_side` copy of a full-resolution grayscale image."""
+    h, w = gray.shape
+    scale = min(1.0, cfg.long_side / max(h, w))
+    small = cv2.resize(gray, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA) \
+        if scale < 1 else gray
+    if small.mean() < cfg.clahe_below:  # night frames yield almost no keypoints otherwise
+        small = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)).apply(small)
+    kps, desc = cv2.SIFT_create(nfeatures=cfg.n_features).detectAndCompute(small, None)
+    if desc is None:
+        return Features(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32), (w, h))
+    if cfg.root_sift:
+        desc = np.sqrt(desc / (desc.sum(axis=1, keepdims=True) + 1e-7))
+    xy = np.float32([k.pt for k in kps]) / scale
+    return Features(xy, desc.astype(np.float32), (w, h))
+
+
+def normalise(size: tuple[int, int]) -> np.ndarray:
+    """The matrix taking [-1, 1]^2 normalised coordinates to pixels of an image of `size`."""
+    w, h = size
+    return np.array([[w / 2, 0, w / 2], [0, h / 2, h / 2], [0, 0, 1]], float)
+
+
+def sad_to_identity(H: np.ndarray, size: tuple[int, int]) -> float:
+    """SAD(H/H[2,2], I) with H expressed in normalised coordinates (same value at any
+    resolution; 0.15 is about a 50-px shift of a 700-px image)."""
+    N = normalise(size)
+    Hn = np.linalg.inv(N) @ H @ N
+    return float(np.abs(Hn / Hn[2, 2] - np.eye(3)).sum())
+
+
+def corner_displacement(A: np.ndarray, B: np.ndarray, size: tuple[int, int]) -> float:
+    """Mean distance between the image corners mapped by A and by B (pixels)."""
+    w, h = size
+    c = np.float32([[0, 0], [w, 0], [w, h], [0, h]]).reshape(-1, 1, 2)
+    return float(np.linalg.norm(cv2.perspectiveTransform(c, A) - cv2.perspectiveTransform(c, B),
+                                axis=2).mean())
+
+
+def match_pair(ref: Features, img: Features, cfg: MatchConfig = MatchConfig()) -> PairMatch:
+    """Ratio-test matches and a USAC_MAGSAC homography from `ref` to `img`."""
+    if len(ref.desc) < 8 or len(img.desc) < 8:
+        return PairMatch(None, 0, 0, None, None)
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(ref.desc, img.desc, k=2)
+    good = [m[0] for m in knn if len(m) == 2 and m[0].distance < cfg.ratio * m[1].distance]
+    if len(good) < 8:
+        return PairMatch(None, 0, len(good), None, None)
+    src = ref.xy[[m.queryIdx for m in good]]
+    dst = img.xy[[m.trainIdx for m in good]]
+    H, mask = cv2.findHomography(src, dst, cv2.USAC_MAGSAC, cfg.ransac_px,
+                                 maxIters=cfg.max_iters, confidence=cfg.confidence)
+    if H is None:
+        return PairMatch(None, 0, len(good), None, None)
+    return PairMatch(H, int(mask.sum()), len(good), sad_to_identity(H, ref.size),
+                     corner_displacement(H, np.eye(3), ref.size))
+
+
+def _scaled(H: np.ndarray, s: float) -> np.ndarray:
+    S = np.diag([s, s, 1.0])
+    return S @ H @ np.linalg.inv(S)
+
+
+def overlap(H: np.ndarray, ref_size: tuple[int, int], img_size: tuple[int, int]) -> float:
+    """Share of the reference frame whose mapped pixels fall inside the image."""
+    w, h = ref_size
+    ys, xs = np.mgrid[0:h:16, 0:w:16]
+    pts = np.stack([xs.ravel(), ys.ravel()], 1).astype(np.float32).reshape(-1, 1, 2)
+    m = cv2.perspectiveTransform(pts, H).reshape(-1, 2)
+    iw, ih = img_size
+    return float(((m[:, 0] >= 0) & (m[:, 0] < iw) & (m[:, 1] >= 0) & (m[:, 1] < ih)).mean())
+
+
+def local_contrast(gray: np.ndarray, sigma: float) -> np.ndarray:
+    """(I - local mean) / local std: removes shading and exposure changes, keeps structure.
+
+    Without it ECC aligns the changing light (sun direction, clouds) as well as the scene and
+    ends up 0.2-1 px off on synthetic pairs whose features were 0.1 px right.
+    """
+    f = gray.astype(np.float32)
+    d = f - cv2.GaussianBlur(f, (0, 0), sigma)
+    return d / (np.sqrt(cv2.GaussianBlur(d * d, (0, 0), sigma)) + 4.0)
+
+
+def refine_pair(ref: np.ndarray, img: np.ndarray, H0: np.ndarray, mask: np.ndarray | None = None,
+                cfg: EccConfig = EccConfig()) -> Refinement:
+    """ECC (MOTION_HOMOGRAPHY) from coarse to fine, started at the feature homography H0.
+
+    `ref`, `img`: full-resolution grayscale; `mask`: uint8 pixels of `ref` to use (e.g. not
+    sky). The result is accepted only if the correlation, the corner movement from H0, the
+    scale change and the overlap are all sane: unrelated pairs also "converge".
+    """
+    H = H0 / H0[2, 2]
+    rho = None
+    full_ref, full_img = ref, img
+    if cfg.contrast_sigma > 0:
+        ref, img = local_contrast(ref, cfg.contrast_sigma), local_contrast(img, cfg.contrast_sigma)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.iterations, cfg.eps)
+    try:
+        for level in reversed(range(cfg.levels)):
+            s = 0.5 ** level
+            size = (round(ref.shape[1] * s), round(ref.shape[0] * s))
+            r = cv2.resize(ref, size, interpolation=cv2.INTER_AREA) if level else ref
+            i = cv2.resize(img, (round(img.shape[1] * s), round(img.shape[0] * s)),
+                           interpolation=cv2.INTER_AREA) if level else img
+            m = None if mask is None else (cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
+                                           if level else mask)
+            W = _scaled(H, s).astype(np.float32)
+            rho, W = cv2.findTransformECC(r.astype(np.float32), i.astype(np.float32), W,
+                                          cv2.MOTION_HOMOGRAPHY, crit, m, 5)
+            H = _scaled(W.astype(float), 1 / s)
+            H /= H[2, 2]
+    except cv2.error as exc:
+        msg = "did not converge" if "converge" in str(exc) else str(exc).strip().splitlines()[-1]
+        return Refinement(False, None, None, None, f"ECC failed: {msg}")
+    ref_size = (full_ref.shape[1], full_ref.shape[0])
+    shift = corner_displacement(H, H0 / H0[2, 2], ref_size)
+    N = normalise(ref_size)
+    Hn = np.linalg.inv(N) @ H @ N
+    det = float(np.linalg.det(Hn[:2, :2] / Hn[2, 2]))
+    checks = [(rho >= cfg.min_rho, f"correlation {rho:.3f} < {cfg.min_rho}"),
+              (shift <= cfg.max_shift_px, f"moved {shift:.1f} px from the feature warp"),
+              (cfg.det_range[0] <= det <= cfg.det_range[1], f"scale change {det:.2f}"),
+              (overlap(H, ref_size, (full_img.shape[1], full_img.shape[0])) >= cfg.min_overlap,
+               "too little overlap")]
+    failed = [why for ok, why in checks if not ok]
+    return Refinement(not failed, H, float(rho), shift, "; ".join(failed))

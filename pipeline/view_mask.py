@@ -1,0 +1,54 @@
+"""The per-view mask (`Masks/<camID>.png` of AMOS views): pixels usable for patches.
+
+Usable = seen in every registered image, not sky, not dynamic. Both come from votes over the
+view's registered frames at a small size, which is far more stable than any single frame:
+sky = detected by the per-frame sky rule in at least `sky_vote` of the daylight frames;
+dynamic = moving (temporal residual, `pipeline.dynamic`) in at least `dyn_vote` of the frames.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from pipeline.dynamic import DynamicConfig, moving_pixels
+from pipeline.sky import SkyConfig, sky_mask
+
+
+@dataclass(frozen=True)
+class MaskConfig:
+    """Settings of the per-view usable-pixel mask."""
+
+    long_side: int = 100        # votes are taken on copies with this long side
+    sky_vote: float = 0.5       # sky in at least this share of daylight frames
+    daylight_luma: float = 60.0  # frames brighter than this vote on sky
+    dyn_vote: float = 0.2       # moving in at least this share of the frames
+    margin_px: int = 8          # unusable regions grow by this much at full resolution
+    sky: SkyConfig = field(default_factory=SkyConfig)
+    dynamic: DynamicConfig = field(default_factory=DynamicConfig)
+
+
+def view_mask(warped: list[np.ndarray], valid: list[np.ndarray],
+              cfg: MaskConfig = MaskConfig()) -> np.ndarray:
+    """uint8 mask (255 usable, 0 not) at the reference's full resolution.
+
+    `warped`: the view's grayscale images warped into the reference frame (reference first);
+    `valid`: per image, a boolean map of reference pixels that the image actually covers.
+    """
+    h, w = warped[0].shape
+    scale = cfg.long_side / max(h, w)
+    size = (max(1, round(w * scale)), max(1, round(h * scale)))
+    small = [cv2.resize(g, size, interpolation=cv2.INTER_AREA) for g in warped]
+    day = [s for s in small if s.mean() > cfg.daylight_luma]
+    sky = np.zeros(size[::-1], bool)
+    if day:
+        sky = np.mean([sky_mask(s, cfg.sky) for s in day], axis=0) >= cfg.sky_vote
+    moving = [m for m in moving_pixels(small, cfg.dynamic) if m is not None]
+    dynamic = np.mean(moving, axis=0) >= cfg.dyn_vote if moving else np.zeros_like(sky)
+    bad = cv2.resize((sky | dynamic).astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
+    bad |= ~np.logical_and.reduce(valid).astype(bool)
+    if cfg.margin_px:
+        k = 2 * cfg.margin_px + 1
+        bad = cv2.dilate(bad.astype(np.uint8), np.ones((k, k), np.uint8))
+    return np.where(bad > 0, 0, 255).astype(np.uint8)
