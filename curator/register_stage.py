@@ -85,16 +85,18 @@ def run_register(store: Store, cfg: RegisterConfig = RegisterConfig(),
                  executor: Executor | None = None,
                  progress: Progress = lambda it, n: it) -> StageResult:
     """Refine and check every kept view's registration, and compute its mask."""
-    masks = os.path.join(cache_root(store.path), "masks")
+    root = cache_root(store.path)
     units = []
     for v in store.views_to_register():
         members = store.view_members(v["id"])
         tag = ",".join(str(m["image_id"]) for m in members)
-        mask_file = cache_path(masks, f"{v['id']}.png")
+        mask_file = cache_path(root, "masks", f"{v['id']}.png")
         units.append((str(v["id"]), tag, (v["id"], members, cfg, mask_file)))
 
     def save(key, result, version):
-        rows, view = _outcome(*result, cfg)
+        results, error, mask_file = result
+        # The store keeps paths relative to its cache, so a store can be moved with it.
+        rows, view = _outcome(results, error, os.path.relpath(mask_file, root), cfg)
         store.save_registration(int(key), rows, view, version)
 
     def summarize():

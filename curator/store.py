@@ -56,7 +56,8 @@ def _m2_views(db: sqlite_utils.Database) -> None:
     db["appearance"].create_index(["camera_id"])
     db["views"].create({"id": int, "camera_id": str, "reference_image_id": int, "status": str,
                         "split": str, "reason": str, "n_found": int, "n_images": int,
-                        "registered": int, "mask_path": str}, pk="id",
+                        "registered": int, "mask_path": str},  # mask_path: under the cache
+                       pk="id",
                        foreign_keys=[("camera_id", "cameras", "id"),
                                      ("reference_image_id", "images", "id")],
                        defaults={"split": "none"})
@@ -338,6 +339,12 @@ class Store:
             where.append("camera_id = ?"), args.append(camera_id)
         clause = f"WHERE {' AND '.join(where)}" if where else ""
         return self.rows(f"SELECT * FROM views {clause} ORDER BY id", args)
+
+    def views_by_id(self, ids: list[int]) -> list[dict]:
+        """View rows for the given ids (in that order; missing ids are skipped)."""
+        rows = {r["id"]: r for r in self.rows(
+            f"SELECT * FROM views WHERE id IN ({','.join('?' * len(ids))})", ids)} if ids else {}
+        return [rows[i] for i in ids if i in rows]
 
     def views_to_register(self) -> list[dict]:
         """Views the register stage works on: kept ones, and ones it dropped itself (so a

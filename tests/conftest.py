@@ -53,3 +53,22 @@ def dump(db_path: str, skip=("stage_runs",)) -> dict:
 def copy_db(src: str, dst: str) -> None:
     """Consistent copy of a (WAL) store."""
     Store(src).backup(dst)
+
+
+@pytest.fixture(scope="session")
+def views_store(small_archive, tmp_path_factory):
+    """(store, truth) after every stage up to registration on the small archive."""
+    from curator.appearance_stage import run_cluster
+    from curator.camera_selection import run_filter
+    from curator.ingest import run_ingest
+    from curator.register_stage import run_register
+    from curator.views_stage import run_views
+    archive, truth = small_archive
+    store = Store(str(tmp_path_factory.mktemp("views") / "store.db"))
+    with ProcessExecutor(2) as ex:
+        run_ingest(store, archive, executor=ex)
+        run_filter(store, executor=ex)
+        run_cluster(store, executor=ex)
+        run_views(store, executor=ex)
+        run_register(store, executor=ex)
+    return store, truth

@@ -1,0 +1,50 @@
+"""Registration previews for review (warped, difference, checkerboard, blend, mask overlay),
+rendered once per (view, image, homography) and cached on disk as files the app can serve."""
+from __future__ import annotations
+
+import json
+import os
+
+import cv2
+import numpy as np
+
+from curator.cache import cache_path, cache_root
+from curator.config import fingerprint
+from curator.store import Store
+from pipeline.imageio import FULL, read_gray
+from pipeline.warp import blend, checkerboard, difference, mask_overlay, warp_to_reference
+
+KINDS = ("warped", "difference", "checkerboard", "blend", "mask")
+
+
+def preview(store: Store, view_id: int, image_id: int, kind: str) -> str:
+    """Path of the cached preview `kind` of one view member (rendered on first request)."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown preview {kind!r}; one of {', '.join(KINDS)}")
+    members = {m["image_id"]: m for m in store.view_members(view_id)}
+    if image_id not in members:
+        raise KeyError(f"image {image_id} is not in view {view_id}")
+    ref, m = next(iter(members.values())), members[image_id]
+    H_text = m["h_refined"] or m["h_initial"]
+    out = cache_path(cache_root(store.path), "previews", str(view_id),
+                     f"{image_id}_{kind}_{fingerprint(H_text)[:8]}.jpg")
+    if os.path.exists(out):
+        return out
+    ref_img = read_gray(os.path.join(ref["root"], ref["path"]), FULL, color=True)
+    if kind == "mask":
+        view = store.views_by_id([view_id])[0]
+        mask = cv2.imread(os.path.join(cache_root(store.path), view["mask_path"]),
+                          cv2.IMREAD_GRAYSCALE) if view["mask_path"] else None
+        img = mask_overlay(ref_img, mask if mask is not None else
+                           np.full(ref_img.shape[:2], 255, np.uint8))
+    else:
+        H = np.array(json.loads(H_text)).reshape(3, 3)
+        src = read_gray(os.path.join(m["root"], m["path"]), FULL, color=True)
+        warped, _ = warp_to_reference(src, H, (ref_img.shape[1], ref_img.shape[0]))
+        img = {"warped": lambda: warped, "difference": lambda: difference(ref_img, warped),
+               "checkerboard": lambda: checkerboard(ref_img, warped),
+               "blend": lambda: blend(ref_img, warped)}[kind]()
+    tmp = out + ".tmp.jpg"
+    cv2.imwrite(tmp, img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    os.replace(tmp, out)
+    return out

@@ -1,0 +1,104 @@
+"""Views end to end on the small seeded archive, against its truth: purity, the split of
+switching cameras, registration accuracy, and idempotent reruns."""
+import json
+
+import numpy as np
+import pytest
+
+from curator.appearance_stage import run_cluster
+from curator.previews import KINDS, preview
+from curator.register_stage import run_register
+from curator.report import views_report
+from curator.views_stage import run_views
+
+
+@pytest.fixture(scope="module")
+def report(views_store):
+    store, truth = views_store
+    return views_report(store, truth)
+
+
+def test_funnel_and_reasons(views_store, report):
+    store, _ = views_store
+    f = report["funnel"]
+    assert f["kept_cameras"] == f["clustered_cameras"] > 0
+    assert f["views_registered"] >= 3
+    assert f["singletons"] > 0  # fog/night frames match nothing
+    for v in store.views(status="dropped"):
+        assert v["reason"]  # every dropped view says why
+
+
+def test_every_view_shows_one_true_viewpoint(report):
+    assert report["min_purity"] >= 0.98
+    assert report["min_purity_all_clusters"] >= 0.98
+
+
+def test_switching_cameras_are_split(report):
+    assert report["switching_cameras"]
+    for cam, s in report["switching_cameras"].items():
+        assert s["true_views_found"] == s["true_views"], cam
+
+
+def test_refined_homographies_match_truth(report):
+    err = report["corner_err_refined_px"]
+    assert err["pairs"] >= 30
+    assert err["median"] <= 0.5 and err["p95"] <= 1.5
+
+
+def test_registered_views_are_complete(views_store):
+    store, _ = views_store
+    for v in store.views(status="auto"):
+        members = store.view_members(v["id"])
+        assert v["registered"] == 1 and v["mask_path"]
+        assert all(m["status"] == "ok" and m["ecc_rho"] >= 0.7 for m in members)
+        assert members[0]["image_id"] == v["reference_image_id"]
+
+
+def test_reruns_compute_nothing(views_store):
+    store, _ = views_store
+    before = store.rows("SELECT * FROM view_images ORDER BY view_id, image_id")
+    assert run_cluster(store).n_computed == 0
+    assert run_views(store).n_computed == 0
+    assert run_register(store).n_computed == 0
+    assert store.rows("SELECT * FROM view_images ORDER BY view_id, image_id") == before
+
+
+def test_previews_are_rendered_once(views_store):
+    store, _ = views_store
+    v = store.views(status="auto")[0]
+    m = store.view_members(v["id"])[1]
+    paths = {k: preview(store, v["id"], m["image_id"], k) for k in KINDS}
+    assert len(set(paths.values())) == len(KINDS)
+    mtimes = {k: __import__("os").path.getmtime(p) for k, p in paths.items()}
+    assert {k: __import__("os").path.getmtime(preview(store, v["id"], m["image_id"], k))
+            for k in KINDS} == mtimes
+    with pytest.raises(KeyError):
+        preview(store, v["id"], -1, "blend")
+
+
+def test_view_members_carry_their_homographies(views_store):
+    store, truth = views_store
+    v = store.views(status="auto")[0]
+    for m in store.view_members(v["id"]):
+        H = np.array(json.loads(m["h_refined"])).reshape(3, 3)
+        assert abs(H[2, 2] - 1) < 1e-9 and np.isfinite(H).all()
+
+
+def test_a_failed_image_drops_the_view_or_only_itself(views_store, tmp_path):
+    from curator.register_stage import RegisterConfig
+    from curator.store import Store
+    store, _ = views_store
+    failed_views = {m["view_id"] for m in store.rows(
+        "SELECT view_id FROM view_images WHERE status = 'failed'")}
+    assert failed_views, "the seeded archive has dusk/night members that must fail"
+    for vid in failed_views:
+        (v,) = store.views_by_id([vid])
+        assert v["status"] == "dropped" and "registration failed" in v["reason"]
+    copy = Store(str(tmp_path / "copy.db"))
+    store.backup(copy.path)
+    run_register(copy, RegisterConfig(on_failure="image", min_images=5))
+    for v in copy.views_by_id(sorted(failed_views)):
+        members = copy.view_members(v["id"])
+        assert v["status"] == "auto" and v["n_images"] == sum(m["status"] == "ok"
+                                                               for m in members)
+        assert any(m["status"] == "dropped" for m in members)
