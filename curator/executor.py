@@ -52,13 +52,20 @@ class ProcessExecutor(_Closing):
 
     def __init__(self, workers: int, pool: _Futures | None = None):
         self.workers = workers
-        self._pool = pool or ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+        self._pool = pool or ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
+                                                 initializer=_one_thread)
 
     def map(self, fn: Callable, items: Iterable) -> Iterator:
         return self._pool.map(fn, items)
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _one_thread() -> None:
+    """Parallelism comes from processes; OpenCV's own threads would only oversubscribe."""
+    import cv2
+    cv2.setNumThreads(1)
 
 
 def make_executor(workers: int | None) -> Executor:

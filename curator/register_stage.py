@@ -16,12 +16,12 @@ from curator.store import Store
 from curator.views_stage import h_json
 from pipeline.contact_sheet import write_png
 from pipeline.imageio import FULL, ImageError, read_gray
-from pipeline.register import EccConfig, refine_pair
+from pipeline.register import EccConfig, prepare_reference, refine_pair
 from pipeline.view_mask import MaskConfig, view_mask
 from pipeline.warp import warp_to_reference
 
 
-VERSION = 1  # bump when a code change alters this stage's results
+VERSION = 2  # bump when a code change alters this stage's results
 
 
 @dataclass(frozen=True)
@@ -53,8 +53,9 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file):
     mask = view_mask([w for w, _ in warped], [c for _, c in warped], cfg.mask)
     results = [{"image_id": members[0]["image_id"], "h_refined": h_json(np.eye(3)),
                 "ecc_rho": 1.0, "corner_err": 0.0, "status": "ok", "reason": None}]
+    target = prepare_reference(ref, mask, cfg.ecc)
     for m, g, H0 in zip(members[1:], grays[1:], Hs[1:]):
-        r = refine_pair(ref, g, H0, mask, cfg.ecc)
+        r = refine_pair(target, g, H0, cfg=cfg.ecc)
         results.append({"image_id": m["image_id"], "h_refined": h_json(r.H) if r.H is not None
                         else None, "ecc_rho": r.rho, "corner_err": r.shift_px,
                         "status": "ok" if r.ok else "failed", "reason": r.reason or None})

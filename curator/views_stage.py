@@ -19,7 +19,7 @@ from pipeline.register import FeatureConfig, sift_features
 from pipeline.viewpoints import ViewpointConfig, greedy_viewpoints, reduce_view, typicality
 
 
-VERSION = 2  # bump when a code change alters this stage's results
+VERSION = 3  # bump when a code change alters this stage's results
 
 
 @dataclass(frozen=True)

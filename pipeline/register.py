@@ -27,6 +27,8 @@ class MatchConfig:
     """Matching and homography estimation of one pair."""
 
     ratio: float = 0.8           # Lowe's ratio test
+    flann_checks: int = 32       # approximate NN (KD-trees): 2x faster than brute force here
+    #                              at ~1 % fewer matches; 0 = exact brute force
     ransac_px: float = 3.0       # MAGSAC threshold, full-resolution pixels
     max_iters: int = 10000       # MAGSAC iterations at most
     confidence: float = 0.999    # MAGSAC confidence
@@ -36,7 +38,7 @@ class MatchConfig:
 class EccConfig:
     """Precise registration and its acceptance tests."""
 
-    levels: int = 2               # pyramid levels (1/2, then full resolution)
+    scales: tuple[float, ...] = (0.25, 1.0)  # pyramid, coarse to fine (full resolution last)
     iterations: int = 30          # ECC iterations per level at most
     eps: float = 1e-4             # ECC stopping increment of the correlation
     contrast_sigma: float = 6.0   # local contrast normalisation first (0: raw intensities)
@@ -120,7 +122,15 @@ def match_pair(ref: Features, img: Features, cfg: MatchConfig = MatchConfig()) -
     """Ratio-test matches and a USAC_MAGSAC homography from `ref` to `img`."""
     if len(ref.desc) < 8 or len(img.desc) < 8:
         return PairMatch(None, 0, 0, None, None)
-    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(ref.desc, img.desc, k=2)
+    if cfg.flann_checks:
+        # FLANN draws its KD-trees from OpenCV's RNG: seed it so results never depend on
+        # what ran before in this process.
+        cv2.setRNGSeed(0)
+        matcher = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4},
+                                        {"checks": cfg.flann_checks})
+    else:
+        matcher = cv2.BFMatcher(cv2.NORM_L2)
+    knn = matcher.knnMatch(ref.desc, img.desc, k=2)
     good = [m[0] for m in knn if len(m) == 2 and m[0].distance < cfg.ratio * m[1].distance]
     if len(good) < 8:
         return PairMatch(None, 0, len(good), None, None)
@@ -153,45 +163,66 @@ def local_contrast(gray: np.ndarray, sigma: float) -> np.ndarray:
     """(I - local mean) / local std: removes shading and exposure changes, keeps structure.
 
     Without it ECC aligns the changing light (sun direction, clouds) as well as the scene and
-    ends up 0.2-1 px off on synthetic pairs whose features were 0.1 px right.
+    ends up 0.2-1 px off on synthetic pairs whose features were 0.1 px right. A stack blur of
+    width ~6 sigma stands in for the Gaussian (half the cost, same result for this purpose).
     """
+    k = int(6 * sigma) | 1
     f = gray.astype(np.float32)
-    d = f - cv2.GaussianBlur(f, (0, 0), sigma)
-    return d / (np.sqrt(cv2.GaussianBlur(d * d, (0, 0), sigma)) + 4.0)
+    d = f - cv2.stackBlur(f, (k, k))
+    var = np.maximum(cv2.stackBlur(d * d, (k, k)), 0)  # float rounding can dip below 0
+    return d / (np.sqrt(var) + 4.0)
 
 
-def refine_pair(ref: np.ndarray, img: np.ndarray, H0: np.ndarray, mask: np.ndarray | None = None,
-                cfg: EccConfig = EccConfig()) -> Refinement:
+@dataclass
+class EccTarget:
+    """A reference prepared once for all the pairs of a view: per pyramid scale, the
+    normalised image and the mask."""
+
+    size: tuple[int, int]
+    levels: list[tuple[float, np.ndarray, np.ndarray | None]]
+
+
+def _resize(img, s, interp=cv2.INTER_AREA):
+    if s == 1.0:
+        return img
+    return cv2.resize(img, (round(img.shape[1] * s), round(img.shape[0] * s)), interpolation=interp)
+
+
+def prepare_reference(ref: np.ndarray, mask: np.ndarray | None = None,
+                      cfg: EccConfig = EccConfig()) -> EccTarget:
+    """Normalise and downscale the reference (and its mask) for `refine_pair`."""
+    f = local_contrast(ref, cfg.contrast_sigma) if cfg.contrast_sigma > 0 \
+        else ref.astype(np.float32)
+    levels = [(s, _resize(f, s), None if mask is None else _resize(mask, s, cv2.INTER_NEAREST))
+              for s in cfg.scales]
+    return EccTarget((ref.shape[1], ref.shape[0]), levels)
+
+
+def refine_pair(ref: np.ndarray | EccTarget, img: np.ndarray, H0: np.ndarray,
+                mask: np.ndarray | None = None, cfg: EccConfig = EccConfig()) -> Refinement:
     """ECC (MOTION_HOMOGRAPHY) from coarse to fine, started at the feature homography H0.
 
-    `ref`, `img`: full-resolution grayscale; `mask`: uint8 pixels of `ref` to use (e.g. not
-    sky). The result is accepted only if the correlation, the corner movement from H0, the
-    scale change and the overlap are all sane: unrelated pairs also "converge".
+    `ref`: full-resolution grayscale (or an `EccTarget` shared by a view's pairs); `img`:
+    full-resolution grayscale; `mask`: uint8 pixels of `ref` to use (e.g. not sky). The result
+    is accepted only if the correlation, the corner movement from H0, the scale change and the
+    overlap are all sane: unrelated pairs also "converge".
     """
+    target = ref if isinstance(ref, EccTarget) else prepare_reference(ref, mask, cfg)
     H = H0 / H0[2, 2]
     rho = None
-    full_ref, full_img = ref, img
-    if cfg.contrast_sigma > 0:
-        ref, img = local_contrast(ref, cfg.contrast_sigma), local_contrast(img, cfg.contrast_sigma)
+    f = local_contrast(img, cfg.contrast_sigma) if cfg.contrast_sigma > 0 \
+        else img.astype(np.float32)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.iterations, cfg.eps)
     try:
-        for level in reversed(range(cfg.levels)):
-            s = 0.5 ** level
-            size = (round(ref.shape[1] * s), round(ref.shape[0] * s))
-            r = cv2.resize(ref, size, interpolation=cv2.INTER_AREA) if level else ref
-            i = cv2.resize(img, (round(img.shape[1] * s), round(img.shape[0] * s)),
-                           interpolation=cv2.INTER_AREA) if level else img
-            m = None if mask is None else (cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
-                                           if level else mask)
+        for s, r, m in target.levels:
             W = _scaled(H, s).astype(np.float32)
-            rho, W = cv2.findTransformECC(r.astype(np.float32), i.astype(np.float32), W,
-                                          cv2.MOTION_HOMOGRAPHY, crit, m, 5)
+            rho, W = cv2.findTransformECC(r, _resize(f, s), W, cv2.MOTION_HOMOGRAPHY, crit, m, 5)
             H = _scaled(W.astype(float), 1 / s)
             H /= H[2, 2]
     except cv2.error as exc:
         msg = "did not converge" if "converge" in str(exc) else str(exc).strip().splitlines()[-1]
         return Refinement(False, None, None, None, f"ECC failed: {msg}")
-    ref_size = (full_ref.shape[1], full_ref.shape[0])
+    ref_size = target.size
     shift = corner_displacement(H, H0 / H0[2, 2], ref_size)
     N = normalise(ref_size)
     Hn = np.linalg.inv(N) @ H @ N
@@ -199,7 +230,7 @@ def refine_pair(ref: np.ndarray, img: np.ndarray, H0: np.ndarray, mask: np.ndarr
     checks = [(rho >= cfg.min_rho, f"correlation {rho:.3f} < {cfg.min_rho}"),
               (shift <= cfg.max_shift_px, f"moved {shift:.1f} px from the feature warp"),
               (cfg.det_range[0] <= det <= cfg.det_range[1], f"scale change {det:.2f}"),
-              (overlap(H, ref_size, (full_img.shape[1], full_img.shape[0])) >= cfg.min_overlap,
+              (overlap(H, ref_size, (img.shape[1], img.shape[0])) >= cfg.min_overlap,
                "too little overlap")]
     failed = [why for ok, why in checks if not ok]
     return Refinement(not failed, H, float(rho), shift, "; ".join(failed))
