@@ -188,8 +188,14 @@ def cmd_report(a) -> int:
 def cmd_run_all(a) -> int:
     # --set name=value applies to the stage whose config has that name (filter, views, ...)
     def own(stage):
-        names = {f"{f}." for f in CONFIGS[stage].__dataclass_fields__}
-        return [o for o in a.overrides if any(o.startswith(n) for n in names)]
+        names = set(CONFIGS[stage].__dataclass_fields__)
+        return [o for o in a.overrides if o.split("=", 1)[0].split(".")[0] in names]
+
+    stray = [o for o in a.overrides if not any(o in own(s) for s in ("ingest", "filter",
+                                                                       *STORE_STAGES))]
+    if stray:
+        raise ConfigError(f"no stage has the setting(s) {', '.join(stray)}; "
+                          "see `amos-curator config`")
 
     cmd_ingest(argparse.Namespace(**{**vars(a), "overrides": own("ingest")}))
     cmd_filter(argparse.Namespace(**{**vars(a), "rethreshold": False, "overrides": own("filter")}))
