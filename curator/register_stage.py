@@ -21,7 +21,7 @@ from pipeline.view_mask import MaskConfig, view_mask
 from pipeline.warp import warp_to_reference
 
 
-VERSION = 2  # bump when a code change alters this stage's results
+VERSION = 3  # bump when a code change alters this stage's results
 
 
 @dataclass(frozen=True)
@@ -67,8 +67,9 @@ def _outcome(results, error, mask_file, cfg: RegisterConfig):
     if results is None:
         return [], {"status": "dropped", "registered": 0, "reason": error}
     failed = [r for r in results if r["status"] == "failed"]
+    rhos = [r["ecc_rho"] for r in results if r["status"] == "ok"]
     view = {"status": "auto", "reason": None, "registered": 1, "mask_path": mask_file,
-            "n_images": len(results) - len(failed)}
+            "n_images": len(results) - len(failed), "quality": min(rhos) if rhos else None}
     if failed and cfg.on_failure == "view":
         view.update(status="dropped", registered=0, n_images=len(results),
                     reason=f"registration failed for {len(failed)} of {len(results)} images "
@@ -87,8 +88,11 @@ def run_register(store: Store, cfg: RegisterConfig = RegisterConfig(),
                  progress: Progress = lambda it, n: it) -> StageResult:
     """Refine and check every kept view's registration, and compute its mask."""
     root = cache_root(store.path)
+    _, reviewed = store.reviewed()  # a person's decisions are never recomputed away
     units = []
     for v in store.views_to_register():
+        if v["id"] in reviewed:
+            continue
         members = store.view_members(v["id"])
         tag = ",".join(str(m["image_id"]) for m in members)
         mask_file = cache_path(root, "masks", f"{v['id']}.png")

@@ -80,8 +80,11 @@ def run_views(store: Store, cfg: ViewsConfig = ViewsConfig(), executor: Executor
     """Cluster the representatives of every clustered camera into viewpoints."""
     feature_dir = os.path.join(cache_root(store.path), "features", fingerprint(cfg.features))
     cams = {c["id"]: c for c in store.cameras("kept")}
+    reviewed, _ = store.reviewed()  # a person's decisions are never recomputed away
     units = []
     for camera_id in store.clustered_cameras():
+        if camera_id in reviewed or camera_id not in cams:
+            continue
         rows = store.representatives(camera_id)
         reps = [(r["id"], r["path"]) for r in rows]
         desc = [np.frombuffer(r["descriptor"], np.float32) for r in rows]

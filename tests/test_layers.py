@@ -30,7 +30,7 @@ def test_import_direction():
 def test_only_the_store_speaks_sql():
     offenders = []
     for path in (ROOT / "curator").rglob("*.py"):
-        if path.name == "store.py":
+        if path.parent.name == "store":
             continue
         text = path.read_text()
         if "import sqlite3" in text or ".execute(" in text:

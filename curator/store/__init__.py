@@ -1,0 +1,114 @@
+"""The SQLite store: the only package that speaks SQL.
+
+One file, WAL journal (readers never block the writer), foreign keys on every connection,
+a 30 s busy timeout plus retries for two writers at once, and numbered migrations tracked in
+`PRAGMA user_version`. Write groups run in `BEGIN IMMEDIATE` transactions so a killed process
+leaves either all or nothing of a unit of work (one camera).
+"""
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import json
+import sqlite3
+import threading
+import time
+from typing import Iterable, Iterator
+
+import sqlite_utils
+
+from curator.store.pipeline import PipelineQueries
+from curator.store.review import ReviewQueries
+from curator.store.schema import MIGRATIONS
+
+
+def _now() -> str:
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+
+
+class Store(PipelineQueries, ReviewQueries):
+    """A handle on one store file; safe to share between threads (one connection each)."""
+
+    def __init__(self, path: str):
+        self.path = str(path)
+        self._local = threading.local()
+        self._migrate()
+
+    # -- connections and transactions ------------------------------------------------------
+    @property
+    def db(self) -> sqlite_utils.Database:
+        """This thread's sqlite-utils Database (created on first use)."""
+        db = getattr(self._local, "db", None)
+        if db is None:
+            conn = sqlite3.connect(self.path, timeout=30, check_same_thread=False)
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA foreign_keys=ON")
+            conn.execute("PRAGMA synchronous=NORMAL")  # WAL keeps this crash-safe
+            db = self._local.db = sqlite_utils.Database(conn)
+        return db
+
+    def close(self) -> None:
+        """Close this thread's connection."""
+        db = getattr(self._local, "db", None)
+        if db is not None:
+            db.close()
+            self._local.db = None
+
+    @contextlib.contextmanager
+    def write(self, retries: int = 5) -> Iterator[sqlite_utils.Database]:
+        """A write transaction (BEGIN IMMEDIATE), retried when another writer holds the lock."""
+        db = self.db
+        for attempt in range(retries):
+            try:
+                db.execute("BEGIN IMMEDIATE")
+                break
+            except sqlite3.OperationalError as exc:
+                if "locked" not in str(exc) or attempt == retries - 1:
+                    raise
+                time.sleep(0.2 * (attempt + 1))
+        try:
+            yield db
+        except BaseException:
+            db.conn.rollback()
+            raise
+        db.conn.commit()
+
+    def _migrate(self) -> None:
+        with self.write() as db:
+            version = db.execute("PRAGMA user_version").fetchone()[0]
+            for i, migration in enumerate(MIGRATIONS[version:], start=version + 1):
+                migration(db)
+                db.execute(f"PRAGMA user_version={i}")
+
+    def backup(self, path: str) -> None:
+        """A consistent copy of the whole store at `path` (safe while others write)."""
+        dst = sqlite3.connect(path)
+        try:
+            self.db.conn.backup(dst)
+        finally:
+            dst.close()
+
+    def schema_version(self) -> int:
+        """The migration number this store is at."""
+        return self.db.execute("PRAGMA user_version").fetchone()[0]
+
+    def rows(self, sql: str, params: Iterable = ()) -> list[dict]:
+        """Query helper returning dicts (used by reports and tests)."""
+        cur = self.db.execute(sql, tuple(params))
+        cols = [c[0] for c in cur.description]
+        return [dict(zip(cols, r)) for r in cur.fetchall()]
+
+    # -- bookkeeping -------------------------------------------------------------------------
+    def record_stage_run(self, stage: str, config: dict, started_at: str, summary: dict) -> None:
+        """Remember that a stage ran, when, with which resolved config and what it did."""
+        with self.write() as db:
+            db["stage_runs"].insert({"stage": stage, "config_json": json.dumps(config),
+                                     "started_at": started_at, "finished_at": _now(),
+                                     "summary_json": json.dumps(summary)})
+
+    def counts(self) -> dict[str, int]:
+        """Row count of every table."""
+        return {t: self.db[t].count for t in self.db.table_names()}
+
+
+now = _now

@@ -1,0 +1,87 @@
+"""Store queries of the review app: paged grids by key, view pages, and the append-only
+decisions log with the view state derived from it."""
+from __future__ import annotations
+
+from typing import Callable
+
+# grid orders: name -> (sort columns, SQL expression of the key)
+ORDERS = {"id": ("v.id", "v.id"), "quality": ("v.quality, v.id", "(v.quality, v.id)")}
+FILTERS = {"to review": "v.status = 'auto' AND v.registered = 1",
+           "accepted": "v.status = 'accepted'", "rejected": "v.status = 'rejected'",
+           "dropped": "v.status = 'dropped'", "all": "1"}
+
+
+class ReviewQueries:
+    """Mixed into `Store`: needs `self.db`, `self.write()` and `self.rows()`."""
+
+    def view_page(self, status: str = "to review", split: str | None = None,
+                  order: str = "id", after: tuple | None = None, limit: int = 200) -> list[dict]:
+        """One page of the views grid, by key (`after` = the last row's key), never OFFSET."""
+        where, args = [FILTERS[status]], []
+        if split:
+            where.append("v.split = ?"), args.append(split)
+        cols, key = ORDERS[order]
+        if after is not None:
+            marks = ", ".join("?" * len(after))
+            where.append(f"{key} > ({marks})" if len(after) > 1 else f"{key} > ?")
+            args += list(after)
+        return self.rows(
+            "SELECT v.id, v.camera_id, v.status, v.split, v.reason, v.n_images, v.quality, "
+            "i.path AS ref_path, i.sha1 AS ref_sha1, c.root FROM views v "
+            "JOIN images i ON i.id = v.reference_image_id JOIN cameras c ON c.id = v.camera_id "
+            f"WHERE {' AND '.join(where)} ORDER BY {cols} LIMIT ?", args + [limit])
+
+    def view_neighbour(self, view_id: int, step: int, status: str = "to review") -> int | None:
+        """The id of the next (step > 0) or previous view in id order within a filter."""
+        op, direction = (">", "ASC") if step > 0 else ("<", "DESC")
+        row = self.db.execute(f"SELECT v.id FROM views v WHERE {FILTERS[status]} AND v.id {op} ? "
+                              f"ORDER BY v.id {direction} LIMIT 1", (view_id,)).fetchone()
+        return row[0] if row else None
+
+    def status_counts(self) -> dict[str, dict[str, int]]:
+        """Counts per status of cameras and views (for the overview)."""
+        cams = dict(self.db.execute("SELECT status, COUNT(*) FROM cameras GROUP BY status"))
+        views = dict(self.db.execute("SELECT status, COUNT(*) FROM views GROUP BY status"))
+        return {"cameras": cams, "views": views}
+
+    def stage_runs(self, limit: int = 50) -> list[dict]:
+        """The most recent stage runs."""
+        return self.rows("SELECT * FROM stage_runs ORDER BY id DESC LIMIT ?", (limit,))
+
+    # -- decisions ---------------------------------------------------------------------------
+    def decisions(self, view_id: int) -> list[dict]:
+        """Every decision on a view, oldest first."""
+        return self.rows("SELECT * FROM decisions WHERE view_id = ? ORDER BY id", (view_id,))
+
+    def record_decision(self, view_id: int, make_row: Callable[[list[dict]], dict | None],
+                        fold: Callable[[list[dict]], dict]) -> dict | None:
+        """Append a decision and apply the view state it leads to, in one transaction.
+
+        `make_row(history)` builds the new row from the view's decisions so far (None: no-op);
+        `fold(history)` derives {status, reason, split, excluded} from all of them. Because
+        both run under the write lock, two tabs deciding at once cannot lose a decision.
+        """
+        with self.write() as db:
+            history = self.decisions(view_id)
+            row = make_row(history)
+            if row is None:
+                return None
+            row = {**row, "view_id": view_id}
+            row["id"] = db["decisions"].insert(row).last_pk
+            state = fold(history + [row])
+            db.execute("UPDATE views SET status = ?, reason = ?, split = ? WHERE id = ?",
+                       (state["status"], state["reason"], state["split"], view_id))
+            excluded = sorted(state["excluded"])
+            marks = ",".join("?" * len(excluded)) or "NULL"
+            db.execute(f"UPDATE view_images SET status = CASE WHEN image_id IN ({marks}) "
+                       "THEN 'excluded' ELSE 'ok' END WHERE view_id = ? "
+                       "AND status IN ('ok', 'excluded')", (*excluded, view_id))
+            db.execute("UPDATE views SET n_images = (SELECT COUNT(*) FROM view_images "
+                       "WHERE view_id = ? AND status = 'ok') WHERE id = ?", (view_id, view_id))
+            return row
+
+    def reviewed(self) -> tuple[set[str], set[int]]:
+        """(cameras, views) a person has decided on: the pipeline never recomputes them."""
+        rows = self.rows("SELECT DISTINCT v.camera_id, v.id FROM decisions d "
+                         "JOIN views v ON v.id = d.view_id")
+        return {r["camera_id"] for r in rows}, {r["id"] for r in rows}

@@ -1,0 +1,69 @@
+"""The store's schema: numbered migrations, applied in order and tracked in
+`PRAGMA user_version`. Append new migrations; never edit an applied one."""
+from __future__ import annotations
+
+import sqlite_utils
+
+
+def _m1_foundation(db: sqlite_utils.Database) -> None:
+    db["cameras"].create({"id": str, "root": str, "n_images": int, "n_unreadable": int,
+                          "status": str, "reason": str}, pk="id",
+                         defaults={"n_images": 0, "n_unreadable": 0, "status": "pending"})
+    db["images"].create({"id": int, "camera_id": str, "path": str, "taken_at": str,
+                         "width": int, "height": int, "format": str, "bytes": int,
+                         "mtime_ns": int, "sha1": str, "error": str}, pk="id",
+                        foreign_keys=[("camera_id", "cameras", "id")])
+    db["images"].create_index(["camera_id", "path"], unique=True)
+    db["image_stats"].create({"image_id": int, "stats_version": str, "lap_var": float,
+                              "mean_luma": float, "sky_frac": float, "dyn_score": float,
+                              "error": str}, pk="image_id",
+                             foreign_keys=[("image_id", "images", "id")])
+    db["image_verdicts"].create({"image_id": int, "passed": int, "fails": str}, pk="image_id",
+                                foreign_keys=[("image_id", "image_stats", "image_id")])
+    db["camera_verdicts"].create({"camera_id": str, "stats_version": str, "config_json": str,
+                                  "n_images": int, "n_unreadable": int, "n_repeated": int,
+                                  "n_sampled": int, "n_passed": int, "kept": int,
+                                  "reason": str, "codes": str}, pk="camera_id",
+                                 foreign_keys=[("camera_id", "cameras", "id")])
+    db["stage_runs"].create({"id": int, "stage": str, "config_json": str, "started_at": str,
+                             "finished_at": str, "summary_json": str}, pk="id")
+
+
+def _m2_views(db: sqlite_utils.Database) -> None:
+    db["stage_state"].create({"stage": str, "key": str, "version": str, "summary_json": str},
+                             pk=("stage", "key"))
+    db["appearance"].create({"image_id": int, "camera_id": str, "cluster": int,
+                             "is_representative": int, "descriptor": bytes}, pk="image_id",
+                            foreign_keys=[("image_id", "images", "id"),
+                                          ("camera_id", "cameras", "id")])
+    db["appearance"].create_index(["camera_id"])
+    db["views"].create({"id": int, "camera_id": str, "reference_image_id": int, "status": str,
+                        "split": str, "reason": str, "n_found": int, "n_images": int,
+                        "registered": int, "mask_path": str},  # mask_path: under the cache
+                       pk="id",
+                       foreign_keys=[("camera_id", "cameras", "id"),
+                                     ("reference_image_id", "images", "id")],
+                       defaults={"split": "none"})
+    db["views"].create_index(["camera_id"])
+    db["view_images"].create({"view_id": int, "image_id": int, "h_initial": str, "inliers": int,
+                              "sad": float, "corner_px": float, "h_refined": str,
+                              "ecc_rho": float, "corner_err": float, "status": str,
+                              "reason": str}, pk=("view_id", "image_id"),
+                             foreign_keys=[("view_id", "views", "id"),
+                                           ("image_id", "images", "id")])
+
+
+
+
+def _m3_review(db: sqlite_utils.Database) -> None:
+    db["views"].add_column("quality", float)  # worst ECC correlation of its members
+    db["views"].create_index(["status", "id"])
+    db["views"].create_index(["quality", "id"])
+    db["decisions"].create({"id": int, "view_id": int, "image_id": int, "action": str,
+                            "value": str, "note": str, "undoes": int, "at": str, "client": str},
+                           pk="id", foreign_keys=[("view_id", "views", "id")])
+    db["decisions"].create_index(["view_id", "id"])
+
+
+# Append only; a migration's index + 1 is the schema version it brings the store to.
+MIGRATIONS = [_m1_foundation, _m2_views, _m3_review]
