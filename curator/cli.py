@@ -81,6 +81,15 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=text)
         _db(p), _workers(p), _settings(p)
 
+    p = sub.add_parser("serve", help="the review web app on the store")
+    _db(p)
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=7860)
+    p.add_argument("--auth", default=None, metavar="USER:PASSWORD",
+                   help="require a login (or give a file holding USER:PASSWORD with @FILE)")
+    p.add_argument("--export", default=None, help="export folder the app may also serve")
+
     p = sub.add_parser("config", help="print the settings of a stage with their defaults")
     p.add_argument("stage", nargs="?", choices=sorted(CONFIGS), default=None)
     p.add_argument("--json", action="store_true")
@@ -150,6 +159,34 @@ def cmd_store_stage(a) -> int:
     return 0
 
 
+def parse_auth(text: str | None) -> tuple[str, str] | None:
+    """`user:password` or `@file` (whose first line is user:password) -> (user, password)."""
+    if not text:
+        return None
+    if text.startswith("@"):
+        with open(text[1:]) as f:
+            text = f.readline().strip()
+    user, sep, password = text.partition(":")
+    if not sep or not user or not password:
+        raise ConfigError("--auth needs USER:PASSWORD (or @FILE holding it)")
+    return user, password
+
+
+def cmd_serve(a) -> int:
+    from curator.app import serve  # gradio only when serving
+    from curator.app.services import open_services
+    auth = parse_auth(a.auth)
+    if a.host not in ("127.0.0.1", "localhost") and not auth:
+        print("warning: serving on a network address without --auth", file=sys.stderr)
+    _, url = serve(open_services(a.db, a.export), a.host, a.port, auth, block=False)
+    print(f"AMOS Curator is running at {url} (Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        return 0
+
+
 def cmd_config(a) -> int:
     stages = [a.stage] if a.stage else sorted(CONFIGS)
     cfgs = {s: apply_overrides(CONFIGS[s](), a.overrides if a.stage else []) for s in stages}
@@ -210,7 +247,7 @@ def cmd_run_all(a) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `amos-curator` / `python -m curator`; returns the exit status."""
     a = build_parser().parse_args(argv)
-    handlers = {"synth": cmd_synth, "ingest": cmd_ingest, "filter": cmd_filter,
+    handlers = {"synth": cmd_synth, "ingest": cmd_ingest, "filter": cmd_filter, "serve": cmd_serve,
                 "config": cmd_config, "report": cmd_report, "run-all": cmd_run_all}
     handler = handlers.get(a.command, cmd_store_stage)
     try:

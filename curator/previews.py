@@ -7,6 +7,7 @@ import os
 
 import cv2
 import numpy as np
+from PIL import Image
 
 from curator.cache import cache_path, cache_root
 from curator.config import fingerprint
@@ -14,7 +15,8 @@ from curator.store import Store
 from pipeline.imageio import FULL, read_gray
 from pipeline.warp import blend, checkerboard, difference, mask_overlay, warp_to_reference
 
-KINDS = ("warped", "difference", "checkerboard", "blend", "mask")
+KINDS = ("warped", "difference", "checkerboard", "blend", "mask", "flicker")
+ANIMATED = {"flicker"}  # written as GIF
 
 
 def preview(store: Store, view_id: int, image_id: int, kind: str) -> str:
@@ -26,8 +28,9 @@ def preview(store: Store, view_id: int, image_id: int, kind: str) -> str:
         raise KeyError(f"image {image_id} is not in view {view_id}")
     ref, m = next(iter(members.values())), members[image_id]
     H_text = m["h_refined"] or m["h_initial"]
+    ext = "gif" if kind in ANIMATED else "jpg"
     out = cache_path(cache_root(store.path), "previews", str(view_id),
-                     f"{image_id}_{kind}_{fingerprint(H_text)[:8]}.jpg")
+                     f"{image_id}_{kind}_{fingerprint(H_text)[:8]}.{ext}")
     if os.path.exists(out):
         return out
     ref_img = read_gray(os.path.join(ref["root"], ref["path"]), FULL, color=True)
@@ -41,6 +44,9 @@ def preview(store: Store, view_id: int, image_id: int, kind: str) -> str:
         H = np.array(json.loads(H_text)).reshape(3, 3)
         src = read_gray(os.path.join(m["root"], m["path"]), FULL, color=True)
         warped, _ = warp_to_reference(src, H, (ref_img.shape[1], ref_img.shape[0]))
+        if kind == "flicker":  # reference and warped image alternating twice a second
+            _write_gif(out, [ref_img, warped], 500)
+            return out
         img = {"warped": lambda: warped, "difference": lambda: difference(ref_img, warped),
                "checkerboard": lambda: checkerboard(ref_img, warped),
                "blend": lambda: blend(ref_img, warped)}[kind]()
@@ -48,3 +54,30 @@ def preview(store: Store, view_id: int, image_id: int, kind: str) -> str:
     cv2.imwrite(tmp, img, [cv2.IMWRITE_JPEG_QUALITY, 90])
     os.replace(tmp, out)
     return out
+
+
+def timelapse(store: Store, view_id: int, long_side: int = 480) -> str:
+    """An animated GIF of all the view's usable images warped into the reference frame."""
+    members = [m for m in store.view_members(view_id) if m["status"] in ("ok", "pending")]
+    key = fingerprint([(m["image_id"], m["h_refined"] or m["h_initial"]) for m in members])
+    out = cache_path(cache_root(store.path), "previews", str(view_id), f"timelapse_{key}.gif")
+    if os.path.exists(out):
+        return out
+    ref = members[0]
+    frames = []
+    for m in members:
+        img = read_gray(os.path.join(m["root"], m["path"]), FULL, color=True)
+        H = np.array(json.loads(m["h_refined"] or m["h_initial"])).reshape(3, 3)
+        warped, _ = warp_to_reference(img, H, (ref["width"], ref["height"]))
+        s = long_side / max(warped.shape[:2])
+        frames.append(cv2.resize(warped, None, fx=s, fy=s, interpolation=cv2.INTER_AREA))
+    _write_gif(out, frames, 400)
+    return out
+
+
+def _write_gif(out: str, frames: list[np.ndarray], ms: int) -> None:
+    """Atomically write BGR frames as a looping GIF."""
+    pil = [Image.fromarray(cv2.cvtColor(f, cv2.COLOR_BGR2RGB)) for f in frames]
+    tmp = out + ".tmp.gif"
+    pil[0].save(tmp, save_all=True, append_images=pil[1:], duration=ms, loop=0)
+    os.replace(tmp, out)

@@ -1,0 +1,59 @@
+"""The curator web app: `build_app(services) -> gr.Blocks`, and `serve` to launch it.
+
+Thin: handlers live in `overview.py` / `review.py` and call the store and stage functions;
+no SQL and no image algorithm here. Files are served only from the archive, cache and
+export folders (`Services.allowed`); thumbnails and previews are pre-made files served
+statically, never copied per response.
+"""
+from __future__ import annotations
+
+import os
+
+import gradio as gr
+
+from curator.app import overview
+from curator.app.services import Services
+from curator.app.views_page import build_review
+
+STATIC = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
+    os.path.abspath(__file__)))), "static")
+
+
+def build_app(sv: Services) -> gr.Blocks:
+    """The whole app for one store."""
+    gr.set_static_paths(sv.allowed)
+    with gr.Blocks(title="AMOS Curator") as demo:
+        gr.Markdown("## AMOS Curator", elem_id="title")
+        with gr.Tabs() as tabs:
+            with gr.Tab("Overview", id="overview"):
+                refresh = gr.Button("Refresh", size="sm")
+                plot = gr.BarPlot(x="stage", y="count", title="Pipeline funnel",
+                                  sort=list(overview.FUNNEL), height=300)
+                counts = gr.Markdown()
+                runs = gr.Dataframe(label="What ran when, with which settings", wrap=True,
+                                    max_height=320)
+
+                def show_overview():
+                    return overview.funnel(sv), overview.counts_markdown(sv), \
+                        overview.runs_table(sv)
+
+                refresh.click(show_overview, None, [plot, counts, runs])
+                demo.load(show_overview, None, [plot, counts, runs])
+            build_review(sv, demo, tabs)
+    return demo
+
+
+def _read(name: str) -> str:
+    with open(os.path.join(STATIC, name)) as f:
+        return f.read()
+
+
+def serve(sv: Services, host: str = "127.0.0.1", port: int | None = None,
+          auth: tuple[str, str] | None = None, block: bool = True):
+    """Launch the app; returns (app, local url). Binds to 127.0.0.1 unless told otherwise."""
+    demo = build_app(sv)
+    app, url, _ = demo.launch(server_name=host, server_port=port, auth=auth,
+                              allowed_paths=sv.allowed, prevent_thread_lock=not block,
+                              css=_read("app.css"), head=f"<script>{_read('app.js')}</script>",
+                              footer_links=[], quiet=True)
+    return demo, url

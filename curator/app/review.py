@@ -1,0 +1,130 @@
+"""Handlers of the view-review screens: plain functions of `Services` and widget values,
+testable without a browser. No SQL and no image algorithm here."""
+from __future__ import annotations
+
+import json
+import os
+
+from curator.app.services import Services
+from curator.decisions import REASONS, DecisionError, decide, undo
+from curator.previews import preview, timelapse
+from curator.thumbnails import thumbnail
+
+PAGE = 200  # views per grid page
+OVERLAYS = ("slider", "difference", "checkerboard", "blend", "flicker")
+
+
+def _key(row: dict, order: str):
+    return (row["quality"], row["id"]) if order == "quality" else (row["id"],)
+
+
+def grid_page(sv: Services, status: str, split: str, order: str, after=None):
+    """(gallery items, view ids, key of the last row) of one page, fetched by key."""
+    rows = sv.store.view_page(status, None if split == "any" else split, order,
+                              tuple(after) if after else None, PAGE)
+    items = []
+    for r in rows:
+        thumb = thumbnail(sv.cache, os.path.join(r["root"], r["ref_path"]), r["ref_sha1"])
+        q = "—" if r["quality"] is None else f"{r['quality']:.2f}"
+        mark = {"accepted": "✔", "rejected": "✖", "dropped": "·"}.get(r["status"], "○")
+        split = {"train": " · train", "test": " · test"}.get(r["split"], "")
+        items.append((thumb, f"{mark} #{r['id']} · {r['n_images']} · ρ{q}{split}"))
+    return items, [r["id"] for r in rows], (list(_key(rows[-1], order)) if rows else None)
+
+
+def _fmt(v, spec=".2f"):
+    return "—" if v is None else format(v, spec)
+
+
+def view_header(sv: Services, view_id: int) -> str:
+    """Markdown summary of a view: identity, state, quality, reason, decisions so far."""
+    (v,) = sv.store.views_by_id([view_id])
+    n_dec = len(sv.store.decisions(view_id))
+    reason = f" — *{v['reason']}*" if v["reason"] else ""
+    return (f"### View {v['id']} · camera {v['camera_id']}\n"
+            f"**{v['status']}**{reason} · split **{v['split']}** · {v['n_images']} images "
+            f"(of {v['n_found']} found) · worst ρ {_fmt(v['quality'], '.3f')} · "
+            f"{n_dec} decision(s)")
+
+
+def strip(sv: Services, view_id: int):
+    """Thumbnails of every image of the view with its registration figures."""
+    items = []
+    ref_id = sv.store.views_by_id([view_id])[0]["reference_image_id"]
+    for m in sv.store.view_members(view_id):
+        thumb = thumbnail(sv.cache, os.path.join(m["root"], m["path"]), None)
+        tag = "ref" if m["image_id"] == ref_id else f"ρ {_fmt(m['ecc_rho'])}"
+        items.append((thumb, f"{(m['taken_at'] or '')[:16]} · {tag} · {m['status']}"))
+    return items
+
+
+def member_figures(sv: Services, view_id: int, index: int) -> tuple[int, str]:
+    """(image id, markdown table of its registration figures)."""
+    members = sv.store.view_members(view_id)
+    m = members[max(0, min(index, len(members) - 1))]
+    rows = [("image", f"{m['image_id']} ({m['path']})"), ("taken", m["taken_at"] or "—"),
+            ("inliers", m["inliers"]), ("SAD(H, I)", _fmt(m["sad"], ".4f")),
+            ("corner displacement", f"{_fmt(m['corner_px'])} px"),
+            ("ECC ρ", _fmt(m["ecc_rho"], ".3f")),
+            ("ECC moved corners", f"{_fmt(m['corner_err'])} px"),
+            ("status", m["status"] + (f" — {m['reason']}" if m["reason"] else ""))]
+    table = "| registration | |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
+    return m["image_id"], table
+
+
+def overlay(sv: Services, view_id: int, image_id: int, mode: str):
+    """What the comparison area shows: ("slider", (ref, warped)) or ("image", path)."""
+    members = sv.store.view_members(view_id)
+    ref = members[0]
+    if mode == "slider":
+        return "slider", (os.path.join(ref["root"], ref["path"]),
+                          preview(sv.store, view_id, image_id, "warped"))
+    return "image", preview(sv.store, view_id, image_id, mode)
+
+
+def mask_and_timelapse(sv: Services, view_id: int, with_timelapse: bool = False):
+    """(mask overlay path, time-lapse GIF path or None)."""
+    ref_id = sv.store.views_by_id([view_id])[0]["reference_image_id"]
+    gif = timelapse(sv.store, view_id) if with_timelapse else None
+    return preview(sv.store, view_id, ref_id, "mask"), gif
+
+
+def act(sv: Services, view_id: int | None, action: str, value: str | None = None,
+        note: str | None = None, image_id: int | None = None,
+        client: str | None = None) -> str:
+    """Apply one decision; returns a one-line message for the user."""
+    if view_id is None:
+        return "Open a view first."
+    try:
+        if action == "undo":
+            state = undo(sv.store, view_id, client)
+            return "Nothing to undo." if state is None else \
+                f"Undone: view {view_id} is {state.status}, split {state.split}."
+        state = decide(sv.store, view_id, action, value, note, image_id, client)
+    except DecisionError as exc:
+        return f"⚠ {exc}"
+    return {"accept": f"View {view_id} accepted.",
+            "reject": f"View {view_id} rejected ({state.reason}).",
+            "split": f"View {view_id} is in the {state.split} split.",
+            "drop_image": f"Image {image_id} dropped from view {view_id}.",
+            "restore_image": f"Image {image_id} restored to view {view_id}."}[action]
+
+
+def neighbour(sv: Services, view_id: int | None, step: int, status: str) -> int | None:
+    """The next/previous view within the current filter (or the first one)."""
+    if view_id is None:
+        page = sv.store.view_page(status, limit=1)
+        return page[0]["id"] if page else None
+    return sv.store.view_neighbour(view_id, step, status) or view_id
+
+
+def view_choices() -> list[str]:
+    """Reasons offered when rejecting."""
+    return list(REASONS)
+
+
+def decision_log(sv: Services, view_id: int) -> str:
+    """The view's decisions as JSON lines (newest first), for the audit panel."""
+    return "\n".join(json.dumps({k: d[k] for k in ("id", "action", "value", "note", "image_id",
+                                                   "undoes", "at")})
+                     for d in reversed(sv.store.decisions(view_id))) or "no decisions yet"

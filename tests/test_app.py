@@ -1,0 +1,153 @@
+"""The review app: handlers without a browser, then the real thing in Chromium."""
+import os
+import shutil
+import socket
+import urllib.error
+import urllib.request
+
+import pytest
+
+from curator.app import review
+from curator.app.services import is_allowed, open_services
+from curator.store import Store
+
+
+@pytest.fixture
+def sv(views_store, tmp_path):
+    src, _ = views_store
+    path = str(tmp_path / "app.db")
+    src.backup(path)
+    return open_services(path)
+
+
+def test_grid_pages_by_key(sv, monkeypatch):
+    monkeypatch.setattr(review, "PAGE", 2)
+    seen, after = [], None
+    while True:
+        items, ids, after = review.grid_page(sv, "all", "any", "id", after)
+        seen += ids
+        assert len(items) == len(ids) <= 2
+        assert all(os.path.exists(p) and is_allowed(sv, p) for p, _ in items)
+        if len(ids) < 2:
+            break
+    assert seen == sorted(seen) == [v["id"] for v in sv.store.views()]
+    by_q = review.grid_page(sv, "to review", "any", "quality", None)[1]
+    q = {v["id"]: v["quality"] for v in sv.store.views()}
+    assert [q[i] for i in by_q] == sorted(q[i] for i in by_q)
+
+
+def test_review_handlers(sv):
+    first = review.neighbour(sv, None, 1, "to review")
+    second = review.neighbour(sv, first, 1, "to review")
+    assert first < second and review.neighbour(sv, second, -1, "to review") == first
+    assert "View %d" % first in review.view_header(sv, first)
+    assert len(review.strip(sv, first)) == sv.store.views_by_id([first])[0]["n_images"]
+    image_id, table = review.member_figures(sv, first, 1)
+    assert "ECC ρ" in table
+    for mode in review.OVERLAYS:
+        kind, value = review.overlay(sv, first, image_id, mode)
+        paths = value if kind == "slider" else (value,)
+        assert all(os.path.exists(p) and is_allowed(sv, p) for p in paths)
+    assert review.act(sv, first, "accept") == f"View {first} accepted."
+    assert review.act(sv, first, "reject", "other").startswith("⚠")  # needs a note
+    assert "rejected" in review.act(sv, second, "reject", "sky", "blue sky")
+    assert "Undone" in review.act(sv, second, "undo")
+    assert review.act(sv, None, "accept") == "Open a view first."
+    assert "accept" in review.decision_log(sv, first)
+
+
+def test_only_allowed_folders(sv, tmp_path):
+    assert is_allowed(sv, os.path.join(sv.cache, "x.jpg"))
+    assert not is_allowed(sv, "/etc/passwd")
+    link = os.path.join(sv.cache, "sneaky")
+    os.symlink("/etc", link)
+    assert not is_allowed(sv, os.path.join(link, "passwd"))
+
+
+def test_app_builds(sv):
+    from curator.app import build_app
+    assert build_app(sv) is not None
+
+
+# -- in a real browser ------------------------------------------------------------------------
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+
+
+def free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def server(sv, monkeypatch):
+    if not os.path.exists(CHROMIUM):
+        if os.environ.get("AMOS_REQUIRE_BROWSER"):
+            pytest.fail("chromium is required (AMOS_REQUIRE_BROWSER) but not installed")
+        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
+    pytest.importorskip("playwright")
+    from curator.app import serve
+    monkeypatch.setattr(review, "PAGE", 2)  # several pages even on a small store
+    demo, url = serve(sv, port=free_port(), block=False)
+    yield sv, url
+    demo.close()
+
+
+def test_review_in_the_browser(server, tmp_path):
+    from playwright.sync_api import expect, sync_playwright
+    sv, url = server
+    first, second = [v["id"] for v in sv.store.view_page("to review", limit=2)]
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=[
+            "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+        page = browser.new_page(viewport={"width": 1400, "height": 1000})
+        page.goto(url)
+        page.get_by_role("tab", name="Views").click()
+        expect(page.locator("#page-info")).to_contain_text("page 1")
+        page.locator("#btn-next-page").click()
+        expect(page.locator("#page-info")).to_contain_text("page 2")
+        page.locator("#btn-prev-page").click()
+        expect(page.locator("#page-info")).to_contain_text("page 1")
+        page.locator("#grid .thumbnail-item").first.click()
+        expect(page.locator("#view-header")).to_contain_text(f"View {first}")
+        page.screenshot(path=str(tmp_path / "review.png"))
+
+        page.locator("#view-header").click()  # focus the page, not a text field
+        page.keyboard.press("a")  # accept, then the app moves on to the next view
+        expect(page.locator("#message")).to_contain_text(f"View {first} accepted")
+        expect(page.locator("#view-header")).to_contain_text(f"View {second}")
+
+        page.locator("#note textarea").fill("a typed r is not a shortcut")
+        expect(page.locator("#message")).not_to_contain_text("rejected")
+        page.locator("#reason input").click()
+        page.get_by_role("option", name="sky").click()
+        page.locator("#view-header").click()
+        page.keyboard.press("r")
+        expect(page.locator("#message")).to_contain_text(f"View {second} rejected (sky")
+        page.keyboard.press("u")
+        expect(page.locator("#message")).to_contain_text("Undone")
+
+        page.reload()
+        page.get_by_role("tab", name="Views").click()
+        page.locator("#grid").wait_for()
+        page.locator("#filter input").click()
+        page.get_by_role("option", name="accepted").click()
+        expect(page.locator("#grid")).to_contain_text(f"#{first}")
+        browser.close()
+    fresh = Store(sv.store.path)  # what survived, read from the file by a new connection
+    assert fresh.views_by_id([first])[0]["status"] == "accepted"
+    assert fresh.views_by_id([second])[0]["status"] == "auto"
+    assert [d["action"] for d in fresh.decisions(second)] == ["reject", "undo"]
+
+
+def test_files_outside_allowed_folders_are_refused(server):
+    sv, url = server
+    inside = review.overlay(sv, review.neighbour(sv, None, 1, "to review"),
+                            sv.store.view_members(review.neighbour(sv, None, 1, "to review"))[1]
+                            ["image_id"], "blend")[1]
+    with urllib.request.urlopen(f"{url}gradio_api/file={inside}") as r:
+        assert r.status == 200
+    for path in ("/etc/passwd", os.path.join(sv.cache, "..", "app.db")):
+        with pytest.raises(urllib.error.HTTPError) as err:
+            urllib.request.urlopen(f"{url}gradio_api/file={path}")
+        assert err.value.code in (403, 404)
