@@ -17,17 +17,23 @@ $(BIN)/.installed: requirements-torch.txt requirements.txt requirements-dev.txt 
 
 venv: $(BIN)/.installed
 
-# The main job on the embedded demo archive: generate it (once), then run every stage.
+PORT    ?= 7860
+
+# The main job on the embedded demo archive: generate it (once), run every stage, report,
+# then open the review app on the demo store (Ctrl-C stops it).
 demo: venv
 	test -f $(DEMO)/archive/truth.json || $(BIN)/amos-curator synth $(DEMO)/archive --workers $(WORKERS)
 	$(BIN)/amos-curator run-all $(DEMO)/archive --db $(DEMO)/store.db --workers $(WORKERS) \
 		--truth $(DEMO)/archive/truth.json --sheet $(DEMO)/selection.png
+	$(BIN)/amos-curator serve --db $(DEMO)/store.db --port $(PORT)
 
 test: venv
 	$(BIN)/python -m pytest -q
 
 bench: venv
 	$(BIN)/python bench/filters.py
+	$(BIN)/python bench/register.py
+	$(BIN)/python bench/app.py
 
 clean:
 	rm -rf $(DEMO) .pytest_cache

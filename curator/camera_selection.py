@@ -93,15 +93,21 @@ def run_filter(store: Store, cfg: FilterConfig = FilterConfig(), executor: Execu
     return result
 
 
-def rethreshold(store: Store, cfg: FilterConfig) -> SelectionResult:
-    """Re-derive all verdicts from stored statistics with `cfg.thresholds` (no decoding)."""
+def judge(inputs: list[tuple[dict, list[dict]]], cfg: FilterConfig) -> list[tuple]:
+    """Verdicts for stored statistics (`Store.selection_inputs()`) under `cfg.thresholds`:
+    [(camera_id, image verdict rows, camera verdict)] - pure, nothing is written."""
     results = []
-    for cv, stats in store.selection_inputs():
+    for cv, stats in inputs:
         sizes = {s["image_id"]: (s["width"], s["height"]) for s in stats}
         counts = {k: cv[k] for k in ("n_images", "n_unreadable", "n_repeated")}
         rows, cam = _verdicts(stats, sizes, counts, cfg)
         results.append((cv["camera_id"], rows, {**cam, "stats_version": cv["stats_version"]}))
-    store.save_rethreshold(results)
+    return results
+
+
+def rethreshold(store: Store, cfg: FilterConfig) -> SelectionResult:
+    """Re-derive all verdicts from stored statistics with `cfg.thresholds` (no decoding)."""
+    store.save_rethreshold(judge(store.selection_inputs(), cfg))
     return _summary(store, len(store.cameras()), 0)
 
 

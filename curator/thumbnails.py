@@ -2,6 +2,7 @@
 served as static files by the app."""
 from __future__ import annotations
 
+import hashlib
 import os
 
 import cv2
@@ -14,7 +15,7 @@ SIZE = 256  # long side, pixels
 
 def thumbnail(cache: str, src: str, sha1: str | None, size: int = SIZE) -> str | None:
     """Path of the thumbnail of image file `src` (made if missing); None if unreadable."""
-    key = sha1 or f"p{abs(hash(src))}"
+    key = sha1 or "p" + hashlib.sha1(os.path.abspath(src).encode()).hexdigest()
     out = cache_path(cache, "thumbs", key[:2], f"{key}_{size}.jpg")
     if os.path.exists(out):
         return out

@@ -151,3 +151,22 @@ def test_files_outside_allowed_folders_are_refused(server):
         with pytest.raises(urllib.error.HTTPError) as err:
             urllib.request.urlopen(f"{url}gradio_api/file={path}")
         assert err.value.code in (403, 404)
+
+
+def test_cameras_handlers(sv):
+    from curator.app import cameras
+    items, cams, last = cameras.camera_grid(sv)
+    assert items and len(items) == len(cams) and last is None
+    th = cameras.current_thresholds(sv)
+    plots, text = cameras.try_thresholds(sv, {})
+    assert len(plots) == 4 and plots[0].shape[2] == 3
+    kept = len(sv.store.cameras("kept"))
+    assert f"**{kept}**" in text and "+0" in text
+    before = sv.store.rows("SELECT * FROM camera_verdicts ORDER BY camera_id")
+    _, loose = cameras.try_thresholds(sv, {"min_width": 100, "min_height": 100})
+    assert "come back" in loose and "+0" not in loose  # the low-res cameras would return
+    assert sv.store.rows("SELECT * FROM camera_verdicts ORDER BY camera_id") == before
+    assert "kept" in cameras.apply_thresholds(sv, {"min_lap_var": 10**6})
+    assert len(sv.store.cameras("kept")) == 0 and th.min_lap_var == 180.0
+    text, samples = cameras.camera_detail(sv, cams[0])
+    assert "Camera" in text and samples and all(os.path.exists(p) for p, _ in samples)

@@ -78,3 +78,16 @@ def test_process_executor_keeps_input_order():
     items = list(range(20))
     with ProcessExecutor(2) as ex:
         assert list(ex.map(_square, items)) == list(SerialExecutor().map(_square, items))
+
+
+def test_auth_option(tmp_path):
+    from curator.cli import parse_auth
+    from curator.config import ConfigError
+    assert parse_auth("ana:s3cret:x") == ("ana", "s3cret:x")
+    f = tmp_path / "pw"
+    f.write_text("bo:pw\n")
+    assert parse_auth(f"@{f}") == ("bo", "pw")
+    assert parse_auth(None) is None
+    for bad in ("nopassword", ":x", "x:"):
+        with pytest.raises(ConfigError):
+            parse_auth(bad)

@@ -12,6 +12,7 @@ import os
 import gradio as gr
 
 from curator.app import overview
+from curator.app.cameras_page import build_cameras
 from curator.app.services import Services
 from curator.app.views_page import build_review
 
@@ -39,6 +40,7 @@ def build_app(sv: Services) -> gr.Blocks:
 
                 refresh.click(show_overview, None, [plot, counts, runs])
                 demo.load(show_overview, None, [plot, counts, runs])
+            build_cameras(sv, demo)
             build_review(sv, demo, tabs)
     return demo
 

@@ -52,7 +52,7 @@ def strip(sv: Services, view_id: int):
     items = []
     ref_id = sv.store.views_by_id([view_id])[0]["reference_image_id"]
     for m in sv.store.view_members(view_id):
-        thumb = thumbnail(sv.cache, os.path.join(m["root"], m["path"]), None)
+        thumb = thumbnail(sv.cache, os.path.join(m["root"], m["path"]), m["sha1"])
         tag = "ref" if m["image_id"] == ref_id else f"ρ {_fmt(m['ecc_rho'])}"
         items.append((thumb, f"{(m['taken_at'] or '')[:16]} · {tag} · {m['status']}"))
     return items
@@ -87,6 +87,19 @@ def mask_and_timelapse(sv: Services, view_id: int, with_timelapse: bool = False)
     ref_id = sv.store.views_by_id([view_id])[0]["reference_image_id"]
     gif = timelapse(sv.store, view_id) if with_timelapse else None
     return preview(sv.store, view_id, ref_id, "mask"), gif
+
+
+def view_page(sv: Services, view_id: int, index: int, mode: str) -> dict:
+    """Everything the view page shows for one view, image and overlay mode."""
+    n = len(sv.store.view_members(view_id))
+    index = max(0, min(index, n - 1))
+    image_id, table = member_figures(sv, view_id, index)
+    kind, value = overlay(sv, view_id, image_id, mode)
+    mask_path, _ = mask_and_timelapse(sv, view_id)
+    return {"header": view_header(sv, view_id), "strip": strip(sv, view_id), "figures": table,
+            "slider": value if kind == "slider" else None,
+            "image": value if kind == "image" else None, "mask": mask_path,
+            "log": decision_log(sv, view_id), "index": index}
 
 
 def act(sv: Services, view_id: int | None, action: str, value: str | None = None,

@@ -16,10 +16,11 @@ SHORTCUTS = [("a", "accept"), ("r", "reject with the chosen reason"), ("t / e", 
 
 def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     """Add the Views (grid) and Review (one view) tabs to the enclosing Blocks."""
-    view_id, index, decided = gr.State(None), gr.State(1), gr.State([])
-    pages, last, ids = gr.State([None]), gr.State(None), gr.State([])
-
     with gr.Tab("Views", id="views"):
+        # Session state lives inside a tab: a component directly under gr.Tabs makes Gradio 6
+        # draw tab buttons twice.
+        view_id, index, decided = gr.State(None), gr.State(1), gr.State([])
+        pages, last, ids = gr.State([None]), gr.State(None), gr.State([])
         with gr.Row():
             status = gr.Dropdown(FILTERS, value="to review", label="Show", scale=1,
                                  elem_id="filter")
@@ -79,15 +80,11 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         if vid is None:
             return ("### Nothing to review with this filter", [], "", gr.update(value=None),
                     gr.update(value=None, visible=False), None, "", idx)
-        n = len(sv.store.view_members(vid))
-        idx = max(0, min(idx, n - 1))
-        image_id, table = review.member_figures(sv, vid, idx)
-        kind, value = review.overlay(sv, vid, image_id, how)
-        mask_path, _ = review.mask_and_timelapse(sv, vid)
-        return (review.view_header(sv, vid), review.strip(sv, vid), table,
-                gr.update(value=value if kind == "slider" else None, visible=kind == "slider"),
-                gr.update(value=value if kind == "image" else None, visible=kind == "image"),
-                mask_path, review.decision_log(sv, vid), idx)
+        p = review.view_page(sv, vid, idx, how)
+        return (p["header"], p["strip"], p["figures"],
+                gr.update(value=p["slider"], visible=p["slider"] is not None),
+                gr.update(value=p["image"], visible=p["image"] is not None),
+                p["mask"], p["log"], p["index"])
 
     shown = [header, strip, figures, slider, single, mask, log, index]
 

@@ -216,7 +216,7 @@ class PipelineQueries:
 
     def view_members(self, view_id: int) -> list[dict]:
         """A view's images with their registration rows, the reference first."""
-        return self.rows("SELECT vi.*, i.path, i.taken_at, i.width, i.height, c.root "
+        return self.rows("SELECT vi.*, i.path, i.taken_at, i.width, i.height, i.sha1, c.root "
                          "FROM view_images vi JOIN images i ON i.id = vi.image_id "
                          "JOIN views v ON v.id = vi.view_id JOIN cameras c ON c.id = v.camera_id "
                          "WHERE vi.view_id = ? ORDER BY vi.image_id != v.reference_image_id, "

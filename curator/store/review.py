@@ -31,6 +31,17 @@ class ReviewQueries:
             "JOIN images i ON i.id = v.reference_image_id JOIN cameras c ON c.id = v.camera_id "
             f"WHERE {' AND '.join(where)} ORDER BY {cols} LIMIT ?", args + [limit])
 
+    def camera_page(self, after: str | None = None, limit: int = 200) -> list[dict]:
+        """One page of the cameras grid by id, each with its verdict and a sample image."""
+        return self.rows(
+            "SELECT c.id, c.status, c.reason, c.n_images, c.root, cv.n_sampled, cv.n_passed, "
+            "(SELECT i.path FROM image_stats s JOIN images i ON i.id = s.image_id "
+            " LEFT JOIN image_verdicts v ON v.image_id = s.image_id "
+            " WHERE i.camera_id = c.id AND s.error IS NULL "
+            " ORDER BY v.passed DESC, i.id LIMIT 1) AS sample_path "
+            "FROM cameras c LEFT JOIN camera_verdicts cv ON cv.camera_id = c.id "
+            "WHERE c.id > ? ORDER BY c.id LIMIT ?", (after or "", limit))
+
     def view_neighbour(self, view_id: int, step: int, status: str = "to review") -> int | None:
         """The id of the next (step > 0) or previous view in id order within a filter."""
         op, direction = (">", "ASC") if step > 0 else ("<", "DESC")

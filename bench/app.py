@@ -1,0 +1,154 @@
+"""Responsiveness of the review app on a large store: 10 000 views, 1 000 000 images.
+
+The store is synthetic (rows only; every camera reuses the files of one demo camera, so the
+thumbnails exist once) and built through the Store API, then kept in /tmp for reruns. Prints:
+  - a page of 200 view thumbnails: the handler (query by key + thumbnail lookup) and the
+    HTTP fetch of its 200 thumbnail files from the running app (target < 300 ms);
+  - "accept and show the next view": decision + next id + the whole view page (< 150 ms).
+
+Usage: python bench/app.py [DEMO_STORE]   (default demo/store.db, after `make demo`)
+"""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import statistics
+import sys
+import time
+import http.client
+import urllib.parse
+import urllib.request
+from concurrent.futures import ThreadPoolExecutor
+
+from starlette.staticfiles import StaticFiles
+
+from curator.app import review, serve
+from curator.app.services import open_services
+from curator.store import Store
+from pipeline.archive import ImageRecord
+
+N_CAMERAS, PER_CAMERA, VIEW_SIZE = 10_000, 100, 50
+BIG = "/tmp/amos-bench-1m.db"
+
+
+def build(demo_db: str) -> None:
+    demo = Store(demo_db)
+    view = demo.views(status="auto")[0]
+    members = demo.view_members(view["id"])
+    root = members[0]["root"]
+    files = [m["path"] for m in members]
+    big = Store(BIG + ".tmp")
+    H = json.dumps([1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0])
+    big.add_cameras([(f"{c:08d}", root) for c in range(N_CAMERAS)])
+    for c in range(N_CAMERAS):
+        cam = f"{c:08d}"
+        big.add_images(cam, [ImageRecord(files[i] if i < len(files) else f"extra/{i}.jpg",
+                                         None, members[0]["width"], members[0]["height"],
+                                         "JPEG", 1, 1, None, None) for i in range(PER_CAMERA)])
+        ids = [im["id"] for im in big.camera_images(cam)][:VIEW_SIZE]
+        rows = [{"image_id": i, "h_initial": H, "inliers": 500, "sad": 0.0, "corner_px": 0.0,
+                 "status": "pending"} for i in ids]
+        big.save_views(cam, [{"reference_image_id": ids[0], "status": "auto", "reason": None,
+                              "n_found": VIEW_SIZE, "n_images": VIEW_SIZE, "members": rows}],
+                       "bench", {"clusters": 1, "singletons": 0, "kept": 1, "images": 100})
+        vid = big.views(camera_id=cam)[0]["id"]
+        big.save_registration(vid, [{"image_id": i, "h_refined": H, "ecc_rho": 0.9 + (i % 97)
+                                     / 1000, "corner_err": 0.1, "status": "ok"} for i in ids],
+                              {"registered": 1, "quality": 0.9 + (c % 89) / 1000,
+                               "mask_path": view["mask_path"]}, "bench")
+        if c % 1000 == 999:
+            print(f"  built {c + 1} cameras", file=sys.stderr)
+    big.close()  # the last connection checkpoints the WAL into the file before the rename
+    os.replace(BIG + ".tmp", BIG)
+
+
+def timed(fn, n=20):
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times) * 1e3
+
+
+def main(demo_db: str) -> None:
+    if not os.path.exists(BIG):
+        print(f"building {BIG} (once) ...", file=sys.stderr)
+        build(demo_db)
+    # the demo cache holds the thumbnails/previews of the reused files
+    cache = os.path.splitext(os.path.abspath(demo_db))[0] + ".cache"
+    big_cache = os.path.splitext(BIG)[0] + ".cache"
+    if not os.path.exists(big_cache):
+        os.symlink(cache, big_cache)
+    sv = open_services(BIG)
+    counts = sv.store.counts()
+    print(f"store: {counts['views']} views, {counts['images']} images, "
+          f"{counts['view_images']} view images")
+    mid = sv.store.view_page("to review", limit=1, after=(N_CAMERAS // 2,))[0]["id"]
+    review.grid_page(sv, "to review", "any", "id")  # thumbnails exist from here on
+    t_first = timed(lambda: review.grid_page(sv, "to review", "any", "id"))
+    t_mid = timed(lambda: review.grid_page(sv, "to review", "any", "id", [mid]))
+    t_q = timed(lambda: review.grid_page(sv, "to review", "any", "quality", [0.95, mid]))
+    items = review.grid_page(sv, "to review", "any", "id")[0]
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    demo, url = serve(sv, port=port, block=False)
+    try:
+        host = urllib.parse.urlparse(url)
+
+        # The peer: the same files from a bare Starlette StaticFiles route in the same server.
+        thumbs = os.path.join(sv.cache, "thumbs")
+        demo.server_app.mount("/bare", StaticFiles(directory=thumbs), name="bare")
+
+        def fetch(paths, bare=False):  # one kept-alive connection, as a browser holds them
+            conn = http.client.HTTPConnection(host.hostname, host.port)
+            for path in paths:
+                conn.request("GET", f"/bare/{os.path.relpath(path, thumbs)}" if bare else
+                             f"/gradio_api/file={urllib.parse.quote(path)}")
+                resp = conn.getresponse()
+                assert resp.status == 200, resp.status
+                resp.read()
+            conn.close()
+
+        paths = [p for p, _ in items]
+
+        def fetch_serial():
+            fetch(paths)
+
+        def fetch_like_a_browser():  # 6 connections per host, as browsers use
+            with ThreadPoolExecutor(6) as pool:
+                list(pool.map(fetch, [paths[k::6] for k in range(6)]))
+
+        t_serial = timed(fetch_serial, 3)
+        t_http = timed(fetch_like_a_browser, 5)
+        t_bare = timed(lambda: fetch(paths, bare=True), 3)
+    finally:
+        demo.close()
+    print(f"page of 200 views, handler (first page)   {t_first:7.1f} ms")
+    print(f"page of 200 views, handler (middle, by id) {t_mid:6.1f} ms")
+    print(f"page of 200 views, handler (by quality)  {t_q:7.1f} ms")
+    print(f"200 thumbnails over HTTP, 1 connection   {t_serial:7.1f} ms")
+    print(f"200 thumbnails over HTTP, 6 connections  {t_http:7.1f} ms")
+    print(f"  peer: bare StaticFiles, 1 connection   {t_bare:7.1f} ms  "
+          f"(the app's file route costs {t_serial / t_bare:.2f}x of it)")
+    total = t_mid + t_http
+    print(f"page of 200 thumbnails, total            {total:7.1f} ms  (target < 300; "
+          f"{total / 300:.2f}x of it)")
+
+    views = iter(v["id"] for v in sv.store.view_page("to review", limit=40, after=(mid,)))
+
+    def accept_and_next():
+        vid = next(views)
+        review.act(sv, vid, "accept", client="bench")
+        review.view_page(sv, review.neighbour(sv, vid, 1, "to review"), 1, "slider")
+
+    t_acc = timed(accept_and_next, 20)
+    print(f"accept + show next view                  {t_acc:7.1f} ms  (target < 150; "
+          f"{t_acc / 150:.2f}x of it)")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1] if len(sys.argv) > 1 else "demo/store.db")

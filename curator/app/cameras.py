@@ -1,0 +1,83 @@
+"""Handlers of the cameras screen: the camera grid, the filter statistics with thresholds
+that can be tried live (re-thresholding stored numbers, never pixels), and one camera's
+sampled images with why each passed or failed."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+
+from curator.app.services import Services
+from curator.camera_selection import judge, rethreshold
+from curator.thumbnails import thumbnail
+from pipeline.filters import FilterConfig, Thresholds
+from pipeline.plots import histogram
+
+# statistic -> (threshold field, title, log scale)
+STATS = {"lap_var": ("min_lap_var", "Var(Laplacian) - f3 sharp", True),
+         "mean_luma": ("min_mean_luma", "mean intensity - f4 not black", False),
+         "sky_frac": ("max_sky_frac", "sky fraction - f1 not empty", False),
+         "dyn_score": ("max_dyn_score", "moving pixels - f2 not dynamic", False)}
+PAGE = 200
+
+
+def current_thresholds(sv: Services) -> Thresholds:
+    """The thresholds the stored verdicts were made with (defaults before any filter run)."""
+    rows = sv.store.rows("SELECT config_json FROM camera_verdicts LIMIT 1")
+    if not rows:
+        return Thresholds()
+    return Thresholds(**json.loads(rows[0]["config_json"])["thresholds"])
+
+
+def try_thresholds(sv: Services, values: dict) -> tuple[list, str]:
+    """(histogram images, what these thresholds would keep) without writing anything."""
+    inputs = sv.store.selection_inputs()
+    cfg = FilterConfig(thresholds=dataclasses.replace(current_thresholds(sv), **values))
+    results = judge(inputs, cfg)
+    kept_now = {c["id"] for c in sv.store.cameras("kept")}
+    kept_new = {cam for cam, _, v in results if v["kept"]}
+    stats = [s for _, rows in inputs for s in rows]
+    plots = [histogram([s[k] for s in stats], getattr(cfg.thresholds, f), title, log)
+             for k, (f, title, log) in STATS.items()]
+    text = (f"With these thresholds **{len(kept_new)}** of {len(results)} cameras are kept "
+            f"(now {len(kept_now)}): **+{len(kept_new - kept_now)}** come back, "
+            f"**−{len(kept_now - kept_new)}** would be rejected.")
+    return plots, text
+
+
+def apply_thresholds(sv: Services, values: dict) -> str:
+    """Re-decide every camera with these thresholds (stored statistics only)."""
+    cfg = FilterConfig(thresholds=dataclasses.replace(current_thresholds(sv), **values))
+    r = rethreshold(sv.store, cfg)
+    return f"Applied: {r.n_kept} cameras kept, {r.n_rejected} rejected."
+
+
+def camera_grid(sv: Services, after: str | None = None):
+    """(gallery items, camera ids, last id) of one page of cameras."""
+    rows = sv.store.camera_page(after, PAGE)
+    items = []
+    for r in rows:
+        thumb = thumbnail(sv.cache, os.path.join(r["root"], r["sample_path"]), None) \
+            if r["sample_path"] else None
+        mark = {"kept": "✔", "rejected": "✖"}.get(r["status"], "○")
+        passed = f"{r['n_passed']}/{r['n_sampled']}" if r["n_sampled"] is not None else "—"
+        items.append((thumb, f"{mark} {r['id']} · {passed}"))
+    return [i for i in items if i[0]], [r["id"] for r in rows if r["sample_path"]], \
+        (rows[-1]["id"] if len(rows) == PAGE else None)
+
+
+def camera_detail(sv: Services, camera_id: str):
+    """(markdown summary, gallery of the sampled images with their numbers and verdicts)."""
+    cam = next(c for c in sv.store.cameras() if c["id"] == camera_id)
+    text = (f"### Camera {camera_id}: {cam['status']}\n{cam['reason'] or ''}  \n"
+            f"{cam['n_images']} images, {cam['n_unreadable']} unreadable")
+    items = []
+    for im in sv.store.sampled_images(camera_id):
+        if im["stats_error"]:
+            continue
+        verdict = "✔ pass" if im["passed"] else f"✖ {im['fails']}"
+        dyn = "—" if im["dyn_score"] is None else f"{im['dyn_score']:.3f}"
+        items.append((thumbnail(sv.cache, os.path.join(cam["root"], im["path"]), im["sha1"]),
+                      f"{verdict} · lap {im['lap_var']:.0f} · luma {im['mean_luma']:.0f} · "
+                      f"sky {im['sky_frac']:.2f} · dyn {dyn}"))
+    return text, items

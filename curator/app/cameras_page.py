@@ -1,0 +1,63 @@
+"""The cameras screen as Gradio components wired to `curator.app.cameras`."""
+from __future__ import annotations
+
+import gradio as gr
+
+from curator.app import cameras
+from curator.app.services import Services
+
+
+def build_cameras(sv: Services, demo: gr.Blocks) -> None:
+    """Add the Cameras tab: thresholds tried live, the grid, one camera's samples."""
+    with gr.Tab("Cameras", id="cameras"):
+        ids = gr.State([])
+        th = cameras.current_thresholds(sv)
+        with gr.Row():
+            sliders = {
+                "min_lap_var": gr.Slider(0, 2000, th.min_lap_var, step=10,
+                                         label="f3: Var(Laplacian) at least"),
+                "min_mean_luma": gr.Slider(0, 255, th.min_mean_luma, step=1,
+                                           label="f4: mean intensity above"),
+                "max_sky_frac": gr.Slider(0, 1, th.max_sky_frac, step=0.01,
+                                          label="f1: sky fraction below"),
+                "max_dyn_score": gr.Slider(0, 0.3, th.max_dyn_score, step=0.005,
+                                           label="f2: moving pixels at most"),
+                "min_passed": gr.Slider(1, 20, th.min_passed, step=1,
+                                        label="camera kept with at least n of 20 passing"),
+            }
+        with gr.Row():
+            plots = [gr.Image(show_label=False, height=200, format="png") for _ in cameras.STATS]
+        with gr.Row():
+            effect = gr.Markdown(elem_id="threshold-effect")
+            apply = gr.Button("Apply these thresholds", variant="primary", elem_id="btn-apply")
+        applied = gr.Markdown()
+        grid = gr.Gallery(columns=8, height=420, allow_preview=False, object_fit="cover",
+                          show_label=False, elem_id="camera-grid")
+        detail = gr.Markdown()
+        samples = gr.Gallery(columns=5, height=460, allow_preview=True, object_fit="contain",
+                             label="sampled images and why each passed or failed")
+
+    names = list(sliders)
+
+    def try_them(*values):
+        imgs, text = cameras.try_thresholds(sv, dict(zip(names, values)))
+        return (*imgs, text)
+
+    for s in sliders.values():
+        s.release(try_them, list(sliders.values()), plots + [effect])
+
+    def load_grid():
+        items, cams, _ = cameras.camera_grid(sv)
+        return items, cams
+
+    def do_apply(*values):
+        return cameras.apply_thresholds(sv, dict(zip(names, values))), *load_grid()
+
+    apply.click(do_apply, list(sliders.values()), [applied, grid, ids])
+
+    def open_camera(cams, evt: gr.SelectData):
+        return cameras.camera_detail(sv, cams[evt.index])
+
+    grid.select(open_camera, [ids], [detail, samples])
+    demo.load(lambda *v: (*try_them(*v), *load_grid()), list(sliders.values()),
+              plots + [effect, grid, ids])
