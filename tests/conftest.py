@@ -72,3 +72,12 @@ def views_store(small_archive, tmp_path_factory):
         run_views(store, executor=ex)
         run_register(store, executor=ex)
     return store, truth
+
+
+@pytest.fixture
+def views_copy(views_store, tmp_path):
+    """Path of a private copy of the registered small store (tests may change it)."""
+    src, _ = views_store
+    path = str(tmp_path / "copy.db")
+    src.backup(path)
+    return path

@@ -13,11 +13,8 @@ from curator.store import Store
 
 
 @pytest.fixture
-def sv(views_store, tmp_path):
-    src, _ = views_store
-    path = str(tmp_path / "app.db")
-    src.backup(path)
-    return open_services(path)
+def sv(views_copy):
+    return open_services(views_copy)
 
 
 def test_grid_pages_by_key(sv, monkeypatch):

@@ -11,11 +11,8 @@ from curator.views_stage import run_views
 
 
 @pytest.fixture
-def store(views_store, tmp_path):
-    src, _ = views_store
-    copy = str(tmp_path / "review.db")
-    src.backup(copy)
-    return Store(copy)
+def store(views_copy):
+    return Store(views_copy)
 
 
 def reviewable(store):
