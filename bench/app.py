@@ -23,6 +23,8 @@ from concurrent.futures import ThreadPoolExecutor
 
 from starlette.staticfiles import StaticFiles
 
+from gradio_client import Client
+
 from curator.app import review, serve
 from curator.app.services import open_services
 from curator.store import Store
@@ -125,6 +127,11 @@ def main(demo_db: str) -> None:
         t_serial = timed(fetch_serial, 3)
         t_http = timed(fetch_like_a_browser, 5)
         t_bare = timed(lambda: fetch(paths, bare=True), 3)
+        # What the app does: one HTML payload per page with the thumbnails inlined.
+        client = Client(url, verbose=False)
+        payload = client.predict("to review", "any", "id", api_name="/views_page")
+        t_page = timed(lambda: client.predict("to review", "any", "id",
+                                              api_name="/views_page"), 10)
     finally:
         demo.close()
     print(f"page of 200 views, handler (first page)   {t_first:7.1f} ms")
@@ -134,9 +141,11 @@ def main(demo_db: str) -> None:
     print(f"200 thumbnails over HTTP, 6 connections  {t_http:7.1f} ms")
     print(f"  peer: bare StaticFiles, 1 connection   {t_bare:7.1f} ms  "
           f"(the app's file route costs {t_serial / t_bare:.2f}x of it)")
-    total = t_mid + t_http
-    print(f"page of 200 thumbnails, total            {total:7.1f} ms  (target < 300; "
-          f"{total / 300:.2f}x of it)")
+    t_html = timed(lambda: review.grid_html(sv, "to review", "any", "id"))
+    print(f"one-payload page, handler (query + inlining) {t_html:5.1f} ms")
+    print(f"one-payload page over HTTP (gradio_client) {t_page:6.1f} ms  (target < 300; "
+          f"{t_page / 300:.2f}x of it; {len(payload) / 1e6:.1f} MB, {payload.count('amos-tile')} "
+          f"tiles) <- what the app serves")
 
     views = iter(v["id"] for v in sv.store.view_page("to review", limit=40, after=(mid,)))
 

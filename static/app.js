@@ -34,3 +34,16 @@
     if (button && button.offsetParent !== null) { button.click(); ev.preventDefault(); }
   });
 })();
+
+// The views grid is one HTML payload; a click on a tile opens that view: its id goes into a
+// hidden textbox, then a hidden button sends it to the server.
+document.addEventListener("click", function (ev) {
+  const tile = ev.target.closest && ev.target.closest(".amos-tile");
+  if (!tile) return;
+  const box = document.querySelector("#open-view textarea, #open-view input");
+  if (!box) return;
+  box.value = tile.dataset.view + ":" + Date.now();
+  box.dispatchEvent(new Event("input", { bubbles: true }));
+  const btn = document.querySelector("#btn-open-view");
+  setTimeout(function () { (btn.tagName === "BUTTON" ? btn : btn.querySelector("button")).click(); }, 0);
+});

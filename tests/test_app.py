@@ -105,7 +105,7 @@ def test_review_in_the_browser(server, tmp_path):
         expect(page.locator("#page-info")).to_contain_text("page 2")
         page.locator("#btn-prev-page").click()
         expect(page.locator("#page-info")).to_contain_text("page 1")
-        page.locator("#grid .thumbnail-item").first.click()
+        page.locator("#grid .amos-tile").first.click()
         expect(page.locator("#view-header")).to_contain_text(f"View {first}")
         page.screenshot(path=str(tmp_path / "review.png"))
 

@@ -2,6 +2,8 @@
 testable without a browser. No SQL and no image algorithm here."""
 from __future__ import annotations
 
+import base64
+import html
 import json
 import os
 
@@ -11,6 +13,7 @@ from curator.previews import preview, timelapse
 from curator.thumbnails import thumbnail
 
 PAGE = 200  # views per grid page
+GRID_THUMB = 160  # long side of the grid's inlined thumbnails
 OVERLAYS = ("slider", "difference", "checkerboard", "blend", "flicker")
 
 
@@ -18,18 +21,37 @@ def _key(row: dict, order: str):
     return (row["quality"], row["id"]) if order == "quality" else (row["id"],)
 
 
-def grid_page(sv: Services, status: str, split: str, order: str, after=None):
+def grid_page(sv: Services, status: str, split: str, order: str, after=None,
+              size: int = GRID_THUMB):
     """(gallery items, view ids, key of the last row) of one page, fetched by key."""
     rows = sv.store.view_page(status, None if split == "any" else split, order,
                               tuple(after) if after else None, PAGE)
     items = []
     for r in rows:
-        thumb = thumbnail(sv.cache, os.path.join(r["root"], r["ref_path"]), r["ref_sha1"])
+        thumb = thumbnail(sv.cache, os.path.join(r["root"], r["ref_path"]), r["ref_sha1"], size)
         q = "—" if r["quality"] is None else f"{r['quality']:.2f}"
         mark = {"accepted": "✔", "rejected": "✖", "dropped": "·"}.get(r["status"], "○")
         split = {"train": " · train", "test": " · test"}.get(r["split"], "")
         items.append((thumb, f"{mark} #{r['id']} · {r['n_images']} · ρ{q}{split}"))
     return items, [r["id"] for r in rows], (list(_key(rows[-1], order)) if rows else None)
+
+
+def grid_html(sv: Services, status: str, split: str, order: str, after=None):
+    """One grid page as a single HTML payload with the thumbnails inlined (data URIs), so a
+    page of 200 views is one response instead of 200 file requests (~2.4 ms each from Python
+    here). Returns (html, view ids, key of the last row)."""
+    items, ids, last = grid_page(sv, status, split, order, after)
+    tiles = []
+    for (path, caption), vid in zip(items, ids):
+        src = ""
+        if path:
+            with open(path, "rb") as f:
+                src = "data:image/jpeg;base64," + base64.b64encode(f.read()).decode()
+        tiles.append(f'<button class="amos-tile" data-view="{vid}" title="{html.escape(caption)}">'
+                     f'<img src="{src}" alt="view {vid}" loading="lazy">'
+                     f'<span>{html.escape(caption)}</span></button>')
+    body = "".join(tiles) or '<p class="amos-empty">No views with this filter.</p>'
+    return f'<div class="amos-grid">{body}</div>', ids, last
 
 
 def _fmt(v, spec=".2f"):

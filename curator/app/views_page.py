@@ -30,8 +30,16 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
             prev_page = gr.Button("◀ Previous page", elem_id="btn-prev-page", scale=1)
             next_page = gr.Button("Next page ▶", elem_id="btn-next-page", scale=1)
         page_info = gr.Markdown(elem_id="page-info")
-        grid = gr.Gallery(columns=8, height=660, allow_preview=False, object_fit="cover",
-                          show_label=False, elem_id="grid")
+        grid = gr.HTML(elem_id="grid")
+        # app.js puts the id of a clicked tile here (one payload per page, no per-image files)
+        opened = gr.Textbox(visible="hidden", elem_id="open-view")
+        open_btn = gr.Button(visible="hidden", elem_id="btn-open-view")
+
+        def views_page(status: str = "to review", split: str = "any", order: str = "id") -> str:
+            """The first grid page as HTML (the same call the grid makes), for HTTP clients."""
+            return first_page(status, split, order)[0]
+
+        gr.api(views_page, api_name="views_page", concurrency_limit=None)
 
     with gr.Tab("Review", id="review"):
         header = gr.Markdown(elem_id="view-header")
@@ -90,26 +98,29 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
 
     def load(st, sp, od, start_keys):
         """Grid pages are fetched by key: `start_keys` holds the first key of each page seen."""
-        items, vids, last_key = review.grid_page(sv, st, sp, od, start_keys[-1])
+        page, vids, last_key = review.grid_html(sv, st, sp, od, start_keys[-1])
         more = len(vids) == review.PAGE
-        info = f"page {len(start_keys)} · {len(items)} views" + \
-            ("" if items else " — none with this filter") + ("" if more else " · last page")
-        return items, vids, info, start_keys, last_key if more else None
+        info = f"page {len(start_keys)} · {len(vids)} views" + \
+            ("" if vids else " — none with this filter") + ("" if more else " · last page")
+        return page, vids, info, start_keys, last_key if more else None
 
     grid_out = [grid, ids, page_info, pages, last]
+    def first_page(st, sp, od):
+        return load(st, sp, od, [None])
+
     for widget in (status, split, order):
-        widget.change(lambda st, sp, od: load(st, sp, od, [None]), [status, split, order],
-                      grid_out)
+        widget.change(first_page, [status, split, order], grid_out)
+
     next_page.click(lambda st, sp, od, p, k: load(st, sp, od, p + [k] if k else p),
                     [status, split, order, pages, last], grid_out)
     prev_page.click(lambda st, sp, od, p: load(st, sp, od, p[:-1] or [None]),
                     [status, split, order, pages], grid_out)
 
-    def open_view(vids, evt: gr.SelectData):
-        return vids[evt.index], 1, gr.Tabs(selected="review")
+    def open_view(text):
+        return int(text.split(":")[0]), 1, gr.Tabs(selected="review")
 
-    grid.select(open_view, [ids], [view_id, index, tabs]).then(show, [view_id, index, mode],
-                                                               shown)
+    open_btn.click(open_view, [opened], [view_id, index, tabs]).then(
+        show, [view_id, index, mode], shown)
     def pick_image(evt: gr.SelectData):
         return evt.index
 
