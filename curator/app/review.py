@@ -32,7 +32,7 @@ def grid_page(sv: Services, status: str, split: str, order: str, after=None,
         q = "—" if r["quality"] is None else f"{r['quality']:.2f}"
         mark = {"accepted": "✔", "rejected": "✖", "dropped": "·"}.get(r["status"], "○")
         split = {"train": " · train", "test": " · test"}.get(r["split"], "")
-        items.append((thumb, f"{mark} #{r['id']} · {r['n_images']} · ρ{q}{split}"))
+        items.append((thumb, f"{mark} #{r['id']} · {r['n_images']} img · ρ {q}{split}"))
     return items, [r["id"] for r in rows], (list(_key(rows[-1], order)) if rows else None)
 
 

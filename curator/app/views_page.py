@@ -101,7 +101,8 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         page, vids, last_key = review.grid_html(sv, st, sp, od, start_keys[-1])
         more = len(vids) == review.PAGE
         info = f"page {len(start_keys)} · {len(vids)} views" + \
-            ("" if vids else " — none with this filter") + ("" if more else " · last page")
+            ("" if vids else " — none with this filter") + ("" if more else " · last page") + \
+            " · ○ to review ✔ accepted ✖ rejected · dropped · ρ = worst ECC correlation"
         return page, vids, info, start_keys, last_key if more else None
 
     grid_out = [grid, ids, page_info, pages, last]
