@@ -33,7 +33,10 @@ STORE_STAGES = {
     "register": (RegisterConfig, run_register, "view",
                  "precise registration (ECC) of every kept view, and its mask"),
 }
+from curator.export import ExportConfig  # noqa: E402  (after STORE_STAGES for readability)
+
 CONFIGS = {"synth": SynthConfig, "ingest": IngestConfig, "filter": FilterConfig,
+           "export": ExportConfig,
            **{name: spec[0] for name, spec in STORE_STAGES.items()}}
 
 
@@ -80,6 +83,12 @@ def build_parser() -> argparse.ArgumentParser:
     for name, (_, _, _, text) in STORE_STAGES.items():
         p = sub.add_parser(name, help=text)
         _db(p), _workers(p), _settings(p)
+
+    p = sub.add_parser("export", help="AMOS Patches files, AMOS Views folders and manifest")
+    _db(p)
+    p.add_argument("--out", required=True, help="export folder (refused if it exists)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing export")
+    _settings(p)
 
     p = sub.add_parser("serve", help="the review web app on the store")
     _db(p)
@@ -156,6 +165,19 @@ def cmd_store_stage(a) -> int:
         r = runner(Store(a.db), cfg, ex, _bar(a.command, unit))
     details = ", ".join(f"{k} {v}" for k, v in r.summary.items())
     print(f"{a.command}: {r.n_units} {unit}s, {r.n_computed} computed now; {details}")
+    return 0
+
+
+def cmd_export(a) -> int:
+    from curator.export import ExportError, run_export
+    cfg = apply_overrides(ExportConfig(), a.overrides)
+    try:
+        r = run_export(Store(a.db), a.out, cfg, a.overwrite, _bar("export", "view"))
+    except ExportError as exc:
+        raise ConfigError(str(exc)) from None
+    c = r.counts
+    print(f"export: {c['train_sets']} train sets from {c['train_views']} views, "
+          f"{c['test_sets']} test sets from {c['test_views']} views -> {r.path}\n  {r.note}")
     return 0
 
 
@@ -247,7 +269,8 @@ def cmd_run_all(a) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `amos-curator` / `python -m curator`; returns the exit status."""
     a = build_parser().parse_args(argv)
-    handlers = {"synth": cmd_synth, "ingest": cmd_ingest, "filter": cmd_filter, "serve": cmd_serve,
+    handlers = {"synth": cmd_synth, "ingest": cmd_ingest, "filter": cmd_filter,
+                "serve": cmd_serve, "export": cmd_export,
                 "config": cmd_config, "report": cmd_report, "run-all": cmd_run_all}
     handler = handlers.get(a.command, cmd_store_stage)
     try:

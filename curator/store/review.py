@@ -2,6 +2,8 @@
 decisions log with the view state derived from it."""
 from __future__ import annotations
 
+import datetime as dt
+import json
 from typing import Callable
 
 # grid orders: name -> (sort columns, SQL expression of the key)
@@ -96,3 +98,23 @@ class ReviewQueries:
         rows = self.rows("SELECT DISTINCT v.camera_id, v.id FROM decisions d "
                          "JOIN views v ON v.id = d.view_id")
         return {r["camera_id"] for r in rows}, {r["id"] for r in rows}
+
+    # -- exports -----------------------------------------------------------------------------
+    def record_export(self, path: str, params: dict, counts: dict, sets: list[dict]) -> int:
+        """Remember an export and the patch sets it wrote (for loss heatmaps later)."""
+        with self.write() as db:
+            export_id = db["exports"].insert({"path": path, "params_json": json.dumps(params),
+                                              "counts_json": json.dumps(counts),
+                                              "created_at": dt.datetime.now(dt.timezone.utc)
+                                              .isoformat(timespec="seconds")}).last_pk
+            db["patch_sets"].insert_all([{**s, "export_id": export_id} for s in sets],
+                                        batch_size=5000)
+            return export_id
+
+    def decision_ids(self, view_ids: list[int]) -> list[int]:
+        """Ids of the decisions on these views (what an export was based on)."""
+        if not view_ids:
+            return []
+        marks = ",".join("?" * len(view_ids))
+        return [r["id"] for r in self.rows(
+            f"SELECT id FROM decisions WHERE view_id IN ({marks}) ORDER BY id", view_ids)]

@@ -65,5 +65,16 @@ def _m3_review(db: sqlite_utils.Database) -> None:
     db["decisions"].create_index(["view_id", "id"])
 
 
+def _m4_exports(db: sqlite_utils.Database) -> None:
+    db["exports"].create({"id": int, "path": str, "params_json": str, "counts_json": str,
+                          "created_at": str}, pk="id")
+    db["patch_sets"].create({"id": int, "export_id": int, "view_id": int, "split": str,
+                             "x": float, "y": float, "scale": float, "angle": float,
+                             "method": str}, pk="id",
+                            foreign_keys=[("export_id", "exports", "id"),
+                                          ("view_id", "views", "id")])
+    db["patch_sets"].create_index(["export_id", "view_id"])
+
+
 # Append only; a migration's index + 1 is the schema version it brings the store to.
-MIGRATIONS = [_m1_foundation, _m2_views, _m3_review]
+MIGRATIONS = [_m1_foundation, _m2_views, _m3_review, _m4_exports]

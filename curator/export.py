@@ -1,0 +1,225 @@
+"""The `export` stage: AMOS Patches files, AMOS Views folders and a manifest (thesis:
+"Extracting AMOS Patches", "AMOS Patches Test Set").
+
+Which views: accepted views go to training and views marked `test` to the test file; when no
+view was reviewed at all, every registered view goes to training (the manifest says so) and
+`test_views` of them, chosen by seed, are held out. Files of one kind must share an image
+count: views with fewer images are padded with empty patches marked False in `patches_mask`.
+Everything is written into `<out>.partial-<pid>` and renamed at the end, so a killed export
+never leaves a folder that looks complete.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+from dataclasses import dataclass, field
+from typing import Callable, Iterable
+
+import cv2
+import numpy as np
+
+from curator.cache import cache_root
+from curator.config import to_dict
+from curator.store import Store
+from pipeline.contact_sheet import write_png
+from pipeline.detect import (HessianConfig, SamplingConfig, hessian_points, representative_image,
+                             sample_points, sift_points)
+from pipeline.imageio import FULL, read_gray
+from pipeline.patchfile import save_brown, save_patches, to_brown
+from pipeline.patches import collisions, cut_view, draw_points, laf, patch_sheet
+
+
+class ExportError(ValueError):
+    """An export that cannot be made; the message says why and what to do."""
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    """Settings of the export stage."""
+
+    method: str = "hessian"      # train centres: hessian (2020, deterministic) or sampling (2019)
+    detector: HessianConfig = field(default_factory=HessianConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
+    sets_total: int = 30000      # with method=sampling: sets over all views, by view area
+    test_images: int = 10        # the test file uses the first 10 images of each test view
+    test_views: int = 0          # when nothing was reviewed: hold out this many views as test
+    collisions: bool = False     # also store, per set, the colliding sets of its view
+    brown_pairs: int = 0         # > 0: also write train_brown.pt with this many test pairs
+    seed: int = 0                # angles, sampling and held-out views
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    """What an export wrote."""
+
+    path: str
+    counts: dict
+    note: str
+
+
+def select_views(store: Store, cfg: ExportConfig) -> tuple[list[dict], list[dict], str]:
+    """(train views, test views, a note on how they were chosen)."""
+    views = [v for v in store.views() if v["registered"] == 1 and v["status"] != "dropped"]
+    reviewed = [v for v in views if v["status"] in ("accepted", "rejected") or
+                v["split"] != "none"]
+    if reviewed:
+        test = [v for v in views if v["split"] == "test" and v["status"] != "rejected"]
+        train = [v for v in views if v["status"] == "accepted" and v["split"] != "test"]
+        return train, test, f"reviewed: {len(train)} accepted train views, {len(test)} test views"
+    rng = np.random.default_rng(cfg.seed)
+    held = set(rng.choice([v["id"] for v in views], min(cfg.test_views, len(views)),
+                          replace=False).tolist()) if views and cfg.test_views else set()
+    return ([v for v in views if v["id"] not in held], [v for v in views if v["id"] in held],
+            f"nothing was reviewed: all {len(views)} registered views exported "
+            f"({len(held)} held out as test by seed {cfg.seed})")
+
+
+def view_names(views: list[dict]) -> dict[int, str]:
+    """Folder name per view: `<camID>`, or `<camID>_<k>` when a camera has several."""
+    per_cam: dict[str, list[int]] = {}
+    for v in sorted(views, key=lambda v: v["id"]):
+        per_cam.setdefault(v["camera_id"], []).append(v["id"])
+    return {vid: cam if len(ids) == 1 else f"{cam}_{k}" for cam, ids in per_cam.items()
+            for k, vid in enumerate(ids)}
+
+
+def _load(store: Store, view: dict, limit: int | None):
+    members = [m for m in store.view_members(view["id"]) if m["status"] == "ok"][:limit]
+    grays = [read_gray(os.path.join(m["root"], m["path"]), FULL) for m in members]
+    Hs = [np.array(json.loads(m["h_refined"])).reshape(3, 3) for m in members]
+    mask = cv2.imread(os.path.join(cache_root(store.path), view["mask_path"]),
+                      cv2.IMREAD_GRAYSCALE) if view["mask_path"] else None
+    return members, grays, Hs, mask
+
+
+def _cut(grays, Hs, mask, cfg: ExportConfig, rng, test: bool, n_sample: int):
+    if test:
+        pts, angles = sift_points(representative_image(grays, "mean", rng), mask)
+    elif cfg.method == "hessian":
+        pts = hessian_points(representative_image(grays, cfg.detector.representative, rng), mask,
+                             cfg.detector)
+        angles = rng.uniform(-180, 180, len(pts))
+    elif cfg.method == "sampling":
+        pts = sample_points(grays, mask, n_sample, rng, cfg.sampling)
+        angles = rng.uniform(-180, 180, len(pts))
+    else:
+        raise ExportError(f"method must be hessian or sampling, not {cfg.method!r}")
+    sets, kept = cut_view(grays, Hs, pts, angles)
+    return sets, pts[kept], angles[kept]
+
+
+def _write_split(store, views, names, cfg, rng, test, out, sets_rows, progress):
+    """Cut every view of one file, write the file, the view folders and the pictures."""
+    if not views:
+        return 0
+    loaded = [(v, *_load(store, v, cfg.test_images if test else None)) for v in views]
+    n_imgs = max(len(g) for _, _, g, _, _ in loaded)
+    area = sum(g[0].size for _, _, g, _, _ in loaded)
+    order = sorted(range(len(loaded)), key=lambda i: names[loaded[i][0]["id"]])
+    all_names = [names[loaded[i][0]["id"]] for i in order]
+    blocks, lafs, cams, masks, coll = [], [], [], [], []
+    for cam_idx, i in enumerate(progress(order, len(order))):
+        v, members, grays, Hs, mask = loaded[i]
+        name = names[v["id"]]
+        sets, pts, angles = _cut(grays, Hs, mask, cfg, rng, test,
+                                 round(cfg.sets_total * grays[0].size / area))
+        padded = np.zeros((len(sets), n_imgs, 1, *sets.shape[2:]) if len(sets) else
+                          (0, n_imgs, 1, 96, 96), np.uint8)
+        padded[:, :len(grays), 0] = sets
+        blocks.append(padded)
+        lafs.append(laf(pts))
+        cams.append(np.full(len(sets), cam_idx, np.int64))
+        m = np.zeros((len(sets), n_imgs), bool)
+        m[:, :len(grays)] = True
+        masks.append(m)
+        base = len(coll)
+        if cfg.collisions:
+            coll += [[base + j for j in c] for c in collisions(pts)]
+        sets_rows += [{"view_id": v["id"], "split": "test" if test else "train", "x": float(x),
+                       "y": float(y), "scale": float(s), "angle": float(a),
+                       "method": "sift" if test else cfg.method}
+                      for (x, y, s), a in zip(pts, angles)]
+        _write_view_folder(out, "Test" if test else "Train", name, members, Hs, mask)
+        write_png(os.path.join(out, "sheets", f"{name}_sets.png"), patch_sheet(sets))
+        write_png(os.path.join(out, "sheets", f"{name}_points.png"), draw_points(grays[0], pts))
+    path = os.path.join(out, "test_patches.pt" if test else "train_patches.pt")
+    ps, masks_all = np.concatenate(blocks), np.concatenate(masks)
+    save_patches(path, ps, np.concatenate(lafs), np.concatenate(cams), all_names, masks_all,
+                 coll if cfg.collisions else None)
+    if cfg.brown_pairs and not test:
+        save_brown(os.path.join(out, "train_brown.pt"),
+                   *to_brown(ps[:, :, 0], masks_all, cfg.brown_pairs, rng))
+    return len(ps)
+
+
+def _write_view_folder(out, split, name, members, Hs, mask):
+    """`Train/<name>/` images (copied) + one homography text file per non-reference image
+    (named like the image, no extension, np.loadtxt-able), and `Masks/<name>.png`."""
+    folder = os.path.join(out, split, name)
+    os.makedirs(folder, exist_ok=True)
+    for m, H in zip(members, Hs):
+        fname = os.path.basename(m["path"])
+        shutil.copyfile(os.path.join(m["root"], m["path"]), os.path.join(folder, fname))
+        if m is not members[0]:
+            np.savetxt(os.path.join(folder, os.path.splitext(fname)[0]), H / H[2, 2])
+    os.makedirs(os.path.join(out, "Masks"), exist_ok=True)
+    if mask is not None:
+        cv2.imwrite(os.path.join(out, "Masks", f"{name}.png"), mask)
+
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def run_export(store: Store, out: str, cfg: ExportConfig = ExportConfig(),
+               overwrite: bool = False,
+               progress: Callable[[Iterable, int], Iterable] = lambda it, n: it) -> ExportResult:
+    """Write the AMOS Patches export of the store's views into the folder `out`."""
+    out = os.path.abspath(out)
+    if os.path.exists(out) and not overwrite:
+        raise ExportError(f"{out} exists; pass --overwrite to replace it")
+    train, test, note = select_views(store, cfg)
+    if not train and not test:
+        raise ExportError("nothing to export: no accepted or registered views "
+                          "(run the pipeline up to `register`, or accept views in the app)")
+    names = view_names(train + test)
+    partial = f"{out}.partial-{os.getpid()}"
+    shutil.rmtree(partial, ignore_errors=True)
+    os.makedirs(partial)
+    rng = np.random.default_rng(cfg.seed)
+    sets_rows: list[dict] = []
+    n_train = _write_split(store, train, names, cfg, rng, False, partial, sets_rows, progress)
+    n_test = _write_split(store, test, names, cfg, rng, True, partial, sets_rows, progress)
+    counts = {"train_views": len(train), "test_views": len(test), "train_sets": n_train,
+              "test_sets": n_test}
+    manifest = {"format": "amos-curator-export/1", "note": note, "config": to_dict(cfg),
+                "counts": counts,
+                "views": {names[v["id"]]: {"view_id": v["id"], "camera": v["camera_id"],
+                                           "split": "test" if v in test else "train"}
+                          for v in train + test},
+                "decisions_used": store.decision_ids([v["id"] for v in train + test]),
+                "files": {os.path.relpath(p, partial): _sha256(p)
+                          for p in sorted(_walk(partial))}}
+    with open(os.path.join(partial, "manifest.json"), "w") as f:
+        json.dump(manifest, f, indent=2)
+    if os.path.exists(out):
+        old = f"{out}.old-{os.getpid()}"
+        os.replace(out, old)
+        os.replace(partial, out)
+        shutil.rmtree(old)
+    else:
+        os.replace(partial, out)
+    store.record_export(out, to_dict(cfg), counts, sets_rows)
+    return ExportResult(out, counts, note)
+
+
+def _walk(root: str):
+    for d, _, fs in os.walk(root):
+        for f in fs:
+            yield os.path.join(d, f)
