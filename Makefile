@@ -20,11 +20,14 @@ venv: $(BIN)/.installed
 PORT    ?= 7860
 
 # The main job on the embedded demo archive: generate it (once), run every stage, report,
-# then open the review app on the demo store (Ctrl-C stops it).
+# export AMOS Patches (with pictures in demo/export/sheets), then open the review app on the
+# demo store (Ctrl-C stops it).
 demo: venv
 	test -f $(DEMO)/archive/truth.json || $(BIN)/amos-curator synth $(DEMO)/archive --workers $(WORKERS)
 	$(BIN)/amos-curator run-all $(DEMO)/archive --db $(DEMO)/store.db --workers $(WORKERS) \
 		--truth $(DEMO)/archive/truth.json --sheet $(DEMO)/selection.png
+	$(BIN)/amos-curator export --db $(DEMO)/store.db --out $(DEMO)/export --overwrite \
+		--set test_views=3
 	$(BIN)/amos-curator serve --db $(DEMO)/store.db --port $(PORT)
 
 test: venv
@@ -33,6 +36,7 @@ test: venv
 bench: venv
 	$(BIN)/python bench/filters.py
 	$(BIN)/python bench/register.py
+	$(BIN)/python bench/patches.py
 	$(BIN)/python bench/app.py
 
 clean:

@@ -23,36 +23,50 @@ def _apply(H: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
     return np.array([u / w, v / w]), J
 
 
-def inside(Hs: list[np.ndarray], sizes: list[tuple[int, int]], x: float, y: float,
-           s: float) -> bool:
-    """True if the unrotated square of side COVER * s around (x, y) is inside every image."""
-    half = COVER * s / 2
-    corners = np.float32([[x - half, y - half], [x + half, y - half], [x + half, y + half],
-                          [x - half, y + half]]).reshape(-1, 1, 2)
+def inside(Hs: list[np.ndarray], sizes: list[tuple[int, int]], points: np.ndarray
+           ) -> np.ndarray:
+    """Per point, True if its unrotated square (side COVER * s) lies inside every image."""
+    if not len(points):
+        return np.zeros(0, bool)
+    x, y, half = points[:, 0], points[:, 1], COVER * points[:, 2] / 2
+    corners = np.stack([np.stack([x - half, y - half], 1), np.stack([x + half, y - half], 1),
+                        np.stack([x + half, y + half], 1), np.stack([x - half, y + half], 1)],
+                       1).astype(np.float32).reshape(-1, 1, 2)
+    ok = np.ones(len(points), bool)
     for H, (w, h) in zip(Hs, sizes):
-        c = cv2.perspectiveTransform(corners, H).reshape(-1, 2)
-        if c.min() < 0 or (c[:, 0] > w - 1).any() or (c[:, 1] > h - 1).any():
-            return False
-    return True
+        c = cv2.perspectiveTransform(corners, H).reshape(len(points), 4, 2)
+        ok &= (c.min(axis=(1, 2)) >= 0) & (c[:, :, 0].max(1) <= w - 1) & \
+            (c[:, :, 1].max(1) <= h - 1)
+    return ok
 
 
 def pyramid(gray: np.ndarray, levels: int = 6) -> list[np.ndarray]:
-    """Gaussian pyramid (level l is 2^-l of the image; x_l = x / 2^l)."""
+    """Gaussian pyramid with `levels` levels at most (level l is 2^-l of the image;
+    x_l = x / 2^l); it stops when the image gets smaller than 32 px."""
     out = [gray]
     while len(out) < levels and min(out[-1].shape) > 32:
         out.append(cv2.pyrDown(out[-1]))
     return out
 
 
-def patch_affine(H: np.ndarray, x: float, y: float, s: float, angle_deg: float,
-                 patch: int = PATCH) -> np.ndarray:
-    """2x3 matrix mapping patch pixel coordinates to full-resolution image coordinates."""
-    centre, J = _apply(H, x, y)
-    a = np.deg2rad(angle_deg)
-    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
-    A = J @ R * (COVER * s / patch)
+MAX_LEVEL = 5  # patches larger than 96 * 2^5 image pixels are cut from the smallest level
+
+
+def patch_affines(H: np.ndarray, points: np.ndarray, angles_deg: np.ndarray,
+                  patch: int = PATCH) -> np.ndarray:
+    """(n, 2, 3) matrices mapping patch pixel coordinates to full-resolution image
+    coordinates: the local affine approximation (Jacobian) of H at each point, rotated."""
+    x, y, s = points[:, 0], points[:, 1], points[:, 2]
+    u, v, w = H @ np.stack([x, y, np.ones_like(x)])
+    uv = np.stack([u, v], 1)
+    J = (H[None, :2, :2] * w[:, None, None] - uv[:, :, None] * H[None, None, 2, :2]) \
+        / (w * w)[:, None, None]
+    a = np.deg2rad(angles_deg)
+    R = np.stack([np.stack([np.cos(a), -np.sin(a)], 1), np.stack([np.sin(a), np.cos(a)], 1)], 1)
+    A = J @ R * (COVER * s / patch)[:, None, None]
     c = (patch - 1) / 2
-    return np.hstack([A, (centre - A @ np.array([c, c]))[:, None]])
+    t = uv / w[:, None] - A @ np.array([c, c])
+    return np.concatenate([A, t[:, :, None]], axis=2)
 
 
 def cut_view(grays: list[np.ndarray], Hs: list[np.ndarray], points: np.ndarray,
@@ -61,22 +75,28 @@ def cut_view(grays: list[np.ndarray], Hs: list[np.ndarray], points: np.ndarray,
 
     `grays`: the view's full-resolution grayscale images (reference first, H = I);
     `Hs`: reference -> image homographies; `points`: (n, 3) x, y, s; `angles`: degrees.
-    Sets whose square leaves any image are dropped.
+    Sets whose square leaves any image are dropped. The geometry of all sets is computed at
+    once per image; the loop only calls warpAffine.
     """
     sizes = [(g.shape[1], g.shape[0]) for g in grays]
-    pyrs = [pyramid(g) for g in grays]
-    kept = [k for k, (x, y, s) in enumerate(points) if inside(Hs, sizes, x, y, s)]
+    kept = np.nonzero(inside(Hs, sizes, points))[0]
     out = np.zeros((len(kept), len(grays), patch, patch), np.uint8)
-    for j, k in enumerate(kept):
-        x, y, s = points[k]
-        for i, (H, pyr) in enumerate(zip(Hs, pyrs)):
-            M = patch_affine(H, x, y, s, float(angles[k]), patch)
-            step = np.sqrt(abs(np.linalg.det(M[:, :2])))  # image pixels per patch pixel
-            level = min(len(pyr) - 1, max(0, int(np.floor(np.log2(max(step, 1.0))))))
-            out[j, i] = cv2.warpAffine(pyr[level], M / 2 ** level, (patch, patch),
-                                       flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                       borderMode=cv2.BORDER_REFLECT)
-    return out, np.array(kept, int)
+    if not len(kept):
+        return out, kept
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    for i, (H, gray) in enumerate(zip(Hs, grays)):
+        M = patch_affines(H, points[kept].astype(float), angles[kept].astype(float), patch)
+        step = np.sqrt(np.abs(np.linalg.det(M[:, :, :2])))  # image pixels per patch pixel
+        levels = np.clip(np.floor(np.log2(np.maximum(step, 1.0))), 0, MAX_LEVEL).astype(int)
+        pyr = pyramid(gray, int(levels.max()) + 1)  # only the levels some patch needs
+        levels = np.minimum(levels, len(pyr) - 1)
+        M /= (2.0 ** levels)[:, None, None]
+        column = np.empty((len(kept), patch, patch), np.uint8)  # contiguous writes
+        for j, (lvl, m) in enumerate(zip(levels.tolist(), M)):
+            cv2.warpAffine(pyr[lvl], m, (patch, patch), dst=column[j], flags=flags,
+                           borderMode=cv2.BORDER_REPLICATE)
+        out[:, i] = column
+    return out, kept
 
 
 def collisions(points: np.ndarray) -> list[list[int]]:
