@@ -17,6 +17,7 @@ from curator.register_stage import RegisterConfig, run_register
 from curator.views_stage import ViewsConfig, run_views
 from curator.config import ConfigError, apply_overrides, describe, to_dict
 from curator.executor import make_executor
+from curator.export import ExportConfig
 from curator.ingest import IngestConfig, run_ingest
 from curator.report import (format_report, format_views_report, selection_report,
                             selection_sheet, views_report)
@@ -33,8 +34,6 @@ STORE_STAGES = {
     "register": (RegisterConfig, run_register, "view",
                  "precise registration (ECC) of every kept view, and its mask"),
 }
-from curator.export import ExportConfig  # noqa: E402  (after STORE_STAGES for readability)
-
 CONFIGS = {"synth": SynthConfig, "ingest": IngestConfig, "filter": FilterConfig,
            "export": ExportConfig,
            **{name: spec[0] for name, spec in STORE_STAGES.items()}}
