@@ -91,11 +91,9 @@ def cut_view(grays: list[np.ndarray], Hs: list[np.ndarray], points: np.ndarray,
         pyr = pyramid(gray, int(levels.max()) + 1)  # only the levels some patch needs
         levels = np.minimum(levels, len(pyr) - 1)
         M /= (2.0 ** levels)[:, None, None]
-        column = np.empty((len(kept), patch, patch), np.uint8)  # contiguous writes
-        for j, (lvl, m) in enumerate(zip(levels.tolist(), M)):
-            cv2.warpAffine(pyr[lvl], m, (patch, patch), dst=column[j], flags=flags,
+        for j, (lvl, m) in enumerate(zip(levels.tolist(), M)):  # straight into place
+            cv2.warpAffine(pyr[lvl], m, (patch, patch), dst=out[j, i], flags=flags,
                            borderMode=cv2.BORDER_REPLICATE)
-        out[:, i] = column
     return out, kept
 
 
