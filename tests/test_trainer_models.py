@@ -1,0 +1,33 @@
+"""The HardNet family: shapes, unit outputs, parameter counts of the thesis table, keys."""
+import pytest
+import torch
+
+from trainer.models import ARCHITECTURES, HardNetFamily, n_parameters
+
+
+@pytest.mark.parametrize("name", list(ARCHITECTURES))
+def test_outputs_are_unit_descriptors(name):
+    torch.manual_seed(0)
+    m = HardNetFamily(name).eval()
+    y = m(torch.rand(3, 1, 32, 32) * 255)
+    assert y.shape == (3, m.dim) and torch.allclose(y.norm(dim=1), torch.ones(3), atol=1e-5)
+    assert next(iter(m.state_dict())) == "features.0.weight"
+
+
+def test_parameter_counts_match_the_thesis():
+    assert n_parameters(HardNetFamily("HardNet")) == pytest.approx(1.33e6, rel=0.02)
+    assert n_parameters(HardNetFamily("HardNet8")) == pytest.approx(4.7e6, rel=0.03)
+    assert HardNetFamily("HardNet8-512").dim == 512
+
+
+def test_input_normalisation_makes_brightness_irrelevant():
+    m = HardNetFamily("HardNet").eval()
+    x = torch.rand(2, 1, 32, 32)
+    assert torch.allclose(m(x), m(x * 3 + 40), atol=1e-4)
+
+
+def test_bad_input_shape_is_refused():
+    with pytest.raises(ValueError, match="32, 32"):
+        HardNetFamily("HardNet")(torch.zeros(2, 1, 64, 64))
+    with pytest.raises(ValueError, match="unknown model"):
+        HardNetFamily("ResNet")

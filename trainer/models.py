@@ -1,0 +1,67 @@
+"""The HardNet family (thesis table "Variants of the HardNet architecture").
+
+Every 3x3 convolution has no bias and is followed by BatchNorm2d(affine=False) and ReLU;
+Dropout(0.3) precedes the final 8x8 convolution + BatchNorm; the output is flattened and
+L2-normalised. Input: 32x32 grayscale patches, normalised per patch (zero mean, unit std).
+Layers live in an `nn.Sequential` named `features` in kornia's order, so state dicts keep
+kornia's keys (`features.0.weight`, ...).
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+# name -> (3x3 layers as (channels, stride), output channels of the final 8x8 convolution)
+ARCHITECTURES: dict[str, tuple[tuple[tuple[int, int], ...], int]] = {
+    "HardNet": (((32, 1), (32, 1), (64, 2), (64, 1), (128, 2), (128, 1)), 128),
+    "HardNet7x2": (((64, 1), (64, 1), (128, 2), (128, 1), (256, 2), (256, 1)), 256),
+    "HardNet8": (((32, 1), (32, 1), (64, 2), (64, 1), (128, 2), (128, 1), (256, 1)), 256),
+    "HardNet8x2": (((64, 1), (64, 1), (128, 2), (128, 1), (256, 2), (256, 1), (512, 1)), 512),
+    "HardNet8-512": (((32, 1), (32, 1), (64, 2), (64, 1), (128, 2), (128, 1), (256, 1)), 512),
+    "HardNet9": (((32, 1), (32, 1), (64, 2), (64, 1), (64, 1), (128, 2), (128, 1), (128, 1)),
+                 128),
+}
+
+
+class HardNetFamily(nn.Module):
+    """One member of the family; `HardNetFamily("HardNet8")`."""
+
+    def __init__(self, name: str = "HardNet", dropout: float = 0.3):
+        super().__init__()
+        if name not in ARCHITECTURES:
+            raise ValueError(f"unknown model {name!r}; one of {', '.join(ARCHITECTURES)}")
+        self.name = name
+        convs, out = ARCHITECTURES[name]
+        layers: list[nn.Module] = []
+        channels = 1
+        for width, stride in convs:
+            layers += [nn.Conv2d(channels, width, 3, stride=stride, padding=1, bias=False),
+                       nn.BatchNorm2d(width, affine=False), nn.ReLU()]
+            channels = width
+        layers += [nn.Dropout(dropout), nn.Conv2d(channels, out, kernel_size=8, bias=False),
+                   nn.BatchNorm2d(out, affine=False)]
+        self.features = nn.Sequential(*layers)
+        self.dim = out
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.orthogonal_(m.weight, gain=0.6)
+
+    @staticmethod
+    def normalise_input(x: torch.Tensor) -> torch.Tensor:
+        """Zero mean, unit standard deviation per patch."""
+        flat = x.flatten(1)
+        mean = flat.mean(1)[:, None, None, None]
+        std = flat.std(1)[:, None, None, None]
+        return (x - mean) / (std + 1e-7)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 1, 32, 32) float patches -> (B, dim) unit descriptors."""
+        if x.ndim != 4 or tuple(x.shape[1:]) != (1, 32, 32):
+            raise ValueError(f"expected (B, 1, 32, 32) patches, got {tuple(x.shape)}")
+        y = self.features(self.normalise_input(x)).flatten(1)
+        return nn.functional.normalize(y, dim=1)
+
+
+def n_parameters(model: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad)
