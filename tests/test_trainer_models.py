@@ -31,3 +31,18 @@ def test_bad_input_shape_is_refused():
         HardNetFamily("HardNet")(torch.zeros(2, 1, 64, 64))
     with pytest.raises(ValueError, match="unknown model"):
         HardNetFamily("ResNet")
+
+
+def test_state_dicts_round_trip_with_kornia():
+    KF = pytest.importorskip("kornia.feature")
+    torch.manual_seed(0)
+    ours, theirs = HardNetFamily("HardNet").eval(), KF.HardNet(pretrained=False).eval()
+    theirs.load_state_dict(ours.state_dict(), strict=True)
+    x = torch.rand(4, 1, 32, 32)
+    assert torch.allclose(ours(x), theirs(x), atol=1e-5)
+    back = HardNetFamily("HardNet").eval()
+    back.load_state_dict(KF.HardNet(pretrained=False).state_dict(), strict=True)
+    # kornia's HardNet8 is our HardNet8-512 followed by a PCA kept as buffers (issue 6)
+    h8 = KF.HardNet8(pretrained=False)
+    missing = h8.load_state_dict(HardNetFamily("HardNet8-512").state_dict(), strict=False)
+    assert set(missing.missing_keys) == {"components", "mean"} and not missing.unexpected_keys
