@@ -85,8 +85,12 @@ def view_names(views: list[dict]) -> dict[int, str]:
             for k, vid in enumerate(ids)}
 
 
+def _members(store: Store, view: dict, limit: int | None) -> list[dict]:
+    return [m for m in store.view_members(view["id"]) if m["status"] == "ok"][:limit]
+
+
 def _load(store: Store, view: dict, limit: int | None):
-    members = [m for m in store.view_members(view["id"]) if m["status"] == "ok"][:limit]
+    members = _members(store, view, limit)
     grays = [read_gray(os.path.join(m["root"], m["path"]), FULL) for m in members]
     Hs = [np.array(json.loads(m["h_refined"])).reshape(3, 3) for m in members]
     mask = cv2.imread(os.path.join(cache_root(store.path), view["mask_path"]),
@@ -114,14 +118,16 @@ def _write_split(store, views, names, cfg, rng, test, out, sets_rows, progress):
     """Cut every view of one file, write the file, the view folders and the pictures."""
     if not views:
         return 0
-    loaded = [(v, *_load(store, v, cfg.test_images if test else None)) for v in views]
-    n_imgs = max(len(g) for _, _, g, _, _ in loaded)
-    area = sum(g[0].size for _, _, g, _, _ in loaded)
-    order = sorted(range(len(loaded)), key=lambda i: names[loaded[i][0]["id"]])
-    all_names = [names[loaded[i][0]["id"]] for i in order]
+    limit = cfg.test_images if test else None
+    # Sizes come from the store: only one view's images are in memory at a time.
+    rows = {v["id"]: _members(store, v, limit) for v in views}
+    n_imgs = max(len(r) for r in rows.values())
+    area = sum(r[0]["width"] * r[0]["height"] for r in rows.values())
+    views = sorted(views, key=lambda v: names[v["id"]])
+    all_names = [names[v["id"]] for v in views]
     blocks, lafs, cams, masks, coll = [], [], [], [], []
-    for cam_idx, i in enumerate(progress(order, len(order))):
-        v, members, grays, Hs, mask = loaded[i]
+    for cam_idx, v in enumerate(progress(views, len(views))):
+        members, grays, Hs, mask = _load(store, v, limit)
         name = names[v["id"]]
         sets, pts, angles = _cut(grays, Hs, mask, cfg, rng, test,
                                  round(cfg.sets_total * grays[0].size / area))

@@ -66,14 +66,19 @@ def test_converged_but_wrong_warp_is_refused():
     assert not r.ok
 
 
-def test_dark_low_texture_frame_fails():
+def test_dark_frame_is_never_wrongly_registered():
+    """An almost black frame may fail or succeed, but an accepted warp must be right."""
     ref = scene(5)
-    night = (shifted(ref, H_TRUE) * 0.03).astype(np.uint8)  # almost black
+    night = (shifted(ref, H_TRUE) * 0.03).astype(np.uint8)
     m = match_pair(sift_features(ref), sift_features(night))
     if m.H is not None and m.inliers > 50:  # CLAHE may recover a few matches ...
         assert corner_displacement(m.H, H_TRUE, (640, 480)) < 2  # ... but never wrong ones
-    r = refine_pair(ref, night, H_TRUE)
-    assert r.ok or r.reason
+    for H0 in (H_TRUE, H_TRUE @ np.array([[1, 0, 9.0], [0, 1, 7.0], [0, 0, 1]])):
+        r = refine_pair(ref, night, H0)
+        if r.ok:
+            assert corner_displacement(r.H, H_TRUE, (640, 480)) < 1.0
+        else:
+            assert r.reason
 
 
 def test_representatives_are_unique_and_nearest():

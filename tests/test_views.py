@@ -1,6 +1,7 @@
 """Views end to end on the small seeded archive, against its truth: purity, the split of
 switching cameras, registration accuracy, and idempotent reruns."""
 import json
+import os
 
 import numpy as np
 import pytest
@@ -69,8 +70,8 @@ def test_previews_are_rendered_once(views_store):
     m = store.view_members(v["id"])[1]
     paths = {k: preview(store, v["id"], m["image_id"], k) for k in KINDS}
     assert len(set(paths.values())) == len(KINDS)
-    mtimes = {k: __import__("os").path.getmtime(p) for k, p in paths.items()}
-    assert {k: __import__("os").path.getmtime(preview(store, v["id"], m["image_id"], k))
+    mtimes = {k: os.path.getmtime(p) for k, p in paths.items()}
+    assert {k: os.path.getmtime(preview(store, v["id"], m["image_id"], k))
             for k in KINDS} == mtimes
     with pytest.raises(KeyError):
         preview(store, v["id"], -1, "blend")

@@ -55,15 +55,17 @@ def apply_thresholds(sv: Services, values: dict) -> str:
 def camera_grid(sv: Services, after: str | None = None):
     """(gallery items, camera ids, last id) of one page of cameras."""
     rows = sv.store.camera_page(after, PAGE)
-    items = []
+    items, ids = [], []
     for r in rows:
         thumb = thumbnail(sv.cache, os.path.join(r["root"], r["sample_path"]), None) \
             if r["sample_path"] else None
+        if thumb is None:  # no readable sample: nothing to show (items and ids stay aligned)
+            continue
         mark = {"kept": "✔", "rejected": "✖"}.get(r["status"], "○")
         passed = f"{r['n_passed']}/{r['n_sampled']}" if r["n_sampled"] is not None else "—"
         items.append((thumb, f"{mark} {r['id']} · {passed}"))
-    return [i for i in items if i[0]], [r["id"] for r in rows if r["sample_path"]], \
-        (rows[-1]["id"] if len(rows) == PAGE else None)
+        ids.append(r["id"])
+    return items, ids, (rows[-1]["id"] if len(rows) == PAGE else None)
 
 
 def camera_detail(sv: Services, camera_id: str):
