@@ -21,6 +21,9 @@ from pipeline.detect import hessian_points, representative_image, sift_points
 from pipeline.patches import PATCH, cut_view, patch_affines, pyramid
 
 
+REPEATS = 3
+
+
 def main(db: str) -> None:
     cv2.setNumThreads(1)
     store = Store(db)
@@ -52,15 +55,22 @@ def main(db: str) -> None:
                 lvl = min(len(pyr) - 1, max(0, int(np.floor(np.log2(max(
                     np.sqrt(abs(np.linalg.det(M[:, :2]))), 1.0))))))
                 prepared.append((pyr[lvl], M / 2 ** lvl))
-    t0 = time.perf_counter()
-    for img, M in prepared:
-        cv2.warpAffine(img, M, (PATCH, PATCH), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                       borderMode=cv2.BORDER_REPLICATE)
-    t_peer = time.perf_counter() - t0
+    t_peer = float("inf")
+    for _ in range(REPEATS):  # best of REPEATS, interleaved with ours: the VM is noisy
+        t0 = time.perf_counter()
+        for img, M in prepared:
+            cv2.warpAffine(img, M, (PATCH, PATCH),
+                           flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                           borderMode=cv2.BORDER_REPLICATE)
+        t_peer = min(t_peer, time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        for grays, Hs, pts, angles in jobs:
+            cut_view(grays, Hs, pts, angles)
+        t_cut = min(t_cut, time.perf_counter() - t0)
     n = len(views)
     rate, peer = n_patches / t_cut, len(prepared) / t_peer
     print(f"views: {n} of {db}, {n_patches} patches in {sum(len(j[2]) for j in jobs)} sets; "
-          "one core")
+          f"one core, best of {REPEATS + 1} runs")
     print(f"Hessian detector per view (mean image incl.)  {t_det / n * 1e3:7.1f} ms")
     print(f"SIFT test-set detector per view              {t_sift / n * 1e3:7.1f} ms")
     print(f"cutting (geometry, pyramids, warps)  {rate:9.0f} patches/s  (target >= 50 000; "
