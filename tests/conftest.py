@@ -81,3 +81,17 @@ def views_copy(views_store, tmp_path):
     path = str(tmp_path / "copy.db")
     src.backup(path)
     return path
+
+
+@pytest.fixture(scope="session")
+def exported(views_store, tmp_path_factory):
+    """(store, truth, export result) of `run_export` on a copy of the registered store,
+    one view held out as test."""
+    from curator.export import ExportConfig, run_export
+    src, truth = views_store
+    tmp = tmp_path_factory.mktemp("export")
+    store = Store(str(tmp / "s.db"))
+    src.backup(store.path)
+    os.symlink(os.path.splitext(src.path)[0] + ".cache", str(tmp / "s.cache"))
+    r = run_export(store, str(tmp / "out"), ExportConfig(test_views=1))
+    return store, truth, r

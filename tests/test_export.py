@@ -16,17 +16,6 @@ from pipeline.patchfile import PatchFileError, load_patches, save_brown, save_pa
 CFG = ExportConfig(test_views=1)
 
 
-@pytest.fixture(scope="module")
-def exported(views_store, tmp_path_factory):
-    src, truth = views_store
-    tmp = tmp_path_factory.mktemp("export")
-    store = Store(str(tmp / "s.db"))
-    src.backup(store.path)
-    os.symlink(os.path.splitext(src.path)[0] + ".cache", str(tmp / "s.cache"))
-    r = run_export(store, str(tmp / "out"), CFG)
-    return store, truth, r
-
-
 def test_files_and_manifest(exported):
     store, _, r = exported
     m = json.load(open(os.path.join(r.path, "manifest.json")))

@@ -54,12 +54,39 @@ class HardNetFamily(nn.Module):
         std = flat.std(1)[:, None, None, None]
         return (x - mean) / (std + 1e-7)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 1, 32, 32) float patches -> (B, dim) unit descriptors."""
-        if x.ndim != 4 or tuple(x.shape[1:]) != (1, 32, 32):
-            raise ValueError(f"expected (B, 1, 32, 32) patches, got {tuple(x.shape)}")
+    def embed(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 1, 32, 32) float patches -> (B, features) unit descriptors."""
+        if x.ndim != 4 or x.shape[1] != 1 or x.shape[2] != 32 or x.shape[3] != 32:
+            raise ValueError("expected (B, 1, 32, 32) patches, got " + str(list(x.shape)))
         y = self.features(self.normalise_input(x)).flatten(1)
         return nn.functional.normalize(y, dim=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 1, 32, 32) float patches -> (B, dim) unit descriptors."""
+        return self.embed(x)
+
+
+class HardNetPCA(HardNetFamily):
+    """A member followed by a PCA projection kept as buffers `mean` (D,) and `components`
+    (D, dim), L2-normalised before and after: kornia's HardNet8 is HardNet8-512 + PCA 128,
+    and its state dict loads into `HardNetPCA("HardNet8-512", 128)` and back."""
+
+    def __init__(self, name: str = "HardNet8-512", dim: int = 128, dropout: float = 0.3):
+        super().__init__(name, dropout)
+        if not 0 < dim <= self.dim:
+            raise ValueError(f"PCA dimension must be in 1..{self.dim}, got {dim}")
+        self.register_buffer("mean", torch.zeros(self.dim))
+        self.register_buffer("components", torch.eye(self.dim)[:, :dim].clone())
+        self.dim = dim
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = (self.embed(x) - self.mean) @ self.components
+        return nn.functional.normalize(y, dim=1)
+
+
+def build_model(name: str, pca_dim: int = 0, dropout: float = 0.3) -> HardNetFamily:
+    """`HardNetFamily(name)`, or `HardNetPCA(name, pca_dim)` when pca_dim > 0."""
+    return HardNetPCA(name, pca_dim, dropout) if pca_dim else HardNetFamily(name, dropout)
 
 
 def n_parameters(model: nn.Module) -> int:

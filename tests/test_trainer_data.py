@@ -1,0 +1,197 @@
+"""Trainer inputs: config, datasets, samplers (reproducible, thesis semantics), batched
+augmentation, schedules and PCA. Tiny hand-made patch files, no pipeline run needed."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.patchfile import PatchFileError, save_brown, save_patches
+from trainer.augment import prepare, to_input
+from trainer.config import DatasetSpec, TrainConfig, TrainConfigError
+from trainer.data import load_amos, load_brown
+from trainer.models import HardNetPCA
+from trainer.pca import fit_pca
+from trainer.samplers import Mixture, make_sampler, split_batch
+from trainer.session import lr_at
+
+
+def amos_file(path, n_views=4, sets_per_view=12, n_imgs=5, short_view=None, seed=0,
+              collisions=False):
+    """A small AMOS Patches file: textured sets, per-image brightness/contrast changes."""
+    rng = np.random.default_rng(seed)
+    n = n_views * sets_per_view
+    base = rng.uniform(0, 255, (n, 1, 1, 96, 96))
+    gain = rng.uniform(0.6, 1.4, (1, n_imgs, 1, 1, 1))
+    ps = np.clip(base * gain + rng.normal(0, 5, (n, n_imgs, 1, 96, 96)), 0, 255).astype(np.uint8)
+    cams = np.repeat(np.arange(n_views), sets_per_view)
+    mask = np.ones((n, n_imgs), bool)
+    if short_view is not None:
+        mask[cams == short_view, n_imgs - 2:] = False
+    lafs = np.zeros((n, 2, 3), np.float32)
+    lafs[:, 0, 0] = lafs[:, 1, 1] = 30
+    lafs[:, 0, 2] = np.tile(np.arange(sets_per_view) * 20.0, n_views)
+    lafs[:, 1, 2] = 50
+    coll = None
+    if collisions:  # neighbours along x (squares of 40 px, 20 px apart) collide
+        coll = [[j for j in range(n) if j != i and cams[j] == cams[i]
+                 and abs(lafs[j, 0, 2] - lafs[i, 0, 2]) < 40] for i in range(n)]
+    save_patches(str(path), ps, lafs, cams, [f"v{i}" for i in range(n_views)], mask, coll)
+    return str(path)
+
+
+@pytest.fixture
+def amos(tmp_path):
+    return load_amos(amos_file(tmp_path / "a.pt", short_view=3))
+
+
+def test_config_refuses_unknown_and_wrong_settings(tmp_path):
+    with pytest.raises(TrainConfigError, match="unknown training setting.*batchsize"):
+        TrainConfig.from_dict({"batchsize": 3})
+    with pytest.raises(TrainConfigError, match="sampler must be one of"):
+        TrainConfig.from_dict({"sampler": "random"})
+    with pytest.raises(TrainConfigError, match="batch_size must be int"):
+        TrainConfig.from_dict({"batch_size": "big"})
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps({"datasets": ["x.pt"], "lr": 3}))
+    cfg = TrainConfig.load(str(p), ["model=HardNet8", "batch_size=64"])
+    assert (cfg.model, cfg.batch_size, cfg.lr) == ("HardNet8", 64, 3.0)
+    assert cfg.datasets == (DatasetSpec("x.pt"),)
+    assert TrainConfig.from_dict(json.loads(cfg.to_json())) == cfg  # config.json round trip
+    p.write_text("{not json")
+    with pytest.raises(TrainConfigError, match="not JSON"):
+        TrainConfig.load(str(p))
+
+
+def test_amos_table_follows_the_mask(amos):
+    assert amos.table.shape == (48, 5) and amos.patches.shape == (240, 96, 96)
+    assert (amos.valid.sum(1)[amos.groups == 3] == 3).all()
+    sets, cols = np.array([0, 40]), np.array([[0, 2], [1, 2]])
+    got = amos.gather(sets, cols)
+    assert torch.equal(got[1, 0], amos.patches[40 * 5 + 1])
+    with pytest.raises(IndexError):
+        amos.gather(np.array([40]), np.array([[0, 4]]))  # view 3 has no 5th image
+
+
+def test_brown_groups_by_label_and_bad_files_are_refused(tmp_path):
+    labels = np.array([5, 1, 5, 1, 1, 9])
+    save_brown(str(tmp_path / "b.pt"), np.arange(6, dtype=np.uint8)[:, None, None]
+               .repeat(64, 1).repeat(64, 2), labels, np.zeros((0, 3)))
+    b = load_brown(str(tmp_path / "b.pt"))
+    assert b.n_sets == 3 and sorted(b.valid.sum(1).tolist()) == [1, 2, 3]
+    assert set(b.usable(2).tolist()) == {0, 1}  # label 9 has one patch: no positive
+    torch.save({"patch_sets": torch.zeros(2, 2, 1, 96, 96)}, tmp_path / "bad.pt")
+    with pytest.raises(PatchFileError, match="missing"):
+        load_amos(str(tmp_path / "bad.pt"))
+    (tmp_path / "junk.pt").write_bytes(b"not a torch file")
+    with pytest.raises(PatchFileError, match="cannot read"):
+        load_amos(str(tmp_path / "junk.pt"))
+
+
+def draws(sampler, seed, n=5):
+    rng = np.random.default_rng(seed)
+    sampler.start_epoch(rng)
+    return [sampler.next(rng) for _ in range(n)]
+
+
+@pytest.mark.parametrize("kind", ["views", "uniform", "pairs", "collisions"])
+def test_samplers_are_reproducible_distinct_and_valid(tmp_path, kind):
+    data = load_amos(amos_file(tmp_path / "c.pt", short_view=3, collisions=True))
+    s = make_sampler(kind, data, 8, 2, views_per_batch=2)
+    a, b = draws(s, 7), draws(s, 7)
+    assert all(np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1]) for x, y in zip(a, b))
+    assert any(not np.array_equal(x[0], y[0]) for x, y in zip(a, draws(s, 8)))
+    for sets, cols in a:
+        assert len(sets) == 8 and len(set(sets.tolist())) == 8  # distinct sets
+        assert (data.table[sets[:, None], cols] >= 0).all()     # existing patches
+        assert (cols[:, 0] != cols[:, 1]).all()                  # two different images
+        if kind in ("views", "pairs"):  # one image pair per view per batch
+            for g in np.unique(data.groups[sets]):
+                assert len({tuple(c) for c in cols[data.groups[sets] == g]}) == 1
+        if kind in ("uniform", "pairs", "collisions"):
+            assert len(np.unique(data.groups[sets])) <= 2   # 12 sets per view cover B = 8
+        if kind == "collisions":
+            assert not any(j in data.collisions[i] for i in sets for j in sets)
+
+
+def test_views_sampler_streams_whole_views(amos):
+    s = make_sampler("views", amos, 6, 2)
+    order = np.concatenate([sets for sets, _ in draws(s, 1, n=8)])
+    groups = amos.groups[order]
+    assert (np.diff(groups) != 0).sum() == 3  # four views, each contiguous in the stream
+    assert sorted(order.tolist()) == list(range(48))
+
+
+def test_samplers_refuse_impossible_batches(amos, tmp_path):
+    with pytest.raises(TrainConfigError, match="batch size 100 is larger than the 48 sets"):
+        make_sampler("uniform", amos, 100, 2)
+    with pytest.raises(TrainConfigError, match="no collision lists"):
+        make_sampler("collisions", amos, 8, 2)
+    s = make_sampler("uniform", amos, 8, 4)  # 4 positives: view 3 (3 images) is unusable
+    sets, cols = draws(s, 0, 1)[0]
+    assert cols.shape == (8, 4) and not (amos.groups[sets] == 3).any()
+
+
+def test_mixture_modes(tmp_path):
+    a = load_amos(amos_file(tmp_path / "a.pt", seed=1))
+    b = load_amos(amos_file(tmp_path / "b.pt", seed=2))
+    per_batch = Mixture([a, b], "uniform", "batch", 8, 2, 0, [3, 1], 400)
+    rng = np.random.default_rng(0)
+    picks = [per_batch.next(rng, k)[0][0] for k in range(400)]
+    assert 0.68 < picks.count(0) / 400 < 0.82
+    per_epoch = Mixture([a, b], "uniform", "epoch", 8, 2, 0, [3, 1], 100)
+    assert [per_epoch.next(rng, k)[0][0] for k in range(100)] == [0] * 75 + [1] * 25
+    in_batch = Mixture([a, b], "uniform", "in_batch", 10, 2, 0, [3, 1], 100)
+    assert [len(s) for _, s, _ in in_batch.next(rng, 0)] == [8, 2] == split_batch(10, [3, 1])
+
+
+def test_unaugmented_input_is_the_centre_window_at_32():
+    p = torch.randint(0, 256, (3, 96, 96), dtype=torch.uint8)
+    want = torch.nn.functional.avg_pool2d(p[:, None].float(), 2)[:, :, 8:40, 8:40]
+    assert torch.allclose(to_input(p), want, atol=1e-3)
+
+
+def test_augmentation_is_seeded_shares_flips_and_keeps_the_centre():
+    g = lambda s: torch.Generator().manual_seed(s)  # noqa: E731
+    dot = torch.zeros(4, 2, 96, 96, dtype=torch.uint8)
+    dot[:, :, 44:52, 44:52] = 255  # a bright square at the centre
+    a, b = prepare(dot, "amos", True, g(0)), prepare(dot, "amos", True, g(0))
+    assert torch.equal(a, b) and not torch.equal(a, prepare(dot, "amos", True, g(1)))
+    ys, xs = torch.meshgrid(torch.arange(32.0), torch.arange(32.0), indexing="ij")
+    w = a[:, :, 0]
+    cy = (w * ys).sum((-1, -2)) / w.sum((-1, -2))
+    cx = (w * xs).sum((-1, -2)) / w.sum((-1, -2))
+    # the random crop may move it by up to (64 - 51) / 2 px of 64, over the affine scale 0.8
+    assert ((cy - 15.5).abs() < 5).all() and ((cx - 15.5).abs() < 5).all()
+    # Brown: flips only, shared by the patches of a set
+    arrow = torch.zeros(64, 2, 64, 64, dtype=torch.uint8)
+    arrow[:, :, 5:20, 5:40] = 200
+    out = prepare(arrow, "brown", True, g(3))
+    assert torch.equal(out[:, 0], out[:, 1])
+    assert len({tuple(o[0, 0].flatten()[::37].tolist()) for o in out}) == 4  # 4 flip states
+
+
+def test_schedules():
+    cfg = TrainConfig(lr=2.0, schedule="linear")
+    assert lr_at(cfg, 0, 100) == 2.0 and lr_at(cfg, 99, 100) == pytest.approx(0.02)
+    one = TrainConfig(lr=3.0, schedule="onecycle", warmup=0.25)
+    lrs = [lr_at(one, k, 100) for k in range(100)]
+    assert max(lrs) == pytest.approx(3.0) and int(np.argmax(lrs)) == 24
+    assert lrs[0] < 0.2 and lrs[-1] < 0.01 and all(np.diff(lrs[25:]) <= 0)
+
+
+def test_pca_matches_sklearn_and_loads_into_kornia():
+    from sklearn.decomposition import PCA
+    torch.manual_seed(0)
+    x = torch.randn(500, 16) @ torch.randn(16, 16)
+    mean, comps = fit_pca(x, 4)
+    ref = PCA(4).fit(x.numpy())
+    assert np.allclose(mean.numpy(), ref.mean_, atol=1e-4)
+    assert np.allclose(np.abs(comps.T.numpy() @ ref.components_.T), np.eye(4), atol=1e-3)
+    KF = pytest.importorskip("kornia.feature")
+    ours = HardNetPCA("HardNet8-512", 128).eval()
+    ours.mean.normal_()
+    theirs = KF.HardNet8(pretrained=False).eval()
+    theirs.load_state_dict(ours.state_dict(), strict=True)
+    patches = torch.rand(3, 1, 32, 32)
+    assert torch.allclose(ours(patches), theirs(patches), atol=1e-5)

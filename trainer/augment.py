@@ -1,0 +1,97 @@
+"""Batched, on-device preparation of patches for the network (thesis: AMOS augmentation).
+
+The thesis' chain per patch of an AMOS pair, drawn independently: reflect-pad 10, random
+affine (rotation +-25 deg, scale 0.8-1.4, x-shear +-25 deg), centre crop 64, random resized
+crop to 32 (area 0.7-1.0, aspect 0.9-1.1); then, shared by the patches of a set, transpose
+and horizontal flip with p = 0.5 each. Brown data: 64 -> 32 and the shared flips only.
+
+All of it is one 2x3 matrix per patch, applied by a single `affine_grid` + `grid_sample`
+over the whole batch on the training device (reflection padding stands for the reflect
+pad). Patches are first halved by 2x2 averaging, so the final bilinear sampling runs near
+1:1 and does not alias. Without augmentation the same path yields the centre 64 px of an
+AMOS patch (or all of a Brown one) at 32 x 32, the input used for evaluation.
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+
+OUT = 32     # network input side
+CROP = 64    # the central window (of a 96-px AMOS patch) the network sees
+
+ROTATION = 25.0      # degrees, +-
+SCALE = (0.8, 1.4)
+SHEAR = 25.0         # degrees, +- (x shear)
+AREA = (0.7, 1.0)    # random resized crop: share of the 64 x 64 window
+ASPECT = (0.9, 1.1)
+
+
+def _uniform(n: int, lo: float, hi: float, gen: torch.Generator, device) -> torch.Tensor:
+    return lo + (hi - lo) * torch.rand(n, generator=gen, device=device)
+
+
+def _flips(n_sets: int, gen: torch.Generator, device) -> torch.Tensor:
+    """(n_sets, 2, 2) transpose / horizontal-flip matrices, p = 0.5 each."""
+    t = torch.rand(n_sets, generator=gen, device=device) < 0.5
+    h = torch.rand(n_sets, generator=gen, device=device) < 0.5
+    eye = torch.eye(2, device=device).expand(n_sets, 2, 2)
+    swap = torch.tensor([[0.0, 1.0], [1.0, 0.0]], device=device)
+    m = torch.where(t[:, None, None], swap.expand(n_sets, 2, 2), eye)
+    flip = torch.diag(torch.tensor([-1.0, 1.0], device=device))
+    return torch.where(h[:, None, None], m @ flip, m)
+
+
+def _amos_matrices(k: int, gen: torch.Generator, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per patch: (k, 2, 2) linear part and (k, 2) shift mapping output pixels (centred) to
+    source pixels (centred) of the patch, before the shared flips."""
+    a = torch.deg2rad(_uniform(k, -ROTATION, ROTATION, gen, device))
+    s = _uniform(k, *SCALE, gen, device)
+    sh = torch.tan(torch.deg2rad(_uniform(k, -SHEAR, SHEAR, gen, device)))
+    c, si, z, o = torch.cos(a), torch.sin(a), torch.zeros_like(a), torch.ones_like(a)
+    R = torch.stack([torch.stack([c, -si], 1), torch.stack([si, c], 1)], 1)
+    Sh = torch.stack([torch.stack([o, sh], 1), torch.stack([z, o], 1)], 1)
+    A_inv = torch.linalg.inv(R @ Sh * s[:, None, None])  # output of the affine -> its input
+    area = _uniform(k, *AREA, gen, device) * CROP * CROP
+    ratio = torch.exp(_uniform(k, math.log(ASPECT[0]), math.log(ASPECT[1]), gen, device))
+    w = torch.sqrt(area * ratio).clamp(max=CROP)
+    h = torch.sqrt(area / ratio).clamp(max=CROP)
+    x0 = torch.rand(k, generator=gen, device=device) * (CROP - w)
+    y0 = torch.rand(k, generator=gen, device=device) * (CROP - h)
+    crop = torch.diag_embed(torch.stack([w / OUT, h / OUT], 1))
+    shift = torch.stack([x0 + w / 2 - CROP / 2, y0 + h / 2 - CROP / 2], 1)
+    return A_inv @ crop, (A_inv @ shift[:, :, None])[:, :, 0]
+
+
+def prepare(patches: torch.Tensor, kind: str, augment: bool,
+            gen: torch.Generator | None = None) -> torch.Tensor:
+    """uint8 (B, n, S, S) sets -> float (B, n, 1, 32, 32) network input in [0, 255].
+
+    `kind` "amos" (S = 96: centre 64 window, full augmentation) or "brown" (S = 64: whole
+    patch, shared flips only). Random draws come from `gen` (on the patches' device).
+    """
+    B, n, S, _ = patches.shape
+    device = patches.device
+    x = F.avg_pool2d(patches.reshape(B * n, 1, S, S).float(), 2)
+    lin = torch.eye(2, device=device).expand(B * n, 2, 2) * (CROP / OUT if kind == "amos"
+                                                            else S / OUT)
+    shift = torch.zeros(B * n, 2, device=device)
+    if augment:
+        if gen is None:
+            raise ValueError("augmentation needs a torch.Generator")
+        if kind == "amos":
+            lin, shift = _amos_matrices(B * n, gen, device)
+        lin = lin @ _flips(B, gen, device).repeat_interleave(n, 0)
+    # centred full-resolution pixels -> grid_sample's [-1, 1] (align_corners=False)
+    theta = torch.cat([lin * (OUT / 2) / (S / 2), (shift / (S / 2))[:, :, None]], 2)
+    grid = F.affine_grid(theta, (B * n, 1, OUT, OUT), align_corners=False)
+    out = F.grid_sample(x, grid, mode="bilinear", padding_mode="reflection",
+                        align_corners=False)
+    return out.reshape(B, n, 1, OUT, OUT)
+
+
+def to_input(patches: torch.Tensor, kind: str = "amos") -> torch.Tensor:
+    """uint8 (N, S, S) or (N, 1, S, S) patches -> float (N, 1, 32, 32), no augmentation."""
+    p = patches.reshape(len(patches), 1, *patches.shape[-2:])
+    return prepare(p, kind, augment=False)[:, 0]

@@ -1,0 +1,138 @@
+"""`python -m trainer {train,evaluate,lr-find,reduce,config}`: the trainer on its own, on
+any machine with torch (a GPU box included); it reads exported files and writes a run
+directory, never the curator's store."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import torch
+
+from pipeline.patchfile import PatchFileError
+from trainer.config import TrainConfig, TrainConfigError, default_config_text
+
+
+def load_run_model(path: str) -> torch.nn.Module:
+    """A model from a run directory (config.json + model.pt) or a TorchScript file."""
+    from trainer.models import build_model
+    if os.path.isdir(path):
+        with open(os.path.join(path, "config.json")) as f:
+            cfg = TrainConfig.from_dict(json.load(f))
+        state = torch.load(os.path.join(path, "model.pt"), weights_only=True,
+                           map_location="cpu")
+        pca = state["components"].shape[1] if "components" in state else 0
+        model = build_model(cfg.model, pca)
+        model.load_state_dict(state)
+        return model.eval()
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"no model at {path}")
+    return torch.jit.load(path, map_location="cpu").eval()
+
+
+def _train(args) -> int:
+    from trainer.train import train
+    if args.resume:
+        cfg = None
+    else:
+        cfg = TrainConfig.load(args.config, args.set)
+    out = args.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
+    status = train(cfg, out, resume=args.resume)
+    print(f"{status['state']}: {out}")
+    return 0 if status["state"] in ("done", "cancelled") else 1
+
+
+def _evaluate(args) -> int:
+    from trainer.evaluate import evaluate_all, format_table, model_describer, sift_describe
+    rows = {}
+    if args.model:
+        rows[os.path.basename(os.path.normpath(args.model))] = evaluate_all(
+            model_describer(load_run_model(args.model)), args.amos, args.hpatches, args.brown,
+            args.max_sets)
+    if not args.no_sift:
+        rows["SIFT"] = evaluate_all(sift_describe, args.amos, args.hpatches, args.brown,
+                                    args.max_sets)
+    if not any(rows.values()):
+        print("nothing to evaluate: give --amos, --hpatches or --brown", file=sys.stderr)
+        return 2
+    print(format_table(rows))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+    return 0
+
+
+def _lr_find(args) -> int:
+    from trainer.lr_find import lr_range_test
+    res = lr_range_test(TrainConfig.load(args.config, args.set), args.out, args.steps,
+                        args.lr_min, args.lr_max)
+    for lr, loss in list(zip(res["lrs"], res["losses"]))[::max(1, len(res["lrs"]) // 20)]:
+        print(f"lr {lr:10.4f}  loss {loss:.4f}")
+    print(f"suggested peak lr: {res['suggested']}")
+    return 0
+
+
+def _reduce(args) -> int:
+    from trainer.reduce import choose_sets, set_edges, write_reduced
+    with open(os.path.join(args.run, "config.json")) as f:
+        cfg = TrainConfig.from_dict(json.load(f))
+    state = torch.load(os.path.join(args.run, "model.pt"), weights_only=True,
+                       map_location="cpu")
+    mean, count = set_edges(cfg, state, args.data, args.batches)
+    from pipeline.patchfile import load_patches
+    per_set = load_patches(args.data)["patches_mask"].sum(1).numpy()
+    kept = choose_sets(mean, count, per_set, args.order, args.patches)
+    info = write_reduced(args.data, kept, args.out)
+    print(f"kept {info['sets']} of {info['of_sets']} sets ({info['patches']} patches, "
+          f"order {args.order}) -> {args.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m trainer", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("train", help="train a descriptor into a run directory")
+    t.add_argument("--config", help="JSON config (python -m trainer config prints one)")
+    t.add_argument("--out", help="run directory (default runs/<time>)")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a setting (JSON value), e.g. --set batch_size=256")
+    t.add_argument("--resume", action="store_true", help="continue the run in --out")
+    e = sub.add_parser("evaluate", help="evaluate a model and the SIFT baseline")
+    e.add_argument("--model", help="run directory or TorchScript file")
+    e.add_argument("--amos", action="append", default=[], help="AMOS Patches test file")
+    e.add_argument("--hpatches", help="HPatches release folder")
+    e.add_argument("--brown", action="append", default=[], help="Brown-format pairs file")
+    e.add_argument("--max-sets", type=int, default=0, help="first N sets per test view")
+    e.add_argument("--no-sift", action="store_true", help="skip the SIFT baseline")
+    e.add_argument("--json", help="also write the results here")
+    f = sub.add_parser("lr-find", help="LR range test for the 1-cycle peak")
+    f.add_argument("--config", required=True)
+    f.add_argument("--out")
+    f.add_argument("--set", action="append", default=[])
+    f.add_argument("--steps", type=int, default=100)
+    f.add_argument("--lr-min", type=float, default=1e-3)
+    f.add_argument("--lr-max", type=float, default=100.0)
+    r = sub.add_parser("reduce", help="write a reduced patch file by per-set loss")
+    r.add_argument("--run", required=True, help="run directory of the trained model")
+    r.add_argument("--data", required=True, help="AMOS Patches file to reduce")
+    r.add_argument("--out", required=True)
+    r.add_argument("--order", default="medium", choices=("low", "medium", "high"))
+    r.add_argument("--patches", type=int, required=True, help="patch budget X")
+    r.add_argument("--batches", type=int, default=100, help="batches to average edges over")
+    sub.add_parser("config", help="print a config file with every default")
+    args = p.parse_args(argv)
+    if args.cmd == "train" and not args.resume and not args.config:
+        p.error("train needs --config (or --resume --out RUN)")
+    if args.cmd == "train" and args.resume and not args.out:
+        p.error("--resume needs --out RUN")
+    try:
+        if args.cmd == "config":
+            print(default_config_text())
+            return 0
+        return {"train": _train, "evaluate": _evaluate, "lr-find": _lr_find,
+                "reduce": _reduce}[args.cmd](args)
+    except (TrainConfigError, PatchFileError, FileNotFoundError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2

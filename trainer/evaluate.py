@@ -1,0 +1,153 @@
+"""Evaluation (thesis: "Evaluation"): AMOS Patches test mAP, HPatches matching mAP for a
+standard HPatches folder, FPR95 on Brown-format pairs — each for the model and for an OpenCV
+SIFT descriptor computed on the same patches (the baseline row of the thesis' final table).
+"""
+from __future__ import annotations
+
+import glob
+import os
+from typing import Callable
+
+import cv2
+import numpy as np
+import torch
+
+from pipeline.patchfile import PatchFileError, load_patches
+from trainer.augment import CROP, to_input
+from trainer.metrics import amos_test_map, fpr95, matching_ap
+
+Describe = Callable[[torch.Tensor, str], np.ndarray]  # (uint8 (N, S, S), kind) -> (N, d)
+
+HPATCHES_LEVELS = ("e", "h", "t")  # easy, hard, tough
+HPATCHES_SPLITS = {"illum": "i_", "view": "v_", "full": ""}
+
+
+def model_describer(model: torch.nn.Module, device: torch.device | str = "cpu",
+                    batch: int = 1024) -> Describe:
+    """Descriptors of uint8 patches from `model` in eval mode, `batch` patches at a time."""
+    def describe(patches: torch.Tensor, kind: str) -> np.ndarray:
+        model.eval()
+        out = []
+        with torch.no_grad():
+            for i in range(0, len(patches), batch):
+                x = to_input(patches[i:i + batch].to(device), kind)
+                out.append(model(x).float().cpu().numpy())
+        return np.concatenate(out) if out else np.zeros((0, 128), np.float32)
+    return describe
+
+
+def sift_describe(patches: torch.Tensor, kind: str) -> np.ndarray:
+    """OpenCV SIFT descriptors (L2-normalised) of the window the network sees:
+    one keypoint at the patch centre, orientation 0, its 4x4 cells spanning the window."""
+    sift = cv2.SIFT_create()
+    arr = patches.reshape(len(patches), *patches.shape[-2:]).cpu().numpy()
+    side = arr.shape[-1]
+    window = CROP if kind == "amos" else side
+    c = (side - 1) / 2
+    kp = [cv2.KeyPoint(c, c, window / 6.0, 0)]  # SIFT's grid spans 4 cells of 3 * size/2
+    out = np.zeros((len(arr), 128), np.float32)
+    for i, p in enumerate(arr):
+        _, d = sift.compute(np.ascontiguousarray(p), kp)
+        out[i] = d[0]
+    return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-8)
+
+
+def amos_test(path: str, describe: Describe, max_sets: int = 0, n_images: int = 10) -> float:
+    """AMOS Patches test mAP of a test file (all ordered pairs of the first `n_images`
+    images per view); `max_sets` > 0 keeps the first sets of each view only (faster)."""
+    data = load_patches(path)
+    ps, cams, mask = data["patch_sets"], data["cam_idxs"].numpy(), data["patches_mask"].numpy()
+    m = min(n_images, ps.shape[1])
+    if not mask[:, :m].all():
+        raise PatchFileError(f"{path}: test views need {m} images in every set")
+    keep = np.ones(len(ps), bool)
+    if max_sets:
+        for v in np.unique(cams):
+            idx = np.nonzero(cams == v)[0]
+            keep[idx[max_sets:]] = False
+    sel = torch.from_numpy(np.nonzero(keep)[0])
+    patches = ps[sel, :m, 0]
+    desc = describe(patches.reshape(-1, *patches.shape[-2:]), "amos")
+    return amos_test_map(desc.reshape(len(sel), m, -1), cams[keep], m)
+
+
+def hpatches(root: str, describe: Describe) -> dict[str, float]:
+    """HPatches matching mAP per split (illum / view / full) and level (e / h / t) for a
+    standard HPatches release folder (`<seq>/ref.png, e1..e5.png, h1..h5, t1..t5`, 65-px
+    patches stacked vertically). Sequences x 5 images per level, then the mean over levels."""
+    seqs = sorted(d for d in glob.glob(os.path.join(root, "*")) if os.path.isdir(d)
+                  and os.path.exists(os.path.join(d, "ref.png")))
+    if not seqs:
+        raise FileNotFoundError(f"no HPatches sequences (folders with ref.png) under {root}")
+
+    def stack(path: str) -> torch.Tensor:
+        img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+        if img is None or img.shape[0] % img.shape[1]:
+            raise PatchFileError(f"{path}: not a stack of square patches")
+        n, side = img.shape[0] // img.shape[1], img.shape[1]
+        pats = img.reshape(n, side, side)  # resized to 64 so it runs the Brown input path
+        return torch.from_numpy(np.stack([cv2.resize(p, (64, 64)) for p in pats]))
+
+    aps: dict[tuple[str, str], list[float]] = {}
+    for seq in seqs:
+        ref = describe(stack(os.path.join(seq, "ref.png")), "brown")
+        for level in HPATCHES_LEVELS:
+            for k in range(1, 6):
+                other = describe(stack(os.path.join(seq, f"{level}{k}.png")), "brown")
+                aps.setdefault((os.path.basename(seq), level), []).append(
+                    matching_ap(ref, other))
+    out = {}
+    for split, prefix in HPATCHES_SPLITS.items():
+        per_level = []
+        for level in HPATCHES_LEVELS:
+            vals = [v for (s, lv), ap in aps.items() if lv == level and s.startswith(prefix)
+                    for v in ap]
+            if vals:
+                out[f"hpatches_{split}_{level}"] = float(np.mean(vals))
+                per_level.append(float(np.mean(vals)))
+        if per_level:
+            out[f"hpatches_{split}"] = float(np.mean(per_level))
+    return out
+
+
+def brown_fpr95(path: str, describe: Describe) -> float:
+    """FPR at 95 % recall over the (i, j, is_same) pairs of a Brown-format file."""
+    obj = torch.load(path, weights_only=True)
+    if not isinstance(obj, (tuple, list)) or len(obj) != 3:
+        raise PatchFileError(f"{path}: not a Brown tuple (patches, labels, matches)")
+    patches, _, matches = obj
+    m = matches.numpy()
+    if m.ndim != 2 or m.shape[1] != 3 or not len(m):
+        raise PatchFileError(f"{path}: matches must be (M, 3) rows (i, j, is_same)")
+    used = np.unique(m[:, :2])
+    d = describe(patches[torch.from_numpy(used)], "brown")
+    desc = np.zeros((len(patches), d.shape[1]), np.float32)
+    desc[used] = d
+    dist = np.linalg.norm(desc[m[:, 0]] - desc[m[:, 1]], axis=1)
+    return fpr95(dist, m[:, 2])
+
+
+def evaluate_all(describe: Describe, amos: list[str] = (), hpatches_dir: str | None = None,
+                 brown: list[str] = (), max_sets: int = 0) -> dict[str, float]:
+    """Every benchmark given, as {name: value}: `amos_map/<file>`, `hpatches_*`,
+    `fpr95/<file>`."""
+    out: dict[str, float] = {}
+    for path in amos:
+        out[f"amos_map/{os.path.basename(path)}"] = amos_test(path, describe, max_sets)
+    if hpatches_dir:
+        out.update(hpatches(hpatches_dir, describe))
+    for path in brown:
+        out[f"fpr95/{os.path.basename(path)}"] = brown_fpr95(path, describe)
+    return out
+
+
+def format_table(rows: dict[str, dict[str, float]]) -> str:
+    """Rows (descriptor name -> results) as an aligned text table, mAP in percent."""
+    keys = sorted({k for r in rows.values() for k in r})
+    width = max([10] + [len(k) for k in keys])
+    lines = ["descriptor".ljust(14) + "".join(k.rjust(width + 2) for k in keys)]
+    for name, res in rows.items():
+        cells = "".join((f"{100 * res[k]:.2f}" if k in res else "-").rjust(width + 2)
+                        for k in keys)
+        lines.append(name.ljust(14) + cells)
+    return "\n".join(lines)

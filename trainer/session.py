@@ -1,0 +1,116 @@
+"""One training session's moving parts — data on the device, samplers, model, optimiser,
+loss — and the single training step that `train`, the LR range test, the dataset reduction
+and the benchmark all share."""
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from trainer.augment import prepare
+from trainer.config import TrainConfig, TrainConfigError
+from trainer.data import PatchData, load_dataset
+from trainer.losses import generalised, hardest_triplet
+from trainer.models import build_model
+from trainer.samplers import Mixture
+
+
+def resolve_device(name: str = "auto", threads: int = 0) -> torch.device:
+    """CUDA when present (auto), else CPU with one torch thread per core (or `threads`)."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise TrainConfigError(f"device {name} requested but CUDA is not available")
+    if device.type == "cpu":
+        torch.set_num_threads(threads or os.cpu_count() or 1)
+    return device
+
+
+def lr_at(cfg: TrainConfig, step: int, total: int) -> float:
+    """Learning rate of `step` (0-based) of `total`: linear decay to 0 (the thesis' SGD),
+    1-cycle (linear warm-up over `warmup`, then cosine decay to 0) or constant."""
+    if cfg.schedule == "constant":
+        return cfg.lr
+    if cfg.schedule == "linear":
+        return cfg.lr * (1 - step / total)
+    warm = int(cfg.warmup * total)
+    if step < warm:
+        return cfg.lr * (step + 1) / warm
+    return cfg.lr * 0.5 * (1 + math.cos(math.pi * (step - warm) / max(1, total - warm)))
+
+
+@dataclass
+class Batch:
+    x: torch.Tensor                                    # (B, n, 1, 32, 32) network input
+    parts: list[tuple[int, np.ndarray]]                # (dataset index, set indices) in order
+
+
+class Session:
+    def __init__(self, cfg: TrainConfig, device: torch.device | None = None):
+        self.cfg = cfg
+        self.device = device or resolve_device(cfg.device, cfg.threads)
+        if not cfg.datasets:
+            raise TrainConfigError("no training datasets in the config (datasets: [...])")
+        self.datas: list[PatchData] = [load_dataset(d.path, d.kind, self.device)
+                                       for d in cfg.datasets]
+        self.mixture = Mixture(self.datas, cfg.sampler, cfg.combine, cfg.batch_size,
+                               cfg.positives, cfg.views_per_batch,
+                               [d.frequency for d in cfg.datasets], cfg.steps_per_epoch())
+        torch.manual_seed(cfg.seed)
+        self.model = build_model(cfg.model, 0, cfg.dropout).to(self.device)
+        params = self.model.parameters()
+        if cfg.optimizer == "sgd":
+            self.opt = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum,
+                                       dampening=cfg.momentum, weight_decay=cfg.weight_decay)
+        else:
+            self.opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+    def rng(self, epoch: int) -> np.random.Generator:
+        """The sampling generator of an epoch: the same seed and epoch give the same batches."""
+        return np.random.default_rng([self.cfg.seed, epoch])
+
+    def generator(self, step: int) -> torch.Generator:
+        """Augmentation draws of a step (and dropout, via the global seed)."""
+        torch.manual_seed(self.cfg.seed * 1_000_003 + step)
+        return torch.Generator(device=self.device).manual_seed(self.cfg.seed * 7_919 + step)
+
+    def batch(self, rng: np.random.Generator, step: int, step_in_epoch: int,
+              augment: bool | None = None) -> Batch:
+        """Sample, gather on the device and augment one batch."""
+        gen = self.generator(step)
+        aug = self.cfg.augment if augment is None else augment
+        xs, parts = [], []
+        for i, sets, cols in self.mixture.next(rng, step_in_epoch):
+            data = self.datas[i]
+            xs.append(prepare(data.gather(sets, cols), data.kind, aug, gen))
+            parts.append((i, sets))
+        return Batch(torch.cat(xs), parts)
+
+    def loss(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(loss, edge per set) of a (B, n, 1, 32, 32) batch."""
+        B, n = x.shape[:2]
+        desc = self.model(x.reshape(B * n, 1, 32, 32)).reshape(B, n, -1)
+        if n == 2:
+            return hardest_triplet(desc[:, 0], desc[:, 1], self.cfg.loss_margin,
+                                   self.cfg.anchor_swap)
+        return generalised(desc, self.cfg.loss_margin)
+
+    def step(self, x: torch.Tensor, lr: float) -> tuple[float, torch.Tensor | None]:
+        """One optimiser step at `lr`; (loss, edges), edges None when the loss is not finite
+        (the step is then skipped: no update)."""
+        self.model.train()
+        for g in self.opt.param_groups:
+            g["lr"] = lr
+        loss, edge = self.loss(x)
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            self.opt.zero_grad(set_to_none=True)
+            return value, None
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self.opt.step()
+        return value, edge

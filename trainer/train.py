@@ -1,0 +1,184 @@
+"""The training loop: reads top to bottom (nanoGPT-style), writes the run directory
+(`trainer.rundir`), stops cleanly on a cancel file or SIGTERM, resumes from its last
+checkpoint with the same losses as an uninterrupted run."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+import warnings
+
+import numpy as np
+import torch
+
+from trainer.config import TrainConfig, TrainConfigError
+from trainer.evaluate import evaluate_all, model_describer, sift_describe
+from trainer.pca import with_pca
+from trainer.rundir import RunDir
+from trainer.session import Session, lr_at
+
+
+class NonFiniteLoss(RuntimeError):
+    """Too many consecutive NaN/inf losses: the run cannot recover by skipping steps."""
+
+
+def _evaluate(session: Session, model: torch.nn.Module) -> dict[str, float]:
+    cfg = session.cfg
+    return evaluate_all(model_describer(model, session.device, cfg.eval_batch), list(cfg.test),
+                        max_sets=cfg.eval_max_sets)
+
+
+def _features(session: Session, n_batches: int = 8) -> torch.Tensor:
+    """The model's (pre-PCA) outputs over sampled, unaugmented training batches."""
+    feats = []
+    rng = np.random.default_rng([session.cfg.seed, -1])
+    session.model.eval()
+    with torch.no_grad():
+        for k in range(n_batches):
+            x = session.batch(rng, k, k, augment=False).x
+            feats.append(session.model.embed(x.reshape(-1, 1, 32, 32)))
+    return torch.cat(feats)
+
+
+def _save_checkpoint(run: RunDir, session: Session, step: int, acc: dict, name: str) -> None:
+    state = {"model": session.model.state_dict(), "opt": session.opt.state_dict(),
+             "step": step, "acc": acc}
+    tmp = run.file(f"checkpoints/.{name}.tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, run.file(f"checkpoints/{name}"))
+
+
+def _save_set_losses(run: RunDir, session: Session, acc: dict) -> None:
+    arrays = {}
+    for k, (total, count) in acc.items():
+        with np.errstate(invalid="ignore", divide="ignore"):
+            arrays[f"mean_edge_{k}"] = (total / count).astype(np.float32)
+        arrays[f"count_{k}"] = count.astype(np.int64)
+    arrays["margin"] = np.float32(session.cfg.loss_margin)
+    tmp = run.file(".set_losses.tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, run.file("set_losses.npz"))
+
+
+def train(cfg: TrainConfig, out: str, resume: bool = False) -> dict:
+    """Train as `cfg` says into run directory `out`; returns the final status.
+
+    A new run refuses a directory that already holds a run; `resume=True` continues the run
+    in `out` from its last checkpoint with the config saved there.
+    """
+    run = RunDir(out)
+    if resume:
+        try:
+            with open(run.file("config.json")) as f:
+                cfg = TrainConfig.from_dict(json.load(f))
+        except FileNotFoundError:
+            raise TrainConfigError(f"nothing to resume: {out} has no config.json") from None
+    elif os.path.exists(run.file("config.json")):
+        raise TrainConfigError(f"{out} already holds a run; pass --resume or another --out")
+    else:
+        with open(run.file("config.json"), "w") as f:
+            f.write(cfg.to_json())
+    run.status("starting", message="loading data")
+    stop = {"signal": False}
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.update(signal=True))
+    try:
+        return _run(cfg, run, resume, stop)
+    except KeyboardInterrupt:
+        run.status("cancelled", message="interrupted")
+        raise
+    except Exception as exc:
+        run.status("failed", message=f"{type(exc).__name__}: {exc}")
+        run.log(f"failed: {type(exc).__name__}: {exc}")
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run(cfg: TrainConfig, run: RunDir, resume: bool, stop: dict) -> dict:
+    session = Session(cfg)
+    spe, total = cfg.steps_per_epoch(), cfg.total_steps()
+    acc = {k: (np.zeros(d.n_sets), np.zeros(d.n_sets)) for k, d in enumerate(session.datas)}
+    step = 0
+    ckpt = run.file("checkpoints/last.pt")
+    if resume and os.path.exists(ckpt):
+        state = torch.load(ckpt, weights_only=False, map_location=session.device)
+        session.model.load_state_dict(state["model"])
+        session.opt.load_state_dict(state["opt"])
+        step, acc = state["step"], state["acc"]
+        run.log(f"resumed at step {step}")
+    run.log(f"device {session.device}, {total} steps of {cfg.batch_size} pairs, model "
+            f"{cfg.model}, sampler {cfg.sampler}, " +
+            ", ".join(f"{d.name}: {d.n_sets} sets" for d in session.datas))
+    if step == 0 and cfg.test:
+        if cfg.sift_baseline:
+            run.metric(step=0, epoch=0, descriptor="sift",
+                       eval=evaluate_all(sift_describe, list(cfg.test),
+                                         max_sets=cfg.eval_max_sets))
+        run.metric(step=0, epoch=0, descriptor="model", eval=_evaluate(session, session.model))
+    nonfinite, window, t_log, last_beat = 0, [], time.perf_counter(), 0.0
+    while step < total:
+        epoch, k0 = divmod(step, spe)
+        rng = session.rng(epoch)
+        session.mixture.start_epoch(rng)
+        for k in range(k0):  # replay this epoch's draws up to the resumed step
+            session.mixture.next(rng, k)
+        if k0 == 0 and epoch == cfg.epochs - 1:  # per-set edges come from the last epoch
+            acc = {k: (np.zeros(d.n_sets), np.zeros(d.n_sets))
+                   for k, d in enumerate(session.datas)}
+        for k in range(k0, spe):
+            batch = session.batch(rng, step, k)
+            loss, edge = session.step(batch.x, lr_at(cfg, step, total))
+            step += 1
+            if edge is None:
+                nonfinite += 1
+                run.metric(step=step, epoch=epoch, nonfinite_loss=loss)
+                if nonfinite >= cfg.max_nonfinite:
+                    raise NonFiniteLoss(f"{nonfinite} consecutive non-finite losses at step "
+                                        f"{step}: lower lr ({cfg.lr}) or check the data")
+                continue
+            nonfinite = 0
+            window.append(loss)
+            if epoch == cfg.epochs - 1:
+                e, off = edge.cpu().numpy(), 0
+                for i, sets in batch.parts:
+                    np.add.at(acc[i][0], sets, e[off:off + len(sets)])
+                    np.add.at(acc[i][1], sets, 1)
+                    off += len(sets)
+            now = time.perf_counter()
+            if step % cfg.log_every == 0 or step == total:
+                run.metric(step=step, epoch=epoch, loss=float(np.mean(window)),
+                           lr=lr_at(cfg, step - 1, total),
+                           pairs_per_s=len(window) * cfg.batch_size / (now - t_log))
+                window, t_log = [], now
+            if now - last_beat > 1.0 or step == total:
+                run.status("running", step=step, total_steps=total, epoch=epoch,
+                           progress=step / total, loss=loss, message=f"epoch {epoch + 1}")
+                last_beat = now
+            if stop["signal"] or run.cancel_requested():
+                _save_checkpoint(run, session, step, acc, "last.pt")
+                run.log(f"cancelled at step {step}")
+                return run.status("cancelled", step=step, progress=step / total,
+                                  message=f"cancelled at step {step}; --resume continues")
+            if k == spe - 1:
+                _save_checkpoint(run, session, step, acc, f"epoch_{epoch + 1}.pt")
+                _save_checkpoint(run, session, step, acc, "last.pt")
+                if cfg.test:
+                    res = _evaluate(session, session.model)
+                    run.metric(step=step, epoch=epoch + 1, descriptor="model", eval=res)
+                    run.log(f"epoch {epoch + 1}: " + ", ".join(f"{n} {100 * v:.2f}"
+                                                               for n, v in res.items()))
+    model = session.model
+    if cfg.pca_dim:
+        model = with_pca(model, _features(session), cfg.pca_dim)
+        if cfg.test:
+            run.metric(step=step, epoch=cfg.epochs, descriptor="model+pca",
+                       eval=_evaluate(session, model))
+    model.eval()
+    torch.save(model.state_dict(), run.file("model.pt"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # TorchScript's deprecation notice
+        torch.jit.script(model.cpu()).save(run.file("model.ts"))
+    _save_set_losses(run, session, acc)
+    run.log(f"done: {run.file('model.pt')}")
+    return run.status("done", step=step, total_steps=total, progress=1.0, message="done")
