@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import time
 
@@ -97,6 +98,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--auth", default=None, metavar="USER:PASSWORD",
                    help="require a login (or give a file holding USER:PASSWORD with @FILE)")
     p.add_argument("--export", default=None, help="export folder the app may also serve")
+    p.add_argument("--no-worker", action="store_true",
+                   help="do not start a job worker beside the app (run `worker` yourself)")
+
+    p = sub.add_parser("worker", help="run queued jobs (stages, exports, training)")
+    _db(p)
+    p.add_argument("--once", action="store_true", help="exit when the queue is empty")
+    p.add_argument("--stale", type=float, default=30.0,
+                   help="seconds without a heartbeat after which a running job is orphaned")
 
     p = sub.add_parser("config", help="print the settings of a stage with their defaults")
     p.add_argument("stage", nargs="?", choices=sorted(CONFIGS), default=None)
@@ -199,6 +208,9 @@ def cmd_serve(a) -> int:
     auth = parse_auth(a.auth)
     if a.host not in ("127.0.0.1", "localhost") and not auth:
         print("warning: serving on a network address without --auth", file=sys.stderr)
+    worker = None
+    if not a.no_worker:  # its own process: jobs never run inside (or fork) the web server
+        worker = subprocess.Popen([sys.executable, "-m", "curator", "worker", "--db", a.db])
     _, url = serve(open_services(a.db, a.export), a.host, a.port, auth, block=False)
     print(f"AMOS Curator is running at {url} (Ctrl-C to stop)", flush=True)
     try:
@@ -206,6 +218,17 @@ def cmd_serve(a) -> int:
             time.sleep(3600)
     except KeyboardInterrupt:
         return 0
+    finally:
+        if worker is not None:
+            worker.terminate()
+
+
+def cmd_worker(a) -> int:
+    from curator.jobs import run_worker
+    Store(a.db)  # migrate before the first claim
+    n = run_worker(a.db, once=a.once, stale_s=a.stale)
+    print(f"worker: {n} jobs run")
+    return 0
 
 
 def cmd_config(a) -> int:
@@ -269,7 +292,7 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of `amos-curator` / `python -m curator`; returns the exit status."""
     a = build_parser().parse_args(argv)
     handlers = {"synth": cmd_synth, "ingest": cmd_ingest, "filter": cmd_filter,
-                "serve": cmd_serve, "export": cmd_export,
+                "serve": cmd_serve, "export": cmd_export, "worker": cmd_worker,
                 "config": cmd_config, "report": cmd_report, "run-all": cmd_run_all}
     handler = handlers.get(a.command, cmd_store_stage)
     try:

@@ -35,15 +35,28 @@
   });
 })();
 
-// The views grid is one HTML payload; a click on a tile opens that view: its id goes into a
-// hidden textbox, then a hidden button sends it to the server.
-document.addEventListener("click", function (ev) {
-  const tile = ev.target.closest && ev.target.closest(".amos-tile");
-  if (!tile) return;
+// The views grid (and the Train page's loss list) is one HTML payload; a click on a tile
+// opens that view: its id goes into a hidden textbox, then a hidden button sends it to the
+// server. Gradio renders a tab when it is first shown, so from another page the Views tab is
+// opened first and the hand-over waits for its textbox.
+function openView(id, tries) {
   const box = document.querySelector("#open-view textarea, #open-view input");
-  if (!box) return;
-  box.value = tile.dataset.view + ":" + Date.now();
+  if (!box) {
+    if (tries === 0) {
+      const tab = Array.from(document.querySelectorAll("button[role=tab]"))
+        .find(function (b) { return b.textContent.trim() === "Views"; });
+      if (tab) tab.click();
+    }
+    if (tries < 50) setTimeout(function () { openView(id, tries + 1); }, 100);
+    return;
+  }
+  box.value = id + ":" + Date.now();
   box.dispatchEvent(new Event("input", { bubbles: true }));
   const btn = document.querySelector("#btn-open-view");
   setTimeout(function () { (btn.tagName === "BUTTON" ? btn : btn.querySelector("button")).click(); }, 0);
+}
+
+document.addEventListener("click", function (ev) {
+  const tile = ev.target.closest && ev.target.closest(".amos-tile, .amos-loss-row");
+  if (tile) openView(tile.dataset.view, 0);
 });

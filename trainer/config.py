@@ -7,7 +7,9 @@ can be repeated from its own directory.
 from __future__ import annotations
 
 import dataclasses
+import glob
 import json
+import os
 import typing
 from dataclasses import dataclass
 
@@ -76,7 +78,7 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, data: dict) -> "TrainConfig":
         """Build from a (partial) dict; unknown keys and wrong types are errors."""
-        data = dict(data)
+        data = {k: v for k, v in data.items() if not k.startswith("_")}  # "_about": comments
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - names)
         if unknown:
@@ -104,7 +106,10 @@ class TrainConfig:
 
     @classmethod
     def load(cls, path: str, overrides: typing.Sequence[str] = ()) -> "TrainConfig":
-        """Read a JSON config file, then apply `key=value` overrides (JSON values)."""
+        """Read a JSON config file (or a preset by name, see PRESETS), then apply
+        `key=value` overrides (JSON values)."""
+        if not os.path.exists(path) and path in presets():
+            path = presets()[path]
         try:
             with open(path) as f:
                 data = json.load(f)
@@ -144,6 +149,16 @@ class TrainConfig:
             raise TrainConfigError("epochs and pairs_per_epoch must be positive")
         if not self.lr > 0 or not 0 <= self.warmup < 1:
             raise TrainConfigError("lr must be > 0 and warmup in [0, 1)")
+
+
+PRESETS = os.path.join(os.path.dirname(__file__), "presets")
+
+
+def presets() -> dict[str, str]:
+    """Named configs shipped with the trainer (name -> file): demo-cpu, thesis-sgd,
+    final-onecycle; each explains itself in its "_about" entry."""
+    return {os.path.splitext(os.path.basename(p))[0]: p
+            for p in sorted(glob.glob(os.path.join(PRESETS, "*.json")))}
 
 
 def default_config_text() -> str:

@@ -3,6 +3,7 @@
 checkpoint with the same losses as an uninterrupted run."""
 from __future__ import annotations
 
+import copy
 import json
 import os
 import signal
@@ -19,6 +20,10 @@ from trainer.rundir import RunDir
 from trainer.session import Session, lr_at
 
 
+# sampling streams apart from the epochs' ([seed, epoch]) for the side passes
+PCA_STREAM, CALIBRATION_STREAM = 1_000_001, 1_000_002
+
+
 class NonFiniteLoss(RuntimeError):
     """Too many consecutive NaN/inf losses: the run cannot recover by skipping steps."""
 
@@ -29,10 +34,27 @@ def _evaluate(session: Session, model: torch.nn.Module) -> dict[str, float]:
                         max_sets=cfg.eval_max_sets)
 
 
+def _calibrated_copy(session: Session, n_batches: int = 20) -> torch.nn.Module:
+    """The untrained model as training sees it: a copy whose BatchNorm statistics are
+    measured on `n_batches` training batches, weights untouched. (Fresh running statistics
+    are 0 / 1, which makes a new network a random projection of the normalised pixels —
+    not the network that training starts from.)"""
+    model = copy.deepcopy(session.model).train()
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.momentum = None  # cumulative average over the calibration batches
+            m.reset_running_stats()
+    rng = np.random.default_rng([session.cfg.seed, CALIBRATION_STREAM])
+    with torch.no_grad():
+        for k in range(n_batches):
+            model(session.batch(rng, k, k).x.reshape(-1, 1, 32, 32))
+    return model.eval()
+
+
 def _features(session: Session, n_batches: int = 8) -> torch.Tensor:
     """The model's (pre-PCA) outputs over sampled, unaugmented training batches."""
     feats = []
-    rng = np.random.default_rng([session.cfg.seed, -1])
+    rng = np.random.default_rng([session.cfg.seed, PCA_STREAM])
     session.model.eval()
     with torch.no_grad():
         for k in range(n_batches):
@@ -115,7 +137,8 @@ def _run(cfg: TrainConfig, run: RunDir, resume: bool, stop: dict) -> dict:
             run.metric(step=0, epoch=0, descriptor="sift",
                        eval=evaluate_all(sift_describe, list(cfg.test),
                                          max_sets=cfg.eval_max_sets))
-        run.metric(step=0, epoch=0, descriptor="model", eval=_evaluate(session, session.model))
+        run.metric(step=0, epoch=0, descriptor="model",
+                   eval=_evaluate(session, _calibrated_copy(session)))
     nonfinite, window, t_log, last_beat = 0, [], time.perf_counter(), 0.0
     while step < total:
         epoch, k0 = divmod(step, spe)

@@ -13,6 +13,7 @@ import gradio as gr
 
 from curator.app import overview
 from curator.app.cameras_page import build_cameras
+from curator.app.jobs_page import build_jobs, build_train
 from curator.app.services import Services
 from curator.app.views_page import build_review
 
@@ -42,6 +43,8 @@ def build_app(sv: Services) -> gr.Blocks:
                 demo.load(show_overview, None, [plot, counts, runs])
             build_cameras(sv, demo)
             build_review(sv, demo, tabs)
+            build_jobs(sv, demo)
+            build_train(sv, demo)
     return demo
 
 

@@ -5,6 +5,7 @@ import os
 from dataclasses import dataclass, field
 
 from curator.cache import cache_root
+from curator.runs import runs_root
 from curator.store import Store
 
 
@@ -25,7 +26,12 @@ def open_services(db_path: str, export_dir: str | None = None) -> Services:
     cache = cache_root(db_path)
     os.makedirs(cache, exist_ok=True)
     roots = sorted({os.path.dirname(c["root"]) for c in store.cameras()})
-    allowed = [*roots, cache] + ([os.path.abspath(export_dir)] if export_dir else [])
+    runs = runs_root(db_path)  # run directories of jobs: curves, heatmaps, model files
+    os.makedirs(runs, exist_ok=True)
+    exports = {os.path.abspath(e["path"]) for e in store.rows("SELECT path FROM exports")}
+    if export_dir:
+        exports.add(os.path.abspath(export_dir))
+    allowed = [*roots, cache, runs, *sorted(exports)]
     return Services(store, cache, allowed)
 
 

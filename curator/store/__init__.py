@@ -17,6 +17,7 @@ from typing import Iterable, Iterator
 
 import sqlite_utils
 
+from curator.store.jobs import JobQueries
 from curator.store.pipeline import PipelineQueries
 from curator.store.review import ReviewQueries
 from curator.store.schema import MIGRATIONS
@@ -26,7 +27,7 @@ def _now() -> str:
     return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
 
 
-class Store(PipelineQueries, ReviewQueries):
+class Store(PipelineQueries, ReviewQueries, JobQueries):
     """A handle on one store file; safe to share between threads (one connection each)."""
 
     def __init__(self, path: str):

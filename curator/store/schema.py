@@ -76,5 +76,25 @@ def _m4_exports(db: sqlite_utils.Database) -> None:
     db["patch_sets"].create_index(["export_id", "view_id"])
 
 
+def _m5_jobs(db: sqlite_utils.Database) -> None:
+    db["jobs"].create({"id": int, "kind": str, "params_json": str, "state": str,
+                       "progress": float, "message": str, "pid": int, "worker": str,
+                       "heartbeat_at": float, "cancel_requested": int, "on_orphan": str,
+                       "attempts": int, "log_path": str, "result_json": str,
+                       "created_at": float, "started_at": float, "finished_at": float},
+                      pk="id")
+    db["jobs"].create_index(["state", "id"])
+    db["runs"].create({"id": int, "job_id": int, "run_dir": str, "state": str,
+                       "config_json": str, "summary_json": str, "created_at": float,
+                       "updated_at": float}, pk="id")
+    db["runs"].create_index(["run_dir"], unique=True)
+    db["run_metrics"].create({"run_id": int, "step": int, "key": str, "value": float},
+                             pk=("run_id", "step", "key"),
+                             foreign_keys=[("run_id", "runs", "id")])
+    db["set_losses"].create({"run_id": int, "export_id": int, "set_index": int,
+                             "mean_edge": float, "count": int}, pk=("run_id", "set_index"),
+                            foreign_keys=[("run_id", "runs", "id")])
+
+
 # Append only; a migration's index + 1 is the schema version it brings the store to.
-MIGRATIONS = [_m1_foundation, _m2_views, _m3_review, _m4_exports]
+MIGRATIONS = [_m1_foundation, _m2_views, _m3_review, _m4_exports, _m5_jobs]

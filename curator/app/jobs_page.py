@@ -1,0 +1,152 @@
+"""The Jobs and Train tabs as Gradio components wired to `curator.app.jobs`."""
+from __future__ import annotations
+
+import gradio as gr
+
+from curator.app import jobs
+from curator.app.services import Services
+from trainer.config import presets
+from trainer.models import ARCHITECTURES
+
+POLL_S = 1.0  # gr.Timer period of the live tables and curves
+
+
+def build_jobs(sv: Services, demo: gr.Blocks) -> None:
+    """Add the Jobs tab: any stage as a job from its config, the live queue, cancel."""
+    with gr.Tab("Jobs", id="jobs"):
+        with gr.Row():
+            kind = gr.Dropdown(list(jobs.STAGE_KINDS), value="export", label="Stage",
+                               scale=1, elem_id="job-kind")
+            start = gr.Button("Start job", variant="primary", scale=1, elem_id="btn-start-job")
+        with gr.Row():
+            config = gr.Code(language="json", label="Settings (the stage's config; edit)",
+                             elem_id="job-config")
+            inputs = gr.Code(language="json", label="Inputs", elem_id="job-inputs")
+        with gr.Accordion("What each setting means", open=False):
+            about = gr.Markdown()
+        said = gr.Markdown(elem_id="job-said")
+        table = gr.Dataframe(label="Jobs (live)", interactive=False, elem_id="jobs-table",
+                             max_height=420)
+        with gr.Row():
+            job_id = gr.Number(label="Job id", precision=0, scale=1, elem_id="cancel-id")
+            cancel = gr.Button("Cancel job", scale=1, elem_id="btn-cancel-job")
+        timer = gr.Timer(POLL_S)
+
+    kind.change(lambda k: jobs.stage_form(sv, k), kind, [config, inputs, about])
+    start.click(lambda k, c, i: jobs.start_job(sv, k, c, i), [kind, config, inputs], said) \
+        .then(lambda: jobs.jobs_table(sv), None, table)
+    cancel.click(lambda j: jobs.cancel(sv, j), job_id, said)
+    timer.tick(lambda: jobs.jobs_table(sv), None, table)
+    demo.load(lambda k: (*jobs.stage_form(sv, k), jobs.jobs_table(sv)), kind,
+              [config, inputs, about, table])
+
+
+def build_train(sv: Services, demo: gr.Blocks) -> None:
+    """Add the Train tab: start a training job, compare runs, watch one, its heatmaps."""
+    names = list(presets())
+    with gr.Tab("Train", id="train"):
+        run_id, shown = gr.State(None), gr.State(None)  # the run shown, and its state
+        with gr.Row():
+            exports = gr.Dropdown([], multiselect=True, label="Training data (exports)",
+                                  scale=3, elem_id="train-exports")
+            combine = gr.Dropdown(["batch", "epoch", "in_batch"], value="batch",
+                                  label="Combine several", scale=1)
+            preset = gr.Dropdown(names, value="demo-cpu" if "demo-cpu" in names else names[0],
+                                 label="Schedule preset", scale=1, elem_id="train-preset")
+        with gr.Row():
+            model = gr.Dropdown(list(ARCHITECTURES), value="HardNet", label="Model")
+            sampler = gr.Dropdown(list(jobs.SAMPLERS), value="uniform", label="Sampler")
+            positives = gr.Number(2, precision=0, label="Positives per set (>2: generalised "
+                                  "loss)", minimum=2)
+            start = gr.Button("Start training", variant="primary", elem_id="btn-train")
+        with gr.Accordion("Training config (from the preset and the choices above; edit)",
+                          open=False):
+            config = gr.Code(language="json", elem_id="train-config")
+        said = gr.Markdown(elem_id="train-said")
+        runs = gr.Dataframe(label="Runs compared (settings that differ, loss, test mAP; SIFT "
+                            "on the same test patches)", interactive=False,
+                            elem_id="runs-table", max_height=300)
+        with gr.Row():
+            pick = gr.Dropdown([], label="Run", scale=3, elem_id="run-pick")
+            cancel = gr.Button("Cancel run", scale=1, elem_id="btn-cancel-run")
+        status = gr.Markdown(elem_id="run-status")
+        with gr.Row():
+            loss_plot = gr.LinePlot(x="step", y="value", title="Training loss", height=260,
+                                    elem_id="loss-plot")
+            lr_plot = gr.LinePlot(x="step", y="value", title="Learning rate", height=260)
+        with gr.Row():
+            evals = gr.Dataframe(label="Evaluations", interactive=False, max_height=260)
+            log = gr.Textbox(label="train.log (tail)", lines=10, max_lines=10)
+        model_file = gr.File(label="Model (state dict)", interactive=False)
+        gr.Markdown("### Loss per set (mean edge + margin): 0.8 blue · 1.0 white · 1.2 red")
+        with gr.Row():
+            with gr.Column(scale=1):
+                view_list = gr.HTML(elem_id="loss-views")
+            with gr.Column(scale=2):
+                view = gr.Dropdown([], label="View", elem_id="heatmap-view")
+                heat = gr.Image(label="Loss heatmap", format="png", elem_id="heatmap")
+        timer = gr.Timer(POLL_S)
+
+    form = [preset, exports, combine, model, sampler, positives]
+
+    def compose(p, e, c, m, s, n):
+        try:
+            return jobs.compose_train(p, e, c, m, s, n), ""
+        except ValueError as exc:
+            return gr.skip(), f"**Config not valid:** {exc}"
+
+    for c in form:
+        c.change(compose, form, [config, said])
+
+    def refresh_runs(current):
+        choices = jobs.run_choices(sv)
+        value = current if current in [v for _, v in choices] else \
+            (choices[0][1] if choices else None)
+        return jobs.runs_table(sv), gr.Dropdown(choices=choices, value=value), value
+
+    def show_run(rid):
+        line, table, text, path = jobs.run_detail(sv, rid)
+        loss, lr = jobs.curves(sv, rid)
+        names_, html = jobs.heatmap_views(sv, rid)
+        return (line, table, text, path, loss, lr, html,
+                gr.Dropdown(choices=names_, value=names_[0] if names_ else None))
+
+    detail = [status, evals, log, model_file, loss_plot, lr_plot, view_list, view]
+
+    def started(text):
+        return jobs.start_training(sv, text)
+
+    start.click(started, config, said).then(refresh_runs, run_id, [runs, pick, run_id])
+    pick.change(lambda r: r, pick, run_id).then(show_run, run_id, detail)
+    view.change(lambda r, v: jobs.heatmap_image(sv, r, v), [run_id, view], heat)
+    cancel.click(lambda r: jobs.cancel_run(sv, r), run_id, said)
+
+    def tick(rid, last):
+        """Live refresh: the runs table and the shown run's curves; the newest run is shown
+        once it appears; a change of state (e.g. done) refreshes the whole detail."""
+        pick_out = gr.skip()
+        if rid is None:
+            choices = jobs.run_choices(sv)
+            if not choices:
+                return (jobs.runs_table(sv), gr.skip(), None, None,
+                        *[gr.skip()] * len(detail))
+            rid = choices[0][1]
+            pick_out = gr.Dropdown(choices=choices, value=rid)
+        state = jobs.run_state(sv, rid)
+        if state != last:
+            return (jobs.runs_table(sv), pick_out, rid, state, *show_run(rid))
+        line, table, text, _ = jobs.run_detail(sv, rid)
+        loss, lr = jobs.curves(sv, rid)
+        return (jobs.runs_table(sv), pick_out, rid, state, line, table, text, gr.skip(),
+                loss, lr, gr.skip(), gr.skip())
+
+    timer.tick(tick, [run_id, shown], [runs, pick, run_id, shown, *detail])
+
+    def on_load(*values):
+        choices = jobs.export_choices(sv)
+        composed = compose(values[0], choices[:1], *values[2:])
+        return (gr.Dropdown(choices=choices, value=choices[:1]), *composed,
+                *refresh_runs(None))
+
+    demo.load(on_load, form, [exports, config, said, runs, pick, run_id]) \
+        .then(show_run, run_id, detail)

@@ -1,0 +1,139 @@
+"""Jobs and training from the UI: handlers, then the real thing in Chromium with a real
+worker process."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from curator.app import jobs as h
+from curator.app.services import open_services
+
+from .conftest import REPO
+from .test_app import CHROMIUM, free_port
+
+
+@pytest.fixture
+def sv(views_store, tmp_path):
+    src, _ = views_store
+    path = str(tmp_path / "store.db")
+    src.backup(path)
+    os.symlink(os.path.splitext(src.path)[0] + ".cache", str(tmp_path / "store.cache"))
+    return open_services(path)
+
+
+def test_forms_and_tables(sv):
+    config, inputs, about = h.stage_form(sv, "export")
+    assert json.loads(config)["test_views"] == 0 and "test_views" in about
+    assert json.loads(inputs)["out"].endswith("export")
+    assert "Not started" in h.start_job(sv, "export", '{"no_such": 1}', inputs)
+    assert "Not started" in h.start_job(sv, "export", "{not json", inputs)
+    said = h.start_job(sv, "export", config, inputs)
+    assert "Queued export job **#1**" in said
+    t = h.jobs_table(sv)
+    assert t.iloc[0]["state"] == "queued" and t.iloc[0]["kind"] == "export"
+    assert "cancelled" in h.cancel(sv, 1)
+    with pytest.raises(ValueError, match="positives must be at least 2"):
+        h.compose_train("demo-cpu", [], "batch", "HardNet", "uniform", 1)
+    composed = json.loads(h.compose_train("demo-cpu", ["/x/train_patches.pt"], "epoch",
+                                          "HardNet8", "pairs", 3))
+    assert composed["datasets"][0]["path"] == "/x/train_patches.pt"
+    assert (composed["model"], composed["sampler"], composed["positives"]) == \
+        ("HardNet8", "pairs", 3)
+
+
+def _short_training(train_file: str) -> str:
+    test = os.path.join(os.path.dirname(train_file), "test_patches.pt")
+    return json.dumps({"datasets": [train_file], "test": [test], "batch_size": 16,
+                       "pairs_per_epoch": 16 * 30, "epochs": 2, "lr": 0.1, "augment": False,
+                       "sampler": "uniform", "threads": 1, "eval_max_sets": 30,
+                       "log_every": 2})
+
+
+@pytest.fixture
+def live(sv, tmp_path):
+    """The app on a private store plus a real worker process."""
+    if not os.path.exists(CHROMIUM):
+        if os.environ.get("AMOS_REQUIRE_BROWSER"):
+            pytest.fail("chromium is required (AMOS_REQUIRE_BROWSER) but not installed")
+        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
+    pytest.importorskip("playwright")
+    from curator.app import serve
+    worker = subprocess.Popen([sys.executable, "-m", "curator", "worker", "--db",
+                               sv.store.path], cwd=str(tmp_path),
+                              env={**os.environ, "PYTHONPATH": REPO})
+    demo, url = serve(sv, port=free_port(), block=False)
+    yield sv, url
+    demo.close()
+    worker.terminate()
+    worker.wait(timeout=30)
+
+
+def _fill_code(page, selector, text):
+    editor = page.locator(f"{selector} .cm-content")
+    editor.click()
+    page.keyboard.press("Control+A")
+    page.keyboard.press("Delete")
+    editor.fill(text)
+
+
+def test_jobs_and_training_in_the_browser(live, tmp_path):
+    from playwright.sync_api import expect, sync_playwright
+    sv, url = live
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=[
+            "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+        page = browser.new_page(viewport={"width": 1400, "height": 1100})
+        page.goto(url)
+        # 1. an export, started from the Jobs tab with an edited setting
+        page.get_by_role("tab", name="Jobs").click()
+        expect(page.locator("#job-config")).to_contain_text("test_views")
+        config = json.loads(h.stage_form(sv, "export")[0])
+        _fill_code(page, "#job-config", json.dumps({**config, "test_views": 1}))
+        page.locator("#btn-start-job").click()
+        expect(page.locator("#job-said")).to_contain_text("Queued export job #1")
+        expect(page.locator("#jobs-table")).to_contain_text("done", timeout=120_000)
+        page.screenshot(path=str(tmp_path / "jobs.png"))
+        export = sv.store.job(1)["result"]["path"]
+        train_file = os.path.join(export, "train_patches.pt")
+        # 2. a short training from the Train tab, watched, across a reload
+        page.reload()
+        page.get_by_role("tab", name="Train").click()
+        expect(page.locator("#train-exports")).to_contain_text("train_patches.pt")
+        page.get_by_text("Training config (from the preset").click()
+        _fill_code(page, "#train-config", _short_training(train_file))
+        page.locator("#btn-train").click()
+        expect(page.locator("#train-said")).to_contain_text("Queued train job #2")
+        # a second training job, cancelled while it waits
+        page.locator("#btn-train").click()
+        expect(page.locator("#train-said")).to_contain_text("Queued train job #3")
+        page.get_by_role("tab", name="Jobs").click()
+        page.locator("#cancel-id input").fill("3")
+        page.locator("#btn-cancel-job").click()
+        expect(page.locator("#job-said")).to_contain_text("Job #3: cancelled")
+        # progress moves; a reload mid-run still shows the run
+        page.get_by_role("tab", name="Train").click()
+        expect(page.locator("#run-status")).to_contain_text("running", timeout=120_000)
+        first = sv.store.runs()[0]["summary"]["status"].get("step", 0)
+        page.reload()
+        page.get_by_role("tab", name="Train").click()
+        expect(page.locator("#run-status")).to_contain_text("Run #1", timeout=30_000)
+        expect(page.locator("#run-status")).to_contain_text("done", timeout=180_000)
+        assert sv.store.runs()[0]["summary"]["status"]["step"] > first
+        # 3. the finished run: curves, evaluations with SIFT, a heatmap, the loss list
+        page.reload()
+        page.get_by_role("tab", name="Train").click()
+        expect(page.locator("#runs-table")).to_contain_text("SIFT", timeout=30_000)
+        expect(page.locator("#loss-plot")).to_be_visible()
+        expect(page.locator("#loss-views")).to_contain_text("review", timeout=30_000)
+        expect(page.locator("#heatmap img")).to_be_visible(timeout=30_000)
+        page.screenshot(path=str(tmp_path / "train.png"), full_page=True)
+        page.locator("#loss-views .amos-loss-row").first.click()
+        expect(page.locator("#view-header")).to_contain_text("View", timeout=30_000)
+        browser.close()
+    states = {j["id"]: j["state"] for j in sv.store.jobs()}
+    assert states == {1: "done", 2: "done", 3: "cancelled"}
+    run = sv.store.runs()[0]
+    assert os.path.exists(os.path.join(run["run_dir"], "heatmaps"))
+    assert sv.store.run_metrics(run["id"], "loss")

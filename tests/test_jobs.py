@@ -1,0 +1,182 @@
+"""The job queue: atomic claims across processes, cancel, orphaned jobs after SIGKILL of the
+worker (failed or requeued, nothing else touched, never two attempts at once), and the
+mirroring of training runs into the store with loss heatmaps."""
+import json
+import multiprocessing as mp
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from curator.jobs import orphan_test, run_worker, submit
+from curator.runs import heatmap, mirror_run, view_losses, write_heatmaps
+from curator.store import Store
+from trainer.config import DatasetSpec, TrainConfig
+from trainer.train import train
+
+from .conftest import REPO
+from .test_trainer_data import amos_file
+
+
+def _claimer(db, out, barrier):
+    store = Store(db)
+    barrier.wait()
+    got = []
+    while (job := store.claim_job(f"w{os.getpid()}", os.getpid())) is not None:
+        got.append(job["id"])
+        time.sleep(0.003)  # a little work between claims, so the claimers interleave
+    out.put(got)
+
+
+def test_two_workers_never_claim_the_same_job(tmp_path):
+    db = str(tmp_path / "q.db")
+    store = Store(db)
+    ids = [store.enqueue_job("filter", {"config": {}}) for _ in range(200)]
+    ctx = mp.get_context("spawn")
+    out, barrier = ctx.Queue(), ctx.Barrier(4)
+    procs = [ctx.Process(target=_claimer, args=(db, out, barrier)) for _ in range(4)]
+    for p in procs:
+        p.start()
+    claimed = [out.get(timeout=120) for _ in procs]
+    for p in procs:
+        p.join(timeout=60)
+    flat = [i for c in claimed for i in c]
+    assert sorted(flat) == ids  # every job once, none twice
+    assert sum(1 for c in claimed if c) >= 2  # they really competed
+    assert {j["state"] for j in store.jobs(300)} == {"running"}
+
+
+def test_cancel_queued_and_unknown_kinds(tmp_path):
+    store = Store(str(tmp_path / "q.db"))
+    jid = submit(store, "export", {"test_views": 1}, out=str(tmp_path / "e"))
+    assert store.job(jid)["params"]["config"]["test_views"] == 1
+    assert store.cancel_job(jid) == "cancelled"
+    assert store.claim_job("w", 1) is None
+    with pytest.raises(ValueError, match="unknown job kind"):
+        submit(store, "paint")
+    with pytest.raises(ValueError, match="unknown"):
+        submit(store, "filter", {"no_such_setting": 1})
+    with pytest.raises(ValueError, match="export needs out"):
+        submit(store, "export")
+
+
+def _train_cfg(path, steps, **kw):
+    return TrainConfig(datasets=(DatasetSpec(path),), batch_size=8, pairs_per_epoch=8 * steps,
+                       epochs=1, lr=0.5, augment=False, threads=1, log_every=1, **kw).to_dict()
+
+
+def _wait(pred, timeout=120, what="condition"):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if pred():
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_a_running_training_job_cancels_within_seconds(tmp_path):
+    db = str(tmp_path / "q.db")
+    store = Store(db)
+    data = amos_file(tmp_path / "d.pt", n_views=2, sets_per_view=12, n_imgs=3)
+    jid = submit(store, "train", _train_cfg(data, 3000))
+    stop = threading.Event()
+    t = threading.Thread(target=run_worker, args=(db,), kwargs={"stop": stop, "poll_s": 0.1})
+    t.start()
+    try:
+        _wait(lambda: store.job(jid)["progress"] > 0, what="progress")
+        t0 = time.time()
+        store.cancel_job(jid)
+        _wait(lambda: store.job(jid)["state"] == "cancelled", 30, "cancel")
+        assert time.time() - t0 < 15
+        run = store.runs()[0]
+        assert run["state"] == "cancelled" and run["job_id"] == jid
+    finally:
+        stop.set()
+        t.join(timeout=60)
+
+
+@pytest.mark.parametrize("on_orphan", ["fail", "requeue"])
+def test_sigkill_of_the_worker_mid_job(tmp_path, on_orphan):
+    db = str(tmp_path / "q.db")
+    store = Store(db)
+    data = amos_file(tmp_path / "d.pt", n_views=2, sets_per_view=12, n_imgs=3)
+    done = store.enqueue_job("filter", {"config": {}})
+    store.claim_job("old", 1)
+    store.finish_job(done, "done", "done")
+    jid = submit(store, "train", _train_cfg(data, 60), on_orphan=on_orphan)
+    later = submit(store, "filter", {})
+    env = {**os.environ, "PYTHONPATH": REPO}
+    # a worker that only takes training jobs, so `later` stays queued
+    code = ("import sys; from curator.store import Store; from curator.jobs import execute;"
+            "s = Store(sys.argv[1]); j = s.claim_job('%s:' + str(__import__('os').getpid()),"
+            " __import__('os').getpid(), ('train',)); execute(s, j)" % socket.gethostname())
+    w = subprocess.Popen([sys.executable, "-c", code, db], env=env, cwd=str(tmp_path))
+    _wait(lambda: store.job(jid)["progress"] > 0.1, what="training progress")
+    run_dir = store.job(jid)["log_path"].rsplit("/", 1)[0]
+    trainer_pid = json.load(open(os.path.join(run_dir, "status.json")))["pid"]
+    w.send_signal(signal.SIGKILL)
+    w.wait()
+    _wait(lambda: not _alive(trainer_pid), 30, "the orphaned trainer to stop")
+    before = {j["id"]: (j["state"], j["message"]) for j in store.jobs() if j["id"] != jid}
+    assert store.reap_orphans(orphan_test(socket.gethostname())) == [jid]
+    assert {j["id"]: (j["state"], j["message"]) for j in store.jobs()
+            if j["id"] != jid} == before  # no other job changed
+    job = store.job(jid)
+    if on_orphan == "fail":
+        assert job["state"] == "failed" and "died" in job["message"]
+        return
+    assert job["state"] == "queued"
+    j = store.claim_job(f"{socket.gethostname()}:{os.getpid()}", os.getpid(), ("train",))
+    from curator.jobs import execute
+    execute(store, j)  # resumes the same run directory from its last checkpoint
+    job = store.job(jid)
+    assert job["state"] == "done" and job["attempts"] == 2
+    assert "resumed at step" in open(os.path.join(run_dir, "train.log")).read()
+    assert store.job(later)["state"] == "queued"
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie counts as gone
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_runs_are_mirrored_with_loss_heatmaps(exported, tmp_path):
+    store, _, r = exported
+    cfg = TrainConfig(datasets=(DatasetSpec(os.path.join(r.path, "train_patches.pt")),),
+                      test=(os.path.join(r.path, "test_patches.pt"),), batch_size=32,
+                      pairs_per_epoch=32 * 3, epochs=1, lr=1.0, augment=False, threads=2,
+                      sampler="uniform", eval_max_sets=20)
+    run_dir = str(tmp_path / "run")
+    train(cfg, run_dir)
+    run_id = mirror_run(store, run_dir)
+    n = len(store.run_metrics(run_id))
+    assert mirror_run(store, run_dir) == run_id and len(store.run_metrics(run_id)) == n
+    keys = {m["key"] for m in store.run_metrics(run_id)}
+    assert {"loss", "lr", "pairs_per_s", "eval/sift/amos_map/test_patches.pt",
+            "eval/model/amos_map/test_patches.pt"} <= keys
+    run = store.run(run_id)
+    assert run["state"] == "done" and "sift" in run["summary"]["eval"]
+    rows = view_losses(store, run_id)
+    assert rows and all(r["view_id"] for r in rows)
+    assert [r["high_share"] for r in rows] == sorted((r["high_share"] for r in rows),
+                                                     reverse=True)
+    img = heatmap(store, run_id, rows[0]["view"])
+    assert img.ndim == 3 and img.shape[1] > img.shape[0] * 0.5
+    assert (img[:, -50:-40] != 255).any()  # the colour bar
+    paths = write_heatmaps(store, run_id)
+    assert len(paths) == len(rows) and all(os.path.exists(p) for p in paths)
+    assert np.isfinite([r["mean_loss"] for r in rows]).all()
