@@ -20,14 +20,16 @@ venv: $(BIN)/.installed
 PORT    ?= 7860
 
 # The main job on the embedded demo archive: generate it (once), run every stage, report,
-# export AMOS Patches (with pictures in demo/export/sheets), then open the review app on the
-# demo store (Ctrl-C stops it).
+# export AMOS Patches (with pictures in demo/export/sheets), train HardNet on it for ~7 CPU
+# minutes (curves, SIFT baseline and loss heatmaps land in the app), then open the app on the
+# demo store with a job worker beside it (Ctrl-C stops both).
 demo: venv
 	test -f $(DEMO)/archive/truth.json || $(BIN)/amos-curator synth $(DEMO)/archive --workers $(WORKERS)
 	$(BIN)/amos-curator run-all $(DEMO)/archive --db $(DEMO)/store.db --workers $(WORKERS) \
 		--truth $(DEMO)/archive/truth.json --sheet $(DEMO)/selection.png
 	$(BIN)/amos-curator export --db $(DEMO)/store.db --out $(DEMO)/export --overwrite \
 		--set test_views=3
+	$(BIN)/amos-curator train --db $(DEMO)/store.db --config demo-cpu
 	$(BIN)/amos-curator serve --db $(DEMO)/store.db --port $(PORT)
 
 test: venv
@@ -38,6 +40,7 @@ bench: venv
 	$(BIN)/python bench/register.py
 	$(BIN)/python bench/patches.py
 	$(BIN)/python bench/app.py
+	$(BIN)/python bench/trainer.py
 
 clean:
 	rm -rf $(DEMO) .pytest_cache

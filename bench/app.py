@@ -4,7 +4,9 @@ The store is synthetic (rows only; every camera reuses the files of one demo cam
 thumbnails exist once) and built through the Store API, then kept in /tmp for reruns. Prints:
   - a page of 200 view thumbnails: the handler (query by key + thumbnail lookup) and the
     HTTP fetch of its 200 thumbnail files from the running app (target < 300 ms);
-  - "accept and show the next view": decision + next id + the whole view page (< 150 ms).
+  - "accept and show the next view": decision + next id + the whole view page (< 150 ms);
+  - both again while a training job (the worker's niced `python -m trainer train` child on
+    the demo export, all cores) saturates the CPU (target: page < 300 ms still).
 
 Usage: python bench/app.py [DEMO_STORE]   (default demo/store.db, after `make demo`)
 """
@@ -12,7 +14,9 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import socket
+import subprocess
 import statistics
 import sys
 import time
@@ -132,6 +136,17 @@ def main(demo_db: str) -> None:
         payload = client.predict("to review", "any", "id", api_name="/views_page")
         t_page = timed(lambda: client.predict("to review", "any", "id",
                                               api_name="/views_page"), 10)
+        trainer = start_training(demo_db)
+        try:
+            t_page_busy = timed(lambda: client.predict("to review", "any", "id",
+                                                       api_name="/views_page"), 10)
+            busy_views = iter(v["id"] for v in sv.store.view_page("to review", limit=40,
+                                                                  after=(mid + 100,)))
+            t_acc_busy = timed(lambda: accept_next(sv, busy_views), 20)
+            load = os.getloadavg()[0]
+        finally:
+            trainer.terminate()
+            trainer.wait()
     finally:
         demo.close()
     print(f"page of 200 views, handler (first page)   {t_first:7.1f} ms")
@@ -148,15 +163,46 @@ def main(demo_db: str) -> None:
           f"tiles) <- what the app serves")
 
     views = iter(v["id"] for v in sv.store.view_page("to review", limit=40, after=(mid,)))
-
-    def accept_and_next():
-        vid = next(views)
-        review.act(sv, vid, "accept", client="bench")
-        review.view_page(sv, review.neighbour(sv, vid, 1, "to review"), 1, "slider")
-
-    t_acc = timed(accept_and_next, 20)
+    t_acc = timed(lambda: accept_next(sv, views), 20)
     print(f"accept + show next view                  {t_acc:7.1f} ms  (target < 150; "
           f"{t_acc / 150:.2f}x of it)")
+    print(f"while training saturates the CPU (load {load:.1f} on {os.cpu_count()} cores):")
+    print(f"  one-payload page over HTTP             {t_page_busy:7.1f} ms  (target < 300; "
+          f"idle {t_page:.1f} ms, {t_page_busy / t_page:.2f}x)")
+    print(f"  accept + show next view                {t_acc_busy:7.1f} ms  (idle "
+          f"{t_acc:.1f} ms, {t_acc_busy / t_acc:.2f}x)")
+
+
+def accept_next(sv, views) -> None:
+    vid = next(views)
+    review.act(sv, vid, "accept", client="bench")
+    review.view_page(sv, review.neighbour(sv, vid, 1, "to review"), 1, "slider")
+
+
+def start_training(demo_db: str) -> subprocess.Popen:
+    """The trainer as a train job starts it (niced child), on the demo export; returns once
+    it is stepping."""
+    from curator.runs import child_setup
+    run = "/tmp/amos-bench-run"
+    shutil.rmtree(run, ignore_errors=True)
+    data = os.path.join(os.path.dirname(os.path.abspath(demo_db)), "export",
+                        "train_patches.pt")
+    proc = subprocess.Popen([sys.executable, "-m", "trainer", "train", "--config", "demo-cpu",
+                             "--out", run, "--set", f"datasets={json.dumps([data])}",
+                             "--set", "test=[]", "--set", "epochs=50"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                            preexec_fn=child_setup)
+    t0 = time.time()
+    while time.time() - t0 < 120:
+        try:
+            with open(os.path.join(run, "status.json")) as f:
+                if json.load(f).get("step", 0) >= 2:
+                    return proc
+        except (FileNotFoundError, json.JSONDecodeError):
+            pass
+        time.sleep(0.5)
+    proc.terminate()
+    raise RuntimeError("the trainer did not start stepping within 2 minutes")
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -100,6 +101,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--export", default=None, help="export folder the app may also serve")
     p.add_argument("--no-worker", action="store_true",
                    help="do not start a job worker beside the app (run `worker` yourself)")
+
+    p = sub.add_parser("train", help="train a descriptor on an export, as a job of the store "
+                       "(mirrored into the app: curves, evaluations, loss heatmaps)")
+    _db(p)
+    p.add_argument("--config", default="demo-cpu",
+                   help="trainer preset (demo-cpu, thesis-sgd, final-onecycle) or JSON file")
+    p.add_argument("--data", default=None,
+                   help="train_patches.pt to use (default: the newest export's)")
+    p.add_argument("--out", default=None, help="run directory (default <store dir>/runs/job-N)")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="KEY=VALUE", help="override a training setting (JSON value)")
 
     p = sub.add_parser("worker", help="run queued jobs (stages, exports, training)")
     _db(p)
@@ -223,8 +235,51 @@ def cmd_serve(a) -> int:
             worker.terminate()
 
 
+def cmd_train(a) -> int:
+    import threading
+    from curator.jobs import execute, submit
+    from curator.runs import train_files
+    from trainer.config import TrainConfig, TrainConfigError
+    store = Store(a.db)
+    data = a.data or next(iter(train_files(store)), None)
+    if not data:
+        raise ConfigError("no export to train on: run `amos-curator export` first or --data")
+    test = os.path.join(os.path.dirname(data), "test_patches.pt")
+    tests = [test] if os.path.exists(test) else []
+    try:
+        cfg = TrainConfig.load(a.config, [f"datasets={json.dumps([data])}",
+                                          f"test={json.dumps(tests)}", *a.overrides])
+    except TrainConfigError as exc:
+        raise ConfigError(str(exc)) from None
+    inputs = {"run_dir": os.path.abspath(a.out)} if a.out else {}
+    jid = submit(store, "train", cfg.to_dict(), **inputs)
+    # run it here, in this process's thread, as a worker would (it shows in the app)
+    job = store.claim_job(f"{socket.gethostname()}:{os.getpid()}", os.getpid(), job_id=jid)
+    runner = threading.Thread(target=execute, args=(store, job)) if job else None
+    if runner:  # else a worker beside the app claimed it first: just watch
+        runner.start()
+    with tqdm(total=100, desc="train", unit="%", file=sys.stderr) as bar:
+        while (runner and runner.is_alive()) or store.job(jid)["state"] in ("queued",
+                                                                            "running"):
+            time.sleep(1.0)
+            j = store.job(jid)
+            bar.n = round(100 * (j["progress"] or 0))
+            bar.set_postfix_str(j["message"] or "")
+            bar.refresh()
+    j = store.job(jid)
+    run = next((r for r in store.runs() if r["job_id"] == jid), None)
+    print(f"train: job #{jid} {j['state']}: {j['message']}")
+    if run:
+        ev = (run["summary"] or {}).get("eval", {})
+        for name, res in ev.items():
+            print(f"  {name:10s} " + ", ".join(f"{k} {100 * v:.2f}" for k, v in res.items()))
+        print(f"  run directory: {run['run_dir']}")
+    return 0 if j["state"] == "done" else 1
+
+
 def cmd_worker(a) -> int:
     from curator.jobs import run_worker
+    os.nice(5)  # stage jobs run here: below the web server, so its pages stay quick
     Store(a.db)  # migrate before the first claim
     n = run_worker(a.db, once=a.once, stale_s=a.stale)
     print(f"worker: {n} jobs run")
@@ -293,6 +348,7 @@ def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
     handlers = {"synth": cmd_synth, "ingest": cmd_ingest, "filter": cmd_filter,
                 "serve": cmd_serve, "export": cmd_export, "worker": cmd_worker,
+                "train": cmd_train,
                 "config": cmd_config, "report": cmd_report, "run-all": cmd_run_all}
     handler = handlers.get(a.command, cmd_store_stage)
     try:

@@ -25,10 +25,12 @@ from trainer.rundir import read_metrics
 GRACE_S = 30.0  # after a cancel request, SIGTERM the trainer if it has not stopped by then
 
 
-def _die_with_parent() -> None:
-    """In the trainer child: get SIGTERM when the worker dies (Linux), so a worker killed
-    mid-job never leaves a trainer running beside the job's next attempt. SIGTERM makes
-    the trainer stop after its current step and checkpoint."""
+def child_setup() -> None:
+    """In the trainer child: a lower CPU priority (the app stays responsive while training
+    saturates the cores), and SIGTERM when the worker dies (Linux), so a worker killed
+    mid-job never leaves a trainer running beside the job's next attempt. SIGTERM makes the
+    trainer stop after its current step and checkpoint."""
+    os.nice(10)
     try:
         import ctypes
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
@@ -71,6 +73,16 @@ def summary_of(rows: list[dict]) -> dict:
             out["eval"][r.get("descriptor", "model")] = r["eval"]
         if "loss" in r:
             out["loss"], out["step"] = r["loss"], r["step"]
+    return out
+
+
+def train_files(store: Store) -> list[str]:
+    """Train files of the recorded exports (newest first) that still exist."""
+    out = []
+    for e in store.rows("SELECT path FROM exports ORDER BY id DESC"):
+        p = os.path.join(e["path"], "train_patches.pt")
+        if os.path.exists(p) and p not in out:
+            out.append(p)
     return out
 
 
@@ -121,7 +133,7 @@ def run_training(store: Store, cfg: TrainConfig, params: dict, ctx) -> dict:
     cmd += ["--resume"] if resume else ["--config", cfg_path]
     with open(log_path, "a") as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=os.getcwd(),
-                                preexec_fn=_die_with_parent)
+                                preexec_fn=child_setup)
     asked = None
     while proc.poll() is None:
         time.sleep(1.0)

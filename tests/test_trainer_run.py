@@ -32,8 +32,9 @@ def files(exported):
 def small(files, **kw):
     train_file, test_file = files
     base = dict(datasets=(DatasetSpec(train_file),), test=(test_file,), batch_size=32,
-                pairs_per_epoch=32 * 4, epochs=2, lr=0.1, augment=False, log_every=1,
-                threads=2, eval_max_sets=300, sampler="uniform")
+                pairs_per_epoch=32 * 4, epochs=2, optimizer="adamw", lr=1e-3,
+                weight_decay=0.01, augment=False, log_every=1, threads=2,
+                eval_max_sets=300, sampler="uniform")
     base.update(kw)
     return TrainConfig(**base)
 

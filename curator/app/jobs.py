@@ -80,12 +80,7 @@ def cancel(sv: Services, job_id) -> str:
 
 def export_choices(sv: Services) -> list[str]:
     """Train files of the recorded exports (newest first) that still exist."""
-    out = []
-    for e in sv.store.rows("SELECT path FROM exports ORDER BY id DESC"):
-        p = os.path.join(e["path"], "train_patches.pt")
-        if os.path.exists(p) and p not in out:
-            out.append(p)
-    return out
+    return runs_mod.train_files(sv.store)
 
 
 def compose_train(preset: str, exports: list[str], combine: str, model: str, sampler: str,

@@ -34,10 +34,14 @@ class JobQueries:
                 "state": "queued", "progress": 0.0, "message": "queued", "cancel_requested": 0,
                 "on_orphan": on_orphan, "attempts": 0, "created_at": time.time()}).last_pk
 
-    def claim_job(self, worker: str, pid: int, kinds: tuple[str, ...] | None = None
-                  ) -> dict | None:
-        """Atomically take the oldest queued job (of `kinds`, if given) for this worker."""
+    def claim_job(self, worker: str, pid: int, kinds: tuple[str, ...] | None = None,
+                  job_id: int | None = None) -> dict | None:
+        """Atomically take the oldest queued job (of `kinds`, or exactly `job_id`, if given)
+        for this worker."""
         where, params = "state = 'queued'", []
+        if job_id is not None:
+            where += " AND id = ?"
+            params.append(job_id)
         if kinds:
             where += f" AND kind IN ({', '.join('?' * len(kinds))})"
             params += list(kinds)
