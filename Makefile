@@ -40,7 +40,7 @@ bench: venv
 	$(BIN)/python bench/register.py
 	$(BIN)/python bench/patches.py
 	$(BIN)/python bench/app.py
-	$(BIN)/python bench/trainer.py
+	$(BIN)/python bench/training.py
 
 clean:
 	rm -rf $(DEMO) .pytest_cache

@@ -138,12 +138,13 @@ def main(demo_db: str) -> None:
                                               api_name="/views_page"), 10)
         trainer = start_training(demo_db)
         try:
+            cpu0, w0 = cpu_seconds(trainer.pid), time.perf_counter()
             t_page_busy = timed(lambda: client.predict("to review", "any", "id",
                                                        api_name="/views_page"), 10)
             busy_views = iter(v["id"] for v in sv.store.view_page("to review", limit=40,
                                                                   after=(mid + 100,)))
             t_acc_busy = timed(lambda: accept_next(sv, busy_views), 20)
-            load = os.getloadavg()[0]
+            load = (cpu_seconds(trainer.pid) - cpu0) / (time.perf_counter() - w0)
         finally:
             trainer.terminate()
             trainer.wait()
@@ -166,11 +167,18 @@ def main(demo_db: str) -> None:
     t_acc = timed(lambda: accept_next(sv, views), 20)
     print(f"accept + show next view                  {t_acc:7.1f} ms  (target < 150; "
           f"{t_acc / 150:.2f}x of it)")
-    print(f"while training saturates the CPU (load {load:.1f} on {os.cpu_count()} cores):")
+    print(f"while training runs (the trainer used {load:.2f} of {os.cpu_count()} cores meanwhile):")
     print(f"  one-payload page over HTTP             {t_page_busy:7.1f} ms  (target < 300; "
           f"idle {t_page:.1f} ms, {t_page_busy / t_page:.2f}x)")
     print(f"  accept + show next view                {t_acc_busy:7.1f} ms  (idle "
           f"{t_acc:.1f} ms, {t_acc_busy / t_acc:.2f}x)")
+
+
+def cpu_seconds(pid: int) -> float:
+    """CPU time (user + system) a process has used so far."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def accept_next(sv, views) -> None:

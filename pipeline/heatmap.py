@@ -35,20 +35,22 @@ def colour_bar(height: int, width: int = 60) -> np.ndarray:
 
 def draw_heatmap(image: np.ndarray, centres: np.ndarray, scales: np.ndarray,
                  losses: np.ndarray, max_side: int = 900) -> np.ndarray:
-    """The view image (gray or BGR, dimmed) with a filled disc per set coloured by its loss,
-    radius ~ a quarter of the set's scale; sets with NaN loss (never drawn) are skipped.
-    The colour bar is appended on the right. Returns BGR uint8."""
+    """The view image (gray or BGR, dimmed) with a disc per set coloured by its loss (radius
+    a sixth of the set's scale, 80 % opaque so the scene shows through); sets with NaN loss
+    (never drawn) are skipped. The colour bar is appended on the right. Returns BGR uint8."""
     img = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
     f = min(1.0, max_side / max(img.shape[:2]))
     if f < 1:
         img = cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
     img = (img * 0.6).astype(np.uint8)
+    discs = img.copy()
     order = np.argsort(np.nan_to_num(losses, nan=-np.inf))  # high losses drawn last, on top
     for i in order:
         if not np.isfinite(losses[i]):
             continue
         x, y = centres[i] * f
-        r = max(3, int(scales[i] * f / 4))
-        cv2.circle(img, (int(x), int(y)), r, loss_colour(losses[i]), -1, cv2.LINE_AA)
-        cv2.circle(img, (int(x), int(y)), r, (40, 40, 40), 1, cv2.LINE_AA)
+        r = max(3, int(scales[i] * f / 6))
+        cv2.circle(discs, (int(x), int(y)), r, loss_colour(losses[i]), -1, cv2.LINE_AA)
+        cv2.circle(discs, (int(x), int(y)), r, (40, 40, 40), 1, cv2.LINE_AA)
+    img = cv2.addWeighted(discs, 0.8, img, 0.2, 0)
     return np.hstack([img, colour_bar(img.shape[0])])

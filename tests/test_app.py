@@ -76,13 +76,24 @@ def free_port():
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def server(sv, monkeypatch):
+def require_browser() -> None:
+    """Skip without Debian's chromium and Playwright (fail instead where CI demands them)."""
     if not os.path.exists(CHROMIUM):
         if os.environ.get("AMOS_REQUIRE_BROWSER"):
             pytest.fail("chromium is required (AMOS_REQUIRE_BROWSER) but not installed")
         pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
     pytest.importorskip("playwright")
+
+
+def launch_browser(playwright):
+    """Headless Debian chromium (no Playwright browser download)."""
+    return playwright.chromium.launch(executable_path=CHROMIUM, args=[
+        "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+
+
+@pytest.fixture
+def server(sv, monkeypatch):
+    require_browser()
     from curator.app import serve
     monkeypatch.setattr(review, "PAGE", 2)  # several pages even on a small store
     demo, url = serve(sv, port=free_port(), block=False)
@@ -95,8 +106,7 @@ def test_review_in_the_browser(server, tmp_path):
     sv, url = server
     first, second = [v["id"] for v in sv.store.view_page("to review", limit=2)]
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=[
-            "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+        browser = launch_browser(p)
         page = browser.new_page(viewport={"width": 1400, "height": 1000})
         page.goto(url)
         page.get_by_role("tab", name="Views").click()

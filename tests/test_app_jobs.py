@@ -11,7 +11,7 @@ from curator.app import jobs as h
 from curator.app.services import open_services
 
 from .conftest import REPO
-from .test_app import CHROMIUM, free_port
+from .test_app import free_port, launch_browser, require_browser
 
 
 @pytest.fixture
@@ -54,11 +54,7 @@ def _short_training(train_file: str) -> str:
 @pytest.fixture
 def live(sv, tmp_path):
     """The app on a private store plus a real worker process."""
-    if not os.path.exists(CHROMIUM):
-        if os.environ.get("AMOS_REQUIRE_BROWSER"):
-            pytest.fail("chromium is required (AMOS_REQUIRE_BROWSER) but not installed")
-        pytest.skip("Debian's chromium is not installed (apt-get install chromium)")
-    pytest.importorskip("playwright")
+    require_browser()
     from curator.app import serve
     worker = subprocess.Popen([sys.executable, "-m", "curator", "worker", "--db",
                                sv.store.path], cwd=str(tmp_path),
@@ -82,8 +78,7 @@ def test_jobs_and_training_in_the_browser(live, tmp_path):
     from playwright.sync_api import expect, sync_playwright
     sv, url = live
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=[
-            "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+        browser = launch_browser(p)
         page = browser.new_page(viewport={"width": 1400, "height": 1100})
         page.goto(url)
         # 1. an export, started from the Jobs tab with an edited setting

@@ -60,10 +60,12 @@ def jobs_table(sv: Services, limit: int = 30) -> pd.DataFrame:
     """Newest jobs with state, progress and message."""
     rows = [{"id": j["id"], "kind": j["kind"], "state": j["state"],
              "progress": f"{100 * (j['progress'] or 0):.0f} %", "message": j["message"],
-             "started": _age(j["started_at"]), "heartbeat": _age(j["heartbeat_at"])}
+             "started": _age(j["started_at"]),
+             "heartbeat / ended": _age(j["heartbeat_at"] if j["state"] == "running"
+                                       else j["finished_at"])}
             for j in sv.store.jobs(limit)]
     return pd.DataFrame(rows, columns=["id", "kind", "state", "progress", "message",
-                                       "started", "heartbeat"])
+                                       "started", "heartbeat / ended"])
 
 
 def cancel(sv: Services, job_id) -> str:

@@ -6,7 +6,7 @@ For HardNet and HardNet8 prints samples/s (patches/s: two per pair) of
   - forward + backward alone on one prepared batch (the peer: what the model costs);
 and their ratio (target on CPU: whole step within 1.15x of forward + backward).
 
-Usage: python bench/trainer.py [TRAIN_PATCHES] [--batch 256] [--steps 6] [--device auto]
+Usage: python bench/training.py [TRAIN_PATCHES] [--batch 256] [--steps 6] [--device auto]
 (default demo/export/train_patches.pt, after `make demo`).
 """
 from __future__ import annotations
