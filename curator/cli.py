@@ -112,6 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="run directory (default <store dir>/runs/job-N)")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="KEY=VALUE", help="override a training setting (JSON value)")
+    p.add_argument("--again", action="store_true",
+                   help="train even if a finished run has exactly this config")
 
     p = sub.add_parser("worker", help="run queued jobs (stages, exports, training)")
     _db(p)
@@ -251,6 +253,13 @@ def cmd_train(a) -> int:
                                           f"test={json.dumps(tests)}", *a.overrides])
     except TrainConfigError as exc:
         raise ConfigError(str(exc)) from None
+    wanted = json.loads(cfg.to_json())  # as the run directory stores it (lists, not tuples)
+    same = [r for r in store.runs() if r["state"] == "done" and r["config"] == wanted]
+    if same and not a.again:  # a rerun of `make demo` reuses the finished run
+        print(f"train: run #{same[0]['id']} already trained this config "
+              f"({same[0]['run_dir']}); --again trains anew")
+        _print_run(same[0])
+        return 0
     inputs = {"run_dir": os.path.abspath(a.out)} if a.out else {}
     jid = submit(store, "train", cfg.to_dict(), **inputs)
     # run it here, in this process's thread, as a worker would (it shows in the app)
@@ -270,11 +279,14 @@ def cmd_train(a) -> int:
     run = next((r for r in store.runs() if r["job_id"] == jid), None)
     print(f"train: job #{jid} {j['state']}: {j['message']}")
     if run:
-        ev = (run["summary"] or {}).get("eval", {})
-        for name, res in ev.items():
-            print(f"  {name:10s} " + ", ".join(f"{k} {100 * v:.2f}" for k, v in res.items()))
-        print(f"  run directory: {run['run_dir']}")
+        _print_run(run)
     return 0 if j["state"] == "done" else 1
+
+
+def _print_run(run: dict) -> None:
+    for name, res in ((run["summary"] or {}).get("eval") or {}).items():
+        print(f"  {name:10s} " + ", ".join(f"{k} {100 * v:.2f}" for k, v in res.items()))
+    print(f"  run directory: {run['run_dir']}")
 
 
 def cmd_worker(a) -> int:

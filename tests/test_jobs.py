@@ -180,3 +180,23 @@ def test_runs_are_mirrored_with_loss_heatmaps(exported, tmp_path):
     paths = write_heatmaps(store, run_id)
     assert len(paths) == len(rows) and all(os.path.exists(p) for p in paths)
     assert np.isfinite([r["mean_loss"] for r in rows]).all()
+
+
+def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, tmp_path, capsys):
+    from curator.cli import main
+    src, _, r = exported
+    db = str(tmp_path / "s.db")
+    src.backup(db)
+    os.symlink(os.path.splitext(src.path)[0] + ".cache", str(tmp_path / "s.cache"))
+    args = ["train", "--db", db, "--data", os.path.join(r.path, "train_patches.pt"),
+            "--set", "batch_size=16", "--set", "pairs_per_epoch=32", "--set", "epochs=1",
+            "--set", "eval_max_sets=20", "--set", "threads=1"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "job #1 done" in out and "sift" in out and "model" in out
+    store = Store(db)
+    run = store.runs()[0]
+    assert run["state"] == "done" and os.path.isdir(os.path.join(run["run_dir"], "heatmaps"))
+    assert main(args) == 0
+    assert "already trained this config" in capsys.readouterr().out
+    assert len(store.runs()) == 1
