@@ -95,3 +95,14 @@ def exported(views_store, tmp_path_factory):
     os.symlink(os.path.splitext(src.path)[0] + ".cache", str(tmp / "s.cache"))
     r = run_export(store, str(tmp / "out"), ExportConfig(test_views=1))
     return store, truth, r
+
+
+@pytest.fixture
+def exported_store(exported, tmp_path):
+    """A private copy of the `exported` store (same cache), for tests that write runs or jobs:
+    the session store stays as the export left it, whatever order tests run in."""
+    src = exported[0]
+    store = Store(str(tmp_path / "s.db"))
+    src.backup(store.path)
+    os.symlink(os.path.splitext(src.path)[0] + ".cache", str(tmp_path / "s.cache"))
+    return store

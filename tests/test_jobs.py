@@ -154,8 +154,8 @@ def _alive(pid):
         return False
 
 
-def test_runs_are_mirrored_with_loss_heatmaps(exported, tmp_path):
-    store, _, r = exported
+def test_runs_are_mirrored_with_loss_heatmaps(exported, exported_store, tmp_path):
+    store, r = exported_store, exported[2]
     cfg = TrainConfig(datasets=(DatasetSpec(os.path.join(r.path, "train_patches.pt")),),
                       test=(os.path.join(r.path, "test_patches.pt"),), batch_size=32,
                       pairs_per_epoch=32 * 3, epochs=1, lr=1.0, augment=False, threads=2,
@@ -182,12 +182,10 @@ def test_runs_are_mirrored_with_loss_heatmaps(exported, tmp_path):
     assert np.isfinite([r["mean_loss"] for r in rows]).all()
 
 
-def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, tmp_path, capsys):
+def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, exported_store, tmp_path,
+                                                         capsys):
     from curator.cli import main
-    src, _, r = exported
-    db = str(tmp_path / "s.db")
-    src.backup(db)
-    os.symlink(os.path.splitext(src.path)[0] + ".cache", str(tmp_path / "s.cache"))
+    db, r = exported_store.path, exported[2]
     args = ["train", "--db", db, "--data", os.path.join(r.path, "train_patches.pt"),
             "--set", "batch_size=16", "--set", "pairs_per_epoch=32", "--set", "epochs=1",
             "--set", "eval_max_sets=20", "--set", "threads=1"]
