@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
+from curator.cache import cache_root
 from curator.executor import ProcessExecutor
 from curator.store import Store
 from pipeline.synth import SynthConfig, generate_archive
@@ -55,6 +56,14 @@ def copy_db(src: str, dst: str) -> None:
     Store(src).backup(dst)
 
 
+def copy_store(src: Store, dst: str) -> Store:
+    """A private copy of `src` at `dst` that shares its derived-file cache (linked, read by
+    the copy as its own `<dst>.cache`)."""
+    src.backup(dst)
+    os.symlink(cache_root(src.path), cache_root(dst))
+    return Store(dst)
+
+
 @pytest.fixture(scope="session")
 def views_store(small_archive, tmp_path_factory):
     """(store, truth) after every stage up to registration on the small archive."""
@@ -90,9 +99,7 @@ def exported(views_store, tmp_path_factory):
     from curator.export import ExportConfig, run_export
     src, truth = views_store
     tmp = tmp_path_factory.mktemp("export")
-    store = Store(str(tmp / "s.db"))
-    src.backup(store.path)
-    os.symlink(os.path.splitext(src.path)[0] + ".cache", str(tmp / "s.cache"))
+    store = copy_store(src, str(tmp / "s.db"))
     r = run_export(store, str(tmp / "out"), ExportConfig(test_views=1))
     return store, truth, r
 
@@ -101,8 +108,4 @@ def exported(views_store, tmp_path_factory):
 def exported_store(exported, tmp_path):
     """A private copy of the `exported` store (same cache), for tests that write runs or jobs:
     the session store stays as the export left it, whatever order tests run in."""
-    src = exported[0]
-    store = Store(str(tmp_path / "s.db"))
-    src.backup(store.path)
-    os.symlink(os.path.splitext(src.path)[0] + ".cache", str(tmp_path / "s.cache"))
-    return store
+    return copy_store(exported[0], str(tmp_path / "s.db"))

@@ -10,17 +10,13 @@ import pytest
 from curator.app import jobs as h
 from curator.app.services import open_services
 
-from .conftest import REPO
+from .conftest import REPO, copy_store
 from .test_app import free_port, launch_browser, require_browser
 
 
 @pytest.fixture
 def sv(views_store, tmp_path):
-    src, _ = views_store
-    path = str(tmp_path / "store.db")
-    src.backup(path)
-    os.symlink(os.path.splitext(src.path)[0] + ".cache", str(tmp_path / "store.cache"))
-    return open_services(path)
+    return open_services(copy_store(views_store[0], str(tmp_path / "store.db")).path)
 
 
 def test_forms_and_tables(sv):

@@ -13,6 +13,8 @@ from curator.export import ExportConfig, ExportError, run_export
 from curator.store import Store
 from pipeline.patchfile import PatchFileError, load_patches, save_brown, save_patches, to_brown
 
+from .conftest import copy_store
+
 CFG = ExportConfig(test_views=1)
 
 
@@ -138,10 +140,7 @@ def test_refusals_and_atomicity(exported, tmp_path, monkeypatch):
 
 
 def test_reviewed_views_and_padding(views_store, tmp_path):
-    src, _ = views_store
-    store = Store(str(tmp_path / "r.db"))
-    src.backup(store.path)
-    os.symlink(os.path.splitext(src.path)[0] + ".cache", str(tmp_path / "r.cache"))
+    store = copy_store(views_store[0], str(tmp_path / "r.db"))
     views = [v["id"] for v in store.view_page("to review")]
     for v in views:
         decide(store, v, "accept")
