@@ -4,9 +4,12 @@ For HardNet and HardNet8 prints samples/s (patches/s: two per pair) of
   - the whole training step: sampling + gather on the device + batched augmentation +
     forward + backward + optimiser step, as `trainer.train` runs it;
   - forward + backward alone on one prepared batch (the peer: what the model costs);
-and their ratio (target on CPU: whole step within 1.15x of forward + backward).
+and their ratio (target on CPU: whole step within 1.15x of forward + backward), in fp32 and
+in bf16 mixed precision (`precision: bf16`; native on CPUs with AMX / AVX512-BF16, emulated
+and slow elsewhere — the row says which).
 
 Usage: python bench/training.py [TRAIN_PATCHES] [--batch 256] [--steps 6] [--device auto]
+                                [--precision fp32,bf16]
 (default demo/export/train_patches.pt, after `make demo`).
 """
 from __future__ import annotations
@@ -17,7 +20,7 @@ import time
 import torch
 
 from trainer.config import DatasetSpec, TrainConfig
-from trainer.session import Session, lr_at
+from trainer.session import Session, lr_at, native_bf16, resolve_device
 
 
 def _sync(device: torch.device) -> None:
@@ -25,31 +28,36 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize()
 
 
-def measure(path: str, model: str, batch: int, steps: int, device: str) -> tuple[float, float]:
-    """(whole-step patches/s, forward+backward patches/s)."""
+def measure(path: str, model: str, batch: int, steps: int, device: str,
+            precision: str = "fp32", rounds: int = 3) -> tuple[float, float]:
+    """(whole-step patches/s, forward+backward patches/s), each the best of `rounds`
+    interleaved passes of `steps` steps (a shared 2-core machine is noisy)."""
     cfg = TrainConfig(datasets=(DatasetSpec(path),), model=model, batch_size=batch,
-                      pairs_per_epoch=batch * (steps + 2), epochs=1, lr=1.0, device=device)
+                      pairs_per_epoch=batch * (rounds * steps + 2), epochs=1, lr=1.0,
+                      device=device, precision=precision)
     s = Session(cfg)
     rng = s.rng(0)
     s.mixture.start_epoch(rng)
     total = cfg.total_steps()
     s.step(s.batch(rng, 0, 0).x, 0.1)  # warm-up: allocator, kernels
-    _sync(s.device)
-    t0 = time.perf_counter()
-    for k in range(1, steps + 1):
-        s.step(s.batch(rng, k, k).x, lr_at(cfg, k, total))
-    _sync(s.device)
-    whole = steps * batch * 2 / (time.perf_counter() - t0)
-    x = s.batch(rng, steps + 1, steps + 1).x
-    s.model.train()
-    _sync(s.device)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        loss, _ = s.loss(x)
-        s.opt.zero_grad(set_to_none=True)
-        loss.backward()
-    _sync(s.device)
-    fb = steps * batch * 2 / (time.perf_counter() - t0)
+    x = s.batch(rng, 1, 1).x  # the prepared batch of the forward+backward peer
+    whole, fb, k = 0.0, 0.0, 1
+    for _ in range(rounds):
+        _sync(s.device)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            k += 1
+            s.step(s.batch(rng, k, k).x, lr_at(cfg, k, total))
+        _sync(s.device)
+        whole = max(whole, steps * batch * 2 / (time.perf_counter() - t0))
+        s.model.train()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            loss, _ = s.loss(x)
+            s.opt.zero_grad(set_to_none=True)
+            loss.backward()
+        _sync(s.device)
+        fb = max(fb, steps * batch * 2 / (time.perf_counter() - t0))
     return whole, fb
 
 
@@ -59,13 +67,18 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--steps", type=int, default=6)
     p.add_argument("--device", default="auto")
+    p.add_argument("--precision", default="fp32,bf16", help="comma-separated: fp32, bf16")
     a = p.parse_args()
+    device = resolve_device(a.device)
     print(f"{a.path}, batch {a.batch} pairs ({2 * a.batch} patches), {a.steps} steps, "
-          f"device {a.device}, torch threads {torch.get_num_threads()}")
-    for model in ("HardNet", "HardNet8"):
-        whole, fb = measure(a.path, model, a.batch, a.steps, a.device)
-        print(f"{model:9s} whole step {whole:8.0f} patches/s   forward+backward alone "
-              f"{fb:8.0f} patches/s   ratio {fb / whole:.3f}x (target <= 1.15)")
+          f"device {device}, torch threads {torch.get_num_threads()}, native bf16: "
+          f"{native_bf16(device)}")
+    for precision in a.precision.split(","):
+        for model in ("HardNet", "HardNet8"):
+            whole, fb = measure(a.path, model, a.batch, a.steps, a.device, precision)
+            print(f"{model:9s} {precision:4s} whole step {whole:8.0f} patches/s   "
+                  f"forward+backward alone {fb:8.0f} patches/s   ratio {fb / whole:.3f}x "
+                  f"(target <= 1.15)")
 
 
 if __name__ == "__main__":

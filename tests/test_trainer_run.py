@@ -1,6 +1,7 @@
 """Training runs end to end on the export of the small synthetic archive: the run-directory
 contract, learning, determinism, resume after cancel, bad input, the CLI, evaluation and
 dataset reduction."""
+import dataclasses
 import json
 import os
 import subprocess
@@ -88,9 +89,10 @@ def test_training_reduces_the_loss_and_beats_the_untrained_model(finished):
     assert maps[-1] > maps[0], maps
 
 
-def test_same_seed_same_losses_and_resume_after_cancel(files, tmp_path):
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_same_seed_same_losses_and_resume_after_cancel(files, tmp_path, precision):
     cfg = small(files, epochs=2, pairs_per_epoch=32 * 3, test=(), dropout=0.3,
-                augment=True)
+                augment=True, precision=precision)
     a, b = str(tmp_path / "a"), str(tmp_path / "b")
     train(cfg, a)
     os.makedirs(b)
@@ -105,6 +107,28 @@ def test_same_seed_same_losses_and_resume_after_cancel(files, tmp_path):
     sa = torch.load(os.path.join(a, "model.pt"))
     sb = torch.load(os.path.join(b, "model.pt"))
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_mixed_precision_computes_the_same_loss(files):
+    """bf16 autocast is a faster way to the same function: from the same weights and batch
+    the loss and the per-pair edges stay within bf16 rounding of fp32, in fp32 dtype."""
+    from trainer.session import Session, native_bf16, resolve_precision
+    cfg = small(files, dropout=0.0)
+    a, b = Session(cfg), Session(dataclasses.replace(cfg, precision="bf16"))
+    b.model.load_state_dict(a.model.state_dict())
+    rng = a.rng(0)
+    a.mixture.start_epoch(rng)
+    x = a.batch(rng, 0, 0).x
+    with torch.no_grad():
+        (la, ea), (lb, eb) = a.loss(x), b.loss(x)
+    assert lb.dtype == eb.dtype == torch.float32
+    assert abs(la.item() - lb.item()) < 0.02 and (ea - eb).abs().max().item() < 0.05
+    assert resolve_precision("fp32", a.device) is None
+    assert resolve_precision("bf16", a.device) is torch.bfloat16
+    assert resolve_precision("auto", a.device) is (torch.bfloat16 if native_bf16(a.device)
+                                                    else None)
+    with pytest.raises(TrainConfigError, match="precision must be one of"):
+        TrainConfig.from_dict({"precision": "fp16"})
 
 
 def test_non_finite_loss_fails_clearly(files, tmp_path, monkeypatch):

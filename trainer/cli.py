@@ -26,7 +26,7 @@ def load_run_model(path: str) -> torch.nn.Module:
         pca = state["components"].shape[1] if "components" in state else 0
         model = build_model(cfg.model, pca)
         model.load_state_dict(state)
-        return model.eval()
+        return model.to(memory_format=torch.channels_last).eval()  # oneDNN's fast path
     if not os.path.exists(path):
         raise FileNotFoundError(f"no model at {path}")
     return torch.jit.load(path, map_location="cpu").eval()

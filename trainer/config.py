@@ -18,6 +18,7 @@ COMBINE = ("batch", "epoch", "in_batch")
 OPTIMIZERS = ("sgd", "adamw")
 SCHEDULES = ("linear", "onecycle", "constant")
 KINDS = ("amos", "brown")
+PRECISIONS = ("fp32", "bf16", "auto")
 
 
 class TrainConfigError(ValueError):
@@ -57,6 +58,9 @@ class TrainConfig:
     seed: int = 0                  # sampling, augmentation, dropout and initialisation
     device: str = "auto"           # auto (CUDA when present, else CPU), cpu, cuda, cuda:1
     threads: int = 0               # CPU threads for torch (0: all cores)
+    precision: str = "fp32"        # fp32, bf16 (mixed precision: bf16 convolutions, fp32 loss
+                                   # and weights) or auto (bf16 where the device computes it
+                                   # natively: CPUs with AMX / AVX512-BF16, CUDA with bf16)
     log_every: int = 10            # steps between metrics.jsonl lines
     eval_max_sets: int = 0         # per test view, evaluate the first N sets only (0: all)
     eval_batch: int = 1024         # patches per forward pass during evaluation
@@ -131,7 +135,8 @@ class TrainConfig:
         """Refuse settings that cannot work, with the reason."""
         from trainer.models import ARCHITECTURES
         choices = {"sampler": SAMPLERS, "combine": COMBINE, "optimizer": OPTIMIZERS,
-                   "schedule": SCHEDULES, "model": tuple(ARCHITECTURES)}
+                   "schedule": SCHEDULES, "model": tuple(ARCHITECTURES),
+                   "precision": PRECISIONS}
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:
                 raise TrainConfigError(f"{key} must be one of {', '.join(allowed)}, got "

@@ -30,6 +30,24 @@ def resolve_device(name: str = "auto", threads: int = 0) -> torch.device:
     return device
 
 
+def native_bf16(device: torch.device) -> bool:
+    """Whether `device` runs bfloat16 convolutions in hardware (CUDA with bf16; a CPU with
+    AMX or AVX512-BF16), where mixed precision is a speed-up rather than an emulation."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    try:  # private probes; a torch without them is treated as "no"
+        return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+    except AttributeError:
+        return False
+
+
+def resolve_precision(name: str, device: torch.device) -> torch.dtype | None:
+    """The autocast dtype of a `precision` setting on `device` (None: plain fp32)."""
+    if name == "auto":
+        name = "bf16" if native_bf16(device) else "fp32"
+    return torch.bfloat16 if name == "bf16" else None
+
+
 def lr_at(cfg: TrainConfig, step: int, total: int) -> float:
     """Learning rate of `step` (0-based) of `total`: linear decay to 0 (the thesis' SGD),
     1-cycle (linear warm-up over `warmup`, then cosine decay to 0) or constant."""
@@ -61,7 +79,11 @@ class Session:
                                cfg.positives, cfg.views_per_batch,
                                [d.frequency for d in cfg.datasets], cfg.steps_per_epoch())
         torch.manual_seed(cfg.seed)
-        self.model = build_model(cfg.model, 0, cfg.dropout).to(self.device)
+        # channels-last activations: oneDNN's fast convolution path on CPU (1.5-1.7x for
+        # HardNet), tensor-core friendly on CUDA; state dicts are unaffected
+        self.model = build_model(cfg.model, 0, cfg.dropout).to(
+            self.device, memory_format=torch.channels_last)
+        self.amp = resolve_precision(cfg.precision, self.device)
         params = self.model.parameters()
         if cfg.optimizer == "sgd":
             self.opt = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum,
@@ -93,7 +115,10 @@ class Session:
     def loss(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(loss, edge per set) of a (B, n, 1, 32, 32) batch."""
         B, n = x.shape[:2]
-        desc = self.model(x.reshape(B * n, 1, 32, 32)).reshape(B, n, -1)
+        with torch.autocast(self.device.type, dtype=self.amp or torch.bfloat16,
+                            enabled=self.amp is not None):
+            desc = self.model(x.reshape(B * n, 1, 32, 32))
+        desc = desc.float().reshape(B, n, -1)  # distances and the loss in fp32
         if n == 2:
             return hardest_triplet(desc[:, 0], desc[:, 1], self.cfg.loss_margin,
                                    self.cfg.anchor_swap)

@@ -14,10 +14,9 @@ from curator import jobs as jobq
 from curator import runs as runs_mod
 from curator.app.services import Services
 from curator.config import describe
-from trainer.config import TrainConfig, presets
+from trainer.config import SAMPLERS, TrainConfig, presets
 
 STAGE_KINDS = ("ingest", "filter", "cluster", "views", "register", "export")
-SAMPLERS = ("views", "uniform", "pairs", "collisions")
 
 
 def _json(obj) -> str:
