@@ -46,7 +46,7 @@ bench: venv
 	$(BIN)/python bench/register.py
 	$(BIN)/python bench/patches.py
 	$(BIN)/python bench/app.py
-	$(BIN)/python bench/training.py
+	$(BIN)/python bench/trainer.py
 
 clean:
 	rm -rf $(DEMO) .pytest_cache

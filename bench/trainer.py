@@ -8,19 +8,26 @@ and their ratio (target on CPU: whole step within 1.15x of forward + backward), 
 in bf16 mixed precision (`precision: bf16`; native on CPUs with AMX / AVX512-BF16, emulated
 and slow elsewhere — the row says which).
 
-Usage: python bench/training.py [TRAIN_PATCHES] [--batch 256] [--steps 6] [--device auto]
+Usage: python bench/trainer.py [TRAIN_PATCHES] [--batch 256] [--steps 6] [--device auto]
                                 [--precision fp32,bf16]
 (default demo/export/train_patches.pt, after `make demo`).
 """
 from __future__ import annotations
 
 import argparse
+import os
+import sys
 import time
 
-import torch
+# `python bench/trainer.py` puts bench/ first on sys.path, where this file would shadow the
+# `trainer` package it measures: drop that entry so `import trainer` finds the package.
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or os.curdir) != _HERE]
 
-from trainer.config import DatasetSpec, TrainConfig
-from trainer.session import Session, lr_at, native_bf16, resolve_device
+import torch  # noqa: E402
+
+from trainer.config import DatasetSpec, TrainConfig  # noqa: E402
+from trainer.session import Session, lr_at, native_bf16, resolve_device  # noqa: E402
 
 
 def _sync(device: torch.device) -> None:
