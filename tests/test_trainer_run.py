@@ -14,7 +14,8 @@ import torch
 from pipeline.patchfile import load_patches, save_brown, to_brown
 from trainer.cli import load_run_model, main as trainer_main
 from trainer.config import DatasetSpec, TrainConfig, TrainConfigError
-from trainer.evaluate import amos_test, brown_fpr95, hpatches, model_describer, sift_describe
+from trainer.evaluate import (amos_test, brown_fpr95, hpatches, model_describer,
+                              pixels_describe, sift_describe)
 from trainer.models import build_model
 from trainer.reduce import choose_sets
 from trainer.rundir import read_metrics
@@ -122,6 +123,7 @@ def test_mixed_precision_computes_the_same_loss(files):
     with torch.no_grad():
         (la, ea), (lb, eb) = a.loss(x), b.loss(x)
     assert lb.dtype == eb.dtype == torch.float32
+    assert (ea - eb).abs().max().item() > 0  # the bf16 path did run
     assert abs(la.item() - lb.item()) < 0.02 and (ea - eb).abs().max().item() < 0.05
     assert resolve_precision("fp32", a.device) is None
     assert resolve_precision("bf16", a.device) is torch.bfloat16
@@ -173,12 +175,13 @@ def test_cli_train_and_evaluate_in_a_fresh_process(files, tmp_path):
     assert r.returncode == 0, r.stderr
     assert json.load(open(run / "config.json"))["augment"] is False
     r = subprocess.run([sys.executable, "-m", "trainer", "evaluate", "--model", str(run),
-                        "--amos", files[1], "--max-sets", "30"], capture_output=True,
-                       text=True, env=env, timeout=300)
+                        "--amos", files[1], "--max-sets", "30", "--pixels"],
+                       capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert lines[0].split()[:2] == ["descriptor", "amos_map/test_patches.pt"]
     assert lines[1].startswith("run") and lines[2].startswith("SIFT")
+    assert lines[3].startswith("pixels")
     r = subprocess.run([sys.executable, "-m", "trainer", "train", "--config",
                         str(tmp_path / "missing.json")], capture_output=True, text=True,
                        env=env, timeout=120)
@@ -198,6 +201,19 @@ def test_sift_baseline_and_brown_fpr95(files, tmp_path):
     torch.manual_seed(0)
     f_rand = brown_fpr95(str(tmp_path / "b.pt"), model_describer(build_model("HardNet")))
     assert 0 <= f_sift < 0.5 and 0 <= f_rand <= 1
+
+
+def test_pixel_baseline_ignores_gain_and_offset(files):
+    """Normalised pixels are blind to a per-patch gain and offset (what the synthetic lighting
+    mostly is) and see everything else."""
+    ps = load_patches(files[1])["patch_sets"][:20, 0, 0]
+    d = pixels_describe(ps, "amos")
+    brighter = (ps.float() * 0.6 + 40).round().to(torch.uint8)
+    assert d.shape == (20, 1024) and np.allclose(np.linalg.norm(d, axis=1), 1, atol=1e-5)
+    dist = lambda a: np.linalg.norm(pixels_describe(a, "amos") - d, axis=1)  # noqa: E731
+    assert dist(brighter).max() < 0.05  # rounding to uint8 only
+    assert dist(ps.flip(-1)).min() > 0.3
+    assert 0.3 < amos_test(files[1], pixels_describe, max_sets=30) <= 1.0
 
 
 def test_hpatches_protocol_on_a_tiny_release(tmp_path):

@@ -26,7 +26,7 @@ def load_run_model(path: str) -> torch.nn.Module:
         pca = state["components"].shape[1] if "components" in state else 0
         model = build_model(cfg.model, pca)
         model.load_state_dict(state)
-        return model.to(memory_format=torch.channels_last).eval()  # oneDNN's fast path
+        return model.eval()
     if not os.path.exists(path):
         raise FileNotFoundError(f"no model at {path}")
     return torch.jit.load(path, map_location="cpu").eval()
@@ -45,7 +45,8 @@ def _train(args) -> int:
 
 
 def _evaluate(args) -> int:
-    from trainer.evaluate import evaluate_all, format_table, model_describer, sift_describe
+    from trainer.evaluate import (evaluate_all, format_table, model_describer, pixels_describe,
+                                  sift_describe)
     rows = {}
     if args.model:
         rows[os.path.basename(os.path.normpath(args.model))] = evaluate_all(
@@ -54,6 +55,9 @@ def _evaluate(args) -> int:
     if not args.no_sift:
         rows["SIFT"] = evaluate_all(sift_describe, args.amos, args.hpatches, args.brown,
                                     args.max_sets)
+    if args.pixels:
+        rows["pixels"] = evaluate_all(pixels_describe, args.amos, args.hpatches, args.brown,
+                                      args.max_sets)
     if not any(rows.values()):
         print("nothing to evaluate: give --amos, --hpatches or --brown", file=sys.stderr)
         return 2
@@ -106,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--brown", action="append", default=[], help="Brown-format pairs file")
     e.add_argument("--max-sets", type=int, default=0, help="first N sets per test view")
     e.add_argument("--no-sift", action="store_true", help="skip the SIFT baseline")
+    e.add_argument("--pixels", action="store_true",
+                   help="add normalised raw pixels (32 x 32) as a second baseline")
     e.add_argument("--json", help="also write the results here")
     f = sub.add_parser("lr-find", help="LR range test for the 1-cycle peak")
     f.add_argument("--config", required=True)

@@ -15,6 +15,7 @@ import torch
 from pipeline.patchfile import PatchFileError, load_patches
 from trainer.augment import CROP, to_input
 from trainer.metrics import amos_test_map, fpr95, matching_ap
+from trainer.models import HardNetFamily
 
 Describe = Callable[[torch.Tensor, str], np.ndarray]  # (uint8 (N, S, S), kind) -> (N, d)
 
@@ -50,6 +51,14 @@ def sift_describe(patches: torch.Tensor, kind: str) -> np.ndarray:
         _, d = sift.compute(np.ascontiguousarray(p), kp)
         out[i] = d[0]
     return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-8)
+
+
+def pixels_describe(patches: torch.Tensor, kind: str) -> np.ndarray:
+    """Raw pixels as a descriptor: the network's input (32 x 32, normalised per patch to zero
+    mean and unit std), flattened and L2-normalised — the floor a learned descriptor must
+    clear (normalised cross-correlation in L2 form)."""
+    x = HardNetFamily.normalise_input(to_input(patches, kind)).flatten(1)
+    return torch.nn.functional.normalize(x, dim=1).numpy()
 
 
 def amos_test(path: str, describe: Describe, max_sets: int = 0, n_images: int = 10) -> float:

@@ -79,10 +79,7 @@ class Session:
                                cfg.positives, cfg.views_per_batch,
                                [d.frequency for d in cfg.datasets], cfg.steps_per_epoch())
         torch.manual_seed(cfg.seed)
-        # channels-last activations: oneDNN's fast convolution path on CPU (1.5-1.7x for
-        # HardNet), tensor-core friendly on CUDA; state dicts are unaffected
-        self.model = build_model(cfg.model, 0, cfg.dropout).to(
-            self.device, memory_format=torch.channels_last)
+        self.model = build_model(cfg.model, 0, cfg.dropout).to(self.device)
         self.amp = resolve_precision(cfg.precision, self.device)
         params = self.model.parameters()
         if cfg.optimizer == "sgd":
