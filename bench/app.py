@@ -12,22 +12,21 @@ Usage: python bench/app.py [DEMO_STORE]   (default demo/store.db, after `make de
 """
 from __future__ import annotations
 
+import http.client
 import json
 import os
 import shutil
 import socket
-import subprocess
 import statistics
+import subprocess
 import sys
 import time
-import http.client
 import urllib.parse
 import urllib.request
 from concurrent.futures import ThreadPoolExecutor
 
-from starlette.staticfiles import StaticFiles
-
 from gradio_client import Client
+from starlette.staticfiles import StaticFiles
 
 from curator.app import review, serve
 from curator.app.services import open_services

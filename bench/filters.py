@@ -19,9 +19,9 @@ import time
 import cv2
 import numpy as np
 
-from curator.camera_selection import _camera_task, run_filter
 from curator.executor import make_executor
-from curator.ingest import run_ingest
+from curator.stages.filter import _camera_task
+from curator.stages.registry import run_stage
 from curator.store import Store
 from pipeline.archive import list_camera_dirs, scan_camera
 from pipeline.filters import StatsConfig, camera_statistics
@@ -72,7 +72,7 @@ def main(archive: str) -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         base = Store(os.path.join(tmp, "base.db"))
-        run_ingest(base, archive)
+        run_stage(base, "ingest", archive=archive)
         for workers in (1, 2):
             # Pool start-up (spawn + imports in each worker) is paid once per stage run.
             t0 = time.perf_counter()
@@ -84,7 +84,7 @@ def main(archive: str) -> None:
             store = Store(path)
             t0 = time.perf_counter()
             with make_executor(workers) as ex:
-                run_filter(store, executor=ex)
+                run_stage(store, "filter", executor=ex)
             dt = time.perf_counter() - t0
             n_sampled = store.db["image_stats"].count
             print(f"filter stage, {workers} worker(s): {n_sampled / dt:7.1f} images/s "

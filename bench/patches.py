@@ -15,11 +15,10 @@ import time
 import cv2
 import numpy as np
 
-from curator.export import _load
+from curator.stages.export import _load
 from curator.store import Store
 from pipeline.detect import hessian_points, representative_image, sift_points
 from pipeline.patches import PATCH, cut_view, patch_affines, pyramid
-
 
 REPEATS = 3
 

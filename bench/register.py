@@ -20,13 +20,9 @@ import time
 import cv2
 import numpy as np
 
-from curator.appearance_stage import run_cluster
-from curator.camera_selection import run_filter
 from curator.executor import make_executor
-from curator.ingest import run_ingest
-from curator.register_stage import run_register
+from curator.stages.registry import run_stage
 from curator.store import Store
-from curator.views_stage import run_views
 from pipeline.register import match_pair, prepare_reference, refine_pair, sift_features
 from pipeline.synth import SynthConfig, generate_archive
 
@@ -79,9 +75,9 @@ def main(archive: str) -> None:
         generate_archive(arch, SynthConfig(images_per_camera=120, seed=1, corrupt_rate=0,
                                            kinds=("static", "jitter")))
         base = Store(os.path.join(tmp, "base.db"))
-        run_ingest(base, arch)
-        run_filter(base)
-        run_cluster(base)
+        run_stage(base, "ingest", archive=arch)
+        run_stage(base, "filter")
+        run_stage(base, "cluster")
         n_cams = len(base.clustered_cameras())
         for workers in (1, 2):
             path = os.path.join(tmp, f"w{workers}.db")
@@ -89,9 +85,9 @@ def main(archive: str) -> None:
             store = Store(path)
             t0 = time.perf_counter()
             with make_executor(workers) as ex:
-                run_views(store, executor=ex)
+                run_stage(store, "views", executor=ex)
                 t_views = time.perf_counter() - t0
-                run_register(store, executor=ex)
+                run_stage(store, "register", executor=ex)
             total = time.perf_counter() - t0
             n_views = len(store.views(status="auto"))
             print(f"views + register, {workers} worker(s): {total / n_cams:6.1f} s per camera "

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from curator.store import Store, now
+from curator.store import Store, View, now
 
 REASONS = ("dynamic", "sky", "duplicate", "same place", "misregistered", "other")
 SPLITS = ("train", "test", "none")
@@ -51,14 +51,14 @@ def _fold(history):
     return {"status": s.status, "reason": s.reason, "split": s.split, "excluded": s.excluded}
 
 
-def _check_view(store: Store, view_id: int) -> dict:
-    views = store.views_by_id([view_id])
-    if not views:
+def _check_view(store: Store, view_id: int) -> View:
+    view = store.view(view_id)
+    if view is None:
         raise DecisionError(f"no view {view_id}")
-    if views[0]["status"] == "dropped":
+    if view.status == "dropped":
         raise DecisionError(f"view {view_id} was dropped by the pipeline "
-                            f"({views[0]['reason']}); it cannot be reviewed")
-    return views[0]
+                            f"({view.reason}); it cannot be reviewed")
+    return view
 
 
 def decide(store: Store, view_id: int, action: str, value: str | None = None,
@@ -73,7 +73,7 @@ def decide(store: Store, view_id: int, action: str, value: str | None = None,
     if action == "split" and value not in SPLITS:
         raise DecisionError(f"split must be one of: {', '.join(SPLITS)}")
     if action in ("drop_image", "restore_image"):
-        members = {m["image_id"] for m in store.view_members(view_id)}
+        members = {m.image_id for m in store.view_members(view_id)}
         if image_id not in members:
             raise DecisionError(f"image {image_id} is not in view {view_id}")
     if action not in ("accept", "reject", "split", "drop_image", "restore_image"):

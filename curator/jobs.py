@@ -1,12 +1,12 @@
-"""The durable job queue's worker: every stage (and training) as a job.
+"""The durable job queue's worker: every stage of the registry (and training) as a job.
 
 Jobs live in the store (`jobs` table). A worker is its own process (`amos-curator worker`,
 started by `serve` unless `--no-worker`) that claims one queued job at a time with a single
 `UPDATE ... RETURNING`, runs it through the same stage functions as the CLI, and reports
 progress and a heartbeat. Cancelling sets a flag the worker sees within seconds: stage jobs
 stop between units (stages are resumable, so a rerun continues), training jobs are asked to
-stop through their run directory's cancel file. On start-up, and while polling, a worker
-settles running jobs whose worker died: failed, or queued again (`on_orphan="requeue"`).
+stop through their run directory. On start-up, and while polling, a worker settles running
+jobs whose worker died: failed, or queued again (`on_orphan="requeue"`).
 """
 from __future__ import annotations
 
@@ -15,32 +15,23 @@ import socket
 import threading
 import time
 import traceback
-from dataclasses import dataclass
-from typing import Any, Callable, Iterable
+from typing import Callable, Iterable
 
-from curator.appearance_stage import ClusterConfig, run_cluster
-from curator.camera_selection import run_filter
-from curator.config import from_dict, to_dict
 from curator.executor import make_executor
-from curator.export import ExportConfig, run_export
-from curator.ingest import IngestConfig, run_ingest
-from curator.register_stage import RegisterConfig, run_register
+from curator.stages.base import Cancelled, StageContext
+from curator.stages.registry import STAGES, stage
 from curator.store import Store
-from curator.views_stage import ViewsConfig, run_views
-from pipeline.filters import FilterConfig
-from trainer.config import TrainConfig
+from curator.workspace import Workspace
+from pipeline.config import ConfigError, from_dict, to_dict
 
 HEARTBEAT_S = 2.0      # a running job's heartbeat period
 STALE_S = 30.0         # a heartbeat older than this means the worker is gone
-
-
-class JobCancelled(Exception):
-    """Raised inside a job when its cancel flag was seen."""
+MAX_WORKERS = 256      # a job's `workers` input: processes of its executor, 1 to this
 
 
 class JobContext:
-    """What a running job uses to report progress; a background thread keeps the heartbeat
-    fresh (long units included) and notices the cancel flag."""
+    """What a running job reports through; a background thread keeps the heartbeat fresh
+    (long units included) and notices the cancel flag."""
 
     def __init__(self, store: Store, job: dict):
         self.store, self.job = store, job
@@ -59,117 +50,71 @@ class JobContext:
                 pass
 
     def update(self, fraction: float, message: str | None = None) -> None:
-        """Record progress (0..1); raises JobCancelled once cancelling was requested."""
+        """Record progress (0..1)."""
         self.fraction = max(0.0, min(1.0, float(fraction)))
         if message:
             self.message = message
-        if self.cancelled:
-            raise JobCancelled()
 
     def progress(self, iterable: Iterable, n: int) -> Iterable:
-        """The stages' progress hook: yields the items, reporting after each one."""
+        """The stages' progress hook: yields the items, reporting after each one, and stops
+        the stage (between units) once cancelling was requested."""
         self.update(0.0, f"0/{n}")
         for i, item in enumerate(iterable):
             yield item
             self.update((i + 1) / max(n, 1), f"{i + 1}/{n}")
+            if self.cancelled:
+                raise Cancelled()
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
 
 
-@dataclass(frozen=True)
-class JobKind:
-    config: type                       # the config dataclass: the UI's form, the job's params
-    run: Callable[[Store, Any, dict, JobContext], dict]
-    inputs: tuple[str, ...] = ()       # params beside the config (archive, out, ...)
-    about: str = ""
-
-
-def _stage(runner):
-    def run(store, cfg, params, ctx):
-        with make_executor(int(params.get("workers", 1))) as ex:
-            r = runner(store, cfg, ex, ctx.progress)
-        return {"units": r.n_units, "computed": r.n_computed, **r.summary}
-    return run
-
-
-def _ingest(store, cfg, params, ctx):
-    with make_executor(int(params.get("workers", 1))) as ex:
-        r = run_ingest(store, params["archive"], cfg, ex, ctx.progress)
-    return {"cameras": r.n_cameras, "new": r.n_new, "errors": r.n_errors}
-
-
-def _filter(store, cfg, params, ctx):
-    with make_executor(int(params.get("workers", 1))) as ex:
-        r = run_filter(store, cfg, ex, ctx.progress)
-    return {"cameras": r.n_cameras, "kept": r.n_kept, "rejected": r.n_rejected}
-
-
-def _export(store, cfg, params, ctx):
-    r = run_export(store, params["out"], cfg, bool(params.get("overwrite")), ctx.progress)
-    return {"path": r.path, **r.counts, "note": r.note}
-
-
-def _train(store, cfg, params, ctx):
-    from curator.runs import run_training  # the subprocess + mirroring loop
-    return run_training(store, cfg, params, ctx)
-
-
-KINDS: dict[str, JobKind] = {
-    "ingest": JobKind(IngestConfig, _ingest, ("archive",), "record every image file"),
-    "filter": JobKind(FilterConfig, _filter, (), "image filters and camera selection"),
-    "cluster": JobKind(ClusterConfig, _stage(run_cluster), (), "appearance clustering"),
-    "views": JobKind(ViewsConfig, _stage(run_views), (), "viewpoint clustering"),
-    "register": JobKind(RegisterConfig, _stage(run_register), (), "precise registration"),
-    "export": JobKind(ExportConfig, _export, ("out", "overwrite"), "AMOS Patches export"),
-    "train": JobKind(TrainConfig, _train, ("run_dir",), "train a descriptor"),
-}
-
-
 def default_config(kind: str) -> dict:
     """The config of a job kind with its defaults, as the UI's editable form shows it."""
-    cls = KINDS[kind].config
-    return cls().to_dict() if cls is TrainConfig else to_dict(cls())
+    return to_dict(stage(kind).config())
 
 
-def build_config(kind: str, data: dict):
-    """A job's typed config from its params (unknown settings are an error)."""
-    cls = KINDS[kind].config
-    if cls is TrainConfig:
-        return TrainConfig.from_dict(data)
-    return from_dict(cls, data)
+def check_job(kind: str, config: dict | None, inputs: dict) -> tuple[object, dict]:
+    """(typed config, checked inputs) of a job, or a ConfigError naming what is wrong."""
+    st = stage(kind)
+    inputs = dict(inputs)
+    workers = inputs.pop("workers", 1)
+    cfg = from_dict(st.config, config or {})
+    checked = st.check_inputs(inputs)
+    if isinstance(workers, bool) or not isinstance(workers, int) or \
+            not 1 <= workers <= MAX_WORKERS:
+        raise ConfigError(f"workers must be a whole number from 1 to {MAX_WORKERS}, "
+                          f"got {workers!r}")
+    return cfg, {**checked, "workers": workers}
 
 
 def submit(store: Store, kind: str, config: dict | None = None, on_orphan: str = "fail",
            **inputs) -> int:
     """Validate and queue a job; returns its id."""
-    if kind not in KINDS:
-        raise ValueError(f"unknown job kind {kind!r}; one of {', '.join(KINDS)}")
-    spec = KINDS[kind]
-    missing = [k for k in spec.inputs if k not in inputs and k not in ("overwrite", "run_dir")]
-    if missing:
-        raise ValueError(f"{kind} needs {', '.join(missing)}")
-    cfg = build_config(kind, config or {})
-    data = cfg.to_dict() if isinstance(cfg, TrainConfig) else to_dict(cfg)
-    return store.enqueue_job(kind, {"config": data, **inputs}, on_orphan)
+    cfg, inputs = check_job(kind, config, inputs)
+    return store.enqueue_job(kind, {"config": to_dict(cfg), **inputs}, on_orphan)
 
 
 def execute(store: Store, job: dict) -> None:
     """Run one claimed job to its end state (done / failed / cancelled)."""
-    ctx = JobContext(store, job)
+    jc = JobContext(store, job)
     try:
-        spec = KINDS[job["kind"]]
-        cfg = build_config(job["kind"], job["params"].get("config", {}))
-        result = spec.run(store, cfg, job["params"], ctx)
+        params = dict(job["params"])
+        cfg, inputs = check_job(job["kind"], params.pop("config", {}), params)
+        with make_executor(inputs.pop("workers")) as ex:
+            ctx = StageContext(Workspace(store.path), ex, jc.progress,
+                               {**inputs, "job_id": job["id"]}, lambda: jc.cancelled,
+                               jc.update)
+            result = stage(job["kind"]).run(store, cfg, ctx).record()
         state, message = "done", "done"
-    except JobCancelled:
+    except Cancelled:
         state, message, result = "cancelled", "cancelled", None
     except Exception as exc:  # a failed job is a row with the reason, not a dead worker
         state, message = "failed", f"{type(exc).__name__}: {exc}"
         result = {"traceback": traceback.format_exc(limit=8)}
     finally:
-        ctx.close()
+        jc.close()
     store.finish_job(job["id"], state, message, result)
 
 
@@ -215,3 +160,6 @@ def run_worker(db: str, once: bool = False, poll_s: float = 0.5, stale_s: float 
         execute(store, job)
         n += 1
     return n
+
+
+KINDS = tuple(STAGES)  # the job kinds: one per stage of the registry

@@ -2,16 +2,15 @@
 rendered once per (view, image, homography) and cached on disk as files the app can serve."""
 from __future__ import annotations
 
-import json
 import os
 
 import cv2
 import numpy as np
 from PIL import Image
 
-from curator.cache import cache_path, cache_root
-from curator.config import fingerprint
 from curator.store import Store
+from curator.workspace import Workspace
+from pipeline.config import fingerprint
 from pipeline.imageio import FULL, read_gray
 from pipeline.warp import blend, checkerboard, difference, mask_overlay, warp_to_reference
 
@@ -19,31 +18,32 @@ KINDS = ("warped", "difference", "checkerboard", "blend", "mask", "flicker")
 ANIMATED = {"flicker"}  # written as GIF
 
 
-def preview(store: Store, view_id: int, image_id: int, kind: str) -> str:
+def _h_key(H: np.ndarray) -> str:
+    return fingerprint([round(float(v), 10) for v in H.ravel()])[:8]
+
+
+def preview(store: Store, ws: Workspace, view_id: int, image_id: int, kind: str) -> str:
     """Path of the cached preview `kind` of one view member (rendered on first request)."""
     if kind not in KINDS:
         raise ValueError(f"unknown preview {kind!r}; one of {', '.join(KINDS)}")
-    members = {m["image_id"]: m for m in store.view_members(view_id)}
+    members = {m.image_id: m for m in store.view_members(view_id)}
     if image_id not in members:
         raise KeyError(f"image {image_id} is not in view {view_id}")
     ref, m = next(iter(members.values())), members[image_id]
-    H_text = m["h_refined"] or m["h_initial"]
     ext = "gif" if kind in ANIMATED else "jpg"
-    out = cache_path(cache_root(store.path), "previews", str(view_id),
-                     f"{image_id}_{kind}_{fingerprint(H_text)[:8]}.{ext}")
+    out = ws.preview_file(view_id, f"{image_id}_{kind}_{_h_key(m.H)}.{ext}")
     if os.path.exists(out):
         return out
-    ref_img = read_gray(os.path.join(ref["root"], ref["path"]), FULL, color=True)
+    ref_img = read_gray(ref.file, FULL, color=True)
     if kind == "mask":
-        view = store.views_by_id([view_id])[0]
-        mask = cv2.imread(os.path.join(cache_root(store.path), view["mask_path"]),
-                          cv2.IMREAD_GRAYSCALE) if view["mask_path"] else None
+        view = store.view(view_id)
+        mask = cv2.imread(ws.resolve(view.mask_path), cv2.IMREAD_GRAYSCALE) \
+            if view.mask_path else None
         img = mask_overlay(ref_img, mask if mask is not None else
                            np.full(ref_img.shape[:2], 255, np.uint8))
     else:
-        H = np.array(json.loads(H_text)).reshape(3, 3)
-        src = read_gray(os.path.join(m["root"], m["path"]), FULL, color=True)
-        warped, _ = warp_to_reference(src, H, (ref_img.shape[1], ref_img.shape[0]))
+        src = read_gray(m.file, FULL, color=True)
+        warped, _ = warp_to_reference(src, m.H, (ref_img.shape[1], ref_img.shape[0]))
         if kind == "flicker":  # reference and warped image alternating twice a second
             _write_gif(out, [ref_img, warped], 500)
             return out
@@ -56,19 +56,18 @@ def preview(store: Store, view_id: int, image_id: int, kind: str) -> str:
     return out
 
 
-def timelapse(store: Store, view_id: int, long_side: int = 480) -> str:
+def timelapse(store: Store, ws: Workspace, view_id: int, long_side: int = 480) -> str:
     """An animated GIF of all the view's usable images warped into the reference frame."""
-    members = [m for m in store.view_members(view_id) if m["status"] in ("ok", "pending")]
-    key = fingerprint([(m["image_id"], m["h_refined"] or m["h_initial"]) for m in members])
-    out = cache_path(cache_root(store.path), "previews", str(view_id), f"timelapse_{key}.gif")
+    members = [m for m in store.view_members(view_id) if m.status in ("ok", "pending")]
+    key = fingerprint([(m.image_id, _h_key(m.H)) for m in members])
+    out = ws.preview_file(view_id, f"timelapse_{key}.gif")
     if os.path.exists(out):
         return out
     ref = members[0]
     frames = []
     for m in members:
-        img = read_gray(os.path.join(m["root"], m["path"]), FULL, color=True)
-        H = np.array(json.loads(m["h_refined"] or m["h_initial"])).reshape(3, 3)
-        warped, _ = warp_to_reference(img, H, (ref["width"], ref["height"]))
+        img = read_gray(m.file, FULL, color=True)
+        warped, _ = warp_to_reference(img, m.H, ref.size)
         s = long_side / max(warped.shape[:2])
         frames.append(cv2.resize(warped, None, fx=s, fy=s, interpolation=cv2.INTER_AREA))
     _write_gif(out, frames, 400)

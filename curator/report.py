@@ -1,7 +1,6 @@
 """Accuracy of the pipeline against a synthetic archive's `truth.json`."""
 from __future__ import annotations
 
-import json
 import os
 
 import numpy as np
@@ -76,7 +75,7 @@ def selection_sheet(store: Store, out_png: str, truth: dict | None = None) -> st
     """A contact sheet of every camera (a passing sample image where there is one), green
     when kept, red when rejected, amber where the decision disagrees with `truth`."""
     tcams = (truth or {}).get("cameras", {})
-    tiles = []
+    tiles, codes = [], store.verdict_codes()
     for cam in store.cameras():
         sample = store.sampled_images(cam["id"])
         readable = [im for im in sample if not im["stats_error"]]
@@ -86,9 +85,7 @@ def selection_sheet(store: Store, out_png: str, truth: dict | None = None) -> st
         kind = tcams.get(cam["id"], {}).get("kind")
         if cam["id"] in tcams and tcams[cam["id"]]["keep"] != kept:
             status = "warn"
-        codes = store.rows("SELECT codes FROM camera_verdicts WHERE camera_id = ?", (cam["id"],))
-        why = "kept" if kept else (codes[0]["codes"] if codes and codes[0]["codes"] else
-                                   cam["reason"] or cam["status"])
+        why = "kept" if kept else (codes.get(cam["id"]) or cam["reason"] or cam["status"])
         tiles.append(Tile(path, f"{cam['id']}" + (f"  [{kind}]" if kind else ""),
                           f"{why}  ({cam['n_images']} images)", status))
     n_kept = sum(t.status in ("good",) for t in tiles)
@@ -98,16 +95,12 @@ def selection_sheet(store: Store, out_png: str, truth: dict | None = None) -> st
     return f"{out_png} ({len(tiles)} cameras, {n_kept} kept)"
 
 
-def _h(text):
-    return None if text is None else np.array(json.loads(text)).reshape(3, 3)
-
-
 def views_report(store: Store, truth: dict | None = None) -> dict:
     """The funnel cameras -> kept -> views -> registered, and, with `truth`, the purity of
     every kept view and the error of its homographies against the true ones."""
     cams = store.cameras()
     views = store.views()
-    registered = [v for v in views if v["registered"] == 1 and v["status"] != "dropped"]
+    registered = [v for v in views if v.usable]
     summaries = {s["key"]: s for s in store.stage_summaries("views")}
     rep = {"funnel": {
         "cameras": len(cams), "kept_cameras": sum(c["status"] == "kept" for c in cams),
@@ -115,54 +108,62 @@ def views_report(store: Store, truth: dict | None = None) -> dict:
         "viewpoint_clusters": sum(s["clusters"] for s in summaries.values()),
         "singletons": sum(s["singletons"] for s in summaries.values()),
         # kept by the views stage = still auto, or dropped later by registration
-        "views_kept": sum(v["status"] != "dropped" or v["registered"] is not None
-                          for v in views),
+        "views_kept": sum(v.status != "dropped" or v.registered is not None for v in views),
         "views_registered": len(registered)}}
     if not truth:
         return rep
-    tcams = truth["cameras"]
+    rep.update(_accuracy(store, registered, views, truth["cameras"]))
+    return rep
+
+
+def _registration_errors(store: Store, v, timgs: dict) -> tuple[float, list, list]:
+    """(purity, feature-warp errors, refined errors) of one registered view vs the truth."""
+    members = [m for m in store.view_members(v.id) if m.status == "ok"]
+    labels = [timgs[m.path]["view"] for m in members]
+    major = max(set(labels), key=labels.count)
+    ref = members[0]
+    H_ref = np.array(timgs[ref.path]["H"])
+    init, refined = [], []
+    for m in members[1:]:
+        if timgs[m.path]["view"] != major or timgs[ref.path]["view"] != major:
+            continue
+        H_true = np.array(timgs[m.path]["H"]) @ np.linalg.inv(H_ref)
+        init.append(corner_displacement(m.H_initial, H_true, ref.size))
+        refined.append(corner_displacement(m.H_refined, H_true, ref.size))
+    return labels.count(major) / len(labels), init, refined
+
+
+def _accuracy(store: Store, registered: list, views: list, tcams: dict) -> dict:
+    """Purity of the views and registration error of their homographies against truth."""
     purity, err_init, err_ref, per_view = [], [], [], []
     for v in registered:
-        timgs = tcams[v["camera_id"]]["images"]
-        members = [m for m in store.view_members(v["id"]) if m["status"] == "ok"]
-        labels = [timgs[m["path"]]["view"] for m in members]
-        major = max(set(labels), key=labels.count)
-        purity.append(labels.count(major) / len(labels))
-        ref = members[0]
-        H_ref = np.array(timgs[ref["path"]]["H"])
-        size = (ref["width"], ref["height"])
-        errs = []
-        for m in members[1:]:
-            if timgs[m["path"]]["view"] != major or timgs[ref["path"]]["view"] != major:
-                continue
-            H_true = np.array(timgs[m["path"]]["H"]) @ np.linalg.inv(H_ref)
-            err_init.append(corner_displacement(_h(m["h_initial"]), H_true, size))
-            errs.append(corner_displacement(_h(m["h_refined"]), H_true, size))
+        p, init, errs = _registration_errors(store, v, tcams[v.camera_id]["images"])
+        purity.append(p)
+        err_init += init
         err_ref += errs
-        per_view.append({"view": v["id"], "camera": v["camera_id"],
-                         "kind": tcams[v["camera_id"]]["kind"], "purity": purity[-1],
+        per_view.append({"view": v.id, "camera": v.camera_id,
+                         "kind": tcams[v.camera_id]["kind"], "purity": p,
                          "max_err_px": max(errs) if errs else None})
     q = lambda a, p: float(np.percentile(a, p)) if a else None  # noqa: E731
     split, cluster_purity = {}, []
     for v in views:  # every cluster the views stage found, kept or not
-        labels = [tcams[v["camera_id"]]["images"][m["path"]]["view"]
-                  for m in store.view_members(v["id"])]
+        labels = [tcams[v.camera_id]["images"][m.path]["view"]
+                  for m in store.view_members(v.id)]
         major = max(set(labels), key=labels.count)
         cluster_purity.append(labels.count(major) / len(labels))
-        t = tcams[v["camera_id"]]
+        t = tcams[v.camera_id]
         if t["kind"] == "switching" and len(labels) >= 3:
-            s = split.setdefault(v["camera_id"], {"true_views": t["n_views"], "found": set()})
+            s = split.setdefault(v.camera_id, {"true_views": t["n_views"], "found": set()})
             s["found"].add(major)
     split = {c: {"true_views": s["true_views"], "true_views_found": len(s["found"])}
              for c, s in split.items()}
-    rep.update({"min_purity": min(purity) if purity else None,
-                "min_purity_all_clusters": min(cluster_purity) if cluster_purity else None,
-                "mean_purity": float(np.mean(purity)) if purity else None,
-                "corner_err_initial_px": {"median": q(err_init, 50), "p95": q(err_init, 95)},
-                "corner_err_refined_px": {"median": q(err_ref, 50), "p95": q(err_ref, 95),
-                                          "max": q(err_ref, 100), "pairs": len(err_ref)},
-                "switching_cameras": split, "views": per_view})
-    return rep
+    return {"min_purity": min(purity) if purity else None,
+            "min_purity_all_clusters": min(cluster_purity) if cluster_purity else None,
+            "mean_purity": float(np.mean(purity)) if purity else None,
+            "corner_err_initial_px": {"median": q(err_init, 50), "p95": q(err_init, 95)},
+            "corner_err_refined_px": {"median": q(err_ref, 50), "p95": q(err_ref, 95),
+                                      "max": q(err_ref, 100), "pairs": len(err_ref)},
+            "switching_cameras": split, "views": per_view}
 
 
 def format_views_report(rep: dict) -> str:

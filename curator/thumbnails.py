@@ -7,16 +7,16 @@ import os
 
 import cv2
 
-from curator.cache import cache_path
+from curator.workspace import Workspace
 from pipeline.imageio import ImageError, read_gray
 
 SIZE = 256  # long side, pixels
 
 
-def thumbnail(cache: str, src: str, sha1: str | None, size: int = SIZE) -> str | None:
+def thumbnail(ws: Workspace, src: str, sha1: str | None, size: int = SIZE) -> str | None:
     """Path of the thumbnail of image file `src` (made if missing); None if unreadable."""
     key = sha1 or "p" + hashlib.sha1(os.path.abspath(src).encode()).hexdigest()
-    out = cache_path(cache, "thumbs", key[:2], f"{key}_{size}.jpg")
+    out = ws.thumb_file(key, size)
     if os.path.exists(out):
         return out
     try:

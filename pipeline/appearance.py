@@ -19,13 +19,15 @@ import cv2
 import numpy as np
 from sklearn.cluster import KMeans, MiniBatchKMeans
 
+from pipeline.config import setting
+
 
 @dataclass(frozen=True)
 class AppearanceConfig:
     """Settings of appearance clustering."""
 
-    k: int = 120                 # clusters per camera (thesis: K = 120)
-    size: int = 128              # descriptors are computed on a copy with this long side
+    k: int = setting(120, lo=1)  # clusters per camera (thesis: K = 120)
+    size: int = setting(128, lo=16)  # descriptors are computed on a copy with this long side
     minibatch_above: int = 5000  # cameras with more images use MiniBatchKMeans (much faster)
     seed: int = 0                # K-means initialisation seed
 

@@ -11,25 +11,30 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from pipeline.config import setting
+
 
 @dataclass(frozen=True)
 class HessianConfig:
     """The deterministic multiscale Hessian detector (2020 default)."""
 
-    base_scale: float = 30.0          # bs: patch scale s = bs * sigma
-    sigma_step: float = 1.8           # sigma = 1.8^k
+    base_scale: float = setting(30.0, lo=1)  # bs: patch scale s = bs * sigma
+    sigma_step: float = setting(1.8, lo=1.01)  # sigma = 1.8^k
     k_range: tuple[int, int] = (0, 4)  # k in [0, 4): s from 30 to 175 (thesis; public code: (0, 5))
-    threshold: float = 0.00016        # keep maxima >= this, doubled while too many remain
-    max_points: int = 2000            # per view at most
-    representative: str = "mean"      # image the detector runs on: mean / median / random
+    threshold: float = setting(0.00016, lo=0)  # keep maxima >= this, doubled while too many remain
+    max_points: int = setting(2000, lo=1)  # per view at most
+    representative: str = setting("mean", choices=("mean", "median", "random"))  # image the
+    #                                 detector runs on
 
 
 @dataclass(frozen=True)
 class SamplingConfig:
     """Probability-map sampling (2019 variants)."""
 
-    response: str = "sqrt_hessian"    # uniform / hessian / sqrt_hessian / nms_sqrt_hessian
-    representative: str = "mean"      # random / mean / median (thesis best: sqrt Hessian, mean)
+    response: str = setting("sqrt_hessian", choices=(
+        "uniform", "hessian", "sqrt_hessian", "nms_sqrt_hessian"))  # sampling density
+    representative: str = setting("mean", choices=("random", "mean", "median"))  # thesis
+    #                                 best: sqrt Hessian on the mean image
     min_scale: float = 16.0           # scales log-uniform in [16, min(h, w) / 4 - 10]
     base_scale: float = 30.0          # response level for a scale s: sigma = s / base_scale
 

@@ -6,8 +6,9 @@ and normalised by its own robust contrast. Frames showing the same viewpoint are
 correlation (a switching camera has several groups); within a group the per-pixel median is
 the static scene, and a pixel "moves" in a frame when its residual to that median exceeds
 `k` robust standard deviations of the group plus a share of the local structure |median|
-(light changes the contrast of an edge, it does not create or remove it). The score of a frame is the share of its non-sky
-pixels that move, after an opening that removes isolated noise pixels.
+(light changes the contrast of an edge, it does not create or remove it). The score of a
+frame is the share of its non-sky pixels that move, after an opening that removes isolated
+noise pixels.
 Traffic, water, crowds and swaying vegetation score high; a static scene under changing light
 scores near zero. Frames in groups too small for a median (fog, an odd viewpoint) and frames
 too dark to compare get NaN.

@@ -6,16 +6,15 @@ needs a new decode.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import os
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
 
+from pipeline.config import fingerprint, section, setting
 from pipeline.dynamic import DynamicConfig, dynamic_scores
 from pipeline.imageio import DEFAULT_MAX_PIXELS, ImageError, read_gray
 from pipeline.sky import SkyConfig, sky_mask
@@ -27,40 +26,45 @@ STATS_VERSION = 1  # bump when a statistic changes meaning; stored with every ro
 class StatsConfig:
     """What is measured, and how (changing it means recomputing pixels)."""
 
-    sample_size: int = 20       # images sampled per camera (thesis: 20)
-    seed: int = 0               # seed of the per-camera random sample
-    work_long_side: int = 400   # fixed working resolution of Var(Laplacian) and mean intensity
-    sky: SkyConfig = field(default_factory=SkyConfig)              # f1 detector
-    dynamic: DynamicConfig = field(default_factory=DynamicConfig)  # f2 score
-    max_pixels: int = DEFAULT_MAX_PIXELS  # decompression-bomb guard
+    sample_size: int = setting(20, lo=1, hi=1000)  # images sampled per camera (thesis: 20)
+    seed: int = setting(0, lo=0)  # seed of the per-camera random sample
+    work_long_side: int = setting(400, lo=32, hi=4096)  # working resolution of f3 and f4
+    sky: SkyConfig = section(SkyConfig)              # f1 detector
+    dynamic: DynamicConfig = section(DynamicConfig)  # f2 score
+    max_pixels: int = setting(DEFAULT_MAX_PIXELS, lo=1)  # decompression-bomb guard
 
     def fingerprint(self) -> str:
         """Short hash identifying these settings (and the statistics' code version)."""
-        text = json.dumps({"v": STATS_VERSION, **asdict(self)}, sort_keys=True)
-        return hashlib.sha1(text.encode()).hexdigest()[:12]
+        return fingerprint({"v": STATS_VERSION, **asdict(self)})
 
 
 @dataclass(frozen=True)
 class Thresholds:
     """Pass/fail rules (changing them only re-thresholds the stored statistics)."""
 
-    max_sky_frac: float = 0.5      # f1 not empty: sky area < 50 %
-    max_dyn_score: float = 0.03    # f2 not dynamic: share of moving non-sky pixels (no detector)
-    min_lap_var: float = 180.0     # f3 sharp: Var(Laplacian) >= 180 at the working resolution
-    min_mean_luma: float = 30.0    # f4 not black: mean intensity > 30
-    min_width: int = 700           # f5 large: width > 700
-    min_height: int = 700          # f5 large: height > 700
-    min_passed: int = 14           # a camera is kept if >= 14 sampled images pass (of 20)
-    max_corrupt_frac: float = 0.2  # more unreadable files than this: camera rejected
-    max_frozen_frac: float = 0.5   # more repeated frames than this: frozen stream, rejected
+    # Each comment is also the label of the setting's slider on the app's Cameras screen.
+    max_sky_frac: float = setting(0.5, lo=0, hi=1, slider=(0, 1, 0.01))  # f1 not empty: sky
+    #                                     fraction below this (thesis: 50 %)
+    max_dyn_score: float = setting(0.03, lo=0, hi=1, slider=(0, 0.3, 0.005))  # f2 not dynamic:
+    #                                     moving non-sky pixels at most this share
+    min_lap_var: float = setting(180.0, lo=0, slider=(0, 2000, 10))  # f3 sharp: Var(Laplacian)
+    #                                     at least this (at the working resolution)
+    min_mean_luma: float = setting(30.0, lo=0, hi=255, slider=(0, 255, 1))  # f4 not black:
+    #                                     mean intensity above this
+    min_width: int = setting(700, lo=0)  # f5 large: width above this
+    min_height: int = setting(700, lo=0)  # f5 large: height above this
+    min_passed: int = setting(14, lo=1, slider=(1, 20, 1))  # camera kept with at least this
+    #                                     many passing sampled images (thesis: 14 of 20)
+    max_corrupt_frac: float = setting(0.2, lo=0, hi=1)  # more unreadable files: rejected
+    max_frozen_frac: float = setting(0.5, lo=0, hi=1)  # more repeated frames: frozen, rejected
 
 
 @dataclass(frozen=True)
 class FilterConfig:
     """The resolved configuration of the filter stage."""
 
-    stats: StatsConfig = field(default_factory=StatsConfig)
-    thresholds: Thresholds = field(default_factory=Thresholds)
+    stats: StatsConfig = section(StatsConfig)
+    thresholds: Thresholds = section(Thresholds)
 
     def __post_init__(self):
         if not 0 < self.thresholds.min_passed <= self.stats.sample_size:
@@ -111,7 +115,8 @@ def repeated_frames(hashes: list[str | None]) -> list[bool]:
     return [i > 0 and h is not None and h == hashes[i - 1] for i, h in enumerate(hashes)]
 
 
-def camera_statistics(root: str, images: list[tuple[int, str]], cfg: StatsConfig) -> list[ImageStats]:
+def camera_statistics(root: str, images: list[tuple[int, str]], cfg: StatsConfig
+                      ) -> list[ImageStats]:
     """Decode each (image_id, relative path) once and measure f1-f4; f2 needs all frames."""
     out: dict[int, dict] = {}
     small_frames: dict[tuple, list] = {}

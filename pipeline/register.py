@@ -11,13 +11,15 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from pipeline.config import setting
+
 
 @dataclass(frozen=True)
 class FeatureConfig:
     """SIFT features, computed once per image and cached."""
 
-    long_side: int = 400       # features are detected on a copy with this long side
-    n_features: int = 2000     # SIFT keypoints per image at most
+    long_side: int = setting(400, lo=32)  # features are detected on a copy with this long side
+    n_features: int = setting(2000, lo=4)  # SIFT keypoints per image at most
     clahe_below: float = 70.0  # dark frames (mean below this) get CLAHE first
     root_sift: bool = True     # Hellinger-normalised descriptors (RootSIFT)
 
@@ -26,12 +28,12 @@ class FeatureConfig:
 class MatchConfig:
     """Matching and homography estimation of one pair."""
 
-    ratio: float = 0.8           # Lowe's ratio test
+    ratio: float = setting(0.8, lo=0, hi=1)  # Lowe's ratio test
     flann_checks: int = 32       # approximate NN (KD-trees): 2x faster than brute force here
     #                              at ~1 % fewer matches; 0 = exact brute force
     ransac_px: float = 3.0       # MAGSAC threshold, full-resolution pixels
     max_iters: int = 10000       # MAGSAC iterations at most
-    confidence: float = 0.999    # MAGSAC confidence
+    confidence: float = setting(0.999, lo=0, hi=1)  # MAGSAC confidence
 
 
 @dataclass(frozen=True)
@@ -39,13 +41,16 @@ class EccConfig:
     """Precise registration and its acceptance tests."""
 
     scales: tuple[float, ...] = (0.25, 1.0)  # pyramid, coarse to fine (full resolution last)
-    iterations: int = 30          # ECC iterations per level at most
+    iterations: int = setting(30, lo=1)  # ECC iterations per level at most
     eps: float = 1e-4             # ECC stopping increment of the correlation
     contrast_sigma: float = 6.0   # local contrast normalisation first (0: raw intensities)
-    min_rho: float = 0.7          # accept only with correlation (of the normalised images) >=
-    max_shift_px: float = 4.0     # and corners moving at most this far from the feature warp
+    min_rho: float = setting(0.7, lo=-1, hi=1)  # accept only with correlation (of the
+    #                              normalised images) at least this
+    max_shift_px: float = setting(4.0, lo=0)  # and corners moving at most this far from the
+    #                              feature warp
     det_range: tuple[float, float] = (0.8, 1.25)  # and a sane scale change
-    min_overlap: float = 0.8      # and the reference covering this share of the image
+    min_overlap: float = setting(0.8, lo=0, hi=1)  # and the reference covering this share of
+    #                              the image
 
 
 @dataclass

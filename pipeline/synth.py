@@ -20,6 +20,7 @@ from typing import Callable, Iterable
 import cv2
 import numpy as np
 
+from pipeline.config import setting
 from pipeline.synth_render import CameraStyle, Conditions, ViewRenderer
 from pipeline.synth_scene import build_scene
 
@@ -47,10 +48,10 @@ CORRUPTIONS = ("empty", "truncated", "html")
 class SynthConfig:
     """Size and randomness of a synthetic archive."""
 
-    cameras: int = 32             # number of camera folders
-    images_per_camera: int = 60   # frames per camera, spread over one year
+    cameras: int = setting(32, lo=1)  # number of camera folders
+    images_per_camera: int = setting(60, lo=1)  # frames per camera, spread over one year
     seed: int = 0                 # everything is deterministic for a seed
-    corrupt_rate: float = 0.015   # share of broken files in ordinary cameras
+    corrupt_rate: float = setting(0.015, lo=0, hi=1)  # share of broken files in ordinary cameras
     kinds: tuple[str, ...] = ()   # explicit kind per camera (overrides the proportions)
 
 
@@ -84,7 +85,8 @@ def camera_specs(cfg: SynthConfig) -> list[CameraSpec]:
         raise ValueError(f"unknown camera kinds {sorted(unknown)}; known: {sorted(KINDS)}")
     order = rng.permutation(len(kinds))
     ids = sorted(rng.choice(np.arange(1, 40000), size=len(kinds), replace=False))
-    return [CameraSpec(f"{cam:08d}", kinds[j], i, cfg) for i, (cam, j) in enumerate(zip(ids, order))]
+    return [CameraSpec(f"{cam:08d}", kinds[j], i, cfg)
+            for i, (cam, j) in enumerate(zip(ids, order))]
 
 
 def _view_matrices(rng, kind, w, h, margin):
@@ -189,7 +191,8 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> dict:
     cam_dir = os.path.join(out_dir, spec.camera_id)
     for i, t in enumerate(stamps):
         view = (i // block) % len(views)
-        cond = Conditions(hour=t.hour + t.minute / 60, month=t.month, weather=_weather(rng, t.month))
+        cond = Conditions(hour=t.hour + t.minute / 60, month=t.month,
+                          weather=_weather(rng, t.month))
         flags = [cond.weather] if cond.weather != "clear" else []
         if not 6.5 <= cond.hour <= 19.0:
             flags.append("night")

@@ -8,8 +8,18 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from pipeline.synth_scene import (FACADE, GROUND, ROAD, ROOF, SKY, VEGETATION, WATER, WINDOW,
-                                  Scene, value_noise)
+from pipeline.synth_scene import (
+    FACADE,
+    GROUND,
+    ROAD,
+    ROOF,
+    SKY,
+    VEGETATION,
+    WATER,
+    WINDOW,
+    Scene,
+    value_noise,
+)
 
 # Vegetation colour per month (Jan..Dec), northern hemisphere.
 _VEG = np.float32([[.33, .29, .22], [.33, .30, .22], [.34, .45, .20], [.30, .55, .18],

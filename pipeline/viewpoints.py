@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline.config import setting
 from pipeline.register import Features, MatchConfig, PairMatch, match_pair
 
 
@@ -25,11 +26,13 @@ from pipeline.register import Features, MatchConfig, PairMatch, match_pair
 class ViewpointConfig:
     """Settings of the greedy viewpoint clustering."""
 
-    min_inliers: int = 50        # a view member has more inliers than this (thesis: 50)
+    min_inliers: int = setting(50, lo=0)  # a view member has more inliers than this (thesis: 50)
     max_sad: float = 0.15        # and SAD(H, I) below this in normalised units (~50 px at 700)
-    min_view_frac: float = 0.42  # keep the largest view if it has more than this share of the
+    min_view_frac: float = setting(0.42, lo=0, hi=1)  # keep the largest view if it has more
+    #                              than this share of the
     #                              camera's images (thesis: 50 of K = 120; scales with K)
-    view_size_frac: float = 0.42  # and reduce it to this share (thesis: 50 of 120)
+    view_size_frac: float = setting(0.42, lo=0, hi=1)  # and reduce it to this share
+    #                              (thesis: 50 of 120)
     seed: int = 0                # seed of the random reduction
     match: MatchConfig = field(default_factory=MatchConfig)
 

@@ -9,9 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from curator.cache import cache_root
 from curator.executor import ProcessExecutor
+from curator.stages.registry import run_stage
 from curator.store import Store
+from curator.workspace import Workspace
 from pipeline.synth import SynthConfig, generate_archive
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -51,6 +52,18 @@ def dump(db_path: str, skip=("stage_runs",)) -> dict:
     return out
 
 
+def query(store: Store, sql: str, params=()) -> list[dict]:
+    """Rows of a read-only query on a store's file (tests look at tables directly; the
+    application never does outside `curator.store`)."""
+    conn = sqlite3.connect(store.path)
+    try:
+        cur = conn.execute(sql, tuple(params))
+        cols = [c[0] for c in cur.description]
+        return [dict(zip(cols, r)) for r in cur.fetchall()]
+    finally:
+        conn.close()
+
+
 def copy_db(src: str, dst: str) -> None:
     """Consistent copy of a (WAL) store."""
     Store(src).backup(dst)
@@ -60,26 +73,21 @@ def copy_store(src: Store, dst: str) -> Store:
     """A private copy of `src` at `dst` that shares its derived-file cache (linked, read by
     the copy as its own `<dst>.cache`)."""
     src.backup(dst)
-    os.symlink(cache_root(src.path), cache_root(dst))
+    os.symlink(Workspace(src.path).cache, Workspace(dst).cache)
     return Store(dst)
 
 
 @pytest.fixture(scope="session")
 def views_store(small_archive, tmp_path_factory):
     """(store, truth) after every stage up to registration on the small archive."""
-    from curator.appearance_stage import run_cluster
-    from curator.camera_selection import run_filter
-    from curator.ingest import run_ingest
-    from curator.register_stage import run_register
-    from curator.views_stage import run_views
     archive, truth = small_archive
     store = Store(str(tmp_path_factory.mktemp("views") / "store.db"))
     with ProcessExecutor(2) as ex:
-        run_ingest(store, archive, executor=ex)
-        run_filter(store, executor=ex)
-        run_cluster(store, executor=ex)
-        run_views(store, executor=ex)
-        run_register(store, executor=ex)
+        run_stage(store, "ingest", executor=ex, archive=archive)
+        run_stage(store, "filter", executor=ex)
+        run_stage(store, "cluster", executor=ex)
+        run_stage(store, "views", executor=ex)
+        run_stage(store, "register", executor=ex)
     return store, truth
 
 
@@ -96,11 +104,11 @@ def views_copy(views_store, tmp_path):
 def exported(views_store, tmp_path_factory):
     """(store, truth, export result) of `run_export` on a copy of the registered store,
     one view held out as test."""
-    from curator.export import ExportConfig, run_export
+    from curator.stages.export import ExportConfig
     src, truth = views_store
     tmp = tmp_path_factory.mktemp("export")
     store = copy_store(src, str(tmp / "s.db"))
-    r = run_export(store, str(tmp / "out"), ExportConfig(test_views=1))
+    r = run_stage(store, "export", ExportConfig(test_views=1), out=str(tmp / "out"))
     return store, truth, r
 
 

@@ -10,6 +10,7 @@ import pytest
 from curator.app import review
 from curator.app.services import is_allowed, open_services
 from curator.store import Store
+from tests.conftest import query
 
 
 @pytest.fixture
@@ -27,9 +28,9 @@ def test_grid_pages_by_key(sv, monkeypatch):
         assert all(os.path.exists(p) and is_allowed(sv, p) for p, _ in items)
         if len(ids) < 2:
             break
-    assert seen == sorted(seen) == [v["id"] for v in sv.store.views()]
+    assert seen == sorted(seen) == [v.id for v in sv.store.views()]
     by_q = review.grid_page(sv, "to review", "any", "quality", None)[1]
-    q = {v["id"]: v["quality"] for v in sv.store.views()}
+    q = {v.id: v.quality for v in sv.store.views()}
     assert [q[i] for i in by_q] == sorted(q[i] for i in by_q)
 
 
@@ -38,7 +39,7 @@ def test_review_handlers(sv):
     second = review.neighbour(sv, first, 1, "to review")
     assert first < second and review.neighbour(sv, second, -1, "to review") == first
     assert "View %d" % first in review.view_header(sv, first)
-    assert len(review.strip(sv, first)) == sv.store.views_by_id([first])[0]["n_images"]
+    assert len(review.strip(sv, first)) == sv.store.view(first).n_images
     image_id, table = review.member_figures(sv, first, 1)
     assert "ECC ρ" in table
     for mode in review.OVERLAYS:
@@ -54,9 +55,9 @@ def test_review_handlers(sv):
 
 
 def test_only_allowed_folders(sv, tmp_path):
-    assert is_allowed(sv, os.path.join(sv.cache, "x.jpg"))
+    assert is_allowed(sv, os.path.join(sv.workspace.cache, "x.jpg"))
     assert not is_allowed(sv, "/etc/passwd")
-    link = os.path.join(sv.cache, "sneaky")
+    link = os.path.join(sv.workspace.cache, "sneaky")
     os.symlink("/etc", link)
     assert not is_allowed(sv, os.path.join(link, "passwd"))
 
@@ -142,8 +143,8 @@ def test_review_in_the_browser(server, tmp_path):
         expect(page.locator("#grid")).to_contain_text(f"#{first}")
         browser.close()
     fresh = Store(sv.store.path)  # what survived, read from the file by a new connection
-    assert fresh.views_by_id([first])[0]["status"] == "accepted"
-    assert fresh.views_by_id([second])[0]["status"] == "auto"
+    assert fresh.view(first).status == "accepted"
+    assert fresh.view(second).status == "auto"
     assert [d["action"] for d in fresh.decisions(second)] == ["reject", "undo"]
 
 
@@ -151,10 +152,10 @@ def test_files_outside_allowed_folders_are_refused(server):
     sv, url = server
     inside = review.overlay(sv, review.neighbour(sv, None, 1, "to review"),
                             sv.store.view_members(review.neighbour(sv, None, 1, "to review"))[1]
-                            ["image_id"], "blend")[1]
+                            .image_id, "blend")[1]
     with urllib.request.urlopen(f"{url}gradio_api/file={inside}") as r:
         assert r.status == 200
-    for path in ("/etc/passwd", os.path.join(sv.cache, "..", "app.db")):
+    for path in ("/etc/passwd", os.path.join(sv.workspace.cache, "..", "app.db")):
         with pytest.raises(urllib.error.HTTPError) as err:
             urllib.request.urlopen(f"{url}gradio_api/file={path}")
         assert err.value.code in (403, 404)
@@ -169,10 +170,10 @@ def test_cameras_handlers(sv):
     assert len(plots) == 4 and plots[0].shape[2] == 3
     kept = len(sv.store.cameras("kept"))
     assert f"**{kept}**" in text and "+0" in text
-    before = sv.store.rows("SELECT * FROM camera_verdicts ORDER BY camera_id")
+    before = query(sv.store, "SELECT * FROM camera_verdicts ORDER BY camera_id")
     _, loose = cameras.try_thresholds(sv, {"min_width": 100, "min_height": 100})
     assert "come back" in loose and "+0" not in loose  # the low-res cameras would return
-    assert sv.store.rows("SELECT * FROM camera_verdicts ORDER BY camera_id") == before
+    assert query(sv.store, "SELECT * FROM camera_verdicts ORDER BY camera_id") == before
     assert "kept" in cameras.apply_thresholds(sv, {"min_lap_var": 10**6})
     assert len(sv.store.cameras("kept")) == 0 and th.min_lap_var == 180.0
     text, samples = cameras.camera_detail(sv, cams[0])

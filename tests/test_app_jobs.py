@@ -9,6 +9,7 @@ import pytest
 
 from curator.app import jobs as h
 from curator.app.services import open_services
+from trainer.config import TrainConfig
 
 from .conftest import REPO, copy_store
 from .test_app import free_port, launch_browser, require_browser
@@ -31,12 +32,36 @@ def test_forms_and_tables(sv):
     assert t.iloc[0]["state"] == "queued" and t.iloc[0]["kind"] == "export"
     assert "cancelled" in h.cancel(sv, 1)
     with pytest.raises(ValueError, match="positives must be at least 2"):
-        h.compose_train("demo-cpu", [], "batch", "HardNet", "uniform", 1)
-    composed = json.loads(h.compose_train("demo-cpu", ["/x/train_patches.pt"], "epoch",
-                                          "HardNet8", "pairs", 3))
+        h.compose_train("demo-cpu", [], combine="batch", model="HardNet", sampler="uniform",
+                        positives=1)
+    composed = json.loads(h.compose_train("demo-cpu", ["/x/train_patches.pt"], combine="epoch",
+                                          model="HardNet8", sampler="pairs", positives=3))
     assert composed["datasets"][0]["path"] == "/x/train_patches.pt"
     assert (composed["model"], composed["sampler"], composed["positives"]) == \
         ("HardNet8", "pairs", 3)
+
+
+@pytest.mark.parametrize("preset", ["final-onecycle", "thesis-sgd", "demo-cpu"])
+def test_a_preset_composed_from_the_train_tab_is_the_preset(preset):
+    """The widgets show the preset's values when it is chosen; composing then gives exactly
+    the preset, and a changed widget changes only its own setting."""
+    want = json.loads(TrainConfig.load(preset).to_json())
+    shown = h.preset_values(preset)
+    assert json.loads(h.compose_train(preset, [], **shown)) == want
+    other = next(m for m in h.train_choices()["model"] if m != shown["model"])
+    changed = json.loads(h.compose_train(preset, [], **{**shown, "model": other}))
+    assert changed == {**want, "model": other}
+    assert h.preset_values("final-onecycle")["model"] == "HardNet8-512"
+    assert h.preset_values("thesis-sgd")["sampler"] == "views"
+
+
+def test_stage_forms_come_from_the_registry(sv):
+    assert h.STAGE_KINDS[0] == "ingest"  # the first stage in pipeline order, not export
+    _, inputs, about = h.stage_form(sv, "export")
+    assert json.loads(inputs)["overwrite"] is False  # nothing destructive by default
+    assert "| `detector.base_scale` |" in about and "hessian, sampling" in about
+    _, inputs, _ = h.stage_form(sv, "filter")
+    assert json.loads(inputs) == {"workers": 1, "rethreshold": False}
 
 
 def _short_training(train_file: str) -> str:

@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from curator.config import apply_overrides, comments, describe, from_dict, to_dict
+from pipeline.config import comments, describe, from_dict, override, to_dict
 from curator.executor import ProcessExecutor, SerialExecutor
 from pipeline.filters import FilterConfig, Thresholds
 from tests.conftest import run_cli
@@ -14,15 +14,15 @@ from tests.conftest import run_cli
 def test_config_round_trip_and_overrides():
     cfg = FilterConfig()
     assert from_dict(FilterConfig, to_dict(cfg)) == cfg
-    new = apply_overrides(cfg, ["thresholds.min_lap_var=150", "stats.sky.min_luma=80"])
+    new = override(cfg, ["thresholds.min_lap_var=150", "stats.sky.min_luma=80"])
     assert new.thresholds.min_lap_var == 150.0 and new.stats.sky.min_luma == 80.0
     assert new.stats.fingerprint() != cfg.stats.fingerprint()
-    assert apply_overrides(cfg, ["thresholds.min_lap_var=1"]).stats.fingerprint() == \
+    assert override(cfg, ["thresholds.min_lap_var=1"]).stats.fingerprint() == \
         cfg.stats.fingerprint()  # thresholds do not invalidate statistics
     with pytest.raises(ValueError, match="unknown setting"):
-        apply_overrides(cfg, ["thresholds.nope=1"])
+        override(cfg, ["thresholds.nope=1"])
     with pytest.raises(ValueError, match="name=value"):
-        apply_overrides(cfg, ["thresholds.min_lap_var"])
+        override(cfg, ["thresholds.min_lap_var"])
 
 
 def test_every_default_has_a_comment():
@@ -81,8 +81,8 @@ def test_process_executor_keeps_input_order():
 
 
 def test_auth_option(tmp_path):
-    from curator.cli import parse_auth
-    from curator.config import ConfigError
+    from curator.commands import parse_auth
+    from pipeline.config import ConfigError
     assert parse_auth("ana:s3cret:x") == ("ana", "s3cret:x")
     f = tmp_path / "pw"
     f.write_text("bo:pw\n")

@@ -3,11 +3,9 @@ import threading
 
 import pytest
 
-from curator.appearance_stage import run_cluster
 from curator.decisions import DecisionError, decide, replay, undo
-from curator.register_stage import run_register
+from curator.stages.registry import run_stage
 from curator.store import Store
-from curator.views_stage import run_views
 
 
 @pytest.fixture
@@ -29,8 +27,8 @@ def test_accept_reject_split_and_undo(store):
     assert undo(store, v).status == "accepted"            # then the reject
     assert undo(store, v).status == "auto"                # then the accept
     assert undo(store, v) is None                         # nothing left to undo
-    (row,) = store.views_by_id([v])
-    assert (row["status"], row["split"]) == ("auto", "none")
+    row = store.view(v)
+    assert (row.status, row.split) == ("auto", "none")
     actions = [d["action"] for d in store.decisions(v)]
     assert actions == ["accept", "reject", "split", "undo", "undo", "undo"]  # append-only
 
@@ -38,16 +36,16 @@ def test_accept_reject_split_and_undo(store):
 def test_drop_and_restore_images(store):
     v = reviewable(store)[0]
     members = store.view_members(v)
-    n = store.views_by_id([v])[0]["n_images"]
-    img = members[2]["image_id"]
+    n = store.view(v).n_images
+    img = members[2].image_id
     assert img in decide(store, v, "drop_image", image_id=img).excluded
-    assert store.views_by_id([v])[0]["n_images"] == n - 1
-    assert {m["image_id"]: m["status"] for m in store.view_members(v)}[img] == "excluded"
+    assert store.view(v).n_images == n - 1
+    assert {m.image_id: m.status for m in store.view_members(v)}[img] == "excluded"
     decide(store, v, "restore_image", image_id=img)
-    assert store.views_by_id([v])[0]["n_images"] == n
+    assert store.view(v).n_images == n
     decide(store, v, "drop_image", image_id=img)
     undo(store, v)
-    assert {m["image_id"]: m["status"] for m in store.view_members(v)}[img] == "ok"
+    assert {m.image_id: m.status for m in store.view_members(v)}[img] == "ok"
 
 
 @pytest.mark.parametrize("kw, message", [
@@ -76,7 +74,7 @@ def test_decisions_persist_across_connections(store):
     v = reviewable(store)[0]
     decide(store, v, "reject", "dynamic")
     again = Store(store.path)
-    assert again.views_by_id([v])[0]["status"] == "rejected"
+    assert again.view(v).status == "rejected"
     assert replay(again.decisions(v)).reason == "dynamic"
 
 
@@ -107,7 +105,7 @@ def test_two_threads_deciding_at_once_lose_nothing(store):
 def test_pipeline_reruns_never_undo_a_review(store):
     v = reviewable(store)[0]
     decide(store, v, "accept")
-    run_cluster(store)
-    run_views(store)
-    run_register(store)
-    assert store.views_by_id([v])[0]["status"] == "accepted"
+    run_stage(store, "cluster")
+    run_stage(store, "views")
+    run_stage(store, "register")
+    assert store.view(v).status == "accepted"

@@ -7,54 +7,56 @@ import sys
 import numpy as np
 import pytest
 
-import curator.export as export_mod
+import curator.stages.export as export_mod
 from curator.decisions import decide
-from curator.export import ExportConfig, ExportError, run_export
+from curator.stages.export import ExportConfig, ExportError
+from curator.stages.registry import run_stage
 from curator.store import Store
 from pipeline.patchfile import PatchFileError, load_patches, save_brown, save_patches, to_brown
 
 from .conftest import copy_store
+from tests.conftest import query
 
 CFG = ExportConfig(test_views=1)
 
 
 def test_files_and_manifest(exported):
     store, _, r = exported
-    m = json.load(open(os.path.join(r.path, "manifest.json")))
+    m = json.load(open(os.path.join(r.summary["path"], "manifest.json")))
     assert m["counts"]["train_sets"] > 0 and m["counts"]["test_sets"] > 0
     assert "nothing was reviewed" in m["note"]
     for rel, digest in m["files"].items():
-        assert os.path.exists(os.path.join(r.path, rel))
+        assert os.path.exists(os.path.join(r.summary["path"], rel))
     assert "train_patches.pt" in m["files"] and "test_patches.pt" in m["files"]
     for name, v in m["views"].items():
-        folder = os.path.join(r.path, "Train" if v["split"] == "train" else "Test", name)
+        folder = os.path.join(r.summary["path"], "Train" if v["split"] == "train" else "Test", name)
         files = sorted(os.listdir(folder))
         images = [f for f in files if f.endswith(".jpg")]
         homs = [f for f in files if "." not in f]
         assert len(homs) == len(images) - 1  # every non-reference image has its H
         H = np.loadtxt(os.path.join(folder, homs[0]))
         assert H.shape == (3, 3) and abs(H[2, 2] - 1) < 1e-9
-        assert os.path.exists(os.path.join(r.path, "Masks", f"{name}.png"))
-    n_sets = store.rows("SELECT COUNT(*) AS n FROM patch_sets")[0]["n"]
+        assert os.path.exists(os.path.join(r.summary["path"], "Masks", f"{name}.png"))
+    n_sets = query(store, "SELECT COUNT(*) AS n FROM patch_sets")[0]["n"]
     assert n_sets == m["counts"]["train_sets"] + m["counts"]["test_sets"]
 
 
 def test_sets_correspond_under_the_true_homographies(exported):
     store, truth, r = exported
-    d = load_patches(os.path.join(r.path, "train_patches.pt"))
-    m = json.load(open(os.path.join(r.path, "manifest.json")))
+    d = load_patches(os.path.join(r.summary["path"], "train_patches.pt"))
+    m = json.load(open(os.path.join(r.summary["path"], "manifest.json")))
     worst = 0.0
     for k, name in enumerate(d["view_names"]):
         view_id = m["views"][name]["view_id"]
         cam = m["views"][name]["camera"]
         timgs = truth["cameras"][cam]["images"]
-        members = [x for x in store.view_members(view_id) if x["status"] == "ok"]
+        members = [x for x in store.view_members(view_id) if x.status == "ok"]
         centres = d["LAFs"][d["cam_idxs"] == k][:, :, 2].numpy()
         pts = np.c_[centres, np.ones(len(centres))].T
-        H_ref = np.array(timgs[members[0]["path"]]["H"])
+        H_ref = np.array(timgs[members[0].path]["H"])
         for x in members[1:]:
-            H_est = np.array(json.loads(x["h_refined"])).reshape(3, 3)
-            H_true = np.array(timgs[x["path"]]["H"]) @ np.linalg.inv(H_ref)
+            H_est = x.H_refined
+            H_true = np.array(timgs[x.path]["H"]) @ np.linalg.inv(H_ref)
             a, b = H_est @ pts, H_true @ pts
             err = np.linalg.norm(a[:2] / a[2] - b[:2] / b[2], axis=0)
             worst = max(worst, float(err.max()))
@@ -68,11 +70,12 @@ def test_loads_in_a_fresh_python_with_documented_types(exported):
             "p = d['patch_sets']\n"
             "assert p.dtype == torch.uint8 and p.ndim == 5 and tuple(p.shape[2:]) == (1, 96, 96)\n"
             "assert d['LAFs'].shape == (p.shape[0], 2, 3) and d['cam_idxs'].dtype == torch.int64\n"
-            "assert d['patches_mask'].dtype == torch.bool and d['patches_mask'].shape == p.shape[:2]\n"
+            "assert d['patches_mask'].dtype == torch.bool\n"
+            "assert d['patches_mask'].shape == p.shape[:2]\n"
             "assert isinstance(d['view_names'], list)\n"
             "print(p.shape[0])")
     for f in ("train_patches.pt", "test_patches.pt"):
-        out = subprocess.run([sys.executable, "-c", code, os.path.join(r.path, f)],
+        out = subprocess.run([sys.executable, "-c", code, os.path.join(r.summary["path"], f)],
                              capture_output=True, text=True, cwd="/")
         assert out.returncode == 0, out.stderr
         assert int(out.stdout) > 0
@@ -80,7 +83,7 @@ def test_loads_in_a_fresh_python_with_documented_types(exported):
 
 def test_round_trip_is_byte_identical(exported, tmp_path):
     _, _, r = exported
-    src = os.path.join(r.path, "train_patches.pt")
+    src = os.path.join(r.summary["path"], "train_patches.pt")
     d = load_patches(src)
     again = str(tmp_path / "again.pt")
     save_patches(again, d["patch_sets"].numpy(), d["LAFs"].numpy(), d["cam_idxs"].numpy(),
@@ -122,10 +125,10 @@ def test_brown_export(tmp_path):
 def test_refusals_and_atomicity(exported, tmp_path, monkeypatch):
     store, _, r = exported
     with pytest.raises(ExportError, match="exists"):
-        run_export(store, r.path, CFG)
+        run_stage(store, "export", CFG, out=r.summary["path"])
     empty = Store(str(tmp_path / "empty.db"))
     with pytest.raises(ExportError, match="nothing to export"):
-        run_export(empty, str(tmp_path / "x"), CFG)
+        run_stage(empty, "export", CFG, out=str(tmp_path / "x"))
 
     def killed(*a, **k):
         raise KeyboardInterrupt("killed halfway")
@@ -133,7 +136,7 @@ def test_refusals_and_atomicity(exported, tmp_path, monkeypatch):
     monkeypatch.setattr(export_mod, "save_patches", killed)
     out = str(tmp_path / "half")
     with pytest.raises(KeyboardInterrupt):
-        run_export(store, out, CFG)
+        run_stage(store, "export", CFG, out=out)
     assert not os.path.exists(out)  # nothing that looks complete
     partial = [p for p in os.listdir(tmp_path) if p.startswith("half.partial-")]
     assert partial and not os.path.exists(os.path.join(tmp_path, partial[0], "manifest.json"))
@@ -146,11 +149,11 @@ def test_reviewed_views_and_padding(views_store, tmp_path):
         decide(store, v, "accept")
     decide(store, views[-1], "split", "test")
     short = views[0]
-    decide(store, short, "drop_image", image_id=store.view_members(short)[3]["image_id"])
-    r = run_export(store, str(tmp_path / "out"), ExportConfig())
-    assert r.counts["train_views"] == len(views) - 1 and r.counts["test_views"] == 1
-    d = load_patches(os.path.join(r.path, "train_patches.pt"))
+    decide(store, short, "drop_image", image_id=store.view_members(short)[3].image_id)
+    r = run_stage(store, "export", ExportConfig(), out=str(tmp_path / "out"))
+    assert r.summary["train_views"] == len(views) - 1 and r.summary["test_views"] == 1
+    d = load_patches(os.path.join(r.summary["path"], "train_patches.pt"))
     mask = d["patches_mask"].numpy()
     assert not mask.all() and mask.any(axis=1).all()  # the short view is padded, marked False
-    m = json.load(open(os.path.join(r.path, "manifest.json")))
+    m = json.load(open(os.path.join(r.summary["path"], "manifest.json")))
     assert m["decisions_used"] and m["note"].startswith("reviewed")

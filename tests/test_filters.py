@@ -4,8 +4,16 @@ import numpy as np
 import pytest
 
 from pipeline.dynamic import DynamicConfig, dynamic_scores
-from pipeline.filters import (FilterConfig, ImageStats, Thresholds, camera_verdict,
-                              image_verdict, laplacian_variance, repeated_frames, sample_images)
+from pipeline.filters import (
+    FilterConfig,
+    ImageStats,
+    Thresholds,
+    camera_verdict,
+    image_verdict,
+    laplacian_variance,
+    repeated_frames,
+    sample_images,
+)
 from pipeline.sky import sky_fraction
 from pipeline.synth_scene import value_noise
 

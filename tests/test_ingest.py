@@ -9,7 +9,7 @@ import tempfile
 import cv2
 import numpy as np
 
-from curator.ingest import run_ingest
+from curator.stages.registry import run_stage
 from curator.store import Store
 from pipeline.archive import parse_timestamp
 from tests.conftest import REPO, jpeg_bytes
@@ -48,8 +48,8 @@ def test_every_bad_file_is_a_row_with_a_clear_error(tmp_path):
     root = str(tmp_path / "archive")
     bad_archive(root)
     store = Store(str(tmp_path / "s.db"))
-    r = run_ingest(store, root)
-    assert (r.n_cameras, r.n_new, r.n_errors, r.n_ignored) == (4, 8, 5, 1)
+    r = run_stage(store, "ingest", archive=root)
+    assert (r.n_units, r.n_computed, r.summary["errors"], r.summary["ignored"]) == (4, 8, 5, 1)
     errors = {e["path"]: e["error"] for e in store.image_errors()}
     assert errors == {
         "2019.03/20190301_120000.jpg": "empty file (0 bytes)",
@@ -74,14 +74,14 @@ def test_rerun_is_idempotent_and_picks_up_new_files(tmp_path):
     root = str(tmp_path / "archive")
     bad_archive(root)
     store = Store(str(tmp_path / "s.db"))
-    run_ingest(store, root)
+    run_stage(store, "ingest", archive=root)
     before = store.counts()
-    assert run_ingest(store, root).n_new == 0
+    assert run_stage(store, "ingest", archive=root).n_computed == 0
     assert store.counts()["images"] == before["images"]
     write(f"{root}/00000004/2019.04/20190401_080000.jpg", jpeg_bytes())
     write(f"{root}/00000005/2019.04/20190401_080000.jpg", jpeg_bytes())
-    r = run_ingest(store, root)
-    assert (r.n_cameras, r.n_new) == (5, 2)
+    r = run_stage(store, "ingest", archive=root)
+    assert (r.n_units, r.n_computed) == (5, 2)
     cams = {c["id"]: c for c in store.cameras()}
     assert cams["00000004"]["n_images"] == 1 and cams["00000005"]["n_images"] == 1
 
@@ -91,10 +91,10 @@ def test_changed_file_is_reprobed(tmp_path):
     path = f"{root}/00000001/2019.03/20190301_120000.jpg"
     write(path, b"")
     store = Store(str(tmp_path / "s.db"))
-    run_ingest(store, root)
+    run_stage(store, "ingest", archive=root)
     write(path, jpeg_bytes(64, 48))  # the server finished uploading it
     os.utime(path, ns=(1, 10**18))
-    assert run_ingest(store, root).n_new == 1
+    assert run_stage(store, "ingest", archive=root).n_computed == 1
     (row,) = store.camera_images("00000001")
     assert row["error"] is None and row["width"] == 64
 

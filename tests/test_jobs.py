@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from curator.jobs import orphan_test, run_worker, submit
-from curator.runs import heatmap, mirror_run, view_losses, write_heatmaps
+from curator.heatmaps import heatmap, view_losses, write_heatmaps
+from curator.runs import mirror_run
 from curator.store import Store
 from trainer.config import DatasetSpec, TrainConfig
 from trainer.train import train
@@ -58,12 +59,18 @@ def test_cancel_queued_and_unknown_kinds(tmp_path):
     assert store.job(jid)["params"]["config"]["test_views"] == 1
     assert store.cancel_job(jid) == "cancelled"
     assert store.claim_job("w", 1) is None
-    with pytest.raises(ValueError, match="unknown job kind"):
+    with pytest.raises(ValueError, match="unknown stage 'paint'"):
         submit(store, "paint")
-    with pytest.raises(ValueError, match="unknown"):
+    with pytest.raises(ValueError, match="unknown setting.*no_such_setting"):
         submit(store, "filter", {"no_such_setting": 1})
-    with pytest.raises(ValueError, match="export needs out"):
-        submit(store, "export")
+    with pytest.raises(ValueError, match="ingest needs archive"):
+        submit(store, "ingest")
+    with pytest.raises(ValueError, match="export takes no input.*bogus"):
+        submit(store, "export", bogus=1)
+    with pytest.raises(ValueError, match="thresholds.min_lap_var must be a finite number"):
+        submit(store, "filter", {"thresholds": {"min_lap_var": float("nan")}})
+    with pytest.raises(ValueError, match="workers must be a whole number"):
+        submit(store, "filter", workers=-5)
 
 
 def _train_cfg(path, steps, **kw):
@@ -156,8 +163,8 @@ def _alive(pid):
 
 def test_runs_are_mirrored_with_loss_heatmaps(exported, exported_store, tmp_path):
     store, r = exported_store, exported[2]
-    cfg = TrainConfig(datasets=(DatasetSpec(os.path.join(r.path, "train_patches.pt")),),
-                      test=(os.path.join(r.path, "test_patches.pt"),), batch_size=32,
+    cfg = TrainConfig(datasets=(DatasetSpec(os.path.join(r.summary["path"], "train_patches.pt")),),
+                      test=(os.path.join(r.summary["path"], "test_patches.pt"),), batch_size=32,
                       pairs_per_epoch=32 * 3, epochs=1, lr=1.0, augment=False, threads=2,
                       sampler="uniform", eval_max_sets=20)
     run_dir = str(tmp_path / "run")
@@ -186,7 +193,7 @@ def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, exported_store
                                                          capsys):
     from curator.cli import main
     db, r = exported_store.path, exported[2]
-    args = ["train", "--db", db, "--data", os.path.join(r.path, "train_patches.pt"),
+    args = ["train", "--db", db, "--data", os.path.join(r.summary["path"], "train_patches.pt"),
             "--set", "batch_size=16", "--set", "pairs_per_epoch=32", "--set", "epochs=1",
             "--set", "eval_max_sets=20", "--set", "threads=1"]
     assert main(args) == 0

@@ -4,8 +4,14 @@ import numpy as np
 import pytest
 
 from pipeline.appearance import AppearanceConfig, cluster_representatives, describe_image
-from pipeline.register import (EccConfig, corner_displacement, match_pair, refine_pair,
-                               sad_to_identity, sift_features)
+from pipeline.register import (
+    EccConfig,
+    corner_displacement,
+    match_pair,
+    refine_pair,
+    sad_to_identity,
+    sift_features,
+)
 from pipeline.viewpoints import ViewCluster, reduce_view
 
 

@@ -2,20 +2,21 @@
 import pytest
 
 import pipeline.filters
-from curator.camera_selection import rethreshold, run_filter
-from curator.config import apply_overrides
-from curator.ingest import run_ingest
+from pipeline.config import override
 from curator.report import format_report, selection_report
+from curator.stages.filter import rethreshold
+from curator.stages.registry import run_stage
 from curator.store import Store
 from pipeline.filters import FilterConfig
+from tests.conftest import query
 
 
 @pytest.fixture(scope="module")
 def selected(small_archive, tmp_path_factory):
     archive, truth = small_archive
     store = Store(str(tmp_path_factory.mktemp("sel") / "store.db"))
-    run_ingest(store, archive)
-    result = run_filter(store)
+    run_stage(store, "ingest", archive=archive)
+    result = run_stage(store, "filter")
     return store, truth, result
 
 
@@ -25,13 +26,13 @@ def test_selection_precision_and_recall(selected):
     assert rep["cameras"] == len(truth["cameras"]) and not rep["pending"]
     assert rep["precision"] >= 0.95, format_report(rep)
     assert rep["recall"] >= 0.9, format_report(rep)
-    assert result.n_kept + result.n_rejected == rep["cameras"]
+    assert result.summary["kept"] + result.summary["rejected"] == rep["cameras"]
 
 
 def test_rejected_cameras_are_rejected_for_their_true_reason(selected):
     store, truth, _ = selected
     cams = {c["id"]: c for c in store.cameras()}
-    verdicts = {v["camera_id"]: v for v in store.rows("SELECT * FROM camera_verdicts")}
+    verdicts = {v["camera_id"]: v for v in query(store, "SELECT * FROM camera_verdicts")}
     expected = {"sky": "sky", "blurry": "blur", "dark": "dark", "lowres": "size",
                 "traffic": "dynamic", "water": "dynamic", "frozen": "frozen",
                 "broken": "corrupt"}
@@ -50,9 +51,9 @@ def test_every_broken_file_is_recorded(selected):
 
 def test_rerun_measures_nothing_again(selected):
     store, _, _ = selected
-    before = store.rows("SELECT * FROM image_stats ORDER BY image_id")
-    assert run_filter(store).n_computed == 0
-    assert store.rows("SELECT * FROM image_stats ORDER BY image_id") == before
+    before = query(store, "SELECT * FROM image_stats ORDER BY image_id")
+    assert run_stage(store, "filter").n_computed == 0
+    assert query(store, "SELECT * FROM image_stats ORDER BY image_id") == before
 
 
 def test_rethreshold_uses_stored_statistics_only(selected, monkeypatch):
@@ -62,11 +63,12 @@ def test_rethreshold_uses_stored_statistics_only(selected, monkeypatch):
         raise AssertionError("rethreshold must not decode images")
 
     monkeypatch.setattr(pipeline.filters, "read_gray", no_decoding)
-    loose = apply_overrides(FilterConfig(), ["thresholds.min_width=100",
+    loose = override(FilterConfig(), ["thresholds.min_width=100",
                                              "thresholds.min_height=100"])
-    kept_loose = rethreshold(store, loose).n_kept
-    strict = apply_overrides(FilterConfig(), ["thresholds.min_lap_var=100000"])
-    assert rethreshold(store, strict).n_kept == 0
-    assert kept_loose > rethreshold(store, FilterConfig()).n_kept  # low-res cameras come back
-    reasons = {v["fails"] for v in store.rows("SELECT fails FROM image_verdicts")}
+    kept_loose = rethreshold(store, loose).summary["kept"]
+    strict = override(FilterConfig(), ["thresholds.min_lap_var=100000"])
+    assert rethreshold(store, strict).summary["kept"] == 0
+    # low-res cameras come back
+    assert kept_loose > rethreshold(store, FilterConfig()).summary["kept"]
+    reasons = {v["fails"] for v in query(store, "SELECT fails FROM image_verdicts")}
     assert "size" in reasons

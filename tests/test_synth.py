@@ -6,8 +6,14 @@ import re
 import cv2
 import numpy as np
 
-from pipeline.synth import (KINDS, CameraSpec, SynthConfig, allocate_kinds, generate_camera,
-                            jitter_frame)
+from pipeline.synth import (
+    KINDS,
+    CameraSpec,
+    SynthConfig,
+    allocate_kinds,
+    generate_camera,
+    jitter_frame,
+)
 
 AMOS_NAME = re.compile(r"^\d{4}\.\d{2}/\d{8}_\d{6}\.jpg$")
 

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from pipeline.config import ConfigError
 from pipeline.patchfile import PatchFileError, save_brown, save_patches
 from trainer.augment import prepare, to_input
-from trainer.config import DatasetSpec, TrainConfig, TrainConfigError
+from trainer.config import DatasetSpec, TrainConfig
 from trainer.data import load_amos, load_brown
 from trainer.models import HardNetPCA
 from trainer.pca import fit_pca
@@ -46,11 +47,11 @@ def amos(tmp_path):
 
 
 def test_config_refuses_unknown_and_wrong_settings(tmp_path):
-    with pytest.raises(TrainConfigError, match="unknown training setting.*batchsize"):
+    with pytest.raises(ConfigError, match="unknown setting.*batchsize"):
         TrainConfig.from_dict({"batchsize": 3})
-    with pytest.raises(TrainConfigError, match="sampler must be one of"):
+    with pytest.raises(ConfigError, match="sampler must be one of"):
         TrainConfig.from_dict({"sampler": "random"})
-    with pytest.raises(TrainConfigError, match="batch_size must be int"):
+    with pytest.raises(ConfigError, match="batch_size must be a whole number"):
         TrainConfig.from_dict({"batch_size": "big"})
     p = tmp_path / "c.json"
     p.write_text(json.dumps({"datasets": ["x.pt"], "lr": 3}))
@@ -59,7 +60,7 @@ def test_config_refuses_unknown_and_wrong_settings(tmp_path):
     assert cfg.datasets == (DatasetSpec("x.pt"),)
     assert TrainConfig.from_dict(json.loads(cfg.to_json())) == cfg  # config.json round trip
     p.write_text("{not json")
-    with pytest.raises(TrainConfigError, match="not JSON"):
+    with pytest.raises(ConfigError, match="not JSON"):
         TrainConfig.load(str(p))
 
 
@@ -123,9 +124,9 @@ def test_views_sampler_streams_whole_views(amos):
 
 
 def test_samplers_refuse_impossible_batches(amos, tmp_path):
-    with pytest.raises(TrainConfigError, match="batch size 100 is larger than the 48 sets"):
+    with pytest.raises(ConfigError, match="batch size 100 is larger than the 48 sets"):
         make_sampler("uniform", amos, 100, 2)
-    with pytest.raises(TrainConfigError, match="no collision lists"):
+    with pytest.raises(ConfigError, match="no collision lists"):
         make_sampler("collisions", amos, 8, 2)
     s = make_sampler("uniform", amos, 8, 4)  # 4 positives: view 3 (3 images) is unusable
     sets, cols = draws(s, 0, 1)[0]

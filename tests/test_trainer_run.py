@@ -11,11 +11,19 @@ import numpy as np
 import pytest
 import torch
 
+from pipeline.config import ConfigError
 from pipeline.patchfile import load_patches, save_brown, to_brown
-from trainer.cli import load_run_model, main as trainer_main
-from trainer.config import DatasetSpec, TrainConfig, TrainConfigError
-from trainer.evaluate import (amos_test, brown_fpr95, hpatches, model_describer,
-                              pixels_describe, sift_describe)
+from trainer.cli import load_run_model
+from trainer.cli import main as trainer_main
+from trainer.config import DatasetSpec, TrainConfig
+from trainer.evaluate import (
+    amos_test,
+    brown_fpr95,
+    hpatches,
+    model_describer,
+    pixels_describe,
+    sift_describe,
+)
 from trainer.models import build_model
 from trainer.reduce import choose_sets
 from trainer.rundir import read_metrics
@@ -100,7 +108,7 @@ def test_same_seed_same_losses_and_resume_after_cancel(files, tmp_path, precisio
     open(os.path.join(b, "cancel"), "w").close()  # stops after the first step
     assert train(cfg, b)["state"] == "cancelled"
     assert len(losses(b)) == 1
-    with pytest.raises(TrainConfigError, match="already holds a run"):
+    with pytest.raises(ConfigError, match="already holds a run"):
         train(cfg, b)
     os.remove(os.path.join(b, "cancel"))
     assert train(None, b, resume=True)["state"] == "done"
@@ -129,7 +137,7 @@ def test_mixed_precision_computes_the_same_loss(files):
     assert resolve_precision("bf16", a.device) is torch.bfloat16
     assert resolve_precision("auto", a.device) is (torch.bfloat16 if native_bf16(a.device)
                                                     else None)
-    with pytest.raises(TrainConfigError, match="precision must be one of"):
+    with pytest.raises(ConfigError, match="precision must be one of"):
         TrainConfig.from_dict({"precision": "fp16"})
 
 
@@ -145,7 +153,7 @@ def test_non_finite_loss_fails_clearly(files, tmp_path, monkeypatch):
 
 
 def test_bad_input_errors(files, tmp_path):
-    with pytest.raises(TrainConfigError, match="batch size 100000 is larger"):
+    with pytest.raises(ConfigError, match="batch size 100000 is larger"):
         train(small(files, batch_size=100000, test=()), str(tmp_path / "big"))
     wrong = tmp_path / "wrong.pt"
     torch.save({"format": "amos-patches/2031", "patch_sets": torch.zeros(1)}, wrong)

@@ -1,16 +1,15 @@
 """Views end to end on the small seeded archive, against its truth: purity, the split of
 switching cameras, registration accuracy, and idempotent reruns."""
-import json
 import os
 
 import numpy as np
 import pytest
 
-from curator.appearance_stage import run_cluster
 from curator.previews import KINDS, preview
-from curator.register_stage import run_register
 from curator.report import views_report
-from curator.views_stage import run_views
+from curator.stages.registry import run_stage
+from curator.workspace import Workspace
+from tests.conftest import query
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +25,7 @@ def test_funnel_and_reasons(views_store, report):
     assert f["views_registered"] >= 3
     assert f["singletons"] > 0  # fog/night frames match nothing
     for v in store.views(status="dropped"):
-        assert v["reason"]  # every dropped view says why
+        assert v.reason  # every dropped view says why
 
 
 def test_every_view_shows_one_true_viewpoint(report):
@@ -49,57 +48,58 @@ def test_refined_homographies_match_truth(report):
 def test_registered_views_are_complete(views_store):
     store, _ = views_store
     for v in store.views(status="auto"):
-        members = store.view_members(v["id"])
-        assert v["registered"] == 1 and v["mask_path"]
-        assert all(m["status"] == "ok" and m["ecc_rho"] >= 0.7 for m in members)
-        assert members[0]["image_id"] == v["reference_image_id"]
+        members = store.view_members(v.id)
+        assert v.registered == 1 and v.mask_path
+        assert all(m.status == "ok" and m.ecc_rho >= 0.7 for m in members)
+        assert members[0]["image_id"] == v.reference_image_id
 
 
 def test_reruns_compute_nothing(views_store):
     store, _ = views_store
-    before = store.rows("SELECT * FROM view_images ORDER BY view_id, image_id")
-    assert run_cluster(store).n_computed == 0
-    assert run_views(store).n_computed == 0
-    assert run_register(store).n_computed == 0
-    assert store.rows("SELECT * FROM view_images ORDER BY view_id, image_id") == before
+    before = query(store, "SELECT * FROM view_images ORDER BY view_id, image_id")
+    assert run_stage(store, "cluster").n_computed == 0
+    assert run_stage(store, "views").n_computed == 0
+    assert run_stage(store, "register").n_computed == 0
+    assert query(store, "SELECT * FROM view_images ORDER BY view_id, image_id") == before
 
 
 def test_previews_are_rendered_once(views_store):
     store, _ = views_store
     v = store.views(status="auto")[0]
-    m = store.view_members(v["id"])[1]
-    paths = {k: preview(store, v["id"], m["image_id"], k) for k in KINDS}
+    m = store.view_members(v.id)[1]
+    ws = Workspace(store.path)
+    paths = {k: preview(store, ws, v.id, m.image_id, k) for k in KINDS}
     assert len(set(paths.values())) == len(KINDS)
     mtimes = {k: os.path.getmtime(p) for k, p in paths.items()}
-    assert {k: os.path.getmtime(preview(store, v["id"], m["image_id"], k))
+    assert {k: os.path.getmtime(preview(store, ws, v.id, m.image_id, k))
             for k in KINDS} == mtimes
     with pytest.raises(KeyError):
-        preview(store, v["id"], -1, "blend")
+        preview(store, ws, v.id, -1, "blend")
 
 
 def test_view_members_carry_their_homographies(views_store):
     store, truth = views_store
     v = store.views(status="auto")[0]
-    for m in store.view_members(v["id"]):
-        H = np.array(json.loads(m["h_refined"])).reshape(3, 3)
+    for m in store.view_members(v.id):
+        H = m.H_refined
         assert abs(H[2, 2] - 1) < 1e-9 and np.isfinite(H).all()
 
 
 def test_a_failed_image_drops_the_view_or_only_itself(views_store, tmp_path):
-    from curator.register_stage import RegisterConfig
+    from curator.stages.register import RegisterConfig
     from curator.store import Store
     store, _ = views_store
-    failed_views = {m["view_id"] for m in store.rows(
-        "SELECT view_id FROM view_images WHERE status = 'failed'")}
+    failed_views = {r["view_id"] for r in query(
+        store, "SELECT view_id FROM view_images WHERE status = 'failed'")}
     assert failed_views, "the seeded archive has dusk/night members that must fail"
     for vid in failed_views:
         (v,) = store.views_by_id([vid])
-        assert v["status"] == "dropped" and "registration failed" in v["reason"]
+        assert v.status == "dropped" and "registration failed" in v.reason
     copy = Store(str(tmp_path / "copy.db"))
     store.backup(copy.path)
-    run_register(copy, RegisterConfig(on_failure="image", min_images=5))
+    run_stage(copy, "register", RegisterConfig(on_failure="image", min_images=5))
     for v in copy.views_by_id(sorted(failed_views)):
-        members = copy.view_members(v["id"])
-        assert v["status"] == "auto" and v["n_images"] == sum(m["status"] == "ok"
+        members = copy.view_members(v.id)
+        assert v.status == "auto" and v.n_images == sum(m.status == "ok"
                                                                for m in members)
-        assert any(m["status"] == "dropped" for m in members)
+        assert any(m.status == "dropped" for m in members)

@@ -11,17 +11,19 @@ import time
 
 import torch
 
+from pipeline.config import ConfigError
 from pipeline.patchfile import PatchFileError
-from trainer.config import TrainConfig, TrainConfigError, default_config_text
+from trainer.config import TrainConfig, default_config_text
+from trainer.rundir import RunDir
 
 
 def load_run_model(path: str) -> torch.nn.Module:
     """A model from a run directory (config.json + model.pt) or a TorchScript file."""
     from trainer.models import build_model
     if os.path.isdir(path):
-        with open(os.path.join(path, "config.json")) as f:
+        with open(RunDir(path, create=False).file(RunDir.CONFIG)) as f:
             cfg = TrainConfig.from_dict(json.load(f))
-        state = torch.load(os.path.join(path, "model.pt"), weights_only=True,
+        state = torch.load(RunDir(path, create=False).file(RunDir.MODEL), weights_only=True,
                            map_location="cpu")
         pca = state["components"].shape[1] if "components" in state else 0
         model = build_model(cfg.model, pca)
@@ -45,8 +47,13 @@ def _train(args) -> int:
 
 
 def _evaluate(args) -> int:
-    from trainer.evaluate import (evaluate_all, format_table, model_describer, pixels_describe,
-                                  sift_describe)
+    from trainer.evaluate import (
+        evaluate_all,
+        format_table,
+        model_describer,
+        pixels_describe,
+        sift_describe,
+    )
     rows = {}
     if args.model:
         rows[os.path.basename(os.path.normpath(args.model))] = evaluate_all(
@@ -80,9 +87,9 @@ def _lr_find(args) -> int:
 
 def _reduce(args) -> int:
     from trainer.reduce import choose_sets, set_edges, write_reduced
-    with open(os.path.join(args.run, "config.json")) as f:
+    with open(RunDir(args.run, create=False).file(RunDir.CONFIG)) as f:
         cfg = TrainConfig.from_dict(json.load(f))
-    state = torch.load(os.path.join(args.run, "model.pt"), weights_only=True,
+    state = torch.load(RunDir(args.run, create=False).file(RunDir.MODEL), weights_only=True,
                        map_location="cpu")
     mean, count = set_edges(cfg, state, args.data, args.batches)
     from pipeline.patchfile import load_patches
@@ -139,6 +146,6 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         return {"train": _train, "evaluate": _evaluate, "lr-find": _lr_find,
                 "reduce": _reduce}[args.cmd](args)
-    except (TrainConfigError, PatchFileError, FileNotFoundError) as exc:
+    except (ConfigError, PatchFileError, FileNotFoundError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -1,17 +1,21 @@
 """The training configuration: one frozen dataclass whose defaults are the thesis' values
-(chapters "HardNet Descriptor" and "Improving HardNet"), read from and written to JSON.
+(chapters "HardNet Descriptor" and "Improving HardNet"), in the project's one config dialect
+(`pipeline.config`: typed from-dict, `key=value` overrides, presets, describe).
 
 A run directory's `config.json` is `TrainConfig.to_json()` of the resolved config, so a run
 can be repeated from its own directory.
 """
 from __future__ import annotations
 
-import dataclasses
-import glob
 import json
 import os
 import typing
 from dataclasses import dataclass
+from typing import ClassVar
+
+from pipeline import config as dialect
+from pipeline.config import setting
+from trainer.architectures import ARCHITECTURES
 
 SAMPLERS = ("views", "uniform", "pairs", "collisions")
 COMBINE = ("batch", "epoch", "in_batch")
@@ -21,51 +25,50 @@ KINDS = ("amos", "brown")
 PRECISIONS = ("fp32", "bf16", "auto")
 
 
-class TrainConfigError(ValueError):
-    """A setting that does not exist, has the wrong type, or cannot work with the data."""
-
-
 @dataclass(frozen=True)
 class DatasetSpec:
+    shorthand: ClassVar[str] = "path"  # a dataset may be given as its path alone
+
     path: str                      # an AMOS Patches file (.pt) or a Brown/PhotoTour tuple file
-    kind: str = "amos"             # amos: patch sets of views; brown: 64x64 patches + labels
-    frequency: float = 1.0         # share of batches (combine=batch/epoch) or of a batch (in_batch)
+    kind: str = setting("amos", choices=KINDS)  # amos: sets of views; brown: 64x64 + labels
+    frequency: float = setting(1.0, lo=1e-6)  # share of batches (batch/epoch) or of a batch
+    #                                           (in_batch)
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     datasets: tuple[DatasetSpec, ...] = ()  # training data; several are combined by `combine`
     test: tuple[str, ...] = ()     # AMOS Patches test files evaluated after every epoch
-    model: str = "HardNet"         # HardNet, HardNet7x2, HardNet8, HardNet8x2, HardNet8-512, HardNet9
-    pca_dim: int = 0               # fit PCA to this many outputs at the end (0: none; 128 for 8-512)
-    sampler: str = "views"         # views (public default), uniform, pairs, collisions
-    views_per_batch: int = 0       # uniform/pairs/collisions: source views per batch (0: all)
-    positives: int = 2             # images per set in a batch; > 2 uses the generalised loss
-    loss_margin: float = 1.0       # triplet margin M (thesis: ~0.5 is best on IMW)
+    model: str = setting("HardNet", choices=tuple(ARCHITECTURES))  # a HardNet-family network
+    pca_dim: int = setting(0, lo=0)  # fit PCA to this many outputs at the end (0: none)
+    sampler: str = setting("views", choices=SAMPLERS)  # views (public default), uniform, ...
+    views_per_batch: int = setting(0, lo=0)  # uniform/pairs/collisions: views per batch (0: all)
+    positives: int = setting(2, lo=2, hi=64)  # images per set in a batch; > 2: generalised loss
+    loss_margin: float = setting(1.0, lo=0.0)  # triplet margin M (thesis: ~0.5 best on IMW)
     anchor_swap: bool = True       # hardest negative over both the row and the column
-    combine: str = "batch"         # batch (frequencies per batch), epoch (blocks), in_batch
+    combine: str = setting("batch", choices=COMBINE)  # how several datasets share batches
     augment: bool = True           # the thesis' AMOS augmentation (Brown: shared flips only)
-    batch_size: int = 1024         # pairs (sets) per batch
-    pairs_per_epoch: int = 5_000_000  # an "epoch" is this many generated pairs
-    epochs: int = 10               # thesis experiments: 10 epochs of 5 M pairs
-    optimizer: str = "sgd"         # sgd (momentum 0.9) or adamw (the public 2020 code)
-    lr: float = 20.0               # peak learning rate (thesis SGD: 20; 1-cycle final models: 3)
-    schedule: str = "linear"       # linear decay to 0, onecycle (warm-up + cosine), constant
-    warmup: float = 0.25           # onecycle: share of the steps spent warming up
-    weight_decay: float = 1e-4     # SGD: 1e-4 (HardNet); adamw: 0.01 (decoupled)
-    momentum: float = 0.9          # SGD momentum
-    dropout: float = 0.3           # before the final 8x8 convolution
-    seed: int = 0                  # sampling, augmentation, dropout and initialisation
+    batch_size: int = setting(1024, lo=2)  # pairs (sets) per batch; negatives come from it
+    pairs_per_epoch: int = setting(5_000_000, lo=1)  # an "epoch" is this many generated pairs
+    epochs: int = setting(10, lo=1)  # thesis experiments: 10 epochs of 5 M pairs
+    optimizer: str = setting("sgd", choices=OPTIMIZERS)  # sgd (momentum 0.9) or adamw (2020)
+    lr: float = setting(20.0, lo=1e-12)  # peak learning rate (thesis SGD: 20; 1-cycle: 3)
+    schedule: str = setting("linear", choices=SCHEDULES)  # linear to 0, onecycle, constant
+    warmup: float = setting(0.25, lo=0.0, hi=0.99)  # onecycle: share of steps warming up
+    weight_decay: float = setting(1e-4, lo=0.0)  # SGD: 1e-4 (HardNet); adamw: 0.01 (decoupled)
+    momentum: float = setting(0.9, lo=0.0, hi=1.0)  # SGD momentum
+    dropout: float = setting(0.3, lo=0.0, hi=1.0)  # before the final 8x8 convolution
+    seed: int = setting(0, lo=0)   # sampling, augmentation, dropout and initialisation
     device: str = "auto"           # auto (CUDA when present, else CPU), cpu, cuda, cuda:1
-    threads: int = 0               # CPU threads for torch (0: all cores)
-    precision: str = "fp32"        # fp32, bf16 (mixed precision: bf16 convolutions, fp32 loss
-                                   # and weights) or auto (bf16 where the device computes it
-                                   # natively: CPUs with AMX / AVX512-BF16, CUDA with bf16)
-    log_every: int = 10            # steps between metrics.jsonl lines
-    eval_max_sets: int = 0         # per test view, evaluate the first N sets only (0: all)
-    eval_batch: int = 1024         # patches per forward pass during evaluation
+    threads: int = setting(0, lo=0, hi=1024)  # CPU threads for torch (0: all cores)
+    precision: str = setting("fp32", choices=PRECISIONS)  # fp32, bf16 autocast, or auto
+    #   bf16: bf16 convolutions, fp32 loss and weights; auto: bf16 where the device computes it
+    #   natively (CPUs with AMX / AVX512-BF16, CUDA with bf16), else fp32
+    log_every: int = setting(10, lo=1)  # steps between metrics.jsonl lines
+    eval_max_sets: int = setting(0, lo=0)  # per test view, evaluate the first N sets (0: all)
+    eval_batch: int = setting(1024, lo=1)  # patches per forward pass during evaluation
     sift_baseline: bool = True     # evaluate OpenCV SIFT on the same test patches
-    max_nonfinite: int = 5         # consecutive NaN/inf losses skipped before the run fails
+    max_nonfinite: int = setting(5, lo=0)  # consecutive NaN/inf losses skipped, then fail
 
     def steps_per_epoch(self) -> int:
         return max(1, self.pairs_per_epoch // self.batch_size)
@@ -74,86 +77,21 @@ class TrainConfig:
         return self.steps_per_epoch() * self.epochs
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        return dialect.to_dict(self)
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
     def from_dict(cls, data: dict) -> "TrainConfig":
-        """Build from a (partial) dict; unknown keys and wrong types are errors."""
-        data = {k: v for k, v in data.items() if not k.startswith("_")}  # "_about": comments
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise TrainConfigError(f"unknown training setting(s): {', '.join(unknown)}; known: "
-                                   f"{', '.join(sorted(names))}")
-        specs = []
-        for d in data.pop("datasets", ()):
-            d = {"path": d} if isinstance(d, str) else d
-            bad = sorted(set(d) - {f.name for f in dataclasses.fields(DatasetSpec)})
-            if bad:
-                raise TrainConfigError(f"unknown dataset setting(s): {', '.join(bad)}")
-            specs.append(DatasetSpec(**d))
-        hints = typing.get_type_hints(cls)
-        for key, value in data.items():
-            kind = hints[key]
-            if kind is float and isinstance(value, int) and not isinstance(value, bool):
-                data[key] = float(value)
-            elif typing.get_origin(kind) is tuple:
-                data[key] = tuple([value] if isinstance(value, str) else value)
-            elif kind in (int, str, bool) and type(value) is not kind:
-                raise TrainConfigError(f"{key} must be {kind.__name__}, got {value!r}")
-        cfg = cls(datasets=tuple(specs), **data)
-        cfg.check()
-        return cfg
+        """Build from a (partial) dict, checked by type and range (`pipeline.config`)."""
+        return dialect.from_dict(cls, data)
 
     @classmethod
     def load(cls, path: str, overrides: typing.Sequence[str] = ()) -> "TrainConfig":
-        """Read a JSON config file (or a preset by name, see PRESETS), then apply
-        `key=value` overrides (JSON values)."""
-        if not os.path.exists(path) and path in presets():
-            path = presets()[path]
-        try:
-            with open(path) as f:
-                data = json.load(f)
-        except FileNotFoundError:
-            raise TrainConfigError(f"no config file {path}") from None
-        except json.JSONDecodeError as exc:
-            raise TrainConfigError(f"{path} is not JSON: {exc}") from None
-        for item in overrides:
-            key, sep, text = item.partition("=")
-            if not sep:
-                raise TrainConfigError(f"override {item!r} is not key=value")
-            try:
-                data[key] = json.loads(text)
-            except json.JSONDecodeError:
-                data[key] = text  # bare strings: model=HardNet8
-        return cls.from_dict(data)
-
-    def check(self) -> None:
-        """Refuse settings that cannot work, with the reason."""
-        from trainer.models import ARCHITECTURES
-        choices = {"sampler": SAMPLERS, "combine": COMBINE, "optimizer": OPTIMIZERS,
-                   "schedule": SCHEDULES, "model": tuple(ARCHITECTURES),
-                   "precision": PRECISIONS}
-        for key, allowed in choices.items():
-            if getattr(self, key) not in allowed:
-                raise TrainConfigError(f"{key} must be one of {', '.join(allowed)}, got "
-                                       f"{getattr(self, key)!r}")
-        for d in self.datasets:
-            if d.kind not in KINDS:
-                raise TrainConfigError(f"dataset kind must be amos or brown, got {d.kind!r}")
-            if not d.frequency > 0:
-                raise TrainConfigError(f"dataset frequency must be > 0 ({d.path})")
-        if self.batch_size < 2:
-            raise TrainConfigError("batch_size must be at least 2 (negatives come from the batch)")
-        if self.positives < 2:
-            raise TrainConfigError("positives must be at least 2")
-        if self.epochs < 1 or self.pairs_per_epoch < 1:
-            raise TrainConfigError("epochs and pairs_per_epoch must be positive")
-        if not self.lr > 0 or not 0 <= self.warmup < 1:
-            raise TrainConfigError("lr must be > 0 and warmup in [0, 1)")
+        """A preset by name (see `presets()`) or a JSON config file, then `key=value`
+        overrides (typed by the setting: JSON for lists, bare text for names)."""
+        return dialect.load(cls, path, presets(), overrides)
 
 
 PRESETS = os.path.join(os.path.dirname(__file__), "presets")
@@ -162,8 +100,7 @@ PRESETS = os.path.join(os.path.dirname(__file__), "presets")
 def presets() -> dict[str, str]:
     """Named configs shipped with the trainer (name -> file): demo-cpu, thesis-sgd,
     final-onecycle; each explains itself in its "_about" entry."""
-    return {os.path.splitext(os.path.basename(p))[0]: p
-            for p in sorted(glob.glob(os.path.join(PRESETS, "*.json")))}
+    return dialect.presets_in(PRESETS)
 
 
 def default_config_text() -> str:

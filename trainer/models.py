@@ -11,16 +11,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-# name -> (3x3 layers as (channels, stride), output channels of the final 8x8 convolution)
-ARCHITECTURES: dict[str, tuple[tuple[tuple[int, int], ...], int]] = {
-    "HardNet": (((32, 1), (32, 1), (64, 2), (64, 1), (128, 2), (128, 1)), 128),
-    "HardNet7x2": (((64, 1), (64, 1), (128, 2), (128, 1), (256, 2), (256, 1)), 256),
-    "HardNet8": (((32, 1), (32, 1), (64, 2), (64, 1), (128, 2), (128, 1), (256, 1)), 256),
-    "HardNet8x2": (((64, 1), (64, 1), (128, 2), (128, 1), (256, 2), (256, 1), (512, 1)), 512),
-    "HardNet8-512": (((32, 1), (32, 1), (64, 2), (64, 1), (128, 2), (128, 1), (256, 1)), 512),
-    "HardNet9": (((32, 1), (32, 1), (64, 2), (64, 1), (64, 1), (128, 2), (128, 1), (128, 1)),
-                 128),
-}
+from trainer.architectures import ARCHITECTURES, INPUT
 
 
 class HardNetFamily(nn.Module):
@@ -60,8 +51,8 @@ class HardNetFamily(nn.Module):
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
         """(B, 1, 32, 32) float patches -> (B, features) unit descriptors."""
-        if x.ndim != 4 or x.shape[1] != 1 or x.shape[2] != 32 or x.shape[3] != 32:
-            raise ValueError("expected (B, 1, 32, 32) patches, got " + str(list(x.shape)))
+        if x.ndim != 4 or x.shape[1] != 1 or x.shape[2] != INPUT or x.shape[3] != INPUT:
+            raise ValueError(f"expected (B, 1, {INPUT}, {INPUT}) patches, got {list(x.shape)}")
         y = self.features(self.normalise_input(x)).flatten(1)
         return nn.functional.normalize(y, dim=1)
 

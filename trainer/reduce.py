@@ -13,8 +13,9 @@ import dataclasses
 import numpy as np
 import torch
 
+from pipeline.config import ConfigError
 from pipeline.patchfile import load_patches, save_patches
-from trainer.config import DatasetSpec, TrainConfig, TrainConfigError
+from trainer.config import DatasetSpec, TrainConfig
 from trainer.session import Session
 
 ORDERS = ("low", "medium", "high")
@@ -48,7 +49,7 @@ def choose_sets(mean_edge: np.ndarray, count: np.ndarray, patches_per_set: np.nd
                 order: str, max_patches: int) -> np.ndarray:
     """Indices of the sets kept (sorted), in `order`, until `max_patches` are used."""
     if order not in ORDERS:
-        raise TrainConfigError(f"order must be one of {', '.join(ORDERS)}, got {order!r}")
+        raise ConfigError(f"order must be one of {', '.join(ORDERS)}, got {order!r}")
     seen = np.nonzero(count > 0)[0]
     e = mean_edge[seen]
     key = {"low": e, "high": -e, "medium": np.abs(e - e.mean())}[order]
@@ -61,7 +62,7 @@ def write_reduced(src: str, kept: np.ndarray, out: str) -> dict:
     """Write the sets `kept` of AMOS file `src` to `out` (collision lists remapped)."""
     data = load_patches(src)
     if not len(kept):
-        raise TrainConfigError("the reduction keeps no sets: raise the patch budget")
+        raise ConfigError("the reduction keeps no sets: raise the patch budget")
     idx = torch.from_numpy(kept)
     collisions = None
     if data.get("collisions") is not None:

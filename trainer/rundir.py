@@ -11,6 +11,10 @@
                   a set was not drawn in the last epoch), for loss heatmaps and reduction
   cancel          created by anyone to stop the run after the current step
   train.log       human-readable log lines
+  job-config.json the config a job asked for;  stdout.log  the trainer process's output
+  heatmaps/       <view>.png loss heatmaps (written by the curator when a run is done)
+
+No other module spells these names: readers and writers go through `RunDir`.
 """
 from __future__ import annotations
 
@@ -22,12 +26,55 @@ STATES = ("starting", "running", "done", "failed", "cancelled")
 
 
 class RunDir:
-    def __init__(self, path: str):
+    """A run directory; `create=False` only reads (nothing is made on disk)."""
+
+    CONFIG, STATUS, METRICS, LOSSES = "config.json", "status.json", "metrics.jsonl", \
+        "set_losses.npz"
+    MODEL, LOG, STDOUT, JOB_CONFIG, CANCEL = "model.pt", "train.log", "stdout.log", \
+        "job-config.json", "cancel"
+
+    def __init__(self, path: str, create: bool = True):
         self.path = path
-        os.makedirs(os.path.join(path, "checkpoints"), exist_ok=True)
+        if create:
+            os.makedirs(os.path.join(path, "checkpoints"), exist_ok=True)
 
     def file(self, name: str) -> str:
         return os.path.join(self.path, name)
+
+    def read_json(self, name: str) -> dict | None:
+        """A JSON file of the run, or None while it is absent or half-written."""
+        try:
+            with open(self.file(name)) as f:
+                return json.load(f)
+        except (FileNotFoundError, json.JSONDecodeError):
+            return None
+
+    def read_config(self) -> dict | None:
+        """The resolved config (config.json) as a dict, None before the trainer wrote it."""
+        return self.read_json(self.CONFIG)
+
+    def has_run(self) -> bool:
+        return os.path.exists(self.file(self.CONFIG))
+
+    def read_losses(self) -> dict | None:
+        """set_losses.npz as {name: array}, or None before the run finished an epoch."""
+        import numpy as np  # numpy only where losses are read
+        try:
+            with np.load(self.file(self.LOSSES)) as z:
+                return {k: z[k] for k in z.files}
+        except (FileNotFoundError, OSError, ValueError):
+            return None
+
+    def heatmap_file(self, view: str) -> str:
+        return self.file(os.path.join("heatmaps", f"{view}.png"))
+
+    def log_tail(self, lines: int = 15) -> str:
+        """The last lines of train.log ("" before there is one)."""
+        try:
+            with open(self.file(self.LOG)) as f:
+                return "".join(f.readlines()[-lines:])
+        except FileNotFoundError:
+            return ""
 
     def write_json(self, name: str, obj) -> None:
         """Write atomically (temporary name, then rename): a reader never sees half a file."""
@@ -41,39 +88,35 @@ class RunDir:
         assert state in STATES, state
         old = self.read_status() or {}
         new = {**old, **fields, "state": state, "heartbeat": time.time(), "pid": os.getpid()}
-        self.write_json("status.json", new)
+        self.write_json(self.STATUS, new)
         return new
 
     def read_status(self) -> dict | None:
-        try:
-            with open(self.file("status.json")) as f:
-                return json.load(f)
-        except (FileNotFoundError, json.JSONDecodeError):
-            return None
+        return self.read_json(self.STATUS)
 
     def metric(self, **row) -> None:
         """Append one line to metrics.jsonl (a line is written whole, then flushed)."""
-        with open(self.file("metrics.jsonl"), "a") as f:
+        with open(self.file(self.METRICS), "a") as f:
             f.write(json.dumps(row, sort_keys=True) + "\n")
 
     def log(self, message: str) -> None:
         line = time.strftime("%Y-%m-%d %H:%M:%S ") + message
-        with open(self.file("train.log"), "a") as f:
+        with open(self.file(self.LOG), "a") as f:
             f.write(line + "\n")
         print(line, flush=True)
 
     def cancel_requested(self) -> bool:
-        return os.path.exists(self.file("cancel"))
+        return os.path.exists(self.file(self.CANCEL))
 
     def request_cancel(self) -> None:
-        open(self.file("cancel"), "w").close()
+        open(self.file(self.CANCEL), "w").close()
 
 
 def read_metrics(path: str) -> list[dict]:
     """Rows of a run's metrics.jsonl; a torn last line (a run killed mid-write) is skipped."""
     rows = []
     try:
-        with open(os.path.join(path, "metrics.jsonl")) as f:
+        with open(os.path.join(path, RunDir.METRICS)) as f:
             for line in f:
                 try:
                     rows.append(json.loads(line))

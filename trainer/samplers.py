@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from trainer.config import TrainConfigError
+from pipeline.config import ConfigError
 from trainer.data import PatchData
 
 
@@ -39,7 +39,7 @@ class Sampler:
         self.views_per_batch = views_per_batch
         usable = data.usable(positives)
         if len(usable) < batch_size:
-            raise TrainConfigError(
+            raise ConfigError(
                 f"batch size {batch_size} is larger than the {len(usable)} sets of {data.name} "
                 f"that have {positives} or more patches (hardest-in-batch needs distinct sets)")
         groups = data.groups[usable]
@@ -51,7 +51,7 @@ class Sampler:
             self.group_ids = np.array([g for g in self.group_ids
                                        if len(self.common[int(g)]) >= positives])
             if sum(len(self.sets_of[int(g)]) for g in self.group_ids) < batch_size:
-                raise TrainConfigError(f"{data.name}: not enough views with {positives} "
+                raise ConfigError(f"{data.name}: not enough views with {positives} "
                                        f"shared images for batches of {batch_size}")
 
     def start_epoch(self, rng: np.random.Generator) -> None:
@@ -86,7 +86,7 @@ class UniformSampler(Sampler):
 class CollisionSampler(Sampler):
     def __init__(self, data, batch_size, positives, views_per_batch=0):
         if data.collisions is None:
-            raise TrainConfigError(f"{data.name} has no collision lists: export it with "
+            raise ConfigError(f"{data.name} has no collision lists: export it with "
                                    "--set collisions=true to use the collisions sampler")
         super().__init__(data, batch_size, positives, views_per_batch)
 
@@ -104,7 +104,7 @@ class CollisionSampler(Sampler):
                     if len(taken) == self.batch_size:
                         sets = np.array(taken)
                         return sets, random_cols(self.data.valid[sets], self.n, rng)
-        raise TrainConfigError(f"{self.data.name}: fewer than {self.batch_size} sets that do "
+        raise ConfigError(f"{self.data.name}: fewer than {self.batch_size} sets that do "
                                "not collide; lower the batch size")
 
 
@@ -185,12 +185,12 @@ class Mixture:
                  positives: int, views_per_batch: int, freqs: list[float],
                  steps_per_epoch: int):
         if not datas:
-            raise TrainConfigError("no training datasets given")
+            raise ConfigError("no training datasets given")
         self.mode, self.steps_per_epoch = mode, steps_per_epoch
         self.p = np.array(freqs) / sum(freqs)
         sizes = split_batch(batch_size, freqs) if mode == "in_batch" else [batch_size] * len(datas)
         if min(sizes) < 2:
-            raise TrainConfigError(f"in-batch combination leaves sub-batches of {sizes}; raise "
+            raise ConfigError(f"in-batch combination leaves sub-batches of {sizes}; raise "
                                    "the batch size or even out the frequencies")
         self.samplers = [make_sampler(kind, d, b, positives, views_per_batch)
                          for d, b in zip(datas, sizes)]

@@ -10,8 +10,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from pipeline.config import ConfigError
 from trainer.augment import prepare
-from trainer.config import TrainConfig, TrainConfigError
+from trainer.config import TrainConfig
 from trainer.data import PatchData, load_dataset
 from trainer.losses import generalised, hardest_triplet
 from trainer.models import build_model
@@ -24,7 +25,7 @@ def resolve_device(name: str = "auto", threads: int = 0) -> torch.device:
         name = "cuda" if torch.cuda.is_available() else "cpu"
     device = torch.device(name)
     if device.type == "cuda" and not torch.cuda.is_available():
-        raise TrainConfigError(f"device {name} requested but CUDA is not available")
+        raise ConfigError(f"device {name} requested but CUDA is not available")
     if device.type == "cpu":
         torch.set_num_threads(threads or os.cpu_count() or 1)
     return device
@@ -72,7 +73,7 @@ class Session:
         self.cfg = cfg
         self.device = device or resolve_device(cfg.device, cfg.threads)
         if not cfg.datasets:
-            raise TrainConfigError("no training datasets in the config (datasets: [...])")
+            raise ConfigError("no training datasets in the config (datasets: [...])")
         self.datas: list[PatchData] = [load_dataset(d.path, d.kind, self.device)
                                        for d in cfg.datasets]
         self.mixture = Mixture(self.datas, cfg.sampler, cfg.combine, cfg.batch_size,

@@ -13,12 +13,12 @@ import warnings
 import numpy as np
 import torch
 
-from trainer.config import TrainConfig, TrainConfigError
+from pipeline.config import ConfigError
+from trainer.config import TrainConfig
 from trainer.evaluate import evaluate_all, model_describer, sift_describe
 from trainer.pca import with_pca
 from trainer.rundir import RunDir
 from trainer.session import Session, lr_at
-
 
 # sampling streams apart from the epochs' ([seed, epoch]) for the side passes
 PCA_STREAM, CALIBRATION_STREAM = 1_000_001, 1_000_002
@@ -80,7 +80,7 @@ def _save_set_losses(run: RunDir, session: Session, acc: dict) -> None:
     arrays["margin"] = np.float32(session.cfg.loss_margin)
     tmp = run.file(".set_losses.tmp.npz")
     np.savez(tmp, **arrays)
-    os.replace(tmp, run.file("set_losses.npz"))
+    os.replace(tmp, run.file(RunDir.LOSSES))
 
 
 def train(cfg: TrainConfig, out: str, resume: bool = False) -> dict:
@@ -92,14 +92,14 @@ def train(cfg: TrainConfig, out: str, resume: bool = False) -> dict:
     run = RunDir(out)
     if resume:
         try:
-            with open(run.file("config.json")) as f:
+            with open(run.file(RunDir.CONFIG)) as f:
                 cfg = TrainConfig.from_dict(json.load(f))
         except FileNotFoundError:
-            raise TrainConfigError(f"nothing to resume: {out} has no config.json") from None
-    elif os.path.exists(run.file("config.json")):
-        raise TrainConfigError(f"{out} already holds a run; pass --resume or another --out")
+            raise ConfigError(f"nothing to resume: {out} has no config.json") from None
+    elif os.path.exists(run.file(RunDir.CONFIG)):
+        raise ConfigError(f"{out} already holds a run; pass --resume or another --out")
     else:
-        with open(run.file("config.json"), "w") as f:
+        with open(run.file(RunDir.CONFIG), "w") as f:
             f.write(cfg.to_json())
     run.status("starting", message="loading data")
     stop = {"signal": False}
@@ -198,7 +198,7 @@ def _run(cfg: TrainConfig, run: RunDir, resume: bool, stop: dict) -> dict:
             run.metric(step=step, epoch=cfg.epochs, descriptor="model+pca",
                        eval=_evaluate(session, model))
     model.eval()
-    torch.save(model.state_dict(), run.file("model.pt"))
+    torch.save(model.state_dict(), run.file(RunDir.MODEL))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # TorchScript's deprecation notice
         torch.jit.script(model.cpu()).save(run.file("model.ts"))

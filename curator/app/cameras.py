@@ -4,12 +4,12 @@ sampled images with why each passed or failed."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 
 from curator.app.services import Services
-from curator.camera_selection import judge, rethreshold
+from curator.stages.filter import judge, rethreshold
 from curator.thumbnails import thumbnail
+from pipeline.config import FieldInfo, field_info, from_dict
 from pipeline.filters import FilterConfig, Thresholds
 from pipeline.plots import histogram
 
@@ -18,21 +18,31 @@ STATS = {"lap_var": ("min_lap_var", "Var(Laplacian) - f3 sharp", True),
          "mean_luma": ("min_mean_luma", "mean intensity - f4 not black", False),
          "sky_frac": ("max_sky_frac", "sky fraction - f1 not empty", False),
          "dyn_score": ("max_dyn_score", "moving pixels - f2 not dynamic", False)}
+SLIDERS = ("min_lap_var", "min_mean_luma", "max_sky_frac", "max_dyn_score", "min_passed")
 PAGE = 200
+
+
+def slider_settings() -> list[FieldInfo]:
+    """The thresholds offered as sliders, with their ranges and labels (from the config)."""
+    return [field_info(Thresholds, name) for name in SLIDERS]
 
 
 def current_thresholds(sv: Services) -> Thresholds:
     """The thresholds the stored verdicts were made with (defaults before any filter run)."""
-    rows = sv.store.rows("SELECT config_json FROM camera_verdicts LIMIT 1")
-    if not rows:
-        return Thresholds()
-    return Thresholds(**json.loads(rows[0]["config_json"])["thresholds"])
+    cfg = sv.store.verdict_config()
+    return from_dict(Thresholds, cfg["thresholds"]) if cfg else Thresholds()
+
+
+def _config(sv: Services, values: dict) -> FilterConfig:
+    """The filter config with the stored thresholds changed by `values` (checked)."""
+    return FilterConfig(thresholds=from_dict(Thresholds, {
+        **dataclasses.asdict(current_thresholds(sv)), **values}))
 
 
 def try_thresholds(sv: Services, values: dict) -> tuple[list, str]:
     """(histogram images, what these thresholds would keep) without writing anything."""
     inputs = sv.store.selection_inputs()
-    cfg = FilterConfig(thresholds=dataclasses.replace(current_thresholds(sv), **values))
+    cfg = _config(sv, values)
     results = judge(inputs, cfg)
     kept_now = {c["id"] for c in sv.store.cameras("kept")}
     kept_new = {cam for cam, _, v in results if v["kept"]}
@@ -47,7 +57,7 @@ def try_thresholds(sv: Services, values: dict) -> tuple[list, str]:
 
 def apply_thresholds(sv: Services, values: dict) -> str:
     """Re-decide every camera with these thresholds (stored statistics only)."""
-    cfg = FilterConfig(thresholds=dataclasses.replace(current_thresholds(sv), **values))
+    cfg = _config(sv, values)
     r = rethreshold(sv.store, cfg)
     return f"Applied: {r.n_kept} cameras kept, {r.n_rejected} rejected."
 
@@ -57,7 +67,7 @@ def camera_grid(sv: Services, after: str | None = None):
     rows = sv.store.camera_page(after, PAGE)
     items, ids = [], []
     for r in rows:
-        thumb = thumbnail(sv.cache, os.path.join(r["root"], r["sample_path"]), None) \
+        thumb = thumbnail(sv.workspace, os.path.join(r["root"], r["sample_path"]), None) \
             if r["sample_path"] else None
         if thumb is None:  # no readable sample: nothing to show (items and ids stay aligned)
             continue
@@ -79,7 +89,8 @@ def camera_detail(sv: Services, camera_id: str):
             continue
         verdict = "✔ pass" if im["passed"] else f"✖ {im['fails']}"
         dyn = "—" if im["dyn_score"] is None else f"{im['dyn_score']:.3f}"
-        items.append((thumbnail(sv.cache, os.path.join(cam["root"], im["path"]), im["sha1"]),
+        items.append((thumbnail(sv.workspace, os.path.join(cam["root"], im["path"]),
+                                im["sha1"]),
                       f"{verdict} · lap {im['lap_var']:.0f} · luma {im['mean_luma']:.0f} · "
                       f"sky {im['sky_frac']:.2f} · dyn {dyn}"))
     return text, items

@@ -13,18 +13,11 @@ def build_cameras(sv: Services, demo: gr.Blocks) -> None:
         ids = gr.State([])
         th = cameras.current_thresholds(sv)
         with gr.Row():
-            sliders = {
-                "min_lap_var": gr.Slider(0, 2000, th.min_lap_var, step=10,
-                                         label="f3: Var(Laplacian) at least"),
-                "min_mean_luma": gr.Slider(0, 255, th.min_mean_luma, step=1,
-                                           label="f4: mean intensity above"),
-                "max_sky_frac": gr.Slider(0, 1, th.max_sky_frac, step=0.01,
-                                          label="f1: sky fraction below"),
-                "max_dyn_score": gr.Slider(0, 0.3, th.max_dyn_score, step=0.005,
-                                           label="f2: moving pixels at most"),
-                "min_passed": gr.Slider(1, 20, th.min_passed, step=1,
-                                        label="camera kept with at least n of 20 passing"),
-            }
+            sliders = {}
+            for info in cameras.slider_settings():
+                lo, hi, step = info.slider
+                sliders[info.path] = gr.Slider(lo, hi, getattr(th, info.path), step=step,
+                                               label=info.about)
         with gr.Row():
             plots = [gr.Image(show_label=False, height=200, format="png") for _ in cameras.STATS]
         with gr.Row():

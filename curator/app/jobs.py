@@ -10,31 +10,56 @@ import time
 
 import pandas as pd
 
+from curator import heatmaps
 from curator import jobs as jobq
 from curator import runs as runs_mod
 from curator.app.services import Services
-from curator.config import describe
-from trainer.config import SAMPLERS, TrainConfig, presets
+from curator.stages.registry import STAGES
+from pipeline.config import field_info, fields_of, read_json
+from trainer.config import TrainConfig, presets
+from trainer.rundir import RunDir
 
-STAGE_KINDS = ("ingest", "filter", "cluster", "views", "register", "export")
+STAGE_KINDS = tuple(n for n, s in STAGES.items() if n != "train")  # the Jobs tab's stages
+TRAIN_CHOICES = ("combine", "model", "sampler", "positives")  # the Train tab's widgets
 
 
 def _json(obj) -> str:
     return json.dumps(obj, indent=2, sort_keys=True)
 
 
+def _default_inputs(sv: Services, kind: str) -> dict:
+    st = STAGES[kind]
+    inputs: dict = {"workers": 1} if st.parallel else {}
+    for i in st.inputs:
+        if i.kind == "flag":
+            inputs[i.name] = False  # nothing destructive is a default (overwrite included)
+        elif i.name == "archive":
+            roots = sorted({os.path.dirname(c["root"]) for c in sv.store.cameras()})
+            inputs[i.name] = roots[0] if roots else ""
+        elif i.name == "out":
+            inputs[i.name] = sv.workspace.default_export()
+    return inputs
+
+
+def settings_table(cls: type) -> str:
+    """Every setting of a config as a markdown table: name, default, limits, meaning."""
+    rows = ["| setting | default | allowed | what it does |", "|---|---|---|---|"]
+    for f in fields_of(cls):
+        allowed = ", ".join(map(str, f.choices)) if f.choices else " – ".join(
+            "" if v is None else str(v) for v in (f.lo, f.hi)) if (f.lo, f.hi) != (None, None) \
+            else ""
+        rows.append(f"| `{f.path}` | `{json.dumps(f.default)}` | {allowed} | "
+                    f"{f.about.replace('|', '/')} |")
+    return "\n".join(rows)
+
+
 def stage_form(sv: Services, kind: str) -> tuple[str, str, str]:
     """(config JSON with defaults, inputs JSON, settings explained) for a stage kind."""
-    cfg = jobq.KINDS[kind].config()
-    inputs: dict = {"workers": 1}
-    if kind == "ingest":
-        roots = sorted({os.path.dirname(c["root"]) for c in sv.store.cameras()})
-        inputs["archive"] = roots[0] if roots else ""
-    if kind == "export":
-        inputs.update(out=os.path.join(os.path.dirname(sv.store.path), "export"),
-                      overwrite=True)
-    about = "\n".join(f"    {line}" for line in describe(cfg))
-    return _json(jobq.default_config(kind)), _json(inputs), about
+    inputs = "\n".join(f"- `{i.name}`: {i.about}" for i in STAGES[kind].inputs)
+    about = (f"**{kind}**: {STAGES[kind].about}.\n\n" + (f"Inputs:\n{inputs}\n\n" if inputs
+                                                            else "")
+             + settings_table(STAGES[kind].config))
+    return _json(jobq.default_config(kind)), _json(_default_inputs(sv, kind)), about
 
 
 def start_job(sv: Services, kind: str, config_text: str, inputs_text: str) -> str:
@@ -84,18 +109,31 @@ def export_choices(sv: Services) -> list[str]:
     return runs_mod.train_files(sv.store)
 
 
-def compose_train(preset: str, exports: list[str], combine: str, model: str, sampler: str,
-                  positives: int) -> str:
-    """The training config the Train form describes, as JSON (validated)."""
-    with open(presets()[preset]) as f:
-        data = json.load(f)
+def train_choices() -> dict[str, list]:
+    """The values the Train tab's dropdowns offer (from the config's declared choices)."""
+    return {k: list(field_info(TrainConfig, k).choices) for k in TRAIN_CHOICES
+            if field_info(TrainConfig, k).choices}
+
+
+def preset_values(preset: str) -> dict:
+    """The Train tab's widget values of a preset (what the widgets show when it is chosen)."""
+    cfg = TrainConfig.load(preset)
+    return {k: getattr(cfg, k) for k in TRAIN_CHOICES}
+
+
+def compose_train(preset: str, exports: list[str], **choices) -> str:
+    """The training config the Train form describes, as JSON (validated): the preset, the
+    chosen exports, and the widget values (`combine`, `model`, `sampler`, `positives`) where
+    they differ from the preset's, so a preset is never replaced by widget defaults."""
+    data = read_json(presets()[preset])
     if exports:
         data["datasets"] = [{"path": p, "kind": "amos", "frequency": 1.0} for p in exports]
-        tests = [os.path.join(os.path.dirname(p), "test_patches.pt") for p in exports]
-        data["test"] = [t for t in tests if os.path.exists(t)]
-    data.update(combine=combine, model=model, sampler=sampler, positives=int(positives))
-    cfg = TrainConfig.from_dict(data)
-    return cfg.to_json()
+        data["test"] = [t for t in map(runs_mod.test_file_of, exports) if t]
+    base = preset_values(preset)
+    changed = {k: v for k, v in choices.items() if k in TRAIN_CHOICES and v != base[k]}
+    if "positives" in changed:
+        changed["positives"] = int(changed["positives"])
+    return TrainConfig.from_dict({**data, **changed}).to_json()
 
 
 def start_training(sv: Services, config_text: str) -> str:
@@ -170,14 +208,9 @@ def run_detail(sv: Services, run_id: int | None) -> tuple[str, pd.DataFrame, str
     table = pd.DataFrame([{"step": m["step"], "descriptor": m["key"].split("/")[1],
                            "benchmark": "/".join(m["key"].split("/")[2:]),
                            "mAP %": round(100 * m["value"], 2)} for m in evals])
-    log = ""
-    try:
-        with open(os.path.join(run["run_dir"], "train.log")) as f:
-            log = "".join(f.readlines()[-15:])
-    except FileNotFoundError:
-        pass
-    model = os.path.join(run["run_dir"], "model.pt")
-    return line, table, log, model if os.path.exists(model) else None
+    rundir = RunDir(run["run_dir"], create=False)
+    model = rundir.file(RunDir.MODEL)
+    return line, table, rundir.log_tail(), model if os.path.exists(model) else None
 
 
 def cancel_run(sv: Services, run_id: int | None) -> str:
@@ -190,10 +223,11 @@ def cancel_run(sv: Services, run_id: int | None) -> str:
 def heatmap_views(sv: Services, run_id: int | None) -> tuple[list[str], str]:
     """(view names by share of high-loss sets, an HTML list whose items open the view's
     review page when clicked)."""
-    rows = runs_mod.view_losses(sv.store, int(run_id)) if run_id else []
+    rows = heatmaps.view_losses(sv.store, int(run_id)) if run_id else []
     items = "".join(
         f'<div class="amos-loss-row" data-view="{r["view_id"]}">'
-        f'<b>{r["view"]}</b> · {100 * r["high_share"]:.0f} % of {r["sets"]} sets above 1.0 · '
+        f'<b>{r["view"]}</b> · {100 * r["high_share"]:.0f} % of {r["sets"]} sets above '
+        f'{r["margin"]:.1f} · '
         f'mean {r["mean_loss"]:.3f} <span class="amos-open">review →</span></div>'
         for r in rows if r["view_id"])
     html = (f'<div class="amos-loss-list">{items}</div>' if items else
@@ -205,5 +239,12 @@ def heatmap_image(sv: Services, run_id: int | None, view: str | None):
     """The heatmap of one view as an RGB array (or None)."""
     if not run_id or not view:
         return None
-    img = runs_mod.heatmap(sv.store, int(run_id), view)
+    img = heatmaps.heatmap(sv.store, int(run_id), view)
     return None if img is None else img[:, :, ::-1]
+
+
+def heatmap_scale(sv: Services, run_id: int | None) -> str:
+    """The heading of the heatmap panel with the run's colour scale."""
+    run = sv.store.run(int(run_id)) if run_id else None
+    margin = float(run["config"].get("loss_margin", 1.0)) if run else 1.0
+    return f"### Loss per set (mean edge + margin): {heatmaps.scale_text(margin)}"

@@ -5,8 +5,7 @@ import gradio as gr
 
 from curator.app import jobs
 from curator.app.services import Services
-from trainer.config import presets
-from trainer.models import ARCHITECTURES
+from trainer.config import TrainConfig, presets
 
 POLL_S = 1.0  # gr.Timer period of the live tables and curves
 
@@ -15,7 +14,7 @@ def build_jobs(sv: Services, demo: gr.Blocks) -> None:
     """Add the Jobs tab: any stage as a job from its config, the live queue, cancel."""
     with gr.Tab("Jobs", id="jobs"):
         with gr.Row():
-            kind = gr.Dropdown(list(jobs.STAGE_KINDS), value="export", label="Stage",
+            kind = gr.Dropdown(list(jobs.STAGE_KINDS), value=jobs.STAGE_KINDS[0], label="Stage",
                                scale=1, elem_id="job-kind")
             start = gr.Button("Start job", variant="primary", scale=1, elem_id="btn-start-job")
         with gr.Row():
@@ -43,21 +42,27 @@ def build_jobs(sv: Services, demo: gr.Blocks) -> None:
 
 def build_train(sv: Services, demo: gr.Blocks) -> None:
     """Add the Train tab: start a training job, compare runs, watch one, its heatmaps."""
-    names = list(presets())
+    names, choices = list(presets()), jobs.train_choices()
+    first = "demo-cpu" if "demo-cpu" in names else names[0]
+    shown_preset = jobs.preset_values(first)
     with gr.Tab("Train", id="train"):
         run_id, shown = gr.State(None), gr.State(None)  # the run shown, and its state
         with gr.Row():
             exports = gr.Dropdown([], multiselect=True, label="Training data (exports)",
                                   scale=3, elem_id="train-exports")
-            combine = gr.Dropdown(["batch", "epoch", "in_batch"], value="batch",
-                                  label="Combine several", scale=1)
-            preset = gr.Dropdown(names, value="demo-cpu" if "demo-cpu" in names else names[0],
-                                 label="Schedule preset", scale=1, elem_id="train-preset")
+            combine = gr.Dropdown(choices["combine"], value=shown_preset["combine"],
+                                  label="Combine several", scale=1, elem_id="train-combine")
+            preset = gr.Dropdown(names, value=first, label="Schedule preset", scale=1,
+                                 elem_id="train-preset")
         with gr.Row():
-            model = gr.Dropdown(list(ARCHITECTURES), value="HardNet", label="Model")
-            sampler = gr.Dropdown(list(jobs.SAMPLERS), value="uniform", label="Sampler")
-            positives = gr.Number(2, precision=0, label="Positives per set (>2: generalised "
-                                  "loss)", minimum=2)
+            model = gr.Dropdown(choices["model"], value=shown_preset["model"], label="Model",
+                                elem_id="train-model")
+            sampler = gr.Dropdown(choices["sampler"], value=shown_preset["sampler"],
+                                  label="Sampler", elem_id="train-sampler")
+            positives = gr.Number(shown_preset["positives"], precision=0,
+                                  label="Positives per set (>2: generalised loss)",
+                                  minimum=TrainConfig.__dataclass_fields__["positives"]
+                                  .metadata["lo"])
             start = gr.Button("Start training", variant="primary", elem_id="btn-train")
         with gr.Accordion("Training config (from the preset and the choices above; edit)",
                           open=False):
@@ -78,7 +83,7 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
             evals = gr.Dataframe(label="Evaluations", interactive=False, max_height=260)
             log = gr.Textbox(label="train.log (tail)", lines=10, max_lines=10)
         model_file = gr.File(label="Model (state dict)", interactive=False)
-        gr.Markdown("### Loss per set (mean edge + margin): 0.8 blue · 1.0 white · 1.2 red")
+        scale = gr.Markdown(jobs.heatmap_scale(sv, None))
         with gr.Row():
             with gr.Column(scale=1):
                 view_list = gr.HTML(elem_id="loss-views")
@@ -88,14 +93,22 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
         timer = gr.Timer(POLL_S)
 
     form = [preset, exports, combine, model, sampler, positives]
+    widgets = [combine, model, sampler, positives]  # in jobs.TRAIN_CHOICES order
 
     def compose(p, e, c, m, s, n):
         try:
-            return jobs.compose_train(p, e, c, m, s, n), ""
+            return jobs.compose_train(p, e, combine=c, model=m, sampler=s, positives=n), ""
         except ValueError as exc:
             return gr.skip(), f"**Config not valid:** {exc}"
 
-    for c in form:
+    def choose_preset(p, e):
+        """A new preset shows its own values in the widgets, and its config."""
+        values = jobs.preset_values(p)
+        return (*[values[k] for k in jobs.TRAIN_CHOICES],
+                *compose(p, e, *[values[k] for k in jobs.TRAIN_CHOICES]))
+
+    preset.change(choose_preset, [preset, exports], [*widgets, config, said])
+    for c in [exports, *widgets]:
         c.change(compose, form, [config, said])
 
     def refresh_runs(current):
@@ -109,9 +122,10 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
         loss, lr = jobs.curves(sv, rid)
         names_, html = jobs.heatmap_views(sv, rid)
         return (line, table, text, path, loss, lr, html,
-                gr.Dropdown(choices=names_, value=names_[0] if names_ else None))
+                gr.Dropdown(choices=names_, value=names_[0] if names_ else None),
+                jobs.heatmap_scale(sv, rid))
 
-    detail = [status, evals, log, model_file, loss_plot, lr_plot, view_list, view]
+    detail = [status, evals, log, model_file, loss_plot, lr_plot, view_list, view, scale]
 
     def started(text):
         return jobs.start_training(sv, text)
@@ -138,7 +152,7 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
         line, table, text, _ = jobs.run_detail(sv, rid)
         loss, lr = jobs.curves(sv, rid)
         return (jobs.runs_table(sv), pick_out, rid, state, line, table, text, gr.skip(),
-                loss, lr, gr.skip(), gr.skip())
+                loss, lr, gr.skip(), gr.skip(), gr.skip())
 
     timer.tick(tick, [run_id, shown], [runs, pick, run_id, shown, *detail])
 

@@ -8,7 +8,6 @@ import pandas as pd
 from curator.app.services import Services
 from curator.report import views_report
 
-
 FUNNEL = ("cameras", "kept cameras", "views found", "registered", "accepted")
 
 

@@ -28,7 +28,8 @@ def grid_page(sv: Services, status: str, split: str, order: str, after=None,
                               tuple(after) if after else None, PAGE)
     items = []
     for r in rows:
-        thumb = thumbnail(sv.cache, os.path.join(r["root"], r["ref_path"]), r["ref_sha1"], size)
+        thumb = thumbnail(sv.workspace, os.path.join(r["root"], r["ref_path"]), r["ref_sha1"],
+                          size)
         q = "—" if r["quality"] is None else f"{r['quality']:.2f}"
         mark = {"accepted": "✔", "rejected": "✖", "dropped": "·"}.get(r["status"], "○")
         split = {"train": " · train", "test": " · test"}.get(r["split"], "")
@@ -60,23 +61,23 @@ def _fmt(v, spec=".2f"):
 
 def view_header(sv: Services, view_id: int) -> str:
     """Markdown summary of a view: identity, state, quality, reason, decisions so far."""
-    (v,) = sv.store.views_by_id([view_id])
+    v = sv.store.view(view_id)
     n_dec = len(sv.store.decisions(view_id))
-    reason = f" — *{v['reason']}*" if v["reason"] else ""
-    return (f"### View {v['id']} · camera {v['camera_id']}\n"
-            f"**{v['status']}**{reason} · split **{v['split']}** · {v['n_images']} images "
-            f"(of {v['n_found']} found) · worst ρ {_fmt(v['quality'], '.3f')} · "
+    reason = f" — *{v.reason}*" if v.reason else ""
+    return (f"### View {v.id} · camera {v.camera_id}\n"
+            f"**{v.status}**{reason} · split **{v.split}** · {v.n_images} images "
+            f"(of {v.n_found} found) · worst ρ {_fmt(v.quality, '.3f')} · "
             f"{n_dec} decision(s)")
 
 
 def strip(sv: Services, view_id: int):
     """Thumbnails of every image of the view with its registration figures."""
     items = []
-    ref_id = sv.store.views_by_id([view_id])[0]["reference_image_id"]
+    ref_id = sv.store.view(view_id).reference_image_id
     for m in sv.store.view_members(view_id):
-        thumb = thumbnail(sv.cache, os.path.join(m["root"], m["path"]), m["sha1"])
-        tag = "ref" if m["image_id"] == ref_id else f"ρ {_fmt(m['ecc_rho'])}"
-        items.append((thumb, f"{(m['taken_at'] or '')[:16]} · {tag} · {m['status']}"))
+        thumb = thumbnail(sv.workspace, m.file, m.sha1)
+        tag = "ref" if m.image_id == ref_id else f"ρ {_fmt(m.ecc_rho)}"
+        items.append((thumb, f"{(m.taken_at or '')[:16]} · {tag} · {m.status}"))
     return items
 
 
@@ -84,14 +85,14 @@ def member_figures(sv: Services, view_id: int, index: int) -> tuple[int, str]:
     """(image id, markdown table of its registration figures)."""
     members = sv.store.view_members(view_id)
     m = members[max(0, min(index, len(members) - 1))]
-    rows = [("image", f"{m['image_id']} ({m['path']})"), ("taken", m["taken_at"] or "—"),
-            ("inliers", m["inliers"]), ("SAD(H, I)", _fmt(m["sad"], ".4f")),
-            ("corner displacement", f"{_fmt(m['corner_px'])} px"),
-            ("ECC ρ", _fmt(m["ecc_rho"], ".3f")),
-            ("ECC moved corners", f"{_fmt(m['corner_err'])} px"),
-            ("status", m["status"] + (f" — {m['reason']}" if m["reason"] else ""))]
+    rows = [("image", f"{m.image_id} ({m.path})"), ("taken", m.taken_at or "—"),
+            ("inliers", m.inliers), ("SAD(H, I)", _fmt(m.sad, ".4f")),
+            ("corner displacement", f"{_fmt(m.corner_px)} px"),
+            ("ECC ρ", _fmt(m.ecc_rho, ".3f")),
+            ("ECC moved corners", f"{_fmt(m.corner_err)} px"),
+            ("status", m.status + (f" — {m.reason}" if m.reason else ""))]
     table = "| registration | |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
-    return m["image_id"], table
+    return m.image_id, table
 
 
 def overlay(sv: Services, view_id: int, image_id: int, mode: str):
@@ -99,16 +100,15 @@ def overlay(sv: Services, view_id: int, image_id: int, mode: str):
     members = sv.store.view_members(view_id)
     ref = members[0]
     if mode == "slider":
-        return "slider", (os.path.join(ref["root"], ref["path"]),
-                          preview(sv.store, view_id, image_id, "warped"))
-    return "image", preview(sv.store, view_id, image_id, mode)
+        return "slider", (ref.file, preview(sv.store, sv.workspace, view_id, image_id, "warped"))
+    return "image", preview(sv.store, sv.workspace, view_id, image_id, mode)
 
 
 def mask_and_timelapse(sv: Services, view_id: int, with_timelapse: bool = False):
     """(mask overlay path, time-lapse GIF path or None)."""
-    ref_id = sv.store.views_by_id([view_id])[0]["reference_image_id"]
-    gif = timelapse(sv.store, view_id) if with_timelapse else None
-    return preview(sv.store, view_id, ref_id, "mask"), gif
+    ref_id = sv.store.view(view_id).reference_image_id
+    gif = timelapse(sv.store, sv.workspace, view_id) if with_timelapse else None
+    return preview(sv.store, sv.workspace, view_id, ref_id, "mask"), gif
 
 
 def view_page(sv: Services, view_id: int, index: int, mode: str) -> dict:

@@ -1,12 +1,11 @@
-"""What the app's handlers need: the store, the cache, and the folders it may serve."""
+"""What the app's handlers need: the store, its workspace, and the folders it may serve."""
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
 
-from curator.cache import cache_root
-from curator.runs import runs_root
 from curator.store import Store
+from curator.workspace import Workspace
 
 
 @dataclass
@@ -14,25 +13,21 @@ class Services:
     """Shared by every handler; built once per server."""
 
     store: Store
-    cache: str
+    workspace: Workspace
     allowed: list[str] = field(default_factory=list)  # the only folders files come from
 
 
 def open_services(db_path: str, export_dir: str | None = None) -> Services:
-    """Services for the store at `db_path`: archive roots, cache and export folders allowed."""
+    """Services for the store at `db_path`: archive roots, cache, runs and export folders
+    allowed."""
     if not os.path.exists(db_path):
         raise FileNotFoundError(f"store not found: {db_path} (run the pipeline first)")
-    store = Store(db_path)
-    cache = cache_root(db_path)
-    os.makedirs(cache, exist_ok=True)
+    store, ws = Store(db_path), Workspace(db_path)
     roots = sorted({os.path.dirname(c["root"]) for c in store.cameras()})
-    runs = runs_root(db_path)  # run directories of jobs: curves, heatmaps, model files
-    os.makedirs(runs, exist_ok=True)
-    exports = {os.path.abspath(e["path"]) for e in store.rows("SELECT path FROM exports")}
+    exports = {os.path.abspath(e["path"]) for e in store.exports()}
     if export_dir:
         exports.add(os.path.abspath(export_dir))
-    allowed = [*roots, cache, runs, *sorted(exports)]
-    return Services(store, cache, allowed)
+    return Services(store, ws, [*roots, *ws.served_roots(), *sorted(exports)])
 
 
 def is_allowed(sv: Services, path: str) -> bool:

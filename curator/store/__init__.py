@@ -21,6 +21,9 @@ from curator.store.jobs import JobQueries
 from curator.store.pipeline import PipelineQueries
 from curator.store.review import ReviewQueries
 from curator.store.schema import MIGRATIONS
+from curator.store.types import View, ViewMember, decode_h, encode_h
+
+__all__ = ["Store", "View", "ViewMember", "decode_h", "encode_h", "now"]
 
 
 def _now() -> str:
@@ -93,8 +96,8 @@ class Store(PipelineQueries, ReviewQueries, JobQueries):
         """The migration number this store is at."""
         return self.db.execute("PRAGMA user_version").fetchone()[0]
 
-    def rows(self, sql: str, params: Iterable = ()) -> list[dict]:
-        """Query helper returning dicts (used by reports and tests)."""
+    def _rows(self, sql: str, params: Iterable = ()) -> list[dict]:
+        """Rows of a query as dicts (for the query mixins only)."""
         cur = self.db.execute(sql, tuple(params))
         cols = [c[0] for c in cur.description]
         return [dict(zip(cols, r)) for r in cur.fetchall()]

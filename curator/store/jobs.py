@@ -11,6 +11,7 @@ import time
 from typing import Callable
 
 JOB_STATES = ("queued", "running", "done", "failed", "cancelled")
+FINAL_STATES = JOB_STATES[2:]
 
 
 def _job(row: dict | None) -> dict | None:
@@ -76,7 +77,8 @@ class JobQueries:
     def finish_job(self, job_id: int, state: str, message: str, result=None,
                    log_path: str | None = None) -> None:
         """Settle a running job as done, failed or cancelled."""
-        assert state in ("done", "failed", "cancelled"), state
+        if state not in FINAL_STATES:
+            raise ValueError(f"a job ends as one of {', '.join(FINAL_STATES)}, not {state!r}")
         with self.write() as db:
             db.execute("UPDATE jobs SET state = ?, message = ?, result_json = ?, "
                        "finished_at = ?, progress = CASE WHEN ? = 'done' THEN 1.0 "
@@ -106,7 +108,7 @@ class JobQueries:
         job was enqueued with on_orphan='requeue'. Returns their ids."""
         reaped = []
         with self.write() as db:
-            rows = self.rows("SELECT * FROM jobs WHERE state = 'running'")
+            rows = self._rows("SELECT * FROM jobs WHERE state = 'running'")
             for job in rows:
                 if not is_dead(job):
                     continue
@@ -122,16 +124,16 @@ class JobQueries:
         return reaped
 
     def job(self, job_id: int) -> dict | None:
-        rows = self.rows("SELECT * FROM jobs WHERE id = ?", [job_id])
+        rows = self._rows("SELECT * FROM jobs WHERE id = ?", [job_id])
         return _job(rows[0]) if rows else None
 
     def jobs(self, limit: int = 50, kind: str | None = None) -> list[dict]:
         """Newest first."""
         if kind:
-            rows = self.rows("SELECT * FROM jobs WHERE kind = ? ORDER BY id DESC LIMIT ?",
+            rows = self._rows("SELECT * FROM jobs WHERE kind = ? ORDER BY id DESC LIMIT ?",
                              [kind, limit])
         else:
-            rows = self.rows("SELECT * FROM jobs ORDER BY id DESC LIMIT ?", [limit])
+            rows = self._rows("SELECT * FROM jobs ORDER BY id DESC LIMIT ?", [limit])
         return [_job(r) for r in rows]
 
     # -- training runs (mirrored from run directories) -------------------------------------
@@ -168,7 +170,7 @@ class JobQueries:
                   "count": c} for i, e, c in edges])
 
     def runs(self, limit: int = 100) -> list[dict]:
-        rows = self.rows("SELECT * FROM runs ORDER BY id DESC LIMIT ?", [limit])
+        rows = self._rows("SELECT * FROM runs ORDER BY id DESC LIMIT ?", [limit])
         for r in rows:
             r["config"] = json.loads(r.pop("config_json") or "{}")
             r["summary"] = json.loads(r.pop("summary_json") or "null")
@@ -180,11 +182,11 @@ class JobQueries:
 
     def run_metrics(self, run_id: int, key: str | None = None) -> list[dict]:
         if key:
-            return self.rows("SELECT step, key, value FROM run_metrics WHERE run_id = ? AND "
+            return self._rows("SELECT step, key, value FROM run_metrics WHERE run_id = ? AND "
                              "key = ? ORDER BY step", [run_id, key])
-        return self.rows("SELECT step, key, value FROM run_metrics WHERE run_id = ? "
+        return self._rows("SELECT step, key, value FROM run_metrics WHERE run_id = ? "
                          "ORDER BY step, key", [run_id])
 
     def run_losses(self, run_id: int) -> list[dict]:
-        return self.rows("SELECT set_index, mean_edge, count, export_id FROM set_losses "
+        return self._rows("SELECT set_index, mean_edge, count, export_id FROM set_losses "
                          "WHERE run_id = ? ORDER BY set_index", [run_id])

@@ -2,10 +2,13 @@
 from __future__ import annotations
 
 import json
+from typing import Iterable
+
+from curator.store.types import View, ViewMember, encode_h
 
 
 class PipelineQueries:
-    """Mixed into `Store`: needs `self.db`, `self.write()` and `self.rows()`."""
+    """Mixed into `Store`: needs `self.db`, `self.write()` and `self._rows()`."""
 
     # -- cameras and images (ingest) ---------------------------------------------------------
     def add_cameras(self, cameras: list[tuple[str, str]]) -> None:
@@ -29,7 +32,8 @@ class PipelineQueries:
                  r.mtime_ns, r.sha1, r.error) for r in records]
         with self.write() as db:
             # A changed file invalidates what was measured on it.
-            db.conn.executemany("DELETE FROM image_verdicts WHERE image_id IN (SELECT id FROM images "
+            db.conn.executemany("DELETE FROM image_verdicts WHERE image_id IN (SELECT id FROM "
+                                "images "
                            "WHERE camera_id = ? AND path = ?)", [(camera_id, r[1]) for r in rows])
             db.conn.executemany("DELETE FROM image_stats WHERE image_id IN (SELECT id FROM images "
                            "WHERE camera_id = ? AND path = ?)", [(camera_id, r[1]) for r in rows])
@@ -51,17 +55,17 @@ class PipelineQueries:
     def cameras(self, status: str | None = None) -> list[dict]:
         """Camera rows, optionally only those with a given status."""
         if status is None:
-            return self.rows("SELECT * FROM cameras ORDER BY id")
-        return self.rows("SELECT * FROM cameras WHERE status = ? ORDER BY id", (status,))
+            return self._rows("SELECT * FROM cameras ORDER BY id")
+        return self._rows("SELECT * FROM cameras WHERE status = ? ORDER BY id", (status,))
 
     def camera_images(self, camera_id: str) -> list[dict]:
         """All image rows of a camera in time order (file name order when untimed)."""
-        return self.rows("SELECT * FROM images WHERE camera_id = ? "
+        return self._rows("SELECT * FROM images WHERE camera_id = ? "
                          "ORDER BY taken_at IS NULL, taken_at, path", (camera_id,))
 
     def image_errors(self) -> list[dict]:
         """Every image recorded with an error, with its camera."""
-        return self.rows("SELECT camera_id, path, error FROM images WHERE error IS NOT NULL "
+        return self._rows("SELECT camera_id, path, error FROM images WHERE error IS NOT NULL "
                          "ORDER BY camera_id, path")
 
     # -- camera selection (filter) ---------------------------------------------------------
@@ -106,8 +110,8 @@ class PipelineQueries:
     def selection_inputs(self) -> list[tuple[dict, list[dict]]]:
         """Per filtered camera: its verdict row and its sampled images' stats with sizes."""
         out = []
-        for cv in self.rows("SELECT * FROM camera_verdicts ORDER BY camera_id"):
-            stats = self.rows("SELECT s.*, i.width, i.height FROM image_stats s "
+        for cv in self._rows("SELECT * FROM camera_verdicts ORDER BY camera_id"):
+            stats = self._rows("SELECT s.*, i.width, i.height FROM image_stats s "
                               "JOIN images i ON i.id = s.image_id WHERE i.camera_id = ? "
                               "ORDER BY s.image_id", (cv["camera_id"],))
             out.append((cv, stats))
@@ -115,7 +119,7 @@ class PipelineQueries:
 
     def sampled_images(self, camera_id: str) -> list[dict]:
         """A camera's sampled images with their statistics and verdicts (passing first)."""
-        return self.rows("SELECT i.*, s.lap_var, s.mean_luma, s.sky_frac, s.dyn_score, "
+        return self._rows("SELECT i.*, s.lap_var, s.mean_luma, s.sky_frac, s.dyn_score, "
                          "s.error AS stats_error, v.passed, v.fails FROM image_stats s "
                          "JOIN images i ON i.id = s.image_id "
                          "LEFT JOIN image_verdicts v ON v.image_id = s.image_id "
@@ -132,7 +136,7 @@ class PipelineQueries:
     def stage_summaries(self, stage: str) -> list[dict]:
         """The per-unit summaries a stage left (e.g. singletons per camera)."""
         return [{"key": r["key"], **json.loads(r["summary_json"] or "{}")}
-                for r in self.rows("SELECT key, summary_json FROM stage_state WHERE stage = ? "
+                for r in self._rows("SELECT key, summary_json FROM stage_state WHERE stage = ? "
                                    "ORDER BY key", (stage,))]
 
     @staticmethod
@@ -171,11 +175,11 @@ class PipelineQueries:
     def clustered_cameras(self) -> list[str]:
         """Cameras that have appearance clusters."""
         return [r["camera_id"] for r in
-                self.rows("SELECT DISTINCT camera_id FROM appearance ORDER BY camera_id")]
+                self._rows("SELECT DISTINCT camera_id FROM appearance ORDER BY camera_id")]
 
     def representatives(self, camera_id: str) -> list[dict]:
         """The representative images of a camera (time order), with their descriptors."""
-        return self.rows("SELECT i.*, a.descriptor FROM appearance a "
+        return self._rows("SELECT i.*, a.descriptor FROM appearance a "
                          "JOIN images i ON i.id = a.image_id "
                          "WHERE a.camera_id = ? AND a.is_representative = 1 "
                          "ORDER BY i.taken_at, i.path", (camera_id,))
@@ -183,52 +187,78 @@ class PipelineQueries:
     # -- viewpoint clustering ----------------------------------------------------------------
     def save_views(self, camera_id: str, views: list[dict], version: str,
                    summary: dict) -> None:
-        """Replace a camera's views; each dict has the view columns plus `members` rows."""
+        """Replace a camera's views; each dict has the view columns plus `members` rows
+        (with `H_initial` as an array)."""
         with self.write() as db:
             self._drop_views(db, camera_id)
             for v in views:
-                members = v.pop("members")
+                v = dict(v)
+                members = [{**{k: x for k, x in m.items() if k != "H_initial"},
+                            "h_initial": encode_h(m["H_initial"])} for m in v.pop("members")]
                 view_id = db["views"].insert({**v, "camera_id": camera_id}).last_pk
                 db["view_images"].insert_all([{**m, "view_id": view_id} for m in members])
             self._mark_done(db, "views", camera_id, version, summary)
 
-    def views(self, status: str | None = None, camera_id: str | None = None) -> list[dict]:
-        """View rows, optionally filtered."""
+    def views(self, status: str | None = None, camera_id: str | None = None) -> list[View]:
+        """Views, optionally filtered, in id order."""
         where, args = [], []
         if status:
             where.append("status = ?"), args.append(status)
         if camera_id:
             where.append("camera_id = ?"), args.append(camera_id)
         clause = f"WHERE {' AND '.join(where)}" if where else ""
-        return self.rows(f"SELECT * FROM views {clause} ORDER BY id", args)
+        return [View.from_row(r) for r in self._rows(f"SELECT * FROM views {clause} ORDER BY id",
+                                                     args)]
 
-    def views_by_id(self, ids: list[int]) -> list[dict]:
-        """View rows for the given ids (in that order; missing ids are skipped)."""
-        rows = {r["id"]: r for r in self.rows(
+    def usable_views(self) -> list[View]:
+        """Registered views that were not dropped (`View.usable`), in id order."""
+        return [v for v in self.views() if v.usable]
+
+    def view(self, view_id: int) -> View | None:
+        """One view, or None."""
+        rows = self._rows("SELECT * FROM views WHERE id = ?", (view_id,))
+        return View.from_row(rows[0]) if rows else None
+
+    def views_by_id(self, ids: list[int]) -> list[View]:
+        """Views for the given ids (in that order; missing ids are skipped)."""
+        rows = {r["id"]: r for r in self._rows(
             f"SELECT * FROM views WHERE id IN ({','.join('?' * len(ids))})", ids)} if ids else {}
-        return [rows[i] for i in ids if i in rows]
+        return [View.from_row(rows[i]) for i in ids if i in rows]
 
-    def views_to_register(self) -> list[dict]:
+    def views_to_register(self) -> list[View]:
         """Views the register stage works on: kept ones, and ones it dropped itself (so a
         new setting can take them back); views dropped as too small are left alone."""
-        return self.rows("SELECT * FROM views WHERE status = 'auto' OR registered IS NOT NULL "
-                         "ORDER BY id")
+        return [View.from_row(r) for r in self._rows(
+            "SELECT * FROM views WHERE status = 'auto' OR registered IS NOT NULL ORDER BY id")]
 
-    def view_members(self, view_id: int) -> list[dict]:
-        """A view's images with their registration rows, the reference first."""
-        return self.rows("SELECT vi.*, i.path, i.taken_at, i.width, i.height, i.sha1, c.root "
-                         "FROM view_images vi JOIN images i ON i.id = vi.image_id "
-                         "JOIN views v ON v.id = vi.view_id JOIN cameras c ON c.id = v.camera_id "
-                         "WHERE vi.view_id = ? ORDER BY vi.image_id != v.reference_image_id, "
-                         "i.taken_at, i.path", (view_id,))
+    def view_members(self, view_id: int) -> list[ViewMember]:
+        """A view's images with their registration figures, the reference first."""
+        return [ViewMember.from_row(r) for r in self._rows(
+            "SELECT vi.*, i.path, i.taken_at, i.width, i.height, i.sha1, c.root "
+            "FROM view_images vi JOIN images i ON i.id = vi.image_id "
+            "JOIN views v ON v.id = vi.view_id JOIN cameras c ON c.id = v.camera_id "
+            "WHERE vi.view_id = ? ORDER BY vi.image_id != v.reference_image_id, "
+            "i.taken_at, i.path", (view_id,))]
 
     # -- precise registration ----------------------------------------------------------------
     def save_registration(self, view_id: int, members: list[dict], view: dict,
                           version: str) -> None:
-        """Store per-image refinement results and the view's outcome atomically."""
+        """Store per-image refinement results (`H_refined` as an array or None) and the
+        view's outcome atomically."""
         with self.write() as db:
             for m in members:
-                db["view_images"].update((view_id, m.pop("image_id")), m)
+                row = {k: v for k, v in m.items() if k not in ("image_id", "H_refined")}
+                row["h_refined"] = encode_h(m["H_refined"])
+                db["view_images"].update((view_id, m["image_id"]), row)
             db["views"].update(view_id, view)
             self._mark_done(db, "register", str(view_id), version)
 
+    def verdict_config(self) -> dict | None:
+        """The filter config the stored camera verdicts were made with (None before any)."""
+        rows = self._rows("SELECT config_json FROM camera_verdicts LIMIT 1")
+        return json.loads(rows[0]["config_json"]) if rows else None
+
+    def verdict_codes(self) -> dict[str, str]:
+        """camera id -> the machine-readable reasons of its verdict (comma-separated)."""
+        return {r["camera_id"]: r["codes"] or "" for r in
+                self._rows("SELECT camera_id, codes FROM camera_verdicts")}

@@ -14,7 +14,7 @@ FILTERS = {"to review": "v.status = 'auto' AND v.registered = 1",
 
 
 class ReviewQueries:
-    """Mixed into `Store`: needs `self.db`, `self.write()` and `self.rows()`."""
+    """Mixed into `Store`: needs `self.db`, `self.write()` and `self._rows()`."""
 
     def view_page(self, status: str = "to review", split: str | None = None,
                   order: str = "id", after: tuple | None = None, limit: int = 200) -> list[dict]:
@@ -27,7 +27,7 @@ class ReviewQueries:
             marks = ", ".join("?" * len(after))
             where.append(f"{key} > ({marks})" if len(after) > 1 else f"{key} > ?")
             args += list(after)
-        return self.rows(
+        return self._rows(
             "SELECT v.id, v.camera_id, v.status, v.split, v.reason, v.n_images, v.quality, "
             "i.path AS ref_path, i.sha1 AS ref_sha1, c.root FROM views v "
             "JOIN images i ON i.id = v.reference_image_id JOIN cameras c ON c.id = v.camera_id "
@@ -35,7 +35,7 @@ class ReviewQueries:
 
     def camera_page(self, after: str | None = None, limit: int = 200) -> list[dict]:
         """One page of the cameras grid by id, each with its verdict and a sample image."""
-        return self.rows(
+        return self._rows(
             "SELECT c.id, c.status, c.reason, c.n_images, c.root, cv.n_sampled, cv.n_passed, "
             "(SELECT i.path FROM image_stats s JOIN images i ON i.id = s.image_id "
             " LEFT JOIN image_verdicts v ON v.image_id = s.image_id "
@@ -59,12 +59,12 @@ class ReviewQueries:
 
     def stage_runs(self, limit: int = 50) -> list[dict]:
         """The most recent stage runs."""
-        return self.rows("SELECT * FROM stage_runs ORDER BY id DESC LIMIT ?", (limit,))
+        return self._rows("SELECT * FROM stage_runs ORDER BY id DESC LIMIT ?", (limit,))
 
     # -- decisions ---------------------------------------------------------------------------
     def decisions(self, view_id: int) -> list[dict]:
         """Every decision on a view, oldest first."""
-        return self.rows("SELECT * FROM decisions WHERE view_id = ? ORDER BY id", (view_id,))
+        return self._rows("SELECT * FROM decisions WHERE view_id = ? ORDER BY id", (view_id,))
 
     def record_decision(self, view_id: int, make_row: Callable[[list[dict]], dict | None],
                         fold: Callable[[list[dict]], dict]) -> dict | None:
@@ -95,7 +95,7 @@ class ReviewQueries:
 
     def reviewed(self) -> tuple[set[str], set[int]]:
         """(cameras, views) a person has decided on: the pipeline never recomputes them."""
-        rows = self.rows("SELECT DISTINCT v.camera_id, v.id FROM decisions d "
+        rows = self._rows("SELECT DISTINCT v.camera_id, v.id FROM decisions d "
                          "JOIN views v ON v.id = d.view_id")
         return {r["camera_id"] for r in rows}, {r["id"] for r in rows}
 
@@ -111,10 +111,17 @@ class ReviewQueries:
                                         batch_size=5000)
             return export_id
 
+    def exports(self) -> list[dict]:
+        """Recorded exports, newest first ({id, path, params, counts, created_at})."""
+        return [{"id": r["id"], "path": r["path"], "created_at": r["created_at"],
+                 "params": json.loads(r["params_json"] or "{}"),
+                 "counts": json.loads(r["counts_json"] or "{}")}
+                for r in self._rows("SELECT * FROM exports ORDER BY id DESC")]
+
     def decision_ids(self, view_ids: list[int]) -> list[int]:
         """Ids of the decisions on these views (what an export was based on)."""
         if not view_ids:
             return []
         marks = ",".join("?" * len(view_ids))
-        return [r["id"] for r in self.rows(
+        return [r["id"] for r in self._rows(
             f"SELECT id FROM decisions WHERE view_id IN ({marks}) ORDER BY id", view_ids)]

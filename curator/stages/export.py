@@ -14,24 +14,33 @@ import hashlib
 import json
 import os
 import shutil
-from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from curator.cache import cache_root
-from curator.config import to_dict
-from curator.store import Store
+from curator.stages.base import Input, Stage, StageContext, StageResult
+from curator.store import Store, View, ViewMember
+from curator.workspace import Workspace
+from pipeline.config import ConfigError, section, setting, to_dict
 from pipeline.contact_sheet import write_png
-from pipeline.detect import (HessianConfig, SamplingConfig, hessian_points, representative_image,
-                             sample_points, sift_points)
+from pipeline.detect import (
+    HessianConfig,
+    SamplingConfig,
+    hessian_points,
+    representative_image,
+    sample_points,
+    sift_points,
+)
 from pipeline.imageio import FULL, read_gray
+from pipeline.patches import PATCH, collisions, cut_view, draw_points, laf, patch_sheet
 from pipeline.patchfile import save_brown, save_patches, to_brown
-from pipeline.patches import collisions, cut_view, draw_points, laf, patch_sheet
+
+FILES = {"train": "train_patches.pt", "test": "test_patches.pt", "brown": "train_brown.pt",
+         "manifest": "manifest.json"}  # the export's file names, here and nowhere else
 
 
-class ExportError(ValueError):
+class ExportError(ConfigError):
     """An export that cannot be made; the message says why and what to do."""
 
 
@@ -39,62 +48,53 @@ class ExportError(ValueError):
 class ExportConfig:
     """Settings of the export stage."""
 
-    method: str = "hessian"      # train centres: hessian (2020, deterministic) or sampling (2019)
-    detector: HessianConfig = field(default_factory=HessianConfig)
-    sampling: SamplingConfig = field(default_factory=SamplingConfig)
-    sets_total: int = 30000      # with method=sampling: sets over all views, by view area
-    test_images: int = 10        # the test file uses the first 10 images of each test view
-    test_views: int = 0          # when nothing was reviewed: hold out this many views as test
+    method: str = setting("hessian", choices=("hessian", "sampling"))  # train centres:
+    #                              hessian (2020, deterministic) or sampling (2019)
+    detector: HessianConfig = section(HessianConfig)
+    sampling: SamplingConfig = section(SamplingConfig)
+    sets_total: int = setting(30000, lo=1)  # with method=sampling: sets over all views, by area
+    test_images: int = setting(10, lo=2)  # the test file uses the first 10 images of a test view
+    test_views: int = setting(0, lo=0)  # when nothing was reviewed: hold out this many as test
     collisions: bool = False     # also store, per set, the colliding sets of its view
-    brown_pairs: int = 0         # > 0: also write train_brown.pt with this many test pairs
-    seed: int = 0                # angles, sampling and held-out views
+    brown_pairs: int = setting(0, lo=0)  # > 0: also write train_brown.pt with this many pairs
+    seed: int = setting(0, lo=0)  # angles, sampling and held-out views
 
 
-@dataclass(frozen=True)
-class ExportResult:
-    """What an export wrote."""
-
-    path: str
-    counts: dict
-    note: str
-
-
-def select_views(store: Store, cfg: ExportConfig) -> tuple[list[dict], list[dict], str]:
+def select_views(store: Store, cfg: ExportConfig) -> tuple[list[View], list[View], str]:
     """(train views, test views, a note on how they were chosen)."""
-    views = [v for v in store.views() if v["registered"] == 1 and v["status"] != "dropped"]
-    reviewed = [v for v in views if v["status"] in ("accepted", "rejected") or
-                v["split"] != "none"]
+    views = store.usable_views()
+    reviewed = [v for v in views if v.status in ("accepted", "rejected") or v.split != "none"]
     if reviewed:
-        test = [v for v in views if v["split"] == "test" and v["status"] != "rejected"]
-        train = [v for v in views if v["status"] == "accepted" and v["split"] != "test"]
+        test = [v for v in views if v.split == "test" and v.status != "rejected"]
+        train = [v for v in views if v.status == "accepted" and v.split != "test"]
         return train, test, f"reviewed: {len(train)} accepted train views, {len(test)} test views"
     rng = np.random.default_rng(cfg.seed)
-    held = set(rng.choice([v["id"] for v in views], min(cfg.test_views, len(views)),
+    held = set(rng.choice([v.id for v in views], min(cfg.test_views, len(views)),
                           replace=False).tolist()) if views and cfg.test_views else set()
-    return ([v for v in views if v["id"] not in held], [v for v in views if v["id"] in held],
+    return ([v for v in views if v.id not in held], [v for v in views if v.id in held],
             f"nothing was reviewed: all {len(views)} registered views exported "
             f"({len(held)} held out as test by seed {cfg.seed})")
 
 
-def view_names(views: list[dict]) -> dict[int, str]:
+def view_names(views: list[View]) -> dict[int, str]:
     """Folder name per view: `<camID>`, or `<camID>_<k>` when a camera has several."""
     per_cam: dict[str, list[int]] = {}
-    for v in sorted(views, key=lambda v: v["id"]):
-        per_cam.setdefault(v["camera_id"], []).append(v["id"])
+    for v in sorted(views, key=lambda v: v.id):
+        per_cam.setdefault(v.camera_id, []).append(v.id)
     return {vid: cam if len(ids) == 1 else f"{cam}_{k}" for cam, ids in per_cam.items()
             for k, vid in enumerate(ids)}
 
 
-def _members(store: Store, view: dict, limit: int | None) -> list[dict]:
-    return [m for m in store.view_members(view["id"]) if m["status"] == "ok"][:limit]
+def _members(store: Store, view: View, limit: int | None) -> list[ViewMember]:
+    return [m for m in store.view_members(view.id) if m.status == "ok"][:limit]
 
 
-def _load(store: Store, view: dict, limit: int | None):
+def _load(store: Store, ws: Workspace, view: View, limit: int | None):
     members = _members(store, view, limit)
-    grays = [read_gray(os.path.join(m["root"], m["path"]), FULL) for m in members]
-    Hs = [np.array(json.loads(m["h_refined"])).reshape(3, 3) for m in members]
-    mask = cv2.imread(os.path.join(cache_root(store.path), view["mask_path"]),
-                      cv2.IMREAD_GRAYSCALE) if view["mask_path"] else None
+    grays = [read_gray(m.file, FULL) for m in members]
+    Hs = [m.H_refined for m in members]
+    mask = cv2.imread(ws.resolve(view.mask_path), cv2.IMREAD_GRAYSCALE) \
+        if view.mask_path else None
     return members, grays, Hs, mask
 
 
@@ -114,25 +114,25 @@ def _cut(grays, Hs, mask, cfg: ExportConfig, rng, test: bool, n_sample: int):
     return sets, pts[kept], angles[kept]
 
 
-def _write_split(store, views, names, cfg, rng, test, out, sets_rows, progress):
+def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progress):
     """Cut every view of one file, write the file, the view folders and the pictures."""
     if not views:
         return 0
     limit = cfg.test_images if test else None
     # Sizes come from the store: only one view's images are in memory at a time.
-    rows = {v["id"]: _members(store, v, limit) for v in views}
+    rows = {v.id: _members(store, v, limit) for v in views}
     n_imgs = max(len(r) for r in rows.values())
-    area = sum(r[0]["width"] * r[0]["height"] for r in rows.values())
-    views = sorted(views, key=lambda v: names[v["id"]])
-    all_names = [names[v["id"]] for v in views]
+    area = sum(r[0].width * r[0].height for r in rows.values())
+    views = sorted(views, key=lambda v: names[v.id])
+    all_names = [names[v.id] for v in views]
     blocks, lafs, cams, masks, coll = [], [], [], [], []
     for cam_idx, v in enumerate(progress(views, len(views))):
-        members, grays, Hs, mask = _load(store, v, limit)
-        name = names[v["id"]]
+        members, grays, Hs, mask = _load(store, ws, v, limit)
+        name = names[v.id]
         sets, pts, angles = _cut(grays, Hs, mask, cfg, rng, test,
                                  round(cfg.sets_total * grays[0].size / area))
         padded = np.zeros((len(sets), n_imgs, 1, *sets.shape[2:]) if len(sets) else
-                          (0, n_imgs, 1, 96, 96), np.uint8)
+                          (0, n_imgs, 1, PATCH, PATCH), np.uint8)
         padded[:, :len(grays), 0] = sets
         blocks.append(padded)
         lafs.append(laf(pts))
@@ -143,19 +143,19 @@ def _write_split(store, views, names, cfg, rng, test, out, sets_rows, progress):
         base = len(coll)
         if cfg.collisions:
             coll += [[base + j for j in c] for c in collisions(pts)]
-        sets_rows += [{"view_id": v["id"], "split": "test" if test else "train", "x": float(x),
+        sets_rows += [{"view_id": v.id, "split": "test" if test else "train", "x": float(x),
                        "y": float(y), "scale": float(s), "angle": float(a),
                        "method": "sift" if test else cfg.method}
                       for (x, y, s), a in zip(pts, angles)]
         _write_view_folder(out, "Test" if test else "Train", name, members, Hs, mask)
         write_png(os.path.join(out, "sheets", f"{name}_sets.png"), patch_sheet(sets))
         write_png(os.path.join(out, "sheets", f"{name}_points.png"), draw_points(grays[0], pts))
-    path = os.path.join(out, "test_patches.pt" if test else "train_patches.pt")
+    path = os.path.join(out, FILES["test" if test else "train"])
     ps, masks_all = np.concatenate(blocks), np.concatenate(masks)
     save_patches(path, ps, np.concatenate(lafs), np.concatenate(cams), all_names, masks_all,
                  coll if cfg.collisions else None)
     if cfg.brown_pairs and not test:
-        save_brown(os.path.join(out, "train_brown.pt"),
+        save_brown(os.path.join(out, FILES["brown"]),
                    *to_brown(ps[:, :, 0], masks_all, cfg.brown_pairs, rng))
     return len(ps)
 
@@ -166,8 +166,8 @@ def _write_view_folder(out, split, name, members, Hs, mask):
     folder = os.path.join(out, split, name)
     os.makedirs(folder, exist_ok=True)
     for m, H in zip(members, Hs):
-        fname = os.path.basename(m["path"])
-        shutil.copyfile(os.path.join(m["root"], m["path"]), os.path.join(folder, fname))
+        fname = os.path.basename(m.path)
+        shutil.copyfile(m.file, os.path.join(folder, fname))
         if m is not members[0]:
             np.savetxt(os.path.join(folder, os.path.splitext(fname)[0]), H / H[2, 2])
     os.makedirs(os.path.join(out, "Masks"), exist_ok=True)
@@ -183,12 +183,10 @@ def _sha256(path: str) -> str:
     return h.hexdigest()
 
 
-def run_export(store: Store, out: str, cfg: ExportConfig = ExportConfig(),
-               overwrite: bool = False,
-               progress: Callable[[Iterable, int], Iterable] = lambda it, n: it) -> ExportResult:
-    """Write the AMOS Patches export of the store's views into the folder `out`."""
-    out = os.path.abspath(out)
-    if os.path.exists(out) and not overwrite:
+def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResult:
+    """Write the AMOS Patches export of the store's views into the folder `out` (input)."""
+    out = os.path.abspath(ctx.inputs.get("out") or ctx.workspace.default_export())
+    if os.path.exists(out) and not ctx.inputs.get("overwrite"):
         raise ExportError(f"{out} exists; pass --overwrite to replace it")
     train, test, note = select_views(store, cfg)
     if not train and not test:
@@ -200,20 +198,32 @@ def run_export(store: Store, out: str, cfg: ExportConfig = ExportConfig(),
     os.makedirs(partial)
     rng = np.random.default_rng(cfg.seed)
     sets_rows: list[dict] = []
-    n_train = _write_split(store, train, names, cfg, rng, False, partial, sets_rows, progress)
-    n_test = _write_split(store, test, names, cfg, rng, True, partial, sets_rows, progress)
+    n_train = _write_split(store, ctx.workspace, train, names, cfg, rng, False, partial,
+                           sets_rows, ctx.progress)
+    n_test = _write_split(store, ctx.workspace, test, names, cfg, rng, True, partial,
+                          sets_rows, ctx.progress)
     counts = {"train_views": len(train), "test_views": len(test), "train_sets": n_train,
               "test_sets": n_test}
     manifest = {"format": "amos-curator-export/1", "note": note, "config": to_dict(cfg),
                 "counts": counts,
-                "views": {names[v["id"]]: {"view_id": v["id"], "camera": v["camera_id"],
-                                           "split": "test" if v in test else "train"}
+                "views": {names[v.id]: {"view_id": v.id, "camera": v.camera_id,
+                                        "split": "test" if v in test else "train"}
                           for v in train + test},
-                "decisions_used": store.decision_ids([v["id"] for v in train + test]),
+                "decisions_used": store.decision_ids([v.id for v in train + test]),
                 "files": {os.path.relpath(p, partial): _sha256(p)
                           for p in sorted(_walk(partial))}}
-    with open(os.path.join(partial, "manifest.json"), "w") as f:
+    with open(os.path.join(partial, FILES["manifest"]), "w") as f:
         json.dump(manifest, f, indent=2)
+    _replace(partial, out)
+    store.record_export(out, to_dict(cfg), counts, sets_rows)
+    return StageResult(len(train) + len(test), len(train) + len(test),
+                       {"path": out, **counts, "note": note},
+                       f"{n_train} train sets from {len(train)} views, {n_test} test sets "
+                       f"from {len(test)} views -> {out}\n  {note}")
+
+
+def _replace(partial: str, out: str) -> None:
+    """Move the finished export into place (the old one goes only once the new one is in)."""
     if os.path.exists(out):
         old = f"{out}.old-{os.getpid()}"
         os.replace(out, old)
@@ -221,11 +231,25 @@ def run_export(store: Store, out: str, cfg: ExportConfig = ExportConfig(),
         shutil.rmtree(old)
     else:
         os.replace(partial, out)
-    store.record_export(out, to_dict(cfg), counts, sets_rows)
-    return ExportResult(out, counts, note)
+
+
+def read_manifest(folder: str) -> dict | None:
+    """The manifest of an export folder, or None when it has none (or an unreadable one)."""
+    try:
+        with open(os.path.join(folder, FILES["manifest"])) as f:
+            return json.load(f)
+    except (OSError, json.JSONDecodeError):
+        return None
 
 
 def _walk(root: str):
     for d, _, fs in os.walk(root):
         for f in fs:
             yield os.path.join(d, f)
+
+
+STAGE = Stage("export", 60, ExportConfig, run_export, "AMOS Patches files, AMOS Views folders "
+              "and manifest", unit="view", in_run_all=False,
+              parallel=False,
+              inputs=(Input("out", "path", "export folder (default: export/ beside the store)"),
+                      Input("overwrite", "flag", "replace an existing export")))

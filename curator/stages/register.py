@@ -3,23 +3,18 @@ the acceptance tests, and the view's usable-pixel mask. As in the thesis a view 
 failed image is dropped; `on_failure="image"` drops only the failed images instead."""
 from __future__ import annotations
 
-import json
-import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from curator.cache import cache_path, cache_root
-from curator.executor import Executor
-from curator.stage import Progress, StageResult, run_units
+from curator.stages.base import Stage, StageContext, StageResult, run_units
 from curator.store import Store
-from curator.views_stage import h_json
+from pipeline.config import section, setting
 from pipeline.contact_sheet import write_png
 from pipeline.imageio import FULL, ImageError, read_gray
 from pipeline.register import EccConfig, prepare_reference, refine_pair
 from pipeline.view_mask import MaskConfig, view_mask
 from pipeline.warp import warp_to_reference
-
 
 VERSION = 3  # bump when a code change alters this stage's results
 
@@ -28,14 +23,11 @@ VERSION = 3  # bump when a code change alters this stage's results
 class RegisterConfig:
     """Settings of the register stage."""
 
-    ecc: EccConfig = field(default_factory=EccConfig)
-    mask: MaskConfig = field(default_factory=MaskConfig)
-    on_failure: str = "view"  # "view": drop the whole view (thesis); "image": drop the image
-    min_images: int = 10      # with on_failure="image", a view keeps at least this many
-
-    def __post_init__(self):
-        if self.on_failure not in ("view", "image"):
-            raise ValueError(f"on_failure must be 'view' or 'image', not {self.on_failure!r}")
+    ecc: EccConfig = section(EccConfig)
+    mask: MaskConfig = section(MaskConfig)
+    on_failure: str = setting("view", choices=("view", "image"))  # "view": drop the whole
+    #                              view (thesis); "image": drop only the failed images
+    min_images: int = setting(10, lo=1)  # with on_failure="image", a view keeps at least this
 
 
 def _register_view(view_id, members, cfg: RegisterConfig, mask_file):
@@ -43,21 +35,21 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file):
     grays, Hs = [], []
     for m in members:
         try:
-            grays.append(read_gray(os.path.join(m["root"], m["path"]), FULL))
+            grays.append(read_gray(m.file, FULL))
         except ImageError as exc:
-            return None, f"image {m['image_id']} unreadable: {exc}", mask_file
-        Hs.append(np.array(json.loads(m["h_initial"])).reshape(3, 3))
+            return None, f"image {m.image_id} unreadable: {exc}", mask_file
+        Hs.append(m.H_initial)
     ref = grays[0]
     size = (ref.shape[1], ref.shape[0])
     warped = [warp_to_reference(g, H, size) for g, H in zip(grays, Hs)]
     mask = view_mask([w for w, _ in warped], [c for _, c in warped], cfg.mask)
-    results = [{"image_id": members[0]["image_id"], "h_refined": h_json(np.eye(3)),
+    results = [{"image_id": members[0].image_id, "H_refined": np.eye(3),
                 "ecc_rho": 1.0, "corner_err": 0.0, "status": "ok", "reason": None}]
     target = prepare_reference(ref, mask, cfg.ecc)
     for m, g, H0 in zip(members[1:], grays[1:], Hs[1:]):
         r = refine_pair(target, g, H0, cfg=cfg.ecc)
-        results.append({"image_id": m["image_id"], "h_refined": h_json(r.H) if r.H is not None
-                        else None, "ecc_rho": r.rho, "corner_err": r.shift_px,
+        results.append({"image_id": m.image_id, "H_refined": r.H, "ecc_rho": r.rho,
+                        "corner_err": r.shift_px,
                         "status": "ok" if r.ok else "failed", "reason": r.reason or None})
     write_png(mask_file, mask)
     return results, None, mask_file
@@ -83,33 +75,32 @@ def _outcome(results, error, mask_file, cfg: RegisterConfig):
     return results, view
 
 
-def run_register(store: Store, cfg: RegisterConfig = RegisterConfig(),
-                 executor: Executor | None = None,
-                 progress: Progress = lambda it, n: it) -> StageResult:
+def run_register(store: Store, cfg: RegisterConfig, ctx: StageContext) -> StageResult:
     """Refine and check every kept view's registration, and compute its mask."""
-    root = cache_root(store.path)
+    ws = ctx.workspace
     _, reviewed = store.reviewed()  # a person's decisions are never recomputed away
     units = []
     for v in store.views_to_register():
-        if v["id"] in reviewed:
+        if v.id in reviewed:
             continue
-        members = store.view_members(v["id"])
-        tag = ",".join(str(m["image_id"]) for m in members)
-        mask_file = cache_path(root, "masks", f"{v['id']}.png")
-        units.append((str(v["id"]), tag, (v["id"], members, cfg, mask_file)))
+        members = store.view_members(v.id)
+        tag = ",".join(str(m.image_id) for m in members)
+        units.append((str(v.id), tag, (v.id, members, cfg, ws.ensure(ws.mask_file(v.id)))))
 
     def save(key, result, version):
         results, error, mask_file = result
         # The store keeps paths relative to its cache, so a store can be moved with it.
-        rows, view = _outcome(results, error, os.path.relpath(mask_file, root), cfg)
+        rows, view = _outcome(results, error, ws.relative(mask_file), cfg)
         store.save_registration(int(key), rows, view, version)
 
     def summarize():
         views = store.views()
-        return {"registered": sum(1 for v in views if v["registered"] == 1 and
-                                  v["status"] != "dropped"),
-                "dropped": sum(1 for v in views if v["status"] == "dropped" and
-                               v["registered"] == 0)}
+        return {"registered": sum(1 for v in views if v.usable),
+                "dropped": sum(1 for v in views if v.status == "dropped" and
+                               v.registered == 0)}
 
-    return run_units(store, "register", VERSION, cfg, units, _register_view, save, executor, progress,
-                     summarize)
+    return run_units(store, STAGE, VERSION, cfg, units, _register_view, save, ctx, summarize)
+
+
+STAGE = Stage("register", 50, RegisterConfig, run_register, "precise registration (ECC) of "
+              "every kept view, and its mask", unit="view")

@@ -3,21 +3,18 @@ viewpoint clustering; the largest view is kept (status `auto`), the others are s
 `dropped` with the reason, so the split of a switching camera stays visible."""
 from __future__ import annotations
 
-import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from curator.cache import cache_path, cache_root, load_features, save_features
-from curator.config import fingerprint
-from curator.executor import Executor
-from curator.stage import Progress, StageResult, run_units
+from curator.stages.base import Stage, StageContext, StageResult, run_units
 from curator.store import Store
+from curator.workspace import load_features, save_features
+from pipeline.config import fingerprint, section
 from pipeline.imageio import FULL, ImageError, read_gray
 from pipeline.register import FeatureConfig, sift_features
 from pipeline.viewpoints import ViewpointConfig, greedy_viewpoints, reduce_view, typicality
-
 
 VERSION = 3  # bump when a code change alters this stage's results
 
@@ -26,13 +23,8 @@ VERSION = 3  # bump when a code change alters this stage's results
 class ViewsConfig:
     """Settings of the views stage."""
 
-    features: FeatureConfig = field(default_factory=FeatureConfig)
-    viewpoints: ViewpointConfig = field(default_factory=ViewpointConfig)
-
-
-def h_json(H) -> str:
-    """A homography as JSON text (9 numbers, row-major)."""
-    return json.dumps([round(float(v), 10) for v in H.ravel()])
+    features: FeatureConfig = section(FeatureConfig)
+    viewpoints: ViewpointConfig = section(ViewpointConfig)
 
 
 def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, feature_dir):
@@ -46,7 +38,7 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
                 f = sift_features(read_gray(os.path.join(root, rel), FULL), cfg.features)
             except ImageError:
                 continue
-            save_features(cache_path(path), f)
+            save_features(path, f)
         ids.append(image_id)
         feats.append(f)
         desc.append(d)
@@ -66,7 +58,7 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
         views.append({"reference_image_id": ids[cl.reference], "status": "auto" if keep
                       else "dropped", "reason": reason, "n_found": len(cl.members),
                       "n_images": len(chosen), "members": [
-                          {"image_id": ids[i], "h_initial": h_json(cl.members[i].H),
+                          {"image_id": ids[i], "H_initial": cl.members[i].H,
                            "inliers": cl.members[i].inliers, "sad": cl.members[i].sad,
                            "corner_px": cl.members[i].corner_px, "status": "pending"}
                           for i in chosen]})
@@ -75,10 +67,9 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
                    "kept": sum(v["status"] == "auto" for v in views)}
 
 
-def run_views(store: Store, cfg: ViewsConfig = ViewsConfig(), executor: Executor | None = None,
-              progress: Progress = lambda it, n: it) -> StageResult:
+def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
     """Cluster the representatives of every clustered camera into viewpoints."""
-    feature_dir = os.path.join(cache_root(store.path), "features", fingerprint(cfg.features))
+    settings = fingerprint(cfg.features)
     cams = {c["id"]: c for c in store.cameras("kept")}
     reviewed, _ = store.reviewed()  # a person's decisions are never recomputed away
     units = []
@@ -88,9 +79,9 @@ def run_views(store: Store, cfg: ViewsConfig = ViewsConfig(), executor: Executor
         rows = store.representatives(camera_id)
         reps = [(r["id"], r["path"]) for r in rows]
         desc = [np.frombuffer(r["descriptor"], np.float32) for r in rows]
-        units.append((camera_id, fingerprint(reps), (camera_id, cams[camera_id]["root"], reps,
-                                                     desc, cfg,
-                                                     os.path.join(feature_dir, camera_id))))
+        folder = ctx.workspace.feature_dir(settings, camera_id)
+        units.append((camera_id, fingerprint(reps),
+                      (camera_id, cams[camera_id]["root"], reps, desc, cfg, folder)))
 
     def save(camera_id, result, version):
         views, summary = result
@@ -102,5 +93,8 @@ def run_views(store: Store, cfg: ViewsConfig = ViewsConfig(), executor: Executor
                 "singletons": sum(x["singletons"] for x in s),
                 "views_kept": sum(x["kept"] for x in s)}
 
-    return run_units(store, "views", VERSION, cfg, units, _camera_views, save, executor, progress,
-                     summarize)
+    return run_units(store, STAGE, VERSION, cfg, units, _camera_views, save, ctx, summarize)
+
+
+STAGE = Stage("views", 40, ViewsConfig, run_views, "viewpoint clustering (SIFT + MAGSAC, "
+              "greedy) of each camera's representatives")

@@ -3,17 +3,16 @@ to the centroids become the camera's representatives."""
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from curator.stage import Progress, StageResult, run_units
-from curator.executor import Executor
+from curator.stages.base import Stage, StageContext, StageResult, run_units
 from curator.store import Store
 from pipeline.appearance import AppearanceConfig, cluster_representatives, describe_image
+from pipeline.config import section
 from pipeline.filters import repeated_frames
 from pipeline.imageio import ImageError, read_gray
-
 
 VERSION = 1  # bump when a code change alters this stage's results
 
@@ -22,7 +21,7 @@ VERSION = 1  # bump when a code change alters this stage's results
 class ClusterConfig:
     """Settings of the cluster stage."""
 
-    appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
+    appearance: AppearanceConfig = section(AppearanceConfig)
     model_path: str = ""  # optional TorchScript global-descriptor model (local file)
 
 
@@ -49,9 +48,7 @@ def _describe_camera(root: str, images: list[tuple[int, str]], cfg: ClusterConfi
     return ids, desc.astype(np.float32), labels, set(reps), failed
 
 
-def run_cluster(store: Store, cfg: ClusterConfig = ClusterConfig(),
-                executor: Executor | None = None,
-                progress: Progress = lambda it, n: it) -> StageResult:
+def run_cluster(store: Store, cfg: ClusterConfig, ctx: StageContext) -> StageResult:
     """Cluster every kept camera not yet clustered with these settings on these files."""
     kept = {c["id"]: c for c in store.cameras("kept")}
     reviewed, _ = store.reviewed()  # a person's decisions are never recomputed away
@@ -81,5 +78,8 @@ def run_cluster(store: Store, cfg: ClusterConfig = ClusterConfig(),
         s = store.stage_summaries("cluster")
         return {"cameras": len(s), "representatives": sum(x["representatives"] for x in s)}
 
-    return run_units(store, "cluster", VERSION, cfg, units, _describe_camera, save, executor, progress,
-                     summarize)
+    return run_units(store, STAGE, VERSION, cfg, units, _describe_camera, save, ctx, summarize)
+
+
+STAGE = Stage("cluster", 30, ClusterConfig, run_cluster, "appearance clustering (global "
+              "descriptor + K-means) of kept cameras")

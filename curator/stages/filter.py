@@ -1,4 +1,4 @@
-"""The filter stage: per-camera sample statistics (f1..f5) and the camera-selection verdict.
+"""The `filter` stage: per-camera sample statistics (f1..f5) and the camera-selection verdict.
 
 Statistics are computed once per camera and settings fingerprint; `rethreshold` re-derives
 every verdict from the stored numbers without touching a pixel.
@@ -6,24 +6,20 @@ every verdict from the stored numbers without touching a pixel.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
-from typing import Callable, Iterable
+from dataclasses import asdict
 
-from curator.config import to_dict
-from curator.executor import Executor, SerialExecutor
+from curator.stages.base import Input, Stage, StageContext, StageResult
 from curator.store import Store, now
-from pipeline.filters import (FilterConfig, ImageStats, camera_statistics, camera_verdict,
-                              image_verdict, repeated_frames, sample_images)
-
-
-@dataclass(frozen=True)
-class SelectionResult:
-    """What one filter run did."""
-
-    n_cameras: int
-    n_computed: int  # cameras whose pixels were (re)measured
-    n_kept: int
-    n_rejected: int
+from pipeline.config import to_dict
+from pipeline.filters import (
+    FilterConfig,
+    ImageStats,
+    camera_statistics,
+    camera_verdict,
+    image_verdict,
+    repeated_frames,
+    sample_images,
+)
 
 
 def _camera_task(args):
@@ -66,9 +62,11 @@ def _config_json(cfg: FilterConfig) -> str:
     return json.dumps(to_dict(cfg), sort_keys=True)
 
 
-def run_filter(store: Store, cfg: FilterConfig = FilterConfig(), executor: Executor | None = None,
-               progress: Callable[[Iterable, int], Iterable] = lambda it, n: it) -> SelectionResult:
-    """Measure every camera not yet measured with these settings, then decide all of them."""
+def run_filter(store: Store, cfg: FilterConfig, ctx: StageContext) -> StageResult:
+    """Measure every camera not yet measured with these settings, then decide all of them
+    (with the `rethreshold` input: only decide again, from the stored numbers)."""
+    if ctx.inputs.get("rethreshold"):
+        return rethreshold(store, cfg)
     started = now()
     version = cfg.stats.fingerprint()
     cameras = store.cameras()
@@ -79,17 +77,17 @@ def run_filter(store: Store, cfg: FilterConfig = FilterConfig(), executor: Execu
             continue
         plans[cam["id"]] = (counts, by_id)
         jobs.append((cam["id"], cam["root"], sample, cfg.stats))
-    for camera_id, stats in progress((executor or SerialExecutor()).map(_camera_task, jobs),
-                                     len(jobs)):
+    for camera_id, stats in ctx.progress(ctx.executor.map(_camera_task, jobs), len(jobs)):
         counts, by_id = plans[camera_id]
         sizes = {i: (by_id[i]["width"], by_id[i]["height"]) for i in by_id}
         verdict_rows, cam = _verdicts(stats, sizes, counts, cfg)
         stat_rows = [{**asdict(s), "stats_version": version} for s in stats]
         store.save_camera_selection(camera_id, stat_rows, verdict_rows,
                                     {**cam, "stats_version": version})
+        ctx.check_cancel()
     rethreshold(store, cfg)  # cameras measured earlier may have been judged by other thresholds
     result = _summary(store, len(cameras), len(jobs))
-    store.record_stage_run("filter", to_dict(cfg), started, result.__dict__)
+    store.record_stage_run("filter", to_dict(cfg), started, result.summary)
     return result
 
 
@@ -105,13 +103,20 @@ def judge(inputs: list[tuple[dict, list[dict]]], cfg: FilterConfig) -> list[tupl
     return results
 
 
-def rethreshold(store: Store, cfg: FilterConfig) -> SelectionResult:
+def rethreshold(store: Store, cfg: FilterConfig) -> StageResult:
     """Re-derive all verdicts from stored statistics with `cfg.thresholds` (no decoding)."""
     store.save_rethreshold(judge(store.selection_inputs(), cfg))
     return _summary(store, len(store.cameras()), 0)
 
 
-def _summary(store: Store, n_cameras: int, n_computed: int) -> SelectionResult:
-    kept = len(store.cameras("kept"))
-    rejected = len(store.cameras("rejected"))
-    return SelectionResult(n_cameras, n_computed, kept, rejected)
+def _summary(store: Store, n_cameras: int, n_computed: int) -> StageResult:
+    kept, rejected = len(store.cameras("kept")), len(store.cameras("rejected"))
+    return StageResult(n_cameras, n_computed, {"cameras": n_cameras, "kept": kept,
+                                               "rejected": rejected},
+                       f"{n_cameras} cameras, {n_computed} measured now; "
+                       f"kept {kept}, rejected {rejected}")
+
+
+STAGE = Stage("filter", 20, FilterConfig, run_filter, "automatic filters f1..f5 and camera "
+              "selection", inputs=(Input("rethreshold", "flag", "only re-apply thresholds to "
+                                         "stored statistics (no decoding)"),))

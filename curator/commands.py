@@ -1,0 +1,235 @@
+"""The commands of `amos-curator` that are not stages: `synth`, `serve`, `train`,
+`worker`, `config` and `report` (parsers and handlers), and what every command shares."""
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+from tqdm import tqdm
+
+from curator.executor import make_executor
+from curator.report import (
+    format_report,
+    format_views_report,
+    selection_report,
+    selection_sheet,
+    views_report,
+)
+from curator.stages.registry import STAGES
+from curator.store import Store
+from pipeline.config import ConfigError, describe, override, to_dict
+from pipeline.synth import SynthConfig, generate_archive
+from trainer.config import TrainConfig, presets
+
+
+def progress_bar(desc: str, unit: str = "camera"):
+    """A tqdm progress hook for stages (hidden for a single unit)."""
+    return lambda it, n: tqdm(it, total=n, desc=desc, unit=unit, file=sys.stderr,
+                              disable=None if n > 1 else True)
+
+
+def open_store(path: str, create: bool = False) -> Store:
+    """The store at `path`; only commands that create stores may start a new one, so a
+    mistyped --db is an error instead of a new empty store."""
+    if not create and not os.path.exists(path):
+        raise ConfigError(f"no store at {path} (run `amos-curator ingest` or `run-all` "
+                          "first, or check --db)")
+    folder = os.path.dirname(os.path.abspath(path))
+    if create and not os.path.isdir(folder):
+        raise ConfigError(f"no folder {folder} for the store {path}")
+    return Store(path)
+
+
+def add_parsers(sub, db, stage_names: list[str]) -> None:
+    """The sub-commands of this module (`db(parser)` adds the --db option)."""
+    p = sub.add_parser("serve", help="the review web app on the store")
+    db(p)
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to bind (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=7860)
+    p.add_argument("--auth", default=None, metavar="USER:PASSWORD",
+                   help="require a login (or give a file holding USER:PASSWORD with @FILE)")
+    p.add_argument("--export", default=None, help="export folder the app may also serve")
+    p.add_argument("--no-worker", action="store_true",
+                   help="do not start a job worker beside the app (run `worker` yourself)")
+
+    p = sub.add_parser("train", help="train a descriptor on an export, as a job of the store "
+                       "(mirrored into the app: curves, evaluations, loss heatmaps)")
+    db(p)
+    p.add_argument("--config", default="demo-cpu", help="trainer preset (" +
+                   ", ".join(presets()) + ") or JSON file")
+    p.add_argument("--data", default=None,
+                   help="train_patches.pt to use (default: the newest export's)")
+    p.add_argument("--out", default=None, help="run directory (default <store dir>/runs/job-N)")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="KEY=VALUE", help="override a training setting")
+    p.add_argument("--again", action="store_true",
+                   help="train even if a finished run has exactly this config")
+
+    p = sub.add_parser("worker", help="run queued jobs (stages, exports, training)")
+    db(p)
+    p.add_argument("--once", action="store_true", help="exit when the queue is empty")
+    p.add_argument("--stale", type=float, default=30.0,
+                   help="seconds without a heartbeat after which a running job is orphaned")
+
+    p = sub.add_parser("config", help="print the settings of a stage with their defaults")
+    p.add_argument("stage", nargs="?", choices=sorted(["synth", *stage_names]), default=None)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE")
+
+    p = sub.add_parser("report", help="accuracy against a synthetic archive's truth.json")
+    p.add_argument("--truth", default=None, help="truth.json of a synthetic archive")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--sheet", default=None, metavar="PNG",
+                   help="also draw every camera with its verdict into this PNG")
+    db(p)
+
+
+def cmd_synth(a) -> int:
+    cfg = SynthConfig(cameras=a.cameras, images_per_camera=a.images_per_camera, seed=a.seed)
+    t0 = time.perf_counter()
+    with make_executor(a.workers) as ex:
+        truth = generate_archive(a.out, cfg, ex.map, lambda it: tqdm(
+            it, total=cfg.cameras, desc="synth", unit="camera", file=sys.stderr))
+    n = sum(len(c["images"]) for c in truth["cameras"].values())
+    print(f"synth: {len(truth['cameras'])} cameras, {n} images in {a.out} "
+          f"({time.perf_counter() - t0:.1f} s); ground truth in "
+          f"{os.path.join(a.out, 'truth.json')}")
+    return 0
+
+
+def parse_auth(text: str | None) -> tuple[str, str] | None:
+    """`user:password` or `@file` (whose first line is user:password) -> (user, password)."""
+    if not text:
+        return None
+    if text.startswith("@"):
+        with open(text[1:]) as f:
+            text = f.readline().strip()
+    user, sep, password = text.partition(":")
+    if not sep or not user or not password:
+        raise ConfigError("--auth needs USER:PASSWORD (or @FILE holding it)")
+    return user, password
+
+
+def cmd_serve(a) -> int:
+    from curator.app import serve  # gradio only when serving
+    from curator.app.services import open_services
+    auth = parse_auth(a.auth)
+    if a.host not in ("127.0.0.1", "localhost") and not auth:
+        print("warning: serving on a network address without --auth", file=sys.stderr)
+    open_store(a.db)
+    worker = None
+    if not a.no_worker:  # its own process: jobs never run inside (or fork) the web server
+        worker = subprocess.Popen([sys.executable, "-m", "curator", "worker", "--db", a.db])
+    _, url = serve(open_services(a.db, a.export), a.host, a.port, auth, block=False)
+    print(f"AMOS Curator is running at {url} (Ctrl-C to stop)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        if worker is not None:
+            worker.terminate()
+
+
+def cmd_train(a) -> int:
+    from curator.jobs import execute, submit
+    from curator.runs import test_file_of, train_files
+    store = open_store(a.db)
+    data = a.data or next(iter(train_files(store)), None)
+    if not data:
+        raise ConfigError("no export to train on: run `amos-curator export` first or --data")
+    test = test_file_of(data)
+    cfg = TrainConfig.load(a.config, [f"datasets={json.dumps([data])}",
+                                      f"test={json.dumps([test] if test else [])}",
+                                      *a.overrides])
+    wanted = json.loads(cfg.to_json())  # as the run directory stores it (lists, not tuples)
+    same = [r for r in store.runs() if r["state"] == "done" and r["config"] == wanted]
+    if same and not a.again:  # a rerun of `make demo` reuses the finished run
+        print(f"train: run #{same[0]['id']} already trained this config "
+              f"({same[0]['run_dir']}); --again trains anew")
+        _print_run(same[0])
+        return 0
+    inputs = {"run_dir": os.path.abspath(a.out)} if a.out else {}
+    jid = submit(store, "train", cfg.to_dict(), **inputs)
+    # run it here, in this process's thread, as a worker would (it shows in the app)
+    job = store.claim_job(f"{socket.gethostname()}:{os.getpid()}", os.getpid(), job_id=jid)
+    runner = threading.Thread(target=execute, args=(store, job)) if job else None
+    if runner:  # else a worker beside the app claimed it first: just watch
+        runner.start()
+    with tqdm(total=100, desc="train", unit="%", file=sys.stderr) as bar:
+        while (runner and runner.is_alive()) or store.job(jid)["state"] in ("queued",
+                                                                            "running"):
+            time.sleep(1.0)
+            j = store.job(jid)
+            bar.n = round(100 * (j["progress"] or 0))
+            bar.set_postfix_str(j["message"] or "")
+            bar.refresh()
+    j = store.job(jid)
+    run = next((r for r in store.runs() if r["job_id"] == jid), None)
+    print(f"train: job #{jid} {j['state']}: {j['message']}")
+    if run:
+        _print_run(run)
+    return 0 if j["state"] == "done" else 1
+
+
+def _print_run(run: dict) -> None:
+    for name, res in ((run["summary"] or {}).get("eval") or {}).items():
+        print(f"  {name:10s} " + ", ".join(f"{k} {100 * v:.2f}" for k, v in res.items()))
+    print(f"  run directory: {run['run_dir']}")
+
+
+def cmd_worker(a) -> int:
+    from curator.jobs import run_worker
+    os.nice(5)  # stage jobs run here: below the web server, so its pages stay quick
+    open_store(a.db)  # migrate before the first claim
+    n = run_worker(a.db, once=a.once, stale_s=a.stale)
+    print(f"worker: {n} jobs run")
+    return 0
+
+
+def cmd_config(a) -> int:
+    configs = {"synth": SynthConfig, **{n: s.config for n, s in STAGES.items()}}
+    names = [a.stage] if a.stage else sorted(configs)
+    cfgs = {n: override(configs[n](), a.overrides if a.stage else []) for n in names}
+    if a.json:
+        print(json.dumps({n: to_dict(c) for n, c in cfgs.items()}, indent=2))
+        return 0
+    for n, c in cfgs.items():
+        presets_ = STAGES[n].presets() if n in STAGES else {}
+        print(f"[{n}]" + (f"  presets: {', '.join(presets_)}" if presets_ else ""))
+        print("\n".join(describe(c)))
+    return 0
+
+
+def cmd_report(a) -> int:
+    if not a.truth and not a.sheet:
+        raise ConfigError("report needs --truth (accuracy) and/or --sheet (picture)")
+    truth = None
+    if a.truth:
+        with open(a.truth) as f:
+            truth = json.load(f)
+    store = open_store(a.db)
+    if truth:
+        rep = selection_report(store, truth)
+        views = views_report(store, truth) if store.views() else None
+        if a.json:
+            print(json.dumps({**rep, "views": views}, indent=2))
+        else:
+            print(format_report(rep))
+            if views:
+                print(format_views_report(views))
+    if a.sheet:
+        print(f"contact sheet: {selection_sheet(store, a.sheet, truth)}",
+              file=sys.stderr if a.json else sys.stdout)
+    return 0
+
+
+HANDLERS = {"synth": cmd_synth, "serve": cmd_serve, "train": cmd_train, "worker": cmd_worker,
+            "config": cmd_config, "report": cmd_report}

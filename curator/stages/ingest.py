@@ -1,0 +1,54 @@
+"""The `ingest` stage: register the cameras and image files of an archive in the store.
+
+Re-running is idempotent: files already known with the same size and modification time are
+skipped, new files are added, changed files are re-probed. Each camera is written in one
+transaction, so a killed run resumes without duplicates.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from curator.stages.base import Input, Stage, StageContext, StageResult
+from curator.store import Store, now
+from pipeline.archive import list_camera_dirs, scan_camera
+from pipeline.config import setting, to_dict
+from pipeline.imageio import DEFAULT_MAX_PIXELS
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """Settings of the ingest stage."""
+
+    max_pixels: int = setting(DEFAULT_MAX_PIXELS, lo=1)  # larger images are error rows
+    #                                                        (decompression-bomb guard)
+
+
+def _scan(args):
+    return scan_camera(*args)
+
+
+def run_ingest(store: Store, cfg: IngestConfig, ctx: StageContext) -> StageResult:
+    """Walk the archive `ctx.inputs["archive"]` (AMOS or flat layout) and record every image
+    file in `store`."""
+    archive, started = ctx.inputs["archive"], now()
+    cameras = list_camera_dirs(archive)
+    store.add_cameras(cameras)
+    jobs = [(cam, root, store.image_index(cam), cfg.max_pixels) for cam, root in cameras]
+    n_new = n_err = n_ign = 0
+    for scan in ctx.progress(ctx.executor.map(_scan, jobs), len(jobs)):
+        store.add_images(scan.camera_id, scan.records)
+        n_new += len(scan.records)
+        n_err += sum(1 for r in scan.records if r.error)
+        n_ign += scan.n_ignored
+        ctx.check_cancel()
+    summary = {"cameras": len(cameras), "new": n_new, "errors": n_err, "ignored": n_ign}
+    store.record_stage_run("ingest", {"archive": archive, **to_dict(cfg)}, started, summary)
+    return StageResult(len(cameras), n_new, summary,
+                       f"{len(cameras)} cameras, {n_new} new or changed files "
+                       f"({n_err} unreadable, {n_ign} other files ignored)")
+
+
+STAGE = Stage("ingest", 10, IngestConfig, run_ingest, "record the cameras and image files of "
+              "an archive", inputs=(Input("archive", "dir", "the archive folder (one folder "
+                                          "per camera)", required=True, positional=True),),
+              creates_store=True)

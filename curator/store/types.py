@@ -1,0 +1,89 @@
+"""What the store hands out where callers need structure: views and their members, with
+homographies as arrays. The homography text coding and the "registered kept view" rule live
+here and nowhere else."""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+
+def encode_h(H: np.ndarray | None) -> str | None:
+    """A homography as the store keeps it: JSON text of 9 numbers, row-major."""
+    return None if H is None else json.dumps([round(float(v), 10) for v in np.ravel(H)])
+
+
+def decode_h(text: str | None) -> np.ndarray | None:
+    """The stored text of a homography as a 3x3 float array (None stays None)."""
+    return None if text is None else np.array(json.loads(text), float).reshape(3, 3)
+
+
+@dataclass(frozen=True, slots=True)
+class View:
+    """One viewpoint cluster of a camera and its review state."""
+
+    id: int
+    camera_id: str
+    reference_image_id: int
+    status: str           # auto / accepted / rejected / dropped
+    split: str            # train / test / none
+    reason: str | None
+    n_found: int | None
+    n_images: int | None
+    registered: int | None  # 1 registered, 0 registration failed, None not tried
+    mask_path: str | None   # relative to the workspace cache
+    quality: float | None   # worst ECC correlation of its members
+
+    @property
+    def usable(self) -> bool:
+        """Registered and not dropped: what review, reports and exports work with."""
+        return self.registered == 1 and self.status != "dropped"
+
+    @classmethod
+    def from_row(cls, row: dict) -> "View":
+        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
+
+
+@dataclass(frozen=True, slots=True)
+class ViewMember:
+    """One image of a view with its registration figures; the reference maps by identity."""
+
+    view_id: int
+    image_id: int
+    path: str             # relative to the camera root
+    root: str             # the camera folder
+    taken_at: str | None
+    width: int | None
+    height: int | None
+    sha1: str | None
+    status: str           # pending / ok / failed / dropped / excluded
+    inliers: int | None
+    sad: float | None
+    corner_px: float | None
+    ecc_rho: float | None
+    corner_err: float | None
+    reason: str | None
+    H_initial: np.ndarray | None  # reference -> image, from feature matching
+    H_refined: np.ndarray | None  # after ECC (None until registered or when it failed)
+
+    @property
+    def file(self) -> str:
+        """The image file."""
+        return os.path.join(self.root, self.path)
+
+    @property
+    def H(self) -> np.ndarray | None:
+        """The best homography known: refined when there is one, else the initial one."""
+        return self.H_refined if self.H_refined is not None else self.H_initial
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return (self.width, self.height)
+
+    @classmethod
+    def from_row(cls, row: dict) -> "ViewMember":
+        names = {f.name for f in fields(cls)} - {"H_initial", "H_refined"}
+        return cls(**{k: row.get(k) for k in names}, H_initial=decode_h(row.get("h_initial")),
+                   H_refined=decode_h(row.get("h_refined")))

@@ -1,0 +1,95 @@
+"""The files a store owns beside it. For `demo/store.db`:
+
+  demo/store.cache/features/<settings>/<camera>/<image>.npz   SIFT features (views stage)
+  demo/store.cache/masks/<view>.png                          usable-pixel masks (register)
+  demo/store.cache/previews/<view>/...                       registration previews (app)
+  demo/store.cache/thumbs/<ab>/<sha1>_<size>.jpg             thumbnails (app)
+  demo/runs/job-<id>/                                        training run directories
+  demo/export/                                               the default export folder
+
+Everything under the cache can be deleted and is recomputed on demand. No other module
+builds these paths: they all ask a `Workspace`.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from pipeline.register import Features
+
+
+class Workspace:
+    """The derived-file layout of one store file."""
+
+    def __init__(self, db_path: str):
+        self.db_path = os.path.abspath(str(db_path))
+        self.folder = os.path.dirname(self.db_path)
+        self.cache = os.path.splitext(self.db_path)[0] + ".cache"
+        self.runs = os.path.join(self.folder, "runs")
+
+    @staticmethod
+    def ensure(path: str) -> str:
+        """`path` with its parent folder created."""
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        return path
+
+    def feature_dir(self, settings: str, camera_id: str) -> str:
+        """Where one camera's cached features for one feature-settings fingerprint live."""
+        return os.path.join(self.cache, "features", settings, camera_id)
+
+    def mask_file(self, view_id: int) -> str:
+        """Where the register stage writes a view's mask (absolute)."""
+        return os.path.join(self.cache, "masks", f"{view_id}.png")
+
+    def relative(self, path: str) -> str:
+        """A cache path as the store keeps it: relative, so a store moves with its cache."""
+        return os.path.relpath(path, self.cache)
+
+    def resolve(self, stored: str | None) -> str | None:
+        """A path the store keeps relative to the cache, made absolute."""
+        return os.path.join(self.cache, stored) if stored else None
+
+    def preview_file(self, view_id: int, name: str) -> str:
+        """A rendered preview of a view (folder created)."""
+        return self.ensure(os.path.join(self.cache, "previews", str(view_id), name))
+
+    def thumb_file(self, key: str, size: int) -> str:
+        """The thumbnail of a file with content key `key` at `size` px (folder created)."""
+        return self.ensure(os.path.join(self.cache, "thumbs", key[:2], f"{key}_{size}.jpg"))
+
+    def run_dir(self, job_id: int) -> str:
+        """The run directory of a training job."""
+        return os.path.join(self.runs, f"job-{job_id}")
+
+    def default_export(self) -> str:
+        """Where an export goes unless told otherwise."""
+        return os.path.join(self.folder, "export")
+
+    def served_roots(self) -> list[str]:
+        """The derived folders the app may serve files from (created)."""
+        for d in (self.cache, self.runs):
+            os.makedirs(d, exist_ok=True)
+        return [self.cache, self.runs]
+
+
+def _atomic_npz(path: str, **arrays) -> None:
+    tmp = f"{path}.tmp.npz"
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def load_features(path: str) -> Features | None:
+    """Cached features, or None when absent or unreadable (a killed write)."""
+    try:
+        with np.load(path) as z:
+            return Features(z["xy"], z["desc"].astype(np.float32),
+                            tuple(int(v) for v in z["size"]))
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def save_features(path: str, f: Features) -> None:
+    """Write features atomically (temporary name, then rename; folder created)."""
+    _atomic_npz(Workspace.ensure(path), xy=f.xy, desc=f.desc.astype(np.float16),
+                size=np.array(f.size))
