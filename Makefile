@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 DEMO    := demo
 WORKERS ?= 2
 
-.PHONY: demo test bench clean venv
+.PHONY: demo test lint bench clean venv
 
 $(BIN)/.installed: requirements-torch.txt requirements.txt requirements-dev.txt pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -18,13 +18,6 @@ $(BIN)/.installed: requirements-torch.txt requirements.txt requirements-dev.txt 
 venv: $(BIN)/.installed
 
 PORT    ?= 7860
-# The demo's training sets are cut at the scales of its test keypoints (SIFT on the mean image,
-# 16 px for three in four of them) instead of the thesis' 30-175 px, and with a lower Hessian
-# threshold, because the synthetic facades' flat paint gives few maxima above the thesis'
-# 0.00016: 5401 sets instead of 1612. (README, "The demo", has the measurements.)
-DEMO_DETECTOR = --set detector.base_scale=16 --set "detector.k_range=[0,2]" \
-	--set detector.threshold=0.00001
-
 # The main job on the embedded demo archive: generate it (once), run every stage, report,
 # export AMOS Patches (with pictures in demo/export/sheets), train HardNet on it for ~4 CPU
 # minutes (curves, SIFT baseline and loss heatmaps land in the app), then open the app on the
@@ -34,11 +27,14 @@ demo: venv
 	$(BIN)/amos-curator run-all $(DEMO)/archive --db $(DEMO)/store.db --workers $(WORKERS) \
 		--truth $(DEMO)/archive/truth.json --sheet $(DEMO)/selection.png
 	$(BIN)/amos-curator export --db $(DEMO)/store.db --out $(DEMO)/export --overwrite \
-		--set test_views=3 $(DEMO_DETECTOR)
+		--preset demo  # curator/stages/presets/export-demo.json says why these settings
 	$(BIN)/amos-curator train --db $(DEMO)/store.db --config demo-cpu
 	$(BIN)/amos-curator serve --db $(DEMO)/store.db --port $(PORT)
 
-test: venv
+lint: venv
+	$(BIN)/ruff check .
+
+test: venv lint
 	$(BIN)/python -m pytest -q
 
 bench: venv

@@ -25,13 +25,17 @@ import urllib.parse
 import urllib.request
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
 from gradio_client import Client
 from starlette.staticfiles import StaticFiles
 
 from curator.app import review, serve
 from curator.app.services import open_services
+from curator.stages.export import FILES
 from curator.store import Store
+from curator.workspace import Workspace
 from pipeline.archive import ImageRecord
+from trainer.rundir import RunDir
 
 N_CAMERAS, PER_CAMERA, VIEW_SIZE = 10_000, 100, 50
 BIG = "/tmp/amos-bench-1m.db"
@@ -40,28 +44,28 @@ BIG = "/tmp/amos-bench-1m.db"
 def build(demo_db: str) -> None:
     demo = Store(demo_db)
     view = demo.views(status="auto")[0]
-    members = demo.view_members(view["id"])
-    root = members[0]["root"]
-    files = [m["path"] for m in members]
+    members = demo.view_members(view.id)
+    root, (width, height) = members[0].root, members[0].size
+    files = [m.path for m in members]
     big = Store(BIG + ".tmp")
-    H = json.dumps([1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0])
+    H = np.eye(3)
     big.add_cameras([(f"{c:08d}", root) for c in range(N_CAMERAS)])
     for c in range(N_CAMERAS):
         cam = f"{c:08d}"
         big.add_images(cam, [ImageRecord(files[i] if i < len(files) else f"extra/{i}.jpg",
-                                         None, members[0]["width"], members[0]["height"],
+                                         None, width, height,
                                          "JPEG", 1, 1, None, None) for i in range(PER_CAMERA)])
         ids = [im["id"] for im in big.camera_images(cam)][:VIEW_SIZE]
-        rows = [{"image_id": i, "h_initial": H, "inliers": 500, "sad": 0.0, "corner_px": 0.0,
+        rows = [{"image_id": i, "H_initial": H, "inliers": 500, "sad": 0.0, "corner_px": 0.0,
                  "status": "pending"} for i in ids]
         big.save_views(cam, [{"reference_image_id": ids[0], "status": "auto", "reason": None,
                               "n_found": VIEW_SIZE, "n_images": VIEW_SIZE, "members": rows}],
                        "bench", {"clusters": 1, "singletons": 0, "kept": 1, "images": 100})
-        vid = big.views(camera_id=cam)[0]["id"]
-        big.save_registration(vid, [{"image_id": i, "h_refined": H, "ecc_rho": 0.9 + (i % 97)
+        vid = big.views(camera_id=cam)[0].id
+        big.save_registration(vid, [{"image_id": i, "H_refined": H, "ecc_rho": 0.9 + (i % 97)
                                      / 1000, "corner_err": 0.1, "status": "ok"} for i in ids],
                               {"registered": 1, "quality": 0.9 + (c % 89) / 1000,
-                               "mask_path": view["mask_path"]}, "bench")
+                               "mask_path": view.mask_path}, "bench")
         if c % 1000 == 999:
             print(f"  built {c + 1} cameras", file=sys.stderr)
     big.close()  # the last connection checkpoints the WAL into the file before the rename
@@ -105,7 +109,7 @@ def main(demo_db: str) -> None:
         host = urllib.parse.urlparse(url)
 
         # The peer: the same files from a bare Starlette StaticFiles route in the same server.
-        thumbs = os.path.join(sv.cache, "thumbs")
+        thumbs = os.path.join(sv.workspace.cache, "thumbs")
         demo.server_app.mount("/bare", StaticFiles(directory=thumbs), name="bare")
 
         def fetch(paths, bare=False):  # one kept-alive connection, as a browser holds them
@@ -192,8 +196,7 @@ def start_training(demo_db: str) -> subprocess.Popen:
     from curator.runs import child_setup
     run = "/tmp/amos-bench-run"
     shutil.rmtree(run, ignore_errors=True)
-    data = os.path.join(os.path.dirname(os.path.abspath(demo_db)), "export",
-                        "train_patches.pt")
+    data = os.path.join(Workspace(demo_db).default_export(), FILES["train"])
     proc = subprocess.Popen([sys.executable, "-m", "trainer", "train", "--config", "demo-cpu",
                              "--out", run, "--set", f"datasets={json.dumps([data])}",
                              "--set", "test=[]", "--set", "epochs=50"],
@@ -201,12 +204,8 @@ def start_training(demo_db: str) -> subprocess.Popen:
                             preexec_fn=child_setup)
     t0 = time.time()
     while time.time() - t0 < 120:
-        try:
-            with open(os.path.join(run, "status.json")) as f:
-                if json.load(f).get("step", 0) >= 2:
-                    return proc
-        except (FileNotFoundError, json.JSONDecodeError):
-            pass
+        if (RunDir(run, create=False).read_status() or {}).get("step", 0) >= 2:
+            return proc
         time.sleep(0.5)
     proc.terminate()
     raise RuntimeError("the trainer did not start stepping within 2 minutes")

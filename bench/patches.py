@@ -17,6 +17,7 @@ import numpy as np
 
 from curator.stages.export import _load
 from curator.store import Store
+from curator.workspace import Workspace
 from pipeline.detect import hessian_points, representative_image, sift_points
 from pipeline.patches import PATCH, cut_view, patch_affines, pyramid
 
@@ -26,13 +27,13 @@ REPEATS = 3
 def main(db: str) -> None:
     cv2.setNumThreads(1)
     store = Store(db)
-    views = [v for v in store.views(status="auto") if v["registered"] == 1][:6]
+    views = [v for v in store.views(status="auto") if v.usable][:6]
     rng = np.random.default_rng(0)
     t_det = t_sift = t_cut = 0.0
     n_patches = 0
     jobs = []
     for v in views:
-        _, grays, Hs, mask = _load(store, v, None)
+        _, grays, Hs, mask = _load(store, Workspace(db), v, None)
         t0 = time.perf_counter()
         pts = hessian_points(representative_image(grays, "mean", rng), mask)
         t_det += time.perf_counter() - t0

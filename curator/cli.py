@@ -66,7 +66,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=SynthConfig.seed)
     _workers(p)
     for st in STAGES.values():
-        if st.name != "train":  # training has its own command below (it watches the job)
+        if st.cli:  # training has its own command (it watches the job it submits)
             _stage_parser(sub, st)
     p = sub.add_parser("run-all", help="every pipeline stage in order (" + ", ".join(
         s.name for s in STAGES.values() if s.in_run_all) + "), then (with --truth/--sheet) "
@@ -110,7 +110,7 @@ def cmd_run_all(a) -> int:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `amos-curator` / `python -m curator`; returns the exit status."""
     a = build_parser().parse_args(argv)
-    handler = cmd_stage if a.command in STAGES else \
+    handler = cmd_stage if a.command in STAGES and STAGES[a.command].cli else \
         cmd_run_all if a.command == "run-all" else commands.HANDLERS[a.command]
     try:
         return handler(a)

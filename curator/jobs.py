@@ -1,8 +1,8 @@
 """The durable job queue's worker: every stage of the registry (and training) as a job.
 
 Jobs live in the store (`jobs` table). A worker is its own process (`amos-curator worker`,
-started by `serve` unless `--no-worker`) that claims one queued job at a time with a single
-`UPDATE ... RETURNING`, runs it through the same stage functions as the CLI, and reports
+started by `serve` unless `--no-worker`) that claims one queued job at a time in one atomic
+statement of the store, runs it through the same stage functions as the CLI, and reports
 progress and a heartbeat. Cancelling sets a flag the worker sees within seconds: stage jobs
 stop between units (stages are resumable, so a rerun continues), training jobs are asked to
 stop through their run directory. On start-up, and while polling, a worker settles running

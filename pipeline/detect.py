@@ -27,12 +27,14 @@ class HessianConfig:
     #                                 detector runs on
 
 
+RESPONSES = ("uniform", "hessian", "sqrt_hessian", "nms_sqrt_hessian")
+
+
 @dataclass(frozen=True)
 class SamplingConfig:
     """Probability-map sampling (2019 variants)."""
 
-    response: str = setting("sqrt_hessian", choices=(
-        "uniform", "hessian", "sqrt_hessian", "nms_sqrt_hessian"))  # sampling density
+    response: str = setting("sqrt_hessian", choices=RESPONSES)  # the sampling density
     representative: str = setting("mean", choices=("random", "mean", "median"))  # thesis
     #                                 best: sqrt Hessian on the mean image
     min_scale: float = 16.0           # scales log-uniform in [16, min(h, w) / 4 - 10]

@@ -16,7 +16,7 @@ import numpy as np
 
 from pipeline.config import fingerprint, section, setting
 from pipeline.dynamic import DynamicConfig, dynamic_scores
-from pipeline.imageio import DEFAULT_MAX_PIXELS, ImageError, read_gray
+from pipeline.imageio import DEFAULT_MAX_PIXELS, ImageError, read_gray, shrink
 from pipeline.sky import SkyConfig, sky_mask
 
 STATS_VERSION = 1  # bump when a statistic changes meaning; stored with every row
@@ -126,10 +126,7 @@ def camera_statistics(root: str, images: list[tuple[int, str]], cfg: StatsConfig
         except ImageError as exc:
             out[image_id] = {"error": str(exc)}
             continue
-        h, w = gray.shape
-        scale = cfg.sky.long_side / max(h, w)
-        small = cv2.resize(gray, (max(1, round(w * scale)), max(1, round(h * scale))),
-                           interpolation=cv2.INTER_AREA) if scale < 1 else gray
+        small = shrink(gray, cfg.sky.long_side)  # the sky and dynamic-content resolution
         sky = sky_mask(small, cfg.sky)
         out[image_id] = {"lap_var": laplacian_variance(gray), "mean_luma": cv2.mean(gray)[0],
                          "sky_frac": float(sky.mean())}

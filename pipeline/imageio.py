@@ -132,3 +132,13 @@ def read_gray(path: str, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS,
     except OSError as exc:
         raise ImageError(f"cannot read file: {exc.strerror or exc}") from None
     return decode_gray(data, long_side, max_pixels, color)
+
+
+def shrink(img: np.ndarray, long_side: int) -> np.ndarray:
+    """`img` area-resampled so its long side is at most `long_side` (never enlarged)."""
+    h, w = img.shape[:2]
+    scale = long_side / max(h, w)
+    if scale >= 1:
+        return img
+    return cv2.resize(img, (max(1, round(w * scale)), max(1, round(h * scale))),
+                      interpolation=cv2.INTER_AREA)

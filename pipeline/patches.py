@@ -15,14 +15,6 @@ PATCH = 96     # output patch side, pixels
 COVER = 1.333  # the patch spans COVER * s reference pixels
 
 
-def _apply(H: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
-    """(H(x, y), 2x2 Jacobian of H at (x, y))."""
-    p = H @ np.array([x, y, 1.0])
-    u, v, w = p
-    J = (H[:2, :2] * w - np.outer([u, v], H[2, :2])) / (w * w)
-    return np.array([u / w, v / w]), J
-
-
 def inside(Hs: list[np.ndarray], sizes: list[tuple[int, int]], points: np.ndarray
            ) -> np.ndarray:
     """Per point, True if its unrotated square (side COVER * s) lies inside every image."""

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from pipeline.config import setting
+from pipeline.imageio import shrink
 
 
 @dataclass(frozen=True)
@@ -88,8 +89,7 @@ def sift_features(gray: np.ndarray, cfg: FeatureConfig = FeatureConfig()) -> Fea
     """Detect SIFT (RootSIFT) on a `long_side` copy of a full-resolution grayscale image."""
     h, w = gray.shape
     scale = min(1.0, cfg.long_side / max(h, w))
-    small = cv2.resize(gray, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA) \
-        if scale < 1 else gray
+    small = shrink(gray, cfg.long_side)
     if small.mean() < cfg.clahe_below:  # night frames yield almost no keypoints otherwise
         small = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)).apply(small)
     kps, desc = cv2.SIFT_create(nfeatures=cfg.n_features).detectAndCompute(small, None)

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from pipeline.imageio import shrink
+
 
 @dataclass(frozen=True)
 class SkyConfig:
@@ -33,11 +35,7 @@ class SkyConfig:
 
 def sky_mask(gray: np.ndarray, cfg: SkyConfig = SkyConfig()) -> np.ndarray:
     """Boolean sky mask of `gray` (uint8, any size) at the detector's small resolution."""
-    h, w = gray.shape
-    scale = cfg.long_side / max(h, w)
-    small = cv2.resize(gray, (max(1, round(w * scale)), max(1, round(h * scale))),
-                       interpolation=cv2.INTER_AREA) if scale < 1 else gray
-    small = cv2.GaussianBlur(small, (3, 3), 0)
+    small = cv2.GaussianBlur(shrink(gray, cfg.long_side), (3, 3), 0)
     gx = cv2.Sobel(small, cv2.CV_16S, 1, 0, ksize=3)
     gy = cv2.Sobel(small, cv2.CV_16S, 0, 1, ksize=3)
     grad = (np.abs(gx) + np.abs(gy)).astype(np.float32) / 8.0  # Sobel gain is 4 per axis

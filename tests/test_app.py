@@ -62,9 +62,19 @@ def test_only_allowed_folders(sv, tmp_path):
     assert not is_allowed(sv, os.path.join(link, "passwd"))
 
 
-def test_app_builds(sv):
+def test_app_has_its_screens_and_unique_shortcut_targets(sv):
+    """Every screen is there, and every element id is used once: the keyboard shortcuts
+    click by id, so a shared id would let a key press act on another screen."""
     from curator.app import build_app
-    assert build_app(sv) is not None
+    comps = build_app(sv).config["components"]
+    tabs = [c["props"].get("label") for c in comps if c["type"] == "tabitem"]
+    assert tabs == ["Overview", "Cameras", "Views", "Review", "Jobs", "Train"]
+    ids = [c["props"]["elem_id"] for c in comps if c["props"].get("elem_id")]
+    assert len(ids) == len(set(ids)), sorted(i for i in ids if ids.count(i) > 1)
+    shortcut_targets = {"btn-accept", "btn-reject", "btn-train", "btn-test", "btn-undo",
+                        "btn-next-view", "btn-prev-view", "btn-next-img", "btn-prev-img",
+                        "btn-cycle", "btn-drop"}
+    assert shortcut_targets <= set(ids)
 
 
 # -- in a real browser ------------------------------------------------------------------------

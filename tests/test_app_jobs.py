@@ -104,6 +104,9 @@ def test_jobs_and_training_in_the_browser(live, tmp_path):
         page.goto(url)
         # 1. an export, started from the Jobs tab with an edited setting
         page.get_by_role("tab", name="Jobs").click()
+        expect(page.locator("#job-config")).to_contain_text("max_pixels")  # ingest comes first
+        page.locator("#job-kind input").click()
+        page.get_by_role("option", name="export").click()
         expect(page.locator("#job-config")).to_contain_text("test_views")
         config = json.loads(h.stage_form(sv, "export")[0])
         _fill_code(page, "#job-config", json.dumps({**config, "test_views": 1}))
@@ -119,10 +122,10 @@ def test_jobs_and_training_in_the_browser(live, tmp_path):
         expect(page.locator("#train-exports")).to_contain_text("train_patches.pt")
         page.get_by_text("Training config (from the preset").click()
         _fill_code(page, "#train-config", _short_training(train_file))
-        page.locator("#btn-train").click()
+        page.locator("#btn-start-training").click()
         expect(page.locator("#train-said")).to_contain_text("Queued train job #2")
         # a second training job, cancelled while it waits
-        page.locator("#btn-train").click()
+        page.locator("#btn-start-training").click()
         expect(page.locator("#train-said")).to_contain_text("Queued train job #3")
         page.get_by_role("tab", name="Jobs").click()
         page.locator("#cancel-id input").fill("3")

@@ -5,8 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.config import comments, describe, from_dict, override, to_dict
 from curator.executor import ProcessExecutor, SerialExecutor
+from pipeline.config import comments, describe, from_dict, override, to_dict
 from pipeline.filters import FilterConfig, Thresholds
 from tests.conftest import run_cli
 

@@ -13,9 +13,9 @@ from curator.stages.export import ExportConfig, ExportError
 from curator.stages.registry import run_stage
 from curator.store import Store
 from pipeline.patchfile import PatchFileError, load_patches, save_brown, save_patches, to_brown
+from tests.conftest import query
 
 from .conftest import copy_store
-from tests.conftest import query
 
 CFG = ExportConfig(test_views=1)
 

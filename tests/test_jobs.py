@@ -14,8 +14,8 @@ import time
 import numpy as np
 import pytest
 
-from curator.jobs import orphan_test, run_worker, submit
 from curator.heatmaps import heatmap, view_losses, write_heatmaps
+from curator.jobs import orphan_test, run_worker, submit
 from curator.runs import mirror_run
 from curator.store import Store
 from trainer.config import DatasetSpec, TrainConfig

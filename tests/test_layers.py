@@ -1,38 +1,158 @@
-"""Imports go one way: curator -> pipeline/trainer; pipeline and trainer never import the
-application, the store library or the UI toolkit."""
+"""The house rules DESIGN.md states, checked on the source: imports go one way
+(curator -> pipeline/trainer), no import cycles, SQL only inside `curator/store/`, one stage
+registry read by CLI, jobs and UI, small modules and functions."""
 import ast
 import pathlib
+import re
+
+import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
+PACKAGES = ("curator", "pipeline", "trainer")
 FORBIDDEN = {"pipeline": {"curator", "gradio", "sqlite_utils", "sqlite3", "trainer"},
              "trainer": {"curator", "gradio", "sqlite_utils", "sqlite3"}}
+SQL = re.compile(r"\b(SELECT|INSERT|UPDATE|DELETE)\b")
+# Functions allowed past 60 lines, each with the reason (README, "Layout").
+LONG_FUNCTIONS = {
+    "curator/app/views_page.py:build_review",  # one Gradio layout + its wiring, top to bottom
+    "curator/app/jobs_page.py:build_train",    # the same for the Train tab
+    "trainer/train.py:_run",                    # the training loop, read top to bottom
+}
 
 
-def imported_modules(path: pathlib.Path):
+def sources(*packages: str):
+    for package in packages:
+        yield from sorted((ROOT / package).rglob("*.py"))
+
+
+def imported_modules(path: pathlib.Path, top_only: bool = True):
     tree = ast.parse(path.read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
-                yield a.name.split(".")[0]
+                yield a.name.split(".")[0] if top_only else a.name
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            yield node.module.split(".")[0]
+            yield node.module.split(".")[0] if top_only else node.module
 
 
 def test_import_direction():
     bad = []
     for package, forbidden in FORBIDDEN.items():
-        for path in (ROOT / package).rglob("*.py"):
+        for path in sources(package):
             bad += [f"{path.relative_to(ROOT)} imports {m}" for m in imported_modules(path)
                     if m in forbidden]
     assert not bad, bad
 
 
+def test_trainer_uses_only_the_formats_and_dialect_of_pipeline():
+    allowed = {"pipeline.patchfile", "pipeline.config"}
+    bad = [f"{p.relative_to(ROOT)} imports {m}" for p in sources("trainer")
+           for m in imported_modules(p, top_only=False)
+           if m.startswith("pipeline") and m not in allowed]
+    assert not bad, bad
+
+
+def _module_name(path: pathlib.Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join(parts)
+
+
+def test_no_import_cycles():
+    """Module-level imports between the project's modules form no cycle."""
+    graph: dict[str, set[str]] = {}
+    modules = {_module_name(p): p for p in sources(*PACKAGES)}
+    for name, path in modules.items():
+        deps = set()
+        for node in ast.parse(path.read_text()).body:  # top level only
+            targets = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                # `from pkg import mod` depends on pkg.mod; `from mod import name` on mod
+                subs = [f"{node.module}.{a.name}" for a in node.names]
+                targets = [t for t in subs if t in modules] or [node.module]
+            # a package's own submodules importing it back is how Python packages work
+            deps |= {t for t in targets if t in modules and t != name
+                     and not name.startswith(t + ".")}
+        graph[name] = deps
+    state: dict[str, int] = {}
+
+    def visit(n, trail):
+        state[n] = 1
+        for d in graph[n]:
+            if state.get(d) == 1:
+                raise AssertionError("import cycle: " + " -> ".join(trail + [n, d]))
+            if d not in state:
+                visit(d, trail + [n])
+        state[n] = 2
+
+    for n in graph:
+        if n not in state:
+            visit(n, [])
+
+
 def test_only_the_store_speaks_sql():
     offenders = []
-    for path in (ROOT / "curator").rglob("*.py"):
+    for path in [*sources("curator"), *sorted((ROOT / "bench").glob("*.py"))]:
         if path.parent.name == "store":
             continue
         text = path.read_text()
-        if "import sqlite3" in text or ".execute(" in text:
+        if "import sqlite3" in text or ".execute(" in text or SQL.search(text) \
+                or ".rows(" in text:
             offenders.append(str(path.relative_to(ROOT)))
     assert not offenders, offenders
+
+
+def test_modules_and_functions_stay_small():
+    big = []
+    for path in sources(*PACKAGES):
+        rel = str(path.relative_to(ROOT))
+        text = path.read_text()
+        if text.count("\n") > 300:
+            big.append(f"{rel}: {text.count(chr(10))} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                n = node.end_lineno - node.lineno + 1
+                if n > 60 and f"{rel}:{node.name}" not in LONG_FUNCTIONS:
+                    big.append(f"{rel}:{node.name}: {n} lines")
+    assert not big, big
+
+
+def test_one_list_of_stages():
+    """CLI verbs, job kinds and the Jobs tab's stages all come from the registry."""
+    from curator import jobs
+    from curator.app import jobs as app_jobs
+    from curator.cli import build_parser
+    from curator.stages.registry import STAGES
+    assert list(STAGES) == ["ingest", "filter", "cluster", "views", "register", "export",
+                            "train"]
+    assert jobs.KINDS == tuple(STAGES)
+    assert app_jobs.STAGE_KINDS == tuple(n for n in STAGES if n != "train")
+    verbs = set(build_parser()._subparsers._group_actions[0].choices)
+    assert set(STAGES) <= verbs
+    text = "\n".join(p.read_text() for p in sources("curator") if p.parent.name != "stages")
+    for name in ("ingest", "cluster", "register"):  # no second list spelled out elsewhere
+        assert not re.search(rf'\(\s*"{name}",\s*"', text), name
+
+
+@pytest.mark.parametrize("literal", ["96", "32"])
+def test_patch_and_input_sizes_are_named_once(literal):
+    """The patch side (96) and the network input (32) are constants, not literals in code."""
+    allowed = {"pipeline/patches.py", "trainer/architectures.py"}
+    bad = []
+    for path in sources(*PACKAGES):
+        rel = str(path.relative_to(ROOT))
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Constant) and node.value == int(literal) and \
+                    type(node.value) is int and rel not in allowed and \
+                    _is_size_use(path, node):
+                bad.append(f"{rel}:{node.lineno}")
+    assert not bad, bad
+
+
+def _is_size_use(path: pathlib.Path, node: ast.Constant) -> bool:
+    """A literal that sits in a shape-like context (a reshape, a shape tuple, a compare with
+    .shape), as opposed to e.g. a batch size default."""
+    line = path.read_text().splitlines()[node.lineno - 1]
+    return bool(re.search(r"reshape|shape|\(\s*\w+,\s*1,\s*\d+,\s*\d+\)|, 1, 96|, 1, 32", line))

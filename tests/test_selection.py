@@ -2,11 +2,11 @@
 import pytest
 
 import pipeline.filters
-from pipeline.config import override
 from curator.report import format_report, selection_report
 from curator.stages.filter import rethreshold
 from curator.stages.registry import run_stage
 from curator.store import Store
+from pipeline.config import override
 from pipeline.filters import FilterConfig
 from tests.conftest import query
 

@@ -92,10 +92,12 @@ def test_near_duplicates_are_not_negatives():
 def test_generalised_loss_and_bad_shapes():
     x = torch.tensor([[[1.0, 0.0], [0.9, 0.1]], [[0.0, 1.0], [0.1, 0.9]]])
     loss, edge = generalised(x, margin=1.0)
-    intra = float(torch.dist(x[0, 0], x[0, 1]))
-    inter = float(torch.cdist(x[0], x[1]).min())
-    assert edge[0] == pytest.approx(intra - inter, abs=1e-5)
-    assert loss >= 0
+    intra = [float(torch.dist(x[c, 0], x[c, 1])) for c in (0, 1)]
+    inter = float(torch.cdist(x[0], x[1]).min())  # the same nearest pair for both classes
+    want = [i - inter for i in intra]
+    assert edge.tolist() == pytest.approx(want, abs=1e-5)
+    assert float(loss) == pytest.approx(sum(max(0.0, 1.0 + e) for e in want) / 2, abs=1e-5)
+    assert float(generalised(x, margin=0.0)[0]) == 0.0  # separated classes: hinge inactive
     with pytest.raises(ValueError):
         hardest_triplet(torch.zeros(1, 4), torch.zeros(1, 4))
     with pytest.raises(ValueError):

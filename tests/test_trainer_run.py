@@ -35,7 +35,7 @@ from .test_trainer_data import amos_file
 
 @pytest.fixture(scope="module")
 def files(exported):
-    out = exported[2].path
+    out = exported[2].summary["path"]
     return os.path.join(out, "train_patches.pt"), os.path.join(out, "test_patches.pt")
 
 
@@ -280,5 +280,11 @@ def test_in_batch_combination_with_brown_data(files, tmp_path):
 def test_amos_file_helper_trains_with_generalised_loss(tmp_path):
     path = amos_file(tmp_path / "g.pt", n_views=3, sets_per_view=10, n_imgs=4)
     cfg = TrainConfig(datasets=(DatasetSpec(path),), positives=3, batch_size=12,
-                      pairs_per_epoch=24, epochs=1, lr=1.0, sampler="uniform", threads=1)
-    assert train(cfg, str(tmp_path / "gen"))["state"] == "done"
+                      pairs_per_epoch=24, epochs=1, lr=1.0, sampler="uniform", threads=1,
+                      log_every=1)
+    run = str(tmp_path / "gen")
+    assert train(cfg, run)["state"] == "done"
+    losses = [r["loss"] for r in read_metrics(run) if "loss" in r]
+    assert len(losses) == 2 and all(np.isfinite(losses))  # 24 sets / 12 per batch
+    sl = np.load(os.path.join(run, "set_losses.npz"))
+    assert sl["count_0"].sum() == 24  # every drawn set of 3 images has its loss

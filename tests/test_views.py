@@ -51,7 +51,7 @@ def test_registered_views_are_complete(views_store):
         members = store.view_members(v.id)
         assert v.registered == 1 and v.mask_path
         assert all(m.status == "ok" and m.ecc_rho >= 0.7 for m in members)
-        assert members[0]["image_id"] == v.reference_image_id
+        assert members[0].image_id == v.reference_image_id
 
 
 def test_reruns_compute_nothing(views_store):

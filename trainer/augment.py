@@ -18,7 +18,8 @@ import math
 import torch
 import torch.nn.functional as F
 
-OUT = 32     # network input side
+from trainer.architectures import INPUT
+
 CROP = 64    # the central window (of a 96-px AMOS patch) the network sees
 
 ROTATION = 25.0      # degrees, +-
@@ -59,7 +60,7 @@ def _amos_matrices(k: int, gen: torch.Generator, device) -> tuple[torch.Tensor, 
     h = torch.sqrt(area / ratio).clamp(max=CROP)
     x0 = torch.rand(k, generator=gen, device=device) * (CROP - w)
     y0 = torch.rand(k, generator=gen, device=device) * (CROP - h)
-    crop = torch.diag_embed(torch.stack([w / OUT, h / OUT], 1))
+    crop = torch.diag_embed(torch.stack([w / INPUT, h / INPUT], 1))
     shift = torch.stack([x0 + w / 2 - CROP / 2, y0 + h / 2 - CROP / 2], 1)
     return A_inv @ crop, (A_inv @ shift[:, :, None])[:, :, 0]
 
@@ -74,8 +75,8 @@ def prepare(patches: torch.Tensor, kind: str, augment: bool,
     B, n, S, _ = patches.shape
     device = patches.device
     x = F.avg_pool2d(patches.reshape(B * n, 1, S, S).float(), 2)
-    lin = torch.eye(2, device=device).expand(B * n, 2, 2) * (CROP / OUT if kind == "amos"
-                                                            else S / OUT)
+    lin = torch.eye(2, device=device).expand(B * n, 2, 2) * (CROP / INPUT if kind == "amos"
+                                                            else S / INPUT)
     shift = torch.zeros(B * n, 2, device=device)
     if augment:
         if gen is None:
@@ -84,11 +85,11 @@ def prepare(patches: torch.Tensor, kind: str, augment: bool,
             lin, shift = _amos_matrices(B * n, gen, device)
         lin = lin @ _flips(B, gen, device).repeat_interleave(n, 0)
     # centred full-resolution pixels -> grid_sample's [-1, 1] (align_corners=False)
-    theta = torch.cat([lin * (OUT / 2) / (S / 2), (shift / (S / 2))[:, :, None]], 2)
-    grid = F.affine_grid(theta, (B * n, 1, OUT, OUT), align_corners=False)
+    theta = torch.cat([lin * (INPUT / 2) / (S / 2), (shift / (S / 2))[:, :, None]], 2)
+    grid = F.affine_grid(theta, (B * n, 1, INPUT, INPUT), align_corners=False)
     out = F.grid_sample(x, grid, mode="bilinear", padding_mode="reflection",
                         align_corners=False)
-    return out.reshape(B, n, 1, OUT, OUT)
+    return out.reshape(B, n, 1, INPUT, INPUT)
 
 
 def to_input(patches: torch.Tensor, kind: str = "amos") -> torch.Tensor:

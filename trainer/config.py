@@ -13,7 +13,7 @@ import typing
 from dataclasses import dataclass
 from typing import ClassVar
 
-from pipeline import config as dialect
+import pipeline.config as dialect
 from pipeline.config import setting
 from trainer.architectures import ARCHITECTURES
 

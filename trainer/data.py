@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from pipeline.patchfile import PatchFileError, load_patches
+from trainer.architectures import INPUT
 
 
 @dataclass
@@ -55,8 +56,8 @@ def load_amos(path: str, device: torch.device | str = "cpu") -> PatchData:
     n, m = ps.shape[:2]
     if n == 0:
         raise PatchFileError(f"{path} holds no patch sets")
-    if ps.shape[-1] != ps.shape[-2] or ps.shape[-1] < 32:
-        raise PatchFileError(f"{path}: patches must be square and at least 32 px, got "
+    if ps.shape[-1] != ps.shape[-2] or ps.shape[-1] < INPUT:
+        raise PatchFileError(f"{path}: patches must be square and at least {INPUT} px, got "
                              f"{tuple(ps.shape[-2:])}")
     mask = data["patches_mask"].numpy()
     table = np.where(mask, np.arange(n * m).reshape(n, m), -1)

@@ -22,6 +22,7 @@ class HardNetFamily(nn.Module):
         if name not in ARCHITECTURES:
             raise ValueError(f"unknown model {name!r}; one of {', '.join(ARCHITECTURES)}")
         self.name = name
+        self.input_size = INPUT  # an attribute: TorchScript cannot read a module global
         convs, out = ARCHITECTURES[name]
         layers: list[nn.Module] = []
         channels = 1
@@ -51,8 +52,10 @@ class HardNetFamily(nn.Module):
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
         """(B, 1, 32, 32) float patches -> (B, features) unit descriptors."""
-        if x.ndim != 4 or x.shape[1] != 1 or x.shape[2] != INPUT or x.shape[3] != INPUT:
-            raise ValueError(f"expected (B, 1, {INPUT}, {INPUT}) patches, got {list(x.shape)}")
+        side = self.input_size
+        if x.ndim != 4 or x.shape[1] != 1 or x.shape[2] != side or x.shape[3] != side:
+            raise ValueError("expected (B, 1, " + str(side) + ", " + str(side) +
+                             ") patches, got " + str(list(x.shape)))
         y = self.features(self.normalise_input(x)).flatten(1)
         return nn.functional.normalize(y, dim=1)
 

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from pipeline.config import ConfigError
+from trainer.architectures import INPUT
 from trainer.augment import prepare
 from trainer.config import TrainConfig
 from trainer.data import PatchData, load_dataset
@@ -115,7 +116,7 @@ class Session:
         B, n = x.shape[:2]
         with torch.autocast(self.device.type, dtype=self.amp or torch.bfloat16,
                             enabled=self.amp is not None):
-            desc = self.model(x.reshape(B * n, 1, 32, 32))
+            desc = self.model(x.reshape(B * n, 1, INPUT, INPUT))
         desc = desc.float().reshape(B, n, -1)  # distances and the loss in fp32
         if n == 2:
             return hardest_triplet(desc[:, 0], desc[:, 1], self.cfg.loss_margin,

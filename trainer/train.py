@@ -14,6 +14,7 @@ import numpy as np
 import torch
 
 from pipeline.config import ConfigError
+from trainer.architectures import INPUT
 from trainer.config import TrainConfig
 from trainer.evaluate import evaluate_all, model_describer, sift_describe
 from trainer.pca import with_pca
@@ -47,7 +48,7 @@ def _calibrated_copy(session: Session, n_batches: int = 20) -> torch.nn.Module:
     rng = np.random.default_rng([session.cfg.seed, CALIBRATION_STREAM])
     with torch.no_grad():
         for k in range(n_batches):
-            model(session.batch(rng, k, k).x.reshape(-1, 1, 32, 32))
+            model(session.batch(rng, k, k).x.reshape(-1, 1, INPUT, INPUT))
     return model.eval()
 
 
@@ -59,7 +60,7 @@ def _features(session: Session, n_batches: int = 8) -> torch.Tensor:
     with torch.no_grad():
         for k in range(n_batches):
             x = session.batch(rng, k, k, augment=False).x
-            feats.append(session.model.embed(x.reshape(-1, 1, 32, 32)))
+            feats.append(session.model.embed(x.reshape(-1, 1, INPUT, INPUT)))
     return torch.cat(feats)
 
 

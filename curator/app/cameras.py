@@ -59,7 +59,7 @@ def apply_thresholds(sv: Services, values: dict) -> str:
     """Re-decide every camera with these thresholds (stored statistics only)."""
     cfg = _config(sv, values)
     r = rethreshold(sv.store, cfg)
-    return f"Applied: {r.n_kept} cameras kept, {r.n_rejected} rejected."
+    return f"Applied: {r.summary['kept']} cameras kept, {r.summary['rejected']} rejected."
 
 
 def camera_grid(sv: Services, after: str | None = None):

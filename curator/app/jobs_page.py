@@ -63,7 +63,7 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
                                   label="Positives per set (>2: generalised loss)",
                                   minimum=TrainConfig.__dataclass_fields__["positives"]
                                   .metadata["lo"])
-            start = gr.Button("Start training", variant="primary", elem_id="btn-train")
+            start = gr.Button("Start training", variant="primary", elem_id="btn-start-training")
         with gr.Accordion("Training config (from the preset and the choices above; edit)",
                           open=False):
             config = gr.Code(language="json", elem_id="train-config")

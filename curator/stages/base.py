@@ -92,6 +92,7 @@ class Stage:
     inputs: tuple[Input, ...] = ()
     in_run_all: bool = True   # part of `run-all` (export and training are not)
     parallel: bool = True     # maps its units over an executor (`--workers`)
+    cli: bool = True          # a CLI verb of its own (training has `amos-curator train`)
     creates_store: bool = False  # may run on a store that does not exist yet
 
     def presets(self) -> dict[str, str]:

@@ -1,6 +1,6 @@
 """The `train` job kind: a descriptor trained on an export, in a child process, mirrored
 into the store (curves, evaluations, loss heatmaps). Not part of `run-all`; the CLI's
-`amos-curator train` submits it and watches (see `curator.cli_train`)."""
+`amos-curator train` submits it and watches (`curator.commands`)."""
 from __future__ import annotations
 
 from curator.runs import run_training
@@ -8,6 +8,6 @@ from curator.stages.base import Input, Stage
 from trainer.config import TrainConfig
 
 STAGE = Stage("train", 70, TrainConfig, run_training, "train a descriptor on an export",
-              unit="run", in_run_all=False, parallel=False,
+              unit="run", in_run_all=False, parallel=False, cli=False,
               inputs=(Input("run_dir", "path", "run directory (default: runs/job-N beside "
                                                "the store)"),))
