@@ -14,6 +14,7 @@ from curator.commands import open_store, progress_bar
 from curator.executor import make_executor
 from curator.stages.base import Stage, StageContext
 from curator.stages.registry import STAGES, resolve_config, run_all
+from curator.store import StoreError
 from curator.workspace import Workspace
 from pipeline.config import ConfigError
 from pipeline.synth import SynthConfig
@@ -114,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         cmd_run_all if a.command == "run-all" else commands.HANDLERS[a.command]
     try:
         return handler(a)
-    except (FileNotFoundError, FileExistsError, ConfigError, json.JSONDecodeError) as exc:
+    except (FileNotFoundError, FileExistsError, ConfigError, StoreError,
+            json.JSONDecodeError) as exc:
         print(f"amos-curator {a.command}: error: {exc}", file=sys.stderr)
         return 2

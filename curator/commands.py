@@ -2,6 +2,7 @@
 `worker`, `config` and `report` (parsers and handlers), and what every command shares."""
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import socket
@@ -20,6 +21,7 @@ from curator.report import (
     selection_sheet,
     views_report,
 )
+from curator.roots import DataRoots
 from curator.stages.registry import STAGES
 from curator.store import Store
 from pipeline.config import ConfigError, describe, override, to_dict
@@ -33,16 +35,23 @@ def progress_bar(desc: str, unit: str = "camera"):
                               disable=None if n > 1 else True)
 
 
-def open_store(path: str, create: bool = False) -> Store:
+def open_store(path: str, create: bool = False, read_only: bool = False) -> Store:
     """The store at `path`; only commands that create stores may start a new one, so a
-    mistyped --db is an error instead of a new empty store."""
+    mistyped --db is an error instead of a new empty store. `read_only` never writes (no
+    journal switch, no migration): it works on stores nobody may change."""
     if not create and not os.path.exists(path):
         raise ConfigError(f"no store at {path} (run `amos-curator ingest` or `run-all` "
                           "first, or check --db)")
     folder = os.path.dirname(os.path.abspath(path))
     if create and not os.path.isdir(folder):
         raise ConfigError(f"no folder {folder} for the store {path}")
-    return Store(path)
+    return Store(path, read_only=read_only)
+
+
+def _roots(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data-root", dest="data_roots", action="append", default=[],
+                   metavar="DIR", help="also allow jobs to read and write in DIR (repeatable; "
+                   "the archives ingested from the command line are always allowed)")
 
 
 def add_parsers(sub, db, stage_names: list[str]) -> None:
@@ -57,6 +66,12 @@ def add_parsers(sub, db, stage_names: list[str]) -> None:
     p.add_argument("--export", default=None, help="export folder the app may also serve")
     p.add_argument("--no-worker", action="store_true",
                    help="do not start a job worker beside the app (run `worker` yourself)")
+    p.add_argument("--allowed-host", dest="allowed_hosts", action="append", default=[],
+                   metavar="NAME", help="a host name the app answers to besides the bound "
+                   "address and localhost (e.g. the public name behind a reverse proxy)")
+    p.add_argument("--read-only", action="store_true",
+                   help="open the store read-only: browse and inspect, decide nothing")
+    _roots(p)
 
     p = sub.add_parser("train", help="train a descriptor on an export, as a job of the store "
                        "(mirrored into the app: curves, evaluations, loss heatmaps)")
@@ -76,6 +91,7 @@ def add_parsers(sub, db, stage_names: list[str]) -> None:
     p.add_argument("--once", action="store_true", help="exit when the queue is empty")
     p.add_argument("--stale", type=float, default=30.0,
                    help="seconds without a heartbeat after which a running job is orphaned")
+    _roots(p)
 
     p = sub.add_parser("config", help="print the settings of a stage with their defaults")
     p.add_argument("stage", nargs="?", choices=sorted(["synth", *stage_names]), default=None)
@@ -120,14 +136,20 @@ def cmd_serve(a) -> int:
     from curator.app import serve  # gradio only when serving
     from curator.app.services import open_services
     auth = parse_auth(a.auth)
-    if a.host not in ("127.0.0.1", "localhost") and not auth:
+    if a.host not in ("127.0.0.1", "localhost", "::1") and not auth:
         print("warning: serving on a network address without --auth", file=sys.stderr)
-    open_store(a.db)
+    read_only = a.read_only or not os.access(a.db, os.W_OK) or \
+        not os.access(os.path.dirname(os.path.abspath(a.db)), os.W_OK)
+    open_store(a.db, read_only=read_only)
     worker = None
-    if not a.no_worker:  # its own process: jobs never run inside (or fork) the web server
-        worker = subprocess.Popen([sys.executable, "-m", "curator", "worker", "--db", a.db])
-    _, url = serve(open_services(a.db, a.export), a.host, a.port, auth, block=False)
-    print(f"AMOS Curator is running at {url} (Ctrl-C to stop)", flush=True)
+    if not a.no_worker and not read_only:  # its own process: jobs never run in the server
+        roots = [arg for d in a.data_roots for arg in ("--data-root", d)]
+        worker = subprocess.Popen([sys.executable, "-m", "curator", "worker", "--db", a.db,
+                                   *roots])
+    sv = open_services(a.db, a.export, a.data_roots, read_only)
+    _, url = serve(sv, a.host, a.port, auth, block=False, allowed_hosts=a.allowed_hosts)
+    print(f"AMOS Curator is running at {url}" + (" (read-only)" if read_only else "") +
+          " (Ctrl-C to stop)", flush=True)
     try:
         while True:
             time.sleep(3600)
@@ -157,10 +179,13 @@ def cmd_train(a) -> int:
         _print_run(same[0])
         return 0
     inputs = {"run_dir": os.path.abspath(a.out)} if a.out else {}
-    jid = submit(store, "train", cfg.to_dict(), **inputs)
+    # the command line is the operator's own hand: the folders it names are allowed here
+    roots = DataRoots.of(store, [os.path.dirname(os.path.abspath(p)) for p in
+                                 (data, test, a.out and os.path.abspath(a.out)) if p])
+    jid = submit(store, "train", cfg.to_dict(), roots=roots, **inputs)
     # run it here, in this process's thread, as a worker would (it shows in the app)
     job = store.claim_job(f"{socket.gethostname()}:{os.getpid()}", os.getpid(), job_id=jid)
-    runner = threading.Thread(target=execute, args=(store, job)) if job else None
+    runner = threading.Thread(target=execute, args=(store, job, roots)) if job else None
     if runner:  # else a worker beside the app claimed it first: just watch
         runner.start()
     with tqdm(total=100, desc="train", unit="%", file=sys.stderr) as bar:
@@ -189,7 +214,7 @@ def cmd_worker(a) -> int:
     from curator.jobs import run_worker
     os.nice(5)  # stage jobs run here: below the web server, so its pages stay quick
     open_store(a.db)  # migrate before the first claim
-    n = run_worker(a.db, once=a.once, stale_s=a.stale)
+    n = run_worker(a.db, once=a.once, stale_s=a.stale, data_roots=tuple(a.data_roots))
     print(f"worker: {n} jobs run")
     return 0
 
@@ -215,7 +240,7 @@ def cmd_report(a) -> int:
     if a.truth:
         with open(a.truth) as f:
             truth = json.load(f)
-    store = open_store(a.db)
+    store = open_store(a.db, read_only=True)
     if truth:
         rep = selection_report(store, truth)
         views = views_report(store, truth) if store.views() else None

@@ -10,6 +10,7 @@ jobs whose worker died: failed, or queued again (`on_orphan="requeue"`).
 """
 from __future__ import annotations
 
+import logging
 import os
 import socket
 import threading
@@ -18,12 +19,14 @@ import traceback
 from typing import Callable, Iterable
 
 from curator.executor import make_executor
+from curator.roots import DataRoots
 from curator.stages.base import Cancelled, StageContext
 from curator.stages.registry import STAGES, stage
-from curator.store import Store
+from curator.store import Fenced, Store
 from curator.workspace import Workspace
 from pipeline.config import ConfigError, from_dict, to_dict
 
+log = logging.getLogger(__name__)
 HEARTBEAT_S = 2.0      # a running job's heartbeat period
 STALE_S = 30.0         # a heartbeat older than this means the worker is gone
 MAX_WORKERS = 256      # a job's `workers` input: processes of its executor, 1 to this
@@ -36,7 +39,7 @@ class JobContext:
     def __init__(self, store: Store, job: dict):
         self.store, self.job = store, job
         self.fraction, self.message = 0.0, "started"
-        self.cancelled = False
+        self.cancelled = self.fenced = False
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._beat, daemon=True)
         self._thread.start()
@@ -46,6 +49,9 @@ class JobContext:
             try:
                 if self.store.heartbeat_job(self.job["id"], self.fraction, self.message):
                     self.cancelled = True
+            except Fenced:  # another worker took the job over: stop at once
+                self.fenced = self.cancelled = True
+                return
             except Exception:  # a busy store must not kill the job; the next beat retries
                 pass
 
@@ -62,6 +68,8 @@ class JobContext:
         for i, item in enumerate(iterable):
             yield item
             self.update((i + 1) / max(n, 1), f"{i + 1}/{n}")
+            if self.fenced:
+                raise Fenced(f"job {self.job['id']} was taken over by another worker")
             if self.cancelled:
                 raise Cancelled()
 
@@ -75,13 +83,23 @@ def default_config(kind: str) -> dict:
     return to_dict(stage(kind).config())
 
 
-def check_job(kind: str, config: dict | None, inputs: dict) -> tuple[object, dict]:
-    """(typed config, checked inputs) of a job, or a ConfigError naming what is wrong."""
+def check_job(kind: str, config: dict | None, inputs: dict, roots: DataRoots
+              ) -> tuple[object, dict]:
+    """(typed config, checked inputs) of a job, or a ConfigError naming what is wrong: every
+    setting by type and range, every input by the stage's declaration, every path it reads or
+    writes against `roots`."""
     st = stage(kind)
     inputs = dict(inputs)
     workers = inputs.pop("workers", 1)
     cfg = from_dict(st.config, config or {})
     checked = st.check_inputs(inputs)
+    for i in st.inputs:
+        if i.name in checked and i.kind == "dir":
+            roots.check_read(i.name, checked[i.name])
+        elif i.name in checked and i.kind == "path":
+            roots.check_write(i.name, checked[i.name])
+    for name, path in st.reads(cfg):
+        roots.check_read(name, path)
     if isinstance(workers, bool) or not isinstance(workers, int) or \
             not 1 <= workers <= MAX_WORKERS:
         raise ConfigError(f"workers must be a whole number from 1 to {MAX_WORKERS}, "
@@ -90,24 +108,33 @@ def check_job(kind: str, config: dict | None, inputs: dict) -> tuple[object, dic
 
 
 def submit(store: Store, kind: str, config: dict | None = None, on_orphan: str = "fail",
-           **inputs) -> int:
-    """Validate and queue a job; returns its id."""
-    cfg, inputs = check_job(kind, config, inputs)
+           roots: DataRoots | None = None, **inputs) -> int:
+    """Validate and queue a job (paths against `roots`, default: the store's recorded data
+    folders); returns its id."""
+    cfg, inputs = check_job(kind, config, inputs, roots or DataRoots.of(store))
     return store.enqueue_job(kind, {"config": to_dict(cfg), **inputs}, on_orphan)
 
 
-def execute(store: Store, job: dict) -> None:
-    """Run one claimed job to its end state (done / failed / cancelled)."""
-    jc = JobContext(store, job)
+def execute(store: Store, job: dict, roots: DataRoots | None = None) -> None:
+    """Run one claimed job to its end state (done / failed / cancelled). Everything the job
+    writes goes through a store fenced with its claim token: if another worker took the job
+    over meanwhile (this one was frozen), nothing more is written and the job is left to it."""
+    own = Store(store.path)
+    own.fence = (job["id"], job["claim_token"])
+    jc = JobContext(own, job)
     try:
         params = dict(job["params"])
-        cfg, inputs = check_job(job["kind"], params.pop("config", {}), params)
+        cfg, inputs = check_job(job["kind"], params.pop("config", {}), params,
+                                roots or DataRoots.of(own))
         with make_executor(inputs.pop("workers")) as ex:
-            ctx = StageContext(Workspace(store.path), ex, jc.progress,
+            ctx = StageContext(Workspace(own.path), ex, jc.progress,
                                {**inputs, "job_id": job["id"]}, lambda: jc.cancelled,
                                jc.update)
-            result = stage(job["kind"]).run(store, cfg, ctx).record()
+            result = stage(job["kind"]).run(own, cfg, ctx).record()
         state, message = "done", "done"
+    except Fenced:
+        log.warning("job %s: taken over by another worker; this worker stops it", job["id"])
+        return
     except Cancelled:
         state, message, result = "cancelled", "cancelled", None
     except Exception as exc:  # a failed job is a row with the reason, not a dead worker
@@ -115,7 +142,10 @@ def execute(store: Store, job: dict) -> None:
         result = {"traceback": traceback.format_exc(limit=8)}
     finally:
         jc.close()
-    store.finish_job(job["id"], state, message, result)
+    try:
+        own.finish_job(job["id"], state, message, result)
+    except Fenced:
+        log.warning("job %s: taken over before it could finish here", job["id"])
 
 
 def _pid_alive(pid: int | None) -> bool:
@@ -141,8 +171,9 @@ def orphan_test(host: str, stale_s: float = STALE_S) -> Callable[[dict], bool]:
 
 
 def run_worker(db: str, once: bool = False, poll_s: float = 0.5, stale_s: float = STALE_S,
-               stop: threading.Event | None = None) -> int:
-    """Claim and run jobs until stopped (or, with `once`, until the queue is empty).
+               stop: threading.Event | None = None, data_roots: tuple[str, ...] = ()) -> int:
+    """Claim and run jobs until stopped (or, with `once`, until the queue is empty); every
+    job's paths are checked again here against the store's data folders plus `data_roots`.
     Returns the number of jobs run."""
     store = Store(db)
     host = socket.gethostname()
@@ -157,7 +188,7 @@ def run_worker(db: str, once: bool = False, poll_s: float = 0.5, stale_s: float 
                 break
             time.sleep(poll_s)
             continue
-        execute(store, job)
+        execute(store, job, DataRoots.of(store, data_roots))
         n += 1
     return n
 

@@ -8,7 +8,7 @@ import os
 import re
 from dataclasses import dataclass, field
 
-from pipeline.imageio import DEFAULT_MAX_PIXELS, probe_file
+from pipeline.imageio import DEFAULT_FILE_SECONDS, DEFAULT_MAX_BYTES, DEFAULT_MAX_PIXELS, probe_file
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png")
 _STAMP = re.compile(r"(\d{8})_(\d{6})")
@@ -52,14 +52,37 @@ def parse_timestamp(name: str) -> str | None:
 
 def list_camera_dirs(archive: str) -> list[tuple[str, str]]:
     """(camera_id, absolute folder) for every sub-folder of `archive`, sorted by id."""
+    return camera_dirs(archive)[0]
+
+
+def camera_dirs(archive: str, known: dict[str, str] | None = None
+                ) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
+    """(cameras, skipped): (camera_id, absolute folder) of every sub-folder of `archive`, and
+    (name, reason) of the linked folders that would ingest images twice: a link into the
+    archive itself (e.g. `loop -> .`) or to a folder another camera (here, or already in
+    `known`: camera id -> folder) already covers."""
     if not os.path.isdir(archive):
         raise FileNotFoundError(f"archive folder not found: {archive}")
-    out = []
+    top = os.path.realpath(archive)
+    entries = []
     with os.scandir(archive) as it:
         for entry in it:
             if entry.is_dir(follow_symlinks=True) and not entry.name.startswith("."):
-                out.append((display_name(entry.name), os.path.abspath(entry.path)))
-    return sorted(out)
+                entries.append((display_name(entry.name), os.path.abspath(entry.path),
+                                entry.is_symlink()))
+    covered = {os.path.realpath(p): c for c, p in (known or {}).items()}
+    covered.update({os.path.realpath(p): c for c, p, link in entries if not link})
+    cameras, skipped = [], []
+    for cam, path, link in sorted(entries):
+        target = os.path.realpath(path)
+        if link and covered.get(target, cam) != cam:
+            skipped.append((cam, f"a link to camera {covered[target]}'s folder"))
+        elif link and (target == top or top.startswith(target + os.sep)):
+            skipped.append((cam, f"a link to the archive itself or above it ({target})"))
+        else:
+            covered.setdefault(target, cam)
+            cameras.append((cam, path))
+    return cameras, skipped
 
 
 def display_name(name: str) -> str:
@@ -76,7 +99,8 @@ def _is_utf8(name: str) -> bool:
 
 
 def scan_camera(camera_id: str, root: str, known: dict[str, tuple[int, int]] | None = None,
-                max_pixels: int = DEFAULT_MAX_PIXELS) -> CameraScan:
+                max_pixels: int = DEFAULT_MAX_PIXELS, max_bytes: int = DEFAULT_MAX_BYTES,
+                seconds: float = DEFAULT_FILE_SECONDS) -> CameraScan:
     """Probe every image file under `root` not already in `known` (path -> (bytes, mtime_ns)).
 
     Files are visited in sorted order so that repeated runs produce rows in the same order.
@@ -105,7 +129,7 @@ def scan_camera(camera_id: str, root: str, known: dict[str, tuple[int, int]] | N
                 records.append(ImageRecord(shown, None, None, None, None, size, mtime, None,
                                            "file name is not valid UTF-8; rename the file"))
                 continue
-            head = probe_file(full, max_pixels)
+            head = probe_file(full, max_pixels, max_bytes, seconds)
             records.append(ImageRecord(rel, parse_timestamp(name), head.width, head.height,
                                        head.format, head.nbytes or size, mtime, head.sha1,
                                        head.error))

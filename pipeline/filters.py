@@ -123,13 +123,15 @@ def camera_statistics(root: str, images: list[tuple[int, str]], cfg: StatsConfig
     for image_id, rel in images:
         try:
             gray = read_gray(os.path.join(root, rel), cfg.work_long_side, cfg.max_pixels)
-        except ImageError as exc:
-            out[image_id] = {"error": str(exc)}
+            small = shrink(gray, cfg.sky.long_side)  # the sky and dynamic-content resolution
+            sky = sky_mask(small, cfg.sky)
+            stats = {"lap_var": laplacian_variance(gray), "mean_luma": cv2.mean(gray)[0],
+                     "sky_frac": float(sky.mean())}
+        except (ImageError, cv2.error, ValueError) as exc:  # an error row, never a crash
+            out[image_id] = {"error": str(exc) if isinstance(exc, ImageError) else
+                             f"cannot measure the image: {exc}"}
             continue
-        small = shrink(gray, cfg.sky.long_side)  # the sky and dynamic-content resolution
-        sky = sky_mask(small, cfg.sky)
-        out[image_id] = {"lap_var": laplacian_variance(gray), "mean_luma": cv2.mean(gray)[0],
-                         "sky_frac": float(sky.mean())}
+        out[image_id] = stats
         small_frames.setdefault(small.shape, []).append((image_id, small, sky))
     for group in small_frames.values():
         scores = dynamic_scores([g[1] for g in group], [g[2] for g in group], cfg.dynamic)

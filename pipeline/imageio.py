@@ -5,8 +5,13 @@ callers record it as a row with an error instead of crashing.
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
+import os
+import signal
+import stat
+import threading
 import warnings
 from dataclasses import dataclass
 
@@ -16,6 +21,9 @@ from PIL import Image, UnidentifiedImageError
 
 SUPPORTED_FORMATS = ("JPEG", "PNG")
 DEFAULT_MAX_PIXELS = 100_000_000  # 100 MP: far above any webcam, far below a decompression bomb
+DEFAULT_MAX_BYTES = 256 * 2**20   # a file larger than this is not read (webcam JPEGs: ~100 kB)
+DEFAULT_FILE_SECONDS = 30.0       # reading one file may take at most this long (stalled mounts)
+MIN_SIDE = 8                      # narrower images are no camera frames (and break filters)
 
 _REDUCED = {False: {1: cv2.IMREAD_GRAYSCALE, 2: cv2.IMREAD_REDUCED_GRAYSCALE_2,
                     4: cv2.IMREAD_REDUCED_GRAYSCALE_4, 8: cv2.IMREAD_REDUCED_GRAYSCALE_8},
@@ -64,6 +72,8 @@ def check_header(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS) -> tuple[int
                          f"({width * height / 1e6:.0f} MP, limit {max_pixels / 1e6:.0f} MP)")
     if width <= 0 or height <= 0:
         raise ImageError(f"invalid dimensions {width}x{height}")
+    if min(width, height) < MIN_SIDE:
+        raise ImageError(f"image too small to use: {width}x{height} (a side under {MIN_SIDE} px)")
     # Some servers pad files with zero bytes after the end marker; that is harmless.
     tail = data.rstrip(b"\x00")[-16:]
     if fmt == "JPEG" and not tail.endswith(b"\xff\xd9"):
@@ -73,13 +83,65 @@ def check_header(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS) -> tuple[int
     return width, height, fmt
 
 
-def probe_file(path: str, max_pixels: int = DEFAULT_MAX_PIXELS) -> ImageHeader:
+_KINDS = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"),
+          (stat.S_ISDIR, "a folder"))
+
+
+@contextlib.contextmanager
+def time_limit(seconds: float, what: str):
+    """Raise ImageError if the block takes longer than `seconds` (main thread only: signals
+    are delivered there; worker processes and the CLI run stages in their main thread)."""
+    if not seconds or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def expired(signum, frame):
+        raise ImageError(f"{what} took longer than {seconds:g} s")
+
+    old = signal.signal(signal.SIGALRM, expired)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def read_file(path: str, max_bytes: int = DEFAULT_MAX_BYTES,
+              seconds: float = DEFAULT_FILE_SECONDS) -> bytes:
+    """The bytes of a regular file of at most `max_bytes`, read within `seconds`; anything
+    else (a FIFO, a device, a socket, a folder, a larger file, a stalled read) is an
+    ImageError. Opened non-blocking, so a FIFO can never hang the caller."""
+    with time_limit(seconds, "reading the file"):
+        try:
+            fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+        except OSError as exc:
+            raise ImageError(f"cannot read file: {exc.strerror or exc}") from None
+        with os.fdopen(fd, "rb") as f:
+            st = os.fstat(f.fileno())
+            for test, kind in _KINDS:
+                if test(st.st_mode):
+                    raise ImageError(f"not a regular file ({kind}); only image files are read")
+            if st.st_size > max_bytes:
+                raise ImageError(f"file too large: {st.st_size} bytes (limit {max_bytes})")
+            try:
+                data = f.read(max_bytes + 1)
+            except OSError as exc:
+                raise ImageError(f"cannot read file: {exc.strerror or exc}") from None
+    if len(data) > max_bytes:  # it grew while being read
+        raise ImageError(f"file too large: more than {max_bytes} bytes")
+    return data
+
+
+def probe_file(path: str, max_pixels: int = DEFAULT_MAX_PIXELS,
+               max_bytes: int = DEFAULT_MAX_BYTES,
+               seconds: float = DEFAULT_FILE_SECONDS) -> ImageHeader:
     """Read one file and return its header facts, or the reason it cannot be used."""
     try:
-        with open(path, "rb") as f:
-            data = f.read()
-    except OSError as exc:
-        return ImageHeader(None, None, None, 0, None, f"cannot read file: {exc.strerror or exc}")
+        data = read_file(path, max_bytes, seconds)
+    except ImageError as exc:
+        return ImageHeader(None, None, None, 0, None, str(exc))
     sha1 = hashlib.sha1(data).hexdigest()
     try:
         width, height, fmt = check_header(data, max_pixels)
@@ -109,29 +171,27 @@ def decode_gray(data: bytes, long_side: int, max_pixels: int = DEFAULT_MAX_PIXEL
     width, height, _ = check_header(data, max_pixels)
     long_side = long_side or max(width, height)
     flag = _REDUCED[color][reduction_factor(width, height, long_side)]
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
-    if img is None:
-        raise ImageError("cannot decode image data (corrupt file)")
-    h, w = img.shape[:2]
-    scale = long_side / max(h, w)
-    if scale < 1.0:
-        size = (max(1, round(w * scale)), max(1, round(h * scale)))
-        # After the DCT reduction the remaining factor is below 2 (unless the decoder could
-        # not reduce, e.g. PNG): bilinear is 3x cheaper than area there and does not alias.
-        interp = cv2.INTER_LINEAR if scale >= 0.5 else cv2.INTER_AREA
-        img = cv2.resize(img, size, interpolation=interp)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
+        if img is None:
+            raise ImageError("cannot decode image data (corrupt file)")
+        h, w = img.shape[:2]
+        scale = long_side / max(h, w)
+        if scale < 1.0:
+            size = (max(1, round(w * scale)), max(1, round(h * scale)))
+            # After the DCT reduction the remaining factor is below 2 (unless the decoder
+            # could not reduce, e.g. PNG): bilinear is 3x cheaper than area and no aliasing.
+            interp = cv2.INTER_LINEAR if scale >= 0.5 else cv2.INTER_AREA
+            img = cv2.resize(img, size, interpolation=interp)
+    except cv2.error as exc:  # whatever OpenCV refuses is a bad file, never a crash
+        raise ImageError(f"cannot decode image data: {exc.err or exc}") from None
     return img
 
 
 def read_gray(path: str, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS,
               color: bool = False) -> np.ndarray:
-    """`decode_gray` on a file; raises ImageError for unreadable files too."""
-    try:
-        with open(path, "rb") as f:
-            data = f.read()
-    except OSError as exc:
-        raise ImageError(f"cannot read file: {exc.strerror or exc}") from None
-    return decode_gray(data, long_side, max_pixels, color)
+    """`decode_gray` on a file (`read_file`'s guards); raises ImageError for unreadable files."""
+    return decode_gray(read_file(path), long_side, max_pixels, color)
 
 
 def shrink(img: np.ndarray, long_side: int) -> np.ndarray:

@@ -10,9 +10,11 @@ from __future__ import annotations
 import os
 
 import gradio as gr
+from starlette.middleware import Middleware
 
 from curator.app import overview
 from curator.app.cameras_page import build_cameras
+from curator.app.guard import RequestGuard, allowed_names
 from curator.app.jobs_page import build_jobs, build_train
 from curator.app.services import Services
 from curator.app.views_page import build_review
@@ -54,11 +56,14 @@ def _read(name: str) -> str:
 
 
 def serve(sv: Services, host: str = "127.0.0.1", port: int | None = None,
-          auth: tuple[str, str] | None = None, block: bool = True):
-    """Launch the app; returns (app, local url). Binds to 127.0.0.1 unless told otherwise."""
+          auth: tuple[str, str] | None = None, block: bool = True,
+          allowed_hosts: list[str] | tuple[str, ...] = ()):
+    """Launch the app; returns (app, local url). Binds to 127.0.0.1 unless told otherwise;
+    answers only to the bound address, localhost and `allowed_hosts` (`RequestGuard`)."""
     demo = build_app(sv)
+    guard = Middleware(RequestGuard, allowed=allowed_names(host, allowed_hosts))
     app, url, _ = demo.launch(server_name=host, server_port=port, auth=auth,
                               allowed_paths=sv.allowed, prevent_thread_lock=not block,
                               css=_read("app.css"), head=f"<script>{_read('app.js')}</script>",
-                              footer_links=[], quiet=True)
+                              footer_links=[], quiet=True, app_kwargs={"middleware": [guard]})
     return demo, url

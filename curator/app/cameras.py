@@ -8,6 +8,7 @@ import os
 
 from curator.app.services import Services
 from curator.stages.filter import judge, rethreshold
+from curator.store import StoreError
 from curator.thumbnails import thumbnail
 from pipeline.config import FieldInfo, field_info, from_dict
 from pipeline.filters import FilterConfig, Thresholds
@@ -58,7 +59,10 @@ def try_thresholds(sv: Services, values: dict) -> tuple[list, str]:
 def apply_thresholds(sv: Services, values: dict) -> str:
     """Re-decide every camera with these thresholds (stored statistics only)."""
     cfg = _config(sv, values)
-    r = rethreshold(sv.store, cfg)
+    try:
+        r = rethreshold(sv.store, cfg)
+    except StoreError as exc:
+        return f"⚠ {exc}"
     return f"Applied: {r.summary['kept']} cameras kept, {r.summary['rejected']} rejected."
 
 

@@ -15,6 +15,7 @@ from curator import jobs as jobq
 from curator import runs as runs_mod
 from curator.app.services import Services
 from curator.stages.registry import STAGES
+from curator.store import StoreError
 from pipeline.config import field_info, fields_of, read_json
 from trainer.config import TrainConfig, presets
 from trainer.rundir import RunDir
@@ -67,8 +68,10 @@ def start_job(sv: Services, kind: str, config_text: str, inputs_text: str) -> st
     try:
         config = json.loads(config_text or "{}")
         inputs = json.loads(inputs_text or "{}")
-        jid = jobq.submit(sv.store, kind, config, **inputs)
-    except (ValueError, TypeError, json.JSONDecodeError) as exc:
+        if not isinstance(inputs, dict):
+            raise ValueError("the inputs must be a JSON object")
+        jid = jobq.submit(sv.store, kind, config, roots=sv.roots, **inputs)
+    except (ValueError, TypeError, json.JSONDecodeError, StoreError) as exc:
         return f"**Not started:** {exc}"
     return f"Queued {kind} job **#{jid}**; a worker picks it up within a second."
 
@@ -97,6 +100,8 @@ def cancel(sv: Services, job_id) -> str:
         state = sv.store.cancel_job(int(job_id))
     except (TypeError, ValueError):
         return "Give a job id."
+    except StoreError as exc:
+        return f"⚠ {exc}"
     if state is None:
         return f"No job #{job_id}."
     return f"Job #{int(job_id)}: {state}" + (" (stopping)" if state == "running" else "")

@@ -10,6 +10,7 @@ import os
 from curator.app.services import Services
 from curator.decisions import REASONS, DecisionError, decide, undo
 from curator.previews import preview, timelapse
+from curator.store import StoreError
 from curator.thumbnails import thumbnail
 
 PAGE = 200  # views per grid page
@@ -136,7 +137,7 @@ def act(sv: Services, view_id: int | None, action: str, value: str | None = None
             return "Nothing to undo." if state is None else \
                 f"Undone: view {view_id} is {state.status}, split {state.split}."
         state = decide(sv.store, view_id, action, value, note, image_id, client)
-    except DecisionError as exc:
+    except (DecisionError, StoreError) as exc:  # StoreError: a read-only store
         return f"⚠ {exc}"
     return {"accept": f"View {view_id} accepted.",
             "reject": f"View {view_id} rejected ({state.reason}).",

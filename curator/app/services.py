@@ -1,9 +1,11 @@
-"""What the app's handlers need: the store, its workspace, and the folders it may serve."""
+"""What the app's handlers need: the store, its workspace, the allowed folders, and the folders
+it may serve files from (fixed when the server starts: rows a job writes never widen them)."""
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
 
+from curator.roots import DataRoots, real
 from curator.store import Store
 from curator.workspace import Workspace
 
@@ -14,23 +16,32 @@ class Services:
 
     store: Store
     workspace: Workspace
+    roots: DataRoots
     allowed: list[str] = field(default_factory=list)  # the only folders files come from
 
+    @property
+    def read_only(self) -> bool:
+        return self.store.read_only
 
-def open_services(db_path: str, export_dir: str | None = None) -> Services:
-    """Services for the store at `db_path`: archive roots, cache, runs and export folders
-    allowed."""
+
+def open_services(db_path: str, export_dir: str | None = None,
+                  data_roots: list[str] | tuple[str, ...] = (),
+                  read_only: bool = False) -> Services:
+    """Services for the store at `db_path`: its data folders (recorded, plus `data_roots`),
+    cache, runs, the exports that lie in allowed places, and `export_dir`."""
     if not os.path.exists(db_path):
         raise FileNotFoundError(f"store not found: {db_path} (run the pipeline first)")
-    store, ws = Store(db_path), Workspace(db_path)
-    roots = sorted({os.path.dirname(c["root"]) for c in store.cameras()})
-    exports = {os.path.abspath(e["path"]) for e in store.exports()}
+    store, ws = Store(db_path, read_only=read_only), Workspace(db_path)
+    if not read_only:
+        ws.served_roots()  # create the cache and runs folders
+    roots = DataRoots.of(store, data_roots)
+    allowed = roots.served(e["path"] for e in store.exports())
     if export_dir:
-        exports.add(os.path.abspath(export_dir))
-    return Services(store, ws, [*roots, *ws.served_roots(), *sorted(exports)])
+        allowed.append(real(export_dir))
+    return Services(store, ws, roots, sorted(set(allowed)))
 
 
 def is_allowed(sv: Services, path: str) -> bool:
     """True if `path` lies inside one of the allowed folders (after resolving links)."""
-    real = os.path.realpath(path)
-    return any(real == a or real.startswith(os.path.realpath(a) + os.sep) for a in sv.allowed)
+    p = real(path)
+    return any(p == a or p.startswith(a.rstrip(os.sep) + os.sep) for a in sv.allowed)

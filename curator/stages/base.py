@@ -93,6 +93,8 @@ class Stage:
     in_run_all: bool = True   # part of `run-all` (export and training are not)
     parallel: bool = True     # maps its units over an executor (`--workers`)
     cli: bool = True          # a CLI verb of its own (training has `amos-curator train`)
+    reads: Callable[[Any], list[tuple[str, str]]] = lambda cfg: []  # (setting, file) pairs
+    #   its config makes it read, checked against the allowed folders for jobs
     creates_store: bool = False  # may run on a store that does not exist yet
 
     def presets(self) -> dict[str, str]:

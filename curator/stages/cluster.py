@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from curator.stages.base import Stage, StageContext, StageResult, run_units
@@ -37,7 +38,7 @@ def _describe_camera(root: str, images: list[tuple[int, str]], cfg: ClusterConfi
             frames.append(read_gray(os.path.join(root, rel), 2 * cfg.appearance.size,
                                     color=True))
             ids.append(image_id)
-        except ImageError:
+        except (ImageError, cv2.error):
             failed += 1
     if model is not None and frames:
         desc = model(frames)
@@ -82,4 +83,5 @@ def run_cluster(store: Store, cfg: ClusterConfig, ctx: StageContext) -> StageRes
 
 
 STAGE = Stage("cluster", 30, ClusterConfig, run_cluster, "appearance clustering (global "
-              "descriptor + K-means) of kept cameras")
+              "descriptor + K-means) of kept cameras",
+              reads=lambda cfg: [("model_path", cfg.model_path)] if cfg.model_path else [])

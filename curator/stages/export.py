@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from curator.roots import forbidden_target
 from curator.stages.base import Input, Stage, StageContext, StageResult
 from curator.store import Store, View, ViewMember
 from curator.workspace import Workspace
@@ -38,6 +39,7 @@ from pipeline.patchfile import save_brown, save_patches, to_brown
 
 FILES = {"train": "train_patches.pt", "test": "test_patches.pt", "brown": "train_brown.pt",
          "manifest": "manifest.json"}  # the export's file names, here and nowhere else
+MANIFEST_FORMAT = "amos-curator-export/1"
 
 
 class ExportError(ConfigError):
@@ -186,8 +188,7 @@ def _sha256(path: str) -> str:
 def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResult:
     """Write the AMOS Patches export of the store's views into the folder `out` (input)."""
     out = os.path.abspath(ctx.inputs.get("out") or ctx.workspace.default_export())
-    if os.path.exists(out) and not ctx.inputs.get("overwrite"):
-        raise ExportError(f"{out} exists; pass --overwrite to replace it")
+    _check_target(store, out, bool(ctx.inputs.get("overwrite")))
     train, test, note = select_views(store, cfg)
     if not train and not test:
         raise ExportError("nothing to export: no accepted or registered views "
@@ -204,7 +205,7 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
                           sets_rows, ctx.progress)
     counts = {"train_views": len(train), "test_views": len(test), "train_sets": n_train,
               "test_sets": n_test}
-    manifest = {"format": "amos-curator-export/1", "note": note, "config": to_dict(cfg),
+    manifest = {"format": MANIFEST_FORMAT, "note": note, "config": to_dict(cfg),
                 "counts": counts,
                 "views": {names[v.id]: {"view_id": v.id, "camera": v.camera_id,
                                         "split": "test" if v in test else "train"}
@@ -220,6 +221,21 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
                        {"path": out, **counts, "note": note},
                        f"{n_train} train sets from {len(train)} views, {n_test} test sets "
                        f"from {len(test)} views -> {out}\n  {note}")
+
+
+def _check_target(store: Store, out: str, overwrite: bool) -> None:
+    """Refuse an export folder whose replacement could destroy anything but an export."""
+    why = forbidden_target(store, out)
+    if why:
+        raise ExportError(f"cannot export to {out}: {why}")
+    if not os.path.lexists(out):
+        return
+    if not overwrite:
+        raise ExportError(f"{out} exists; pass --overwrite to replace it")
+    if os.path.islink(out) or not os.path.isdir(out) or \
+            (read_manifest(out) or {}).get("format") != MANIFEST_FORMAT:
+        raise ExportError(f"{out} exists and is not an export of this tool (no {FILES['manifest']}"
+                          f" of format {MANIFEST_FORMAT}); --overwrite only replaces exports")
 
 
 def _replace(partial: str, out: str) -> None:

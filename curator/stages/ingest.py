@@ -6,13 +6,14 @@ transaction, so a killed run resumes without duplicates.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 from curator.stages.base import Input, Stage, StageContext, StageResult
 from curator.store import Store, now
-from pipeline.archive import list_camera_dirs, scan_camera
+from pipeline.archive import camera_dirs, scan_camera
 from pipeline.config import setting, to_dict
-from pipeline.imageio import DEFAULT_MAX_PIXELS
+from pipeline.imageio import DEFAULT_FILE_SECONDS, DEFAULT_MAX_BYTES, DEFAULT_MAX_PIXELS
 
 
 @dataclass(frozen=True)
@@ -21,6 +22,9 @@ class IngestConfig:
 
     max_pixels: int = setting(DEFAULT_MAX_PIXELS, lo=1)  # larger images are error rows
     #                                                        (decompression-bomb guard)
+    max_bytes: int = setting(DEFAULT_MAX_BYTES, lo=1)  # larger files are error rows, unread
+    file_seconds: float = setting(DEFAULT_FILE_SECONDS, lo=0.1, hi=3600)  # a file whose read
+    #                                                        takes longer is an error row
 
 
 def _scan(args):
@@ -31,9 +35,13 @@ def run_ingest(store: Store, cfg: IngestConfig, ctx: StageContext) -> StageResul
     """Walk the archive `ctx.inputs["archive"]` (AMOS or flat layout) and record every image
     file in `store`."""
     archive, started = ctx.inputs["archive"], now()
-    cameras = list_camera_dirs(archive)
+    cameras, skipped = camera_dirs(archive, {c["id"]: c["root"] for c in store.cameras()})
+    # The archive becomes an allowed data folder (served, readable by jobs). A job may only
+    # ingest inside a folder already allowed, so this never widens what jobs can reach.
+    store.add_data_root(os.path.realpath(archive), "ingest")
     store.add_cameras(cameras)
-    jobs = [(cam, root, store.image_index(cam), cfg.max_pixels) for cam, root in cameras]
+    jobs = [(cam, root, store.image_index(cam), cfg.max_pixels, cfg.max_bytes, cfg.file_seconds)
+            for cam, root in cameras]
     n_new = n_err = n_ign = 0
     for scan in ctx.progress(ctx.executor.map(_scan, jobs), len(jobs)):
         store.add_images(scan.camera_id, scan.records)
@@ -41,11 +49,13 @@ def run_ingest(store: Store, cfg: IngestConfig, ctx: StageContext) -> StageResul
         n_err += sum(1 for r in scan.records if r.error)
         n_ign += scan.n_ignored
         ctx.check_cancel()
-    summary = {"cameras": len(cameras), "new": n_new, "errors": n_err, "ignored": n_ign}
+    summary = {"cameras": len(cameras), "new": n_new, "errors": n_err, "ignored": n_ign,
+               "skipped_folders": dict(skipped)}
     store.record_stage_run("ingest", {"archive": archive, **to_dict(cfg)}, started, summary)
+    why = "".join(f"\n  skipped {name}: {reason}" for name, reason in skipped)
     return StageResult(len(cameras), n_new, summary,
                        f"{len(cameras)} cameras, {n_new} new or changed files "
-                       f"({n_err} unreadable, {n_ign} other files ignored)")
+                       f"({n_err} unreadable, {n_ign} other files ignored){why}")
 
 
 STAGE = Stage("ingest", 10, IngestConfig, run_ingest, "record the cameras and image files of "

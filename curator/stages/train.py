@@ -10,4 +10,7 @@ from trainer.config import TrainConfig
 STAGE = Stage("train", 70, TrainConfig, run_training, "train a descriptor on an export",
               unit="run", in_run_all=False, parallel=False, cli=False,
               inputs=(Input("run_dir", "path", "run directory (default: runs/job-N beside "
-                                               "the store)"),))
+                                               "the store)"),),
+              reads=lambda cfg: [*((f"datasets[{i}].path", d.path)
+                                   for i, d in enumerate(cfg.datasets)),
+                                 *((f"test[{i}]", t) for i, t in enumerate(cfg.test))])

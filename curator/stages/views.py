@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from curator.stages.base import Stage, StageContext, StageResult, run_units
@@ -36,7 +37,7 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
         if f is None:
             try:
                 f = sift_features(read_gray(os.path.join(root, rel), FULL), cfg.features)
-            except ImageError:
+            except (ImageError, cv2.error):
                 continue
             save_features(path, f)
         ids.append(image_id)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import datetime as dt
 import json
+import os
 import sqlite3
 import threading
 import time
@@ -23,7 +24,20 @@ from curator.store.review import ReviewQueries
 from curator.store.schema import MIGRATIONS
 from curator.store.types import View, ViewMember, decode_h, encode_h
 
-__all__ = ["Store", "View", "ViewMember", "decode_h", "encode_h", "now"]
+__all__ = ["Fenced", "ReadOnlyStore", "Store", "StoreError", "View", "ViewMember", "decode_h",
+           "encode_h", "now"]
+
+
+class StoreError(RuntimeError):
+    """A store that cannot do what was asked; the message says why."""
+
+
+class ReadOnlyStore(StoreError):
+    """A write on a store that was opened read-only."""
+
+
+class Fenced(StoreError):
+    """A write for a job whose claim this worker no longer holds (another worker took it)."""
 
 
 def _now() -> str:
@@ -33,10 +47,15 @@ def _now() -> str:
 class Store(PipelineQueries, ReviewQueries, JobQueries):
     """A handle on one store file; safe to share between threads (one connection each)."""
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, read_only: bool = False):
         self.path = str(path)
+        self.read_only = read_only
+        self.fence: tuple[int, str] | None = None  # (job id, claim token): see `write`
         self._local = threading.local()
-        self._migrate()
+        if read_only:
+            self._check_current()
+        else:
+            self._migrate()
 
     # -- connections and transactions ------------------------------------------------------
     @property
@@ -44,12 +63,27 @@ class Store(PipelineQueries, ReviewQueries, JobQueries):
         """This thread's sqlite-utils Database (created on first use)."""
         db = getattr(self._local, "db", None)
         if db is None:
+            db = self._local.db = sqlite_utils.Database(self._connect())
+        return db
+
+    def _connect(self) -> sqlite3.Connection:
+        if not self.read_only:
             conn = sqlite3.connect(self.path, timeout=30, check_same_thread=False)
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute("PRAGMA foreign_keys=ON")
             conn.execute("PRAGMA synchronous=NORMAL")  # WAL keeps this crash-safe
-            db = self._local.db = sqlite_utils.Database(conn)
-        return db
+            return conn
+        # Read-only: never switch the journal mode or migrate. A WAL store in a folder we
+        # cannot write has no -shm to share: then read it as immutable (a snapshot).
+        for query in ("mode=ro", "immutable=1"):
+            try:
+                conn = sqlite3.connect(f"file:{os.path.abspath(self.path)}?{query}", uri=True,
+                                       timeout=30, check_same_thread=False)
+                conn.execute("SELECT 1 FROM sqlite_master LIMIT 1")
+                return conn
+            except sqlite3.OperationalError:
+                continue
+        raise StoreError(f"cannot read the store {self.path}")
 
     def close(self) -> None:
         """Close this thread's connection."""
@@ -60,7 +94,14 @@ class Store(PipelineQueries, ReviewQueries, JobQueries):
 
     @contextlib.contextmanager
     def write(self, retries: int = 5) -> Iterator[sqlite_utils.Database]:
-        """A write transaction (BEGIN IMMEDIATE), retried when another writer holds the lock."""
+        """A write transaction (BEGIN IMMEDIATE), retried when another writer holds the lock.
+
+        With `fence` set to (job id, token), every transaction first checks that the job is
+        still claimed with that token, so a worker that was frozen while another took its job
+        over can write nothing more for it (`Fenced`)."""
+        if self.read_only:
+            raise ReadOnlyStore(f"the store {self.path} is open read-only; nothing can be "
+                                "changed (restart without --read-only, on a writable copy)")
         db = self.db
         for attempt in range(retries):
             try:
@@ -71,11 +112,22 @@ class Store(PipelineQueries, ReviewQueries, JobQueries):
                     raise
                 time.sleep(0.2 * (attempt + 1))
         try:
+            if self.fence is not None:
+                row = db.execute("SELECT claim_token FROM jobs WHERE id = ?",
+                                 [self.fence[0]]).fetchone()
+                if row is None or row[0] != self.fence[1]:
+                    raise Fenced(f"job {self.fence[0]} is no longer claimed by this worker")
             yield db
         except BaseException:
             db.conn.rollback()
             raise
         db.conn.commit()
+
+    def _check_current(self) -> None:
+        version = self.schema_version()
+        if version < len(MIGRATIONS):
+            raise StoreError(f"the store {self.path} is at schema {version} and needs "
+                             f"migrating to {len(MIGRATIONS)}: open it once writable")
 
     def _migrate(self) -> None:
         with self.write() as db:

@@ -7,6 +7,7 @@ dead workers (failed, or queued again when the job says so) and touches no other
 from __future__ import annotations
 
 import json
+import secrets
 import time
 from typing import Callable
 
@@ -38,7 +39,8 @@ class JobQueries:
     def claim_job(self, worker: str, pid: int, kinds: tuple[str, ...] | None = None,
                   job_id: int | None = None) -> dict | None:
         """Atomically take the oldest queued job (of `kinds`, or exactly `job_id`, if given)
-        for this worker."""
+        for this worker. The job comes with a fresh `claim_token`: a worker writes for the job
+        through a store whose `fence` is (job id, token), so after a takeover it cannot."""
         where, params = "state = 'queued'", []
         if job_id is not None:
             where += " AND id = ?"
@@ -50,9 +52,10 @@ class JobQueries:
         with self.write() as db:
             cur = db.execute(
                 "UPDATE jobs SET state = 'running', worker = ?, pid = ?, started_at = ?, "
-                "heartbeat_at = ?, attempts = attempts + 1, message = 'started' "
+                "heartbeat_at = ?, attempts = attempts + 1, message = 'started', "
+                "claim_token = ? "
                 f"WHERE id = (SELECT id FROM jobs WHERE {where} ORDER BY id LIMIT 1) "
-                "RETURNING *", [worker, pid, now, now, *params])
+                "RETURNING *", [worker, pid, now, now, secrets.token_hex(8), *params])
             cols = [c[0] for c in cur.description]
             row = cur.fetchone()
         return _job(dict(zip(cols, row))) if row else None
@@ -114,11 +117,12 @@ class JobQueries:
                     continue
                 if job["on_orphan"] == "requeue" and not job["cancel_requested"]:
                     db.execute("UPDATE jobs SET state = 'queued', worker = NULL, pid = NULL, "
-                               "message = 'requeued: its worker died' WHERE id = ?",
+                               "claim_token = NULL, message = 'requeued: its worker died' "
+                               "WHERE id = ?",
                                [job["id"]])
                 else:
                     db.execute("UPDATE jobs SET state = 'failed', finished_at = ?, "
-                               "message = 'its worker died' WHERE id = ?",
+                               "claim_token = NULL, message = 'its worker died' WHERE id = ?",
                                [time.time(), job["id"]])
                 reaped.append(job["id"])
         return reaped

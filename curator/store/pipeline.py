@@ -52,6 +52,17 @@ class PipelineQueries:
                 db.execute("UPDATE cameras SET reason = ? WHERE id = ? AND status = 'pending'",
                            ("camera folder contains no images", camera_id))
 
+    def data_roots(self) -> list[str]:
+        """The folders a person allowed as data (archives, export targets), sorted."""
+        return [r["path"] for r in self._rows("SELECT path FROM data_roots ORDER BY path")]
+
+    def add_data_root(self, path: str, source: str) -> None:
+        """Allow a folder as data; only the CLI and `serve --data-root` call this, never a
+        job (a job may only use folders that are already allowed)."""
+        with self.write() as db:
+            db.execute("INSERT OR IGNORE INTO data_roots (path, source) VALUES (?, ?)",
+                       (path, source))
+
     def cameras(self, status: str | None = None) -> list[dict]:
         """Camera rows, optionally only those with a given status."""
         if status is None:

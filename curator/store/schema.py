@@ -2,6 +2,8 @@
 `PRAGMA user_version`. Append new migrations; never edit an applied one."""
 from __future__ import annotations
 
+import os
+
 import sqlite_utils
 
 
@@ -96,5 +98,18 @@ def _m5_jobs(db: sqlite_utils.Database) -> None:
                             foreign_keys=[("run_id", "runs", "id")])
 
 
+def _m6_trust(db: sqlite_utils.Database) -> None:
+    # Every claim of a job gets a fresh token: only its holder may write for the job.
+    db["jobs"].add_column("claim_token", str)
+    # The folders a person allowed (CLI ingest, `serve --data-root`); jobs can never add one.
+    db["data_roots"].create({"path": str, "source": str}, pk="path")
+    roots = {os.path.dirname(r[0]) for r in db.execute("SELECT root FROM cameras")}
+    db["data_roots"].insert_all([{"path": p, "source": "cameras before schema 6"}
+                                 for p in sorted(roots) if p])
+    # An export's patch sets outlive the views they were cut from (pipeline reruns replace
+    # views; the export folder keeps its own copy of what it needs).
+    db["patch_sets"].transform(drop_foreign_keys=["view_id"])
+
+
 # Append only; a migration's index + 1 is the schema version it brings the store to.
-MIGRATIONS = [_m1_foundation, _m2_views, _m3_review, _m4_exports, _m5_jobs]
+MIGRATIONS = [_m1_foundation, _m2_views, _m3_review, _m4_exports, _m5_jobs, _m6_trust]

@@ -1,0 +1,108 @@
+"""Hostile and unlucky files, reruns after an export, read-only stores and store-path
+mistakes: each is an error row or a clear message, never a hung or failed stage, and nothing
+is lost."""
+import json
+import os
+import stat
+
+import cv2
+import numpy as np
+import pytest
+
+from curator.app import review
+from curator.app.services import open_services
+from curator.report import views_report
+from curator.stages.registry import run_stage
+from curator.store import ReadOnlyStore, Store, StoreError
+from tests.conftest import copy_store, jpeg_bytes, query, run_cli
+
+
+@pytest.fixture
+def hostile(tmp_path):
+    """An archive with a FIFO, a link to /dev/zero, a 1 x 100000 PNG, a file over the size
+    cap, a looping camera link and a duplicate camera link beside two good cameras."""
+    arch = tmp_path / "arch"
+    for cam in ("good1", "good2"):
+        (arch / cam).mkdir(parents=True)
+        for i in range(3):
+            (arch / cam / f"2019010{i + 1}_120000.jpg").write_bytes(jpeg_bytes(800, 720, i))
+    os.mkfifo(arch / "good1" / "y.jpg")
+    os.symlink("/dev/zero", arch / "good1" / "z.jpg")
+    cv2.imwrite(str(arch / "good2" / "wide.png"), np.zeros((1, 100000), np.uint8))
+    (arch / "good2" / "big.jpg").write_bytes(jpeg_bytes(800, 720, 9) + b"\0" * 5000)
+    os.symlink(".", arch / "loopcam")
+    os.symlink("good1", arch / "again")
+    return arch
+
+
+def test_hostile_files_are_error_rows_and_the_stage_completes(hostile, tmp_path):
+    r = run_cli("ingest", hostile, "--db", tmp_path / "s.db", "--set", "max_bytes=30000",
+                timeout=120)  # a FIFO once hung ingest forever
+    assert r.returncode == 0, r.stderr
+    assert "skipped loopcam: a link to the archive itself" in r.stdout
+    assert "skipped again: a link to camera good1's folder" in r.stdout
+    store = Store(str(tmp_path / "s.db"))
+    assert [c["id"] for c in store.cameras()] == ["good1", "good2"]
+    errors = {e["path"]: e["error"] for e in store.image_errors()}
+    assert "a FIFO" in errors["y.jpg"] and "a character device" in errors["z.jpg"]
+    assert "too small" in errors["wide.png"] and "too large" in errors["big.jpg"]
+    r = run_cli("filter", "--db", tmp_path / "s.db", timeout=120)  # used to fail every rerun
+    assert r.returncode == 0, r.stderr
+
+
+def test_a_file_that_breaks_opencv_is_an_error_row(tmp_path):
+    from pipeline.filters import StatsConfig, camera_statistics
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 64 + b"IEND")
+    (tmp_path / "c" / "ok.jpg").write_bytes(jpeg_bytes(800, 720))
+    stats = camera_statistics(str(tmp_path / "c"), [(1, "bad.png"), (2, "ok.jpg")],
+                              StatsConfig())
+    assert stats[0].error and stats[1].error is None and stats[1].lap_var > 0
+
+
+def test_reruns_after_an_export_work_and_the_export_stays_valid(exported, tmp_path):
+    from curator.stages.views import ViewsConfig
+    from pipeline.viewpoints import ViewpointConfig
+    src, _, r = exported
+    store = copy_store(src, str(tmp_path / "s.db"))
+    manifest = json.load(open(os.path.join(r.summary["path"], "manifest.json")))
+    other = ViewsConfig(viewpoints=ViewpointConfig(seed=1))  # every camera is redone
+    run_stage(store, "views", other)   # used to fail: FOREIGN KEY constraint failed
+    run_stage(store, "register")
+    assert views_report(store)["funnel"]["views_registered"] > 0
+    assert query(store, "SELECT COUNT(*) AS n FROM patch_sets")[0]["n"] > 0  # kept
+    for rel, digest in manifest["files"].items():  # the export folder is untouched
+        assert os.path.exists(os.path.join(r.summary["path"], rel)), rel
+
+
+def test_a_read_only_store_reports_and_refuses_decisions(views_store, tmp_path):
+    path = str(tmp_path / "ro.db")
+    views_store[0].backup(path)
+    os.chmod(path, stat.S_IRUSR | stat.S_IRGRP)
+    ro = Store(path, read_only=True)
+    assert ro.views() and ro.schema_version() > 0
+    with pytest.raises(ReadOnlyStore, match="open read-only"):
+        ro.add_cameras([("x", "/x")])
+    sheet = tmp_path / "sheet.png"
+    r = run_cli("report", "--db", path, "--sheet", sheet)  # reading never writes the store
+    assert r.returncode == 0 and sheet.exists(), r.stderr
+    sv = open_services(path, read_only=True)
+    first = sv.store.view_page("to review", limit=1)[0]["id"]
+    said = review.act(sv, first, "accept")
+    assert said.startswith("⚠") and "read-only" in said
+    assert Store(path, read_only=True).view(first).status == "auto"
+
+
+def test_an_old_store_opened_read_only_says_it_needs_migrating(tmp_path):
+    path = str(tmp_path / "old.db")
+    Store(path).db.execute("PRAGMA user_version=3")
+    with pytest.raises(StoreError, match="needs migrating"):
+        Store(path, read_only=True)
+
+
+@pytest.mark.parametrize("args", [["filter"], ["worker", "--once"], ["report", "--sheet", "x"]])
+def test_commands_on_a_missing_store_are_one_line_errors(tmp_path, args):
+    db = tmp_path / "no_such_dir" / "store.db"
+    r = run_cli(*args, "--db", db)
+    assert r.returncode == 2 and "no store at" in r.stderr and "Traceback" not in r.stderr
+    assert not db.parent.exists()
