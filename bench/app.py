@@ -30,6 +30,7 @@ from gradio_client import Client
 from starlette.staticfiles import StaticFiles
 
 from curator.app import review, serve
+from curator.app.guard import RequestGuard, allowed_names
 from curator.app.services import open_services
 from curator.stages.export import FILES
 from curator.store import Store
@@ -170,11 +171,42 @@ def main(demo_db: str) -> None:
     t_acc = timed(lambda: accept_next(sv, views), 20)
     print(f"accept + show next view                  {t_acc:7.1f} ms  (target < 150; "
           f"{t_acc / 150:.2f}x of it)")
+    g, bare = guard_cost_us()
+    per_file = t_serial / len(paths) * 1e3
+    share = (g - bare) / per_file
+    print(f"Host/Origin guard per request            {g - bare:7.2f} µs  ({share:.2%} "
+          f"of one thumbnail request, {per_file:.0f} µs; target < 5 %)")
     print(f"while training runs (the trainer used {load:.2f} of {os.cpu_count()} cores meanwhile):")
     print(f"  one-payload page over HTTP             {t_page_busy:7.1f} ms  (target < 300; "
           f"idle {t_page:.1f} ms, {t_page_busy / t_page:.2f}x)")
     print(f"  accept + show next view                {t_acc_busy:7.1f} ms  (idle "
           f"{t_acc:.1f} ms, {t_acc_busy / t_acc:.2f}x)")
+
+
+def guard_cost_us(n: int = 100_000) -> tuple[float, float]:
+    """(µs per request through `RequestGuard`, µs for the same request without it), on a
+    typical browser request's headers, with a do-nothing app behind."""
+    import asyncio
+
+    async def inner(scope, receive, send):
+        await send({"type": "http.response.start", "status": 200, "headers": []})
+        await send({"type": "http.response.body", "body": b""})
+
+    headers = [(b"host", b"127.0.0.1:7860"), (b"user-agent", b"Mozilla/5.0 " + b"x" * 60),
+               (b"accept", b"*/*"), (b"accept-encoding", b"gzip, br"), (b"cookie", b"a" * 100)]
+    scope = {"type": "http", "method": "GET", "path": "/gradio_api/file=/x", "headers": headers}
+
+    async def nothing(*_):
+        return {}
+
+    async def per_call(app):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            await app(scope, nothing, nothing)
+        return (time.perf_counter() - t0) / n * 1e6
+
+    guarded = RequestGuard(inner, allowed_names("127.0.0.1"))
+    return asyncio.run(per_call(guarded)), asyncio.run(per_call(inner))
 
 
 def cpu_seconds(pid: int) -> float:
