@@ -16,6 +16,33 @@ class DecisionError(ValueError):
     """A decision that cannot be taken (unknown view, bad reason, dropped view ...)."""
 
 
+class StaleDecision(DecisionError):
+    """The view changed since the reviewer saw it; the message says who did what."""
+
+
+def version(history: list[dict]) -> int:
+    """A view's version: the id of its latest decision (0 before any). A decision made on
+    what a reviewer saw carries the version they saw."""
+    return history[-1]["id"] if history else 0
+
+
+def live(history: list[dict]) -> list[dict]:
+    """The decisions still in effect (not undos, not undone), oldest first."""
+    undone = {d["undoes"] for d in history if d["action"] == "undo"}
+    return [d for d in history if d["action"] != "undo" and d["id"] not in undone]
+
+
+def _describe(d: dict) -> str:
+    what = d["action"] + (f" {d['value']}" if d.get("value") else "")
+    return f"{d.get('client') or 'someone'} {what} at {d['at']}"
+
+
+def _check_version(history: list[dict], expected: int | None) -> None:
+    if expected is not None and version(history) != expected:
+        raise StaleDecision(f"the view changed since you opened it: {_describe(history[-1])}; "
+                            "it now shows the new state")
+
+
 @dataclass(frozen=True)
 class ViewState:
     """What the decisions of a view add up to."""
@@ -28,11 +55,8 @@ class ViewState:
 
 def replay(history: list[dict]) -> ViewState:
     """Fold a view's decisions (oldest first) into its state; undone rows are skipped."""
-    undone = {d["undoes"] for d in history if d["action"] == "undo"}
     status, reason, split, excluded = "auto", None, "none", set()
-    for d in history:
-        if d["id"] in undone or d["action"] == "undo":
-            continue
+    for d in live(history):
         if d["action"] == "accept":
             status, reason = "accepted", None
         elif d["action"] == "reject":
@@ -63,8 +87,9 @@ def _check_view(store: Store, view_id: int) -> View:
 
 def decide(store: Store, view_id: int, action: str, value: str | None = None,
            note: str | None = None, image_id: int | None = None,
-           client: str | None = None) -> ViewState:
-    """Record one decision and return the view's new state."""
+           client: str | None = None, expected: int | None = None) -> ViewState:
+    """Record one decision and return the view's new state. With `expected` (the version
+    the reviewer saw) a view that changed meanwhile is refused (`StaleDecision`)."""
     _check_view(store, view_id)
     if action == "reject" and value not in REASONS:
         raise DecisionError(f"reject needs a reason, one of: {', '.join(REASONS)}")
@@ -80,20 +105,33 @@ def decide(store: Store, view_id: int, action: str, value: str | None = None,
         raise DecisionError(f"unknown action {action!r}")
     row = {"action": action, "value": value, "note": (note or "").strip() or None,
            "image_id": image_id, "at": now(), "client": client}
-    store.record_decision(view_id, lambda history: row, _fold)
+
+    def make_row(history):
+        _check_version(history, expected)  # under the write lock: no race
+        return row
+
+    store.record_decision(view_id, make_row, _fold)
     return replay(store.decisions(view_id))
 
 
-def undo(store: Store, view_id: int, client: str | None = None) -> ViewState | None:
-    """Undo the view's latest decision that is still in effect; None if there is none."""
+def undo(store: Store, view_id: int, client: str | None = None,
+         expected: int | None = None) -> ViewState | None:
+    """Undo `client`'s latest decision on the view that is still in effect (None if there is
+    none). Refused when someone else decided on the view after it: undoing would silently
+    change what they decided on top of."""
     _check_view(store, view_id)
 
     def make_row(history):
-        undone = {d["undoes"] for d in history if d["action"] == "undo"}
-        live = [d for d in history if d["action"] != "undo" and d["id"] not in undone]
-        if not live:
+        _check_version(history, expected)
+        effective = live(history)
+        mine = [d for d in effective if d.get("client") == client]
+        if not mine:
             return None
-        return {"action": "undo", "undoes": live[-1]["id"], "at": now(), "client": client}
+        later = [d for d in effective if d["id"] > mine[-1]["id"]]
+        if later:
+            raise DecisionError(f"not undone: {_describe(later[-1])} after your "
+                                f"{mine[-1]['action']}; undo theirs first or decide again")
+        return {"action": "undo", "undoes": mine[-1]["id"], "at": now(), "client": client}
 
     if store.record_decision(view_id, make_row, _fold) is None:
         return None

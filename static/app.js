@@ -1,5 +1,8 @@
-// AMOS Curator keyboard shortcuts: each key clicks a button by its elem_id.
-// Keys typed into text fields, dropdowns and other inputs are never shortcuts.
+// AMOS Curator keyboard shortcuts: each key clicks a button of the Review screen by its
+// elem_id, and only while that screen is shown (a hidden button is never clicked). Keys typed
+// into text fields and dropdowns are never shortcuts; radios and checkboxes give the keys back
+// at once. While a view is loading, keys wait: a decision can only act on a view that was
+// painted (the server also binds each decision to the view and version on screen).
 (function () {
   const KEYS = {
     "a": "btn-accept", "r": "btn-reject", "t": "btn-train", "e": "btn-test",
@@ -7,32 +10,95 @@
     ".": "btn-next-img", ",": "btn-prev-img", "ArrowRight": "btn-next-img",
     "ArrowLeft": "btn-prev-img", "o": "btn-cycle", "d": "btn-drop",
   };
+  const CHOICE = ["radio", "checkbox", "button", "range"];
+  let busyUntil = 0;  // keys are ignored until what is on screen changes (or 3 s pass)
+  let busyToken = null;
   function typing(el) {
     if (!el) return false;
     const tag = (el.tagName || "").toLowerCase();
+    if (tag === "input" && CHOICE.indexOf((el.type || "").toLowerCase()) >= 0) return false;
     return tag === "input" || tag === "textarea" || tag === "select" || el.isContentEditable;
+  }
+  function reviewShown() {
+    const b = document.getElementById("btn-accept");
+    return !!(b && b.offsetParent !== null);
   }
   function help() {
     let box = document.getElementById("amos-help");
     if (box) { box.remove(); return; }
     box = document.createElement("div");
     box.id = "amos-help";
-    box.innerHTML = "<b>Shortcuts</b><br>a accept · r reject (with the chosen reason) · " +
-      "t train · e test · u undo my last decision<br>j / k next / previous view · " +
+    box.innerHTML = "<b>Shortcuts</b> (Review screen)<br>a accept · r reject (with the chosen " +
+      "reason) · t train · e test · u undo my last decision<br>j / k next / previous view · " +
       ". / , next / previous image · d drop image · o cycle overlay · ? this help" +
       "<br><small>press ? or Esc to close</small>";
     document.body.appendChild(box);
   }
+  function indicator() {
+    let badge = document.getElementById("amos-keys");
+    if (!badge) {
+      badge = document.createElement("div");
+      badge.id = "amos-keys";
+      document.body.appendChild(badge);
+    }
+    const on = reviewShown(), paused = typing(document.activeElement);
+    badge.style.display = on ? "block" : "none";
+    badge.className = paused ? "paused" : (Date.now() < busyUntil ? "busy" : "armed");
+    badge.textContent = paused ? "⌨ keys paused (typing)" :
+      (Date.now() < busyUntil ? "⌨ loading…" : "⌨ keys on · ? for help");
+  }
+  setInterval(indicator, 250);
+  document.addEventListener("click", function (ev) {
+    const t = ev.target;
+    if (t && t.tagName === "INPUT" && CHOICE.indexOf((t.type || "").toLowerCase()) >= 0) {
+      setTimeout(function () { t.blur(); }, 0);  // give the keys back to the shortcuts
+    }
+  }, true);
   document.addEventListener("keydown", function (ev) {
     if (ev.ctrlKey || ev.metaKey || ev.altKey || typing(ev.target)) return;
     if (ev.key === "?" ) { help(); ev.preventDefault(); return; }
     if (ev.key === "Escape") { const b = document.getElementById("amos-help"); if (b) b.remove(); return; }
     const id = KEYS[ev.key];
-    if (!id) return;
+    if (!id || !reviewShown()) return;
+    ev.preventDefault();
+    if (Date.now() < busyUntil) return;  // the previous key's view is not painted yet
     const el = document.getElementById(id);
     const button = el && (el.tagName === "BUTTON" ? el : el.querySelector("button"));
-    if (button && button.offsetParent !== null) { button.click(); ev.preventDefault(); }
+    if (button && button.offsetParent !== null) {
+      busyUntil = Date.now() + 3000;
+      busyToken = shownToken();
+      button.click();
+    }
   });
+  // The view on screen changed: keys work again, and the address bar says what is shown
+  // (?view=N&image=M&overlay=X), so a reload reopens it and Back / Forward walk the views.
+  let lastQuery = null;
+  function shownToken() {  // what is on screen: view, image, overlay and the view's version
+    const mark = document.querySelector("#view-url [data-q]");
+    return mark ? mark.getAttribute("data-q") + "#" + mark.getAttribute("data-v") : null;
+  }
+  function onShown() {
+    if (busyUntil && shownToken() !== busyToken) busyUntil = 0;
+    const mark = document.querySelector("#view-url [data-q]");
+    if (!mark) return;
+    const q = mark.getAttribute("data-q");
+    if (q === lastQuery) return;
+    const view = (q.match(/view=(\d+)/) || [])[1];
+    const sameView = lastQuery && (lastQuery.match(/view=(\d+)/) || [])[1] === view;
+    const url = window.location.pathname + "?" + q;
+    if (fromHistory || sameView || lastQuery === null) history.replaceState({ q: q }, "", url);
+    else history.pushState({ q: q }, "", url);
+    fromHistory = false;
+    lastQuery = q;
+  }
+  let fromHistory = false;
+  window.addEventListener("popstate", function (ev) {
+    const q = (ev.state && ev.state.q) || window.location.search.slice(1);
+    const view = (q.match(/view=(\d+)/) || [])[1];
+    if (view) { fromHistory = true; openView(view, 0); }
+  });
+  new MutationObserver(function () { onShown(); }).observe(document.documentElement,
+    { childList: true, subtree: true, characterData: true });
 })();
 
 // The views grid (and the Train page's loss list) is one HTML payload; a click on a tile

@@ -142,8 +142,9 @@ def test_review_in_the_browser(server, tmp_path):
         page.locator("#view-header").click()
         page.keyboard.press("r")
         expect(page.locator("#message")).to_contain_text(f"View {second} rejected (sky")
-        page.keyboard.press("u")
-        expect(page.locator("#message")).to_contain_text("Undone")
+        expect(page.locator("#view-header")).not_to_contain_text(f"View {second} ")
+        page.keyboard.press("u")  # my last decision, though the next view is on screen
+        expect(page.locator("#message")).to_contain_text(f"Undone: view {second}")
 
         page.reload()
         page.get_by_role("tab", name="Views").click()

@@ -109,3 +109,26 @@ def test_pipeline_reruns_never_undo_a_review(store):
     run_stage(store, "views")
     run_stage(store, "register")
     assert store.view(v).status == "accepted"
+
+
+def test_a_decision_on_a_stale_view_is_refused_with_who_decided(store):
+    from curator.decisions import StaleDecision, version
+    v = reviewable(store)[0]
+    seen = version(store.decisions(v))                     # what tab A shows
+    decide(store, v, "reject", "sky", client="bo", expected=seen)   # tab B decides first
+    with pytest.raises(StaleDecision, match="bo reject sky at"):
+        decide(store, v, "accept", client="ana", expected=seen)
+    assert store.view(v).status == "rejected"              # B's decision stands
+    assert [d["client"] for d in store.decisions(v)] == ["bo"]
+
+
+def test_undo_is_mine_only_and_refuses_to_undo_under_someone_else(store):
+    v = reviewable(store)[0]
+    decide(store, v, "accept", client="ana")
+    decide(store, v, "split", "test", client="bo")
+    with pytest.raises(DecisionError, match="not undone: bo split test at"):
+        undo(store, v, client="ana")                     # bo decided after ana's accept
+    assert undo(store, v, client="carl") is None          # carl decided nothing here
+    assert undo(store, v, client="bo").split == "none"     # bo undoes bo's own
+    assert undo(store, v, client="ana").status == "auto"   # now ana's is the latest
+    assert [d["client"] for d in store.decisions(v)] == ["ana", "bo", "bo", "ana"]

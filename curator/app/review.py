@@ -6,9 +6,10 @@ import base64
 import html
 import json
 import os
+import secrets
 
 from curator.app.services import Services
-from curator.decisions import REASONS, DecisionError, decide, undo
+from curator.decisions import REASONS, DecisionError, decide, live, undo, version
 from curator.previews import preview, timelapse
 from curator.store import StoreError
 from curator.thumbnails import thumbnail
@@ -63,12 +64,17 @@ def _fmt(v, spec=".2f"):
 def view_header(sv: Services, view_id: int) -> str:
     """Markdown summary of a view: identity, state, quality, reason, decisions so far."""
     v = sv.store.view(view_id)
-    n_dec = len(sv.store.decisions(view_id))
+    n_dec = len(live(sv.store.decisions(view_id)))
     reason = f" — *{v.reason}*" if v.reason else ""
     return (f"### View {v.id} · camera {v.camera_id}\n"
             f"**{v.status}**{reason} · split **{v.split}** · {v.n_images} images "
             f"(of {v.n_found} found) · worst ρ {_fmt(v.quality, '.3f')} · "
-            f"{n_dec} decision(s)")
+            f"{n_dec} decision(s) in effect")
+
+
+def view_version(sv: Services, view_id: int | None) -> int | None:
+    """The version of a view as shown now (its latest decision id; 0 before any)."""
+    return None if view_id is None else version(sv.store.decisions(view_id))
 
 
 def strip(sv: Services, view_id: int):
@@ -127,16 +133,17 @@ def view_page(sv: Services, view_id: int, index: int, mode: str) -> dict:
 
 def act(sv: Services, view_id: int | None, action: str, value: str | None = None,
         note: str | None = None, image_id: int | None = None,
-        client: str | None = None) -> str:
-    """Apply one decision; returns a one-line message for the user."""
+        client: str | None = None, expected: int | None = None) -> str:
+    """Apply one decision as `client`, on the version `expected` of the view the reviewer
+    saw (None: whatever it is now); returns a one-line message for the user."""
     if view_id is None:
         return "Open a view first."
     try:
         if action == "undo":
             state = undo(sv.store, view_id, client)
-            return "Nothing to undo." if state is None else \
+            return f"Nothing of yours to undo on view {view_id}." if state is None else \
                 f"Undone: view {view_id} is {state.status}, split {state.split}."
-        state = decide(sv.store, view_id, action, value, note, image_id, client)
+        state = decide(sv.store, view_id, action, value, note, image_id, client, expected)
     except (DecisionError, StoreError) as exc:  # StoreError: a read-only store
         return f"⚠ {exc}"
     return {"accept": f"View {view_id} accepted.",
@@ -144,6 +151,39 @@ def act(sv: Services, view_id: int | None, action: str, value: str | None = None
             "split": f"View {view_id} is in the {state.split} split.",
             "drop_image": f"Image {image_id} dropped from view {view_id}.",
             "restore_image": f"Image {image_id} restored to view {view_id}."}[action]
+
+
+def new_reviewer_name() -> str:
+    """A name for a browser that has none yet (the person may change it)."""
+    return f"reviewer-{secrets.token_hex(2)}"
+
+
+def deep_link(sv: Services, query: dict) -> dict | None:
+    """`?view=N&image=M&overlay=X` (M: the image's place in the view, 0 = the reference) as
+    {view, image, overlay}, or None when the link names no existing view (bad values are
+    ignored, never an error page)."""
+    try:
+        vid = int(query.get("view", ""))
+    except ValueError:
+        return None
+    if sv.store.view(vid) is None:
+        return None
+    try:
+        image = max(0, int(query.get("image", "1")))
+    except ValueError:
+        image = 1
+    overlay = query.get("overlay")
+    return {"view": vid, "image": image,
+            "overlay": overlay if overlay in OVERLAYS else "slider"}
+
+
+def my_last_view(sv: Services, client: str) -> int | None:
+    """The view of `client`'s latest decision still in effect (what `u` undoes), or None;
+    read from the store, so it survives a reload."""
+    for vid in sv.store.decided_views(client):
+        if any(d.get("client") == client for d in live(sv.store.decisions(vid))):
+            return vid
+    return None
 
 
 def neighbour(sv: Services, view_id: int | None, step: int, status: str) -> int | None:
@@ -162,5 +202,5 @@ def view_choices() -> list[str]:
 def decision_log(sv: Services, view_id: int) -> str:
     """The view's decisions as JSON lines (newest first), for the audit panel."""
     return "\n".join(json.dumps({k: d[k] for k in ("id", "action", "value", "note", "image_id",
-                                                   "undoes", "at")})
+                                                   "undoes", "at", "client")})
                      for d in reversed(sv.store.decisions(view_id))) or "no decisions yet"

@@ -19,7 +19,10 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     with gr.Tab("Views", id="views"):
         # Session state lives inside a tab: a component directly under gr.Tabs makes Gradio 6
         # draw tab buttons twice.
-        view_id, index, decided = gr.State(None), gr.State(1), gr.State([])
+        # view_id: the view asked for; shown: the view (and version) on screen, which is what
+        # every decision acts on; seen: the views shown so far (k walks back through them)
+        view_id, index, shown, seen = gr.State(None), gr.State(1), gr.State(None), gr.State([])
+        who = gr.BrowserState("", storage_key="amos-reviewer")
         pages, last, ids = gr.State([None]), gr.State(None), gr.State([])
         with gr.Row():
             status = gr.Dropdown(FILTERS, value="to review", label="Show", scale=1,
@@ -42,7 +45,11 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         gr.api(views_page, api_name="views_page", concurrency_limit=None)
 
     with gr.Tab("Review", id="review"):
-        header = gr.Markdown(elem_id="view-header")
+        with gr.Row():
+            header = gr.Markdown(elem_id="view-header")
+            reviewer = gr.Textbox(label="Reviewer (kept by this browser)", scale=0,
+                                  min_width=180, elem_id="reviewer")
+        url_state = gr.HTML(visible="hidden", elem_id="view-url")  # app.js mirrors it in the URL
         with gr.Row(elem_id="decision-bar"):
             accept = gr.Button("✔ Accept (a)", variant="primary", elem_id="btn-accept")
             reason = gr.Dropdown(review.view_choices(), value="dynamic", label="Reason",
@@ -84,17 +91,23 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
             log = gr.Code(label="decisions (newest first)", language="json")
 
     # -- handlers ------------------------------------------------------------------------------
-    def show(vid, idx, how):
+    def show(vid, idx, how, history):
         if vid is None:
             return ("### Nothing to review with this filter", [], "", gr.update(value=None),
-                    gr.update(value=None, visible=False), None, "", idx)
+                    gr.update(value=None, visible=False), None, "", idx, None, history, "")
         p = review.view_page(sv, vid, idx, how)
+        history = history if history[-1:] == [vid] else (history + [vid])[-200:]
+        version = review.view_version(sv, vid)
+        marker = (f'<span data-q="view={vid}&image={p["index"]}&overlay={how}" '
+                  f'data-v="{version}"></span>')
         return (p["header"], p["strip"], p["figures"],
                 gr.update(value=p["slider"], visible=p["slider"] is not None),
                 gr.update(value=p["image"], visible=p["image"] is not None),
-                p["mask"], p["log"], p["index"])
+                p["mask"], p["log"], p["index"], {"view": vid, "version": version}, history,
+                marker)
 
-    shown = [header, strip, figures, slider, single, mask, log, index]
+    shown_out = [header, strip, figures, slider, single, mask, log, index, shown, seen, url_state]
+    show_in = [view_id, index, mode, seen]
 
     def load(st, sp, od, start_keys):
         """Grid pages are fetched by key: `start_keys` holds the first key of each page seen."""
@@ -106,6 +119,8 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         return page, vids, info, start_keys, last_key if more else None
 
     grid_out = [grid, ids, page_info, pages, last]
+    grid_in = [status, split, order, pages]
+
     def first_page(st, sp, od):
         return load(st, sp, od, [None])
 
@@ -120,63 +135,96 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     def open_view(text):
         return int(text.split(":")[0]), 1, gr.Tabs(selected="review")
 
-    open_btn.click(open_view, [opened], [view_id, index, tabs]).then(
-        show, [view_id, index, mode], shown)
+    open_btn.click(open_view, [opened], [view_id, index, tabs]).then(show, show_in, shown_out)
+
     def pick_image(evt: gr.SelectData):
         return evt.index
 
-    strip.select(pick_image, None, index).then(show, [view_id, index, mode], shown)
+    strip.select(pick_image, None, index).then(show, show_in, shown_out)
+    next_view.click(lambda v, st: (review.neighbour(sv, v, 1, st), 1), [view_id, status],
+                    [view_id, index]).then(show, show_in, shown_out)
 
-    def go(vid, step, st):
-        return review.neighbour(sv, vid, step, st), 1
+    def back(v, st, history):
+        """k: the view seen before this one, else the previous one in the filter."""
+        if len(history) >= 2:
+            return history[-2], 1, history[:-2]
+        return review.neighbour(sv, v, -1, st), 1, history
 
-    for btn, step in ((next_view, 1), (prev_view, -1)):
-        btn.click(lambda v, st, s=step: go(v, s, st), [view_id, status], [view_id, index]) \
-            .then(show, [view_id, index, mode], shown)
+    prev_view.click(back, [view_id, status, seen], [view_id, index, seen]).then(
+        show, show_in, shown_out)
     for btn, step in ((next_img, 1), (prev_img, -1)):
-        btn.click(lambda i, s=step: i + s, [index], [index]).then(show, [view_id, index, mode],
-                                                                  shown)
-    mode.change(show, [view_id, index, mode], shown)
+        btn.click(lambda i, s=step: i + s, [index], [index]).then(show, show_in, shown_out)
+    mode.change(show, show_in, shown_out)
     cycle.click(lambda m: review.OVERLAYS[(review.OVERLAYS.index(m) + 1) % len(review.OVERLAYS)],
                 [mode], [mode])
 
-    def decide(vid, stack, adv, st, action, value=None, note_text=None, idx=None):
+    def decide(on_screen, adv, st, name, request: gr.Request, action, value=None,
+               note_text=None, idx=None):
+        """A decision on the view on screen, at the version on screen."""
+        vid = on_screen["view"] if on_screen else None
         image_id = review.member_figures(sv, vid, idx)[0] if idx is not None and vid else None
-        msg = review.act(sv, vid, action, value, note_text, image_id, client="app")
+        msg = review.act(sv, vid, action, value, note_text, image_id, _client(request, name),
+                         on_screen["version"] if on_screen else None)
         ok = not msg.startswith("⚠") and vid is not None
-        stack = stack + [vid] if ok else stack
-        nxt = vid
-        if ok and adv and action in ("accept", "reject"):
-            nxt = review.neighbour(sv, vid, 1, st)
-        return msg, stack, nxt
+        nxt = review.neighbour(sv, vid, 1, st) if ok and adv and action in (
+            "accept", "reject") else vid
+        return msg, nxt
 
-    dec_out = [message, decided, view_id]
-    accept.click(lambda v, s, a, st: decide(v, s, a, st, "accept"),
-                 [view_id, decided, advance, status], dec_out).then(
-        show, [view_id, index, mode], shown)
-    reject.click(lambda v, s, a, st, r, n: decide(v, s, a, st, "reject", r, n),
-                 [view_id, decided, advance, status, reason, note], dec_out).then(
-        show, [view_id, index, mode], shown)
+    dec_in, dec_out = [shown, advance, status, who], [message, view_id]
+
+    def then_show(event):
+        event.then(show, show_in, shown_out).then(load, grid_in, grid_out)
+
+    def on_accept(on, a, st, w, request: gr.Request):
+        return decide(on, a, st, w, request, "accept")
+
+    def on_reject(on, a, st, w, r, n, request: gr.Request):
+        return decide(on, a, st, w, request, "reject", r, n)
+
+    then_show(accept.click(on_accept, dec_in, dec_out))
+    then_show(reject.click(on_reject, dec_in + [reason, note], dec_out))
     for btn, value in ((train, "train"), (test, "test")):
-        btn.click(lambda v, s, a, st, val=value: decide(v, s, False, st, "split", val),
-                  [view_id, decided, advance, status], dec_out).then(
-            show, [view_id, index, mode], shown)
+        def on_split(on, a, st, w, request: gr.Request, val=value):
+            return decide(on, False, st, w, request, "split", val)
+        then_show(btn.click(on_split, dec_in, dec_out))
     for btn, action in ((drop, "drop_image"), (restore, "restore_image")):
-        btn.click(lambda v, s, st, i, act=action: decide(v, s, False, st, act, idx=i),
-                  [view_id, decided, status, index], dec_out).then(
-            show, [view_id, index, mode], shown)
+        def on_image(on, a, st, w, i, request: gr.Request, act=action):
+            return decide(on, False, st, w, request, act, idx=i)
+        then_show(btn.click(on_image, dec_in + [index], dec_out))
 
-    def undo_last(vid, stack):
-        target = stack[-1] if stack else vid  # my latest decision, wherever it was
-        return review.act(sv, target, "undo", client="app"), stack[:-1], target
+    def undo_mine(vid, name, request: gr.Request):
+        """u: my latest decision still in effect, wherever it was (from the store)."""
+        client = _client(request, name)
+        target = review.my_last_view(sv, client)
+        if target is None:
+            return "Nothing of yours to undo.", vid
+        return review.act(sv, target, "undo", client=client), target
 
-    undo_btn.click(undo_last, [view_id, decided], dec_out).then(show, [view_id, index, mode],
-                                                                 shown)
+    then_show(undo_btn.click(undo_mine, [view_id, who], dec_out))
     play.click(lambda v: gr.update(value=review.mask_and_timelapse(sv, v, True)[1],
                                    visible=True), [view_id], [lapse])
 
-    def on_load(st, sp, od):
-        return (*load(st, sp, od, [None]), review.neighbour(sv, None, 1, st), 1)
+    def keep_name(name):
+        return name.strip()[:40]
 
-    demo.load(on_load, [status, split, order], grid_out + [view_id, index]).then(
-        show, [view_id, index, mode], shown)
+    reviewer.change(keep_name, reviewer, who)
+
+    def on_load(st, sp, od, name, request: gr.Request):
+        """The first grid page, the reviewer's name, and the view a link asks for
+        (`?view=N&image=M&overlay=...`) or the first one to review."""
+        link = review.deep_link(sv, dict(request.query_params) if request else {})
+        vid = link["view"] if link else review.neighbour(sv, None, 1, st)
+        name = name or review.new_reviewer_name()
+        return (*load(st, sp, od, [None]), vid, link["image"] if link else 1,
+                link["overlay"] if link else "slider", name, name,
+                gr.Tabs(selected="review") if link else gr.skip())
+
+    demo.load(on_load, [status, split, order, who],
+              grid_out + [view_id, index, mode, who, reviewer, tabs]).then(
+        show, show_in, shown_out)
+
+
+def _client(request: gr.Request | None, name: str) -> str:
+    """Who decides: the logged-in user (`serve --auth`), else the name this browser keeps."""
+    user = getattr(request, "username", None) if request else None
+    return user or (name or "").strip() or "anonymous"

@@ -66,6 +66,18 @@ class ReviewQueries:
         """Every decision on a view, oldest first."""
         return self._rows("SELECT * FROM decisions WHERE view_id = ? ORDER BY id", (view_id,))
 
+    def decided_views(self, client: str, limit: int = 200) -> list[int]:
+        """Views `client` decided on, the most recent decision first (each view once)."""
+        rows = self._rows("SELECT view_id, MAX(id) AS last FROM decisions WHERE client = ? "
+                          "AND action != 'undo' GROUP BY view_id ORDER BY last DESC LIMIT ?",
+                          (client, limit))
+        return [r["view_id"] for r in rows]
+
+    def reviewer_counts(self) -> dict[str, int]:
+        """Decisions per reviewer (undos included: they are work too)."""
+        return dict(self.db.execute("SELECT COALESCE(client, '?'), COUNT(*) FROM decisions "
+                                    "GROUP BY client ORDER BY 2 DESC").fetchall())
+
     def record_decision(self, view_id: int, make_row: Callable[[list[dict]], dict | None],
                         fold: Callable[[list[dict]], dict]) -> dict | None:
         """Append a decision and apply the view state it leads to, in one transaction.

@@ -1,0 +1,109 @@
+"""Review a person can trust, in a real browser: keys act only on the Review screen and only
+on the view that is painted, decisions are bound to the version a reviewer saw, undo is
+mine, reviewers are named, and the address bar holds the view (reload, Back, Forward)."""
+import re
+
+import pytest
+
+from curator.app import review
+from curator.app.services import open_services
+from tests.test_app import free_port, launch_browser, require_browser
+
+
+@pytest.fixture
+def live(views_copy):
+    require_browser()
+    from curator.app import serve
+    sv = open_services(views_copy)
+    demo, url = serve(sv, port=free_port(), block=False)
+    yield sv, url
+    demo.close()
+
+
+def _open(page, url, view):
+    page.goto(f"{url}?view={view}")
+    from playwright.sync_api import expect
+    expect(page.locator("#view-header")).to_contain_text(f"View {view} ", timeout=30_000)
+    expect(page.locator("#amos-keys")).to_contain_text("keys on")
+    page.locator("#view-header").click()  # focus the page, not a field
+
+
+def test_t_on_the_train_tab_starts_nothing(live):
+    from playwright.sync_api import sync_playwright
+    sv, url = live
+    with sync_playwright() as p:
+        page = launch_browser(p).new_page(viewport={"width": 1440, "height": 900})
+        page.goto(url)
+        page.get_by_role("tab", name="Train").click()
+        page.locator("#runs-table").click()  # focus the Train tab, not a field
+        for key in "tae":
+            page.keyboard.press(key)
+        page.wait_for_timeout(1500)
+        assert sv.store.jobs() == [] and sv.store.runs() == []
+        assert all(not sv.store.decisions(v.id) for v in sv.store.views())
+
+
+def test_keys_pressed_while_a_view_loads_decide_only_the_view_on_screen(live):
+    from playwright.sync_api import expect, sync_playwright
+    sv, url = live
+    first = review.neighbour(sv, None, 1, "to review")
+    following = review.neighbour(sv, first, 1, "to review")
+    with sync_playwright() as p:
+        page = launch_browser(p).new_page(viewport={"width": 1440, "height": 900})
+        _open(page, url, first)
+        page.keyboard.press("a")
+        page.wait_for_timeout(80)
+        page.keyboard.press("a")  # the next view is not painted yet: this key must not count
+        expect(page.locator("#view-header")).to_contain_text(f"View {following} ")
+        page.wait_for_timeout(1500)
+    assert sv.store.view(first).status == "accepted"
+    assert sv.store.view(following).status == "auto" and not sv.store.decisions(following)
+
+
+def test_a_stale_tab_is_refused_and_undo_never_undoes_another_reviewer(live):
+    from playwright.sync_api import expect, sync_playwright
+    sv, url = live
+    vid = review.neighbour(sv, None, 1, "to review")
+    with sync_playwright() as p:
+        browser = launch_browser(p)
+        a = browser.new_context(viewport={"width": 1440, "height": 900}).new_page()
+        b = browser.new_context(viewport={"width": 1440, "height": 900}).new_page()
+        _open(a, url, vid)
+        _open(b, url, vid)
+        b.locator("#reason input").click()
+        b.get_by_role("option", name="sky").click()
+        b.locator("#view-header").click()
+        b.keyboard.press("r")
+        expect(b.locator("#message")).to_contain_text(f"View {vid} rejected")
+        a.keyboard.press("a")  # A still shows the view as it was before B's reject
+        expect(a.locator("#message")).to_contain_text("the view changed since you opened it")
+        expect(a.locator("#message")).to_contain_text("reject sky")
+        expect(a.locator("#view-header")).to_contain_text("rejected")  # the fresh state
+        a.locator("#view-header").click()
+        a.keyboard.press("u")
+        expect(a.locator("#message")).to_contain_text("Nothing of yours to undo")
+        names = {d["client"] for d in sv.store.decisions(vid)}
+        assert len(names) == 1 and re.fullmatch(r"reviewer-[0-9a-f]{4}", names.pop())
+    assert sv.store.view(vid).status == "rejected"  # B's decision stands
+
+
+def test_the_address_bar_holds_the_view_for_reload_back_and_forward(live):
+    from playwright.sync_api import expect, sync_playwright
+    sv, url = live
+    first = review.neighbour(sv, None, 1, "all")
+    second = review.neighbour(sv, first, 1, "to review")
+    with sync_playwright() as p:
+        page = launch_browser(p).new_page(viewport={"width": 1440, "height": 900})
+        page.goto(f"{url}?view={first}&image=2&overlay=difference")
+        expect(page.locator("#view-header")).to_contain_text(f"View {first} ", timeout=30_000)
+        expect(page.locator("#overlay input[value=difference]")).to_be_checked()
+        page.reload()
+        expect(page.locator("#view-header")).to_contain_text(f"View {first} ", timeout=30_000)
+        page.locator("#overlay input[value=blend]").click()  # a radio: keys still work
+        page.keyboard.press("j")
+        expect(page.locator("#view-header")).to_contain_text(f"View {second} ")
+        expect(page).to_have_url(re.compile(rf"view={second}&"))
+        page.go_back()
+        expect(page.locator("#view-header")).to_contain_text(f"View {first} ")
+        page.go_forward()
+        expect(page.locator("#view-header")).to_contain_text(f"View {second} ")
