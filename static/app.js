@@ -123,6 +123,61 @@ function openView(id, tries) {
 }
 
 document.addEventListener("click", function (ev) {
+  if (ev.target.closest && ev.target.closest(".amos-pick")) return;  // selection, not open
+  const act = ev.target.closest && ev.target.closest(".amos-act");
+  if (act) { gridSelect(act.dataset.act); return; }
   const tile = ev.target.closest && ev.target.closest(".amos-tile, .amos-loss-row");
   if (tile) openView(tile.dataset.view, 0);
 });
+
+// Grid triage: the ticked tiles are the selection the bulk buttons act on. Each tile carries
+// the version it was drawn at, so a bulk decision never overrides a newer one unseen.
+let lastPicked = null;
+function gridTiles() { return Array.from(document.querySelectorAll("#grid .amos-tile")); }
+function publishSelection() {
+  const picked = gridTiles().filter(function (t) { return t.querySelector("input").checked; });
+  picked.forEach(function (t) { t.classList.add("picked"); });
+  gridTiles().forEach(function (t) { if (!t.querySelector("input").checked) t.classList.remove("picked"); });
+  const box = document.querySelector("#grid-selection textarea, #grid-selection input");
+  if (box) {
+    box.value = JSON.stringify(picked.map(function (t) {
+      return [Number(t.dataset.view), Number(t.dataset.version)]; }));
+    box.dispatchEvent(new Event("input", { bubbles: true }));
+  }
+  const n = document.getElementById("amos-picked");
+  if (n) n.textContent = picked.length + " selected";
+}
+function gridSelect(how) {
+  gridTiles().forEach(function (t) { t.querySelector("input").checked = how === "page"; });
+  publishSelection();
+}
+document.addEventListener("change", function (ev) {
+  const pick = ev.target.closest && ev.target.closest(".amos-pick");
+  if (!pick) return;
+  const tiles = gridTiles(), tile = pick.closest(".amos-tile"), i = tiles.indexOf(tile);
+  if (ev.target.shiftKey || (window.amosShift && lastPicked !== null)) {
+    const a = Math.min(lastPicked, i), b = Math.max(lastPicked, i);
+    for (let k = a; k <= b; k++) tiles[k].querySelector("input").checked = ev.target.checked;
+  }
+  lastPicked = i;
+  publishSelection();
+});
+document.addEventListener("mousedown", function (ev) { window.amosShift = ev.shiftKey; }, true);
+// keyboard in the grid: arrows move between tiles, Enter opens, Space ticks
+document.addEventListener("keydown", function (ev) {
+  const tile = document.activeElement && document.activeElement.closest &&
+    document.activeElement.closest("#grid .amos-tile");
+  if (!tile) return;
+  const tiles = gridTiles(), i = tiles.indexOf(tile);
+  const perRow = Math.max(1, Math.round(tile.parentElement.clientWidth / tile.offsetWidth));
+  const step = { ArrowRight: 1, ArrowLeft: -1, ArrowDown: perRow, ArrowUp: -perRow }[ev.key];
+  if (step) {
+    const next = tiles[Math.min(tiles.length - 1, Math.max(0, i + step))];
+    next.focus(); ev.preventDefault(); ev.stopPropagation();
+  } else if (ev.key === "Enter") {
+    openView(tile.dataset.view, 0); ev.preventDefault();
+  } else if (ev.key === " ") {
+    const box = tile.querySelector("input");
+    box.checked = !box.checked; lastPicked = i; publishSelection(); ev.preventDefault();
+  }
+}, true);

@@ -189,3 +189,17 @@ def test_cameras_handlers(sv):
     assert len(sv.store.cameras("kept")) == 0 and th.min_lap_var == 180.0
     text, samples = cameras.camera_detail(sv, cams[0])
     assert "Camera" in text and samples and all(os.path.exists(p) for p, _ in samples)
+
+
+def test_overview_says_what_to_do_next_and_labels_every_bar(sv):
+    from curator.app import overview
+    todo = overview.next_step(sv)
+    n = sv.store.view_count("to review")
+    first = sv.store.view_page("to review", limit=1)[0]["id"]
+    assert f"{n} views to review" in todo and f"(?view={first})" in todo
+    bars = overview.funnel_html(sv)
+    for name, value in overview.funnel_values(sv):
+        assert f">{name}<" in bars and f">{value}<" in bars  # every bar has its number
+    review.act(sv, first, "accept", client="ana")
+    assert "ana **1**" in overview.counts_markdown(sv)
+    assert "took" in overview.runs_table(sv).columns

@@ -156,3 +156,12 @@ def test_jobs_and_training_in_the_browser(live, tmp_path):
     run = sv.store.runs()[0]
     assert os.path.exists(os.path.join(run["run_dir"], "heatmaps"))
     assert sv.store.run_metrics(run["id"], "loss")
+
+
+def test_the_export_form_starts_from_the_last_export(exported_store):
+    sv = open_services(exported_store.path)
+    config, inputs, _ = h.stage_form(sv, "export")
+    assert json.loads(config)["test_views"] == 1  # the `exported` fixture's setting
+    assert json.loads(inputs)["overwrite"] is False
+    t = h.jobs_table(sv)
+    assert list(t.columns) == h.JOB_COLUMNS

@@ -107,3 +107,50 @@ def test_the_address_bar_holds_the_view_for_reload_back_and_forward(live):
         expect(page.locator("#view-header")).to_contain_text(f"View {first} ")
         page.go_forward()
         expect(page.locator("#view-header")).to_contain_text(f"View {second} ")
+
+
+def test_triage_grid_selects_a_range_and_decides_it_in_bulk(live):
+    from playwright.sync_api import expect, sync_playwright
+    sv, url = live
+    ids = [r["id"] for r in sv.store.view_page("to review", limit=3)]
+    with sync_playwright() as p:
+        page = launch_browser(p).new_page(viewport={"width": 1440, "height": 900})
+        page.goto(url)
+        page.get_by_role("tab", name="Views").click()
+        tiles = page.locator("#grid .amos-tile")
+        expect(tiles.first).to_contain_text("to review")  # a status badge on every tile
+        tiles.first.focus()  # keyboard: arrows move between tiles, Enter opens one
+        page.keyboard.press("ArrowRight")
+        second = tiles.nth(1).get_attribute("data-view")
+        page.keyboard.press("Enter")
+        expect(page.locator("#view-header")).to_contain_text(f"View {second} ")
+        page.get_by_role("tab", name="Views").click()
+        tiles.nth(0).locator(".amos-pick input").click()
+        tiles.nth(2).locator(".amos-pick input").click(modifiers=["Shift"])
+        expect(page.locator("#amos-picked")).to_have_text("3 selected")
+        page.locator("#btn-bulk-accept").click()
+        expect(page.locator("#bulk-said")).to_contain_text("3 view(s) accepted")
+        expect(tiles.first).not_to_have_attribute("data-view", str(ids[0]))  # grid is fresh
+    assert all(sv.store.view(v).status == "accepted" for v in ids)
+
+
+def test_at_1440_and_1280_the_image_and_decisions_are_in_the_first_screen(live):
+    from playwright.sync_api import expect, sync_playwright
+    sv, url = live
+    vid = review.neighbour(sv, None, 1, "to review")
+    with sync_playwright() as p:
+        browser = launch_browser(p)
+        for w, h in ((1440, 900), (1280, 720)):
+            page = browser.new_page(viewport={"width": w, "height": h})
+            page.goto(f"{url}?view={vid}")
+            expect(page.locator("#view-header")).to_contain_text(f"View {vid} ",
+                                                                 timeout=30_000)
+            for sel in ("#slider", "#btn-accept", "#btn-reject", "#view-header"):
+                box = page.locator(sel).bounding_box()
+                assert box and box["y"] >= 0 and box["y"] + min(box["height"], 60) <= h, \
+                    (w, h, sel, box)
+            slider = page.locator("#slider").bounding_box()
+            page.locator("#overlay input[value=difference]").click()
+            expect(page.locator("#single")).to_be_visible()
+            single = page.locator("#single").bounding_box()
+            assert abs(single["height"] - slider["height"]) < 4  # no jump between modes

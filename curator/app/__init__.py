@@ -30,19 +30,26 @@ def build_app(sv: Services) -> gr.Blocks:
         gr.Markdown("## AMOS Curator", elem_id="title")
         with gr.Tabs() as tabs:
             with gr.Tab("Overview", id="overview"):
-                refresh = gr.Button("Refresh", size="sm")
-                plot = gr.BarPlot(x="stage", y="count", title="Pipeline funnel",
-                                  sort=list(overview.FUNNEL), height=300)
-                counts = gr.Markdown()
-                runs = gr.Dataframe(label="What ran when, with which settings", wrap=True,
-                                    max_height=320)
+                todo = gr.Markdown(elem_id="next-step")
+                with gr.Row():
+                    with gr.Column(scale=2):
+                        plot = gr.HTML(label="Pipeline funnel", elem_id="funnel")
+                    with gr.Column(scale=1):
+                        counts = gr.Markdown(elem_id="counts")
+                        refresh = gr.Button("Refresh", size="sm")
+                runs = gr.Dataframe(label="What ran when, how long, with which settings",
+                                    wrap=True, max_height=320)
+                outputs = gr.Dataframe(label="Exports and training runs", wrap=True,
+                                       max_height=240)
+                parts = [todo, plot, counts, runs, outputs]
 
                 def show_overview():
-                    return overview.funnel(sv), overview.counts_markdown(sv), \
-                        overview.runs_table(sv)
+                    return (overview.next_step(sv), overview.funnel_html(sv),
+                            overview.counts_markdown(sv), overview.runs_table(sv),
+                            overview.outputs_table(sv))
 
-                refresh.click(show_overview, None, [plot, counts, runs])
-                demo.load(show_overview, None, [plot, counts, runs])
+                refresh.click(show_overview, None, parts)
+                demo.load(show_overview, None, parts)
             build_cameras(sv, demo)
             build_review(sv, demo, tabs)
             build_jobs(sv, demo)

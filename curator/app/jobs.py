@@ -54,13 +54,22 @@ def settings_table(cls: type) -> str:
     return "\n".join(rows)
 
 
+def _last_settings(sv: Services, kind: str) -> dict:
+    """The settings the last export was made with (the export form starts from them: a
+    newcomer's first click repeats the export, it does not change it)."""
+    if kind != "export" or not sv.store.exports():
+        return jobq.default_config(kind)
+    return jobq.default_config(kind) | sv.store.exports()[0]["params"]
+
+
 def stage_form(sv: Services, kind: str) -> tuple[str, str, str]:
-    """(config JSON with defaults, inputs JSON, settings explained) for a stage kind."""
+    """(config JSON, inputs JSON, settings explained) for a stage kind: its defaults, or for
+    the export the settings of the last export."""
     inputs = "\n".join(f"- `{i.name}`: {i.about}" for i in STAGES[kind].inputs)
     about = (f"**{kind}**: {STAGES[kind].about}.\n\n" + (f"Inputs:\n{inputs}\n\n" if inputs
                                                             else "")
              + settings_table(STAGES[kind].config))
-    return _json(jobq.default_config(kind)), _json(_default_inputs(sv, kind)), about
+    return _json(_last_settings(sv, kind)), _json(_default_inputs(sv, kind)), about
 
 
 def start_job(sv: Services, kind: str, config_text: str, inputs_text: str) -> str:
@@ -83,16 +92,30 @@ def _age(t: float | None) -> str:
     return f"{s:.0f} s ago" if s < 120 else f"{s / 60:.0f} min ago"
 
 
+JOB_COLUMNS = ["id", "kind", "state", "progress", "result", "took", "started", "message",
+               "log"]
+
+
+def _result(job: dict) -> str:
+    res = job.get("result") or {}
+    if job["state"] != "done" or not isinstance(res, dict):
+        return ""
+    return ", ".join(f"{k} {v}" for k, v in res.items() if not isinstance(v, (dict, list))
+                     and k not in ("path", "note", "run_dir"))[:160]
+
+
 def jobs_table(sv: Services, limit: int = 30) -> pd.DataFrame:
-    """Newest jobs with state, progress and message."""
-    rows = [{"id": j["id"], "kind": j["kind"], "state": j["state"],
-             "progress": f"{100 * (j['progress'] or 0):.0f} %", "message": j["message"],
-             "started": _age(j["started_at"]),
-             "heartbeat / ended": _age(j["heartbeat_at"] if j["state"] == "running"
-                                       else j["finished_at"])}
-            for j in sv.store.jobs(limit)]
-    return pd.DataFrame(rows, columns=["id", "kind", "state", "progress", "message",
-                                       "started", "heartbeat / ended"])
+    """Newest jobs: state, progress, what a finished one did, how long it took, its log.
+    Selecting a row offers to cancel that job."""
+    rows = []
+    for j in sv.store.jobs(limit):
+        end = j["finished_at"] or (time.time() if j["state"] == "running" else None)
+        took = f"{end - j['started_at']:.0f} s" if end and j["started_at"] else ""
+        rows.append({"id": j["id"], "kind": j["kind"], "state": j["state"],
+                     "progress": f"{100 * (j['progress'] or 0):.0f} %", "result": _result(j),
+                     "took": took, "started": _age(j["started_at"]),
+                     "message": j["message"], "log": j["log_path"] or ""})
+    return pd.DataFrame(rows, columns=JOB_COLUMNS)
 
 
 def cancel(sv: Services, job_id) -> str:

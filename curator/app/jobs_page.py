@@ -17,20 +17,24 @@ def build_jobs(sv: Services, demo: gr.Blocks) -> None:
             kind = gr.Dropdown(list(jobs.STAGE_KINDS), value=jobs.STAGE_KINDS[0], label="Stage",
                                scale=1, elem_id="job-kind")
             start = gr.Button("Start job", variant="primary", scale=1, elem_id="btn-start-job")
+        said = gr.Markdown(elem_id="job-said")
         with gr.Row():
             config = gr.Code(language="json", label="Settings (the stage's config; edit)",
-                             elem_id="job-config")
+                             elem_id="job-config", max_lines=14)
             inputs = gr.Code(language="json", label="Inputs", elem_id="job-inputs")
-        with gr.Accordion("What each setting means", open=False):
-            about = gr.Markdown()
-        said = gr.Markdown(elem_id="job-said")
-        table = gr.Dataframe(label="Jobs (live)", interactive=False, elem_id="jobs-table",
-                             max_height=420)
+        table = gr.Dataframe(label="Jobs (live; select a row to cancel it)", interactive=False,
+                             elem_id="jobs-table", max_height=420)
         with gr.Row():
             job_id = gr.Number(label="Job id", precision=0, scale=1, elem_id="cancel-id")
             cancel = gr.Button("Cancel job", scale=1, elem_id="btn-cancel-job")
+        with gr.Accordion("What each setting means", open=False):
+            about = gr.Markdown()
         timer = gr.Timer(POLL_S)
 
+    def pick(evt: gr.SelectData):
+        return evt.row_value[0] if evt.row_value else gr.skip()
+
+    table.select(pick, None, job_id)
     kind.change(lambda k: jobs.stage_form(sv, k), kind, [config, inputs, about])
     start.click(lambda k, c, i: jobs.start_job(sv, k, c, i), [kind, config, inputs], said) \
         .then(lambda: jobs.jobs_table(sv), None, table)

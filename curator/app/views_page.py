@@ -2,12 +2,15 @@
 of `curator.app.review`. Keyboard shortcuts live in static/app.js and click these buttons."""
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import gradio as gr
 
 from curator.app import review
 from curator.app.services import Services
 
 FILTERS = ["to review", "accepted", "rejected", "dropped", "all"]
+TABS = ("overview", "cameras", "views", "review", "jobs", "train")  # `?tab=` of a link
 SHORTCUTS = [("a", "accept"), ("r", "reject with the chosen reason"), ("t / e", "train / test"),
              ("u", "undo my last decision"), ("j / k", "next / previous view"),
              (". / ,", "next / previous image"), ("d", "drop the shown image"),
@@ -29,10 +32,24 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
                                  elem_id="filter")
             split = gr.Dropdown(["any", "train", "test", "none"], value="any", label="Split",
                                 scale=1)
-            order = gr.Dropdown(["id", "quality"], value="id", label="Sort by", scale=1)
+            order = gr.Dropdown(["id", "quality ↑", "quality ↓"], value="id", label="Sort by",
+                                scale=1)
             prev_page = gr.Button("◀ Previous page", elem_id="btn-prev-page", scale=1)
             next_page = gr.Button("Next page ▶", elem_id="btn-next-page", scale=1)
         page_info = gr.Markdown(elem_id="page-info")
+        with gr.Row(elem_id="bulk-bar"):
+            gr.HTML('<button class="amos-act" data-act="page">Select page</button> '
+                    '<button class="amos-act" data-act="clear">Clear</button> '
+                    '<span id="amos-picked">0 selected</span>', scale=2)
+            bulk_reason = gr.Dropdown(review.view_choices(), value="dynamic", show_label=False,
+                                      scale=1, elem_id="bulk-reason")
+            bulk_accept = gr.Button("✔ Accept selected", size="sm", elem_id="btn-bulk-accept")
+            bulk_reject = gr.Button("✖ Reject selected", size="sm", elem_id="btn-bulk-reject")
+            bulk_train = gr.Button("Train", size="sm", elem_id="btn-bulk-train")
+            bulk_test = gr.Button("Test", size="sm", elem_id="btn-bulk-test")
+        bulk_said = gr.Markdown(elem_id="bulk-said")
+        # app.js keeps the selection here: JSON [[view id, version shown], ...]
+        selection = gr.Textbox(visible="hidden", elem_id="grid-selection")
         grid = gr.HTML(elem_id="grid")
         # app.js puts the id of a clicked tile here (one payload per page, no per-image files)
         opened = gr.Textbox(visible="hidden", elem_id="open-view")
@@ -45,50 +62,15 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         gr.api(views_page, api_name="views_page", concurrency_limit=None)
 
     with gr.Tab("Review", id="review"):
-        with gr.Row():
-            header = gr.Markdown(elem_id="view-header")
-            reviewer = gr.Textbox(label="Reviewer (kept by this browser)", scale=0,
-                                  min_width=180, elem_id="reviewer")
-        url_state = gr.HTML(visible="hidden", elem_id="view-url")  # app.js mirrors it in the URL
-        with gr.Row(elem_id="decision-bar"):
-            accept = gr.Button("✔ Accept (a)", variant="primary", elem_id="btn-accept")
-            reason = gr.Dropdown(review.view_choices(), value="dynamic", label="Reason",
-                                 elem_id="reason", scale=1)
-            note = gr.Textbox(label="Note (for 'other')", elem_id="note", scale=2)
-            reject = gr.Button("✖ Reject (r)", variant="stop", elem_id="btn-reject")
-            train = gr.Button("Train (t)", elem_id="btn-train")
-            test = gr.Button("Test (e)", elem_id="btn-test")
-            undo_btn = gr.Button("↶ Undo (u)", elem_id="btn-undo")
-        with gr.Row():
-            prev_view = gr.Button("◀ Previous view (k)", elem_id="btn-prev-view")
-            next_view = gr.Button("Next view (j) ▶", elem_id="btn-next-view")
-            advance = gr.Checkbox(True, label="Go to the next view after accept/reject")
-        message = gr.Markdown(elem_id="message")
-        strip = gr.Gallery(columns=10, height=190, allow_preview=False, object_fit="cover",
-                           show_label=False, elem_id="strip")
-        with gr.Row():
-            prev_img = gr.Button("◀ Previous image (,)", elem_id="btn-prev-img")
-            next_img = gr.Button("Next image (.) ▶", elem_id="btn-next-img")
-            mode = gr.Radio(list(review.OVERLAYS), value="slider", label="Overlay",
-                            elem_id="overlay", scale=3)
-            cycle = gr.Button("Cycle overlay (o)", elem_id="btn-cycle")
-            drop = gr.Button("Drop image (d)", elem_id="btn-drop")
-            restore = gr.Button("Restore image", elem_id="btn-restore")
-        with gr.Row():
-            with gr.Column(scale=3):
-                slider = gr.ImageSlider(label="reference ↔ registered image", type="filepath",
-                                        format="png", elem_id="slider")
-                single = gr.Image(label="overlay", type="filepath", format="png",
-                                  visible=False, elem_id="single")
-            with gr.Column(scale=1):
-                figures = gr.Markdown(elem_id="figures")
-                mask = gr.Image(label="usable pixels (red: masked)", type="filepath",
-                                elem_id="mask")
-                play = gr.Button("Play time-lapse of the registered images")
-                lapse = gr.Image(label="time-lapse", type="filepath", visible=False)
-        with gr.Accordion("Keyboard shortcuts and decision log", open=False):
-            gr.Markdown("\n".join(f"- **{k}** — {v}" for k, v in SHORTCUTS))
-            log = gr.Code(label="decisions (newest first)", language="json")
+        ui = _review_layout()
+    (header, reviewer, url_state, accept, reason, note, reject, train, test, undo_btn,
+     prev_view, next_view, advance, message, strip, prev_img, next_img, mode, cycle, drop,
+     restore, slider, single, figures, mask, play, lapse, log) = (
+        getattr(ui, k) for k in ("header", "reviewer", "url_state", "accept", "reason",
+                                 "note", "reject", "train", "test", "undo", "prev_view",
+                                 "next_view", "advance", "message", "strip", "prev_img",
+                                 "next_img", "mode", "cycle", "drop", "restore", "slider",
+                                 "single", "figures", "mask", "play", "lapse", "log"))
 
     # -- handlers ------------------------------------------------------------------------------
     def show(vid, idx, how, history):
@@ -115,7 +97,8 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         more = len(vids) == review.PAGE
         info = f"page {len(start_keys)} · {len(vids)} views" + \
             ("" if vids else " — none with this filter") + ("" if more else " · last page") + \
-            " · ○ to review ✔ accepted ✖ rejected · dropped · ρ = worst ECC correlation"
+            " · ρ = worst ECC correlation · tick a tile's box to select it (shift: a range), " \
+            "arrows move, Enter opens, Space selects"
         return page, vids, info, start_keys, last_key if more else None
 
     grid_out = [grid, ids, page_info, pages, last]
@@ -132,17 +115,36 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     prev_page.click(lambda st, sp, od, p: load(st, sp, od, p[:-1] or [None]),
                     [status, split, order, pages], grid_out)
 
+    def bulk_accept_(sel, name, request: gr.Request):
+        return review.bulk(sv, sel, "accept", client=_client(request, name))
+
+    def bulk_reject_(sel, name, why, request: gr.Request):
+        return review.bulk(sv, sel, "reject", why, client=_client(request, name))
+
+    def bulk_split(value):
+        def run(sel, name, request: gr.Request):
+            return review.bulk(sv, sel, "split", value, client=_client(request, name))
+        return run
+
+    for event in (bulk_accept.click(bulk_accept_, [selection, who], bulk_said),
+                  bulk_reject.click(bulk_reject_, [selection, who, bulk_reason], bulk_said),
+                  bulk_train.click(bulk_split("train"), [selection, who], bulk_said),
+                  bulk_test.click(bulk_split("test"), [selection, who], bulk_said)):
+        event.then(load, [status, split, order, pages], grid_out, show_progress="hidden")
+
     def open_view(text):
         return int(text.split(":")[0]), 1, gr.Tabs(selected="review")
 
-    open_btn.click(open_view, [opened], [view_id, index, tabs]).then(show, show_in, shown_out)
+    quiet = {"show_progress": "hidden"}  # never grey out what is on screen while loading
+    open_btn.click(open_view, [opened], [view_id, index, tabs]).then(show, show_in, shown_out,
+                                                                     **quiet)
 
     def pick_image(evt: gr.SelectData):
         return evt.index
 
-    strip.select(pick_image, None, index).then(show, show_in, shown_out)
+    strip.select(pick_image, None, index).then(show, show_in, shown_out, show_progress="hidden")
     next_view.click(lambda v, st: (review.neighbour(sv, v, 1, st), 1), [view_id, status],
-                    [view_id, index]).then(show, show_in, shown_out)
+                    [view_id, index]).then(show, show_in, shown_out, show_progress="hidden")
 
     def back(v, st, history):
         """k: the view seen before this one, else the previous one in the filter."""
@@ -153,8 +155,9 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     prev_view.click(back, [view_id, status, seen], [view_id, index, seen]).then(
         show, show_in, shown_out)
     for btn, step in ((next_img, 1), (prev_img, -1)):
-        btn.click(lambda i, s=step: i + s, [index], [index]).then(show, show_in, shown_out)
-    mode.change(show, show_in, shown_out)
+        btn.click(lambda i, s=step: i + s, [index], [index]).then(show, show_in, shown_out,
+                                                                  **quiet)
+    mode.change(show, show_in, shown_out, show_progress="hidden")
     cycle.click(lambda m: review.OVERLAYS[(review.OVERLAYS.index(m) + 1) % len(review.OVERLAYS)],
                 [mode], [mode])
 
@@ -173,7 +176,8 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     dec_in, dec_out = [shown, advance, status, who], [message, view_id]
 
     def then_show(event):
-        event.then(show, show_in, shown_out).then(load, grid_in, grid_out)
+        event.then(show, show_in, shown_out, show_progress="hidden").then(
+            load, grid_in, grid_out, show_progress="hidden")
 
     def on_accept(on, a, st, w, request: gr.Request):
         return decide(on, a, st, w, request, "accept")
@@ -181,16 +185,16 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     def on_reject(on, a, st, w, r, n, request: gr.Request):
         return decide(on, a, st, w, request, "reject", r, n)
 
-    then_show(accept.click(on_accept, dec_in, dec_out))
-    then_show(reject.click(on_reject, dec_in + [reason, note], dec_out))
+    then_show(accept.click(on_accept, dec_in, dec_out, show_progress="hidden"))
+    then_show(reject.click(on_reject, dec_in + [reason, note], dec_out, show_progress="hidden"))
     for btn, value in ((train, "train"), (test, "test")):
         def on_split(on, a, st, w, request: gr.Request, val=value):
             return decide(on, False, st, w, request, "split", val)
-        then_show(btn.click(on_split, dec_in, dec_out))
+        then_show(btn.click(on_split, dec_in, dec_out, show_progress="hidden"))
     for btn, action in ((drop, "drop_image"), (restore, "restore_image")):
         def on_image(on, a, st, w, i, request: gr.Request, act=action):
             return decide(on, False, st, w, request, act, idx=i)
-        then_show(btn.click(on_image, dec_in + [index], dec_out))
+        then_show(btn.click(on_image, dec_in + [index], dec_out, show_progress="hidden"))
 
     def undo_mine(vid, name, request: gr.Request):
         """u: my latest decision still in effect, wherever it was (from the store)."""
@@ -200,7 +204,7 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
             return "Nothing of yours to undo.", vid
         return review.act(sv, target, "undo", client=client), target
 
-    then_show(undo_btn.click(undo_mine, [view_id, who], dec_out))
+    then_show(undo_btn.click(undo_mine, [view_id, who], dec_out, show_progress="hidden"))
     play.click(lambda v: gr.update(value=review.mask_and_timelapse(sv, v, True)[1],
                                    visible=True), [view_id], [lapse])
 
@@ -212,12 +216,14 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     def on_load(st, sp, od, name, request: gr.Request):
         """The first grid page, the reviewer's name, and the view a link asks for
         (`?view=N&image=M&overlay=...`) or the first one to review."""
-        link = review.deep_link(sv, dict(request.query_params) if request else {})
+        query = dict(request.query_params) if request else {}
+        link = review.deep_link(sv, query)
         vid = link["view"] if link else review.neighbour(sv, None, 1, st)
         name = name or review.new_reviewer_name()
+        tab = "review" if link else query.get("tab") if query.get("tab") in TABS else None
         return (*load(st, sp, od, [None]), vid, link["image"] if link else 1,
                 link["overlay"] if link else "slider", name, name,
-                gr.Tabs(selected="review") if link else gr.skip())
+                gr.Tabs(selected=tab) if tab else gr.skip())
 
     demo.load(on_load, [status, split, order, who],
               grid_out + [view_id, index, mode, who, reviewer, tabs]).then(
@@ -228,3 +234,57 @@ def _client(request: gr.Request | None, name: str) -> str:
     """Who decides: the logged-in user (`serve --auth`), else the name this browser keeps."""
     user = getattr(request, "username", None) if request else None
     return user or (name or "").strip() or "anonymous"
+
+
+def _review_layout() -> SimpleNamespace:
+    """The Review screen: the image being judged and the decisions side by side in the
+    first screen (1280x720 and up), the strip, mask and log below."""
+    c = SimpleNamespace()
+    with gr.Row(equal_height=False, elem_id="review-main"):
+        with gr.Column(scale=3, min_width=420):
+            c.header = gr.Markdown(elem_id="view-header")
+            c.slider = gr.ImageSlider(show_label=False, type="filepath", format="png",
+                                      elem_id="slider")
+            c.single = gr.Image(show_label=False, type="filepath", format="png",
+                                visible=False, elem_id="single")
+            with gr.Row(elem_id="image-bar"):
+                c.prev_img = gr.Button("◀ image (,)", elem_id="btn-prev-img", size="sm")
+                c.next_img = gr.Button("image (.) ▶", elem_id="btn-next-img", size="sm")
+                c.mode = gr.Radio(list(review.OVERLAYS), value="slider", show_label=False,
+                                  elem_id="overlay", scale=4)
+                c.cycle = gr.Button("overlay (o)", elem_id="btn-cycle", size="sm")
+        with gr.Column(scale=1, min_width=300, elem_id="review-side"):
+            with gr.Row(elem_id="decision-bar"):
+                c.accept = gr.Button("✔ Accept (a)", variant="primary", elem_id="btn-accept")
+                c.reject = gr.Button("✖ Reject (r)", variant="stop", elem_id="btn-reject")
+            with gr.Row():
+                c.reason = gr.Dropdown(review.view_choices(), value="dynamic",
+                                       label="Reject reason", elem_id="reason")
+                c.note = gr.Textbox(label="Note (for 'other')", elem_id="note")
+            with gr.Row():
+                c.train = gr.Button("Train (t)", elem_id="btn-train", size="sm")
+                c.test = gr.Button("Test (e)", elem_id="btn-test", size="sm")
+                c.undo = gr.Button("↶ Undo mine (u)", elem_id="btn-undo", size="sm")
+            with gr.Row():
+                c.prev_view = gr.Button("◀ view (k)", elem_id="btn-prev-view", size="sm")
+                c.next_view = gr.Button("view (j) ▶", elem_id="btn-next-view", size="sm")
+            c.advance = gr.Checkbox(True, label="next view after accept / reject")
+            c.message = gr.Markdown(elem_id="message")
+            c.figures = gr.Markdown(elem_id="figures")
+            with gr.Row():
+                c.drop = gr.Button("Drop image (d)", elem_id="btn-drop", size="sm")
+                c.restore = gr.Button("Restore image", elem_id="btn-restore", size="sm")
+            c.reviewer = gr.Textbox(label="Reviewer (kept by this browser)", elem_id="reviewer")
+    c.url_state = gr.HTML(visible="hidden", elem_id="view-url")  # app.js mirrors it in the URL
+    c.strip = gr.Gallery(columns=10, height=190, allow_preview=False, object_fit="cover",
+                         show_label=False, elem_id="strip")
+    with gr.Row():
+        c.mask = gr.Image(label="usable pixels (red: masked)", type="filepath", elem_id="mask",
+                          height=260)
+        with gr.Column():
+            c.play = gr.Button("Play time-lapse of the registered images")
+            c.lapse = gr.Image(label="time-lapse", type="filepath", visible=False)
+    with gr.Accordion("Keyboard shortcuts and decision log", open=False):
+        gr.Markdown("\n".join(f"- **{k}** — {v}" for k, v in SHORTCUTS))
+        c.log = gr.Code(label="decisions (newest first)", language="json")
+    return c

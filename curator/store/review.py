@@ -6,8 +6,13 @@ import datetime as dt
 import json
 from typing import Callable
 
-# grid orders: name -> (sort columns, SQL expression of the key)
-ORDERS = {"id": ("v.id", "v.id"), "quality": ("v.quality, v.id", "(v.quality, v.id)")}
+# grid orders: name -> (ORDER BY, the key expression, how the next page compares). Views
+# without a quality (never registered) sort last in both directions.
+_UP, _DOWN = "COALESCE(v.quality, 2.0)", "COALESCE(v.quality, -2.0)"
+ORDERS = {"id": ("v.id", "v.id", ">"),
+          "quality ↑": (f"{_UP}, v.id", f"({_UP}, v.id)", ">"),
+          "quality ↓": (f"{_DOWN} DESC, v.id DESC", f"({_DOWN}, v.id)", "<")}
+ORDERS["quality"] = ORDERS["quality ↑"]
 FILTERS = {"to review": "v.status = 'auto' AND v.registered = 1",
            "accepted": "v.status = 'accepted'", "rejected": "v.status = 'rejected'",
            "dropped": "v.status = 'dropped'", "all": "1"}
@@ -22,13 +27,16 @@ class ReviewQueries:
         where, args = [FILTERS[status]], []
         if split:
             where.append("v.split = ?"), args.append(split)
-        cols, key = ORDERS[order]
+        cols, key, cmp = ORDERS[order]
         if after is not None:
             marks = ", ".join("?" * len(after))
-            where.append(f"{key} > ({marks})" if len(after) > 1 else f"{key} > ?")
+            where.append(f"{key} {cmp} ({marks})" if len(after) > 1 else f"{key} {cmp} ?")
             args += list(after)
+        sort_key = key.strip("()").split(", ")[0]
         return self._rows(
             "SELECT v.id, v.camera_id, v.status, v.split, v.reason, v.n_images, v.quality, "
+            f"{sort_key} AS sort_key, "
+            "(SELECT MAX(d.id) FROM decisions d WHERE d.view_id = v.id) AS version, "
             "i.path AS ref_path, i.sha1 AS ref_sha1, c.root FROM views v "
             "JOIN images i ON i.id = v.reference_image_id JOIN cameras c ON c.id = v.camera_id "
             f"WHERE {' AND '.join(where)} ORDER BY {cols} LIMIT ?", args + [limit])
@@ -43,6 +51,11 @@ class ReviewQueries:
             " ORDER BY v.passed DESC, i.id LIMIT 1) AS sample_path "
             "FROM cameras c LEFT JOIN camera_verdicts cv ON cv.camera_id = c.id "
             "WHERE c.id > ? ORDER BY c.id LIMIT ?", (after or "", limit))
+
+    def view_count(self, status: str = "to review") -> int:
+        """How many views a grid filter holds."""
+        return self.db.execute(f"SELECT COUNT(*) FROM views v WHERE {FILTERS[status]}"
+                               ).fetchone()[0]
 
     def view_neighbour(self, view_id: int, step: int, status: str = "to review") -> int | None:
         """The id of the next (step > 0) or previous view in id order within a filter."""
