@@ -105,7 +105,7 @@
 // opens that view: its id goes into a hidden textbox, then a hidden button sends it to the
 // server. Gradio renders a tab when it is first shown, so from another page the Views tab is
 // opened first and the hand-over waits for its textbox.
-function openView(id, tries) {
+function openView(id, tries, image) {
   const box = document.querySelector("#open-view textarea, #open-view input");
   if (!box) {
     if (tries === 0) {
@@ -113,10 +113,10 @@ function openView(id, tries) {
         .find(function (b) { return b.textContent.trim() === "Views"; });
       if (tab) tab.click();
     }
-    if (tries < 50) setTimeout(function () { openView(id, tries + 1); }, 100);
+    if (tries < 50) setTimeout(function () { openView(id, tries + 1, image); }, 100);
     return;
   }
-  box.value = id + ":" + Date.now();
+  box.value = id + ":" + (image || "") + ":" + Date.now();
   box.dispatchEvent(new Event("input", { bubbles: true }));
   const btn = document.querySelector("#btn-open-view");
   setTimeout(function () { (btn.tagName === "BUTTON" ? btn : btn.querySelector("button")).click(); }, 0);
@@ -126,6 +126,8 @@ document.addEventListener("click", function (ev) {
   if (ev.target.closest && ev.target.closest(".amos-pick")) return;  // selection, not open
   const act = ev.target.closest && ev.target.closest(".amos-act");
   if (act) { gridSelect(act.dataset.act); return; }
+  const pt = ev.target.closest && ev.target.closest(".amos-pt[data-view]");
+  if (pt) { openView(pt.dataset.view, 0, pt.dataset.image); return; }
   const tile = ev.target.closest && ev.target.closest(".amos-tile, .amos-loss-row");
   if (tile) openView(tile.dataset.view, 0);
 });
@@ -181,3 +183,10 @@ document.addEventListener("keydown", function (ev) {
     box.checked = !box.checked; lastPicked = i; publishSelection(); ev.preventDefault();
   }
 }, true);
+
+// the camera detail opens below the grid: bring it into view when it changes
+new MutationObserver(function (records) {
+  const d = document.getElementById("camera-detail");
+  if (d && records.some(function (r) { return d.contains(r.target); }) && d.textContent.trim())
+    d.scrollIntoView({ behavior: "smooth", block: "start" });
+}).observe(document.documentElement, { childList: true, subtree: true, characterData: true });

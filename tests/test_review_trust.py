@@ -154,3 +154,30 @@ def test_at_1440_and_1280_the_image_and_decisions_are_in_the_first_screen(live):
             expect(page.locator("#single")).to_be_visible()
             single = page.locator("#single").bounding_box()
             assert abs(single["height"] - slider["height"]) < 4  # no jump between modes
+
+
+def test_the_embedding_map_opens_an_image_in_its_view(live):
+    from playwright.sync_api import expect, sync_playwright
+
+    from curator.stages.registry import run_stage
+    sv, url = live
+    assert run_stage(sv.store, "embed").n_computed > 0
+    cam = next(c["id"] for c in sv.store.cameras("kept")
+               if any(p["view_id"] for p in sv.store.embedding(c["id"])))
+    point = next(p for p in sv.store.embedding(cam) if p["view_id"])
+    assert len(sv.store.embedding(cam)) == len(sv.store.descriptors(cam))  # every image
+    with sync_playwright() as p:
+        page = launch_browser(p).new_page(viewport={"width": 1440, "height": 900})
+        page.goto(url)
+        page.get_by_role("tab", name="Cameras").click()
+        ids = [c["id"] for c in sv.store.camera_page()]
+        page.locator("#camera-grid .thumbnail-item").nth(ids.index(cam)).click()
+        dot = page.locator(f'#camera-map .amos-pt[data-image="{point["image_id"]}"]')
+        expect(dot).to_have_count(1, timeout=30_000)
+        page.locator("#map-colour input[value=cluster]").click()
+        expect(page.locator("#camera-map .amos-legend")).to_contain_text("cluster")
+        # points overlap where images look alike: click this one whatever lies on top
+        page.locator(f'#camera-map .amos-pt[data-image="{point["image_id"]}"]').dispatch_event(
+            "click")
+        expect(page.locator("#view-header")).to_contain_text(f"View {point['view_id']} ")
+        expect(page.locator("#figures")).to_contain_text(f"{point['image_id']} (")

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import gradio as gr
 
-from curator.app import cameras
+from curator.app import cameras, maps
 from curator.app.services import Services
 
 
@@ -26,9 +26,15 @@ def build_cameras(sv: Services, demo: gr.Blocks) -> None:
         applied = gr.Markdown()
         grid = gr.Gallery(columns=8, height=420, allow_preview=False, object_fit="cover",
                           show_label=False, elem_id="camera-grid")
-        detail = gr.Markdown()
+        detail = gr.Markdown(elem_id="camera-detail")
         samples = gr.Gallery(columns=5, height=460, allow_preview=True, object_fit="contain",
                              label="sampled images and why each passed or failed")
+        with gr.Row():
+            gr.Markdown("**Map of the camera's images** by their global descriptor")
+            colour = gr.Radio(list(maps.COLOUR_BY), value="view", label="colour by",
+                              elem_id="map-colour")
+        cam_map = gr.HTML(elem_id="camera-map")
+        chosen = gr.State(None)
 
     names = list(sliders)
 
@@ -36,8 +42,8 @@ def build_cameras(sv: Services, demo: gr.Blocks) -> None:
         imgs, text = cameras.try_thresholds(sv, dict(zip(names, values)))
         return (*imgs, text)
 
-    for s in sliders.values():
-        s.release(try_them, list(sliders.values()), plots + [effect])
+    for s in sliders.values():  # dragging, typing a number and arrow keys all count
+        s.input(try_them, list(sliders.values()), plots + [effect], trigger_mode="always_last")
 
     def load_grid():
         items, cams, _ = cameras.camera_grid(sv)
@@ -48,9 +54,12 @@ def build_cameras(sv: Services, demo: gr.Blocks) -> None:
 
     apply.click(do_apply, list(sliders.values()), [applied, grid, ids])
 
-    def open_camera(cams, evt: gr.SelectData):
-        return cameras.camera_detail(sv, cams[evt.index])
+    def open_camera(cams, by, evt: gr.SelectData):
+        cam = cams[evt.index]
+        return (*cameras.camera_detail(sv, cam), maps.camera_map(sv, cam, by), cam)
 
-    grid.select(open_camera, [ids], [detail, samples])
+    grid.select(open_camera, [ids, colour], [detail, samples, cam_map, chosen])
+    colour.change(lambda cam, by: maps.camera_map(sv, cam, by) if cam else "", [chosen, colour],
+                  cam_map)
     demo.load(lambda *v: (*try_them(*v), *load_grid()), list(sliders.values()),
               plots + [effect, grid, ids])

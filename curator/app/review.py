@@ -197,6 +197,17 @@ def act(sv: Services, view_id: int | None, action: str, value: str | None = None
             "restore_image": f"Image {image_id} restored to view {view_id}."}[action]
 
 
+def member_index(sv: Services, view_id: int, image: str | int | None) -> int:
+    """Where image `image` (an image id) sits in a view (0 = the reference); 1 when it is
+    not given or not a member."""
+    try:
+        image_id = int(image)
+    except (TypeError, ValueError):
+        return 1
+    ids = [m.image_id for m in sv.store.view_members(view_id)]
+    return ids.index(image_id) if image_id in ids else 1
+
+
 def new_reviewer_name() -> str:
     """A name for a browser that has none yet (the person may change it)."""
     return f"reviewer-{secrets.token_hex(2)}"

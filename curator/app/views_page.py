@@ -133,7 +133,9 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         event.then(load, [status, split, order, pages], grid_out, show_progress="hidden")
 
     def open_view(text):
-        return int(text.split(":")[0]), 1, gr.Tabs(selected="review")
+        """`view:image:time` from app.js (a grid tile, a loss row, a map point)."""
+        vid, image = (text.split(":") + ["", ""])[:2]
+        return int(vid), review.member_index(sv, int(vid), image), gr.Tabs(selected="review")
 
     quiet = {"show_progress": "hidden"}  # never grey out what is on screen while loading
     open_btn.click(open_view, [opened], [view_id, index, tabs]).then(show, show_in, shown_out,

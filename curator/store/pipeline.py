@@ -179,8 +179,9 @@ class PipelineQueries:
         """Remove a camera's clusters and views (it is no longer kept)."""
         with self.write() as db:
             self._drop_views(db, camera_id)
+            db.execute("DELETE FROM embedding WHERE camera_id = ?", (camera_id,))
             db.execute("DELETE FROM appearance WHERE camera_id = ?", (camera_id,))
-            db.execute("DELETE FROM stage_state WHERE stage = 'cluster' AND key = ?",
+            db.execute("DELETE FROM stage_state WHERE stage IN ('cluster', 'embed') AND key = ?",
                        (camera_id,))
 
     def clustered_cameras(self) -> list[str]:

@@ -111,5 +111,13 @@ def _m6_trust(db: sqlite_utils.Database) -> None:
     db["patch_sets"].transform(drop_foreign_keys=["view_id"])
 
 
+def _m7_maps(db: sqlite_utils.Database) -> None:
+    # 2-D maps of every image by its global descriptor (the `embed` stage)
+    db["embedding"].create({"image_id": int, "camera_id": str, "x": float, "y": float},
+                           pk="image_id", foreign_keys=[("image_id", "images", "id")])
+    db["embedding"].create_index(["camera_id"])
+
+
 # Append only; a migration's index + 1 is the schema version it brings the store to.
-MIGRATIONS = [_m1_foundation, _m2_views, _m3_review, _m4_exports, _m5_jobs, _m6_trust]
+MIGRATIONS = [_m1_foundation, _m2_views, _m3_review, _m4_exports, _m5_jobs, _m6_trust,
+              _m7_maps]
