@@ -91,6 +91,9 @@ def main(demo_db: str) -> None:
     big_cache = os.path.splitext(BIG)[0] + ".cache"
     if not os.path.exists(big_cache):
         os.symlink(cache, big_cache)
+    # the big store reuses the demo's camera folder: allow its archive to be served
+    demo_root = Store(demo_db).cameras("kept")[0]["root"]
+    Store(BIG).add_data_root(os.path.realpath(os.path.dirname(demo_root)), "bench")
     sv = open_services(BIG)
     counts = sv.store.counts()
     print(f"store: {counts['views']} views, {counts['images']} images, "
@@ -140,6 +143,7 @@ def main(demo_db: str) -> None:
         payload = client.predict("to review", "any", "id", api_name="/views_page")
         t_page = timed(lambda: client.predict("to review", "any", "id",
                                               api_name="/views_page"), 10)
+        keys = keyboard_triage(url, mid + 300)
         trainer = start_training(demo_db)
         try:
             cpu0, w0 = cpu_seconds(trainer.pid), time.perf_counter()
@@ -171,6 +175,11 @@ def main(demo_db: str) -> None:
     t_acc = timed(lambda: accept_next(sv, views), 20)
     print(f"accept + show next view                  {t_acc:7.1f} ms  (target < 150; "
           f"{t_acc / 150:.2f}x of it)")
+    keys_ms = sorted(1e3 * k for k in keys)
+    p95 = keys_ms[min(len(keys_ms) - 1, round(0.95 * (len(keys_ms) - 1)))]
+    print(f"key a -> next view painted (Chromium)    {statistics.median(keys_ms):7.1f} ms median, "
+          f"{p95:.1f} ms p95 over {len(keys_ms)} (target p95 < 300; {p95 / 300:.2f}x of it); "
+          f"{60_000 / statistics.mean(keys_ms):.0f} decisions per minute pressing at once")
     g, bare = guard_cost_us()
     per_file = t_serial / len(paths) * 1e3
     share = (g - bare) / per_file
@@ -181,6 +190,34 @@ def main(demo_db: str) -> None:
           f"idle {t_page:.1f} ms, {t_page_busy / t_page:.2f}x)")
     print(f"  accept + show next view                {t_acc_busy:7.1f} ms  (idle "
           f"{t_acc:.1f} ms, {t_acc_busy / t_acc:.2f}x)")
+
+
+def keyboard_triage(url: str, first: int, n: int = 30) -> list[float]:
+    """Seconds from pressing `a` to the next view painted (its marker changed and both
+    images of the slider decoded), in Chromium at 1440x900, `n` times in a row, a reviewer
+    pressing again as soon as a view is painted."""
+    from playwright.sync_api import sync_playwright
+    painted = """(prev) => { const m = document.querySelector('#view-url [data-q]');
+        if (!m || m.getAttribute('data-q') === prev) return false;
+        const imgs = Array.from(document.querySelectorAll('#slider img'));
+        return imgs.length > 0 && imgs.every(i => i.complete && i.naturalWidth > 0); }"""
+    marker = "() => document.querySelector('#view-url [data-q]').getAttribute('data-q')"
+    times = []
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path="/usr/bin/chromium",
+                                    args=["--headless", "--no-sandbox"])
+        page = browser.new_page(viewport={"width": 1440, "height": 900})
+        page.goto(f"{url}?view={first}")
+        page.wait_for_function(painted, arg="", timeout=60_000)
+        page.locator("#view-header").click()
+        for _ in range(n):
+            prev = page.evaluate(marker)
+            t0 = time.perf_counter()
+            page.keyboard.press("a")
+            page.wait_for_function(painted, arg=prev, timeout=30_000, polling="raf")
+            times.append(time.perf_counter() - t0)
+        browser.close()
+    return times
 
 
 def guard_cost_us(n: int = 100_000) -> tuple[float, float]:

@@ -203,3 +203,20 @@ def test_overview_says_what_to_do_next_and_labels_every_bar(sv):
     review.act(sv, first, "accept", client="ana")
     assert "ana **1**" in overview.counts_markdown(sv)
     assert "took" in overview.runs_table(sv).columns
+
+
+@pytest.mark.parametrize("order", ["quality ↑", "quality ↓"])
+def test_grid_sorts_by_quality_both_ways_with_unregistered_views_last(sv, monkeypatch, order):
+    monkeypatch.setattr(review, "PAGE", 3)
+    seen, after = [], None
+    while True:
+        rows = sv.store.view_page("all", None, order, tuple(after) if after else None, 3)
+        seen += rows
+        if len(rows) < 3:
+            break
+        after = review._key(rows[-1], order)
+    assert len(seen) == len(sv.store.views())  # every view once, paged by key
+    q = [r["quality"] for r in seen]
+    known = [x for x in q if x is not None]
+    assert known == sorted(known, reverse=order.endswith("↓"))
+    assert q[len(known):] == [None] * (len(q) - len(known))  # never registered: last

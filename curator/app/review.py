@@ -116,6 +116,18 @@ def view_header(sv: Services, view_id: int) -> str:
             f"{n_dec} decision(s) in effect")
 
 
+def dropped_note(sv: Services, view_id: int) -> str:
+    """For a view the pipeline dropped: why, and what would bring it back (there is nothing
+    to accept or reject on it); "" for any other view."""
+    v = sv.store.view(view_id)
+    if v is None or v.status != "dropped":
+        return ""
+    fix = ("rerun `register` with `--set on_failure=image` to keep its registered images"
+           if v.registered == 0 else "it is not the largest view of its camera, or too small")
+    return (f"**Dropped by the pipeline** — {v.reason or 'no reason recorded'}. Nothing to "
+            f"decide here; {fix}.")
+
+
 def view_version(sv: Services, view_id: int | None) -> int | None:
     """The version of a view as shown now (its latest decision id; 0 before any)."""
     return None if view_id is None else version(sv.store.decisions(view_id))

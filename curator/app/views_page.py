@@ -63,10 +63,10 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
 
     with gr.Tab("Review", id="review"):
         ui = _review_layout()
-    (header, reviewer, url_state, accept, reason, note, reject, train, test, undo_btn,
+    (header, reviewer, url_state, dropped, accept, reason, note, reject, train, test, undo_btn,
      prev_view, next_view, advance, message, strip, prev_img, next_img, mode, cycle, drop,
      restore, slider, single, figures, mask, play, lapse, log) = (
-        getattr(ui, k) for k in ("header", "reviewer", "url_state", "accept", "reason",
+        getattr(ui, k) for k in ("header", "reviewer", "url_state", "dropped", "accept", "reason",
                                  "note", "reject", "train", "test", "undo", "prev_view",
                                  "next_view", "advance", "message", "strip", "prev_img",
                                  "next_img", "mode", "cycle", "drop", "restore", "slider",
@@ -76,7 +76,8 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     def show(vid, idx, how, history):
         if vid is None:
             return ("### Nothing to review with this filter", [], "", gr.update(value=None),
-                    gr.update(value=None, visible=False), None, "", idx, None, history, "")
+                    gr.update(value=None, visible=False), None, "", idx, None, history, "",
+                    gr.update(visible=False))
         p = review.view_page(sv, vid, idx, how)
         history = history if history[-1:] == [vid] else (history + [vid])[-200:]
         version = review.view_version(sv, vid)
@@ -86,9 +87,11 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
                 gr.update(value=p["slider"], visible=p["slider"] is not None),
                 gr.update(value=p["image"], visible=p["image"] is not None),
                 p["mask"], p["log"], p["index"], {"view": vid, "version": version}, history,
-                marker)
+                marker, gr.update(value=review.dropped_note(sv, vid),
+                                  visible=bool(review.dropped_note(sv, vid))))
 
-    shown_out = [header, strip, figures, slider, single, mask, log, index, shown, seen, url_state]
+    shown_out = [header, strip, figures, slider, single, mask, log, index, shown, seen, url_state,
+                 dropped]
     show_in = [view_id, index, mode, seen]
 
     def load(st, sp, od, start_keys):
@@ -256,6 +259,7 @@ def _review_layout() -> SimpleNamespace:
                                   elem_id="overlay", scale=4)
                 c.cycle = gr.Button("overlay (o)", elem_id="btn-cycle", size="sm")
         with gr.Column(scale=1, min_width=300, elem_id="review-side"):
+            c.dropped = gr.Markdown(visible=False, elem_id="dropped-note")
             with gr.Row(elem_id="decision-bar"):
                 c.accept = gr.Button("✔ Accept (a)", variant="primary", elem_id="btn-accept")
                 c.reject = gr.Button("✖ Reject (r)", variant="stop", elem_id="btn-reject")

@@ -6,12 +6,12 @@ import datetime as dt
 import json
 from typing import Callable
 
-# grid orders: name -> (ORDER BY, the key expression, how the next page compares). Views
-# without a quality (never registered) sort last in both directions.
+# grid orders: name -> (the sort value, ORDER BY, the key expression, how the next page
+# compares). Views without a quality (never registered) sort last in both directions.
 _UP, _DOWN = "COALESCE(v.quality, 2.0)", "COALESCE(v.quality, -2.0)"
-ORDERS = {"id": ("v.id", "v.id", ">"),
-          "quality ↑": (f"{_UP}, v.id", f"({_UP}, v.id)", ">"),
-          "quality ↓": (f"{_DOWN} DESC, v.id DESC", f"({_DOWN}, v.id)", "<")}
+ORDERS = {"id": ("v.id", "v.id", "v.id", ">"),
+          "quality ↑": (_UP, f"{_UP}, v.id", f"({_UP}, v.id)", ">"),
+          "quality ↓": (_DOWN, f"{_DOWN} DESC, v.id DESC", f"({_DOWN}, v.id)", "<")}
 ORDERS["quality"] = ORDERS["quality ↑"]
 FILTERS = {"to review": "v.status = 'auto' AND v.registered = 1",
            "accepted": "v.status = 'accepted'", "rejected": "v.status = 'rejected'",
@@ -27,12 +27,11 @@ class ReviewQueries:
         where, args = [FILTERS[status]], []
         if split:
             where.append("v.split = ?"), args.append(split)
-        cols, key, cmp = ORDERS[order]
+        sort_key, cols, key, cmp = ORDERS[order]
         if after is not None:
             marks = ", ".join("?" * len(after))
             where.append(f"{key} {cmp} ({marks})" if len(after) > 1 else f"{key} {cmp} ?")
             args += list(after)
-        sort_key = key.strip("()").split(", ")[0]
         return self._rows(
             "SELECT v.id, v.camera_id, v.status, v.split, v.reason, v.n_images, v.quality, "
             f"{sort_key} AS sort_key, "
