@@ -3,6 +3,7 @@ rendered once per (view, image, homography) and cached on disk as files the app 
 from __future__ import annotations
 
 import os
+import threading
 
 import cv2
 import numpy as np
@@ -50,7 +51,7 @@ def preview(store: Store, ws: Workspace, view_id: int, image_id: int, kind: str)
         img = {"warped": lambda: warped, "difference": lambda: difference(ref_img, warped),
                "checkerboard": lambda: checkerboard(ref_img, warped),
                "blend": lambda: blend(ref_img, warped)}[kind]()
-    tmp = out + ".tmp.jpg"
+    tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp.jpg"
     cv2.imwrite(tmp, img, [cv2.IMWRITE_JPEG_QUALITY, 90])
     os.replace(tmp, out)
     return out
@@ -77,6 +78,6 @@ def timelapse(store: Store, ws: Workspace, view_id: int, long_side: int = 480) -
 def _write_gif(out: str, frames: list[np.ndarray], ms: int) -> None:
     """Atomically write BGR frames as a looping GIF."""
     pil = [Image.fromarray(cv2.cvtColor(f, cv2.COLOR_BGR2RGB)) for f in frames]
-    tmp = out + ".tmp.gif"
+    tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp.gif"
     pil[0].save(tmp, save_all=True, append_images=pil[1:], duration=ms, loop=0)
     os.replace(tmp, out)

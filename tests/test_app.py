@@ -220,3 +220,18 @@ def test_grid_sorts_by_quality_both_ways_with_unregistered_views_last(sv, monkey
     known = [x for x in q if x is not None]
     assert known == sorted(known, reverse=order.endswith("↓"))
     assert q[len(known):] == [None] * (len(q) - len(known))  # never registered: last
+
+
+def test_a_missing_image_never_breaks_the_review_page(sv, monkeypatch):
+    from pipeline.imageio import ImageError
+    vid = review.neighbour(sv, None, 1, "to review")
+    monkeypatch.setattr(review, "thumbnail", lambda *a, **k: None)  # every file unreadable
+    items = review.strip(sv, vid)
+    assert items and all(os.path.exists(path) for path, _ in items)  # grey stand-ins
+
+    def gone(*a, **k):
+        raise ImageError("cannot read file: No such file or directory")
+
+    monkeypatch.setattr(review, "overlay", gone)
+    page = review.view_page(sv, vid, 1, "slider")
+    assert "cannot draw this image" in page["figures"] and page["slider"] is None

@@ -29,7 +29,7 @@ def build_app(sv: Services) -> gr.Blocks:
     with gr.Blocks(title="AMOS Curator") as demo:
         gr.Markdown("## AMOS Curator", elem_id="title")
         with gr.Tabs() as tabs:
-            with gr.Tab("Overview", id="overview"):
+            with gr.Tab("Overview", id="overview") as overview_tab:
                 todo = gr.Markdown(elem_id="next-step")
                 with gr.Row():
                     with gr.Column(scale=2):
@@ -49,6 +49,7 @@ def build_app(sv: Services) -> gr.Blocks:
                             overview.outputs_table(sv))
 
                 refresh.click(show_overview, None, parts)
+                overview_tab.select(show_overview, None, parts)  # fresh whenever it is shown
                 demo.load(show_overview, None, parts)
             build_cameras(sv, demo)
             build_review(sv, demo, tabs)

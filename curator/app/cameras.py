@@ -9,7 +9,7 @@ import os
 from curator.app.services import Services
 from curator.stages.filter import judge, rethreshold
 from curator.store import StoreError
-from curator.thumbnails import thumbnail
+from curator.thumbnails import missing, thumbnail
 from pipeline.config import FieldInfo, field_info, from_dict
 from pipeline.filters import FilterConfig, Thresholds
 from pipeline.plots import histogram
@@ -94,7 +94,7 @@ def camera_detail(sv: Services, camera_id: str):
         verdict = "✔ pass" if im["passed"] else f"✖ {im['fails']}"
         dyn = "—" if im["dyn_score"] is None else f"{im['dyn_score']:.3f}"
         items.append((thumbnail(sv.workspace, os.path.join(cam["root"], im["path"]),
-                                im["sha1"]),
+                                im["sha1"]) or missing(sv.workspace),
                       f"{verdict} · lap {im['lap_var']:.0f} · luma {im['mean_luma']:.0f} · "
                       f"sky {im['sky_frac']:.2f} · dyn {dyn}"))
     return text, items

@@ -7,12 +7,14 @@ import html
 import json
 import os
 import secrets
+from concurrent.futures import ThreadPoolExecutor
 
 from curator.app.services import Services
 from curator.decisions import REASONS, DecisionError, decide, live, undo, version
 from curator.previews import preview, timelapse
 from curator.store import StoreError
-from curator.thumbnails import thumbnail
+from curator.thumbnails import missing, thumbnail
+from pipeline.imageio import ImageError
 
 PAGE = 200  # views per grid page
 GRID_THUMB = 160  # long side of the grid's inlined thumbnails
@@ -111,7 +113,8 @@ def view_header(sv: Services, view_id: int) -> str:
     rhos = [m.ecc_rho for m in sv.store.view_members(view_id) if m.ecc_rho is not None]
     worst = min(rhos) if rhos else None
     return (f"### View {v.id} · camera {v.camera_id}\n"
-            f"**{v.status}**{reason} · split **{v.split}** · {v.n_images} images "
+            f"**{STATUS_LABELS.get(v.status, v.status)}**{reason} · split **{v.split}** · "
+            f"{v.n_images} images "
             f"(of {v.n_found} found) · worst ρ {_fmt(worst, '.3f')} · "
             f"{n_dec} decision(s) in effect")
 
@@ -138,7 +141,7 @@ def strip(sv: Services, view_id: int):
     items = []
     ref_id = sv.store.view(view_id).reference_image_id
     for m in sv.store.view_members(view_id):
-        thumb = thumbnail(sv.workspace, m.file, m.sha1)
+        thumb = thumbnail(sv.workspace, m.file, m.sha1) or missing(sv.workspace)
         tag = "ref" if m.image_id == ref_id else f"ρ {_fmt(m.ecc_rho)}"
         items.append((thumb, f"{(m.taken_at or '')[:16]} · {tag} · {m.status}"))
     return items
@@ -179,12 +182,32 @@ def view_page(sv: Services, view_id: int, index: int, mode: str) -> dict:
     n = len(sv.store.view_members(view_id))
     index = max(0, min(index, n - 1))
     image_id, table = member_figures(sv, view_id, index)
-    kind, value = overlay(sv, view_id, image_id, mode)
-    mask_path, _ = mask_and_timelapse(sv, view_id)
+    try:
+        kind, value = overlay(sv, view_id, image_id, mode)
+        mask_path, _ = mask_and_timelapse(sv, view_id)
+    except ImageError as exc:  # a file gone or broken since it was registered
+        kind, value, mask_path = "image", None, None
+        table = f"⚠ cannot draw this image: {exc}\n\n" + table
     return {"header": view_header(sv, view_id), "strip": strip(sv, view_id), "figures": table,
             "slider": value if kind == "slider" else None,
             "image": value if kind == "image" else None, "mask": mask_path,
             "log": decision_log(sv, view_id), "index": index}
+
+
+_WARM = ThreadPoolExecutor(1, thread_name_prefix="amos-prefetch")
+
+
+def prefetch(sv: Services, view_id: int | None, index: int, mode: str) -> None:
+    """Render the previews and thumbnails of the view a reviewer will most likely open next,
+    in the background, so pressing `a` or `j` finds it ready (cold, a view costs 100-300 ms
+    of decoding and warping)."""
+    def warm():
+        try:
+            view_page(sv, view_id, index, mode)
+        except Exception:  # a warm-up that fails costs nothing: the real request reports it
+            pass
+    if view_id is not None:
+        _WARM.submit(warm)
 
 
 def act(sv: Services, view_id: int | None, action: str, value: str | None = None,

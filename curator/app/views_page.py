@@ -19,7 +19,7 @@ SHORTCUTS = [("a", "accept"), ("r", "reject with the chosen reason"), ("t / e", 
 
 def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     """Add the Views (grid) and Review (one view) tabs to the enclosing Blocks."""
-    with gr.Tab("Views", id="views"):
+    with gr.Tab("Views", id="views") as views_tab:
         # Session state lives inside a tab: a component directly under gr.Tabs makes Gradio 6
         # draw tab buttons twice.
         # view_id: the view asked for; shown: the view (and version) on screen, which is what
@@ -81,6 +81,7 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         p = review.view_page(sv, vid, idx, how)
         history = history if history[-1:] == [vid] else (history + [vid])[-200:]
         version = review.view_version(sv, vid)
+        review.prefetch(sv, review.neighbour(sv, vid, 1, "to review"), 1, how)
         marker = (f'<span data-q="view={vid}&image={p["index"]}&overlay={how}" '
                   f'data-v="{version}"></span>')
         return (p["header"], p["strip"], p["figures"],
@@ -148,68 +149,76 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         return evt.index
 
     strip.select(pick_image, None, index).then(show, show_in, shown_out, show_progress="hidden")
-    next_view.click(lambda v, st: (review.neighbour(sv, v, 1, st), 1), [view_id, status],
-                    [view_id, index]).then(show, show_in, shown_out, show_progress="hidden")
+    # Every key is one round trip: the handler decides or moves and returns the new view.
+    nav_out = [view_id] + shown_out
 
-    def back(v, st, history):
+    def forward(v, st, how, history):
+        nxt = review.neighbour(sv, v, 1, st)
+        return (nxt, *show(nxt, 1, how, history))
+
+    def back(v, st, how, history):
         """k: the view seen before this one, else the previous one in the filter."""
         if len(history) >= 2:
-            return history[-2], 1, history[:-2]
-        return review.neighbour(sv, v, -1, st), 1, history
+            return (history[-2], *show(history[-2], 1, how, history[:-2]))
+        nxt = review.neighbour(sv, v, -1, st)
+        return (nxt, *show(nxt, 1, how, history))
 
-    prev_view.click(back, [view_id, status, seen], [view_id, index, seen]).then(
-        show, show_in, shown_out)
+    next_view.click(forward, [view_id, status, mode, seen], nav_out, **quiet)
+    prev_view.click(back, [view_id, status, mode, seen], nav_out, **quiet)
     for btn, step in ((next_img, 1), (prev_img, -1)):
-        btn.click(lambda i, s=step: i + s, [index], [index]).then(show, show_in, shown_out,
-                                                                  **quiet)
+        btn.click(lambda v, i, how, h, s=step: show(v, i + s, how, h),
+                  [view_id, index, mode, seen], shown_out, **quiet)
     mode.change(show, show_in, shown_out, show_progress="hidden")
     cycle.click(lambda m: review.OVERLAYS[(review.OVERLAYS.index(m) + 1) % len(review.OVERLAYS)],
                 [mode], [mode])
 
-    def decide(on_screen, adv, st, name, request: gr.Request, action, value=None,
-               note_text=None, idx=None):
-        """A decision on the view on screen, at the version on screen."""
+    def decide(on_screen, adv, st, name, idx, how, history, request: gr.Request, action,
+               value=None, note_text=None, image_at=None):
+        """A decision on the view on screen, at the version on screen; then what to show."""
         vid = on_screen["view"] if on_screen else None
-        image_id = review.member_figures(sv, vid, idx)[0] if idx is not None and vid else None
+        image_id = review.member_figures(sv, vid, image_at)[0] \
+            if image_at is not None and vid else None
         msg = review.act(sv, vid, action, value, note_text, image_id, _client(request, name),
                          on_screen["version"] if on_screen else None)
         ok = not msg.startswith("⚠") and vid is not None
         nxt = review.neighbour(sv, vid, 1, st) if ok and adv and action in (
             "accept", "reject") else vid
-        return msg, nxt
+        return (msg, nxt, *show(nxt, idx if nxt == vid else 1, how, history))
 
-    dec_in, dec_out = [shown, advance, status, who], [message, view_id]
+    dec_in, dec_out = [shown, advance, status, who, index, mode, seen], \
+        [message, view_id] + shown_out
 
-    def then_show(event):
-        event.then(show, show_in, shown_out, show_progress="hidden").then(
-            load, grid_in, grid_out, show_progress="hidden")
+    # The grid is redrawn when it is shown, not after every decision: a page is ~1.7 MB of
+    # inlined thumbnails, and redrawing it in a hidden tab slowed every key press 10x.
+    views_tab.select(load, grid_in, grid_out, show_progress="hidden")
 
-    def on_accept(on, a, st, w, request: gr.Request):
-        return decide(on, a, st, w, request, "accept")
+    def on_accept(on, a, st, w, i, how, h, request: gr.Request):
+        return decide(on, a, st, w, i, how, h, request, "accept")
 
-    def on_reject(on, a, st, w, r, n, request: gr.Request):
-        return decide(on, a, st, w, request, "reject", r, n)
+    def on_reject(on, a, st, w, i, how, h, r, n, request: gr.Request):
+        return decide(on, a, st, w, i, how, h, request, "reject", r, n)
 
-    then_show(accept.click(on_accept, dec_in, dec_out, show_progress="hidden"))
-    then_show(reject.click(on_reject, dec_in + [reason, note], dec_out, show_progress="hidden"))
+    accept.click(on_accept, dec_in, dec_out, **quiet)
+    reject.click(on_reject, dec_in + [reason, note], dec_out, **quiet)
     for btn, value in ((train, "train"), (test, "test")):
-        def on_split(on, a, st, w, request: gr.Request, val=value):
-            return decide(on, False, st, w, request, "split", val)
-        then_show(btn.click(on_split, dec_in, dec_out, show_progress="hidden"))
+        def on_split(on, a, st, w, i, how, h, request: gr.Request, val=value):
+            return decide(on, False, st, w, i, how, h, request, "split", val)
+        btn.click(on_split, dec_in, dec_out, **quiet)
     for btn, action in ((drop, "drop_image"), (restore, "restore_image")):
-        def on_image(on, a, st, w, i, request: gr.Request, act=action):
-            return decide(on, False, st, w, request, act, idx=i)
-        then_show(btn.click(on_image, dec_in + [index], dec_out, show_progress="hidden"))
+        def on_image(on, a, st, w, i, how, h, request: gr.Request, act=action):
+            return decide(on, False, st, w, i, how, h, request, act, image_at=i)
+        btn.click(on_image, dec_in, dec_out, **quiet)
 
-    def undo_mine(vid, name, request: gr.Request):
+    def undo_mine(vid, name, idx, how, history, request: gr.Request):
         """u: my latest decision still in effect, wherever it was (from the store)."""
         client = _client(request, name)
         target = review.my_last_view(sv, client)
         if target is None:
-            return "Nothing of yours to undo.", vid
-        return review.act(sv, target, "undo", client=client), target
+            return ("Nothing of yours to undo.", vid, *show(vid, idx, how, history))
+        msg = review.act(sv, target, "undo", client=client)
+        return (msg, target, *show(target, idx if target == vid else 1, how, history))
 
-    then_show(undo_btn.click(undo_mine, [view_id, who], dec_out, show_progress="hidden"))
+    undo_btn.click(undo_mine, [view_id, who, index, mode, seen], dec_out, **quiet)
     play.click(lambda v: gr.update(value=review.mask_and_timelapse(sv, v, True)[1],
                                    visible=True), [view_id], [lapse])
 
