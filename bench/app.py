@@ -29,7 +29,7 @@ import numpy as np
 from gradio_client import Client
 from starlette.staticfiles import StaticFiles
 
-from curator.app import review, serve
+from curator.app import grid, review, serve
 from curator.app.guard import RequestGuard, allowed_names
 from curator.app.services import open_services
 from curator.stages.export import FILES
@@ -99,11 +99,11 @@ def main(demo_db: str) -> None:
     print(f"store: {counts['views']} views, {counts['images']} images, "
           f"{counts['view_images']} view images")
     mid = sv.store.view_page("to review", limit=1, after=(N_CAMERAS // 2,))[0]["id"]
-    review.grid_page(sv, "to review", "any", "id")  # thumbnails exist from here on
-    t_first = timed(lambda: review.grid_page(sv, "to review", "any", "id"))
-    t_mid = timed(lambda: review.grid_page(sv, "to review", "any", "id", [mid]))
-    t_q = timed(lambda: review.grid_page(sv, "to review", "any", "quality", [0.95, mid]))
-    items = review.grid_page(sv, "to review", "any", "id")[0]
+    grid.grid_page(sv, "to review", "any", "id")  # thumbnails exist from here on
+    t_first = timed(lambda: grid.grid_page(sv, "to review", "any", "id"))
+    t_mid = timed(lambda: grid.grid_page(sv, "to review", "any", "id", [mid]))
+    t_q = timed(lambda: grid.grid_page(sv, "to review", "any", "quality", [0.95, mid]))
+    items = grid.grid_page(sv, "to review", "any", "id")[0]
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -165,7 +165,7 @@ def main(demo_db: str) -> None:
     print(f"200 thumbnails over HTTP, 6 connections  {t_http:7.1f} ms")
     print(f"  peer: bare StaticFiles, 1 connection   {t_bare:7.1f} ms  "
           f"(the app's file route costs {t_serial / t_bare:.2f}x of it)")
-    t_html = timed(lambda: review.grid_html(sv, "to review", "any", "id"))
+    t_html = timed(lambda: grid.grid_html(sv, "to review", "any", "id"))
     print(f"one-payload page, handler (query + inlining) {t_html:5.1f} ms")
     print(f"one-payload page over HTTP (gradio_client) {t_page:6.1f} ms  (target < 300; "
           f"{t_page / 300:.2f}x of it; {len(payload) / 1e6:.1f} MB, {payload.count('amos-tile')} "

@@ -7,7 +7,7 @@ import urllib.request
 
 import pytest
 
-from curator.app import review
+from curator.app import grid, review
 from curator.app.services import is_allowed, open_services
 from curator.store import Store
 from tests.conftest import query
@@ -19,17 +19,17 @@ def sv(views_copy):
 
 
 def test_grid_pages_by_key(sv, monkeypatch):
-    monkeypatch.setattr(review, "PAGE", 2)
+    monkeypatch.setattr(grid, "PAGE", 2)
     seen, after = [], None
     while True:
-        items, ids, after = review.grid_page(sv, "all", "any", "id", after)
+        items, ids, after = grid.grid_page(sv, "all", "any", "id", after)
         seen += ids
         assert len(items) == len(ids) <= 2
         assert all(os.path.exists(p) and is_allowed(sv, p) for p, _ in items)
         if len(ids) < 2:
             break
     assert seen == sorted(seen) == [v.id for v in sv.store.views()]
-    by_q = review.grid_page(sv, "to review", "any", "quality", None)[1]
+    by_q = grid.grid_page(sv, "to review", "any", "quality", None)[1]
     q = {v.id: v.quality for v in sv.store.views()}
     assert [q[i] for i in by_q] == sorted(q[i] for i in by_q)
 
@@ -106,7 +106,7 @@ def launch_browser(playwright):
 def server(sv, monkeypatch):
     require_browser()
     from curator.app import serve
-    monkeypatch.setattr(review, "PAGE", 2)  # several pages even on a small store
+    monkeypatch.setattr(grid, "PAGE", 2)  # several pages even on a small store
     demo, url = serve(sv, port=free_port(), block=False)
     yield sv, url
     demo.close()
@@ -146,7 +146,8 @@ def test_review_in_the_browser(server, tmp_path):
         page.keyboard.press("u")  # my last decision, though the next view is on screen
         expect(page.locator("#message")).to_contain_text(f"Undone: view {second}")
 
-        page.reload()
+        page.reload()  # the address bar holds the view: the reload reopens it
+        expect(page.locator("#view-header")).to_contain_text("View ", timeout=30_000)
         page.get_by_role("tab", name="Views").click()
         page.locator("#grid").wait_for()
         page.locator("#filter input").click()
@@ -207,14 +208,14 @@ def test_overview_says_what_to_do_next_and_labels_every_bar(sv):
 
 @pytest.mark.parametrize("order", ["quality ↑", "quality ↓"])
 def test_grid_sorts_by_quality_both_ways_with_unregistered_views_last(sv, monkeypatch, order):
-    monkeypatch.setattr(review, "PAGE", 3)
+    monkeypatch.setattr(grid, "PAGE", 3)
     seen, after = [], None
     while True:
         rows = sv.store.view_page("all", None, order, tuple(after) if after else None, 3)
         seen += rows
         if len(rows) < 3:
             break
-        after = review._key(rows[-1], order)
+        after = grid._key(rows[-1], order)
     assert len(seen) == len(sv.store.views())  # every view once, paged by key
     q = [r["quality"] for r in seen]
     known = [x for x in q if x is not None]

@@ -5,7 +5,6 @@ from __future__ import annotations
 import base64
 import html
 import json
-import os
 import secrets
 from concurrent.futures import ThreadPoolExecutor
 
@@ -16,88 +15,10 @@ from curator.store import StoreError
 from curator.thumbnails import missing, thumbnail
 from pipeline.imageio import ImageError
 
-PAGE = 200  # views per grid page
-GRID_THUMB = 160  # long side of the grid's inlined thumbnails
-OVERLAYS = ("slider", "difference", "checkerboard", "blend", "flicker")
-
-
+STRIP_THUMB = 120  # long side of the review strip's inlined thumbnails
 STATUS_LABELS = {"auto": "to review", "accepted": "accepted", "rejected": "rejected",
                  "dropped": "dropped"}
-
-
-def _key(row: dict, order: str):
-    return (row["sort_key"], row["id"]) if order.startswith("quality") else (row["id"],)
-
-
-def _rows(sv: Services, status: str, split: str, order: str, after, size: int) -> list[dict]:
-    rows = sv.store.view_page(status, None if split == "any" else split, order,
-                              tuple(after) if after else None, PAGE)
-    for r in rows:
-        r["thumb"] = thumbnail(sv.workspace, os.path.join(r["root"], r["ref_path"]),
-                               r["ref_sha1"], size)
-        q = "—" if r["quality"] is None else f"{r['quality']:.2f}"
-        split_ = {"train": " · train", "test": " · test"}.get(r["split"], "")
-        r["caption"] = f"#{r['id']} · {r['n_images']} img · ρ {q}{split_}"
-    return rows
-
-
-def grid_page(sv: Services, status: str, split: str, order: str, after=None,
-              size: int = GRID_THUMB):
-    """(gallery items, view ids, key of the last row) of one page, fetched by key."""
-    rows = _rows(sv, status, split, order, after, size)
-    items = [(r["thumb"], f"{STATUS_LABELS.get(r['status'], r['status'])} {r['caption']}")
-             for r in rows]
-    return items, [r["id"] for r in rows], (list(_key(rows[-1], order)) if rows else None)
-
-
-def _tile(r: dict) -> str:
-    src = ""
-    if r["thumb"]:
-        with open(r["thumb"], "rb") as f:
-            src = "data:image/jpeg;base64," + base64.b64encode(f.read()).decode()
-    label = STATUS_LABELS.get(r["status"], r["status"])
-    why = html.escape(r["reason"] or "")
-    return (f'<div class="amos-tile st-{r["status"]}" tabindex="0" data-view="{r["id"]}" '
-            f'data-version="{r["version"] or 0}" title="{html.escape(r["caption"])} {why}">'
-            f'<label class="amos-pick" title="select (shift: a range)"><input type="checkbox" '
-            f'aria-label="select view {r["id"]}"></label>'
-            f'<img src="{src}" alt="view {r["id"]}" loading="lazy">'
-            f'<span class="amos-badge">{label}</span>'
-            f'<span class="amos-cap">{html.escape(r["caption"])}</span>'
-            + (f'<span class="amos-why">{why}</span>' if why else "") + "</div>")
-
-
-def grid_html(sv: Services, status: str, split: str, order: str, after=None):
-    """One grid page as a single HTML payload with the thumbnails inlined (data URIs), so a
-    page of 200 views is one response instead of 200 file requests (~2.4 ms each from Python
-    here): a status badge and the drop / reject reason on every tile, a checkbox to select
-    it. Returns (html, view ids, key of the last row)."""
-    rows = _rows(sv, status, split, order, after, GRID_THUMB)
-    body = "".join(map(_tile, rows)) or '<p class="amos-empty">No views with this filter.</p>'
-    last = list(_key(rows[-1], order)) if rows else None
-    return f'<div class="amos-grid">{body}</div>', [r["id"] for r in rows], last
-
-
-def bulk(sv: Services, selection: str, action: str, value: str | None = None,
-         note: str | None = None, client: str | None = None) -> str:
-    """One decision on every selected view (`selection`: JSON [[view id, version], ...] as
-    the grid showed them); views that changed since are refused and named."""
-    try:
-        chosen = [(int(v), int(ver)) for v, ver in json.loads(selection or "[]")]
-    except (ValueError, TypeError):
-        return "⚠ the selection could not be read; select the views again"
-    if not chosen:
-        return "Select views first (the box on each tile; shift-click for a range)."
-    done, refused = 0, []
-    for vid, ver in chosen:
-        msg = act(sv, vid, action, value, note, None, client, ver)
-        if msg.startswith("⚠"):
-            refused.append(f"view {vid}: {msg[2:]}")
-        else:
-            done += 1
-    verb = {"accept": "accepted", "reject": "rejected", "split": f"put in the {value} split"}
-    text = f"{done} view(s) {verb.get(action, action)}"
-    return text + (f"; {len(refused)} refused — " + "; ".join(refused[:3]) if refused else ".")
+OVERLAYS = ("slider", "difference", "checkerboard", "blend", "flicker")
 
 
 def _fmt(v, spec=".2f"):
@@ -136,15 +57,28 @@ def view_version(sv: Services, view_id: int | None) -> int | None:
     return None if view_id is None else version(sv.store.decisions(view_id))
 
 
-def strip(sv: Services, view_id: int):
+def strip(sv: Services, view_id: int, size: int = STRIP_THUMB):
     """Thumbnails of every image of the view with its registration figures."""
     items = []
     ref_id = sv.store.view(view_id).reference_image_id
     for m in sv.store.view_members(view_id):
-        thumb = thumbnail(sv.workspace, m.file, m.sha1) or missing(sv.workspace)
+        thumb = thumbnail(sv.workspace, m.file, m.sha1, size) or missing(sv.workspace, size)
         tag = "ref" if m.image_id == ref_id else f"ρ {_fmt(m.ecc_rho)}"
         items.append((thumb, f"{(m.taken_at or '')[:16]} · {tag} · {m.status}"))
     return items
+
+
+def strip_html(sv: Services, view_id: int, current: int) -> str:
+    """The strip as one HTML payload (small thumbnails inlined, like the grid): one response
+    instead of a file request per image, so the next view paints sooner."""
+    tiles = []
+    for k, (path, caption) in enumerate(strip(sv, view_id)):
+        with open(path, "rb") as f:
+            src = "data:image/jpeg;base64," + base64.b64encode(f.read()).decode()
+        tiles.append(f'<div class="amos-strip-item{" current" if k == current else ""}" '
+                     f'data-index="{k}" title="{html.escape(caption)}"><img src="{src}" '
+                     f'alt="image {k}"><span>{html.escape(caption)}</span></div>')
+    return f'<div class="amos-strip">{"".join(tiles)}</div>'
 
 
 def member_figures(sv: Services, view_id: int, index: int) -> tuple[int, str]:
@@ -188,7 +122,8 @@ def view_page(sv: Services, view_id: int, index: int, mode: str) -> dict:
     except ImageError as exc:  # a file gone or broken since it was registered
         kind, value, mask_path = "image", None, None
         table = f"⚠ cannot draw this image: {exc}\n\n" + table
-    return {"header": view_header(sv, view_id), "strip": strip(sv, view_id), "figures": table,
+    return {"header": view_header(sv, view_id), "strip": strip_html(sv, view_id, index),
+            "figures": table,
             "slider": value if kind == "slider" else None,
             "image": value if kind == "image" else None, "mask": mask_path,
             "log": decision_log(sv, view_id), "index": index}

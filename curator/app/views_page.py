@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gradio as gr
 
+from curator.app import grid as triage
 from curator.app import review
 from curator.app.review_layout import review_layout
 from curator.app.services import Services
@@ -59,12 +60,13 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         ui = review_layout()
     (header, reviewer, url_state, dropped, accept, reason, note, reject, train, test, undo_btn,
      prev_view, next_view, advance, message, strip, prev_img, next_img, mode, cycle, drop,
-     restore, slider, single, figures, mask, play, lapse, log) = (
+     restore, slider, single, figures, mask, play, lapse, log, pick, pick_btn) = (
         getattr(ui, k) for k in ("header", "reviewer", "url_state", "dropped", "accept", "reason",
                                  "note", "reject", "train", "test", "undo", "prev_view",
                                  "next_view", "advance", "message", "strip", "prev_img",
                                  "next_img", "mode", "cycle", "drop", "restore", "slider",
-                                 "single", "figures", "mask", "play", "lapse", "log"))
+                                 "single", "figures", "mask", "play", "lapse", "log", "pick",
+                                 "pick_btn"))
 
     # -- handlers ------------------------------------------------------------------------------
     def show(vid, idx, how, history):
@@ -91,8 +93,8 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
 
     def load(st, sp, od, start_keys):
         """Grid pages are fetched by key: `start_keys` holds the first key of each page seen."""
-        page, vids, last_key = review.grid_html(sv, st, sp, od, start_keys[-1])
-        more = len(vids) == review.PAGE
+        page, vids, last_key = triage.grid_html(sv, st, sp, od, start_keys[-1])
+        more = len(vids) == triage.PAGE
         info = f"page {len(start_keys)} · {len(vids)} views" + \
             ("" if vids else " — none with this filter") + ("" if more else " · last page") + \
             " · ρ = worst ECC correlation · tick a tile's box to select it (shift: a range), " \
@@ -114,14 +116,14 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
                     [status, split, order, pages], grid_out)
 
     def bulk_accept_(sel, name, request: gr.Request):
-        return review.bulk(sv, sel, "accept", client=_client(request, name))
+        return triage.bulk(sv, sel, "accept", client=_client(request, name))
 
     def bulk_reject_(sel, name, why, request: gr.Request):
-        return review.bulk(sv, sel, "reject", why, client=_client(request, name))
+        return triage.bulk(sv, sel, "reject", why, client=_client(request, name))
 
     def bulk_split(value):
         def run(sel, name, request: gr.Request):
-            return review.bulk(sv, sel, "split", value, client=_client(request, name))
+            return triage.bulk(sv, sel, "split", value, client=_client(request, name))
         return run
 
     for event in (bulk_accept.click(bulk_accept_, [selection, who], bulk_said),
@@ -139,10 +141,11 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     open_btn.click(open_view, [opened], [view_id, index, tabs]).then(show, show_in, shown_out,
                                                                      **quiet)
 
-    def pick_image(evt: gr.SelectData):
-        return evt.index
+    def pick_image(text, v, how, history):
+        """An image clicked in the strip (`index:time` from app.js)."""
+        return show(v, int(text.split(":")[0]), how, history)
 
-    strip.select(pick_image, None, index).then(show, show_in, shown_out, show_progress="hidden")
+    pick_btn.click(pick_image, [pick, view_id, mode, seen], shown_out, **quiet)
     # Every key is one round trip: the handler decides or moves and returns the new view.
     nav_out = [view_id] + shown_out
 
