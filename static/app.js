@@ -126,8 +126,6 @@ document.addEventListener("click", function (ev) {
   if (ev.target.closest && ev.target.closest(".amos-pick")) return;  // selection, not open
   const act = ev.target.closest && ev.target.closest(".amos-act");
   if (act) { gridSelect(act.dataset.act); return; }
-  const item = ev.target.closest && ev.target.closest(".amos-strip-item");
-  if (item) { sendToServer("#pick-image", "#btn-pick-image", item.dataset.index); return; }
   const pt = ev.target.closest && ev.target.closest(".amos-pt[data-view]");
   if (pt) { openView(pt.dataset.view, 0, pt.dataset.image); return; }
   const tile = ev.target.closest && ev.target.closest(".amos-tile, .amos-loss-row");
@@ -192,13 +190,3 @@ new MutationObserver(function (records) {
   if (d && records.some(function (r) { return d.contains(r.target); }) && d.textContent.trim())
     d.scrollIntoView({ behavior: "smooth", block: "start" });
 }).observe(document.documentElement, { childList: true, subtree: true, characterData: true });
-
-// a value for the server: into a hidden textbox, then a click on a hidden button
-function sendToServer(boxSel, btnSel, value) {
-  const box = document.querySelector(boxSel + " textarea, " + boxSel + " input");
-  const btn = document.querySelector(btnSel);
-  if (!box || !btn) return;
-  box.value = value + ":" + Date.now();
-  box.dispatchEvent(new Event("input", { bubbles: true }));
-  setTimeout(function () { (btn.tagName === "BUTTON" ? btn : btn.querySelector("button")).click(); }, 0);
-}

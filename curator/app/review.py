@@ -2,8 +2,6 @@
 testable without a browser. No SQL and no image algorithm here."""
 from __future__ import annotations
 
-import base64
-import html
 import json
 import secrets
 from concurrent.futures import ThreadPoolExecutor
@@ -15,7 +13,7 @@ from curator.store import StoreError
 from curator.thumbnails import missing, thumbnail
 from pipeline.imageio import ImageError
 
-STRIP_THUMB = 120  # long side of the review strip's inlined thumbnails
+STRIP_THUMB = 120  # long side of the review strip's thumbnails
 STATUS_LABELS = {"auto": "to review", "accepted": "accepted", "rejected": "rejected",
                  "dropped": "dropped"}
 OVERLAYS = ("slider", "difference", "checkerboard", "blend", "flicker")
@@ -68,19 +66,6 @@ def strip(sv: Services, view_id: int, size: int = STRIP_THUMB):
     return items
 
 
-def strip_html(sv: Services, view_id: int, current: int) -> str:
-    """The strip as one HTML payload (small thumbnails inlined, like the grid): one response
-    instead of a file request per image, so the next view paints sooner."""
-    tiles = []
-    for k, (path, caption) in enumerate(strip(sv, view_id)):
-        with open(path, "rb") as f:
-            src = "data:image/jpeg;base64," + base64.b64encode(f.read()).decode()
-        tiles.append(f'<div class="amos-strip-item{" current" if k == current else ""}" '
-                     f'data-index="{k}" title="{html.escape(caption)}"><img src="{src}" '
-                     f'alt="image {k}"><span>{html.escape(caption)}</span></div>')
-    return f'<div class="amos-strip">{"".join(tiles)}</div>'
-
-
 def member_figures(sv: Services, view_id: int, index: int) -> tuple[int, str]:
     """(image id, markdown table of its registration figures)."""
     members = sv.store.view_members(view_id)
@@ -122,8 +107,7 @@ def view_page(sv: Services, view_id: int, index: int, mode: str) -> dict:
     except ImageError as exc:  # a file gone or broken since it was registered
         kind, value, mask_path = "image", None, None
         table = f"⚠ cannot draw this image: {exc}\n\n" + table
-    return {"header": view_header(sv, view_id), "strip": strip_html(sv, view_id, index),
-            "figures": table,
+    return {"header": view_header(sv, view_id), "strip": strip(sv, view_id), "figures": table,
             "slider": value if kind == "slider" else None,
             "image": value if kind == "image" else None, "mask": mask_path,
             "log": decision_log(sv, view_id), "index": index}

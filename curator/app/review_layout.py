@@ -55,9 +55,9 @@ def review_layout() -> SimpleNamespace:
                 c.restore = gr.Button("Restore image", elem_id="btn-restore", size="sm")
             c.reviewer = gr.Textbox(label="Reviewer (kept by this browser)", elem_id="reviewer")
     c.url_state = gr.HTML(visible="hidden", elem_id="view-url")  # app.js mirrors it in the URL
-    c.strip = gr.HTML(elem_id="strip")  # a click on an image: app.js -> pick -> pick_btn
-    c.pick = gr.Textbox(visible="hidden", elem_id="pick-image")
-    c.pick_btn = gr.Button(visible="hidden", elem_id="btn-pick-image")
+    # a gallery, not inlined HTML: inlining 50 thumbnails made every key slower (measured)
+    c.strip = gr.Gallery(columns=10, height=190, allow_preview=False, object_fit="cover",
+                         show_label=False, elem_id="strip")
     with gr.Row():
         c.mask = gr.Image(label="usable pixels (red: masked)", type="filepath", elem_id="mask",
                           height=260)

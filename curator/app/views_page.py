@@ -60,13 +60,12 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         ui = review_layout()
     (header, reviewer, url_state, dropped, accept, reason, note, reject, train, test, undo_btn,
      prev_view, next_view, advance, message, strip, prev_img, next_img, mode, cycle, drop,
-     restore, slider, single, figures, mask, play, lapse, log, pick, pick_btn) = (
+     restore, slider, single, figures, mask, play, lapse, log) = (
         getattr(ui, k) for k in ("header", "reviewer", "url_state", "dropped", "accept", "reason",
                                  "note", "reject", "train", "test", "undo", "prev_view",
                                  "next_view", "advance", "message", "strip", "prev_img",
                                  "next_img", "mode", "cycle", "drop", "restore", "slider",
-                                 "single", "figures", "mask", "play", "lapse", "log", "pick",
-                                 "pick_btn"))
+                                 "single", "figures", "mask", "play", "lapse", "log"))
 
     # -- handlers ------------------------------------------------------------------------------
     def show(vid, idx, how, history):
@@ -141,11 +140,11 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     open_btn.click(open_view, [opened], [view_id, index, tabs]).then(show, show_in, shown_out,
                                                                      **quiet)
 
-    def pick_image(text, v, how, history):
-        """An image clicked in the strip (`index:time` from app.js)."""
-        return show(v, int(text.split(":")[0]), how, history)
+    def pick_image(v, how, history, evt: gr.SelectData):
+        """An image clicked in the strip."""
+        return show(v, evt.index, how, history)
 
-    pick_btn.click(pick_image, [pick, view_id, mode, seen], shown_out, **quiet)
+    strip.select(pick_image, [view_id, mode, seen], shown_out, **quiet)
     # Every key is one round trip: the handler decides or moves and returns the new view.
     nav_out = [view_id] + shown_out
 
