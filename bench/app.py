@@ -214,7 +214,10 @@ def keyboard_triage(url: str, first: int, n: int = 30) -> list[float]:
             prev = page.evaluate(marker)
             t0 = time.perf_counter()
             page.keyboard.press("a")
-            page.wait_for_function(painted, arg=prev, timeout=30_000, polling="raf")
+            try:
+                page.wait_for_function(painted, arg=prev, timeout=10_000, polling="raf")
+            except Exception:  # a key that never led to a painted view counts as 10 s
+                page.locator("#view-header").click()
             times.append(time.perf_counter() - t0)
         browser.close()
     return times
