@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import secrets
-from concurrent.futures import ThreadPoolExecutor
 
 from curator.app.services import Services
 from curator.decisions import REASONS, DecisionError, decide, live, undo, version
@@ -111,22 +110,6 @@ def view_page(sv: Services, view_id: int, index: int, mode: str) -> dict:
             "slider": value if kind == "slider" else None,
             "image": value if kind == "image" else None, "mask": mask_path,
             "log": decision_log(sv, view_id), "index": index}
-
-
-_WARM = ThreadPoolExecutor(1, thread_name_prefix="amos-prefetch")
-
-
-def prefetch(sv: Services, view_id: int | None, index: int, mode: str) -> None:
-    """Render the previews and thumbnails of the view a reviewer will most likely open next,
-    in the background, so pressing `a` or `j` finds it ready (cold, a view costs 100-300 ms
-    of decoding and warping)."""
-    def warm():
-        try:
-            view_page(sv, view_id, index, mode)
-        except Exception:  # a warm-up that fails costs nothing: the real request reports it
-            pass
-    if view_id is not None:
-        _WARM.submit(warm)
 
 
 def act(sv: Services, view_id: int | None, action: str, value: str | None = None,

@@ -75,16 +75,14 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
                     gr.update(visible=False))
         p = review.view_page(sv, vid, idx, how)
         history = history if history[-1:] == [vid] else (history + [vid])[-200:]
-        version = review.view_version(sv, vid)
-        review.prefetch(sv, review.neighbour(sv, vid, 1, "to review"), 1, how)
+        version, why_dropped = review.view_version(sv, vid), review.dropped_note(sv, vid)
         marker = (f'<span data-q="view={vid}&image={p["index"]}&overlay={how}" '
                   f'data-v="{version}"></span>')
         return (p["header"], p["strip"], p["figures"],
                 gr.update(value=p["slider"], visible=p["slider"] is not None),
                 gr.update(value=p["image"], visible=p["image"] is not None),
                 p["mask"], p["log"], p["index"], {"view": vid, "version": version}, history,
-                marker, gr.update(value=review.dropped_note(sv, vid),
-                                  visible=bool(review.dropped_note(sv, vid))))
+                marker, gr.update(value=why_dropped, visible=bool(why_dropped)))
 
     shown_out = [header, strip, figures, slider, single, mask, log, index, shown, seen, url_state,
                  dropped]
