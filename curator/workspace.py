@@ -66,11 +66,10 @@ class Workspace:
         """Where an export goes unless told otherwise."""
         return os.path.join(self.folder, "export")
 
-    def served_roots(self) -> list[str]:
-        """The derived folders the app may serve files from (created)."""
+    def create_folders(self) -> None:
+        """Create the cache and runs folders (the app serves files from them)."""
         for d in (self.cache, self.runs):
             os.makedirs(d, exist_ok=True)
-        return [self.cache, self.runs]
 
 
 def _atomic_npz(path: str, **arrays) -> None:

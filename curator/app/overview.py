@@ -24,12 +24,6 @@ def funnel_values(sv: Services) -> list[tuple[str, int]]:
     return list(zip(FUNNEL, values))
 
 
-def funnel(sv: Services) -> pd.DataFrame:
-    """The funnel as a frame (one row per stage)."""
-    rows = funnel_values(sv)
-    return pd.DataFrame({"stage": [r[0] for r in rows], "count": [r[1] for r in rows]})
-
-
 def funnel_html(sv: Services) -> str:
     """The funnel as labelled bars: every bar carries its number, a zero bar stays visible."""
     rows = funnel_values(sv)

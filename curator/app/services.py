@@ -33,7 +33,7 @@ def open_services(db_path: str, export_dir: str | None = None,
         raise FileNotFoundError(f"store not found: {db_path} (run the pipeline first)")
     store, ws = Store(db_path, read_only=read_only), Workspace(db_path)
     if not read_only:
-        ws.served_roots()  # create the cache and runs folders
+        ws.create_folders()
     roots = DataRoots.of(store, data_roots)
     allowed = roots.served(e["path"] for e in store.exports())
     if export_dir:

@@ -40,8 +40,3 @@ class MapQueries:
             "LEFT JOIN image_verdicts iv ON iv.image_id = e.image_id "
             "WHERE e.camera_id = ? AND e.image_id % ? = 0 ORDER BY e.image_id",
             (camera_id, step))
-
-    def mapped_cameras(self) -> list[str]:
-        """Cameras that have a map."""
-        return [r["camera_id"] for r in
-                self._rows("SELECT DISTINCT camera_id FROM embedding ORDER BY camera_id")]
