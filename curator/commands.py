@@ -48,6 +48,16 @@ def open_store(path: str, create: bool = False, read_only: bool = False) -> Stor
     return Store(path, read_only=read_only)
 
 
+def _lease_seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0 <= value <= 86400:  # also refuses nan and inf
+        raise argparse.ArgumentTypeError(f"--lease wants seconds from 0 to 86400, not {text!r}")
+    return value
+
+
 def _roots(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data-root", dest="data_roots", action="append", default=[],
                    metavar="DIR", help="also allow jobs to read and write in DIR (repeatable; "
@@ -69,6 +79,9 @@ def add_parsers(sub, db, stage_names: list[str]) -> None:
     p.add_argument("--allowed-host", dest="allowed_hosts", action="append", default=[],
                    metavar="NAME", help="a host name the app answers to besides the bound "
                    "address and localhost (e.g. the public name behind a reverse proxy)")
+    p.add_argument("--lease", type=_lease_seconds, default=0.0, metavar="SECONDS",
+                   help="hand each reviewer views no other reviewer holds, for this long "
+                        "(e.g. 120; 0: off, everyone walks the same queue)")
     p.add_argument("--read-only", action="store_true",
                    help="open the store read-only: browse and inspect, decide nothing")
     _roots(p)
@@ -147,6 +160,7 @@ def cmd_serve(a) -> int:
         worker = subprocess.Popen([sys.executable, "-m", "curator", "worker", "--db", a.db,
                                    *roots])
     sv = open_services(a.db, a.export, a.data_roots, read_only)
+    sv.lease_s = a.lease
     _, url = serve(sv, a.host, a.port, auth, block=False, allowed_hosts=a.allowed_hosts)
     print(f"AMOS Curator is running at {url}" + (" (read-only)" if read_only else "") +
           " (Ctrl-C to stop)", flush=True)

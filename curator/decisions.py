@@ -1,5 +1,5 @@
 """Manual review decisions (thesis: "Manual Pruning"): accept, reject with a reason, choose the
-train/test split, drop or restore single images, undo. Every action is appended to the
+train/test split, drop or restore single images, restore a view the pipeline dropped, undo. Every action is appended to the
 `decisions` table at once; a view's reviewed state is always the replay of that log, so an
 undo is just another row and nothing is ever overwritten."""
 from __future__ import annotations
@@ -47,17 +47,29 @@ def _check_version(history: list[dict], expected: int | None) -> None:
 class ViewState:
     """What the decisions of a view add up to."""
 
-    status: str        # auto / accepted / rejected
+    status: str        # auto / accepted / rejected / dropped (a restore undone)
     reason: str | None
     split: str
     excluded: frozenset[int]
+    registered: int | None = None  # set when a restore (or its undo) changes it
 
 
 def replay(history: list[dict]) -> ViewState:
-    """Fold a view's decisions (oldest first) into its state; undone rows are skipped."""
+    """Fold a view's decisions (oldest first) into its state; undone rows are skipped.
+
+    A view the pipeline dropped starts from that drop (its reason is kept in the restore row),
+    so undoing the restore drops it again."""
+    restores = [d for d in history if d["action"] == "restore_view"]
     status, reason, split, excluded = "auto", None, "none", set()
+    registered = None
+    if restores:
+        status, reason, registered = "dropped", restores[0]["value"], 0
     for d in live(history):
-        if d["action"] == "accept":
+        if d["action"] == "restore_view":
+            status, reason, registered = "auto", None, 1
+        elif status == "dropped":
+            continue  # nothing else counts on a dropped view
+        elif d["action"] == "accept":
             status, reason = "accepted", None
         elif d["action"] == "reject":
             status, reason = "rejected", d["value"] + (f": {d['note']}" if d["note"] else "")
@@ -67,21 +79,37 @@ def replay(history: list[dict]) -> ViewState:
             excluded.add(d["image_id"])
         elif d["action"] == "restore_image":
             excluded.discard(d["image_id"])
-    return ViewState(status, reason, split, frozenset(excluded))
+    return ViewState(status, reason, split, frozenset(excluded), registered)
 
 
 def _fold(history):
     s = replay(history)
-    return {"status": s.status, "reason": s.reason, "split": s.split, "excluded": s.excluded}
+    return {"status": s.status, "reason": s.reason, "split": s.split, "excluded": s.excluded,
+            "registered": s.registered}
 
 
-def _check_view(store: Store, view_id: int) -> View:
+def restorable(store: Store, view: View) -> int:
+    """How many registered images a dropped view would keep if restored (0: it cannot be:
+    it was never registered, or none of its images besides the reference passed ECC)."""
+    if view.status != "dropped":
+        return 0
+    ok = [m for m in store.view_members(view.id) if m.status == "ok" and m.H_refined is not None]
+    return len(ok) if len(ok) >= 2 else 0
+
+
+def _check_view(store: Store, view_id: int, action: str = "") -> View:
     view = store.view(view_id)
     if view is None:
         raise DecisionError(f"no view {view_id}")
-    if view.status == "dropped":
+    if action == "restore_view":
+        if view.status != "dropped":
+            raise DecisionError(f"view {view_id} is not dropped; nothing to restore")
+        if not restorable(store, view):
+            raise DecisionError(f"view {view_id} cannot be restored: none of its images "
+                                f"was registered ({view.reason})")
+    elif view.status == "dropped":
         raise DecisionError(f"view {view_id} was dropped by the pipeline "
-                            f"({view.reason}); it cannot be reviewed")
+                            f"({view.reason}); restore it first")
     return view
 
 
@@ -90,7 +118,9 @@ def decide(store: Store, view_id: int, action: str, value: str | None = None,
            client: str | None = None, expected: int | None = None) -> ViewState:
     """Record one decision and return the view's new state. With `expected` (the version
     the reviewer saw) a view that changed meanwhile is refused (`StaleDecision`)."""
-    _check_view(store, view_id)
+    view = _check_view(store, view_id, action)
+    if action == "restore_view":
+        value = view.reason or "dropped by the pipeline"  # what undoing it brings back
     if action == "reject" and value not in REASONS:
         raise DecisionError(f"reject needs a reason, one of: {', '.join(REASONS)}")
     if action == "reject" and value == "other" and not (note or "").strip():
@@ -101,7 +131,8 @@ def decide(store: Store, view_id: int, action: str, value: str | None = None,
         members = {m.image_id for m in store.view_members(view_id)}
         if image_id not in members:
             raise DecisionError(f"image {image_id} is not in view {view_id}")
-    if action not in ("accept", "reject", "split", "drop_image", "restore_image"):
+    if action not in ("accept", "reject", "split", "drop_image", "restore_image",
+                      "restore_view"):
         raise DecisionError(f"unknown action {action!r}")
     row = {"action": action, "value": value, "note": (note or "").strip() or None,
            "image_id": image_id, "at": now(), "client": client}
@@ -119,7 +150,8 @@ def undo(store: Store, view_id: int, client: str | None = None,
     """Undo `client`'s latest decision on the view that is still in effect (None if there is
     none). Refused when someone else decided on the view after it: undoing would silently
     change what they decided on top of."""
-    _check_view(store, view_id)
+    if store.view(view_id) is None:
+        raise DecisionError(f"no view {view_id}")
 
     def make_row(history):
         _check_version(history, expected)

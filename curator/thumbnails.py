@@ -42,3 +42,56 @@ def missing(ws: Workspace, size: int = SIZE) -> str:
         cv2.imwrite(tmp, img)
         os.replace(tmp, out)
     return out
+
+
+STRIP_COLUMNS = 10  # members per row of a view's strip sheet
+_BAR = 18  # px of the status bar under each strip cell
+_STATUS_BGR = {"ok": (60, 170, 60), "ref": (200, 120, 30), "failed": (50, 50, 210),
+               "dropped": (50, 50, 210), "excluded": (0, 170, 240)}
+
+
+def strip_sheet(ws: Workspace, view_id: int, cells: list[tuple[str, str | None, str, str]],
+                size: int = 120) -> str:
+    """One JPEG holding every member of a view in a grid of `STRIP_COLUMNS` columns: per
+    cell (file, sha1, status, label) the thumbnail, a bar coloured by status and the label.
+    One file per view and content, so the review page fetches one image, not one per member
+    (50 requests per key press made the server the bottleneck)."""
+    key = hashlib.sha1(repr((size, cells)).encode()).hexdigest()[:16]
+    out = ws.preview_file(view_id, f"strip-{key}.jpg")
+    cw, ch = strip_cell(size)
+    ch, bar = ch - _BAR, _BAR
+    if not os.path.exists(out):
+        cols = min(STRIP_COLUMNS, max(1, len(cells)))
+        rows = max(1, -(-len(cells) // cols))
+        sheet = np.full((rows * (ch + bar), cols * cw, 3), 245, np.uint8)
+        for i, (src, sha1, status, label) in enumerate(cells):
+            x, y = (i % cols) * cw, (i // cols) * (ch + bar)
+            img = cv2.imread(thumbnail(ws, src, sha1, size) or missing(ws, size))
+            if img is not None:
+                s = min(cw / img.shape[1], ch / img.shape[0])
+                img = cv2.resize(img, (max(1, int(img.shape[1] * s)), max(1, int(img.shape[0] * s))),
+                                 interpolation=cv2.INTER_AREA)
+                oy, ox = (ch - img.shape[0]) // 2, (cw - img.shape[1]) // 2
+                sheet[y + oy:y + oy + img.shape[0], x + ox:x + ox + img.shape[1]] = img
+            cv2.rectangle(sheet, (x, y + ch), (x + cw - 2, y + ch + bar - 2),
+                          _STATUS_BGR.get(status, (150, 150, 150)), -1)
+            cv2.putText(sheet, label[:18], (x + 4, y + ch + 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                        (255, 255, 255), 1, cv2.LINE_AA)
+        tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp.jpg"
+        cv2.imwrite(tmp, sheet, [cv2.IMWRITE_JPEG_QUALITY, 85])
+        os.replace(tmp, out)
+    return out
+
+
+def strip_cell(size: int) -> tuple[int, int]:
+    """(width, height) of one cell of a strip sheet with thumbnails of long side `size`."""
+    return size, size * 3 // 4 + _BAR
+
+
+def strip_index(click_xy: tuple[int, int], size: int, n: int) -> int:
+    """Which member a click at pixel (x, y) of a strip sheet falls on (clamped to 0..n-1)."""
+    cell = strip_cell(size)
+    cols = min(STRIP_COLUMNS, max(1, n))
+    col = min(cols - 1, max(0, int(click_xy[0]) // cell[0]))
+    row = max(0, int(click_xy[1]) // cell[1])
+    return max(0, min(n - 1, row * cols + col))

@@ -19,8 +19,8 @@
     if (tag === "input" && CHOICE.indexOf((el.type || "").toLowerCase()) >= 0) return false;
     return tag === "input" || tag === "textarea" || tag === "select" || el.isContentEditable;
   }
-  function reviewShown() {
-    const b = document.getElementById("btn-accept");
+  function reviewShown() {  // (not btn-accept: a dropped view hides it)
+    const b = document.getElementById("btn-next-view");
     return !!(b && b.offsetParent !== null);
   }
   function help() {

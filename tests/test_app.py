@@ -5,11 +5,14 @@ import socket
 import urllib.error
 import urllib.request
 
+import cv2
 import pytest
 
+from curator import thumbnails
 from curator.app import grid, review
 from curator.app.services import is_allowed, open_services
 from curator.store import Store
+from curator.thumbnails import STRIP_COLUMNS, strip_cell
 from tests.conftest import query
 
 
@@ -39,7 +42,12 @@ def test_review_handlers(sv):
     second = review.neighbour(sv, first, 1, "to review")
     assert first < second and review.neighbour(sv, second, -1, "to review") == first
     assert "View %d" % first in review.view_header(sv, first)
-    assert len(review.strip(sv, first)) == sv.store.view(first).n_images
+    sheet, n = cv2.imread(review.strip(sv, first)), len(sv.store.view_members(first))
+    w, h = strip_cell(review.STRIP_THUMB)
+    assert sheet.shape[:2] == (-(-n // STRIP_COLUMNS) * h, min(n, STRIP_COLUMNS) * w)
+    for i in (0, 1, n - 1):  # a click in a member's cell picks that member
+        xy = ((i % STRIP_COLUMNS) * w + w // 2, (i // STRIP_COLUMNS) * h + h // 2)
+        assert review.strip_member(sv, first, xy) == i
     image_id, table = review.member_figures(sv, first, 1)
     assert "ECC ρ" in table
     for mode in review.OVERLAYS:
@@ -226,9 +234,9 @@ def test_grid_sorts_by_quality_both_ways_with_unregistered_views_last(sv, monkey
 def test_a_missing_image_never_breaks_the_review_page(sv, monkeypatch):
     from pipeline.imageio import ImageError
     vid = review.neighbour(sv, None, 1, "to review")
-    monkeypatch.setattr(review, "thumbnail", lambda *a, **k: None)  # every file unreadable
-    items = review.strip(sv, vid)
-    assert items and all(os.path.exists(path) for path, _ in items)  # grey stand-ins
+    monkeypatch.setattr(thumbnails, "thumbnail", lambda *a, **k: None)  # every file unreadable
+    sheet = cv2.imread(review.strip(sv, vid))
+    assert sheet is not None and sheet.shape[0] > 0  # grey stand-ins keep every member's place
 
     def gone(*a, **k):
         raise ImageError("cannot read file: No such file or directory")

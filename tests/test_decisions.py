@@ -1,9 +1,10 @@
 """Review decisions: every path, undo, persistence, and two writers deciding at once."""
 import threading
+import time
 
 import pytest
 
-from curator.decisions import DecisionError, decide, replay, undo
+from curator.decisions import DecisionError, decide, replay, restorable, undo
 from curator.stages.registry import run_stage
 from curator.store import Store
 
@@ -70,6 +71,37 @@ def test_dropped_and_missing_views_cannot_be_decided(store):
         decide(store, 10**9, "accept")
 
 
+def test_a_view_dropped_by_registration_is_restored_without_its_failed_images(store):
+    failed = [v for v in store.views(status="dropped") if v.registered == 0
+              and restorable(store, v)]
+    assert failed, "the seeded archive has views dropped for a failed image"
+    v = failed[0]
+    ok = [m.image_id for m in store.view_members(v.id) if m.status == "ok"]
+    assert restorable(store, v) == len(ok) < len(store.view_members(v.id))
+    assert decide(store, v.id, "restore_view", client="ann").status == "auto"
+    back = store.view(v.id)
+    assert back.usable and back.n_images == len(ok) and back.reason is None
+    assert v.id in reviewable(store)          # back in the queue, failed images left out
+    assert decide(store, v.id, "accept", client="ann").status == "accepted"
+    run_stage(store, "register")              # a person's restore is never recomputed away
+    assert store.view(v.id).status == "accepted"
+    assert undo(store, v.id, "ann").status == "auto"      # the accept
+    assert undo(store, v.id, "ann").status == "dropped"   # the restore: dropped again
+    again = store.view(v.id)
+    assert (again.reason, again.usable) == (v.reason, False)
+    with pytest.raises(DecisionError, match="restore it first"):
+        decide(store, v.id, "accept")
+
+
+def test_only_dropped_registered_views_can_be_restored(store):
+    never = [v for v in store.views(status="dropped") if v.registered is None]
+    assert never, "the seeded archive has views the views stage dropped"
+    with pytest.raises(DecisionError, match="cannot be restored"):
+        decide(store, never[0].id, "restore_view")
+    with pytest.raises(DecisionError, match="not dropped"):
+        decide(store, reviewable(store)[0], "restore_view")
+
+
 def test_decisions_persist_across_connections(store):
     v = reviewable(store)[0]
     decide(store, v, "reject", "dynamic")
@@ -132,3 +164,20 @@ def test_undo_is_mine_only_and_refuses_to_undo_under_someone_else(store):
     assert undo(store, v, client="bo").split == "none"     # bo undoes bo's own
     assert undo(store, v, client="ana").status == "auto"   # now ana's is the latest
     assert [d["client"] for d in store.decisions(v)] == ["ana", "bo", "bo", "ana"]
+
+
+def test_leases_hand_two_reviewers_different_views(views_copy):
+    from curator.app import review
+    from curator.app.services import open_services
+    sv = open_services(views_copy)
+    sv.lease_s = 120
+    queue = [v["id"] for v in sv.store.view_page("to review")]
+    ann = review.neighbour(sv, None, 1, "to review", "ann")
+    bob = review.neighbour(sv, None, 1, "to review", "bob")
+    assert (ann, bob) == (queue[0], queue[1])       # bob skips the view ann holds
+    assert review.neighbour(sv, ann, 1, "to review", "ann") == queue[2]  # ann's next: not bob's
+    assert review.neighbour(sv, None, 1, "to review", "cid") == queue[0]  # ann moved on
+    later = time.time() + 500                       # every lease has run out by then
+    assert sv.store.claim_view(0, 1, "to review", "dan", later, 120) == queue[0]
+    sv.lease_s = 0                                  # off: everyone walks the same queue
+    assert review.neighbour(sv, None, 1, "to review", "bob") == queue[0]

@@ -181,3 +181,27 @@ def test_the_embedding_map_opens_an_image_in_its_view(live):
             "click")
         expect(page.locator("#view-header")).to_contain_text(f"View {point['view_id']} ")
         expect(page.locator("#figures")).to_contain_text(f"{point['image_id']} (")
+
+
+def test_a_dropped_view_offers_restore_and_the_strip_picks_an_image(live):
+    from playwright.sync_api import expect, sync_playwright
+    from curator.decisions import restorable
+    sv, url = live
+    dropped = next(v.id for v in sv.store.views(status="dropped") if restorable(sv.store, v))
+    with sync_playwright() as p:
+        page = launch_browser(p).new_page(viewport={"width": 1440, "height": 900})
+        _open(page, url, dropped)
+        expect(page.locator("#dropped-note")).to_contain_text("Restore view")
+        expect(page.locator("#btn-accept")).to_be_hidden()  # no button that always refuses
+        page.locator("#btn-restore-view").click()
+        expect(page.locator("#message")).to_contain_text(f"View {dropped} restored")
+        expect(page.locator("#btn-accept")).to_be_visible()
+        expect(page.locator("#btn-restore-view")).to_be_hidden()
+        strip = page.locator("#strip img")
+        strip.scroll_into_view_if_needed()
+        box = strip.bounding_box()  # one sheet: a click in its third cell opens image 2
+        cell_w = box["width"] / min(10, len(sv.store.view_members(dropped)))
+        page.mouse.click(box["x"] + 2.5 * cell_w, box["y"] + 10)
+        expect(page.locator("#view-url [data-q]")).to_have_attribute(
+            "data-q", re.compile(rf"view={dropped}&image=2&"))
+    assert sv.store.view(dropped).usable

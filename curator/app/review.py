@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import json
 import secrets
+import time
 
 from curator.app.services import Services
-from curator.decisions import REASONS, DecisionError, decide, live, undo, version
+from curator.decisions import (REASONS, DecisionError, decide, live, restorable, undo,
+                                version)
 from curator.previews import preview, timelapse
 from curator.store import StoreError
-from curator.thumbnails import missing, thumbnail
+from curator.thumbnails import strip_index, strip_sheet
 from pipeline.imageio import ImageError
 
 STRIP_THUMB = 120  # long side of the review strip's thumbnails
@@ -43,10 +45,22 @@ def dropped_note(sv: Services, view_id: int) -> str:
     v = sv.store.view(view_id)
     if v is None or v.status != "dropped":
         return ""
-    fix = ("rerun `register` with `--set on_failure=image` to keep its registered images"
-           if v.registered == 0 else "it is not the largest view of its camera, or too small")
-    return (f"**Dropped by the pipeline** — {v.reason or 'no reason recorded'}. Nothing to "
-            f"decide here; {fix}.")
+    n = restorable(sv.store, v)
+    if n:
+        fix = (f"**Restore view** keeps its {n} registered images (the failed ones stay out) "
+               "and puts it back in the queue to review")
+    elif v.registered == 0:
+        fix = ("none of its images registered; rerun `register` with other settings "
+               "(`--set on_failure=image`, `--set ecc.min_rho=...`)")
+    else:
+        fix = "it was never registered: it is not the largest view of its camera, or too small"
+    return f"**Dropped by the pipeline** — {v.reason or 'no reason recorded'}. {fix}."
+
+
+def can_restore(sv: Services, view_id: int | None) -> bool:
+    """Whether the view on screen is a dropped view a reviewer may restore."""
+    v = None if view_id is None else sv.store.view(view_id)
+    return v is not None and restorable(sv.store, v) > 0
 
 
 def view_version(sv: Services, view_id: int | None) -> int | None:
@@ -54,15 +68,19 @@ def view_version(sv: Services, view_id: int | None) -> int | None:
     return None if view_id is None else version(sv.store.decisions(view_id))
 
 
-def strip(sv: Services, view_id: int, size: int = STRIP_THUMB):
-    """Thumbnails of every image of the view with its registration figures."""
-    items = []
+def strip(sv: Services, view_id: int, size: int = STRIP_THUMB) -> str:
+    """Every image of the view in one sheet (reference first), each with a bar coloured by
+    its status and its correlation (a click on it: `strip_member`)."""
     ref_id = sv.store.view(view_id).reference_image_id
-    for m in sv.store.view_members(view_id):
-        thumb = thumbnail(sv.workspace, m.file, m.sha1, size) or missing(sv.workspace, size)
-        tag = "ref" if m.image_id == ref_id else f"ρ {_fmt(m.ecc_rho)}"
-        items.append((thumb, f"{(m.taken_at or '')[:16]} · {tag} · {m.status}"))
-    return items
+    cells = [(m.file, m.sha1, "ref" if m.image_id == ref_id else m.status,
+              "ref" if m.image_id == ref_id else f"{m.status} {_fmt(m.ecc_rho)}")
+             for m in sv.store.view_members(view_id)]
+    return strip_sheet(sv.workspace, view_id, cells, size)
+
+
+def strip_member(sv: Services, view_id: int, click_xy, size: int = STRIP_THUMB) -> int:
+    """The member index a click on the strip sheet at pixel `click_xy` points at."""
+    return strip_index(click_xy, size, len(sv.store.view_members(view_id)))
 
 
 def member_figures(sv: Services, view_id: int, index: int) -> tuple[int, str]:
@@ -131,7 +149,9 @@ def act(sv: Services, view_id: int | None, action: str, value: str | None = None
             "reject": f"View {view_id} rejected ({state.reason}).",
             "split": f"View {view_id} is in the {state.split} split.",
             "drop_image": f"Image {image_id} dropped from view {view_id}.",
-            "restore_image": f"Image {image_id} restored to view {view_id}."}[action]
+            "restore_image": f"Image {image_id} restored to view {view_id}.",
+            "restore_view": f"View {view_id} restored; it is back in the queue to review."
+            }[action]
 
 
 def member_index(sv: Services, view_id: int, image: str | int | None) -> int:
@@ -178,8 +198,15 @@ def my_last_view(sv: Services, client: str) -> int | None:
     return None
 
 
-def neighbour(sv: Services, view_id: int | None, step: int, status: str) -> int | None:
-    """The next/previous view within the current filter (or the first one)."""
+def neighbour(sv: Services, view_id: int | None, step: int, status: str,
+              client: str | None = None) -> int | None:
+    """The next/previous view within the current filter (or the first one). With leases on
+    (`serve --lease`) and a `client`, views handed to another reviewer are skipped and the
+    one returned is leased to `client`."""
+    if sv.lease_s > 0 and client and not sv.read_only:
+        got = sv.store.claim_view(0 if view_id is None else view_id, step, status, client,
+                                  time.time(), sv.lease_s)
+        return got or view_id
     if view_id is None:
         page = sv.store.view_page(status, limit=1)
         return page[0]["id"] if page else None

@@ -33,7 +33,9 @@ def review_layout() -> SimpleNamespace:
                 c.cycle = gr.Button("overlay (o)", elem_id="btn-cycle", size="sm")
         with gr.Column(scale=1, min_width=300, elem_id="review-side"):
             c.dropped = gr.Markdown(visible=False, elem_id="dropped-note")
-            with gr.Row(elem_id="decision-bar"):
+            c.restore_view = gr.Button("⟲ Restore view", visible=False, variant="primary",
+                                       elem_id="btn-restore-view")
+            with gr.Row(elem_id="decision-bar") as c.decision_bar:
                 c.accept = gr.Button("✔ Accept (a)", variant="primary", elem_id="btn-accept")
                 c.reject = gr.Button("✖ Reject (r)", variant="stop", elem_id="btn-reject")
             with gr.Row():
@@ -55,9 +57,10 @@ def review_layout() -> SimpleNamespace:
                 c.restore = gr.Button("Restore image", elem_id="btn-restore", size="sm")
             c.reviewer = gr.Textbox(label="Reviewer (kept by this browser)", elem_id="reviewer")
     c.url_state = gr.HTML(visible="hidden", elem_id="view-url")  # app.js mirrors it in the URL
-    # a gallery, not inlined HTML: inlining 50 thumbnails made every key slower (measured)
-    c.strip = gr.Gallery(columns=10, height=190, allow_preview=False, object_fit="cover",
-                         show_label=False, elem_id="strip")
+    # one sheet image per view, not a gallery of 50 files nor inlined HTML: both made every
+    # key slower (measured); a click on it picks the member under the pointer
+    c.strip = gr.Image(type="filepath", interactive=False, show_label=False, elem_id="strip",
+                       buttons=[], container=False)
     with gr.Row():
         c.mask = gr.Image(label="usable pixels (red: masked)", type="filepath", elem_id="mask",
                           height=260)

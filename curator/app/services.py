@@ -18,6 +18,7 @@ class Services:
     workspace: Workspace
     roots: DataRoots
     allowed: list[str] = field(default_factory=list)  # the only folders files come from
+    lease_s: float = 0.0  # `serve --lease`: seconds a view handed to a reviewer is theirs
 
     @property
     def read_only(self) -> bool:

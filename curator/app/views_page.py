@@ -58,21 +58,22 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
 
     with gr.Tab("Review", id="review"):
         ui = review_layout()
-    (header, reviewer, url_state, dropped, accept, reason, note, reject, train, test, undo_btn,
-     prev_view, next_view, advance, message, strip, prev_img, next_img, mode, cycle, drop,
-     restore, slider, single, figures, mask, play, lapse, log) = (
-        getattr(ui, k) for k in ("header", "reviewer", "url_state", "dropped", "accept", "reason",
-                                 "note", "reject", "train", "test", "undo", "prev_view",
-                                 "next_view", "advance", "message", "strip", "prev_img",
-                                 "next_img", "mode", "cycle", "drop", "restore", "slider",
-                                 "single", "figures", "mask", "play", "lapse", "log"))
+    (header, reviewer, url_state, dropped, restore_view, decision_bar, accept, reason, note,
+     reject, train, test, undo_btn, prev_view, next_view, advance, message, strip, prev_img,
+     next_img, mode, cycle, drop, restore, slider, single, figures, mask, play, lapse, log) = (
+        getattr(ui, k) for k in ("header", "reviewer", "url_state", "dropped", "restore_view",
+                                 "decision_bar", "accept", "reason", "note", "reject", "train",
+                                 "test", "undo", "prev_view", "next_view", "advance", "message",
+                                 "strip", "prev_img", "next_img", "mode", "cycle", "drop",
+                                 "restore", "slider", "single", "figures", "mask", "play",
+                                 "lapse", "log"))
 
     # -- handlers ------------------------------------------------------------------------------
     def show(vid, idx, how, history):
         if vid is None:
-            return ("### Nothing to review with this filter", [], "", gr.update(value=None),
+            return ("### Nothing to review with this filter", None, "", gr.update(value=None),
                     gr.update(value=None, visible=False), None, "", idx, None, history, "",
-                    gr.update(visible=False))
+                    gr.update(visible=False), gr.update(visible=False), gr.update(visible=True))
         p = review.view_page(sv, vid, idx, how)
         history = history if history[-1:] == [vid] else (history + [vid])[-200:]
         version, why_dropped = review.view_version(sv, vid), review.dropped_note(sv, vid)
@@ -82,10 +83,12 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
                 gr.update(value=p["slider"], visible=p["slider"] is not None),
                 gr.update(value=p["image"], visible=p["image"] is not None),
                 p["mask"], p["log"], p["index"], {"view": vid, "version": version}, history,
-                marker, gr.update(value=why_dropped, visible=bool(why_dropped)))
+                marker, gr.update(value=why_dropped, visible=bool(why_dropped)),
+                gr.update(visible=review.can_restore(sv, vid)),
+                gr.update(visible=not why_dropped))  # nothing to accept on a dropped view
 
     shown_out = [header, strip, figures, slider, single, mask, log, index, shown, seen, url_state,
-                 dropped]
+                 dropped, restore_view, decision_bar]
     show_in = [view_id, index, mode, seen]
 
     def load(st, sp, od, start_keys):
@@ -139,26 +142,26 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
                                                                      **quiet)
 
     def pick_image(v, how, history, evt: gr.SelectData):
-        """An image clicked in the strip."""
-        return show(v, evt.index, how, history)
+        """An image clicked in the strip sheet (evt.index: the pixel clicked)."""
+        return show(v, review.strip_member(sv, v, evt.index), how, history)
 
     strip.select(pick_image, [view_id, mode, seen], shown_out, **quiet)
     # Every key is one round trip: the handler decides or moves and returns the new view.
     nav_out = [view_id] + shown_out
 
-    def forward(v, st, how, history):
-        nxt = review.neighbour(sv, v, 1, st)
+    def forward(v, st, how, history, name, request: gr.Request):
+        nxt = review.neighbour(sv, v, 1, st, _client(request, name))
         return (nxt, *show(nxt, 1, how, history))
 
-    def back(v, st, how, history):
+    def back(v, st, how, history, name, request: gr.Request):
         """k: the view seen before this one, else the previous one in the filter."""
         if len(history) >= 2:
             return (history[-2], *show(history[-2], 1, how, history[:-2]))
-        nxt = review.neighbour(sv, v, -1, st)
+        nxt = review.neighbour(sv, v, -1, st, _client(request, name))
         return (nxt, *show(nxt, 1, how, history))
 
-    next_view.click(forward, [view_id, status, mode, seen], nav_out, **quiet)
-    prev_view.click(back, [view_id, status, mode, seen], nav_out, **quiet)
+    next_view.click(forward, [view_id, status, mode, seen, who], nav_out, **quiet)
+    prev_view.click(back, [view_id, status, mode, seen, who], nav_out, **quiet)
     for btn, step in ((next_img, 1), (prev_img, -1)):
         btn.click(lambda v, i, how, h, s=step: show(v, i + s, how, h),
                   [view_id, index, mode, seen], shown_out, **quiet)
@@ -172,10 +175,11 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         vid = on_screen["view"] if on_screen else None
         image_id = review.member_figures(sv, vid, image_at)[0] \
             if image_at is not None and vid else None
-        msg = review.act(sv, vid, action, value, note_text, image_id, _client(request, name),
+        client = _client(request, name)
+        msg = review.act(sv, vid, action, value, note_text, image_id, client,
                          on_screen["version"] if on_screen else None)
         ok = not msg.startswith("⚠") and vid is not None
-        nxt = review.neighbour(sv, vid, 1, st) if ok and adv and action in (
+        nxt = review.neighbour(sv, vid, 1, st, client) if ok and adv and action in (
             "accept", "reject") else vid
         return (msg, nxt, *show(nxt, idx if nxt == vid else 1, how, history))
 
@@ -198,6 +202,10 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         def on_split(on, a, st, w, i, how, h, request: gr.Request, val=value):
             return decide(on, False, st, w, i, how, h, request, "split", val)
         btn.click(on_split, dec_in, dec_out, **quiet)
+    def on_restore_view(on, a, st, w, i, how, h, request: gr.Request):
+        return decide(on, False, st, w, i, how, h, request, "restore_view")
+
+    restore_view.click(on_restore_view, dec_in, dec_out, **quiet)
     for btn, action in ((drop, "drop_image"), (restore, "restore_image")):
         def on_image(on, a, st, w, i, how, h, request: gr.Request, act=action):
             return decide(on, False, st, w, i, how, h, request, act, image_at=i)
@@ -226,8 +234,9 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         (`?view=N&image=M&overlay=...`) or the first one to review."""
         query = dict(request.query_params) if request else {}
         link = review.deep_link(sv, query)
-        vid = link["view"] if link else review.neighbour(sv, None, 1, st)
         name = name or review.new_reviewer_name()
+        vid = link["view"] if link else review.neighbour(sv, None, 1, st,
+                                                         _client(request, name))
         tab = "review" if link else query.get("tab") if query.get("tab") in TABS else None
         return (*load(st, sp, od, [None]), vid, link["image"] if link else 1,
                 link["overlay"] if link else "slider", name, name,

@@ -56,12 +56,32 @@ class ReviewQueries:
         return self.db.execute(f"SELECT COUNT(*) FROM views v WHERE {FILTERS[status]}"
                                ).fetchone()[0]
 
-    def view_neighbour(self, view_id: int, step: int, status: str = "to review") -> int | None:
-        """The id of the next (step > 0) or previous view in id order within a filter."""
+    def view_neighbour(self, view_id: int, step: int, status: str = "to review",
+                       free_for: str | None = None, at: float = 0.0) -> int | None:
+        """The id of the next (step > 0) or previous view in id order within a filter; with
+        `free_for`, skipping views another reviewer holds a lease on at time `at`."""
         op, direction = (">", "ASC") if step > 0 else ("<", "DESC")
-        row = self.db.execute(f"SELECT v.id FROM views v WHERE {FILTERS[status]} AND v.id {op} ? "
-                              f"ORDER BY v.id {direction} LIMIT 1", (view_id,)).fetchone()
+        where, args = f"{FILTERS[status]} AND v.id {op} ?", [view_id]
+        if free_for is not None:
+            where += (" AND v.id NOT IN (SELECT view_id FROM view_leases "
+                      "WHERE client != ? AND until > ?)")
+            args += [free_for, at]
+        row = self.db.execute(f"SELECT v.id FROM views v WHERE {where} "
+                              f"ORDER BY v.id {direction} LIMIT 1", args).fetchone()
         return row[0] if row else None
+
+    def claim_view(self, after: int, step: int, status: str, client: str, at: float,
+                   seconds: float) -> int | None:
+        """The next (previous) view after `after` in a filter that no other reviewer holds,
+        leased to `client` for `seconds` from `at` (epoch seconds); one transaction, so two
+        reviewers asking at once are handed different views. A client holds one lease."""
+        with self.write() as db:
+            db.execute("DELETE FROM view_leases WHERE client = ? OR until <= ?", (client, at))
+            vid = self.view_neighbour(after, step, status, free_for=client, at=at)
+            if vid is not None:
+                db["view_leases"].upsert({"view_id": vid, "client": client,
+                                          "until": at + seconds}, pk="view_id")
+            return vid
 
     def status_counts(self) -> dict[str, dict[str, int]]:
         """Counts per status of cameras and views (for the overview)."""
@@ -95,7 +115,8 @@ class ReviewQueries:
         """Append a decision and apply the view state it leads to, in one transaction.
 
         `make_row(history)` builds the new row from the view's decisions so far (None: no-op);
-        `fold(history)` derives {status, reason, split, excluded} from all of them. Because
+        `fold(history)` derives {status, reason, split, excluded, registered (None: leave
+        it)} from all of them. Because
         both run under the write lock, two tabs deciding at once cannot lose a decision.
         """
         with self.write() as db:
@@ -106,8 +127,10 @@ class ReviewQueries:
             row = {**row, "view_id": view_id}
             row["id"] = db["decisions"].insert(row).last_pk
             state = fold(history + [row])
-            db.execute("UPDATE views SET status = ?, reason = ?, split = ? WHERE id = ?",
-                       (state["status"], state["reason"], state["split"], view_id))
+            db.execute("UPDATE views SET status = ?, reason = ?, split = ?, "
+                       "registered = COALESCE(?, registered) WHERE id = ?",
+                       (state["status"], state["reason"], state["split"],
+                        state.get("registered"), view_id))
             excluded = sorted(state["excluded"])
             marks = ",".join("?" * len(excluded)) or "NULL"
             db.execute(f"UPDATE view_images SET status = CASE WHEN image_id IN ({marks}) "

@@ -118,6 +118,11 @@ def _m7_maps(db: sqlite_utils.Database) -> None:
     db["embedding"].create_index(["camera_id"])
 
 
+def _m8_leases(db: sqlite_utils.Database) -> None:
+    # `serve --lease`: the view a reviewer was handed, so the next reviewer gets another one
+    db["view_leases"].create({"view_id": int, "client": str, "until": float}, pk="view_id")
+
+
 # Append only; a migration's index + 1 is the schema version it brings the store to.
 MIGRATIONS = [_m1_foundation, _m2_views, _m3_review, _m4_exports, _m5_jobs, _m6_trust,
-              _m7_maps]
+              _m7_maps, _m8_leases]
