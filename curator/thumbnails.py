@@ -69,8 +69,8 @@ def strip_sheet(ws: Workspace, view_id: int, cells: list[tuple[str, str | None, 
             img = cv2.imread(thumbnail(ws, src, sha1, size) or missing(ws, size))
             if img is not None:
                 s = min(cw / img.shape[1], ch / img.shape[0])
-                img = cv2.resize(img, (max(1, int(img.shape[1] * s)), max(1, int(img.shape[0] * s))),
-                                 interpolation=cv2.INTER_AREA)
+                wh = (max(1, int(img.shape[1] * s)), max(1, int(img.shape[0] * s)))
+                img = cv2.resize(img, wh, interpolation=cv2.INTER_AREA)
                 oy, ox = (ch - img.shape[0]) // 2, (cw - img.shape[1]) // 2
                 sheet[y + oy:y + oy + img.shape[0], x + ox:x + ox + img.shape[1]] = img
             cv2.rectangle(sheet, (x, y + ch), (x + cw - 2, y + ch + bar - 2),

@@ -185,6 +185,7 @@ def test_the_embedding_map_opens_an_image_in_its_view(live):
 
 def test_a_dropped_view_offers_restore_and_the_strip_picks_an_image(live):
     from playwright.sync_api import expect, sync_playwright
+
     from curator.decisions import restorable
     sv, url = live
     dropped = next(v.id for v in sv.store.views(status="dropped") if restorable(sv.store, v))

@@ -7,8 +7,7 @@ import secrets
 import time
 
 from curator.app.services import Services
-from curator.decisions import (REASONS, DecisionError, decide, live, restorable, undo,
-                                version)
+from curator.decisions import REASONS, DecisionError, decide, live, restorable, undo, version
 from curator.previews import preview, timelapse
 from curator.store import StoreError
 from curator.thumbnails import strip_index, strip_sheet
