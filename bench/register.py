@@ -24,21 +24,28 @@ from curator.executor import make_executor
 from curator.stages.registry import run_stage
 from curator.store import Store
 from pipeline.register import match_pair, prepare_reference, refine_pair, sift_features
+from pipeline.register_robust import register_by_prior, structure_image
 from pipeline.synth import SynthConfig, generate_archive
 
 
-def pairs_of(archive: str, n_cameras: int = 4, per_camera: int = 12, size=(700, 700)):
-    """Grayscale daylight frames of a few good cameras, resized to the targets' 700x700."""
+def pairs_of(archive: str, n_cameras: int = 4, per_camera: int = 12, size=(700, 700),
+             night: bool = False):
+    """Grayscale daylight frames (or, with `night`, a daylight reference followed by the
+    night frames) of a few good cameras, resized to the targets' 700x700."""
     truth = json.load(open(os.path.join(archive, "truth.json")))
     out = []
     for cam, t in sorted(truth["cameras"].items()):
         if t["kind"] not in ("static", "jitter") or len(out) >= n_cameras:
             continue
+        def wanted(im, at_night):
+            return ("night" in im["flags"]) == at_night and not set(im["flags"]) & {
+                "fog", "rain", "snow", "frozen"} and not any(f.startswith("corrupt")
+                                                             for f in im["flags"])
+        paths = [p for p, im in sorted(t["images"].items()) if wanted(im, False)]
+        if night:
+            paths = paths[:1] + [p for p, im in sorted(t["images"].items()) if wanted(im, True)]
         imgs = [cv2.resize(cv2.imread(os.path.join(archive, cam, p), cv2.IMREAD_GRAYSCALE),
-                           size, interpolation=cv2.INTER_AREA)
-                for p, im in sorted(t["images"].items())
-                if not set(im["flags"]) & {"night", "fog", "rain", "snow", "frozen"}
-                and not any(f.startswith("corrupt") for f in im["flags"])][:per_camera]
+                           size, interpolation=cv2.INTER_AREA) for p in paths][:per_camera]
         out.append(imgs)
     return out
 
@@ -63,12 +70,22 @@ def main(archive: str) -> None:
             n_ecc += 1
     t_ecc = (time.perf_counter() - t0) / n_ecc
     inl = np.median([m.inliers for _, _, m in matches])
+    # the night path: a frame SIFT cannot match, registered on structure images from a prior
+    t0, n_night, n_ok = time.perf_counter(), 0, 0
+    for imgs in pairs_of(archive, night=True):
+        ref_s = structure_image(imgs[0])  # once per view, as the stages do
+        for g in imgs[1:]:
+            n_ok += register_by_prior(ref_s, g, [np.eye(3)]).ok
+            n_night += 1
+    t_night = (time.perf_counter() - t0) / max(n_night, 1)
     print(f"frames: {w}x{h} from {len(cams)} cameras of {archive}; one core")
     print(f"SIFT per image                 {t_sift * 1e3:7.1f} ms  ({n_img} images)")
     print(f"matching + MAGSAC per pair     {t_match * 1e3:7.1f} ms  (target <= 25; "
           f"{t_match / 0.025:.2f}x of it; median {inl:.0f} inliers)")
     print(f"ECC refinement per pair        {t_ecc * 1e3:7.1f} ms  (target <= 120; "
           f"{t_ecc / 0.120:.2f}x of it; reference prepared once per view)")
+    print(f"night frame, structure ECC     {t_night * 1e3:7.1f} ms  ({t_night / t_ecc:.2f}x "
+          f"the daylight ECC per pair; {n_ok} of {n_night} night frames accepted)")
 
     with tempfile.TemporaryDirectory() as tmp:
         arch = os.path.join(tmp, "archive")

@@ -21,6 +21,7 @@ from curator.report import (
     selection_sheet,
     views_report,
 )
+from curator.report_conditions import condition_funnel, format_condition_funnel
 from curator.roots import DataRoots
 from curator.stages.registry import STAGES
 from curator.store import Store
@@ -258,12 +259,14 @@ def cmd_report(a) -> int:
     if truth:
         rep = selection_report(store, truth)
         views = views_report(store, truth) if store.views() else None
+        conditions = condition_funnel(store, truth) if store.views() else None
         if a.json:
-            print(json.dumps({**rep, "views": views}, indent=2))
+            print(json.dumps({**rep, "views": views, "conditions": conditions}, indent=2))
         else:
             print(format_report(rep))
             if views:
                 print(format_views_report(views))
+                print(format_condition_funnel(conditions))
     if a.sheet:
         print(f"contact sheet: {selection_sheet(store, a.sheet, truth)}",
               file=sys.stderr if a.json else sys.stdout)

@@ -282,11 +282,16 @@ def load(cls: type, source: str | None = None, presets: dict[str, str] | None = 
     """A config from a preset name or a JSON file (or the defaults when `source` is None),
     then `override`s applied."""
     presets = presets or {}
+    # only a regular file shadows a preset: `--preset demo` next to a `demo/` folder (the
+    # Makefile's own layout) is the preset
     if source is None:
         cfg = cls()
-    elif not os.path.exists(source) and source in presets:
+    elif not os.path.isfile(source) and source in presets:
         cfg = from_dict(cls, read_json(presets[source]))
-    elif not os.path.exists(source) and not source.endswith(".json") and presets:
+    elif os.path.isdir(source):
+        raise ConfigError(f"{source!r} is a folder, not a JSON settings file" +
+                          (f"; presets: {', '.join(presets)}" if presets else ""))
+    elif not os.path.isfile(source) and not source.endswith(".json") and presets:
         raise ConfigError(f"no preset or file {source!r}; presets: {', '.join(presets)}")
     else:
         cfg = from_dict(cls, read_json(source))

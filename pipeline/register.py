@@ -149,7 +149,8 @@ def match_pair(ref: Features, img: Features, cfg: MatchConfig = MatchConfig()) -
                      corner_displacement(H, np.eye(3), ref.size))
 
 
-def _scaled(H: np.ndarray, s: float) -> np.ndarray:
+def scale_homography(H: np.ndarray, s: float) -> np.ndarray:
+    """The homography `H` of full-resolution pixels expressed in pixels scaled by `s`."""
     S = np.diag([s, s, 1.0])
     return S @ H @ np.linalg.inv(S)
 
@@ -187,7 +188,8 @@ class EccTarget:
     levels: list[tuple[float, np.ndarray, np.ndarray | None]]
 
 
-def _resize(img, s, interp=cv2.INTER_AREA):
+def resize_by(img, s, interp=cv2.INTER_AREA):
+    """`img` scaled by `s` (itself when s = 1)."""
     if s == 1.0:
         return img
     return cv2.resize(img, (round(img.shape[1] * s), round(img.shape[0] * s)), interpolation=interp)
@@ -198,7 +200,7 @@ def prepare_reference(ref: np.ndarray, mask: np.ndarray | None = None,
     """Normalise and downscale the reference (and its mask) for `refine_pair`."""
     f = local_contrast(ref, cfg.contrast_sigma) if cfg.contrast_sigma > 0 \
         else ref.astype(np.float32)
-    levels = [(s, _resize(f, s), None if mask is None else _resize(mask, s, cv2.INTER_NEAREST))
+    levels = [(s, resize_by(f, s), None if mask is None else resize_by(mask, s, cv2.INTER_NEAREST))
               for s in cfg.scales]
     return EccTarget((ref.shape[1], ref.shape[0]), levels)
 
@@ -220,9 +222,9 @@ def refine_pair(ref: np.ndarray | EccTarget, img: np.ndarray, H0: np.ndarray,
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.iterations, cfg.eps)
     try:
         for s, r, m in target.levels:
-            W = _scaled(H, s).astype(np.float32)
-            rho, W = cv2.findTransformECC(r, _resize(f, s), W, cv2.MOTION_HOMOGRAPHY, crit, m, 5)
-            H = _scaled(W.astype(float), 1 / s)
+            W = scale_homography(H, s).astype(np.float32)
+            rho, W = cv2.findTransformECC(r, resize_by(f, s), W, cv2.MOTION_HOMOGRAPHY, crit, m, 5)
+            H = scale_homography(W.astype(float), 1 / s)
             H /= H[2, 2]
     except cv2.error as exc:
         msg = "did not converge" if "converge" in str(exc) else str(exc).strip().splitlines()[-1]

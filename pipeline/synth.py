@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from pipeline.config import setting
-from pipeline.synth_render import CameraStyle, Conditions, ViewRenderer
+from pipeline.synth_render import CameraStyle, Conditions, ViewRenderer, daylight
 from pipeline.synth_scene import build_scene
 
 # kind -> (weight, should be kept, reasons for rejection). Real AMOS is ~91 % low-resolution;
@@ -196,20 +196,24 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> dict:
         flags = [cond.weather] if cond.weather != "clear" else []
         if not 6.5 <= cond.hour <= 19.0:
             flags.append("night")
+        elif daylight(cond.hour) < 0.9:
+            flags.append("dusk")  # dawn or dusk: low sun, warm light, first lit windows
         if kind in ("blurry", "dark"):
             flags.append({"blurry": "blurred", "dark": "underexposed"}[kind])
         frozen = kind == "frozen" and prev is not None and i > len(stamps) * 0.3 \
             and rng.random() < 0.85
         if frozen:
-            data, view, H = prev["data"], prev["view"], prev["H"]
+            data, view, H, visible = prev["data"], prev["view"], prev["H"], prev["visible"]
             flags = prev["flags"] + ["frozen"]
         else:
             frame = views[view].render(cond, style, rng)
+            # the scene is visible unless the frame is all but uniform (e.g. black)
+            visible = bool(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY).std() > 2.0)
             H = np.eye(3)
             if kind == "jitter":
                 frame, H = jitter_frame(frame, rng)
             data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, quality])[1].tobytes()
-        prev = {"data": data, "view": view, "H": H, "flags": flags}
+        prev = {"data": data, "view": view, "H": H, "flags": flags, "visible": visible}
         rate = 0.65 if kind == "broken" else cfg.corrupt_rate
         if not frozen and rng.random() < rate:
             data, how = _corrupt(rng, data)
@@ -219,7 +223,7 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> dict:
         with open(os.path.join(cam_dir, rel), "wb") as f:
             f.write(data)
         images[rel] = {"view": view, "H": np.round(H, 8).tolist(), "taken_at": t.isoformat(),
-                       "flags": flags}
+                       "flags": flags, "visible": visible}
     keep = KINDS[kind][1]
     return {"kind": kind, "keep": keep, "reasons": list(KINDS[kind][2]), "size": [w, h],
             "jpeg_quality": quality, "n_views": len(views), "images": images}

@@ -47,6 +47,12 @@ class CameraStyle:
     water: bool = False        # waves on the water band
 
 
+def daylight(hour: float) -> float:
+    """How much daylight the renderer gives at `hour` (0 night .. 1 full day)."""
+    elev = float(np.sin(np.pi * (hour - 6.0) / 12.0))
+    return float(np.clip((elev + 0.15) / 0.5, 0, 1))
+
+
 class ViewRenderer:
     """Scene layers warped into one viewpoint (output frame), ready to light per frame."""
 
@@ -101,7 +107,7 @@ class ViewRenderer:
         # Python floats keep the float32 arrays float32 (a numpy float64 scalar would upcast).
         elev = float(np.sin(np.pi * (cond.hour - 6.0) / 12.0))  # sun elevation proxy, <0 at night
         sun_x = float(np.cos(np.pi * (cond.hour - 6.0) / 12.0))  # +1 east (morning), -1 west
-        day = float(np.clip((elev + 0.15) / 0.5, 0, 1))
+        day = daylight(cond.hour)
         direct = 0.6 * max(elev, 0.0) ** 0.5 * {"clear": 1.0, "overcast": 0.15, "fog": 0.05,
                                                   "rain": 0.08, "snow": 0.2}[cond.weather]
         ambient = 0.04 + 0.5 * day

@@ -2,9 +2,10 @@
 
 Take a reference, register it with every remaining image, the view is the set of images with
 more than `min_inliers` inliers and SAD(H, I) below `max_sad`; remove them and repeat until no
-image is left. Images that match nothing (fog, rain, night) end as singletons and are dropped.
-The largest view is kept if it is big enough and reduced to `view_size` images by a seeded
-random choice (the reference always stays).
+image is left. Frames that match nothing (night, fog) are then tried against the largest
+view's reference from a static-camera prior (`join_by_prior`). The largest view is kept if it
+is big enough and reduced to `view_size` images by a seeded choice stratified by appearance
+(the reference always stays).
 
 One deviation from the thesis, which took the first image as reference: the reference is the
 most typical remaining image (highest `priority`, e.g. nearest to the camera's mean global
@@ -15,11 +16,20 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 from pipeline.config import setting
-from pipeline.register import Features, MatchConfig, PairMatch, match_pair
+from pipeline.register import (
+    Features,
+    MatchConfig,
+    PairMatch,
+    corner_displacement,
+    match_pair,
+    sad_to_identity,
+)
+from pipeline.register_robust import RobustConfig, register_by_prior, structure_image
 
 
 @dataclass(frozen=True)
@@ -79,11 +89,76 @@ def typicality(descriptors: np.ndarray) -> np.ndarray:
     return -np.linalg.norm(descriptors - descriptors.mean(axis=0), axis=1)
 
 
-def reduce_view(view: ViewCluster, size: int, camera_id: str, seed: int) -> list[int]:
-    """Member indices kept when reducing `view` to `size` images (reference included)."""
+def join_by_prior(views: list[ViewCluster], load_gray: Callable[[int], np.ndarray | None],
+                  cfg: RobustConfig = RobustConfig()) -> tuple[list[ViewCluster], int]:
+    """Move frames that feature matching left out (night, dusk, fog) into the largest view
+    when they register to its reference from a static-camera prior (`register_by_prior`:
+    identity, or the homographies of the two time-nearest members; indices are in time
+    order). A cluster that loses its reference falls apart into singletons. Returns the
+    clusters (largest first) and how many frames joined."""
+    if not cfg.enabled or len(views) < 2:
+        return views, 0
+    main = views[0]
+    ref = load_gray(main.reference)
+    if ref is None:
+        return views, 0
+    ref_s = structure_image(ref, cfg)
+    size = (ref.shape[1], ref.shape[0])
+    kept = sorted(i for i in main.members if i != main.reference)
+    joined = 0
+    rest = []
+    for view in views[1:]:
+        for i in sorted(view.members):
+            gray = load_gray(i)
+            if gray is None:
+                continue
+            near = sorted(kept, key=lambda j: (abs(j - i), j))[:2]
+            priors = [np.eye(3)] + [main.members[j].H for j in near]
+            r = register_by_prior(ref_s, gray, priors, None, cfg)
+            if r.ok:
+                main.members[i] = PairMatch(r.H, 0, 0, sad_to_identity(r.H, size),
+                                            corner_displacement(r.H, np.eye(3), size))
+                joined += 1
+        left = {i: m for i, m in view.members.items() if i not in main.members}
+        if view.reference in left:
+            rest.append(ViewCluster(view.reference, left))
+        else:  # its reference joined: the others' homographies point at nothing
+            rest += [ViewCluster(i, {i: m}) for i, m in left.items()]
+    return sorted([main] + rest, key=lambda v: -len(v.members)), joined
+
+
+def reduce_view(view: ViewCluster, size: int, camera_id: str, seed: int,
+                descriptors: np.ndarray | None = None, strata: int = 4) -> list[int]:
+    """Member indices kept when reducing `view` to `size` images (reference included).
+
+    Without `descriptors`: a seeded uniform draw (the thesis). With them (per image index,
+    global appearance), the choice keeps appearance diversity, which is what the view is for:
+    the members are grouped into `strata` appearance groups (K-means, seeded) and the groups
+    take turns; each turn takes the group's member farthest from everything chosen so far.
+    A uniform draw of 24 of 60 drops ~55 % of every rare condition; on the demo this keeps
+    94 % of the night, 83 % of the dusk and 94 % of the fog frames that reached the view
+    (8 groups: 82 / 80 / 100 %; one group per place to fill was worse for night)."""
     others = sorted(i for i in view.members if i != view.reference)
     if len(others) + 1 <= size:
         return sorted(view.members)
-    rng = np.random.default_rng([seed, zlib.crc32(camera_id.encode())])
-    keep = rng.choice(len(others), size=size - 1, replace=False)
-    return sorted([view.reference] + [others[k] for k in keep])
+    if descriptors is None:
+        rng = np.random.default_rng([seed, zlib.crc32(camera_id.encode())])
+        keep = rng.choice(len(others), size=size - 1, replace=False)
+        return sorted([view.reference] + [others[k] for k in keep])
+    from sklearn.cluster import KMeans  # only the stratified path needs it
+    d = np.asarray(descriptors, np.float64)
+    labels = KMeans(n_clusters=min(strata, len(others)), random_state=seed,
+                    n_init=3).fit_predict(d[others])
+    groups = [[o for o, lab in zip(others, labels) if lab == g] for g in range(labels.max() + 1)]
+    # distance of every member to the nearest chosen one (the reference first)
+    near = dict(zip(others, np.linalg.norm(d[others] - d[view.reference], axis=1)))
+    chosen = [view.reference]
+    while len(chosen) < size:
+        for group in groups:
+            if group and len(chosen) < size:
+                pick = max(group, key=lambda o: (near[o], -o))
+                group.remove(pick)
+                chosen.append(pick)
+                for o, dist in zip(others, np.linalg.norm(d[others] - d[pick], axis=1)):
+                    near[o] = min(near[o], dist)
+    return sorted(chosen)

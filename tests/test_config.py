@@ -88,6 +88,15 @@ def test_stage_presets_are_configs_not_makefile_strings():
         resolve_config(export, "nope")
 
 
+def test_a_folder_named_like_a_preset_does_not_shadow_it(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "demo").mkdir()  # `make demo` runs `export --preset demo` beside demo/
+    assert resolve_config(STAGES["export"], "demo").test_views == 3
+    (tmp_path / "settings").mkdir()
+    with pytest.raises(ConfigError, match="is a folder"):
+        resolve_config(STAGES["export"], "settings")
+
+
 def test_cli_refuses_a_missing_store_and_lists_presets(tmp_path):
     r = run_cli("filter", "--db", tmp_path / "typo.db")
     assert r.returncode == 2 and "no store at" in r.stderr and "Traceback" not in r.stderr

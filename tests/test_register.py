@@ -115,6 +115,23 @@ def test_reduce_view_keeps_reference_and_is_seeded():
     assert reduce_view(v, 50, "00000001", 0) == list(range(30))
 
 
+def test_reduction_by_appearance_keeps_a_rare_condition():
+    """A demo-sized view: 56 daylight members around one look, 4 night members around
+    another, reduced to 24: a uniform draw keeps ~1.6 of the night; the appearance-stratified
+    reduction (4 groups taking turns, ~6 places each) keeps all of them."""
+    rng = np.random.default_rng(0)
+    day, night = rng.normal(size=16), rng.normal(size=16)
+    rare = {5, 12, 33, 58}
+    desc = np.array([(night if i in rare else day) + 0.05 * rng.normal(size=16)
+                     for i in range(60)])
+    v = ViewCluster(0, {i: None for i in range(60)})
+    kept = reduce_view(v, 24, "00000001", 0, desc)
+    assert len(kept) == 24 and 0 in kept and rare <= set(kept)
+    assert kept == reduce_view(v, 24, "00000001", 0, desc)  # seeded: the same every run
+    uniform = [len(rare & set(reduce_view(v, 24, f"{c:08d}", 0))) for c in range(50)]
+    assert np.mean(uniform) < 2
+
+
 def test_torchscript_global_model(tmp_path):
     torch = pytest.importorskip("torch")
     from trainer.global_model import load_global_model

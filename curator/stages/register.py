@@ -13,10 +13,11 @@ from pipeline.config import section, setting
 from pipeline.contact_sheet import write_png
 from pipeline.imageio import FULL, ImageError, read_gray
 from pipeline.register import EccConfig, prepare_reference, refine_pair
+from pipeline.register_robust import RobustConfig, register_by_prior, structure_image
 from pipeline.view_mask import MaskConfig, view_mask
 from pipeline.warp import warp_to_reference
 
-VERSION = 3  # bump when a code change alters this stage's results
+VERSION = 6  # bump when a code change alters this stage's results
 
 
 @dataclass(frozen=True)
@@ -25,6 +26,8 @@ class RegisterConfig:
 
     ecc: EccConfig = section(EccConfig)
     mask: MaskConfig = section(MaskConfig)
+    robust: RobustConfig = section(RobustConfig)  # a pair the intensity ECC refuses (night,
+    #                              fog) is tried on structure images from its feature warp
     on_failure: str = setting("view", choices=("view", "image"))  # "view": drop the whole
     #                              view (thesis); "image": drop only the failed images
     min_images: int = setting(10, lo=1)  # with on_failure="image", a view keeps at least this
@@ -46,11 +49,19 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file):
     results = [{"image_id": members[0].image_id, "H_refined": np.eye(3),
                 "ecc_rho": 1.0, "corner_err": 0.0, "status": "ok", "reason": None}]
     target = prepare_reference(ref, mask, cfg.ecc)
+    ref_s = None
     for m, g, H0 in zip(members[1:], grays[1:], Hs[1:]):
-        r = refine_pair(target, g, H0, cfg=cfg.ecc)
+        r, how = refine_pair(target, g, H0, cfg=cfg.ecc), None
+        if not r.ok and cfg.robust.enabled:
+            ref_s = structure_image(ref, cfg.robust) if ref_s is None else ref_s
+            # no mask: on structure images the sky is flat anyway, and the mask's holes made
+            # a demo night pair diverge (41 px off) that converges without it
+            r2 = register_by_prior(ref_s, g, [H0], None, cfg.robust)
+            if r2.ok:  # the figure kept says which test it passed
+                r, how = r2, f"structure ECC ρ {r2.rho:.3f} (intensity: {r.reason})"
         results.append({"image_id": m.image_id, "H_refined": r.H, "ecc_rho": r.rho,
-                        "corner_err": r.shift_px,
-                        "status": "ok" if r.ok else "failed", "reason": r.reason or None})
+                        "corner_err": r.shift_px, "status": "ok" if r.ok else "failed",
+                        "reason": how or r.reason or None})
     write_png(mask_file, mask)
     return results, None, mask_file
 
@@ -59,7 +70,8 @@ def _outcome(results, error, mask_file, cfg: RegisterConfig):
     if results is None:
         return [], {"status": "dropped", "registered": 0, "reason": error}
     failed = [r for r in results if r["status"] == "failed"]
-    rhos = [r["ecc_rho"] for r in results if r["status"] == "ok"]
+    # quality: the worst intensity correlation (structure correlations are on another scale)
+    rhos = [r["ecc_rho"] for r in results if r["status"] == "ok" and not r["reason"]]
     view = {"status": "auto", "reason": None, "registered": 1, "mask_path": mask_file,
             "n_images": len(results) - len(failed), "quality": min(rhos) if rhos else None}
     if failed and cfg.on_failure == "view":

@@ -15,9 +15,16 @@ from curator.workspace import load_features, save_features
 from pipeline.config import fingerprint, section
 from pipeline.imageio import FULL, ImageError, read_gray
 from pipeline.register import FeatureConfig, sift_features
-from pipeline.viewpoints import ViewpointConfig, greedy_viewpoints, reduce_view, typicality
+from pipeline.register_robust import RobustConfig
+from pipeline.viewpoints import (
+    ViewpointConfig,
+    greedy_viewpoints,
+    join_by_prior,
+    reduce_view,
+    typicality,
+)
 
-VERSION = 3  # bump when a code change alters this stage's results
+VERSION = 8  # bump when a code change alters this stage's results
 
 
 @dataclass(frozen=True)
@@ -26,11 +33,13 @@ class ViewsConfig:
 
     features: FeatureConfig = section(FeatureConfig)
     viewpoints: ViewpointConfig = section(ViewpointConfig)
+    robust: RobustConfig = section(RobustConfig)  # frames SIFT cannot match (night, fog)
+    #                              join the largest view from a static-camera prior
 
 
 def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, feature_dir):
     """Features (from the cache when present), greedy clusters, the kept view (a worker)."""
-    ids, feats, desc = [], [], []
+    ids, feats, desc, paths = [], [], [], []
     for (image_id, rel), d in zip(images, descriptors):
         path = os.path.join(feature_dir, f"{image_id}.npz")
         f = load_features(path)
@@ -43,16 +52,25 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
         ids.append(image_id)
         feats.append(f)
         desc.append(d)
+        paths.append(os.path.join(root, rel))
     clusters = greedy_viewpoints(feats, typicality(np.array(desc)) if desc else None,
                                  cfg.viewpoints)
+
+    def load(i):
+        try:
+            return read_gray(paths[i], FULL)
+        except ImageError:
+            return None
+
+    clusters, joined = join_by_prior(clusters, load, cfg.robust)
     min_size, size = cfg.viewpoints.sizes(len(images))
     views = []
     for rank, cl in enumerate(clusters):
         if len(cl.members) == 1:
             continue  # singletons (fog, rain, night) are counted, not stored
         keep = rank == 0 and len(cl.members) > min_size
-        chosen = reduce_view(cl, size, camera_id, cfg.viewpoints.seed) if keep \
-            else sorted(cl.members)
+        chosen = reduce_view(cl, size, camera_id, cfg.viewpoints.seed, np.array(desc)) \
+            if keep else sorted(cl.members)
         reason = None if keep else (
             f"not the largest view of its camera ({len(cl.members)} images)" if rank else
             f"only {len(cl.members)} images (needs more than {min_size})")
@@ -65,7 +83,7 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
                           for i in chosen]})
     singletons = sum(1 for cl in clusters if len(cl.members) == 1)
     return views, {"images": len(ids), "clusters": len(clusters), "singletons": singletons,
-                   "kept": sum(v["status"] == "auto" for v in views)}
+                   "kept": sum(v["status"] == "auto" for v in views), "joined": joined}
 
 
 def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
@@ -91,6 +109,7 @@ def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
     def summarize():
         s = store.stage_summaries("views")
         return {"cameras": len(s), "clusters": sum(x["clusters"] for x in s),
+                "joined_by_prior": sum(x.get("joined", 0) for x in s),
                 "singletons": sum(x["singletons"] for x in s),
                 "views_kept": sum(x["kept"] for x in s)}
 

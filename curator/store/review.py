@@ -165,6 +165,11 @@ class ReviewQueries:
                  "counts": json.loads(r["counts_json"] or "{}")}
                 for r in self._rows("SELECT * FROM exports ORDER BY id DESC")]
 
+    def exported_views(self, export_id: int) -> dict[int, int]:
+        """Patch sets per view of one export ({view id: sets})."""
+        return dict(self.db.execute("SELECT view_id, COUNT(*) FROM patch_sets WHERE "
+                                    "export_id = ? GROUP BY view_id", (export_id,)).fetchall())
+
     def decision_ids(self, view_ids: list[int]) -> list[int]:
         """Ids of the decisions on these views (what an export was based on)."""
         if not view_ids:

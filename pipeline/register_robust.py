@@ -1,0 +1,115 @@
+"""Registration that does not depend on daylight features (night, dusk, fog).
+
+SIFT matching of a night frame against a daylight reference fails (lit windows turn dark
+structure into bright blobs, the rest drowns in noise), and ECC on intensities does not
+converge: their signed contrast is inverted. What both images share is *where the edges are*.
+So both are turned into structure images — median-filtered (sensor noise), smoothed, gradient
+magnitude normalised by its local mean (so a frame 10x darker has the same edges) — and ECC
+aligns those, from a prior: the cameras are static, so identity or the homography of a
+time-near member of the view. Measured on the demo archive: correct night alignments reach a
+structure correlation of 0.38-0.6 within 0.6 px of the truth; wrong ones (other viewpoints of
+a switching camera, diverged runs) stay below 0.16 or move tens of pixels from the prior, so
+the acceptance is a correlation floor *and* a small movement from the prior.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from pipeline.config import setting
+from pipeline.register import (
+    Refinement,
+    corner_displacement,
+    normalise,
+    overlap,
+    resize_by,
+    scale_homography,
+)
+
+
+@dataclass(frozen=True)
+class RobustConfig:
+    """Settings of the illumination-robust registration (structure-image ECC from a prior)."""
+
+    enabled: bool = True          # try it for frames the daylight path refuses
+    min_rho: float = setting(0.35, lo=0, hi=1)  # accept with a structure correlation of at
+    #                              least this (wrong alignments measured below 0.16)
+    max_move_px: float = setting(8.0, lo=0)  # and corners moving at most this far from the
+    #                              prior (another viewpoint is tens of pixels away)
+    smooth_sigma: float = setting(1.5, lo=0.3, hi=8)  # Gaussian before the gradient
+    iterations: int = setting(50, lo=1)  # ECC iterations per level at most
+    det_range: tuple[float, float] = (0.8, 1.25)  # a sane scale change
+    min_overlap: float = setting(0.8, lo=0, hi=1)  # share of the reference inside the image
+
+
+# Pyramids tried in turn: a dark frame's coarse level sometimes diverges where a finer start
+# (or a coarser one) converges.
+_PYRAMIDS = ((0.25, 0.5, 1.0), (0.5, 1.0), (0.125, 0.25, 0.5, 1.0))
+
+
+def structure_image(gray: np.ndarray, cfg: RobustConfig = RobustConfig()) -> np.ndarray:
+    """Edges without their polarity or brightness: gradient magnitude of the denoised image,
+    divided by its local mean (float32, same size)."""
+    f = cv2.medianBlur(gray, 5).astype(np.float32)
+    f = cv2.GaussianBlur(f, (0, 0), cfg.smooth_sigma)
+    gx, gy = cv2.Sobel(f, cv2.CV_32F, 1, 0), cv2.Sobel(f, cv2.CV_32F, 0, 1)
+    m = cv2.magnitude(gx, gy)
+    # the median term keeps flat dark areas (night sky) from turning noise into edges
+    return m / (cv2.blur(m, (41, 41)) + 0.2 * float(np.median(m)) + 0.1)
+
+
+def _ecc(ref_s: np.ndarray, img_s: np.ndarray, H0: np.ndarray, mask, scales, cfg):
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.iterations, 1e-5)
+    H, rho = H0 / H0[2, 2], None
+    for s in scales:
+        m = None if mask is None else resize_by(mask, s, cv2.INTER_NEAREST)
+        W = scale_homography(H, s).astype(np.float32)
+        rho, W = cv2.findTransformECC(resize_by(ref_s, s), resize_by(img_s, s), W,
+                                      cv2.MOTION_HOMOGRAPHY, crit, m, 3)
+        H = scale_homography(W.astype(float), 1 / s)
+        H /= H[2, 2]
+    return float(rho), H
+
+
+def register_by_prior(ref_s: np.ndarray, img: np.ndarray, priors: list[np.ndarray],
+                      mask: np.ndarray | None = None,
+                      cfg: RobustConfig = RobustConfig()) -> Refinement:
+    """Align `img` (full-resolution grayscale) to a reference given as its structure image
+    `ref_s`, starting from each prior homography in turn (reference -> image); the first
+    accepted alignment wins, else the refusal of the best-correlated try."""
+    img_s = structure_image(img, cfg)
+    size = (ref_s.shape[1], ref_s.shape[0])
+    best = Refinement(False, None, None, None, "structure ECC did not converge")
+    tried = []
+    for H0 in priors:
+        H0 = H0 / H0[2, 2]
+        if any(corner_displacement(H0, T, size) < 1.0 for T in tried):
+            continue  # a static camera's priors are often the same start: try it once
+        tried.append(H0)
+        for scales in _PYRAMIDS:  # the next pyramid when one fails or diverges
+            try:
+                rho, H = _ecc(ref_s, img_s, H0, mask, scales, cfg)
+            except cv2.error:
+                continue
+            result = _accept(H, rho, H0, size, img.shape, cfg)
+            if result.ok:
+                return result
+            if best.rho is None or rho > best.rho:
+                best = result
+    return best
+
+
+def _accept(H, rho, H0, size, img_shape, cfg: RobustConfig) -> Refinement:
+    move = corner_displacement(H, H0, size)
+    N = normalise(size)
+    Hn = np.linalg.inv(N) @ H @ N
+    det = float(np.linalg.det(Hn[:2, :2] / Hn[2, 2]))
+    checks = [(rho >= cfg.min_rho, f"structure correlation {rho:.3f} < {cfg.min_rho}"),
+              (move <= cfg.max_move_px, f"moved {move:.1f} px from the prior"),
+              (cfg.det_range[0] <= det <= cfg.det_range[1], f"scale change {det:.2f}"),
+              (overlap(H, size, (img_shape[1], img_shape[0])) >= cfg.min_overlap,
+               "too little overlap")]
+    failed = [why for ok, why in checks if not ok]
+    return Refinement(not failed, H, rho, move, "; ".join(failed))

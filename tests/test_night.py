@@ -1,0 +1,68 @@
+"""Night frames on tiny generated cameras: a static camera's night frame joins its view and
+registers within 1 px of the truth; another camera's night frame, or a night frame of another
+viewpoint of a switching camera, is refused."""
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.register import FeatureConfig, corner_displacement, sift_features
+from pipeline.register_robust import register_by_prior, structure_image
+from pipeline.synth import _view_matrices, jitter_frame
+from pipeline.synth_render import CameraStyle, Conditions, ViewRenderer
+from pipeline.synth_scene import build_scene
+from pipeline.viewpoints import ViewpointConfig, greedy_viewpoints, join_by_prior
+
+W, H = 400, 300
+DAY, NIGHT = Conditions(12.0, 6, "clear"), Conditions(23.0, 6, "clear")
+
+
+def camera(seed: int, kind: str = "static"):
+    """(renderers of the camera's viewpoints, a frame function (view, conditions) -> gray)."""
+    rng = np.random.default_rng(seed)
+    margin = (int(W * 0.15), int(H * 0.15))
+    scene = build_scene(rng, H + 2 * margin[1], W + 2 * margin[0], horizon_frac=0.55)
+    views = [ViewRenderer(scene, m, (W, H), rng) for m in _view_matrices(rng, kind, W, H,
+                                                                           margin)]
+    style = CameraStyle(noise_sigma=2.0)
+
+    def frame(view: int, cond: Conditions) -> np.ndarray:
+        return cv2.cvtColor(views[view].render(cond, style, rng), cv2.COLOR_BGR2GRAY)
+    return views, frame
+
+
+def test_a_night_frame_registers_to_a_daylight_reference_within_a_pixel():
+    _, frame = camera(1)
+    ref, night = frame(0, DAY), frame(0, NIGHT)
+    assert night.mean() < 40  # really a night frame
+    shaken, H_true = jitter_frame(night, np.random.default_rng(3))
+    r = register_by_prior(structure_image(ref), shaken, [np.eye(3)])
+    assert r.ok, r.reason
+    assert corner_displacement(r.H, H_true, (W, H)) < 1.0
+
+
+def test_night_frames_of_another_camera_or_viewpoint_are_refused():
+    _, frame = camera(1)
+    ref_s = structure_image(frame(0, DAY))
+    _, other = camera(2)
+    assert not register_by_prior(ref_s, other(0, NIGHT), [np.eye(3)]).ok
+    views, switching = camera(5, "switching")
+    assert len(views) >= 2
+    ref_s = structure_image(switching(0, DAY))
+    assert not register_by_prior(ref_s, switching(1, NIGHT), [np.eye(3)]).ok
+    assert register_by_prior(ref_s, switching(0, NIGHT), [np.eye(3)]).ok
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_night_frames_join_their_static_cameras_view_but_not_anothers(seed):
+    _, frame = camera(seed)
+    _, other = camera(seed + 10)
+    grays = [frame(0, Conditions(9.0 + 0.5 * i, 6, "clear")) for i in range(8)]
+    grays += [frame(0, NIGHT), frame(0, Conditions(2.0, 6, "clear")), other(0, NIGHT)]
+    feats = [sift_features(g, FeatureConfig()) for g in grays]
+    views = greedy_viewpoints(feats, cfg=ViewpointConfig())
+    assert not {8, 9} <= set(views[0].members)  # features alone leave the night out
+    views, joined = join_by_prior(views, lambda i: grays[i])
+    assert {8, 9} <= set(views[0].members) and 10 not in views[0].members
+    assert joined >= 1
+    for i in (8, 9):  # static camera: the truth is the identity
+        assert corner_displacement(views[0].members[i].H, np.eye(3), (W, H)) < 1.0
