@@ -91,6 +91,19 @@ def views_store(small_archive, tmp_path_factory):
     return store, truth
 
 
+def register_strictly(store: Store, **settings) -> set[int]:
+    """Rerun `register` so that some members fail (intensity ρ >= 0.95, no structure path):
+    the small archive's views all register now, and the failure paths need failures.
+    Returns the ids of the views with a failed member."""
+    from curator.stages.register import RegisterConfig
+    from pipeline.register import EccConfig
+    from pipeline.register_robust import RobustConfig
+    run_stage(store, "register", RegisterConfig(ecc=EccConfig(min_rho=0.95),
+                                                robust=RobustConfig(enabled=False), **settings))
+    return {r["view_id"] for r in query(store, "SELECT view_id FROM view_images WHERE "
+                                               "status IN ('failed', 'dropped')")}
+
+
 @pytest.fixture
 def views_copy(views_store, tmp_path):
     """Path of a private copy of the registered small store (tests may change it)."""

@@ -7,6 +7,7 @@ import pytest
 from curator.decisions import DecisionError, decide, replay, restorable, undo
 from curator.stages.registry import run_stage
 from curator.store import Store
+from tests.conftest import register_strictly
 
 
 @pytest.fixture
@@ -72,9 +73,10 @@ def test_dropped_and_missing_views_cannot_be_decided(store):
 
 
 def test_a_view_dropped_by_registration_is_restored_without_its_failed_images(store):
+    register_strictly(store)
     failed = [v for v in store.views(status="dropped") if v.registered == 0
               and restorable(store, v)]
-    assert failed, "the seeded archive has views dropped for a failed image"
+    assert failed, "a strict correlation test drops views for a failed image"
     v = failed[0]
     ok = [m.image_id for m in store.view_members(v.id) if m.status == "ok"]
     assert restorable(store, v) == len(ok) < len(store.view_members(v.id))
@@ -83,7 +85,7 @@ def test_a_view_dropped_by_registration_is_restored_without_its_failed_images(st
     assert back.usable and back.n_images == len(ok) and back.reason is None
     assert v.id in reviewable(store)          # back in the queue, failed images left out
     assert decide(store, v.id, "accept", client="ann").status == "accepted"
-    run_stage(store, "register")              # a person's restore is never recomputed away
+    register_strictly(store)                  # a person's restore is never recomputed away
     assert store.view(v.id).status == "accepted"
     assert undo(store, v.id, "ann").status == "auto"      # the accept
     assert undo(store, v.id, "ann").status == "dropped"   # the restore: dropped again

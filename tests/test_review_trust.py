@@ -7,6 +7,7 @@ import pytest
 
 from curator.app import review
 from curator.app.services import open_services
+from tests.conftest import register_strictly
 from tests.test_app import free_port, launch_browser, require_browser
 
 
@@ -188,6 +189,7 @@ def test_a_dropped_view_offers_restore_and_the_strip_picks_an_image(live):
 
     from curator.decisions import restorable
     sv, url = live
+    register_strictly(sv.store)  # views dropped for a failed member
     dropped = next(v.id for v in sv.store.views(status="dropped") if restorable(sv.store, v))
     with sync_playwright() as p:
         page = launch_browser(p).new_page(viewport={"width": 1440, "height": 900})

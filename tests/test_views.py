@@ -9,7 +9,7 @@ from curator.previews import KINDS, preview
 from curator.report import views_report
 from curator.stages.registry import run_stage
 from curator.workspace import Workspace
-from tests.conftest import query
+from tests.conftest import query, register_strictly
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +50,10 @@ def test_registered_views_are_complete(views_store):
     for v in store.views(status="auto"):
         members = store.view_members(v.id)
         assert v.registered == 1 and v.mask_path
-        assert all(m.status == "ok" and m.ecc_rho >= 0.7 for m in members)
+        # each member passed one of the two tests: intensity ECC ρ >= 0.7, or (night, fog)
+        # the structure ECC, whose row says so
+        assert all(m.status == "ok" and (m.ecc_rho >= 0.7 or m.reason.startswith(
+            "structure ECC ρ")) for m in members)
         assert members[0].image_id == v.reference_image_id
 
 
@@ -86,23 +89,27 @@ def test_view_members_carry_their_homographies(views_store):
 
 
 def test_a_failed_image_drops_the_view_or_only_itself(views_store, tmp_path):
-    from curator.stages.register import RegisterConfig
     from curator.store import Store
     store, _ = views_store
-    failed_views = {r["view_id"] for r in query(
-        store, "SELECT view_id FROM view_images WHERE status = 'failed'")}
-    assert failed_views, "the seeded archive has dusk/night members that must fail"
+    strict = Store(str(tmp_path / "strict.db"))
+    store.backup(strict.path)
+    failed_views = register_strictly(strict)
+    assert failed_views, "a strict correlation test must fail some members"
     for vid in failed_views:
-        (v,) = store.views_by_id([vid])
+        (v,) = strict.views_by_id([vid])
         assert v.status == "dropped" and "registration failed" in v.reason
     copy = Store(str(tmp_path / "copy.db"))
     store.backup(copy.path)
-    run_stage(copy, "register", RegisterConfig(on_failure="image", min_images=5))
-    for v in copy.views_by_id(sorted(failed_views)):
+    register_strictly(copy, on_failure="image", min_images=5)
+    back = copy.views_by_id(sorted(failed_views))
+    assert any(v.status == "auto" for v in back)
+    for v in back:
         members = copy.view_members(v.id)
-        assert v.status == "auto" and v.n_images == sum(m.status == "ok"
-                                                               for m in members)
-        assert any(m.status == "dropped" for m in members)
+        ok = sum(m.status == "ok" for m in members)
+        assert any(m.status == "dropped" for m in members) and v.n_images == ok
+        # kept without its failed images, unless too few are left
+        assert (v.status, v.reason) == (("auto", None) if ok >= 5 else
+                                        ("dropped", f"only {ok} images registered"))
 
 
 def test_night_and_fog_frames_reach_the_registered_views(views_store):
