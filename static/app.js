@@ -77,8 +77,13 @@
     const mark = document.querySelector("#view-url [data-q]");
     return mark ? mark.getAttribute("data-q") + "#" + mark.getAttribute("data-v") : null;
   }
+  function painted() {  // the images of the view on screen are decoded, not just requested
+    return Array.from(document.querySelectorAll("#slider img, #single img"))
+      .filter(function (i) { return i.offsetParent !== null; })
+      .every(function (i) { return i.complete && i.naturalWidth > 0; });
+  }
   function onShown() {
-    if (busyUntil && shownToken() !== busyToken) busyUntil = 0;
+    if (busyUntil && shownToken() !== busyToken && painted()) busyUntil = 0;
     const mark = document.querySelector("#view-url [data-q]");
     if (!mark) return;
     const q = mark.getAttribute("data-q");
@@ -99,6 +104,7 @@
   });
   new MutationObserver(function () { onShown(); }).observe(document.documentElement,
     { childList: true, subtree: true, characterData: true });
+  document.addEventListener("load", onShown, true);  // an image decoded (load does not bubble)
 })();
 
 // The views grid (and the Train page's loss list) is one HTML payload; a click on a tile

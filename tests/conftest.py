@@ -1,6 +1,7 @@
 """Shared fixtures: a small seeded synthetic archive (generated once per session)."""
 from __future__ import annotations
 
+import json
 import os
 import sqlite3
 import sys
@@ -50,6 +51,41 @@ def dump(db_path: str, skip=("stage_runs",)) -> dict:
            if t not in skip}
     conn.close()
     return out
+
+
+def _close(a, b, tol: float) -> bool:
+    if isinstance(a, float) and isinstance(b, float):
+        return abs(a - b) <= tol
+    if isinstance(a, str) and isinstance(b, str) and a.startswith("[") and b.startswith("["):
+        try:
+            x, y = json.loads(a), json.loads(b)
+            return len(x) == len(y) and np.allclose(x, y, rtol=0, atol=tol)
+        except (ValueError, TypeError):
+            pass
+    return a == b
+
+
+def assert_same_stores(db_a: str, db_b: str, tol: float = 1e-4,
+                       skip=("stage_runs",)) -> None:
+    """Two stores hold the same rows (in key order), floats equal within `tol`.
+
+    The structure ECC (night frames) repeats only to ~1e-6 between processes (float32 SIMD
+    sums depend on how the arrays happen to be aligned), so a resumed run is compared to a
+    clean one within 1e-4 (px of the homographies' translation); all else must be equal."""
+    ca, cb = sqlite3.connect(db_a), sqlite3.connect(db_b)
+    tables = [r[0] for r in ca.execute(
+        "SELECT name FROM sqlite_master WHERE type='table' AND name NOT LIKE 'sqlite_%'")]
+    for t in tables:
+        if t in skip:
+            continue
+        ra = ca.execute(f"SELECT * FROM [{t}] ORDER BY 1, 2").fetchall()
+        rb = cb.execute(f"SELECT * FROM [{t}] ORDER BY 1, 2").fetchall()
+        assert len(ra) == len(rb), f"{t}: {len(ra)} rows != {len(rb)}"
+        for x, y in zip(ra, rb):
+            assert len(x) == len(y) and all(_close(a, b, tol) for a, b in zip(x, y)), \
+                f"{t}: {x} != {y}"
+    ca.close()
+    cb.close()
 
 
 def query(store: Store, sql: str, params=()) -> list[dict]:

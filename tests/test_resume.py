@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from tests.conftest import REPO, copy_db, dump, run_cli
+from tests.conftest import REPO, assert_same_stores, copy_db, run_cli
 
 # stage -> (stages run before it, SQL counting its finished units)
 STAGES = {
@@ -75,4 +75,4 @@ def test_sigkill_then_rerun_equals_clean_run(stage, small_archive, tmp_path):
         pytest.fail("could not interrupt the stage midway in 5 attempts")
     r = run_cli(*stage_args(stage, archive), "--db", killed, "--workers", "1")
     assert r.returncode == 0, r.stderr
-    assert dump(killed) == dump(clean)
+    assert_same_stores(killed, clean)

@@ -220,7 +220,9 @@ def test_pixel_baseline_ignores_gain_and_offset(files):
     assert d.shape == (20, 1024) and np.allclose(np.linalg.norm(d, axis=1), 1, atol=1e-5)
     dist = lambda a: np.linalg.norm(pixels_describe(a, "amos") - d, axis=1)  # noqa: E731
     assert dist(brighter).max() < 0.05  # rounding to uint8 only
-    assert dist(ps.flip(-1)).min() > 0.3
+    # a mirrored patch is another patch (median: a dark, nearly symmetric night patch can
+    # be close to its own mirror image)
+    assert np.median(dist(ps.flip(-1))) > 0.3
     assert 0.3 < amos_test(files[1], pixels_describe, max_sets=30) <= 1.0
 
 
