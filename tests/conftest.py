@@ -42,17 +42,6 @@ def jpeg_bytes(w=64, h=48, seed=0) -> bytes:
     return cv2.imencode(".jpg", img)[1].tobytes()
 
 
-def dump(db_path: str, skip=("stage_runs",)) -> dict:
-    """Every row of every table (for comparing two stores)."""
-    conn = sqlite3.connect(db_path)
-    tables = [r[0] for r in conn.execute(
-        "SELECT name FROM sqlite_master WHERE type='table' AND name NOT LIKE 'sqlite_%'")]
-    out = {t: sorted(map(repr, conn.execute(f"SELECT * FROM [{t}]"))) for t in tables
-           if t not in skip}
-    conn.close()
-    return out
-
-
 def _close(a, b, tol: float) -> bool:
     if isinstance(a, float) and isinstance(b, float):
         return abs(a - b) <= tol
@@ -66,14 +55,14 @@ def _close(a, b, tol: float) -> bool:
 
 
 def assert_same_stores(db_a: str, db_b: str, tol: float = 1e-4,
-                       skip=("stage_runs",)) -> None:
+                       skip=("stage_runs",), tables=None) -> None:
     """Two stores hold the same rows (in key order), floats equal within `tol`.
 
     The structure ECC (night frames) repeats only to ~1e-6 between processes (float32 SIMD
     sums depend on how the arrays happen to be aligned), so a resumed run is compared to a
     clean one within 1e-4 (px of the homographies' translation); all else must be equal."""
     ca, cb = sqlite3.connect(db_a), sqlite3.connect(db_b)
-    tables = [r[0] for r in ca.execute(
+    tables = tables or [r[0] for r in ca.execute(
         "SELECT name FROM sqlite_master WHERE type='table' AND name NOT LIKE 'sqlite_%'")]
     for t in tables:
         if t in skip:

@@ -22,7 +22,7 @@ from curator.stages.register import RegisterConfig
 from curator.stages.registry import run_stage
 from curator.store import Store
 from pipeline.config import ConfigError, from_dict
-from tests.conftest import REPO, copy_store, dump, query, run_cli
+from tests.conftest import REPO, assert_same_stores, copy_store, query, run_cli
 from tests.test_app import free_port
 
 
@@ -180,9 +180,7 @@ def test_a_frozen_worker_cannot_finish_a_job_taken_over(views_store, tmp_path):
                                                 "'register'"))  # A added no row of its own
     job = store.job(jid)
     assert job["state"] == "done" and job["worker"].endswith(f":{os.getpid()}")  # B's
-    mine, theirs = dump(db, skip=("stage_runs", "jobs")), dump(clean, skip=("stage_runs",))
-    for table in ("views", "view_images", "stage_state"):
-        assert mine[table] == theirs[table], table
+    assert_same_stores(db, clean, tables=("views", "view_images", "stage_state"))
 
 
 # -- 5. settings are what they claim to be ---------------------------------------------------
