@@ -47,7 +47,8 @@ def missing(ws: Workspace, size: int = SIZE) -> str:
 STRIP_COLUMNS = 10  # members per row of a view's strip sheet
 _BAR = 18  # px of the status bar under each strip cell
 _STATUS_BGR = {"ok": (60, 170, 60), "ref": (200, 120, 30), "failed": (50, 50, 210),
-               "dropped": (50, 50, 210), "excluded": (0, 170, 240)}
+               "dropped": (50, 50, 210), "excluded": (0, 170, 240),
+               "structure": (150, 60, 130)}  # registered on edges: night, dusk, fog
 
 
 def strip_sheet(ws: Workspace, view_id: int, cells: list[tuple[str, str | None, str, str]],

@@ -231,6 +231,21 @@ def test_grid_sorts_by_quality_both_ways_with_unregistered_views_last(sv, monkey
     assert q[len(known):] == [None] * (len(q) - len(known))  # never registered: last
 
 
+def test_the_strip_and_header_show_which_images_were_registered_on_edges(sv):
+    """Night/dusk/fog members (the structure-ECC path) get their own strip colour and count."""
+    hard = [(v.id, i) for v in sv.store.views() if v.usable
+            for i, m in enumerate(sv.store.view_members(v.id))
+            if m.status == "ok" and (m.reason or "").startswith("structure ECC")]
+    assert hard, "the small archive's night frames register on edges"
+    vid, i = hard[0]
+    w, h = strip_cell(review.STRIP_THUMB)
+    sheet = cv2.imread(review.strip(sv, vid))
+    bar = sheet[(i // STRIP_COLUMNS) * h + h - 4, (i % STRIP_COLUMNS) * w + w - 10]
+    assert tuple(int(c) for c in bar) == pytest.approx((150, 60, 130), abs=12)  # purple
+    n = sum(1 for v, _ in hard if v == vid)
+    assert f"{n} registered on edges" in review.view_header(sv, vid)
+
+
 def test_a_missing_image_never_breaks_the_review_page(sv, monkeypatch):
     from pipeline.imageio import ImageError
     vid = review.neighbour(sv, None, 1, "to review")

@@ -9,6 +9,7 @@ import time
 from curator.app.services import Services
 from curator.decisions import REASONS, DecisionError, decide, live, restorable, undo, version
 from curator.previews import preview, timelapse
+from curator.stages.register import STRUCTURE
 from curator.store import StoreError
 from curator.thumbnails import strip_index, strip_sheet
 from pipeline.imageio import ImageError
@@ -28,13 +29,18 @@ def view_header(sv: Services, view_id: int) -> str:
     v = sv.store.view(view_id)
     n_dec = len(live(sv.store.decisions(view_id)))
     reason = f" — *{v.reason}*" if v.reason else ""
-    # the worst correlation of all members, failed ones included: the figure that decided
-    rhos = [m.ecc_rho for m in sv.store.view_members(view_id) if m.ecc_rho is not None]
+    members = sv.store.view_members(view_id)
+    # the worst intensity correlation of all members, failed ones included: the figure that
+    # decided (members registered on edges have a correlation of another kind)
+    rhos = [m.ecc_rho for m in members if m.ecc_rho is not None and _bar(m) != "structure"]
     worst = min(rhos) if rhos else None
+    hard = sum(_bar(m) == "structure" for m in members)
+    on_edges = f"; {hard} registered on edges: night, dusk, fog" if hard else ""
     return (f"### View {v.id} · camera {v.camera_id}\n"
             f"**{STATUS_LABELS.get(v.status, v.status)}**{reason} · split **{v.split}** · "
             f"{v.n_images} images "
-            f"(of {v.n_found} found) · worst ρ {_fmt(worst, '.3f')} · "
+            f"(of {v.n_found} found{on_edges})"
+            f" · worst ρ {_fmt(worst, '.3f')} · "
             f"{n_dec} decision(s) in effect")
 
 
@@ -71,10 +77,18 @@ def strip(sv: Services, view_id: int, size: int = STRIP_THUMB) -> str:
     """Every image of the view in one sheet (reference first), each with a bar coloured by
     its status and its correlation (a click on it: `strip_member`)."""
     ref_id = sv.store.view(view_id).reference_image_id
-    cells = [(m.file, m.sha1, "ref" if m.image_id == ref_id else m.status,
-              "ref" if m.image_id == ref_id else f"{m.status} {_fmt(m.ecc_rho)}")
+    cells = [(m.file, m.sha1, "ref" if m.image_id == ref_id else _bar(m),
+              "ref" if m.image_id == ref_id else
+              f"{'edges' if _bar(m) == 'structure' else m.status} {_fmt(m.ecc_rho)}")
              for m in sv.store.view_members(view_id)]
     return strip_sheet(sv.workspace, view_id, cells, size)
+
+
+def _bar(m) -> str:
+    """A member's strip colour: its status, or "structure" for one registered on edges
+    (the illumination-robust path: night, dusk, fog), so a view's condition mix shows."""
+    return "structure" if m.status == "ok" and (m.reason or "").startswith(STRUCTURE) \
+        else m.status
 
 
 def strip_member(sv: Services, view_id: int, click_xy, size: int = STRIP_THUMB) -> int:

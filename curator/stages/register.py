@@ -18,6 +18,7 @@ from pipeline.view_mask import MaskConfig, view_mask
 from pipeline.warp import warp_to_reference
 
 VERSION = 6  # bump when a code change alters this stage's results
+STRUCTURE = "structure ECC"  # how a member registered on edges (night, dusk, fog) is marked
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,7 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file):
             # a demo night pair diverge (41 px off) that converges without it
             r2 = register_by_prior(ref_s, g, [H0], None, cfg.robust)
             if r2.ok:  # the figure kept says which test it passed
-                r, how = r2, f"structure ECC ρ {r2.rho:.3f} (intensity: {r.reason})"
+                r, how = r2, f"{STRUCTURE} ρ {r2.rho:.3f} (intensity: {r.reason})"
         results.append({"image_id": m.image_id, "H_refined": r.H, "ecc_rho": r.rho,
                         "corner_err": r.shift_px, "status": "ok" if r.ok else "failed",
                         "reason": how or r.reason or None})
