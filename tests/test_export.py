@@ -34,11 +34,15 @@ def test_files_and_manifest(exported):
         images = [f for f in files if f.endswith(".jpg")]
         homs = [f for f in files if "." not in f]
         assert len(homs) == len(images) - 1  # every non-reference image has its H
+        assert v["images"] == len(images) and 0 <= v["on_edges"] < len(images)
         H = np.loadtxt(os.path.join(folder, homs[0]))
         assert H.shape == (3, 3) and abs(H[2, 2] - 1) < 1e-9
         assert os.path.exists(os.path.join(r.summary["path"], "Masks", f"{name}.png"))
     n_sets = query(store, "SELECT COUNT(*) AS n FROM patch_sets")[0]["n"]
     assert n_sets == m["counts"]["train_sets"] + m["counts"]["test_sets"]
+    # the light mix: images registered on edges (night, dusk, fog), per split and view
+    assert m["counts"]["train_images_on_edges"] + m["counts"]["test_images_on_edges"] == \
+        sum(v["on_edges"] for v in m["views"].values()) > 0
 
 
 def test_sets_correspond_under_the_true_homographies(exported):

@@ -21,6 +21,7 @@ import numpy as np
 
 from curator.roots import forbidden_target
 from curator.stages.base import Input, Stage, StageContext, StageResult
+from curator.stages.register import STRUCTURE
 from curator.store import Store, View, ViewMember
 from curator.workspace import Workspace
 from pipeline.config import ConfigError, section, setting, to_dict
@@ -203,12 +204,17 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
                            sets_rows, ctx.progress)
     n_test = _write_split(store, ctx.workspace, test, names, cfg, rng, True, partial,
                           sets_rows, ctx.progress)
+    mix = {v.id: _light_mix(store, v.id) for v in train + test}
     counts = {"train_views": len(train), "test_views": len(test), "train_sets": n_train,
-              "test_sets": n_test}
+              "test_sets": n_test,
+              # images whose patches show night, dusk or fog (registered on edges)
+              "train_images_on_edges": sum(mix[v.id]["on_edges"] for v in train),
+              "test_images_on_edges": sum(mix[v.id]["on_edges"] for v in test)}
     manifest = {"format": MANIFEST_FORMAT, "note": note, "config": to_dict(cfg),
                 "counts": counts,
                 "views": {names[v.id]: {"view_id": v.id, "camera": v.camera_id,
-                                        "split": "test" if v in test else "train"}
+                                        "split": "test" if v in test else "train",
+                                        **mix[v.id]}
                           for v in train + test},
                 "decisions_used": store.decision_ids([v.id for v in train + test]),
                 "files": {os.path.relpath(p, partial): _sha256(p)
@@ -220,7 +226,18 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
     return StageResult(len(train) + len(test), len(train) + len(test),
                        {"path": out, **counts, "note": note},
                        f"{n_train} train sets from {len(train)} views, {n_test} test sets "
-                       f"from {len(test)} views -> {out}\n  {note}")
+                       f"from {len(test)} views -> {out}\n  images registered on edges "
+                       f"(night, dusk, fog): {counts['train_images_on_edges']} train, "
+                       f"{counts['test_images_on_edges']} test\n  {note}")
+
+
+def _light_mix(store: Store, view_id: int) -> dict:
+    """A view's exported images, and how many of them were registered on edges (the
+    illumination-robust path of `register`: night, dusk, fog); every patch set holds one
+    patch per image, so this is each set's share of hard light too."""
+    ok = [m for m in store.view_members(view_id) if m.status == "ok"]
+    return {"images": len(ok),
+            "on_edges": sum((m.reason or "").startswith(STRUCTURE) for m in ok)}
 
 
 def _check_target(store: Store, out: str, overwrite: bool) -> None:
