@@ -229,15 +229,25 @@ def refine_pair(ref: np.ndarray | EccTarget, img: np.ndarray, H0: np.ndarray,
     except cv2.error as exc:
         msg = "did not converge" if "converge" in str(exc) else str(exc).strip().splitlines()[-1]
         return Refinement(False, None, None, None, f"ECC failed: {msg}")
-    ref_size = target.size
-    shift = corner_displacement(H, H0 / H0[2, 2], ref_size)
+    return judge(H, float(rho), H0 / H0[2, 2], target.size, img.shape, min_rho=cfg.min_rho,
+                 max_move=cfg.max_shift_px, det_range=cfg.det_range,
+                 min_overlap=cfg.min_overlap, what="correlation", start="the feature warp")
+
+
+def judge(H: np.ndarray, rho: float, H0: np.ndarray, ref_size: tuple[int, int], img_shape,
+          *, min_rho: float, max_move: float, det_range: tuple[float, float],
+          min_overlap: float, what: str, start: str) -> Refinement:
+    """The acceptance tests of a converged alignment (converging is not success: unrelated
+    pairs converge too): correlation, corner movement from the start `H0`, a sane scale
+    change and overlap with the image (`img_shape`: its array shape)."""
+    move = corner_displacement(H, H0, ref_size)
     N = normalise(ref_size)
     Hn = np.linalg.inv(N) @ H @ N
     det = float(np.linalg.det(Hn[:2, :2] / Hn[2, 2]))
-    checks = [(rho >= cfg.min_rho, f"correlation {rho:.3f} < {cfg.min_rho}"),
-              (shift <= cfg.max_shift_px, f"moved {shift:.1f} px from the feature warp"),
-              (cfg.det_range[0] <= det <= cfg.det_range[1], f"scale change {det:.2f}"),
-              (overlap(H, ref_size, (img.shape[1], img.shape[0])) >= cfg.min_overlap,
+    checks = [(rho >= min_rho, f"{what} {rho:.3f} < {min_rho}"),
+              (move <= max_move, f"moved {move:.1f} px from {start}"),
+              (det_range[0] <= det <= det_range[1], f"scale change {det:.2f}"),
+              (overlap(H, ref_size, (img_shape[1], img_shape[0])) >= min_overlap,
                "too little overlap")]
     failed = [why for ok, why in checks if not ok]
-    return Refinement(not failed, H, float(rho), shift, "; ".join(failed))
+    return Refinement(not failed, H, rho, move, "; ".join(failed))

@@ -22,8 +22,7 @@ from pipeline.config import setting
 from pipeline.register import (
     Refinement,
     corner_displacement,
-    normalise,
-    overlap,
+    judge,
     resize_by,
     scale_homography,
 )
@@ -102,14 +101,6 @@ def register_by_prior(ref_s: np.ndarray, img: np.ndarray, priors: list[np.ndarra
 
 
 def _accept(H, rho, H0, size, img_shape, cfg: RobustConfig) -> Refinement:
-    move = corner_displacement(H, H0, size)
-    N = normalise(size)
-    Hn = np.linalg.inv(N) @ H @ N
-    det = float(np.linalg.det(Hn[:2, :2] / Hn[2, 2]))
-    checks = [(rho >= cfg.min_rho, f"structure correlation {rho:.3f} < {cfg.min_rho}"),
-              (move <= cfg.max_move_px, f"moved {move:.1f} px from the prior"),
-              (cfg.det_range[0] <= det <= cfg.det_range[1], f"scale change {det:.2f}"),
-              (overlap(H, size, (img_shape[1], img_shape[0])) >= cfg.min_overlap,
-               "too little overlap")]
-    failed = [why for ok, why in checks if not ok]
-    return Refinement(not failed, H, rho, move, "; ".join(failed))
+    return judge(H, rho, H0, size, img_shape, min_rho=cfg.min_rho, max_move=cfg.max_move_px,
+                 det_range=cfg.det_range, min_overlap=cfg.min_overlap,
+                 what="structure correlation", start="the prior")
