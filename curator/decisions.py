@@ -1,8 +1,7 @@
 """Manual review decisions (thesis: "Manual Pruning"): accept, reject with a reason, choose the
-train/test split, drop or restore single images, restore a view the pipeline dropped,
-undo. Every action is appended to the
-`decisions` table at once; a view's reviewed state is always the replay of that log, so an
-undo is just another row and nothing is ever overwritten."""
+train/test split, drop or restore single images, restore a view the pipeline dropped, undo.
+Every action is appended to the `decisions` table at once; a view's reviewed state is always
+the replay of that log, so an undo is just another row and nothing is ever overwritten."""
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -59,14 +59,14 @@ def strip_sheet(ws: Workspace, view_id: int, cells: list[tuple[str, str | None, 
     (50 requests per key press made the server the bottleneck)."""
     key = hashlib.sha1(repr((size, cells)).encode()).hexdigest()[:16]
     out = ws.preview_file(view_id, f"strip-{key}.jpg")
-    cw, ch = strip_cell(size)
-    ch, bar = ch - _BAR, _BAR
+    cw, cell_h = strip_cell(size)
+    ch = cell_h - _BAR  # the thumbnail's part of a cell
     if not os.path.exists(out):
         cols = min(STRIP_COLUMNS, max(1, len(cells)))
         rows = max(1, -(-len(cells) // cols))
-        sheet = np.full((rows * (ch + bar), cols * cw, 3), 245, np.uint8)
+        sheet = np.full((rows * cell_h, cols * cw, 3), 245, np.uint8)
         for i, (src, sha1, status, label) in enumerate(cells):
-            x, y = (i % cols) * cw, (i // cols) * (ch + bar)
+            x, y = (i % cols) * cw, (i // cols) * cell_h
             img = cv2.imread(thumbnail(ws, src, sha1, size) or missing(ws, size))
             if img is not None:
                 s = min(cw / img.shape[1], ch / img.shape[0])
@@ -74,7 +74,7 @@ def strip_sheet(ws: Workspace, view_id: int, cells: list[tuple[str, str | None, 
                 img = cv2.resize(img, wh, interpolation=cv2.INTER_AREA)
                 oy, ox = (ch - img.shape[0]) // 2, (cw - img.shape[1]) // 2
                 sheet[y + oy:y + oy + img.shape[0], x + ox:x + ox + img.shape[1]] = img
-            cv2.rectangle(sheet, (x, y + ch), (x + cw - 2, y + ch + bar - 2),
+            cv2.rectangle(sheet, (x, y + ch), (x + cw - 2, y + cell_h - 2),
                           _STATUS_BGR.get(status, (150, 150, 150)), -1)
             cv2.putText(sheet, label[:18], (x + 4, y + ch + 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
                         (255, 255, 255), 1, cv2.LINE_AA)

@@ -7,9 +7,10 @@ So both are turned into structure images — median-filtered (sensor noise), smo
 magnitude normalised by its local mean (so a frame 10x darker has the same edges) — and ECC
 aligns those, from a prior: the cameras are static, so identity or the homography of a
 time-near member of the view. Measured on the demo archive: correct night alignments reach a
-structure correlation of 0.38-0.6 within 0.6 px of the truth; wrong ones (other viewpoints of
-a switching camera, diverged runs) stay below 0.16 or move tens of pixels from the prior, so
-the acceptance is a correlation floor *and* a small movement from the prior.
+structure correlation of 0.38 and more within 0.6 px of the truth; wrong ones (other
+viewpoints of a switching camera, diverged runs) stay below 0.13 and move tens of pixels from
+the prior. A variant without the median filter let one other viewpoint converge at 0.94,
+104 px away, so the acceptance is a correlation floor *and* a small movement from the prior.
 """
 from __future__ import annotations
 
@@ -59,21 +60,21 @@ def structure_image(gray: np.ndarray, cfg: RobustConfig = RobustConfig()) -> np.
     return m / (cv2.blur(m, (41, 41)) + 0.2 * float(np.median(m)) + 0.1)
 
 
-def _ecc(ref_s: np.ndarray, img_s: np.ndarray, H0: np.ndarray, mask, scales, cfg):
+def _ecc(ref_s: np.ndarray, img_s: np.ndarray, H0: np.ndarray, scales, cfg):
+    # no mask: on structure images the sky is flat anyway, and a view mask's holes made a
+    # demo night pair diverge (41 px off) that converges without it
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.iterations, 1e-5)
     H, rho = H0 / H0[2, 2], None
     for s in scales:
-        m = None if mask is None else resize_by(mask, s, cv2.INTER_NEAREST)
         W = scale_homography(H, s).astype(np.float32)
         rho, W = cv2.findTransformECC(resize_by(ref_s, s), resize_by(img_s, s), W,
-                                      cv2.MOTION_HOMOGRAPHY, crit, m, 3)
+                                      cv2.MOTION_HOMOGRAPHY, crit, None, 3)
         H = scale_homography(W.astype(float), 1 / s)
         H /= H[2, 2]
     return float(rho), H
 
 
 def register_by_prior(ref_s: np.ndarray, img: np.ndarray, priors: list[np.ndarray],
-                      mask: np.ndarray | None = None,
                       cfg: RobustConfig = RobustConfig()) -> Refinement:
     """Align `img` (full-resolution grayscale) to a reference given as its structure image
     `ref_s`, starting from each prior homography in turn (reference -> image); the first
@@ -89,18 +90,15 @@ def register_by_prior(ref_s: np.ndarray, img: np.ndarray, priors: list[np.ndarra
         tried.append(H0)
         for scales in _PYRAMIDS:  # the next pyramid when one fails or diverges
             try:
-                rho, H = _ecc(ref_s, img_s, H0, mask, scales, cfg)
+                rho, H = _ecc(ref_s, img_s, H0, scales, cfg)
             except cv2.error:
                 continue
-            result = _accept(H, rho, H0, size, img.shape, cfg)
+            result = judge(H, rho, H0, size, img.shape, min_rho=cfg.min_rho,
+                           max_move=cfg.max_move_px, det_range=cfg.det_range,
+                           min_overlap=cfg.min_overlap, what="structure correlation",
+                           start="the prior")
             if result.ok:
                 return result
             if best.rho is None or rho > best.rho:
                 best = result
     return best
-
-
-def _accept(H, rho, H0, size, img_shape, cfg: RobustConfig) -> Refinement:
-    return judge(H, rho, H0, size, img_shape, min_rho=cfg.min_rho, max_move=cfg.max_move_px,
-                 det_range=cfg.det_range, min_overlap=cfg.min_overlap,
-                 what="structure correlation", start="the prior")

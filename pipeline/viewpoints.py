@@ -114,7 +114,7 @@ def join_by_prior(views: list[ViewCluster], load_gray: Callable[[int], np.ndarra
                 continue
             near = sorted(kept, key=lambda j: (abs(j - i), j))[:2]
             priors = [np.eye(3)] + [main.members[j].H for j in near]
-            r = register_by_prior(ref_s, gray, priors, None, cfg)
+            r = register_by_prior(ref_s, gray, priors, cfg)
             if r.ok:
                 main.members[i] = PairMatch(r.H, 0, 0, sad_to_identity(r.H, size),
                                             corner_displacement(r.H, np.eye(3), size))

@@ -44,12 +44,13 @@ def view_header(sv: Services, view_id: int) -> str:
             f"{n_dec} decision(s) in effect")
 
 
-def dropped_note(sv: Services, view_id: int) -> str:
-    """For a view the pipeline dropped: why, and what would bring it back (there is nothing
-    to accept or reject on it); "" for any other view."""
+def dropped_note(sv: Services, view_id: int) -> tuple[str, bool]:
+    """For a view the pipeline dropped: why, what would bring it back (there is nothing to
+    accept or reject on it), and whether a reviewer may restore it; ("", False) for any
+    other view."""
     v = sv.store.view(view_id)
     if v is None or v.status != "dropped":
-        return ""
+        return "", False
     n = restorable(sv.store, v)
     if n:
         fix = (f"**Restore view** keeps its {n} registered images (the failed ones stay out) "
@@ -59,13 +60,7 @@ def dropped_note(sv: Services, view_id: int) -> str:
                "(`--set on_failure=image`, `--set ecc.min_rho=...`)")
     else:
         fix = "it was never registered: it is not the largest view of its camera, or too small"
-    return f"**Dropped by the pipeline** — {v.reason or 'no reason recorded'}. {fix}."
-
-
-def can_restore(sv: Services, view_id: int | None) -> bool:
-    """Whether the view on screen is a dropped view a reviewer may restore."""
-    v = None if view_id is None else sv.store.view(view_id)
-    return v is not None and restorable(sv.store, v) > 0
+    return f"**Dropped by the pipeline** — {v.reason or 'no reason recorded'}. {fix}.", n > 0
 
 
 def view_version(sv: Services, view_id: int | None) -> int | None:
@@ -77,10 +72,12 @@ def strip(sv: Services, view_id: int, size: int = STRIP_THUMB) -> str:
     """Every image of the view in one sheet (reference first), each with a bar coloured by
     its status and its correlation (a click on it: `strip_member`)."""
     ref_id = sv.store.view(view_id).reference_image_id
-    cells = [(m.file, m.sha1, "ref" if m.image_id == ref_id else _bar(m),
-              "ref" if m.image_id == ref_id else
-              f"{'edges' if _bar(m) == 'structure' else m.status} {_fmt(m.ecc_rho)}")
-             for m in sv.store.view_members(view_id)]
+    cells = []
+    for m in sv.store.view_members(view_id):
+        bar = "ref" if m.image_id == ref_id else _bar(m)
+        label = "ref" if bar == "ref" else \
+            f"{'edges' if bar == 'structure' else m.status} {_fmt(m.ecc_rho)}"
+        cells.append((m.file, m.sha1, bar, label))
     return strip_sheet(sv.workspace, view_id, cells, size)
 
 

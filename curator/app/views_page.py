@@ -76,7 +76,8 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
                     gr.update(visible=False), gr.update(visible=False), gr.update(visible=True))
         p = review.view_page(sv, vid, idx, how)
         history = history if history[-1:] == [vid] else (history + [vid])[-200:]
-        version, why_dropped = review.view_version(sv, vid), review.dropped_note(sv, vid)
+        version = review.view_version(sv, vid)
+        why_dropped, can_restore = review.dropped_note(sv, vid)
         marker = (f'<span data-q="view={vid}&image={p["index"]}&overlay={how}" '
                   f'data-v="{version}"></span>')
         return (p["header"], p["strip"], p["figures"],
@@ -84,7 +85,7 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
                 gr.update(value=p["image"], visible=p["image"] is not None),
                 p["mask"], p["log"], p["index"], {"view": vid, "version": version}, history,
                 marker, gr.update(value=why_dropped, visible=bool(why_dropped)),
-                gr.update(visible=review.can_restore(sv, vid)),
+                gr.update(visible=can_restore),
                 gr.update(visible=not why_dropped))  # nothing to accept on a dropped view
 
     shown_out = [header, strip, figures, slider, single, mask, log, index, shown, seen, url_state,

@@ -55,9 +55,7 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file):
         r, how = refine_pair(target, g, H0, cfg=cfg.ecc), None
         if not r.ok and cfg.robust.enabled:
             ref_s = structure_image(ref, cfg.robust) if ref_s is None else ref_s
-            # no mask: on structure images the sky is flat anyway, and the mask's holes made
-            # a demo night pair diverge (41 px off) that converges without it
-            r2 = register_by_prior(ref_s, g, [H0], None, cfg.robust)
+            r2 = register_by_prior(ref_s, g, [H0], cfg.robust)
             if r2.ok:  # the figure kept says which test it passed
                 r, how = r2, f"{STRUCTURE} ρ {r2.rho:.3f} (intensity: {r.reason})"
         results.append({"image_id": m.image_id, "H_refined": r.H, "ecc_rho": r.rho,

@@ -116,8 +116,8 @@ class ReviewQueries:
 
         `make_row(history)` builds the new row from the view's decisions so far (None: no-op);
         `fold(history)` derives {status, reason, split, excluded, registered (None: leave
-        it)} from all of them. Because
-        both run under the write lock, two tabs deciding at once cannot lose a decision.
+        it)} from all of them. Because both run under the write lock, two tabs deciding at
+        once cannot lose a decision.
         """
         with self.write() as db:
             history = self.decisions(view_id)
