@@ -15,6 +15,11 @@ from curator.store import Store
 from curator.thumbnails import STRIP_COLUMNS, strip_cell
 from tests.conftest import query
 
+# the next view is on screen and its images decoded (when static/app.js re-arms the keys)
+PAINTED = """() => { const imgs = Array.from(document.querySelectorAll('#slider img, #single img'))
+    .filter(i => i.offsetParent !== null);
+  return imgs.length > 0 && imgs.every(i => i.complete && i.naturalWidth > 0); }"""
+
 
 @pytest.fixture
 def sv(views_copy):
@@ -151,6 +156,8 @@ def test_review_in_the_browser(server, tmp_path):
         page.keyboard.press("r")
         expect(page.locator("#message")).to_contain_text(f"View {second} rejected (sky")
         expect(page.locator("#view-header")).not_to_contain_text(f"View {second} ")
+        # keys wait until the next view's images are decoded: so does the reviewer
+        page.wait_for_function(PAINTED)
         page.keyboard.press("u")  # my last decision, though the next view is on screen
         expect(page.locator("#message")).to_contain_text(f"Undone: view {second}")
 
