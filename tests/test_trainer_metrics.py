@@ -53,6 +53,20 @@ def test_matches_plain_implementation_on_random_data():
         assert matching_ap(a, b) == pytest.approx(plain_ap(a, b), abs=1e-12)
 
 
+def test_duplicated_descriptors_rank_like_hpatches_benchmark():
+    # quantised descriptors repeat rows: exact zero distances and ties must stay exact (the
+    # a^2 + b^2 - 2ab shortcut turned them into noise and moved AP by up to 0.07 here)
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        base = rng.normal(size=(20, 16)).astype(np.float32)
+        base /= np.linalg.norm(base, axis=1, keepdims=True)
+        a = base[rng.integers(0, 20, 60)]
+        b = a.copy()
+        b[rng.random(60) < 0.3] = base[rng.integers(0, 20)]
+        assert matching_ap(a, b) == pytest.approx(
+            plain_ap(a.astype(np.float64), b.astype(np.float64)), abs=1e-12)
+
+
 def test_amos_test_map_averages_pairs():
     rng = np.random.default_rng(1)
     base = rng.normal(size=(40, 1, 16))

@@ -5,9 +5,21 @@ from __future__ import annotations
 import numpy as np
 
 
-def _distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    d2 = (a * a).sum(1)[:, None] + (b * b).sum(1)[None] - 2 * a @ b.T
-    return np.sqrt(np.maximum(d2, 0))
+def nearest(query: np.ndarray, database: np.ndarray, block: int = 1024
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Per query row, the index of its nearest database row (the first on ties) and the
+    Euclidean distance to it, computed exactly as sqrt(sum((q - d)^2)) like
+    hpatches-benchmark's cdist: the a² + b² - 2ab shortcut turns exact zeros (duplicated
+    descriptors) into ~1e-8 noise that re-orders tied queries. In row blocks, so memory stays
+    block x N."""
+    from scipy.spatial.distance import cdist  # scikit-learn's dependency
+    nn = np.empty(len(query), np.int64)
+    dist = np.empty(len(query), np.float64)
+    for s in range(0, len(query), block):
+        D = cdist(query[s:s + block], database, "euclidean")
+        nn[s:s + block] = D.argmin(axis=1)
+        dist[s:s + block] = D[np.arange(len(D)), nn[s:s + block]]
+    return nn, dist
 
 
 def matching_ap(query: np.ndarray, database: np.ndarray) -> float:
@@ -18,9 +30,8 @@ def matching_ap(query: np.ndarray, database: np.ndarray) -> float:
     if n == 0 or query.shape != database.shape:
         raise ValueError(f"need two (N > 0, d) arrays of equal shape, got {query.shape} and "
                          f"{database.shape}")
-    D = _distances(query.astype(np.float64), database.astype(np.float64))
-    nn = D.argmin(axis=1)
-    order = np.argsort(D[np.arange(n), nn], kind="stable")
+    nn, dist = nearest(query.astype(np.float64), database.astype(np.float64))
+    order = np.argsort(dist, kind="stable")
     correct = (nn == np.arange(n))[order]
     tp = np.cumsum(correct)
     fp = np.cumsum(~correct)
