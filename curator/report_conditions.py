@@ -11,8 +11,8 @@ from pipeline.register import corner_displacement
 
 CONDITIONS = ("clear", "overcast", "rain", "snow", "fog", "dusk", "night")
 WEATHER = ("overcast", "rain", "snow", "fog")
-COLUMNS = ("frames", "other_viewpoint", "representatives", "in_kept_view", "registered",
-           "exported")
+STEPS = ("representatives", "in_kept_view", "registered", "exported")  # each loses frames
+COLUMNS = ("frames", "no_view", "other_viewpoint") + STEPS
 
 
 def conditions_of(flags: list[str]) -> list[str]:
@@ -50,10 +50,12 @@ def _camera(store: Store, camera_id: str, timgs: dict, exported: dict) -> dict:
 
 def condition_funnel(store: Store, truth: dict) -> dict[str, dict]:
     """Per condition, the counts of `COLUMNS` over frames whose scene is visible (truth
-    `visible`, true when absent), `recall` = registered / frames of the kept viewpoint
-    (`other_viewpoint`: frames of a switching camera's other viewpoints, which the thesis'
-    one-view-per-camera rule leaves out whatever their condition), and the registration
-    error of those frames against the truth (median, p95, px)."""
+    `visible`, true when absent), `recall` = registered / frames of the kept viewpoint, and the
+    registration error of those frames against the truth (median, p95, px). Two columns hold
+    the frames the thesis' one-view-per-camera rule leaves out whatever their condition:
+    `no_view`, frames of a camera none of whose viewpoints is large enough to be its view
+    (e.g. a camera switching between three), and `other_viewpoint`, frames of a switching
+    camera's other viewpoints."""
     rows = {c: dict.fromkeys(COLUMNS, 0) for c in CONDITIONS}
     errors = {c: [] for c in CONDITIONS}
     exports = store.exports()
@@ -69,13 +71,14 @@ def condition_funnel(store: Store, truth: dict) -> dict[str, dict]:
             for c in conditions_of(t["flags"]):
                 row = rows[c]
                 row["frames"] += 1
+                row["no_view"] += sets["view"] is None
                 row["other_viewpoint"] += sets["view"] is not None and t["view"] != sets["view"]
-                for col in COLUMNS[2:]:
+                for col in STEPS:
                     row[col] += im["id"] in sets[col]
                 if im["id"] in sets["err"]:
                     errors[c].append(sets["err"][im["id"]])
     for c, row in rows.items():
-        n = row["frames"] - row["other_viewpoint"]
+        n = row["frames"] - row["no_view"] - row["other_viewpoint"]
         row["recall"] = row["registered"] / n if n else None
         e = errors[c]
         row["err_median_px"] = float(np.median(e)) if e else None

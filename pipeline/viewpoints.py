@@ -128,16 +128,20 @@ def join_by_prior(views: list[ViewCluster], load_gray: Callable[[int], np.ndarra
 
 
 def reduce_view(view: ViewCluster, size: int, camera_id: str, seed: int,
-                descriptors: np.ndarray | None = None, strata: int = 4) -> list[int]:
+                descriptors: np.ndarray | None = None, brightness: np.ndarray | None = None,
+                strata: int = 4) -> list[int]:
     """Member indices kept when reducing `view` to `size` images (reference included).
 
     Without `descriptors`: a seeded uniform draw (the thesis). With them (per image index,
     global appearance), the choice keeps appearance diversity, which is what the view is for:
-    the members are grouped into `strata` appearance groups (K-means, seeded) and the groups
-    take turns; each turn takes the group's member farthest from everything chosen so far.
-    A uniform draw of 24 of 60 drops ~55 % of every rare condition; on the demo this keeps
-    94 % of the night, 83 % of the dusk and 94 % of the fog frames that reached the view
-    (8 groups: 82 / 80 / 100 %; one group per place to fill was worse for night)."""
+    the members are grouped into `strata` groups and the groups take turns; each turn takes
+    the group's member farthest (in descriptor space) from everything chosen so far. The
+    groups are illumination levels (1-D K-means on log mean grey) when `brightness` (mean grey
+    per image index) is given, appearance clusters (K-means on the descriptors) otherwise.
+    A uniform draw of 24 of 60 drops ~55 % of every rare condition. Measured on the kept
+    views of the demo and of seed 3 (night / dusk / fog frames of the view kept): levels
+    1.00 / 0.83 / 1.00 and 1.00 / 0.83 / 0.98; appearance clusters 0.94 / 0.83 / 0.94 and
+    0.94 / 0.77 / 1.00 (dusk looks like daylight to the descriptor, not to the light meter)."""
     others = sorted(i for i in view.members if i != view.reference)
     if len(others) + 1 <= size:
         return sorted(view.members)
@@ -147,8 +151,10 @@ def reduce_view(view: ViewCluster, size: int, camera_id: str, seed: int,
         return sorted([view.reference] + [others[k] for k in keep])
     from sklearn.cluster import KMeans  # only the stratified path needs it
     d = np.asarray(descriptors, np.float64)
-    labels = KMeans(n_clusters=min(strata, len(others)), random_state=seed,
-                    n_init=3).fit_predict(d[others])
+    by = d[others] if brightness is None else \
+        np.log2(1.0 + np.asarray(brightness, np.float64)[others])[:, None]
+    labels = KMeans(n_clusters=min(strata, len(set(map(tuple, by)))), random_state=seed,
+                    n_init=3).fit_predict(by)
     groups = [[o for o, lab in zip(others, labels) if lab == g] for g in range(labels.max() + 1)]
     # distance of every member to the nearest chosen one (the reference first)
     near = dict(zip(others, np.linalg.norm(d[others] - d[view.reference], axis=1)))

@@ -147,3 +147,20 @@ def test_torchscript_global_model(tmp_path):
     assert out.shape == (2, 12) and np.allclose(np.linalg.norm(out, axis=1), 1, atol=1e-5)
     with pytest.raises(FileNotFoundError):
         load_global_model(str(tmp_path / "missing.pt"))
+
+
+def test_reduction_by_illumination_level_keeps_dusk_the_descriptor_does_not_see():
+    """Dusk frames whose global descriptors look like daylight: grouped by appearance they
+    compete with 50 daylight frames; grouped by brightness level (what the views stage
+    passes) every dusk and night frame of the view is kept."""
+    rng = np.random.default_rng(1)
+    day, night = rng.normal(size=16), rng.normal(size=16)
+    dusk, dark = set(range(3, 60, 10)), {7, 29, 41, 55}
+    desc = np.array([(night if i in dark else day) + 0.05 * rng.normal(size=16)
+                     for i in range(60)])
+    grey = np.array([20.0 if i in dark else 60.0 if i in dusk else 120.0 for i in range(60)])
+    grey += rng.uniform(-5, 5, 60)
+    v = ViewCluster(0, {i: None for i in range(60)})
+    by_level = reduce_view(v, 24, "00000001", 0, desc, grey)
+    assert len(by_level) == 24 and (dusk | dark) <= set(by_level)
+    assert not dusk <= set(reduce_view(v, 24, "00000001", 0, desc))

@@ -115,12 +115,13 @@ def test_a_failed_image_drops_the_view_or_only_itself(views_store, tmp_path):
 def test_night_and_fog_frames_reach_the_registered_views(views_store):
     """The per-condition funnel on the small archive: every step only loses frames, and the
     night frames of kept cameras end in registered views within the registration targets."""
-    from curator.report_conditions import COLUMNS, condition_funnel, format_condition_funnel
+    from curator.report_conditions import STEPS, condition_funnel, format_condition_funnel
     store, truth = views_store
     rows = condition_funnel(store, truth)
     for r in rows.values():
-        steps = [r[c] for c in COLUMNS[2:]]
+        steps = [r[c] for c in STEPS]
         assert r["frames"] >= r["representatives"] and steps == sorted(steps, reverse=True)
+        assert r["no_view"] + r["other_viewpoint"] <= r["frames"]
     night = rows["night"]
     assert night["frames"] > 0 and night["registered"] > 0
     assert night["err_median_px"] <= 0.5 and night["err_p95_px"] <= 1.5

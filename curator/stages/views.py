@@ -24,7 +24,7 @@ from pipeline.viewpoints import (
     typicality,
 )
 
-VERSION = 8  # bump when a code change alters this stage's results
+VERSION = 9  # bump when a code change alters this stage's results
 
 
 @dataclass(frozen=True)
@@ -35,6 +35,21 @@ class ViewsConfig:
     viewpoints: ViewpointConfig = section(ViewpointConfig)
     robust: RobustConfig = section(RobustConfig)  # frames SIFT cannot match (night, fog)
     #                              join the largest view from a static-camera prior
+
+
+BRIGHTNESS_SIDE = 160  # px, long side of the decode that measures brightness
+
+
+def _brightness(paths: list[str], members) -> np.ndarray:
+    """Mean grey of each member (index into `paths`; NaN elsewhere) from a small decode: the
+    reduction keeps every illumination level (night, dusk, day) of the view."""
+    out = np.full(len(paths), np.nan)
+    for i in members:
+        try:
+            out[i] = float(read_gray(paths[i], BRIGHTNESS_SIDE).mean())
+        except ImageError:
+            out[i] = 0.0  # the register stage will report it
+    return out
 
 
 def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, feature_dir):
@@ -69,8 +84,8 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
         if len(cl.members) == 1:
             continue  # singletons (fog, rain, night) are counted, not stored
         keep = rank == 0 and len(cl.members) > min_size
-        chosen = reduce_view(cl, size, camera_id, cfg.viewpoints.seed, np.array(desc)) \
-            if keep else sorted(cl.members)
+        chosen = reduce_view(cl, size, camera_id, cfg.viewpoints.seed, np.array(desc),
+                             _brightness(paths, cl.members)) if keep else sorted(cl.members)
         reason = None if keep else (
             f"not the largest view of its camera ({len(cl.members)} images)" if rank else
             f"only {len(cl.members)} images (needs more than {min_size})")
