@@ -13,7 +13,7 @@ import torch
 
 from pipeline.config import ConfigError
 from pipeline.patchfile import load_patches, save_brown, to_brown
-from trainer.cli import load_run_model
+from trainer.cli import load_run_model, load_untrained
 from trainer.cli import main as trainer_main
 from trainer.config import DatasetSpec, TrainConfig
 from trainer.evaluate import (
@@ -70,7 +70,7 @@ def test_run_directory_contract(finished, files):
     assert status["state"] == "done" and status["progress"] == 1.0
     assert json.load(open(os.path.join(run, "status.json")))["state"] == "done"
     assert TrainConfig.from_dict(json.load(open(os.path.join(run, "config.json")))) == cfg
-    for name in ("model.pt", "model.ts", "set_losses.npz", "train.log",
+    for name in ("model.pt", "model.ts", "set_losses.npz", "train.log", "untrained.pt",
                  "checkpoints/last.pt", "checkpoints/epoch_3.pt"):
         assert os.path.exists(os.path.join(run, name)), name
     rows = read_metrics(run)
@@ -78,7 +78,14 @@ def test_run_directory_contract(finished, files):
     assert [r["step"] for r in steps] == list(range(1, 19))
     assert all(r["lr"] > 0 and r["pairs_per_s"] > 0 for r in steps)
     assert [r["epoch"] for r in rows if r.get("descriptor") == "model"] == [0, 1, 2, 3]
-    assert len(evals(run, "sift")) == 1
+    assert len(evals(run, "sift")) == 1 and len(evals(run, "untrained_fresh")) == 1
+    # the two untrained baselines: the same weights, BatchNorm statistics fresh / measured
+    fresh, calibrated = (m.state_dict() for m in load_untrained(run).values())
+    stats = ("running_mean", "running_var", "num_batches_tracked")
+    assert all(torch.equal(fresh[k], calibrated[k]) for k in fresh
+               if k.rsplit(".", 1)[-1] not in stats)
+    assert fresh["features.1.running_var"].eq(1).all()
+    assert not torch.equal(fresh["features.1.running_var"], calibrated["features.1.running_var"])
     # the TorchScript file and the state dict give the same descriptors
     x = torch.rand(5, 1, 32, 32) * 255
     ts, sd = torch.jit.load(os.path.join(run, "model.ts")), load_run_model(run)
@@ -183,13 +190,13 @@ def test_cli_train_and_evaluate_in_a_fresh_process(files, tmp_path):
     assert r.returncode == 0, r.stderr
     assert json.load(open(run / "config.json"))["augment"] is False
     r = subprocess.run([sys.executable, "-m", "trainer", "evaluate", "--model", str(run),
-                        "--amos", files[1], "--max-sets", "30", "--pixels"],
+                        "--amos", files[1], "--max-sets", "30", "--pixels", "--untrained"],
                        capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert lines[0].split()[:2] == ["descriptor", "amos_map/test_patches.pt"]
-    assert lines[1].startswith("run") and lines[2].startswith("SIFT")
-    assert lines[3].startswith("pixels")
+    assert [ln.split()[0] for ln in lines[1:]] == [
+        "SIFT", "pixels", "untrained_fresh", "untrained_calibrated", "run"]
     r = subprocess.run([sys.executable, "-m", "trainer", "train", "--config",
                         str(tmp_path / "missing.json")], capture_output=True, text=True,
                        env=env, timeout=120)

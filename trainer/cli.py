@@ -34,6 +34,25 @@ def load_run_model(path: str) -> torch.nn.Module:
     return torch.jit.load(path, map_location="cpu").eval()
 
 
+def load_untrained(run: str) -> dict[str, torch.nn.Module]:
+    """The run's two untrained baselines ({"untrained_fresh", "untrained_calibrated"}) from
+    its untrained.pt (written at step 0 by runs since the file exists)."""
+    from trainer.models import build_model
+    rd = RunDir(run, create=False)
+    if not os.path.isdir(run) or not os.path.exists(rd.file(RunDir.UNTRAINED)):
+        raise FileNotFoundError(f"{run}: no {RunDir.UNTRAINED} (--untrained needs a run "
+                                f"directory trained by this version)")
+    with open(rd.file(RunDir.CONFIG)) as f:
+        cfg = TrainConfig.from_dict(json.load(f))
+    states = torch.load(rd.file(RunDir.UNTRAINED), weights_only=True, map_location="cpu")
+    out = {}
+    for name in ("fresh", "calibrated"):
+        model = build_model(cfg.model, 0)
+        model.load_state_dict(states[name])
+        out[f"untrained_{name}"] = model.eval()
+    return out
+
+
 def _train(args) -> int:
     from trainer.train import train
     if args.resume:
@@ -54,21 +73,35 @@ def _evaluate(args) -> int:
         pixels_describe,
         sift_describe,
     )
-    rows = {}
-    if args.model:
-        rows[os.path.basename(os.path.normpath(args.model))] = evaluate_all(
-            model_describer(load_run_model(args.model)), args.amos, args.hpatches, args.brown,
-            args.max_sets)
-    if not args.no_sift:
-        rows["SIFT"] = evaluate_all(sift_describe, args.amos, args.hpatches, args.brown,
-                                    args.max_sets)
-    if args.pixels:
-        rows["pixels"] = evaluate_all(pixels_describe, args.amos, args.hpatches, args.brown,
-                                      args.max_sets)
-    if not any(rows.values()):
-        print("nothing to evaluate: give --amos, --hpatches or --brown", file=sys.stderr)
+    if args.untrained and not args.model:
+        print("--untrained needs --model RUN", file=sys.stderr)
         return 2
-    print(format_table(rows))
+    describers = {}  # the order of the table: baselines first, the model last
+    if not args.no_sift:
+        describers["SIFT"] = sift_describe
+    if args.pixels:
+        describers["pixels"] = pixels_describe
+    if args.untrained:
+        describers.update({k: model_describer(m) for k, m in
+                           load_untrained(args.model).items()})
+    if args.model:
+        describers[os.path.basename(os.path.normpath(args.model))] = model_describer(
+            load_run_model(args.model))
+    rows = {k: evaluate_all(d, args.amos, args.hpatches, args.brown, args.max_sets)
+            for k, d in describers.items()}
+    if not any(rows.values()) and not args.real:
+        print("nothing to evaluate: give --amos, --hpatches, --brown or --real",
+              file=sys.stderr)
+        return 2
+    if any(rows.values()):
+        print(format_table(rows))
+    if args.real:
+        from trainer.real import format_real, real_check, real_pairs
+        pairs = real_pairs()
+        real = real_check(describers, pairs)
+        print(format_real(real, pairs))
+        for k, res in real.items():
+            rows[k].update({f"real/{name}": v for name, v in res.items()})
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)
@@ -119,6 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     e.add_argument("--no-sift", action="store_true", help="skip the SIFT baseline")
     e.add_argument("--pixels", action="store_true",
                    help="add normalised raw pixels (32 x 32) as a second baseline")
+    e.add_argument("--untrained", action="store_true",
+                   help="add the run's untrained network, fresh and BN-calibrated")
+    e.add_argument("--real", action="store_true",
+                   help="HPatches-protocol pairs from scikit-image's real photographs "
+                        "(relit, warped, and a real stereo pair), per pair and mean")
     e.add_argument("--json", help="also write the results here")
     f = sub.add_parser("lr-find", help="LR range test for the 1-cycle peak")
     f.add_argument("--config", required=True)

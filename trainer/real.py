@@ -20,8 +20,11 @@ depth edge or an occlusion are left out).
 
 Keypoints are SIFT keypoints of the reference and patches are cut exactly as the AMOS Patches
 test set is cut (`pipeline.detect.sift_points`, `pipeline.patches.cut_view`: 96-px patches
-covering 1.333 × the keypoint scale, SIFT's orientation). A pair's score is HPatches matching
-AP (`trainer.metrics.matching_ap`) of reference patches against target patches.
+covering 1.333 × the keypoint scale, SIFT's orientation). As in HPatches, the target's
+keypoint carries affine jitter (a detector never finds exactly the same point): rotation
+±8°, scale ×2^±0.15, shift ±5 % of the window — without it a homography target is undone
+exactly by the patch geometry and every descriptor scores 100. A pair's score is HPatches
+matching AP (`trainer.metrics.matching_ap`) of reference patches against target patches.
 """
 from __future__ import annotations
 
@@ -63,33 +66,36 @@ def _gray(rgb: np.ndarray) -> np.ndarray:
 
 
 def relight(rgb: np.ndarray, rng: np.random.Generator, strong: bool) -> np.ndarray:
-    """`rgb` (uint8) relit as a camera would see another illumination, as grey uint8:
-    colour cast, gain, gamma, shading ramp, cast shadows, noise (ranges by `strong`)."""
+    """`rgb` (uint8) as a camera would see it under other light, as grey uint8: a colour
+    cast before the grey conversion (it changes the relative brightness of differently
+    coloured surfaces, which no per-patch gain undoes), gain with saturation, gamma, a
+    shading ramp, soft-edged cast shadows whose edges cross patches, sensor noise and JPEG
+    compression. `strong` picks the wide ranges."""
     h, w = rgb.shape[:2]
     x = rgb.astype(np.float32) / 255
-    cast = rng.uniform(0.55, 1.45, 3) if strong else rng.uniform(0.85, 1.15, 3)
+    cast = rng.uniform(0.4, 1.6, 3) if strong else rng.uniform(0.85, 1.15, 3)
     x = x * cast / cast.mean()
-    gain = rng.uniform(0.35, 1.6) if strong else rng.uniform(0.8, 1.2)
-    gamma = np.exp(rng.uniform(-0.8, 0.8)) if strong else np.exp(rng.uniform(-0.2, 0.2))
+    gain = rng.uniform(0.4, 1.7) if strong else rng.uniform(0.8, 1.2)
+    gamma = np.exp(rng.uniform(-0.9, 0.9)) if strong else np.exp(rng.uniform(-0.2, 0.2))
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     a = rng.uniform(0, 2 * np.pi)
     t = ((xx - w / 2) * np.cos(a) + (yy - h / 2) * np.sin(a)) / max(h, w) + 0.5  # 0..1
     lo = rng.uniform(0.25, 0.6) if strong else rng.uniform(0.8, 0.95)
-    ramp = lo + (1 - lo) * np.clip(t, 0, 1)
-    shade = np.ones((h, w), np.float32)
-    for _ in range(rng.integers(1, 4) if strong else 0):
+    shade = lo + (1 - lo) * np.clip(t, 0, 1)
+    corners = np.linspace(0, 2 * np.pi, 7)[:-1]
+    for _ in range(rng.integers(3, 9) if strong else 0):
         c = rng.uniform([0, 0], [w, h])
-        r = rng.uniform(0.1, 0.35) * max(h, w)
-        poly = c + np.stack([np.cos(np.linspace(0, 2 * np.pi, 7)[:-1] + rng.uniform(0, 1)),
-                             np.sin(np.linspace(0, 2 * np.pi, 7)[:-1])], 1) * \
-            r * rng.uniform(0.5, 1.2, (6, 1))
+        r = rng.uniform(0.05, 0.25) * max(h, w) * rng.uniform(0.5, 1.2, (6, 1))
+        poly = c + np.stack([np.cos(corners), np.sin(corners)], 1) * r
         m = np.zeros((h, w), np.float32)
         cv2.fillPoly(m, [poly.astype(np.int32)], 1.0)
-        m = cv2.GaussianBlur(m, (0, 0), rng.uniform(1.5, 6))  # penumbra
+        m = cv2.GaussianBlur(m, (0, 0), rng.uniform(0.8, 4))  # penumbra
         shade *= 1 - rng.uniform(0.45, 0.75) * m
-    y = gain * np.power(np.clip(x, 0, 1), gamma) * (ramp * shade)[:, :, None]
-    y = y * 255 + rng.normal(0, 2.0, y.shape)
-    return _gray(y)
+    y = gain * np.power(np.clip(x, 0, 1), gamma) * shade[:, :, None]
+    y = _gray(y * 255 + rng.normal(0, 3.0 if strong else 1.5, y.shape))
+    q = int(rng.integers(60, 86))
+    return cv2.imdecode(cv2.imencode(".jpg", y, [cv2.IMWRITE_JPEG_QUALITY, q])[1],
+                        cv2.IMREAD_GRAYSCALE)
 
 
 def random_homography(w: int, h: int, rng: np.random.Generator) -> np.ndarray:
@@ -101,6 +107,27 @@ def random_homography(w: int, h: int, rng: np.random.Generator) -> np.ndarray:
     R = np.float32([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]) * s
     dst = (src - c) @ R.T + c + rng.uniform(-0.12, 0.12, (4, 2)).astype(np.float32) * [w, h]
     return cv2.getPerspectiveTransform(src, dst.astype(np.float32)).astype(np.float64)
+
+
+def jitter(points: np.ndarray, angles: np.ndarray, rng: np.random.Generator
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """The target keypoints: (x, y, s) and angles with HPatches-like affine jitter."""
+    n = len(points)
+    p = points.astype(np.float64).copy()
+    p[:, :2] += rng.uniform(-0.05, 0.05, (n, 2)) * COVER * p[:, 2:3]
+    p[:, 2] *= 2.0 ** rng.uniform(-0.15, 0.15, n)
+    return p.astype(np.float32), (angles + rng.uniform(-8, 8, n)).astype(np.float32)
+
+
+def _cut_pair(ref: np.ndarray, img: np.ndarray, H: np.ndarray, points: np.ndarray,
+              angles: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """(n, 2, 96, 96): reference patches at the keypoints, target patches at the jittered
+    keypoints mapped through H; keypoints whose patch leaves either image are dropped."""
+    pj, aj = jitter(points, angles, rng)
+    a, ka = cut_view([ref], [np.eye(3)], points, angles)
+    b, kb = cut_view([img], [H], pj, aj)
+    common = np.intersect1d(ka, kb)
+    return np.concatenate([a[np.searchsorted(ka, common)], b[np.searchsorted(kb, common)]], 1)
 
 
 def _warp(gray: np.ndarray, H: np.ndarray) -> np.ndarray:
@@ -120,20 +147,22 @@ def photo_pairs(seed: int = 0) -> list[RealPair]:
             rng = np.random.default_rng([seed, k, j])
             H = np.eye(3) if target == "illum" else random_homography(w, h, rng)
             img = _warp(relight(rgb, rng, strong=target != "view"), H)
-            sets, _ = cut_view([ref, img], [np.eye(3), H], pts, angles)
-            out.append(RealPair(f"{name}/{target}", sets))
+            out.append(RealPair(f"{name}/{target}", _cut_pair(ref, img, H, pts, angles, rng)))
     return out
 
 
-def stereo_pair(max_residual_px: float = 0.5) -> RealPair:
-    """The motorcycle pair: each left keypoint's window mapped to the right image by the
-    plane fitted to the true disparity over it (x_right = x_left - d(x, y))."""
+def stereo_pairs(seed: int = 0, max_residual_px: float = 0.5) -> list[RealPair]:
+    """The motorcycle pair as it is (`stereo`) and with the right image strongly relit
+    (`stereo+illum`): each left keypoint's window is mapped to the right image by the plane
+    fitted to the true disparity over it (x_right = x_left - d(x, y))."""
     import skimage.data
     left, right, disp = skimage.data.stereo_motorcycle()
-    gl, gr = _gray(left), _gray(right)
-    pts, angles = sift_points(gl, max_points=MAX_POINTS)
+    gl = _gray(left)
+    rights = {"stereo": _gray(right),
+              "stereo+illum": relight(right, np.random.default_rng([seed, 99]), strong=True)}
+    pts, angles = sift_points(gl, max_points=3 * MAX_POINTS)  # most windows cross an edge
     h, w = disp.shape
-    blocks = []
+    blocks = {k: [] for k in rights}
     for (x, y, s), ang in zip(pts, angles):
         r = int(np.ceil(COVER * s / 2))
         x0, x1, y0, y1 = int(x) - r, int(x) + r + 1, int(y) - r, int(y) + r + 1
@@ -149,17 +178,17 @@ def stereo_pair(max_residual_px: float = 0.5) -> RealPair:
         if np.sqrt(np.mean((A @ coef - d[ok]) ** 2)) > max_residual_px:
             continue  # not one plane: a depth edge
         H = np.array([[1 - coef[0], -coef[1], -coef[2]], [0, 1, 0], [0, 0, 1]])
-        sets, kept = cut_view([gl, gr], [np.eye(3), H], np.array([[x, y, s]], np.float32),
-                              np.array([ang], np.float32))
-        if len(kept):
-            blocks.append(sets)
-    return RealPair("motorcycle/stereo", np.concatenate(blocks) if blocks else
-                    np.zeros((0, 2, 96, 96), np.uint8))
+        for k, img in rights.items():
+            rng = np.random.default_rng([seed, 98, len(blocks[k]), int(x), int(y)])
+            blocks[k].append(_cut_pair(gl, img, H, np.array([[x, y, s]], np.float32),
+                                       np.array([ang], np.float32), rng))
+    return [RealPair(f"motorcycle/{k}", np.concatenate(b) if b else
+                     np.zeros((0, 2, 96, 96), np.uint8)) for k, b in blocks.items()]
 
 
 def real_pairs(seed: int = 0) -> list[RealPair]:
-    """Every pair of the check: three per photograph, then the stereo pair."""
-    return photo_pairs(seed) + [stereo_pair()]
+    """Every pair of the check: three per photograph, then the stereo pairs."""
+    return photo_pairs(seed) + stereo_pairs(seed)
 
 
 def real_check(describers: dict[str, Describe], pairs: list[RealPair] | None = None
@@ -181,12 +210,12 @@ def real_check(describers: dict[str, Describe], pairs: list[RealPair] | None = N
 
 
 def format_real(results: dict[str, dict[str, float]], pairs: list[RealPair]) -> str:
-    """One row per pair (its patch count first), one column per descriptor, mAP in %."""
+    """One row per pair (its patch-set count first), one column per descriptor, mAP in %."""
     names = list(results)
     width = max(10, *(len(n) for n in names)) + 2
-    lines = ["pair".ljust(20) + "sets".rjust(6) + "".join(n.rjust(width) for n in names)]
-    for p in pairs + [RealPair("mean", np.zeros((0,)))]:
-        n = "" if p.name == "mean" else str(len(p.sets))
-        lines.append(p.name.ljust(20) + n.rjust(6) + "".join(
-            f"{100 * results[d][p.name]:.2f}".rjust(width) for d in names))
+    rows = [(p.name, str(len(p.sets))) for p in pairs] + [("mean", "")]
+    lines = ["pair".ljust(24) + "sets".rjust(6) + "".join(n.rjust(width) for n in names)]
+    for pair, n in rows:
+        lines.append(pair.ljust(24) + n.rjust(6) + "".join(
+            f"{100 * results[d][pair]:.2f}".rjust(width) for d in names))
     return "\n".join(lines)

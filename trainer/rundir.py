@@ -7,6 +7,8 @@
                   training, {"step", "epoch", "eval": {name: value}} for evaluations
   checkpoints/    epoch_<k>.pt and last.pt (model, optimiser, step, accumulators)
   model.pt        final state dict;  model.ts  the same model as TorchScript
+  untrained.pt    {"fresh": state dict as initialised, "calibrated": the same weights with
+                  BatchNorm statistics measured on training batches}, written at step 0
   set_losses.npz  per training dataset k: mean_edge_<k> (N_sets,), count_<k> (NaN/0 where
                   a set was not drawn in the last epoch), for loss heatmaps and reduction
   cancel          created by anyone to stop the run after the current step
@@ -32,6 +34,7 @@ class RunDir:
         "set_losses.npz"
     MODEL, LOG, STDOUT, JOB_CONFIG, CANCEL = "model.pt", "train.log", "stdout.log", \
         "job-config.json", "cancel"
+    UNTRAINED = "untrained.pt"
 
     def __init__(self, path: str, create: bool = True):
         self.path = path

@@ -72,6 +72,12 @@ def _save_checkpoint(run: RunDir, session: Session, step: int, acc: dict, name: 
     os.replace(tmp, run.file(f"checkpoints/{name}"))
 
 
+def _save_untrained(run: RunDir, fresh: torch.nn.Module, calibrated: torch.nn.Module) -> None:
+    tmp = run.file(f".{RunDir.UNTRAINED}.tmp")
+    torch.save({"fresh": fresh.state_dict(), "calibrated": calibrated.state_dict()}, tmp)
+    os.replace(tmp, run.file(RunDir.UNTRAINED))
+
+
 def _save_set_losses(run: RunDir, session: Session, acc: dict) -> None:
     arrays = {}
     for k, (total, count) in acc.items():
@@ -133,13 +139,21 @@ def _run(cfg: TrainConfig, run: RunDir, resume: bool, stop: dict) -> dict:
     run.log(f"device {session.device}, {total} steps of {cfg.batch_size} pairs, model "
             f"{cfg.model}, sampler {cfg.sampler}, " +
             ", ".join(f"{d.name}: {d.n_sets} sets" for d in session.datas))
+    if step == 0:
+        calibrated = _calibrated_copy(session)
+        _save_untrained(run, session.model, calibrated)
     if step == 0 and cfg.test:
         if cfg.sift_baseline:
             run.metric(step=0, epoch=0, descriptor="sift",
                        eval=evaluate_all(sift_describe, list(cfg.test),
                                          max_sets=cfg.eval_max_sets))
-        run.metric(step=0, epoch=0, descriptor="model",
-                   eval=_evaluate(session, _calibrated_copy(session)))
+        # Two untrained baselines, named for what they are: the network as initialised
+        # (BatchNorm's running statistics 0 / 1: a random projection of the normalised
+        # pixels) and the same weights with statistics measured on data, which is the
+        # network training starts from (the curve's first point, the thesis' baseline).
+        run.metric(step=0, epoch=0, descriptor="untrained_fresh",
+                   eval=_evaluate(session, session.model))
+        run.metric(step=0, epoch=0, descriptor="model", eval=_evaluate(session, calibrated))
     nonfinite, window, t_log, last_beat = 0, [], time.perf_counter(), 0.0
     while step < total:
         epoch, k0 = divmod(step, spe)
