@@ -21,7 +21,12 @@ from curator.report import (
     selection_sheet,
     views_report,
 )
-from curator.report_conditions import condition_funnel, format_condition_funnel
+from curator.report_conditions import (
+    condition_funnel,
+    format_condition_funnel,
+    format_light_table,
+    light_table,
+)
 from curator.roots import DataRoots
 from curator.stages.registry import STAGES
 from curator.store import Store
@@ -260,13 +265,16 @@ def cmd_report(a) -> int:
         rep = selection_report(store, truth)
         views = views_report(store, truth) if store.views() else None
         conditions = condition_funnel(store, truth) if store.views() else None
+        light = light_table(store, truth) if store.views() else None
         if a.json:
-            print(json.dumps({**rep, "views": views, "conditions": conditions}, indent=2))
+            print(json.dumps({**rep, "views": views, "conditions": conditions,
+                              "light": light}, indent=2))
         else:
             print(format_report(rep))
             if views:
                 print(format_views_report(views))
                 print(format_condition_funnel(conditions))
+                print(format_light_table(light))
     if a.sheet:
         print(f"contact sheet: {selection_sheet(store, a.sheet, truth)}",
               file=sys.stderr if a.json else sys.stdout)

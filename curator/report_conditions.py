@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from curator.store import Store
+from pipeline.conditions import CLASSES, of_members
 from pipeline.register import corner_displacement
 
 CONDITIONS = ("clear", "overcast", "rain", "snow", "fog", "dusk", "night")
@@ -98,4 +99,36 @@ def format_condition_funnel(rows: dict[str, dict]) -> str:
             f"{r['err_median_px']:.3f} / {r['err_p95_px']:.3f}"
         lines.append(f"{c:<9} " + " ".join(f"{r[k]:>15}" for k in COLUMNS) +
                      f"  {err:>24}  {rec:>6}")
+    return "\n".join(lines)
+
+
+TRUE_LIGHT = ("day", "dusk", "fog", "night")  # truth's side of the light table
+
+
+def light_table(store: Store, truth: dict) -> dict[str, dict[str, int]]:
+    """How the measured light (`pipeline.conditions`) of the members of kept views compares
+    with the truth: {truth light: {measured class: frames}}. A frame's truth light is night,
+    else fog, else dusk (daylight < 0.9), else day; frames the truth marks invisible are left
+    out."""
+    out = {t: dict.fromkeys(CLASSES, 0) for t in TRUE_LIGHT}
+    for v in store.views():
+        if v.registered is None and v.status == "dropped":
+            continue
+        timgs = truth["cameras"].get(v.camera_id, {}).get("images", {})
+        members = store.view_members(v.id)
+        for m, light in zip(members, of_members(members)):
+            t = timgs.get(m.path)
+            if light is None or t is None or not t.get("visible", True):
+                continue
+            flags = t["flags"]
+            true = next((f for f in ("night", "fog", "dusk") if f in flags), "day")
+            out[true][light] += 1
+    return out
+
+
+def format_light_table(table: dict[str, dict[str, int]]) -> str:
+    """The light table, truth in rows, measured classes in columns."""
+    lines = ["measured light of kept views' members (rows: truth; columns: "
+             "pipeline.conditions):", "truth   " + "".join(f"{c:>8}" for c in CLASSES)]
+    lines += [f"{t:<8}" + "".join(f"{row[c]:>8}" for c in CLASSES) for t, row in table.items()]
     return "\n".join(lines)

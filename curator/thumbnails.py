@@ -49,12 +49,16 @@ _BAR = 18  # px of the status bar under each strip cell
 _STATUS_BGR = {"ok": (60, 170, 60), "ref": (200, 120, 30), "failed": (50, 50, 210),
                "dropped": (50, 50, 210), "excluded": (0, 170, 240),
                "structure": (150, 60, 130)}  # registered on edges: night, dusk, fog
+_LIGHT_BGR = {"night": (90, 30, 20), "dim": (0, 110, 200), "fog": (140, 140, 140)}  # no
+#                                      badge for day: the mix shows at a glance
 
 
-def strip_sheet(ws: Workspace, view_id: int, cells: list[tuple[str, str | None, str, str]],
+def strip_sheet(ws: Workspace, view_id: int,
+                cells: list[tuple[str, str | None, str, str, str | None]],
                 size: int = 120) -> str:
     """One JPEG holding every member of a view in a grid of `STRIP_COLUMNS` columns: per
-    cell (file, sha1, status, label) the thumbnail, a bar coloured by status and the label.
+    cell (file, sha1, status, label, light) the thumbnail with a badge for its light
+    (night, dim, fog; none for day), a bar coloured by status and the label.
     One file per view and content, so the review page fetches one image, not one per member
     (50 requests per key press made the server the bottleneck)."""
     key = hashlib.sha1(repr((size, cells)).encode()).hexdigest()[:16]
@@ -65,7 +69,7 @@ def strip_sheet(ws: Workspace, view_id: int, cells: list[tuple[str, str | None, 
         cols = min(STRIP_COLUMNS, max(1, len(cells)))
         rows = max(1, -(-len(cells) // cols))
         sheet = np.full((rows * cell_h, cols * cw, 3), 245, np.uint8)
-        for i, (src, sha1, status, label) in enumerate(cells):
+        for i, (src, sha1, status, label, light) in enumerate(cells):
             x, y = (i % cols) * cw, (i // cols) * cell_h
             img = cv2.imread(thumbnail(ws, src, sha1, size) or missing(ws, size))
             if img is not None:
@@ -74,6 +78,11 @@ def strip_sheet(ws: Workspace, view_id: int, cells: list[tuple[str, str | None, 
                 img = cv2.resize(img, wh, interpolation=cv2.INTER_AREA)
                 oy, ox = (ch - img.shape[0]) // 2, (cw - img.shape[1]) // 2
                 sheet[y + oy:y + oy + img.shape[0], x + ox:x + ox + img.shape[1]] = img
+            if light in _LIGHT_BGR:
+                cv2.rectangle(sheet, (x + 2, y + 2), (x + 8 + 8 * len(light), y + 17),
+                              _LIGHT_BGR[light], -1)
+                cv2.putText(sheet, light, (x + 5, y + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                            (255, 255, 255), 1, cv2.LINE_AA)
             cv2.rectangle(sheet, (x, y + ch), (x + cw - 2, y + cell_h - 2),
                           _STATUS_BGR.get(status, (150, 150, 150)), -1)
             cv2.putText(sheet, label[:18], (x + 4, y + ch + 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4,

@@ -253,6 +253,26 @@ def test_the_strip_and_header_show_which_images_were_registered_on_edges(sv):
     assert f"{n} registered on edges" in review.view_header(sv, vid)
 
 
+def test_the_strip_and_header_show_each_images_light(sv):
+    """The condition mix of a view: a badge on night / dim / fog thumbnails (none on day)
+    and the counts in the header."""
+    from pipeline.conditions import of_members
+    vid, members, light = next((v.id, ms, of_members(ms)) for v in sv.store.views()
+                               if v.usable for ms in [sv.store.view_members(v.id)]
+                               if "night" in of_members(ms))
+    sheet = cv2.imread(review.strip(sv, vid))
+    w, h = strip_cell(review.STRIP_THUMB)
+    for i, lt in enumerate(light):
+        x, y = (i % STRIP_COLUMNS) * w, (i // STRIP_COLUMNS) * h
+        badge = tuple(int(c) for c in sheet[y + 4, x + 3])
+        if lt == "night":
+            assert badge == pytest.approx((90, 30, 20), abs=25)
+        elif lt == "day":
+            assert badge != pytest.approx((90, 30, 20), abs=25)
+    n = light.count("night")
+    assert f"{n} night" in review.view_header(sv, vid) and "light: " in review.view_header(sv, vid)
+
+
 def test_a_missing_image_never_breaks_the_review_page(sv, monkeypatch):
     from pipeline.imageio import ImageError
     vid = review.neighbour(sv, None, 1, "to review")

@@ -43,6 +43,17 @@ def test_files_and_manifest(exported):
     # the light mix: images registered on edges (night, dusk, fog), per split and view
     assert m["counts"]["train_images_on_edges"] + m["counts"]["test_images_on_edges"] == \
         sum(v["on_edges"] for v in m["views"].values()) > 0
+    # patches by the light of their image: every patch counted once, night among them
+    sets = {r["view_id"]: r["n"] for r in query(
+        store, "SELECT view_id, COUNT(*) AS n FROM patch_sets GROUP BY view_id")}
+    for split in ("train", "test"):
+        views = [v for v in m["views"].values() if v["split"] == split]
+        assert all(sum(v["light"].values()) == v["images"] for v in views)
+        assert sum(m["counts"][f"{split}_patches_by_light"].values()) == sum(
+            sets[v["view_id"]] * v["images"] for v in views)
+    assert m["counts"]["train_patches_by_light"]["night"] + \
+        m["counts"]["test_patches_by_light"]["night"] > 0
+    assert "patches by light (day / dim / fog / night / unknown)" in r.line
 
 
 def test_sets_correspond_under_the_true_homographies(exported):

@@ -127,3 +127,14 @@ def test_night_and_fog_frames_reach_the_registered_views(views_store):
     assert night["err_median_px"] <= 0.5 and night["err_p95_px"] <= 1.5
     table = format_condition_funnel(rows)
     assert table.splitlines()[2].startswith("clear") and "night" in table
+
+
+def test_measured_light_agrees_with_the_truth(views_store):
+    """Without truth, the views stage's light numbers tell night and fog frames apart."""
+    from curator.report_conditions import format_light_table, light_table
+    store, truth = views_store
+    t = light_table(store, truth)
+    assert t["night"]["night"] >= 0.8 * sum(t["night"].values()) > 0
+    assert t["day"]["night"] + t["day"]["fog"] <= 0.05 * sum(t["day"].values())
+    assert format_light_table(t).splitlines()[1].split() == ["truth", "day", "dim", "fog",
+                                                             "night"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import secrets
 import time
+from collections import Counter
 
 from curator.app.services import Services
 from curator.decisions import REASONS, DecisionError, decide, live, restorable, undo, version
@@ -12,6 +13,7 @@ from curator.previews import preview, timelapse
 from curator.stages.register import STRUCTURE
 from curator.store import StoreError
 from curator.thumbnails import strip_index, strip_sheet
+from pipeline.conditions import CLASSES, of_members
 from pipeline.imageio import ImageError
 
 STRIP_THUMB = 120  # long side of the review strip's thumbnails
@@ -36,12 +38,16 @@ def view_header(sv: Services, view_id: int) -> str:
     worst = min(rhos) if rhos else None
     hard = sum(_bar(m) == "structure" for m in members)
     on_edges = f"; {hard} registered on edges: night, dusk, fog" if hard else ""
+    n = Counter(of_members(members))
+    mix = " · light: " + ", ".join(f"{n[c]} {c}" for c in CLASSES if n[c]) if any(
+        n[c] for c in CLASSES) else ""
     return (f"### View {v.id} · camera {v.camera_id}\n"
             f"**{STATUS_LABELS.get(v.status, v.status)}**{reason} · split **{v.split}** · "
             f"{v.n_images} images "
             f"(of {v.n_found} found{on_edges})"
-            f" · worst ρ {_fmt(worst, '.3f')} · "
+            f" · worst ρ {_fmt(worst, '.3f')}{mix} · "
             f"{n_dec} decision(s) in effect")
+
 
 
 def dropped_note(sv: Services, view_id: int) -> tuple[str, bool]:
@@ -70,14 +76,16 @@ def view_version(sv: Services, view_id: int | None) -> int | None:
 
 def strip(sv: Services, view_id: int, size: int = STRIP_THUMB) -> str:
     """Every image of the view in one sheet (reference first), each with a bar coloured by
-    its status and its correlation (a click on it: `strip_member`)."""
+    its status and its correlation and a badge for its light (a click on it:
+    `strip_member`)."""
     ref_id = sv.store.view(view_id).reference_image_id
     cells = []
-    for m in sv.store.view_members(view_id):
+    members = sv.store.view_members(view_id)
+    for m, light in zip(members, of_members(members)):
         bar = "ref" if m.image_id == ref_id else _bar(m)
         label = "ref" if bar == "ref" else \
             f"{'edges' if bar == 'structure' else m.status} {_fmt(m.ecc_rho)}"
-        cells.append((m.file, m.sha1, bar, label))
+        cells.append((m.file, m.sha1, bar, label, light))
     return strip_sheet(sv.workspace, view_id, cells, size)
 
 

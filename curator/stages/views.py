@@ -12,6 +12,7 @@ import numpy as np
 from curator.stages.base import Stage, StageContext, StageResult, run_units
 from curator.store import Store
 from curator.workspace import load_features, save_features
+from pipeline.conditions import STATS_SIDE, light_stats
 from pipeline.config import fingerprint, section
 from pipeline.imageio import FULL, ImageError, read_gray
 from pipeline.register import FeatureConfig, sift_features
@@ -24,7 +25,7 @@ from pipeline.viewpoints import (
     typicality,
 )
 
-VERSION = 9  # bump when a code change alters this stage's results
+VERSION = 10  # bump when a code change alters this stage's results
 
 
 @dataclass(frozen=True)
@@ -37,19 +38,21 @@ class ViewsConfig:
     #                              join the largest view from a static-camera prior
 
 
-BRIGHTNESS_SIDE = 160  # px, long side of the decode that measures brightness
-
-
-def _brightness(paths: list[str], members) -> np.ndarray:
-    """Mean grey of each member (index into `paths`; NaN elsewhere) from a small decode: the
-    reduction keeps every illumination level (night, dusk, day) of the view."""
-    out = np.full(len(paths), np.nan)
+def _light(paths: list[str], members) -> tuple[np.ndarray, np.ndarray]:
+    """Mean grey and detail of each member (index into `paths`; NaN elsewhere) from a small
+    decode: the reduction keeps every illumination level of the view (night, dim, day), the
+    export and the app say which light each image shows."""
+    means, details = np.full(len(paths), np.nan), np.full(len(paths), np.nan)
     for i in members:
         try:
-            out[i] = float(read_gray(paths[i], BRIGHTNESS_SIDE).mean())
+            means[i], details[i] = light_stats(read_gray(paths[i], STATS_SIDE))
         except ImageError:
-            out[i] = 0.0  # the register stage will report it
-    return out
+            pass  # the register stage will report it
+    return means, details
+
+
+def _num(values: np.ndarray | None, i: int) -> float | None:
+    return None if values is None or not np.isfinite(values[i]) else float(values[i])
 
 
 def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, feature_dir):
@@ -84,8 +87,9 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
         if len(cl.members) == 1:
             continue  # singletons (fog, rain, night) are counted, not stored
         keep = rank == 0 and len(cl.members) > min_size
+        means, details = _light(paths, cl.members) if keep else (None, None)
         chosen = reduce_view(cl, size, camera_id, cfg.viewpoints.seed, np.array(desc),
-                             _brightness(paths, cl.members)) if keep else sorted(cl.members)
+                             np.nan_to_num(means)) if keep else sorted(cl.members)
         reason = None if keep else (
             f"not the largest view of its camera ({len(cl.members)} images)" if rank else
             f"only {len(cl.members)} images (needs more than {min_size})")
@@ -94,7 +98,8 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
                       "n_images": len(chosen), "members": [
                           {"image_id": ids[i], "H_initial": cl.members[i].H,
                            "inliers": cl.members[i].inliers, "sad": cl.members[i].sad,
-                           "corner_px": cl.members[i].corner_px, "status": "pending"}
+                           "corner_px": cl.members[i].corner_px, "status": "pending",
+                           "mean_grey": _num(means, i), "detail": _num(details, i)}
                           for i in chosen]})
     singletons = sum(1 for cl in clusters if len(cl.members) == 1)
     return views, {"images": len(ids), "clusters": len(clusters), "singletons": singletons,

@@ -123,6 +123,12 @@ def _m8_leases(db: sqlite_utils.Database) -> None:
     db["view_leases"].create({"view_id": int, "client": str, "until": float}, pk="view_id")
 
 
+def _m9_light(db: sqlite_utils.Database) -> None:
+    # per view member, the light numbers the views stage measures (night, dim, fog, day)
+    db["view_images"].add_column("mean_grey", float)
+    db["view_images"].add_column("detail", float)
+
+
 # Append only; a migration's index + 1 is the schema version it brings the store to.
 MIGRATIONS = [_m1_foundation, _m2_views, _m3_review, _m4_exports, _m5_jobs, _m6_trust,
-              _m7_maps, _m8_leases]
+              _m7_maps, _m8_leases, _m9_light]

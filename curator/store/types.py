@@ -65,6 +65,8 @@ class ViewMember:
     ecc_rho: float | None
     corner_err: float | None
     reason: str | None
+    mean_grey: float | None  # light numbers of the views stage (`pipeline.conditions`);
+    detail: float | None     # None for members of views it did not keep
     H_initial: np.ndarray | None  # reference -> image, from feature matching
     H_refined: np.ndarray | None  # after ECC (None until registered or when it failed)
 
