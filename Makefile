@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 DEMO    := demo
 WORKERS ?= 2
 
-.PHONY: demo test lint bench clean venv
+.PHONY: demo test lint bench bench-compare clean venv
 
 $(BIN)/.installed: requirements-torch.txt requirements.txt requirements-dev.txt pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -37,12 +37,20 @@ lint: venv
 test: venv lint
 	$(BIN)/python -m pytest -q
 
+# Every benchmark at full size, then one summary; writes bench/results/<date>-<host>.json
+# (`python -m bench.readme` then regenerates the README's table). They measure the demo's
+# archive, store and export: made here first where missing, as `make demo` makes them.
 bench: venv
-	$(BIN)/python bench/filters.py
-	$(BIN)/python bench/register.py
-	$(BIN)/python bench/patches.py
-	$(BIN)/python bench/app.py
-	$(BIN)/python bench/trainer.py
+	test -f $(DEMO)/archive/truth.json || $(BIN)/amos-curator synth $(DEMO)/archive --workers $(WORKERS)
+	test -f $(DEMO)/store.db || $(BIN)/amos-curator run-all $(DEMO)/archive --db $(DEMO)/store.db \
+		--workers $(WORKERS) --truth $(DEMO)/archive/truth.json --sheet $(DEMO)/selection.png
+	test -f $(DEMO)/export/train_patches.pt || $(BIN)/amos-curator export --db $(DEMO)/store.db \
+		--out $(DEMO)/export --overwrite --preset demo
+	$(BIN)/python -m bench
+
+# The change per figure between the last two files in bench/results.
+bench-compare: venv
+	$(BIN)/python -m bench.compare
 
 clean:
 	rm -rf $(DEMO) .pytest_cache
