@@ -192,7 +192,10 @@ def cmd_train(a) -> int:
                                       f"test={json.dumps([test] if test else [])}",
                                       *a.overrides])
     wanted = json.loads(cfg.to_json())  # as the run directory stores it (lists, not tuples)
-    same = [r for r in store.runs() if r["state"] == "done" and r["config"] == wanted]
+    # the same config on the same data: a re-export to the same folder is new data
+    newest = max(os.path.getmtime(p) for p in (data, test) if p and os.path.exists(p))
+    same = [r for r in store.runs() if r["state"] == "done" and r["config"] == wanted
+            and r["created_at"] > newest]
     if same and not a.again:  # a rerun of `make demo` reuses the finished run
         print(f"train: run #{same[0]['id']} already trained this config "
               f"({same[0]['run_dir']}); --again trains anew")

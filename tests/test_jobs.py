@@ -205,3 +205,8 @@ def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, exported_store
     assert main(args) == 0
     assert "already trained this config" in capsys.readouterr().out
     assert len(store.runs()) == 1
+    # a re-export to the same folder is new data: the same config trains again
+    data = os.path.join(r.summary["path"], "train_patches.pt")
+    os.utime(data, (time.time() + 1, time.time() + 1))
+    assert main(args) == 0
+    assert "already trained" not in capsys.readouterr().out and len(store.runs()) == 2
