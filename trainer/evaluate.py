@@ -154,9 +154,10 @@ def format_table(rows: dict[str, dict[str, float]]) -> str:
     """Rows (descriptor name -> results) as an aligned text table, mAP in percent."""
     keys = sorted({k for r in rows.values() for k in r})
     width = max([10] + [len(k) for k in keys])
-    lines = ["descriptor".ljust(14) + "".join(k.rjust(width + 2) for k in keys)]
+    first = max([14] + [len(n) + 2 for n in rows])
+    lines = ["descriptor".ljust(first) + "".join(k.rjust(width + 2) for k in keys)]
     for name, res in rows.items():
         cells = "".join((f"{100 * res[k]:.2f}" if k in res else "-").rjust(width + 2)
                         for k in keys)
-        lines.append(name.ljust(14) + cells)
+        lines.append(name.ljust(first) + cells)
     return "\n".join(lines)
