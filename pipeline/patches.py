@@ -133,3 +133,23 @@ def draw_points(ref: np.ndarray, points: np.ndarray, colour=(0, 200, 255)) -> np
                       cv2.LINE_AA)
         cv2.circle(img, (int(x), int(y)), 2, colour, -1)
     return img
+
+
+def median_ncc(sets: np.ndarray, mask: np.ndarray, crop: int = 64, max_sets: int = 2000,
+               ) -> float | None:
+    """Median normalised cross-correlation between corresponding patches: per set, its first
+    image's patch against each other image's, on the central `crop` x `crop` window (what a
+    descriptor sees); the first `max_sets` sets. Close to 1 when corresponding patches
+    differ by little more than a gain and an offset — which per-patch normalisation undoes,
+    so raw pixels match them as well as any descriptor."""
+    sets, mask = sets[:max_sets], mask[:max_sets]
+    if sets.shape[1] < 2 or not len(sets):
+        return None
+    o = (sets.shape[-1] - crop) // 2
+    x = sets[:, :, o:o + crop, o:o + crop].reshape(len(sets), sets.shape[1], -1)
+    x = x.astype(np.float32)
+    x -= x.mean(axis=2, keepdims=True)
+    x /= np.linalg.norm(x, axis=2, keepdims=True) + 1e-6
+    ncc = (x[:, :1] * x[:, 1:]).sum(axis=2)  # (n, images - 1)
+    ok = mask[:, 1:] & mask[:, :1]
+    return float(np.median(ncc[ok])) if ok.any() else None

@@ -37,7 +37,15 @@ from pipeline.detect import (
     sift_points,
 )
 from pipeline.imageio import FULL, read_gray
-from pipeline.patches import PATCH, collisions, cut_view, draw_points, laf, patch_sheet
+from pipeline.patches import (
+    PATCH,
+    collisions,
+    cut_view,
+    draw_points,
+    laf,
+    median_ncc,
+    patch_sheet,
+)
 from pipeline.patchfile import save_brown, save_patches, to_brown
 
 FILES = {"train": "train_patches.pt", "test": "test_patches.pt", "brown": "train_brown.pt",
@@ -125,7 +133,7 @@ def _cut(grays, Hs, mask, cfg: ExportConfig, rng, test: bool, n_sample: int):
 def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progress):
     """Cut every view of one file, write the file, the view folders and the pictures."""
     if not views:
-        return 0
+        return 0, None
     limit = cfg.test_images if test else None
     # Sizes come from the store: only one view's images are in memory at a time.
     rows = {v.id: _members(store, v, limit) for v in views}
@@ -165,7 +173,7 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
     if cfg.brown_pairs and not test:
         save_brown(os.path.join(out, FILES["brown"]),
                    *to_brown(ps[:, :, 0], masks_all, cfg.brown_pairs, rng))
-    return len(ps)
+    return len(ps), median_ncc(ps[:, :, 0], masks_all)
 
 
 def _write_view_folder(out, split, name, members, Hs, mask):
@@ -205,15 +213,17 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
     os.makedirs(partial)
     rng = np.random.default_rng(cfg.seed)
     sets_rows: list[dict] = []
-    n_train = _write_split(store, ctx.workspace, train, names, cfg, rng, False, partial,
-                           sets_rows, ctx.progress)
-    n_test = _write_split(store, ctx.workspace, test, names, cfg, rng, True, partial,
-                          sets_rows, ctx.progress)
+    n_train, ncc_train = _write_split(store, ctx.workspace, train, names, cfg, rng, False,
+                                      partial, sets_rows, ctx.progress)
+    n_test, ncc_test = _write_split(store, ctx.workspace, test, names, cfg, rng, True, partial,
+                                    sets_rows, ctx.progress)
     mix = {v.id: _light_mix(store, v, None) for v in train}
     mix.update({v.id: _light_mix(store, v, cfg.test_images) for v in test})
     n_sets = Counter(r["view_id"] for r in sets_rows)
     counts = {"train_views": len(train), "test_views": len(test), "train_sets": n_train,
               "test_sets": n_test,
+              # how much corresponding patches differ (1: by a gain and an offset at most)
+              "train_median_ncc": ncc_train, "test_median_ncc": ncc_test,
               # images whose patches show night, dusk or fog (registered on edges)
               "train_images_on_edges": sum(mix[v.id]["on_edges"] for v in train),
               "test_images_on_edges": sum(mix[v.id]["on_edges"] for v in test),
@@ -242,7 +252,10 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
                        f"{counts['test_images_on_edges']} test\n"
                        f"  patches by light ({' / '.join(LIGHT)}): "
                        f"train {_shares(counts['train_patches_by_light'])}, "
-                       f"test {_shares(counts['test_patches_by_light'])}\n  {note}")
+                       f"test {_shares(counts['test_patches_by_light'])}\n"
+                       f"  median NCC of corresponding patches (64 x 64 centre, first image "
+                       f"against the others): train {_fmt(ncc_train)}, test {_fmt(ncc_test)}"
+                       f"\n  {note}")
 
 
 def _light_mix(store: Store, view: View, limit: int | None) -> dict:
@@ -258,6 +271,10 @@ def _light_mix(store: Store, view: View, limit: int | None) -> dict:
     return {"images": len(ok),
             "on_edges": sum((m.reason or "").startswith(STRUCTURE) for m in ok),
             "light": {c: n[c] for c in LIGHT}}
+
+
+def _fmt(v: float | None) -> str:
+    return "—" if v is None else f"{v:.3f}"
 
 
 def _shares(by_light: dict) -> str:
