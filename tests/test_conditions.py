@@ -1,6 +1,7 @@
 """The light a frame was taken in, measured without truth (`pipeline.conditions`)."""
 import cv2
 import numpy as np
+import pytest
 
 from pipeline.conditions import classify, light_stats
 
@@ -27,3 +28,18 @@ def test_missing_numbers_and_an_all_dark_view():
     assert classify([], []) == [] and classify([None], [None]) == [None]
     # a view of night frames only: judged against itself, nothing is "night" by accident
     assert classify([20.0, 21.0, 19.0], [3.0, 3.1, 2.9]) == ["day"] * 3
+
+
+def test_median_ncc_of_corresponding_patches():
+    """1 for patches that differ by a gain and an offset; ~0 for unrelated ones; padding
+    (masked images) is left out."""
+    from pipeline.patches import median_ncc
+    rng = np.random.default_rng(0)
+    base = rng.integers(0, 200, (50, 1, 96, 96)).astype(np.float32)
+    sets = np.concatenate([base, 0.5 * base + 20, rng.integers(0, 200, (50, 1, 96, 96))], 1)
+    mask = np.ones((50, 3), bool)
+    assert median_ncc(sets[:, :2].astype(np.uint8), mask[:, :2]) == pytest.approx(1, abs=1e-3)
+    assert abs(median_ncc(sets[:, [0, 2]].astype(np.uint8), mask[:, :2])) < 0.05
+    mask[:, 2] = False  # the unrelated image is padding
+    assert median_ncc(sets.astype(np.uint8), mask) == pytest.approx(1, abs=1e-3)
+    assert median_ncc(sets[:, :1].astype(np.uint8), mask[:, :1]) is None

@@ -54,6 +54,8 @@ def test_files_and_manifest(exported):
     assert m["counts"]["train_patches_by_light"]["night"] + \
         m["counts"]["test_patches_by_light"]["night"] > 0
     assert "patches by light (day / dim / fog / night / unknown)" in r.line
+    assert 0 < m["counts"]["train_median_ncc"] <= 1 and 0 < m["counts"]["test_median_ncc"] <= 1
+    assert "median NCC of corresponding patches" in r.line
 
 
 def test_sets_correspond_under_the_true_homographies(exported):
