@@ -29,7 +29,8 @@ demo: venv
 	$(BIN)/amos-curator export --db $(DEMO)/store.db --out $(DEMO)/export --overwrite \
 		--preset demo  # curator/stages/presets/export-demo.json says why these settings
 	$(BIN)/amos-curator train --db $(DEMO)/store.db --config demo-cpu
-	$(BIN)/amos-curator serve --db $(DEMO)/store.db --port $(PORT)
+	test -f $(DEMO)/real_pairs.pt || $(BIN)/amos-curator real-pairs $(DEMO)/real_pairs.pt
+	$(BIN)/amos-curator serve --db $(DEMO)/store.db --port $(PORT) --truth $(DEMO)/archive/truth.json
 
 lint: venv
 	$(BIN)/ruff check .

@@ -5,10 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
-import threading
 import time
 
 from tqdm import tqdm
@@ -27,12 +25,11 @@ from curator.report_conditions import (
     format_light_table,
     light_table,
 )
-from curator.roots import DataRoots
 from curator.stages.registry import STAGES
 from curator.store import Store
 from pipeline.config import ConfigError, describe, override, to_dict
 from pipeline.synth import SynthConfig, generate_archive
-from trainer.config import TrainConfig, presets
+from trainer.config import presets
 
 
 def progress_bar(desc: str, unit: str = "camera"):
@@ -72,6 +69,17 @@ def _roots(p: argparse.ArgumentParser) -> None:
 
 def add_parsers(sub, db, stage_names: list[str]) -> None:
     """The sub-commands of this module (`db(parser)` adds the --db option)."""
+    p = sub.add_parser("real-pairs", help="write the real-photograph pairs file that "
+                       "`python -m trainer evaluate --real FILE` scores (scikit-image's "
+                       "bundled photographs, relit and warped, and a real stereo pair)")
+    p.add_argument("out", help="the patch file to write (e.g. demo/real_pairs.pt)")
+    p.add_argument("--seed", type=int, default=0)
+
+    _serve_parser(sub, db)
+    _other_parsers(sub, db, stage_names)
+
+
+def _serve_parser(sub, db) -> None:
     p = sub.add_parser("serve", help="the review web app on the store")
     db(p)
     p.add_argument("--host", default="127.0.0.1",
@@ -90,8 +98,13 @@ def add_parsers(sub, db, stage_names: list[str]) -> None:
                         "(e.g. 120; 0: off, everyone walks the same queue)")
     p.add_argument("--read-only", action="store_true",
                    help="open the store read-only: browse and inspect, decide nothing")
+    p.add_argument("--truth", default=None, metavar="TRUTH_JSON",
+                   help="a synthetic archive's truth.json: the Overview shows the "
+                        "per-condition funnel (night, dusk, fog ...) as `report --truth` does")
     _roots(p)
 
+
+def _other_parsers(sub, db, stage_names: list[str]) -> None:
     p = sub.add_parser("train", help="train a descriptor on an export, as a job of the store "
                        "(mirrored into the app: curves, evaluations, loss heatmaps)")
     db(p)
@@ -151,6 +164,27 @@ def parse_auth(text: str | None) -> tuple[str, str] | None:
     return user, password
 
 
+def _load_truth(path: str) -> dict:
+    """A truth.json, or a clear error (the operator's own file, named on the command line)."""
+    try:
+        with open(path) as f:
+            truth = json.load(f)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"cannot read the truth file {path}: {exc}") from None
+    if not isinstance(truth, dict) or not isinstance(truth.get("cameras"), dict):
+        raise ConfigError(f"{path} is not a synthetic archive's truth.json (no 'cameras')")
+    return truth
+
+
+def cmd_real_pairs(a) -> int:
+    from pipeline.real_pairs import write_real_pairs
+    t0 = time.perf_counter()
+    pairs = write_real_pairs(a.out, a.seed)
+    print(f"real-pairs: {len(pairs)} pairs, {sum(len(p.sets) for p in pairs)} patch sets -> "
+          f"{a.out} ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
 def cmd_serve(a) -> int:
     from curator.app import serve  # gradio only when serving
     from curator.app.services import open_services
@@ -167,6 +201,7 @@ def cmd_serve(a) -> int:
                                    *roots])
     sv = open_services(a.db, a.export, a.data_roots, read_only)
     sv.lease_s = a.lease
+    sv.truth = _load_truth(a.truth) if a.truth else None
     _, url = serve(sv, a.host, a.port, auth, block=False, allowed_hosts=a.allowed_hosts)
     print(f"AMOS Curator is running at {url}" + (" (read-only)" if read_only else "") +
           " (Ctrl-C to stop)", flush=True)
@@ -181,56 +216,8 @@ def cmd_serve(a) -> int:
 
 
 def cmd_train(a) -> int:
-    from curator.jobs import execute, submit
-    from curator.runs import test_file_of, train_files
-    store = open_store(a.db)
-    data = a.data or next(iter(train_files(store)), None)
-    if not data:
-        raise ConfigError("no export to train on: run `amos-curator export` first or --data")
-    test = test_file_of(data)
-    cfg = TrainConfig.load(a.config, [f"datasets={json.dumps([data])}",
-                                      f"test={json.dumps([test] if test else [])}",
-                                      *a.overrides])
-    wanted = json.loads(cfg.to_json())  # as the run directory stores it (lists, not tuples)
-    # the same config on the same data: a re-export to the same folder is new data
-    newest = max(os.path.getmtime(p) for p in (data, test) if p and os.path.exists(p))
-    same = [r for r in store.runs() if r["state"] == "done" and r["config"] == wanted
-            and r["created_at"] > newest]
-    if same and not a.again:  # a rerun of `make demo` reuses the finished run
-        print(f"train: run #{same[0]['id']} already trained this config "
-              f"({same[0]['run_dir']}); --again trains anew")
-        _print_run(same[0])
-        return 0
-    inputs = {"run_dir": os.path.abspath(a.out)} if a.out else {}
-    # the command line is the operator's own hand: the folders it names are allowed here
-    roots = DataRoots.of(store, [os.path.dirname(os.path.abspath(p)) for p in
-                                 (data, test, a.out and os.path.abspath(a.out)) if p])
-    jid = submit(store, "train", cfg.to_dict(), roots=roots, **inputs)
-    # run it here, in this process's thread, as a worker would (it shows in the app)
-    job = store.claim_job(f"{socket.gethostname()}:{os.getpid()}", os.getpid(), job_id=jid)
-    runner = threading.Thread(target=execute, args=(store, job, roots)) if job else None
-    if runner:  # else a worker beside the app claimed it first: just watch
-        runner.start()
-    with tqdm(total=100, desc="train", unit="%", file=sys.stderr) as bar:
-        while (runner and runner.is_alive()) or store.job(jid)["state"] in ("queued",
-                                                                            "running"):
-            time.sleep(1.0)
-            j = store.job(jid)
-            bar.n = round(100 * (j["progress"] or 0))
-            bar.set_postfix_str(j["message"] or "")
-            bar.refresh()
-    j = store.job(jid)
-    run = next((r for r in store.runs() if r["job_id"] == jid), None)
-    print(f"train: job #{jid} {j['state']}: {j['message']}")
-    if run:
-        _print_run(run)
-    return 0 if j["state"] == "done" else 1
-
-
-def _print_run(run: dict) -> None:
-    for name, res in ((run["summary"] or {}).get("eval") or {}).items():
-        print(f"  {name:10s} " + ", ".join(f"{k} {100 * v:.2f}" for k, v in res.items()))
-    print(f"  run directory: {run['run_dir']}")
+    from curator.train_command import cmd_train as train  # torch only when training
+    return train(a, open_store(a.db))
 
 
 def cmd_worker(a) -> int:
@@ -259,10 +246,7 @@ def cmd_config(a) -> int:
 def cmd_report(a) -> int:
     if not a.truth and not a.sheet:
         raise ConfigError("report needs --truth (accuracy) and/or --sheet (picture)")
-    truth = None
-    if a.truth:
-        with open(a.truth) as f:
-            truth = json.load(f)
+    truth = _load_truth(a.truth) if a.truth else None
     store = open_store(a.db, read_only=True)
     if truth:
         rep = selection_report(store, truth)
@@ -284,5 +268,6 @@ def cmd_report(a) -> int:
     return 0
 
 
-HANDLERS = {"synth": cmd_synth, "serve": cmd_serve, "train": cmd_train, "worker": cmd_worker,
-            "config": cmd_config, "report": cmd_report}
+HANDLERS = {"synth": cmd_synth, "real-pairs": cmd_real_pairs, "serve": cmd_serve,
+            "train": cmd_train, "worker": cmd_worker, "config": cmd_config,
+            "report": cmd_report}

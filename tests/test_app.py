@@ -286,3 +286,28 @@ def test_a_missing_image_never_breaks_the_review_page(sv, monkeypatch):
     monkeypatch.setattr(review, "overlay", gone)
     page = review.view_page(sv, vid, 1, "slider")
     assert "cannot draw this image" in page["figures"] and page["slider"] is None
+
+
+def test_overview_shows_the_per_condition_funnel_when_truth_is_loaded(sv, views_store):
+    """`serve --truth`: the Overview's table, one row per condition, the recall last; none
+    without truth."""
+    from curator.app import overview
+    assert overview.conditions_table(sv).empty
+    sv.truth = views_store[1]
+    table = overview.conditions_table(sv)
+    assert list(table["condition"]) == ["clear", "overcast", "rain", "snow", "fog", "dusk",
+                                        "night"]
+    assert table.columns[-1] == "recall" and "no view" in table.columns
+    night = table.set_index("condition").loc["night"]
+    assert night["frames"] > 0 and night["recall"] > 0
+
+
+def test_serve_refuses_a_truth_file_that_is_not_one(tmp_path):
+    from curator.commands import _load_truth
+    from pipeline.config import ConfigError
+    bad = tmp_path / "t.json"
+    bad.write_text("[1, 2]")
+    with pytest.raises(ConfigError, match="not a synthetic archive"):
+        _load_truth(str(bad))
+    with pytest.raises(ConfigError, match="cannot read"):
+        _load_truth(str(tmp_path / "missing.json"))

@@ -96,10 +96,9 @@ def _evaluate(args) -> int:
     if any(rows.values()):
         print(format_table(rows))
     if args.real:
-        from trainer.real import format_real, real_check, real_pairs
-        pairs = real_pairs()
-        real = real_check(describers, pairs)
-        print(format_real(real, pairs))
+        from trainer.real import format_real, real_check
+        real, counts = real_check(describers, args.real)
+        print(format_real(real, counts))
         for k, res in real.items():
             rows[k].update({f"real/{name}": v for name, v in res.items()})
     if args.json:
@@ -154,9 +153,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="add normalised raw pixels (32 x 32) as a second baseline")
     e.add_argument("--untrained", action="store_true",
                    help="add the run's untrained network, fresh and BN-calibrated")
-    e.add_argument("--real", action="store_true",
-                   help="HPatches-protocol pairs from scikit-image's real photographs "
-                        "(relit, warped, and a real stereo pair), per pair and mean")
+    e.add_argument("--real", metavar="PAIRS_FILE",
+                   help="a real-photograph pairs file (`amos-curator real-pairs OUT`: "
+                        "scikit-image's photographs relit, warped, and a real stereo pair), "
+                        "scored per pair and as the mean")
     e.add_argument("--json", help="also write the results here")
     f = sub.add_parser("lr-find", help="LR range test for the 1-cycle peak")
     f.add_argument("--config", required=True)

@@ -41,12 +41,17 @@ def build_app(sv: Services) -> gr.Blocks:
                                     wrap=True, max_height=320)
                 outputs = gr.Dataframe(label="Exports and training runs", wrap=True,
                                        max_height=240)
-                parts = [todo, plot, counts, runs, outputs]
+                conditions = gr.Dataframe(
+                    label="Per condition against the synthetic truth (serve --truth): frames "
+                    "of kept cameras -> registered kept views; recall = registered / frames "
+                    "of the kept viewpoint", visible=sv.truth is not None,
+                    elem_id="conditions")
+                parts = [todo, plot, counts, runs, outputs, conditions]
 
                 def show_overview():
                     return (overview.next_step(sv), overview.funnel_html(sv),
                             overview.counts_markdown(sv), overview.runs_table(sv),
-                            overview.outputs_table(sv))
+                            overview.outputs_table(sv), overview.conditions_table(sv))
 
                 refresh.click(show_overview, None, parts)
                 overview_tab.select(show_overview, None, parts)  # fresh whenever it is shown

@@ -10,6 +10,7 @@ import pandas as pd
 
 from curator.app.services import Services
 from curator.report import views_report
+from curator.report_conditions import COLUMNS, condition_funnel
 
 FUNNEL = ("cameras", "kept cameras", "views found", "registered", "accepted")
 
@@ -34,6 +35,19 @@ def funnel_html(sv: Services) -> str:
         f'style="width:{max(0.5, 100 * n / top):.1f}%"></span></span>'
         f'<b class="amos-bar-n">{n}</b></div>' for name, n in rows)
     return f'<div class="amos-funnel">{bars}</div>'
+
+
+def conditions_table(sv: Services) -> pd.DataFrame:
+    """With `serve --truth`: the per-condition funnel of `report --truth`, one row per
+    condition, the recall last (empty without truth or views)."""
+    if not sv.truth or not sv.store.views():
+        return pd.DataFrame()
+    rows = condition_funnel(sv.store, sv.truth)
+    return pd.DataFrame([{"condition": c, **{k.replace("_", " "): r[k] for k in COLUMNS},
+                          "error px (median / p95)": "—" if r["err_median_px"] is None else
+                          f"{r['err_median_px']:.3f} / {r['err_p95_px']:.3f}",
+                          "recall": None if r["recall"] is None else round(r["recall"], 2)}
+                         for c, r in rows.items()])
 
 
 def next_step(sv: Services) -> str:

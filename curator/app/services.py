@@ -19,6 +19,8 @@ class Services:
     roots: DataRoots
     allowed: list[str] = field(default_factory=list)  # the only folders files come from
     lease_s: float = 0.0  # `serve --lease`: seconds a view handed to a reviewer is theirs
+    truth: dict | None = None  # `serve --truth`: a synthetic archive's truth.json, for the
+    #                            Overview's per-condition funnel
 
     @property
     def read_only(self) -> bool:

@@ -14,7 +14,6 @@ import hashlib
 import json
 import os
 import shutil
-from collections import Counter
 from dataclasses import dataclass
 
 import cv2
@@ -22,10 +21,9 @@ import numpy as np
 
 from curator.roots import forbidden_target
 from curator.stages.base import Input, Stage, StageContext, StageResult
-from curator.stages.register import STRUCTURE
+from curator.stages.export_mix import light_mix, mix_counts, mix_lines
 from curator.store import Store, View, ViewMember
 from curator.workspace import Workspace
-from pipeline.conditions import CLASSES, of_members
 from pipeline.config import ConfigError, section, setting, to_dict
 from pipeline.contact_sheet import write_png
 from pipeline.detect import (
@@ -96,9 +94,6 @@ def view_names(views: list[View]) -> dict[int, str]:
         per_cam.setdefault(v.camera_id, []).append(v.id)
     return {vid: cam if len(ids) == 1 else f"{cam}_{k}" for cam, ids in per_cam.items()
             for k, vid in enumerate(ids)}
-
-
-LIGHT = CLASSES + ("unknown",)
 
 
 def _members(store: Store, view: View, limit: int | None) -> list[ViewMember]:
@@ -217,20 +212,11 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
                                       partial, sets_rows, ctx.progress)
     n_test, ncc_test = _write_split(store, ctx.workspace, test, names, cfg, rng, True, partial,
                                     sets_rows, ctx.progress)
-    mix = {v.id: _light_mix(store, v, None) for v in train}
-    mix.update({v.id: _light_mix(store, v, cfg.test_images) for v in test})
-    n_sets = Counter(r["view_id"] for r in sets_rows)
+    mix = {v.id: light_mix(store, v, _members(store, v, cfg.test_images if v in test else None))
+           for v in train + test}
     counts = {"train_views": len(train), "test_views": len(test), "train_sets": n_train,
-              "test_sets": n_test,
-              # how much corresponding patches differ (1: by a gain and an offset at most)
-              "train_median_ncc": ncc_train, "test_median_ncc": ncc_test,
-              # images whose patches show night, dusk or fog (registered on edges)
-              "train_images_on_edges": sum(mix[v.id]["on_edges"] for v in train),
-              "test_images_on_edges": sum(mix[v.id]["on_edges"] for v in test),
-              # patches (one per set and image) by the light of their image
-              **{f"{split}_patches_by_light": {
-                  c: sum(n_sets[v.id] * mix[v.id]["light"][c] for v in views)
-                  for c in LIGHT} for split, views in (("train", train), ("test", test))}}
+              "test_sets": n_test, **mix_counts(train, test, mix, sets_rows, ncc_train,
+                                                ncc_test)}
     manifest = {"format": MANIFEST_FORMAT, "note": note, "config": to_dict(cfg),
                 "counts": counts,
                 "views": {names[v.id]: {"view_id": v.id, "camera": v.camera_id,
@@ -247,39 +233,7 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
     return StageResult(len(train) + len(test), len(train) + len(test),
                        {"path": out, **counts, "note": note},
                        f"{n_train} train sets from {len(train)} views, {n_test} test sets "
-                       f"from {len(test)} views -> {out}\n  images registered on edges "
-                       f"(night, dusk, fog): {counts['train_images_on_edges']} train, "
-                       f"{counts['test_images_on_edges']} test\n"
-                       f"  patches by light ({' / '.join(LIGHT)}): "
-                       f"train {_shares(counts['train_patches_by_light'])}, "
-                       f"test {_shares(counts['test_patches_by_light'])}\n"
-                       f"  median NCC of corresponding patches (64 x 64 centre, first image "
-                       f"against the others): train {_fmt(ncc_train)}, test {_fmt(ncc_test)}"
-                       f"\n  {note}")
-
-
-def _light_mix(store: Store, view: View, limit: int | None) -> dict:
-    """A view's exported images, how many of them were registered on edges (the
-    illumination-robust path of `register`), and how many were taken in each light
-    (`pipeline.conditions`, judged against all the view's members; "unknown" for members
-    the views stage did not measure). Every patch set holds one patch per image, so this
-    is each set's share of hard light too."""
-    members = store.view_members(view.id)
-    light = dict(zip((m.image_id for m in members), of_members(members)))
-    ok = _members(store, view, limit)
-    n = Counter(light[m.image_id] or "unknown" for m in ok)
-    return {"images": len(ok),
-            "on_edges": sum((m.reason or "").startswith(STRUCTURE) for m in ok),
-            "light": {c: n[c] for c in LIGHT}}
-
-
-def _fmt(v: float | None) -> str:
-    return "—" if v is None else f"{v:.3f}"
-
-
-def _shares(by_light: dict) -> str:
-    total = sum(by_light.values())
-    return " / ".join(f"{100 * by_light[c] / total:.0f} %" if total else "—" for c in LIGHT)
+                       f"from {len(test)} views -> {out}\n{mix_lines(counts)}\n  {note}")
 
 
 def _check_target(store: Store, out: str, overwrite: bool) -> None:

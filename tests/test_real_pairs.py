@@ -1,20 +1,21 @@
-"""The real-photograph check (`python -m trainer evaluate --real`): pairs built from
-scikit-image's bundled photographs, correspondences that are right, targets that are hard,
-and a table a user can read."""
+"""The real-photograph check: pairs built from scikit-image's bundled photographs
+(`pipeline.real_pairs`, `amos-curator real-pairs`), correspondences that are right, targets
+that are hard, and the scores per pair (`python -m trainer evaluate --real FILE`)."""
 import numpy as np
 import pytest
 
-from trainer.evaluate import pixels_describe, sift_describe
-from trainer.real import (
+from pipeline.patchfile import PatchFileError, load_patches
+from pipeline.real_pairs import (
     NOT_USED,
     PHOTOS,
-    format_real,
     jitter,
     photo_pairs,
-    real_check,
     relight,
     stereo_pairs,
+    write_real_pairs,
 )
+from trainer.evaluate import pixels_describe, sift_describe
+from trainer.real import format_real, real_check
 
 
 def ncc(sets):
@@ -62,12 +63,31 @@ def test_relight_and_jitter_are_seeded_and_bounded():
     assert np.abs(np.log2(pj[:, 2] / 20)).max() <= 0.15 + 1e-6 and np.abs(aj).max() <= 8
 
 
-def test_check_scores_and_formats_every_pair(pairs):
-    few = [type(p)(p.name, p.sets[:150]) for p in pairs[:3] + pairs[-1:]]
-    res = real_check({"SIFT": sift_describe, "pixels": pixels_describe}, few)
+def test_the_pairs_file_is_scored_pair_by_pair(pairs, tmp_path, monkeypatch):
+    import pipeline.real_pairs as rp
+    few = [type(p)(p.name, p.sets[:150], p.points[:150]) for p in pairs[:3] + pairs[-1:]]
+    monkeypatch.setattr(rp, "real_pairs", lambda seed=0: few)
+    path = str(tmp_path / "real.pt")
+    write_real_pairs(path)
+    d = load_patches(path)
+    assert d["view_names"] == [p.name for p in few] and d["patch_sets"].shape[1:] == (
+        2, 1, 96, 96)
+    res, counts = real_check({"SIFT": sift_describe, "pixels": pixels_describe}, path)
+    assert counts == {p.name: 150 for p in few}
     for r in res.values():
         assert all(0 <= v <= 1 for v in r.values())
         assert r["mean"] == pytest.approx(np.mean([r[p.name] for p in few]))
-    table = format_real(res, few).splitlines()
+    table = format_real(res, counts).splitlines()
     assert table[0].split() == ["pair", "sets", "SIFT", "pixels"]
     assert table[1].split()[:2] == ["astronaut/illum", "150"] and table[-1].startswith("mean")
+    with pytest.raises(PatchFileError, match="two images"):
+        real_check({"pixels": pixels_describe}, three_image_file(tmp_path))
+
+
+def three_image_file(tmp_path):
+    """An AMOS file with three images per set: not a pairs file."""
+    from pipeline.patchfile import save_patches
+    path = str(tmp_path / "three.pt")
+    save_patches(path, np.zeros((4, 3, 1, 96, 96), np.uint8), np.zeros((4, 2, 3), np.float32),
+                 np.zeros(4, np.int64), ["v"], np.ones((4, 3), bool))
+    return path
