@@ -102,18 +102,30 @@ def copy_store(src: Store, dst: str) -> Store:
     return Store(dst)
 
 
+PIPELINE = ("ingest", "filter", "cluster", "views", "register")
+
+
 @pytest.fixture(scope="session")
-def views_store(small_archive, tmp_path_factory):
-    """(store, truth) after every stage up to registration on the small archive."""
-    archive, truth = small_archive
-    store = Store(str(tmp_path_factory.mktemp("views") / "store.db"))
+def pipeline_runs(small_archive, tmp_path_factory):
+    """The small archive through every stage up to registration, once per session:
+    (final store, {stage: path of a copy of the store just before that stage})."""
+    archive, _ = small_archive
+    folder = tmp_path_factory.mktemp("views")
+    store = Store(str(folder / "store.db"))
+    before = {}
     with ProcessExecutor(2) as ex:
-        run_stage(store, "ingest", executor=ex, archive=archive)
-        run_stage(store, "filter", executor=ex)
-        run_stage(store, "cluster", executor=ex)
-        run_stage(store, "views", executor=ex)
-        run_stage(store, "register", executor=ex)
-    return store, truth
+        for stage in PIPELINE:
+            before[stage] = str(folder / f"before-{stage}.db")
+            store.backup(before[stage])
+            run_stage(store, stage, executor=ex, **({"archive": archive}
+                                                     if stage == "ingest" else {}))
+    return store, before
+
+
+@pytest.fixture(scope="session")
+def views_store(small_archive, pipeline_runs):
+    """(store, truth) after every stage up to registration on the small archive."""
+    return pipeline_runs[0], small_archive[1]
 
 
 def register_strictly(store: Store, **settings) -> set[int]:

@@ -11,6 +11,7 @@ import pytest
 
 from curator.app import review
 from curator.app.services import open_services
+from curator.executor import ProcessExecutor
 from curator.report import views_report
 from curator.stages.registry import run_stage
 from curator.store import ReadOnlyStore, Store, StoreError
@@ -67,8 +68,9 @@ def test_reruns_after_an_export_work_and_the_export_stays_valid(exported, tmp_pa
     store = copy_store(src, str(tmp_path / "s.db"))
     manifest = json.load(open(os.path.join(r.summary["path"], "manifest.json")))
     other = ViewsConfig(viewpoints=ViewpointConfig(seed=1))  # every camera is redone
-    run_stage(store, "views", other)   # used to fail: FOREIGN KEY constraint failed
-    run_stage(store, "register")
+    with ProcessExecutor(2) as ex:
+        run_stage(store, "views", other, executor=ex)  # used to fail: FOREIGN KEY constraint
+        run_stage(store, "register", executor=ex)
     assert views_report(store)["funnel"]["views_registered"] > 0
     assert query(store, "SELECT COUNT(*) AS n FROM patch_sets")[0]["n"] > 0  # kept
     for rel, digest in manifest["files"].items():  # the export folder is untouched

@@ -50,17 +50,17 @@ def kill_midway(args, db, sql, rng):
 
 
 @pytest.mark.parametrize("stage", list(STAGES))
-def test_sigkill_then_rerun_equals_clean_run(stage, small_archive, tmp_path):
+def test_sigkill_then_rerun_equals_clean_run(stage, small_archive, pipeline_runs, tmp_path):
     archive, _ = small_archive
     rng = random.Random(stage)
     before, sql = STAGES[stage]
-    base = str(tmp_path / "base.db")
-    for s in before:
-        assert run_cli(*stage_args(s, archive), "--db", base, "--workers", "2").returncode == 0
+    # the stages before it, as the session ran them once (the same CLI stages in-process)
+    base = pipeline_runs[1][stage]
     clean = str(tmp_path / "clean.db")
     if before:
         copy_db(base, clean)
-    assert run_cli(*stage_args(stage, archive), "--db", clean, "--workers", "1").returncode == 0
+    # the clean run and the rerun on 2 workers: the result does not depend on the count
+    assert run_cli(*stage_args(stage, archive), "--db", clean, "--workers", "2").returncode == 0
     total = progress(clean, sql)
 
     for attempt in range(5):
@@ -73,6 +73,6 @@ def test_sigkill_then_rerun_equals_clean_run(stage, small_archive, tmp_path):
             break
     else:
         pytest.fail("could not interrupt the stage midway in 5 attempts")
-    r = run_cli(*stage_args(stage, archive), "--db", killed, "--workers", "1")
+    r = run_cli(*stage_args(stage, archive), "--db", killed, "--workers", "2")
     assert r.returncode == 0, r.stderr
     assert_same_stores(killed, clean)
