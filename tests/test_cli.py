@@ -8,7 +8,7 @@ import pytest
 from curator.executor import ProcessExecutor, SerialExecutor
 from pipeline.config import comments, describe, from_dict, override, to_dict
 from pipeline.filters import FilterConfig, Thresholds
-from tests.conftest import run_cli
+from tests.conftest import copy_store, run_cli
 
 
 def test_config_round_trip_and_overrides():
@@ -37,14 +37,19 @@ def test_cli_config_json_and_bad_override():
     assert r.returncode == 2 and "unknown setting" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_cli_run_all_and_report(small_archive, tmp_path):
+def test_cli_run_all_and_report(small_archive, pipeline_runs, tmp_path):
+    """run-all on a store the session already ran every stage on (the stages themselves run
+    through the CLI in test_resume): it resumes, computes nothing, and reports."""
     archive, _ = small_archive
     db = tmp_path / "s.db"
+    copy_store(pipeline_runs[0], str(db))
     sheet = tmp_path / "sheet.png"
     r = run_cli("run-all", archive, "--db", db, "--truth", f"{archive}/truth.json",
                 "--workers", "2", "--sheet", sheet)
     assert r.returncode == 0, r.stderr
     assert "precision" in r.stdout and "kept" in r.stdout
+    lines = {ln.split(":")[0]: ln for ln in r.stdout.splitlines() if ": " in ln}
+    assert all("0 computed now" in lines[s] for s in ("cluster", "views", "register"))
     img = cv2.imread(str(sheet))
     assert img.shape[1] == 8 * 232 and img.shape[0] > 2 * 200  # 16 cameras, 8 per row
     green = np.all(img == (60, 170, 60), axis=2).sum()
