@@ -108,7 +108,8 @@ PIPELINE = ("ingest", "filter", "cluster", "views", "register")
 @pytest.fixture(scope="session")
 def pipeline_runs(small_archive, tmp_path_factory):
     """The small archive through every stage up to registration, once per session:
-    (final store, {stage: path of a copy of the store just before that stage})."""
+    (final store, {stage: path of a copy of the store just before that stage, "end": a copy
+    after the last one})."""
     archive, _ = small_archive
     folder = tmp_path_factory.mktemp("views")
     store = Store(str(folder / "store.db"))
@@ -119,6 +120,8 @@ def pipeline_runs(small_archive, tmp_path_factory):
             store.backup(before[stage])
             run_stage(store, stage, executor=ex, **({"archive": archive}
                                                      if stage == "ingest" else {}))
+    before["end"] = str(folder / "after-register.db")  # tests may change the live store
+    store.backup(before["end"])
     return store, before
 
 

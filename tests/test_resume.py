@@ -11,6 +11,8 @@ import pytest
 
 from tests.conftest import REPO, assert_same_stores, copy_db, run_cli
 
+SESSION_ONLY = ("stage_runs",)  # when and how long: differs between any two runs
+
 # stage -> (stages run before it, SQL counting its finished units)
 STAGES = {
     "ingest": ((), "SELECT COUNT(DISTINCT camera_id) FROM images"),
@@ -54,13 +56,14 @@ def test_sigkill_then_rerun_equals_clean_run(stage, small_archive, pipeline_runs
     archive, _ = small_archive
     rng = random.Random(stage)
     before, sql = STAGES[stage]
-    # the stages before it, as the session ran them once (the same CLI stages in-process)
-    base = pipeline_runs[1][stage]
+    # the store before the stage and after an uninterrupted run of it, as the session ran
+    # them once (in-process, 2 workers): the CLI's rerun must give the same store
+    snapshots = pipeline_runs[1]
+    base = snapshots[stage]
+    order = list(snapshots)
+    after = snapshots[order[order.index(stage) + 1]]
     clean = str(tmp_path / "clean.db")
-    if before:
-        copy_db(base, clean)
-    # the clean run and the rerun on 2 workers: the result does not depend on the count
-    assert run_cli(*stage_args(stage, archive), "--db", clean, "--workers", "2").returncode == 0
+    copy_db(after, clean)
     total = progress(clean, sql)
 
     for attempt in range(5):
@@ -75,4 +78,4 @@ def test_sigkill_then_rerun_equals_clean_run(stage, small_archive, pipeline_runs
         pytest.fail("could not interrupt the stage midway in 5 attempts")
     r = run_cli(*stage_args(stage, archive), "--db", killed, "--workers", "2")
     assert r.returncode == 0, r.stderr
-    assert_same_stores(killed, clean)
+    assert_same_stores(killed, clean, skip=SESSION_ONLY)
