@@ -31,6 +31,9 @@ def cmd_train(a, store: Store) -> int:
                                       *a.overrides])
     wanted = json.loads(cfg.to_json())  # as the run directory stores it (lists, not tuples)
     # the same config on the same data: a re-export to the same folder is new data
+    if not os.path.exists(data):
+        raise ConfigError(f"no training data at {data}")
+    # (an export that rewrote the same content keeps the files' times: see export)
     newest = max(os.path.getmtime(p) for p in (data, test) if p and os.path.exists(p))
     same = [r for r in store.runs() if r["state"] == "done" and r["config"] == wanted
             and r["created_at"] > newest]

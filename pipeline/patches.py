@@ -139,10 +139,13 @@ def median_ncc(sets: np.ndarray, mask: np.ndarray, crop: int = 64, max_sets: int
                ) -> float | None:
     """Median normalised cross-correlation between corresponding patches: per set, its first
     image's patch against each other image's, on the central `crop` x `crop` window (what a
-    descriptor sees); the first `max_sets` sets. Close to 1 when corresponding patches
+    descriptor sees); `max_sets` sets evenly spaced through the file (every view has its
+    share, deterministically). Close to 1 when corresponding patches
     differ by little more than a gain and an offset — which per-patch normalisation undoes,
     so raw pixels match them as well as any descriptor."""
-    sets, mask = sets[:max_sets], mask[:max_sets]
+    if len(sets) > max_sets:
+        pick = np.linspace(0, len(sets) - 1, max_sets).round().astype(int)
+        sets, mask = sets[pick], mask[pick]
     if sets.shape[1] < 2 or not len(sets):
         return None
     o = (sets.shape[-1] - crop) // 2

@@ -174,3 +174,18 @@ def test_reviewed_views_and_padding(views_store, tmp_path):
     assert not mask.all() and mask.any(axis=1).all()  # the short view is padded, marked False
     m = json.load(open(os.path.join(r.summary["path"], "manifest.json")))
     assert m["decisions_used"] and m["note"].startswith("reviewed")
+
+
+def test_an_export_that_rewrites_the_same_content_keeps_its_files_times(exported_store,
+                                                                        exported, tmp_path):
+    """`train` reuses a finished run only on data older than the run: an export rewritten
+    with the same content must not look new (and a changed one must)."""
+    out = str(tmp_path / "out")
+    run_stage(exported_store, "export", CFG, out=out)
+    train = os.path.join(out, "train_patches.pt")
+    os.utime(train, (1_000_000, 1_000_000))
+    run_stage(exported_store, "export", CFG, out=out, overwrite=True)
+    assert os.path.getmtime(train) == 1_000_000  # same sets, same bytes: the old time
+    run_stage(exported_store, "export", ExportConfig(test_views=1, seed=5), out=out,
+              overwrite=True)
+    assert os.path.getmtime(train) > 1_000_000  # other sets: new data

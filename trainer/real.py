@@ -40,7 +40,7 @@ def real_check(describers: dict[str, Describe], path: str
 def format_real(results: dict[str, dict[str, float]], counts: dict[str, int]) -> str:
     """One row per pair (its patch-set count first), one column per descriptor, mAP in %."""
     names = list(results)
-    width = max(10, *(len(n) for n in names)) + 2
+    width = max([10, *map(len, names)]) + 2
     rows = [(p, str(n)) for p, n in counts.items()] + [("mean", "")]
     lines = ["pair".ljust(24) + "sets".rjust(6) + "".join(n.rjust(width) for n in names)]
     for pair, n in rows:

@@ -228,6 +228,7 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
                           for p in sorted(_walk(partial))}}
     with open(os.path.join(partial, FILES["manifest"]), "w") as f:
         json.dump(manifest, f, indent=2)
+    _keep_times(partial, out, manifest["files"])
     _replace(partial, out)
     store.record_export(out, to_dict(cfg), counts, sets_rows)
     return StageResult(len(train) + len(test), len(train) + len(test),
@@ -260,6 +261,17 @@ def _replace(partial: str, out: str) -> None:
         shutil.rmtree(old)
     else:
         os.replace(partial, out)
+
+
+def _keep_times(partial: str, out: str, digests: dict[str, str]) -> None:
+    """Files the new export writes with the same content as the old one keep the old file's
+    modification time: "this data is newer than that training run" stays true only when the
+    data changed (`amos-curator train` reuses a finished run on older data)."""
+    old = (read_manifest(out) or {}).get("files", {})
+    for rel, digest in digests.items():
+        if old.get(rel) == digest and os.path.exists(os.path.join(out, rel)):
+            st = os.stat(os.path.join(out, rel))
+            os.utime(os.path.join(partial, rel), ns=(st.st_atime_ns, st.st_mtime_ns))
 
 
 def read_manifest(folder: str) -> dict | None:

@@ -25,7 +25,7 @@ from pipeline.viewpoints import (
     typicality,
 )
 
-VERSION = 10  # bump when a code change alters this stage's results
+VERSION = 11  # bump when a code change alters this stage's results
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,13 @@ def _light(paths: list[str], members) -> tuple[np.ndarray, np.ndarray]:
         except ImageError:
             pass  # the register stage will report it
     return means, details
+
+
+def _fill(means: np.ndarray, members) -> np.ndarray:
+    """Brightness for the reduction: an unreadable member counts as the view's median, so it
+    forms no light level of its own (the register stage reports it)."""
+    known = [means[i] for i in members if np.isfinite(means[i])]
+    return np.where(np.isfinite(means), means, np.median(known) if known else 0.0)
 
 
 def _num(values: np.ndarray | None, i: int) -> float | None:
@@ -89,7 +96,7 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
         keep = rank == 0 and len(cl.members) > min_size
         means, details = _light(paths, cl.members) if keep else (None, None)
         chosen = reduce_view(cl, size, camera_id, cfg.viewpoints.seed, np.array(desc),
-                             np.nan_to_num(means)) if keep else sorted(cl.members)
+                             _fill(means, cl.members)) if keep else sorted(cl.members)
         reason = None if keep else (
             f"not the largest view of its camera ({len(cl.members)} images)" if rank else
             f"only {len(cl.members)} images (needs more than {min_size})")
