@@ -20,6 +20,7 @@ import numpy as np
 from bench.core import Figure, bench_main
 from pipeline.detect import hessian_points, representative_image, sift_points
 from pipeline.patches import PATCH, cut_view, patch_affines, pyramid
+from pipeline.synth_scene import value_noise
 
 NAME = "patches"
 DEFAULT = "demo/store.db"
@@ -39,16 +40,6 @@ def store_views(db: str, n: int = 6) -> list[tuple[list, list, np.ndarray | None
     return [_load(store, Workspace(db), v, None)[1:] for v in views]
 
 
-def texture(rng: np.random.Generator, shape=(480, 640)) -> np.ndarray:
-    """A uint8 frame with structure at several scales (noise at 4, 16 and 64 px cells)."""
-    img = np.zeros(shape, np.float32)
-    for cell in (4, 16, 64):
-        g = rng.random((shape[0] // cell + 2, shape[1] // cell + 2)).astype(np.float32)
-        img += cv2.resize(g, shape[::-1], interpolation=cv2.INTER_CUBIC) * cell ** 0.5
-    img = (img - img.min()) / (img.max() - img.min()) * 220 + 15
-    return img.astype(np.uint8)
-
-
 def synthetic_views(n_views: int = 3, n_images: int = 8, seed: int = 0
                     ) -> list[tuple[list, list, None]]:
     """(grays, Hs, None) of `n_views` made-up registered views: a texture seen through known
@@ -57,7 +48,8 @@ def synthetic_views(n_views: int = 3, n_images: int = 8, seed: int = 0
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n_views):
-        ref = texture(rng, (600, 800))
+        # structure at several scales: the synthetic archive's own multi-octave noise
+        ref = (15 + 220 * value_noise(rng, (600, 800), 64, 5)).astype(np.uint8)
         h, w = ref.shape
         grays, Hs = [ref], [np.eye(3)]
         for _ in range(n_images - 1):
