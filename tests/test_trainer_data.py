@@ -172,6 +172,21 @@ def test_augmentation_is_seeded_shares_flips_and_keeps_the_centre():
     assert len({tuple(o[0, 0].flatten()[::37].tolist()) for o in out}) == 4  # 4 flip states
 
 
+def test_augmentation_strength_scales_the_geometry_down_to_flips_only():
+    g = lambda s: torch.Generator().manual_seed(s)  # noqa: E731
+    p = torch.randint(0, 256, (64, 2, 96, 96), dtype=torch.uint8)
+    centre = prepare(p, "amos", False)
+    flips_only = prepare(p, "amos", True, g(0), strength=0.0)
+    # strength 0: each patch is its centre window, transposed / flipped (shared by the set)
+    variants = lambda x: [x, x.flip(-1), x.transpose(-1, -2), x.transpose(-1, -2).flip(-1)]  # noqa: E731
+    for i in range(64):
+        assert any(torch.allclose(flips_only[i], v, atol=1e-3) for v in variants(centre[i]))
+    # the geometric change grows with the strength
+    diff = [(prepare(p, "amos", True, g(0), strength=s) - flips_only).abs().mean().item()
+            for s in (0.3, 1.0)]
+    assert 0 < diff[0] < diff[1]
+
+
 def test_schedules():
     cfg = TrainConfig(lr=2.0, schedule="linear")
     assert lr_at(cfg, 0, 100) == 2.0 and lr_at(cfg, 99, 100) == pytest.approx(0.02)

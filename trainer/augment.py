@@ -5,6 +5,10 @@ affine (rotation +-25 deg, scale 0.8-1.4, x-shear +-25 deg), centre crop 64, ran
 crop to 32 (area 0.7-1.0, aspect 0.9-1.1); then, shared by the patches of a set, transpose
 and horizontal flip with p = 0.5 each. Brown data: 64 -> 32 and the shared flips only.
 
+`strength` (0..1, thesis 1) scales the geometric ranges together — rotation, shear, the logs of
+the scale and aspect ranges and the crop's missing area — for data whose test-time geometry is milder
+than the thesis' (e.g. detector jitter as in HPatches: strength ~0.35).
+
 All of it is one 2x3 matrix per patch, applied by a single `affine_grid` + `grid_sample`
 over the whole batch on the training device (reflection padding stands for the reflect
 pad). Patches are first halved by 2x2 averaging, so the final bilinear sampling runs near
@@ -44,18 +48,22 @@ def _flips(n_sets: int, gen: torch.Generator, device) -> torch.Tensor:
     return torch.where(h[:, None, None], m @ flip, m)
 
 
-def _amos_matrices(k: int, gen: torch.Generator, device) -> tuple[torch.Tensor, torch.Tensor]:
+def _amos_matrices(k: int, gen: torch.Generator, device, strength: float = 1.0
+                   ) -> tuple[torch.Tensor, torch.Tensor]:
     """Per patch: (k, 2, 2) linear part and (k, 2) shift mapping output pixels (centred) to
-    source pixels (centred) of the patch, before the shared flips."""
-    a = torch.deg2rad(_uniform(k, -ROTATION, ROTATION, gen, device))
-    s = _uniform(k, *SCALE, gen, device)
-    sh = torch.tan(torch.deg2rad(_uniform(k, -SHEAR, SHEAR, gen, device)))
+    source pixels (centred) of the patch, before the shared flips; `strength` scales the
+    ranges (1: the thesis')."""
+    a = torch.deg2rad(_uniform(k, -ROTATION * strength, ROTATION * strength, gen, device))
+    s = _uniform(k, SCALE[0] ** strength, SCALE[1] ** strength, gen, device)
+    sh = torch.tan(torch.deg2rad(_uniform(k, -SHEAR * strength, SHEAR * strength, gen,
+                                          device)))
     c, si, z, o = torch.cos(a), torch.sin(a), torch.zeros_like(a), torch.ones_like(a)
     R = torch.stack([torch.stack([c, -si], 1), torch.stack([si, c], 1)], 1)
     Sh = torch.stack([torch.stack([o, sh], 1), torch.stack([z, o], 1)], 1)
     A_inv = torch.linalg.inv(R @ Sh * s[:, None, None])  # output of the affine -> its input
-    area = _uniform(k, *AREA, gen, device) * CROP * CROP
-    ratio = torch.exp(_uniform(k, math.log(ASPECT[0]), math.log(ASPECT[1]), gen, device))
+    area = _uniform(k, 1.0 - (1.0 - AREA[0]) * strength, AREA[1], gen, device) * CROP * CROP
+    ratio = torch.exp(_uniform(k, math.log(ASPECT[0]) * strength, math.log(ASPECT[1]) * strength,
+                               gen, device))
     w = torch.sqrt(area * ratio).clamp(max=CROP)
     h = torch.sqrt(area / ratio).clamp(max=CROP)
     x0 = torch.rand(k, generator=gen, device=device) * (CROP - w)
@@ -66,11 +74,12 @@ def _amos_matrices(k: int, gen: torch.Generator, device) -> tuple[torch.Tensor, 
 
 
 def prepare(patches: torch.Tensor, kind: str, augment: bool,
-            gen: torch.Generator | None = None) -> torch.Tensor:
+            gen: torch.Generator | None = None, strength: float = 1.0) -> torch.Tensor:
     """uint8 (B, n, S, S) sets -> float (B, n, 1, 32, 32) network input in [0, 255].
 
     `kind` "amos" (S = 96: centre 64 window, full augmentation) or "brown" (S = 64: whole
-    patch, shared flips only). Random draws come from `gen` (on the patches' device).
+    patch, shared flips only). Random draws come from `gen` (on the patches' device);
+    `strength` scales the AMOS ranges (1: the thesis').
     """
     B, n, S, _ = patches.shape
     device = patches.device
@@ -82,7 +91,7 @@ def prepare(patches: torch.Tensor, kind: str, augment: bool,
         if gen is None:
             raise ValueError("augmentation needs a torch.Generator")
         if kind == "amos":
-            lin, shift = _amos_matrices(B * n, gen, device)
+            lin, shift = _amos_matrices(B * n, gen, device, strength)
         lin = lin @ _flips(B, gen, device).repeat_interleave(n, 0)
     # centred full-resolution pixels -> grid_sample's [-1, 1] (align_corners=False)
     theta = torch.cat([lin * (INPUT / 2) / (S / 2), (shift / (S / 2))[:, :, None]], 2)

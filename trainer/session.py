@@ -107,7 +107,8 @@ class Session:
         xs, parts = [], []
         for i, sets, cols in self.mixture.next(rng, step_in_epoch):
             data = self.datas[i]
-            xs.append(prepare(data.gather(sets, cols), data.kind, aug, gen))
+            xs.append(prepare(data.gather(sets, cols), data.kind, aug, gen,
+                              self.cfg.augment_strength))
             parts.append((i, sets))
         return Batch(torch.cat(xs), parts)
 
