@@ -45,8 +45,11 @@ class Thresholds:
     # Each comment is also the label of the setting's slider on the app's Cameras screen.
     max_sky_frac: float = setting(0.5, lo=0, hi=1, slider=(0, 1, 0.01))  # f1 not empty: sky
     #                                     fraction below this (thesis: 50 %)
-    max_dyn_score: float = setting(0.03, lo=0, hi=1, slider=(0, 0.3, 0.005))  # f2 not dynamic:
-    #                                     moving non-sky pixels at most this share
+    max_dyn_score: float = setting(0.04, lo=0, hi=1, slider=(0, 0.3, 0.005))  # f2 not dynamic:
+    #                                     moving non-sky pixels at most this share (moving sun
+    #                                     shadows and wet reflections of static scenes score up
+    #                                     to ~0.035 on a quarter of the frames; traffic and
+    #                                     water 0.04-0.10 on most)
     min_lap_var: float = setting(180.0, lo=0, slider=(0, 2000, 10))  # f3 sharp: Var(Laplacian)
     #                                     at least this (at the working resolution)
     min_mean_luma: float = setting(30.0, lo=0, hi=255, slider=(0, 255, 1))  # f4 not black:

@@ -157,7 +157,9 @@ def _style(rng, kind):
                        noise_sigma=rng.uniform(1.0, 2.5),
                        traffic=int(rng.integers(8, 14)) if kind == "traffic" else
                        int(rng.integers(0, 2)),
-                       water=kind == "water")
+                       water=kind == "water",
+                       facing_deg=float(rng.uniform(0, 360)),
+                       lamp_bgr=(0.25, 0.62, 1.0) if rng.random() < 0.6 else (0.95, 0.93, 0.88))
 
 
 def _corrupt(rng, data: bytes) -> tuple[bytes, str]:
@@ -200,8 +202,8 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> dict:
             flags.append("dusk")  # dawn or dusk: low sun, warm light, first lit windows
         if kind in ("blurry", "dark"):
             flags.append({"blurry": "blurred", "dark": "underexposed"}[kind])
-        frozen = kind == "frozen" and prev is not None and i > len(stamps) * 0.3 \
-            and rng.random() < 0.85
+        frozen = kind == "frozen" and prev is not None and i > len(stamps) * 0.2 \
+            and rng.random() < 0.9  # ~70 % of the stream repeats: clearly frozen
         if frozen:
             data, view, H, visible = prev["data"], prev["view"], prev["H"], prev["visible"]
             flags = prev["flags"] + ["frozen"]

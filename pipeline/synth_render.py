@@ -1,5 +1,15 @@
 """Rendering frames of a synthetic webcam: illumination over the day, seasons, weather,
 moving content and camera defects, applied to a scene seen from one viewpoint.
+
+Light is physically motivated so corresponding patches change in more than gain and offset:
+a sun whose direction follows the solar geometry of the hour and the month (latitude 45° N,
+the camera facing a per-camera azimuth) shades the relief of every surface (N·L) and casts
+shadows — small ones from sills, reveals, mortar and gravel (a short march over the height
+map toward the sun), long ones of buildings and trees on the ground when the sun is behind
+them — under a sky ambient reduced in recesses; at night street lamps light their
+surroundings from their own positions and colour; rain wets the ground into a blurred mirror
+of what stands above it; snow settles on horizontal surfaces and ledges; clear mornings and
+evenings are hazy.
 """
 from __future__ import annotations
 
@@ -41,6 +51,8 @@ class CameraStyle:
     """Properties of the camera rather than the world."""
 
     gain: float = 1.0          # < 1: an underexposed ("mostly dark") camera
+    facing_deg: float = 0.0    # azimuth the camera looks toward (0 north: facades face south)
+    lamp_bgr: tuple[float, float, float] = (0.25, 0.62, 1.0)  # street lamps (sodium)
     blur_sigma: float = 0.0    # > 0: out of focus, in output pixels
     noise_sigma: float = 2.0   # sensor noise, gray levels
     traffic: int = 0           # cars on the road per frame
@@ -51,6 +63,44 @@ def daylight(hour: float) -> float:
     """How much daylight the renderer gives at `hour` (0 night .. 1 full day)."""
     elev = float(np.sin(np.pi * (hour - 6.0) / 12.0))
     return float(np.clip((elev + 0.15) / 0.5, 0, 1))
+
+
+LATITUDE = np.deg2rad(45.0)
+FORESHORTEN = 3.0  # ground: scene pixels of depth per image row below the horizon
+
+
+def sun_direction(hour: float, month: int, facing_deg: float) -> np.ndarray:
+    """Unit vector toward the sun in the camera's frame (x right, y up, z toward the camera,
+    i.e. out of facades that face it), from the solar declination of mid-`month` and the
+    hour angle; below the horizon when y < 0."""
+    day = 30.4 * (month - 0.5)
+    decl = np.deg2rad(23.44) * np.sin(2 * np.pi * (day - 81) / 365)
+    ha = np.deg2rad(15.0 * (hour - 12.0))
+    # east-north-up components of the sun vector
+    up = np.sin(LATITUDE) * np.sin(decl) + np.cos(LATITUDE) * np.cos(decl) * np.cos(ha)
+    east = -np.cos(decl) * np.sin(ha)
+    north = np.cos(LATITUDE) * np.sin(decl) - np.sin(LATITUDE) * np.cos(decl) * np.cos(ha)
+    f = np.deg2rad(facing_deg)  # the camera looks along (east, north) = (sin f, cos f)
+    right = east * np.cos(f) - north * np.sin(f)
+    toward = -(east * np.sin(f) + north * np.cos(f))
+    v = np.array([right, up, toward], np.float64)
+    return v / np.linalg.norm(v)
+
+
+def relief_light(height: np.ndarray, ux: float, uy: float, rise: float, steps: int = 10
+                 ) -> np.ndarray:
+    """1 where a point of the height map sees the light, 0 in the shadow of relief that
+    stands higher toward it: (ux, uy) is the image direction toward the light, `rise` the
+    height the ray gains per pixel. A soft edge of half a pixel of height."""
+    h, w = height.shape
+    p = steps + 1
+    padded = np.pad(height, p, mode="edge")  # shifted copies are slices of it
+    occ = np.full(height.shape, -np.inf, np.float32)
+    for t in range(1, steps + 1):
+        dx, dy = int(round(ux * t)), int(round(uy * t))
+        np.maximum(occ, padded[p + dy:p + dy + h, p + dx:p + dx + w] - np.float32(t * rise),
+                   out=occ)
+    return np.clip(1.0 - (occ - height) / 0.5, 0.0, 1.0)
 
 
 class ViewRenderer:
@@ -65,6 +115,13 @@ class ViewRenderer:
             borderMode=cv2.BORDER_REPLICATE)
         self.albedo = warp(scene.albedo, cv2.INTER_LINEAR)
         self.veg = warp(scene.veg_texture, cv2.INTER_LINEAR)
+        self.height = warp(scene.height, cv2.INTER_LINEAR)
+        self.ledge = warp(scene.ledge, cv2.INTER_LINEAR)
+        gx = cv2.Sobel(self.height, cv2.CV_32F, 1, 0, ksize=3) / 8
+        gy = cv2.Sobel(self.height, cv2.CV_32F, 0, 1, ksize=3) / 8
+        # ambient occlusion: recesses see less sky
+        self.ao = np.clip(1.0 - 0.15 * (cv2.GaussianBlur(self.height, (0, 0), 4) - self.height),
+                          0.45, 1.0)
         material = warp(scene.material, cv2.INTER_NEAREST)
         self.phase = warp(scene.window_phase, cv2.INTER_NEAREST)
         ori = warp(scene.orientation, cv2.INTER_NEAREST)
@@ -79,6 +136,31 @@ class ViewRenderer:
         rows = np.arange(h, dtype=np.float32)[:, None]
         horizon = self._row_of_ground(material)
         self.horizon = horizon
+        # Surface normals in the camera frame (x right, y up, z toward the camera): facades
+        # face the camera (or 45° left/right), horizontal surfaces face up; relief tilts them.
+        # (A facade pixel's world position is (x, -y, 0); a ground pixel's (x, -horizon,
+        # FORESHORTEN * (y - horizon)).)
+        rot = np.deg2rad(45.0) * ori
+        nfx, nfy, nfz = -gx, gy, np.ones_like(gx)
+        nfx, nfz = nfx * np.cos(rot) + nfz * np.sin(rot), -nfx * np.sin(rot) + nfz * np.cos(rot)
+        ngx, ngy, ngz = -gx, np.ones_like(gx), gy / FORESHORTEN
+        n = np.where(horiz[..., None] > 0, np.stack([ngx, ngy, ngz], -1),
+                     np.stack([nfx, nfy, nfz], -1))
+        self.normal = (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
+        self.sky_vis = self.ao * (0.6 + 0.4 * self.normal[..., 1])  # how much sky it sees
+        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+        below = ys >= horizon
+        self.world = np.stack([xs, np.where(below, -float(horizon), -ys),
+                               np.where(below, FORESHORTEN * (ys - horizon), 0.0)], -1)
+        to_view = np.linalg.inv(view_to_canvas)
+        self.lamps, self._lamp_light = [], None
+        for lx, head, foot in scene.lamps:
+            hx, hy, hw = to_view @ np.array([lx, head, 1.0])
+            _, fy, fw = to_view @ np.array([lx, foot, 1.0])
+            self.lamps.append((hx / hw, hy / hw, fy / fw))
+        cols = (view_to_canvas @ np.stack([np.arange(w), np.full(w, horizon), np.ones(w)]))
+        cx = np.clip(np.round(cols[0] / cols[2]).astype(int), 0, len(scene.skyline) - 1)
+        self.skyline = scene.skyline[cx].astype(np.float32)
         self.sky_grad = np.clip(rows / max(horizon, 1), 0, 1) * np.ones((1, w), np.float32)
         self.fog_depth = np.clip(1.0 - (rows - horizon) / max(h - horizon, 1), 0.35, 1.0) \
             * np.ones((1, w), np.float32)
@@ -105,8 +187,8 @@ class ViewRenderer:
         """One frame (H, W, 3) BGR uint8 in the view's canonical frame."""
         w, h = self.size
         # Python floats keep the float32 arrays float32 (a numpy float64 scalar would upcast).
-        elev = float(np.sin(np.pi * (cond.hour - 6.0) / 12.0))  # sun elevation proxy, <0 at night
-        sun_x = float(np.cos(np.pi * (cond.hour - 6.0) / 12.0))  # +1 east (morning), -1 west
+        sun = sun_direction(cond.hour, cond.month, style.facing_deg)
+        elev = float(sun[1])  # sine of the sun's elevation, < 0 at night
         day = daylight(cond.hour)
         direct = 0.6 * max(elev, 0.0) ** 0.5 * {"clear": 1.0, "overcast": 0.15, "fog": 0.05,
                                                   "rain": 0.08, "snow": 0.2}[cond.weather]
@@ -117,11 +199,18 @@ class ViewRenderer:
         amb_col = np.float32([0.92 + 0.1 * (1 - day), 0.95, 0.9 - 0.2 * (1 - day)])[::-1]
 
         albedo = self.albedo + self.veg[..., None] * _VEG[cond.month - 1][::-1]
+        wet = cond.weather == "rain"
+        if wet:
+            albedo = albedo * (1.0 - 0.35 * self.horiz)[..., None]  # wet ground darkens
         if cond.weather == "snow":
-            albedo = albedo + (0.92 - albedo) * (0.7 * self.horiz)[..., None]
-        facing = self.vert * 0.55 - 0.45 * sun_x * self.vert_ori + \
-            self.horiz * (0.15 + 0.85 * max(elev, 0.0))
-        light = amb_col * ambient + sun_col * direct * facing[..., None]
+            cover = np.clip(0.7 * self.horiz + 0.9 * self.ledge, 0, 1)
+            albedo = albedo + (0.92 - albedo) * cover[..., None]
+        light = amb_col * (ambient * self.sky_vis)[..., None]
+        if direct > 0.01 and elev > 0:
+            light = light + sun_col * (direct * 1.1 * self._sun(sun))[..., None]
+        if day < 0.7:  # street lamps light their surroundings from where they stand
+            light = light + np.float32(style.lamp_bgr) * \
+                (self._lamps() * (0.7 - day) / 0.7)[..., None] / max(gain, 1e-3)
         img = albedo * (light * gain)
         if cond.weather == "rain":
             img *= (1.0 - 0.3 * self.road)[..., None]  # wet asphalt
@@ -133,6 +222,16 @@ class ViewRenderer:
             p_lit = 0.55 * (1.0 - day)
             lit = (self.phase < p_lit) & self.window
             img[lit] += np.float32([0.35, 0.75, 0.95]) * style.gain
+        if day < 0.7:
+            for lx, ly, _ in self.lamps:  # the lamp heads glow
+                cv2.circle(img, (int(lx), int(ly)), 4, tuple(
+                    float(c) * 1.5 * style.gain for c in style.lamp_bgr), -1)
+        if wet:  # the wet ground mirrors what stands above it, blurred
+            img = self._reflect(img)
+        if cond.weather == "clear" and day > 0 and abs(cond.hour - 13) > 3.5:
+            haze = (0.12 + 0.1 * float(rng.random())) * self.fog_depth  # morning / evening
+            img = img * (1 - haze[..., None]) + \
+                np.float32([0.80, 0.78, 0.74]) * min(1.0, gain * ambient * 1.2) * haze[..., None]
         if style.water:
             img = self._waves(img, rng, gain * (ambient + direct))
         for _ in range(style.traffic):
@@ -151,6 +250,56 @@ class ViewRenderer:
         img *= 255.0
         img += (style.noise_sigma * self._cut(self.noise, rng))[..., None]
         return np.clip(img, 0, 255, out=img).astype(np.uint8)
+
+    def _sun(self, sun: np.ndarray) -> np.ndarray:
+        """Direct-sun factor per pixel: N·L times the relief's own shadows, and on the
+        ground the long shadows of buildings and trees when the sun is behind them."""
+        ndotl = np.clip(self.normal @ sun.astype(np.float32), 0, None)
+        h, w = ndotl.shape
+        hz = min(max(self.horizon, 0), h)
+        lit = np.ones((h, w), np.float32)
+        sx, sy, sz = (float(v) for v in sun)
+        flat = np.hypot(sx, sy)  # facades: toward the sun is (sx, -sy) in the image
+        if hz > 0 and flat > 1e-3:
+            lit[:hz] = relief_light(self.height[:hz], sx / flat, -sy / flat,
+                                    max(sz, 0.0) / flat + 1e-3)
+        flat = np.hypot(sx, sz)  # ground: toward the sun is (sx, sz) in the image
+        if hz < h and flat > 1e-3:
+            lit[hz:] = relief_light(self.height[hz:], sx / flat, sz / flat, sy / flat)
+            if sz < -0.02:  # behind what stands on the ground line: its shadow comes forward
+                d = FORESHORTEN * (np.arange(hz, h, dtype=np.float32) - self.horizon)[:, None]
+                xs = np.arange(w, dtype=np.float32)[None, :] + d * sx / -sz
+                top = self.skyline[np.clip(xs.astype(int), 0, w - 1)]
+                lit[hz:] *= np.clip((d * sy / -sz - top) / 6.0 + 1.0, 0, 1)
+        return ndotl * lit
+
+    def _lamps(self) -> np.ndarray:
+        """Irradiance from the street lamps (relative units, peak ~1 below a lamp); the
+        lamps do not move, so it is computed once per view."""
+        if self._lamp_light is not None:
+            return self._lamp_light
+        out = np.zeros(self.normal.shape[:2], np.float32)
+        for lx, head, foot in self.lamps:
+            lamp = np.array([lx, -self.horizon + (foot - head),
+                             FORESHORTEN * (foot - self.horizon)], np.float32)
+            v = lamp - self.world
+            r2 = (v * v).sum(-1) + 1.0
+            cos = np.clip((self.normal * v).sum(-1) / np.sqrt(r2), 0, None)
+            out += 1.6 * cos / (1.0 + r2 / 90.0 ** 2)
+        self._lamp_light = out
+        return out
+
+    def _reflect(self, img: np.ndarray) -> np.ndarray:
+        """Wet ground: a blurred mirror image (about the ground line) of the rows above."""
+        h = img.shape[0]
+        hz = self.horizon
+        if not 0 < hz < h:
+            return img
+        src = np.clip(2 * hz - np.arange(hz, h), 0, h - 1)
+        mirror = cv2.GaussianBlur(img[src], (0, 0), 2.5)
+        k = (0.35 * self.horiz[hz:])[..., None]
+        img[hz:] = img[hz:] * (1 - k) + mirror * k
+        return img
 
     def _cut(self, tex, rng):
         """A random window of the output size from a texture twice as tall or wide."""

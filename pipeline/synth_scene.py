@@ -2,12 +2,17 @@
 
 A scene is a set of per-pixel layers on a canvas a little larger than the camera frame (so
 that several viewpoints of a switching camera see different parts of it): albedo, material,
-facade orientation (for the sun direction), windows (for night lighting) and vegetation.
+facade orientation (for the sun direction), windows (for night lighting), vegetation, and
+relief: a height map in pixels (brick courses and mortar, window recesses, sills, cornices,
+paving, foliage clumps) from which the renderer shades surfaces and casts small shadows as
+the sun moves, so corresponding patches change in more than gain and offset. Photographic
+textures come only from scikit-image's bundled `brick`, `grass` and `gravel` images.
 Frames are lit and weathered from these layers by `pipeline.synth_render`.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -27,6 +32,36 @@ class Scene:
     veg_texture: np.ndarray   # (H, W) luminance texture of vegetation (0 outside)
     horizon: int              # canvas row of the ground line
     road: tuple[int, int]     # canvas rows (top, bottom) of the road band
+    height: np.ndarray = None  # (H, W) relief in pixels (+ out of the surface)
+    ledge: np.ndarray = None   # (H, W) 1 on upward-facing ledges (sills, cornices): snow
+    skyline: np.ndarray = None  # (W,) height in px above the ground line of what stands
+    #                              there (buildings, tree crowns): cast shadows on the ground
+    lamps: list = field(default_factory=list)  # (x, head row, foot row) of street lamps
+
+
+@lru_cache(maxsize=None)
+def texture(name: str) -> np.ndarray:
+    """A bundled scikit-image texture (`brick`, `grass`, `gravel`) as float32 in [0, 1],
+    high-passed to remove its uneven lighting and rescaled to its 1st-99th percentiles."""
+    import skimage.data  # the textures ship with the package: no download
+    img = getattr(skimage.data, name)().astype(np.float32)
+    img = img - cv2.GaussianBlur(img, (0, 0), 24) + img.mean()
+    lo, hi = np.percentile(img, (1, 99))
+    return np.clip((img - lo) / max(hi - lo, 1e-6), 0, 1)
+
+
+def tiled(name: str, rng: np.random.Generator, shape: tuple[int, int], scale: float
+          ) -> np.ndarray:
+    """`shape` cut from texture `name` resized by `scale`, tiled with mirroring, random
+    offset."""
+    tex = texture(name)
+    th, tw = max(8, int(tex.shape[0] * scale)), max(8, int(tex.shape[1] * scale))
+    tex = cv2.resize(tex, (tw, th), interpolation=cv2.INTER_AREA)
+    reps = (shape[0] // th + 2, shape[1] // tw + 2)
+    big = np.tile(np.block([[tex, tex[:, ::-1]], [tex[::-1], tex[::-1, ::-1]]]),
+                  (reps[0] // 2 + 1, reps[1] // 2 + 1))
+    y, x = int(rng.integers(0, th)), int(rng.integers(0, tw))
+    return np.ascontiguousarray(big[y:y + shape[0], x:x + shape[1]])
 
 
 def value_noise(rng: np.random.Generator, shape: tuple[int, int], cell: float,
@@ -48,16 +83,13 @@ def value_noise(rng: np.random.Generator, shape: tuple[int, int], cell: float,
 
 
 def _facade_texture(rng, h, w):
-    """Brick/plaster pattern: fine noise plus mortar lines, in [0.75, 1.1]."""
-    tex = 0.85 + 0.25 * value_noise(rng, (h, w), 6, 3)
-    if rng.random() < 0.6:  # brick courses
-        row_h = int(rng.integers(5, 9))
-        tex[::row_h, :] *= 0.72
-        brick_w = row_h * 2
-        for r in range(0, h, row_h):
-            off = (r // row_h) % 2 * brick_w // 2
-            tex[r:r + row_h, off::brick_w] *= 0.8
-    return tex
+    """(albedo texture in ~[0.7, 1.1], relief in px) of a facade: photographed brick (the
+    mortar is a groove ~1.5 px deep) or plaster (a fine, shallow relief)."""
+    if rng.random() < 0.6:  # brick
+        b = tiled("brick", rng, (h, w), rng.uniform(0.25, 0.45))
+        return 0.7 + 0.4 * b, 1.6 * (cv2.GaussianBlur(b, (0, 0), 0.8) - 0.6)
+    n = value_noise(rng, (h, w), 6, 3)
+    return 0.85 + 0.25 * n, 0.6 * (value_noise(rng, (h, w), 3, 2) - 0.5)
 
 
 def _add_building(rng, sc, x0, x1, top, base):
@@ -66,12 +98,14 @@ def _add_building(rng, sc, x0, x1, top, base):
     colour = np.array(rng.choice([[0.62, 0.45, 0.36], [0.72, 0.68, 0.60], [0.55, 0.55, 0.58],
                                   [0.80, 0.74, 0.62], [0.45, 0.36, 0.30], [0.66, 0.60, 0.52]]),
                       np.float32) * rng.uniform(0.85, 1.1)
-    tex = _facade_texture(rng, h, w)
+    tex, relief = _facade_texture(rng, h, w)
     sc.albedo[top:base, x0:x1] = np.clip(tex[..., None] * colour, 0, 1)
+    sc.height[top:base, x0:x1] = relief
     sc.material[top:base, x0:x1] = FACADE
     sc.orientation[top:base, x0:x1] = rng.choice([-1.0, 0.0, 1.0])
     # Windows: a grid with frames, some with blinds (different albedo).
     ww, wh = int(rng.integers(14, 26)), int(rng.integers(18, 30))
+    depth = float(rng.uniform(3, 6))
     gx, gy = ww + int(rng.integers(8, 18)), wh + int(rng.integers(10, 18))
     glass = np.array([0.16, 0.19, 0.23], np.float32)
     for y in range(top + 12, base - wh - 8, gy):
@@ -84,8 +118,17 @@ def _add_building(rng, sc, x0, x1, top, base):
                 sc.albedo[y:y + wh // 2, x:x + ww] = np.float32([0.78, 0.74, 0.62])
             sc.material[y:y + wh, x:x + ww] = WINDOW
             sc.window_phase[y:y + wh, x:x + ww] = rng.random()
+            sc.height[y:y + wh, x:x + ww] = -depth  # the recess: its reveals cast shadows
+            sill = slice(max(x - 3, x0), min(x + ww + 3, x1))
+            sc.height[y + wh:y + wh + 3, sill] = 3.0  # the sill sticks out
+            sc.albedo[y + wh:y + wh + 3, sill] = colour * 1.1
+            sc.ledge[y + wh, sill] = 1.0
+            sc.height[y - 2:y, x:x + ww] = 1.0  # lintel
     sc.albedo[top:top + 4, x0:x1] = colour * 0.5  # roof edge
     sc.material[top:top + 4, x0:x1] = ROOF
+    sc.height[top + 4:top + 9, x0:x1] = 4.0  # cornice under the roof edge
+    sc.ledge[top + 4, x0:x1] = 1.0
+    sc.skyline[x0:x1] = np.maximum(sc.skyline[x0:x1], base - top)
 
 
 def _add_trees(rng, sc, n, ground):
@@ -99,6 +142,9 @@ def _add_trees(rng, sc, n, ground):
         blob = np.zeros((h, w), np.uint8)
         cv2.ellipse(blob, (cx, cy), (r, int(r * 1.2)), 0, 0, 360, 1, -1)
         sc.material[blob > 0] = VEGETATION
+        sc.height[blob > 0] = 6.0 * (value_noise(rng, (h, w), 9, 3)[blob > 0] - 0.3)  # clumps
+        span = slice(max(0, cx - r), min(w, cx + r))
+        sc.skyline[span] = np.maximum(sc.skyline[span], ground - (cy - int(r * 1.2)))
 
 
 def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_frac: float,
@@ -113,7 +159,9 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
                orientation=np.zeros((h, w), np.float32),
                window_phase=np.full((h, w), 2.0, np.float32),
                veg_texture=np.zeros((h, w), np.float32),
-               horizon=int(h * horizon_frac), road=(0, 0))
+               horizon=int(h * horizon_frac), road=(0, 0),
+               height=np.zeros((h, w), np.float32), ledge=np.zeros((h, w), np.float32),
+               skyline=np.zeros(w, np.float32))
     ground = sc.horizon
     # Buildings stand on the ground line with varied heights and widths.
     x = int(-rng.integers(0, 60))
@@ -130,11 +178,22 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
     road_top = ground + int((h - ground) * 0.18)
     road_bot = ground + int((h - ground) * 0.72)
     sc.road = (road_top, road_bot)
-    walk = 0.55 + 0.2 * value_noise(rng, (road_top - ground, w), 4, 3)
+    gravel = tiled("gravel", rng, (road_top - ground, w), rng.uniform(0.3, 0.5))
+    walk = 0.45 + 0.35 * gravel
     sc.albedo[ground:road_top] = walk[..., None] * np.float32([0.85, 0.82, 0.78])
+    sc.height[ground:road_top] = 2.0 * (cv2.GaussianBlur(gravel, (0, 0), 1.0) - 0.5)
     for xx in range(0, w, int(rng.integers(30, 50))):  # paving joints
         sc.albedo[ground:road_top, xx] *= 0.6
+        sc.height[ground:road_top, xx] -= 1.5
     sc.material[ground:road_top] = GROUND
+    # street lamps along the sidewalk: posts by day, pools of light by night
+    for xx in range(int(rng.integers(20, 120)), w, int(rng.integers(160, 260))):
+        post = int(min(ground * 0.45, 120))
+        foot = ground + (road_top - ground) // 2
+        cv2.line(sc.albedo, (xx, foot), (xx, foot - post), (0.12, 0.12, 0.13), 3)
+        cv2.rectangle(sc.albedo, (xx - 7, foot - post - 4), (xx + 7, foot - post + 2),
+                      (0.2, 0.2, 0.22), -1)
+        sc.lamps.append((xx, foot - post, foot))
     band = road_bot - road_top
     if water:
         sc.albedo[road_top:road_bot] = np.float32([0.10, 0.20, 0.24])
@@ -146,8 +205,13 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
         for xx in range(0, w, 80):  # lane markings
             sc.albedo[mid - 2:mid + 2, xx:xx + 40] = 0.9
         sc.material[road_top:road_bot] = ROAD
+        sc.height[road_top:road_bot] = 0.8 * (value_noise(rng, (band, w), 2, 2) - 0.5)
     sc.material[road_bot:] = VEGETATION
     veg = sc.material == VEGETATION
-    sc.veg_texture[veg] = (0.55 + 0.6 * value_noise(rng, (h, w), 5, 4))[veg]
+    grass = tiled("grass", rng, (h, w), rng.uniform(0.3, 0.6))
+    sc.veg_texture[veg] = (0.45 + 0.45 * grass + 0.25 * value_noise(rng, (h, w), 5, 4))[veg]
+    lawn = np.zeros((h, w), bool)
+    lawn[road_bot:] = True
+    sc.height[lawn] = 2.5 * (grass[lawn] - 0.5)
     sc.albedo[veg] = 0.0
     return sc
