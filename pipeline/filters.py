@@ -45,11 +45,11 @@ class Thresholds:
     # Each comment is also the label of the setting's slider on the app's Cameras screen.
     max_sky_frac: float = setting(0.5, lo=0, hi=1, slider=(0, 1, 0.01))  # f1 not empty: sky
     #                                     fraction below this (thesis: 50 %)
-    max_dyn_score: float = setting(0.04, lo=0, hi=1, slider=(0, 0.3, 0.005))  # f2 not dynamic:
-    #                                     moving non-sky pixels at most this share (moving sun
-    #                                     shadows and wet reflections of static scenes score up
-    #                                     to ~0.035 on a quarter of the frames; traffic and
-    #                                     water 0.04-0.10 on most)
+    max_dyn_score: float = setting(0.05, lo=0, hi=1, slider=(0, 0.3, 0.005))  # f2 not dynamic:
+    #                                     moving non-sky pixels at most this share (static
+    #                                     scenes under moving sun shadows, lamps and wet
+    #                                     reflections stay under it on 13+ of 20 frames,
+    #                                     most on 16+; traffic and water exceed it on 8+)
     min_lap_var: float = setting(180.0, lo=0, slider=(0, 2000, 10))  # f3 sharp: Var(Laplacian)
     #                                     at least this (at the working resolution)
     min_mean_luma: float = setting(30.0, lo=0, hi=255, slider=(0, 255, 1))  # f4 not black:
@@ -126,8 +126,11 @@ def camera_statistics(root: str, images: list[tuple[int, str]], cfg: StatsConfig
     for image_id, rel in images:
         try:
             gray = read_gray(os.path.join(root, rel), cfg.work_long_side, cfg.max_pixels)
-            small = shrink(gray, cfg.sky.long_side)  # the sky and dynamic-content resolution
+            small = shrink(gray, cfg.sky.long_side)  # the sky's resolution
             sky = sky_mask(small, cfg.sky)
+            moving = shrink(gray, cfg.dynamic.long_side)  # dynamic content's
+            sky_there = cv2.resize(sky.astype(np.uint8), (moving.shape[1], moving.shape[0]),
+                                   interpolation=cv2.INTER_NEAREST) > 0
             stats = {"lap_var": laplacian_variance(gray), "mean_luma": cv2.mean(gray)[0],
                      "sky_frac": float(sky.mean())}
         except (ImageError, cv2.error, ValueError) as exc:  # an error row, never a crash
@@ -135,7 +138,7 @@ def camera_statistics(root: str, images: list[tuple[int, str]], cfg: StatsConfig
                              f"cannot measure the image: {exc}"}
             continue
         out[image_id] = stats
-        small_frames.setdefault(small.shape, []).append((image_id, small, sky))
+        small_frames.setdefault(moving.shape, []).append((image_id, moving, sky_there))
     for group in small_frames.values():
         scores = dynamic_scores([g[1] for g in group], [g[2] for g in group], cfg.dynamic)
         for (image_id, _, _), s in zip(group, scores):

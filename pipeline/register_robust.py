@@ -11,6 +11,15 @@ structure correlation of 0.38 and more within 0.6 px of the truth; wrong ones (o
 viewpoints of a switching camera, diverged runs) stay below 0.13 and move tens of pixels from
 the prior. A variant without the median filter let one other viewpoint converge at 0.94,
 104 px away, so the acceptance is a correlation floor *and* a small movement from the prior.
+
+Edges are not all that day and night share, though: relief lit by the sun and by street lamps
+shades differently, and those differences drag the alignment. On the relief renderer a lamp-lit
+night frame aligned to a noon reference lands 1–6 px off (the correlation surface is flat over
+several pixels: the truth scores within 0.015 of the optimum), while against a registered dusk
+frame — lamps already on, sun low — it lands within 0.55 px, and dusk against noon within
+0.4 px. So `register_by_bridges` climbs a ladder: a frame is aligned to the already registered
+members whose structure is most like its own at the prior, and the result is composed with
+that member's homography.
 """
 from __future__ import annotations
 
@@ -75,11 +84,13 @@ def _ecc(ref_s: np.ndarray, img_s: np.ndarray, H0: np.ndarray, scales, cfg):
 
 
 def register_by_prior(ref_s: np.ndarray, img: np.ndarray, priors: list[np.ndarray],
-                      cfg: RobustConfig = RobustConfig()) -> Refinement:
+                      cfg: RobustConfig = RobustConfig(), img_s: np.ndarray | None = None
+                      ) -> Refinement:
     """Align `img` (full-resolution grayscale) to a reference given as its structure image
     `ref_s`, starting from each prior homography in turn (reference -> image); the first
-    accepted alignment wins, else the refusal of the best-correlated try."""
-    img_s = structure_image(img, cfg)
+    accepted alignment wins, else the refusal of the best-correlated try. `img_s`: the
+    image's structure image when already computed."""
+    img_s = structure_image(img, cfg) if img_s is None else img_s
     size = (ref_s.shape[1], ref_s.shape[0])
     best = Refinement(False, None, None, None, "structure ECC did not converge")
     tried = []
@@ -102,3 +113,54 @@ def register_by_prior(ref_s: np.ndarray, img: np.ndarray, priors: list[np.ndarra
             if best.rho is None or rho > best.rho:
                 best = result
     return best
+
+
+def structure_similarity(a_s: np.ndarray, b_s: np.ndarray, H: np.ndarray,
+                         scale: float = 0.25) -> float:
+    """Correlation of structure image `a_s` with `b_s` seen through H (a's pixels -> b's),
+    on a `scale` copy: how alike two frames' edges are where the prior puts them."""
+    a = resize_by(a_s, scale)
+    Hs = scale_homography(H, scale)
+    b = cv2.warpPerspective(resize_by(b_s, scale), Hs, (a.shape[1], a.shape[0]),
+                            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    x, y = a - a.mean(), b - b.mean()
+    den = float(np.sqrt((x * x).sum() * (y * y).sum()))
+    return float((x * y).sum() / den) if den > 0 else 0.0
+
+
+@dataclass
+class Bridge:
+    """A registered member a frame may be aligned through: its structure image, its
+    homography from the reference, and how it was registered (for the row's reason)."""
+
+    structure: np.ndarray
+    H: np.ndarray
+    label: str
+
+
+def register_by_bridges(img: np.ndarray, H0: np.ndarray, bridges: list[Bridge],
+                        ref_size: tuple[int, int], cfg: RobustConfig = RobustConfig(),
+                        tries: int = 2, img_s: np.ndarray | None = None
+                        ) -> tuple[Refinement, Bridge | None]:
+    """Align `img` to the view's reference through the `tries` registered members whose
+    edges are most like its own at the prior `H0` (reference -> image): structure ECC
+    against each (from H0 composed with the inverse of its homography), the accepted result
+    of highest correlation composed back to the reference. Returns the refinement (its H
+    reference -> image, shift_px from H0) and the bridge used (None when refused). `img_s`:
+    the image's structure image when already computed."""
+    img_s = structure_image(img, cfg) if img_s is None else img_s
+    H0 = H0 / H0[2, 2]
+    prior = [H0 @ np.linalg.inv(b.H) for b in bridges]
+    sims = [structure_similarity(b.structure, img_s, P) for b, P in zip(bridges, prior)]
+    best, used, refused = None, None, None
+    for i in np.argsort(sims)[::-1][:tries]:
+        r = register_by_prior(bridges[i].structure, img, [prior[i]], cfg, img_s=img_s)
+        if r.ok and (best is None or r.rho > best.rho):
+            best, used = r, bridges[i]
+        elif not r.ok and (refused is None or (r.rho or -1) > (refused.rho or -1)):
+            refused = r
+    if best is None:
+        return refused, None
+    H = best.H @ used.H
+    H = H / H[2, 2]
+    return Refinement(True, H, best.rho, corner_displacement(H, H0, ref_size), ""), used

@@ -87,20 +87,21 @@ def sun_direction(hour: float, month: int, facing_deg: float) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def relief_light(height: np.ndarray, ux: float, uy: float, rise: float, steps: int = 10
-                 ) -> np.ndarray:
+def relief_light(height: np.ndarray, ux: float, uy: float, rise: float, steps: int = 10,
+                 stride: int = 1, soft: float = 0.5) -> np.ndarray:
     """1 where a point of the height map sees the light, 0 in the shadow of relief that
     stands higher toward it: (ux, uy) is the image direction toward the light, `rise` the
-    height the ray gains per pixel. A soft edge of half a pixel of height."""
+    height the ray gains per pixel; `steps` samples `stride` px apart; a soft edge of `soft`
+    px of height."""
     h, w = height.shape
-    p = steps + 1
+    p = steps * stride + 1
     padded = np.pad(height, p, mode="edge")  # shifted copies are slices of it
     occ = np.full(height.shape, -np.inf, np.float32)
-    for t in range(1, steps + 1):
+    for t in range(stride, steps * stride + 1, stride):
         dx, dy = int(round(ux * t)), int(round(uy * t))
         np.maximum(occ, padded[p + dy:p + dy + h, p + dx:p + dx + w] - np.float32(t * rise),
                    out=occ)
-    return np.clip(1.0 - (occ - height) / 0.5, 0.0, 1.0)
+    return np.clip(1.0 - (occ - height) / soft, 0.0, 1.0)
 
 
 class ViewRenderer:
@@ -161,6 +162,12 @@ class ViewRenderer:
         cols = (view_to_canvas @ np.stack([np.arange(w), np.full(w, horizon), np.ones(w)]))
         cx = np.clip(np.round(cols[0] / cols[2]).astype(int), 0, len(scene.skyline) - 1)
         self.skyline = scene.skyline[cx].astype(np.float32)
+        self.opposite_x = (cols[0] / cols[2]).astype(np.float32)  # canvas x of each column
+        self.opposite, self.street = scene.opposite, scene.street
+        # height above the ground line (facades) and distance to the row across the street
+        self.up = np.where(below, 0.0, horizon - ys).astype(np.float32)
+        self.across = np.where(below, scene.street - FORESHORTEN * (ys - horizon),
+                               scene.street).astype(np.float32)
         self.sky_grad = np.clip(rows / max(horizon, 1), 0, 1) * np.ones((1, w), np.float32)
         self.fog_depth = np.clip(1.0 - (rows - horizon) / max(h - horizon, 1), 0.35, 1.0) \
             * np.ones((1, w), np.float32)
@@ -168,7 +175,10 @@ class ViewRenderer:
             else 0
         # Textures that move from frame to frame are cut from larger precomputed ones.
         self.clouds = value_noise(rng, (h, 2 * w), 120, 5)
-        self.waves = value_noise(rng, (2 * h, w), 24, 3)  # swell, visible at low resolution
+        # the shadows of passing clouds on a fair day: large soft blobs over the whole frame
+        self.cloud_shade = value_noise(rng, (h, 2 * w), 160, 3)
+        self.depth = warp(scene.depth, cv2.INTER_LINEAR)
+        self.waves = value_noise(rng, (2 * h, w), 12, 3)  # ripples, still seen at low resolution
         self.noise = rng.normal(0, 1, (2 * h, w)).astype(np.float32)
         streaks = np.zeros((2 * h, w), np.float32)
         for _ in range(w):
@@ -190,9 +200,10 @@ class ViewRenderer:
         sun = sun_direction(cond.hour, cond.month, style.facing_deg)
         elev = float(sun[1])  # sine of the sun's elevation, < 0 at night
         day = daylight(cond.hour)
-        direct = 0.6 * max(elev, 0.0) ** 0.5 * {"clear": 1.0, "overcast": 0.15, "fog": 0.05,
-                                                  "rain": 0.08, "snow": 0.2}[cond.weather]
-        ambient = 0.04 + 0.5 * day
+        # clear sky: the sun gives ~3x the sky's light, so shadows are deep (overcast: all sky)
+        direct = 1.2 * max(elev, 0.0) ** 0.5 * {"clear": 1.0, "overcast": 0.07, "fog": 0.03,
+                                                  "rain": 0.04, "snow": 0.1}[cond.weather]
+        ambient = 0.04 + 0.4 * day
         gain = float(np.clip(0.85 / (ambient + 0.6 * direct), 0.8, 2.2)) * style.gain
         warm = float(np.clip(1.0 - 2.0 * max(elev, 0.0), 0, 1)) * day
         sun_col = np.float32([1.0, 0.97 - 0.35 * warm, 0.92 - 0.6 * warm])[::-1]  # BGR
@@ -207,7 +218,12 @@ class ViewRenderer:
             albedo = albedo + (0.92 - albedo) * cover[..., None]
         light = amb_col * (ambient * self.sky_vis)[..., None]
         if direct > 0.01 and elev > 0:
-            light = light + sun_col * (direct * 1.1 * self._sun(sun))[..., None]
+            sunlit = self._sun(sun)
+            if cond.weather == "clear" and rng.random() < 0.4:  # fair-weather clouds
+                cover = float(rng.uniform(0.45, 0.7))
+                sunlit = sunlit * (1.0 - 0.85 * np.clip(
+                    (self._cut(self.cloud_shade, rng) - cover) / 0.12, 0, 1))
+            light = light + sun_col * (direct * 1.1 * sunlit)[..., None]
         if day < 0.7:  # street lamps light their surroundings from where they stand
             light = light + np.float32(style.lamp_bgr) * \
                 (self._lamps() * (0.7 - day) / 0.7)[..., None] / max(gain, 1e-3)
@@ -263,6 +279,11 @@ class ViewRenderer:
         if hz > 0 and flat > 1e-3:
             lit[:hz] = relief_light(self.height[:hz], sx / flat, -sy / flat,
                                     max(sz, 0.0) / flat + 1e-3)
+        if hz > 0 and sz > 0.05 and flat > 1e-3:
+            # the sun in front: what stands forward (a building set forward, tree crowns)
+            # shades what stands back, the ray rising sz / flat per image px toward the sun
+            lit[:hz] *= relief_light(self.depth[:hz], sx / flat, -sy / flat, sz / flat,
+                                     steps=24, stride=6, soft=3.0)
         flat = np.hypot(sx, sz)  # ground: toward the sun is (sx, sz) in the image
         if hz < h and flat > 1e-3:
             lit[hz:] = relief_light(self.height[hz:], sx / flat, sz / flat, sy / flat)
@@ -271,7 +292,18 @@ class ViewRenderer:
                 xs = np.arange(w, dtype=np.float32)[None, :] + d * sx / -sz
                 top = self.skyline[np.clip(xs.astype(int), 0, w - 1)]
                 lit[hz:] *= np.clip((d * sy / -sz - top) / 6.0 + 1.0, 0, 1)
+        if sz > 0.05:  # the sun in front: the row across the street shades what it faces
+            lit *= self._opposite_shadow(sx, sy, sz)
         return ndotl * lit
+
+    def _opposite_shadow(self, sx, sy, sz):
+        """1 where the ray toward the sun clears the buildings across the street (behind the
+        camera), soft over 4 px of height."""
+        t = np.maximum(self.across, 0.0) / sz  # ray length to the row across
+        w = self.opposite_x.shape[0]
+        x = self.opposite_x[None, :] + t * sx + w  # canvas x there (the row spans -W .. 2W)
+        top = self.opposite[np.clip(x.astype(np.int32), 0, len(self.opposite) - 1)]
+        return np.clip((self.up + t * sy - top) / 4.0 + 1.0, 0.0, 1.0)
 
     def _lamps(self) -> np.ndarray:
         """Irradiance from the street lamps (relative units, peak ~1 below a lamp); the
@@ -325,12 +357,20 @@ class ViewRenderer:
         return base * self.sky_f[:rows, :, None] + (cloud - base) * alpha[..., None]
 
     def _waves(self, img, rng, level):
+        """Water: a swell, ripples on it, and glints of the sky on the ripples' crests."""
+        if not hasattr(self, "ripples"):  # made on first use: only water cameras need it
+            self.ripples = value_noise(rng, self.waves.shape, 8, 2)
         tex = self._cut(self.waves, rng)
-        water = (np.float32([0.24, 0.20, 0.10]) + 0.55 * (tex[..., None] - 0.3)) * level
+        ripple = self._cut(self.ripples, rng)
+        glint = np.clip((ripple - 0.7) / 0.15, 0, 1) * 0.5
+        water = (np.float32([0.24, 0.20, 0.10]) + 0.55 * (tex[..., None] - 0.3)
+                 + 0.3 * (ripple[..., None] - 0.5) + glint[..., None]) * level
         img[self.water] = np.clip(water[self.water], 0, 1)
         return img
 
     def _car(self, img, rng, level):
+        """A car on the road: a shaded body (lit roof, darker skirt), windows split by
+        pillars, lights, wheels with rims, and its shadow on the asphalt."""
         rows = np.nonzero(self.road.max(axis=1) > 0)[0]
         if not len(rows):
             return
@@ -338,9 +378,19 @@ class ViewRenderer:
         cw, ch = int(rng.integers(60, 110)), int(rng.integers(28, 45))
         x = int(rng.integers(-cw // 2, w))
         y = int(rng.integers(rows.min(), max(rows.min() + 1, rows.max() - ch)))
-        colour = tuple(float(v) * level for v in rng.random(3) * 0.9)
-        cv2.rectangle(img, (x, y), (x + cw, y + ch), colour, -1)
-        glass = tuple(0.15 * level for _ in range(3))
-        cv2.rectangle(img, (x + cw // 5, y + 3), (x + cw * 4 // 5, y + ch // 2), glass, -1)
-        cv2.circle(img, (x + cw // 5, y + ch), ch // 4, (0.05, 0.05, 0.05), -1)
-        cv2.circle(img, (x + cw * 4 // 5, y + ch), ch // 4, (0.05, 0.05, 0.05), -1)
+        paint = rng.random(3) * 0.9
+        cv2.ellipse(img, (x + cw // 2, y + ch + 2), (cw // 2 + 4, 5), 0, 0, 360,
+                    tuple(0.02 * level for _ in range(3)), -1)  # the shadow under it
+        for k, shade in enumerate((1.25, 1.0, 0.8, 0.55)):  # roof lit, sides, skirt
+            y0, y1 = y + k * ch // 4, y + (k + 1) * ch // 4
+            cv2.rectangle(img, (x, y0), (x + cw, y1), tuple(float(v) * level * shade
+                                                            for v in paint), -1)
+        glass = tuple(0.12 * level for _ in range(3))
+        for a, b in ((cw // 6, cw // 2 - 2), (cw // 2 + 2, cw * 5 // 6)):  # two windows
+            cv2.rectangle(img, (x + a, y + 3), (x + b, y + ch // 2 - 2), glass, -1)
+        lamp = (0.3, 0.3, 0.9) if rng.random() < 0.5 else (0.8, 0.9, 0.95)
+        cv2.rectangle(img, (x + 1, y + ch // 2), (x + 6, y + ch // 2 + 4),
+                      tuple(v * max(level, 0.5) for v in lamp), -1)
+        for cx in (x + cw // 5, x + cw * 4 // 5):
+            cv2.circle(img, (cx, y + ch), ch // 4, (0.05, 0.05, 0.05), -1)
+            cv2.circle(img, (cx, y + ch), ch // 9, tuple(0.5 * level for _ in range(3)), -1)

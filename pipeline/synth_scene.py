@@ -19,6 +19,7 @@ import numpy as np
 
 # Material ids of the `material` layer.
 SKY, FACADE, WINDOW, ROOF, ROAD, VEGETATION, GROUND, WATER = range(8)
+TREE_DEPTH = 60.0  # px tree crowns stand in front of the street's back plane
 
 
 @dataclass
@@ -37,6 +38,12 @@ class Scene:
     skyline: np.ndarray = None  # (W,) height in px above the ground line of what stands
     #                              there (buildings, tree crowns): cast shadows on the ground
     lamps: list = field(default_factory=list)  # (x, head row, foot row) of street lamps
+    opposite: np.ndarray = None  # (3W,) heights in px of the buildings across the street,
+    #                              behind the camera (canvas x - W .. 2W): unseen, but their
+    #                              shadows sweep the street and the facades
+    street: float = 300.0        # px from the facades to the buildings across the street
+    depth: np.ndarray = None   # (H, W) px a surface stands in front of the street's back
+    #                            plane (facade setbacks, tree crowns): their cast shadows
 
 
 @lru_cache(maxsize=None)
@@ -87,7 +94,7 @@ def _facade_texture(rng, h, w):
     mortar is a groove ~1.5 px deep) or plaster (a fine, shallow relief)."""
     if rng.random() < 0.6:  # brick
         b = tiled("brick", rng, (h, w), rng.uniform(0.25, 0.45))
-        return 0.7 + 0.4 * b, 1.6 * (cv2.GaussianBlur(b, (0, 0), 0.8) - 0.6)
+        return 0.7 + 0.4 * b, 3.0 * (cv2.GaussianBlur(b, (0, 0), 0.8) - 0.6)
     n = value_noise(rng, (h, w), 6, 3)
     return 0.85 + 0.25 * n, 0.6 * (value_noise(rng, (h, w), 3, 2) - 0.5)
 
@@ -101,6 +108,7 @@ def _add_building(rng, sc, x0, x1, top, base):
     tex, relief = _facade_texture(rng, h, w)
     sc.albedo[top:base, x0:x1] = np.clip(tex[..., None] * colour, 0, 1)
     sc.height[top:base, x0:x1] = relief
+    sc.depth[top:base, x0:x1] = rng.uniform(0, 35)  # set back or forward of its neighbours
     sc.material[top:base, x0:x1] = FACADE
     sc.orientation[top:base, x0:x1] = rng.choice([-1.0, 0.0, 1.0])
     # Windows: a grid with frames, some with blinds (different albedo).
@@ -142,7 +150,10 @@ def _add_trees(rng, sc, n, ground):
         blob = np.zeros((h, w), np.uint8)
         cv2.ellipse(blob, (cx, cy), (r, int(r * 1.2)), 0, 0, 360, 1, -1)
         sc.material[blob > 0] = VEGETATION
-        sc.height[blob > 0] = 6.0 * (value_noise(rng, (h, w), 9, 3)[blob > 0] - 0.3)  # clumps
+        clumps = value_noise(rng, (h, w), 9, 3)[blob > 0]
+        sc.height[blob > 0] = 6.0 * (clumps - 0.3)
+        # the crown stands in front of the facades; its gaps let the sun through
+        sc.depth[blob > 0] = TREE_DEPTH * (clumps > 0.3)
         span = slice(max(0, cx - r), min(w, cx + r))
         sc.skyline[span] = np.maximum(sc.skyline[span], ground - (cy - int(r * 1.2)))
 
@@ -161,7 +172,7 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
                veg_texture=np.zeros((h, w), np.float32),
                horizon=int(h * horizon_frac), road=(0, 0),
                height=np.zeros((h, w), np.float32), ledge=np.zeros((h, w), np.float32),
-               skyline=np.zeros(w, np.float32))
+               skyline=np.zeros(w, np.float32), depth=np.zeros((h, w), np.float32))
     ground = sc.horizon
     # Buildings stand on the ground line with varied heights and widths.
     x = int(-rng.integers(0, 60))
@@ -174,6 +185,13 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
             _add_building(rng, sc, x0, x1, max(0, ground - bh), ground)
         x += bw + int(rng.integers(0, 25))
     _add_trees(rng, sc, trees, ground)
+    opposite, x = np.zeros(3 * w, np.float32), 0
+    while x < 3 * w:  # the row across the street, with gaps
+        bw = int(rng.integers(w // 8, w // 3))
+        if rng.random() < 0.8:
+            opposite[x:x + bw] = rng.uniform(0.3, 1.1) * ground
+        x += bw
+    sc.opposite, sc.street = opposite, float(rng.uniform(220, 420))
     # Ground: sidewalk, then road (or water), then foreground grass.
     road_top = ground + int((h - ground) * 0.18)
     road_bot = ground + int((h - ground) * 0.72)
@@ -181,7 +199,7 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
     gravel = tiled("gravel", rng, (road_top - ground, w), rng.uniform(0.3, 0.5))
     walk = 0.45 + 0.35 * gravel
     sc.albedo[ground:road_top] = walk[..., None] * np.float32([0.85, 0.82, 0.78])
-    sc.height[ground:road_top] = 2.0 * (cv2.GaussianBlur(gravel, (0, 0), 1.0) - 0.5)
+    sc.height[ground:road_top] = 3.5 * (cv2.GaussianBlur(gravel, (0, 0), 1.0) - 0.5)
     for xx in range(0, w, int(rng.integers(30, 50))):  # paving joints
         sc.albedo[ground:road_top, xx] *= 0.6
         sc.height[ground:road_top, xx] -= 1.5
@@ -202,8 +220,9 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
         asphalt = 0.30 + 0.12 * value_noise(rng, (band, w), 3, 3)
         sc.albedo[road_top:road_bot] = asphalt[..., None]
         mid = road_top + band // 2
-        for xx in range(0, w, 80):  # lane markings
-            sc.albedo[mid - 2:mid + 2, xx:xx + 40] = 0.9
+        dash, gap = int(rng.integers(30, 50)), int(rng.integers(30, 60))
+        for xx in range(-int(rng.integers(0, dash + gap)), w, dash + gap):  # lane markings
+            sc.albedo[mid - 2:mid + 2, max(xx, 0):max(xx + dash, 0)] = 0.9
         sc.material[road_top:road_bot] = ROAD
         sc.height[road_top:road_bot] = 0.8 * (value_noise(rng, (band, w), 2, 2) - 0.5)
     sc.material[road_bot:] = VEGETATION

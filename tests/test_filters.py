@@ -112,22 +112,30 @@ def test_sky_detector_finds_top_connected_bright_smooth_region():
     assert sky_fraction(night)[0] < 0.05  # documented failure mode: dark sky is missed
 
 
-def test_dynamic_score_separates_moving_objects_from_light_changes():
+def test_dynamic_score_separates_moving_objects_from_light_and_shadows():
     rng = np.random.default_rng(0)
-    base = textured(2, (90, 100)).astype(np.float32)
-    static, moving = [], []
+    size = (150, 200)  # frames at the score's resolution (DynamicConfig.long_side)
+    base = textured(2, size).astype(np.float32)
+    ys, xs = np.mgrid[0:size[0], 0:size[1]]
+    static, shadowed, moving = [], [], []
     for i in range(12):
         gain = rng.uniform(0.5, 1.3)
         static.append(np.clip(base * gain + 10, 0, 255).astype(np.uint8))
+        # a cast shadow whose edge sweeps across the scene from frame to frame
+        edge = rng.uniform(40, 160) + rng.uniform(-0.8, 0.8) * (ys - 75)
+        shade = np.where(xs < edge, rng.uniform(0.3, 0.5), 1.0)
+        shadowed.append(np.clip(base * shade * gain + 10, 0, 255).astype(np.uint8))
         frame = base.copy()
-        for _ in range(6):  # "cars" at random places on a smooth road
-            x, y = rng.integers(0, 90), rng.integers(45, 85)
-            frame[y:y + 8, x:x + 14] = rng.uniform(0, 255)
+        for _ in range(9):  # cars at random places: bodies with parts (roof, windows, wheels)
+            x, y = rng.integers(0, 170), rng.integers(80, 135)
+            for k in range(3):
+                frame[y + 4 * k:y + 4 * k + 4, x:x + 28] = rng.uniform(0, 255)
+            frame[y + 1:y + 5, x + 6:x + 22] = 20
+            frame[y + 12:y + 16, x + 4:x + 8] = frame[y + 12:y + 16, x + 20:x + 24] = 5
         moving.append(np.clip(frame * gain, 0, 255).astype(np.uint8))
-    s_static = dynamic_scores(static)
-    s_moving = dynamic_scores(moving)
-    assert np.nanmax(s_static) < 0.01
-    assert np.nanmin(s_moving) > TH.max_dyn_score
+    assert np.nanmax(dynamic_scores(static)) < 0.01
+    assert np.nanmax(dynamic_scores(shadowed)) < TH.max_dyn_score / 2
+    assert np.nanmin(dynamic_scores(moving)) > TH.max_dyn_score
 
 
 def test_dynamic_score_groups_viewpoints_and_skips_dark_frames():

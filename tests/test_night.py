@@ -1,12 +1,17 @@
 """Night frames on tiny generated cameras: a static camera's night frame joins its view and
-registers within 1 px of the truth; another camera's night frame, or a night frame of another
+registers within 1 px of the truth through its view's dusk frames; another camera's night frame, or a night frame of another
 viewpoint of a switching camera, is refused."""
 import cv2
 import numpy as np
 import pytest
 
 from pipeline.register import FeatureConfig, corner_displacement, sift_features
-from pipeline.register_robust import register_by_prior, structure_image
+from pipeline.register_robust import (
+    Bridge,
+    register_by_bridges,
+    register_by_prior,
+    structure_image,
+)
 from pipeline.synth import _view_matrices, jitter_frame
 from pipeline.synth_render import CameraStyle, Conditions, ViewRenderer
 from pipeline.synth_scene import build_scene
@@ -30,13 +35,18 @@ def camera(seed: int, kind: str = "static"):
     return views, frame
 
 
-def test_a_night_frame_registers_to_a_daylight_reference_within_a_pixel():
-    _, frame = camera(1)
-    ref, night = frame(0, DAY), frame(0, NIGHT)
+@pytest.mark.parametrize("seed", [1, 3])
+def test_a_night_frame_registers_within_a_pixel_through_the_views_dusk(seed):
+    _, frame = camera(seed)
+    night = frame(0, NIGHT)
     assert night.mean() < 40  # really a night frame
+    # the view's registered members (a static camera: H = I), from noon to late dusk
+    bridges = [Bridge(structure_image(frame(0, Conditions(h, 6, "clear"))), np.eye(3), str(h))
+               for h in (12.0, 15.0, 17.0, 17.8, 18.4)]
     shaken, H_true = jitter_frame(night, np.random.default_rng(3))
-    r = register_by_prior(structure_image(ref), shaken, [np.eye(3)])
+    r, used = register_by_bridges(shaken, np.eye(3), bridges, (W, H))
     assert r.ok, r.reason
+    assert used.label in ("17.8", "18.4")  # through the frames lit most like it
     assert corner_displacement(r.H, H_true, (W, H)) < 1.0
 
 

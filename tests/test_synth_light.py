@@ -32,6 +32,23 @@ def test_relief_shadows_fall_away_from_the_light():
     assert lit[32, 20] == 1  # far below: lit again
 
 
+def test_the_row_across_the_street_shades_more_as_the_sun_sinks():
+    rng = np.random.default_rng(2)
+    m = (int(W * 0.15), int(H * 0.15))
+    scene = build_scene(rng, H + 2 * m[1], W + 2 * m[0], horizon_frac=0.55)
+    view = ViewRenderer(scene, np.array([[1, 0, m[0]], [0, 1, m[1]], [0, 0, 1.0]]), (W, H),
+                        rng)
+    shaded = []
+    for elevation in (60, 35, 15):  # the sun in front of the facades, ever lower
+        e = np.deg2rad(elevation)
+        sun = np.array([0.3 * np.cos(e), np.sin(e), 0.95 * np.cos(e)])
+        lit = view._opposite_shadow(*(sun / np.linalg.norm(sun)))
+        shaded.append(float((lit < 0.5).mean()))
+    assert 0 < shaded[0] < shaded[1] < shaded[2] < 1
+    behind = view._sun(np.array([0.0, 0.8, -0.6]))  # from behind: the facades get no sun
+    assert behind[view.vert > 0].mean() < 0.05  # (but the tops of sills and cornices do)
+
+
 def test_two_hours_of_one_static_scene_differ_non_affinely():
     rng = np.random.default_rng(4)
     m = (int(W * 0.15), int(H * 0.15))

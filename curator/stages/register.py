@@ -13,11 +13,17 @@ from pipeline.config import section, setting
 from pipeline.contact_sheet import write_png
 from pipeline.imageio import FULL, ImageError, read_gray
 from pipeline.register import EccConfig, prepare_reference, refine_pair
-from pipeline.register_robust import RobustConfig, register_by_prior, structure_image
+from pipeline.register_robust import (
+    Bridge,
+    RobustConfig,
+    register_by_bridges,
+    structure_image,
+    structure_similarity,
+)
 from pipeline.view_mask import MaskConfig, view_mask
 from pipeline.warp import warp_to_reference
 
-VERSION = 6  # bump when a code change alters this stage's results
+VERSION = 7  # bump when a code change alters this stage's results
 STRUCTURE = "structure ECC"  # how a member registered on edges (night, dusk, fog) is marked
 
 
@@ -50,19 +56,38 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file):
     results = [{"image_id": members[0].image_id, "H_refined": np.eye(3),
                 "ecc_rho": 1.0, "corner_err": 0.0, "status": "ok", "reason": None}]
     target = prepare_reference(ref, mask, cfg.ecc)
-    ref_s = None
-    for m, g, H0 in zip(members[1:], grays[1:], Hs[1:]):
-        r, how = refine_pair(target, g, H0, cfg=cfg.ecc), None
-        if not r.ok and cfg.robust.enabled:
-            ref_s = structure_image(ref, cfg.robust) if ref_s is None else ref_s
-            r2 = register_by_prior(ref_s, g, [H0], cfg.robust)
-            if r2.ok:  # the figure kept says which test it passed
-                r, how = r2, f"{STRUCTURE} ρ {r2.rho:.3f} (intensity: {r.reason})"
+    refined = [refine_pair(target, g, H0, cfg=cfg.ecc) for g, H0 in zip(grays[1:], Hs[1:])]
+    how: dict[int, str] = {}
+    failed = [i for i, r in enumerate(refined, 1) if not r.ok]
+    if failed and cfg.robust.enabled:
+        _climb_ladder(failed, refined, grays, Hs, members, size, cfg.robust, how)
+    for i, (m, r) in enumerate(zip(members[1:], refined), 1):
         results.append({"image_id": m.image_id, "H_refined": r.H, "ecc_rho": r.rho,
                         "corner_err": r.shift_px, "status": "ok" if r.ok else "failed",
-                        "reason": how or r.reason or None})
+                        "reason": how.get(i) or r.reason or None})
     write_png(mask_file, mask)
     return results, None, mask_file
+
+
+def _climb_ladder(failed, refined, grays, Hs, members, size, cfg: RobustConfig, how):
+    """Frames the intensity ECC refuses (night, fog), aligned on structure images through
+    the registered members most like them (`register_by_bridges`), those most like a
+    registered member first; each one registered becomes a bridge for the darker rest.
+    Updates `refined` and `how` (index -> reason) in place."""
+    bridges = [Bridge(structure_image(grays[0], cfg), np.eye(3), "the reference")]
+    bridges += [Bridge(structure_image(grays[i], cfg), refined[i - 1].H,
+                       f"image {members[i].image_id}")
+                for i in range(1, len(grays)) if refined[i - 1].ok]
+    img_s = {i: structure_image(grays[i], cfg) for i in failed}
+    closeness = {i: max(structure_similarity(b.structure, img_s[i], Hs[i] @ np.linalg.inv(b.H))
+                        for b in bridges) for i in failed}
+    for i in sorted(failed, key=lambda i: -closeness[i]):
+        r, bridge = register_by_bridges(grays[i], Hs[i], bridges, size, cfg, img_s=img_s[i])
+        if r.ok:  # the figure kept says which test it passed, and through which member
+            how[i] = (f"{STRUCTURE} ρ {r.rho:.3f} via {bridge.label} "
+                      f"(intensity: {refined[i - 1].reason})")
+            refined[i - 1] = r
+            bridges.append(Bridge(img_s[i], r.H, f"image {members[i].image_id}"))
 
 
 def _outcome(results, error, mask_file, cfg: RegisterConfig):
