@@ -140,14 +140,15 @@ def _other_parsers(sub, db, stage_names: list[str]) -> None:
 
 def cmd_synth(a) -> int:
     cfg = SynthConfig(cameras=a.cameras, images_per_camera=a.images_per_camera, seed=a.seed)
-    t0 = time.perf_counter()
+    t0, stats = time.perf_counter(), {}
     with make_executor(a.workers) as ex:
         truth = generate_archive(a.out, cfg, ex.map, lambda it: tqdm(
-            it, total=cfg.cameras, desc="synth", unit="camera", file=sys.stderr))
+            it, total=cfg.cameras, desc="synth", unit="camera", file=sys.stderr), stats)
     n = sum(len(c["images"]) for c in truth["cameras"].values())
     print(f"synth: {len(truth['cameras'])} cameras, {n} images in {a.out} "
-          f"({time.perf_counter() - t0:.1f} s); ground truth in "
-          f"{os.path.join(a.out, 'truth.json')}")
+          f"({time.perf_counter() - t0:.1f} s; rendering "
+          f"{1000 * stats['render_s'] / max(stats['frames'], 1):.1f} ms per frame); "
+          f"ground truth in {os.path.join(a.out, 'truth.json')}")
     return 0
 
 

@@ -44,7 +44,8 @@ class EccConfig:
     scales: tuple[float, ...] = (0.25, 1.0)  # pyramid, coarse to fine (full resolution last)
     iterations: int = setting(30, lo=1)  # ECC iterations per level at most
     eps: float = 1e-4             # ECC stopping increment of the correlation
-    contrast_sigma: float = 6.0   # local contrast normalisation first (0: raw intensities)
+    contrast_sigma: float = 2.0   # local contrast normalisation first (0: raw intensities);
+    #                              finer than the shadows: 6 left sunlit pairs 0.57 px off, 2 0.44
     min_rho: float = setting(0.7, lo=-1, hi=1)  # accept only with correlation (of the
     #                              normalised images) at least this
     max_shift_px: float = setting(4.0, lo=0)  # and corners moving at most this far from the

@@ -145,7 +145,8 @@ def register_by_bridges(img: np.ndarray, H0: np.ndarray, bridges: list[Bridge],
     """Align `img` to the view's reference through the `tries` registered members whose
     edges are most like its own at the prior `H0` (reference -> image): structure ECC
     against each (from H0 composed with the inverse of its homography), the accepted result
-    of highest correlation composed back to the reference. Returns the refinement (its H
+    of highest correlation composed back to the reference (each also tried from the bridge's
+    own position, which a static camera's frames share). Returns the refinement (its H
     reference -> image, shift_px from H0) and the bridge used (None when refused). `img_s`:
     the image's structure image when already computed."""
     img_s = structure_image(img, cfg) if img_s is None else img_s
@@ -154,7 +155,9 @@ def register_by_bridges(img: np.ndarray, H0: np.ndarray, bridges: list[Bridge],
     sims = [structure_similarity(b.structure, img_s, P) for b, P in zip(bridges, prior)]
     best, used, refused = None, None, None
     for i in np.argsort(sims)[::-1][:tries]:
-        r = register_by_prior(bridges[i].structure, img, [prior[i]], cfg, img_s=img_s)
+        # from the prior, else from where the bridge is (a static camera's frames are)
+        r = register_by_prior(bridges[i].structure, img, [prior[i], np.eye(3)], cfg,
+                              img_s=img_s)
         if r.ok and (best is None or r.rho > best.rho):
             best, used = r, bridges[i]
         elif not r.ok and (refused is None or (r.rho or -1) > (refused.rho or -1)):

@@ -14,6 +14,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
+import time
 from dataclasses import asdict, dataclass, field
 from typing import Callable, Iterable
 
@@ -125,8 +126,11 @@ def jitter_frame(frame: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarra
     return img, H / H[2, 2]
 
 
+YEARS = 3  # how long each synthetic camera films
+
+
 def _timestamps(rng, n, start):
-    days = np.sort(rng.uniform(0, 365, n))
+    days = np.sort(rng.uniform(0, YEARS * 365, n))  # AMOS cameras film for years
     daytime = rng.random(n) < 0.92
     hours = np.where(daytime, rng.uniform(7.0, 17.5, n), rng.uniform(17.5, 31.0, n) % 24)
     stamps, seen = [], set()
@@ -171,8 +175,9 @@ def _corrupt(rng, data: bytes) -> tuple[bytes, str]:
     return b"<html><body><h1>503 Service Unavailable</h1></body></html>\n", how
 
 
-def generate_camera(spec: CameraSpec, out_dir: str) -> dict:
-    """Render and write one camera folder; return its truth entry."""
+def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
+    """Render and write one camera folder; return the seconds spent rendering its frames and
+    its truth entry."""
     cfg = spec.config
     rng = np.random.default_rng([cfg.seed, spec.index, 7])
     kind = spec.kind
@@ -189,7 +194,7 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> dict:
     start = dt.datetime(2019, 1, 1) + dt.timedelta(days=int(rng.integers(0, 300)))
     stamps = _timestamps(rng, cfg.images_per_camera, start)
     block = max(3, cfg.images_per_camera // (3 * len(views)))
-    images, prev = {}, None
+    images, prev, render_s = {}, None, 0.0
     cam_dir = os.path.join(out_dir, spec.camera_id)
     for i, t in enumerate(stamps):
         view = (i // block) % len(views)
@@ -208,7 +213,9 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> dict:
             data, view, H, visible = prev["data"], prev["view"], prev["H"], prev["visible"]
             flags = prev["flags"] + ["frozen"]
         else:
+            t0 = time.perf_counter()
             frame = views[view].render(cond, style, rng)
+            render_s += time.perf_counter() - t0
             # the scene is visible unless the frame is all but uniform (e.g. black)
             visible = bool(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY).std() > 2.0)
             H = np.eye(3)
@@ -227,26 +234,32 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> dict:
         images[rel] = {"view": view, "H": np.round(H, 8).tolist(), "taken_at": t.isoformat(),
                        "flags": flags, "visible": visible}
     keep = KINDS[kind][1]
-    return {"kind": kind, "keep": keep, "reasons": list(KINDS[kind][2]), "size": [w, h],
+    return render_s, {"kind": kind, "keep": keep, "reasons": list(KINDS[kind][2]), "size": [w, h],
             "jpeg_quality": quality, "n_views": len(views), "images": images}
 
 
 def generate_archive(out_dir: str, cfg: SynthConfig,
                      map_fn: Callable[[Callable, Iterable], Iterable] = map,
-                     progress: Callable[[Iterable], Iterable] = lambda it: it) -> dict:
+                     progress: Callable[[Iterable], Iterable] = lambda it: it,
+                     stats: dict | None = None) -> dict:
     """Write the whole archive and `truth.json` into `out_dir` (which must be empty or new).
 
     `map_fn` runs cameras in parallel (an executor's map); `progress` wraps the result
-    iterator (e.g. tqdm).
+    iterator (e.g. tqdm); `stats`, when given, receives `render_s` (seconds spent rendering
+    frames, over all workers) and `frames` (how many were rendered).
     """
     if os.path.isdir(out_dir) and os.listdir(out_dir):
         raise FileExistsError(f"output folder is not empty: {out_dir}")
     os.makedirs(out_dir, exist_ok=True)
     specs = camera_specs(cfg)
     jobs = [(s, out_dir) for s in specs]
-    cams = {}
-    for spec, entry in zip(specs, progress(map_fn(_generate_star, jobs))):
+    cams, render_s = {}, 0.0
+    for spec, (seconds, entry) in zip(specs, progress(map_fn(_generate_star, jobs))):
         cams[spec.camera_id] = entry
+        render_s += seconds
+    if stats is not None:  # frozen repeats and corrupt files are not rendered twice
+        stats.update(render_s=render_s, frames=sum(
+            1 for c in cams.values() for im in c["images"].values() if "frozen" not in im["flags"]))
     truth = {"format": "amos-curator-synth/1", "config": asdict(cfg),
              "homography": "H maps view-frame pixels to image pixels", "cameras": cams}
     tmp = os.path.join(out_dir, ".truth.json.tmp")

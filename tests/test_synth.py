@@ -28,9 +28,9 @@ def test_kind_allocation_covers_kinds_in_proportion():
 def test_layout_truth_and_determinism(tmp_path):
     cfg = SynthConfig(images_per_camera=8, seed=11)
     spec = CameraSpec("00000042", "jitter", 0, cfg)
-    t1 = generate_camera(spec, str(tmp_path / "a"))
-    t2 = generate_camera(spec, str(tmp_path / "b"))
-    assert t1 == t2
+    seconds, t1 = generate_camera(spec, str(tmp_path / "a"))
+    _, t2 = generate_camera(spec, str(tmp_path / "b"))
+    assert t1 == t2 and seconds > 0
     files = sorted(t1["images"])
     assert all(AMOS_NAME.match(f) for f in files)
     for f in files:
@@ -70,9 +70,10 @@ def test_true_homography_maps_view_frame_to_image():
 def test_bad_kinds_carry_their_reasons(tmp_path):
     cfg = SynthConfig(images_per_camera=6, seed=2)
     for i, kind in enumerate(["lowres", "frozen", "broken"]):
-        t = generate_camera(CameraSpec(f"0000010{i}", kind, i, cfg), str(tmp_path))
+        _, t = generate_camera(CameraSpec(f"0000010{i}", kind, i, cfg), str(tmp_path))
         assert not t["keep"] and t["reasons"] == list(KINDS[kind][2])
-    lowres = json.dumps(generate_camera(CameraSpec("00000200", "lowres", 9, cfg), str(tmp_path)))
+    lowres = json.dumps(generate_camera(CameraSpec("00000200", "lowres", 9, cfg),
+                                        str(tmp_path))[1])
     w, h = json.loads(lowres)["size"]
     assert w <= 700 or h <= 700
     assert os.path.isdir(tmp_path / "00000200")
