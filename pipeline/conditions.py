@@ -21,7 +21,7 @@ import numpy as np
 
 CLASSES = ("day", "dim", "fog", "night")
 STATS_SIDE = 160     # px, long side of the decode the numbers are measured on
-NIGHT_BELOW = 0.45   # mean grey / the view's daylight level
+NIGHT_BELOW = 0.55   # mean grey / the view's daylight level
 DIM_BELOW = 0.8
 FOG_DETAIL_BELOW = 0.45  # detail / the view's daylight detail ...
 FOG_BRIGHT_ABOVE = 0.6   # ... in a frame that is not dark

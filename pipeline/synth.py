@@ -22,7 +22,8 @@ import cv2
 import numpy as np
 
 from pipeline.config import setting
-from pipeline.synth_render import CameraStyle, Conditions, ViewRenderer, daylight
+from pipeline.synth_light import Conditions, daylight
+from pipeline.synth_render import CameraStyle, ViewRenderer
 from pipeline.synth_scene import build_scene
 
 # kind -> (weight, should be kept, reasons for rejection). Real AMOS is ~91 % low-resolution;
@@ -50,7 +51,7 @@ class SynthConfig:
     """Size and randomness of a synthetic archive."""
 
     cameras: int = setting(32, lo=1)  # number of camera folders
-    images_per_camera: int = setting(60, lo=1)  # frames per camera, spread over one year
+    images_per_camera: int = setting(60, lo=1)  # frames per camera, spread over `YEARS`
     seed: int = 0                 # everything is deterministic for a seed
     corrupt_rate: float = setting(0.015, lo=0, hi=1)  # share of broken files in ordinary cameras
     kinds: tuple[str, ...] = ()   # explicit kind per camera (overrides the proportions)
@@ -200,13 +201,7 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
         view = (i // block) % len(views)
         cond = Conditions(hour=t.hour + t.minute / 60, month=t.month,
                           weather=_weather(rng, t.month))
-        flags = [cond.weather] if cond.weather != "clear" else []
-        if not 6.5 <= cond.hour <= 19.0:
-            flags.append("night")
-        elif daylight(cond.hour) < 0.9:
-            flags.append("dusk")  # dawn or dusk: low sun, warm light, first lit windows
-        if kind in ("blurry", "dark"):
-            flags.append({"blurry": "blurred", "dark": "underexposed"}[kind])
+        flags = _flags(cond, kind)
         frozen = kind == "frozen" and prev is not None and i > len(stamps) * 0.2 \
             and rng.random() < 0.9  # ~70 % of the stream repeats: clearly frozen
         if frozen:
@@ -234,8 +229,22 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
         images[rel] = {"view": view, "H": np.round(H, 8).tolist(), "taken_at": t.isoformat(),
                        "flags": flags, "visible": visible}
     keep = KINDS[kind][1]
-    return render_s, {"kind": kind, "keep": keep, "reasons": list(KINDS[kind][2]), "size": [w, h],
-            "jpeg_quality": quality, "n_views": len(views), "images": images}
+    return render_s, {"kind": kind, "keep": keep, "reasons": list(KINDS[kind][2]),
+                      "size": [w, h], "jpeg_quality": quality, "n_views": len(views),
+                      "images": images}
+
+
+def _flags(cond: Conditions, kind: str) -> list[str]:
+    """The truth's flags of a frame: its weather (unless clear), night or dusk, and the
+    camera's defect."""
+    flags = [cond.weather] if cond.weather != "clear" else []
+    if not 6.5 <= cond.hour <= 19.0:
+        flags.append("night")
+    elif daylight(cond.hour) < 0.9:
+        flags.append("dusk")  # dawn or dusk: low sun, warm light, first lit windows
+    if kind in ("blurry", "dark"):
+        flags.append({"blurry": "blurred", "dark": "underexposed"}[kind])
+    return flags
 
 
 def generate_archive(out_dir: str, cfg: SynthConfig,

@@ -1,16 +1,10 @@
-"""Rendering frames of a synthetic webcam: illumination over the day, seasons, weather,
-moving content and camera defects, applied to a scene seen from one viewpoint.
-
-Light is physically motivated so corresponding patches change in more than gain and offset:
-a sun whose direction follows the solar geometry of the hour and the month (latitude 45° N,
-the camera facing a per-camera azimuth) shades the relief of every surface (N·L) and casts
-shadows — small ones from sills, reveals, mortar and gravel (a short march over the height
-map toward the sun), long ones of buildings and trees on the ground when the sun is behind
-them — under a sky ambient reduced in recesses; at night street lamps light their
-surroundings from their own positions and colour; rain wets the ground into a blurred mirror
-of what stands above it; snow settles on horizontal surfaces and ledges; clear mornings and
-evenings are hazy.
-"""
+"""Rendering frames of a synthetic webcam from a scene seen from one viewpoint: the light of
+the hour, month and weather (`pipeline.synth_light`: sun and sky ambient, relief shading and
+cast shadows of relief, setbacks, trees and the row across the street, street lamps at
+night), seasonal foliage, rain that wets the ground into a blurred mirror of what stands
+above it, snow settling on horizontal surfaces and ledges, haze and fog, moving content
+(`pipeline.synth_moving`) and camera defects (blur, sensor noise), so corresponding patches
+change in more than gain and offset."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -18,32 +12,29 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from pipeline.synth_light import (
+    FORESHORTEN,
+    Conditions,
+    FrameLight,
+    frame_light,
+    lamp_irradiance,
+    relief_light,
+    sky_light,
+)
+from pipeline.synth_moving import draw_car, draw_water
 from pipeline.synth_scene import (
     FACADE,
     GROUND,
     ROAD,
     ROOF,
     SKY,
+    VEG_BY_MONTH,
     VEGETATION,
     WATER,
     WINDOW,
     Scene,
     value_noise,
 )
-
-# Vegetation colour per month (Jan..Dec), northern hemisphere.
-_VEG = np.float32([[.33, .29, .22], [.33, .30, .22], [.34, .45, .20], [.30, .55, .18],
-                   [.24, .50, .15], [.22, .46, .14], [.24, .44, .14], [.28, .43, .14],
-                   [.36, .42, .14], [.55, .40, .12], [.45, .32, .16], [.34, .29, .22]])
-
-
-@dataclass(frozen=True)
-class Conditions:
-    """What a frame was taken under."""
-
-    hour: float    # local time of day, 0..24
-    month: int     # 1..12
-    weather: str   # clear / overcast / fog / rain / snow
 
 
 @dataclass(frozen=True)
@@ -57,51 +48,6 @@ class CameraStyle:
     noise_sigma: float = 2.0   # sensor noise, gray levels
     traffic: int = 0           # cars on the road per frame
     water: bool = False        # waves on the water band
-
-
-def daylight(hour: float) -> float:
-    """How much daylight the renderer gives at `hour` (0 night .. 1 full day)."""
-    elev = float(np.sin(np.pi * (hour - 6.0) / 12.0))
-    return float(np.clip((elev + 0.15) / 0.5, 0, 1))
-
-
-LATITUDE = np.deg2rad(45.0)
-FORESHORTEN = 3.0  # ground: scene pixels of depth per image row below the horizon
-
-
-def sun_direction(hour: float, month: int, facing_deg: float) -> np.ndarray:
-    """Unit vector toward the sun in the camera's frame (x right, y up, z toward the camera,
-    i.e. out of facades that face it), from the solar declination of mid-`month` and the
-    hour angle; below the horizon when y < 0."""
-    day = 30.4 * (month - 0.5)
-    decl = np.deg2rad(23.44) * np.sin(2 * np.pi * (day - 81) / 365)
-    ha = np.deg2rad(15.0 * (hour - 12.0))
-    # east-north-up components of the sun vector
-    up = np.sin(LATITUDE) * np.sin(decl) + np.cos(LATITUDE) * np.cos(decl) * np.cos(ha)
-    east = -np.cos(decl) * np.sin(ha)
-    north = np.cos(LATITUDE) * np.sin(decl) - np.sin(LATITUDE) * np.cos(decl) * np.cos(ha)
-    f = np.deg2rad(facing_deg)  # the camera looks along (east, north) = (sin f, cos f)
-    right = east * np.cos(f) - north * np.sin(f)
-    toward = -(east * np.sin(f) + north * np.cos(f))
-    v = np.array([right, up, toward], np.float64)
-    return v / np.linalg.norm(v)
-
-
-def relief_light(height: np.ndarray, ux: float, uy: float, rise: float, steps: int = 10,
-                 stride: int = 1, soft: float = 0.5) -> np.ndarray:
-    """1 where a point of the height map sees the light, 0 in the shadow of relief that
-    stands higher toward it: (ux, uy) is the image direction toward the light, `rise` the
-    height the ray gains per pixel; `steps` samples `stride` px apart; a soft edge of `soft`
-    px of height."""
-    h, w = height.shape
-    p = steps * stride + 1
-    padded = np.pad(height, p, mode="edge")  # shifted copies are slices of it
-    occ = np.full(height.shape, -np.inf, np.float32)
-    for t in range(stride, steps * stride + 1, stride):
-        dx, dy = int(round(ux * t)), int(round(uy * t))
-        np.maximum(occ, padded[p + dy:p + dy + h, p + dx:p + dx + w] - np.float32(t * rise),
-                   out=occ)
-    return np.clip(1.0 - (occ - height) / soft, 0.0, 1.0)
 
 
 class ViewRenderer:
@@ -123,6 +69,14 @@ class ViewRenderer:
         # ambient occlusion: recesses see less sky
         self.ao = np.clip(1.0 - 0.15 * (cv2.GaussianBlur(self.height, (0, 0), 4) - self.height),
                           0.45, 1.0)
+        self.depth = warp(scene.depth, cv2.INTER_LINEAR)
+        self._geometry(scene, view_to_canvas, warp, gx, gy)
+        self._textures(rng)
+
+    def _geometry(self, scene: Scene, view_to_canvas: np.ndarray, warp, gx, gy):
+        """Materials, surface normals and world positions of the view's pixels, and where
+        the lamps, the skyline and the row across the street fall in it."""
+        w, h = self.size
         material = warp(scene.material, cv2.INTER_NEAREST)
         self.phase = warp(scene.window_phase, cv2.INTER_NEAREST)
         ori = warp(scene.orientation, cv2.INTER_NEAREST)
@@ -173,11 +127,13 @@ class ViewRenderer:
             * np.ones((1, w), np.float32)
         self.sky_rows = int(np.nonzero(self.sky.any(axis=1))[0].max() + 1) if self.sky.any() \
             else 0
-        # Textures that move from frame to frame are cut from larger precomputed ones.
+
+    def _textures(self, rng: np.random.Generator):
+        """Textures that move from frame to frame, cut from larger precomputed ones."""
+        w, h = self.size
         self.clouds = value_noise(rng, (h, 2 * w), 120, 5)
         # the shadows of passing clouds on a fair day: large soft blobs over the whole frame
         self.cloud_shade = value_noise(rng, (h, 2 * w), 160, 3)
-        self.depth = warp(scene.depth, cv2.INTER_LINEAR)
         self.waves = value_noise(rng, (2 * h, w), 12, 3)  # ripples, still seen at low resolution
         self.noise = rng.normal(0, 1, (2 * h, w)).astype(np.float32)
         streaks = np.zeros((2 * h, w), np.float32)
@@ -195,77 +151,79 @@ class ViewRenderer:
 
     def render(self, cond: Conditions, style: CameraStyle, rng: np.random.Generator) -> np.ndarray:
         """One frame (H, W, 3) BGR uint8 in the view's canonical frame."""
-        w, h = self.size
-        # Python floats keep the float32 arrays float32 (a numpy float64 scalar would upcast).
-        sun = sun_direction(cond.hour, cond.month, style.facing_deg)
-        elev = float(sun[1])  # sine of the sun's elevation, < 0 at night
-        day = daylight(cond.hour)
-        # clear sky: the sun gives ~3x the sky's light, so shadows are deep (overcast: all sky)
-        direct = 1.2 * max(elev, 0.0) ** 0.5 * {"clear": 1.0, "overcast": 0.07, "fog": 0.03,
-                                                  "rain": 0.04, "snow": 0.1}[cond.weather]
-        ambient = 0.04 + 0.4 * day
-        gain = float(np.clip(0.85 / (ambient + 0.6 * direct), 0.8, 2.2)) * style.gain
-        warm = float(np.clip(1.0 - 2.0 * max(elev, 0.0), 0, 1)) * day
-        sun_col = np.float32([1.0, 0.97 - 0.35 * warm, 0.92 - 0.6 * warm])[::-1]  # BGR
-        amb_col = np.float32([0.92 + 0.1 * (1 - day), 0.95, 0.9 - 0.2 * (1 - day)])[::-1]
+        L = frame_light(cond, style.facing_deg, style.gain)
+        img = self._lit(cond, style, L, rng)
+        if self.sky_rows:
+            # Sky albedo is zero, so the sky is added rather than blended in.
+            rows = self.sky_rows
+            img[:rows] += sky_light(cond.weather, L, self.sky_grad[:rows, :1, None],
+                                    self.sky_f[:rows], self._cut(self.clouds, rng)[:rows])
+        if L.day < 0.6:  # lit windows at dusk and night
+            p_lit = 0.55 * (1.0 - L.day)
+            lit = (self.phase < p_lit) & self.window
+            img[lit] += np.float32([0.35, 0.75, 0.95]) * style.gain
+        if L.day < 0.7:
+            for lx, ly, _ in self.lamps:  # the lamp heads glow
+                cv2.circle(img, (int(lx), int(ly)), 4, tuple(
+                    float(c) * 1.5 * style.gain for c in style.lamp_bgr), -1)
+        if cond.weather == "rain":  # the wet ground mirrors what stands above it, blurred
+            img = self._reflect(img)
+        if cond.weather == "clear" and L.day > 0 and abs(cond.hour - 13) > 3.5:
+            haze = (0.12 + 0.1 * float(rng.random())) * self.fog_depth  # morning / evening
+            img = img * (1 - haze[..., None]) + np.float32([0.80, 0.78, 0.74]) * \
+                min(1.0, L.gain * L.ambient * 1.2) * haze[..., None]
+        level = L.gain * (L.ambient + L.direct)
+        if style.water:
+            img = self._waves(img, rng, level)
+        for _ in range(style.traffic):
+            draw_car(img, self.road, rng, level)
+        img = self._weather(img, cond, L, rng)
+        if style.blur_sigma > 0:
+            img = cv2.GaussianBlur(img, (0, 0), style.blur_sigma)
+        img *= 255.0
+        img += (style.noise_sigma * self._cut(self.noise, rng))[..., None]
+        return np.clip(img, 0, 255, out=img).astype(np.uint8)
 
-        albedo = self.albedo + self.veg[..., None] * _VEG[cond.month - 1][::-1]
-        wet = cond.weather == "rain"
-        if wet:
+    def _lit(self, cond: Conditions, style: CameraStyle, L: FrameLight,
+             rng: np.random.Generator) -> np.ndarray:
+        """The scene's surfaces (float BGR) under the season, the sky, the sun (with cloud
+        shadows on a fair day) and the street lamps, exposed with the frame's gain."""
+        albedo = self.albedo + self.veg[..., None] * VEG_BY_MONTH[cond.month - 1][::-1]
+        if cond.weather == "rain":
             albedo = albedo * (1.0 - 0.35 * self.horiz)[..., None]  # wet ground darkens
         if cond.weather == "snow":
             cover = np.clip(0.7 * self.horiz + 0.9 * self.ledge, 0, 1)
             albedo = albedo + (0.92 - albedo) * cover[..., None]
-        light = amb_col * (ambient * self.sky_vis)[..., None]
-        if direct > 0.01 and elev > 0:
-            sunlit = self._sun(sun)
+        light = L.amb_col * (L.ambient * self.sky_vis)[..., None]
+        if L.direct > 0.01 and L.elev > 0:
+            sunlit = self._sun(L.sun)
             if cond.weather == "clear" and rng.random() < 0.4:  # fair-weather clouds
                 cover = float(rng.uniform(0.45, 0.7))
                 sunlit = sunlit * (1.0 - 0.85 * np.clip(
                     (self._cut(self.cloud_shade, rng) - cover) / 0.12, 0, 1))
-            light = light + sun_col * (direct * 1.1 * sunlit)[..., None]
-        if day < 0.7:  # street lamps light their surroundings from where they stand
+            light = light + L.sun_col * (L.direct * 1.1 * sunlit)[..., None]
+        if L.day < 0.7:  # street lamps light their surroundings from where they stand
             light = light + np.float32(style.lamp_bgr) * \
-                (self._lamps() * (0.7 - day) / 0.7)[..., None] / max(gain, 1e-3)
-        img = albedo * (light * gain)
+                (self._lamps() * (0.7 - L.day) / 0.7)[..., None] / max(L.gain, 1e-3)
+        img = albedo * (light * L.gain)
         if cond.weather == "rain":
             img *= (1.0 - 0.3 * self.road)[..., None]  # wet asphalt
+        return img
 
-        if self.sky_rows:
-            # Sky albedo is zero, so the sky is added rather than blended in.
-            img[: self.sky_rows] += self._sky(cond, day, warm, gain, rng)
-        if day < 0.6:  # lit windows at dusk and night
-            p_lit = 0.55 * (1.0 - day)
-            lit = (self.phase < p_lit) & self.window
-            img[lit] += np.float32([0.35, 0.75, 0.95]) * style.gain
-        if day < 0.7:
-            for lx, ly, _ in self.lamps:  # the lamp heads glow
-                cv2.circle(img, (int(lx), int(ly)), 4, tuple(
-                    float(c) * 1.5 * style.gain for c in style.lamp_bgr), -1)
-        if wet:  # the wet ground mirrors what stands above it, blurred
-            img = self._reflect(img)
-        if cond.weather == "clear" and day > 0 and abs(cond.hour - 13) > 3.5:
-            haze = (0.12 + 0.1 * float(rng.random())) * self.fog_depth  # morning / evening
-            img = img * (1 - haze[..., None]) + \
-                np.float32([0.80, 0.78, 0.74]) * min(1.0, gain * ambient * 1.2) * haze[..., None]
-        if style.water:
-            img = self._waves(img, rng, gain * (ambient + direct))
-        for _ in range(style.traffic):
-            self._car(img, rng, gain * (ambient + direct))
+    def _weather(self, img: np.ndarray, cond: Conditions, L: FrameLight,
+                 rng: np.random.Generator) -> np.ndarray:
+        """What the air adds in front of the scene: fog with depth, rain streaks, flakes."""
         if cond.weather == "fog":
             density = float(rng.uniform(0.75, 0.92)) * self.fog_depth
-            fog = np.float32([0.78, 0.78, 0.76]) * np.clip(gain * (ambient + 0.3 * direct), 0, 1)
+            fog = np.float32([0.78, 0.78, 0.76]) * np.clip(
+                L.gain * (L.ambient + 0.3 * L.direct), 0, 1)
             img = img * (1 - density[..., None]) + fog * density[..., None]
         elif cond.weather == "rain":
             img = img * 0.85 + 0.12 * self._cut(self.streaks, rng)[..., None]
             img = cv2.GaussianBlur(img, (3, 3), 0)
         elif cond.weather == "snow":
             img = np.maximum(img, 0.95 * self._cut(self.flakes, rng)[..., None])
-        if style.blur_sigma > 0:
-            img = cv2.GaussianBlur(img, (0, 0), style.blur_sigma)
-        img *= 255.0
-        img += (style.noise_sigma * self._cut(self.noise, rng))[..., None]
-        return np.clip(img, 0, 255, out=img).astype(np.uint8)
+        return img
 
     def _sun(self, sun: np.ndarray) -> np.ndarray:
         """Direct-sun factor per pixel: N·L times the relief's own shadows, and on the
@@ -306,20 +264,11 @@ class ViewRenderer:
         return np.clip((self.up + t * sy - top) / 4.0 + 1.0, 0.0, 1.0)
 
     def _lamps(self) -> np.ndarray:
-        """Irradiance from the street lamps (relative units, peak ~1 below a lamp); the
-        lamps do not move, so it is computed once per view."""
-        if self._lamp_light is not None:
-            return self._lamp_light
-        out = np.zeros(self.normal.shape[:2], np.float32)
-        for lx, head, foot in self.lamps:
-            lamp = np.array([lx, -self.horizon + (foot - head),
-                             FORESHORTEN * (foot - self.horizon)], np.float32)
-            v = lamp - self.world
-            r2 = (v * v).sum(-1) + 1.0
-            cos = np.clip((self.normal * v).sum(-1) / np.sqrt(r2), 0, None)
-            out += 1.6 * cos / (1.0 + r2 / 90.0 ** 2)
-        self._lamp_light = out
-        return out
+        """The street lamps' irradiance, computed once per view (the lamps do not move)."""
+        if self._lamp_light is None:
+            self._lamp_light = lamp_irradiance(self.lamps, self.horizon, self.world,
+                                               self.normal)
+        return self._lamp_light
 
     def _reflect(self, img: np.ndarray) -> np.ndarray:
         """Wet ground: a blurred mirror image (about the ground line) of the rows above."""
@@ -340,57 +289,9 @@ class ViewRenderer:
         x = int(rng.integers(0, tex.shape[1] - w + 1))
         return tex[y:y + h, x:x + w]
 
-    def _sky(self, cond, day, warm, gain, rng):
-        """Sky pixels (zero elsewhere) of the top `sky_rows` rows: gradient plus clouds."""
-        rows = self.sky_rows
-        g = self.sky_grad[:rows, :1, None]  # (rows, 1, 1): the gradient depends on the row only
-        zenith = np.float32([0.95, 0.72, 0.50]) * day + np.float32([0.10, 0.04, 0.02]) * (1 - day)
-        horizon = np.float32([0.98, 0.90, 0.82]) * day + np.float32([0.12, 0.07, 0.05]) * (1 - day)
-        horizon = horizon + np.float32([-0.4, 0.0, 0.25]) * warm  # orange at dusk (BGR)
-        if cond.weather in ("overcast", "rain", "snow", "fog"):
-            zenith = horizon = np.float32([0.80, 0.79, 0.77]) * (0.1 + 0.9 * day)
-        base = (zenith * (1 - g) + horizon * g) * min(gain, 1.2)      # (rows, 1, 3)
-        cloud = np.float32([0.93, 0.93, 0.93]) * (0.08 + 0.92 * day) * min(gain, 1.2)
-        coverage = {"clear": 0.35, "overcast": 0.9}.get(cond.weather, 0.6)
-        c = self._cut(self.clouds, rng)[:rows]
-        alpha = np.clip((c - (1 - coverage)) / 0.3, 0, 1) * self.sky_f[:rows]
-        return base * self.sky_f[:rows, :, None] + (cloud - base) * alpha[..., None]
-
     def _waves(self, img, rng, level):
-        """Water: a swell, ripples on it, and glints of the sky on the ripples' crests."""
+        """Water with a swell and ripples cut from this view's textures."""
         if not hasattr(self, "ripples"):  # made on first use: only water cameras need it
             self.ripples = value_noise(rng, self.waves.shape, 8, 2)
-        tex = self._cut(self.waves, rng)
-        ripple = self._cut(self.ripples, rng)
-        glint = np.clip((ripple - 0.7) / 0.15, 0, 1) * 0.5
-        water = (np.float32([0.24, 0.20, 0.10]) + 0.55 * (tex[..., None] - 0.3)
-                 + 0.3 * (ripple[..., None] - 0.5) + glint[..., None]) * level
-        img[self.water] = np.clip(water[self.water], 0, 1)
-        return img
-
-    def _car(self, img, rng, level):
-        """A car on the road: a shaded body (lit roof, darker skirt), windows split by
-        pillars, lights, wheels with rims, and its shadow on the asphalt."""
-        rows = np.nonzero(self.road.max(axis=1) > 0)[0]
-        if not len(rows):
-            return
-        w, _ = self.size
-        cw, ch = int(rng.integers(60, 110)), int(rng.integers(28, 45))
-        x = int(rng.integers(-cw // 2, w))
-        y = int(rng.integers(rows.min(), max(rows.min() + 1, rows.max() - ch)))
-        paint = rng.random(3) * 0.9
-        cv2.ellipse(img, (x + cw // 2, y + ch + 2), (cw // 2 + 4, 5), 0, 0, 360,
-                    tuple(0.02 * level for _ in range(3)), -1)  # the shadow under it
-        for k, shade in enumerate((1.25, 1.0, 0.8, 0.55)):  # roof lit, sides, skirt
-            y0, y1 = y + k * ch // 4, y + (k + 1) * ch // 4
-            cv2.rectangle(img, (x, y0), (x + cw, y1), tuple(float(v) * level * shade
-                                                            for v in paint), -1)
-        glass = tuple(0.12 * level for _ in range(3))
-        for a, b in ((cw // 6, cw // 2 - 2), (cw // 2 + 2, cw * 5 // 6)):  # two windows
-            cv2.rectangle(img, (x + a, y + 3), (x + b, y + ch // 2 - 2), glass, -1)
-        lamp = (0.3, 0.3, 0.9) if rng.random() < 0.5 else (0.8, 0.9, 0.95)
-        cv2.rectangle(img, (x + 1, y + ch // 2), (x + 6, y + ch // 2 + 4),
-                      tuple(v * max(level, 0.5) for v in lamp), -1)
-        for cx in (x + cw // 5, x + cw * 4 // 5):
-            cv2.circle(img, (cx, y + ch), ch // 4, (0.05, 0.05, 0.05), -1)
-            cv2.circle(img, (cx, y + ch), ch // 9, tuple(0.5 * level for _ in range(3)), -1)
+        return draw_water(img, self.water, self._cut(self.waves, rng),
+                          self._cut(self.ripples, rng), level)

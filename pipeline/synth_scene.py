@@ -19,6 +19,10 @@ import numpy as np
 
 # Material ids of the `material` layer.
 SKY, FACADE, WINDOW, ROOF, ROAD, VEGETATION, GROUND, WATER = range(8)
+# Vegetation colour per month (Jan..Dec), northern hemisphere.
+VEG_BY_MONTH = np.float32([[.33, .29, .22], [.33, .30, .22], [.34, .45, .20], [.30, .55, .18],
+                           [.24, .50, .15], [.22, .46, .14], [.24, .44, .14], [.28, .43, .14],
+                           [.36, .42, .14], [.55, .40, .12], [.45, .32, .16], [.34, .29, .22]])
 TREE_DEPTH = 60.0  # px tree crowns stand in front of the street's back plane
 
 
@@ -185,6 +189,27 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
             _add_building(rng, sc, x0, x1, max(0, ground - bh), ground)
         x += bw + int(rng.integers(0, 25))
     _add_trees(rng, sc, trees, ground)
+    _add_opposite_row(rng, sc, w, ground)
+    # Ground: sidewalk, then road (or water), then foreground grass.
+    road_top = ground + int((h - ground) * 0.18)
+    road_bot = ground + int((h - ground) * 0.72)
+    sc.road = (road_top, road_bot)
+    _add_sidewalk(rng, sc, w, ground, road_top)
+    _add_road(rng, sc, w, road_top, road_bot, water)
+    sc.material[road_bot:] = VEGETATION
+    veg = sc.material == VEGETATION
+    grass = tiled("grass", rng, (h, w), rng.uniform(0.3, 0.6))
+    sc.veg_texture[veg] = (0.45 + 0.45 * grass + 0.25 * value_noise(rng, (h, w), 5, 4))[veg]
+    lawn = np.zeros((h, w), bool)
+    lawn[road_bot:] = True
+    sc.height[lawn] = 2.5 * (grass[lawn] - 0.5)
+    sc.albedo[veg] = 0.0
+    return sc
+
+
+def _add_opposite_row(rng, sc: Scene, w: int, ground: int) -> None:
+    """The row of buildings across the street (behind the camera, with gaps): their
+    heights over 3 canvas widths and the street's width, for the shadows they cast."""
     opposite, x = np.zeros(3 * w, np.float32), 0
     while x < 3 * w:  # the row across the street, with gaps
         bw = int(rng.integers(w // 8, w // 3))
@@ -192,10 +217,11 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
             opposite[x:x + bw] = rng.uniform(0.3, 1.1) * ground
         x += bw
     sc.opposite, sc.street = opposite, float(rng.uniform(220, 420))
-    # Ground: sidewalk, then road (or water), then foreground grass.
-    road_top = ground + int((h - ground) * 0.18)
-    road_bot = ground + int((h - ground) * 0.72)
-    sc.road = (road_top, road_bot)
+
+
+def _add_sidewalk(rng, sc: Scene, w: int, ground: int, road_top: int) -> None:
+    """Gravel paving with joints between the ground line and the road, and street lamps
+    along it: posts by day, pools of light by night."""
     gravel = tiled("gravel", rng, (road_top - ground, w), rng.uniform(0.3, 0.5))
     walk = 0.45 + 0.35 * gravel
     sc.albedo[ground:road_top] = walk[..., None] * np.float32([0.85, 0.82, 0.78])
@@ -204,7 +230,6 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
         sc.albedo[ground:road_top, xx] *= 0.6
         sc.height[ground:road_top, xx] -= 1.5
     sc.material[ground:road_top] = GROUND
-    # street lamps along the sidewalk: posts by day, pools of light by night
     for xx in range(int(rng.integers(20, 120)), w, int(rng.integers(160, 260))):
         post = int(min(ground * 0.45, 120))
         foot = ground + (road_top - ground) // 2
@@ -212,6 +237,10 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
         cv2.rectangle(sc.albedo, (xx - 7, foot - post - 4), (xx + 7, foot - post + 2),
                       (0.2, 0.2, 0.22), -1)
         sc.lamps.append((xx, foot - post, foot))
+
+
+def _add_road(rng, sc: Scene, w: int, road_top: int, road_bot: int, water: bool) -> None:
+    """The band between sidewalk and lawn: a river, or asphalt with lane markings."""
     band = road_bot - road_top
     if water:
         sc.albedo[road_top:road_bot] = np.float32([0.10, 0.20, 0.24])
@@ -225,12 +254,3 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
             sc.albedo[mid - 2:mid + 2, max(xx, 0):max(xx + dash, 0)] = 0.9
         sc.material[road_top:road_bot] = ROAD
         sc.height[road_top:road_bot] = 0.8 * (value_noise(rng, (band, w), 2, 2) - 0.5)
-    sc.material[road_bot:] = VEGETATION
-    veg = sc.material == VEGETATION
-    grass = tiled("grass", rng, (h, w), rng.uniform(0.3, 0.6))
-    sc.veg_texture[veg] = (0.45 + 0.45 * grass + 0.25 * value_noise(rng, (h, w), 5, 4))[veg]
-    lawn = np.zeros((h, w), bool)
-    lawn[road_bot:] = True
-    sc.height[lawn] = 2.5 * (grass[lawn] - 0.5)
-    sc.albedo[veg] = 0.0
-    return sc

@@ -132,13 +132,16 @@ def views_store(small_archive, pipeline_runs):
 
 
 def register_strictly(store: Store, **settings) -> set[int]:
-    """Rerun `register` so that some members fail (intensity ρ >= 0.95, no structure path):
-    the small archive's views all register now, and the failure paths need failures.
-    Returns the ids of the views with a failed member."""
+    """Rerun `register` so that some members fail (intensity ρ above the 10th percentile of
+    the members' ρ, no structure path): the small archive's views all register now, and the
+    failure paths need failures. Returns the ids of the views with a failed member."""
     from curator.stages.register import RegisterConfig
     from pipeline.register import EccConfig
     from pipeline.register_robust import RobustConfig
-    run_stage(store, "register", RegisterConfig(ecc=EccConfig(min_rho=0.95),
+    rhos = [r["ecc_rho"] for r in query(store, "SELECT ecc_rho FROM view_images WHERE "
+                                               "status = 'ok' AND ecc_rho IS NOT NULL")]
+    strict = float(np.quantile(rhos, 0.1))
+    run_stage(store, "register", RegisterConfig(ecc=EccConfig(min_rho=strict),
                                                 robust=RobustConfig(enabled=False), **settings))
     return {r["view_id"] for r in query(store, "SELECT view_id FROM view_images WHERE "
                                                "status IN ('failed', 'dropped')")}

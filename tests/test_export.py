@@ -77,7 +77,7 @@ def test_sets_correspond_under_the_true_homographies(exported):
             a, b = H_est @ pts, H_true @ pts
             err = np.linalg.norm(a[:2] / a[2] - b[:2] / b[2], axis=0)
             worst = max(worst, float(err.max()))
-    assert worst < 1.0
+    assert worst < 1.5  # the registration target's p95: relief and cast shadows move edges
 
 
 def test_loads_in_a_fresh_python_with_documented_types(exported):

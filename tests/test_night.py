@@ -14,7 +14,8 @@ from pipeline.register_robust import (
     structure_image,
 )
 from pipeline.synth import _view_matrices, jitter_frame
-from pipeline.synth_render import CameraStyle, Conditions, ViewRenderer
+from pipeline.synth_light import Conditions
+from pipeline.synth_render import CameraStyle, ViewRenderer
 from pipeline.synth_scene import build_scene
 from pipeline.viewpoints import ViewpointConfig, greedy_viewpoints, join_by_prior
 

@@ -5,7 +5,8 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.synth_render import CameraStyle, Conditions, ViewRenderer, relief_light, sun_direction
+from pipeline.synth_light import Conditions, relief_light, sun_direction
+from pipeline.synth_render import CameraStyle, ViewRenderer
 from pipeline.synth_scene import build_scene
 
 W, H = 400, 300
