@@ -10,9 +10,11 @@ street and a bright square are judged alike. Night is far below the daylight lev
 without being night.
 
 Measured against the synthetic truth on the demo's registered views (rows truth, columns
-this; dusk = truth daylight < 0.9, which often looks like day to any light meter):
-night 48 of 51 (3 dim), fog 27 of 27, dusk 24 dim + 3 night of 66 (39 day),
-daylight 239 of 251 (12 dim).
+this; dusk = truth daylight < 0.9, which often looks like day to any light meter): night 50
+of 57 (6 dim, 1 day), fog 22 of 22, dusk 15 dim + 7 night of 46 (24 day), daylight 124 of
+198 day and 74 dim (overcast and shaded days under a sun ~3x the sky; none night or fog).
+Night frames sit at 0.27-0.56 of the daylight level (5th-90th percentile), daylight frames
+above 0.67 (5th), hence night below 0.55.
 """
 from __future__ import annotations
 
