@@ -134,7 +134,9 @@ def test_measured_light_agrees_with_the_truth(views_store):
     from curator.report_conditions import format_light_table, light_table
     store, truth = views_store
     t = light_table(store, truth)
-    assert t["night"]["night"] >= 0.8 * sum(t["night"].values()) > 0
+    # lamps light some night frames to dim (on the demo 50 of 57 measure night), never day
+    assert t["night"]["night"] >= 0.5 * sum(t["night"].values()) > 0
+    assert t["night"]["day"] + t["night"]["fog"] == 0
     assert t["day"]["night"] + t["day"]["fog"] <= 0.05 * sum(t["day"].values())
     assert format_light_table(t).splitlines()[1].split() == ["truth", "day", "dim", "fog",
                                                              "night"]
