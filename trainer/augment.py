@@ -5,9 +5,9 @@ affine (rotation +-25 deg, scale 0.8-1.4, x-shear +-25 deg), centre crop 64, ran
 crop to 32 (area 0.7-1.0, aspect 0.9-1.1); then, shared by the patches of a set, transpose
 and horizontal flip with p = 0.5 each. Brown data: 64 -> 32 and the shared flips only.
 
-`strength` (0..1, thesis 1) scales the geometric ranges together — rotation, shear, the logs of
-the scale and aspect ranges and the crop's missing area — for data whose test-time geometry is milder
-than the thesis' (e.g. detector jitter as in HPatches: strength ~0.35).
+`strength` (0..1, thesis 1) scales the geometric ranges together — rotation, shear, the logs
+of the scale and aspect ranges and the crop's missing area — for data whose test-time
+geometry is milder than the thesis' (e.g. detector jitter as in HPatches: strength ~0.3).
 
 All of it is one 2x3 matrix per patch, applied by a single `affine_grid` + `grid_sample`
 over the whole batch on the training device (reflection padding stands for the reflect
