@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 
 from curator.workspace import Workspace
-from pipeline.imageio import ImageError, read_gray
+from pipeline.imageio import ImageError, read_file, read_gray
 
 SIZE = 256  # long side, pixels
 
@@ -27,6 +27,27 @@ def thumbnail(ws: Workspace, src: str, sha1: str | None, size: int = SIZE) -> st
         return None
     tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp.jpg"
     cv2.imwrite(tmp, img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    os.replace(tmp, out)
+    return out
+
+
+def original(ws: Workspace, src: str, sha1: str | None) -> str | None:
+    """A path the app can serve holding image `src` at full size: `src` itself when it is
+    a file, else (a member of a zip) its bytes copied once into the cache; None if
+    unreadable."""
+    if os.path.isfile(src):
+        return src
+    key = sha1 or "p" + hashlib.sha1(os.path.abspath(src).encode()).hexdigest()
+    out = ws.thumb_file(key, 0)
+    if os.path.exists(out):
+        return out
+    try:
+        data = read_file(src)
+    except ImageError:
+        return None
+    tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp"
+    with open(tmp, "wb") as f:
+        f.write(data)
     os.replace(tmp, out)
     return out
 

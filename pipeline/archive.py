@@ -1,14 +1,30 @@
-"""Walking a webcam archive: the AMOS layout `<camera>/<YYYY.MM>/<YYYYMMDD_HHMMSS>.jpg`
-and the flat layout `<camera>/*.jpg`. Pure file-system code; the store never appears here.
+"""Walking a webcam archive: AMOS as distributed (`<camera>/<YYYY.MM>.zip` holding
+`<YYYYMMDD_HHMMSS>.jpg` members, read in place), the same unpacked
+(`<camera>/<YYYY.MM>/<YYYYMMDD_HHMMSS>.jpg`) and the flat layout `<camera>/*.jpg`. An image in
+a zip is addressed as `<YYYY.MM>.zip/<member>` (`pipeline.imageio.read_file` reads it).
+Pure file-system code; the store never appears here.
 """
 from __future__ import annotations
 
 import datetime as dt
 import os
 import re
+import zoneinfo
 from dataclasses import dataclass, field
 
-from pipeline.imageio import DEFAULT_FILE_SECONDS, DEFAULT_MAX_BYTES, DEFAULT_MAX_PIXELS, probe_file
+from pipeline.imageio import (
+    DEFAULT_FILE_SECONDS,
+    DEFAULT_MAX_BYTES,
+    DEFAULT_MAX_PIXELS,
+    ZIP_SUFFIX,
+    ImageError,
+    open_zip,
+    probe_bytes,
+    probe_file,
+    read_member,
+    safe_member,
+    time_limit,
+)
 
 IMAGE_EXTENSIONS = (".jpg", ".jpeg", ".png")
 _STAMP = re.compile(r"(\d{8})_(\d{6})")
@@ -39,15 +55,44 @@ class CameraScan:
     n_ignored: int = 0  # files with other extensions
 
 
-def parse_timestamp(name: str) -> str | None:
-    """ISO timestamp from an AMOS file name (`20190301_120000.jpg`), or None if absent/invalid."""
+AMOS_TIMEZONE = "America/Chicago"  # AMOS names frames by the download server's clock
+_UTC = dt.timezone.utc
+
+
+def timezone(name: str) -> dt.tzinfo:
+    """The zone `name` (IANA, e.g. `America/Chicago`, or `UTC`); ValueError if unknown."""
+    if name.upper() == "UTC":
+        return _UTC
+    try:
+        return zoneinfo.ZoneInfo(name)
+    except (zoneinfo.ZoneInfoNotFoundError, ValueError):
+        raise ValueError(f"unknown time zone {name!r}: use an IANA name such as "
+                         f"{AMOS_TIMEZONE} (AMOS) or UTC") from None
+
+
+def parse_timestamp(name: str, zone: dt.tzinfo = _UTC,
+                    after: str | None = None) -> str | None:
+    """UTC ISO time (`2019-03-01T18:00:00Z`) of an AMOS file name (`20190301_120000.jpg`)
+    whose clock runs in `zone`, or None if absent/invalid. Daylight saving: a wall time the
+    clock showed twice (autumn) is the first, or the second when the first would come
+    before `after` (the previous frame's time in the order the frames were stored: a zip's
+    order is the download order). A real clock never shows a skipped one (spring)."""
     m = _STAMP.search(name)
     if not m:
         return None
     try:
-        return dt.datetime.strptime(m.group(1) + m.group(2), "%Y%m%d%H%M%S").isoformat()
+        wall = dt.datetime.strptime(m.group(1) + m.group(2), "%Y%m%d%H%M%S")
     except ValueError:
         return None
+    stamp = _iso(wall.replace(tzinfo=zone).astimezone(_UTC))
+    if after is not None and stamp < after:
+        second = _iso(wall.replace(tzinfo=zone, fold=1).astimezone(_UTC))
+        stamp = second if second >= after else stamp
+    return stamp
+
+
+def _iso(t: dt.datetime) -> str:
+    return t.replace(tzinfo=None).isoformat() + "Z"
 
 
 def list_camera_dirs(archive: str) -> list[tuple[str, str]]:
@@ -100,13 +145,15 @@ def _is_utf8(name: str) -> bool:
 
 def scan_camera(camera_id: str, root: str, known: dict[str, tuple[int, int]] | None = None,
                 max_pixels: int = DEFAULT_MAX_PIXELS, max_bytes: int = DEFAULT_MAX_BYTES,
-                seconds: float = DEFAULT_FILE_SECONDS) -> CameraScan:
-    """Probe every image file under `root` not already in `known` (path -> (bytes, mtime_ns)).
+                seconds: float = DEFAULT_FILE_SECONDS, zone: str = "UTC") -> CameraScan:
+    """Probe every image file under `root` (loose, or a member of a `.zip`) not already in
+    `known` (path -> (bytes, mtime_ns)); file names' times are read in time zone `zone`.
 
     Files are visited in sorted order so that repeated runs produce rows in the same order.
-    A file that cannot be used becomes a record with `error` set.
+    A file that cannot be used becomes a record with `error` set; so does a zip that cannot
+    be opened (one record for the zip itself).
     """
-    known = known or {}
+    known, tz = known or {}, timezone(zone)
     records: list[ImageRecord] = []
     ignored = 0
     for dirpath, dirnames, filenames in os.walk(root):
@@ -114,6 +161,11 @@ def scan_camera(camera_id: str, root: str, known: dict[str, tuple[int, int]] | N
         for name in sorted(filenames):
             full = os.path.join(dirpath, name)
             rel = os.path.relpath(full, root).replace(os.sep, "/")
+            if name.lower().endswith(ZIP_SUFFIX) and _is_utf8(rel):
+                found, n_other = scan_zip(full, rel, known, max_pixels, max_bytes, seconds, tz)
+                records += found
+                ignored += n_other
+                continue
             if not name.lower().endswith(IMAGE_EXTENSIONS):
                 ignored += 1
                 continue
@@ -130,7 +182,52 @@ def scan_camera(camera_id: str, root: str, known: dict[str, tuple[int, int]] | N
                                            "file name is not valid UTF-8; rename the file"))
                 continue
             head = probe_file(full, max_pixels, max_bytes, seconds)
-            records.append(ImageRecord(rel, parse_timestamp(name), head.width, head.height,
+            records.append(ImageRecord(rel, parse_timestamp(name, tz), head.width, head.height,
                                        head.format, head.nbytes or size, mtime, head.sha1,
                                        head.error))
     return CameraScan(camera_id, root, records, ignored)
+
+
+def scan_zip(full: str, rel: str, known: dict[str, tuple[int, int]], max_pixels: int,
+             max_bytes: int, seconds: float, tz: dt.tzinfo) -> tuple[list[ImageRecord], int]:
+    """(records, other members) of the image members of zip `full` (at `rel` in the camera
+    folder) not in `known`: headers read from the members, nothing extracted. A member's
+    `mtime_ns` is its own time stamp in the zip, so a month's zip that grows on the server
+    re-probes only its new members."""
+    try:
+        size = os.stat(full).st_size
+        with time_limit(seconds, "reading the zip's directory"):
+            infos = open_zip(full).infolist()
+    except (ImageError, OSError) as exc:
+        msg = str(exc) if isinstance(exc, ImageError) else f"cannot read file: {exc.strerror}"
+        return ([] if known.get(rel) == (size, 0) else
+                [ImageRecord(rel, None, None, None, None, size, 0, None, msg)]), 0
+    records, ignored, previous = [], 0, None
+    for info in infos:  # the zip's own order: the order the frames were added (downloaded)
+        if info.is_dir():
+            continue
+        name = info.filename
+        if not name.lower().endswith(IMAGE_EXTENSIONS):
+            ignored += 1
+            continue
+        path = f"{rel}/{name}"
+        stamp = parse_timestamp(os.path.basename(name), tz, previous)
+        previous = stamp or previous
+        mtime = int(dt.datetime(*info.date_time, tzinfo=_UTC).timestamp()) * 10**9
+        if known.get(path) == (info.file_size, mtime):
+            continue
+        if not safe_member(name):
+            records.append(ImageRecord(path, None, None, None, None, info.file_size, mtime, None,
+                                       "unsafe name in the zip (absolute or with ..); skipped"))
+            continue
+        try:
+            with time_limit(seconds, "reading the file"):
+                head = probe_bytes(read_member(full, info, max_bytes), max_pixels)
+        except ImageError as exc:
+            records.append(ImageRecord(path, stamp, None, None, None, info.file_size, mtime,
+                                       None, str(exc)))
+            continue
+        records.append(ImageRecord(path, stamp, head.width, head.height, head.format,
+                                   head.nbytes, mtime, head.sha1, head.error))
+    records.sort(key=lambda r: r.path)  # rows in name order, as for loose files
+    return records, ignored

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from pipeline.imageio import ImageError, read_gray
+
 COLOURS = {"good": (60, 170, 60), "bad": (50, 50, 210), "warn": (0, 190, 240),
            None: (150, 150, 150)}  # BGR
 
@@ -23,7 +25,10 @@ class Tile:
 
 def _thumbnail(path: str | None, size: tuple[int, int]) -> np.ndarray:
     w, h = size
-    img = cv2.imread(path, cv2.IMREAD_REDUCED_COLOR_4) if path else None
+    try:  # loose or in a zip; decoded at about the tile's size
+        img = read_gray(path, max(w, h), color=True) if path else None
+    except ImageError:
+        img = None
     if img is None:
         tile = np.full((h, w, 3), 60, np.uint8)
         cv2.putText(tile, "no readable image", (8, h // 2), cv2.FONT_HERSHEY_SIMPLEX, 0.45,

@@ -6,6 +6,8 @@ callers record it as a row with an error instead of crashing.
 from __future__ import annotations
 
 import contextlib
+import errno
+import functools
 import hashlib
 import io
 import os
@@ -13,6 +15,7 @@ import signal
 import stat
 import threading
 import warnings
+import zipfile
 from dataclasses import dataclass
 
 import cv2
@@ -112,11 +115,18 @@ def read_file(path: str, max_bytes: int = DEFAULT_MAX_BYTES,
               seconds: float = DEFAULT_FILE_SECONDS) -> bytes:
     """The bytes of a regular file of at most `max_bytes`, read within `seconds`; anything
     else (a FIFO, a device, a socket, a folder, a larger file, a stalled read) is an
-    ImageError. Opened non-blocking, so a FIFO can never hang the caller."""
+    ImageError. Opened non-blocking, so a FIFO can never hang the caller.
+
+    A path through a zip (`<camera>/2019.03.zip/20190301_120000.jpg`) reads that member
+    without extracting anything (`read_member`): AMOS ships one zip per camera and month."""
     with time_limit(seconds, "reading the file"):
         try:
             fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
         except OSError as exc:
+            # ENOTDIR: a component of the path is a file, e.g. the zip holding the image
+            inside = split_zip_path(path) if exc.errno in (errno.ENOTDIR, errno.ENOENT) else None
+            if inside:
+                return read_member(*inside, max_bytes)
             raise ImageError(f"cannot read file: {exc.strerror or exc}") from None
         with os.fdopen(fd, "rb") as f:
             st = os.fstat(f.fileno())
@@ -134,6 +144,66 @@ def read_file(path: str, max_bytes: int = DEFAULT_MAX_BYTES,
     return data
 
 
+ZIP_SUFFIX = ".zip"
+
+
+def split_zip_path(path: str) -> tuple[str, str] | None:
+    """(zip file, member name) when `path` runs through a zip file (`a/2019.03.zip/x.jpg`),
+    else None. The member must be a safe name (`safe_member`): `..` never leaves the zip."""
+    parts = path.split("/")
+    for i, part in enumerate(parts[:-1]):
+        if part.lower().endswith(ZIP_SUFFIX):
+            outer, member = "/".join(parts[:i + 1]), "/".join(parts[i + 1:])
+            if os.path.isfile(outer):
+                return (outer, member) if safe_member(member) else None
+    return None
+
+
+def safe_member(name: str) -> bool:
+    """A zip member name that addresses a file inside the zip: relative, no `..`, no
+    backslashes or NULs (hostile zips name members `../../etc/x.jpg`)."""
+    return bool(name) and not name.startswith("/") and "\\" not in name and "\0" not in name \
+        and all(p not in ("", ".", "..") for p in name.split("/"))
+
+
+@functools.lru_cache(maxsize=8)
+def _open_zip(path: str, size: int, mtime_ns: int) -> zipfile.ZipFile:
+    # Keyed by size and mtime: a month's zip that grows on the server is opened afresh.
+    # Opening parses the central directory (~10 ms for a month of frames); kept per process.
+    return zipfile.ZipFile(path)
+
+
+def open_zip(path: str) -> zipfile.ZipFile:
+    """The (cached) open ZipFile of `path`; ImageError if it is no readable zip."""
+    try:
+        st = os.stat(path)
+        return _open_zip(os.path.realpath(path), st.st_size, st.st_mtime_ns)
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
+        raise ImageError(f"corrupt or truncated zip: {exc}") from None
+
+
+def read_member(zip_path: str, member: str | zipfile.ZipInfo,
+                max_bytes: int = DEFAULT_MAX_BYTES) -> bytes:
+    """The bytes of one member of a zip, at most `max_bytes` (the size it declares and the
+    size it inflates to are both checked: a zip bomb declares a small one)."""
+    zf = open_zip(zip_path)
+    try:
+        info = member if isinstance(member, zipfile.ZipInfo) else zf.getinfo(member)
+    except KeyError:
+        raise ImageError(f"no member {member} in the zip") from None
+    if info.file_size > max_bytes:
+        raise ImageError(f"file too large: {info.file_size} bytes (limit {max_bytes})")
+    try:
+        with zf.open(info) as f:
+            data = f.read(max_bytes + 1)
+    except (zipfile.BadZipFile, OSError, EOFError, RuntimeError, NotImplementedError,
+            ValueError) as exc:  # CRC, truncation, encryption, unknown compression
+        raise ImageError(f"cannot read zip member: {exc}") from None
+    if len(data) > max_bytes:
+        raise ImageError(f"file too large: more than {max_bytes} bytes")
+    return data
+
+
 def probe_file(path: str, max_pixels: int = DEFAULT_MAX_PIXELS,
                max_bytes: int = DEFAULT_MAX_BYTES,
                seconds: float = DEFAULT_FILE_SECONDS) -> ImageHeader:
@@ -142,6 +212,11 @@ def probe_file(path: str, max_pixels: int = DEFAULT_MAX_PIXELS,
         data = read_file(path, max_bytes, seconds)
     except ImageError as exc:
         return ImageHeader(None, None, None, 0, None, str(exc))
+    return probe_bytes(data, max_pixels)
+
+
+def probe_bytes(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS) -> ImageHeader:
+    """The header facts of an image's bytes (a file's or a zip member's), or why not."""
     sha1 = hashlib.sha1(data).hexdigest()
     try:
         width, height, fmt = check_header(data, max_pixels)

@@ -64,7 +64,9 @@ def structure_image(gray: np.ndarray, cfg: RobustConfig = RobustConfig()) -> np.
     f = cv2.medianBlur(gray, 5).astype(np.float32)
     f = cv2.GaussianBlur(f, (0, 0), cfg.smooth_sigma)
     gx, gy = cv2.Sobel(f, cv2.CV_32F, 1, 0), cv2.Sobel(f, cv2.CV_32F, 0, 1)
-    m = cv2.magnitude(gx, gy)
+    # numpy, not cv2.magnitude: OpenCV's SIMD path rounds differently when its output
+    # buffer happens to be 64-byte aligned, so runs would differ in the 7th digit
+    m = np.sqrt(gx * gx + gy * gy)
     # the median term keeps flat dark areas (night sky) from turning noise into edges
     return m / (cv2.blur(m, (41, 41)) + 0.2 * float(np.median(m)) + 0.1)
 

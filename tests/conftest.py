@@ -54,15 +54,10 @@ def _close(a, b, tol: float) -> bool:
     return a == b
 
 
-def assert_same_stores(db_a: str, db_b: str, tol: float = 1e-3,
+def assert_same_stores(db_a: str, db_b: str, tol: float = 1e-9,
                        skip=("stage_runs",), tables=None) -> None:
-    """Two stores hold the same rows (in key order), floats equal within `tol`.
-
-    The structure ECC (night frames) repeats only to ~1e-6 between processes (float32 SIMD
-    sums depend on how the arrays happen to be aligned) and a night frame's alignment through
-    other members (bridges) carries that on to ~2e-4 px, so a resumed run is compared to a
-    clean one within 1e-3 (px of the homographies' translation, a thousandth of the
-    registration target); all else must be equal."""
+    """Two stores hold the same rows (in key order), floats equal within `tol` (the stages
+    are deterministic: a resumed run repeats a clean one to the last digit stored)."""
     ca, cb = sqlite3.connect(db_a), sqlite3.connect(db_b)
     tables = tables or [r[0] for r in ca.execute(
         "SELECT name FROM sqlite_master WHERE type='table' AND name NOT LIKE 'sqlite_%'")]

@@ -23,8 +23,8 @@ def write(path, data):
 
 
 def test_parse_timestamp():
-    assert parse_timestamp("20190301_120501.jpg") == "2019-03-01T12:05:01"
-    assert parse_timestamp("cam_20190301_120501_x.png") == "2019-03-01T12:05:01"
+    assert parse_timestamp("20190301_120501.jpg") == "2019-03-01T12:05:01Z"
+    assert parse_timestamp("cam_20190301_120501_x.png") == "2019-03-01T12:05:01Z"
     assert parse_timestamp("20191301_120501.jpg") is None  # month 13
     assert parse_timestamp("snapshot.jpg") is None
 
@@ -65,7 +65,7 @@ def test_every_bad_file_is_a_row_with_a_clear_error(tmp_path):
     assert cams["00000003"]["n_unreadable"] == 5
     good = store.camera_images("00000001")
     assert [(g["taken_at"], g["width"], g["height"], g["format"]) for g in good] == [
-        ("2019-03-01T12:00:00", 64, 48, "JPEG"), ("2019-03-01T12:30:00", 64, 48, "JPEG")]
+        ("2019-03-01T18:00:00Z", 64, 48, "JPEG"), ("2019-03-01T18:30:00Z", 64, 48, "JPEG")]
     flat = store.camera_images("00000002")
     assert flat[0]["path"] == "20190301_120000.png" and flat[0]["format"] == "PNG"
 

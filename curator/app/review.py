@@ -12,7 +12,7 @@ from curator.decisions import REASONS, DecisionError, decide, live, restorable, 
 from curator.previews import preview, timelapse
 from curator.stages.register import STRUCTURE
 from curator.store import StoreError
-from curator.thumbnails import strip_index, strip_sheet
+from curator.thumbnails import original, strip_index, strip_sheet
 from pipeline.conditions import CLASSES, of_members
 from pipeline.imageio import ImageError
 
@@ -120,7 +120,8 @@ def overlay(sv: Services, view_id: int, image_id: int, mode: str):
     members = sv.store.view_members(view_id)
     ref = members[0]
     if mode == "slider":
-        return "slider", (ref.file, preview(sv.store, sv.workspace, view_id, image_id, "warped"))
+        return "slider", (original(sv.workspace, ref.file, ref.sha1),
+                          preview(sv.store, sv.workspace, view_id, image_id, "warped"))
     return "image", preview(sv.store, sv.workspace, view_id, image_id, mode)
 
 

@@ -34,7 +34,7 @@ from pipeline.detect import (
     sample_points,
     sift_points,
 )
-from pipeline.imageio import FULL, read_gray
+from pipeline.imageio import FULL, read_file, read_gray
 from pipeline.patches import (
     PATCH,
     collisions,
@@ -178,7 +178,8 @@ def _write_view_folder(out, split, name, members, Hs, mask):
     os.makedirs(folder, exist_ok=True)
     for m, H in zip(members, Hs):
         fname = os.path.basename(m.path)
-        shutil.copyfile(m.file, os.path.join(folder, fname))
+        with open(os.path.join(folder, fname), "wb") as f:  # the file, or its zip member
+            f.write(read_file(m.file))
         if m is not members[0]:
             np.savetxt(os.path.join(folder, os.path.splitext(fname)[0]), H / H[2, 2])
     os.makedirs(os.path.join(out, "Masks"), exist_ok=True)
