@@ -5,7 +5,9 @@ Prints, on the same files in one run:
   - the reduced decode the filters use (IMREAD_REDUCED_GRAYSCALE_2) per image;
   - the full filter pass (read, decode at the working resolution, f1-f4, dynamic score) per
     image, and its ratio to the bare decode (target <= 1.5x);
-  - images/s of the whole `filter` stage (store writes included) with 1 and 2 workers.
+  - images/s of the whole `filter` stage (store writes included) with 1 and 2 workers;
+  - ingest and filter throughput (1 worker) from the same archive packed as AMOS ships it
+    (`<camera>/<YYYY.MM>.zip`) against the loose files.
 
 Usage: python -m bench.filters [ARCHIVE] [--quick]   (default: demo/archive, generated if
 missing; --quick: a 2-camera archive generated in a temporary folder, one pass, 1 worker)
@@ -25,7 +27,7 @@ from curator.executor import make_executor
 from curator.stages.filter import _camera_task
 from curator.stages.registry import run_stage
 from curator.store import Store
-from pipeline.archive import list_camera_dirs, scan_camera
+from pipeline.archive import list_camera_dirs, pack_like_amos, scan_camera
 from pipeline.filters import StatsConfig, camera_statistics
 from pipeline.synth import SynthConfig, generate_archive
 
@@ -132,6 +134,32 @@ def _measure(archive: str, tmp: str, repeats: int, worker_counts) -> list[Figure
                         f"1 worker {one[1]:.1f} images/s" if one else
                         f"pool start {startup:.2f} s", rates[workers][1] / one[1] if one
                         else None)]
+    return figs + _zips(archive, tmp, cfg)
+
+
+def _zips(archive: str, tmp: str, cfg: StatsConfig) -> list[Figure]:
+    """Ingest and the filter stage (1 worker, store writes included) on the archive's files
+    loose and packed in month zips: what reading members in place costs."""
+    zipped = os.path.join(tmp, "zipped")
+    pack_like_amos(archive, zipped)
+    rates = {}
+    for kind, src in (("loose", archive), ("zips", zipped)):
+        store = Store(os.path.join(tmp, f"{kind}.db"))
+        t0 = time.perf_counter()
+        n = run_stage(store, "ingest", archive=src).n_computed
+        t_ingest = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        with make_executor(1) as ex:
+            run_stage(store, "filter", executor=ex)
+        t_filter = time.perf_counter() - t0
+        rates[kind] = n / t_ingest, store.db["image_stats"].count / t_filter
+    figs = []
+    for i, what in enumerate(("ingest", "filter stage, 1 worker")):
+        loose, zips = rates["loose"][i], rates["zips"][i]
+        print(f"{what + ' from zips':<30} {zips:7.1f} images/s vs {loose:7.1f} loose "
+              f"({zips / loose:.2f}x)")
+        figs.append(Figure(NAME, f"{what} from month zips", zips, "images/s",
+                           f"loose files {loose:.1f} images/s", zips / loose))
     return figs
 
 

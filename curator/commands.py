@@ -25,6 +25,7 @@ from curator.report_conditions import (
     format_light_table,
     light_table,
 )
+from curator.report_summary import format_summary, summary, write_html
 from curator.stages.registry import STAGES
 from curator.store import Store
 from pipeline.config import ConfigError, describe, override, to_dict
@@ -130,9 +131,13 @@ def _other_parsers(sub, db, stage_names: list[str]) -> None:
     p.add_argument("--json", action="store_true")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE")
 
-    p = sub.add_parser("report", help="accuracy against a synthetic archive's truth.json")
-    p.add_argument("--truth", default=None, help="truth.json of a synthetic archive")
+    p = sub.add_parser("report", help="what the store holds (funnel, reasons, registration "
+                       "quality, review, exports, runs); with --truth, accuracy too")
+    p.add_argument("--truth", default=None, help="truth.json of a synthetic archive: adds "
+                   "camera selection, view purity and registration error against it")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--html", default=None, metavar="FILE",
+                   help="also write the report with its distributions as one HTML page")
     p.add_argument("--sheet", default=None, metavar="PNG",
                    help="also draw every camera with its verdict into this PNG")
     db(p)
@@ -245,24 +250,31 @@ def cmd_config(a) -> int:
 
 
 def cmd_report(a) -> int:
-    if not a.truth and not a.sheet:
-        raise ConfigError("report needs --truth (accuracy) and/or --sheet (picture)")
     truth = _load_truth(a.truth) if a.truth else None
     store = open_store(a.db, read_only=True)
+    out = {"summary": summary(store)}
+    if a.html:
+        write_html(store, out["summary"], a.html)
     if truth:
-        rep = selection_report(store, truth)
-        views = views_report(store, truth) if store.views() else None
-        conditions = condition_funnel(store, truth) if store.views() else None
-        light = light_table(store, truth) if store.views() else None
-        if a.json:
-            print(json.dumps({**rep, "views": views, "conditions": conditions,
-                              "light": light}, indent=2))
-        else:
-            print(format_report(rep))
-            if views:
-                print(format_views_report(views))
-                print(format_condition_funnel(conditions))
-                print(format_light_table(light))
+        out["accuracy"] = selection_report(store, truth)
+        out["accuracy"]["views"] = views_report(store, truth) if store.views() else None
+        out["accuracy"]["conditions"] = condition_funnel(store, truth) if store.views() \
+            else None
+        out["accuracy"]["light"] = light_table(store, truth) if store.views() else None
+    if a.json:
+        print(json.dumps(out, indent=2))
+    else:
+        print(format_summary(out["summary"]))
+        if truth:
+            acc = out["accuracy"]
+            print("\naccuracy against " + a.truth)
+            print(format_report(acc))
+            if acc["views"]:
+                print(format_views_report(acc["views"]))
+                print(format_condition_funnel(acc["conditions"]))
+                print(format_light_table(acc["light"]))
+    if a.html:
+        print(f"html report: {a.html}", file=sys.stderr if a.json else sys.stdout)
     if a.sheet:
         print(f"contact sheet: {selection_sheet(store, a.sheet, truth)}",
               file=sys.stderr if a.json else sys.stdout)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import datetime as dt
 import os
 import re
+import zipfile
 import zoneinfo
 from dataclasses import dataclass, field
 
@@ -231,3 +232,21 @@ def scan_zip(full: str, rel: str, known: dict[str, tuple[int, int]], max_pixels:
                                    head.nbytes, mtime, head.sha1, head.error))
     records.sort(key=lambda r: r.path)  # rows in name order, as for loose files
     return records, ignored
+
+
+def pack_like_amos(src: str, dst: str) -> int:
+    """Write the unpacked AMOS-layout archive `src` (`<camera>/<YYYY.MM>/<file>`) to `dst` as
+    AMOS ships it, one `<camera>/<YYYY.MM>.zip` per month holding that month's files (in
+    name order; stored, as JPEGs do not deflate). Returns the number of files packed."""
+    n = 0
+    for cam, root in list_camera_dirs(src):
+        for month in sorted(os.listdir(root)):
+            folder = os.path.join(root, month)
+            if not os.path.isdir(folder):
+                continue
+            os.makedirs(os.path.join(dst, cam), exist_ok=True)
+            with zipfile.ZipFile(os.path.join(dst, cam, month + ZIP_SUFFIX), "w") as z:
+                for name in sorted(os.listdir(folder)):
+                    z.write(os.path.join(folder, name), name)
+                    n += 1
+    return n

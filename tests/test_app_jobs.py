@@ -22,7 +22,7 @@ def sv(views_store, tmp_path):
 
 def test_forms_and_tables(sv):
     config, inputs, about = h.stage_form(sv, "export")
-    assert json.loads(config)["test_views"] == 0 and "test_views" in about
+    assert json.loads(config)["test_views"] == -1 and "test_views" in about
     assert json.loads(inputs)["out"].endswith("export")
     assert "Not started" in h.start_job(sv, "export", '{"no_such": 1}', inputs)
     assert "Not started" in h.start_job(sv, "export", "{not json", inputs)

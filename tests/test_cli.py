@@ -59,13 +59,14 @@ def test_cli_run_all_and_report(small_archive, pipeline_runs, tmp_path):
                 "--set", "thresholds.min_height=100")
     assert r.returncode == 0 and "0 measured now" in r.stdout
     rep = json.loads(run_cli("report", "--db", db, "--truth", f"{archive}/truth.json",
-                             "--json").stdout)
+                             "--json").stdout)["accuracy"]
     assert rep["wrongly_kept"] and all(e["kind"] == "lowres" for e in rep["wrongly_kept"])
 
 
-def test_report_needs_something_to_do(tmp_path):
+def test_report_of_a_missing_store_is_a_clear_error(tmp_path):
     r = run_cli("report", "--db", tmp_path / "s.db")
-    assert r.returncode == 2 and "--truth" in r.stderr
+    assert r.returncode == 2 and "s.db" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "s.db").exists()
 
 
 def test_synth_refuses_a_non_empty_folder(tmp_path):

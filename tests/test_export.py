@@ -189,3 +189,23 @@ def test_an_export_that_rewrites_the_same_content_keeps_its_files_times(exported
     run_stage(exported_store, "export", ExportConfig(test_views=1, seed=5), out=out,
               overwrite=True)
     assert os.path.getmtime(train) > 1_000_000  # other sets: new data
+
+
+def test_default_holds_out_a_tenth_of_the_views_whole_cameras_at_a_time():
+    from curator.stages.export import held_out
+    from curator.store.types import View
+
+    def view(i, cam):
+        return View(i, cam, 0, "auto", "none", None, 10, 10, 1, None, 0.9)
+    one_each = [view(i, f"c{i}") for i in range(25)]
+    assert len(held_out(one_each, -1, 0)) == 2  # 10 % of 25, rounded
+    assert held_out(one_each, -1, 0) == held_out(one_each, -1, 0) != held_out(one_each, -1, 1)
+    assert len(held_out(one_each[:2], -1, 0)) == 1 and held_out(one_each[:1], -1, 0) == set()
+    assert held_out(one_each, 0, 0) == set()
+    # a camera with two views: both views go to test, or neither does
+    paired = [view(0, "a"), view(1, "a"), view(2, "b"), view(3, "c")]
+    for seed in range(8):
+        held = held_out(paired, 1, seed)
+        assert held and ({0, 1} <= held or not {0, 1} & held) and len(held) < 4
+    only = [view(0, "a"), view(1, "a")]  # one camera: it cannot be both train and test
+    assert held_out(only, -1, 0) == set()

@@ -12,7 +12,7 @@ from curator.stages.registry import run_stage
 from curator.store import Store
 from curator.thumbnails import original
 from curator.workspace import Workspace
-from pipeline.archive import parse_timestamp, timezone
+from pipeline.archive import pack_like_amos, parse_timestamp, timezone
 from pipeline.config import ConfigError
 from pipeline.imageio import ImageError, read_file, read_gray
 from pipeline.patchfile import load_patches
@@ -110,18 +110,6 @@ def test_amos_file_names_are_us_central_with_daylight_saving(tmp_path):
                   archive=str(tmp_path / "a"))
 
 
-def zipped_copy(src: str, dst: str) -> None:
-    """`src` (AMOS layout, unpacked) as AMOS ships it: `<camera>/<YYYY.MM>.zip`."""
-    for cam in sorted(os.listdir(src)):
-        if not os.path.isdir(os.path.join(src, cam)):
-            continue
-        for month in sorted(os.listdir(os.path.join(src, cam))):
-            folder = os.path.join(src, cam, month)
-            zip_month(os.path.join(dst, cam, f"{month}.zip"),
-                      [(n, open(os.path.join(folder, n), "rb").read())
-                       for n in sorted(os.listdir(folder))])
-
-
 STAGES = ("ingest", "filter", "cluster", "views", "register")
 
 
@@ -155,7 +143,7 @@ def test_a_zipped_archive_gives_the_same_store_as_unpacked(tmp_path):
     generate_archive(loose, SynthConfig(cameras=3, images_per_camera=24, seed=5,
                                         kinds=("static", "jitter", "broken")))
     zipped = str(tmp_path / "zipped")
-    zipped_copy(loose, zipped)
+    assert pack_like_amos(loose, zipped) == 72
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
     a, export_a = _through_export(loose, tmp_path / "a")

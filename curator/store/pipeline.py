@@ -252,6 +252,20 @@ class PipelineQueries:
             "WHERE vi.view_id = ? ORDER BY vi.image_id != v.reference_image_id, "
             "i.taken_at, i.path", (view_id,))]
 
+    def registration_rows(self) -> list[dict]:
+        """Every non-reference member of every view: view id and status, the member's
+        status, reason, ECC correlation and ECC corner movement (for the summary report)."""
+        return self._rows(
+            "SELECT vi.view_id, v.status AS view_status, vi.status, vi.reason, vi.ecc_rho, "
+            "vi.corner_err FROM view_images vi JOIN views v ON v.id = vi.view_id "
+            "WHERE vi.image_id != v.reference_image_id ORDER BY vi.view_id, vi.image_id")
+
+    def image_error_counts(self) -> dict[str, int]:
+        """How many image rows carry each error message, most frequent first."""
+        return dict(self.db.execute(
+            "SELECT error, COUNT(*) AS n FROM images WHERE error IS NOT NULL GROUP BY error "
+            "ORDER BY n DESC, error"))
+
     # -- precise registration ----------------------------------------------------------------
     def save_registration(self, view_id: int, members: list[dict], view: dict,
                           version: str) -> None:

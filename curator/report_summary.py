@@ -1,0 +1,136 @@
+"""What a store holds, without any ground truth: the report a real archive gets.
+
+The funnel from files to registered views, why cameras and views were dropped, how well the
+members registered (ECC correlation, corner movement), how far the review is, and what was
+exported and trained. `amos-curator report --db DB` prints it (`--json`, `--html FILE`);
+`--truth` adds the accuracy sections of `curator.report`.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import re
+from collections import Counter
+
+import cv2
+import numpy as np
+
+from curator.report import views_report
+from curator.store import Store
+from pipeline.plots import histogram
+from pipeline.register import EccConfig
+
+QUANTILES = (5, 25, 50, 75, 95)
+
+
+def _kind(reason: str | None) -> str:
+    """A free-text reason without its numbers, so that reasons group
+    (`correlation 0.612 below 0.7` -> `correlation # below #`)."""
+    return re.sub(r"-?\d+(\.\d+)?", "#", reason or "—")[:80]
+
+
+def _quantiles(values: list[float]) -> dict[str, float] | None:
+    v = [x for x in values if x is not None]
+    return {f"p{q}": float(np.percentile(v, q)) for q in QUANTILES} | {"n": len(v)} \
+        if v else None
+
+
+def summary(store: Store) -> dict:
+    """Every section of the report as plain data (what `--json` prints)."""
+    cams = store.cameras()
+    counts = store.counts()
+    codes = store.verdict_codes()
+    rejected = Counter(code for c in cams if c["status"] == "rejected"
+                       for code in (codes.get(c["id"]) or "other").split(","))
+    views = store.views()
+    rows = store.registration_rows()
+    ok = [r for r in rows if r["status"] == "ok"]
+    status = store.status_counts()
+    return {
+        "files": {"images": counts["images"], "unreadable": sum(store.image_error_counts()
+                                                                  .values()),
+                  "errors": dict(list(store.image_error_counts().items())[:8])},
+        "cameras": {"total": len(cams), **Counter(c["status"] for c in cams),
+                    "rejected_by_reason": dict(rejected.most_common())},
+        "views": {**views_report(store)["funnel"],
+                  "by_status": dict(sorted(Counter(v.status for v in views).items())),
+                  "dropped_by_reason": dict(Counter(_kind(v.reason) for v in views
+                                                    if v.status == "dropped").most_common())},
+        "registration": {
+            "members": dict(sorted(Counter(r["status"] for r in rows).items())),
+            "not_registered_by_reason": dict(Counter(
+                _kind(r["reason"]) for r in rows if r["status"] != "ok").most_common(8)),
+            "on_edges": sum((r["reason"] or "").startswith("structure") for r in ok),
+            "ecc_rho": _quantiles([r["ecc_rho"] for r in ok]),
+            "corner_move_px": _quantiles([r["corner_err"] for r in ok])},
+        "review": {"views": status["views"], "to_review": store.view_count("to review"),
+                   "decisions_by_reviewer": store.reviewer_counts()},
+        "exports": [{"path": e["path"], "created_at": e["created_at"],
+                     **{k: e["counts"].get(k) for k in ("train_views", "test_views",
+                                                          "train_sets", "test_sets")}}
+                    for e in store.exports()],
+        "runs": [{"id": r["id"], "state": r["state"], "run_dir": r["run_dir"],
+                  "mAP": ((r["summary"] or {}).get("eval") or {}).get("model")}
+                 for r in store.runs()],
+    }
+
+
+def _line(d: dict) -> str:
+    return ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in d.items()) or "none"
+
+
+def _q(d: dict | None, fmt: str) -> str:
+    if not d:
+        return "none"
+    return " / ".join(format(d[f"p{q}"], fmt) for q in QUANTILES) + f" (p5/25/50/75/95 of {d['n']})"
+
+
+def format_summary(s: dict) -> str:
+    """The summary as text for a terminal."""
+    f, c, v, r, rv = s["files"], s["cameras"], s["views"], s["registration"], s["review"]
+    lines = [f"files: {f['images']} images, {f['unreadable']} unreadable"]
+    lines += [f"  {n:>6}  {e}" for e, n in f["errors"].items()]
+    lines.append("cameras: " + _line({k: n for k, n in c.items() if k != "rejected_by_reason"}))
+    if c["rejected_by_reason"]:
+        lines.append("  rejected by reason: " + _line(c["rejected_by_reason"]))
+    lines.append("views: " + _line({k: n for k, n in v.items() if not isinstance(n, dict)}))
+    lines.append("  by status: " + _line(v["by_status"]))
+    lines += [f"  dropped ({n}): {why}" for why, n in v["dropped_by_reason"].items()]
+    lines.append("registration: members " + _line(r["members"]) +
+                 f"; {r['on_edges']} registered on edges (night, dusk, fog)")
+    lines += [f"  not registered ({n}): {why}" for why, n in
+              r["not_registered_by_reason"].items()]
+    lines.append(f"  ECC correlation: {_q(r['ecc_rho'], '.3f')}")
+    lines.append(f"  ECC corner movement px: {_q(r['corner_move_px'], '.2f')}")
+    lines.append(f"review: views {_line(rv['views'])}; {rv['to_review']} to review; "
+                 f"decisions by reviewer: {_line(rv['decisions_by_reviewer'])}")
+    lines += [f"export {e['path']} ({e['created_at']}): " +
+              _line({k: e[k] for k in ("train_views", "test_views", "train_sets", "test_sets")})
+              for e in s["exports"]] or ["exports: none"]
+    lines += [f"training run #{t['id']} ({t['state']}) {t['run_dir']}" +
+              (": " + _line({k: f"{100 * m:.2f}" for k, m in t["mAP"].items()})
+               if t["mAP"] else "") for t in s["runs"]] or ["training runs: none"]
+    return "\n".join(lines)
+
+
+def _png(img: np.ndarray) -> str:
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode()
+
+
+def write_html(store: Store, s: dict, path: str) -> str:
+    """One self-contained HTML page: the text report and the distributions as pictures."""
+    rows = store.registration_rows()
+    rho = [x["ecc_rho"] for x in rows if x["status"] == "ok"]
+    move = [x["corner_err"] for x in rows if x["status"] == "ok"]
+    ecc = EccConfig()  # the red lines: the default acceptance limits
+    plots = [histogram(np.array(rho, float), ecc.min_rho, "ECC correlation (registered)"),
+             histogram(np.array(move, float), ecc.max_shift_px, "ECC corner movement (px)")]
+    imgs = "".join(f'<img src="{_png(p)}" alt="histogram">' for p in plots)
+    page = (f"<!doctype html><meta charset=utf-8><title>AMOS Curator report</title>"
+            f"<style>body{{font:14px system-ui;margin:2em}}pre{{background:#f6f6f6;"
+            f"padding:1em}}img{{margin:0 1em 1em 0}}</style><h1>AMOS Curator report</h1>"
+            f"<p>{html.escape(store.path)}</p>{imgs}<pre>{html.escape(format_summary(s))}</pre>")
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(page)
+    return path
