@@ -104,7 +104,7 @@ def cmd_run_all(a) -> int:
                 lambda st, r: print(f"{st.name}: {r.line}", flush=True))
     if a.truth or a.sheet:
         commands.cmd_report(argparse.Namespace(db=a.db, truth=a.truth, json=False,
-                                               sheet=a.sheet))
+                                               sheet=a.sheet, html=None))
     return 0
 
 

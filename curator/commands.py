@@ -13,8 +13,10 @@ from tqdm import tqdm
 
 from curator.executor import make_executor
 from curator.report import (
+    format_overlay_report,
     format_report,
     format_views_report,
+    overlay_report,
     selection_report,
     selection_sheet,
     views_report,
@@ -261,6 +263,7 @@ def cmd_report(a) -> int:
         out["accuracy"]["conditions"] = condition_funnel(store, truth) if store.views() \
             else None
         out["accuracy"]["light"] = light_table(store, truth) if store.views() else None
+        out["accuracy"]["overlays"] = overlay_report(store, truth)
     if a.json:
         print(json.dumps(out, indent=2))
     else:
@@ -273,6 +276,7 @@ def cmd_report(a) -> int:
                 print(format_views_report(acc["views"]))
                 print(format_condition_funnel(acc["conditions"]))
                 print(format_light_table(acc["light"]))
+            print(format_overlay_report(acc["overlays"]))
     if a.html:
         print(f"html report: {a.html}", file=sys.stderr if a.json else sys.stdout)
     if a.sheet:

@@ -23,6 +23,9 @@ def _h_key(H: np.ndarray) -> str:
     return fingerprint([round(float(v), 10) for v in H.ravel()])[:8]
 
 
+OVERLAY_BGR = (255, 0, 255)  # magenta: burnt-in overlays (clocks, logos), masked out
+
+
 def preview(store: Store, ws: Workspace, view_id: int, image_id: int, kind: str) -> str:
     """Path of the cached preview `kind` of one view member (rendered on first request)."""
     if kind not in KINDS:
@@ -32,7 +35,9 @@ def preview(store: Store, ws: Workspace, view_id: int, image_id: int, kind: str)
         raise KeyError(f"image {image_id} is not in view {view_id}")
     ref, m = next(iter(members.values())), members[image_id]
     ext = "gif" if kind in ANIMATED else "jpg"
-    out = ws.preview_file(view_id, f"{image_id}_{kind}_{_h_key(m.H)}.{ext}")
+    boxes = store.overlay(store.view(view_id).camera_id) if kind == "mask" else []
+    key = _h_key(m.H) + (f"-{len(boxes)}-{sum(map(sum, boxes))}" if boxes else "")
+    out = ws.preview_file(view_id, f"{image_id}_{kind}_{key}.{ext}")
     if os.path.exists(out):
         return out
     ref_img = read_gray(ref.file, FULL, color=True)
@@ -42,6 +47,10 @@ def preview(store: Store, ws: Workspace, view_id: int, image_id: int, kind: str)
             if view.mask_path else None
         img = mask_overlay(ref_img, mask if mask is not None else
                            np.full(ref_img.shape[:2], 255, np.uint8))
+        for x0, y0, x1, y1 in boxes:  # its own layer: the reviewer checks what was found
+            cv2.rectangle(img, (x0, y0), (x1 - 1, y1 - 1), OVERLAY_BGR, 2)
+            cv2.putText(img, "burnt-in overlay", (x0, min(y1 + 16, img.shape[0] - 4)),
+                        cv2.FONT_HERSHEY_SIMPLEX, 0.5, OVERLAY_BGR, 1, cv2.LINE_AA)
     else:
         src = read_gray(m.file, FULL, color=True)
         warped, _ = warp_to_reference(src, m.H, (ref_img.shape[1], ref_img.shape[0]))

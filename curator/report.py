@@ -7,6 +7,7 @@ import numpy as np
 
 from curator.store import Store
 from pipeline.contact_sheet import Tile, contact_sheet, write_png
+from pipeline.overlay import boxes_mask, iou
 from pipeline.register import corner_displacement
 
 
@@ -181,4 +182,43 @@ def format_views_report(rep: dict) -> str:
         for c, s in rep["switching_cameras"].items():
             lines.append(f"  switching camera {c}: {s['true_views_found']} of {s['true_views']} "
                          "true viewpoints found as separate clusters")
+    return "\n".join(lines)
+
+
+def overlay_report(store: Store, truth: dict) -> dict:
+    """Burnt-in overlays found against the truth's boxes: IoU per camera with an overlay
+    (target >= 0.8), cameras where one was found but none exists, and for every camera
+    that moved while keeping its overlay, whether its largest view mixes the viewpoints
+    (the overlay would have joined them)."""
+    found, tcams = store.overlays(), truth["cameras"]
+    per, false = {}, []
+    for cam, t in sorted(tcams.items()):
+        if cam not in found:
+            continue  # the views stage did not look at it (rejected camera)
+        size = tuple(t["size"])
+        if t.get("overlays"):
+            per[cam] = iou(boxes_mask(found[cam], size), boxes_mask(t["overlays"], size)) or 0.0
+        elif found[cam]:
+            false.append(cam)
+    moved = {}
+    for v in store.views():
+        t = tcams.get(v.camera_id, {})
+        if t.get("kind") != "moved" or v.status == "dropped":
+            continue
+        labels = [t["images"][m.path]["view"] for m in store.view_members(v.id)]
+        moved[v.camera_id] = max(labels.count(k) for k in set(labels)) / len(labels)
+    return {"iou": per, "min_iou": min(per.values()) if per else None,
+            "false_overlays": false, "moved_view_purity": moved}
+
+
+def format_overlay_report(rep: dict) -> str:
+    """The overlay report as text."""
+    if not rep["iou"] and not rep["false_overlays"]:
+        return "burnt-in overlays: none in the truth, none found"
+    lines = [f"burnt-in overlays: IoU with the truth min {rep['min_iou']:.3f} over "
+             f"{len(rep['iou'])} cameras (target >= 0.8); found where there is none: "
+             f"{', '.join(rep['false_overlays']) or 'nowhere'}"]
+    lines += [f"  {cam}: IoU {v:.3f}" for cam, v in rep["iou"].items()]
+    lines += [f"  moved camera {cam}: its view is {p:.2f} one viewpoint (1.00: the overlay "
+              "did not join the two)" for cam, p in rep["moved_view_purity"].items()]
     return "\n".join(lines)

@@ -43,7 +43,8 @@ def summary(store: Store) -> dict:
     rejected = Counter(code for c in cams if c["status"] == "rejected"
                        for code in (codes.get(c["id"]) or "other").split(","))
     views = store.views()
-    rows = store.registration_rows()
+    # members of views the register stage never tried (dropped by the views stage) wait
+    rows = [r for r in store.registration_rows() if r["status"] != "pending"]
     ok = [r for r in rows if r["status"] == "ok"]
     status = store.status_counts()
     return {

@@ -86,14 +86,26 @@ class Refinement:
     reason: str              # why it failed ("" when ok)
 
 
-def sift_features(gray: np.ndarray, cfg: FeatureConfig = FeatureConfig()) -> Features:
-    """Detect SIFT (RootSIFT) on a `long_side` copy of a full-resolution grayscale image."""
+EXCLUDE_MARGIN = 8  # px at the detection size: a keypoint's descriptor support (~6 sigma)
+
+
+def sift_features(gray: np.ndarray, cfg: FeatureConfig = FeatureConfig(),
+                  exclude: np.ndarray | None = None) -> Features:
+    """Detect SIFT (RootSIFT) on a `long_side` copy of a full-resolution grayscale image;
+    no keypoint on or within a descriptor's reach of `exclude` (non-zero: a burnt-in
+    overlay, full resolution)."""
     h, w = gray.shape
     scale = min(1.0, cfg.long_side / max(h, w))
     small = shrink(gray, cfg.long_side)
     if small.mean() < cfg.clahe_below:  # night frames yield almost no keypoints otherwise
         small = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)).apply(small)
-    kps, desc = cv2.SIFT_create(nfeatures=cfg.n_features).detectAndCompute(small, None)
+    allowed = None
+    if exclude is not None and exclude.any():
+        near = cv2.resize(exclude.astype(np.uint8), (small.shape[1], small.shape[0]),
+                          interpolation=cv2.INTER_NEAREST)
+        near = cv2.dilate(near, np.ones((2 * EXCLUDE_MARGIN + 1,) * 2, np.uint8))
+        allowed = np.where(near > 0, 0, 255).astype(np.uint8)
+    kps, desc = cv2.SIFT_create(nfeatures=cfg.n_features).detectAndCompute(small, allowed)
     if desc is None:
         return Features(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32), (w, h))
     if cfg.root_sift:

@@ -58,9 +58,12 @@ class RobustConfig:
 _PYRAMIDS = ((0.25, 0.5, 1.0), (0.5, 1.0), (0.125, 0.25, 0.5, 1.0))
 
 
-def structure_image(gray: np.ndarray, cfg: RobustConfig = RobustConfig()) -> np.ndarray:
+def structure_image(gray: np.ndarray, cfg: RobustConfig = RobustConfig(),
+                    exclude: np.ndarray | None = None) -> np.ndarray:
     """Edges without their polarity or brightness: gradient magnitude of the denoised image,
-    divided by its local mean (float32, same size)."""
+    divided by its local mean (float32, same size). `exclude` (non-zero: a burnt-in overlay)
+    is set to the image's mean, so it adds nothing to a correlation at any alignment (a
+    hole of zeros would still correlate with itself at H = I)."""
     f = cv2.medianBlur(gray, 5).astype(np.float32)
     f = cv2.GaussianBlur(f, (0, 0), cfg.smooth_sigma)
     gx, gy = cv2.Sobel(f, cv2.CV_32F, 1, 0), cv2.Sobel(f, cv2.CV_32F, 0, 1)
@@ -68,7 +71,12 @@ def structure_image(gray: np.ndarray, cfg: RobustConfig = RobustConfig()) -> np.
     # buffer happens to be 64-byte aligned, so runs would differ in the 7th digit
     m = np.sqrt(gx * gx + gy * gy)
     # the median term keeps flat dark areas (night sky) from turning noise into edges
-    return m / (cv2.blur(m, (41, 41)) + 0.2 * float(np.median(m)) + 0.1)
+    s = m / (cv2.blur(m, (41, 41)) + 0.2 * float(np.median(m)) + 0.1)
+    if exclude is not None and exclude.shape == s.shape and exclude.any():
+        # grown by the smoothing's and the box filter's reach: the overlay's edges spread
+        near = cv2.dilate(exclude.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+        s[near] = float(s[~near].mean()) if (~near).any() else 0.0
+    return s
 
 
 def _ecc(ref_s: np.ndarray, img_s: np.ndarray, H0: np.ndarray, scales, cfg):

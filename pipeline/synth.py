@@ -2,8 +2,9 @@
 
 Writes `<8-digit camera id>/<YYYY.MM>/<YYYYMMDD_HHMMSS>.jpg` for cameras of known kinds (good,
 jittering, switching viewpoints, sky-dominated, blurry, dark, low resolution, dynamic, frozen,
-broken) and a `truth.json` that says, per camera, whether it should be kept and why not, and
-per image its viewpoint, the true homography from the view frame to the image, and flags.
+broken; by name only: with a burnt-in logo or clock, moved half-way keeping its clock) and
+a `truth.json` that says, per camera, whether it should be kept and why not, its overlays'
+boxes, and per image its viewpoint, the true homography from the view frame to the image, and flags.
 
 Truth homographies: `H` maps pixel coordinates of the view's canonical frame to pixel
 coordinates of the image (`x_img ~ H @ x_view`); between two images a, b of one view the
@@ -23,6 +24,7 @@ import numpy as np
 
 from pipeline.config import setting
 from pipeline.synth_light import Conditions, daylight
+from pipeline.synth_overlay import camera_overlays
 from pipeline.synth_render import CameraStyle, ViewRenderer
 from pipeline.synth_scene import build_scene
 
@@ -40,7 +42,12 @@ KINDS: dict[str, tuple[float, bool, tuple[str, ...]]] = {
     "water": (1.5, False, ("dynamic",)),
     "frozen": (1, False, ("frozen",)),
     "broken": (1, False, ("corrupt",)),
+    # burnt-in overlays (pipeline/synth_overlay.py); weight 0: only where asked for by name
+    "logo": (0, True, ()),    # a static camera with a station logo
+    "clock": (0, True, ()),   # a static camera with a clock (date and time on a bar)
+    "moved": (0, True, ()),   # turned to a new viewpoint half-way through, clock kept
 }
+OVERLAYS = {"logo": ("logo",), "clock": ("clock",), "moved": ("clock",)}
 LARGE_SIZES = ((800, 720), (800, 800), (832, 736))
 SMALL_SIZES = ((640, 480), (352, 288), (704, 576))
 CORRUPTIONS = ("empty", "truncated", "html")
@@ -69,7 +76,7 @@ class CameraSpec:
 
 def allocate_kinds(n: int) -> list[str]:
     """Kinds for `n` cameras in the proportions of KINDS (largest-remainder rounding)."""
-    names = list(KINDS)
+    names = [k for k in KINDS if KINDS[k][0] > 0]
     weights = np.array([KINDS[k][0] for k in names], float)
     exact = n * weights / weights.sum()
     counts = np.floor(exact).astype(int)
@@ -94,10 +101,10 @@ def camera_specs(cfg: SynthConfig) -> list[CameraSpec]:
 def _view_matrices(rng, kind, w, h, margin):
     """view -> canvas homographies: one view, or 2-3 presets for a switching camera."""
     centre = np.array([[1, 0, margin[0]], [0, 1, margin[1]], [0, 0, 1]], float)
-    if kind != "switching":
+    if kind not in ("switching", "moved"):
         return [centre]
     mats = [centre]
-    for _ in range(int(rng.integers(1, 3))):
+    for _ in range(1 if kind == "moved" else int(rng.integers(1, 3))):
         ang = np.deg2rad(rng.uniform(-4, 4))
         zoom = rng.uniform(0.9, 1.1)
         dx = rng.choice([-1, 1]) * rng.uniform(0.5, 0.95) * margin[0]
@@ -195,6 +202,10 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
     start = dt.datetime(2019, 1, 1) + dt.timedelta(days=int(rng.integers(0, 300)))
     stamps = _timestamps(rng, cfg.images_per_camera, start)
     block = max(3, cfg.images_per_camera // (3 * len(views)))
+    if kind == "moved":  # one turn, half-way: every frame after it shows the new viewpoint
+        block = -(-cfg.images_per_camera // 2)
+    overlays = camera_overlays(rng, OVERLAYS[kind], w, h, f"CAM {spec.camera_id[-4:]}") \
+        if kind in OVERLAYS else []
     images, prev, render_s = {}, None, 0.0
     cam_dir = os.path.join(out_dir, spec.camera_id)
     for i, t in enumerate(stamps):
@@ -216,6 +227,8 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
             H = np.eye(3)
             if kind == "jitter":
                 frame, H = jitter_frame(frame, rng)
+            for overlay in overlays:
+                overlay.draw(frame, t)
             data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, quality])[1].tobytes()
         prev = {"data": data, "view": view, "H": H, "flags": flags, "visible": visible}
         rate = 0.65 if kind == "broken" else cfg.corrupt_rate
@@ -231,7 +244,7 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
     keep = KINDS[kind][1]
     return render_s, {"kind": kind, "keep": keep, "reasons": list(KINDS[kind][2]),
                       "size": [w, h], "jpeg_quality": quality, "n_views": len(views),
-                      "images": images}
+                      "overlays": [o.box() for o in overlays], "images": images}
 
 
 def _flags(cond: Conditions, kind: str) -> list[str]:

@@ -96,28 +96,30 @@ def typicality(descriptors: np.ndarray) -> np.ndarray:
 
 
 def join_by_prior(views: list[ViewCluster], load_gray: Callable[[int], np.ndarray | None],
-                  cfg: RobustConfig = RobustConfig()) -> tuple[list[ViewCluster], int]:
+                  cfg: RobustConfig = RobustConfig(), exclude: np.ndarray | None = None
+                  ) -> tuple[list[ViewCluster], int]:
     """Move frames that feature matching left out (night, dusk, fog) into the largest view
     when they register to it on structure images: first through the members lit most like
     them (`register_by_bridges`, from the homography of the time-nearest member), else to
     its reference from a static-camera prior (`register_by_prior`: identity, or the
     homographies of the two time-nearest members; indices are in time order). A cluster that
     loses its reference falls apart into singletons. Returns the clusters (largest first) and
-    how many frames joined."""
+    how many frames joined. `exclude`: the camera's burnt-in overlays (never compared)."""
     if not cfg.enabled or len(views) < 2:
         return views, 0
     main = views[0]
     ref = load_gray(main.reference)
     if ref is None:
         return views, 0
-    ref_s = structure_image(ref, cfg)
+    ref_s = structure_image(ref, cfg, exclude)
     size = (ref.shape[1], ref.shape[0])
     kept = sorted(i for i in main.members if i != main.reference)
     bridges = [Bridge(ref_s, np.eye(3), "the reference")]
     for j in kept:
         gray = load_gray(j)
         if gray is not None:
-            bridges.append(Bridge(structure_image(gray, cfg), main.members[j].H, str(j)))
+            bridges.append(Bridge(structure_image(gray, cfg, exclude), main.members[j].H,
+                                  str(j)))
     joined = 0
     rest = []
     for view in views[1:]:
@@ -127,10 +129,11 @@ def join_by_prior(views: list[ViewCluster], load_gray: Callable[[int], np.ndarra
                 continue
             near = sorted(kept, key=lambda j: (abs(j - i), j))[:2]
             priors = [np.eye(3)] + [main.members[j].H for j in near]
+            gray_s = structure_image(gray, cfg, exclude)
             r, _ = register_by_bridges(gray, priors[1] if near else priors[0], bridges, size,
-                                       cfg)
+                                       cfg, img_s=gray_s)
             if not r.ok:
-                r = register_by_prior(ref_s, gray, priors, cfg)
+                r = register_by_prior(ref_s, gray, priors, cfg, img_s=gray_s)
             if r.ok:
                 main.members[i] = PairMatch(r.H, 0, 0, sad_to_identity(r.H, size),
                                             corner_displacement(r.H, np.eye(3), size))

@@ -62,7 +62,8 @@ def review_layout() -> SimpleNamespace:
     c.strip = gr.Image(type="filepath", interactive=False, show_label=False, elem_id="strip",
                        buttons=[], container=False)
     with gr.Row():
-        c.mask = gr.Image(label="usable pixels (red: masked)", type="filepath", elem_id="mask",
+        c.mask = gr.Image(label="usable pixels (red: masked; magenta box: burnt-in overlay)",
+                          type="filepath", elem_id="mask",
                           height=260)
         with gr.Column():
             c.play = gr.Button("Play time-lapse of the registered images")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from curator.stages.base import Stage, StageContext, StageResult, run_units
@@ -12,6 +13,7 @@ from curator.store import Store
 from pipeline.config import section, setting
 from pipeline.contact_sheet import write_png
 from pipeline.imageio import FULL, ImageError, read_gray
+from pipeline.overlay import boxes_mask
 from pipeline.register import EccConfig, prepare_reference, refine_pair
 from pipeline.register_robust import (
     Bridge,
@@ -40,8 +42,9 @@ class RegisterConfig:
     min_images: int = setting(10, lo=1)  # with on_failure="image", a view keeps at least this
 
 
-def _register_view(view_id, members, cfg: RegisterConfig, mask_file):
-    """Mask from the feature warps, then ECC on every pair inside that mask (a worker)."""
+def _register_view(view_id, members, cfg: RegisterConfig, mask_file, overlays=()):
+    """Mask from the feature warps less the camera's burnt-in `overlays` (boxes), then ECC
+    on every pair inside that mask (a worker)."""
     grays, Hs = [], []
     for m in members:
         try:
@@ -53,6 +56,11 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file):
     size = (ref.shape[1], ref.shape[0])
     warped = [warp_to_reference(g, H, size) for g, H in zip(grays, Hs)]
     mask = view_mask([w for w, _ in warped], [c for _, c in warped], cfg.mask)
+    exclude = boxes_mask(list(overlays), size) if overlays else None
+    if exclude is not None:  # fixed in the image: it would pull every alignment to H = I,
+        # so also the pixels it lands on in a frame moved by up to the ECC's allowed shift
+        r = int(np.ceil(cfg.ecc.max_shift_px))
+        mask[cv2.dilate(exclude.astype(np.uint8), np.ones((2 * r + 1,) * 2, np.uint8)) > 0] = 0
     results = [{"image_id": members[0].image_id, "H_refined": np.eye(3),
                 "ecc_rho": 1.0, "corner_err": 0.0, "status": "ok", "reason": None}]
     target = prepare_reference(ref, mask, cfg.ecc)
@@ -60,7 +68,7 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file):
     how: dict[int, str] = {}
     failed = [i for i, r in enumerate(refined, 1) if not r.ok]
     if failed and cfg.robust.enabled:
-        _climb_ladder(failed, refined, grays, Hs, members, size, cfg.robust, how)
+        _climb_ladder(failed, refined, grays, Hs, members, size, cfg.robust, how, exclude)
     for i, (m, r) in enumerate(zip(members[1:], refined), 1):
         results.append({"image_id": m.image_id, "H_refined": r.H, "ecc_rho": r.rho,
                         "corner_err": r.shift_px, "status": "ok" if r.ok else "failed",
@@ -69,16 +77,17 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file):
     return results, None, mask_file
 
 
-def _climb_ladder(failed, refined, grays, Hs, members, size, cfg: RobustConfig, how):
+def _climb_ladder(failed, refined, grays, Hs, members, size, cfg: RobustConfig, how,
+                  exclude=None):
     """Frames the intensity ECC refuses (night, fog), aligned on structure images through
     the registered members most like them (`register_by_bridges`), those most like a
     registered member first; each one registered becomes a bridge for the darker rest.
-    Updates `refined` and `how` (index -> reason) in place."""
-    bridges = [Bridge(structure_image(grays[0], cfg), np.eye(3), "the reference")]
-    bridges += [Bridge(structure_image(grays[i], cfg), refined[i - 1].H,
+    Updates `refined` and `how` (index -> reason) in place. `exclude`: overlays."""
+    bridges = [Bridge(structure_image(grays[0], cfg, exclude), np.eye(3), "the reference")]
+    bridges += [Bridge(structure_image(grays[i], cfg, exclude), refined[i - 1].H,
                        f"image {members[i].image_id}")
                 for i in range(1, len(grays)) if refined[i - 1].ok]
-    img_s = {i: structure_image(grays[i], cfg) for i in failed}
+    img_s = {i: structure_image(grays[i], cfg, exclude) for i in failed}
     closeness = {i: max(structure_similarity(b.structure, img_s[i], Hs[i] @ np.linalg.inv(b.H))
                         for b in bridges) for i in failed}
     for i in sorted(failed, key=lambda i: -closeness[i]):
@@ -115,13 +124,16 @@ def run_register(store: Store, cfg: RegisterConfig, ctx: StageContext) -> StageR
     """Refine and check every kept view's registration, and compute its mask."""
     ws = ctx.workspace
     _, reviewed = store.reviewed()  # a person's decisions are never recomputed away
+    overlays = store.overlays()
     units = []
     for v in store.views_to_register():
         if v.id in reviewed:
             continue
         members = store.view_members(v.id)
-        tag = ",".join(str(m.image_id) for m in members)
-        units.append((str(v.id), tag, (v.id, members, cfg, ws.ensure(ws.mask_file(v.id)))))
+        boxes = overlays.get(v.camera_id, [])
+        tag = ",".join(str(m.image_id) for m in members) + (f"/{boxes}" if boxes else "")
+        units.append((str(v.id), tag, (v.id, members, cfg, ws.ensure(ws.mask_file(v.id)),
+                                       boxes)))
 
     def save(key, result, version):
         results, error, mask_file = result

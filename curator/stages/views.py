@@ -15,6 +15,7 @@ from curator.workspace import load_features, save_features
 from pipeline.conditions import STATS_SIDE, light_stats
 from pipeline.config import fingerprint, section
 from pipeline.imageio import FULL, ImageError, read_gray
+from pipeline.overlay import OverlayConfig, boxes_mask, overlay_mask
 from pipeline.register import FeatureConfig, sift_features
 from pipeline.register_robust import RobustConfig
 from pipeline.viewpoints import (
@@ -35,6 +36,7 @@ class ViewsConfig:
     features: FeatureConfig = section(FeatureConfig)
     viewpoints: ViewpointConfig = section(ViewpointConfig)
     robust: RobustConfig = section(RobustConfig)  # frames SIFT cannot match (night, fog)
+    overlay: OverlayConfig = section(OverlayConfig)  # burnt-in clocks and logos: masked
     #                              join the largest view from a static-camera prior
 
 
@@ -62,15 +64,49 @@ def _num(values: np.ndarray | None, i: int) -> float | None:
     return None if values is None or not np.isfinite(values[i]) else float(values[i])
 
 
+def _overlay(root: str, images: list[tuple[int, str]], descriptors, cfg: OverlayConfig
+             ) -> dict:
+    """The camera's burnt-in overlays, from the `OVERLAY_FRAMES` representatives that look
+    least alike (farthest-point order on the global descriptors: day, dusk, night, fog)."""
+    picks: list[int] = []
+    if images:
+        d = np.array(descriptors, np.float32)
+        far = np.full(len(d), np.inf)
+        picks = [0]
+        while len(picks) < min(OVERLAY_FRAMES, len(d)):
+            far = np.minimum(far, np.linalg.norm(d - d[picks[-1]], axis=1))
+            if not far.max() > 0:
+                break  # the rest look the same
+            picks.append(int(np.argmax(far)))
+    frames = []
+    for k in picks:
+        try:
+            frames.append(read_gray(os.path.join(root, images[k][1]), FULL))
+        except ImageError:
+            continue
+    _, boxes, note = overlay_mask(frames, cfg)
+    return {"boxes": boxes, "note": note,
+            "size": [frames[0].shape[1], frames[0].shape[0]] if frames else None}
+
+
+OVERLAY_FRAMES = 12
+
+
 def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, feature_dir):
-    """Features (from the cache when present), greedy clusters, the kept view (a worker)."""
+    """Overlays, features (from the cache when present), greedy clusters, the kept view
+    (a worker)."""
+    overlay = _overlay(root, images, descriptors, cfg.overlay)
+    exclude = boxes_mask(overlay["boxes"], overlay["size"]) if overlay["boxes"] else None
+    # features depend on what was excluded: an overlay camera's files carry its boxes' key
+    tag = f"-{fingerprint(overlay['boxes'])}" if overlay["boxes"] else ""
     ids, feats, desc, paths = [], [], [], []
     for (image_id, rel), d in zip(images, descriptors):
-        path = os.path.join(feature_dir, f"{image_id}.npz")
+        path = os.path.join(feature_dir, f"{image_id}{tag}.npz")
         f = load_features(path)
         if f is None:
             try:
-                f = sift_features(read_gray(os.path.join(root, rel), FULL), cfg.features)
+                f = sift_features(read_gray(os.path.join(root, rel), FULL), cfg.features,
+                                  exclude)
             except (ImageError, cv2.error):
                 continue
             save_features(path, f)
@@ -87,7 +123,7 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
         except ImageError:
             return None
 
-    clusters, joined = join_by_prior(clusters, load, cfg.robust)
+    clusters, joined = join_by_prior(clusters, load, cfg.robust, exclude)
     min_size, size = cfg.viewpoints.sizes(len(images))
     views = []
     for rank, cl in enumerate(clusters):
@@ -110,7 +146,8 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
                           for i in chosen]})
     singletons = sum(1 for cl in clusters if len(cl.members) == 1)
     return views, {"images": len(ids), "clusters": len(clusters), "singletons": singletons,
-                   "kept": sum(v["status"] == "auto" for v in views), "joined": joined}
+                   "kept": sum(v["status"] == "auto" for v in views), "joined": joined,
+                   "overlays": len(overlay["boxes"])}, overlay
 
 
 def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
@@ -130,15 +167,16 @@ def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
                       (camera_id, cams[camera_id]["root"], reps, desc, cfg, folder)))
 
     def save(camera_id, result, version):
-        views, summary = result
-        store.save_views(camera_id, views, version, summary)
+        views, summary, overlay = result
+        store.save_views(camera_id, views, version, summary, overlay)
 
     def summarize():
         s = store.stage_summaries("views")
         return {"cameras": len(s), "clusters": sum(x["clusters"] for x in s),
                 "joined_by_prior": sum(x.get("joined", 0) for x in s),
                 "singletons": sum(x["singletons"] for x in s),
-                "views_kept": sum(x["kept"] for x in s)}
+                "views_kept": sum(x["kept"] for x in s),
+                "cameras_with_overlays": sum(bool(x.get("overlays")) for x in s)}
 
     return run_units(store, STAGE, VERSION, cfg, units, _camera_views, save, ctx, summarize)
 

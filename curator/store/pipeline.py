@@ -164,6 +164,7 @@ class PipelineQueries:
         db.execute(f"DELETE FROM view_images WHERE view_id IN ({views})", (camera_id,))
         db.execute("DELETE FROM views WHERE camera_id = ?", (camera_id,))
         db.execute("DELETE FROM stage_state WHERE stage = 'views' AND key = ?", (camera_id,))
+        db.execute("DELETE FROM overlays WHERE camera_id = ?", (camera_id,))
 
     # -- appearance clustering ---------------------------------------------------------------
     def save_appearance(self, camera_id: str, rows: list[dict], version: str,
@@ -198,11 +199,14 @@ class PipelineQueries:
 
     # -- viewpoint clustering ----------------------------------------------------------------
     def save_views(self, camera_id: str, views: list[dict], version: str,
-                   summary: dict) -> None:
+                   summary: dict, overlay: dict | None = None) -> None:
         """Replace a camera's views; each dict has the view columns plus `members` rows
-        (with `H_initial` as an array)."""
+        (with `H_initial` as an array); `overlay`: its overlays ({boxes, note})."""
         with self.write() as db:
             self._drop_views(db, camera_id)
+            if overlay is not None:
+                db["overlays"].insert({"camera_id": camera_id, "note": overlay.get("note"),
+                                       "boxes_json": json.dumps(overlay["boxes"])})
             for v in views:
                 v = dict(v)
                 members = [{**{k: x for k, x in m.items() if k != "H_initial"},
@@ -210,6 +214,17 @@ class PipelineQueries:
                 view_id = db["views"].insert({**v, "camera_id": camera_id}).last_pk
                 db["view_images"].insert_all([{**m, "view_id": view_id} for m in members])
             self._mark_done(db, "views", camera_id, version, summary)
+
+    def overlays(self) -> dict[str, list[list[int]]]:
+        """camera id -> boxes ([x0, y0, x1, y1], image pixels) of its burnt-in overlays, for
+        every camera the views stage looked at (no boxes: none found)."""
+        return {r["camera_id"]: json.loads(r["boxes_json"] or "[]")
+                for r in self._rows("SELECT camera_id, boxes_json FROM overlays")}
+
+    def overlay(self, camera_id: str) -> list[list[int]]:
+        """Boxes of one camera's burnt-in overlays ([] when none were found)."""
+        rows = self._rows("SELECT boxes_json FROM overlays WHERE camera_id = ?", (camera_id,))
+        return json.loads(rows[0]["boxes_json"] or "[]") if rows else []
 
     def views(self, status: str | None = None, camera_id: str | None = None) -> list[View]:
         """Views, optionally filtered, in id order."""

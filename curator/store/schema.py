@@ -129,6 +129,13 @@ def _m9_light(db: sqlite_utils.Database) -> None:
     db["view_images"].add_column("detail", float)
 
 
+def _m10_overlays(db: sqlite_utils.Database) -> None:
+    # per camera, the burnt-in overlays (clocks, logos) the views stage found: boxes in
+    # image pixels, masked out of matching, ECC and the view mask
+    db["overlays"].create({"camera_id": str, "boxes_json": str, "note": str},
+                          pk="camera_id", foreign_keys=[("camera_id", "cameras", "id")])
+
+
 # Append only; a migration's index + 1 is the schema version it brings the store to.
 MIGRATIONS = [_m1_foundation, _m2_views, _m3_review, _m4_exports, _m5_jobs, _m6_trust,
-              _m7_maps, _m8_leases, _m9_light]
+              _m7_maps, _m8_leases, _m9_light, _m10_overlays]
