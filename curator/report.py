@@ -215,8 +215,9 @@ def format_overlay_report(rep: dict) -> str:
     """The overlay report as text."""
     if not rep["iou"] and not rep["false_overlays"]:
         return "burnt-in overlays: none in the truth, none found"
-    lines = [f"burnt-in overlays: IoU with the truth min {rep['min_iou']:.3f} over "
-             f"{len(rep['iou'])} cameras (target >= 0.8); found where there is none: "
+    low = "n/a" if rep["min_iou"] is None else f"{rep['min_iou']:.3f}"
+    lines = [f"burnt-in overlays: IoU with the truth min {low} over {len(rep['iou'])} "
+             f"cameras (target >= 0.8); found where there is none: "
              f"{', '.join(rep['false_overlays']) or 'nowhere'}"]
     lines += [f"  {cam}: IoU {v:.3f}" for cam, v in rep["iou"].items()]
     lines += [f"  moved camera {cam}: its view is {p:.2f} one viewpoint (1.00: the overlay "

@@ -189,49 +189,58 @@ def scan_camera(camera_id: str, root: str, known: dict[str, tuple[int, int]] | N
     return CameraScan(camera_id, root, records, ignored)
 
 
+MAX_MEMBERS = 65535  # a month at one frame a minute is 44640; more is no webcam month
+
+
 def scan_zip(full: str, rel: str, known: dict[str, tuple[int, int]], max_pixels: int,
              max_bytes: int, seconds: float, tz: dt.tzinfo) -> tuple[list[ImageRecord], int]:
     """(records, other members) of the image members of zip `full` (at `rel` in the camera
     folder) not in `known`: headers read from the members, nothing extracted. A member's
-    `mtime_ns` is its own time stamp in the zip, so a month's zip that grows on the server
-    re-probes only its new members."""
+    `mtime_ns` holds its CRC-32 (members' own DOS times are often zeroed), so a month's zip
+    that grows on the server re-probes only its new or changed members. A name the zip
+    holds twice is read once (its last entry, as unzip does); an unsafe one is recorded
+    under a neutral name, never read."""
+    size = 0
     try:
         size = os.stat(full).st_size
         with time_limit(seconds, "reading the zip's directory"):
             infos = open_zip(full).infolist()
+        if len(infos) > MAX_MEMBERS:
+            raise ImageError(f"zip holds {len(infos)} members (more than {MAX_MEMBERS})")
     except (ImageError, OSError) as exc:
         msg = str(exc) if isinstance(exc, ImageError) else f"cannot read file: {exc.strerror}"
         return ([] if known.get(rel) == (size, 0) else
                 [ImageRecord(rel, None, None, None, None, size, 0, None, msg)]), 0
+    last = {info.filename: k for k, info in enumerate(infos)}
     records, ignored, previous = [], 0, None
-    for info in infos:  # the zip's own order: the order the frames were added (downloaded)
-        if info.is_dir():
-            continue
+    for k, info in enumerate(infos):  # the zip's own order: the order frames were added
         name = info.filename
+        if info.is_dir() or last[name] != k:
+            continue
         if not name.lower().endswith(IMAGE_EXTENSIONS):
             ignored += 1
+            continue
+        if not safe_member(name):
+            records.append(ImageRecord(f"{rel}/#{k}", None, None, None, None, info.file_size,
+                                       info.CRC, None, "unsafe name in the zip (absolute or "
+                                       f"with ..): {display_name(name)[:120]}; not read"))
             continue
         path = f"{rel}/{name}"
         stamp = parse_timestamp(os.path.basename(name), tz, previous)
         previous = stamp or previous
-        mtime = int(dt.datetime(*info.date_time, tzinfo=_UTC).timestamp()) * 10**9
-        if known.get(path) == (info.file_size, mtime):
-            continue
-        if not safe_member(name):
-            records.append(ImageRecord(path, None, None, None, None, info.file_size, mtime, None,
-                                       "unsafe name in the zip (absolute or with ..); skipped"))
+        if known.get(path) == (info.file_size, info.CRC):
             continue
         try:
             with time_limit(seconds, "reading the file"):
                 head = probe_bytes(read_member(full, info, max_bytes), max_pixels)
         except ImageError as exc:
-            records.append(ImageRecord(path, stamp, None, None, None, info.file_size, mtime,
-                                       None, str(exc)))
+            records.append(ImageRecord(path, stamp, None, None, None, info.file_size,
+                                       info.CRC, None, str(exc)))
             continue
         records.append(ImageRecord(path, stamp, head.width, head.height, head.format,
-                                   head.nbytes, mtime, head.sha1, head.error))
+                                   head.nbytes, info.CRC, head.sha1, head.error))
     records.sort(key=lambda r: r.path)  # rows in name order, as for loose files
-    return records, ignored
+    return [r for r in records if known.get(r.path) != (r.bytes, r.mtime_ns)], ignored
 
 
 def pack_like_amos(src: str, dst: str) -> int:

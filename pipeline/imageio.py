@@ -145,6 +145,7 @@ def read_file(path: str, max_bytes: int = DEFAULT_MAX_BYTES,
 
 
 ZIP_SUFFIX = ".zip"
+MAX_INFLATE = 20  # a member may inflate this much: JPEG/PNG barely deflate, a bomb ~1000x
 
 
 def split_zip_path(path: str) -> tuple[str, str] | None:
@@ -193,11 +194,14 @@ def read_member(zip_path: str, member: str | zipfile.ZipInfo,
         raise ImageError(f"no member {member} in the zip") from None
     if info.file_size > max_bytes:
         raise ImageError(f"file too large: {info.file_size} bytes (limit {max_bytes})")
+    if info.file_size > MAX_INFLATE * max(info.compress_size, 1) + 2**16:
+        raise ImageError(f"member inflates {info.file_size / max(info.compress_size, 1):.0f}x "
+                         f"(images do not compress; a zip bomb does)")
     try:
         with zf.open(info) as f:
             data = f.read(max_bytes + 1)
-    except (zipfile.BadZipFile, OSError, EOFError, RuntimeError, NotImplementedError,
-            ValueError) as exc:  # CRC, truncation, encryption, unknown compression
+    except Exception as exc:  # noqa: BLE001 - CRC, truncation, zlib/lzma data errors,
+        # encryption, unknown compression: whatever the member is, it is a bad file
         raise ImageError(f"cannot read zip member: {exc}") from None
     if len(data) > max_bytes:
         raise ImageError(f"file too large: more than {max_bytes} bytes")

@@ -36,7 +36,9 @@ class OverlayConfig:
 
     enabled: bool = True          # look for burnt-in overlays (clocks, logos) per camera
     long_side: int = setting(400, lo=64)  # detection resolution (px)
-    min_frames: int = setting(6, lo=3)  # fewer frames: no decision
+    frames: int = setting(12, lo=3)  # looked at per camera: the representatives that look
+    #                                  least alike (day, dusk, night, fog)
+    min_frames: int = setting(6, lo=3)  # fewer readable frames: no decision
     max_std: float = setting(4.0, lo=0)  # a pixel whose value moves less than this over
     #                                  the frames (grey levels) is overlay-like
     min_edge: float = setting(60.0, lo=0)  # text: gradient above this in every frame
@@ -53,7 +55,9 @@ def overlay_mask(frames: list[np.ndarray], cfg: OverlayConfig = OverlayConfig()
     resolution, one size): `mask` uint8 255 on overlay pixels at full resolution (None when
     there is none or no decision), `boxes` [x0, y0, x1, y1] in full-resolution pixels (end
     exclusive), `note` why not where there is none."""
-    sized = [f for f in frames if f is not None and f.shape == frames[0].shape]
+    shapes = [f.shape for f in frames if f is not None]
+    common = max(set(shapes), key=shapes.count) if shapes else None
+    sized = [f for f in frames if f is not None and f.shape == common]
     if not cfg.enabled or len(sized) < cfg.min_frames:
         return None, [], f"not enough frames ({len(sized)} of {cfg.min_frames})"
     h, w = sized[0].shape

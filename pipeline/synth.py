@@ -46,7 +46,12 @@ KINDS: dict[str, tuple[float, bool, tuple[str, ...]]] = {
     "logo": (0, True, ()),    # a static camera with a station logo
     "clock": (0, True, ()),   # a static camera with a clock (date and time on a bar)
     "moved": (0, True, ()),   # turned to a new viewpoint half-way through, clock kept
+    # one place on two cameras (a static camera of the archive is the partner): kept by the
+    # filters, linked by the `places` stage
+    "duplicate": (0, True, ()),  # the partner's stream again, frame for frame
+    "neighbour": (0, True, ()),  # the partner's scene from a nearby viewpoint, its own times
 }
+PARTNERED = ("duplicate", "neighbour")
 OVERLAYS = {"logo": ("logo",), "clock": ("clock",), "moved": ("clock",)}
 LARGE_SIZES = ((800, 720), (800, 800), (832, 736))
 SMALL_SIZES = ((640, 480), (352, 288), (704, 576))
@@ -72,6 +77,7 @@ class CameraSpec:
     kind: str
     index: int
     config: SynthConfig = field(default_factory=SynthConfig)
+    partner: "CameraSpec | None" = None  # duplicate / neighbour: the camera it copies
 
 
 def allocate_kinds(n: int) -> list[str]:
@@ -94,28 +100,41 @@ def camera_specs(cfg: SynthConfig) -> list[CameraSpec]:
         raise ValueError(f"unknown camera kinds {sorted(unknown)}; known: {sorted(KINDS)}")
     order = rng.permutation(len(kinds))
     ids = sorted(rng.choice(np.arange(1, 40000), size=len(kinds), replace=False))
-    return [CameraSpec(f"{cam:08d}", kinds[j], i, cfg)
-            for i, (cam, j) in enumerate(zip(ids, order))]
+    specs = [CameraSpec(f"{cam:08d}", kinds[j], i, cfg)
+             for i, (cam, j) in enumerate(zip(ids, order))]
+    statics = [s for s in specs if s.kind == "static"]
+    for s in specs:
+        if s.kind in PARTNERED:
+            if not statics:
+                raise ValueError(f"a {s.kind} camera needs a static camera to copy")
+            s.partner = statics[0]
+    return specs
 
 
 def _view_matrices(rng, kind, w, h, margin):
     """view -> canvas homographies: one view, or 2-3 presets for a switching camera."""
     centre = np.array([[1, 0, margin[0]], [0, 1, margin[1]], [0, 0, 1]], float)
+    if kind == "neighbour":  # the partner's place seen from a little to one side
+        return [_nearby(rng, w, h, margin, 0.3, 0.5)]
     if kind not in ("switching", "moved"):
         return [centre]
-    mats = [centre]
-    for _ in range(1 if kind == "moved" else int(rng.integers(1, 3))):
-        ang = np.deg2rad(rng.uniform(-4, 4))
-        zoom = rng.uniform(0.9, 1.1)
-        dx = rng.choice([-1, 1]) * rng.uniform(0.5, 0.95) * margin[0]
-        dy = rng.uniform(-0.6, 0.6) * margin[1]
-        c, s = np.cos(ang) * zoom, np.sin(ang) * zoom
-        about = np.array([[1, 0, w / 2], [0, 1, h / 2], [0, 0, 1]])
-        rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-        back = np.array([[1, 0, -w / 2], [0, 1, -h / 2], [0, 0, 1]])
-        shift = np.array([[1, 0, margin[0] + dx], [0, 1, margin[1] + dy], [0, 0, 1]])
-        mats.append(shift @ about @ rot @ back)
-    return mats
+    return [centre] + [_nearby(rng, w, h, margin, 0.5, 0.95)
+                       for _ in range(1 if kind == "moved" else int(rng.integers(1, 3)))]
+
+
+def _nearby(rng, w, h, margin, lo, hi):
+    """A view -> canvas homography turned by up to 4 deg, zoomed by up to 10 % and shifted
+    sideways by `lo`..`hi` of the margin."""
+    ang = np.deg2rad(rng.uniform(-4, 4))
+    zoom = rng.uniform(0.9, 1.1)
+    dx = rng.choice([-1, 1]) * rng.uniform(lo, hi) * margin[0]
+    dy = rng.uniform(-0.6, 0.6) * margin[1]
+    c, s = np.cos(ang) * zoom, np.sin(ang) * zoom
+    about = np.array([[1, 0, w / 2], [0, 1, h / 2], [0, 0, 1]])
+    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    back = np.array([[1, 0, -w / 2], [0, 1, -h / 2], [0, 0, 1]])
+    shift = np.array([[1, 0, margin[0] + dx], [0, 1, margin[1] + dy], [0, 0, 1]])
+    return shift @ about @ rot @ back
 
 
 def jitter_frame(frame: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -187,8 +206,13 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
     """Render and write one camera folder; return the seconds spent rendering its frames and
     its truth entry."""
     cfg = spec.config
-    rng = np.random.default_rng([cfg.seed, spec.index, 7])
     kind = spec.kind
+    if kind == "duplicate":  # the partner's stream frame for frame: the same draws
+        seconds, entry = generate_camera(
+            CameraSpec(spec.camera_id, spec.partner.kind, spec.partner.index, cfg), out_dir)
+        return seconds, {**entry, "kind": kind, "duplicate_of": spec.partner.camera_id}
+    source = spec.partner or spec  # a neighbour films its partner's scene
+    rng = np.random.default_rng([cfg.seed, source.index, 7])
     sizes = SMALL_SIZES if kind == "lowres" else LARGE_SIZES
     w, h = sizes[int(rng.integers(0, len(sizes)))]
     margin = (int(w * 0.15), int(h * 0.15))
@@ -196,6 +220,8 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
     scene = build_scene(rng, h + 2 * margin[1], w + 2 * margin[0],
                         horizon_frac=rng.uniform(0.8, 0.86) if sky else rng.uniform(0.5, 0.6),
                         building_frac=0.35 if sky else 0.85, water=kind == "water")
+    if spec.partner is not None:  # from here on its own camera: viewpoint, times, light
+        rng = np.random.default_rng([cfg.seed, spec.index, 7])
     views = [ViewRenderer(scene, m, (w, h), rng) for m in _view_matrices(rng, kind, w, h, margin)]
     style = _style(rng, kind)
     quality = int(rng.integers(72, 92))
@@ -242,7 +268,8 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
         images[rel] = {"view": view, "H": np.round(H, 8).tolist(), "taken_at": t.isoformat(),
                        "flags": flags, "visible": visible}
     keep = KINDS[kind][1]
-    return render_s, {"kind": kind, "keep": keep, "reasons": list(KINDS[kind][2]),
+    place = {"same_place_as": spec.partner.camera_id} if spec.partner is not None else {}
+    return render_s, {"kind": kind, "keep": keep, "reasons": list(KINDS[kind][2]), **place,
                       "size": [w, h], "jpeg_quality": quality, "n_views": len(views),
                       "overlays": [o.box() for o in overlays], "images": images}
 

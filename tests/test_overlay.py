@@ -1,10 +1,12 @@
 """Burnt-in overlays: found per camera, masked out of matching, ECC and the view mask."""
+import cv2
 import numpy as np
 import pytest
 
 from curator.report import format_overlay_report, overlay_report
 from curator.stages.registry import run_stage
 from curator.store import Store
+from curator.workspace import Workspace
 from pipeline.imageio import FULL, read_gray
 from pipeline.overlay import OverlayConfig, boxes_mask, iou, overlay_mask
 from pipeline.register import sift_features
@@ -39,8 +41,6 @@ def test_overlays_are_found_where_they_are_and_nowhere_else(overlaid):
 
 def test_overlays_are_masked_out_of_the_view_mask_and_features(overlaid):
     store, truth = overlaid
-    import cv2
-    from curator.workspace import Workspace
     ws = Workspace(store.path)
     for v in store.usable_views():
         boxes = store.overlay(v.camera_id)

@@ -37,7 +37,8 @@ def troubled_zips(root):
         ("20190301_124000.jpg", b""),                            # zero-byte member
         ("20190301_125000.jpg", jpeg_bytes(200, 150)[:4000]),    # cut off by the server
         ("../../20190301_130000.jpg", jpeg_bytes(64, 48, 3)),    # hostile name
-        ("readme.txt", b"not an image")])
+        ("readme.txt", b"not an image"),
+        ("20190301_131000.jpg", b"\xff\xd8" + bytes(2**22) + b"\xff\xd9")])  # a bomb
     good = open(f"{root}/00000001/2019.03.zip", "rb").read()
     with open(f"{root}/00000001/2019.04.zip", "wb") as f:      # download cut short
         f.write(good[: len(good) // 2])
@@ -48,12 +49,13 @@ def test_zip_members_are_rows_and_bad_zips_are_error_rows(tmp_path):
     troubled_zips(root)
     store = Store(str(tmp_path / "s.db"))
     r = run_stage(store, "ingest", archive=root)
-    assert (r.n_computed, r.summary["errors"], r.summary["ignored"]) == (6, 4, 1)
+    assert (r.n_computed, r.summary["errors"], r.summary["ignored"]) == (7, 5, 1)
     errors = {e["path"]: e["error"] for e in store.image_errors()}
     assert errors["2019.03.zip/20190301_124000.jpg"] == "empty file (0 bytes)"
     assert errors["2019.03.zip/20190301_125000.jpg"] == "truncated JPEG: no end-of-image marker"
-    assert "unsafe name" in errors["2019.03.zip/../../20190301_130000.jpg"]
+    assert "unsafe name" in errors["2019.03.zip/#4"] and "../../" in errors["2019.03.zip/#4"]
     assert errors["2019.04.zip"].startswith("corrupt or truncated zip")
+    assert "inflates" in errors["2019.03.zip/20190301_131000.jpg"]
     good = [g for g in store.camera_images("00000001") if not g["error"]]
     assert [(g["path"], g["taken_at"], g["width"]) for g in good] == [
         ("2019.03.zip/20190301_120000.jpg", "2019-03-01T18:00:00Z", 64),  # CST = UTC-6
@@ -67,7 +69,7 @@ def test_zip_members_are_rows_and_bad_zips_are_error_rows(tmp_path):
     with zipfile.ZipFile(f"{root}/00000001/2019.03.zip", "a") as z:
         z.writestr("20190301_140000.jpg", jpeg_bytes(64, 48, 4))
     r = run_stage(store, "ingest", archive=root)
-    assert r.n_computed == 1 and len(store.camera_images("00000001")) == 7
+    assert r.n_computed == 1 and len(store.camera_images("00000001")) == 8
 
 
 def test_reads_through_a_zip_never_leave_it(tmp_path):

@@ -66,8 +66,9 @@ class ExportConfig:
     sets_total: int = setting(30000, lo=1)  # with method=sampling: sets over all views, by area
     test_images: int = setting(10, lo=2)  # the test file uses the first 10 images of a test view
     test_views: int = setting(-1, lo=-1)  # when nothing was reviewed: hold out this many
-    #                              views as test, whole cameras at a time (-1: a seeded 10 %,
-    #                              at least 1 of 2 or more; 0: none)
+    #                              views as test, whole cameras at a time (-1: `test_share`
+    #                              of them, at least 1 of 2 or more; 0: none)
+    test_share: float = setting(0.1, lo=0, hi=1)  # with test_views=-1: this share
     collisions: bool = False     # also store, per set, the colliding sets of its view
     brown_pairs: int = setting(0, lo=0)  # > 0: also write train_brown.pt with this many pairs
     seed: int = setting(0, lo=0)  # angles, sampling and held-out views
@@ -81,33 +82,32 @@ def select_views(store: Store, cfg: ExportConfig) -> tuple[list[View], list[View
         test = [v for v in views if v.split == "test" and v.status != "rejected"]
         train = [v for v in views if v.status == "accepted" and v.split != "test"]
         return train, test, f"reviewed: {len(train)} accepted train views, {len(test)} test views"
-    held = held_out(views, cfg.test_views, cfg.seed)
+    held = held_out(views, cfg.test_views, cfg.seed, cfg.test_share)
     return ([v for v in views if v.id not in held], [v for v in views if v.id in held],
             f"nothing was reviewed: all {len(views)} registered views exported "
             f"({len(held)} held out as test by seed {cfg.seed})")
 
 
-TEST_SHARE = 0.1  # test_views=-1: this share of the views
-
-
-def held_out(views: list[View], n: int, seed: int) -> set[int]:
-    """Ids of the views held out as test when nothing was reviewed: `n` drawn by `seed`
-    (-1: 10 %, at least 1 of 2 or more), each with every other view of its camera (one
-    camera's views show one place: split between train and test they leak), never all."""
+def held_out(views: list[View], n: int, seed: int, share: float = 0.1) -> set[int]:
+    """Ids of the views held out as test when nothing was reviewed: about `n` (-1: `share`
+    of them, at least 1 of 2 or more) drawn by `seed`, each with every other view of its
+    camera (one camera's views show one place: split between train and test they leak):
+    cameras in the order their views were drawn, while they fit in `n` (the first always),
+    never all views."""
     if n < 0:
-        n = max(1, round(TEST_SHARE * len(views))) if len(views) >= 2 else 0
+        n = max(1, round(share * len(views))) if len(views) >= 2 else 0
     if not views or not n:
         return set()
     picked = np.random.default_rng(seed).choice([v.id for v in views], min(n, len(views)),
                                                 replace=False).tolist()
-    cameras = {v.camera_id for v in views if v.id in picked}
-    held = {v.id for v in views if v.camera_id in cameras}
-    for vid in picked[::-1]:  # keep a train view: give back the last drawn cameras
-        if len(held) < len(views):
-            break
-        cam = next(v.camera_id for v in views if v.id == vid)
-        held -= {v.id for v in views if v.camera_id == cam}
-    return held
+    camera = {v.id: v.camera_id for v in views}
+    held: set[int] = set()
+    for vid in picked:
+        group = {v.id for v in views if v.camera_id == camera[vid]}
+        if held and len(held | group) > n:
+            continue
+        held |= group
+    return held if len(held) < len(views) else set()
 
 
 def view_names(views: list[View]) -> dict[int, str]:
@@ -201,8 +201,9 @@ def _write_view_folder(out, split, name, members, Hs, mask):
     os.makedirs(folder, exist_ok=True)
     for m, H in zip(members, Hs):
         fname = os.path.basename(m.path)
-        with open(os.path.join(folder, fname), "wb") as f:  # the file, or its zip member
-            f.write(read_file(m.file))
+        data = read_file(m.file)  # the file, or its zip member (read first: no empty file)
+        with open(os.path.join(folder, fname), "wb") as f:
+            f.write(data)
         if m is not members[0]:
             np.savetxt(os.path.join(folder, os.path.splitext(fname)[0]), H / H[2, 2])
     os.makedirs(os.path.join(out, "Masks"), exist_ok=True)

@@ -66,14 +66,14 @@ def _num(values: np.ndarray | None, i: int) -> float | None:
 
 def _overlay(root: str, images: list[tuple[int, str]], descriptors, cfg: OverlayConfig
              ) -> dict:
-    """The camera's burnt-in overlays, from the `OVERLAY_FRAMES` representatives that look
+    """The camera's burnt-in overlays, from the `cfg.frames` representatives that look
     least alike (farthest-point order on the global descriptors: day, dusk, night, fog)."""
     picks: list[int] = []
     if images:
         d = np.array(descriptors, np.float32)
         far = np.full(len(d), np.inf)
         picks = [0]
-        while len(picks) < min(OVERLAY_FRAMES, len(d)):
+        while len(picks) < min(cfg.frames, len(d)):
             far = np.minimum(far, np.linalg.norm(d - d[picks[-1]], axis=1))
             if not far.max() > 0:
                 break  # the rest look the same
@@ -88,8 +88,6 @@ def _overlay(root: str, images: list[tuple[int, str]], descriptors, cfg: Overlay
     return {"boxes": boxes, "note": note,
             "size": [frames[0].shape[1], frames[0].shape[0]] if frames else None}
 
-
-OVERLAY_FRAMES = 12
 
 
 def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, feature_dir):

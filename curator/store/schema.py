@@ -136,6 +136,16 @@ def _m10_overlays(db: sqlite_utils.Database) -> None:
                           pk="camera_id", foreign_keys=[("camera_id", "cameras", "id")])
 
 
+def _m11_places(db: sqlite_utils.Database) -> None:
+    # pairs of cameras filming one place (`places` stage): a duplicate stream (identical
+    # frames) or the same scene verified by matching, with the evidence
+    db["places"].create({"camera_a": str, "camera_b": str, "kind": str, "view_a": int,
+                         "view_b": int, "image_a": int, "image_b": int, "inliers": int,
+                         "matches": int, "sad": float, "shared_frames": int},
+                        pk=("camera_a", "camera_b"))
+    db["images"].create_index(["sha1"])  # duplicate streams: identical frames by hash
+
+
 # Append only; a migration's index + 1 is the schema version it brings the store to.
 MIGRATIONS = [_m1_foundation, _m2_views, _m3_review, _m4_exports, _m5_jobs, _m6_trust,
-              _m7_maps, _m8_leases, _m9_light, _m10_overlays]
+              _m7_maps, _m8_leases, _m9_light, _m10_overlays, _m11_places]
