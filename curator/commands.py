@@ -14,9 +14,11 @@ from tqdm import tqdm
 from curator.executor import make_executor
 from curator.report import (
     format_overlay_report,
+    format_places_report,
     format_report,
     format_views_report,
     overlay_report,
+    places_report,
     selection_report,
     selection_sheet,
     views_report,
@@ -264,6 +266,7 @@ def cmd_report(a) -> int:
             else None
         out["accuracy"]["light"] = light_table(store, truth) if store.views() else None
         out["accuracy"]["overlays"] = overlay_report(store, truth)
+        out["accuracy"]["places"] = places_report(store, truth)
     if a.json:
         print(json.dumps(out, indent=2))
     else:
@@ -277,6 +280,7 @@ def cmd_report(a) -> int:
                 print(format_condition_funnel(acc["conditions"]))
                 print(format_light_table(acc["light"]))
             print(format_overlay_report(acc["overlays"]))
+            print(format_places_report(acc["places"]))
     if a.html:
         print(f"html report: {a.html}", file=sys.stderr if a.json else sys.stdout)
     if a.sheet:

@@ -12,7 +12,7 @@ from PIL import Image
 from curator.store import Store
 from curator.workspace import Workspace
 from pipeline.config import fingerprint
-from pipeline.imageio import FULL, read_gray
+from pipeline.imageio import FULL, ImageError, read_gray, shrink
 from pipeline.warp import blend, checkerboard, difference, mask_overlay, warp_to_reference
 
 KINDS = ("warped", "difference", "checkerboard", "blend", "mask", "flicker")
@@ -62,6 +62,37 @@ def preview(store: Store, ws: Workspace, view_id: int, image_id: int, kind: str)
                "blend": lambda: blend(ref_img, warped)}[kind]()
     tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp.jpg"
     cv2.imwrite(tmp, img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    os.replace(tmp, out)
+    return out
+
+
+def place_pair(store: Store, ws: Workspace, link: dict, long_side: int = 360) -> str | None:
+    """Path of a side-by-side of the two frames a `places` link matched (for a duplicate
+    stream: the two views' references), each captioned with its camera; None if
+    unreadable."""
+    out = ws.preview_file(link["view_a"] or 0, f"place-{link['camera_a']}-{link['camera_b']}"
+                          f"-{link['image_a']}-{link['image_b']}.jpg")
+    if os.path.exists(out):
+        return out
+    tiles = []
+    for side in ("a", "b"):
+        view = store.view(link[f"view_{side}"]) if link[f"view_{side}"] else None
+        image_id = link[f"image_{side}"] or (view.reference_image_id if view else None)
+        member = next((m for m in store.view_members(view.id) if m.image_id == image_id),
+                      None) if view else None
+        if member is None:
+            return None
+        try:
+            img = shrink(read_gray(member.file, FULL, color=True), long_side)
+        except ImageError:
+            return None
+        cv2.putText(img, f"camera {link[f'camera_{side}']}", (8, 22),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2, cv2.LINE_AA)
+        tiles.append(img)
+    h = max(t.shape[0] for t in tiles)
+    tiles = [cv2.copyMakeBorder(t, 0, h - t.shape[0], 0, 4, cv2.BORDER_CONSTANT) for t in tiles]
+    tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp.jpg"
+    cv2.imwrite(tmp, np.hstack(tiles), [cv2.IMWRITE_JPEG_QUALITY, 88])
     os.replace(tmp, out)
     return out
 

@@ -223,3 +223,30 @@ def format_overlay_report(rep: dict) -> str:
     lines += [f"  moved camera {cam}: its view is {p:.2f} one viewpoint (1.00: the overlay "
               "did not join the two)" for cam, p in rep["moved_view_purity"].items()]
     return "\n".join(lines)
+
+
+def places_report(store: Store, truth: dict) -> dict:
+    """Same-place links against the truth: every pair of cameras of one true place
+    (`duplicate_of`, `same_place_as`) should be linked, no other pair."""
+    groups: dict[str, set[str]] = {}
+    for cam, t in truth["cameras"].items():
+        partner = t.get("duplicate_of") or t.get("same_place_as")
+        if partner:
+            groups.setdefault(partner, {partner}).add(cam)
+    true = {tuple(sorted((a, b))) for g in groups.values() for a in g for b in g if a < b}
+    found = {(r["camera_a"], r["camera_b"]): r["kind"] for r in store.places()}
+    return {"true_pairs": len(true), "found": sorted(f"{a}-{b}" for a, b in set(found) & true),
+            "missed": sorted(f"{a}-{b}" for a, b in true - set(found)),
+            "false": sorted(f"{a}-{b}" for a, b in set(found) - true),
+            "duplicates_flagged": sorted(f"{a}-{b}" for (a, b), k in found.items()
+                                         if k == "duplicate stream")}
+
+
+def format_places_report(rep: dict) -> str:
+    """The same-place report as text."""
+    if not rep["true_pairs"] and not rep["false"]:
+        return "same place: no camera pair films one place in the truth, none linked"
+    return (f"same place: {len(rep['found'])} of {rep['true_pairs']} true camera pairs linked"
+            f" (duplicate streams flagged: {', '.join(rep['duplicates_flagged']) or 'none'}); "
+            f"missed: {', '.join(rep['missed']) or 'none'}; false links: "
+            f"{', '.join(rep['false']) or 'none'}")

@@ -64,6 +64,8 @@ def summary(store: Store) -> dict:
             "on_edges": sum((r["reason"] or "").startswith("structure") for r in ok),
             "ecc_rho": _quantiles([r["ecc_rho"] for r in ok]),
             "corner_move_px": _quantiles([r["corner_err"] for r in ok])},
+        "places": [{k: r[k] for k in ("camera_a", "camera_b", "kind", "inliers",
+                                      "shared_frames")} for r in store.places()],
         "review": {"views": status["views"], "to_review": store.view_count("to review"),
                    "decisions_by_reviewer": store.reviewer_counts()},
         "exports": [{"path": e["path"], "created_at": e["created_at"],
@@ -103,6 +105,10 @@ def format_summary(s: dict) -> str:
               r["not_registered_by_reason"].items()]
     lines.append(f"  ECC correlation: {_q(r['ecc_rho'], '.3f')}")
     lines.append(f"  ECC corner movement px: {_q(r['corner_move_px'], '.2f')}")
+    lines += [f"same place: cameras {p['camera_a']} and {p['camera_b']} ({p['kind']}: " +
+              (f"{p['shared_frames']} identical frames)" if p["kind"] == "duplicate stream"
+               else f"{p['inliers']} inliers)") for p in s["places"]] or \
+        ["same place: no camera pair linked"]
     lines.append(f"review: views {_line(rv['views'])}; {rv['to_review']} to review; "
                  f"decisions by reviewer: {_line(rv['decisions_by_reviewer'])}")
     lines += [f"export {e['path']} ({e['created_at']}): " +

@@ -122,6 +122,26 @@ def pipeline_runs(small_archive, tmp_path_factory):
     return store, before
 
 
+REAL_KINDS = ("static", "duplicate", "neighbour", "logo", "clock", "moved", "jitter")
+
+
+@pytest.fixture(scope="session")
+def real_kinds(tmp_path_factory):
+    """(store through `places`, truth) of an archive of what real archives hold and the
+    small one does not: burnt-in overlays (logo, clock, a camera moved with its clock), a
+    duplicate stream and a neighbouring camera of one static camera, and a jittering one."""
+    tmp = tmp_path_factory.mktemp("real-kinds")
+    truth = generate_archive(str(tmp / "a"), SynthConfig(
+        cameras=len(REAL_KINDS), images_per_camera=24, seed=2, corrupt_rate=0,
+        kinds=REAL_KINDS))
+    store = Store(str(tmp / "s.db"))
+    with ProcessExecutor(2) as ex:
+        for stage in (*PIPELINE, "places"):
+            run_stage(store, stage, executor=ex,
+                      **({"archive": str(tmp / "a")} if stage == "ingest" else {}))
+    return store, truth
+
+
 @pytest.fixture(scope="session")
 def views_store(small_archive, pipeline_runs):
     """(store, truth) after every stage up to registration on the small archive."""

@@ -1,35 +1,17 @@
 """Burnt-in overlays: found per camera, masked out of matching, ECC and the view mask."""
 import cv2
 import numpy as np
-import pytest
 
 from curator.report import format_overlay_report, overlay_report
-from curator.stages.registry import run_stage
-from curator.store import Store
 from curator.workspace import Workspace
 from pipeline.imageio import FULL, read_gray
 from pipeline.overlay import OverlayConfig, boxes_mask, iou, overlay_mask
 from pipeline.register import sift_features
-from pipeline.synth import SynthConfig, generate_archive
-from tests.conftest import query
-
-KINDS = ("logo", "clock", "moved", "jitter")
+from tests.conftest import REAL_KINDS, query
 
 
-@pytest.fixture(scope="module")
-def overlaid(tmp_path_factory):
-    """(store after registration, truth) of a camera per overlay kind and a jittering one."""
-    tmp = tmp_path_factory.mktemp("overlay")
-    truth = generate_archive(str(tmp / "a"), SynthConfig(cameras=4, images_per_camera=24,
-                                                          seed=2, corrupt_rate=0, kinds=KINDS))
-    store = Store(str(tmp / "s.db"))
-    for stage in ("ingest", "filter", "cluster", "views", "register"):
-        run_stage(store, stage, **({"archive": str(tmp / "a")} if stage == "ingest" else {}))
-    return store, truth
-
-
-def test_overlays_are_found_where_they_are_and_nowhere_else(overlaid):
-    store, truth = overlaid
+def test_overlays_are_found_where_they_are_and_nowhere_else(real_kinds):
+    store, truth = real_kinds
     rep = overlay_report(store, truth)
     assert set(rep["iou"]) == {c for c, t in truth["cameras"].items() if t["overlays"]}
     assert rep["min_iou"] >= 0.8 and rep["false_overlays"] == []
@@ -39,8 +21,8 @@ def test_overlays_are_found_where_they_are_and_nowhere_else(overlaid):
     assert rep["moved_view_purity"] == {moved: 1.0}
 
 
-def test_overlays_are_masked_out_of_the_view_mask_and_features(overlaid):
-    store, truth = overlaid
+def test_overlays_are_masked_out_of_the_view_mask_and_features(real_kinds):
+    store, truth = real_kinds
     ws = Workspace(store.path)
     for v in store.usable_views():
         boxes = store.overlay(v.camera_id)
@@ -53,7 +35,7 @@ def test_overlays_are_masked_out_of_the_view_mask_and_features(overlaid):
         f = sift_features(read_gray(ref.file, FULL), exclude=inside)
         x, y = f.xy[:, 0].astype(int), f.xy[:, 1].astype(int)
         assert len(f.xy) and not inside[y, x].any()
-    assert query(store, "SELECT COUNT(*) AS n FROM overlays")[0]["n"] == len(KINDS)
+    assert query(store, "SELECT COUNT(*) AS n FROM overlays")[0]["n"] == len(REAL_KINDS)
 
 
 def test_no_decision_from_frames_under_one_light():

@@ -9,7 +9,7 @@ from collections import Counter
 
 from curator.app.services import Services
 from curator.decisions import REASONS, DecisionError, decide, live, restorable, undo, version
-from curator.previews import preview, timelapse
+from curator.previews import place_pair, preview, timelapse
 from curator.stages.register import STRUCTURE
 from curator.store import StoreError
 from curator.thumbnails import original, strip_index, strip_sheet
@@ -46,7 +46,29 @@ def view_header(sv: Services, view_id: int) -> str:
             f"{v.n_images} images "
             f"(of {v.n_found} found{on_edges})"
             f" · worst ρ {_fmt(worst, '.3f')}{mix} · "
-            f"{n_dec} decision(s) in effect")
+            f"{n_dec} decision(s) in effect" + "".join(
+                f"  \n{line}" for line in same_place(sv, v.camera_id)[0]))
+
+
+def same_place(sv: Services, camera_id: str) -> tuple[list[str], str | None]:
+    """(one markdown line per `places` link of the camera: the other camera, the evidence
+    and a link to its view; the side-by-side of the strongest link, or None)."""
+    lines, picture = [], None
+    for link in sv.store.places(camera_id):
+        side = "b" if link["camera_a"] == camera_id else "a"
+        other, view = link[f"camera_{side}"], link[f"view_{side}"]
+        why = (f"duplicate stream: {link['shared_frames']} identical frames"
+               if link["kind"] == "duplicate stream" else
+               f"same scene: {link['inliers']} of {link['matches']} matches agree")
+        lines.append(f"⚠ **Same place as camera {other}** ({why})"
+                     + (f" · [open its view {view}](?view={view})" if view else "")
+                     + " — reject one (`same place`) or keep both in one split")
+        if picture is None:
+            try:
+                picture = place_pair(sv.store, sv.workspace, link)
+            except ImageError:
+                picture = None
+    return lines, picture
 
 
 
@@ -146,6 +168,7 @@ def view_page(sv: Services, view_id: int, index: int, mode: str) -> dict:
     return {"header": view_header(sv, view_id), "strip": strip(sv, view_id), "figures": table,
             "slider": value if kind == "slider" else None,
             "image": value if kind == "image" else None, "mask": mask_path,
+            "place": same_place(sv, sv.store.view(view_id).camera_id)[1],
             "log": decision_log(sv, view_id), "index": index}
 
 

@@ -68,6 +68,8 @@ def review_layout() -> SimpleNamespace:
         with gr.Column():
             c.play = gr.Button("Play time-lapse of the registered images")
             c.lapse = gr.Image(label="time-lapse", type="filepath", visible=False)
+    c.place = gr.Image(label="same place on another camera (the frames that matched)",
+                       type="filepath", visible=False, elem_id="place", height=260)
     with gr.Accordion("Keyboard shortcuts and decision log", open=False):
         gr.Markdown("\n".join(f"- **{k}** — {v}" for k, v in SHORTCUTS))
         c.log = gr.Code(label="decisions (newest first)", language="json")

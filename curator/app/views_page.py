@@ -60,20 +60,22 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         ui = review_layout()
     (header, reviewer, url_state, dropped, restore_view, decision_bar, accept, reason, note,
      reject, train, test, undo_btn, prev_view, next_view, advance, message, strip, prev_img,
-     next_img, mode, cycle, drop, restore, slider, single, figures, mask, play, lapse, log) = (
+     next_img, mode, cycle, drop, restore, slider, single, figures, mask, play, lapse, log,
+     place) = (
         getattr(ui, k) for k in ("header", "reviewer", "url_state", "dropped", "restore_view",
                                  "decision_bar", "accept", "reason", "note", "reject", "train",
                                  "test", "undo", "prev_view", "next_view", "advance", "message",
                                  "strip", "prev_img", "next_img", "mode", "cycle", "drop",
                                  "restore", "slider", "single", "figures", "mask", "play",
-                                 "lapse", "log"))
+                                 "lapse", "log", "place"))
 
     # -- handlers ------------------------------------------------------------------------------
     def show(vid, idx, how, history):
         if vid is None:
             return ("### Nothing to review with this filter", None, "", gr.update(value=None),
                     gr.update(value=None, visible=False), None, "", idx, None, history, "",
-                    gr.update(visible=False), gr.update(visible=False), gr.update(visible=True))
+                    gr.update(visible=False), gr.update(visible=False), gr.update(visible=True),
+                    gr.update(value=None, visible=False))
         p = review.view_page(sv, vid, idx, how)
         history = history if history[-1:] == [vid] else (history + [vid])[-200:]
         version = review.view_version(sv, vid)
@@ -86,10 +88,11 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
                 p["mask"], p["log"], p["index"], {"view": vid, "version": version}, history,
                 marker, gr.update(value=why_dropped, visible=bool(why_dropped)),
                 gr.update(visible=can_restore),
-                gr.update(visible=not why_dropped))  # nothing to accept on a dropped view
+                gr.update(visible=not why_dropped),  # nothing to accept on a dropped view
+                gr.update(value=p["place"], visible=p["place"] is not None))
 
     shown_out = [header, strip, figures, slider, single, mask, log, index, shown, seen, url_state,
-                 dropped, restore_view, decision_bar]
+                 dropped, restore_view, decision_bar, place]
     show_in = [view_id, index, mode, seen]
 
     def load(st, sp, od, start_keys):
