@@ -16,11 +16,13 @@ from curator.report import (
     format_overlay_report,
     format_places_report,
     format_report,
+    format_sky_report,
     format_views_report,
     overlay_report,
     places_report,
     selection_report,
     selection_sheet,
+    sky_report,
     views_report,
 )
 from curator.report_conditions import (
@@ -267,6 +269,7 @@ def cmd_report(a) -> int:
         out["accuracy"]["light"] = light_table(store, truth) if store.views() else None
         out["accuracy"]["overlays"] = overlay_report(store, truth)
         out["accuracy"]["places"] = places_report(store, truth)
+        out["accuracy"]["sky"] = sky_report(store, truth)
     if a.json:
         print(json.dumps(out, indent=2))
     else:
@@ -281,6 +284,7 @@ def cmd_report(a) -> int:
                 print(format_light_table(acc["light"]))
             print(format_overlay_report(acc["overlays"]))
             print(format_places_report(acc["places"]))
+            print(format_sky_report(acc["sky"]))
     if a.html:
         print(f"html report: {a.html}", file=sys.stderr if a.json else sys.stdout)
     if a.sheet:

@@ -50,7 +50,13 @@ KINDS: dict[str, tuple[float, bool, tuple[str, ...]]] = {
     # filters, linked by the `places` stage
     "duplicate": (0, True, ()),  # the partner's stream again, frame for frame
     "neighbour": (0, True, ()),  # the partner's scene from a nearby viewpoint, its own times
+    # what looks like sky and is not (pipeline/synth_scene.py layouts): still good cameras
+    "plaza": (0, True, ()),      # a bright, smooth paved square in front
+    "white": (0, True, ()),      # white plaster facades, some up to the top border
+    "overhead": (0, True, ()),   # looking down on a bright square: no sky at all
+    "snowfield": (0, True, ()),  # the ground under deep snow
 }
+LAYOUT = {"plaza": "plaza", "overhead": "plaza", "white": "white", "snowfield": "snowfield"}
 PARTNERED = ("duplicate", "neighbour")
 OVERLAYS = {"logo": ("logo",), "clock": ("clock",), "moved": ("clock",)}
 LARGE_SIZES = ((800, 720), (800, 800), (832, 736))
@@ -217,9 +223,12 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
     w, h = sizes[int(rng.integers(0, len(sizes)))]
     margin = (int(w * 0.15), int(h * 0.15))
     sky = kind == "sky"
+    horizon = rng.uniform(0.8, 0.86) if sky else rng.uniform(0.5, 0.6)
     scene = build_scene(rng, h + 2 * margin[1], w + 2 * margin[0],
-                        horizon_frac=rng.uniform(0.8, 0.86) if sky else rng.uniform(0.5, 0.6),
-                        building_frac=0.35 if sky else 0.85, water=kind == "water")
+                        horizon_frac=0.0 if kind == "overhead" else horizon,
+                        building_frac=0.35 if sky else 1.6 if kind == "white" else 0.85,
+                        water=kind == "water", trees=0 if kind == "overhead" else 6,
+                        layout=LAYOUT.get(kind, "street"))
     if spec.partner is not None:  # from here on its own camera: viewpoint, times, light
         rng = np.random.default_rng([cfg.seed, spec.index, 7])
     views = [ViewRenderer(scene, m, (w, h), rng) for m in _view_matrices(rng, kind, w, h, margin)]
@@ -243,6 +252,7 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
             and rng.random() < 0.9  # ~70 % of the stream repeats: clearly frozen
         if frozen:
             data, view, H, visible = prev["data"], prev["view"], prev["H"], prev["visible"]
+            sky_frac = prev["sky_frac"]
             flags = prev["flags"] + ["frozen"]
         else:
             t0 = time.perf_counter()
@@ -250,13 +260,15 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
             render_s += time.perf_counter() - t0
             # the scene is visible unless the frame is all but uniform (e.g. black)
             visible = bool(cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY).std() > 2.0)
+            sky_frac = round(float(views[view].sky.mean()), 4)  # of the view (jitter: ~px)
             H = np.eye(3)
             if kind == "jitter":
                 frame, H = jitter_frame(frame, rng)
             for overlay in overlays:
                 overlay.draw(frame, t)
             data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, quality])[1].tobytes()
-        prev = {"data": data, "view": view, "H": H, "flags": flags, "visible": visible}
+        prev = {"data": data, "view": view, "H": H, "flags": flags, "visible": visible,
+                "sky_frac": sky_frac}
         rate = 0.65 if kind == "broken" else cfg.corrupt_rate
         if not frozen and rng.random() < rate:
             data, how = _corrupt(rng, data)
@@ -266,7 +278,7 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
         with open(os.path.join(cam_dir, rel), "wb") as f:
             f.write(data)
         images[rel] = {"view": view, "H": np.round(H, 8).tolist(), "taken_at": t.isoformat(),
-                       "flags": flags, "visible": visible}
+                       "flags": flags, "visible": visible, "sky_frac": sky_frac}
     keep = KINDS[kind][1]
     place = {"same_place_as": spec.partner.camera_id} if spec.partner is not None else {}
     return render_s, {"kind": kind, "keep": keep, "reasons": list(KINDS[kind][2]), **place,

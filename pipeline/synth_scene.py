@@ -103,13 +103,18 @@ def _facade_texture(rng, h, w):
     return 0.85 + 0.25 * n, 0.6 * (value_noise(rng, (h, w), 3, 2) - 0.5)
 
 
-def _add_building(rng, sc, x0, x1, top, base):
-    """Paint one building (facade, windows, roof edge) into the scene layers."""
+def _add_building(rng, sc, x0, x1, top, base, white=False):
+    """Paint one building (facade, windows, roof edge) into the scene layers; `white`: a
+    white plaster facade (bright and smooth: what a sky detector confuses with sky)."""
     h, w = base - top, x1 - x0
     colour = np.array(rng.choice([[0.62, 0.45, 0.36], [0.72, 0.68, 0.60], [0.55, 0.55, 0.58],
                                   [0.80, 0.74, 0.62], [0.45, 0.36, 0.30], [0.66, 0.60, 0.52]]),
                       np.float32) * rng.uniform(0.85, 1.1)
     tex, relief = _facade_texture(rng, h, w)
+    if white:
+        colour = np.float32([0.9, 0.9, 0.88])
+        tex = 0.97 + 0.03 * value_noise(rng, (h, w), 6, 2)
+        relief = 0.3 * (value_noise(rng, (h, w), 3, 2) - 0.5)
     sc.albedo[top:base, x0:x1] = np.clip(tex[..., None] * colour, 0, 1)
     sc.height[top:base, x0:x1] = relief
     sc.depth[top:base, x0:x1] = rng.uniform(0, 35)  # set back or forward of its neighbours
@@ -162,12 +167,20 @@ def _add_trees(rng, sc, n, ground):
         sc.skyline[span] = np.maximum(sc.skyline[span], ground - (cy - int(r * 1.2)))
 
 
+LAYOUTS = ("street", "plaza", "white", "snowfield")
+
+
 def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_frac: float,
-                building_frac: float = 0.85, water: bool = False, trees: int = 6) -> Scene:
+                building_frac: float = 0.85, water: bool = False, trees: int = 6,
+                layout: str = "street") -> Scene:
     """Build a street scene: sky above `horizon_frac` of the height, buildings, trees, road.
 
     `horizon_frac` is the share of the canvas above the ground line; buildings rise up to
-    `building_frac` of that height, so the sky share is somewhat smaller than `horizon_frac`.
+    `building_frac` of that height, so the sky share is somewhat smaller than `horizon_frac`
+    (above 1: some reach the top border). `layout` (what fools a sky detector that looks
+    for bright, smooth areas): "street"; "plaza", the ground a bright, smooth paved square
+    (with `horizon_frac` ~0, an overhead view with no sky at all); "white", white plaster
+    facades; "snowfield", the ground under deep snow all year.
     """
     h, w = height, width
     sc = Scene(albedo=np.zeros((h, w, 3), np.float32), material=np.zeros((h, w), np.uint8),
@@ -185,8 +198,8 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
         bw = int(rng.integers(w // 9, w // 4))
         bh = int(rng.integers(max(30, max_height // 3), max_height))
         x0, x1 = max(0, x), min(w, x + bw)
-        if x1 - x0 >= 20:  # the first building may start left of the canvas
-            _add_building(rng, sc, x0, x1, max(0, ground - bh), ground)
+        if x1 - x0 >= 20 and ground > 0:  # the first building may start left of the canvas
+            _add_building(rng, sc, x0, x1, max(0, ground - bh), ground, layout == "white")
         x += bw + int(rng.integers(0, 25))
     _add_trees(rng, sc, trees, ground)
     _add_opposite_row(rng, sc, w, ground)
@@ -204,7 +217,31 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
     lawn[road_bot:] = True
     sc.height[lawn] = 2.5 * (grass[lawn] - 0.5)
     sc.albedo[veg] = 0.0
+    if layout in ("plaza", "snowfield"):
+        _pave_over(rng, sc, ground, road_bot if layout == "plaza" else h, layout)
     return sc
+
+
+def _pave_over(rng, sc: Scene, top: int, bottom: int, layout: str) -> None:
+    """Rows `top`..`bottom` as a bright, nearly untextured surface: light paving slabs
+    (a plaza) or deep snow (a snow field)."""
+    h, w = bottom - top, sc.albedo.shape[1]
+    if h <= 0:
+        return
+    if layout == "plaza":
+        slabs = 0.80 + 0.04 * value_noise(rng, (h, w), 8, 2)
+        sc.albedo[top:bottom] = slabs[..., None] * np.float32([0.97, 0.96, 0.93])
+        step = int(rng.integers(60, 90))
+        for xx in range(0, w, step):  # faint joints every few metres
+            sc.albedo[top:bottom, xx] *= 0.93
+        sc.height[top:bottom] = 0.2 * (value_noise(rng, (h, w), 4, 2) - 0.5)
+    else:
+        drift = 0.93 + 0.03 * value_noise(rng, (h, w), 20, 2)
+        sc.albedo[top:bottom] = drift[..., None] * np.float32([0.98, 0.98, 1.0])
+        sc.height[top:bottom] = 1.5 * (value_noise(rng, (h, w), 12, 2) - 0.5)
+    sc.material[top:bottom] = GROUND
+    sc.veg_texture[top:bottom] = 0.0
+    sc.road = (top, top)
 
 
 def _add_opposite_row(rng, sc: Scene, w: int, ground: int) -> None:
