@@ -4,8 +4,10 @@ verdict or time of day; clicking a point opens that image in its view (app.js)."
 from __future__ import annotations
 
 import html
+import os
 
 from curator.app.services import Services
+from pipeline.archive import parse_timestamp
 
 COLOUR_BY = ("view", "cluster", "verdict", "hour")
 PALETTE = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
@@ -22,7 +24,10 @@ def _colour(p: dict, by: str) -> tuple[str, str]:
         return {1: ("#15803d", "sampled, passed"), 0: ("#b91c1c", "sampled, failed")}.get(
             p["passed"], ("#9ca3af", "not sampled"))
     if by == "hour":
-        hour = int((p["taken_at"] or "T12")[11:13] or 12)
+        # the hour its file name shows (the clock that named it), not the stored UTC time:
+        # for a camera that clock is its own, or at least a fixed offset from it
+        stamp = parse_timestamp(os.path.basename(p["path"] or "")) or "T12"
+        hour = int(stamp[11:13] or 12)
         night = hour < 6 or hour >= 20
         return ("#1e3a8a", "night (20–6 h)") if night else \
             ("#f59e0b", "day (6–20 h)")
