@@ -23,10 +23,11 @@ import cv2
 import numpy as np
 
 from pipeline.config import setting
-from pipeline.synth_light import Conditions, daylight
+from pipeline.synth_light import Conditions, draw_weather, frame_flags, frame_times
 from pipeline.synth_overlay import camera_overlays
 from pipeline.synth_render import CameraStyle, ViewRenderer
 from pipeline.synth_scene import build_scene
+from pipeline.synth_views import jitter_frame, view_matrices
 
 # kind -> (weight, should be kept, reasons for rejection). Real AMOS is ~91 % low-resolution;
 # the demo caps that share so that enough usable cameras remain to show the later stages.
@@ -117,77 +118,6 @@ def camera_specs(cfg: SynthConfig) -> list[CameraSpec]:
     return specs
 
 
-def _view_matrices(rng, kind, w, h, margin):
-    """view -> canvas homographies: one view, or 2-3 presets for a switching camera."""
-    centre = np.array([[1, 0, margin[0]], [0, 1, margin[1]], [0, 0, 1]], float)
-    if kind == "neighbour":  # the partner's place seen from a little to one side
-        return [_nearby(rng, w, h, margin, 0.3, 0.5)]
-    if kind not in ("switching", "moved"):
-        return [centre]
-    return [centre] + [_nearby(rng, w, h, margin, 0.5, 0.95)
-                       for _ in range(1 if kind == "moved" else int(rng.integers(1, 3)))]
-
-
-def _nearby(rng, w, h, margin, lo, hi):
-    """A view -> canvas homography turned by up to 4 deg, zoomed by up to 10 % and shifted
-    sideways by `lo`..`hi` of the margin."""
-    ang = np.deg2rad(rng.uniform(-4, 4))
-    zoom = rng.uniform(0.9, 1.1)
-    dx = rng.choice([-1, 1]) * rng.uniform(lo, hi) * margin[0]
-    dy = rng.uniform(-0.6, 0.6) * margin[1]
-    c, s = np.cos(ang) * zoom, np.sin(ang) * zoom
-    about = np.array([[1, 0, w / 2], [0, 1, h / 2], [0, 0, 1]])
-    rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-    back = np.array([[1, 0, -w / 2], [0, 1, -h / 2], [0, 0, 1]])
-    shift = np.array([[1, 0, margin[0] + dx], [0, 1, margin[1] + dy], [0, 0, 1]])
-    return shift @ about @ rot @ back
-
-
-def jitter_frame(frame: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """A shaking camera: `frame` (view frame) under a random homography of a few px.
-
-    Returns the jittered image and the true H with `x_img ~ H @ x_view`.
-    """
-    h, w = frame.shape[:2]
-    src = np.float32([[0, 0], [w, 0], [w, h], [0, h]])
-    shift = rng.normal(0, 1.2, 2)
-    dst = src + np.clip(shift + rng.normal(0, 0.6, (4, 2)), -4, 4).astype(np.float32)
-    to_view = cv2.getPerspectiveTransform(src, dst).astype(float)  # image -> view frame
-    img = cv2.warpPerspective(frame, to_view, (w, h), flags=cv2.INTER_LINEAR |
-                              cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
-    H = np.linalg.inv(to_view)
-    return img, H / H[2, 2]
-
-
-YEARS = 3  # how long each synthetic camera films
-
-
-def _timestamps(rng, n, start):
-    days = np.sort(rng.uniform(0, YEARS * 365, n))  # AMOS cameras film for years
-    daytime = rng.random(n) < 0.92
-    hours = np.where(daytime, rng.uniform(7.0, 17.5, n), rng.uniform(17.5, 31.0, n) % 24)
-    stamps, seen = [], set()
-    for d, hr in zip(days, hours):
-        t = start + dt.timedelta(days=float(np.floor(d)), hours=float(hr))
-        t = t.replace(second=0, microsecond=0)
-        while t in seen:  # two frames cannot share a file name
-            t += dt.timedelta(minutes=10)
-        seen.add(t)
-        stamps.append(t)
-    return stamps
-
-
-def _weather(rng, month):
-    r = rng.random()
-    if r < 0.66:
-        return "clear"
-    if r < 0.89:
-        return "overcast"
-    if r < 0.93:
-        return "fog"
-    return "snow" if month in (12, 1, 2) else "rain"
-
-
 def _style(rng, kind):
     return CameraStyle(gain=rng.uniform(0.10, 0.17) if kind == "dark" else 1.0,
                        blur_sigma=rng.uniform(2.5, 3.5) if kind == "blurry" else 0.0,
@@ -208,16 +138,11 @@ def _corrupt(rng, data: bytes) -> tuple[bytes, str]:
     return b"<html><body><h1>503 Service Unavailable</h1></body></html>\n", how
 
 
-def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
-    """Render and write one camera folder; return the seconds spent rendering its frames and
-    its truth entry."""
-    cfg = spec.config
-    kind = spec.kind
-    if kind == "duplicate":  # the partner's stream frame for frame: the same draws
-        seconds, entry = generate_camera(
-            CameraSpec(spec.camera_id, spec.partner.kind, spec.partner.index, cfg), out_dir)
-        return seconds, {**entry, "kind": kind, "duplicate_of": spec.partner.camera_id}
-    source = spec.partner or spec  # a neighbour films its partner's scene
+def _camera_world(spec: CameraSpec):
+    """(the camera's random generator, its frame size, its views' renderers): the scene it
+    films (a neighbour films its partner's scene) and where it looks."""
+    cfg, kind = spec.config, spec.kind
+    source = spec.partner or spec
     rng = np.random.default_rng([cfg.seed, source.index, 7])
     sizes = SMALL_SIZES if kind == "lowres" else LARGE_SIZES
     w, h = sizes[int(rng.integers(0, len(sizes)))]
@@ -231,11 +156,33 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
                         layout=LAYOUT.get(kind, "street"))
     if spec.partner is not None:  # from here on its own camera: viewpoint, times, light
         rng = np.random.default_rng([cfg.seed, spec.index, 7])
-    views = [ViewRenderer(scene, m, (w, h), rng) for m in _view_matrices(rng, kind, w, h, margin)]
+    views = [ViewRenderer(scene, m, (w, h), rng) for m in view_matrices(rng, kind, w, h, margin)]
+    return rng, (w, h), views
+
+
+def _write(cam_dir: str, t: dt.datetime, data: bytes) -> str:
+    """Write one frame as AMOS names it (`<YYYY.MM>/<YYYYMMDD_HHMMSS>.jpg`); its path."""
+    rel = f"{t:%Y.%m}/{t:%Y%m%d_%H%M%S}.jpg"
+    os.makedirs(os.path.join(cam_dir, f"{t:%Y.%m}"), exist_ok=True)
+    with open(os.path.join(cam_dir, rel), "wb") as f:
+        f.write(data)
+    return rel
+
+
+def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
+    """Render and write one camera folder; return the seconds spent rendering its frames and
+    its truth entry."""
+    cfg = spec.config
+    kind = spec.kind
+    if kind == "duplicate":  # the partner's stream frame for frame: the same draws
+        seconds, entry = generate_camera(
+            CameraSpec(spec.camera_id, spec.partner.kind, spec.partner.index, cfg), out_dir)
+        return seconds, {**entry, "kind": kind, "duplicate_of": spec.partner.camera_id}
+    rng, (w, h), views = _camera_world(spec)
     style = _style(rng, kind)
     quality = int(rng.integers(72, 92))
     start = dt.datetime(2019, 1, 1) + dt.timedelta(days=int(rng.integers(0, 300)))
-    stamps = _timestamps(rng, cfg.images_per_camera, start)
+    stamps = frame_times(rng, cfg.images_per_camera, start)
     block = max(3, cfg.images_per_camera // (3 * len(views)))
     if kind == "moved":  # one turn, half-way: every frame after it shows the new viewpoint
         block = -(-cfg.images_per_camera // 2)
@@ -246,8 +193,8 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
     for i, t in enumerate(stamps):
         view = (i // block) % len(views)
         cond = Conditions(hour=t.hour + t.minute / 60, month=t.month,
-                          weather=_weather(rng, t.month))
-        flags = _flags(cond, kind)
+                          weather=draw_weather(rng, t.month))
+        flags = frame_flags(cond, kind)
         frozen = kind == "frozen" and prev is not None and i > len(stamps) * 0.2 \
             and rng.random() < 0.9  # ~70 % of the stream repeats: clearly frozen
         if frozen:
@@ -273,10 +220,7 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
         if not frozen and rng.random() < rate:
             data, how = _corrupt(rng, data)
             flags = flags + ["corrupt:" + how]
-        rel = f"{t:%Y.%m}/{t:%Y%m%d_%H%M%S}.jpg"
-        os.makedirs(os.path.join(cam_dir, f"{t:%Y.%m}"), exist_ok=True)
-        with open(os.path.join(cam_dir, rel), "wb") as f:
-            f.write(data)
+        rel = _write(cam_dir, t, data)
         images[rel] = {"view": view, "H": np.round(H, 8).tolist(), "taken_at": t.isoformat(),
                        "flags": flags, "visible": visible, "sky_frac": sky_frac}
     keep = KINDS[kind][1]
@@ -284,19 +228,6 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
     return render_s, {"kind": kind, "keep": keep, "reasons": list(KINDS[kind][2]), **place,
                       "size": [w, h], "jpeg_quality": quality, "n_views": len(views),
                       "overlays": [o.box() for o in overlays], "images": images}
-
-
-def _flags(cond: Conditions, kind: str) -> list[str]:
-    """The truth's flags of a frame: its weather (unless clear), night or dusk, and the
-    camera's defect."""
-    flags = [cond.weather] if cond.weather != "clear" else []
-    if not 6.5 <= cond.hour <= 19.0:
-        flags.append("night")
-    elif daylight(cond.hour) < 0.9:
-        flags.append("dusk")  # dawn or dusk: low sun, warm light, first lit windows
-    if kind in ("blurry", "dark"):
-        flags.append({"blurry": "blurred", "dark": "underexposed"}[kind])
-    return flags
 
 
 def generate_archive(out_dir: str, cfg: SynthConfig,

@@ -4,6 +4,7 @@ shadows cast by relief (a march over a height map toward the light), the sky, st
 and the exposure a webcam's auto-gain picks for a frame. Used by `pipeline.synth_render`."""
 from __future__ import annotations
 
+import datetime as dt
 from dataclasses import dataclass
 
 import numpy as np
@@ -138,3 +139,47 @@ def sky_light(weather: str, light: FrameLight, grad: np.ndarray, sky: np.ndarray
     coverage = {"clear": 0.35, "overcast": 0.9}.get(weather, 0.6)
     alpha = np.clip((clouds - (1 - coverage)) / 0.3, 0, 1) * sky
     return base * sky[:, :, None] + (cloud - base) * alpha[..., None]
+
+
+YEARS = 3  # how long each synthetic camera films
+
+
+def frame_times(rng, n, start):
+    """`n` frame times over `YEARS` from `start`: 92 % by day, the rest at night."""
+    days = np.sort(rng.uniform(0, YEARS * 365, n))  # AMOS cameras film for years
+    daytime = rng.random(n) < 0.92
+    hours = np.where(daytime, rng.uniform(7.0, 17.5, n), rng.uniform(17.5, 31.0, n) % 24)
+    stamps, seen = [], set()
+    for d, hr in zip(days, hours):
+        t = start + dt.timedelta(days=float(np.floor(d)), hours=float(hr))
+        t = t.replace(second=0, microsecond=0)
+        while t in seen:  # two frames cannot share a file name
+            t += dt.timedelta(minutes=10)
+        seen.add(t)
+        stamps.append(t)
+    return stamps
+
+
+def draw_weather(rng, month):
+    """A frame's weather: clear, overcast, fog, and snow in winter or else rain."""
+    r = rng.random()
+    if r < 0.66:
+        return "clear"
+    if r < 0.89:
+        return "overcast"
+    if r < 0.93:
+        return "fog"
+    return "snow" if month in (12, 1, 2) else "rain"
+
+
+def frame_flags(cond: Conditions, kind: str) -> list[str]:
+    """The truth's flags of a frame: its weather (unless clear), night or dusk, and the
+    camera's defect."""
+    flags = [cond.weather] if cond.weather != "clear" else []
+    if not 6.5 <= cond.hour <= 19.0:
+        flags.append("night")
+    elif daylight(cond.hour) < 0.9:
+        flags.append("dusk")  # dawn or dusk: low sun, warm light, first lit windows
+    if kind in ("blurry", "dark"):
+        flags.append({"blurry": "blurred", "dark": "underexposed"}[kind])
+    return flags

@@ -192,7 +192,7 @@ def test_an_export_that_rewrites_the_same_content_keeps_its_files_times(exported
 
 
 def test_default_holds_out_a_tenth_of_the_views_whole_cameras_at_a_time():
-    from curator.stages.export import held_out
+    from curator.stages.export_split import held_out
     from curator.store.types import View
 
     def view(i, cam):

@@ -126,7 +126,7 @@ def test_one_list_of_stages():
     from curator.cli import build_parser
     from curator.stages.registry import STAGES
     assert list(STAGES) == ["ingest", "filter", "cluster", "embed", "views", "register",
-                            "export", "train"]
+                            "places", "export", "train"]
     assert jobs.KINDS == tuple(STAGES)
     assert app_jobs.STAGE_KINDS == tuple(n for n in STAGES if n != "train")
     verbs = set(build_parser()._subparsers._group_actions[0].choices)

@@ -13,10 +13,10 @@ from pipeline.register_robust import (
     register_by_prior,
     structure_image,
 )
-from pipeline.synth import _view_matrices, jitter_frame
 from pipeline.synth_light import Conditions
 from pipeline.synth_render import CameraStyle, ViewRenderer
 from pipeline.synth_scene import build_scene
+from pipeline.synth_views import jitter_frame, view_matrices
 from pipeline.viewpoints import ViewpointConfig, greedy_viewpoints, join_by_prior
 
 W, H = 400, 300
@@ -28,7 +28,7 @@ def camera(seed: int, kind: str = "static"):
     rng = np.random.default_rng(seed)
     margin = (int(W * 0.15), int(H * 0.15))
     scene = build_scene(rng, H + 2 * margin[1], W + 2 * margin[0], horizon_frac=0.55)
-    views = [ViewRenderer(scene, m, (W, H), rng) for m in _view_matrices(rng, kind, W, H,
+    views = [ViewRenderer(scene, m, (W, H), rng) for m in view_matrices(rng, kind, W, H,
                                                                            margin)]
     style = CameraStyle(noise_sigma=2.0)
 

@@ -22,6 +22,7 @@ import numpy as np
 from curator.roots import forbidden_target
 from curator.stages.base import Input, Stage, StageContext, StageResult
 from curator.stages.export_mix import light_mix, mix_counts, mix_lines
+from curator.stages.export_split import LeakError, select_views
 from curator.store import Store, View, ViewMember
 from curator.workspace import Workspace
 from pipeline.config import ConfigError, section, setting, to_dict
@@ -74,75 +75,6 @@ class ExportConfig:
     seed: int = setting(0, lo=0)  # angles, sampling and held-out views
     allow_leak: bool = False     # export even when a test view's place is also in training
     #                              (a `places` link: duplicate stream or same place)
-
-
-def place_of(links: list[dict]) -> dict[str, str]:
-    """camera id -> its place: the smallest camera id it is linked to through `places`
-    links, directly or not (a camera without links is its own place)."""
-    parent: dict[str, str] = {}
-
-    def find(c: str) -> str:
-        while parent.get(c, c) != c:
-            c = parent[c]
-        return c
-    for link in links:
-        a, b = find(link["camera_a"]), find(link["camera_b"])
-        if a != b:
-            parent[max(a, b)] = min(a, b)
-    return {c: find(c) for c in parent}
-
-
-def select_views(store: Store, cfg: ExportConfig) -> tuple[list[View], list[View], str]:
-    """(train views, test views, a note on how they were chosen). A test view whose place
-    (camera, or cameras linked by `places`) also has a train view is an ExportError unless
-    `allow_leak`."""
-    views = store.usable_views()
-    place = place_of(store.places())
-    reviewed = [v for v in views if v.status in ("accepted", "rejected") or v.split != "none"]
-    if reviewed:
-        test = [v for v in views if v.split == "test" and v.status != "rejected"]
-        train = [v for v in views if v.status == "accepted" and v.split != "test"]
-        note = f"reviewed: {len(train)} accepted train views, {len(test)} test views"
-    else:
-        held = held_out(views, cfg.test_views, cfg.seed, cfg.test_share, place)
-        train = [v for v in views if v.id not in held]
-        test = [v for v in views if v.id in held]
-        note = (f"nothing was reviewed: all {len(views)} registered views exported "
-                f"({len(held)} held out as test by seed {cfg.seed})")
-    trained = {place.get(v.camera_id, v.camera_id): v for v in train}
-    leaks = [(v, trained[place.get(v.camera_id, v.camera_id)]) for v in test
-             if place.get(v.camera_id, v.camera_id) in trained]
-    if leaks and not cfg.allow_leak:
-        t, v = leaks[0]
-        raise ExportError(
-            f"{len(leaks)} test view(s) film a place that is also in training: view {t.id} "
-            f"(camera {t.camera_id}) and train view {v.id} (camera {v.camera_id}) "
-            f"{'are one camera' if t.camera_id == v.camera_id else 'are linked by places'}; "
-            "put both in one split or reject one in the app, or --set allow_leak=true")
-    return train, test, note + (f"; {len(leaks)} test views leak (allow_leak)" if leaks else "")
-
-
-def held_out(views: list[View], n: int, seed: int, share: float = 0.1,
-             place: dict[str, str] | None = None) -> set[int]:
-    """Ids of the views held out as test when nothing was reviewed: about `n` (-1: `share`
-    of them, at least 1 of 2 or more) drawn by `seed`, each with every other view of its
-    place (its camera, and cameras linked to it in `place`: camera -> place; split
-    between train and test they leak): places in the order their views were drawn, while
-    they fit in `n` (the first always), never all views."""
-    if n < 0:
-        n = max(1, round(share * len(views))) if len(views) >= 2 else 0
-    if not views or not n:
-        return set()
-    picked = np.random.default_rng(seed).choice([v.id for v in views], min(n, len(views)),
-                                                replace=False).tolist()
-    where = {v.id: (place or {}).get(v.camera_id, v.camera_id) for v in views}
-    held: set[int] = set()
-    for vid in picked:
-        group = {v.id for v in views if where[v.id] == where[vid]}
-        if held and len(held | group) > n:
-            continue
-        held |= group
-    return held if len(held) < len(views) else set()
 
 
 def view_names(views: list[View]) -> dict[int, str]:
@@ -258,7 +190,10 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
     """Write the AMOS Patches export of the store's views into the folder `out` (input)."""
     out = os.path.abspath(ctx.inputs.get("out") or ctx.workspace.default_export())
     _check_target(store, out, bool(ctx.inputs.get("overwrite")))
-    train, test, note = select_views(store, cfg)
+    try:
+        train, test, note = select_views(store, cfg)
+    except LeakError as exc:
+        raise ExportError(str(exc)) from None
     if not train and not test:
         raise ExportError("nothing to export: no accepted or registered views "
                           "(run the pipeline up to `register`, or accept views in the app)")

@@ -104,5 +104,5 @@ def _line(s: dict, computed: int) -> str:
             f"streams, {s['same_place']} same-place links")
 
 
-STAGE = Stage("places", 60, PlacesConfig, run_places, "find cameras filming one place "
+STAGE = Stage("places", 55, PlacesConfig, run_places, "find cameras filming one place "
               "(duplicate streams, neighbouring cameras)", unit="view")

@@ -21,6 +21,7 @@ import sqlite_utils
 from curator.store.jobs import JobQueries
 from curator.store.maps import MapQueries
 from curator.store.pipeline import PipelineQueries
+from curator.store.places import PlaceQueries
 from curator.store.review import ReviewQueries
 from curator.store.schema import MIGRATIONS
 from curator.store.types import View, ViewMember, decode_h, encode_h
@@ -45,7 +46,7 @@ def _now() -> str:
     return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
 
 
-class Store(PipelineQueries, ReviewQueries, JobQueries, MapQueries):
+class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries):
     """A handle on one store file; safe to share between threads (one connection each)."""
 
     def __init__(self, path: str, read_only: bool = False):

@@ -2,10 +2,7 @@
 from __future__ import annotations
 
 import json
-import os
 from typing import Iterable
-
-import numpy as np
 
 from curator.store.types import View, ViewMember, encode_h
 
@@ -218,17 +215,6 @@ class PipelineQueries:
                 db["view_images"].insert_all([{**m, "view_id": view_id} for m in members])
             self._mark_done(db, "views", camera_id, version, summary)
 
-    def overlays(self) -> dict[str, list[list[int]]]:
-        """camera id -> boxes ([x0, y0, x1, y1], image pixels) of its burnt-in overlays, for
-        every camera the views stage looked at (no boxes: none found)."""
-        return {r["camera_id"]: json.loads(r["boxes_json"] or "[]")
-                for r in self._rows("SELECT camera_id, boxes_json FROM overlays")}
-
-    def overlay(self, camera_id: str) -> list[list[int]]:
-        """Boxes of one camera's burnt-in overlays ([] when none were found)."""
-        rows = self._rows("SELECT boxes_json FROM overlays WHERE camera_id = ?", (camera_id,))
-        return json.loads(rows[0]["boxes_json"] or "[]") if rows else []
-
     def views(self, status: str | None = None, camera_id: str | None = None) -> list[View]:
         """Views, optionally filtered, in id order."""
         where, args = [], []
@@ -283,52 +269,6 @@ class PipelineQueries:
         return dict(self.db.execute(
             "SELECT error, COUNT(*) AS n FROM images WHERE error IS NOT NULL GROUP BY error "
             "ORDER BY n DESC, error"))
-
-    # -- same place --------------------------------------------------------------------------
-    def view_descriptors(self) -> list[dict]:
-        """Per usable view (registered, not dropped): its camera and its registered members
-        with their global descriptors ({view_id, camera_id, members: [{image_id, file,
-        descriptor}]}), in view order."""
-        rows = self._rows(
-            "SELECT v.id AS view_id, v.camera_id, i.id AS image_id, i.path, c.root, "
-            "a.descriptor FROM views v JOIN view_images vi ON vi.view_id = v.id "
-            "JOIN images i ON i.id = vi.image_id JOIN cameras c ON c.id = v.camera_id "
-            "JOIN appearance a ON a.image_id = i.id WHERE v.registered = 1 AND "
-            "v.status != 'dropped' AND vi.status = 'ok' ORDER BY v.id, i.taken_at, i.path")
-        out: dict[int, dict] = {}
-        for r in rows:
-            v = out.setdefault(r["view_id"], {"view_id": r["view_id"],
-                                              "camera_id": r["camera_id"], "members": []})
-            v["members"].append({"image_id": r["image_id"],
-                                 "file": os.path.join(r["root"], r["path"]),
-                                 "descriptor": np.frombuffer(r["descriptor"], np.float32)})
-        return list(out.values())
-
-    def shared_frames(self) -> list[dict]:
-        """Pairs of cameras with byte-identical readable frames: {camera_a, camera_b,
-        shared, readable_a, readable_b} (camera_a < camera_b)."""
-        readable = dict(self.db.execute("SELECT camera_id, COUNT(*) FROM images WHERE error "
-                                        "IS NULL GROUP BY camera_id"))
-        rows = self._rows(
-            "SELECT a.camera_id AS camera_a, b.camera_id AS camera_b, "
-            "COUNT(DISTINCT a.sha1) AS shared FROM images a JOIN images b ON b.sha1 = a.sha1 "
-            "AND b.camera_id > a.camera_id WHERE a.error IS NULL AND b.error IS NULL "
-            "GROUP BY a.camera_id, b.camera_id")
-        return [{**r, "readable_a": readable.get(r["camera_a"], 0),
-                 "readable_b": readable.get(r["camera_b"], 0)} for r in rows]
-
-    def save_places(self, links: list[dict], version: str, summary: dict) -> None:
-        """Replace every same-place link (rows of the `places` table) in one transaction."""
-        with self.write() as db:
-            db.execute("DELETE FROM places")
-            db["places"].insert_all(links)
-            self._mark_done(db, "places", "all", version, summary)
-
-    def places(self, camera_id: str | None = None) -> list[dict]:
-        """Same-place links (of one camera, when given), strongest evidence first."""
-        where = "WHERE camera_a = ? OR camera_b = ?" if camera_id else ""
-        return self._rows(f"SELECT * FROM places {where} ORDER BY kind, inliers DESC, "
-                          "camera_a, camera_b", (camera_id, camera_id) if camera_id else ())
 
     # -- precise registration ----------------------------------------------------------------
     def save_registration(self, view_id: int, members: list[dict], view: dict,
