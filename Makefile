@@ -19,7 +19,7 @@ venv: $(BIN)/.installed
 
 PORT    ?= 7860
 # The main job on the embedded demo archive: generate it (once), run every stage, report,
-# export AMOS Patches (with pictures in demo/export/sheets), train HardNet on it for ~4 CPU
+# export AMOS Patches (with pictures in demo/export/sheets), train HardNet on it for ~10 CPU
 # minutes (curves, SIFT baseline and loss heatmaps land in the app), then open the app on the
 # demo store with a job worker beside it (Ctrl-C stops both).
 demo: venv
