@@ -46,6 +46,9 @@ def summary(store: Store) -> dict:
     # members of views the register stage never tried (dropped by the views stage) wait
     rows = [r for r in store.registration_rows() if r["status"] != "pending"]
     ok = [r for r in rows if r["status"] == "ok"]
+    # an edge (structure) correlation is on another scale than an intensity one
+    edges = [r for r in ok if (r["reason"] or "").startswith("structure")]
+    plain = [r for r in ok if r not in edges]
     status = store.status_counts()
     return {
         "files": {"images": counts["images"], "unreadable": sum(store.image_error_counts()
@@ -61,8 +64,9 @@ def summary(store: Store) -> dict:
             "members": dict(sorted(Counter(r["status"] for r in rows).items())),
             "not_registered_by_reason": dict(Counter(
                 _kind(r["reason"]) for r in rows if r["status"] != "ok").most_common(8)),
-            "on_edges": sum((r["reason"] or "").startswith("structure") for r in ok),
-            "ecc_rho": _quantiles([r["ecc_rho"] for r in ok]),
+            "on_edges": len(edges),
+            "ecc_rho": _quantiles([r["ecc_rho"] for r in plain]),
+            "structure_rho": _quantiles([r["ecc_rho"] for r in edges]),
             "corner_move_px": _quantiles([r["corner_err"] for r in ok])},
         "places": [{k: r[k] for k in ("camera_a", "camera_b", "kind", "inliers",
                                       "shared_frames")} for r in store.places()],
@@ -103,7 +107,8 @@ def format_summary(s: dict) -> str:
                  f"; {r['on_edges']} registered on edges (night, dusk, fog)")
     lines += [f"  not registered ({n}): {why}" for why, n in
               r["not_registered_by_reason"].items()]
-    lines.append(f"  ECC correlation: {_q(r['ecc_rho'], '.3f')}")
+    lines.append(f"  ECC correlation (intensity): {_q(r['ecc_rho'], '.3f')}")
+    lines.append(f"  ECC correlation (edges: night, dusk, fog): {_q(r['structure_rho'], '.3f')}")
     lines.append(f"  ECC corner movement px: {_q(r['corner_move_px'], '.2f')}")
     lines += [f"same place: cameras {p['camera_a']} and {p['camera_b']} ({p['kind']}: " +
               (f"{p['shared_frames']} identical frames)" if p["kind"] == "duplicate stream"
@@ -128,10 +133,11 @@ def _png(img: np.ndarray) -> str:
 def write_html(store: Store, s: dict, path: str) -> str:
     """One self-contained HTML page: the text report and the distributions as pictures."""
     rows = store.registration_rows()
-    rho = [x["ecc_rho"] for x in rows if x["status"] == "ok"]
+    rho = [x["ecc_rho"] for x in rows if x["status"] == "ok"
+           and not (x["reason"] or "").startswith("structure")]
     move = [x["corner_err"] for x in rows if x["status"] == "ok"]
     ecc = EccConfig()  # the red lines: the default acceptance limits
-    plots = [histogram(np.array(rho, float), ecc.min_rho, "ECC correlation (registered)"),
+    plots = [histogram(np.array(rho, float), ecc.min_rho, "ECC correlation (intensity)"),
              histogram(np.array(move, float), ecc.max_shift_px, "ECC corner movement (px)")]
     imgs = "".join(f'<img src="{_png(p)}" alt="histogram">' for p in plots)
     page = (f"<!doctype html><meta charset=utf-8><title>AMOS Curator report</title>"

@@ -48,7 +48,10 @@ def test_cli_run_all_and_report(small_archive, pipeline_runs, tmp_path):
                 "--workers", "2", "--sheet", sheet)
     assert r.returncode == 0, r.stderr
     assert "precision" in r.stdout and "kept" in r.stdout
-    lines = {ln.split(":")[0]: ln for ln in r.stdout.splitlines() if ": " in ln}
+    lines: dict[str, str] = {}  # each stage's own line comes first (then the report's)
+    for ln in r.stdout.splitlines():
+        if ": " in ln:
+            lines.setdefault(ln.split(":")[0], ln)
     assert all("0 computed now" in lines[s] for s in ("cluster", "views", "register"))
     img = cv2.imread(str(sheet))
     assert img.shape[1] == 8 * 232 and img.shape[0] > 2 * 200  # 16 cameras, 8 per row

@@ -13,7 +13,7 @@ def test_report_without_truth_summarises_the_store(exported, tmp_path):
     r = run_cli("report", "--db", store.path, "--html", tmp_path / "r.html")
     assert r.returncode == 0, r.stderr
     for line in ("files:", "cameras:", "rejected by reason:", "views:", "registration:",
-                 "ECC correlation:", "review:", "export ", "html report:"):
+                 "ECC correlation (intensity):", "review:", "export ", "html report:"):
         assert line in r.stdout, line
     s = json.loads(run_cli("report", "--db", store.path, "--json").stdout)["summary"]
     counts = Store(store.path).counts()
@@ -23,6 +23,7 @@ def test_report_without_truth_summarises_the_store(exported, tmp_path):
     assert sum(cams["rejected_by_reason"].values()) >= cams["rejected"]
     reg = s["registration"]
     assert reg["members"]["ok"] > 0 and 0.7 <= reg["ecc_rho"]["p5"] <= reg["ecc_rho"]["p95"] <= 1
+    assert reg["on_edges"] == reg["structure_rho"]["n"] > 0  # night frames, on edges
     assert s["review"]["views"]["rejected"] == 1
     assert s["review"]["decisions_by_reviewer"] == {"ann": 1}
     assert s["exports"][0]["test_views"] == 1 and s["exports"][0]["train_sets"] > 0

@@ -20,7 +20,8 @@ AMOS_NAME = re.compile(r"^\d{4}\.\d{2}/\d{8}_\d{6}\.jpg$")
 
 def test_kind_allocation_covers_kinds_in_proportion():
     kinds = allocate_kinds(32)
-    assert len(kinds) == 32 and set(kinds) == set(KINDS)
+    drawn = {k for k, (weight, _, _) in KINDS.items() if weight > 0}  # others: by name only
+    assert len(kinds) == 32 and set(kinds) == drawn
     assert kinds.count("static") > kinds.count("sky") > 0
     assert len(allocate_kinds(5)) == 5
 
