@@ -69,7 +69,9 @@ def structure_image(gray: np.ndarray, cfg: RobustConfig = RobustConfig(),
     gx, gy = cv2.Sobel(f, cv2.CV_32F, 1, 0), cv2.Sobel(f, cv2.CV_32F, 0, 1)
     # numpy, not cv2.magnitude: OpenCV's SIMD path rounds differently when its output
     # buffer happens to be 64-byte aligned, so runs would differ in the 7th digit
-    m = np.sqrt(gx * gx + gy * gy)
+    m = gx * gx
+    m += gy * gy
+    np.sqrt(m, out=m)  # the same roundings as np.sqrt(gx * gx + gy * gy), fewer temporaries
     # the median term keeps flat dark areas (night sky) from turning noise into edges
     s = m / (cv2.blur(m, (41, 41)) + 0.2 * float(np.median(m)) + 0.1)
     if exclude is not None and exclude.shape == s.shape and exclude.any():
