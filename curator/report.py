@@ -5,6 +5,7 @@ import os
 
 import numpy as np
 
+from curator.stages.places import DUPLICATE
 from curator.store import Store
 from pipeline.contact_sheet import Tile, contact_sheet, write_png
 from pipeline.overlay import boxes_mask, iou
@@ -239,7 +240,7 @@ def places_report(store: Store, truth: dict) -> dict:
             "missed": sorted(f"{a}-{b}" for a, b in true - set(found)),
             "false": sorted(f"{a}-{b}" for a, b in set(found) - true),
             "duplicates_flagged": sorted(f"{a}-{b}" for (a, b), k in found.items()
-                                         if k == "duplicate stream")}
+                                         if k == DUPLICATE)}
 
 
 def format_places_report(rep: dict) -> str:

@@ -16,6 +16,8 @@ import cv2
 import numpy as np
 
 from curator.report import views_report
+from curator.stages.places import DUPLICATE
+from curator.stages.register import STRUCTURE
 from curator.store import Store
 from pipeline.plots import histogram
 from pipeline.register import EccConfig
@@ -35,6 +37,18 @@ def _quantiles(values: list[float]) -> dict[str, float] | None:
         if v else None
 
 
+def registered(store: Store) -> tuple[list[dict], list[dict], list[dict]]:
+    """(members the register stage tried, those registered on intensity, those registered
+    on edges): an edge (structure) correlation is on another scale than an intensity one.
+    Members of views it never tried (dropped by the views stage) are left out."""
+    rows = [r for r in store.registration_rows() if r["status"] != "pending"]
+    plain, edges = [], []
+    for r in rows:
+        if r["status"] == "ok":
+            (edges if (r["reason"] or "").startswith(STRUCTURE) else plain).append(r)
+    return rows, plain, edges
+
+
 def summary(store: Store) -> dict:
     """Every section of the report as plain data (what `--json` prints)."""
     cams = store.cameras()
@@ -43,17 +57,13 @@ def summary(store: Store) -> dict:
     rejected = Counter(code for c in cams if c["status"] == "rejected"
                        for code in (codes.get(c["id"]) or "other").split(","))
     views = store.views()
-    # members of views the register stage never tried (dropped by the views stage) wait
-    rows = [r for r in store.registration_rows() if r["status"] != "pending"]
-    ok = [r for r in rows if r["status"] == "ok"]
-    # an edge (structure) correlation is on another scale than an intensity one
-    edges = [r for r in ok if (r["reason"] or "").startswith("structure")]
-    plain = [r for r in ok if r not in edges]
+    rows, plain, edges = registered(store)
+    ok = plain + edges
     status = store.status_counts()
+    errors = store.image_error_counts()
     return {
-        "files": {"images": counts["images"], "unreadable": sum(store.image_error_counts()
-                                                                  .values()),
-                  "errors": dict(list(store.image_error_counts().items())[:8])},
+        "files": {"images": counts["images"], "unreadable": sum(errors.values()),
+                  "errors": dict(list(errors.items())[:8])},
         "cameras": {"total": len(cams), **Counter(c["status"] for c in cams),
                     "rejected_by_reason": dict(rejected.most_common())},
         "views": {**views_report(store)["funnel"],
@@ -111,7 +121,7 @@ def format_summary(s: dict) -> str:
     lines.append(f"  ECC correlation (edges: night, dusk, fog): {_q(r['structure_rho'], '.3f')}")
     lines.append(f"  ECC corner movement px: {_q(r['corner_move_px'], '.2f')}")
     lines += [f"same place: cameras {p['camera_a']} and {p['camera_b']} ({p['kind']}: " +
-              (f"{p['shared_frames']} identical frames)" if p["kind"] == "duplicate stream"
+              (f"{p['shared_frames']} identical frames)" if p["kind"] == DUPLICATE
                else f"{p['inliers']} inliers)") for p in s["places"]] or \
         ["same place: no camera pair linked"]
     lines.append(f"review: views {_line(rv['views'])}; {rv['to_review']} to review; "
@@ -132,10 +142,9 @@ def _png(img: np.ndarray) -> str:
 
 def write_html(store: Store, s: dict, path: str) -> str:
     """One self-contained HTML page: the text report and the distributions as pictures."""
-    rows = store.registration_rows()
-    rho = [x["ecc_rho"] for x in rows if x["status"] == "ok"
-           and not (x["reason"] or "").startswith("structure")]
-    move = [x["corner_err"] for x in rows if x["status"] == "ok"]
+    _, plain, edges = registered(store)
+    rho = [x["ecc_rho"] for x in plain]
+    move = [x["corner_err"] for x in plain + edges]
     ecc = EccConfig()  # the red lines: the default acceptance limits
     plots = [histogram(np.array(rho, float), ecc.min_rho, "ECC correlation (intensity)"),
              histogram(np.array(move, float), ecc.max_shift_px, "ECC corner movement (px)")]

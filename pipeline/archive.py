@@ -220,15 +220,16 @@ def scan_zip(full: str, rel: str, known: dict[str, tuple[int, int]], max_pixels:
         if not name.lower().endswith(IMAGE_EXTENSIONS):
             ignored += 1
             continue
-        if not safe_member(name):
-            records.append(ImageRecord(f"{rel}/#{k}", None, None, None, None, info.file_size,
-                                       info.CRC, None, "unsafe name in the zip (absolute or "
-                                       f"with ..): {display_name(name)[:120]}; not read"))
-            continue
-        path = f"{rel}/{name}"
-        stamp = parse_timestamp(os.path.basename(name), tz, previous)
+        safe = safe_member(name)
+        path = f"{rel}/{name}" if safe else f"{rel}/#{k}"
+        stamp = parse_timestamp(os.path.basename(name), tz, previous) if safe else None
         previous = stamp or previous
         if known.get(path) == (info.file_size, info.CRC):
+            continue
+        if not safe:
+            records.append(ImageRecord(path, None, None, None, None, info.file_size, info.CRC,
+                                       None, "unsafe name in the zip (absolute or with ..): "
+                                       f"{display_name(name)[:120]}; not read"))
             continue
         try:
             with time_limit(seconds, "reading the file"):
@@ -240,7 +241,7 @@ def scan_zip(full: str, rel: str, known: dict[str, tuple[int, int]], max_pixels:
         records.append(ImageRecord(path, stamp, head.width, head.height, head.format,
                                    head.nbytes, info.CRC, head.sha1, head.error))
     records.sort(key=lambda r: r.path)  # rows in name order, as for loose files
-    return [r for r in records if known.get(r.path) != (r.bytes, r.mtime_ns)], ignored
+    return records, ignored
 
 
 def pack_like_amos(src: str, dst: str) -> int:

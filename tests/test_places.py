@@ -47,8 +47,8 @@ def test_a_place_never_straddles_the_split(real_kinds, tmp_path):
     views = store.usable_views()
     for seed in range(6):  # the default hold-out takes whole places
         held = held_out(views, -1, seed, 0.1, place)
-        test_places = {place.get(v.camera_id, v.camera_id) for v in views if v.id in held}
-        train_places = {place.get(v.camera_id, v.camera_id) for v in views if v.id not in held}
+        test_places = {place(v.camera_id) for v in views if v.id in held}
+        train_places = {place(v.camera_id) for v in views if v.id not in held}
         assert held and not test_places & train_places
     s = copy_store(store, str(tmp_path / "r.db"))
     (nb,) = [c for c, t in truth["cameras"].items() if t["kind"] == "neighbour"]

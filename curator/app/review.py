@@ -10,6 +10,7 @@ from collections import Counter
 from curator.app.services import Services
 from curator.decisions import REASONS, DecisionError, decide, live, restorable, undo, version
 from curator.previews import place_pair, preview, timelapse
+from curator.stages.places import DUPLICATE
 from curator.stages.register import STRUCTURE
 from curator.store import StoreError
 from curator.thumbnails import original, strip_index, strip_sheet
@@ -58,7 +59,7 @@ def same_place(sv: Services, camera_id: str) -> tuple[list[str], str | None]:
         side = "b" if link["camera_a"] == camera_id else "a"
         other, view = link[f"camera_{side}"], link[f"view_{side}"]
         why = (f"duplicate stream: {link['shared_frames']} identical frames"
-               if link["kind"] == "duplicate stream" else
+               if link["kind"] == DUPLICATE else
                f"same scene: {link['inliers']} of {link['matches']} matches agree")
         lines.append(f"⚠ **Same place as camera {other}** ({why})"
                      + (f" · [open its view {view}](?view={view})" if view else "")

@@ -3,6 +3,8 @@
 """
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from curator.store import Store
@@ -15,8 +17,8 @@ class LeakError(ConfigError):
 
 
 def place_of(links: list[dict]) -> dict[str, str]:
-    """camera id -> its place: the smallest camera id it is linked to through `places`
-    links, directly or not (a camera without links is its own place)."""
+    """camera id -> its place (a function): the smallest camera id it is linked to through
+    `places` links, directly or not (a camera without links is its own place)."""
     parent: dict[str, str] = {}
 
     def find(c: str) -> str:
@@ -27,7 +29,8 @@ def place_of(links: list[dict]) -> dict[str, str]:
         a, b = find(link["camera_a"]), find(link["camera_b"])
         if a != b:
             parent[max(a, b)] = min(a, b)
-    return {c: find(c) for c in parent}
+    root = {c: find(c) for c in parent}
+    return lambda camera_id: root.get(camera_id, camera_id)
 
 
 def select_views(store: Store, cfg) -> tuple[list[View], list[View], str]:
@@ -47,9 +50,8 @@ def select_views(store: Store, cfg) -> tuple[list[View], list[View], str]:
         test = [v for v in views if v.id in held]
         note = (f"nothing was reviewed: all {len(views)} registered views exported "
                 f"({len(held)} held out as test by seed {cfg.seed})")
-    trained = {place.get(v.camera_id, v.camera_id): v for v in train}
-    leaks = [(v, trained[place.get(v.camera_id, v.camera_id)]) for v in test
-             if place.get(v.camera_id, v.camera_id) in trained]
+    trained = {place(v.camera_id): v for v in train}
+    leaks = [(v, trained[place(v.camera_id)]) for v in test if place(v.camera_id) in trained]
     if leaks and not cfg.allow_leak:
         t, v = leaks[0]
         raise LeakError(
@@ -61,10 +63,10 @@ def select_views(store: Store, cfg) -> tuple[list[View], list[View], str]:
 
 
 def held_out(views: list[View], n: int, seed: int, share: float = 0.1,
-             place: dict[str, str] | None = None) -> set[int]:
+             place: Callable[[str], str] = lambda camera_id: camera_id) -> set[int]:
     """Ids of the views held out as test when nothing was reviewed: about `n` (-1: `share`
     of them, at least 1 of 2 or more) drawn by `seed`, each with every other view of its
-    place (its camera, and cameras linked to it in `place`: camera -> place; split
+    place (its camera, and cameras linked to it: `place` maps a camera to it; split
     between train and test they leak): places in the order their views were drawn, while
     they fit in `n` (the first always), never all views."""
     if n < 0:
@@ -73,10 +75,13 @@ def held_out(views: list[View], n: int, seed: int, share: float = 0.1,
         return set()
     picked = np.random.default_rng(seed).choice([v.id for v in views], min(n, len(views)),
                                                 replace=False).tolist()
-    where = {v.id: (place or {}).get(v.camera_id, v.camera_id) for v in views}
+    where = {v.id: place(v.camera_id) for v in views}
+    groups: dict[str, set[int]] = {}
+    for v in views:
+        groups.setdefault(where[v.id], set()).add(v.id)
     held: set[int] = set()
     for vid in picked:
-        group = {v.id for v in views if where[v.id] == where[vid]}
+        group = groups[where[vid]]
         if held and len(held | group) > n:
             continue
         held |= group

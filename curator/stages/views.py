@@ -89,7 +89,6 @@ def _overlay(root: str, images: list[tuple[int, str]], descriptors, cfg: Overlay
             "size": [frames[0].shape[1], frames[0].shape[0]] if frames else None}
 
 
-
 def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, feature_dir):
     """Overlays, features (from the cache when present), greedy clusters, the kept view
     (a worker)."""
