@@ -191,8 +191,7 @@ def overlay_report(store: Store, truth: dict) -> dict:
     (target >= 0.8), cameras where one was found but none exists, and for every camera
     that moved while keeping its overlay, whether its largest view mixes the viewpoints
     (the overlay would have joined them)."""
-    found, tcams = store.overlays(), truth["cameras"]
-    per, false = {}, []
+    (found, tcams), per, false = (store.overlays(), truth["cameras"]), {}, []
     for cam, t in sorted(tcams.items()):
         if cam not in found:
             continue  # the views stage did not look at it (rejected camera)
