@@ -19,7 +19,7 @@ from pipeline.dynamic import DynamicConfig, dynamic_scores
 from pipeline.imageio import DEFAULT_MAX_PIXELS, ImageError, read_gray, shrink
 from pipeline.sky import SkyConfig, sky_mask
 
-STATS_VERSION = 1  # bump when a statistic changes meaning; stored with every row
+STATS_VERSION = 2  # bump when a statistic changes meaning; stored with every row
 
 
 @dataclass(frozen=True)
@@ -126,8 +126,7 @@ def camera_statistics(root: str, images: list[tuple[int, str]], cfg: StatsConfig
     for image_id, rel in images:
         try:
             gray = read_gray(os.path.join(root, rel), cfg.work_long_side, cfg.max_pixels)
-            small = shrink(gray, cfg.sky.long_side)  # the sky's resolution
-            sky = sky_mask(small, cfg.sky)
+            sky = sky_mask(gray, cfg.sky)  # at the sky's resolution
             moving = shrink(gray, cfg.dynamic.long_side)  # dynamic content's
             sky_there = cv2.resize(sky.astype(np.uint8), (moving.shape[1], moving.shape[0]),
                                    interpolation=cv2.INTER_NEAREST) > 0

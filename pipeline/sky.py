@@ -1,16 +1,26 @@
 """A classical sky detector that needs no network weights.
 
 How it works: on a small copy of the grayscale frame, sky candidates are pixels that are
-bright (above `min_luma`) and smooth (gradient magnitude below `max_gradient`); a morphological
-closing bridges soft cloud edges; the sky is the union of candidate regions that touch the
-top border of the frame. The result is the fraction of the frame covered by sky and the mask.
+bright (above `min_luma`), smooth (gradient magnitude below `max_gradient`) and free of
+pixel-scale texture (the mean gradient of the same area at `texture_long_side`, below
+`max_texture`); a morphological closing bridges soft cloud edges; the sky is the union of
+candidate regions that touch the top border of the frame, grown by `grow_cells` into bright
+neighbours (the stencils miss the cells along the skyline). The result is the fraction of the
+frame covered by sky and the mask.
+
+Why two scales: at 100 px a bright paved walkway, a light concrete plaza seen from above or a
+sunlit facade is as smooth as an overcast sky (the detector once called 76 % of an overhead
+view "sky"); at 400 px their aggregate, joints and plaster still show, while a sky has only
+sensor noise (measured: real sky in scikit-image's `camera` 0.4, synthetic sky 0.7-1.5, light
+concrete 3.5-4.6, the bundled gravel and grass photographs at a sixth of their contrast 3.2).
 
 Where it fails (documented, and why a per-view vote over many frames is used later):
 - night and late dusk: the sky is dark, so it is not found (such frames fail the darkness
   filter anyway);
 - fog and haze: the whole frame is smooth and bright, so most of it counts as sky (a foggy
   frame is indeed "empty" for descriptor training);
-- bright, untextured walls or snow fields that reach the top border count as sky;
+- truly untextured bright surfaces that reach the top border (fresh snow, white walls in
+  haze, frames smaller than `texture_long_side`, whose texture is not resolved) count as sky;
 - strongly textured cloud edges may split the sky, so some clouds are missed.
 """
 from __future__ import annotations
@@ -31,15 +41,20 @@ class SkyConfig:
     min_luma: float = 95.0      # sky is brighter than this (0..255)
     max_gradient: float = 9.0   # and smoother than this (gray levels per pixel at long_side)
     close_px: int = 3           # closing kernel that bridges cloud edges
+    texture_long_side: int = 400  # pixel-scale texture is measured on a copy this large
+    max_texture: float = 2.5    # and sky has less of it (mean gradient, gray levels per
+    #                             pixel at texture_long_side, over 3x3 detector cells)
+    grow_cells: int = 2         # the found sky grows back this many cells into bright ones
 
 
 def sky_mask(gray: np.ndarray, cfg: SkyConfig = SkyConfig()) -> np.ndarray:
     """Boolean sky mask of `gray` (uint8, any size) at the detector's small resolution."""
-    small = cv2.GaussianBlur(shrink(gray, cfg.long_side), (3, 3), 0)
-    gx = cv2.Sobel(small, cv2.CV_16S, 1, 0, ksize=3)
-    gy = cv2.Sobel(small, cv2.CV_16S, 0, 1, ksize=3)
-    grad = (np.abs(gx) + np.abs(gy)).astype(np.float32) / 8.0  # Sobel gain is 4 per axis
-    cand = ((small > cfg.min_luma) & (grad < cfg.max_gradient)).astype(np.uint8)
+    fine = shrink(gray, cfg.texture_long_side)
+    small = cv2.GaussianBlur(shrink(fine, cfg.long_side), (3, 3), 0)
+    size = (small.shape[1], small.shape[0])
+    cand = (small > cfg.min_luma) & (_gradient(small) < cfg.max_gradient)
+    texture = cv2.resize(_gradient(fine), size, interpolation=cv2.INTER_AREA)
+    cand = (cand & (cv2.blur(texture, (3, 3)) < cfg.max_texture)).astype(np.uint8)
     if cfg.close_px > 1:
         cand = cv2.morphologyEx(cand, cv2.MORPH_CLOSE, np.ones((cfg.close_px, cfg.close_px),
                                                                np.uint8))
@@ -47,7 +62,20 @@ def sky_mask(gray: np.ndarray, cfg: SkyConfig = SkyConfig()) -> np.ndarray:
     if n <= 1:
         return np.zeros(cand.shape, bool)
     top = np.unique(labels[0][cand[0] > 0])
-    return np.isin(labels, top[top > 0])
+    sky = np.isin(labels, top[top > 0]).astype(np.uint8)
+    # The gradient stencils and the blur miss the cells along the skyline (the detector
+    # found 0.045 less sky than the truth per frame, median): grow back into bright cells.
+    bright = (small > cfg.min_luma).astype(np.uint8)
+    for _ in range(cfg.grow_cells):
+        sky = cv2.dilate(sky, np.ones((3, 3), np.uint8)) & bright
+    return sky.astype(bool)
+
+
+def _gradient(img: np.ndarray) -> np.ndarray:
+    """|d/dx| + |d/dy| in gray levels per pixel (Sobel's gain is 4 per axis)."""
+    gx = cv2.Sobel(img, cv2.CV_16S, 1, 0, ksize=3)
+    gy = cv2.Sobel(img, cv2.CV_16S, 0, 1, ksize=3)
+    return (np.abs(gx) + np.abs(gy)).astype(np.float32) / 8.0
 
 
 def sky_fraction(gray: np.ndarray, cfg: SkyConfig = SkyConfig()) -> tuple[float, np.ndarray]:

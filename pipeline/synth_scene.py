@@ -223,18 +223,25 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
 
 
 def _pave_over(rng, sc: Scene, top: int, bottom: int, layout: str) -> None:
-    """Rows `top`..`bottom` as a bright, nearly untextured surface: light paving slabs
-    (a plaza) or deep snow (a snow field)."""
+    """Rows `top`..`bottom` as a bright surface with little large-scale structure: light
+    concrete slabs (a plaza) or deep snow (a snow field).
+
+    The slabs carry what real concrete shows at the pixel scale (aggregate, from the bundled
+    `gravel` photograph at low contrast, and a grid of joints), but no edges a coarse detector
+    would see: at the sky detector's 100 px they are as smooth and bright as an overcast sky.
+    Snow is smooth at every scale (wind-blown drifts only)."""
     h, w = bottom - top, sc.albedo.shape[1]
     if h <= 0:
         return
     if layout == "plaza":
-        slabs = 0.80 + 0.04 * value_noise(rng, (h, w), 8, 2)
+        grain = tiled("gravel", rng, (h, w), rng.uniform(0.25, 0.4))
+        slabs = 0.80 + 0.04 * value_noise(rng, (h, w), 8, 2) + 0.14 * (grain - 0.5)
         sc.albedo[top:bottom] = slabs[..., None] * np.float32([0.97, 0.96, 0.93])
         step = int(rng.integers(60, 90))
-        for xx in range(0, w, step):  # faint joints every few metres
-            sc.albedo[top:bottom, xx] *= 0.93
-        sc.height[top:bottom] = 0.2 * (value_noise(rng, (h, w), 4, 2) - 0.5)
+        for k in range(0, max(h, w), step):  # joints every few metres, both ways
+            sc.albedo[top + k:top + k + 1] *= 0.93
+            sc.albedo[top:bottom, k:k + 1] *= 0.93
+        sc.height[top:bottom] = 0.8 * (cv2.GaussianBlur(grain, (0, 0), 1.0) - 0.5)
     else:
         drift = 0.93 + 0.03 * value_noise(rng, (h, w), 20, 2)
         sc.albedo[top:bottom] = drift[..., None] * np.float32([0.98, 0.98, 1.0])

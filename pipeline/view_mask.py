@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from pipeline.dynamic import DynamicConfig, moving_pixels
+from pipeline.imageio import shrink
 from pipeline.sky import SkyConfig, sky_mask
 
 
@@ -40,10 +41,13 @@ def view_mask(warped: list[np.ndarray], valid: list[np.ndarray],
     scale = cfg.long_side / max(h, w)
     size = (max(1, round(w * scale)), max(1, round(h * scale)))
     small = [cv2.resize(g, size, interpolation=cv2.INTER_AREA) for g in warped]
-    day = [s for s in small if s.mean() > cfg.daylight_luma]
+    day = [g for g, s in zip(warped, small) if s.mean() > cfg.daylight_luma]
     sky = np.zeros(size[::-1], bool)
-    if day:
-        sky = np.mean([sky_mask(s, cfg.sky) for s in day], axis=0) >= cfg.sky_vote
+    if day:  # the detector sees each frame at its texture resolution, votes at ours
+        votes = [cv2.resize(sky_mask(shrink(g, cfg.sky.texture_long_side), cfg.sky)
+                            .astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
+                 for g in day]
+        sky = np.mean(votes, axis=0) >= cfg.sky_vote
     moving = [m for m in moving_pixels(small, cfg.dynamic) if m is not None]
     dynamic = np.mean(moving, axis=0) >= cfg.dyn_vote if moving else np.zeros_like(sky)
     bad = cv2.resize((sky | dynamic).astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)

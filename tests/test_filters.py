@@ -14,7 +14,7 @@ from pipeline.filters import (
     repeated_frames,
     sample_images,
 )
-from pipeline.sky import sky_fraction
+from pipeline.sky import SkyConfig, sky_fraction
 from pipeline.synth_scene import value_noise
 
 TH = Thresholds()
@@ -110,6 +110,26 @@ def test_sky_detector_finds_top_connected_bright_smooth_region():
     night = street(60)
     night[:60] = 10
     assert sky_fraction(night)[0] < 0.05  # documented failure mode: dark sky is missed
+
+
+def test_sky_detector_on_real_photographs():
+    """The bundled photographs: the cameraman's sky is found, clean up to the skyline; a
+    bright, low-contrast paving of real gravel or grass filling the frame is not sky (it is
+    as smooth as an overcast sky at the detector's 100 px: only its pixel-scale texture
+    tells them apart)."""
+    import skimage.data
+    frac, mask = sky_fraction(skimage.data.camera())
+    assert 0.2 < frac < 0.4
+    assert mask[:15, :25].all() and mask[:15, -25:].all()  # the sky above the skyline
+    assert not mask[50:].any()                              # the lawn below it
+    for name in ("gravel", "grass"):
+        tex = getattr(skimage.data, name)().astype(np.float32)
+        pave = np.clip(200 + (tex - tex.mean()) / 6, 0, 255).astype(np.uint8)
+        pave = cv2.resize(pave, (800, 720), interpolation=cv2.INTER_AREA)
+        pave = cv2.imdecode(cv2.imencode(".jpg", pave, [cv2.IMWRITE_JPEG_QUALITY, 85])[1], 0)
+        coarse_only = SkyConfig(max_texture=float("inf"))
+        assert sky_fraction(pave, coarse_only)[0] > 0.9, name  # "sky" at 100 px alone
+        assert sky_fraction(pave)[0] < 0.05, name
 
 
 def test_dynamic_score_separates_moving_objects_from_light_and_shadows():

@@ -25,7 +25,7 @@ from pipeline.register_robust import (
 from pipeline.view_mask import MaskConfig, view_mask
 from pipeline.warp import warp_to_reference
 
-VERSION = 8  # bump when a code change alters this stage's results
+VERSION = 9  # bump when a code change alters this stage's results
 STRUCTURE = "structure ECC"  # how a member registered on edges (night, dusk, fog) is marked
 
 
