@@ -17,7 +17,7 @@ from curator.stages.registry import STAGES, resolve_config, run_all
 from curator.store import StoreError
 from curator.workspace import Workspace
 from pipeline.config import ConfigError
-from pipeline.synth import SynthConfig
+from pipeline.synth import REAL_WORLD_KINDS, SynthConfig
 
 
 def _db(p: argparse.ArgumentParser, create: bool = False) -> None:
@@ -65,6 +65,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cameras", type=int, default=SynthConfig.cameras)
     p.add_argument("--images-per-camera", type=int, default=SynthConfig.images_per_camera)
     p.add_argument("--seed", type=int, default=SynthConfig.seed)
+    p.add_argument("--extra-kinds", default=",".join(REAL_WORLD_KINDS),
+                   help="comma-separated camera kinds appended after --cameras (default: "
+                   "overlays, one place on two cameras, what looks like sky; '' for none)")
     _workers(p)
     for st in STAGES.values():
         if st.cli:  # training has its own command (it watches the job it submits)

@@ -35,7 +35,7 @@ from curator.report_summary import format_summary, summary, write_html
 from curator.stages.registry import STAGES
 from curator.store import Store
 from pipeline.config import ConfigError, describe, override, to_dict
-from pipeline.synth import SynthConfig, generate_archive
+from pipeline.synth import KINDS, SynthConfig, generate_archive
 from trainer.config import presets
 
 
@@ -150,11 +150,18 @@ def _other_parsers(sub, db, stage_names: list[str]) -> None:
 
 
 def cmd_synth(a) -> int:
-    cfg = SynthConfig(cameras=a.cameras, images_per_camera=a.images_per_camera, seed=a.seed)
+    extra = tuple(k.strip() for k in a.extra_kinds.split(",") if k.strip())
+    unknown = sorted(set(extra) - set(KINDS))
+    if unknown:
+        raise ConfigError(f"--extra-kinds: unknown camera kinds {unknown}; known: "
+                          + ", ".join(sorted(KINDS)))
+    cfg = SynthConfig(cameras=a.cameras, images_per_camera=a.images_per_camera, seed=a.seed,
+                      extra_kinds=extra)
     t0, stats = time.perf_counter(), {}
     with make_executor(a.workers) as ex:
         truth = generate_archive(a.out, cfg, ex.map, lambda it: tqdm(
-            it, total=cfg.cameras, desc="synth", unit="camera", file=sys.stderr), stats)
+            it, total=cfg.cameras + len(extra), desc="synth", unit="camera",
+            file=sys.stderr), stats)
     n = sum(len(c["images"]) for c in truth["cameras"].values())
     print(f"synth: {len(truth['cameras'])} cameras, {n} images in {a.out} "
           f"({time.perf_counter() - t0:.1f} s; rendering "

@@ -57,6 +57,10 @@ KINDS: dict[str, tuple[float, bool, tuple[str, ...]]] = {
     "overhead": (0, True, ()),   # looking down on a bright square: no sky at all
     "snowfield": (0, True, ()),  # the ground under deep snow
 }
+# What a real archive holds beyond the thesis' camera kinds (issue 15): appended to the demo
+# archive (`amos-curator synth`'s default) after its 32 cameras.
+REAL_WORLD_KINDS = ("logo", "clock", "moved", "duplicate", "neighbour", "plaza", "white",
+                    "overhead", "snowfield")
 LAYOUT = {"plaza": "plaza", "overhead": "plaza", "white": "white", "snowfield": "snowfield"}
 PARTNERED = ("duplicate", "neighbour")
 OVERLAYS = {"logo": ("logo",), "clock": ("clock",), "moved": ("clock",)}
@@ -74,6 +78,8 @@ class SynthConfig:
     seed: int = 0                 # everything is deterministic for a seed
     corrupt_rate: float = setting(0.015, lo=0, hi=1)  # share of broken files in ordinary cameras
     kinds: tuple[str, ...] = ()   # explicit kind per camera (overrides the proportions)
+    extra_kinds: tuple[str, ...] = ()  # cameras appended after those (own ids, own seeds:
+    #                                    the others stay byte-identical)
 
 
 @dataclass
@@ -102,13 +108,18 @@ def camera_specs(cfg: SynthConfig) -> list[CameraSpec]:
     """Camera ids and kinds of an archive, shuffled so kinds are not grouped by id."""
     rng = np.random.default_rng(cfg.seed)
     kinds = list(cfg.kinds) if cfg.kinds else allocate_kinds(cfg.cameras)
-    unknown = set(kinds) - set(KINDS)
+    unknown = set(kinds + list(cfg.extra_kinds)) - set(KINDS)
     if unknown:
         raise ValueError(f"unknown camera kinds {sorted(unknown)}; known: {sorted(KINDS)}")
     order = rng.permutation(len(kinds))
     ids = sorted(rng.choice(np.arange(1, 40000), size=len(kinds), replace=False))
     specs = [CameraSpec(f"{cam:08d}", kinds[j], i, cfg)
              for i, (cam, j) in enumerate(zip(ids, order))]
+    if cfg.extra_kinds:  # a stream of their own, so the cameras above do not change
+        free = np.setdiff1d(np.arange(1, 40000), ids)
+        extra = np.random.default_rng([cfg.seed, 1]).choice(free, len(cfg.extra_kinds), False)
+        specs += [CameraSpec(f"{cam:08d}", kind, len(specs) + i, cfg)
+                  for i, (cam, kind) in enumerate(zip(extra, cfg.extra_kinds))]
     statics = [s for s in specs if s.kind == "static"]
     for s in specs:
         if s.kind in PARTNERED:

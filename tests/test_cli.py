@@ -77,6 +77,9 @@ def test_synth_refuses_a_non_empty_folder(tmp_path):
     r = run_cli("synth", tmp_path, "--cameras", "1", "--images-per-camera", "2")
     assert r.returncode == 2 and "not empty" in r.stderr
     assert (tmp_path / "x").read_text() == "keep me"
+    r = run_cli("synth", tmp_path / "new", "--extra-kinds", "logo,nonsense")
+    assert r.returncode == 2 and "nonsense" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "new").exists()
 
 
 def _square(x):

@@ -11,6 +11,7 @@ from pipeline.synth import (
     CameraSpec,
     SynthConfig,
     allocate_kinds,
+    camera_specs,
     generate_camera,
     jitter_frame,
 )
@@ -24,6 +25,18 @@ def test_kind_allocation_covers_kinds_in_proportion():
     assert len(kinds) == 32 and set(kinds) == drawn
     assert kinds.count("static") > kinds.count("sky") > 0
     assert len(allocate_kinds(5)) == 5
+
+
+def test_extra_kinds_leave_the_other_cameras_unchanged():
+    """The demo archive gains the real-world kinds after its 32 cameras: same ids, kinds and
+    seeds (hence the same pixels) for those, new ids for the appended ones."""
+    base = camera_specs(SynthConfig(cameras=12, seed=4))
+    more = camera_specs(SynthConfig(cameras=12, seed=4, extra_kinds=("logo", "duplicate")))
+    assert [(s.camera_id, s.kind, s.index) for s in more[:12]] == \
+        [(s.camera_id, s.kind, s.index) for s in base]
+    assert [s.kind for s in more[12:]] == ["logo", "duplicate"]
+    assert len({s.camera_id for s in more}) == 14
+    assert more[13].partner.kind == "static" and more[13].partner in more[:12]
 
 
 def test_layout_truth_and_determinism(tmp_path):
