@@ -25,9 +25,11 @@ def _db(p: argparse.ArgumentParser, create: bool = False) -> None:
                    (" (created if missing)" if create else " (must exist)"))
 
 
-def _workers(p: argparse.ArgumentParser) -> None:
+def _workers(p: argparse.ArgumentParser, executor: bool = True) -> None:
     p.add_argument("--workers", type=int, default=None,
                    help="parallel processes, one unit per task (default: one per core)")
+    if executor:
+        commands.executor_option(p)
 
 
 def _settings(p: argparse.ArgumentParser, stage: Stage | None = None) -> None:
@@ -68,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--extra-kinds", default=",".join(REAL_WORLD_KINDS),
                    help="comma-separated camera kinds appended after --cameras (default: "
                    "overlays, one place on two cameras, what looks like sky; '' for none)")
-    _workers(p)
+    _workers(p, executor=False)
     for st in STAGES.values():
         if st.cli:  # training has its own command (it watches the job it submits)
             _stage_parser(sub, st)
@@ -90,9 +92,10 @@ def cmd_stage(a) -> int:
     given = {i.name: getattr(a, i.name) for i in st.inputs}
     inputs = st.check_inputs({k: v for k, v in given.items() if v not in (None, False)})
     store = open_store(a.db, create=st.creates_store)
-    with make_executor(getattr(a, "workers", 1)) as ex:
-        r = st.run(store, cfg, StageContext(Workspace(a.db), ex,
-                                            progress_bar(st.name, st.unit), inputs))
+    ws = Workspace(a.db)
+    with make_executor(getattr(a, "workers", 1), getattr(a, "executor", None)) as ex:
+        ex.check_sees(ws.cache, store.archive_roots(inputs.get("archive")))
+        r = st.run(store, cfg, StageContext(ws, ex, progress_bar(st.name, st.unit), inputs))
     print(f"{st.name}: {r.line}")
     return 0
 
@@ -102,7 +105,8 @@ def cmd_run_all(a) -> int:
     if not os.path.isdir(a.archive):
         raise ConfigError(f"no archive folder {a.archive}")
     store = open_store(a.db, create=True)
-    with make_executor(a.workers) as ex:
+    with make_executor(a.workers, a.executor) as ex:
+        ex.check_sees(Workspace(a.db).cache, store.archive_roots(a.archive))
         run_all(store, a.archive, ex, lambda st: progress_bar(st.name, st.unit), a.overrides,
                 lambda st, r: print(f"{st.name}: {r.line}", flush=True))
     if a.truth or a.sheet:

@@ -68,6 +68,17 @@ def _lease_seconds(text: str) -> float:
     return value
 
 
+def executor_option(p: argparse.ArgumentParser, jobs: bool = False) -> None:
+    """`--executor SPEC` (stages, run-all, the job worker and the app's worker)."""
+    p.add_argument("--executor", default=None, metavar="SPEC",
+                   help="where " + ("jobs' units run by default" if jobs else "units run")
+                   + ": local[:N] "
+                   "(default), dask://HOST:PORT (a Dask scheduler; the archive and the store's "
+                   "cache on storage every worker mounts) or dask-local:N (a Dask cluster on "
+                   "this machine)" + ("; jobs asking for 'cluster' use a dask:// one" if jobs
+                                      else ""))
+
+
 def _roots(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data-root", dest="data_roots", action="append", default=[],
                    metavar="DIR", help="also allow jobs to read and write in DIR (repeatable; "
@@ -97,6 +108,7 @@ def _serve_parser(sub, db) -> None:
     p.add_argument("--export", default=None, help="export folder the app may also serve")
     p.add_argument("--no-worker", action="store_true",
                    help="do not start a job worker beside the app (run `worker` yourself)")
+    executor_option(p, jobs=True)
     p.add_argument("--allowed-host", dest="allowed_hosts", action="append", default=[],
                    metavar="NAME", help="a host name the app answers to besides the bound "
                    "address and localhost (e.g. the public name behind a reverse proxy)")
@@ -130,6 +142,7 @@ def _other_parsers(sub, db, stage_names: list[str]) -> None:
     p.add_argument("--once", action="store_true", help="exit when the queue is empty")
     p.add_argument("--stale", type=float, default=30.0,
                    help="seconds without a heartbeat after which a running job is orphaned")
+    executor_option(p, jobs=True)
     _roots(p)
 
     p = sub.add_parser("config", help="print the settings of a stage with their defaults")
@@ -216,8 +229,9 @@ def cmd_serve(a) -> int:
     worker = None
     if not a.no_worker and not read_only:  # its own process: jobs never run in the server
         roots = [arg for d in a.data_roots for arg in ("--data-root", d)]
+        on = ["--executor", a.executor] if a.executor else []
         worker = subprocess.Popen([sys.executable, "-m", "curator", "worker", "--db", a.db,
-                                   *roots])
+                                   *roots, *on])
     sv = open_services(a.db, a.export, a.data_roots, read_only)
     sv.lease_s = a.lease
     sv.truth = _load_truth(a.truth) if a.truth else None
@@ -243,7 +257,8 @@ def cmd_worker(a) -> int:
     from curator.jobs import run_worker
     os.nice(5)  # stage jobs run here: below the web server, so its pages stay quick
     open_store(a.db)  # migrate before the first claim
-    n = run_worker(a.db, once=a.once, stale_s=a.stale, data_roots=tuple(a.data_roots))
+    n = run_worker(a.db, once=a.once, stale_s=a.stale, data_roots=tuple(a.data_roots),
+                   executor=a.executor)
     print(f"worker: {n} jobs run")
     return 0
 

@@ -1,18 +1,31 @@
 """One interface for parallel work: map a function over shards (one camera per task).
 
 `SerialExecutor` runs in-process (tests, one worker); `ProcessExecutor` uses a pool of
-spawned processes (never forked, so it is safe to start from a threaded server). Both yield
-results lazily and in input order, so the caller writes them to the store as they arrive and
-row order does not depend on scheduling. Any `concurrent.futures.Executor` (for example a Dask
-`Client(...).get_executor()`) can be wrapped with `ProcessExecutor(pool=...)`.
+spawned processes (never forked, so it is safe to start from a threaded server);
+`curator.cluster.DaskExecutor` runs on a Dask cluster. All yield results lazily and in input
+order, so the caller (the only writer of the store) writes them as they arrive and row order
+does not depend on scheduling.
+
+Which one a command uses is an executor spec (`--executor`, a job's `executor` input):
+`local[:N]` (the process pool, default one process per core), `dask://HOST:PORT` (an
+existing Dask scheduler) or `dask-local:N` (a Dask `LocalCluster` of N one-thread worker
+processes, started and stopped by the command).
 """
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import re
+import sys
 from concurrent.futures import Executor as _Futures
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator, Protocol
+
+from pipeline.config import ConfigError
+
+MAX_WORKERS = 256  # the most processes a spec may ask for (`local:N`, `dask-local:N`)
+_HOST = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9.-]{0,251}[A-Za-z0-9])?$|^\[[0-9A-Fa-f:]+\]$")
 
 
 class Executor(Protocol):
@@ -24,6 +37,10 @@ class Executor(Protocol):
 
     def close(self) -> None: ...
 
+    def check_sees(self, cache: str, reads: list[str]) -> None:
+        """Raise ConfigError unless every worker can write `cache` and read `reads` (a
+        no-op for local workers: they share this machine's files)."""
+
 
 class _Closing:
     """`with make_executor(n) as ex:` closes the pool on the way out."""
@@ -33,6 +50,11 @@ class _Closing:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    def check_sees(self, cache: str, reads: list[str]) -> None:
+        """Local workers see this machine's files."""
+
+    dashboard: str | None = None  # where to watch the workers (a Dask dashboard)
 
 
 class SerialExecutor(_Closing):
@@ -63,13 +85,64 @@ class ProcessExecutor(_Closing):
 
 
 def _one_thread() -> None:
-    """Parallelism comes from processes; OpenCV's own threads would only oversubscribe."""
+    """Parallelism comes from processes; OpenCV's and torch's own threads would only
+    oversubscribe the cores."""
     import cv2
     cv2.setNumThreads(1)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
 
 
-def make_executor(workers: int | None) -> Executor:
-    """`workers` <= 1: serial; None: one process per core; otherwise a pool of that size."""
-    if workers is None:
-        workers = os.cpu_count() or 1
-    return SerialExecutor() if workers <= 1 else ProcessExecutor(workers)
+@dataclass(frozen=True)
+class ExecutorSpec:
+    """A parsed `--executor`: kind `local`, `dask` (an existing scheduler) or `dask-local`."""
+
+    kind: str
+    workers: int | None = None   # local / dask-local: processes (None: one per core)
+    address: str | None = None   # dask: tcp://HOST:PORT
+
+    def __str__(self) -> str:
+        if self.kind == "dask":
+            return "dask://" + self.address.removeprefix("tcp://")
+        return self.kind + (f":{self.workers}" if self.workers else "")
+
+
+def parse_executor(spec: str | None, workers: int | None = None) -> ExecutorSpec:
+    """`local[:N]`, `dask://HOST:PORT` or `dask-local:N` checked (ConfigError otherwise);
+    None or "" is `local` with `workers` processes (the older `--workers N`)."""
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or not 1 <= workers <= MAX_WORKERS):
+        raise ConfigError(f"workers must be a whole number from 1 to {MAX_WORKERS}, "
+                          f"got {workers!r}")
+    text = (spec or "").strip()
+    if not text:
+        return ExecutorSpec("local", workers)
+    if not isinstance(spec, str) or len(text) > 300:
+        raise ConfigError("executor must be local[:N], dask://HOST:PORT or dask-local:N")
+    if text.startswith("dask://"):
+        host, sep, port = text[len("dask://"):].rpartition(":")
+        if not sep or not _HOST.match(host) or not port.isdigit() or \
+                not 1 <= int(port) <= 65535:
+            raise ConfigError(f"executor {text!r}: a Dask scheduler is dask://HOST:PORT")
+        return ExecutorSpec("dask", address=f"tcp://{host}:{int(port)}")
+    kind, sep, n = text.partition(":")
+    if kind not in ("local", "dask-local") or (sep and not n.isdigit()) or \
+            (kind == "dask-local" and not sep):
+        raise ConfigError(f"executor {text!r}: use local[:N], dask://HOST:PORT or "
+                          "dask-local:N")
+    count = int(n) if sep else workers
+    if count is not None and not 1 <= count <= MAX_WORKERS:
+        raise ConfigError(f"executor {text!r}: from 1 to {MAX_WORKERS} workers")
+    return ExecutorSpec(kind, count)
+
+
+def make_executor(workers: int | None = None, spec: str | ExecutorSpec | None = None
+                  ) -> Executor:
+    """The executor of a spec (`parse_executor`); without one, `workers` <= 1: serial,
+    None: one process per core, otherwise a process pool of that size."""
+    sp = spec if isinstance(spec, ExecutorSpec) else parse_executor(spec, workers)
+    if sp.kind != "local":
+        from curator.cluster import DaskExecutor  # dask only when asked for
+        return DaskExecutor(sp)
+    n = sp.workers if sp.workers is not None else os.cpu_count() or 1
+    return SerialExecutor() if n <= 1 else ProcessExecutor(n)

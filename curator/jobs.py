@@ -18,7 +18,7 @@ import time
 import traceback
 from typing import Callable, Iterable
 
-from curator.executor import make_executor
+from curator.executor import ExecutorSpec, make_executor, parse_executor
 from curator.roots import DataRoots
 from curator.stages.base import Cancelled, StageContext
 from curator.stages.registry import STAGES, stage
@@ -29,7 +29,6 @@ from pipeline.config import ConfigError, from_dict, to_dict
 log = logging.getLogger(__name__)
 HEARTBEAT_S = 2.0      # a running job's heartbeat period
 STALE_S = 30.0         # a heartbeat older than this means the worker is gone
-MAX_WORKERS = 256      # a job's `workers` input: processes of its executor, 1 to this
 
 
 class JobContext:
@@ -91,6 +90,7 @@ def check_job(kind: str, config: dict | None, inputs: dict, roots: DataRoots
     st = stage(kind)
     inputs = dict(inputs)
     workers = inputs.pop("workers", 1)
+    executor = job_executor(inputs.pop("executor", ""), workers)
     cfg = from_dict(st.config, config or {})
     checked = st.check_inputs(inputs)
     for i in st.inputs:
@@ -100,11 +100,36 @@ def check_job(kind: str, config: dict | None, inputs: dict, roots: DataRoots
             roots.check_write(i.name, checked[i.name])
     for name, path in st.reads(cfg):
         roots.check_read(name, path)
-    if isinstance(workers, bool) or not isinstance(workers, int) or \
-            not 1 <= workers <= MAX_WORKERS:
-        raise ConfigError(f"workers must be a whole number from 1 to {MAX_WORKERS}, "
-                          f"got {workers!r}")
-    return cfg, {**checked, "workers": workers}
+    return cfg, {**checked, "workers": workers, "executor": executor}
+
+
+def job_executor(text, workers) -> str:
+    """A job's `executor` input checked: "" (the worker's own, see `resolve_executor`),
+    "cluster" (the Dask scheduler the worker was started with), `local[:N]` or
+    `dask-local:N`. A job never names a scheduler address itself: a page that can queue jobs
+    must not make the worker connect anywhere."""
+    if not isinstance(text, str):
+        raise ConfigError(f"executor must be a string, got {text!r}")
+    text = text.strip()
+    if text.startswith("dask://"):
+        raise ConfigError("a job cannot name a Dask scheduler: start the worker with "
+                          "--executor dask://HOST:PORT and give the job executor 'cluster'")
+    if text not in ("", "cluster"):
+        text = str(parse_executor(text))
+    parse_executor(None, workers)  # workers checked by the same rule
+    return text
+
+
+def resolve_executor(text: str, workers: int, default: ExecutorSpec | None) -> ExecutorSpec:
+    """The executor a checked job runs on, given the worker's own (`worker --executor`)."""
+    if text == "cluster":
+        if default is None or default.kind != "dask":
+            raise ConfigError("the job asks for the cluster, but this worker was started "
+                              "without --executor dask://HOST:PORT")
+        return default
+    if text:
+        return parse_executor(text)
+    return default if default is not None else parse_executor(None, workers)
 
 
 def submit(store: Store, kind: str, config: dict | None = None, on_orphan: str = "fail",
@@ -115,10 +140,12 @@ def submit(store: Store, kind: str, config: dict | None = None, on_orphan: str =
     return store.enqueue_job(kind, {"config": to_dict(cfg), **inputs}, on_orphan)
 
 
-def execute(store: Store, job: dict, roots: DataRoots | None = None) -> None:
+def execute(store: Store, job: dict, roots: DataRoots | None = None,
+            executor: ExecutorSpec | None = None) -> None:
     """Run one claimed job to its end state (done / failed / cancelled). Everything the job
     writes goes through a store fenced with its claim token: if another worker took the job
-    over meanwhile (this one was frozen), nothing more is written and the job is left to it."""
+    over meanwhile (this one was frozen), nothing more is written and the job is left to it.
+    `executor`: the worker's own (`worker --executor`), for jobs that do not choose one."""
     own = Store(store.path)
     own.fence = (job["id"], job["claim_token"])
     jc = JobContext(own, job)
@@ -126,8 +153,12 @@ def execute(store: Store, job: dict, roots: DataRoots | None = None) -> None:
         params = dict(job["params"])
         cfg, inputs = check_job(job["kind"], params.pop("config", {}), params,
                                 roots or DataRoots.of(own))
-        with make_executor(inputs.pop("workers")) as ex:
-            ctx = StageContext(Workspace(own.path), ex, jc.progress,
+        spec = resolve_executor(inputs.pop("executor"), inputs.pop("workers"), executor)
+        ws = Workspace(own.path)
+        with make_executor(spec=spec) as ex:
+            ex.check_sees(ws.cache, own.archive_roots(inputs.get("archive")))
+            own.job_runs_on(job["id"], str(spec), ex.dashboard)
+            ctx = StageContext(ws, ex, jc.progress,
                                {**inputs, "job_id": job["id"]}, lambda: jc.cancelled,
                                jc.update)
             result = stage(job["kind"]).run(own, cfg, ctx).record()
@@ -171,10 +202,13 @@ def orphan_test(host: str, stale_s: float = STALE_S) -> Callable[[dict], bool]:
 
 
 def run_worker(db: str, once: bool = False, poll_s: float = 0.5, stale_s: float = STALE_S,
-               stop: threading.Event | None = None, data_roots: tuple[str, ...] = ()) -> int:
+               stop: threading.Event | None = None, data_roots: tuple[str, ...] = (),
+               executor: str | None = None) -> int:
     """Claim and run jobs until stopped (or, with `once`, until the queue is empty); every
     job's paths are checked again here against the store's data folders plus `data_roots`.
-    Returns the number of jobs run."""
+    `executor`: a spec for the jobs that do not choose one (and the cluster of those that
+    ask for "cluster"). Returns the number of jobs run."""
+    default = parse_executor(executor) if executor else None
     store = Store(db)
     host = socket.gethostname()
     name = f"{host}:{os.getpid()}"
@@ -188,7 +222,7 @@ def run_worker(db: str, once: bool = False, poll_s: float = 0.5, stale_s: float 
                 break
             time.sleep(poll_s)
             continue
-        execute(store, job, DataRoots.of(store, data_roots))
+        execute(store, job, DataRoots.of(store, data_roots), default)
         n += 1
     return n
 

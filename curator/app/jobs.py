@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 
 import pandas as pd
@@ -30,7 +31,7 @@ def _json(obj) -> str:
 
 def _default_inputs(sv: Services, kind: str) -> dict:
     st = STAGES[kind]
-    inputs: dict = {"workers": 1} if st.parallel else {}
+    inputs: dict = {"workers": 1, "executor": ""} if st.parallel else {}
     for i in st.inputs:
         if i.kind == "flag":
             inputs[i.name] = False  # nothing destructive is a default (overwrite included)
@@ -66,6 +67,11 @@ def stage_form(sv: Services, kind: str) -> tuple[str, str, str]:
     """(config JSON, inputs JSON, settings explained) for a stage kind: its defaults, or for
     the export the settings of the last export."""
     inputs = "\n".join(f"- `{i.name}`: {i.about}" for i in STAGES[kind].inputs)
+    if STAGES[kind].parallel:
+        inputs += ("\n- `workers`, `executor`: where the units run: empty, the worker's own "
+                   "(`worker --executor`; else `workers` local processes); `local:N`; "
+                   "`dask-local:N` (a Dask cluster on the worker's machine); `cluster` (the "
+                   "Dask scheduler the worker was started with)")
     about = (f"**{kind}**: {STAGES[kind].about}.\n\n" + (f"Inputs:\n{inputs}\n\n" if inputs
                                                             else "")
              + settings_table(STAGES[kind].config))
@@ -92,8 +98,9 @@ def _age(t: float | None) -> str:
     return f"{s:.0f} s ago" if s < 120 else f"{s / 60:.0f} min ago"
 
 
-JOB_COLUMNS = ["id", "kind", "state", "progress", "result", "took", "started", "message",
-               "log"]
+JOB_COLUMNS = ["id", "kind", "state", "progress", "result", "took", "started", "runs on",
+               "message", "log"]
+_DASHBOARD = re.compile(r"^https?://[A-Za-z0-9.\-\[\]:]+(/[A-Za-z0-9._/\-]*)?$")
 
 
 def _result(job: dict) -> str:
@@ -114,8 +121,19 @@ def jobs_table(sv: Services, limit: int = 30) -> pd.DataFrame:
         rows.append({"id": j["id"], "kind": j["kind"], "state": j["state"],
                      "progress": f"{100 * (j['progress'] or 0):.0f} %", "result": _result(j),
                      "took": took, "started": _age(j["started_at"]),
-                     "message": j["message"], "log": j["log_path"] or ""})
+                     "runs on": j.get("executor") or "", "message": j["message"],
+                     "log": j["log_path"] or ""})
     return pd.DataFrame(rows, columns=JOB_COLUMNS)
+
+
+def dashboards(sv: Services, limit: int = 30) -> str:
+    """Markdown links to the Dask dashboards of running jobs (only well-formed http(s)
+    addresses the worker recorded; nothing else of a job is rendered as markdown)."""
+    links = sorted({(j["dashboard"], j["executor"]) for j in sv.store.jobs(limit)
+                    if j["state"] == "running" and j.get("dashboard")
+                    and _DASHBOARD.match(j["dashboard"])})
+    return " · ".join(f"Watch the cluster ({on}): [Dask dashboard]({url})"
+                      for url, on in links)
 
 
 def cancel(sv: Services, job_id) -> str:

@@ -22,6 +22,7 @@ def build_jobs(sv: Services, demo: gr.Blocks) -> None:
             config = gr.Code(language="json", label="Settings (the stage's config; edit)",
                              elem_id="job-config", max_lines=14)
             inputs = gr.Code(language="json", label="Inputs", elem_id="job-inputs")
+        clusters = gr.Markdown(elem_id="jobs-dashboards")
         table = gr.Dataframe(label="Jobs (live; select a row to cancel it)", interactive=False,
                              elem_id="jobs-table", max_height=420)
         with gr.Row():
@@ -39,7 +40,7 @@ def build_jobs(sv: Services, demo: gr.Blocks) -> None:
     start.click(lambda k, c, i: jobs.start_job(sv, k, c, i), [kind, config, inputs], said) \
         .then(lambda: jobs.jobs_table(sv), None, table)
     cancel.click(lambda j: jobs.cancel(sv, j), job_id, said)
-    timer.tick(lambda: jobs.jobs_table(sv), None, table)
+    timer.tick(lambda: (jobs.jobs_table(sv), jobs.dashboards(sv)), None, [table, clusters])
     demo.load(lambda k: (*jobs.stage_form(sv, k), jobs.jobs_table(sv)), kind,
               [config, inputs, about, table])
 

@@ -77,6 +77,12 @@ class JobQueries:
                              [job_id]).fetchone()
         return bool(row and row[0])
 
+    def job_runs_on(self, job_id: int, executor: str, dashboard: str | None) -> None:
+        """Record where a running job's units run (and the dashboard showing them)."""
+        with self.write() as db:
+            db.execute("UPDATE jobs SET executor = ?, dashboard = ? WHERE id = ?",
+                       [executor, dashboard, job_id])
+
     def finish_job(self, job_id: int, state: str, message: str, result=None,
                    log_path: str | None = None) -> None:
         """Settle a running job as done, failed or cancelled."""

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 from typing import Iterable
 
 from curator.store.types import View, ViewMember, encode_h
@@ -68,6 +69,13 @@ class PipelineQueries:
         if status is None:
             return self._rows("SELECT * FROM cameras ORDER BY id")
         return self._rows("SELECT * FROM cameras WHERE status = ? ORDER BY id", (status,))
+
+    def archive_roots(self, extra: str | None = None) -> list[str]:
+        """The archive folders the store's cameras come from (plus `extra`, a folder about
+        to be ingested), absolute and sorted: what a stage's workers must be able to read."""
+        roots = {os.path.dirname(r["root"]) for r in
+                 self._rows("SELECT DISTINCT root FROM cameras")}
+        return sorted({os.path.abspath(p) for p in (*roots, extra) if p})
 
     def camera_images(self, camera_id: str) -> list[dict]:
         """All image rows of a camera in time order (file name order when untimed)."""

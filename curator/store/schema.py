@@ -146,6 +146,12 @@ def _m11_places(db: sqlite_utils.Database) -> None:
     db["images"].create_index(["sha1"])  # duplicate streams: identical frames by hash
 
 
+def _m12_job_executor(db: sqlite_utils.Database) -> None:
+    # where a job's units ran (an executor spec) and the Dask dashboard to watch them on
+    db["jobs"].add_column("executor", str)
+    db["jobs"].add_column("dashboard", str)
+
+
 # Append only; a migration's index + 1 is the schema version it brings the store to.
 MIGRATIONS = [_m1_foundation, _m2_views, _m3_review, _m4_exports, _m5_jobs, _m6_trust,
-              _m7_maps, _m8_leases, _m9_light, _m10_overlays, _m11_places]
+              _m7_maps, _m8_leases, _m9_light, _m10_overlays, _m11_places, _m12_job_executor]
