@@ -42,6 +42,7 @@ test: venv lint
 # (`python -m bench.readme` then regenerates the README's table). They measure the demo's
 # archive, store and export: made here first where missing, as `make demo` makes them.
 bench: venv
+	$(BIN)/pip install -q -r requirements-peers.txt  # bench/peers.py's peers (never the tool's)
 	test -f $(DEMO)/archive/truth.json || $(BIN)/amos-curator synth $(DEMO)/archive --workers $(WORKERS)
 	test -f $(DEMO)/store.db || $(BIN)/amos-curator run-all $(DEMO)/archive --db $(DEMO)/store.db \
 		--workers $(WORKERS) --truth $(DEMO)/archive/truth.json --sheet $(DEMO)/selection.png
