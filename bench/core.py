@@ -238,3 +238,38 @@ def bench_main(name: str, run: Callable[..., list[Figure]], parser: argparse.Arg
 def stderr(msg: str) -> None:
     """Progress notes go to stderr, so stdout holds the figures alone."""
     print(msg, file=sys.stderr, flush=True)
+
+
+def engine_overhead(base, stage: str, unit: str, count, tmp: str, bench: str) -> list[Figure]:
+    """`stage` on copies of `base` with the local pool and a Dask LocalCluster of the same
+    size (2 workers each), both started and warmed up before the clock: the engine's own
+    cost per unit. Skipped, and said so, without the cluster extra."""
+    import importlib.util
+    import time
+
+    from curator.executor import make_executor
+    from curator.stages.registry import run_stage
+    from curator.store import Store
+    if importlib.util.find_spec("distributed") is None:
+        print(f"{stage} stage on dask-local:2: skipped (pip install 'amos-curator[cluster]')")
+        return []
+    times = {}
+    for spec in ("local:2", "dask-local:2"):
+        t0 = time.perf_counter()
+        with make_executor(spec=spec) as ex:
+            list(ex.map(abs, [1] * 2 * ex.workers))  # workers up and importing done
+            start = time.perf_counter() - t0
+            path = os.path.join(tmp, f"{stage}-{spec.replace(':', '-')}.db")
+            base.backup(path)
+            store = Store(path)
+            t0 = time.perf_counter()
+            run_stage(store, stage, executor=ex)
+            times[spec] = time.perf_counter() - t0
+        n = count(store)
+        print(f"{stage} stage on {spec:12s} {n / times[spec]:7.1f} {unit}/s ({n} in "
+              f"{times[spec]:.2f} s, executor started in {start:.2f} s before)")
+    ratio = times["dask-local:2"] / times["local:2"]
+    return [Figure(bench, f"{stage} stage on dask-local:2", n / times["dask-local:2"],
+                   f"{unit}/s", f"local:2 {n / times['local:2']:.1f} {unit}/s, same run",
+                   ratio, "ratio <= 1.15")]
+

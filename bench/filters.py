@@ -22,7 +22,7 @@ import time
 import cv2
 import numpy as np
 
-from bench.core import Figure, bench_main, stderr
+from bench.core import Figure, bench_main, engine_overhead, stderr
 from curator.executor import make_executor
 from curator.stages.filter import _camera_task
 from curator.stages.registry import run_stage
@@ -134,7 +134,8 @@ def _measure(archive: str, tmp: str, repeats: int, worker_counts) -> list[Figure
                         f"1 worker {one[1]:.1f} images/s" if one else
                         f"pool start {startup:.2f} s", rates[workers][1] / one[1] if one
                         else None)]
-    return figs + _zips(archive, tmp, cfg)
+    return figs + engine_overhead(base, "filter", "images", lambda st: st.db["image_stats"].count,
+                          tmp, NAME) + _zips(archive, tmp, cfg)
 
 
 def _zips(archive: str, tmp: str, cfg: StatsConfig) -> list[Figure]:

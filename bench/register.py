@@ -22,7 +22,7 @@ import time
 import cv2
 import numpy as np
 
-from bench.core import Figure, bench_main
+from bench.core import Figure, bench_main, engine_overhead
 from curator.executor import make_executor
 from curator.stages.registry import run_stage
 from curator.store import Store
@@ -155,6 +155,9 @@ def _stages(arch: str, tmp: str, per_camera: int, worker_counts) -> list[Figure]
                            f"{per_camera} images per camera", total / n_cams / one if one
                            else None))
         one = one or total / n_cams
+    if len(worker_counts) > 1:
+        figs += engine_overhead(base, "views", "cameras",
+                                lambda st: len(st.stage_summaries("views")), tmp, NAME)
     return figs
 
 
