@@ -29,6 +29,20 @@ def archive(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def pool(archive, tmp_path_factory):
+    """The pipeline on the default process pool (`local:2`), a copy of the store kept after
+    each stage: what every cluster run below must equal."""
+    folder = tmp_path_factory.mktemp("pool")
+    store, after = Store(str(folder / "s.db")), {}
+    with make_executor(spec="local:2") as ex:
+        for name in STAGES:
+            _pipeline(archive, folder, ex, stages=(name,))
+            after[name] = str(folder / f"after-{name}.db")
+            store.backup(after[name])
+    return store, after
+
+
 def _pipeline(archive, folder, ex, progress=None, stages=STAGES) -> Store:
     store = Store(str(folder / "s.db"))
     for name in stages:
@@ -48,18 +62,18 @@ def _export_hashes(store, folder) -> dict:
 SKIP = ("stage_runs", "exports")  # timestamps and output paths
 
 
-def test_dask_cluster_gives_the_local_pools_store(archive, tmp_path):
+def test_dask_cluster_gives_the_local_pools_store(archive, pool, tmp_path):
     """ingest -> export on `dask-local:2` and on `local:2`: the same rows (homographies to
     1e-9) and byte-equal patch arrays."""
     (tmp_path / "pool").mkdir()
     (tmp_path / "dask").mkdir()
-    with make_executor(spec="local:2") as ex:
-        pool = _pipeline(archive, tmp_path / "pool", ex)
     with make_executor(spec="dask-local:2") as ex:
         assert isinstance(ex, DaskExecutor) and ex.workers == 2
         dask = _pipeline(archive, tmp_path / "dask", ex)
-    assert_same_stores(pool.path, dask.path, skip=SKIP)
-    assert _export_hashes(pool, tmp_path / "pool") == _export_hashes(dask, tmp_path / "dask")
+    assert len(dask.usable_views()) >= 2
+    assert_same_stores(pool[0].path, dask.path, skip=SKIP)
+    assert _export_hashes(pool[0], tmp_path / "pool") == \
+        _export_hashes(dask, tmp_path / "dask")
 
 
 def _kill_one_worker_after_first(ex: DaskExecutor, killed: list):
@@ -73,25 +87,21 @@ def _kill_one_worker_after_first(ex: DaskExecutor, killed: list):
     return progress
 
 
-def test_a_killed_worker_changes_nothing(archive, tmp_path):
+def test_a_killed_worker_changes_nothing(archive, pool, tmp_path):
     """A worker killed mid-stage: its units run again elsewhere, the stages complete, the
     store is the one of an undisturbed run."""
-    (tmp_path / "calm").mkdir()
     (tmp_path / "killed").mkdir()
-    calm = _pipeline(archive, tmp_path / "calm", make_executor(1), stages=STAGES[:5])
     killed = []
     with make_executor(spec="dask-local:2") as ex:
         store = _pipeline(archive, tmp_path / "killed", ex, stages=STAGES[:4])
         _pipeline(archive, tmp_path / "killed", ex, _kill_one_worker_after_first(ex, killed),
                   stages=("views",))
     assert killed
-    assert_same_stores(calm.path, store.path, skip=SKIP)
+    assert_same_stores(pool[1]["views"], store.path, skip=SKIP)
 
 
-def test_scheduler_gone_stops_the_stage_and_a_rerun_resumes(archive, tmp_path):
-    (tmp_path / "calm").mkdir()
+def test_scheduler_gone_stops_the_stage_and_a_rerun_resumes(archive, pool, tmp_path):
     (tmp_path / "cut").mkdir()
-    calm = _pipeline(archive, tmp_path / "calm", make_executor(1), stages=STAGES[:2])
     cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
                            dashboard_address=":0")
     spec = parse_executor("dask://" + cluster.scheduler_address.removeprefix("tcp://"))
@@ -109,7 +119,7 @@ def test_scheduler_gone_stops_the_stage_and_a_rerun_resumes(archive, tmp_path):
     done = [r for r in store.cameras() if r["status"] != "pending"]
     assert 0 < len(done) < 3  # stopped mid-stage, what arrived is kept
     _pipeline(archive, tmp_path / "cut", make_executor(1), stages=("filter",))
-    assert_same_stores(calm.path, store.path, skip=SKIP)
+    assert_same_stores(pool[1]["filter"], store.path, skip=SKIP)
 
 
 class _BlindClient:
