@@ -81,12 +81,12 @@ def structure_image(gray: np.ndarray, cfg: RobustConfig = RobustConfig(),
     return s
 
 
-def _ecc(ref_s: np.ndarray, img_s: np.ndarray, H0: np.ndarray, scales, cfg):
+def _ecc(ref_s: np.ndarray, img_s: np.ndarray, H0: np.ndarray, scales, cfg, finest=1.0):
     # no mask: on structure images the sky is flat anyway, and a view mask's holes made a
     # demo night pair diverge (41 px off) that converges without it
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.iterations, 1e-5)
     H, rho = H0 / H0[2, 2], None
-    for s in scales:
+    for s in [s for s in scales if s <= finest] or [min(scales)]:
         W = scale_homography(H, s).astype(np.float32)
         rho, W = cv2.findTransformECC(resize_by(ref_s, s), resize_by(img_s, s), W,
                                       cv2.MOTION_HOMOGRAPHY, crit, None, 3)
@@ -96,12 +96,13 @@ def _ecc(ref_s: np.ndarray, img_s: np.ndarray, H0: np.ndarray, scales, cfg):
 
 
 def register_by_prior(ref_s: np.ndarray, img: np.ndarray, priors: list[np.ndarray],
-                      cfg: RobustConfig = RobustConfig(), img_s: np.ndarray | None = None
-                      ) -> Refinement:
+                      cfg: RobustConfig = RobustConfig(), img_s: np.ndarray | None = None,
+                      finest: float = 1.0) -> Refinement:
     """Align `img` (full-resolution grayscale) to a reference given as its structure image
     `ref_s`, starting from each prior homography in turn (reference -> image); the first
     accepted alignment wins, else the refusal of the best-correlated try. `img_s`: the
-    image's structure image when already computed."""
+    image's structure image when already computed; `finest`: the finest pyramid level
+    (a share of full resolution: 0.5 for a membership decision, 4x cheaper than 1.0)."""
     img_s = structure_image(img, cfg) if img_s is None else img_s
     size = (ref_s.shape[1], ref_s.shape[0])
     best = Refinement(False, None, None, None, "structure ECC did not converge")
@@ -113,7 +114,7 @@ def register_by_prior(ref_s: np.ndarray, img: np.ndarray, priors: list[np.ndarra
         tried.append(H0)
         for scales in _PYRAMIDS:  # the next pyramid when one fails or diverges
             try:
-                rho, H = _ecc(ref_s, img_s, H0, scales, cfg)
+                rho, H = _ecc(ref_s, img_s, H0, scales, cfg, finest)
             except cv2.error:
                 continue
             result = judge(H, rho, H0, size, img.shape, min_rho=cfg.min_rho,
@@ -152,7 +153,7 @@ class Bridge:
 
 def register_by_bridges(img: np.ndarray, H0: np.ndarray, bridges: list[Bridge],
                         ref_size: tuple[int, int], cfg: RobustConfig = RobustConfig(),
-                        tries: int = 2, img_s: np.ndarray | None = None
+                        tries: int = 2, img_s: np.ndarray | None = None, finest: float = 1.0
                         ) -> tuple[Refinement, Bridge | None]:
     """Align `img` to the view's reference through the `tries` registered members whose
     edges are most like its own at the prior `H0` (reference -> image): structure ECC
@@ -160,7 +161,8 @@ def register_by_bridges(img: np.ndarray, H0: np.ndarray, bridges: list[Bridge],
     of highest correlation composed back to the reference (each also tried from the bridge's
     own position, which a static camera's frames share). Returns the refinement (its H
     reference -> image, shift_px from H0) and the bridge used (None when refused). `img_s`:
-    the image's structure image when already computed."""
+    the image's structure image when already computed; `finest`: as for
+    `register_by_prior`."""
     img_s = structure_image(img, cfg) if img_s is None else img_s
     H0 = H0 / H0[2, 2]
     prior = [H0 @ np.linalg.inv(b.H) for b in bridges]
@@ -169,7 +171,7 @@ def register_by_bridges(img: np.ndarray, H0: np.ndarray, bridges: list[Bridge],
     for i in np.argsort(sims)[::-1][:tries]:
         # from the prior, else from where the bridge is (a static camera's frames are)
         r = register_by_prior(bridges[i].structure, img, [prior[i], np.eye(3)], cfg,
-                              img_s=img_s)
+                              img_s=img_s, finest=finest)
         if r.ok and (best is None or r.rho > best.rho):
             best, used = r, bridges[i]
         elif not r.ok and (refused is None or (r.rho or -1) > (refused.rho or -1)):

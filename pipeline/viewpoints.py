@@ -95,6 +95,12 @@ def typicality(descriptors: np.ndarray) -> np.ndarray:
     return -np.linalg.norm(descriptors - descriptors.mean(axis=0), axis=1)
 
 
+# The join decides membership; the register stage then aligns every member at full
+# resolution from the join's homography. Half resolution is enough to decide (the acceptance
+# allows 8 px of movement from the prior) and makes the structure ECC ~4x cheaper.
+JOIN_FINEST = 0.5
+
+
 def join_by_prior(views: list[ViewCluster], load_gray: Callable[[int], np.ndarray | None],
                   cfg: RobustConfig = RobustConfig(), exclude: np.ndarray | None = None
                   ) -> tuple[list[ViewCluster], int]:
@@ -131,9 +137,10 @@ def join_by_prior(views: list[ViewCluster], load_gray: Callable[[int], np.ndarra
             priors = [np.eye(3)] + [main.members[j].H for j in near]
             gray_s = structure_image(gray, cfg, exclude)
             r, _ = register_by_bridges(gray, priors[1] if near else priors[0], bridges, size,
-                                       cfg, img_s=gray_s)
+                                       cfg, img_s=gray_s, finest=JOIN_FINEST)
             if not r.ok:
-                r = register_by_prior(ref_s, gray, priors, cfg, img_s=gray_s)
+                r = register_by_prior(ref_s, gray, priors, cfg, img_s=gray_s,
+                                      finest=JOIN_FINEST)
             if r.ok:
                 main.members[i] = PairMatch(r.H, 0, 0, sad_to_identity(r.H, size),
                                             corner_displacement(r.H, np.eye(3), size))

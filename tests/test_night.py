@@ -17,7 +17,7 @@ from pipeline.synth_light import Conditions
 from pipeline.synth_render import CameraStyle, ViewRenderer
 from pipeline.synth_scene import build_scene
 from pipeline.synth_views import jitter_frame, view_matrices
-from pipeline.viewpoints import ViewpointConfig, greedy_viewpoints, join_by_prior
+from pipeline.viewpoints import JOIN_FINEST, ViewpointConfig, greedy_viewpoints, join_by_prior
 
 W, H = 400, 300
 DAY, NIGHT = Conditions(12.0, 6, "clear"), Conditions(23.0, 6, "clear")
@@ -51,16 +51,19 @@ def test_a_night_frame_registers_through_the_views_dusk(seed):
     assert corner_displacement(r.H, H_true, (W, H)) < 1.5
 
 
-def test_night_frames_of_another_camera_or_viewpoint_are_refused():
+@pytest.mark.parametrize("finest", [1.0, JOIN_FINEST])  # the views stage decides at half size
+def test_night_frames_of_another_camera_or_viewpoint_are_refused(finest):
     _, frame = camera(1)
     ref_s = structure_image(frame(0, DAY))
     _, other = camera(2)
-    assert not register_by_prior(ref_s, other(0, NIGHT), [np.eye(3)]).ok
+    assert not register_by_prior(ref_s, other(0, NIGHT), [np.eye(3)], finest=finest).ok
     views, switching = camera(5, "switching")
     assert len(views) >= 2
     ref_s = structure_image(switching(0, DAY))
-    assert not register_by_prior(ref_s, switching(1, NIGHT), [np.eye(3)]).ok
-    assert register_by_prior(ref_s, switching(0, NIGHT), [np.eye(3)]).ok
+    assert not register_by_prior(ref_s, switching(1, NIGHT), [np.eye(3)], finest=finest).ok
+    shaken, H_true = jitter_frame(switching(0, NIGHT), np.random.default_rng(4))
+    r = register_by_prior(ref_s, shaken, [np.eye(3)], finest=finest)
+    assert r.ok and corner_displacement(r.H, H_true, (W, H)) < 1.5
 
 
 @pytest.mark.parametrize("seed", [1, 5])

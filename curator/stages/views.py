@@ -26,7 +26,7 @@ from pipeline.viewpoints import (
     typicality,
 )
 
-VERSION = 12  # bump when a code change alters this stage's results
+VERSION = 13  # bump when a code change alters this stage's results
 
 
 @dataclass(frozen=True)
