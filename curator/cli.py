@@ -11,7 +11,7 @@ import sys
 
 from curator import commands
 from curator.commands import open_store, progress_bar
-from curator.executor import make_executor
+from curator.executor import make_executor, parse_executor
 from curator.stages.base import Stage, StageContext
 from curator.stages.registry import STAGES, resolve_config, run_all
 from curator.store import StoreError
@@ -91,9 +91,10 @@ def cmd_stage(a) -> int:
     cfg = resolve_config(st, a.preset, a.overrides)
     given = {i.name: getattr(a, i.name) for i in st.inputs}
     inputs = st.check_inputs({k: v for k, v in given.items() if v not in (None, False)})
+    spec = parse_executor(getattr(a, "executor", None), getattr(a, "workers", 1))
     store = open_store(a.db, create=st.creates_store)
     ws = Workspace(a.db)
-    with make_executor(getattr(a, "workers", 1), getattr(a, "executor", None)) as ex:
+    with make_executor(spec=spec) as ex:
         ex.check_sees(ws.cache, store.archive_roots(inputs.get("archive")))
         r = st.run(store, cfg, StageContext(ws, ex, progress_bar(st.name, st.unit), inputs))
     print(f"{st.name}: {r.line}")
@@ -104,8 +105,9 @@ def cmd_run_all(a) -> int:
     """ingest ... register on one archive; `--set` goes to the stage that has the setting."""
     if not os.path.isdir(a.archive):
         raise ConfigError(f"no archive folder {a.archive}")
+    spec = parse_executor(a.executor, a.workers)
     store = open_store(a.db, create=True)
-    with make_executor(a.workers, a.executor) as ex:
+    with make_executor(spec=spec) as ex:
         ex.check_sees(Workspace(a.db).cache, store.archive_roots(a.archive))
         run_all(store, a.archive, ex, lambda st: progress_bar(st.name, st.unit), a.overrides,
                 lambda st, r: print(f"{st.name}: {r.line}", flush=True))

@@ -82,6 +82,14 @@ def test_synth_refuses_a_non_empty_folder(tmp_path):
     assert not (tmp_path / "new").exists()
 
 
+def test_a_bad_executor_is_refused_before_anything_is_written(tmp_path):
+    (tmp_path / "a" / "00000001").mkdir(parents=True)
+    for spec in ("local:0", "dask://no host:8786", "ray://x:1"):
+        r = run_cli("ingest", tmp_path / "a", "--db", tmp_path / "s.db", "--executor", spec)
+        assert r.returncode == 2 and "executor" in r.stderr and "Traceback" not in r.stderr
+        assert not (tmp_path / "s.db").exists()
+
+
 def _square(x):
     return x * x
 
