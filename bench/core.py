@@ -257,7 +257,8 @@ def engine_overhead(base, stage: str, unit: str, count, tmp: str, bench: str) ->
     for spec in ("local:2", "dask-local:2"):
         t0 = time.perf_counter()
         with make_executor(spec=spec) as ex:
-            list(ex.map(abs, [1] * 2 * ex.workers))  # workers up and importing done
+            # every worker up with the stage's modules imported (what the first unit pays)
+            list(ex.map(_import, [f"curator.stages.{stage}"] * 2 * ex.workers))
             start = time.perf_counter() - t0
             path = os.path.join(tmp, f"{stage}-{spec.replace(':', '-')}.db")
             base.backup(path)
@@ -273,3 +274,8 @@ def engine_overhead(base, stage: str, unit: str, count, tmp: str, bench: str) ->
                    f"{unit}/s", f"local:2 {n / times['local:2']:.1f} {unit}/s, same run",
                    ratio, "ratio <= 1.15")]
 
+
+def _import(module: str) -> None:
+    """Import `module` in a worker (the warm-up of `engine_overhead`)."""
+    import importlib
+    importlib.import_module(module)

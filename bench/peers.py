@@ -42,7 +42,8 @@ CLEANVISION_ISSUES = {"blurry": {}, "dark": {}, "low_information": {}, "odd_size
 def _clean_frames(archive: str) -> dict[str, list[tuple[str, np.ndarray]]]:
     """Per static/jitter camera, its readable daylight frames without weather: (relative
     path, true reference -> image homography)."""
-    truth = json.load(open(os.path.join(archive, "truth.json")))
+    with open(os.path.join(archive, "truth.json")) as f:
+        truth = json.load(f)
     out = {}
     for cam, t in sorted(truth["cameras"].items()):
         if t["kind"] not in ("static", "jitter"):
@@ -54,10 +55,13 @@ def _clean_frames(archive: str) -> dict[str, list[tuple[str, np.ndarray]]]:
 
 
 def _all_images(archive: str, limit: int) -> list[str]:
-    """Up to `limit` image files of the archive, spread over its cameras (absolute)."""
-    cams = sorted(d for d in os.listdir(archive) if os.path.isdir(os.path.join(archive, d)))
-    per_cam = [sorted(os.path.join(r, f) for r, _, fs in os.walk(os.path.join(archive, c))
-                      for f in fs if f.endswith(".jpg")) for c in cams]
+    """Up to `limit` readable image files of the archive (the truth's corrupt ones left
+    out: both tools would only time their error paths), spread over its cameras."""
+    with open(os.path.join(archive, "truth.json")) as f:
+        truth = json.load(f)["cameras"]
+    per_cam = [[os.path.join(archive, c, p) for p, im in sorted(t["images"].items())
+                if not any(f.startswith("corrupt") for f in im["flags"])]
+               for c, t in sorted(truth.items())]
     out, i = [], 0
     while len(out) < limit and any(i < len(p) for p in per_cam):
         out += [p[i] for p in per_cam if i < len(p)]
@@ -185,6 +189,8 @@ def matching_vs_opencv(archive: str, n_views: int, n_images: int) -> list[Figure
     cv2.setNumThreads(1)
     pairs = [(g[0], g[i], Hs[i]) for g, Hs in _views(archive, n_views, n_images)
              for i in range(1, len(g))]
+    if not pairs:
+        raise SystemExit(f"{archive}: no static or jitter camera with two daylight frames")
     res = {}
     t0 = time.perf_counter()
     res["ours"] = [match_pair(sift_features(a), sift_features(b)).H for a, b, _ in pairs]
@@ -196,9 +202,9 @@ def matching_vs_opencv(archive: str, n_views: int, n_images: int) -> list[Figure
     t0 = time.perf_counter()
     res["plain"] = [_plain_opencv(a, b) for a, b, _ in pairs]
     t_plain = (time.perf_counter() - t0) / len(pairs)
-    h, w = pairs[0][0].shape
-    err = {k: [_corner_error(H, Ht, w, h) for H, (_, _, Ht) in zip(v, pairs)]
+    err = {k: [_corner_error(H, Ht, a.shape[1], a.shape[0]) for H, (a, _, Ht) in zip(v, pairs)]
            for k, v in res.items()}
+    h, w = pairs[0][0].shape
     med = {k: float(np.median(v)) for k, v in err.items()}
     ok = {k: sum(e < 3 for e in v) for k, v in err.items()}
     print(f"two-view matching, {len(pairs)} daylight pairs {w}x{h}, one core:")

@@ -67,6 +67,12 @@ def _records(cam: int, n: int) -> list[ImageRecord]:
                         f"{cam:08x}{i:032x}", None) for i in range(n)]
 
 
+def _size(store: Store) -> int:
+    """Bytes of the store's file, the write-ahead log moved into it first."""
+    store.checkpoint()
+    return os.path.getsize(store.path)
+
+
 def _measure(n_images: int, folder: str) -> dict:
     path = os.path.join(folder, f"scale-{n_images}.db")
     store = Store(path)
@@ -98,9 +104,7 @@ def _measure(n_images: int, folder: str) -> dict:
     t0 = time.perf_counter()
     rethreshold(store, FilterConfig())
     t_rethreshold = time.perf_counter() - t0
-    def size() -> int:
-        return sum(os.path.getsize(path + x) for x in ("", "-wal") if os.path.exists(path + x))
-    base = size()  # images, statistics and verdicts: what every camera has
+    base = _size(store)  # images, statistics and verdicts: what every camera has
     eye = np.eye(3)
     desc = describe_image(np.zeros((64, 64, 3), np.uint8)).astype(np.float32).tobytes()
     t0 = time.perf_counter()
@@ -145,7 +149,7 @@ def _measure(n_images: int, folder: str) -> dict:
            "views_rows_s": n_views * VIEW_MEMBERS / max(t_views, 1e-9),
            "grid_first_ms": t_page * 1e3, "grid_deep_ms": t_deep * 1e3, "report_s": t_report,
            "bytes_per_million": base / (n_cams * PER_CAMERA) * 1e6,
-           "kept_bytes_per_million": (size() - base) / n_kept * 1e6}
+           "kept_bytes_per_million": (_size(store) - base) / n_kept * 1e6}
     del store
     for x in ("", "-wal", "-shm"):
         if os.path.exists(path + x):
@@ -223,6 +227,9 @@ def run(quick: bool = False, max_images: int | None = None) -> list[Figure]:
     """Every size up to `max_images`; prints a table and the growth per x10, then the unit
     costs and the AMOS extrapolation."""
     sizes = [n for n in (QUICK_SIZES if quick else SIZES) if n <= (max_images or 10**12)]
+    if not sizes:
+        raise SystemExit(f"--max-images {max_images}: the smallest size is "
+                         f"{(QUICK_SIZES if quick else SIZES)[0]}")
     results = []
     with tempfile.TemporaryDirectory(dir=os.environ.get("AMOS_BENCH_TMP")) as tmp:
         for n in sizes:

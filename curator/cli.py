@@ -11,7 +11,7 @@ import sys
 
 from curator import commands
 from curator.commands import open_store, progress_bar
-from curator.executor import make_executor, parse_executor
+from curator.executor import ClusterLost, make_executor, parse_executor
 from curator.stages.base import Stage, StageContext
 from curator.stages.registry import STAGES, resolve_config, run_all
 from curator.store import StoreError
@@ -128,3 +128,6 @@ def main(argv: list[str] | None = None) -> int:
             json.JSONDecodeError) as exc:
         print(f"amos-curator {a.command}: error: {exc}", file=sys.stderr)
         return 2
+    except ClusterLost as exc:  # what arrived is stored; the rerun resumes
+        print(f"amos-curator {a.command}: stopped: {exc}", file=sys.stderr)
+        return 1

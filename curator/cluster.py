@@ -10,10 +10,11 @@ What holds on a cluster (and why):
 - at most `window` units are in flight (4 per worker), and results come back in input
   order: millions of units never sit in the scheduler at once, and the store's rows come out
   in the same order as on one machine (the stores are identical);
-- a worker that dies mid-unit has its units run again elsewhere (`retries`; a unit is a
-  pure function of its inputs, so a rerun gives the same record);
-- a scheduler that goes away stops the stage with `ClusterLost`; every stage resumes, so the
-  rerun continues where it stopped;
+- a worker that dies mid-unit has its units run again elsewhere (Dask's
+  `distributed.scheduler.allowed-failures`, 3 by default: a unit is a pure function of its
+  inputs, so a rerun gives the same record); a unit that kills every worker it runs on, and
+  a scheduler that goes away, stop the stage with `ClusterLost`; every stage resumes, so the
+  rerun continues where it stopped (a unit that raises is reported as it would be locally);
 - workers read the archive and write the store's cache (features, masks): both must be on
   storage every worker mounts at the same path, checked before a stage starts
   (`check_sees`).
@@ -26,10 +27,11 @@ import importlib.util
 import logging
 import os
 import secrets
+import time
 from collections import deque
 from typing import Callable, Iterable, Iterator
 
-from curator.executor import ExecutorSpec, _Closing, _one_thread
+from curator.executor import ClusterLost, ExecutorSpec, _Closing, _one_thread
 from pipeline.config import ConfigError
 
 try:  # the optional extra
@@ -39,12 +41,9 @@ except ImportError:
     distributed, WorkerPlugin = None, object
 
 CONNECT_TIMEOUT_S = 10   # a scheduler that does not answer in this time is an error
+WORKERS_TIMEOUT_S = 60   # a cluster with no worker after this long is an error
 WINDOW_PER_WORKER = 4    # units in flight per worker
-RETRIES = 3              # runs of one unit on workers that died under it
-
-
-class ClusterLost(RuntimeError):
-    """The Dask scheduler went away mid-stage (rerun the stage: it resumes)."""
+POLL_S = 5.0             # how often a wait for a unit looks at the cluster
 
 
 def _dask():
@@ -66,19 +65,25 @@ class _OneThread(WorkerPlugin):
     name = "amos-curator-one-thread"
 
     def setup(self, worker) -> None:
+        """Called by Dask on every worker that joins."""
         _worker_setup()
 
 
 def _sees(probe: str, token: str, reads: list[str]) -> list[str]:
-    """On a worker: the folders it cannot see (the cache's probe, the archives)."""
+    """On a worker: what it cannot reach - the cache (read the driver's token, write and
+    remove a file of its own) and the archive folders (looked at, never written)."""
     missing = [p for p in reads if not os.path.exists(p)]
+    cache = os.path.dirname(probe)
     try:
         with open(probe) as f:
-            if f.read() == token:
-                return missing
+            ok = f.read() == token
+        mine = f"{probe}-{os.getpid()}"
+        with open(mine, "w") as f:
+            f.write(token)
+        os.remove(mine)
     except OSError:
-        pass
-    return [os.path.dirname(probe), *missing]
+        ok = False
+    return missing if ok else [f"{cache} (read and write)", *missing]
 
 
 class DaskExecutor(_Closing):
@@ -86,37 +91,60 @@ class DaskExecutor(_Closing):
 
     def __init__(self, spec: ExecutorSpec, window: int | None = None):
         distributed = _dask()
-        self.spec, self._cluster = spec, None
-        if spec.kind == "dask-local":
-            self._cluster = distributed.LocalCluster(
-                n_workers=spec.workers or os.cpu_count() or 1, threads_per_worker=1,
-                processes=True, dashboard_address=":0", silence_logs=logging.ERROR,
-                env={"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
-            address = self._cluster.scheduler_address
-        else:
-            address = spec.address
+        self.spec, self._cluster, self.client, self._window = spec, None, None, window
         try:
-            self.client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S,
-                                             set_as_default=False)
-        except (OSError, TimeoutError) as exc:
-            self._close_cluster()
-            raise ConfigError(f"cannot reach the Dask scheduler at {spec}: {exc}") from exc
-        self.client.register_plugin(_OneThread())
-        if self._cluster is not None:
-            self.client.wait_for_workers(spec.workers or 1, timeout=60)
+            if spec.kind == "dask-local":
+                # this machine only: the scheduler and dashboard listen on loopback
+                self._cluster = distributed.LocalCluster(
+                    n_workers=spec.workers or os.cpu_count() or 1, threads_per_worker=1,
+                    processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                    silence_logs=logging.ERROR,
+                    env={"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
+            address = self._cluster.scheduler_address if self._cluster else spec.address
+            try:
+                self.client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S,
+                                                 set_as_default=False)
+            except (OSError, TimeoutError) as exc:
+                raise ConfigError(f"cannot reach the Dask scheduler at {spec}: {exc}") from exc
+            self.client.register_plugin(_OneThread())
+            try:  # an adaptive cluster may start empty: wait for its first worker
+                self.client.wait_for_workers(spec.workers if self._cluster else 1,
+                                             timeout=WORKERS_TIMEOUT_S)
+            except TimeoutError as exc:
+                raise ConfigError(f"no Dask worker joined the scheduler at {spec} in "
+                                  f"{WORKERS_TIMEOUT_S} s") from exc
+            self._sized = 0.0
+            self._size()
+            self.dashboard = self._dashboard()
+        except BaseException:
+            self.close()  # nothing left running on a failed start
+            raise
+
+    def _size(self) -> None:
+        """Workers and the window from the cluster as it is now (it may grow or shrink)."""
         self.workers = max(1, sum(self.client.nthreads().values()))
-        self.window = window or WINDOW_PER_WORKER * self.workers
-        has_dashboard = spec.kind == "dask" or importlib.util.find_spec("bokeh") is not None
-        self.dashboard = self.client.dashboard_link if has_dashboard else None
+        self.window = self._window or WINDOW_PER_WORKER * self.workers
+        self._sized = time.monotonic()
+
+    def _dashboard(self) -> str | None:
+        if self._cluster is not None and importlib.util.find_spec("bokeh") is None:
+            return None  # a LocalCluster serves its dashboard only with bokeh installed
+        try:
+            return self.client.dashboard_link
+        except (KeyError, AttributeError):  # a scheduler without a dashboard
+            return None
 
     def map(self, fn: Callable, items: Iterable) -> Iterator:
         """`fn` over `items` on the cluster; results lazily, in input order."""
-        from distributed.client import FutureCancelledError  # noqa: I001 (the extra's)
+        from distributed import KilledWorker  # noqa: I001 (the extra's)
+        from distributed.client import FutureCancelledError
         todo, running = iter(items), deque()
 
         def fill() -> None:
+            if time.monotonic() - self._sized > POLL_S:
+                self._size()
             for item in todo:
-                running.append(self.client.submit(fn, item, pure=False, retries=RETRIES))
+                running.append(self.client.submit(fn, item, pure=False))
                 if len(running) >= self.window:
                     return
 
@@ -124,26 +152,41 @@ class DaskExecutor(_Closing):
         try:
             while running:
                 future = running.popleft()
-                try:
-                    result = future.result()
-                except (FutureCancelledError, OSError, TimeoutError) as exc:
-                    if self.client.status in ("running", "connecting") and \
-                            not isinstance(exc, FutureCancelledError):
-                        raise
-                    raise ClusterLost(f"the Dask scheduler at {self.spec} went away "
-                                      f"mid-stage ({type(exc).__name__}); rerun the stage "
-                                      "to continue where it stopped") from exc
+                while True:  # look at the cluster now and then while a long unit runs
+                    try:
+                        result = future.result(timeout=POLL_S)
+                        break
+                    except TimeoutError:
+                        if self.client.status != "running":
+                            raise ClusterLost(self._lost("no answer")) from None
+                    except KilledWorker as exc:
+                        raise ClusterLost("a unit killed every Dask worker it ran on (out of "
+                                          f"memory? {exc}); the stage stopped, a rerun "
+                                          "continues where it stopped") from exc
+                    except (FutureCancelledError, OSError) as exc:
+                        if self.client.status == "running" and \
+                                not isinstance(exc, FutureCancelledError):
+                            raise
+                        raise ClusterLost(self._lost(type(exc).__name__)) from exc
                 future.release()
                 fill()
                 yield result
         finally:
-            for future in running:  # a stopped stage leaves nothing queued on the cluster
-                future.cancel()
+            if running and self.client.status in ("running", "connecting"):
+                try:  # a stopped stage leaves nothing queued on the cluster
+                    self.client.cancel(list(running))
+                except Exception:  # noqa: BLE001 - the cluster may be gone already
+                    pass
+
+    def _lost(self, why: str) -> str:
+        return (f"the Dask scheduler at {self.spec} went away mid-stage ({why}); rerun the "
+                "stage to continue where it stopped")
 
     def check_sees(self, cache: str, reads: list[str]) -> None:
         """ConfigError unless every worker reads, at the same path, a token written here
         into `cache` (the store's cache, where workers write) and finds every path of
-        `reads` (the archives: only looked at, never written)."""
+        `reads` (the archives: only looked at, never written) that this machine sees."""
+        reads = [p for p in reads if os.path.exists(p)]  # a moved archive is not theirs
         os.makedirs(cache, exist_ok=True)
         probe = os.path.join(cache, f".probe-{secrets.token_hex(6)}")
         token = secrets.token_hex(16)
@@ -161,12 +204,11 @@ class DaskExecutor(_Closing):
                 "mounts at the same path.")
 
     def close(self) -> None:
+        """Disconnect, and stop the cluster this executor started (a `dask-local` one)."""
         try:
-            self.client.close()
+            if self.client is not None:
+                self.client.close()
         finally:
-            self._close_cluster()
-
-    def _close_cluster(self) -> None:
-        if self._cluster is not None:
-            self._cluster.close()
-            self._cluster = None
+            if self._cluster is not None:
+                self._cluster.close()
+                self._cluster = None

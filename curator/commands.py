@@ -11,7 +11,7 @@ import time
 
 from tqdm import tqdm
 
-from curator.executor import make_executor
+from curator.executor import make_executor, parse_executor
 from curator.report import (
     format_overlay_report,
     format_places_report,
@@ -35,7 +35,7 @@ from curator.report_summary import format_summary, summary, write_html
 from curator.stages.registry import STAGES
 from curator.store import Store
 from pipeline.config import ConfigError, describe, override, to_dict
-from pipeline.synth import KINDS, SynthConfig, generate_archive
+from pipeline.synth import SynthConfig, camera_specs, generate_archive
 from trainer.config import presets
 
 
@@ -164,12 +164,9 @@ def _other_parsers(sub, db, stage_names: list[str]) -> None:
 
 def cmd_synth(a) -> int:
     extra = tuple(k.strip() for k in a.extra_kinds.split(",") if k.strip())
-    unknown = sorted(set(extra) - set(KINDS))
-    if unknown:
-        raise ConfigError(f"--extra-kinds: unknown camera kinds {unknown}; known: "
-                          + ", ".join(sorted(KINDS)))
     cfg = SynthConfig(cameras=a.cameras, images_per_camera=a.images_per_camera, seed=a.seed,
                       extra_kinds=extra)
+    camera_specs(cfg)  # unknown kinds, a partner without a static camera: before any file
     t0, stats = time.perf_counter(), {}
     with make_executor(a.workers) as ex:
         truth = generate_archive(a.out, cfg, ex.map, lambda it: tqdm(
@@ -221,6 +218,7 @@ def cmd_serve(a) -> int:
     from curator.app import serve  # gradio only when serving
     from curator.app.services import open_services
     auth = parse_auth(a.auth)
+    parse_executor(a.executor)  # the worker's: refused here, not in a dead subprocess
     if a.host not in ("127.0.0.1", "localhost", "::1") and not auth:
         print("warning: serving on a network address without --auth", file=sys.stderr)
     read_only = a.read_only or not os.access(a.db, os.W_OK) or \
@@ -255,6 +253,7 @@ def cmd_train(a) -> int:
 
 def cmd_worker(a) -> int:
     from curator.jobs import run_worker
+    parse_executor(a.executor)  # a bad spec is refused before the store is touched
     os.nice(5)  # stage jobs run here: below the web server, so its pages stay quick
     open_store(a.db)  # migrate before the first claim
     n = run_worker(a.db, once=a.once, stale_s=a.stale, data_roots=tuple(a.data_roots),

@@ -25,13 +25,19 @@ from typing import Callable, Iterable, Iterator, Protocol
 from pipeline.config import ConfigError
 
 MAX_WORKERS = 256  # the most processes a spec may ask for (`local:N`, `dask-local:N`)
-_HOST = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9.-]{0,251}[A-Za-z0-9])?$|^\[[0-9A-Fa-f:]+\]$")
+_HOST = re.compile(r"[A-Za-z0-9]([A-Za-z0-9.-]{0,251}[A-Za-z0-9])?|\[[0-9A-Fa-f:]+\]")
+_NUMBER = re.compile(r"[0-9]{1,5}")
+
+
+class ClusterLost(RuntimeError):
+    """A cluster went away mid-stage (rerun the stage: it resumes)."""
 
 
 class Executor(Protocol):
     """What stage runners need from a parallel backend."""
 
     workers: int
+    dashboard: str | None  # where to watch the workers (a Dask dashboard), if anywhere
 
     def map(self, fn: Callable, items: Iterable) -> Iterator: ...
 
@@ -114,19 +120,21 @@ def parse_executor(spec: str | None, workers: int | None = None) -> ExecutorSpec
                                 or not 1 <= workers <= MAX_WORKERS):
         raise ConfigError(f"workers must be a whole number from 1 to {MAX_WORKERS}, "
                           f"got {workers!r}")
+    if spec is not None and not isinstance(spec, str):
+        raise ConfigError(f"executor must be a string, got {spec!r}")
     text = (spec or "").strip()
     if not text:
         return ExecutorSpec("local", workers)
-    if not isinstance(spec, str) or len(text) > 300:
+    if len(text) > 300:
         raise ConfigError("executor must be local[:N], dask://HOST:PORT or dask-local:N")
     if text.startswith("dask://"):
         host, sep, port = text[len("dask://"):].rpartition(":")
-        if not sep or not _HOST.match(host) or not port.isdigit() or \
+        if not sep or not _HOST.fullmatch(host) or not _NUMBER.fullmatch(port) or \
                 not 1 <= int(port) <= 65535:
             raise ConfigError(f"executor {text!r}: a Dask scheduler is dask://HOST:PORT")
         return ExecutorSpec("dask", address=f"tcp://{host}:{int(port)}")
     kind, sep, n = text.partition(":")
-    if kind not in ("local", "dask-local") or (sep and not n.isdigit()) or \
+    if kind not in ("local", "dask-local") or (sep and not _NUMBER.fullmatch(n)) or \
             (kind == "dask-local" and not sep):
         raise ConfigError(f"executor {text!r}: use local[:N], dask://HOST:PORT or "
                           "dask-local:N")

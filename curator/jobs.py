@@ -91,6 +91,8 @@ def check_job(kind: str, config: dict | None, inputs: dict, roots: DataRoots
     inputs = dict(inputs)
     workers = inputs.pop("workers", 1)
     executor = job_executor(inputs.pop("executor", ""), workers)
+    if executor and not st.parallel:
+        raise ConfigError(f"{kind} runs in the worker itself: it takes no executor")
     cfg = from_dict(st.config, config or {})
     checked = st.check_inputs(inputs)
     for i in st.inputs:
@@ -105,30 +107,32 @@ def check_job(kind: str, config: dict | None, inputs: dict, roots: DataRoots
 
 def job_executor(text, workers) -> str:
     """A job's `executor` input checked: "" (the worker's own, see `resolve_executor`),
-    "cluster" (the Dask scheduler the worker was started with), `local[:N]` or
-    `dask-local:N`. A job never names a scheduler address itself: a page that can queue jobs
-    must not make the worker connect anywhere."""
+    "cluster" (the Dask cluster the worker was started with) or `local[:N]`. A job never
+    names a scheduler or starts a cluster itself: a page that can queue jobs must not make
+    the worker connect anywhere or open ports."""
+    parse_executor(None, workers)  # workers checked by the same rule
     if not isinstance(text, str):
         raise ConfigError(f"executor must be a string, got {text!r}")
     text = text.strip()
-    if text.startswith("dask://"):
-        raise ConfigError("a job cannot name a Dask scheduler: start the worker with "
-                          "--executor dask://HOST:PORT and give the job executor 'cluster'")
-    if text not in ("", "cluster"):
-        text = str(parse_executor(text))
-    parse_executor(None, workers)  # workers checked by the same rule
-    return text
+    if text in ("", "cluster"):
+        return text
+    spec = parse_executor(text, workers)
+    if spec.kind != "local":
+        raise ConfigError(f"a job cannot choose {text!r}: start the worker with --executor "
+                          "dask://HOST:PORT (or dask-local:N) and give the job executor "
+                          "'cluster'")
+    return str(spec)
 
 
 def resolve_executor(text: str, workers: int, default: ExecutorSpec | None) -> ExecutorSpec:
     """The executor a checked job runs on, given the worker's own (`worker --executor`)."""
     if text == "cluster":
-        if default is None or default.kind != "dask":
+        if default is None or default.kind == "local":
             raise ConfigError("the job asks for the cluster, but this worker was started "
-                              "without --executor dask://HOST:PORT")
+                              "without --executor dask://HOST:PORT (or dask-local:N)")
         return default
     if text:
-        return parse_executor(text)
+        return parse_executor(text, workers)
     return default if default is not None else parse_executor(None, workers)
 
 
@@ -153,11 +157,13 @@ def execute(store: Store, job: dict, roots: DataRoots | None = None,
         params = dict(job["params"])
         cfg, inputs = check_job(job["kind"], params.pop("config", {}), params,
                                 roots or DataRoots.of(own))
-        spec = resolve_executor(inputs.pop("executor"), inputs.pop("workers"), executor)
+        spec = resolve_executor(inputs.pop("executor"), inputs.pop("workers"), executor) \
+            if stage(job["kind"]).parallel else parse_executor("local:1")
         ws = Workspace(own.path)
         with make_executor(spec=spec) as ex:
-            ex.check_sees(ws.cache, own.archive_roots(inputs.get("archive")))
-            own.job_runs_on(job["id"], str(spec), ex.dashboard)
+            if stage(job["kind"]).parallel:
+                ex.check_sees(ws.cache, own.archive_roots(inputs.get("archive")))
+                own.job_runs_on(job["id"], str(spec), ex.dashboard)
             ctx = StageContext(ws, ex, jc.progress,
                                {**inputs, "job_id": job["id"]}, lambda: jc.cancelled,
                                jc.update)

@@ -22,7 +22,7 @@ from typing import Callable, Iterable
 import cv2
 import numpy as np
 
-from pipeline.config import setting
+from pipeline.config import ConfigError, setting
 from pipeline.synth_light import Conditions, draw_weather, frame_flags, frame_times
 from pipeline.synth_overlay import camera_overlays
 from pipeline.synth_render import CameraStyle, ViewRenderer
@@ -110,7 +110,8 @@ def camera_specs(cfg: SynthConfig) -> list[CameraSpec]:
     kinds = list(cfg.kinds) if cfg.kinds else allocate_kinds(cfg.cameras)
     unknown = set(kinds + list(cfg.extra_kinds)) - set(KINDS)
     if unknown:
-        raise ValueError(f"unknown camera kinds {sorted(unknown)}; known: {sorted(KINDS)}")
+        raise ConfigError(f"unknown camera kinds {sorted(unknown)}; known: "
+                          + ", ".join(sorted(KINDS)))
     order = rng.permutation(len(kinds))
     ids = sorted(rng.choice(np.arange(1, 40000), size=len(kinds), replace=False))
     specs = [CameraSpec(f"{cam:08d}", kinds[j], i, cfg)
@@ -124,7 +125,7 @@ def camera_specs(cfg: SynthConfig) -> list[CameraSpec]:
     for s in specs:
         if s.kind in PARTNERED:
             if not statics:
-                raise ValueError(f"a {s.kind} camera needs a static camera to copy")
+                raise ConfigError(f"a {s.kind} camera needs a static camera to copy")
             s.partner = statics[0]
     return specs
 

@@ -6,17 +6,18 @@ import signal
 
 import numpy as np
 import pytest
-from distributed import LocalCluster
 
-from curator.cluster import ClusterLost, DaskExecutor
-from curator.executor import ExecutorSpec, make_executor, parse_executor
-from curator.stages.export import ExportConfig
-from curator.stages.registry import run_stage
-from curator.store import Store
-from pipeline.config import ConfigError
-from pipeline.synth import SynthConfig, generate_archive
-from tests.conftest import assert_same_stores
-from trainer.data import load_patches
+distributed = pytest.importorskip("distributed")  # the cluster extra (make installs it)
+
+from curator.cluster import ClusterLost, DaskExecutor  # noqa: E402
+from curator.executor import ExecutorSpec, make_executor, parse_executor  # noqa: E402
+from curator.stages.export import ExportConfig  # noqa: E402
+from curator.stages.registry import run_stage  # noqa: E402
+from curator.store import Store  # noqa: E402
+from pipeline.config import ConfigError  # noqa: E402
+from pipeline.synth import SynthConfig, generate_archive  # noqa: E402
+from tests.conftest import assert_same_stores  # noqa: E402
+from trainer.data import load_patches  # noqa: E402
 
 STAGES = ("ingest", "filter", "cluster", "embed", "views", "register", "places")
 
@@ -76,12 +77,16 @@ def test_dask_cluster_gives_the_local_pools_store(archive, pool, tmp_path):
         _export_hashes(dask, tmp_path / "dask")
 
 
-def _kill_one_worker_after_first(ex: DaskExecutor, killed: list):
+def _kill_a_busy_worker_after_first(ex: DaskExecutor, killed: list):
+    """A progress hook that, once the first unit is in, kills a worker that is running a
+    unit at that moment (the nanny starts a new one)."""
     def progress(results, n):
         for i, r in enumerate(results):
             if i == 0 and not killed:
-                pid = next(iter(ex.client.run(os.getpid).values()))
-                os.kill(pid, signal.SIGKILL)  # the nanny starts a new one
+                busy = [w for w, keys in ex.client.processing().items() if keys]
+                assert busy, "no unit running to interrupt"
+                pid = ex.client.run(os.getpid, workers=busy[:1])[busy[0]]
+                os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
             yield r
     return progress
@@ -94,28 +99,32 @@ def test_a_killed_worker_changes_nothing(archive, pool, tmp_path):
     killed = []
     with make_executor(spec="dask-local:2") as ex:
         store = _pipeline(archive, tmp_path / "killed", ex, stages=STAGES[:4])
-        _pipeline(archive, tmp_path / "killed", ex, _kill_one_worker_after_first(ex, killed),
+        _pipeline(archive, tmp_path / "killed", ex, _kill_a_busy_worker_after_first(ex, killed),
                   stages=("views",))
+        assert killed[0] not in ex.client.run(os.getpid).values()  # a new process took over
     assert killed
     assert_same_stores(pool[1]["views"], store.path, skip=SKIP)
 
 
 def test_scheduler_gone_stops_the_stage_and_a_rerun_resumes(archive, pool, tmp_path):
     (tmp_path / "cut").mkdir()
-    cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                           dashboard_address=":0")
-    spec = parse_executor("dask://" + cluster.scheduler_address.removeprefix("tcp://"))
-    ex = DaskExecutor(spec, window=1)
+    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                       host="127.0.0.1", dashboard_address="127.0.0.1:0")
+    try:
+        spec = parse_executor("dask://" + cluster.scheduler_address.removeprefix("tcp://"))
+        ex = DaskExecutor(spec, window=1)
 
-    def cut(results, n):
-        for i, r in enumerate(results):
-            if i == 0:
-                cluster.close()
-            yield r
-    store = _pipeline(archive, tmp_path / "cut", ex, stages=STAGES[:1])
-    with pytest.raises(ClusterLost, match="rerun the stage"):
-        _pipeline(archive, tmp_path / "cut", ex, cut, stages=("filter",))
-    ex.close()
+        def cut(results, n):
+            for i, r in enumerate(results):
+                if i == 0:
+                    cluster.close()
+                yield r
+        store = _pipeline(archive, tmp_path / "cut", ex, stages=STAGES[:1])
+        with pytest.raises(ClusterLost, match="rerun the stage"):
+            _pipeline(archive, tmp_path / "cut", ex, cut, stages=("filter",))
+        ex.close()
+    finally:
+        cluster.close()
     done = [r for r in store.cameras() if r["status"] != "pending"]
     assert 0 < len(done) < 3  # stopped mid-stage, what arrived is kept
     _pipeline(archive, tmp_path / "cut", make_executor(1), stages=("filter",))
@@ -130,11 +139,22 @@ class _BlindClient:
 
 
 def test_workers_that_cannot_see_the_files_are_refused_before_the_stage(tmp_path):
+    (tmp_path / "archive").mkdir()
     ex = DaskExecutor.__new__(DaskExecutor)
     ex.client = _BlindClient()
-    with pytest.raises(ConfigError, match="10.0.0.7.*shared|storage every worker mounts"):
+    with pytest.raises(ConfigError, match="10.0.0.7 misses .*storage every worker mounts"):
         ex.check_sees(str(tmp_path / "s.cache"), [str(tmp_path / "archive")])
-    assert not [p for p in os.listdir(tmp_path / "s.cache")]  # the probe is gone again
+    assert not os.listdir(tmp_path / "s.cache")  # the probe is gone again
+    with make_executor(spec="dask-local:1") as real:  # a real worker, the probe's own code
+        real.check_sees(str(tmp_path / "s.cache"), [str(tmp_path / "archive")])
+        real.check_sees(str(tmp_path / "s.cache"), [str(tmp_path / "moved")])  # not here
+        os.chmod(tmp_path / "s.cache", 0o500)  # read-only for its owner (units write here)
+        try:
+            if os.geteuid() != 0:  # root writes anyway
+                with pytest.raises(ConfigError, match="read and write"):
+                    real.check_sees(str(tmp_path / "s.cache"), [])
+        finally:
+            os.chmod(tmp_path / "s.cache", 0o700)
 
 
 @pytest.mark.parametrize("text, spec", [
@@ -161,17 +181,25 @@ def test_jobs_choose_an_executor_but_never_a_scheduler_address(archive, tmp_path
     from curator.roots import DataRoots
     store = Store(str(tmp_path / "s.db"))
     roots = DataRoots.of(store, [os.path.dirname(archive)])
-    with pytest.raises(ConfigError, match="cannot name a Dask scheduler"):
-        submit(store, "ingest", roots=roots, archive=archive, executor="dask://evil.example:1")
+    for bad in ("dask://evil.example:1", "dask-local:64"):  # no address, no new cluster
+        with pytest.raises(ConfigError, match="cannot choose"):
+            submit(store, "ingest", roots=roots, archive=archive, executor=bad)
     with pytest.raises(ConfigError, match="executor"):
         submit(store, "ingest", roots=roots, archive=archive, executor="local:0")
-    jid = submit(store, "ingest", roots=roots, archive=archive, executor="dask-local:2")
-    cluster_job = submit(store, "filter", executor="cluster")
+    with pytest.raises(ConfigError, match="takes no executor"):
+        submit(store, "export", roots=roots, executor="local:2")
+    jid = submit(store, "ingest", roots=roots, archive=archive, executor="cluster")
+    local = submit(store, "filter", executor="local", workers=2)
     assert run_worker(store.path, once=True, data_roots=(os.path.dirname(archive),)) == 2
     jobs = {j["id"]: j for j in store.jobs()}
-    assert jobs[jid]["state"] == "done" and jobs[jid]["executor"] == "dask-local:2"
-    assert jobs[cluster_job]["state"] == "failed"  # this worker has no cluster
-    assert "without --executor dask://" in jobs[cluster_job]["message"]
+    assert jobs[jid]["state"] == "failed"  # this worker has no cluster
+    assert "without --executor dask://" in jobs[jid]["message"]
+    assert jobs[local]["state"] == "done" and jobs[local]["executor"] == "local:2"
+    jid = submit(store, "ingest", roots=roots, archive=archive, executor="cluster")
+    assert run_worker(store.path, once=True, data_roots=(os.path.dirname(archive),),
+                      executor="dask-local:2") == 1
+    job = {j["id"]: j for j in store.jobs()}[jid]
+    assert job["state"] == "done" and job["executor"] == "dask-local:2"
 
 
 def test_the_jobs_tab_links_only_well_formed_dashboards(tmp_path):
@@ -184,6 +212,7 @@ def test_the_jobs_tab_links_only_well_formed_dashboards(tmp_path):
     store.job_runs_on(bad, "dask://sched:8786", "javascript:alert(1)")
     sv = type("Sv", (), {"store": store})()
     md = app_jobs.dashboards(sv)
-    assert md == "Watch the cluster (dask://sched:8786): [Dask dashboard](http://sched:8787/status)"
+    assert md == ("Watch the cluster (`dask://sched:8786`): "
+                  "[Dask dashboard](http://sched:8787/status)")
     table = app_jobs.jobs_table(sv)
     assert list(table["runs on"]) == ["dask://sched:8786"] * 2

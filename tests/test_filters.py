@@ -122,6 +122,11 @@ def test_sky_detector_on_real_photographs():
     assert 0.2 < frac < 0.4
     assert mask[:15, :25].all() and mask[:15, -25:].all()  # the sky above the skyline
     assert not mask[50:].any()                              # the lawn below it
+    for side, quality in ((320, 50), (240, 30)):  # small webcam frames, blocky JPEG skies
+        small = cv2.resize(skimage.data.camera(), (side, side), interpolation=cv2.INTER_AREA)
+        small = cv2.imdecode(cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY,
+                                                          quality])[1], 0)
+        assert abs(sky_fraction(small)[0] - frac) < 0.03
     for name in ("gravel", "grass"):
         tex = getattr(skimage.data, name)().astype(np.float32)
         pave = np.clip(200 + (tex - tex.mean()) / 6, 0, 255).astype(np.uint8)

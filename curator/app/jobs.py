@@ -70,8 +70,7 @@ def stage_form(sv: Services, kind: str) -> tuple[str, str, str]:
     if STAGES[kind].parallel:
         inputs += ("\n- `workers`, `executor`: where the units run: empty, the worker's own "
                    "(`worker --executor`; else `workers` local processes); `local:N`; "
-                   "`dask-local:N` (a Dask cluster on the worker's machine); `cluster` (the "
-                   "Dask scheduler the worker was started with)")
+                   "`cluster` (the Dask cluster the worker was started with)")
     about = (f"**{kind}**: {STAGES[kind].about}.\n\n" + (f"Inputs:\n{inputs}\n\n" if inputs
                                                             else "")
              + settings_table(STAGES[kind].config))
@@ -132,7 +131,7 @@ def dashboards(sv: Services, limit: int = 30) -> str:
     links = sorted({(j["dashboard"], j["executor"]) for j in sv.store.jobs(limit)
                     if j["state"] == "running" and j.get("dashboard")
                     and _DASHBOARD.match(j["dashboard"])})
-    return " · ".join(f"Watch the cluster ({on}): [Dask dashboard]({url})"
+    return " · ".join(f"Watch the cluster (`{on.replace('`', '')}`): [Dask dashboard]({url})"
                       for url, on in links)
 
 

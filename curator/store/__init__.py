@@ -138,6 +138,10 @@ class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries
                 migration(db)
                 db.execute(f"PRAGMA user_version={i}")
 
+    def checkpoint(self) -> None:
+        """Move the write-ahead log into the database file (its size is then the store's)."""
+        self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+
     def backup(self, path: str) -> None:
         """A consistent copy of the whole store at `path` (safe while others write)."""
         dst = sqlite3.connect(path)
