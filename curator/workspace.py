@@ -88,7 +88,11 @@ def load_features(path: str) -> Features | None:
         return None
 
 
-def save_features(path: str, f: Features) -> None:
-    """Write features atomically (temporary name, then rename; folder created)."""
-    _atomic_npz(Workspace.ensure(path), xy=f.xy, desc=f.desc.astype(np.float16),
-                size=np.array(f.size))
+def save_features(path: str, f: Features) -> Features:
+    """Write features atomically (temporary name, then rename; folder created) and return
+    them as every later run reads them back (descriptors rounded to float16): the run that
+    computes them must match the same way as a rerun from the cache (matching at float32
+    once and at float16 after a killed worker's rerun gave different views)."""
+    half = f.desc.astype(np.float16)
+    _atomic_npz(Workspace.ensure(path), xy=f.xy, desc=half, size=np.array(f.size))
+    return Features(f.xy, half.astype(np.float32), f.size)

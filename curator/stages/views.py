@@ -26,7 +26,7 @@ from pipeline.viewpoints import (
     typicality,
 )
 
-VERSION = 13  # bump when a code change alters this stage's results
+VERSION = 14  # bump when a code change alters this stage's results
 
 
 @dataclass(frozen=True)
@@ -106,7 +106,7 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
                                   exclude)
             except (ImageError, cv2.error):
                 continue
-            save_features(path, f)
+            f = save_features(path, f)  # as a rerun will read them
         ids.append(image_id)
         feats.append(f)
         desc.append(d)
