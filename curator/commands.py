@@ -12,25 +12,8 @@ import time
 from tqdm import tqdm
 
 from curator.executor import make_executor, parse_executor
-from curator.report import (
-    format_overlay_report,
-    format_places_report,
-    format_report,
-    format_sky_report,
-    format_views_report,
-    overlay_report,
-    places_report,
-    selection_report,
-    selection_sheet,
-    sky_report,
-    views_report,
-)
-from curator.report_conditions import (
-    condition_funnel,
-    format_condition_funnel,
-    format_light_table,
-    light_table,
-)
+from curator.report import selection_sheet
+from curator.report_accuracy import accuracy, format_accuracy
 from curator.report_summary import format_summary, summary, write_html
 from curator.stages.registry import STAGES
 from curator.store import Store
@@ -283,29 +266,14 @@ def cmd_report(a) -> int:
     if a.html:
         write_html(store, out["summary"], a.html)
     if truth:
-        out["accuracy"] = selection_report(store, truth)
-        out["accuracy"]["views"] = views_report(store, truth) if store.views() else None
-        out["accuracy"]["conditions"] = condition_funnel(store, truth) if store.views() \
-            else None
-        out["accuracy"]["light"] = light_table(store, truth) if store.views() else None
-        out["accuracy"]["overlays"] = overlay_report(store, truth)
-        out["accuracy"]["places"] = places_report(store, truth)
-        out["accuracy"]["sky"] = sky_report(store, truth)
+        out["accuracy"] = accuracy(store, truth)
     if a.json:
         print(json.dumps(out, indent=2))
     else:
         print(format_summary(out["summary"]))
         if truth:
-            acc = out["accuracy"]
             print("\naccuracy against " + a.truth)
-            print(format_report(acc))
-            if acc["views"]:
-                print(format_views_report(acc["views"]))
-                print(format_condition_funnel(acc["conditions"]))
-                print(format_light_table(acc["light"]))
-            print(format_overlay_report(acc["overlays"]))
-            print(format_places_report(acc["places"]))
-            print(format_sky_report(acc["sky"]))
+            print(format_accuracy(out["accuracy"]))
     if a.html:
         print(f"html report: {a.html}", file=sys.stderr if a.json else sys.stdout)
     if a.sheet:

@@ -17,9 +17,9 @@ import numpy as np
 from pipeline.config import fingerprint, section, setting
 from pipeline.dynamic import DynamicConfig, dynamic_scores
 from pipeline.imageio import DEFAULT_MAX_PIXELS, ImageError, read_gray, shrink
-from pipeline.sky import SkyConfig, sky_mask
+from pipeline.sky import SkyConfig, sky_masks
 
-STATS_VERSION = 2  # bump when a statistic changes meaning; stored with every row
+STATS_VERSION = 3  # bump when a statistic changes meaning; stored with every row
 
 
 @dataclass(frozen=True)
@@ -126,9 +126,9 @@ def camera_statistics(root: str, images: list[tuple[int, str]], cfg: StatsConfig
     for image_id, rel in images:
         try:
             gray = read_gray(os.path.join(root, rel), cfg.work_long_side, cfg.max_pixels)
-            sky = sky_mask(gray, cfg.sky)  # at the sky's resolution
+            sky, calm = sky_masks(gray, cfg.sky)  # at the sky's resolution
             moving = shrink(gray, cfg.dynamic.long_side)  # dynamic content's
-            sky_there = cv2.resize(sky.astype(np.uint8), (moving.shape[1], moving.shape[0]),
+            sky_there = cv2.resize(calm.astype(np.uint8), (moving.shape[1], moving.shape[0]),
                                    interpolation=cv2.INTER_NEAREST) > 0
             stats = {"lap_var": laplacian_variance(gray), "mean_luma": cv2.mean(gray)[0],
                      "sky_frac": float(sky.mean())}

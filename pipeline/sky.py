@@ -53,12 +53,27 @@ class SkyConfig:
 
 def sky_mask(gray: np.ndarray, cfg: SkyConfig = SkyConfig()) -> np.ndarray:
     """Boolean sky mask of `gray` (uint8, any size) at the detector's small resolution."""
+    return sky_masks(gray, cfg)[0]
+
+
+def sky_masks(gray: np.ndarray, cfg: SkyConfig = SkyConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """(sky, calm) at the detector's small resolution: `sky` as `sky_mask`; `calm`, the same
+    rule without the texture cue, is where motion is no dynamic content (clouds drifting:
+    their textured edges are not sky for f1, but their movement is no traffic for f2)."""
     fine = shrink(gray, cfg.texture_long_side)
     small = cv2.GaussianBlur(shrink(fine, cfg.long_side), (3, 3), 0)
     size = (small.shape[1], small.shape[0])
-    cand = (small > cfg.min_luma) & (_gradient(small) < cfg.max_gradient)
+    smooth = (small > cfg.min_luma) & (_gradient(small) < cfg.max_gradient)
     texture = cv2.resize(_gradient(fine), size, interpolation=cv2.INTER_AREA)
-    cand = (cand & (cv2.blur(texture, (3, 3)) < cfg.max_texture)).astype(np.uint8)
+    plain = cv2.blur(texture, (3, 3)) < cfg.max_texture
+    bright = (small > cfg.min_luma).astype(np.uint8)
+    return _top_regions(smooth & plain, bright, cfg), _top_regions(smooth, bright, cfg)
+
+
+def _top_regions(cand: np.ndarray, bright: np.ndarray, cfg: SkyConfig) -> np.ndarray:
+    """The candidate regions touching the top border, after a closing, grown back into
+    bright cells."""
+    cand = cand.astype(np.uint8)
     if cfg.close_px > 1:
         cand = cv2.morphologyEx(cand, cv2.MORPH_CLOSE, np.ones((cfg.close_px, cfg.close_px),
                                                                np.uint8))
@@ -69,7 +84,6 @@ def sky_mask(gray: np.ndarray, cfg: SkyConfig = SkyConfig()) -> np.ndarray:
     sky = np.isin(labels, top[top > 0]).astype(np.uint8)
     # The gradient stencils and the blur miss the cells along the skyline (the detector
     # found 0.045 less sky than the truth per frame, median): grow back into bright cells.
-    bright = (small > cfg.min_luma).astype(np.uint8)
     for _ in range(cfg.grow_cells):
         sky = cv2.dilate(sky, np.ones((3, 3), np.uint8)) & bright
     return sky.astype(bool)

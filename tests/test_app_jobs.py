@@ -61,7 +61,7 @@ def test_stage_forms_come_from_the_registry(sv):
     assert json.loads(inputs)["overwrite"] is False  # nothing destructive by default
     assert "| `detector.base_scale` |" in about and "hessian, sampling" in about
     _, inputs, _ = h.stage_form(sv, "filter")
-    assert json.loads(inputs) == {"workers": 1, "rethreshold": False}
+    assert json.loads(inputs) == {"workers": 1, "executor": "", "rethreshold": False}
 
 
 def _short_training(train_file: str) -> str:

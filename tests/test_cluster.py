@@ -3,6 +3,8 @@ a scheduler that goes away, and workers that cannot see the files."""
 import hashlib
 import os
 import signal
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -77,19 +79,21 @@ def test_dask_cluster_gives_the_local_pools_store(archive, pool, tmp_path):
         _export_hashes(dask, tmp_path / "dask")
 
 
-def _kill_a_busy_worker_after_first(ex: DaskExecutor, killed: list):
-    """A progress hook that, once the first unit is in, kills a worker that is running a
-    unit at that moment (the nanny starts a new one)."""
-    def progress(results, n):
-        for i, r in enumerate(results):
-            if i == 0 and not killed:
-                busy = [w for w, keys in ex.client.processing().items() if keys]
-                assert busy, "no unit running to interrupt"
+def _kill_a_busy_worker(ex: DaskExecutor, killed: list) -> threading.Thread:
+    """Beside the stage: as soon as a worker runs a unit, SIGKILL its process (the nanny
+    starts a new one)."""
+    def watch():
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not killed:
+            busy = [w for w, keys in ex.client.processing().items() if keys]
+            if busy:
                 pid = ex.client.run(os.getpid, workers=busy[:1])[busy[0]]
                 os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
-            yield r
-    return progress
+            time.sleep(0.05)
+    thread = threading.Thread(target=watch, daemon=True)
+    thread.start()
+    return thread
 
 
 def test_a_killed_worker_changes_nothing(archive, pool, tmp_path):
@@ -99,9 +103,10 @@ def test_a_killed_worker_changes_nothing(archive, pool, tmp_path):
     killed = []
     with make_executor(spec="dask-local:2") as ex:
         store = _pipeline(archive, tmp_path / "killed", ex, stages=STAGES[:4])
-        _pipeline(archive, tmp_path / "killed", ex, _kill_a_busy_worker_after_first(ex, killed),
-                  stages=("views",))
-        assert killed[0] not in ex.client.run(os.getpid).values()  # a new process took over
+        watcher = _kill_a_busy_worker(ex, killed)
+        _pipeline(archive, tmp_path / "killed", ex, stages=("views",))
+        watcher.join()
+        assert killed and killed[0] not in ex.client.run(os.getpid).values()  # a new one
     assert killed
     assert_same_stores(pool[1]["views"], store.path, skip=SKIP)
 
@@ -142,7 +147,7 @@ def test_workers_that_cannot_see_the_files_are_refused_before_the_stage(tmp_path
     (tmp_path / "archive").mkdir()
     ex = DaskExecutor.__new__(DaskExecutor)
     ex.client = _BlindClient()
-    with pytest.raises(ConfigError, match="10.0.0.7 misses .*storage every worker mounts"):
+    with pytest.raises(ConfigError, match="10.0.0.7:4001 misses .*storage every worker mounts"):
         ex.check_sees(str(tmp_path / "s.cache"), [str(tmp_path / "archive")])
     assert not os.listdir(tmp_path / "s.cache")  # the probe is gone again
     with make_executor(spec="dask-local:1") as real:  # a real worker, the probe's own code

@@ -33,11 +33,10 @@ class PipelineQueries:
                  r.mtime_ns, r.sha1, r.error) for r in records]
         with self.write() as db:
             # A changed file invalidates what was measured on it.
-            db.conn.executemany("DELETE FROM image_verdicts WHERE image_id IN (SELECT id FROM "
-                                "images "
-                           "WHERE camera_id = ? AND path = ?)", [(camera_id, r[1]) for r in rows])
-            db.conn.executemany("DELETE FROM image_stats WHERE image_id IN (SELECT id FROM images "
-                           "WHERE camera_id = ? AND path = ?)", [(camera_id, r[1]) for r in rows])
+            keys = [(camera_id, r[1]) for r in rows]
+            for table in ("image_verdicts", "image_stats"):
+                db.conn.executemany(f"DELETE FROM {table} WHERE image_id IN (SELECT id FROM "
+                                    "images WHERE camera_id = ? AND path = ?)", keys)
             db.conn.executemany(
                 "INSERT INTO images (camera_id, path, taken_at, width, height, format, bytes, "
                 "mtime_ns, sha1, error) VALUES (?,?,?,?,?,?,?,?,?,?) "
@@ -71,10 +70,9 @@ class PipelineQueries:
         return self._rows("SELECT * FROM cameras WHERE status = ? ORDER BY id", (status,))
 
     def archive_roots(self, extra: str | None = None) -> list[str]:
-        """The archive folders the store's cameras come from (plus `extra`, a folder about
-        to be ingested), absolute and sorted: what a stage's workers must be able to read."""
-        roots = {os.path.dirname(r["root"]) for r in
-                 self._rows("SELECT DISTINCT root FROM cameras")}
+        """The folders the store's cameras (and `extra`, about to be ingested) lie in,
+        absolute: what a stage's workers must be able to read."""
+        roots = [os.path.dirname(r["root"]) for r in self._rows("SELECT root FROM cameras")]
         return sorted({os.path.abspath(p) for p in (*roots, extra) if p})
 
     def camera_images(self, camera_id: str) -> list[dict]:
