@@ -240,11 +240,15 @@ def stderr(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def engine_overhead(base, stage: str, unit: str, count, tmp: str, bench: str) -> list[Figure]:
+def engine_overhead(base, stage: str, unit: str, count, tmp: str, bench: str,
+                    repeats: int = 3) -> list[Figure]:
     """`stage` on copies of `base` with the local pool and a Dask LocalCluster of the same
     size (2 workers each), both started and warmed up before the clock: the engine's own
-    cost per unit. Skipped, and said so, without the cluster extra."""
+    cost per unit. The two alternate (which goes first swaps each round, a pause between:
+    a cluster's processes take seconds to go) and each keeps its median of `repeats` runs.
+    Skipped, and said so, without the cluster extra."""
     import importlib.util
+    import statistics
     import time
 
     from curator.executor import make_executor
@@ -253,26 +257,27 @@ def engine_overhead(base, stage: str, unit: str, count, tmp: str, bench: str) ->
     if importlib.util.find_spec("distributed") is None:
         print(f"{stage} stage on dask-local:2: skipped (pip install 'amos-curator[cluster]')")
         return []
-    times = {}
-    for spec in ("local:2", "dask-local:2"):
-        t0 = time.perf_counter()
-        with make_executor(spec=spec) as ex:
-            # every worker up with the stage's modules imported (what the first unit pays)
-            list(ex.map(_import, [f"curator.stages.{stage}"] * 2 * ex.workers))
-            start = time.perf_counter() - t0
-            path = os.path.join(tmp, f"{stage}-{spec.replace(':', '-')}.db")
-            base.backup(path)
-            store = Store(path)
-            t0 = time.perf_counter()
-            run_stage(store, stage, executor=ex)
-            times[spec] = time.perf_counter() - t0
-        n = count(store)
-        print(f"{stage} stage on {spec:12s} {n / times[spec]:7.1f} {unit}/s ({n} in "
-              f"{times[spec]:.2f} s, executor started in {start:.2f} s before)")
-    ratio = times["dask-local:2"] / times["local:2"]
-    return [Figure(bench, f"{stage} stage on dask-local:2", n / times["dask-local:2"],
-                   f"{unit}/s", f"local:2 {n / times['local:2']:.1f} {unit}/s, same run",
-                   ratio, "ratio <= 1.15")]
+    specs, times, n = ["local:2", "dask-local:2"], {}, 0
+    for rnd in range(repeats):
+        for spec in specs if rnd % 2 == 0 else specs[::-1]:
+            with make_executor(spec=spec) as ex:
+                # every worker up with the stage's modules imported (what a first unit pays)
+                list(ex.map(_import, [f"curator.stages.{stage}"] * 2 * ex.workers))
+                path = os.path.join(tmp, f"{stage}-{spec.replace(':', '-')}-{rnd}.db")
+                base.backup(path)
+                store = Store(path)
+                t0 = time.perf_counter()
+                run_stage(store, stage, executor=ex)
+                times.setdefault(spec, []).append(time.perf_counter() - t0)
+            n = count(store)
+            time.sleep(3)
+    med = {spec: statistics.median(t) for spec, t in times.items()}
+    for spec in specs:
+        print(f"{stage} stage on {spec:12s} {n / med[spec]:7.1f} {unit}/s ({n} in "
+              f"{med[spec]:.2f} s, median of {repeats}, alternating)")
+    return [Figure(bench, f"{stage} stage on dask-local:2", n / med["dask-local:2"],
+                   f"{unit}/s", f"local:2 {n / med['local:2']:.1f} {unit}/s, same run",
+                   med["dask-local:2"] / med["local:2"], "ratio <= 1.15")]
 
 
 def _import(module: str) -> None:
