@@ -269,10 +269,15 @@ def run(quick: bool = False, max_images: int | None = None) -> list[Figure]:
     per_x10 = math.log10(AMOS["images"] / last["images"])
     size_tb = (last["bytes_per_million"] + AMOS["large_share"] * last["kept_bytes_per_million"]
                ) * AMOS["images"] / 1e6 / 1e12
+    # the grid pages through views, not images: read it where the stores had AMOS's views
+    views = AMOS["cameras"] * AMOS["large_share"] * AMOS["views_per_kept"]
+    grid = float(np.exp(np.interp(np.log(views), [np.log(max(r["views"], 1)) for r in results],
+                                  [np.log(r["grid_deep_ms"]) for r in results])))
     print(f"store at {AMOS['images']:.0e} images: {size_tb:.2f} TB; report "
-          f"{_hours(last['report_s'] * grow['report_s'] ** per_x10)}, Views grid page "
-          f"{last['grid_deep_ms'] * grow['grid_deep_ms'] ** per_x10:.0f} ms (from "
-          f"{last['images']:.0e} images at the measured growth per x10)")
+          f"{_hours(last['report_s'] * grow['report_s'] ** per_x10)} (from "
+          f"{last['images']:.0e} images at the measured growth per x10); Views grid page "
+          f"{grid:.0f} ms at AMOS's ~{views:.0f} views (interpolated between the stores' "
+          "view counts; clamped at the ends)")
     dominant = max(plan, key=lambda p: p[1])
     bound = [p[0] for p in plan if p[2] > p[1] / WORKERS[-1]]
     print(f"dominant stage: {dominant[0]}; writer-bound on {WORKERS[-1]} workers: "
