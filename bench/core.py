@@ -273,10 +273,10 @@ def engine_overhead(base, stage: str, unit: str, count, tmp: str, bench: str,
             time.sleep(3)
     med = {spec: statistics.median(t) for spec, t in times.items()}
     for spec in specs:
-        print(f"{stage} stage on {spec:12s} {n / med[spec]:7.1f} {unit}/s ({n} in "
+        print(f"{stage} stage on {spec:12s} {n / med[spec]:7.3g} {unit}/s ({n} in "
               f"{med[spec]:.2f} s, median of {repeats}, alternating)")
     return [Figure(bench, f"{stage} stage on dask-local:2", n / med["dask-local:2"],
-                   f"{unit}/s", f"local:2 {n / med['local:2']:.1f} {unit}/s, same run",
+                   f"{unit}/s", f"local:2 {n / med['local:2']:.3g} {unit}/s, same run",
                    med["dask-local:2"] / med["local:2"], "ratio <= 1.15")]
 
 
