@@ -53,20 +53,15 @@ def _dask():
     return distributed
 
 
-def _worker_setup() -> None:
-    """Every worker process: one OpenCV / torch thread (the cluster's parallelism is its
-    processes), as on the local pool."""
-    _one_thread()
-
-
 class _OneThread(WorkerPlugin):
-    """A Dask worker plugin: `_worker_setup` on every worker, restarted ones included."""
+    """A Dask worker plugin: one OpenCV / torch thread in every worker process, restarted
+    ones included (the cluster's parallelism is its processes, as on the local pool)."""
 
     name = "amos-curator-one-thread"
 
     def setup(self, worker) -> None:
         """Called by Dask on every worker that joins."""
-        _worker_setup()
+        _one_thread()
 
 
 def _sees(probe: str, token: str, reads: list[str]) -> list[str]:

@@ -157,17 +157,19 @@ def execute(store: Store, job: dict, roots: DataRoots | None = None,
         params = dict(job["params"])
         cfg, inputs = check_job(job["kind"], params.pop("config", {}), params,
                                 roots or DataRoots.of(own))
-        spec = resolve_executor(inputs.pop("executor"), inputs.pop("workers"), executor) \
-            if stage(job["kind"]).parallel else parse_executor("local:1")
+        st = stage(job["kind"])
+        chosen, workers = inputs.pop("executor"), inputs.pop("workers")
+        spec = resolve_executor(chosen, workers, executor) if st.parallel \
+            else parse_executor("local:1")  # export and training run in the worker itself
         ws = Workspace(own.path)
         with make_executor(spec=spec) as ex:
-            if stage(job["kind"]).parallel:
+            if st.parallel:
                 ex.check_sees(ws.cache, own.archive_roots(inputs.get("archive")))
                 own.job_runs_on(job["id"], str(spec), ex.dashboard)
             ctx = StageContext(ws, ex, jc.progress,
                                {**inputs, "job_id": job["id"]}, lambda: jc.cancelled,
                                jc.update)
-            result = stage(job["kind"]).run(own, cfg, ctx).record()
+            result = st.run(own, cfg, ctx).record()
         state, message = "done", "done"
     except Fenced:
         log.warning("job %s: taken over by another worker; this worker stops it", job["id"])
