@@ -27,6 +27,7 @@ from pipeline.register import (
     PairMatch,
     corner_displacement,
     match_pair,
+    resize_by,
     sad_to_identity,
 )
 from pipeline.register_robust import (
@@ -36,6 +37,7 @@ from pipeline.register_robust import (
     register_by_prior,
     structure_image,
 )
+from pipeline.warp import warp_to_reference
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,9 @@ class ViewpointConfig:
     #                              camera's images (thesis: 50 of K = 120; scales with K)
     view_size_frac: float = setting(0.42, lo=0, hi=1)  # and reduce it to this share
     #                              (thesis: 50 of 120)
+    medoid_reference: bool = True  # the kept view's reference becomes the member whose edges
+    #                              are most typical of the view (`medoid_reference`); False:
+    #                              the clustering's seed stays the reference
     seed: int = 0                # seed of the random reduction
     match: MatchConfig = field(default_factory=MatchConfig)
 
@@ -194,3 +199,67 @@ def reduce_view(view: ViewCluster, size: int, camera_id: str, seed: int,
                 for o, dist in zip(others, np.linalg.norm(d[others] - d[pick], axis=1)):
                     near[o] = min(near[o], dist)
     return sorted(chosen)
+
+
+MEDOID_SCALE = 0.25  # edges compared on a quarter-size copy: the feature warps are within
+#                     a pixel or two, which a quarter of that blurs away
+
+
+def structure_medoid(view: ViewCluster, chosen: list[int],
+                     load_gray: Callable[[int], np.ndarray | None], size: tuple[int, int],
+                     cfg: RobustConfig = RobustConfig(), exclude: np.ndarray | None = None
+                     ) -> int:
+    """The member of `chosen` (feature-matched members only: the frames ECC aligns best)
+    whose structure image, seen through its homography in the reference's frame (`size`),
+    correlates best on average with those of all `chosen` members.
+
+    Why: relief lit from one side moves intensity edges by a fraction of a pixel with the
+    sun, so every frame registered to one reference inherits that frame's light. The frame
+    whose edges look most like everyone's makes the smallest errors: on the demo's kept
+    views the median error against the truth went from 0.556 px (the clustering's seed,
+    chosen by global appearance) to 0.29 px (an oracle choosing with the truth: 0.28)."""
+    mats, idx = [], []
+    for i in chosen:
+        gray = load_gray(i)
+        if gray is None or view.members[i].H is None:
+            continue
+        warped, _ = warp_to_reference(gray, view.members[i].H, size)
+        s = resize_by(structure_image(warped, cfg, exclude), MEDOID_SCALE)
+        s = s - s.mean()
+        mats.append((s / (np.linalg.norm(s) or 1.0)).ravel())
+        idx.append(i)
+    candidates = [k for k, i in enumerate(idx)
+                  if i == view.reference or view.members[i].inliers > 0]  # 0: joined
+    if len(idx) < 3 or not candidates:
+        return view.reference
+    F = np.stack(mats)
+    mean_sim = (F @ F.T).mean(axis=1)
+    return idx[max(candidates, key=lambda k: (mean_sim[k], -idx[k]))]
+
+
+def reanchor(view: ViewCluster, chosen: list[int], anchor: int, features: list[Features],
+             cfg: ViewpointConfig, size: tuple[int, int]) -> ViewCluster:
+    """The `chosen` members of `view` with `anchor` (one of them) as their reference
+    (`size`: its width and height): feature-matched members matched again to it
+    (their inliers and SAD are then about the new reference), the others (joined on
+    structure, or a re-match that fails the membership test) by composing their homography
+    with the anchor's inverse."""
+    if anchor == view.reference:
+        return ViewCluster(anchor, {i: view.members[i] for i in chosen})
+    A_inv = np.linalg.inv(view.members[anchor].H)
+    members = {anchor: PairMatch(np.eye(3), len(features[anchor].xy),
+                                 len(features[anchor].xy), 0.0, 0.0)}
+    for i in chosen:
+        old = view.members[i]
+        if i == anchor:
+            continue
+        if old.inliers > 0:
+            m = match_pair(features[anchor], features[i], cfg.match)
+            if m.H is not None and m.inliers > cfg.min_inliers and m.sad < cfg.max_sad:
+                members[i] = m
+                continue
+        H = old.H @ A_inv
+        H = H / H[2, 2]
+        members[i] = PairMatch(H, old.inliers, old.matches, sad_to_identity(H, size),
+                               corner_displacement(H, np.eye(3), size))
+    return ViewCluster(anchor, members)

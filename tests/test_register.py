@@ -164,3 +164,33 @@ def test_reduction_by_illumination_level_keeps_dusk_the_descriptor_does_not_see(
     by_level = reduce_view(v, 24, "00000001", 0, desc, grey)
     assert len(by_level) == 24 and (dusk | dark) <= set(by_level)
     assert not dusk <= set(reduce_view(v, 24, "00000001", 0, desc))
+
+
+def test_the_reference_becomes_the_frame_with_the_most_typical_edges():
+    """A view whose clustering seed is lit unlike the others (here: a stripe of strong edges
+    no other frame has) is re-anchored on a typical frame; every homography then maps the
+    new reference to its image, and a joined frame (matched on structure, no inliers) is
+    never chosen however typical it looks."""
+    from pipeline.register import PairMatch
+    from pipeline.viewpoints import ViewpointConfig, reanchor, structure_medoid
+    base = scene(3)
+    shifts = [(0, 0), (2.0, -1.0), (-1.5, 2.5), (3.0, 1.0), (-2.0, -2.0), (1.0, 3.0)]
+    Hs = [np.array([[1, 0, dx], [0, 1, dy], [0, 0, 1]], float) for dx, dy in shifts]
+    frames = [shifted(base, H) for H in Hs]
+    odd = frames[0].copy()
+    odd[100:380:8, :] = 255  # the seed: edges of a light nobody else saw
+    frames[0] = odd
+    feats = [sift_features(f) for f in frames]
+    members = {0: PairMatch(np.eye(3), 500, 500, 0.0, 0.0)}
+    for i in range(1, 6):  # what the clustering stored: seed -> image
+        members[i] = PairMatch(Hs[i], 0 if i == 5 else 300, 400, 0.0, 0.0)
+    view = ViewCluster(0, members)
+    size = (base.shape[1], base.shape[0])
+    anchor = structure_medoid(view, list(range(6)), lambda i: frames[i], size)
+    assert anchor not in (0, 5)
+    moved = reanchor(view, list(range(6)), anchor, feats, ViewpointConfig(), size)
+    assert moved.reference == anchor and np.allclose(moved.members[anchor].H, np.eye(3))
+    for i in range(6):  # anchor -> image i, matched again or composed
+        truth = Hs[i] @ np.linalg.inv(Hs[anchor])
+        assert corner_displacement(moved.members[i].H, truth, size) < 0.5, i
+    assert moved.members[5].inliers == 0  # the joined frame was composed, not matched

@@ -22,11 +22,13 @@ from pipeline.viewpoints import (
     ViewpointConfig,
     greedy_viewpoints,
     join_by_prior,
+    reanchor,
     reduce_view,
+    structure_medoid,
     typicality,
 )
 
-VERSION = 14  # bump when a code change alters this stage's results
+VERSION = 15  # bump when a code change alters this stage's results
 
 
 @dataclass(frozen=True)
@@ -127,14 +129,21 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
         if len(cl.members) == 1:
             continue  # singletons (fog, rain, night) are counted, not stored
         keep = rank == 0 and len(cl.members) > min_size
+        found = len(cl.members)
         means, details = _light(paths, cl.members) if keep else (None, None)
         chosen = reduce_view(cl, size, camera_id, cfg.viewpoints.seed, np.array(desc),
                              _fill(means, cl.members)) if keep else sorted(cl.members)
+        if keep and cfg.viewpoints.medoid_reference:
+            ref = load(cl.reference)
+            if ref is not None:
+                shape = (ref.shape[1], ref.shape[0])
+                anchor = structure_medoid(cl, chosen, load, shape, cfg.robust, exclude)
+                cl = reanchor(cl, chosen, anchor, feats, cfg.viewpoints, shape)
         reason = None if keep else (
-            f"not the largest view of its camera ({len(cl.members)} images)" if rank else
-            f"only {len(cl.members)} images (needs more than {min_size})")
+            f"not the largest view of its camera ({found} images)" if rank else
+            f"only {found} images (needs more than {min_size})")
         views.append({"reference_image_id": ids[cl.reference], "status": "auto" if keep
-                      else "dropped", "reason": reason, "n_found": len(cl.members),
+                      else "dropped", "reason": reason, "n_found": found,
                       "n_images": len(chosen), "members": [
                           {"image_id": ids[i], "H_initial": cl.members[i].H,
                            "inliers": cl.members[i].inliers, "sad": cl.members[i].sad,
