@@ -45,8 +45,8 @@ def mix_lines(counts: dict) -> str:
             f"  patches by light ({' / '.join(LIGHT)}): "
             f"train {_shares(counts['train_patches_by_light'])}, "
             f"test {_shares(counts['test_patches_by_light'])}\n"
-            f"  median NCC of corresponding patches (64 x 64 centre, first image against the "
-            f"others): train {_fmt(counts['train_median_ncc'])}, "
+            f"  median NCC of corresponding patches (64 x 64 centre, all pairs of a set's first "
+            f"10 images): train {_fmt(counts['train_median_ncc'])}, "
             f"test {_fmt(counts['test_median_ncc'])}")
 
 
