@@ -135,28 +135,28 @@ def draw_points(ref: np.ndarray, points: np.ndarray, colour=(0, 200, 255)) -> np
     return img
 
 
-def median_ncc(sets: np.ndarray, mask: np.ndarray, crop: int = 64, max_sets: int = 2000,
-               images: int = 10) -> float | None:
+def median_ncc(sets: np.ndarray, mask: np.ndarray, crop: int = 64, images: int = 10,
+               chunk: int = 1000) -> float | None:
     """Median normalised cross-correlation between corresponding patches: per set, every
     pair of its first `images` images (the pairs the AMOS Patches test scores), on the
-    central `crop` x `crop` window (what a descriptor sees); `max_sets` sets evenly spaced
-    through the file (every view has its share, deterministically). Close to 1 when
-    corresponding patches differ by little more than a gain and an offset — which per-patch
-    normalisation undoes, so raw pixels match them as well as any descriptor. All pairs, not
-    the first image against the others: the first image is the view's reference, chosen as
-    its most typical frame, so it is more like each other image than they are to each other."""
-    if len(sets) > max_sets:
-        pick = np.linspace(0, len(sets) - 1, max_sets).round().astype(int)
-        sets, mask = sets[pick], mask[pick]
+    central `crop` x `crop` window (what a descriptor sees), over every set of the file
+    (`chunk` sets at a time, so memory stays bounded). Close to 1 when corresponding patches
+    differ by little more than a gain and an offset — which per-patch normalisation undoes,
+    so raw pixels match them as well as any descriptor. All pairs, not the first image
+    against the others: the first image is the view's reference, chosen as its most typical
+    frame, so it is more like each other image than they are to each other."""
     sets, mask = sets[:, :images], mask[:, :images]
     if sets.shape[1] < 2 or not len(sets):
         return None
     o = (sets.shape[-1] - crop) // 2
-    x = sets[:, :, o:o + crop, o:o + crop].reshape(len(sets), sets.shape[1], -1)
-    x = x.astype(np.float32)
-    x -= x.mean(axis=2, keepdims=True)
-    x /= np.linalg.norm(x, axis=2, keepdims=True) + 1e-6
     a, b = np.triu_indices(sets.shape[1], 1)
-    ncc = np.einsum("nik,nik->ni", x[:, a], x[:, b])  # (n, pairs)
-    ok = mask[:, a] & mask[:, b]
-    return float(np.median(ncc[ok])) if ok.any() else None
+    values = []
+    for start in range(0, len(sets), chunk):
+        part = sets[start:start + chunk, :, o:o + crop, o:o + crop]
+        x = part.reshape(len(part), sets.shape[1], -1).astype(np.float32)
+        x -= x.mean(axis=2, keepdims=True)
+        x /= np.linalg.norm(x, axis=2, keepdims=True) + 1e-6
+        ncc = (x @ x.transpose(0, 2, 1))[:, a, b]  # (n, pairs), from each set's Gram matrix
+        values.append(ncc[mask[start:start + chunk][:, a] & mask[start:start + chunk][:, b]])
+    values = np.concatenate(values)
+    return float(np.median(values)) if len(values) else None

@@ -122,6 +122,18 @@ def lamp_irradiance(lamps, horizon: int, world: np.ndarray, normal: np.ndarray) 
     return out
 
 
+def sky_colours(weather: str, light: FrameLight) -> tuple[np.ndarray, np.ndarray]:
+    """(zenith, horizon) radiance of the sky (BGR, before the exposure): blue by day, orange
+    near the horizon at dusk, grey and bright under cloud."""
+    day = light.day
+    zenith = np.float32([0.95, 0.72, 0.50]) * day + np.float32([0.10, 0.04, 0.02]) * (1 - day)
+    horizon = np.float32([0.98, 0.90, 0.82]) * day + np.float32([0.12, 0.07, 0.05]) * (1 - day)
+    horizon = horizon + np.float32([-0.4, 0.0, 0.25]) * light.warm  # orange at dusk (BGR)
+    if weather in ("overcast", "rain", "snow", "fog"):
+        zenith = horizon = np.float32([0.80, 0.79, 0.77]) * (0.1 + 0.9 * day)
+    return zenith, horizon
+
+
 def sky_light(weather: str, light: FrameLight, grad: np.ndarray, sky: np.ndarray,
               clouds: np.ndarray) -> np.ndarray:
     """Sky pixels (zero elsewhere) of the top rows: a zenith-to-horizon gradient (`grad`,
@@ -129,11 +141,7 @@ def sky_light(weather: str, light: FrameLight, grad: np.ndarray, sky: np.ndarray
     clouds where the noise `clouds` (rows, W) exceeds the weather's coverage; `sky` (rows,
     W) is 1 on sky pixels."""
     day, gain = light.day, light.gain
-    zenith = np.float32([0.95, 0.72, 0.50]) * day + np.float32([0.10, 0.04, 0.02]) * (1 - day)
-    horizon = np.float32([0.98, 0.90, 0.82]) * day + np.float32([0.12, 0.07, 0.05]) * (1 - day)
-    horizon = horizon + np.float32([-0.4, 0.0, 0.25]) * light.warm  # orange at dusk (BGR)
-    if weather in ("overcast", "rain", "snow", "fog"):
-        zenith = horizon = np.float32([0.80, 0.79, 0.77]) * (0.1 + 0.9 * day)
+    zenith, horizon = sky_colours(weather, light)
     base = (zenith * (1 - grad) + horizon * grad) * min(gain, 1.2)      # (rows, 1, 3)
     cloud = np.float32([0.93, 0.93, 0.93]) * (0.08 + 0.92 * day) * min(gain, 1.2)
     coverage = {"clear": 0.35, "overcast": 0.9}.get(weather, 0.6)

@@ -1,7 +1,7 @@
 """Rendering frames of a synthetic webcam from a scene seen from one viewpoint: the light of
 the hour, month and weather (`pipeline.synth_light`: sun and sky ambient, relief shading and
 cast shadows of relief, setbacks, trees and the row across the street, street lamps at
-night), seasonal foliage, rain that wets the ground into a blurred mirror of what stands
+night), window glass mirroring the sky by day, seasonal foliage, rain that wets the ground into a blurred mirror of what stands
 above it, snow settling on horizontal surfaces and ledges, haze and fog, moving content
 (`pipeline.synth_moving`) and camera defects (blur, sensor noise), so corresponding patches
 change in more than gain and offset."""
@@ -19,6 +19,7 @@ from pipeline.synth_light import (
     frame_light,
     lamp_irradiance,
     relief_light,
+    sky_colours,
     sky_light,
 )
 from pipeline.synth_moving import draw_car, draw_water
@@ -35,6 +36,10 @@ from pipeline.synth_scene import (
     Scene,
     value_noise,
 )
+
+# Share of the sky a window pane mirrors: glass reflects ~5 % face-on and far more at the
+# oblique angles a street camera sees upper floors from; panes differ by their tilt.
+GLASS_MIN, GLASS_SPAN = 0.15, 0.45
 
 
 @dataclass(frozen=True)
@@ -83,6 +88,10 @@ class ViewRenderer:
         self.sky = material == SKY
         self.sky_f = self.sky.astype(np.float32)
         self.window = material == WINDOW
+        # how much of the sky each pane mirrors (Fresnel at the street's oblique view, and
+        # panes tilted a little differently): one draw per window, from its phase
+        self.glass = np.where(self.window, GLASS_MIN + GLASS_SPAN * (
+            (self.phase * 97.13) % 1.0), 0.0).astype(np.float32)
         self.water = material == WATER
         self.road = (material == ROAD).astype(np.float32)
         horiz = np.isin(material, (ROOF, GROUND, VEGETATION, ROAD, WATER)).astype(np.float32)
@@ -153,6 +162,9 @@ class ViewRenderer:
         """One frame (H, W, 3) BGR uint8 in the view's canonical frame."""
         L = frame_light(cond, style.facing_deg, style.gain)
         img = self._lit(cond, style, L, rng)
+        if L.day > 0:  # glass mirrors the sky: dark beside a sunlit wall, bright under cloud
+            _, horizon = sky_colours(cond.weather, L)
+            img[self.window] += self.glass[self.window, None] * horizon * min(L.gain, 1.2)
         if self.sky_rows:
             # Sky albedo is zero, so the sky is added rather than blended in.
             rows = self.sky_rows

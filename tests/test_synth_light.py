@@ -66,3 +66,32 @@ def test_two_hours_of_one_static_scene_differ_non_affinely():
             if p.std() > 3 and q.std() > 3:
                 nccs.append(np.corrcoef(p, q)[0, 1])
     assert len(nccs) > 50 and np.median(nccs) < 0.9
+
+
+def test_window_glass_mirrors_the_sky_so_panes_and_walls_change_apart(monkeypatch):
+    """By day a pane adds the sky it mirrors to the little light its glass scatters: beside
+    a sunlit white wall it is darker than the wall, under an overcast sky brighter — the
+    pane-to-wall contrast changes with the weather, not only the exposure (without the
+    mirror it stays put); panes differ from each other."""
+    import pipeline.synth_render as render
+
+    def pane_to_wall(weather):
+        rng = np.random.default_rng(5)
+        m = (int(W * 0.15), int(H * 0.15))
+        scene = build_scene(rng, H + 2 * m[1], W + 2 * m[0], horizon_frac=0.55,
+                            building_frac=1.6, trees=0, layout="white")
+        view = ViewRenderer(scene, np.array([[1, 0, m[0]], [0, 1, m[1]], [0, 0, 1.0]]),
+                            (W, H), rng)
+        wall = (view.vert > 0) & ~view.window & (view.up > 0)
+        img = view.render(Conditions(12.0, 6, weather), CameraStyle(noise_sigma=0.0),
+                          np.random.default_rng(0))
+        grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
+        panes = grey[view.window]
+        return np.median(panes) / np.median(grey[wall]), np.ptp(np.percentile(panes, [10, 90]))
+
+    (clear, _), (overcast, spread) = pane_to_wall("clear"), pane_to_wall("overcast")
+    assert clear < 1 < overcast and spread > 40
+    monkeypatch.setattr(render, "GLASS_MIN", 0.0)
+    monkeypatch.setattr(render, "GLASS_SPAN", 0.0)
+    (clear, _), (overcast, _) = pane_to_wall("clear"), pane_to_wall("overcast")
+    assert overcast == pytest.approx(clear, rel=0.15)
