@@ -118,8 +118,11 @@ def views_report(store: Store, truth: dict | None = None) -> dict:
     return rep
 
 
-def _registration_errors(store: Store, v, timgs: dict) -> tuple[float, list, list]:
-    """(purity, feature-warp errors, refined errors) of one registered view vs the truth."""
+def _registration_errors(store: Store, v, timgs: dict) -> tuple[float, list, list, list]:
+    """(purity, feature-warp errors, refined errors, refined errors of every two members)
+    of one registered view vs the truth. The first three are about (reference, member)
+    pairs; the last about every pair of members, which is what a patch set's
+    correspondences rest on whichever frame is the reference."""
     members = [m for m in store.view_members(v.id) if m.status == "ok"]
     labels = [timgs[m.path]["view"] for m in members]
     major = max(set(labels), key=labels.count)
@@ -132,17 +135,24 @@ def _registration_errors(store: Store, v, timgs: dict) -> tuple[float, list, lis
         H_true = np.array(timgs[m.path]["H"]) @ np.linalg.inv(H_ref)
         init.append(corner_displacement(m.H_initial, H_true, ref.size))
         refined.append(corner_displacement(m.H_refined, H_true, ref.size))
-    return labels.count(major) / len(labels), init, refined
+    same = [m for m in members if timgs[m.path]["view"] == major]
+    Hs = [np.asarray(m.H_refined) for m in same]
+    Ts = [np.array(timgs[m.path]["H"]) for m in same]
+    pairwise = [corner_displacement(Hs[b] @ np.linalg.inv(Hs[a]), Ts[b] @ np.linalg.inv(Ts[a]),
+                                    ref.size)
+                for a in range(len(same)) for b in range(a + 1, len(same))]
+    return labels.count(major) / len(labels), init, refined, pairwise
 
 
 def _accuracy(store: Store, registered: list, views: list, tcams: dict) -> dict:
     """Purity of the views and registration error of their homographies against truth."""
-    purity, err_init, err_ref, per_view = [], [], [], []
+    purity, err_init, err_ref, err_pairs, per_view = [], [], [], [], []
     for v in registered:
-        p, init, errs = _registration_errors(store, v, tcams[v.camera_id]["images"])
+        p, init, errs, pairs = _registration_errors(store, v, tcams[v.camera_id]["images"])
         purity.append(p)
         err_init += init
         err_ref += errs
+        err_pairs += pairs
         per_view.append({"view": v.id, "camera": v.camera_id,
                          "kind": tcams[v.camera_id]["kind"], "purity": p,
                          "max_err_px": max(errs) if errs else None})
@@ -165,6 +175,8 @@ def _accuracy(store: Store, registered: list, views: list, tcams: dict) -> dict:
             "corner_err_initial_px": {"median": q(err_init, 50), "p95": q(err_init, 95)},
             "corner_err_refined_px": {"median": q(err_ref, 50), "p95": q(err_ref, 95),
                                       "max": q(err_ref, 100), "pairs": len(err_ref)},
+            "corner_err_member_pairs_px": {"median": q(err_pairs, 50), "p95": q(err_pairs, 95),
+                                           "pairs": len(err_pairs)},
             "switching_cameras": split, "views": per_view}
 
 
@@ -180,6 +192,10 @@ def format_views_report(rep: dict) -> str:
                   f"  corner error vs truth (px): features median {num(ei['median'])} "
                   f"p95 {num(ei['p95'])}; refined median {num(er['median'])} "
                   f"p95 {num(er['p95'])} max {num(er['max'])} over {er['pairs']} pairs"]
+        ep = rep.get("corner_err_member_pairs_px")
+        if ep and ep["pairs"]:
+            lines.append(f"  between any two members (what patch sets rest on): refined median "
+                         f"{num(ep['median'])} p95 {num(ep['p95'])} over {ep['pairs']} pairs")
         for c, s in rep["switching_cameras"].items():
             lines.append(f"  switching camera {c}: {s['true_views_found']} of {s['true_views']} "
                          "true viewpoints found as separate clusters")

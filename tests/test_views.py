@@ -43,6 +43,9 @@ def test_refined_homographies_match_truth(report):
     err = report["corner_err_refined_px"]
     assert err["pairs"] >= 30
     assert err["median"] <= 0.5 and err["p95"] <= 1.5
+    # any two members agree too, not only each member with the reference
+    pairs = report["corner_err_member_pairs_px"]
+    assert pairs["pairs"] > err["pairs"] and pairs["median"] <= 0.75 and pairs["p95"] <= 2.0
 
 
 def test_registered_views_are_complete(views_store):
