@@ -1,10 +1,9 @@
 """Rendering frames of a synthetic webcam from a scene seen from one viewpoint: the light of
 the hour, month and weather (`pipeline.synth_light`: sun and sky ambient, relief shading and
 cast shadows of relief, setbacks, trees and the row across the street, street lamps at
-night), window glass mirroring the sky by day, seasonal foliage, rain that wets the ground
-into a blurred mirror of what stands above it, snow settling on horizontal surfaces and
-ledges, haze and fog, moving content (`pipeline.synth_moving`) and the camera's own defects
-(blur, sensor noise, a tone curve that drifts from frame to frame), so corresponding patches
+night), window glass mirroring the sky by day, seasonal foliage, rain that wets the ground into a blurred mirror of what stands
+above it, snow settling on horizontal surfaces and ledges, haze and fog, moving content
+(`pipeline.synth_moving`) and camera defects (blur, sensor noise), so corresponding patches
 change in more than gain and offset."""
 from __future__ import annotations
 
@@ -41,15 +40,6 @@ from pipeline.synth_scene import (
 # Share of the sky a window pane mirrors: glass reflects ~5 % face-on and far more at the
 # oblique angles a street camera sees upper floors from; panes differ by their tilt.
 GLASS_MIN, GLASS_SPAN = 0.15, 0.45
-
-
-TONE_DRIFT = float(np.log(1.25))  # per-frame gamma within 1/1.25 .. 1.25
-
-
-def tone_table(gamma: float) -> np.ndarray:
-    """uint8 output for each 12-bit level (0..4080, 16 per grey level) under `gamma`."""
-    x = np.arange(4081, dtype=np.float64) / 4080.0
-    return np.rint(255.0 * x ** gamma).astype(np.uint8)
 
 
 @dataclass(frozen=True)
@@ -102,8 +92,6 @@ class ViewRenderer:
         # panes tilted a little differently): one draw per window, from its phase
         self.glass = np.where(self.window, GLASS_MIN + GLASS_SPAN * (
             (self.phase * 97.13) % 1.0), 0.0).astype(np.float32)
-        has = np.nonzero(self.window.any(axis=1))[0]
-        self.glass_rows = slice(int(has[0]), int(has[-1]) + 1) if len(has) else slice(0, 0)
         self.water = material == WATER
         self.road = (material == ROAD).astype(np.float32)
         horiz = np.isin(material, (ROOF, GROUND, VEGETATION, ROAD, WATER)).astype(np.float32)
@@ -176,8 +164,7 @@ class ViewRenderer:
         img = self._lit(cond, style, L, rng)
         if L.day > 0:  # glass mirrors the sky: dark beside a sunlit wall, bright under cloud
             _, horizon = sky_colours(cond.weather, L)
-            rows = self.glass_rows  # the band of rows that holds windows
-            img[rows] += self.glass[rows, :, None] * (horizon * min(L.gain, 1.2))
+            img[self.window] += self.glass[self.window, None] * horizon * min(L.gain, 1.2)
         if self.sky_rows:
             # Sky albedo is zero, so the sky is added rather than blended in.
             rows = self.sky_rows
@@ -207,12 +194,7 @@ class ViewRenderer:
             img = cv2.GaussianBlur(img, (0, 0), style.blur_sigma)
         img *= 255.0
         img += (style.noise_sigma * self._cut(self.noise, rng))[..., None]
-        np.clip(img, 0, 255, out=img)
-        # the camera's tone curve drifts with its auto-exposure and contrast: one gamma per
-        # frame, applied through a 12-bit table (a power of every pixel costs 4x more)
-        gamma = float(np.exp(rng.uniform(-TONE_DRIFT, TONE_DRIFT)))
-        img *= 16.0
-        return tone_table(gamma)[img.astype(np.uint16)]
+        return np.clip(img, 0, 255, out=img).astype(np.uint8)
 
     def _lit(self, cond: Conditions, style: CameraStyle, L: FrameLight,
              rng: np.random.Generator) -> np.ndarray:

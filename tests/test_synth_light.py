@@ -95,24 +95,3 @@ def test_window_glass_mirrors_the_sky_so_panes_and_walls_change_apart(monkeypatc
     monkeypatch.setattr(render, "GLASS_SPAN", 0.0)
     (clear, _), (overcast, _) = pane_to_wall("clear"), pane_to_wall("overcast")
     assert overcast == pytest.approx(clear, rel=0.15)
-
-
-def test_the_cameras_tone_curve_drifts_between_frames():
-    """The same scene under the same light, rendered twice, differs by the frame's gamma:
-    not a gain and an offset (which normalisation would undo), and the order of the grey
-    levels is kept."""
-    from pipeline.synth_render import TONE_DRIFT, tone_table
-    assert np.array_equal(tone_table(1.0)[::16], np.arange(256))
-    for g in (np.exp(-TONE_DRIFT), np.exp(TONE_DRIFT)):
-        t = tone_table(g).astype(int)
-        assert t[0] == 0 and t[-1] == 255 and (np.diff(t) >= 0).all()
-    rng = np.random.default_rng(4)
-    m = (int(W * 0.15), int(H * 0.15))
-    scene = build_scene(rng, H + 2 * m[1], W + 2 * m[0], horizon_frac=0.55)
-    view = ViewRenderer(scene, np.array([[1, 0, m[0]], [0, 1, m[1]], [0, 0, 1.0]]), (W, H),
-                        rng)
-    style = CameraStyle(noise_sigma=0.0)
-    a, b = (view.render(Conditions(11.0, 6, "overcast"), style, np.random.default_rng(s))
-            .astype(np.float64).ravel() for s in (1, 2))
-    fit = np.polyfit(a, b, 1)  # the best gain and offset leaves a curve behind
-    assert np.abs(np.polyval(fit, a) - b).mean() > 1.0
