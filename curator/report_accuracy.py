@@ -6,12 +6,10 @@ from curator.report import (
     format_overlay_report,
     format_places_report,
     format_report,
-    format_sky_report,
     format_views_report,
     overlay_report,
     places_report,
     selection_report,
-    sky_report,
     views_report,
 )
 from curator.report_conditions import (
@@ -20,6 +18,7 @@ from curator.report_conditions import (
     format_light_table,
     light_table,
 )
+from curator.report_sky import format_sky_report, sky_report
 from curator.store import Store
 
 

@@ -107,6 +107,18 @@ def frame_light(cond: Conditions, facing_deg: float, camera_gain: float) -> Fram
     return FrameLight(sun, day, direct, ambient, gain, warm, sun_col, amb_col)
 
 
+# Share of the sky a window pane mirrors: glass reflects ~5 % face-on and far more at the
+# oblique angles a street camera sees upper floors from; panes differ by their tilt.
+GLASS_MIN, GLASS_SPAN = 0.15, 0.45
+
+
+def glass_reflectance(window: np.ndarray, phase: np.ndarray) -> np.ndarray:
+    """Per pixel, the share of the sky its window pane mirrors (0 off the `window` mask):
+    one draw per window, from its random `phase`."""
+    return np.where(window, GLASS_MIN + GLASS_SPAN * ((phase * 97.13) % 1.0),
+                    0.0).astype(np.float32)
+
+
 def lamp_irradiance(lamps, horizon: int, world: np.ndarray, normal: np.ndarray) -> np.ndarray:
     """Irradiance (relative units, peak ~1 below a lamp) of street lamps `(x, head row, foot
     row)` on surfaces at `world` positions (H, W, 3) with unit `normal`s, for a view whose

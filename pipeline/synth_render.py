@@ -1,10 +1,10 @@
 """Rendering frames of a synthetic webcam from a scene seen from one viewpoint: the light of
 the hour, month and weather (`pipeline.synth_light`: sun and sky ambient, relief shading and
 cast shadows of relief, setbacks, trees and the row across the street, street lamps at
-night), window glass mirroring the sky by day, seasonal foliage, rain that wets the ground into a blurred mirror of what stands
-above it, snow settling on horizontal surfaces and ledges, haze and fog, moving content
-(`pipeline.synth_moving`) and camera defects (blur, sensor noise), so corresponding patches
-change in more than gain and offset."""
+night), window glass mirroring the sky by day, seasonal foliage, rain that wets the ground
+into a blurred mirror of what stands above it, snow settling on horizontal surfaces and
+ledges, haze and fog, moving content (`pipeline.synth_moving`) and camera defects (blur,
+sensor noise), so corresponding patches change in more than gain and offset."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -17,6 +17,7 @@ from pipeline.synth_light import (
     Conditions,
     FrameLight,
     frame_light,
+    glass_reflectance,
     lamp_irradiance,
     relief_light,
     sky_colours,
@@ -36,10 +37,6 @@ from pipeline.synth_scene import (
     Scene,
     value_noise,
 )
-
-# Share of the sky a window pane mirrors: glass reflects ~5 % face-on and far more at the
-# oblique angles a street camera sees upper floors from; panes differ by their tilt.
-GLASS_MIN, GLASS_SPAN = 0.15, 0.45
 
 
 @dataclass(frozen=True)
@@ -88,17 +85,15 @@ class ViewRenderer:
         self.sky = material == SKY
         self.sky_f = self.sky.astype(np.float32)
         self.window = material == WINDOW
-        # how much of the sky each pane mirrors (Fresnel at the street's oblique view, and
-        # panes tilted a little differently): one draw per window, from its phase
-        self.glass = np.where(self.window, GLASS_MIN + GLASS_SPAN * (
-            (self.phase * 97.13) % 1.0), 0.0).astype(np.float32)
+        self.glass = glass_reflectance(self.window, self.phase)
         self.water = material == WATER
         self.road = (material == ROAD).astype(np.float32)
         horiz = np.isin(material, (ROOF, GROUND, VEGETATION, ROAD, WATER)).astype(np.float32)
         vert = np.isin(material, (FACADE, WINDOW)).astype(np.float32)
         self.horiz, self.vert_ori, self.vert = horiz, vert * ori, vert
         rows = np.arange(h, dtype=np.float32)[:, None]
-        horizon = self._row_of_ground(material)
+        ground = np.nonzero((material == GROUND).any(axis=1))[0]  # the first row of ground
+        horizon = int(ground.min()) if len(ground) else h
         self.horizon = horizon
         # Surface normals in the camera frame (x right, y up, z toward the camera): facades
         # face the camera (or 45° left/right), horizontal surfaces face up; relief tilts them.
@@ -152,11 +147,6 @@ class ViewRenderer:
         self.streaks = streaks
         flakes = (rng.random((2 * h, w)) > 0.9985).astype(np.float32)
         self.flakes = cv2.dilate(flakes, np.ones((2, 2), np.uint8))
-
-    @staticmethod
-    def _row_of_ground(material):
-        ground = np.nonzero((material == GROUND).any(axis=1))[0]
-        return int(ground.min()) if len(ground) else material.shape[0]
 
     def render(self, cond: Conditions, style: CameraStyle, rng: np.random.Generator) -> np.ndarray:
         """One frame (H, W, 3) BGR uint8 in the view's canonical frame."""

@@ -1,5 +1,5 @@
 """The sky detector against the synthetic truth: per-image sky fractions and decisions."""
-from curator.report import format_sky_report, sky_report
+from curator.report_sky import format_sky_report, sky_report
 from curator.stages.registry import run_stage
 from curator.store import Store
 from pipeline.synth import SynthConfig, generate_archive

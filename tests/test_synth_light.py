@@ -73,7 +73,7 @@ def test_window_glass_mirrors_the_sky_so_panes_and_walls_change_apart(monkeypatc
     a sunlit white wall it is darker than the wall, under an overcast sky brighter — the
     pane-to-wall contrast changes with the weather, not only the exposure (without the
     mirror it stays put); panes differ from each other."""
-    import pipeline.synth_render as render
+    import pipeline.synth_light as light
 
     def pane_to_wall(weather):
         rng = np.random.default_rng(5)
@@ -91,7 +91,7 @@ def test_window_glass_mirrors_the_sky_so_panes_and_walls_change_apart(monkeypatc
 
     (clear, _), (overcast, spread) = pane_to_wall("clear"), pane_to_wall("overcast")
     assert clear < 1 < overcast and spread > 40
-    monkeypatch.setattr(render, "GLASS_MIN", 0.0)
-    monkeypatch.setattr(render, "GLASS_SPAN", 0.0)
+    monkeypatch.setattr(light, "GLASS_MIN", 0.0)
+    monkeypatch.setattr(light, "GLASS_SPAN", 0.0)
     (clear, _), (overcast, _) = pane_to_wall("clear"), pane_to_wall("overcast")
     assert overcast == pytest.approx(clear, rel=0.15)

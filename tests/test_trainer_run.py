@@ -221,7 +221,9 @@ def test_sift_baseline_and_brown_fpr95(files, tmp_path):
 def test_pixel_baseline_ignores_gain_and_offset(files):
     """Normalised pixels are blind to a per-patch gain and offset (what the synthetic lighting
     mostly is) and see everything else."""
-    ps = load_patches(files[1])["patch_sets"][:20, 0, 0]
+    ps = load_patches(files[1])["patch_sets"][:200, 0, 0]
+    # patches with contrast: on a flat one the rounding to uint8 below is a change of its own
+    ps = ps[ps[:, 16:80, 16:80].float().flatten(1).std(dim=1) > 20][:20]
     d = pixels_describe(ps, "amos")
     brighter = (ps.float() * 0.6 + 40).round().to(torch.uint8)
     assert d.shape == (20, 1024) and np.allclose(np.linalg.norm(d, axis=1), 1, atol=1e-5)

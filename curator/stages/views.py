@@ -91,6 +91,17 @@ def _overlay(root: str, images: list[tuple[int, str]], descriptors, cfg: Overlay
             "size": [frames[0].shape[1], frames[0].shape[0]] if frames else None}
 
 
+def _medoid_reference(cl, chosen, load, feats, cfg: ViewsConfig, exclude):
+    """The kept view's `chosen` members re-anchored on their structure medoid
+    (`pipeline.viewpoints.structure_medoid`: the frame whose edges are most typical)."""
+    ref = load(cl.reference)
+    if ref is None:
+        return cl
+    shape = (ref.shape[1], ref.shape[0])
+    anchor = structure_medoid(cl, chosen, load, shape, cfg.robust, exclude)
+    return reanchor(cl, chosen, anchor, feats, cfg.viewpoints, shape)
+
+
 def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, feature_dir):
     """Overlays, features (from the cache when present), greedy clusters, the kept view
     (a worker)."""
@@ -134,11 +145,7 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
         chosen = reduce_view(cl, size, camera_id, cfg.viewpoints.seed, np.array(desc),
                              _fill(means, cl.members)) if keep else sorted(cl.members)
         if keep and cfg.viewpoints.medoid_reference:
-            ref = load(cl.reference)
-            if ref is not None:
-                shape = (ref.shape[1], ref.shape[0])
-                anchor = structure_medoid(cl, chosen, load, shape, cfg.robust, exclude)
-                cl = reanchor(cl, chosen, anchor, feats, cfg.viewpoints, shape)
+            cl = _medoid_reference(cl, chosen, load, feats, cfg, exclude)
         reason = None if keep else (
             f"not the largest view of its camera ({found} images)" if rank else
             f"only {found} images (needs more than {min_size})")
