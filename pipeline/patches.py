@@ -152,11 +152,11 @@ def median_ncc(sets: np.ndarray, mask: np.ndarray, crop: int = 64, images: int =
     a, b = np.triu_indices(sets.shape[1], 1)
     values = []
     for start in range(0, len(sets), chunk):
-        part = sets[start:start + chunk, :, o:o + crop, o:o + crop]
+        part, ok = sets[start:start + chunk, :, o:o + crop, o:o + crop], mask[start:start + chunk]
         x = part.reshape(len(part), sets.shape[1], -1).astype(np.float32)
         x -= x.mean(axis=2, keepdims=True)
         x /= np.linalg.norm(x, axis=2, keepdims=True) + 1e-6
         ncc = (x @ x.transpose(0, 2, 1))[:, a, b]  # (n, pairs), from each set's Gram matrix
-        values.append(ncc[mask[start:start + chunk][:, a] & mask[start:start + chunk][:, b]])
+        values.append(ncc[ok[:, a] & ok[:, b]])
     values = np.concatenate(values)
     return float(np.median(values)) if len(values) else None

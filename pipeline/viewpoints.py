@@ -52,7 +52,7 @@ class ViewpointConfig:
     view_size_frac: float = setting(0.42, lo=0, hi=1)  # and reduce it to this share
     #                              (thesis: 50 of 120)
     medoid_reference: bool = True  # the kept view's reference becomes the member whose edges
-    #                              are most typical of the view (`medoid_reference`); False:
+    #                              are most typical of the view (`structure_medoid`); False:
     #                              the clustering's seed stays the reference
     seed: int = 0                # seed of the random reduction
     match: MatchConfig = field(default_factory=MatchConfig)
@@ -84,15 +84,24 @@ def greedy_viewpoints(features: list[Features], priority: np.ndarray | None = No
     while left:
         ref = max(sorted(left), key=lambda i: priority[i])
         left.discard(ref)
-        members = {ref: PairMatch(np.eye(3), len(features[ref].xy), len(features[ref].xy), 0.0,
-                                  0.0)}
+        members = {ref: _itself(features[ref])}
         for i in sorted(left):
             m = match_pair(features[ref], features[i], cfg.match)
-            if m.H is not None and m.inliers > cfg.min_inliers and m.sad < cfg.max_sad:
+            if _is_member(m, cfg):
                 members[i] = m
         left -= set(members)
         views.append(ViewCluster(ref, members))
     return sorted(views, key=lambda v: -len(v.members))
+
+
+def _itself(f: Features) -> PairMatch:
+    """A reference's match to itself: identity, every keypoint an inlier."""
+    return PairMatch(np.eye(3), len(f.xy), len(f.xy), 0.0, 0.0)
+
+
+def _is_member(m: PairMatch, cfg: ViewpointConfig) -> bool:
+    """The thesis' membership test: enough inliers, and a homography near the identity."""
+    return m.H is not None and m.inliers > cfg.min_inliers and m.sad < cfg.max_sad
 
 
 def typicality(descriptors: np.ndarray) -> np.ndarray:
@@ -238,24 +247,24 @@ def structure_medoid(view: ViewCluster, chosen: list[int],
 
 
 def reanchor(view: ViewCluster, chosen: list[int], anchor: int, features: list[Features],
-             cfg: ViewpointConfig, size: tuple[int, int]) -> ViewCluster:
-    """The `chosen` members of `view` with `anchor` (one of them) as their reference
-    (`size`: its width and height): feature-matched members matched again to it
+             cfg: ViewpointConfig) -> ViewCluster:
+    """The `chosen` members of `view` with `anchor` (one of them) as their reference:
+    feature-matched members matched again to it
     (their inliers and SAD are then about the new reference), the others (joined on
     structure, or a re-match that fails the membership test) by composing their homography
     with the anchor's inverse."""
     if anchor == view.reference:
         return ViewCluster(anchor, {i: view.members[i] for i in chosen})
     A_inv = np.linalg.inv(view.members[anchor].H)
-    members = {anchor: PairMatch(np.eye(3), len(features[anchor].xy),
-                                 len(features[anchor].xy), 0.0, 0.0)}
+    size = features[anchor].size
+    members = {anchor: _itself(features[anchor])}
     for i in chosen:
         old = view.members[i]
         if i == anchor:
             continue
         if old.inliers > 0:
             m = match_pair(features[anchor], features[i], cfg.match)
-            if m.H is not None and m.inliers > cfg.min_inliers and m.sad < cfg.max_sad:
+            if _is_member(m, cfg):
                 members[i] = m
                 continue
         H = old.H @ A_inv

@@ -188,7 +188,7 @@ def test_the_reference_becomes_the_frame_with_the_most_typical_edges():
     size = (base.shape[1], base.shape[0])
     anchor = structure_medoid(view, list(range(6)), lambda i: frames[i], size)
     assert anchor not in (0, 5)
-    moved = reanchor(view, list(range(6)), anchor, feats, ViewpointConfig(), size)
+    moved = reanchor(view, list(range(6)), anchor, feats, ViewpointConfig())
     assert moved.reference == anchor and np.allclose(moved.members[anchor].H, np.eye(3))
     for i in range(6):  # anchor -> image i, matched again or composed
         truth = Hs[i] @ np.linalg.inv(Hs[anchor])

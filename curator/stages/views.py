@@ -94,12 +94,8 @@ def _overlay(root: str, images: list[tuple[int, str]], descriptors, cfg: Overlay
 def _medoid_reference(cl, chosen, load, feats, cfg: ViewsConfig, exclude):
     """The kept view's `chosen` members re-anchored on their structure medoid
     (`pipeline.viewpoints.structure_medoid`: the frame whose edges are most typical)."""
-    ref = load(cl.reference)
-    if ref is None:
-        return cl
-    shape = (ref.shape[1], ref.shape[0])
-    anchor = structure_medoid(cl, chosen, load, shape, cfg.robust, exclude)
-    return reanchor(cl, chosen, anchor, feats, cfg.viewpoints, shape)
+    anchor = structure_medoid(cl, chosen, load, feats[cl.reference].size, cfg.robust, exclude)
+    return reanchor(cl, chosen, anchor, feats, cfg.viewpoints)
 
 
 def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, feature_dir):
