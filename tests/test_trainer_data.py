@@ -187,6 +187,34 @@ def test_augmentation_strength_scales_the_geometry_down_to_flips_only():
     assert 0 < diff[0] < diff[1]
 
 
+def _ncc(a, b):
+    a, b = a - a.mean((-1, -2), keepdim=True), b - b.mean((-1, -2), keepdim=True)
+    return (a * b).sum((-1, -2)) / (a.norm(dim=(-1, -2)) * b.norm(dim=(-1, -2)))
+
+
+def test_photometric_augmentation_changes_tone_and_shading_per_patch_only():
+    g = lambda s: torch.Generator().manual_seed(s)  # noqa: E731
+    # a set of two identical copies of a smooth, textured patch
+    yy, xx = torch.meshgrid(torch.arange(96.0), torch.arange(96.0), indexing="ij")
+    base = 127 + 100 * torch.sin(xx / 7) * torch.cos(yy / 9)
+    p = base.to(torch.uint8).expand(32, 2, 96, 96).contiguous()
+    plain = prepare(p, "amos", True, g(0), strength=0.0)
+    assert torch.equal(plain[:, 0], plain[:, 1])  # without it, copies stay copies
+    out = prepare(p, "amos", True, g(0), strength=0.0, photometric=1.0)
+    assert out.min() >= 0 and out.max() <= 255
+    # the same geometry (flips shared), but each patch its own tone curve and ramp, which a
+    # per-patch gain and offset (the network's input normalisation) does not undo
+    ncc = _ncc(out[:, 0, 0], out[:, 1, 0])
+    assert (ncc < 0.999).float().mean() > 0.9 and ncc.min() > 0.5
+    assert (_ncc(out[:, 0, 0], plain[:, 0, 0]) > 0.5).all()
+    # reproducible, and a milder strength changes less
+    assert torch.equal(out, prepare(p, "amos", True, g(0), strength=0.0, photometric=1.0))
+    mild = prepare(p, "amos", True, g(0), strength=0.0, photometric=0.2)
+    assert _ncc(mild[:, 0, 0], mild[:, 1, 0]).mean() > ncc.mean()
+    # evaluation input (no augmentation) ignores it
+    assert torch.equal(prepare(p, "amos", False, photometric=1.0), prepare(p, "amos", False))
+
+
 def test_schedules():
     cfg = TrainConfig(lr=2.0, schedule="linear")
     assert lr_at(cfg, 0, 100) == 2.0 and lr_at(cfg, 99, 100) == pytest.approx(0.02)

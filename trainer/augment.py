@@ -14,6 +14,12 @@ over the whole batch on the training device (reflection padding stands for the r
 pad). Patches are first halved by 2x2 averaging, so the final bilinear sampling runs near
 1:1 and does not alias. Without augmentation the same path yields the centre 64 px of an
 AMOS patch (or all of a Brown one) at 32 x 32, the input used for evaluation.
+
+`photometric` (0..1, thesis 0: its AMOS data alone supplied the illumination changes) adds,
+per patch and drawn independently, what a webcam's response does to a surface between two
+frames and a per-patch normalisation cannot undo: a tone curve (gamma e^+-0.5 at 1) and a
+multiplicative shading ramp across the patch (log-gain slope up to +-0.3 per half-width,
+any direction), clipped at white as a sensor saturates.
 """
 from __future__ import annotations
 
@@ -31,6 +37,9 @@ SCALE = (0.8, 1.4)
 SHEAR = 25.0         # degrees, +- (x shear)
 AREA = (0.7, 1.0)    # random resized crop: share of the 64 x 64 window
 ASPECT = (0.9, 1.1)
+
+LOG_GAMMA = 0.5      # photometric: tone curve x^g, log g uniform in +-LOG_GAMMA
+RAMP = 0.3           # photometric: log-gain slope per half-width of the patch, up to
 
 
 def _uniform(n: int, lo: float, hi: float, gen: torch.Generator, device) -> torch.Tensor:
@@ -73,13 +82,29 @@ def _amos_matrices(k: int, gen: torch.Generator, device, strength: float = 1.0
     return A_inv @ crop, (A_inv @ shift[:, :, None])[:, :, 0]
 
 
+def _photometric(x: torch.Tensor, gen: torch.Generator, strength: float) -> torch.Tensor:
+    """(N, 1, s, s) patches in [0, 255], each through its own tone curve and shading ramp."""
+    N, _, s, _ = x.shape
+    dev = x.device
+    gamma = torch.exp(_uniform(N, -LOG_GAMMA * strength, LOG_GAMMA * strength, gen, dev))
+    angle = _uniform(N, 0.0, 2 * math.pi, gen, dev)
+    slope = _uniform(N, 0.0, RAMP * strength, gen, dev)
+    coord = torch.linspace(-1.0, 1.0, s, device=dev)
+    ramp = (slope * torch.cos(angle))[:, None, None] * coord[None, None, :] \
+        + (slope * torch.sin(angle))[:, None, None] * coord[None, :, None]
+    y = (x / 255.0).clamp(0.0, 1.0) ** gamma[:, None, None, None]
+    return (255.0 * y * torch.exp(ramp)[:, None]).clamp(max=255.0)
+
+
 def prepare(patches: torch.Tensor, kind: str, augment: bool,
-            gen: torch.Generator | None = None, strength: float = 1.0) -> torch.Tensor:
+            gen: torch.Generator | None = None, strength: float = 1.0,
+            photometric: float = 0.0) -> torch.Tensor:
     """uint8 (B, n, S, S) sets -> float (B, n, 1, 32, 32) network input in [0, 255].
 
     `kind` "amos" (S = 96: centre 64 window, full augmentation) or "brown" (S = 64: whole
     patch, shared flips only). Random draws come from `gen` (on the patches' device);
-    `strength` scales the AMOS ranges (1: the thesis').
+    `strength` scales the AMOS ranges (1: the thesis'), `photometric` the per-patch tone
+    curve and shading ramp (0: none, the thesis').
     """
     B, n, S, _ = patches.shape
     device = patches.device
@@ -98,6 +123,8 @@ def prepare(patches: torch.Tensor, kind: str, augment: bool,
     grid = F.affine_grid(theta, (B * n, 1, INPUT, INPUT), align_corners=False)
     out = F.grid_sample(x, grid, mode="bilinear", padding_mode="reflection",
                         align_corners=False)
+    if augment and photometric > 0:
+        out = _photometric(out, gen, photometric)
     return out.reshape(B, n, 1, INPUT, INPUT)
 
 

@@ -50,6 +50,8 @@ class TrainConfig:
     augment: bool = True           # the thesis' AMOS augmentation (Brown: shared flips only)
     augment_strength: float = setting(1.0, lo=0.0, hi=1.0)  # scales its geometric ranges
     #                                (1: rotation/shear +-25 deg, scale 0.8-1.4, crop area 0.7-1)
+    photometric: float = setting(0.0, lo=0.0, hi=1.0)  # per-patch tone curve and shading ramp
+    #                                (0: none, the thesis'; 1: gamma e^+-0.5, ramp +-0.3)
     batch_size: int = setting(1024, lo=2)  # pairs (sets) per batch; negatives come from it
     pairs_per_epoch: int = setting(5_000_000, lo=1)  # an "epoch" is this many generated pairs
     epochs: int = setting(10, lo=1)  # thesis experiments: 10 epochs of 5 M pairs

@@ -108,7 +108,7 @@ class Session:
         for i, sets, cols in self.mixture.next(rng, step_in_epoch):
             data = self.datas[i]
             xs.append(prepare(data.gather(sets, cols), data.kind, aug, gen,
-                              self.cfg.augment_strength))
+                              self.cfg.augment_strength, self.cfg.photometric))
             parts.append((i, sets))
         return Batch(torch.cat(xs), parts)
 
