@@ -39,7 +39,7 @@ AREA = (0.7, 1.0)    # random resized crop: share of the 64 x 64 window
 ASPECT = (0.9, 1.1)
 
 LOG_GAMMA = 0.5      # photometric: tone curve x^g, log g uniform in +-LOG_GAMMA
-RAMP = 0.3           # photometric: log-gain slope per half-width of the patch, up to
+RAMP = 0.3           # photometric: log-gain slope per half-width of the patch, at most
 
 
 def _uniform(n: int, lo: float, hi: float, gen: torch.Generator, device) -> torch.Tensor:
@@ -89,11 +89,11 @@ def _photometric(x: torch.Tensor, gen: torch.Generator, strength: float) -> torc
     gamma = torch.exp(_uniform(N, -LOG_GAMMA * strength, LOG_GAMMA * strength, gen, dev))
     angle = _uniform(N, 0.0, 2 * math.pi, gen, dev)
     slope = _uniform(N, 0.0, RAMP * strength, gen, dev)
-    coord = torch.linspace(-1.0, 1.0, s, device=dev)
-    ramp = (slope * torch.cos(angle))[:, None, None] * coord[None, None, :] \
-        + (slope * torch.sin(angle))[:, None, None] * coord[None, :, None]
+    c = torch.linspace(-1.0, 1.0, s, device=dev)
+    ramp = (slope * torch.cos(angle))[:, None, None, None] * c \
+        + (slope * torch.sin(angle))[:, None, None, None] * c[:, None]  # (N, 1, s, s)
     y = (x / 255.0).clamp(0.0, 1.0) ** gamma[:, None, None, None]
-    return (255.0 * y * torch.exp(ramp)[:, None]).clamp(max=255.0)
+    return (255.0 * y * torch.exp(ramp)).clamp(max=255.0)
 
 
 def prepare(patches: torch.Tensor, kind: str, augment: bool,
