@@ -105,18 +105,25 @@ def _textured_blobs(changed: np.ndarray, seeds: np.ndarray, share: float, min_ar
 
 
 def group_frames(hps: np.ndarray, min_corr: float) -> list[list[int]]:
-    """Greedy grouping of frames by the correlation of their high-passed images."""
+    """Greedy grouping of frames by the correlation of their high-passed images.
+
+    Every frame lands in exactly one group. The seed of a group is a member of it whatever
+    its correlation with itself: a solid-colour frame (a camera's "offline" card) has no
+    high-pass energy, so its self-correlation is 0 (or NaN), and it becomes a group of one
+    instead of never leaving the queue.
+    """
     flat = hps.reshape(len(hps), -1)
     flat = flat - flat.mean(axis=1, keepdims=True)
     flat /= np.linalg.norm(flat, axis=1, keepdims=True) + 1e-6
-    corr = flat @ flat.T
+    corr = np.nan_to_num(flat @ flat.T, nan=0.0)
     left = list(range(len(hps)))
     groups = []
     while left:
-        seed = left[0]
-        members = [i for i in left if corr[seed, i] >= min_corr]
+        seed, rest = left[0], left[1:]
+        members = [seed] + [i for i in rest if corr[seed, i] >= min_corr]
         groups.append(members)
-        left = [i for i in left if i not in members]
+        taken = set(members)
+        left = [i for i in rest if i not in taken]
     return groups
 
 

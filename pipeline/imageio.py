@@ -91,6 +91,14 @@ _KINDS = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
           (stat.S_ISDIR, "a folder"))
 
 
+def refuse_irregular(st: os.stat_result, what: str) -> None:
+    """ImageError unless `st` is a regular file's: a FIFO blocks a reader, a device (a link
+    to `/dev/zero`) never ends, a socket or a folder holds no file."""
+    for test, kind in _KINDS:
+        if test(st.st_mode):
+            raise ImageError(f"not a regular file ({kind}); only {what} files are read")
+
+
 @contextlib.contextmanager
 def time_limit(seconds: float, what: str):
     """Raise ImageError if the block takes longer than `seconds` (main thread only: signals
@@ -130,9 +138,7 @@ def read_file(path: str, max_bytes: int = DEFAULT_MAX_BYTES,
             raise ImageError(f"cannot read file: {exc.strerror or exc}") from None
         with os.fdopen(fd, "rb") as f:
             st = os.fstat(f.fileno())
-            for test, kind in _KINDS:
-                if test(st.st_mode):
-                    raise ImageError(f"not a regular file ({kind}); only image files are read")
+            refuse_irregular(st, "image")
             if st.st_size > max_bytes:
                 raise ImageError(f"file too large: {st.st_size} bytes (limit {max_bytes})")
             try:
@@ -178,6 +184,8 @@ def open_zip(path: str) -> zipfile.ZipFile:
     """The (cached) open ZipFile of `path`; ImageError if it is no readable zip."""
     try:
         st = os.stat(path)
+        # before zipfile opens it: it reads a device whole looking for the directory's end
+        refuse_irregular(st, "zip")
         return _open_zip(os.path.realpath(path), st.st_size, st.st_mtime_ns)
     except (zipfile.BadZipFile, OSError, ValueError, EOFError) as exc:
         raise ImageError(f"corrupt or truncated zip: {exc}") from None

@@ -169,3 +169,44 @@ def test_dynamic_score_groups_viewpoints_and_skips_dark_frames():
     s = dynamic_scores(frames, cfg=DynamicConfig())
     assert np.all(s[:6] < 0.01) and np.isnan(s[6])
     assert np.isnan(dynamic_scores([a, b])).all()  # no group large enough for a median
+
+
+@pytest.mark.parametrize("value", [0, 128, 255])
+def test_solid_frames_are_groups_of_their_own(value):
+    """A camera's solid "offline" card has no high-pass energy: it correlates with nothing,
+    itself included, and once kept the grouping loop from ever ending (`filter` hung)."""
+    a = textured(3, (90, 100))
+    solid = np.full((90, 100), value, np.uint8)
+    frames = [a, solid, a, solid, a, solid]
+    s = dynamic_scores(frames, cfg=DynamicConfig())
+    assert np.all(s[::2] < 0.01) and np.isnan(s[1::2]).all()
+    assert np.isnan(dynamic_scores([solid] * 5)).all()
+
+
+def test_a_camera_with_solid_frames_is_filtered_in_seconds(tmp_path):
+    """Grey, white and blue frames among a camera's images (what webcams show when the
+    stream is down): the filter stage ends and gives them verdicts, as CLI and stage."""
+    from tests.conftest import run_cli
+    cam = tmp_path / "arch" / "cam"
+    cam.mkdir(parents=True)
+    base = cv2.cvtColor(textured(5, (736, 832)), cv2.COLOR_GRAY2BGR)
+    solid = {"grey": (128, 128, 128), "white": (255, 255, 255), "blue": (255, 0, 0)}
+    rng = np.random.default_rng(0)
+    for i in range(9):  # the same scene, each frame with its own sensor noise
+        noisy = np.clip(base + rng.normal(0, 4, base.shape), 0, 255).astype(np.uint8)
+        cv2.imwrite(str(cam / f"201901{i + 1:02d}_120000.jpg"), noisy)
+    for i, colour in enumerate(solid.values()):
+        img = np.zeros_like(base)
+        img[:] = colour
+        cv2.imwrite(str(cam / f"201902{i + 1:02d}_120000.jpg"), img)
+    db = tmp_path / "s.db"
+    assert run_cli("ingest", tmp_path / "arch", "--db", db, timeout=120).returncode == 0
+    r = run_cli("filter", "--db", db, timeout=60)  # used to spin forever
+    assert r.returncode == 0, r.stderr
+    from curator.store import Store
+    from tests.conftest import query
+    rows = query(Store(str(db)), "SELECT i.path, s.dyn_score, s.error FROM image_stats s "
+                                 "JOIN images i ON i.id = s.image_id")
+    assert len(rows) == 12 and not any(r["error"] for r in rows)
+    scored = {r["path"][:8]: r["dyn_score"] for r in rows}
+    assert scored["20190101"] is not None and scored["20190101"] < 0.05  # the scene is still judged

@@ -161,3 +161,27 @@ def test_a_zipped_archive_gives_the_same_store_as_unpacked(tmp_path):
     for k in ("patch_sets", "LAFs"):
         assert hashlib.sha256(np.ascontiguousarray(pa[k]).tobytes()).hexdigest() == \
             hashlib.sha256(np.ascontiguousarray(pb[k]).tobytes()).hexdigest(), k
+
+
+def test_a_month_zip_that_is_a_device_or_a_fifo_is_an_error_row(tmp_path):
+    """A `.zip` linked to /dev/zero was read whole looking for its directory (the kernel
+    killed ingest at 19.7 GB); a FIFO named `.zip` would block the open. Both are error
+    rows, found in well under a second, and the good month beside them is ingested."""
+    import resource
+    import time
+    root = tmp_path / "archive"
+    zip_month(f"{root}/cam/2019.03.zip", [("20190301_120000.jpg", jpeg_bytes(64, 48, 1))])
+    os.symlink("/dev/zero", root / "cam" / "2019.04.zip")
+    os.mkfifo(root / "cam" / "2019.05.zip")
+    store = Store(str(tmp_path / "s.db"))
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    start = time.monotonic()
+    r = run_stage(store, "ingest", archive=str(root))
+    assert time.monotonic() - start < 20
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000  # KiB
+    errors = {e["path"]: e["error"] for e in store.image_errors()}
+    assert "a character device" in errors["2019.04.zip"]
+    assert "a FIFO" in errors["2019.05.zip"]
+    assert r.n_computed == 3 and len([g for g in store.camera_images("cam")
+                                      if not g["error"]]) == 1
+    assert run_stage(store, "ingest", archive=str(root)).n_computed == 0  # reruns too
