@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from curator.store import Store
+from pipeline.filters import FilterConfig
 
 
 def sky_report(store: Store, truth: dict) -> dict:
@@ -12,8 +13,8 @@ def sky_report(store: Store, truth: dict) -> dict:
     absolute error (target: median <= 0.05) per camera kind, and the cameras whose thesis
     rule (>= min_passed of the sample pass) would decide otherwise with the true fractions
     (target: none)."""
-    th = (store.verdict_config() or {}).get("thresholds", {})
-    limit, need = th.get("max_sky_frac", 0.5), th.get("min_passed", 14)
+    th = (store.verdict_config() or FilterConfig()).thresholds
+    limit, need = th.max_sky_frac, th.min_passed
     errors, by_kind, flipped = [], {}, []
     for cam, t in sorted(truth["cameras"].items()):
         rows = [r for r in store.sampled_images(cam) if r["sky_frac"] is not None

@@ -165,3 +165,54 @@ def test_the_export_form_starts_from_the_last_export(exported_store):
     assert json.loads(inputs)["overwrite"] is False
     t = h.jobs_table(sv)
     assert list(t.columns) == h.JOB_COLUMNS
+
+
+HOSTILE = '<img src=x onerror="window.__xss=1;alert(1)">'
+
+
+def test_a_hostile_view_name_is_shown_as_text_in_the_train_tab(exported, exported_store,
+                                                              tmp_path):
+    """A camera folder named like markup, exported and trained on, reaches the loss list as
+    its name: shown literally, never run (it once executed in every reviewer's browser)."""
+    require_browser()
+    import shutil
+
+    import torch
+    from playwright.sync_api import expect, sync_playwright
+
+    from curator.app import serve
+    from curator.runs import mirror_run
+    from trainer.config import DatasetSpec
+    from trainer.train import train
+    out = tmp_path / "export"
+    shutil.copytree(exported[2].summary["path"], out)
+    data = torch.load(out / "train_patches.pt", weights_only=True)
+    old = data["view_names"][0]
+    data["view_names"] = [HOSTILE, *data["view_names"][1:]]
+    torch.save(data, out / "train_patches.pt")
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["views"][HOSTILE] = manifest["views"].pop(old)
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    cfg = TrainConfig(datasets=(DatasetSpec(str(out / "train_patches.pt")),),
+                      test=(str(out / "test_patches.pt"),), batch_size=32,
+                      pairs_per_epoch=32 * 3, epochs=1, lr=1.0, augment=False, threads=2,
+                      sampler="uniform", eval_max_sets=20)
+    train(cfg, str(tmp_path / "run"))
+    mirror_run(exported_store, str(tmp_path / "run"))
+    assert HOSTILE in h.heatmap_views(open_services(exported_store.path), 1)[0]
+    demo, url = serve(open_services(exported_store.path), port=free_port(), block=False)
+    try:
+        with sync_playwright() as p:
+            browser = launch_browser(p)
+            page = browser.new_page(viewport={"width": 1440, "height": 900})
+            dialogs = []
+            page.on("dialog", lambda d: (dialogs.append(d.message), d.dismiss()))
+            page.goto(url)
+            page.get_by_role("tab", name="Train").click()
+            expect(page.locator("#loss-views")).to_contain_text(HOSTILE, timeout=30_000)
+            page.wait_for_timeout(500)
+            assert page.evaluate("window.__xss") is None and not dialogs
+            assert page.locator("#loss-views img").count() == 0
+            browser.close()
+    finally:
+        demo.close()

@@ -72,3 +72,40 @@ def test_rethreshold_uses_stored_statistics_only(selected, monkeypatch):
     assert kept_loose > rethreshold(store, FilterConfig()).summary["kept"]
     reasons = {v["fails"] for v in query(store, "SELECT fails FROM image_verdicts")}
     assert "size" in reasons
+
+
+def test_apply_in_the_cameras_tab_changes_only_what_was_moved(selected, tmp_path):
+    """The Cameras tab's Apply once rebuilt the filter config from the thresholds alone:
+    pressed without moving a slider on a store filtered with 10 sampled images, it rejected
+    kept cameras ("too few usable images (10 < 20)") and recorded sample_size 20."""
+    import json
+
+    from curator.app import cameras
+    from curator.app.services import open_services
+    path = str(tmp_path / "s.db")
+    selected[0].backup(path)
+    store = Store(path)
+    cfg = override(FilterConfig(), ["stats.sample_size=10", "thresholds.min_passed=5"])
+    run_stage(store, "filter", cfg)
+
+    def state():
+        return (query(store, "SELECT camera_id, kept, reason, config_json FROM camera_verdicts "
+                             "ORDER BY camera_id"),
+                query(store, "SELECT image_id, fails FROM image_verdicts ORDER BY image_id"))
+
+    before = state()
+    assert any(r["kept"] for r in before[0])
+    sv = open_services(path)
+    values = {n: getattr(cameras.current_thresholds(sv), n) for n in cameras.SLIDERS}
+    assert values["min_passed"] == 5
+    cameras.apply_thresholds(sv, values)  # nothing moved
+    assert state() == before
+    cameras.apply_thresholds(sv, {**values, "max_sky_frac": 1.0})  # one slider moved
+    cams, images = state()
+    for old, new in zip(before[1], images):  # only the sky test's verdicts changed
+        assert set(old["fails"].split(",")) - {"sky", ""} == \
+            set(new["fails"].split(",")) - {"sky", ""}
+    old_cfg, new_cfg = json.loads(before[0][0]["config_json"]), json.loads(cams[0]["config_json"])
+    assert new_cfg["thresholds"].pop("max_sky_frac") == 1.0
+    old_cfg["thresholds"].pop("max_sky_frac")
+    assert new_cfg == old_cfg

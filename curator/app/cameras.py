@@ -7,6 +7,7 @@ import dataclasses
 import os
 
 from curator.app.services import Services
+from curator.app.text import md_text
 from curator.stages.filter import judge, rethreshold
 from curator.store import StoreError
 from curator.thumbnails import missing, thumbnail
@@ -30,14 +31,20 @@ def slider_settings() -> list[FieldInfo]:
 
 def current_thresholds(sv: Services) -> Thresholds:
     """The thresholds the stored verdicts were made with (defaults before any filter run)."""
-    cfg = sv.store.verdict_config()
-    return from_dict(Thresholds, cfg["thresholds"]) if cfg else Thresholds()
+    return stored_config(sv).thresholds
+
+
+def stored_config(sv: Services) -> FilterConfig:
+    """The whole filter config the stored verdicts were made with (defaults before any)."""
+    return sv.store.verdict_config() or FilterConfig()
 
 
 def _config(sv: Services, values: dict) -> FilterConfig:
-    """The filter config with the stored thresholds changed by `values` (checked)."""
-    return FilterConfig(thresholds=from_dict(Thresholds, {
-        **dataclasses.asdict(current_thresholds(sv)), **values}))
+    """The stored filter config with only the thresholds in `values` changed (checked): its
+    statistics settings (sample size ...) stay what the verdicts were made with."""
+    stored = stored_config(sv)
+    thresholds = from_dict(Thresholds, {**dataclasses.asdict(stored.thresholds), **values})
+    return dataclasses.replace(stored, thresholds=thresholds)
 
 
 def try_thresholds(sv: Services, values: dict) -> tuple[list, str]:
@@ -58,10 +65,9 @@ def try_thresholds(sv: Services, values: dict) -> tuple[list, str]:
 
 def apply_thresholds(sv: Services, values: dict) -> str:
     """Re-decide every camera with these thresholds (stored statistics only)."""
-    cfg = _config(sv, values)
     try:
-        r = rethreshold(sv.store, cfg)
-    except StoreError as exc:
+        r = rethreshold(sv.store, _config(sv, values))
+    except (StoreError, ValueError) as exc:  # ValueError: e.g. min_passed > sample_size
         return f"⚠ {exc}"
     return f"Applied: {r.summary['kept']} cameras kept, {r.summary['rejected']} rejected."
 
@@ -85,7 +91,8 @@ def camera_grid(sv: Services, after: str | None = None):
 def camera_detail(sv: Services, camera_id: str):
     """(markdown summary, gallery of the sampled images with their numbers and verdicts)."""
     cam = next(c for c in sv.store.cameras() if c["id"] == camera_id)
-    text = (f"### Camera {camera_id}: {cam['status']}\n{cam['reason'] or ''}  \n"
+    text = (f"### Camera {md_text(camera_id)}: {cam['status']}\n"
+            f"{md_text(cam['reason'] or '')}  \n"
             f"{cam['n_images']} images, {cam['n_unreadable']} unreadable")
     items = []
     for im in sv.store.sampled_images(camera_id):

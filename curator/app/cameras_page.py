@@ -39,7 +39,10 @@ def build_cameras(sv: Services, demo: gr.Blocks) -> None:
     names = list(sliders)
 
     def try_them(*values):
-        imgs, text = cameras.try_thresholds(sv, dict(zip(names, values)))
+        try:
+            imgs, text = cameras.try_thresholds(sv, dict(zip(names, values)))
+        except ValueError as exc:  # e.g. min_passed above the stored sample size
+            return (*[gr.update()] * len(plots), f"⚠ {exc}")
         return (*imgs, text)
 
     for s in sliders.values():  # dragging, typing a number and arrow keys all count

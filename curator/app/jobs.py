@@ -4,6 +4,7 @@ return what the components show; the state lives in the store, so a reload or a 
 restart shows the same."""
 from __future__ import annotations
 
+import html
 import json
 import os
 import re
@@ -271,13 +272,14 @@ def heatmap_views(sv: Services, run_id: int | None) -> tuple[list[str], str]:
     rows = heatmaps.view_losses(sv.store, int(run_id)) if run_id else []
     items = "".join(
         f'<div class="amos-loss-row" data-view="{r["view_id"]}">'
-        f'<b>{r["view"]}</b> · {100 * r["high_share"]:.0f} % of {r["sets"]} sets above '
+        f'<b>{html.escape(str(r["view"]))}</b> · '
+        f'{100 * r["high_share"]:.0f} % of {r["sets"]} sets above '
         f'{r["margin"]:.1f} · '
         f'mean {r["mean_loss"]:.3f} <span class="amos-open">review →</span></div>'
         for r in rows if r["view_id"])
-    html = (f'<div class="amos-loss-list">{items}</div>' if items else
+    body = (f'<div class="amos-loss-list">{items}</div>' if items else
             "<p>No per-set losses yet: they are written when a run finishes.</p>")
-    return [r["view"] for r in rows], html
+    return [r["view"] for r in rows], body
 
 
 def heatmap_image(sv: Services, run_id: int | None, view: str | None):

@@ -8,6 +8,7 @@ import time
 from collections import Counter
 
 from curator.app.services import Services
+from curator.app.text import md_text
 from curator.decisions import REASONS, DecisionError, decide, live, restorable, undo, version
 from curator.previews import place_pair, preview, timelapse
 from curator.stages.places import DUPLICATE
@@ -31,7 +32,7 @@ def view_header(sv: Services, view_id: int) -> str:
     """Markdown summary of a view: identity, state, quality, reason, decisions so far."""
     v = sv.store.view(view_id)
     n_dec = len(live(sv.store.decisions(view_id)))
-    reason = f" — *{v.reason}*" if v.reason else ""
+    reason = f" — *{md_text(v.reason)}*" if v.reason else ""
     members = sv.store.view_members(view_id)
     # the worst intensity correlation of all members, failed ones included: the figure that
     # decided (members registered on edges have a correlation of another kind)
@@ -42,7 +43,7 @@ def view_header(sv: Services, view_id: int) -> str:
     n = Counter(of_members(members))
     mix = " · light: " + ", ".join(f"{n[c]} {c}" for c in CLASSES if n[c]) if any(
         n[c] for c in CLASSES) else ""
-    return (f"### View {v.id} · camera {v.camera_id}\n"
+    return (f"### View {v.id} · camera {md_text(v.camera_id)}\n"
             f"**{STATUS_LABELS.get(v.status, v.status)}**{reason} · split **{v.split}** · "
             f"{v.n_images} images "
             f"(of {v.n_found} found{on_edges})"
@@ -61,7 +62,7 @@ def same_place(sv: Services, camera_id: str) -> tuple[list[str], str | None]:
         why = (f"duplicate stream: {link['shared_frames']} identical frames"
                if link["kind"] == DUPLICATE else
                f"same scene: {link['inliers']} of {link['matches']} matches agree")
-        lines.append(f"⚠ **Same place as camera {other}** ({why})"
+        lines.append(f"⚠ **Same place as camera {md_text(other)}** ({why})"
                      + (f" · [open its view {view}](?view={view})" if view else "")
                      + " — reject one (`same place`) or keep both in one split")
         if picture is None:
@@ -89,7 +90,8 @@ def dropped_note(sv: Services, view_id: int) -> tuple[str, bool]:
                "(`--set on_failure=image`, `--set ecc.min_rho=...`)")
     else:
         fix = "it was never registered: it is not the largest view of its camera, or too small"
-    return f"**Dropped by the pipeline** — {v.reason or 'no reason recorded'}. {fix}.", n > 0
+    why = md_text(v.reason) if v.reason else "no reason recorded"
+    return f"**Dropped by the pipeline** — {why}. {fix}.", n > 0
 
 
 def view_version(sv: Services, view_id: int | None) -> int | None:
@@ -189,7 +191,7 @@ def act(sv: Services, view_id: int | None, action: str, value: str | None = None
     except (DecisionError, StoreError) as exc:  # StoreError: a read-only store
         return f"⚠ {exc}"
     return {"accept": f"View {view_id} accepted.",
-            "reject": f"View {view_id} rejected ({state.reason}).",
+            "reject": f"View {view_id} rejected ({md_text(state.reason)}).",
             "split": f"View {view_id} is in the {state.split} split.",
             "drop_image": f"Image {image_id} dropped from view {view_id}.",
             "restore_image": f"Image {image_id} restored to view {view_id}.",

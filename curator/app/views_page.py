@@ -2,6 +2,8 @@
 of `curator.app.review`. Keyboard shortcuts live in static/app.js and click these buttons."""
 from __future__ import annotations
 
+import html
+
 import gradio as gr
 
 from curator.app import grid as triage
@@ -80,8 +82,8 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         history = history if history[-1:] == [vid] else (history + [vid])[-200:]
         version = review.view_version(sv, vid)
         why_dropped, can_restore = review.dropped_note(sv, vid)
-        marker = (f'<span data-q="view={vid}&image={p["index"]}&overlay={how}" '
-                  f'data-v="{version}"></span>')
+        query = html.escape(f"view={int(vid)}&image={p['index']}&overlay={how}")
+        marker = f'<span data-q="{query}" data-v="{version}"></span>'
         return (p["header"], p["strip"], p["figures"],
                 gr.update(value=p["slider"], visible=p["slider"] is not None),
                 gr.update(value=p["image"], visible=p["image"] is not None),

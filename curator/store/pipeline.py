@@ -6,6 +6,8 @@ import os
 from typing import Iterable
 
 from curator.store.types import View, ViewMember, encode_h
+from pipeline.config import ConfigError, from_dict
+from pipeline.filters import FilterConfig
 
 
 class PipelineQueries:
@@ -163,6 +165,19 @@ class PipelineQueries:
                                  pk=("stage", "key"))
 
     @staticmethod
+    def _decided(db, camera_id: str | None = None, view_id: int | None = None) -> bool:
+        """Whether a person has decided on a view (of the camera): checked inside the write
+        that would replace or overwrite it, since a stage reads the reviewed views when it
+        starts and a decision may land while it computes."""
+        if view_id is not None:
+            sql, arg = "SELECT 1 FROM decisions WHERE view_id = ? LIMIT 1", view_id
+        else:
+            sql = ("SELECT 1 FROM decisions d JOIN views v ON v.id = d.view_id "
+                   "WHERE v.camera_id = ? LIMIT 1")
+            arg = camera_id
+        return db.execute(sql, (arg,)).fetchone() is not None
+
+    @staticmethod
     def _drop_views(db, camera_id):
         views = "SELECT id FROM views WHERE camera_id = ?"
         db.execute("DELETE FROM stage_state WHERE stage = 'register' AND key IN "
@@ -174,17 +189,24 @@ class PipelineQueries:
 
     # -- appearance clustering ---------------------------------------------------------------
     def save_appearance(self, camera_id: str, rows: list[dict], version: str,
-                        summary: dict) -> None:
-        """Replace a camera's clusters (and everything computed from them) atomically."""
+                        summary: dict) -> bool:
+        """Replace a camera's clusters (and everything computed from them) atomically;
+        False (nothing written) when a person decided on one of its views meanwhile."""
         with self.write() as db:
+            if self._decided(db, camera_id=camera_id):
+                return False
             self._drop_views(db, camera_id)
             db.execute("DELETE FROM appearance WHERE camera_id = ?", (camera_id,))
             db["appearance"].insert_all(rows)
             self._mark_done(db, "cluster", camera_id, version, summary)
+            return True
 
     def forget_clusters(self, camera_id: str) -> None:
-        """Remove a camera's clusters and views (it is no longer kept)."""
+        """Remove a camera's clusters and views (it is no longer kept), unless a person
+        has decided on one of its views."""
         with self.write() as db:
+            if self._decided(db, camera_id=camera_id):
+                return
             self._drop_views(db, camera_id)
             db.execute("DELETE FROM embedding WHERE camera_id = ?", (camera_id,))
             db.execute("DELETE FROM appearance WHERE camera_id = ?", (camera_id,))
@@ -205,10 +227,13 @@ class PipelineQueries:
 
     # -- viewpoint clustering ----------------------------------------------------------------
     def save_views(self, camera_id: str, views: list[dict], version: str,
-                   summary: dict, overlay: dict | None = None) -> None:
+                   summary: dict, overlay: dict | None = None) -> bool:
         """Replace a camera's views; each dict has the view columns plus `members` rows
-        (with `H_initial` as an array); `overlay`: its overlays ({boxes, note})."""
+        (with `H_initial` as an array); `overlay`: its overlays ({boxes, note}). False
+        (nothing written) when a person decided on one of its views meanwhile."""
         with self.write() as db:
+            if self._decided(db, camera_id=camera_id):
+                return False
             self._drop_views(db, camera_id)
             if overlay is not None:
                 db["overlays"].insert({"camera_id": camera_id, "note": overlay.get("note"),
@@ -220,6 +245,7 @@ class PipelineQueries:
                 view_id = db["views"].insert({**v, "camera_id": camera_id}).last_pk
                 db["view_images"].insert_all([{**m, "view_id": view_id} for m in members])
             self._mark_done(db, "views", camera_id, version, summary)
+            return True
 
     def views(self, status: str | None = None, camera_id: str | None = None) -> list[View]:
         """Views, optionally filtered, in id order."""
@@ -278,21 +304,34 @@ class PipelineQueries:
 
     # -- precise registration ----------------------------------------------------------------
     def save_registration(self, view_id: int, members: list[dict], view: dict,
-                          version: str) -> None:
+                          version: str) -> bool:
         """Store per-image refinement results (`H_refined` as an array or None) and the
-        view's outcome atomically."""
+        view's outcome atomically. False (nothing written) when a person decided on the
+        view meanwhile: their decision stands, the replay of its log stays its state."""
         with self.write() as db:
+            if self._decided(db, view_id=view_id):
+                return False
             for m in members:
                 row = {k: v for k, v in m.items() if k not in ("image_id", "H_refined")}
                 row["h_refined"] = encode_h(m["H_refined"])
                 db["view_images"].update((view_id, m["image_id"]), row)
             db["views"].update(view_id, view)
             self._mark_done(db, "register", str(view_id), version)
+            return True
 
-    def verdict_config(self) -> dict | None:
-        """The filter config the stored camera verdicts were made with (None before any)."""
+    def verdict_config(self) -> FilterConfig | None:
+        """The filter config the stored camera verdicts were made with, whole (statistics
+        settings included: a caller that changes thresholds keeps the rest), or None before
+        any filter run."""
         rows = self._rows("SELECT config_json FROM camera_verdicts LIMIT 1")
-        return json.loads(rows[0]["config_json"]) if rows else None
+        if not rows:
+            return None
+        try:
+            return from_dict(FilterConfig, json.loads(rows[0]["config_json"]))
+        except (ConfigError, ValueError) as exc:
+            from curator.store import StoreError
+            raise StoreError(f"the stored filter settings cannot be read ({exc}); run "
+                             "`amos-curator filter` again") from None
 
     def verdict_codes(self) -> dict[str, str]:
         """camera id -> the machine-readable reasons of its verdict (comma-separated)."""
