@@ -39,8 +39,8 @@ test: venv lint
 	$(BIN)/python -m pytest -q
 
 # Every benchmark at full size, then one summary; writes bench/results/<date>-<host>.json
-# (`python -m bench.readme` then regenerates the README's table). They measure the demo's
-# archive, store and export: made here first where missing, as `make demo` makes them.
+# (`python -m bench.readme` then regenerates the table in docs/benchmarks.md). They measure
+# the demo's archive, store and export: made here first where missing, as `make demo` makes them.
 bench: venv
 	$(BIN)/pip install -q -r requirements-peers.txt  # bench/peers.py's peers (never the tool's)
 	test -f $(DEMO)/archive/truth.json || $(BIN)/amos-curator synth $(DEMO)/archive --workers $(WORKERS)

@@ -1,11 +1,12 @@
-"""The README's benchmark table, generated from the latest results file.
+"""The benchmark table of docs/benchmarks.md, generated from the latest results file.
 
-    python -m bench.readme [--check] [--readme README.md] [--results DIR]
+    python -m bench.readme [--check] [--page docs/benchmarks.md] [--results DIR]
 
-Rewrites the text between `<!-- bench:begin -->` and `<!-- bench:end -->` from the latest
-`bench/results/*.json` (by name: date, then host), so no figure there is older than the
-results. `--check` changes nothing and exits 1 when the README differs from what that file
-gives; without any results file there is nothing to check (exit 0).
+Rewrites the text between `<!-- bench:begin -->` and `<!-- bench:end -->` in the benchmarks
+page from the latest `bench/results/*.json` (by name: date, then host), so no figure there is
+older than the results. `--check` changes nothing and exits 1 when the page differs from what
+that file gives; without any results file there is nothing to check (exit 0). `--readme` is
+an alias of `--page`.
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import sys
 from bench.core import REPO, RESULTS, Figure, load_results, machine_line, result_files, table_rows
 
 BEGIN, END = "<!-- bench:begin -->", "<!-- bench:end -->"
-README = os.path.join(REPO, "README.md")
+PAGE = os.path.join(REPO, "docs", "benchmarks.md")
 NO_RESULTS = "(no results file yet: run `make bench`)"
 
 
@@ -42,12 +43,12 @@ def replace_section(text: str, section: str) -> str:
     """`text` with everything between the markers replaced by `section`."""
     start, end = text.find(BEGIN), text.find(END)
     if start < 0 or end < start:
-        raise ValueError(f"the README has no {BEGIN} ... {END} markers")
+        raise ValueError(f"the page has no {BEGIN} ... {END} markers")
     return text[:start + len(BEGIN)] + "\n" + section.strip("\n") + "\n" + text[end:]
 
 
 def expected(text: str, folder: str = RESULTS) -> tuple[str, str | None]:
-    """(the README text the latest results file gives, that file or None when none)."""
+    """(the page text the latest results file gives, that file or None when none)."""
     files = result_files(folder)
     if not files:
         return replace_section(text, NO_RESULTS), None
@@ -57,36 +58,37 @@ def expected(text: str, folder: str = RESULTS) -> tuple[str, str | None]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Rewrite (or, with --check, verify) the README's benchmark section."""
+    """Rewrite (or, with --check, verify) the benchmark section of docs/benchmarks.md."""
     p = argparse.ArgumentParser(prog="python -m bench.readme",
                                 description=__doc__.splitlines()[0])
     p.add_argument("--check", action="store_true",
-                   help="exit 1 if the README differs from the latest results; change nothing")
-    p.add_argument("--readme", default=README, help="the README to rewrite (default README.md)")
+                   help="exit 1 if the page differs from the latest results; change nothing")
+    p.add_argument("--page", "--readme", dest="page", default=PAGE,
+                   help="the Markdown file to rewrite (default docs/benchmarks.md)")
     p.add_argument("--results", default=RESULTS, metavar="DIR",
                    help="folder of the results files (default bench/results)")
     a = p.parse_args(argv)
-    with open(a.readme, encoding="utf-8") as f:
+    with open(a.page, encoding="utf-8") as f:
         text = f.read()
     try:
         new, source = expected(text, a.results)
     except ValueError as e:
-        print(f"{a.readme}: {e}", file=sys.stderr)
+        print(f"{a.page}: {e}", file=sys.stderr)
         return 2
     if a.check:
         if source is None:
             print("no results file: nothing to check")
             return 0
         if new != text:
-            print(f"{a.readme}: the benchmark section is not what {source} gives; run "
+            print(f"{a.page}: the benchmark section is not what {source} gives; run "
                   "`python -m bench.readme`", file=sys.stderr)
             return 1
-        print(f"{a.readme}: the benchmark section matches {source}")
+        print(f"{a.page}: the benchmark section matches {source}")
         return 0
     if new != text:
-        with open(a.readme, "w", encoding="utf-8") as f:
+        with open(a.page, "w", encoding="utf-8") as f:
             f.write(new)
-    print(f"{a.readme}: benchmark section from {source or 'no results file'}")
+    print(f"{a.page}: benchmark section from {source or 'no results file'}")
     return 0
 
 

@@ -1,5 +1,5 @@
 """The benchmarks cannot rot: every one runs at its quick size here, a broken one fails the
-run, and the README's table and the comparison come from the results files."""
+run, and the table of docs/benchmarks.md and the comparison come from the results files."""
 from __future__ import annotations
 
 import json
@@ -90,10 +90,10 @@ def results_file(folder, name, figures, machine=MACHINE):
 
 def test_readme_section_comes_from_the_latest_results(tmp_path, capsys):
     results = tmp_path / "results"
-    md = tmp_path / "README.md"
+    md = tmp_path / "benchmarks.md"
     md.write_text(f"# Title\n\nhand-written 1.52 ms\n\n{readme.BEGIN}\nold table\n"
                   f"{readme.END}\n\n## Layout\n")
-    args = ["--readme", str(md), "--results", str(results)]
+    args = ["--page", str(md), "--results", str(results)]
     assert readme.main(["--check", *args]) == 0  # no results file: nothing to check
     results_file(results, "2024-01-01-testhost.json", [Figure("filters", "old", 9, "ms")])
     results_file(results, "2024-02-01-testhost.json",
@@ -112,7 +112,7 @@ def test_readme_section_comes_from_the_latest_results(tmp_path, capsys):
     capsys.readouterr()
 
 
-def test_the_repository_readme_matches_its_latest_results():
+def test_readme_check_passes_on_docs_benchmarks_md():
     assert readme.main(["--check"]) == 0
 
 
