@@ -41,12 +41,12 @@ from bench.core import Figure, bench_main, stderr
 from curator.app import grid, review, serve
 from curator.app.guard import RequestGuard, allowed_names
 from curator.app.services import open_services
-from curator.stages.export import FILES
+from curator.stages.export.stage import FILES
 from curator.stages.registry import run_stage
 from curator.store import Store
 from curator.workspace import Workspace
 from pipeline.archive import ImageRecord
-from pipeline.synth import SynthConfig, generate_archive
+from pipeline.synth.archive import SynthConfig, generate_archive
 from trainer.rundir import RunDir
 
 NAME = "app"

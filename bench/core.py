@@ -251,7 +251,7 @@ def engine_overhead(base, stage: str, unit: str, count, tmp: str, bench: str,
     import statistics
     import time
 
-    from curator.executor import make_executor
+    from curator.executors.local import make_executor
     from curator.stages.registry import run_stage
     from curator.store import Store
     if importlib.util.find_spec("distributed") is None:

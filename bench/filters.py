@@ -23,13 +23,13 @@ import cv2
 import numpy as np
 
 from bench.core import Figure, bench_main, engine_overhead, stderr
-from curator.executor import make_executor
-from curator.stages.filter import _camera_task
+from curator.executors.local import make_executor
+from curator.stages.filter import measure_camera
 from curator.stages.registry import run_stage
 from curator.store import Store
 from pipeline.archive import list_camera_dirs, pack_like_amos, scan_camera
 from pipeline.filters import StatsConfig, camera_statistics
-from pipeline.synth import SynthConfig, generate_archive
+from pipeline.synth.archive import SynthConfig, generate_archive
 
 NAME = "filters"
 DEFAULT = "demo/archive"
@@ -110,7 +110,7 @@ def _measure(archive: str, tmp: str, repeats: int, worker_counts) -> list[Figure
         # Pool start-up (spawn + imports in each worker) is paid once per stage run.
         t0 = time.perf_counter()
         with make_executor(workers) as ex:
-            list(ex.map(_camera_task, [("warm-up", archive, [], cfg)] * workers))
+            list(ex.map(measure_camera, [("warm-up", archive, [], cfg)] * workers))
         startup = time.perf_counter() - t0
         path = os.path.join(tmp, f"w{workers}.db")
         base.backup(path)

@@ -20,7 +20,7 @@ import numpy as np
 from bench.core import Figure, bench_main
 from pipeline.detect import hessian_points, representative_image, sift_points
 from pipeline.patches import PATCH, cut_view, patch_affines, pyramid
-from pipeline.synth_scene import value_noise
+from pipeline.synth.scene import value_noise
 
 NAME = "patches"
 DEFAULT = "demo/store.db"
@@ -30,14 +30,14 @@ REPEATS = 3
 def store_views(db: str, n: int = 6) -> list[tuple[list, list, np.ndarray | None]]:
     """(grays, Hs, mask) of the first `n` usable registered views of a store, loaded as the
     export stage loads them."""
-    from curator.stages.export import _load
+    from curator.stages.export.stage import load_view
     from curator.store import Store
     from curator.workspace import Workspace
     if not os.path.exists(db):
         raise SystemExit(f"{db} not found: run `make demo` first (or pass a store, or --quick)")
     store = Store(db)
     views = [v for v in store.views(status="auto") if v.usable][:n]
-    return [_load(store, Workspace(db), v, None)[1:] for v in views]
+    return [load_view(store, Workspace(db), v, None)[1:] for v in views]
 
 
 def synthetic_views(n_views: int = 3, n_images: int = 8, seed: int = 0

@@ -30,7 +30,7 @@ from bench.core import Figure, bench_main
 from pipeline.filters import StatsConfig, camera_statistics
 from pipeline.patches import COVER, PATCH, cut_view, patch_affines
 from pipeline.register import match_pair, prepare_reference, refine_pair, sift_features
-from pipeline.synth import SynthConfig, generate_archive
+from pipeline.synth.archive import SynthConfig, generate_archive
 
 NAME = "peers"
 DEFAULT = "demo/archive"

@@ -23,12 +23,12 @@ import cv2
 import numpy as np
 
 from bench.core import Figure, bench_main, engine_overhead
-from curator.executor import make_executor
+from curator.executors.local import make_executor
 from curator.stages.registry import run_stage
 from curator.store import Store
 from pipeline.register import match_pair, prepare_reference, refine_pair, sift_features
 from pipeline.register_robust import register_by_prior, structure_image
-from pipeline.synth import SynthConfig, generate_archive
+from pipeline.synth.archive import SynthConfig, generate_archive
 
 NAME = "register"
 DEFAULT = "demo/archive"

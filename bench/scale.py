@@ -38,7 +38,7 @@ import time
 import numpy as np
 
 from bench.core import Figure, bench_main
-from curator.report_summary import summary
+from curator.report.summary import summary
 from curator.stages.filter import FilterConfig, rethreshold
 from curator.store import Store
 from pipeline.appearance import describe_image
@@ -180,7 +180,7 @@ def unit_costs(folder: str) -> dict:
     import cv2
 
     from curator.stages.registry import run_stage
-    from pipeline.synth import SynthConfig, generate_archive
+    from pipeline.synth.archive import SynthConfig, generate_archive
     cv2.setNumThreads(1)
     archive = os.path.join(folder, "camera")
     cfg = SynthConfig(cameras=1, images_per_camera=60, seed=7, corrupt_rate=0,

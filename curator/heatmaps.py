@@ -7,7 +7,7 @@ import os
 
 import numpy as np
 
-from curator.stages.export import read_manifest
+from curator.stages.export.stage import read_manifest
 from curator.store import Store
 from pipeline.contact_sheet import write_png
 from pipeline.heatmap import draw_heatmap, loss_scale

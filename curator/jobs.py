@@ -18,7 +18,8 @@ import time
 import traceback
 from typing import Callable, Iterable
 
-from curator.executor import ExecutorSpec, make_executor, parse_executor
+from curator.executors.base import ExecutorSpec, parse_executor
+from curator.executors.local import make_executor
 from curator.roots import DataRoots
 from curator.stages.base import Cancelled, StageContext
 from curator.stages.registry import STAGES, stage

@@ -14,7 +14,7 @@ import time
 
 from curator.heatmaps import write_heatmaps
 from curator.stages.base import Cancelled, StageContext, StageResult
-from curator.stages.export import FILES
+from curator.stages.export.stage import FILES
 from curator.store import Store
 from trainer.config import TrainConfig
 from trainer.rundir import RunDir, read_metrics

@@ -10,11 +10,11 @@ import cv2
 import numpy as np
 import pytest
 
-from curator.executor import ProcessExecutor
+from curator.executors.local import ProcessExecutor
 from curator.stages.registry import run_stage
 from curator.store import Store
 from curator.workspace import Workspace
-from pipeline.synth import SynthConfig, generate_archive
+from pipeline.synth.archive import SynthConfig, generate_archive
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SMALL = SynthConfig(cameras=16, images_per_camera=24, seed=3)
@@ -177,7 +177,7 @@ def views_copy(views_store, tmp_path):
 def exported(views_store, tmp_path_factory):
     """(store, truth, export result) of `run_export` on a copy of the registered store,
     one view held out as test."""
-    from curator.stages.export import ExportConfig
+    from curator.stages.export.stage import ExportConfig
     src, truth = views_store
     tmp = tmp_path_factory.mktemp("export")
     store = copy_store(src, str(tmp / "s.db"))

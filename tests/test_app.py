@@ -8,11 +8,11 @@ import urllib.request
 import cv2
 import pytest
 
-from curator import thumbnails
 from curator.app import grid, review
 from curator.app.services import is_allowed, open_services
 from curator.store import Store
-from curator.thumbnails import STRIP_COLUMNS, strip_cell
+from curator.workspace import thumbnails
+from curator.workspace.thumbnails import STRIP_COLUMNS, strip_cell
 from tests.conftest import query
 
 # the next view is on screen and its images decoded (when static/app.js re-arms the keys)
@@ -303,7 +303,7 @@ def test_overview_shows_the_per_condition_funnel_when_truth_is_loaded(sv, views_
 
 
 def test_serve_refuses_a_truth_file_that_is_not_one(tmp_path):
-    from curator.commands import _load_truth
+    from curator.cli.commands import _load_truth
     from pipeline.config import ConfigError
     bad = tmp_path / "t.json"
     bad.write_text("[1, 2]")

@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from curator.executor import ProcessExecutor, SerialExecutor
+from curator.executors.local import ProcessExecutor, SerialExecutor
 from pipeline.config import comments, describe, from_dict, override, to_dict
 from pipeline.filters import FilterConfig, Thresholds
 from tests.conftest import copy_store, run_cli
@@ -101,7 +101,7 @@ def test_process_executor_keeps_input_order():
 
 
 def test_auth_option(tmp_path):
-    from curator.commands import parse_auth
+    from curator.cli.commands import parse_auth
     from pipeline.config import ConfigError
     assert parse_auth("ana:s3cret:x") == ("ana", "s3cret:x")
     f = tmp_path / "pw"

@@ -11,13 +11,14 @@ import pytest
 
 distributed = pytest.importorskip("distributed")  # the cluster extra (make installs it)
 
-from curator.cluster import ClusterLost, DaskExecutor  # noqa: E402
-from curator.executor import ExecutorSpec, make_executor, parse_executor  # noqa: E402
-from curator.stages.export import ExportConfig  # noqa: E402
+from curator.executors.base import ClusterLost, ExecutorSpec, parse_executor  # noqa: E402
+from curator.executors.dask_cluster import DaskExecutor  # noqa: E402
+from curator.executors.local import make_executor  # noqa: E402
+from curator.stages.export.stage import ExportConfig  # noqa: E402
 from curator.stages.registry import run_stage  # noqa: E402
 from curator.store import Store  # noqa: E402
 from pipeline.config import ConfigError  # noqa: E402
-from pipeline.synth import SynthConfig, generate_archive  # noqa: E402
+from pipeline.synth.archive import SynthConfig, generate_archive  # noqa: E402
 from tests.conftest import assert_same_stores  # noqa: E402
 from trainer.data import load_patches  # noqa: E402
 

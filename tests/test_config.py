@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from curator.stages.export import ExportConfig
+from curator.stages.export.stage import ExportConfig
 from curator.stages.registry import STAGES, resolve_config
 from pipeline.config import (
     ConfigError,

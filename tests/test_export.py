@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-import curator.stages.export as export_mod
+import curator.stages.export.stage as export_mod
 from curator.decisions import decide
-from curator.stages.export import ExportConfig, ExportError
+from curator.stages.export.stage import ExportConfig, ExportError
 from curator.stages.registry import run_stage
 from curator.store import Store
 from pipeline.patchfile import PatchFileError, load_patches, save_brown, save_patches, to_brown
@@ -192,7 +192,7 @@ def test_an_export_that_rewrites_the_same_content_keeps_its_files_times(exported
 
 
 def test_default_holds_out_a_tenth_of_the_views_whole_cameras_at_a_time():
-    from curator.stages.export_split import held_out
+    from curator.stages.export.split import held_out
     from curator.store.types import View
 
     def view(i, cam):

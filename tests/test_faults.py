@@ -11,8 +11,8 @@ import pytest
 
 from curator.app import review
 from curator.app.services import open_services
-from curator.executor import ProcessExecutor
-from curator.report import views_report
+from curator.executors.local import ProcessExecutor
+from curator.report.truth import views_report
 from curator.stages.registry import run_stage
 from curator.store import ReadOnlyStore, Store, StoreError
 from tests.conftest import copy_store, jpeg_bytes, query, run_cli

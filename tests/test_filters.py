@@ -15,7 +15,7 @@ from pipeline.filters import (
     sample_images,
 )
 from pipeline.sky import SkyConfig, sky_fraction
-from pipeline.synth_scene import value_noise
+from pipeline.synth.scene import value_noise
 
 TH = Thresholds()
 

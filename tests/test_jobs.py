@@ -191,7 +191,7 @@ def test_runs_are_mirrored_with_loss_heatmaps(exported, exported_store, tmp_path
 
 def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, exported_store, tmp_path,
                                                          capsys):
-    from curator.cli import main
+    from curator.cli.main import main
     db, r = exported_store.path, exported[2]
     args = ["train", "--db", db, "--data", os.path.join(r.summary["path"], "train_patches.pt"),
             "--set", "batch_size=16", "--set", "pairs_per_epoch=32", "--set", "epochs=1",

@@ -58,38 +58,87 @@ def _module_name(path: pathlib.Path) -> str:
     return ".".join(parts)
 
 
+def _imports(path: pathlib.Path, modules: dict) -> set[str]:
+    """The project modules `path` imports anywhere: at the top, or inside a function (a lazy
+    import is still a dependency: it runs the other module, and a cycle through it is one)."""
+    deps = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        targets = []
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            # `from pkg import mod` depends on pkg.mod; `from mod import name` on mod
+            subs = [f"{node.module}.{a.name}" for a in node.names]
+            targets = [t for t in subs if t in modules] or [node.module]
+        deps |= {t for t in targets if t in modules}
+    return deps
+
+
 def test_no_import_cycles():
-    """Module-level imports between the project's modules form no cycle."""
-    graph: dict[str, set[str]] = {}
+    """Imports between the project's modules, lazy ones included, form no cycle."""
     modules = {_module_name(p): p for p in sources(*PACKAGES)}
+    graph = {}
     for name, path in modules.items():
-        deps = set()
-        for node in ast.parse(path.read_text()).body:  # top level only
-            targets = []
-            if isinstance(node, ast.Import):
-                targets = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                # `from pkg import mod` depends on pkg.mod; `from mod import name` on mod
-                subs = [f"{node.module}.{a.name}" for a in node.names]
-                targets = [t for t in subs if t in modules] or [node.module]
-            # a package's own submodules importing it back is how Python packages work
-            deps |= {t for t in targets if t in modules and t != name
-                     and not name.startswith(t + ".")}
-        graph[name] = deps
+        # a package's own submodules importing it back is how Python packages work
+        graph[name] = {t for t in _imports(path, modules)
+                       if t != name and not name.startswith(t + ".")}
     state: dict[str, int] = {}
 
     def visit(n, trail):
         state[n] = 1
-        for d in graph[n]:
+        for d in sorted(graph[n]):
             if state.get(d) == 1:
                 raise AssertionError("import cycle: " + " -> ".join(trail + [n, d]))
             if d not in state:
                 visit(d, trail + [n])
         state[n] = 2
 
-    for n in graph:
+    for n in sorted(graph):
         if n not in state:
             visit(n, [])
+
+
+def test_no_module_imports_private_names_of_another():
+    """`from x import _name` reaches into another module's insides (tests may)."""
+    bad = []
+    for path in sources(*PACKAGES, "bench"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module and \
+                    node.module.split(".")[0] in (*PACKAGES, "bench"):
+                bad += [f"{path.relative_to(ROOT)}: {node.module}.{a.name}"
+                        for a in node.names if a.name.startswith("_")]
+    assert not bad, bad
+
+
+def _package_dirs():
+    for package in PACKAGES:
+        yield from sorted(p.parent for p in (ROOT / package).rglob("__init__.py"))
+
+
+def test_every_package_docstring_names_each_of_its_modules():
+    """A package's `__init__` docstring is its table of contents: one line per module."""
+    missing = []
+    for d in _package_dirs():
+        doc = ast.get_docstring(ast.parse((d / "__init__.py").read_text())) or ""
+        for p in sorted(d.iterdir()):
+            name = p.stem if p.suffix == ".py" else p.name
+            is_module = p.suffix == ".py" or (p / "__init__.py").exists()
+            if is_module and not name.startswith("__") and f"`{name}`" not in doc:
+                missing.append(f"{d.relative_to(ROOT)}: `{name}`")
+    assert not missing, missing
+
+
+def test_siblings_sharing_a_prefix_are_a_package():
+    """Three or more modules named `x.py`, `x_a.py`, `x_b.py` ... are a family: `x/`."""
+    crowded = []
+    for d in _package_dirs():
+        prefixes: dict[str, int] = {}
+        for p in d.glob("*.py"):
+            if not p.name.startswith("__"):
+                prefix = p.stem.split("_")[0]
+                prefixes[prefix] = prefixes.get(prefix, 0) + 1
+        crowded += [f"{d.relative_to(ROOT)}/{k}_*" for k, n in prefixes.items() if n >= 3]
+    assert not crowded, crowded
 
 
 def test_only_the_store_speaks_sql():
@@ -123,7 +172,7 @@ def test_one_list_of_stages():
     """CLI verbs, job kinds and the Jobs tab's stages all come from the registry."""
     from curator import jobs
     from curator.app import jobs as app_jobs
-    from curator.cli import build_parser
+    from curator.cli.main import build_parser
     from curator.stages.registry import STAGES
     assert list(STAGES) == ["ingest", "filter", "cluster", "embed", "views", "register",
                             "places", "export", "train"]

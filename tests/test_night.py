@@ -13,10 +13,10 @@ from pipeline.register_robust import (
     register_by_prior,
     structure_image,
 )
-from pipeline.synth_light import Conditions
-from pipeline.synth_render import CameraStyle, ViewRenderer
-from pipeline.synth_scene import build_scene
-from pipeline.synth_views import jitter_frame, view_matrices
+from pipeline.synth.light import Conditions
+from pipeline.synth.render import CameraStyle, ViewRenderer
+from pipeline.synth.scene import build_scene
+from pipeline.synth.views import jitter_frame, view_matrices
 from pipeline.viewpoints import JOIN_FINEST, ViewpointConfig, greedy_viewpoints, join_by_prior
 
 W, H = 400, 300

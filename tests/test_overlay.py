@@ -2,7 +2,7 @@
 import cv2
 import numpy as np
 
-from curator.report import format_overlay_report, overlay_report
+from curator.report.truth import format_overlay_report, overlay_report
 from curator.workspace import Workspace
 from pipeline.imageio import FULL, read_gray
 from pipeline.overlay import OverlayConfig, boxes_mask, iou, overlay_mask

@@ -8,9 +8,9 @@ import pytest
 from curator.app import review
 from curator.app.services import open_services
 from curator.decisions import decide
-from curator.report import format_places_report, places_report
-from curator.stages.export import ExportConfig, ExportError
-from curator.stages.export_split import held_out, place_of
+from curator.report.truth import format_places_report, places_report
+from curator.stages.export.split import held_out, place_of
+from curator.stages.export.stage import ExportConfig, ExportError
 from curator.stages.registry import run_stage
 from tests.conftest import copy_store
 

@@ -7,7 +7,7 @@ import time
 import pytest
 
 from curator.decisions import decide, replay
-from curator.executor import ProcessExecutor
+from curator.executors.local import ProcessExecutor
 from curator.stages.register import RegisterConfig
 from curator.stages.registry import run_stage
 from curator.stages.views import ViewsConfig

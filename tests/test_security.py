@@ -17,7 +17,7 @@ import pytest
 from curator.app import jobs as app_jobs
 from curator.app.services import is_allowed, open_services
 from curator.jobs import run_worker, submit
-from curator.stages.export import ExportError
+from curator.stages.export.stage import ExportError
 from curator.stages.register import RegisterConfig
 from curator.stages.registry import run_stage
 from curator.store import Store

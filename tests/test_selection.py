@@ -2,7 +2,7 @@
 import pytest
 
 import pipeline.filters
-from curator.report import format_report, selection_report
+from curator.report.truth import format_report, selection_report
 from curator.stages.filter import rethreshold
 from curator.stages.registry import run_stage
 from curator.store import Store

@@ -1,8 +1,8 @@
 """The sky detector against the synthetic truth: per-image sky fractions and decisions."""
-from curator.report_sky import format_sky_report, sky_report
+from curator.report.sky import format_sky_report, sky_report
 from curator.stages.registry import run_stage
 from curator.store import Store
-from pipeline.synth import SynthConfig, generate_archive
+from pipeline.synth.archive import SynthConfig, generate_archive
 
 
 def test_sky_error_is_measured_per_image_and_per_kind(tmp_path):

@@ -6,7 +6,7 @@ import re
 import cv2
 import numpy as np
 
-from pipeline.synth import (
+from pipeline.synth.archive import (
     KINDS,
     CameraSpec,
     SynthConfig,
@@ -94,7 +94,7 @@ def test_bad_kinds_carry_their_reasons(tmp_path):
 
 
 def test_scenes_build_for_many_seeds_and_sizes():
-    from pipeline.synth_scene import SKY, build_scene
+    from pipeline.synth.scene import SKY, build_scene
     for seed in range(40):
         rng = np.random.default_rng(seed)
         h, w = [(288, 352), (936, 1040), (480, 640)][seed % 3]

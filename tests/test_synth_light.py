@@ -5,9 +5,9 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.synth_light import Conditions, relief_light, sun_direction
-from pipeline.synth_render import CameraStyle, ViewRenderer
-from pipeline.synth_scene import build_scene
+from pipeline.synth.light import Conditions, relief_light, sun_direction
+from pipeline.synth.render import CameraStyle, ViewRenderer
+from pipeline.synth.scene import build_scene
 
 W, H = 400, 300
 
@@ -73,7 +73,7 @@ def test_window_glass_mirrors_the_sky_so_panes_and_walls_change_apart(monkeypatc
     a sunlit white wall it is darker than the wall, under an overcast sky brighter — the
     pane-to-wall contrast changes with the weather, not only the exposure (without the
     mirror it stays put); panes differ from each other."""
-    import pipeline.synth_light as light
+    import pipeline.synth.light as light
 
     def pane_to_wall(weather):
         rng = np.random.default_rng(5)

@@ -5,10 +5,10 @@ import os
 import numpy as np
 import pytest
 
-from curator.previews import KINDS, preview
-from curator.report import views_report
+from curator.report.truth import views_report
 from curator.stages.registry import run_stage
 from curator.workspace import Workspace
+from curator.workspace.previews import KINDS, preview
 from tests.conftest import query, register_strictly
 
 
@@ -118,7 +118,7 @@ def test_a_failed_image_drops_the_view_or_only_itself(views_store, tmp_path):
 def test_night_and_fog_frames_reach_the_registered_views(views_store):
     """The per-condition funnel on the small archive: every step only loses frames, and the
     night frames of kept cameras end in registered views within the registration targets."""
-    from curator.report_conditions import STEPS, condition_funnel, format_condition_funnel
+    from curator.report.conditions import STEPS, condition_funnel, format_condition_funnel
     store, truth = views_store
     rows = condition_funnel(store, truth)
     for r in rows.values():
@@ -134,7 +134,7 @@ def test_night_and_fog_frames_reach_the_registered_views(views_store):
 
 def test_measured_light_agrees_with_the_truth(views_store):
     """Without truth, the views stage's light numbers tell night and fog frames apart."""
-    from curator.report_conditions import format_light_table, light_table
+    from curator.report.conditions import format_light_table, light_table
     store, truth = views_store
     t = light_table(store, truth)
     # lamps light some night frames to dim (on the demo 50 of 57 measure night), never day

@@ -6,17 +6,17 @@ import zipfile
 import numpy as np
 import pytest
 
-from curator.stages.export import ExportConfig
+from curator.stages.export.stage import ExportConfig
 from curator.stages.ingest import ArchiveConfig, IngestConfig
 from curator.stages.registry import run_stage
 from curator.store import Store
-from curator.thumbnails import original
 from curator.workspace import Workspace
+from curator.workspace.thumbnails import original
 from pipeline.archive import pack_like_amos, parse_timestamp, timezone
 from pipeline.config import ConfigError
 from pipeline.imageio import ImageError, read_file, read_gray
 from pipeline.patchfile import load_patches
-from pipeline.synth import SynthConfig, generate_archive
+from pipeline.synth.archive import SynthConfig, generate_archive
 from tests.conftest import jpeg_bytes, query
 
 CHICAGO = timezone("America/Chicago")

@@ -1,1 +1,36 @@
-"""The embedded descriptor trainer (HardNet family); reads exported patch files only."""
+"""The embedded descriptor trainer (HardNet family); reads exported patch files only.
+
+Modules:
+- `architectures`: The HardNet family's layer tables (thesis table "Variants of the HardNet
+  architecture").
+- `augment`: Batched, on-device preparation of patches for the network (thesis: AMOS
+  augmentation).
+- `cli`: `python -m trainer {train,evaluate,lr-find,reduce,config}`: the trainer on its own, on
+  any machine with torch (a GPU box included).
+- `config`: The training configuration: one frozen dataclass whose defaults are the thesis'
+  values (chapters "HardNet Descriptor" and "Improving HardNet").
+- `data`: Training data as one shape for every source: patch sets with an index table.
+- `evaluate`: Evaluation (thesis: "Evaluation"): AMOS Patches test mAP, HPatches matching mAP
+  for a standard HPatches folder.
+- `global_model`: A global image descriptor from a TorchScript model in a local file.
+- `losses`: Descriptor losses: the hard-in-batch triplet margin loss and its variants.
+- `lr_find`: The LR range test (Smith) used to pick the 1-cycle peak: train with the learning
+  rate growing exponentially from `lr_min` to `lr_max`.
+- `metrics`: Evaluation measures (thesis: "Evaluation"): HPatches-protocol matching AP / mAP,
+  the AMOS Patches test mAP.
+- `models`: The HardNet family (thesis table "Variants of the HardNet architecture").
+- `pca`: PCA compression of descriptors (thesis: "Compression"): fit on the model's outputs over
+  training patches.
+- `real`: Scoring a real-photograph pairs file (`pipeline.real_pairs` writes it; `amos-curator
+  real-pairs OUT` or `make demo` makes one): per pair.
+- `reduce`: Dataset reduction (thesis: "Dataset Reduction"): run a trained model over sampled
+  batches without updating it.
+- `rundir`: The run directory: the contract between the trainer and whoever watches it (the
+  curator).
+- `samplers`: Batch samplers of the thesis ("Sampling of Patches for a Batch") and dataset
+  combination.
+- `session`: One training session's moving parts — data on the device, samplers, model,
+  optimiser, loss — and the single training step that `train` repeats.
+- `train`: The training loop: reads top to bottom (nanoGPT-style), writes the run directory
+  (`trainer.rundir`), stops cleanly on a cancel file or SIGTERM.
+"""

@@ -4,6 +4,32 @@ Thin: handlers live in `overview.py` / `review.py` and call the store and stage 
 no SQL and no image algorithm here. Files are served only from the archive, cache and
 export folders (`Services.allowed`); thumbnails and previews are pre-made files served
 statically, never copied per response.
+
+Modules:
+- `cameras`: Handlers of the cameras screen: the camera grid, the filter statistics with
+  thresholds that can be tried live (re-thresholding stored numbers, never pixels).
+- `cameras_page`: The cameras screen as Gradio components wired to `curator.app.cameras`.
+- `grid`: Handlers of the Views grid (triage): one page of views as one HTML payload with status
+  badges, reasons and selection boxes.
+- `guard`: A small ASGI guard in front of the app: what a page on another site must not be able
+  to do.
+- `jobs`: Handlers of the Jobs and Train pages: queue jobs from config forms, list jobs and
+  runs, a run's curves, evaluations, heatmaps and model file.
+- `jobs_page`: The Jobs and Train tabs as Gradio components wired to `curator.app.jobs`.
+- `maps`: The embedding map of a camera (the `embed` stage's 2-D projection of every image's
+  global descriptor) drawn as one SVG: a point per image.
+- `overview`: Handlers of the overview screen: what to do next, the pipeline funnel with its
+  numbers, counts per status and per reviewer.
+- `review`: Handlers of the view-review screens: plain functions of `Services` and widget
+  values, testable without a browser.
+- `review_layout`: The Review screen's layout: the image being judged and the decisions side by
+  side in the first screen (1280x720 and up), the strip, mask and log below.
+- `services`: What the app's handlers need: the store, its workspace, the allowed folders, and
+  the folders it may serve files from (fixed when the server starts).
+- `text`: Text that comes from files and people (camera folder names, reasons, notes, reviewer
+  names), made safe to show: markup in it is displayed as written.
+- `views_page`: The view-review screens (grid and view page) as Gradio components wired to the
+  handlers of `curator.app.review`.
 """
 from __future__ import annotations
 

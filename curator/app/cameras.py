@@ -10,7 +10,7 @@ from curator.app.services import Services
 from curator.app.text import md_text
 from curator.stages.filter import judge, rethreshold
 from curator.store import StoreError
-from curator.thumbnails import missing, thumbnail
+from curator.workspace.thumbnails import missing, thumbnail
 from pipeline.config import FieldInfo, field_info, from_dict
 from pipeline.filters import FilterConfig, Thresholds
 from pipeline.plots import histogram

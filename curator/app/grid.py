@@ -10,7 +10,7 @@ import os
 
 from curator.app import review
 from curator.app.services import Services
-from curator.thumbnails import thumbnail
+from curator.workspace.thumbnails import thumbnail
 
 PAGE = 200  # views per grid page
 GRID_THUMB = 160  # long side of the grid's inlined thumbnails

@@ -9,8 +9,8 @@ import json
 import pandas as pd
 
 from curator.app.services import Services
-from curator.report import views_report
-from curator.report_conditions import COLUMNS, condition_funnel
+from curator.report.conditions import COLUMNS, condition_funnel
+from curator.report.summary import funnel
 
 FUNNEL = ("cameras", "kept cameras", "views found", "registered", "accepted")
 
@@ -18,7 +18,7 @@ FUNNEL = ("cameras", "kept cameras", "views found", "registered", "accepted")
 def funnel_values(sv: Services) -> list[tuple[str, int]]:
     """The thesis' pipeline figure as numbers: cameras -> kept -> views -> registered ->
     accepted."""
-    f = views_report(sv.store)["funnel"]
+    f = funnel(sv.store)
     counts = sv.store.status_counts()
     values = (f["cameras"], f["kept_cameras"], f["views_kept"], f["views_registered"],
               counts["views"].get("accepted", 0))

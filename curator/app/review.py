@@ -10,11 +10,11 @@ from collections import Counter
 from curator.app.services import Services
 from curator.app.text import md_text
 from curator.decisions import REASONS, DecisionError, decide, live, restorable, undo, version
-from curator.previews import place_pair, preview, timelapse
 from curator.stages.places import DUPLICATE
 from curator.stages.register import STRUCTURE
 from curator.store import StoreError
-from curator.thumbnails import original, strip_index, strip_sheet
+from curator.workspace.previews import place_pair, preview, timelapse
+from curator.workspace.thumbnails import original, strip_index, strip_sheet
 from pipeline.conditions import CLASSES, of_members
 from pipeline.imageio import ImageError
 

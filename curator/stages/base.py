@@ -11,7 +11,8 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable
 
-from curator.executor import Executor, SerialExecutor
+from curator.executors.base import Executor
+from curator.executors.local import SerialExecutor
 from curator.store import Store, now
 from curator.workspace import Workspace
 from pipeline.config import ConfigError, fingerprint, presets_in, to_dict

@@ -22,7 +22,8 @@ from pipeline.filters import (
 )
 
 
-def _camera_task(args):
+def measure_camera(args):
+    """(camera id, statistics of its sampled images): one unit of the filter stage."""
     camera_id, root, sample, stats_cfg = args
     return camera_id, camera_statistics(root, sample, stats_cfg)
 
@@ -77,7 +78,7 @@ def run_filter(store: Store, cfg: FilterConfig, ctx: StageContext) -> StageResul
             continue
         plans[cam["id"]] = (counts, by_id)
         jobs.append((cam["id"], cam["root"], sample, cfg.stats))
-    for camera_id, stats in ctx.progress(ctx.executor.map(_camera_task, jobs), len(jobs)):
+    for camera_id, stats in ctx.progress(ctx.executor.map(measure_camera, jobs), len(jobs)):
         counts, by_id = plans[camera_id]
         sizes = {i: (by_id[i]["width"], by_id[i]["height"]) for i in by_id}
         verdict_rows, cam = _verdicts(stats, sizes, counts, cfg)

@@ -8,7 +8,8 @@ import importlib
 import pkgutil
 from typing import Callable, Sequence
 
-from curator.executor import Executor, SerialExecutor
+from curator.executors.base import Executor
+from curator.executors.local import SerialExecutor
 from curator.stages.base import Stage, StageContext, StageResult
 from curator.store import Store
 from curator.workspace import Workspace

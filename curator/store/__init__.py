@@ -4,6 +4,19 @@ One file, WAL journal (readers never block the writer), foreign keys on every co
 a 30 s busy timeout plus retries for two writers at once, and numbered migrations tracked in
 `PRAGMA user_version`. Write groups run in `BEGIN IMMEDIATE` transactions so a killed process
 leaves either all or nothing of a unit of work (one camera).
+
+Modules:
+- `jobs`: Job queue and training-run queries (mixed into Store).
+- `maps`: Store queries of the embedding maps (mixed into Store).
+- `pipeline`: Store queries of the pipeline stages (ingest, filter, cluster, views, register).
+- `places`: Store queries of what concerns a camera beyond its own views: the burnt-in overlays
+  the views stage found.
+- `review`: Store queries of the review app: paged grids by key, view pages, and the append-only
+  decisions log with the view state derived from it.
+- `schema`: The store's schema: numbered migrations, applied in order and tracked in `PRAGMA
+  user_version`.
+- `types`: What the store hands out where callers need structure: views and their members, with
+  homographies as arrays.
 """
 from __future__ import annotations
 

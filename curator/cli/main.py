@@ -9,15 +9,16 @@ import json
 import os
 import sys
 
-from curator import commands
-from curator.commands import open_store, progress_bar
-from curator.executor import ClusterLost, make_executor, parse_executor
+from curator.cli import commands
+from curator.cli.commands import open_store, progress_bar
+from curator.executors.base import ClusterLost, parse_executor
+from curator.executors.local import make_executor
 from curator.stages.base import Stage, StageContext
 from curator.stages.registry import STAGES, resolve_config, run_all
 from curator.store import StoreError
 from curator.workspace import Workspace
 from pipeline.config import ConfigError
-from pipeline.synth import REAL_WORLD_KINDS, SynthConfig
+from pipeline.synth.archive import REAL_WORLD_KINDS, SynthConfig
 
 
 def _db(p: argparse.ArgumentParser, create: bool = False) -> None:

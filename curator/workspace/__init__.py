@@ -9,6 +9,12 @@
 
 Everything under the cache can be deleted and is recomputed on demand. No other module
 builds these paths: they all ask a `Workspace`.
+
+Modules:
+- `previews`: Registration previews for review (warped, difference, checkerboard, blend, mask
+  overlay), rendered once per (view, image, homography) and cached.
+- `thumbnails`: Thumbnails, made once per distinct file (keyed by its content hash) into the
+  cache and served as static files by the app.
 """
 from __future__ import annotations
 

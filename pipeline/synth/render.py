@@ -1,9 +1,9 @@
 """Rendering frames of a synthetic webcam from a scene seen from one viewpoint: the light of
-the hour, month and weather (`pipeline.synth_light`: sun and sky ambient, relief shading and
+the hour, month and weather (`pipeline.synth.light`: sun and sky ambient, relief shading and
 cast shadows of relief, setbacks, trees and the row across the street, street lamps at
 night), window glass mirroring the sky by day, seasonal foliage, rain that wets the ground
 into a blurred mirror of what stands above it, snow settling on horizontal surfaces and
-ledges, haze and fog, moving content (`pipeline.synth_moving`) and camera defects (blur,
+ledges, haze and fog, moving content (`pipeline.synth.moving`) and camera defects (blur,
 sensor noise), so corresponding patches change in more than gain and offset."""
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from pipeline.synth_light import (
+from pipeline.synth.light import (
     FORESHORTEN,
     Conditions,
     FrameLight,
@@ -23,8 +23,8 @@ from pipeline.synth_light import (
     sky_colours,
     sky_light,
 )
-from pipeline.synth_moving import draw_car, draw_water
-from pipeline.synth_scene import (
+from pipeline.synth.moving import draw_car, draw_water
+from pipeline.synth.scene import (
     FACADE,
     GROUND,
     ROAD,

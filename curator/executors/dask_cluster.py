@@ -31,7 +31,7 @@ import time
 from collections import deque
 from typing import Callable, Iterable, Iterator
 
-from curator.executor import ClusterLost, ExecutorSpec, _Closing, _one_thread
+from curator.executors.base import Closing, ClusterLost, ExecutorSpec, one_thread
 from pipeline.config import ConfigError
 
 try:  # the optional extra
@@ -61,7 +61,7 @@ class _OneThread(WorkerPlugin):
 
     def setup(self, worker) -> None:
         """Called by Dask on every worker that joins."""
-        _one_thread()
+        one_thread()
 
 
 def _sees(probe: str, token: str, reads: list[str]) -> list[str]:
@@ -81,7 +81,7 @@ def _sees(probe: str, token: str, reads: list[str]) -> list[str]:
     return missing if ok else [f"{cache} (read and write)", *missing]
 
 
-class DaskExecutor(_Closing):
+class DaskExecutor(Closing):
     """Maps unit functions over a Dask cluster (see the module's notes)."""
 
     def __init__(self, spec: ExecutorSpec, window: int | None = None):

@@ -21,8 +21,8 @@ import numpy as np
 
 from curator.roots import forbidden_target
 from curator.stages.base import Input, Stage, StageContext, StageResult
-from curator.stages.export_mix import light_mix, mix_counts, mix_lines
-from curator.stages.export_split import LeakError, select_views
+from curator.stages.export.mix import light_mix, mix_counts, mix_lines
+from curator.stages.export.split import LeakError, select_views
 from curator.store import Store, View, ViewMember
 from curator.workspace import Workspace
 from pipeline.config import ConfigError, section, setting, to_dict
@@ -90,7 +90,9 @@ def _members(store: Store, view: View, limit: int | None) -> list[ViewMember]:
     return [m for m in store.view_members(view.id) if m.status == "ok"][:limit]
 
 
-def _load(store: Store, ws: Workspace, view: View, limit: int | None):
+def load_view(store: Store, ws: Workspace, view: View, limit: int | None):
+    """(members, full-size grey images, refined homographies, usable-pixel mask) of a view's
+    first `limit` registered members: what its patches are cut from."""
     members = _members(store, view, limit)
     grays = [read_gray(m.file, FULL) for m in members]
     Hs = [m.H_refined for m in members]
@@ -128,7 +130,7 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
     all_names = [names[v.id] for v in views]
     blocks, lafs, cams, masks, coll = [], [], [], [], []
     for cam_idx, v in enumerate(progress(views, len(views))):
-        members, grays, Hs, mask = _load(store, ws, v, limit)
+        members, grays, Hs, mask = load_view(store, ws, v, limit)
         name = names[v.id]
         sets, pts, angles = _cut(grays, Hs, mask, cfg, rng, test,
                                  round(cfg.sets_total * grays[0].size / area))

@@ -2,7 +2,14 @@
 archive's `truth.json`, as data (`accuracy`) and as text (`format_accuracy`)."""
 from __future__ import annotations
 
-from curator.report import (
+from curator.report.conditions import (
+    condition_funnel,
+    format_condition_funnel,
+    format_light_table,
+    light_table,
+)
+from curator.report.sky import format_sky_report, sky_report
+from curator.report.truth import (
     format_overlay_report,
     format_places_report,
     format_report,
@@ -12,13 +19,6 @@ from curator.report import (
     selection_report,
     views_report,
 )
-from curator.report_conditions import (
-    condition_funnel,
-    format_condition_funnel,
-    format_light_table,
-    light_table,
-)
-from curator.report_sky import format_sky_report, sky_report
 from curator.store import Store
 
 

@@ -23,11 +23,11 @@ import cv2
 import numpy as np
 
 from pipeline.config import ConfigError, setting
-from pipeline.synth_light import Conditions, draw_weather, frame_flags, frame_times
-from pipeline.synth_overlay import camera_overlays
-from pipeline.synth_render import CameraStyle, ViewRenderer
-from pipeline.synth_scene import build_scene
-from pipeline.synth_views import jitter_frame, view_matrices
+from pipeline.synth.light import Conditions, draw_weather, frame_flags, frame_times
+from pipeline.synth.overlay import camera_overlays
+from pipeline.synth.render import CameraStyle, ViewRenderer
+from pipeline.synth.scene import build_scene
+from pipeline.synth.views import jitter_frame, view_matrices
 
 # kind -> (weight, should be kept, reasons for rejection). Real AMOS is ~91 % low-resolution;
 # the demo caps that share so that enough usable cameras remain to show the later stages.

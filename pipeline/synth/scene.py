@@ -7,7 +7,7 @@ relief: a height map in pixels (brick courses and mortar, window recesses, sills
 paving, foliage clumps) from which the renderer shades surfaces and casts small shadows as
 the sun moves, so corresponding patches change in more than gain and offset. Photographic
 textures come only from scikit-image's bundled `brick`, `grass` and `gravel` images.
-Frames are lit and weathered from these layers by `pipeline.synth_render`.
+Frames are lit and weathered from these layers by `pipeline.synth.render`.
 """
 from __future__ import annotations
 

@@ -1,24 +1,16 @@
-"""One interface for parallel work: map a function over shards (one camera per task).
+"""The executor interface and the executor spec.
 
-`SerialExecutor` runs in-process (tests, one worker); `ProcessExecutor` uses a pool of
-spawned processes (never forked, so it is safe to start from a threaded server);
-`curator.cluster.DaskExecutor` runs on a Dask cluster. All yield results lazily and in input
-order, so the caller (the only writer of the store) writes them as they arrive and row order
-does not depend on scheduling.
-
-Which one a command uses is an executor spec (`--executor`, a job's `executor` input):
-`local[:N]` (the process pool, default one process per core), `dask://HOST:PORT` (an
-existing Dask scheduler) or `dask-local:N` (a Dask `LocalCluster` of N one-thread worker
-processes, started and stopped by the command).
+An executor maps a function over units and yields the results lazily, in input order, so
+the caller (the only writer of the store) writes them as they arrive and row order does not
+depend on scheduling. Which one a command uses is an executor spec (`--executor`, a job's
+`executor` input): `local[:N]` (the process pool, default one process per core),
+`dask://HOST:PORT` (an existing Dask scheduler) or `dask-local:N` (a Dask `LocalCluster` of
+N one-thread worker processes, started and stopped by the command).
 """
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
 import re
 import sys
-from concurrent.futures import Executor as _Futures
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Callable, Iterable, Iterator, Protocol
 
@@ -48,7 +40,7 @@ class Executor(Protocol):
         no-op for local workers: they share this machine's files)."""
 
 
-class _Closing:
+class Closing:
     """`with make_executor(n) as ex:` closes the pool on the way out."""
 
     def __enter__(self):
@@ -63,34 +55,7 @@ class _Closing:
     dashboard: str | None = None  # where to watch the workers (a Dask dashboard)
 
 
-class SerialExecutor(_Closing):
-    """Runs tasks one after the other in this process."""
-
-    workers = 1
-
-    def map(self, fn: Callable, items: Iterable) -> Iterator:
-        return map(fn, items)
-
-    def close(self) -> None:
-        pass
-
-
-class ProcessExecutor(_Closing):
-    """Runs tasks on `workers` spawned processes (or on a given futures executor)."""
-
-    def __init__(self, workers: int, pool: _Futures | None = None):
-        self.workers = workers
-        self._pool = pool or ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
-                                                 initializer=_one_thread)
-
-    def map(self, fn: Callable, items: Iterable) -> Iterator:
-        return self._pool.map(fn, items)
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
-
-
-def _one_thread() -> None:
+def one_thread() -> None:
     """Parallelism comes from processes; OpenCV's and torch's own threads would only
     oversubscribe the cores."""
     import cv2
@@ -144,13 +109,3 @@ def parse_executor(spec: str | None, workers: int | None = None) -> ExecutorSpec
     return ExecutorSpec(kind, count)
 
 
-def make_executor(workers: int | None = None, spec: str | ExecutorSpec | None = None
-                  ) -> Executor:
-    """The executor of a spec (`parse_executor`); without one, `workers` <= 1: serial,
-    None: one process per core, otherwise a process pool of that size."""
-    sp = spec if isinstance(spec, ExecutorSpec) else parse_executor(spec, workers)
-    if sp.kind != "local":
-        from curator.cluster import DaskExecutor  # dask only when asked for
-        return DaskExecutor(sp)
-    n = sp.workers if sp.workers is not None else os.cpu_count() or 1
-    return SerialExecutor() if n <= 1 else ProcessExecutor(n)

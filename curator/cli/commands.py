@@ -11,14 +11,15 @@ import time
 
 from tqdm import tqdm
 
-from curator.executor import make_executor, parse_executor
-from curator.report import selection_sheet
-from curator.report_accuracy import accuracy, format_accuracy
-from curator.report_summary import format_summary, summary, write_html
+from curator.executors.base import parse_executor
+from curator.executors.local import make_executor
+from curator.report.accuracy import accuracy, format_accuracy
+from curator.report.summary import format_summary, summary, write_html
+from curator.report.truth import selection_sheet
 from curator.stages.registry import STAGES
 from curator.store import Store
 from pipeline.config import ConfigError, describe, override, to_dict
-from pipeline.synth import SynthConfig, camera_specs, generate_archive
+from pipeline.synth.archive import SynthConfig, camera_specs, generate_archive
 from trainer.config import presets
 
 
@@ -230,7 +231,7 @@ def cmd_serve(a) -> int:
 
 
 def cmd_train(a) -> int:
-    from curator.train_command import cmd_train as train  # torch only when training
+    from curator.cli.train import cmd_train as train  # torch only when training
     return train(a, open_store(a.db))
 
 

@@ -5,6 +5,7 @@ import os
 
 import numpy as np
 
+from curator.report.summary import funnel
 from curator.stages.places import DUPLICATE
 from curator.store import Store
 from pipeline.contact_sheet import Tile, contact_sheet, write_png
@@ -98,22 +99,14 @@ def selection_sheet(store: Store, out_png: str, truth: dict | None = None) -> st
 
 
 def views_report(store: Store, truth: dict | None = None) -> dict:
-    """The funnel cameras -> kept -> views -> registered, and, with `truth`, the purity of
-    every kept view and the error of its homographies against the true ones."""
-    cams = store.cameras()
-    views = store.views()
-    registered = [v for v in views if v.usable]
-    summaries = {s["key"]: s for s in store.stage_summaries("views")}
-    rep = {"funnel": {
-        "cameras": len(cams), "kept_cameras": sum(c["status"] == "kept" for c in cams),
-        "clustered_cameras": len(store.clustered_cameras()),
-        "viewpoint_clusters": sum(s["clusters"] for s in summaries.values()),
-        "singletons": sum(s["singletons"] for s in summaries.values()),
-        # kept by the views stage = still auto, or dropped later by registration
-        "views_kept": sum(v.status != "dropped" or v.registered is not None for v in views),
-        "views_registered": len(registered)}}
+    """The funnel cameras -> kept -> views -> registered (`summary.funnel`), and, with
+    `truth`, the purity of every kept view and the error of its homographies against the
+    true ones."""
+    rep = {"funnel": funnel(store)}
     if not truth:
         return rep
+    views = store.views()
+    registered = [v for v in views if v.usable]
     rep.update(_accuracy(store, registered, views, truth["cameras"]))
     return rep
 

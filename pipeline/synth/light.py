@@ -1,7 +1,7 @@
 """Light of the synthetic world: daylight over the day, the sun's direction from the solar
 geometry of the hour and the month (latitude 45° N, the camera facing a per-camera azimuth),
 shadows cast by relief (a march over a height map toward the light), the sky, street lamps,
-and the exposure a webcam's auto-gain picks for a frame. Used by `pipeline.synth_render`."""
+and the exposure a webcam's auto-gain picks for a frame. Used by `pipeline.synth.render`."""
 from __future__ import annotations
 
 import datetime as dt

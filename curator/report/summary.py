@@ -3,7 +3,7 @@
 The funnel from files to registered views, why cameras and views were dropped, how well the
 members registered (ECC correlation, corner movement), how far the review is, and what was
 exported and trained. `amos-curator report --db DB` prints it (`--json`, `--html FILE`);
-`--truth` adds the accuracy sections of `curator.report`.
+`--truth` adds the accuracy sections of `curator.report.truth`.
 """
 from __future__ import annotations
 
@@ -15,7 +15,6 @@ from collections import Counter
 import cv2
 import numpy as np
 
-from curator.report import views_report
 from curator.stages.places import DUPLICATE
 from curator.stages.register import STRUCTURE
 from curator.store import Store
@@ -49,6 +48,22 @@ def registered(store: Store) -> tuple[list[dict], list[dict], list[dict]]:
     return rows, plain, edges
 
 
+def funnel(store: Store) -> dict:
+    """The funnel cameras -> kept -> clustered -> viewpoint clusters -> kept views ->
+    registered views (no ground truth needed)."""
+    cams = store.cameras()
+    views = store.views()
+    summaries = {s["key"]: s for s in store.stage_summaries("views")}
+    return {
+        "cameras": len(cams), "kept_cameras": sum(c["status"] == "kept" for c in cams),
+        "clustered_cameras": len(store.clustered_cameras()),
+        "viewpoint_clusters": sum(s["clusters"] for s in summaries.values()),
+        "singletons": sum(s["singletons"] for s in summaries.values()),
+        # kept by the views stage = still auto, or dropped later by registration
+        "views_kept": sum(v.status != "dropped" or v.registered is not None for v in views),
+        "views_registered": sum(v.usable for v in views)}
+
+
 def summary(store: Store) -> dict:
     """Every section of the report as plain data (what `--json` prints)."""
     cams = store.cameras()
@@ -66,7 +81,7 @@ def summary(store: Store) -> dict:
                   "errors": dict(list(errors.items())[:8])},
         "cameras": {"total": len(cams), **Counter(c["status"] for c in cams),
                     "rejected_by_reason": dict(rejected.most_common())},
-        "views": {**views_report(store)["funnel"],
+        "views": {**funnel(store),
                   "by_status": dict(sorted(Counter(v.status for v in views).items())),
                   "dropped_by_reason": dict(Counter(_kind(v.reason) for v in views
                                                     if v.status == "dropped").most_common())},
