@@ -14,6 +14,7 @@ status is 1 when any benchmark failed; a missed target is reported, not a failur
 tests run a deliberately broken benchmark. `--jobs 2` runs two at a time: for quick checks
 only, since benchmarks running side by side slow each other down.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -60,14 +61,20 @@ def run_one(name: str, quick: bool, timeout: float, live: bool) -> Outcome:
         env["PYTHONUNBUFFERED"] = "1"  # progress shows as it happens under make | tee
     with tempfile.TemporaryDirectory() as tmp:
         figures, log = os.path.join(tmp, "figures.json"), os.path.join(tmp, "stdout")
-        cmd = [sys.executable, "-m", module_of(name), "--json", figures] + \
-            (["--quick"] if quick else [])
+        cmd = [sys.executable, "-m", module_of(name), "--json", figures] + (
+            ["--quick"] if quick else []
+        )
         tail: list[str] = []
         t0 = time.perf_counter()
         with open(log, "w+") as stdout:
-            proc = subprocess.Popen(cmd, stdout=None if live else stdout,
-                                    stderr=subprocess.PIPE, text=True, env=env,
-                                    start_new_session=True)
+            proc = subprocess.Popen(
+                cmd,
+                stdout=None if live else stdout,
+                stderr=subprocess.PIPE,
+                text=True,
+                env=env,
+                start_new_session=True,
+            )
 
             def pump():  # stderr: shown live (or kept), and its last lines name a failure
                 for line in proc.stderr:
@@ -76,6 +83,7 @@ def run_one(name: str, quick: bool, timeout: float, live: bool) -> Outcome:
                         sys.stderr.flush()
                     tail.append(line)
                     del tail[:-200]
+
             reader = threading.Thread(target=pump, daemon=True)
             reader.start()
             try:
@@ -98,8 +106,10 @@ def run_one(name: str, quick: bool, timeout: float, live: bool) -> Outcome:
         else:
             with open(figures) as f:
                 names = {x.name for x in fields(Figure)}
-                out.figures = [Figure(**{k: v for k, v in d.items() if k in names})
-                               for d in json.load(f)["figures"]]
+                out.figures = [
+                    Figure(**{k: v for k, v in d.items() if k in names})
+                    for d in json.load(f)["figures"]
+                ]
             if not out.figures:
                 out.failure = "gave no figures"
     return out
@@ -108,17 +118,36 @@ def run_one(name: str, quick: bool, timeout: float, live: bool) -> Outcome:
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmarks, print the summary, write the results; 1 if any failed."""
     p = argparse.ArgumentParser(prog="python -m bench", description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true",
-                   help="tiny generated inputs, seconds each (what `make test` runs)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="tiny generated inputs, seconds each (what `make test` runs)",
+    )
     p.add_argument("--only", help=f"comma-separated benchmarks (default {','.join(BENCHES)})")
-    p.add_argument("--write", action=argparse.BooleanOptionalAction, default=None,
-                   help="write the results file (default: full runs do, quick runs do not)")
-    p.add_argument("--results", default=RESULTS, metavar="DIR",
-                   help="folder of the results files (default bench/results)")
-    p.add_argument("--timeout", type=float, default=None,
-                   help="seconds per benchmark before it counts as hung (quick 180, full 3600)")
-    p.add_argument("--jobs", type=int, default=1,
-                   help="benchmarks run at a time (more than 1: quick checks only)")
+    p.add_argument(
+        "--write",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="write the results file (default: full runs do, quick runs do not)",
+    )
+    p.add_argument(
+        "--results",
+        default=RESULTS,
+        metavar="DIR",
+        help="folder of the results files (default bench/results)",
+    )
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        help="seconds per benchmark before it counts as hung (quick 180, full 3600)",
+    )
+    p.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="benchmarks run at a time (more than 1: quick checks only)",
+    )
     a = p.parse_args(argv)
     names = [n.strip() for n in (a.only or ",".join(BENCHES)).split(",") if n.strip()]
     timeout = a.timeout or (180 if a.quick else 3600)
@@ -129,10 +158,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\n== {module_of(name)}{' --quick' if a.quick else ''}", flush=True)
         o = run_one(name, a.quick, timeout, live)
         if not live:
-            print(f"\n== {module_of(name)}{' --quick' if a.quick else ''}\n{o.output.rstrip()}",
-                  flush=True)
-        print(f"-- {name}: {'FAILED, ' + o.failure if o.failure else 'ok'} "
-              f"({o.seconds:.1f} s)", flush=True)
+            print(
+                f"\n== {module_of(name)}{' --quick' if a.quick else ''}\n{o.output.rstrip()}",
+                flush=True,
+            )
+        print(
+            f"-- {name}: {'FAILED, ' + o.failure if o.failure else 'ok'} ({o.seconds:.1f} s)",
+            flush=True,
+        )
         return o
 
     with ThreadPoolExecutor(max(1, a.jobs)) as pool:
@@ -140,14 +173,18 @@ def main(argv: list[str] | None = None) -> int:
     figures = [f for o in outcomes for f in o.figures]
     failures = {o.name: o.failure for o in outcomes if o.failure}
     m = machine()
-    print("\nsummary" + (" (quick sizes: the figures only show that the benchmarks run)"
-                         if a.quick else ""))
+    print(
+        "\nsummary"
+        + (" (quick sizes: the figures only show that the benchmarks run)" if a.quick else "")
+    )
     print(format_summary(figures, failures, m))
     print("ran: " + ", ".join(f"{o.name} {o.seconds:.1f} s" for o in outcomes))
     if a.write if a.write is not None else not a.quick:
         path = write_results(figures, failures, m, a.results, quick=a.quick)
-        print(f"results: {os.path.relpath(path)}; `python -m bench.readme` puts them in the "
-              "README, `make bench-compare` compares them with the previous file")
+        print(
+            f"results: {os.path.relpath(path)}; `python -m bench.readme` puts them in the "
+            "README, `make bench-compare` compares them with the previous file"
+        )
     return 1 if failures else 0
 
 

@@ -5,6 +5,7 @@ A `Figure` is one measured number beside what it is judged against (a peer measu
 same run, or a limit) and its target; `python -m bench` collects the figures of every
 benchmark into one table and, for full runs, one `bench/results/<date>-<host>.json`.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -16,8 +17,8 @@ import re
 import socket
 import subprocess
 import sys
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
-from typing import Callable
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 RESULTS = os.path.join(REPO, "bench", "results")
@@ -94,9 +95,12 @@ def cpu_model() -> str:
 
 def git_commit() -> str:
     """The checkout's commit (short), with "+changes" when the working tree differs."""
+
     def git(*args):
-        return subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True,
-                              timeout=10).stdout.strip()
+        return subprocess.run(
+            ["git", *args], cwd=REPO, capture_output=True, text=True, timeout=10
+        ).stdout.strip()
+
     try:
         commit = git("rev-parse", "--short=12", "HEAD")
         dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
@@ -111,16 +115,25 @@ def machine() -> dict:
     import torch  # here, not at import: the benchmarks that do not need torch stay light
 
     from trainer.session import native_bf16
-    return {"cores": os.cpu_count(), "cpu": cpu_model(), "torch_threads": torch.get_num_threads(),
-            "native_bf16": native_bf16(torch.device("cpu")), "python": platform.python_version(),
-            "host": socket.gethostname(), "commit": git_commit()}
+
+    return {
+        "cores": os.cpu_count(),
+        "cpu": cpu_model(),
+        "torch_threads": torch.get_num_threads(),
+        "native_bf16": native_bf16(torch.device("cpu")),
+        "python": platform.python_version(),
+        "host": socket.gethostname(),
+        "commit": git_commit(),
+    }
 
 
 def machine_line(m: dict) -> str:
     """The machine dict in one line."""
-    return (f"machine: {m.get('cores')} cores, {m.get('cpu')}, torch threads "
-            f"{m.get('torch_threads')}, native bf16 {'yes' if m.get('native_bf16') else 'no'}, "
-            f"Python {m.get('python')}, host {m.get('host')}, commit {m.get('commit')}")
+    return (
+        f"machine: {m.get('cores')} cores, {m.get('cpu')}, torch threads "
+        f"{m.get('torch_threads')}, native bf16 {'yes' if m.get('native_bf16') else 'no'}, "
+        f"Python {m.get('python')}, host {m.get('host')}, commit {m.get('commit')}"
+    )
 
 
 def fmt(x: float | None) -> str:
@@ -146,13 +159,21 @@ def table_rows(figures: list[Figure]) -> list[list[str]]:
     """Header + one row of cells per figure (the summary and the README share them)."""
     rows = [["bench", "figure", "value", "against", "ratio", "target", "meets"]]
     for f in figures:
-        rows.append([f.bench, f.name, f"{fmt(f.value)} {f.unit}", f.against,
-                     "" if f.ratio is None else f"{fmt(f.ratio)}x", f.target, verdict(f.meets)])
+        rows.append(
+            [
+                f.bench,
+                f.name,
+                f"{fmt(f.value)} {f.unit}",
+                f.against,
+                "" if f.ratio is None else f"{fmt(f.ratio)}x",
+                f.target,
+                verdict(f.meets),
+            ]
+        )
     return rows
 
 
-def format_summary(figures: list[Figure], failures: dict[str, str],
-                   machine: dict | None) -> str:
+def format_summary(figures: list[Figure], failures: dict[str, str], machine: dict | None) -> str:
     """The summary: a table of every figure (value, peer or limit, ratio, target, whether it
     meets it), the benchmarks that failed, and the machine line."""
     rows = table_rows(figures)
@@ -160,9 +181,11 @@ def format_summary(figures: list[Figure], failures: dict[str, str],
     lines = ["  ".join(c.ljust(w) for c, w in zip(r, widths)).rstrip() for r in rows]
     lines.insert(1, "  ".join("-" * w for w in widths))
     missed = [f for f in figures if f.meets is False]
-    lines.append(f"{len(figures)} figures; targets met: {sum(f.meets is True for f in figures)}, "
-                 f"missed: {len(missed)}"
-                 + (f" ({'; '.join(f'{f.bench}: {f.name}' for f in missed)})" if missed else ""))
+    lines.append(
+        f"{len(figures)} figures; targets met: {sum(f.meets is True for f in figures)}, "
+        f"missed: {len(missed)}"
+        + (f" ({'; '.join(f'{f.bench}: {f.name}' for f in missed)})" if missed else "")
+    )
     for name, why in failures.items():
         lines.append(f"FAILED {name}: {why}")
     if machine:
@@ -177,15 +200,26 @@ def results_name(when: dt.datetime, host: str, quick: bool = False) -> str:
     return f"{when:%Y-%m-%d}-{host}{'-quick' if quick else ''}.json"
 
 
-def write_results(figures: list[Figure], failures: dict[str, str], machine: dict,
-                  folder: str = RESULTS, quick: bool = False) -> str:
+def write_results(
+    figures: list[Figure],
+    failures: dict[str, str],
+    machine: dict,
+    folder: str = RESULTS,
+    quick: bool = False,
+) -> str:
     """Write the figures, failures and machine to `folder/<date>-<host>.json` (a second full
     run on the same day and host replaces the first); returns the path."""
     now = dt.datetime.now().astimezone()
     os.makedirs(folder, exist_ok=True)
     path = os.path.join(folder, results_name(now, machine.get("host") or "host", quick))
-    data = {"format": FORMAT, "when": now.isoformat(timespec="seconds"), "quick": quick,
-            "machine": machine, "failures": failures, "figures": [asdict(f) for f in figures]}
+    data = {
+        "format": FORMAT,
+        "when": now.isoformat(timespec="seconds"),
+        "quick": quick,
+        "machine": machine,
+        "failures": failures,
+        "figures": [asdict(f) for f in figures],
+    }
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
         json.dump(data, f, indent=1, ensure_ascii=False)
@@ -201,8 +235,9 @@ def load_results(path: str) -> dict:
     if data.get("format") != FORMAT:
         raise ValueError(f"{path}: not a benchmark results file ({data.get('format')!r})")
     names = {f.name for f in fields(Figure)}
-    data["figures"] = [Figure(**{k: v for k, v in d.items() if k in names})
-                       for d in data["figures"]]
+    data["figures"] = [
+        Figure(**{k: v for k, v in d.items() if k in names}) for d in data["figures"]
+    ]
     return data
 
 
@@ -210,21 +245,33 @@ def result_files(folder: str = RESULTS) -> list[str]:
     """The full-run results files in `folder`, oldest first (by name: date, then host)."""
     if not os.path.isdir(folder):
         return []
-    return [os.path.join(folder, n) for n in sorted(os.listdir(folder))
-            if n.endswith(".json") and not n.endswith("-quick.json")]
+    return [
+        os.path.join(folder, n)
+        for n in sorted(os.listdir(folder))
+        if n.endswith(".json") and not n.endswith("-quick.json")
+    ]
 
 
-def bench_main(name: str, run: Callable[..., list[Figure]], parser: argparse.ArgumentParser,
-               options: tuple[str, ...] = (), argv: list[str] | None = None) -> None:
+def bench_main(
+    name: str,
+    run: Callable[..., list[Figure]],
+    parser: argparse.ArgumentParser,
+    options: tuple[str, ...] = (),
+    argv: list[str] | None = None,
+) -> None:
     """The `main()` of one benchmark: parse `parser` (plus --quick and --json), call
     `run(quick, **options)` with those parsed arguments (its paths and settings), then print
     the summary of its figures and the machine, or, with --json (how `python -m bench`
     collects them from its subprocess, and prints one summary of all), write them to that
     file instead."""
-    parser.add_argument("--quick", action="store_true",
-                        help="seconds-long run on tiny generated inputs (what `make test` runs)")
-    parser.add_argument("--json", metavar="OUT",
-                        help="write the figures to this file (instead of the summary)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="seconds-long run on tiny generated inputs (what `make test` runs)",
+    )
+    parser.add_argument(
+        "--json", metavar="OUT", help="write the figures to this file (instead of the summary)"
+    )
     a = parser.parse_args(argv)
     figures = run(quick=a.quick, **{o: getattr(a, o) for o in options})
     if not a.json:
@@ -240,8 +287,9 @@ def stderr(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def engine_overhead(base, stage: str, unit: str, count, tmp: str, bench: str,
-                    repeats: int = 3) -> list[Figure]:
+def engine_overhead(
+    base, stage: str, unit: str, count, tmp: str, bench: str, repeats: int = 3
+) -> list[Figure]:
     """`stage` on copies of `base` with the local pool and a Dask LocalCluster of the same
     size (2 workers each), both started and warmed up before the clock: the engine's own
     cost per unit. The two alternate (which goes first swaps each round, a pause between:
@@ -254,6 +302,7 @@ def engine_overhead(base, stage: str, unit: str, count, tmp: str, bench: str,
     from curator.executors.local import make_executor
     from curator.stages.registry import run_stage
     from curator.store import Store
+
     if importlib.util.find_spec("distributed") is None:
         print(f"{stage} stage on dask-local:2: skipped (pip install 'amos-curator[cluster]')")
         return []
@@ -273,14 +322,25 @@ def engine_overhead(base, stage: str, unit: str, count, tmp: str, bench: str,
             time.sleep(3)
     med = {spec: statistics.median(t) for spec, t in times.items()}
     for spec in specs:
-        print(f"{stage} stage on {spec:12s} {n / med[spec]:7.3g} {unit}/s ({n} in "
-              f"{med[spec]:.2f} s, median of {repeats}, alternating)")
-    return [Figure(bench, f"{stage} stage on dask-local:2", n / med["dask-local:2"],
-                   f"{unit}/s", f"local:2 {n / med['local:2']:.3g} {unit}/s, same run",
-                   med["dask-local:2"] / med["local:2"], "ratio <= 1.15")]
+        print(
+            f"{stage} stage on {spec:12s} {n / med[spec]:7.3g} {unit}/s ({n} in "
+            f"{med[spec]:.2f} s, median of {repeats}, alternating)"
+        )
+    return [
+        Figure(
+            bench,
+            f"{stage} stage on dask-local:2",
+            n / med["dask-local:2"],
+            f"{unit}/s",
+            f"local:2 {n / med['local:2']:.3g} {unit}/s, same run",
+            med["dask-local:2"] / med["local:2"],
+            "ratio <= 1.15",
+        )
+    ]
 
 
 def _import(module: str) -> None:
     """Import `module` in a worker (the warm-up of `engine_overhead`)."""
     import importlib
+
     importlib.import_module(module)

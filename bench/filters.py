@@ -12,6 +12,7 @@ Prints, on the same files in one run:
 Usage: python -m bench.filters [ARCHIVE] [--quick]   (default: demo/archive, generated if
 missing; --quick: a 2-camera archive generated in a temporary folder, one pass, 1 worker)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,8 +35,9 @@ from pipeline.synth.archive import SynthConfig, generate_archive
 NAME = "filters"
 DEFAULT = "demo/archive"
 # two good cameras with exactly one filter sample (20 images) each
-QUICK = SynthConfig(cameras=2, images_per_camera=20, seed=1, corrupt_rate=0,
-                    kinds=("static", "jitter"))
+QUICK = SynthConfig(
+    cameras=2, images_per_camera=20, seed=1, corrupt_rate=0, kinds=("static", "jitter")
+)
 
 
 def best_of(fn, repeats=3):
@@ -58,24 +60,31 @@ def run(quick: bool = False, archive: str | None = None) -> list[Figure]:
         if not os.path.isdir(archive):
             stderr(f"generating {archive} ...")
             generate_archive(archive, SynthConfig())
-        return _measure(archive, tmp, repeats=1 if quick else 3,
-                        worker_counts=(1,) if quick else (1, 2))
+        return _measure(
+            archive, tmp, repeats=1 if quick else 3, worker_counts=(1,) if quick else (1, 2)
+        )
 
 
 def _measure(archive: str, tmp: str, repeats: int, worker_counts) -> list[Figure]:
     cfg = StatsConfig()
     groups = []  # (root, [(id, path)]) of 20 large, readable images per camera
     for cam, root in list_camera_dirs(archive):
-        recs = [r for r in scan_camera(cam, root).records
-                if not r.error and r.width > 700 and r.height > 700]
+        recs = [
+            r
+            for r in scan_camera(cam, root).records
+            if not r.error and r.width > 700 and r.height > 700
+        ]
         if len(recs) >= cfg.sample_size:
-            groups.append((root, [(i, r.path) for i, r in enumerate(recs[:cfg.sample_size])]))
+            groups.append((root, [(i, r.path) for i, r in enumerate(recs[: cfg.sample_size])]))
     files = [os.path.join(root, p) for root, imgs in groups for _, p in imgs]
     n = len(files)
     if not n:
         raise SystemExit(f"{archive}: no camera with {cfg.sample_size} large readable images")
-    megapixels = sum(np.prod(cv2.imread(f, cv2.IMREAD_GRAYSCALE).shape) for f in files[:20]) \
-        / min(n, 20) / 1e6
+    megapixels = (
+        sum(np.prod(cv2.imread(f, cv2.IMREAD_GRAYSCALE).shape) for f in files[:20])
+        / min(n, 20)
+        / 1e6
+    )
 
     def decode(flag):
         for f in files:
@@ -85,23 +94,40 @@ def _measure(archive: str, tmp: str, repeats: int, worker_counts) -> list[Figure
     cv2.setNumThreads(1)  # one core, like one worker
     t_full = best_of(lambda: decode(cv2.IMREAD_GRAYSCALE), repeats) / n
     t_red = best_of(lambda: decode(cv2.IMREAD_REDUCED_GRAYSCALE_2), repeats) / n
-    t_filter = best_of(lambda: [camera_statistics(root, imgs, cfg) for root, imgs in groups],
-                       repeats) / n
+    t_filter = (
+        best_of(lambda: [camera_statistics(root, imgs, cfg) for root, imgs in groups], repeats) / n
+    )
     print(f"files: {n} JPEGs of {megapixels:.2f} MP from {len(groups)} cameras of {archive}")
-    print(f"bare grayscale decode      {t_full * 1e3:7.2f} ms/image "
-          f"({megapixels / t_full:6.0f} MP/s)   <- the limit")
+    print(
+        f"bare grayscale decode      {t_full * 1e3:7.2f} ms/image "
+        f"({megapixels / t_full:6.0f} MP/s)   <- the limit"
+    )
     print(f"reduced (1/2) decode       {t_red * 1e3:7.2f} ms/image")
     print(f"full filter pass           {t_filter * 1e3:7.2f} ms/image")
     print(f"ratio filter / bare decode {t_filter / t_full:7.2f}x   (target <= 1.5x)")
     print(f"ratio filter / 1/2 decode  {t_filter / t_red:7.2f}x")
     bare = f"bare grayscale decode {t_full * 1e3:.2f} ms"
-    figs = [Figure(NAME, "bare grayscale decode (the limit)", t_full * 1e3, "ms/image",
-                   f"{megapixels:.2f} MP JPEGs, {megapixels / t_full:.0f} MP/s"),
-            Figure(NAME, "reduced (1/2) decode", t_red * 1e3, "ms/image", bare, t_red / t_full),
-            Figure(NAME, "filter pass", t_filter * 1e3, "ms/image", bare, t_filter / t_full,
-                   "ratio <= 1.5"),
-            Figure(NAME, "filter pass vs reduced decode", t_filter * 1e3, "ms/image",
-                   f"reduced decode {t_red * 1e3:.2f} ms", t_filter / t_red)]
+    figs = [
+        Figure(
+            NAME,
+            "bare grayscale decode (the limit)",
+            t_full * 1e3,
+            "ms/image",
+            f"{megapixels:.2f} MP JPEGs, {megapixels / t_full:.0f} MP/s",
+        ),
+        Figure(NAME, "reduced (1/2) decode", t_red * 1e3, "ms/image", bare, t_red / t_full),
+        Figure(
+            NAME, "filter pass", t_filter * 1e3, "ms/image", bare, t_filter / t_full, "ratio <= 1.5"
+        ),
+        Figure(
+            NAME,
+            "filter pass vs reduced decode",
+            t_filter * 1e3,
+            "ms/image",
+            f"reduced decode {t_red * 1e3:.2f} ms",
+            t_filter / t_red,
+        ),
+    ]
 
     base = Store(os.path.join(tmp, "base.db"))
     run_stage(base, "ingest", archive=archive)
@@ -120,22 +146,39 @@ def _measure(archive: str, tmp: str, repeats: int, worker_counts) -> list[Figure
             run_stage(store, "filter", executor=ex)
         dt = time.perf_counter() - t0
         n_sampled = store.db["image_stats"].count
-        print(f"filter stage, {workers} worker(s): {n_sampled / dt:7.1f} images/s "
-              f"({n_sampled} images in {dt:.2f} s, store writes included); "
-              f"{n_sampled / (dt - startup):6.1f} images/s after the {startup:.2f} s "
-              "pool start")
+        print(
+            f"filter stage, {workers} worker(s): {n_sampled / dt:7.1f} images/s "
+            f"({n_sampled} images in {dt:.2f} s, store writes included); "
+            f"{n_sampled / (dt - startup):6.1f} images/s after the {startup:.2f} s "
+            "pool start"
+        )
         rates[workers] = n_sampled / dt, n_sampled / (dt - startup)
         one = rates[1] if workers > 1 and 1 in rates else None
-        figs += [Figure(NAME, f"filter stage, {workers} worker(s)", rates[workers][0],
-                        "images/s", f"1 worker {one[0]:.1f} images/s" if one else
-                        "store writes included", rates[workers][0] / one[0] if one else None),
-                 Figure(NAME, f"filter stage, {workers} worker(s), after the pool start",
-                        rates[workers][1], "images/s",
-                        f"1 worker {one[1]:.1f} images/s" if one else
-                        f"pool start {startup:.2f} s", rates[workers][1] / one[1] if one
-                        else None)]
-    return figs + engine_overhead(base, "filter", "images", lambda st: st.db["image_stats"].count,
-                          tmp, NAME) + _zips(archive, tmp, cfg)
+        figs += [
+            Figure(
+                NAME,
+                f"filter stage, {workers} worker(s)",
+                rates[workers][0],
+                "images/s",
+                f"1 worker {one[0]:.1f} images/s" if one else "store writes included",
+                rates[workers][0] / one[0] if one else None,
+            ),
+            Figure(
+                NAME,
+                f"filter stage, {workers} worker(s), after the pool start",
+                rates[workers][1],
+                "images/s",
+                f"1 worker {one[1]:.1f} images/s" if one else f"pool start {startup:.2f} s",
+                rates[workers][1] / one[1] if one else None,
+            ),
+        ]
+    return (
+        figs
+        + engine_overhead(
+            base, "filter", "images", lambda st: st.db["image_stats"].count, tmp, NAME
+        )
+        + _zips(archive, tmp, cfg)
+    )
 
 
 def _zips(archive: str, tmp: str, cfg: StatsConfig) -> list[Figure]:
@@ -157,18 +200,32 @@ def _zips(archive: str, tmp: str, cfg: StatsConfig) -> list[Figure]:
     figs = []
     for i, what in enumerate(("ingest", "filter stage, 1 worker")):
         loose, zips = rates["loose"][i], rates["zips"][i]
-        print(f"{what + ' from zips':<30} {zips:7.1f} images/s vs {loose:7.1f} loose "
-              f"({zips / loose:.2f}x)")
-        figs.append(Figure(NAME, f"{what} from month zips", zips, "images/s",
-                           f"loose files {loose:.1f} images/s", zips / loose))
+        print(
+            f"{what + ' from zips':<30} {zips:7.1f} images/s vs {loose:7.1f} loose "
+            f"({zips / loose:.2f}x)"
+        )
+        figs.append(
+            Figure(
+                NAME,
+                f"{what} from month zips",
+                zips,
+                "images/s",
+                f"loose files {loose:.1f} images/s",
+                zips / loose,
+            )
+        )
     return figs
 
 
 def main(argv: list[str] | None = None) -> None:
     """`python -m bench.filters [ARCHIVE] [--quick] [--json OUT]`."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("archive", nargs="?", default=None,
-                   help=f"archive to measure (default {DEFAULT}; --quick: a tiny generated one)")
+    p.add_argument(
+        "archive",
+        nargs="?",
+        default=None,
+        help=f"archive to measure (default {DEFAULT}; --quick: a tiny generated one)",
+    )
     bench_main(NAME, run, p, ("archive",), argv)
 
 

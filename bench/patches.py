@@ -8,6 +8,7 @@ without our geometry (the floor of this way of cutting).
 Usage: python -m bench.patches [STORE] [--quick]   (default demo/store.db, after `make demo`;
 --quick: 3 synthetic 800x600 views of 8 images built in memory, no store, best of 2 runs)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,6 +34,7 @@ def store_views(db: str, n: int = 6) -> list[tuple[list, list, np.ndarray | None
     from curator.stages.export.stage import load_view
     from curator.store import Store
     from curator.workspace import Workspace
+
     if not os.path.exists(db):
         raise SystemExit(f"{db} not found: run `make demo` first (or pass a store, or --quick)")
     store = Store(db)
@@ -40,8 +42,9 @@ def store_views(db: str, n: int = 6) -> list[tuple[list, list, np.ndarray | None
     return [load_view(store, Workspace(db), v, None)[1:] for v in views]
 
 
-def synthetic_views(n_views: int = 3, n_images: int = 8, seed: int = 0
-                    ) -> list[tuple[list, list, None]]:
+def synthetic_views(
+    n_views: int = 3, n_images: int = 8, seed: int = 0
+) -> list[tuple[list, list, None]]:
     """(grays, Hs, None) of `n_views` made-up registered views: a texture seen through known
     homographies of a few pixels and a fraction of a degree (the reference first, H = I),
     the way a jittering webcam sees its scene."""
@@ -54,11 +57,18 @@ def synthetic_views(n_views: int = 3, n_images: int = 8, seed: int = 0
         grays, Hs = [ref], [np.eye(3)]
         for _ in range(n_images - 1):
             a = np.deg2rad(rng.uniform(-0.5, 0.5))
-            H = np.array([[np.cos(a), -np.sin(a), rng.uniform(-4, 4)],
-                          [np.sin(a), np.cos(a), rng.uniform(-4, 4)],
-                          [rng.normal(0, 1e-6), rng.normal(0, 1e-6), 1.0]])
-            grays.append(cv2.warpPerspective(ref, H, (w, h), flags=cv2.INTER_LINEAR,
-                                             borderMode=cv2.BORDER_REFLECT))
+            H = np.array(
+                [
+                    [np.cos(a), -np.sin(a), rng.uniform(-4, 4)],
+                    [np.sin(a), np.cos(a), rng.uniform(-4, 4)],
+                    [rng.normal(0, 1e-6), rng.normal(0, 1e-6), 1.0],
+                ]
+            )
+            grays.append(
+                cv2.warpPerspective(
+                    ref, H, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
+                )
+            )
             Hs.append(H)
         out.append((grays, Hs, None))
     return out
@@ -99,16 +109,22 @@ def _measure(views, source: str, repeats: int) -> list[Figure]:
         for H, g in zip(Hs, grays):
             pyr = pyramid(g)
             for M in patch_affines(H, pts.astype(float), angles):
-                lvl = min(len(pyr) - 1, max(0, int(np.floor(np.log2(max(
-                    np.sqrt(abs(np.linalg.det(M[:, :2]))), 1.0))))))
-                prepared.append((pyr[lvl], M / 2 ** lvl))
+                lvl = min(
+                    len(pyr) - 1,
+                    max(0, int(np.floor(np.log2(max(np.sqrt(abs(np.linalg.det(M[:, :2]))), 1.0))))),
+                )
+                prepared.append((pyr[lvl], M / 2**lvl))
     t_peer = float("inf")
     for _ in range(repeats):  # best of `repeats`, interleaved with ours: the VM is noisy
         t0 = time.perf_counter()
         for img, M in prepared:
-            cv2.warpAffine(img, M, (PATCH, PATCH),
-                           flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                           borderMode=cv2.BORDER_REPLICATE)
+            cv2.warpAffine(
+                img,
+                M,
+                (PATCH, PATCH),
+                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                borderMode=cv2.BORDER_REPLICATE,
+            )
         t_peer = min(t_peer, time.perf_counter() - t0)
         t0 = time.perf_counter()
         for grays, Hs, pts, angles in jobs:
@@ -118,29 +134,52 @@ def _measure(views, source: str, repeats: int) -> list[Figure]:
     if not n_patches:
         raise SystemExit(f"{source}: no patches cut from {n} views")
     rate, peer = n_patches / t_cut, len(prepared) / t_peer
-    print(f"views: {n} of {source}, {n_patches} patches in {sum(len(j[2]) for j in jobs)} sets; "
-          f"one core, best of {repeats + 1} runs")
+    print(
+        f"views: {n} of {source}, {n_patches} patches in {sum(len(j[2]) for j in jobs)} sets; "
+        f"one core, best of {repeats + 1} runs"
+    )
     print(f"Hessian detector per view (mean image incl.)  {t_det / n * 1e3:7.1f} ms")
     print(f"SIFT test-set detector per view              {t_sift / n * 1e3:7.1f} ms")
-    print(f"cutting (geometry, pyramids, warps)  {rate:9.0f} patches/s  (target >= 50 000; "
-          f"{rate / 50000:.2f}x of it)")
-    print(f"  peer: bare warpAffine calls        {peer:9.0f} patches/s  (ours: "
-          f"{peer / rate:.2f}x slower)")
+    print(
+        f"cutting (geometry, pyramids, warps)  {rate:9.0f} patches/s  (target >= 50 000; "
+        f"{rate / 50000:.2f}x of it)"
+    )
+    print(
+        f"  peer: bare warpAffine calls        {peer:9.0f} patches/s  (ours: "
+        f"{peer / rate:.2f}x slower)"
+    )
     size = "x".join(map(str, views[0][0][0].shape[::-1]))
-    return [Figure(NAME, "Hessian detector per view (mean image incl.)", t_det / n * 1e3, "ms",
-                   f"{n} views of {len(views[0][0])}+ images, {size}"),
-            Figure(NAME, "SIFT test-set detector per view", t_sift / n * 1e3, "ms",
-                   f"{n} views"),
-            Figure(NAME, "cutting (geometry, pyramids, warps)", rate, "patches/s",
-                   f"bare warpAffine calls {peer:.0f} patches/s", peer / rate,
-                   "value >= 50000")]
+    return [
+        Figure(
+            NAME,
+            "Hessian detector per view (mean image incl.)",
+            t_det / n * 1e3,
+            "ms",
+            f"{n} views of {len(views[0][0])}+ images, {size}",
+        ),
+        Figure(NAME, "SIFT test-set detector per view", t_sift / n * 1e3, "ms", f"{n} views"),
+        Figure(
+            NAME,
+            "cutting (geometry, pyramids, warps)",
+            rate,
+            "patches/s",
+            f"bare warpAffine calls {peer:.0f} patches/s",
+            peer / rate,
+            "value >= 50000",
+        ),
+    ]
 
 
 def main(argv: list[str] | None = None) -> None:
     """`python -m bench.patches [STORE] [--quick] [--json OUT]`."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("db", nargs="?", default=None, metavar="STORE",
-                   help=f"store whose views to cut (default {DEFAULT})")
+    p.add_argument(
+        "db",
+        nargs="?",
+        default=None,
+        metavar="STORE",
+        help=f"store whose views to cut (default {DEFAULT})",
+    )
     bench_main(NAME, run, p, ("db",), argv)
 
 

@@ -14,6 +14,7 @@ A peer that is not installed (`pip install -r requirements-peers.txt`) is skippe
 output says so. Usage: python -m bench.peers [ARCHIVE] [--quick]  (default demo/archive, as
 `make demo` makes it; --quick: a small archive generated in a temporary folder)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -34,8 +35,9 @@ from pipeline.synth.archive import SynthConfig, generate_archive
 
 NAME = "peers"
 DEFAULT = "demo/archive"
-QUICK = SynthConfig(cameras=2, images_per_camera=16, seed=3, corrupt_rate=0,
-                    kinds=("static", "jitter"))
+QUICK = SynthConfig(
+    cameras=2, images_per_camera=16, seed=3, corrupt_rate=0, kinds=("static", "jitter")
+)
 CLEANVISION_ISSUES = {"blurry": {}, "dark": {}, "low_information": {}, "odd_size": {}}
 
 
@@ -48,9 +50,12 @@ def _clean_frames(archive: str) -> dict[str, list[tuple[str, np.ndarray]]]:
     for cam, t in sorted(truth["cameras"].items()):
         if t["kind"] not in ("static", "jitter"):
             continue
-        out[cam] = [(p, np.array(im["H"], float)) for p, im in sorted(t["images"].items())
-                    if not set(im["flags"]) & {"night", "fog", "rain", "snow", "frozen"}
-                    and not any(f.startswith("corrupt") for f in im["flags"])]
+        out[cam] = [
+            (p, np.array(im["H"], float))
+            for p, im in sorted(t["images"].items())
+            if not set(im["flags"]) & {"night", "fog", "rain", "snow", "frozen"}
+            and not any(f.startswith("corrupt") for f in im["flags"])
+        ]
     return out
 
 
@@ -59,9 +64,14 @@ def _all_images(archive: str, limit: int) -> list[str]:
     out: both tools would only time their error paths), spread over its cameras."""
     with open(os.path.join(archive, "truth.json")) as f:
         truth = json.load(f)["cameras"]
-    per_cam = [[os.path.join(archive, c, p) for p, im in sorted(t["images"].items())
-                if not any(f.startswith("corrupt") for f in im["flags"])]
-               for c, t in sorted(truth.items())]
+    per_cam = [
+        [
+            os.path.join(archive, c, p)
+            for p, im in sorted(t["images"].items())
+            if not any(f.startswith("corrupt") for f in im["flags"])
+        ]
+        for c, t in sorted(truth.items())
+    ]
     out, i = [], 0
     while len(out) < limit and any(i < len(p) for p in per_cam):
         out += [p[i] for p in per_cam if i < len(p)]
@@ -80,22 +90,37 @@ def filters_vs_cleanvision(archive: str, n: int) -> list[Figure]:
     for root, fs in by_dir.items():
         camera_statistics(root, [(i, os.path.relpath(f, root)) for i, f in enumerate(fs)], cfg)
     ours = len(files) / (time.perf_counter() - t0)
-    print(f"filter stage, f1-f4 per image, one core  {ours:8.1f} images/s  ({len(files)} "
-          "demo JPEGs)")
+    print(
+        f"filter stage, f1-f4 per image, one core  {ours:8.1f} images/s  ({len(files)} demo JPEGs)"
+    )
     if importlib.util.find_spec("cleanvision") is None:
         print("  peer CleanVision: not installed, skipped (pip install -r requirements-peers.txt)")
-        return [Figure(NAME, "filter stage f1-f4, one core", ours, "images/s",
-                       "CleanVision not installed")]
+        return [
+            Figure(
+                NAME, "filter stage f1-f4, one core", ours, "images/s", "CleanVision not installed"
+            )
+        ]
     from cleanvision import Imagelab
+
     t0 = time.perf_counter()
     lab = Imagelab(filepaths=files)
     lab.find_issues(CLEANVISION_ISSUES, n_jobs=1, verbose=False)
     theirs = len(files) / (time.perf_counter() - t0)
-    print(f"  peer CleanVision find_issues, 1 job    {theirs:8.1f} images/s  (ours "
-          f"{ours / theirs:.1f}x faster)")
-    return [Figure(NAME, "filter stage f1-f4, one core", ours, "images/s",
-                   f"CleanVision find_issues {theirs:.1f} images/s", ours / theirs,
-                   "ratio >= 1")]
+    print(
+        f"  peer CleanVision find_issues, 1 job    {theirs:8.1f} images/s  (ours "
+        f"{ours / theirs:.1f}x faster)"
+    )
+    return [
+        Figure(
+            NAME,
+            "filter stage f1-f4, one core",
+            ours,
+            "images/s",
+            f"CleanVision find_issues {theirs:.1f} images/s",
+            ours / theirs,
+            "ratio >= 1",
+        )
+    ]
 
 
 def _views(archive: str, n_views: int, n_images: int):
@@ -103,8 +128,7 @@ def _views(archive: str, n_views: int, n_images: int):
     out = []
     for cam, frames in list(_clean_frames(archive).items())[:n_views]:
         frames = frames[:n_images]
-        grays = [cv2.imread(os.path.join(archive, cam, p), cv2.IMREAD_GRAYSCALE)
-                 for p, _ in frames]
+        grays = [cv2.imread(os.path.join(archive, cam, p), cv2.IMREAD_GRAYSCALE) for p, _ in frames]
         H0inv = np.linalg.inv(frames[0][1])
         out.append((grays, [H @ H0inv for _, H in frames]))
     return out
@@ -133,9 +157,10 @@ def patches_vs_kornia(archive: str, n_views: int, n_images: int) -> list[Figure]
         return [Figure(NAME, "patch cutting", ours, "patches/s", "kornia not installed")]
     import torch
     from kornia.feature import extract_patches_from_pyramid
+
     torch.set_num_threads(1)
     lafs = []
-    for grays, Hs, pts, angles in jobs:  # the same frames: kornia's [-1, 1] square = ours
+    for _grays, Hs, pts, angles in jobs:  # the same frames: kornia's [-1, 1] square = ours
         per_image = []
         for H in Hs:
             M = patch_affines(H, pts, angles)
@@ -148,23 +173,37 @@ def patches_vs_kornia(archive: str, n_views: int, n_images: int) -> list[Figure]
         for (grays, _, _, _), per_image in zip(jobs, lafs):
             for g, laf in zip(grays, per_image):
                 img = torch.from_numpy(g).float()[None, None] / 255
-                out = extract_patches_from_pyramid(img, torch.from_numpy(laf).float()[None],
-                                                   PS=PATCH)
+                out = extract_patches_from_pyramid(
+                    img, torch.from_numpy(laf).float()[None], PS=PATCH
+                )
                 n_theirs += out.shape[1]
     theirs = n_theirs / (time.perf_counter() - t0)
-    print(f"  peer kornia extract_patches_from_pyramid {theirs:6.0f} patches/s  (ours "
-          f"{ours / theirs:.1f}x faster; {COVER} s px per patch side)")
-    return [Figure(NAME, "patch cutting", ours, "patches/s",
-                   f"kornia extract_patches_from_pyramid {theirs:.0f} patches/s", ours / theirs,
-                   "ratio >= 1")]
+    print(
+        f"  peer kornia extract_patches_from_pyramid {theirs:6.0f} patches/s  (ours "
+        f"{ours / theirs:.1f}x faster; {COVER} s px per patch side)"
+    )
+    return [
+        Figure(
+            NAME,
+            "patch cutting",
+            ours,
+            "patches/s",
+            f"kornia extract_patches_from_pyramid {theirs:.0f} patches/s",
+            ours / theirs,
+            "ratio >= 1",
+        )
+    ]
 
 
 def _corner_error(H: np.ndarray | None, H_true: np.ndarray, w: int, h: int) -> float:
     if H is None:
         return float("inf")
     c = np.float32([[0, 0], [w, 0], [w, h], [0, h]]).reshape(-1, 1, 2)
-    return float(np.linalg.norm(cv2.perspectiveTransform(c, H) -
-                                cv2.perspectiveTransform(c, H_true), axis=2).mean())
+    return float(
+        np.linalg.norm(
+            cv2.perspectiveTransform(c, H) - cv2.perspectiveTransform(c, H_true), axis=2
+        ).mean()
+    )
 
 
 def _plain_opencv(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
@@ -174,8 +213,11 @@ def _plain_opencv(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
     kb, db = sift.detectAndCompute(b, None)
     if da is None or db is None or len(da) < 8 or len(db) < 8:
         return None
-    good = [m for m, n in (p for p in cv2.BFMatcher().knnMatch(da, db, k=2) if len(p) == 2)
-            if m.distance < 0.8 * n.distance]
+    good = [
+        m
+        for m, n in (p for p in cv2.BFMatcher().knnMatch(da, db, k=2) if len(p) == 2)
+        if m.distance < 0.8 * n.distance
+    ]
     if len(good) < 4:
         return None
     src = np.float32([ka[m.queryIdx].pt for m in good]).reshape(-1, 1, 2)
@@ -187,8 +229,11 @@ def _plain_opencv(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
 def matching_vs_opencv(archive: str, n_views: int, n_images: int) -> list[Figure]:
     """Pairs (first frame, each other) of a few cameras: time and corner error vs truth."""
     cv2.setNumThreads(1)
-    pairs = [(g[0], g[i], Hs[i]) for g, Hs in _views(archive, n_views, n_images)
-             for i in range(1, len(g))]
+    pairs = [
+        (g[0], g[i], Hs[i])
+        for g, Hs in _views(archive, n_views, n_images)
+        for i in range(1, len(g))
+    ]
     if not pairs:
         raise SystemExit(f"{archive}: no static or jitter camera with two daylight frames")
     res = {}
@@ -196,30 +241,52 @@ def matching_vs_opencv(archive: str, n_views: int, n_images: int) -> list[Figure
     res["ours"] = [match_pair(sift_features(a), sift_features(b)).H for a, b, _ in pairs]
     t_ours = (time.perf_counter() - t0) / len(pairs)
     t0 = time.perf_counter()
-    res["ours + ECC"] = [refine_pair(prepare_reference(a), b, H).H if H is not None else None
-                         for (a, b, _), H in zip(pairs, res["ours"])]
+    res["ours + ECC"] = [
+        refine_pair(prepare_reference(a), b, H).H if H is not None else None
+        for (a, b, _), H in zip(pairs, res["ours"])
+    ]
     t_ecc = t_ours + (time.perf_counter() - t0) / len(pairs)
     t0 = time.perf_counter()
     res["plain"] = [_plain_opencv(a, b) for a, b, _ in pairs]
     t_plain = (time.perf_counter() - t0) / len(pairs)
-    err = {k: [_corner_error(H, Ht, a.shape[1], a.shape[0]) for H, (a, _, Ht) in zip(v, pairs)]
-           for k, v in res.items()}
+    err = {
+        k: [_corner_error(H, Ht, a.shape[1], a.shape[0]) for H, (a, _, Ht) in zip(v, pairs)]
+        for k, v in res.items()
+    }
     h, w = pairs[0][0].shape
     med = {k: float(np.median(v)) for k, v in err.items()}
     ok = {k: sum(e < 3 for e in v) for k, v in err.items()}
     print(f"two-view matching, {len(pairs)} daylight pairs {w}x{h}, one core:")
     for k, t in (("ours", t_ours), ("ours + ECC", t_ecc), ("plain", t_plain)):
-        label = {"ours": "RootSIFT + FLANN + MAGSAC", "ours + ECC": "  + ECC refinement",
-                 "plain": "peer: SIFT + BF kNN + RANSAC"}[k]
-        print(f"  {label:30s} {t * 1e3:7.1f} ms/pair  corner error median {med[k]:6.3f} px, "
-              f"{ok[k]}/{len(pairs)} under 3 px")
-    return [Figure(NAME, "matching + homography per pair", t_ours * 1e3, "ms",
-                   f"plain OpenCV SIFT+BF+RANSAC {t_plain * 1e3:.0f} ms; corner error "
-                   f"{med['ours']:.2f} vs {med['plain']:.2f} px", t_ours / t_plain,
-                   "ratio <= 1"),
-            Figure(NAME, "matching + ECC per pair", t_ecc * 1e3, "ms",
-                   f"corner error {med['ours + ECC']:.3f} px vs plain {med['plain']:.2f} px",
-                   med["ours + ECC"] / max(med["plain"], 1e-9))]
+        label = {
+            "ours": "RootSIFT + FLANN + MAGSAC",
+            "ours + ECC": "  + ECC refinement",
+            "plain": "peer: SIFT + BF kNN + RANSAC",
+        }[k]
+        print(
+            f"  {label:30s} {t * 1e3:7.1f} ms/pair  corner error median {med[k]:6.3f} px, "
+            f"{ok[k]}/{len(pairs)} under 3 px"
+        )
+    return [
+        Figure(
+            NAME,
+            "matching + homography per pair",
+            t_ours * 1e3,
+            "ms",
+            f"plain OpenCV SIFT+BF+RANSAC {t_plain * 1e3:.0f} ms; corner error "
+            f"{med['ours']:.2f} vs {med['plain']:.2f} px",
+            t_ours / t_plain,
+            "ratio <= 1",
+        ),
+        Figure(
+            NAME,
+            "matching + ECC per pair",
+            t_ecc * 1e3,
+            "ms",
+            f"corner error {med['ours + ECC']:.3f} px vs plain {med['plain']:.2f} px",
+            med["ours + ECC"] / max(med["plain"], 1e-9),
+        ),
+    ]
 
 
 def run(quick: bool = False, archive: str | None = None) -> list[Figure]:
@@ -233,9 +300,11 @@ def run(quick: bool = False, archive: str | None = None) -> list[Figure]:
         if not os.path.exists(os.path.join(archive, "truth.json")):
             raise SystemExit(f"{archive}/truth.json not found: run `make demo` first")
         n_img, n_views, per_view = (24, 2, 4) if quick else (300, 4, 8)
-        return (filters_vs_cleanvision(archive, n_img)
-                + patches_vs_kornia(archive, n_views, per_view)
-                + matching_vs_opencv(archive, n_views, per_view))
+        return (
+            filters_vs_cleanvision(archive, n_img)
+            + patches_vs_kornia(archive, n_views, per_view)
+            + matching_vs_opencv(archive, n_views, per_view)
+        )
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -11,6 +11,7 @@ Usage: python -m bench.register [ARCHIVE] [--quick]  (default: demo/archive; a 2
 bench archive is generated in a temporary folder for the per-camera figure; --quick: a
 20-image camera generated for both parts, 4 frames per camera, 1 worker)
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,24 +39,36 @@ STAGES = SynthConfig(images_per_camera=120, seed=1, corrupt_rate=0, kinds=("stat
 QUICK = SynthConfig(cameras=1, images_per_camera=20, seed=2, corrupt_rate=0, kinds=("static",))
 
 
-def pairs_of(archive: str, n_cameras: int = 4, per_camera: int = 12, size=(700, 700),
-             night: bool = False):
+def pairs_of(
+    archive: str, n_cameras: int = 4, per_camera: int = 12, size=(700, 700), night: bool = False
+):
     """Grayscale daylight frames (or, with `night`, a daylight reference followed by the
     night frames) of a few good cameras, resized to the targets' 700x700."""
-    truth = json.load(open(os.path.join(archive, "truth.json")))
+    with open(os.path.join(archive, "truth.json")) as f:
+        truth = json.load(f)
     out = []
     for cam, t in sorted(truth["cameras"].items()):
         if t["kind"] not in ("static", "jitter") or len(out) >= n_cameras:
             continue
+
         def wanted(im, at_night):
-            return ("night" in im["flags"]) == at_night and not set(im["flags"]) & {
-                "fog", "rain", "snow", "frozen"} and not any(f.startswith("corrupt")
-                                                             for f in im["flags"])
+            return (
+                ("night" in im["flags"]) == at_night
+                and not set(im["flags"]) & {"fog", "rain", "snow", "frozen"}
+                and not any(f.startswith("corrupt") for f in im["flags"])
+            )
+
         paths = [p for p, im in sorted(t["images"].items()) if wanted(im, False)]
         if night:
             paths = paths[:1] + [p for p, im in sorted(t["images"].items()) if wanted(im, True)]
-        imgs = [cv2.resize(cv2.imread(os.path.join(archive, cam, p), cv2.IMREAD_GRAYSCALE),
-                           size, interpolation=cv2.INTER_AREA) for p in paths][:per_camera]
+        imgs = [
+            cv2.resize(
+                cv2.imread(os.path.join(archive, cam, p), cv2.IMREAD_GRAYSCALE),
+                size,
+                interpolation=cv2.INTER_AREA,
+            )
+            for p in paths
+        ][:per_camera]
         out.append(imgs)
     return out
 
@@ -107,21 +120,50 @@ def _pairs(archive: str, per_camera: int) -> list[Figure]:
     t_night = (time.perf_counter() - t0) / max(n_night, 1)
     print(f"frames: {w}x{h} from {len(cams)} cameras of {archive}; one core")
     print(f"SIFT per image                 {t_sift * 1e3:7.1f} ms  ({n_img} images)")
-    print(f"matching + MAGSAC per pair     {t_match * 1e3:7.1f} ms  (target <= 25; "
-          f"{t_match / 0.025:.2f}x of it; median {inl:.0f} inliers)")
-    print(f"ECC refinement per pair        {t_ecc * 1e3:7.1f} ms  (target <= 120; "
-          f"{t_ecc / 0.120:.2f}x of it; reference prepared once per view)")
-    figs = [Figure(NAME, "SIFT per image", t_sift * 1e3, "ms", f"{w}x{h}, {n_img} images"),
-            Figure(NAME, "matching + MAGSAC per pair", t_match * 1e3, "ms",
-                   f"limit 25 ms; median {inl:.0f} inliers", t_match / 0.025, "value <= 25"),
-            Figure(NAME, "ECC refinement per pair", t_ecc * 1e3, "ms", "limit 120 ms",
-                   t_ecc / 0.120, "value <= 120")]
+    print(
+        f"matching + MAGSAC per pair     {t_match * 1e3:7.1f} ms  (target <= 25; "
+        f"{t_match / 0.025:.2f}x of it; median {inl:.0f} inliers)"
+    )
+    print(
+        f"ECC refinement per pair        {t_ecc * 1e3:7.1f} ms  (target <= 120; "
+        f"{t_ecc / 0.120:.2f}x of it; reference prepared once per view)"
+    )
+    figs = [
+        Figure(NAME, "SIFT per image", t_sift * 1e3, "ms", f"{w}x{h}, {n_img} images"),
+        Figure(
+            NAME,
+            "matching + MAGSAC per pair",
+            t_match * 1e3,
+            "ms",
+            f"limit 25 ms; median {inl:.0f} inliers",
+            t_match / 0.025,
+            "value <= 25",
+        ),
+        Figure(
+            NAME,
+            "ECC refinement per pair",
+            t_ecc * 1e3,
+            "ms",
+            "limit 120 ms",
+            t_ecc / 0.120,
+            "value <= 120",
+        ),
+    ]
     if n_night:
-        print(f"night frame, structure ECC     {t_night * 1e3:7.1f} ms  ({t_night / t_ecc:.2f}x "
-              f"the daylight ECC per pair; {n_ok} of {n_night} night frames accepted)")
-        figs.append(Figure(NAME, "night frame, structure ECC", t_night * 1e3, "ms",
-                           f"daylight ECC {t_ecc * 1e3:.1f} ms; {n_ok} of {n_night} accepted",
-                           t_night / t_ecc))
+        print(
+            f"night frame, structure ECC     {t_night * 1e3:7.1f} ms  ({t_night / t_ecc:.2f}x "
+            f"the daylight ECC per pair; {n_ok} of {n_night} night frames accepted)"
+        )
+        figs.append(
+            Figure(
+                NAME,
+                "night frame, structure ECC",
+                t_night * 1e3,
+                "ms",
+                f"daylight ECC {t_ecc * 1e3:.1f} ms; {n_ok} of {n_night} accepted",
+                t_night / t_ecc,
+            )
+        )
     else:
         print("night frame, structure ECC     not measured: no night frames in these cameras")
     return figs
@@ -147,25 +189,35 @@ def _stages(arch: str, tmp: str, per_camera: int, worker_counts) -> list[Figure]
             run_stage(store, "register", executor=ex)
         total = time.perf_counter() - t0
         n_views = len(store.views(status="auto"))
-        print(f"views + register, {workers} worker(s): {total / n_cams:6.1f} s per camera "
-              f"of {per_camera} images ({n_cams} cameras: views {t_views:.1f} s, register "
-              f"{total - t_views:.1f} s, {n_views} views registered)")
-        figs.append(Figure(NAME, f"views + register, {workers} worker(s)", total / n_cams,
-                           "s/camera", f"1 worker {one:.1f} s" if one else
-                           f"{per_camera} images per camera", total / n_cams / one if one
-                           else None))
+        print(
+            f"views + register, {workers} worker(s): {total / n_cams:6.1f} s per camera "
+            f"of {per_camera} images ({n_cams} cameras: views {t_views:.1f} s, register "
+            f"{total - t_views:.1f} s, {n_views} views registered)"
+        )
+        figs.append(
+            Figure(
+                NAME,
+                f"views + register, {workers} worker(s)",
+                total / n_cams,
+                "s/camera",
+                f"1 worker {one:.1f} s" if one else f"{per_camera} images per camera",
+                total / n_cams / one if one else None,
+            )
+        )
         one = one or total / n_cams
     if len(worker_counts) > 1:
-        figs += engine_overhead(base, "views", "cameras",
-                                lambda st: len(st.stage_summaries("views")), tmp, NAME)
+        figs += engine_overhead(
+            base, "views", "cameras", lambda st: len(st.stage_summaries("views")), tmp, NAME
+        )
     return figs
 
 
 def main(argv: list[str] | None = None) -> None:
     """`python -m bench.register [ARCHIVE] [--quick] [--json OUT]`."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("archive", nargs="?", default=None,
-                   help=f"archive of the pair figures (default {DEFAULT})")
+    p.add_argument(
+        "archive", nargs="?", default=None, help=f"archive of the pair figures (default {DEFAULT})"
+    )
     bench_main(NAME, run, p, ("archive",), argv)
 
 

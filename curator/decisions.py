@@ -2,6 +2,7 @@
 train/test split, drop or restore single images, restore a view the pipeline dropped, undo.
 Every action is appended to the `decisions` table at once; a view's reviewed state is always
 the replay of that log, so an undo is just another row and nothing is ever overwritten."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -39,15 +40,17 @@ def _describe(d: dict) -> str:
 
 def _check_version(history: list[dict], expected: int | None) -> None:
     if expected is not None and version(history) != expected:
-        raise StaleDecision(f"the view changed since you opened it: {_describe(history[-1])}; "
-                            "it now shows the new state")
+        raise StaleDecision(
+            f"the view changed since you opened it: {_describe(history[-1])}; "
+            "it now shows the new state"
+        )
 
 
 @dataclass(frozen=True)
 class ViewState:
     """What the decisions of a view add up to."""
 
-    status: str        # auto / accepted / rejected / dropped (a restore undone)
+    status: str  # auto / accepted / rejected / dropped (a restore undone)
     reason: str | None
     split: str
     excluded: frozenset[int]
@@ -84,8 +87,13 @@ def replay(history: list[dict]) -> ViewState:
 
 def _fold(history):
     s = replay(history)
-    return {"status": s.status, "reason": s.reason, "split": s.split, "excluded": s.excluded,
-            "registered": s.registered}
+    return {
+        "status": s.status,
+        "reason": s.reason,
+        "split": s.split,
+        "excluded": s.excluded,
+        "registered": s.registered,
+    }
 
 
 def restorable(store: Store, view: View) -> int:
@@ -105,17 +113,27 @@ def _check_view(store: Store, view_id: int, action: str = "") -> View:
         if view.status != "dropped":
             raise DecisionError(f"view {view_id} is not dropped; nothing to restore")
         if not restorable(store, view):
-            raise DecisionError(f"view {view_id} cannot be restored: none of its images "
-                                f"was registered ({view.reason})")
+            raise DecisionError(
+                f"view {view_id} cannot be restored: none of its images "
+                f"was registered ({view.reason})"
+            )
     elif view.status == "dropped":
-        raise DecisionError(f"view {view_id} was dropped by the pipeline "
-                            f"({view.reason}); restore it first")
+        raise DecisionError(
+            f"view {view_id} was dropped by the pipeline ({view.reason}); restore it first"
+        )
     return view
 
 
-def decide(store: Store, view_id: int, action: str, value: str | None = None,
-           note: str | None = None, image_id: int | None = None,
-           client: str | None = None, expected: int | None = None) -> ViewState:
+def decide(
+    store: Store,
+    view_id: int,
+    action: str,
+    value: str | None = None,
+    note: str | None = None,
+    image_id: int | None = None,
+    client: str | None = None,
+    expected: int | None = None,
+) -> ViewState:
     """Record one decision and return the view's new state. With `expected` (the version
     the reviewer saw) a view that changed meanwhile is refused (`StaleDecision`)."""
     view = _check_view(store, view_id, action)
@@ -131,11 +149,16 @@ def decide(store: Store, view_id: int, action: str, value: str | None = None,
         members = {m.image_id for m in store.view_members(view_id)}
         if image_id not in members:
             raise DecisionError(f"image {image_id} is not in view {view_id}")
-    if action not in ("accept", "reject", "split", "drop_image", "restore_image",
-                      "restore_view"):
+    if action not in ("accept", "reject", "split", "drop_image", "restore_image", "restore_view"):
         raise DecisionError(f"unknown action {action!r}")
-    row = {"action": action, "value": value, "note": (note or "").strip() or None,
-           "image_id": image_id, "at": now(), "client": client}
+    row = {
+        "action": action,
+        "value": value,
+        "note": (note or "").strip() or None,
+        "image_id": image_id,
+        "at": now(),
+        "client": client,
+    }
 
     def make_row(history):
         _check_version(history, expected)  # under the write lock: no race
@@ -145,8 +168,9 @@ def decide(store: Store, view_id: int, action: str, value: str | None = None,
     return replay(store.decisions(view_id))
 
 
-def undo(store: Store, view_id: int, client: str | None = None,
-         expected: int | None = None) -> ViewState | None:
+def undo(
+    store: Store, view_id: int, client: str | None = None, expected: int | None = None
+) -> ViewState | None:
     """Undo `client`'s latest decision on the view that is still in effect (None if there is
     none). Refused when someone else decided on the view after it: undoing would silently
     change what they decided on top of."""
@@ -161,8 +185,10 @@ def undo(store: Store, view_id: int, client: str | None = None,
             return None
         later = [d for d in effective if d["id"] > mine[-1]["id"]]
         if later:
-            raise DecisionError(f"not undone: {_describe(later[-1])} after your "
-                                f"{mine[-1]['action']}; undo theirs first or decide again")
+            raise DecisionError(
+                f"not undone: {_describe(later[-1])} after your "
+                f"{mine[-1]['action']}; undo theirs first or decide again"
+            )
         return {"action": "undo", "undoes": mine[-1]["id"], "at": now(), "client": client}
 
     if store.record_decision(view_id, make_row, _fold) is None:

@@ -1,6 +1,7 @@
 """Loss heatmaps of a training run per view (thesis: "Distribution of Loss Values"): the
 per-set losses the trainer left (mirrored into the store) drawn over each training view's
 reference image, on a scale centred on the run's triplet margin."""
+
 from __future__ import annotations
 
 import os
@@ -20,12 +21,17 @@ def _train_sets(cfg: dict) -> dict:
     """LAFs, cam_idxs and view_names of a run's first training file (memory-mapped: the
     patches themselves are not read), and its export's view ids by name."""
     import torch  # only here: the rest of the curator never needs torch
+
     path = TrainConfig.from_dict(cfg).datasets[0].path
     data = torch.load(path, mmap=True, weights_only=True)
     manifest = read_manifest(os.path.dirname(path)) or {}
     ids = {name: v.get("view_id") for name, v in manifest.get("views", {}).items()}
-    return {"lafs": data["LAFs"].numpy(), "cams": data["cam_idxs"].numpy(),
-            "names": list(data["view_names"]), "view_ids": ids}
+    return {
+        "lafs": data["LAFs"].numpy(),
+        "cams": data["cam_idxs"].numpy(),
+        "names": list(data["view_names"]),
+        "view_ids": ids,
+    }
 
 
 def _margin(run: dict) -> float:
@@ -47,9 +53,16 @@ def view_losses(store: Store, run_id: int) -> list[dict]:
         sel = sets["cams"][idx] == v
         if not sel.any():
             continue
-        out.append({"view": name, "view_id": sets["view_ids"].get(name),
-                    "sets": int(sel.sum()), "mean_loss": float(loss[sel].mean()),
-                    "high_share": float((loss[sel] > margin).mean()), "margin": margin})
+        out.append(
+            {
+                "view": name,
+                "view_id": sets["view_ids"].get(name),
+                "sets": int(sel.sum()),
+                "mean_loss": float(loss[sel].mean()),
+                "high_share": float((loss[sel] > margin).mean()),
+                "margin": margin,
+            }
+        )
     return sorted(out, key=lambda r: -r["high_share"])
 
 
@@ -70,8 +83,9 @@ def heatmap(store: Store, run_id: int, view_name: str) -> np.ndarray | None:
     if not members:
         return None
     lafs = sets["lafs"][sel]
-    return draw_heatmap(read_gray(members[0].file, FULL), lafs[:, :, 2], lafs[:, 0, 0],
-                        losses[sel], margin)
+    return draw_heatmap(
+        read_gray(members[0].file, FULL), lafs[:, :, 2], lafs[:, 0, 0], losses[sel], margin
+    )
 
 
 def scale_text(margin: float) -> str:

@@ -8,6 +8,7 @@ stop between units (stages are resumable, so a rerun continues), training jobs a
 stop through their run directory. On start-up, and while polling, a worker settles running
 jobs whose worker died: failed, or queued again (`on_orphan="requeue"`).
 """
+
 from __future__ import annotations
 
 import logging
@@ -16,7 +17,7 @@ import socket
 import threading
 import time
 import traceback
-from typing import Callable, Iterable
+from collections.abc import Callable, Iterable
 
 from curator.executors.base import ExecutorSpec, parse_executor
 from curator.executors.local import make_executor
@@ -28,8 +29,8 @@ from curator.workspace import Workspace
 from pipeline.config import ConfigError, from_dict, to_dict
 
 log = logging.getLogger(__name__)
-HEARTBEAT_S = 2.0      # a running job's heartbeat period
-STALE_S = 30.0         # a heartbeat older than this means the worker is gone
+HEARTBEAT_S = 2.0  # a running job's heartbeat period
+STALE_S = 30.0  # a heartbeat older than this means the worker is gone
 
 
 class JobContext:
@@ -83,8 +84,9 @@ def default_config(kind: str) -> dict:
     return to_dict(stage(kind).config())
 
 
-def check_job(kind: str, config: dict | None, inputs: dict, roots: DataRoots
-              ) -> tuple[object, dict]:
+def check_job(
+    kind: str, config: dict | None, inputs: dict, roots: DataRoots
+) -> tuple[object, dict]:
     """(typed config, checked inputs) of a job, or a ConfigError naming what is wrong: every
     setting by type and range, every input by the stage's declaration, every path it reads or
     writes against `roots`."""
@@ -119,9 +121,11 @@ def job_executor(text, workers) -> str:
         return text
     spec = parse_executor(text, workers)
     if spec.kind != "local":
-        raise ConfigError(f"a job cannot choose {text!r}: start the worker with --executor "
-                          "dask://HOST:PORT (or dask-local:N) and give the job executor "
-                          "'cluster'")
+        raise ConfigError(
+            f"a job cannot choose {text!r}: start the worker with --executor "
+            "dask://HOST:PORT (or dask-local:N) and give the job executor "
+            "'cluster'"
+        )
     return str(spec)
 
 
@@ -129,24 +133,33 @@ def resolve_executor(text: str, workers: int, default: ExecutorSpec | None) -> E
     """The executor a checked job runs on, given the worker's own (`worker --executor`)."""
     if text == "cluster":
         if default is None or default.kind == "local":
-            raise ConfigError("the job asks for the cluster, but this worker was started "
-                              "without --executor dask://HOST:PORT (or dask-local:N)")
+            raise ConfigError(
+                "the job asks for the cluster, but this worker was started "
+                "without --executor dask://HOST:PORT (or dask-local:N)"
+            )
         return default
     if text:
         return parse_executor(text, workers)
     return default if default is not None else parse_executor(None, workers)
 
 
-def submit(store: Store, kind: str, config: dict | None = None, on_orphan: str = "fail",
-           roots: DataRoots | None = None, **inputs) -> int:
+def submit(
+    store: Store,
+    kind: str,
+    config: dict | None = None,
+    on_orphan: str = "fail",
+    roots: DataRoots | None = None,
+    **inputs,
+) -> int:
     """Validate and queue a job (paths against `roots`, default: the store's recorded data
     folders); returns its id."""
     cfg, inputs = check_job(kind, config, inputs, roots or DataRoots.of(store))
     return store.enqueue_job(kind, {"config": to_dict(cfg), **inputs}, on_orphan)
 
 
-def execute(store: Store, job: dict, roots: DataRoots | None = None,
-            executor: ExecutorSpec | None = None) -> None:
+def execute(
+    store: Store, job: dict, roots: DataRoots | None = None, executor: ExecutorSpec | None = None
+) -> None:
     """Run one claimed job to its end state (done / failed / cancelled). Everything the job
     writes goes through a store fenced with its claim token: if another worker took the job
     over meanwhile (this one was frozen), nothing more is written and the job is left to it.
@@ -156,20 +169,29 @@ def execute(store: Store, job: dict, roots: DataRoots | None = None,
     jc = JobContext(own, job)
     try:
         params = dict(job["params"])
-        cfg, inputs = check_job(job["kind"], params.pop("config", {}), params,
-                                roots or DataRoots.of(own))
+        cfg, inputs = check_job(
+            job["kind"], params.pop("config", {}), params, roots or DataRoots.of(own)
+        )
         st = stage(job["kind"])
         chosen, workers = inputs.pop("executor"), inputs.pop("workers")
-        spec = resolve_executor(chosen, workers, executor) if st.parallel \
-            else parse_executor("local:1")  # export and training run in the worker itself
+        spec = (
+            resolve_executor(chosen, workers, executor)
+            if st.parallel
+            else parse_executor("local:1")
+        )  # export and training run in the worker itself
         ws = Workspace(own.path)
         with make_executor(spec=spec) as ex:
             if st.parallel:
                 ex.check_sees(ws.cache, own.archive_roots(inputs.get("archive")))
                 own.job_runs_on(job["id"], str(spec), ex.dashboard)
-            ctx = StageContext(ws, ex, jc.progress,
-                               {**inputs, "job_id": job["id"]}, lambda: jc.cancelled,
-                               jc.update)
+            ctx = StageContext(
+                ws,
+                ex,
+                jc.progress,
+                {**inputs, "job_id": job["id"]},
+                lambda: jc.cancelled,
+                jc.update,
+            )
             result = st.run(own, cfg, ctx).record()
         state, message = "done", "done"
     except Fenced:
@@ -202,17 +224,25 @@ def _pid_alive(pid: int | None) -> bool:
 
 def orphan_test(host: str, stale_s: float = STALE_S) -> Callable[[dict], bool]:
     """A job's worker is dead when its process is gone (same host) or it stopped beating."""
+
     def is_dead(job: dict) -> bool:
         worker = job.get("worker") or ""
         if worker.startswith(host + ":") and not _pid_alive(job.get("pid")):
             return True
         return time.time() - (job.get("heartbeat_at") or 0) > stale_s
+
     return is_dead
 
 
-def run_worker(db: str, once: bool = False, poll_s: float = 0.5, stale_s: float = STALE_S,
-               stop: threading.Event | None = None, data_roots: tuple[str, ...] = (),
-               executor: str | None = None) -> int:
+def run_worker(
+    db: str,
+    once: bool = False,
+    poll_s: float = 0.5,
+    stale_s: float = STALE_S,
+    stop: threading.Event | None = None,
+    data_roots: tuple[str, ...] = (),
+    executor: str | None = None,
+) -> int:
     """Claim and run jobs until stopped (or, with `once`, until the queue is empty); every
     job's paths are checked again here against the store's data folders plus `data_roots`.
     `executor`: a spec for the jobs that do not choose one (and the cluster of those that

@@ -12,11 +12,12 @@ add folders for that process. Rows that jobs write never widen them. From that:
 - the app serves only the data folders, the store's cache and runs, and exports that lie
   where a job may write.
 """
+
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 from curator.store import Store
 from curator.workspace import Workspace
@@ -40,28 +41,35 @@ class DataRoots:
     store_folder: str
     cache: str
     runs: str
-    data: tuple[str, ...]       # folders a person allowed
-    archives: tuple[str, ...]   # folders the store's cameras sit in
-    cameras: tuple[str, ...]    # the camera folders themselves
+    data: tuple[str, ...]  # folders a person allowed
+    archives: tuple[str, ...]  # folders the store's cameras sit in
+    cameras: tuple[str, ...]  # the camera folders themselves
 
     @classmethod
-    def of(cls, store: Store, extra: Iterable[str] = ()) -> "DataRoots":
+    def of(cls, store: Store, extra: Iterable[str] = ()) -> DataRoots:
         """The roots of `store`: its recorded data folders plus `extra` (this process's
         `--data-root`s)."""
         ws = Workspace(store.path)
         cams = sorted({real(c["root"]) for c in store.cameras()})
-        return cls(real(ws.folder), real(ws.cache), real(ws.runs),
-                   tuple(sorted({real(p) for p in (*store.data_roots(), *extra)})),
-                   tuple(sorted({os.path.dirname(c) for c in cams})), tuple(cams))
+        return cls(
+            real(ws.folder),
+            real(ws.cache),
+            real(ws.runs),
+            tuple(sorted({real(p) for p in (*store.data_roots(), *extra)})),
+            tuple(sorted({os.path.dirname(c) for c in cams})),
+            tuple(cams),
+        )
 
     def check_read(self, name: str, path: str) -> str:
         """`path` if it lies in a data folder or the store's folder (exports, runs), else a
         ConfigError naming the input."""
         p = real(path)
         if not any(inside(p, d) for d in (self.store_folder, *self.data)):
-            raise ConfigError(f"{name} {path} is outside the allowed data folders "
-                              f"({', '.join(self.data) or 'none'}); start the server or "
-                              "worker with --data-root to allow another")
+            raise ConfigError(
+                f"{name} {path} is outside the allowed data folders "
+                f"({', '.join(self.data) or 'none'}); start the server or "
+                "worker with --data-root to allow another"
+            )
         return path
 
     def check_write(self, name: str, path: str) -> str:
@@ -69,8 +77,10 @@ class DataRoots:
         p = real(path)
         places = (self.store_folder, *self.data)
         if not any(inside(p, d) and p != d for d in places):
-            raise ConfigError(f"{name} {path} must lie inside the store's folder "
-                              f"({self.store_folder}) or an allowed data folder")
+            raise ConfigError(
+                f"{name} {path} must lie inside the store's folder "
+                f"({self.store_folder}) or an allowed data folder"
+            )
         why = self.forbidden(p)
         if why:
             raise ConfigError(f"{name} {path} is refused: {why}")
@@ -78,9 +88,14 @@ class DataRoots:
 
     def forbidden(self, p: str) -> str | None:
         """Why a folder must never be written as a whole (replaced or deleted), or None."""
-        keep = {"the store's folder": (self.store_folder,), "the store's cache": (self.cache,),
-                "the runs folder": (self.runs,), "a data folder": self.data,
-                "an archive": self.archives, "a camera folder": self.cameras}
+        keep = {
+            "the store's folder": (self.store_folder,),
+            "the store's cache": (self.cache,),
+            "the runs folder": (self.runs,),
+            "a data folder": self.data,
+            "an archive": self.archives,
+            "a camera folder": self.cameras,
+        }
         for what, folders in keep.items():
             for f in folders:
                 if inside(f, p):
@@ -94,8 +109,11 @@ class DataRoots:
     def served(self, exports: Iterable[str] = ()) -> list[str]:
         """The folders the app may serve files from."""
         places = (self.store_folder, *self.data)
-        ok = [real(e) for e in exports
-              if any(inside(real(e), d) for d in places) and not self.forbidden(real(e))]
+        ok = [
+            real(e)
+            for e in exports
+            if any(inside(real(e), d) for d in places) and not self.forbidden(real(e))
+        ]
         return sorted({*self.data, self.cache, self.runs, *ok})
 
 

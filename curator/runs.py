@@ -4,6 +4,7 @@ of a job, and mirror its run directory (status, metrics, per-set losses) into th
 
 The trainer never touches the store; this module reads what it writes, through `RunDir`.
 """
+
 from __future__ import annotations
 
 import os
@@ -30,6 +31,7 @@ def child_setup() -> None:
     os.nice(10)
     try:
         import ctypes
+
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except OSError:
         pass
@@ -98,9 +100,11 @@ def mirror_run(store: Store, run_dir: str, job_id: int | None = None) -> int | N
     if losses is not None:
         edge, count = losses["mean_edge_0"], losses["count_0"]
         exp = export_of(store, TrainConfig.from_dict(cfg).datasets[0].path)
-        store.set_run_losses(run_id, exp["id"] if exp else None,
-                             [(i, float(edge[i]), int(count[i])) for i in range(len(edge))
-                              if count[i] > 0])
+        store.set_run_losses(
+            run_id,
+            exp["id"] if exp else None,
+            [(i, float(edge[i]), int(count[i])) for i in range(len(edge)) if count[i] > 0],
+        )
     return run_id
 
 
@@ -117,8 +121,9 @@ def run_training(store: Store, cfg: TrainConfig, ctx: StageContext) -> StageResu
     cmd = [sys.executable, "-m", "trainer", "train", "--out", run.path]
     cmd += ["--resume"] if resume else ["--config", run.file(RunDir.JOB_CONFIG)]
     with open(log_path, "a") as log:
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=os.getcwd(),
-                                preexec_fn=child_setup)
+        proc = subprocess.Popen(
+            cmd, stdout=log, stderr=subprocess.STDOUT, cwd=os.getcwd(), preexec_fn=child_setup
+        )
     asked = None
     while proc.poll() is None:
         time.sleep(1.0)
@@ -136,8 +141,9 @@ def run_training(store: Store, cfg: TrainConfig, ctx: StageContext) -> StageResu
     if st.get("state") == "cancelled" or asked is not None:
         raise Cancelled()
     if proc.returncode != 0 or st.get("state") != "done":
-        raise RuntimeError(st.get("message") or f"trainer exited with {proc.returncode}; "
-                           f"see {log_path}")
+        raise RuntimeError(
+            st.get("message") or f"trainer exited with {proc.returncode}; see {log_path}"
+        )
     written = write_heatmaps(store, run_id)
     summary = {"run_id": run_id, "run_dir": run.path, "heatmaps": len(written)}
     return StageResult(1, 1, summary, f"run #{run_id} in {run.path}")

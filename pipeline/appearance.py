@@ -10,6 +10,7 @@ Each block is L2-normalised and weighted so that no block dominates; the whole v
 normalised. Any callable `gray/colour images -> (n, d) array` can replace it (see
 `trainer.global_model` for a TorchScript model loaded from a local file).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -29,7 +30,7 @@ class AppearanceConfig:
     k: int = setting(120, lo=1)  # clusters per camera (thesis: K = 120)
     size: int = setting(128, lo=16)  # descriptors are computed on a copy with this long side
     minibatch_above: int = 5000  # cameras with more images use MiniBatchKMeans (much faster)
-    seed: int = 0                # K-means initialisation seed
+    seed: int = 0  # K-means initialisation seed
 
 
 @lru_cache(maxsize=1)
@@ -37,8 +38,14 @@ def _gabor_bank() -> list[np.ndarray]:
     bank = []
     for scale in (2.0, 4.0, 8.0):
         for k in range(6):
-            kern = cv2.getGaborKernel((int(4 * scale) | 1,) * 2, sigma=0.56 * scale,
-                                      theta=np.pi * k / 6, lambd=scale, gamma=1.0, psi=0)
+            kern = cv2.getGaborKernel(
+                (int(4 * scale) | 1,) * 2,
+                sigma=0.56 * scale,
+                theta=np.pi * k / 6,
+                lambd=scale,
+                gamma=1.0,
+                psi=0,
+            )
             bank.append((kern - kern.mean()).astype(np.float32))
     return bank
 
@@ -51,8 +58,9 @@ def describe_image(bgr: np.ndarray, cfg: AppearanceConfig = AppearanceConfig()) 
     """Global descriptor of one BGR uint8 image, (d,) float32, L2-normalised."""
     h, w = bgr.shape[:2]
     scale = cfg.size / max(h, w)
-    small = cv2.resize(bgr, (max(8, round(w * scale)), max(8, round(h * scale))),
-                       interpolation=cv2.INTER_AREA)
+    small = cv2.resize(
+        bgr, (max(8, round(w * scale)), max(8, round(h * scale))), interpolation=cv2.INTER_AREA
+    )
     lab = cv2.cvtColor(small, cv2.COLOR_BGR2LAB)
     tiny = cv2.resize(lab, (8, 6), interpolation=cv2.INTER_AREA).astype(np.float32).ravel()
     hsv = cv2.cvtColor(small, cv2.COLOR_BGR2HSV)
@@ -64,12 +72,14 @@ def describe_image(bgr: np.ndarray, cfg: AppearanceConfig = AppearanceConfig()) 
         resp = np.abs(cv2.filter2D(gray, cv2.CV_32F, kern))
         energy.append(cv2.resize(resp, (4, 4), interpolation=cv2.INTER_AREA).ravel())
     gist = np.concatenate(energy)
-    return _unit(np.concatenate([_unit(tiny - tiny.mean()), 0.7 * _unit(np.sqrt(hist)),
-                                 _unit(gist)])).astype(np.float32)
+    return _unit(
+        np.concatenate([_unit(tiny - tiny.mean()), 0.7 * _unit(np.sqrt(hist)), _unit(gist)])
+    ).astype(np.float32)
 
 
-def cluster_representatives(desc: np.ndarray, cfg: AppearanceConfig = AppearanceConfig()
-                            ) -> tuple[np.ndarray, list[int]]:
+def cluster_representatives(
+    desc: np.ndarray, cfg: AppearanceConfig = AppearanceConfig()
+) -> tuple[np.ndarray, list[int]]:
     """K-means on (n, d) descriptors: (cluster label per image, representative indices).
 
     The representative of a cluster is its image nearest to the centroid; two clusters cannot

@@ -4,6 +4,7 @@
 a zip is addressed as `<YYYY.MM>.zip/<member>` (`pipeline.imageio.read_file` reads it).
 Pure file-system code; the store never appears here.
 """
+
 from __future__ import annotations
 
 import datetime as dt
@@ -57,7 +58,7 @@ class CameraScan:
 
 
 AMOS_TIMEZONE = "America/Chicago"  # AMOS names frames by the download server's clock
-_UTC = dt.timezone.utc
+_UTC = dt.UTC
 
 
 def timezone(name: str) -> dt.tzinfo:
@@ -67,12 +68,12 @@ def timezone(name: str) -> dt.tzinfo:
     try:
         return zoneinfo.ZoneInfo(name)
     except (zoneinfo.ZoneInfoNotFoundError, ValueError):
-        raise ValueError(f"unknown time zone {name!r}: use an IANA name such as "
-                         f"{AMOS_TIMEZONE} (AMOS) or UTC") from None
+        raise ValueError(
+            f"unknown time zone {name!r}: use an IANA name such as {AMOS_TIMEZONE} (AMOS) or UTC"
+        ) from None
 
 
-def parse_timestamp(name: str, zone: dt.tzinfo = _UTC,
-                    after: str | None = None) -> str | None:
+def parse_timestamp(name: str, zone: dt.tzinfo = _UTC, after: str | None = None) -> str | None:
     """UTC ISO time (`2019-03-01T18:00:00Z`) of an AMOS file name (`20190301_120000.jpg`)
     whose clock runs in `zone`, or None if absent/invalid. Daylight saving: a wall time the
     clock showed twice (autumn) is the first, or the second when the first would come
@@ -101,8 +102,9 @@ def list_camera_dirs(archive: str) -> list[tuple[str, str]]:
     return camera_dirs(archive)[0]
 
 
-def camera_dirs(archive: str, known: dict[str, str] | None = None
-                ) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
+def camera_dirs(
+    archive: str, known: dict[str, str] | None = None
+) -> tuple[list[tuple[str, str]], list[tuple[str, str]]]:
     """(cameras, skipped): (camera_id, absolute folder) of every sub-folder of `archive`, and
     (name, reason) of the linked folders that would ingest images twice: a link into the
     archive itself (e.g. `loop -> .`) or to a folder another camera (here, or already in
@@ -114,8 +116,9 @@ def camera_dirs(archive: str, known: dict[str, str] | None = None
     with os.scandir(archive) as it:
         for entry in it:
             if entry.is_dir(follow_symlinks=True) and not entry.name.startswith("."):
-                entries.append((display_name(entry.name), os.path.abspath(entry.path),
-                                entry.is_symlink()))
+                entries.append(
+                    (display_name(entry.name), os.path.abspath(entry.path), entry.is_symlink())
+                )
     covered = {os.path.realpath(p): c for c, p in (known or {}).items()}
     covered.update({os.path.realpath(p): c for c, p, link in entries if not link})
     cameras, skipped = [], []
@@ -144,9 +147,15 @@ def _is_utf8(name: str) -> bool:
         return False
 
 
-def scan_camera(camera_id: str, root: str, known: dict[str, tuple[int, int]] | None = None,
-                max_pixels: int = DEFAULT_MAX_PIXELS, max_bytes: int = DEFAULT_MAX_BYTES,
-                seconds: float = DEFAULT_FILE_SECONDS, zone: str = "UTC") -> CameraScan:
+def scan_camera(
+    camera_id: str,
+    root: str,
+    known: dict[str, tuple[int, int]] | None = None,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
+    max_bytes: int = DEFAULT_MAX_BYTES,
+    seconds: float = DEFAULT_FILE_SECONDS,
+    zone: str = "UTC",
+) -> CameraScan:
     """Probe every image file under `root` (loose, or a member of a `.zip`) not already in
     `known` (path -> (bytes, mtime_ns)); file names' times are read in time zone `zone`.
 
@@ -179,21 +188,49 @@ def scan_camera(camera_id: str, root: str, known: dict[str, tuple[int, int]] | N
             if known.get(shown) == (size, mtime):
                 continue
             if not _is_utf8(rel):
-                records.append(ImageRecord(shown, None, None, None, None, size, mtime, None,
-                                           "file name is not valid UTF-8; rename the file"))
+                records.append(
+                    ImageRecord(
+                        shown,
+                        None,
+                        None,
+                        None,
+                        None,
+                        size,
+                        mtime,
+                        None,
+                        "file name is not valid UTF-8; rename the file",
+                    )
+                )
                 continue
             head = probe_file(full, max_pixels, max_bytes, seconds)
-            records.append(ImageRecord(rel, parse_timestamp(name, tz), head.width, head.height,
-                                       head.format, head.nbytes or size, mtime, head.sha1,
-                                       head.error))
+            records.append(
+                ImageRecord(
+                    rel,
+                    parse_timestamp(name, tz),
+                    head.width,
+                    head.height,
+                    head.format,
+                    head.nbytes or size,
+                    mtime,
+                    head.sha1,
+                    head.error,
+                )
+            )
     return CameraScan(camera_id, root, records, ignored)
 
 
 MAX_MEMBERS = 65535  # a month at one frame a minute is 44640; more is no webcam month
 
 
-def scan_zip(full: str, rel: str, known: dict[str, tuple[int, int]], max_pixels: int,
-             max_bytes: int, seconds: float, tz: dt.tzinfo) -> tuple[list[ImageRecord], int]:
+def scan_zip(
+    full: str,
+    rel: str,
+    known: dict[str, tuple[int, int]],
+    max_pixels: int,
+    max_bytes: int,
+    seconds: float,
+    tz: dt.tzinfo,
+) -> tuple[list[ImageRecord], int]:
     """(records, other members) of the image members of zip `full` (at `rel` in the camera
     folder) not in `known`: headers read from the members, nothing extracted. A member's
     `mtime_ns` holds its CRC-32 (members' own DOS times are often zeroed), so a month's zip
@@ -209,8 +246,11 @@ def scan_zip(full: str, rel: str, known: dict[str, tuple[int, int]], max_pixels:
             raise ImageError(f"zip holds {len(infos)} members (more than {MAX_MEMBERS})")
     except (ImageError, OSError) as exc:
         msg = str(exc) if isinstance(exc, ImageError) else f"cannot read file: {exc.strerror}"
-        return ([] if known.get(rel) == (size, 0) else
-                [ImageRecord(rel, None, None, None, None, size, 0, None, msg)]), 0
+        return (
+            []
+            if known.get(rel) == (size, 0)
+            else [ImageRecord(rel, None, None, None, None, size, 0, None, msg)]
+        ), 0
     last = {info.filename: k for k, info in enumerate(infos)}
     records, ignored, previous = [], 0, None
     for k, info in enumerate(infos):  # the zip's own order: the order frames were added
@@ -227,19 +267,42 @@ def scan_zip(full: str, rel: str, known: dict[str, tuple[int, int]], max_pixels:
         if known.get(path) == (info.file_size, info.CRC):
             continue
         if not safe:
-            records.append(ImageRecord(path, None, None, None, None, info.file_size, info.CRC,
-                                       None, "unsafe name in the zip (absolute or with ..): "
-                                       f"{display_name(name)[:120]}; not read"))
+            records.append(
+                ImageRecord(
+                    path,
+                    None,
+                    None,
+                    None,
+                    None,
+                    info.file_size,
+                    info.CRC,
+                    None,
+                    "unsafe name in the zip (absolute or with ..): "
+                    f"{display_name(name)[:120]}; not read",
+                )
+            )
             continue
         try:
             with time_limit(seconds, "reading the file"):
                 head = probe_bytes(read_member(full, info, max_bytes), max_pixels)
         except ImageError as exc:
-            records.append(ImageRecord(path, stamp, None, None, None, info.file_size,
-                                       info.CRC, None, str(exc)))
+            records.append(
+                ImageRecord(path, stamp, None, None, None, info.file_size, info.CRC, None, str(exc))
+            )
             continue
-        records.append(ImageRecord(path, stamp, head.width, head.height, head.format,
-                                   head.nbytes, info.CRC, head.sha1, head.error))
+        records.append(
+            ImageRecord(
+                path,
+                stamp,
+                head.width,
+                head.height,
+                head.format,
+                head.nbytes,
+                info.CRC,
+                head.sha1,
+                head.error,
+            )
+        )
     records.sort(key=lambda r: r.path)  # rows in name order, as for loose files
     return records, ignored
 

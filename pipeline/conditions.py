@@ -16,17 +16,18 @@ of 57 (6 dim, 1 day), fog 22 of 22, dusk 15 dim + 7 night of 46 (24 day), daylig
 Night frames sit at 0.27-0.56 of the daylight level (5th-90th percentile), daylight frames
 above 0.67 (5th), hence night below 0.55.
 """
+
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
 CLASSES = ("day", "dim", "fog", "night")
-STATS_SIDE = 160     # px, long side of the decode the numbers are measured on
-NIGHT_BELOW = 0.55   # mean grey / the view's daylight level
+STATS_SIDE = 160  # px, long side of the decode the numbers are measured on
+NIGHT_BELOW = 0.55  # mean grey / the view's daylight level
 DIM_BELOW = 0.8
 FOG_DETAIL_BELOW = 0.45  # detail / the view's daylight detail ...
-FOG_BRIGHT_ABOVE = 0.6   # ... in a frame that is not dark
+FOG_BRIGHT_ABOVE = 0.6  # ... in a frame that is not dark
 
 
 def light_stats(gray: np.ndarray) -> tuple[float, float]:
@@ -47,9 +48,17 @@ def classify(means: np.ndarray, details: np.ndarray) -> list[str | None]:
     sharp = max(np.percentile(details[ok], 75), 1e-6)
     out: list[str | None] = []
     for m, d, good in zip(means / level, details / sharp, ok):
-        out.append(None if not good else "night" if m < NIGHT_BELOW else
-                   "fog" if d < FOG_DETAIL_BELOW and m >= FOG_BRIGHT_ABOVE else
-                   "dim" if m < DIM_BELOW else "day")
+        out.append(
+            None
+            if not good
+            else "night"
+            if m < NIGHT_BELOW
+            else "fog"
+            if d < FOG_DETAIL_BELOW and m >= FOG_BRIGHT_ABOVE
+            else "dim"
+            if m < DIM_BELOW
+            else "day"
+        )
     return out
 
 

@@ -14,6 +14,7 @@ one-line `# comment` (its description) and, where it has them, limits declared w
 
 This module imports nothing but the standard library, so any layer may use it.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -33,14 +34,22 @@ class ConfigError(ValueError):
     """A setting that does not exist, a value of the wrong type or out of its range."""
 
 
-def setting(default: Any = dataclasses.MISSING, *, lo: float | None = None,
-            hi: float | None = None, choices: tuple | None = None,
-            slider: tuple[float, float, float] | None = None,
-            factory: Any = dataclasses.MISSING) -> Any:
+def setting(
+    default: Any = dataclasses.MISSING,
+    *,
+    lo: float | None = None,
+    hi: float | None = None,
+    choices: tuple | None = None,
+    slider: tuple[float, float, float] | None = None,
+    factory: Any = dataclasses.MISSING,
+) -> Any:
     """A dataclass field with limits: `lo <= value <= hi`, `value in choices`; `slider`
     (min, max, step) is the range a UI offers when it differs from the valid one."""
-    meta = {k: v for k, v in (("lo", lo), ("hi", hi), ("choices", choices),
-                              ("slider", slider)) if v is not None}
+    meta = {
+        k: v
+        for k, v in (("lo", lo), ("hi", hi), ("choices", choices), ("slider", slider))
+        if v is not None
+    }
     if factory is not dataclasses.MISSING:
         return dataclasses.field(default_factory=factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
@@ -55,10 +64,10 @@ def section(cls: type) -> Any:
 class FieldInfo:
     """What a UI or a listing needs to know about one setting."""
 
-    path: str                 # dotted name, e.g. thresholds.min_lap_var
-    kind: Any                 # the annotated type
+    path: str  # dotted name, e.g. thresholds.min_lap_var
+    kind: Any  # the annotated type
     default: Any
-    about: str                # the one-line comment written beside the default
+    about: str  # the one-line comment written beside the default
     lo: float | None = None
     hi: float | None = None
     choices: tuple | None = None
@@ -99,8 +108,9 @@ def _type_name(kind: Any) -> str:
 
 def _check_limits(path: str, value: Any, meta: typing.Mapping) -> None:
     if "choices" in meta and value not in meta["choices"]:
-        raise ConfigError(f"{path} must be one of {', '.join(map(str, meta['choices']))}, "
-                          f"got {value!r}")
+        raise ConfigError(
+            f"{path} must be one of {', '.join(map(str, meta['choices']))}, got {value!r}"
+        )
     if "lo" in meta and value < meta["lo"]:
         raise ConfigError(f"{path} must be at least {meta['lo']}, got {value!r}")
     if "hi" in meta and value > meta["hi"]:
@@ -130,8 +140,11 @@ def _coerce(path: str, kind: Any, value: Any) -> Any:
             raise ConfigError(f"{path} must be true or false, got {value!r}")
         return value
     if kind is int:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
-                not float(value).is_integer():
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not float(value).is_integer()
+        ):
             raise ConfigError(f"{path} must be a whole number, got {value!r}")
         return int(value)
     if kind is float:
@@ -151,15 +164,18 @@ def from_dict(cls: type, data: dict, prefix: str = "") -> Any:
     """Build config `cls` from a (partial, nested) dict; keys starting with `_` are comments.
     Every value is checked against its field's type and limits."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{prefix.rstrip('.') or cls.__name__} must be a JSON object, "
-                          f"got {data!r}")
+        raise ConfigError(
+            f"{prefix.rstrip('.') or cls.__name__} must be a JSON object, got {data!r}"
+        )
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     data = {k: v for k, v in data.items() if not str(k).startswith("_")}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ConfigError(f"unknown setting(s) {', '.join(prefix + k for k in unknown)}; "
-                          f"known: {', '.join(prefix + k for k in sorted(fields))}")
+        raise ConfigError(
+            f"unknown setting(s) {', '.join(prefix + k for k in unknown)}; "
+            f"known: {', '.join(prefix + k for k in sorted(fields))}"
+        )
     kwargs = {}
     for key, value in data.items():
         kwargs[key] = _coerce(prefix + key, hints[key], value)
@@ -174,8 +190,16 @@ def _parse_text(text: str, kind: Any) -> Any:
     """A `--set` value typed by the field: words for booleans, JSON for lists and sections,
     the bare text for strings."""
     if kind is bool:
-        words = {"1": True, "true": True, "yes": True, "on": True,
-                 "0": False, "false": False, "no": False, "off": False}
+        words = {
+            "1": True,
+            "true": True,
+            "yes": True,
+            "on": True,
+            "0": False,
+            "false": False,
+            "no": False,
+            "off": False,
+        }
         if text.lower() not in words:
             raise ConfigError(f"not a boolean: {text!r}")
         return words[text.lower()]
@@ -221,8 +245,15 @@ def fields_of(cls: type, prefix: str = "") -> list[FieldInfo]:
         if dataclasses.is_dataclass(kind):
             out += fields_of(kind, f"{prefix}{f.name}.")
         else:
-            out.append(FieldInfo(prefix + f.name, kind, getattr(defaults, f.name),
-                                 notes.get(f.name, ""), **dict(f.metadata)))
+            out.append(
+                FieldInfo(
+                    prefix + f.name,
+                    kind,
+                    getattr(defaults, f.name),
+                    notes.get(f.name, ""),
+                    **dict(f.metadata),
+                )
+            )
     return out
 
 
@@ -243,9 +274,13 @@ def describe(cfg: Any, prefix: str = "") -> list[str]:
             lines += describe(value, f"{prefix}{f.name}.")
         else:
             note = f"  # {notes[f.name]}" if f.name in notes else ""
-            shown = json.dumps(to_dict(value) if dataclasses.is_dataclass(value) else
-                               [to_dict(v) if dataclasses.is_dataclass(v) else v for v in value]
-                               if isinstance(value, tuple) else value)
+            shown = json.dumps(
+                to_dict(value)
+                if dataclasses.is_dataclass(value)
+                else [to_dict(v) if dataclasses.is_dataclass(v) else v for v in value]
+                if isinstance(value, tuple)
+                else value
+            )
             lines.append(f"{prefix}{f.name} = {shown}{note}")
     return lines
 
@@ -259,8 +294,10 @@ def fingerprint(obj: Any) -> str:
 
 def presets_in(folder: str) -> dict[str, str]:
     """Named configs shipped in `folder` (name -> JSON file)."""
-    return {os.path.splitext(os.path.basename(p))[0]: p
-            for p in sorted(glob.glob(os.path.join(folder, "*.json")))}
+    return {
+        os.path.splitext(os.path.basename(p))[0]: p
+        for p in sorted(glob.glob(os.path.join(folder, "*.json")))
+    }
 
 
 def read_json(path: str) -> dict:
@@ -277,8 +314,12 @@ def read_json(path: str) -> dict:
     return data
 
 
-def load(cls: type, source: str | None = None, presets: dict[str, str] | None = None,
-         overrides: typing.Sequence[str] = ()) -> Any:
+def load(
+    cls: type,
+    source: str | None = None,
+    presets: dict[str, str] | None = None,
+    overrides: typing.Sequence[str] = (),
+) -> Any:
     """A config from a preset name or a JSON file (or the defaults when `source` is None),
     then `override`s applied."""
     presets = presets or {}
@@ -289,8 +330,10 @@ def load(cls: type, source: str | None = None, presets: dict[str, str] | None = 
     elif not os.path.isfile(source) and source in presets:
         cfg = from_dict(cls, read_json(presets[source]))
     elif os.path.isdir(source):
-        raise ConfigError(f"{source!r} is a folder, not a JSON settings file" +
-                          (f"; presets: {', '.join(presets)}" if presets else ""))
+        raise ConfigError(
+            f"{source!r} is a folder, not a JSON settings file"
+            + (f"; presets: {', '.join(presets)}" if presets else "")
+        )
     elif not os.path.isfile(source) and not source.endswith(".json") and presets:
         raise ConfigError(f"no preset or file {source!r}; presets: {', '.join(presets)}")
     else:

@@ -4,6 +4,7 @@
 All points are (x, y, s) in reference-image pixels; s is the patch scale (the 96-px patch
 covers 1.333 s pixels).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -37,12 +38,11 @@ class SamplingConfig:
     response: str = setting("sqrt_hessian", choices=RESPONSES)  # the sampling density
     representative: str = setting("mean", choices=("random", "mean", "median"))  # thesis
     #                                 best: sqrt Hessian on the mean image
-    min_scale: float = 16.0           # scales log-uniform in [16, min(h, w) / 4 - 10]
-    base_scale: float = 30.0          # response level for a scale s: sigma = s / base_scale
+    min_scale: float = 16.0  # scales log-uniform in [16, min(h, w) / 4 - 10]
+    base_scale: float = 30.0  # response level for a scale s: sigma = s / base_scale
 
 
-def representative_image(grays: list[np.ndarray], how: str, rng: np.random.Generator
-                         ) -> np.ndarray:
+def representative_image(grays: list[np.ndarray], how: str, rng: np.random.Generator) -> np.ndarray:
     """The view's representative as float32 in [0, 1]: mean, median or one random image."""
     stack = np.stack([g.astype(np.float32) / 255.0 for g in grays])
     if how == "mean":
@@ -61,11 +61,12 @@ def hessian_response(img: np.ndarray, sigma: float) -> np.ndarray:
     dxx = cv2.Sobel(b, cv2.CV_32F, 2, 0, ksize=3) / 4.0
     dyy = cv2.Sobel(b, cv2.CV_32F, 0, 2, ksize=3) / 4.0
     dxy = cv2.Sobel(b, cv2.CV_32F, 1, 1, ksize=3) / 4.0
-    return np.abs(dxx * dyy - dxy * dxy) * sigma ** 4
+    return np.abs(dxx * dyy - dxy * dxy) * sigma**4
 
 
-def hessian_points(img: np.ndarray, mask: np.ndarray | None = None,
-                   cfg: HessianConfig = HessianConfig()) -> np.ndarray:
+def hessian_points(
+    img: np.ndarray, mask: np.ndarray | None = None, cfg: HessianConfig = HessianConfig()
+) -> np.ndarray:
     """Deterministic multiscale Hessian maxima, (n, 3) rows (x, y, s), strongest first.
 
     The mask is applied before non-maximum suppression (the public code applied it after,
@@ -73,7 +74,7 @@ def hessian_points(img: np.ndarray, mask: np.ndarray | None = None,
     """
     cands = []
     for k in range(*cfg.k_range):
-        sigma = cfg.sigma_step ** k
+        sigma = cfg.sigma_step**k
         r = hessian_response(img, sigma)
         if mask is not None:
             r[mask == 0] = 0
@@ -91,8 +92,13 @@ def hessian_points(img: np.ndarray, mask: np.ndarray | None = None,
     return pts[np.argsort(-pts[:, 3], kind="stable"), :3].astype(np.float32)
 
 
-def sample_points(grays: list[np.ndarray], mask: np.ndarray | None, n: int,
-                  rng: np.random.Generator, cfg: SamplingConfig = SamplingConfig()) -> np.ndarray:
+def sample_points(
+    grays: list[np.ndarray],
+    mask: np.ndarray | None,
+    n: int,
+    rng: np.random.Generator,
+    cfg: SamplingConfig = SamplingConfig(),
+) -> np.ndarray:
     """n centres drawn with probability proportional to response x mask, scales log-uniform."""
     img = representative_image(grays, cfg.representative, rng)
     h, w = img.shape
@@ -102,7 +108,7 @@ def sample_points(grays: list[np.ndarray], mask: np.ndarray | None, n: int,
     for s in scales:
         level = round(float(np.log(s / cfg.base_scale) / np.log(1.8)), 0)
         if level not in maps:
-            sigma = max(0.5, 1.8 ** level)
+            sigma = max(0.5, 1.8**level)
             if cfg.response == "uniform":
                 r = np.ones_like(img)
             else:
@@ -124,14 +130,19 @@ def sample_points(grays: list[np.ndarray], mask: np.ndarray | None, n: int,
     return np.array(out, np.float32).reshape(-1, 3)
 
 
-def sift_points(img: np.ndarray, mask: np.ndarray | None = None, scale_factor: float = 1.5,
-                max_points: int = 2000) -> tuple[np.ndarray, np.ndarray]:
+def sift_points(
+    img: np.ndarray,
+    mask: np.ndarray | None = None,
+    scale_factor: float = 1.5,
+    max_points: int = 2000,
+) -> tuple[np.ndarray, np.ndarray]:
     """SIFT keypoints of the representative (test set): ((n, 3) x, y, s; angles in degrees).
 
     OpenCV gives angles in degrees; the public code passed radians where degrees were expected.
     """
     u8 = np.clip(img * 255 if img.dtype != np.uint8 else img, 0, 255).astype(np.uint8)
     kps = cv2.SIFT_create(nfeatures=max_points).detect(u8, mask)
-    pts = np.array([(k.pt[0], k.pt[1], max(16.0, k.size * scale_factor)) for k in kps],
-                   np.float32).reshape(-1, 3)
+    pts = np.array(
+        [(k.pt[0], k.pt[1], max(16.0, k.size * scale_factor)) for k in kps], np.float32
+    ).reshape(-1, 3)
     return pts, np.array([k.angle for k in kps], np.float32)

@@ -21,6 +21,7 @@ Traffic, water, crowds and swaying vegetation score high; a static scene under c
 scores near zero. Frames in groups too small for a median (fog, an odd viewpoint) and frames
 too dark to compare get NaN.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -33,18 +34,18 @@ import numpy as np
 class DynamicConfig:
     """Parameters of the temporal-residual score."""
 
-    long_side: int = 200         # frames are compared at this long side (a car is 20-30 px,
+    long_side: int = 200  # frames are compared at this long side (a car is 20-30 px,
     #                              enough for the ratio test to see its parts)
-    box_px: int = 9              # local-mean window of the high-pass, pixels at that size
-    k: float = 2.5               # residual threshold in robust standard deviations
+    box_px: int = 9  # local-mean window of the high-pass, pixels at that size
+    k: float = 2.5  # residual threshold in robust standard deviations
     structure_frac: float = 1.0  # plus |median|: light may remove an edge, not create one
-    min_luma: float = 30.0       # darker frames are not compared (night lighting differs)
+    min_luma: float = 30.0  # darker frames are not compared (night lighting differs)
     group_min_corr: float = 0.45  # frames with at least this correlation share a viewpoint
-    min_group: int = 3           # a median needs at least this many frames
-    twins: int = 2               # a pixel must also differ from the frame's most similar ones
-    min_blob: int = 4            # changed blobs of fewer pixels are noise
-    seed_share: float = 0.4      # a changed blob counts when this share of it has texture
-    ratio_size: int = 5          # the median window of that test (odd), pixels
+    min_group: int = 3  # a median needs at least this many frames
+    twins: int = 2  # a pixel must also differ from the frame's most similar ones
+    min_blob: int = 4  # changed blobs of fewer pixels are noise
+    seed_share: float = 0.4  # a changed blob counts when this share of it has texture
+    ratio_size: int = 5  # the median window of that test (odd), pixels
     ratio_texture: float = 0.08  # and the frame / median ratio has texture there (log units):
     #                              a shadow or a light scales what is under it, smoothly
 
@@ -89,8 +90,9 @@ def ratio_texture(log_ratio: np.ndarray, size: int = 5) -> np.ndarray:
     return np.abs(log_ratio - (cv2.medianBlur(q, size).astype(np.float32) - 128.0) / 40.0)
 
 
-def _textured_blobs(changed: np.ndarray, seeds: np.ndarray, share: float, min_area: int
-                    ) -> np.ndarray:
+def _textured_blobs(
+    changed: np.ndarray, seeds: np.ndarray, share: float, min_area: int
+) -> np.ndarray:
     """The connected blobs of `changed` (uint8) of at least `min_area` pixels (smaller ones
     are noise), at least `share` of whose pixels are `seeds`: an object counts whole, a
     shadow's edge (few seeds along it) not at all."""
@@ -127,8 +129,9 @@ def group_frames(hps: np.ndarray, min_corr: float) -> list[list[int]]:
     return groups
 
 
-def moving_pixels(frames: list[np.ndarray], cfg: DynamicConfig = DynamicConfig()
-                  ) -> list[np.ndarray | None]:
+def moving_pixels(
+    frames: list[np.ndarray], cfg: DynamicConfig = DynamicConfig()
+) -> list[np.ndarray | None]:
     """Per frame, a boolean map of pixels that move (None where no judgement is possible).
 
     `frames`: grayscale uint8 images of one camera or view, all the same shape (small).
@@ -163,19 +166,23 @@ def moving_pixels(frames: list[np.ndarray], cfg: DynamicConfig = DynamicConfig()
             changed = resid[j] > limit
             # and unlike the frames most like it (the same sun, the same shadows: a car
             # there is in none of them)
-            for t in np.argsort(corr[j])[::-1][:cfg.twins]:
+            for t in np.argsort(corr[j])[::-1][: cfg.twins]:
                 twin = stack[int(t)]
-                changed &= np.abs(stack[j] - twin) > cfg.k * sigma + \
-                    cfg.structure_frac * np.abs(twin)
-            seeds = ratio_texture(logs[members[j]] - log_median,
-                                  cfg.ratio_size) > cfg.ratio_texture
-            out[lit[member]] = _textured_blobs(changed.astype(np.uint8), seeds,
-                                               cfg.seed_share, cfg.min_blob)
+                changed &= np.abs(stack[j] - twin) > cfg.k * sigma + cfg.structure_frac * np.abs(
+                    twin
+                )
+            seeds = ratio_texture(logs[members[j]] - log_median, cfg.ratio_size) > cfg.ratio_texture
+            out[lit[member]] = _textured_blobs(
+                changed.astype(np.uint8), seeds, cfg.seed_share, cfg.min_blob
+            )
     return out
 
 
-def dynamic_scores(frames: list[np.ndarray], exclude: list[np.ndarray] | None = None,
-                   cfg: DynamicConfig = DynamicConfig()) -> np.ndarray:
+def dynamic_scores(
+    frames: list[np.ndarray],
+    exclude: list[np.ndarray] | None = None,
+    cfg: DynamicConfig = DynamicConfig(),
+) -> np.ndarray:
     """Share of moving pixels per frame, (n,) float, NaN where no score can be given.
 
     `frames`: grayscale uint8 images of one camera, all the same shape (small, e.g. 100 px).

@@ -4,6 +4,7 @@ Pixels are looked at once (`camera_statistics`, raw numbers); pass/fail comes fr
 those numbers with `Thresholds` (`image_verdict`, `camera_verdict`), so a new threshold never
 needs a new decode.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,7 +30,7 @@ class StatsConfig:
     sample_size: int = setting(20, lo=1, hi=1000)  # images sampled per camera (thesis: 20)
     seed: int = setting(0, lo=0)  # seed of the per-camera random sample
     work_long_side: int = setting(400, lo=32, hi=4096)  # working resolution of f3 and f4
-    sky: SkyConfig = section(SkyConfig)              # f1 detector
+    sky: SkyConfig = section(SkyConfig)  # f1 detector
     dynamic: DynamicConfig = section(DynamicConfig)  # f2 score
     max_pixels: int = setting(DEFAULT_MAX_PIXELS, lo=1)  # decompression-bomb guard
 
@@ -71,8 +72,10 @@ class FilterConfig:
 
     def __post_init__(self):
         if not 0 < self.thresholds.min_passed <= self.stats.sample_size:
-            raise ValueError(f"min_passed ({self.thresholds.min_passed}) must be between 1 and "
-                             f"sample_size ({self.stats.sample_size})")
+            raise ValueError(
+                f"min_passed ({self.thresholds.min_passed}) must be between 1 and "
+                f"sample_size ({self.stats.sample_size})"
+            )
 
 
 @dataclass(frozen=True)
@@ -118,8 +121,9 @@ def repeated_frames(hashes: list[str | None]) -> list[bool]:
     return [i > 0 and h is not None and h == hashes[i - 1] for i, h in enumerate(hashes)]
 
 
-def camera_statistics(root: str, images: list[tuple[int, str]], cfg: StatsConfig
-                      ) -> list[ImageStats]:
+def camera_statistics(
+    root: str, images: list[tuple[int, str]], cfg: StatsConfig
+) -> list[ImageStats]:
     """Decode each (image_id, relative path) once and measure f1-f4; f2 needs all frames."""
     out: dict[int, dict] = {}
     small_frames: dict[tuple, list] = {}
@@ -128,13 +132,25 @@ def camera_statistics(root: str, images: list[tuple[int, str]], cfg: StatsConfig
             gray = read_gray(os.path.join(root, rel), cfg.work_long_side, cfg.max_pixels)
             sky, calm = sky_masks(gray, cfg.sky)  # at the sky's resolution
             moving = shrink(gray, cfg.dynamic.long_side)  # dynamic content's
-            sky_there = cv2.resize(calm.astype(np.uint8), (moving.shape[1], moving.shape[0]),
-                                   interpolation=cv2.INTER_NEAREST) > 0
-            stats = {"lap_var": laplacian_variance(gray), "mean_luma": cv2.mean(gray)[0],
-                     "sky_frac": float(sky.mean())}
+            sky_there = (
+                cv2.resize(
+                    calm.astype(np.uint8),
+                    (moving.shape[1], moving.shape[0]),
+                    interpolation=cv2.INTER_NEAREST,
+                )
+                > 0
+            )
+            stats = {
+                "lap_var": laplacian_variance(gray),
+                "mean_luma": cv2.mean(gray)[0],
+                "sky_frac": float(sky.mean()),
+            }
         except (ImageError, cv2.error, ValueError) as exc:  # an error row, never a crash
-            out[image_id] = {"error": str(exc) if isinstance(exc, ImageError) else
-                             f"cannot measure the image: {exc}"}
+            out[image_id] = {
+                "error": str(exc)
+                if isinstance(exc, ImageError)
+                else f"cannot measure the image: {exc}"
+            }
             continue
         out[image_id] = stats
         small_frames.setdefault(moving.shape, []).append((image_id, moving, sky_there))
@@ -145,8 +161,9 @@ def camera_statistics(root: str, images: list[tuple[int, str]], cfg: StatsConfig
     return [ImageStats(image_id, **out[image_id]) for image_id, _ in images]
 
 
-def image_verdict(s: ImageStats, width: int | None, height: int | None,
-                  th: Thresholds) -> list[str]:
+def image_verdict(
+    s: ImageStats, width: int | None, height: int | None, th: Thresholds
+) -> list[str]:
     """The filters an image fails (empty list: it passes)."""
     if s.error:
         return ["unreadable"]
@@ -165,8 +182,14 @@ def image_verdict(s: ImageStats, width: int | None, height: int | None,
     return fails
 
 
-def camera_verdict(fails: list[list[str]], n_images: int, n_unreadable: int, n_repeated: int,
-                   th: Thresholds, sample_size: int) -> CameraVerdict:
+def camera_verdict(
+    fails: list[list[str]],
+    n_images: int,
+    n_unreadable: int,
+    n_repeated: int,
+    th: Thresholds,
+    sample_size: int,
+) -> CameraVerdict:
     """Apply the thesis rule (>= min_passed of the sample pass) plus archive-health rules."""
     n_sampled = len(fails)
     n_passed = sum(1 for f in fails if not f)
@@ -176,20 +199,24 @@ def camera_verdict(fails: list[list[str]], n_images: int, n_unreadable: int, n_r
     if n_unreadable > th.max_corrupt_frac * n_images:
         return reject(f"{n_unreadable} of {n_images} files are unreadable", "corrupt")
     if n_repeated > th.max_frozen_frac * n_images:
-        return reject(f"frozen stream: {n_repeated} of {n_images} frames repeat the previous "
-                      "frame", "frozen")
+        return reject(
+            f"frozen stream: {n_repeated} of {n_images} frames repeat the previous frame", "frozen"
+        )
     if n_sampled < sample_size:
         return reject(f"too few usable images ({n_sampled} < {sample_size})", "too_few")
     if n_passed >= th.min_passed:
-        return CameraVerdict(True, f"{n_passed} of {n_sampled} sampled images pass", (),
-                             n_sampled, n_passed)
+        return CameraVerdict(
+            True, f"{n_passed} of {n_sampled} sampled images pass", (), n_sampled, n_passed
+        )
     counts: dict[str, int] = {}
     for f in fails:
         for code in f:
             counts[code] = counts.get(code, 0) + 1
     # A filter is a cause when it alone fails more images than the rule can tolerate.
     tolerance = n_sampled - th.min_passed
-    causes = sorted((c for c, k in counts.items() if k > tolerance), key=lambda c: -counts[c]) \
+    causes = (
+        sorted((c for c, k in counts.items() if k > tolerance), key=lambda c: -counts[c])
         or sorted(counts, key=lambda c: -counts[c])[:2]
+    )
     detail = ", ".join(f"{c}: {counts[c]}" for c in sorted(counts, key=lambda c: -counts[c]))
     return reject(f"only {n_passed} of {n_sampled} sampled images pass ({detail})", *causes)

@@ -2,6 +2,7 @@
 centres over a view's image on a blue -> white -> red scale centred on the triplet margin M
 (a loss above M means a negative is closer than the positive), with a colour bar. With the
 thesis' M = 1 the scale is 0.8 blue, 1.0 white, 1.2 red."""
+
 from __future__ import annotations
 
 import cv2
@@ -15,8 +16,9 @@ def loss_scale(margin: float = 1.0) -> tuple[float, float, float]:
     return (margin - SPREAD, margin, margin + SPREAD)
 
 
-def loss_colour(value: float, scale: tuple[float, float, float] = loss_scale()
-                ) -> tuple[int, int, int]:
+def loss_colour(
+    value: float, scale: tuple[float, float, float] = loss_scale()
+) -> tuple[int, int, int]:
     """BGR of a loss value on the blue-white-red scale (clipped to its ends)."""
     low, _, high = scale
     t = float(np.clip((value - low) / (high - low), 0, 1))
@@ -27,8 +29,9 @@ def loss_colour(value: float, scale: tuple[float, float, float] = loss_scale()
     return (int(255 * (1 - k)), int(255 * (1 - k)), 255)
 
 
-def colour_bar(height: int, scale: tuple[float, float, float] = loss_scale(),
-               width: int = 60) -> np.ndarray:
+def colour_bar(
+    height: int, scale: tuple[float, float, float] = loss_scale(), width: int = 60
+) -> np.ndarray:
     """A vertical BGR colour bar, the red end at the top, with tick labels."""
     low, _, high = scale
     bar = np.full((height, width, 3), 255, np.uint8)
@@ -38,13 +41,20 @@ def colour_bar(height: int, scale: tuple[float, float, float] = loss_scale(),
     for v in scale:
         y = int((high - v) / (high - low) * (height - 1))
         y = min(max(y, 10), height - 4)
-        cv2.putText(bar, f"{v:.1f}", (24, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1,
-                    cv2.LINE_AA)
+        cv2.putText(
+            bar, f"{v:.1f}", (24, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA
+        )
     return bar
 
 
-def draw_heatmap(image: np.ndarray, centres: np.ndarray, scales: np.ndarray,
-                 losses: np.ndarray, margin: float = 1.0, max_side: int = 900) -> np.ndarray:
+def draw_heatmap(
+    image: np.ndarray,
+    centres: np.ndarray,
+    scales: np.ndarray,
+    losses: np.ndarray,
+    margin: float = 1.0,
+    max_side: int = 900,
+) -> np.ndarray:
     """The view image (gray or BGR, dimmed) with a disc per set coloured by its loss (radius
     a sixth of the set's scale, 80 % opaque so the scene shows through); sets with NaN loss
     (never drawn) are skipped. The colour bar is appended on the right. Returns BGR uint8."""

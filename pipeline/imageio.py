@@ -3,6 +3,7 @@
 Every failure is returned (probe) or raised as `ImageError` with a sentence a user can act on;
 callers record it as a row with an error instead of crashing.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -24,14 +25,24 @@ from PIL import Image, UnidentifiedImageError
 
 SUPPORTED_FORMATS = ("JPEG", "PNG")
 DEFAULT_MAX_PIXELS = 100_000_000  # 100 MP: far above any webcam, far below a decompression bomb
-DEFAULT_MAX_BYTES = 256 * 2**20   # a file larger than this is not read (webcam JPEGs: ~100 kB)
-DEFAULT_FILE_SECONDS = 30.0       # reading one file may take at most this long (stalled mounts)
-MIN_SIDE = 8                      # narrower images are no camera frames (and break filters)
+DEFAULT_MAX_BYTES = 256 * 2**20  # a file larger than this is not read (webcam JPEGs: ~100 kB)
+DEFAULT_FILE_SECONDS = 30.0  # reading one file may take at most this long (stalled mounts)
+MIN_SIDE = 8  # narrower images are no camera frames (and break filters)
 
-_REDUCED = {False: {1: cv2.IMREAD_GRAYSCALE, 2: cv2.IMREAD_REDUCED_GRAYSCALE_2,
-                    4: cv2.IMREAD_REDUCED_GRAYSCALE_4, 8: cv2.IMREAD_REDUCED_GRAYSCALE_8},
-            True: {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2,
-                   4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}}
+_REDUCED = {
+    False: {
+        1: cv2.IMREAD_GRAYSCALE,
+        2: cv2.IMREAD_REDUCED_GRAYSCALE_2,
+        4: cv2.IMREAD_REDUCED_GRAYSCALE_4,
+        8: cv2.IMREAD_REDUCED_GRAYSCALE_8,
+    },
+    True: {
+        1: cv2.IMREAD_COLOR,
+        2: cv2.IMREAD_REDUCED_COLOR_2,
+        4: cv2.IMREAD_REDUCED_COLOR_4,
+        8: cv2.IMREAD_REDUCED_COLOR_8,
+    },
+}
 FULL = 0  # `long_side` meaning: decode at full resolution
 
 
@@ -71,8 +82,10 @@ def check_header(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS) -> tuple[int
     if fmt not in SUPPORTED_FORMATS:
         raise ImageError(f"unsupported image format {fmt}: only JPEG and PNG are accepted")
     if width * height > max_pixels:
-        raise ImageError(f"image too large: header declares {width}x{height} "
-                         f"({width * height / 1e6:.0f} MP, limit {max_pixels / 1e6:.0f} MP)")
+        raise ImageError(
+            f"image too large: header declares {width}x{height} "
+            f"({width * height / 1e6:.0f} MP, limit {max_pixels / 1e6:.0f} MP)"
+        )
     if width <= 0 or height <= 0:
         raise ImageError(f"invalid dimensions {width}x{height}")
     if min(width, height) < MIN_SIDE:
@@ -86,9 +99,13 @@ def check_header(data: bytes, max_pixels: int = DEFAULT_MAX_PIXELS) -> tuple[int
     return width, height, fmt
 
 
-_KINDS = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
-          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"),
-          (stat.S_ISDIR, "a folder"))
+_KINDS = (
+    (stat.S_ISFIFO, "a FIFO"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
+    (stat.S_ISDIR, "a folder"),
+)
 
 
 def refuse_irregular(st: os.stat_result, what: str) -> None:
@@ -119,8 +136,9 @@ def time_limit(seconds: float, what: str):
         signal.signal(signal.SIGALRM, old)
 
 
-def read_file(path: str, max_bytes: int = DEFAULT_MAX_BYTES,
-              seconds: float = DEFAULT_FILE_SECONDS) -> bytes:
+def read_file(
+    path: str, max_bytes: int = DEFAULT_MAX_BYTES, seconds: float = DEFAULT_FILE_SECONDS
+) -> bytes:
     """The bytes of a regular file of at most `max_bytes`, read within `seconds`; anything
     else (a FIFO, a device, a socket, a folder, a larger file, a stalled read) is an
     ImageError. Opened non-blocking, so a FIFO can never hang the caller.
@@ -160,7 +178,7 @@ def split_zip_path(path: str) -> tuple[str, str] | None:
     parts = path.split("/")
     for i, part in enumerate(parts[:-1]):
         if part.lower().endswith(ZIP_SUFFIX):
-            outer, member = "/".join(parts[:i + 1]), "/".join(parts[i + 1:])
+            outer, member = "/".join(parts[: i + 1]), "/".join(parts[i + 1 :])
             if os.path.isfile(outer):
                 return (outer, member) if safe_member(member) else None
     return None
@@ -169,8 +187,13 @@ def split_zip_path(path: str) -> tuple[str, str] | None:
 def safe_member(name: str) -> bool:
     """A zip member name that addresses a file inside the zip: relative, no `..`, no
     backslashes or NULs (hostile zips name members `../../etc/x.jpg`)."""
-    return bool(name) and not name.startswith("/") and "\\" not in name and "\0" not in name \
+    return (
+        bool(name)
+        and not name.startswith("/")
+        and "\\" not in name
+        and "\0" not in name
         and all(p not in ("", ".", "..") for p in name.split("/"))
+    )
 
 
 @functools.lru_cache(maxsize=8)
@@ -191,8 +214,9 @@ def open_zip(path: str) -> zipfile.ZipFile:
         raise ImageError(f"corrupt or truncated zip: {exc}") from None
 
 
-def read_member(zip_path: str, member: str | zipfile.ZipInfo,
-                max_bytes: int = DEFAULT_MAX_BYTES) -> bytes:
+def read_member(
+    zip_path: str, member: str | zipfile.ZipInfo, max_bytes: int = DEFAULT_MAX_BYTES
+) -> bytes:
     """The bytes of one member of a zip, at most `max_bytes` (the size it declares and the
     size it inflates to are both checked: a zip bomb declares a small one)."""
     zf = open_zip(zip_path)
@@ -203,8 +227,10 @@ def read_member(zip_path: str, member: str | zipfile.ZipInfo,
     if info.file_size > max_bytes:
         raise ImageError(f"file too large: {info.file_size} bytes (limit {max_bytes})")
     if info.file_size > MAX_INFLATE * max(info.compress_size, 1) + 2**16:
-        raise ImageError(f"member inflates {info.file_size / max(info.compress_size, 1):.0f}x "
-                         f"(images do not compress; a zip bomb does)")
+        raise ImageError(
+            f"member inflates {info.file_size / max(info.compress_size, 1):.0f}x "
+            f"(images do not compress; a zip bomb does)"
+        )
     try:
         with zf.open(info) as f:
             data = f.read(max_bytes + 1)
@@ -216,9 +242,12 @@ def read_member(zip_path: str, member: str | zipfile.ZipInfo,
     return data
 
 
-def probe_file(path: str, max_pixels: int = DEFAULT_MAX_PIXELS,
-               max_bytes: int = DEFAULT_MAX_BYTES,
-               seconds: float = DEFAULT_FILE_SECONDS) -> ImageHeader:
+def probe_file(
+    path: str,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
+    max_bytes: int = DEFAULT_MAX_BYTES,
+    seconds: float = DEFAULT_FILE_SECONDS,
+) -> ImageHeader:
     """Read one file and return its header facts, or the reason it cannot be used."""
     try:
         data = read_file(path, max_bytes, seconds)
@@ -246,8 +275,9 @@ def reduction_factor(width: int, height: int, long_side: int) -> int:
     return 1
 
 
-def decode_gray(data: bytes, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS,
-                color: bool = False) -> np.ndarray:
+def decode_gray(
+    data: bytes, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS, color: bool = False
+) -> np.ndarray:
     """Decode `data` to grayscale (or BGR) uint8 with long side `long_side` (FULL: as is).
 
     Uses libjpeg's reduced decoding where it can (cheaper than a full decode, no quality loss
@@ -275,8 +305,9 @@ def decode_gray(data: bytes, long_side: int, max_pixels: int = DEFAULT_MAX_PIXEL
     return img
 
 
-def read_gray(path: str, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS,
-              color: bool = False) -> np.ndarray:
+def read_gray(
+    path: str, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS, color: bool = False
+) -> np.ndarray:
     """`decode_gray` on a file (`read_file`'s guards); raises ImageError for unreadable files."""
     return decode_gray(read_file(path), long_side, max_pixels, color)
 
@@ -287,5 +318,6 @@ def shrink(img: np.ndarray, long_side: int) -> np.ndarray:
     scale = long_side / max(h, w)
     if scale >= 1:
         return img
-    return cv2.resize(img, (max(1, round(w * scale)), max(1, round(h * scale))),
-                      interpolation=cv2.INTER_AREA)
+    return cv2.resize(
+        img, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA
+    )

@@ -19,6 +19,7 @@ sunlit, textured scene part can look constant (hence `min_light_spread`: no deci
 below it); semi-transparent overlays change with the scene behind them and are found only
 where their text is opaque; an overlay that moves (scrolling text) is not found.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -34,7 +35,7 @@ from pipeline.imageio import shrink
 class OverlayConfig:
     """Settings of the overlay detector."""
 
-    enabled: bool = True          # look for burnt-in overlays (clocks, logos) per camera
+    enabled: bool = True  # look for burnt-in overlays (clocks, logos) per camera
     long_side: int = setting(400, lo=64)  # detection resolution (px)
     frames: int = setting(12, lo=3)  # looked at per camera: the representatives that look
     #                                  least alike (day, dusk, night, fog)
@@ -49,8 +50,9 @@ class OverlayConfig:
     pad_px: int = setting(1, lo=0)  # the boxes grow by this (at full resolution)
 
 
-def overlay_mask(frames: list[np.ndarray], cfg: OverlayConfig = OverlayConfig()
-                 ) -> tuple[np.ndarray | None, list[list[int]], str]:
+def overlay_mask(
+    frames: list[np.ndarray], cfg: OverlayConfig = OverlayConfig()
+) -> tuple[np.ndarray | None, list[list[int]], str]:
     """(mask, boxes, note) of the overlays in one camera's grayscale frames (full
     resolution, one size): `mask` uint8 255 on overlay pixels at full resolution (None when
     there is none or no decision), `boxes` [x0, y0, x1, y1] in full-resolution pixels (end
@@ -67,9 +69,15 @@ def overlay_mask(frames: list[np.ndarray], cfg: OverlayConfig = OverlayConfig()
         return None, [], "the frames' light is too alike to tell an overlay from the scene"
     const = (small.std(axis=0) < cfg.max_std).astype(np.uint8)
     joined = _joined(const, 9)
-    grads = np.stack([np.abs(cv2.Sobel(f, cv2.CV_32F, 1, 0)) + np.abs(cv2.Sobel(f, cv2.CV_32F,
-                                                                                 0, 1))
-                      for f in small]) / 4.0  # grey levels per pixel
+    grads = (
+        np.stack(
+            [
+                np.abs(cv2.Sobel(f, cv2.CV_32F, 1, 0)) + np.abs(cv2.Sobel(f, cv2.CV_32F, 0, 1))
+                for f in small
+            ]
+        )
+        / 4.0
+    )  # grey levels per pixel
     edges = (grads.min(axis=0) > cfg.min_edge) & (const > 0)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(joined, connectivity=8)
     sh, sw = small.shape[1:]
@@ -79,10 +87,20 @@ def overlay_mask(frames: list[np.ndarray], cfg: OverlayConfig = OverlayConfig()
         x, y, bw, bh, area = stats[k]
         if area > cfg.max_area * sh * sw or int(edges[labels == k].sum()) < cfg.min_edge_px:
             continue
-        box = _tighten(sized, [int(x * fx), int(y * fy), int(np.ceil((x + bw) * fx)),
-                               int(np.ceil((y + bh) * fy))], int(np.ceil(max(fx, fy))), cfg)
-        boxes.append([max(0, box[0] - cfg.pad_px), max(0, box[1] - cfg.pad_px),
-                      min(w, box[2] + cfg.pad_px), min(h, box[3] + cfg.pad_px)])
+        box = _tighten(
+            sized,
+            [int(x * fx), int(y * fy), int(np.ceil((x + bw) * fx)), int(np.ceil((y + bh) * fy))],
+            int(np.ceil(max(fx, fy))),
+            cfg,
+        )
+        boxes.append(
+            [
+                max(0, box[0] - cfg.pad_px),
+                max(0, box[1] - cfg.pad_px),
+                min(w, box[2] + cfg.pad_px),
+                min(h, box[3] + cfg.pad_px),
+            ]
+        )
     if not boxes:
         return None, [], "no overlay"
     mask = np.zeros((h, w), np.uint8)
@@ -99,8 +117,9 @@ def _joined(const: np.ndarray, width: int, density: float = 0.3) -> np.ndarray:
     return cv2.morphologyEx(dense, cv2.MORPH_CLOSE, np.ones((5, width), np.uint8))
 
 
-def _tighten(frames: list[np.ndarray], box: list[int], margin: int, cfg: OverlayConfig
-             ) -> list[int]:
+def _tighten(
+    frames: list[np.ndarray], box: list[int], margin: int, cfg: OverlayConfig
+) -> list[int]:
     """`box` (found at the detection resolution) fitted at full resolution: the bounding
     box of the largest constant region around it (one pixel of the small copy is several
     here)."""
@@ -123,7 +142,7 @@ def boxes_mask(boxes: list[list[int]], size: tuple[int, int]) -> np.ndarray:
     w, h = size
     mask = np.zeros((h, w), bool)
     for x0, y0, x1, y1 in boxes:
-        mask[max(0, y0):max(0, y1), max(0, x0):max(0, x1)] = True
+        mask[max(0, y0) : max(0, y1), max(0, x0) : max(0, x1)] = True
     return mask
 
 

@@ -6,29 +6,40 @@ all its images. In image i the patch is the local affine approximation of H_i at
 96 x 96 pixels covering 1.333 s reference pixels, rotated by the angle, cut with
 `cv2.warpAffine` from the pyramid level that matches its size (no aliasing, little work).
 """
+
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
-PATCH = 96     # output patch side, pixels
+PATCH = 96  # output patch side, pixels
 COVER = 1.333  # the patch spans COVER * s reference pixels
 
 
-def inside(Hs: list[np.ndarray], sizes: list[tuple[int, int]], points: np.ndarray
-           ) -> np.ndarray:
+def inside(Hs: list[np.ndarray], sizes: list[tuple[int, int]], points: np.ndarray) -> np.ndarray:
     """Per point, True if its unrotated square (side COVER * s) lies inside every image."""
     if not len(points):
         return np.zeros(0, bool)
     x, y, half = points[:, 0], points[:, 1], COVER * points[:, 2] / 2
-    corners = np.stack([np.stack([x - half, y - half], 1), np.stack([x + half, y - half], 1),
-                        np.stack([x + half, y + half], 1), np.stack([x - half, y + half], 1)],
-                       1).astype(np.float32).reshape(-1, 1, 2)
+    corners = (
+        np.stack(
+            [
+                np.stack([x - half, y - half], 1),
+                np.stack([x + half, y - half], 1),
+                np.stack([x + half, y + half], 1),
+                np.stack([x - half, y + half], 1),
+            ],
+            1,
+        )
+        .astype(np.float32)
+        .reshape(-1, 1, 2)
+    )
     ok = np.ones(len(points), bool)
     for H, (w, h) in zip(Hs, sizes):
         c = cv2.perspectiveTransform(corners, H).reshape(len(points), 4, 2)
-        ok &= (c.min(axis=(1, 2)) >= 0) & (c[:, :, 0].max(1) <= w - 1) & \
-            (c[:, :, 1].max(1) <= h - 1)
+        ok &= (
+            (c.min(axis=(1, 2)) >= 0) & (c[:, :, 0].max(1) <= w - 1) & (c[:, :, 1].max(1) <= h - 1)
+        )
     return ok
 
 
@@ -44,15 +55,17 @@ def pyramid(gray: np.ndarray, levels: int = 6) -> list[np.ndarray]:
 MAX_LEVEL = 5  # patches larger than 96 * 2^5 image pixels are cut from the smallest level
 
 
-def patch_affines(H: np.ndarray, points: np.ndarray, angles_deg: np.ndarray,
-                  patch: int = PATCH) -> np.ndarray:
+def patch_affines(
+    H: np.ndarray, points: np.ndarray, angles_deg: np.ndarray, patch: int = PATCH
+) -> np.ndarray:
     """(n, 2, 3) matrices mapping patch pixel coordinates to full-resolution image
     coordinates: the local affine approximation (Jacobian) of H at each point, rotated."""
     x, y, s = points[:, 0], points[:, 1], points[:, 2]
     u, v, w = H @ np.stack([x, y, np.ones_like(x)])
     uv = np.stack([u, v], 1)
-    J = (H[None, :2, :2] * w[:, None, None] - uv[:, :, None] * H[None, None, 2, :2]) \
-        / (w * w)[:, None, None]
+    J = (H[None, :2, :2] * w[:, None, None] - uv[:, :, None] * H[None, None, 2, :2]) / (w * w)[
+        :, None, None
+    ]
     a = np.deg2rad(angles_deg)
     R = np.stack([np.stack([np.cos(a), -np.sin(a)], 1), np.stack([np.sin(a), np.cos(a)], 1)], 1)
     A = J @ R * (COVER * s / patch)[:, None, None]
@@ -61,8 +74,13 @@ def patch_affines(H: np.ndarray, points: np.ndarray, angles_deg: np.ndarray,
     return np.concatenate([A, t[:, :, None]], axis=2)
 
 
-def cut_view(grays: list[np.ndarray], Hs: list[np.ndarray], points: np.ndarray,
-             angles: np.ndarray, patch: int = PATCH) -> tuple[np.ndarray, np.ndarray]:
+def cut_view(
+    grays: list[np.ndarray],
+    Hs: list[np.ndarray],
+    points: np.ndarray,
+    angles: np.ndarray,
+    patch: int = PATCH,
+) -> tuple[np.ndarray, np.ndarray]:
     """Patch sets of one view: (uint8 (n_kept, n_images, patch, patch), kept point indices).
 
     `grays`: the view's full-resolution grayscale images (reference first, H = I);
@@ -82,10 +100,16 @@ def cut_view(grays: list[np.ndarray], Hs: list[np.ndarray], points: np.ndarray,
         levels = np.clip(np.floor(np.log2(np.maximum(step, 1.0))), 0, MAX_LEVEL).astype(int)
         pyr = pyramid(gray, int(levels.max()) + 1)  # only the levels some patch needs
         levels = np.minimum(levels, len(pyr) - 1)
-        M /= (2.0 ** levels)[:, None, None]
+        M /= (2.0**levels)[:, None, None]
         for j, (lvl, m) in enumerate(zip(levels.tolist(), M)):  # straight into place
-            cv2.warpAffine(pyr[lvl], m, (patch, patch), dst=out[j, i], flags=flags,
-                           borderMode=cv2.BORDER_REPLICATE)
+            cv2.warpAffine(
+                pyr[lvl],
+                m,
+                (patch, patch),
+                dst=out[j, i],
+                flags=flags,
+                borderMode=cv2.BORDER_REPLICATE,
+            )
     return out, kept
 
 
@@ -119,8 +143,9 @@ def patch_sheet(sets: np.ndarray, max_sets: int = 8, max_images: int = 12) -> np
     sheet = np.full((n * (p + 4), m * (p + 4)), 255, np.uint8)
     for r in range(n):
         for c in range(m):
-            sheet[r * (p + 4) + 2:r * (p + 4) + 2 + p, c * (p + 4) + 2:c * (p + 4) + 2 + p] = \
+            sheet[r * (p + 4) + 2 : r * (p + 4) + 2 + p, c * (p + 4) + 2 : c * (p + 4) + 2 + p] = (
                 sets[r, c]
+            )
     return sheet
 
 
@@ -129,14 +154,16 @@ def draw_points(ref: np.ndarray, points: np.ndarray, colour=(0, 200, 255)) -> np
     img = cv2.cvtColor(ref, cv2.COLOR_GRAY2BGR) if ref.ndim == 2 else ref.copy()
     for x, y, s in points:
         h = COVER * s / 2
-        cv2.rectangle(img, (int(x - h), int(y - h)), (int(x + h), int(y + h)), colour, 1,
-                      cv2.LINE_AA)
+        cv2.rectangle(
+            img, (int(x - h), int(y - h)), (int(x + h), int(y + h)), colour, 1, cv2.LINE_AA
+        )
         cv2.circle(img, (int(x), int(y)), 2, colour, -1)
     return img
 
 
-def median_ncc(sets: np.ndarray, mask: np.ndarray, crop: int = 64, images: int = 10,
-               chunk: int = 1000) -> float | None:
+def median_ncc(
+    sets: np.ndarray, mask: np.ndarray, crop: int = 64, images: int = 10, chunk: int = 1000
+) -> float | None:
     """Median normalised cross-correlation between corresponding patches: per set, every
     pair of its first `images` images (the pairs the AMOS Patches test scores), on the
     central `crop` x `crop` window (what a descriptor sees), over every set of the file
@@ -152,7 +179,10 @@ def median_ncc(sets: np.ndarray, mask: np.ndarray, crop: int = 64, images: int =
     a, b = np.triu_indices(sets.shape[1], 1)
     values = []
     for start in range(0, len(sets), chunk):
-        part, ok = sets[start:start + chunk, :, o:o + crop, o:o + crop], mask[start:start + chunk]
+        part, ok = (
+            sets[start : start + chunk, :, o : o + crop, o : o + crop],
+            mask[start : start + chunk],
+        )
         x = part.reshape(len(part), sets.shape[1], -1).astype(np.float32)
         x -= x.mean(axis=2, keepdims=True)
         x /= np.linalg.norm(x, axis=2, keepdims=True) + 1e-6

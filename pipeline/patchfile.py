@@ -15,6 +15,7 @@ Brown / PhotoTour: a tuple (patches uint8 (N, 64, 64), labels int64 (N,), matche
 
 torch is imported inside the functions: the rest of `pipeline` does not need it.
 """
+
 from __future__ import annotations
 
 import io
@@ -38,6 +39,7 @@ def _atomic_save(obj, path: str) -> None:
     "archive".
     """
     import torch
+
     buf = io.BytesIO()
     torch.save(obj, buf)
     tmp = f"{path}.tmp-{os.getpid()}"
@@ -46,16 +48,26 @@ def _atomic_save(obj, path: str) -> None:
     os.replace(tmp, path)
 
 
-def save_patches(path: str, patch_sets: np.ndarray, lafs: np.ndarray, cam_idxs: np.ndarray,
-                 view_names: list[str], patches_mask: np.ndarray,
-                 collisions: list[list[int]] | None = None) -> None:
+def save_patches(
+    path: str,
+    patch_sets: np.ndarray,
+    lafs: np.ndarray,
+    cam_idxs: np.ndarray,
+    view_names: list[str],
+    patches_mask: np.ndarray,
+    collisions: list[list[int]] | None = None,
+) -> None:
     """Validate and write a 2020 AMOS Patches file atomically."""
     import torch
-    data = {"format": FORMAT, "patch_sets": torch.from_numpy(np.ascontiguousarray(patch_sets)),
-            "LAFs": torch.from_numpy(np.ascontiguousarray(lafs, np.float32)),
-            "cam_idxs": torch.from_numpy(np.ascontiguousarray(cam_idxs, np.int64)),
-            "view_names": list(view_names),
-            "patches_mask": torch.from_numpy(np.ascontiguousarray(patches_mask, bool))}
+
+    data = {
+        "format": FORMAT,
+        "patch_sets": torch.from_numpy(np.ascontiguousarray(patch_sets)),
+        "LAFs": torch.from_numpy(np.ascontiguousarray(lafs, np.float32)),
+        "cam_idxs": torch.from_numpy(np.ascontiguousarray(cam_idxs, np.int64)),
+        "view_names": list(view_names),
+        "patches_mask": torch.from_numpy(np.ascontiguousarray(patches_mask, bool)),
+    }
     if collisions is not None:
         data["collisions"] = [list(map(int, c)) for c in collisions]
     validate(data)
@@ -65,21 +77,24 @@ def save_patches(path: str, patch_sets: np.ndarray, lafs: np.ndarray, cam_idxs: 
 def validate(data: dict) -> dict:
     """Check shapes, dtypes and consistency of a 2020 dict; returns it."""
     import torch
+
     missing = [k for k in REQUIRED if k not in data]
     if missing:
         raise PatchFileError(f"not an AMOS Patches file: missing {', '.join(missing)}")
     ps, lafs, cams, mask = (data[k] for k in ("patch_sets", "LAFs", "cam_idxs", "patches_mask"))
     if ps.dtype != torch.uint8 or ps.ndim != 5 or ps.shape[2] != 1:
-        raise PatchFileError(f"patch_sets must be uint8 (N, n_imgs, 1, H, W), got "
-                             f"{ps.dtype} {tuple(ps.shape)}")
+        raise PatchFileError(
+            f"patch_sets must be uint8 (N, n_imgs, 1, H, W), got {ps.dtype} {tuple(ps.shape)}"
+        )
     n, m = ps.shape[:2]
     if tuple(lafs.shape) != (n, 2, 3) or not lafs.is_floating_point():
         raise PatchFileError(f"LAFs must be float (N, 2, 3), got {lafs.dtype} {tuple(lafs.shape)}")
     if tuple(cams.shape) != (n,) or cams.dtype != torch.int64:
         raise PatchFileError(f"cam_idxs must be int64 (N,), got {cams.dtype} {tuple(cams.shape)}")
     if tuple(mask.shape) != (n, m) or mask.dtype != torch.bool:
-        raise PatchFileError(f"patches_mask must be bool (N, n_imgs), got {mask.dtype} "
-                             f"{tuple(mask.shape)}")
+        raise PatchFileError(
+            f"patches_mask must be bool (N, n_imgs), got {mask.dtype} {tuple(mask.shape)}"
+        )
     if n and (int(cams.min()) < 0 or int(cams.max()) >= len(data["view_names"])):
         raise PatchFileError("cam_idxs point outside view_names")
     return data
@@ -88,6 +103,7 @@ def validate(data: dict) -> dict:
 def load_patches(path: str) -> dict:
     """Read a 2020 dict or a 2019 tuple (upgraded to the 2020 keys, mask all True)."""
     import torch
+
     try:
         obj = torch.load(path, weights_only=True)
     except Exception as exc:  # torch raises several kinds for non-torch files
@@ -95,9 +111,14 @@ def load_patches(path: str) -> dict:
     if isinstance(obj, (tuple, list)) and len(obj) == 3:  # the 2019 release
         ps, lafs, cams = obj
         n_views = int(cams.max()) + 1 if len(cams) else 0
-        obj = {"format": "amos-patches/2019", "patch_sets": ps, "LAFs": lafs,
-               "cam_idxs": cams.long(), "view_names": [str(i) for i in range(n_views)],
-               "patches_mask": torch.ones(ps.shape[:2], dtype=torch.bool)}
+        obj = {
+            "format": "amos-patches/2019",
+            "patch_sets": ps,
+            "LAFs": lafs,
+            "cam_idxs": cams.long(),
+            "view_names": [str(i) for i in range(n_views)],
+            "patches_mask": torch.ones(ps.shape[:2], dtype=torch.bool),
+        }
     if not isinstance(obj, dict):
         raise PatchFileError(f"{path}: not an AMOS Patches file ({type(obj).__name__})")
     if obj.get("format", FORMAT) not in (FORMAT, "amos-patches/2019"):
@@ -108,22 +129,30 @@ def load_patches(path: str) -> dict:
 def save_brown(path: str, patches: np.ndarray, labels: np.ndarray, matches: np.ndarray) -> None:
     """Write a Brown/PhotoTour-style tuple (64x64 patches, labels, matches) atomically."""
     import torch
+
     if patches.dtype != np.uint8 or patches.ndim != 3:
         raise PatchFileError("Brown patches must be uint8 (N, 64, 64)")
-    _atomic_save((torch.from_numpy(patches), torch.from_numpy(labels.astype(np.int64)),
-                  torch.from_numpy(matches.astype(np.int64))), path)
+    _atomic_save(
+        (
+            torch.from_numpy(patches),
+            torch.from_numpy(labels.astype(np.int64)),
+            torch.from_numpy(matches.astype(np.int64)),
+        ),
+        path,
+    )
 
 
-def to_brown(patch_sets: np.ndarray, mask: np.ndarray, n_pairs: int,
-             rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def to_brown(
+    patch_sets: np.ndarray, mask: np.ndarray, n_pairs: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Brown-style data from patch sets: 64x64 patches, label = set index, and `n_pairs`
     test pairs, half of them positive (same set, two images) and half negative."""
     import cv2
+
     rows, labels = [], []
     for k, (ps, mk) in enumerate(zip(patch_sets, mask)):
         for p in ps[mk]:
-            rows.append(cv2.resize(p.reshape(p.shape[-2:]), (64, 64),
-                                   interpolation=cv2.INTER_AREA))
+            rows.append(cv2.resize(p.reshape(p.shape[-2:]), (64, 64), interpolation=cv2.INTER_AREA))
             labels.append(k)
     patches, labels = np.array(rows, np.uint8).reshape(-1, 64, 64), np.array(labels, np.int64)
     by_label: dict[int, list[int]] = {}

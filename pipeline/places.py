@@ -8,6 +8,7 @@ that look most alike (same light), burnt-in overlays excluded: enough inliers un
 homography is the same place. A duplicate stream is simpler: most of its frames are
 byte-identical to another camera's (same content hash).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -34,8 +35,9 @@ class PlacesConfig:
     match: MatchConfig = section(MatchConfig)
 
 
-def candidate_pairs(view_ids: list[int], cameras: list[str], descriptors: list[np.ndarray],
-                    k: int) -> list[tuple[int, int]]:
+def candidate_pairs(
+    view_ids: list[int], cameras: list[str], descriptors: list[np.ndarray], k: int
+) -> list[tuple[int, int]]:
     """(view a, view b) pairs, a < b, of views of different cameras where b is among a's
     `k` nearest (or a among b's) by the distance of their mean global descriptors."""
     if len(view_ids) < 2:
@@ -72,14 +74,26 @@ def most_alike(desc_a, desc_b, n: int) -> list[tuple[int, int]]:
     return out
 
 
-def verify(gray_a: np.ndarray, gray_b: np.ndarray, cfg: PlacesConfig = PlacesConfig(),
-           exclude_a: np.ndarray | None = None, exclude_b: np.ndarray | None = None) -> dict:
+def verify(
+    gray_a: np.ndarray,
+    gray_b: np.ndarray,
+    cfg: PlacesConfig = PlacesConfig(),
+    exclude_a: np.ndarray | None = None,
+    exclude_b: np.ndarray | None = None,
+) -> dict:
     """RootSIFT + MAGSAC between two frames of two cameras: {same, inliers, matches, sad}
     (`sad`: how far the homography is from the identity; 0 for a duplicate frame)."""
     fa = sift_features(gray_a, cfg.features, exclude_a)
     fb = sift_features(gray_b, cfg.features, exclude_b)
     m = match_pair(fa, fb, cfg.match)
-    same = m.H is not None and m.inliers >= cfg.min_inliers and \
-        m.inliers >= cfg.min_inlier_share * max(m.matches, 1)
-    return {"same": bool(same), "inliers": int(m.inliers), "matches": int(m.matches),
-            "sad": None if m.sad is None else float(m.sad)}
+    same = (
+        m.H is not None
+        and m.inliers >= cfg.min_inliers
+        and m.inliers >= cfg.min_inlier_share * max(m.matches, 1)
+    )
+    return {
+        "same": bool(same),
+        "inliers": int(m.inliers),
+        "matches": int(m.matches),
+        "sad": None if m.sad is None else float(m.sad),
+    }

@@ -27,6 +27,7 @@ keypoint carries affine jitter (a detector never finds exactly the same point): 
 exactly by the patch geometry and every descriptor scores 100. A pair's score is HPatches
 matching AP of reference patches against target patches (`trainer.real`).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -56,6 +57,7 @@ class RealPair:
 
 def _photo(name: str) -> np.ndarray:
     import skimage.data  # only this check needs scikit-image
+
     img = getattr(skimage.data, name)()
     return img if img.ndim == 3 else np.repeat(img[:, :, None], 3, axis=2)
 
@@ -93,8 +95,9 @@ def relight(rgb: np.ndarray, rng: np.random.Generator, strong: bool) -> np.ndarr
     y = gain * np.power(np.clip(x, 0, 1), gamma) * shade[:, :, None]
     y = _gray(y * 255 + rng.normal(0, 3.0 if strong else 1.5, y.shape))
     q = int(rng.integers(60, 86))
-    return cv2.imdecode(cv2.imencode(".jpg", y, [cv2.IMWRITE_JPEG_QUALITY, q])[1],
-                        cv2.IMREAD_GRAYSCALE)
+    return cv2.imdecode(
+        cv2.imencode(".jpg", y, [cv2.IMWRITE_JPEG_QUALITY, q])[1], cv2.IMREAD_GRAYSCALE
+    )
 
 
 def random_homography(w: int, h: int, rng: np.random.Generator) -> np.ndarray:
@@ -108,8 +111,9 @@ def random_homography(w: int, h: int, rng: np.random.Generator) -> np.ndarray:
     return cv2.getPerspectiveTransform(src, dst.astype(np.float32)).astype(np.float64)
 
 
-def jitter(points: np.ndarray, angles: np.ndarray, rng: np.random.Generator
-           ) -> tuple[np.ndarray, np.ndarray]:
+def jitter(
+    points: np.ndarray, angles: np.ndarray, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """The target keypoints: (x, y, s) and angles with HPatches-like affine jitter."""
     n = len(points)
     p = points.astype(np.float64).copy()
@@ -118,8 +122,14 @@ def jitter(points: np.ndarray, angles: np.ndarray, rng: np.random.Generator
     return p.astype(np.float32), (angles + rng.uniform(-8, 8, n)).astype(np.float32)
 
 
-def _cut_pair(ref: np.ndarray, img: np.ndarray, H: np.ndarray, points: np.ndarray,
-              angles: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def _cut_pair(
+    ref: np.ndarray,
+    img: np.ndarray,
+    H: np.ndarray,
+    points: np.ndarray,
+    angles: np.ndarray,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
     """((n, 2, 96, 96), (n, 3)): reference patches at the keypoints, target patches at the
     jittered keypoints mapped through H, and the keypoints kept (those whose patch leaves
     either image are dropped)."""
@@ -127,13 +137,15 @@ def _cut_pair(ref: np.ndarray, img: np.ndarray, H: np.ndarray, points: np.ndarra
     a, ka = cut_view([ref], [np.eye(3)], points, angles)
     b, kb = cut_view([img], [H], pj, aj)
     common = np.intersect1d(ka, kb)
-    return np.concatenate([a[np.searchsorted(ka, common)], b[np.searchsorted(kb, common)]],
-                          1), points[common]
+    return np.concatenate(
+        [a[np.searchsorted(ka, common)], b[np.searchsorted(kb, common)]], 1
+    ), points[common]
 
 
 def _warp(gray: np.ndarray, H: np.ndarray) -> np.ndarray:
-    return cv2.warpPerspective(gray, H, gray.shape[::-1], flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_CONSTANT)
+    return cv2.warpPerspective(
+        gray, H, gray.shape[::-1], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT
+    )
 
 
 def photo_pairs(seed: int = 0) -> list[RealPair]:
@@ -157,10 +169,13 @@ def stereo_pairs(seed: int = 0, max_residual_px: float = 0.5) -> list[RealPair]:
     (`stereo+illum`): each left keypoint's window is mapped to the right image by the plane
     fitted to the true disparity over it (x_right = x_left - d(x, y))."""
     import skimage.data
+
     left, right, disp = skimage.data.stereo_motorcycle()
     gl = _gray(left)
-    rights = {"stereo": _gray(right),
-              "stereo+illum": relight(right, np.random.default_rng([seed, 99]), strong=True)}
+    rights = {
+        "stereo": _gray(right),
+        "stereo+illum": relight(right, np.random.default_rng([seed, 99]), strong=True),
+    }
     pts, angles = sift_points(gl, max_points=3 * MAX_POINTS)  # most windows cross an edge
     h, w = disp.shape
     blocks = {k: [] for k in rights}
@@ -181,10 +196,20 @@ def stereo_pairs(seed: int = 0, max_residual_px: float = 0.5) -> list[RealPair]:
         H = np.array([[1 - coef[0], -coef[1], -coef[2]], [0, 1, 0], [0, 0, 1]])
         for k, img in rights.items():
             rng = np.random.default_rng([seed, 98, len(blocks[k]), int(x), int(y)])
-            blocks[k].append(_cut_pair(gl, img, H, np.array([[x, y, s]], np.float32),
-                                       np.array([ang], np.float32), rng))
-    return [RealPair(f"motorcycle/{k}", np.concatenate([b[0] for b in bs]),
-                     np.concatenate([b[1] for b in bs])) for k, bs in blocks.items() if bs]
+            blocks[k].append(
+                _cut_pair(
+                    gl, img, H, np.array([[x, y, s]], np.float32), np.array([ang], np.float32), rng
+                )
+            )
+    return [
+        RealPair(
+            f"motorcycle/{k}",
+            np.concatenate([b[0] for b in bs]),
+            np.concatenate([b[1] for b in bs]),
+        )
+        for k, bs in blocks.items()
+        if bs
+    ]
 
 
 def real_pairs(seed: int = 0) -> list[RealPair]:
@@ -200,7 +225,12 @@ def write_real_pairs(path: str, seed: int = 0) -> list[RealPair]:
         if len(p.sets) < 2:
             raise ValueError(f"{p.name}: fewer than 2 patch sets")
     sets = np.concatenate([p.sets for p in pairs])[:, :, None]
-    save_patches(path, sets, np.concatenate([laf(p.points) for p in pairs]),
-                 np.concatenate([np.full(len(p.sets), k) for k, p in enumerate(pairs)]),
-                 [p.name for p in pairs], np.ones(sets.shape[:2], bool))
+    save_patches(
+        path,
+        sets,
+        np.concatenate([laf(p.points) for p in pairs]),
+        np.concatenate([np.full(len(p.sets), k) for k, p in enumerate(pairs)]),
+        [p.name for p in pairs],
+        np.ones(sets.shape[:2], bool),
+    )
     return pairs

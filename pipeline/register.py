@@ -4,6 +4,7 @@ refinement (replacing GDB-ICP), with the checks that make "converged" mean "corr
 Homographies map reference pixel coordinates to image pixel coordinates, at full resolution:
 `x_img ~ H @ x_ref`.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -22,7 +23,7 @@ class FeatureConfig:
     long_side: int = setting(400, lo=32)  # features are detected on a copy with this long side
     n_features: int = setting(2000, lo=4)  # SIFT keypoints per image at most
     clahe_below: float = 70.0  # dark frames (mean below this) get CLAHE first
-    root_sift: bool = True     # Hellinger-normalised descriptors (RootSIFT)
+    root_sift: bool = True  # Hellinger-normalised descriptors (RootSIFT)
 
 
 @dataclass(frozen=True)
@@ -30,10 +31,10 @@ class MatchConfig:
     """Matching and homography estimation of one pair."""
 
     ratio: float = setting(0.8, lo=0, hi=1)  # Lowe's ratio test
-    flann_checks: int = 32       # approximate NN (KD-trees): 2x faster than brute force here
+    flann_checks: int = 32  # approximate NN (KD-trees): 2x faster than brute force here
     #                              at ~1 % fewer matches; 0 = exact brute force
-    ransac_px: float = 3.0       # MAGSAC threshold, full-resolution pixels
-    max_iters: int = 10000       # MAGSAC iterations at most
+    ransac_px: float = 3.0  # MAGSAC threshold, full-resolution pixels
+    max_iters: int = 10000  # MAGSAC iterations at most
     confidence: float = setting(0.999, lo=0, hi=1)  # MAGSAC confidence
 
 
@@ -43,8 +44,8 @@ class EccConfig:
 
     scales: tuple[float, ...] = (0.25, 1.0)  # pyramid, coarse to fine (full resolution last)
     iterations: int = setting(30, lo=1)  # ECC iterations per level at most
-    eps: float = 1e-4             # ECC stopping increment of the correlation
-    contrast_sigma: float = 2.0   # local contrast normalisation first (0: raw intensities);
+    eps: float = 1e-4  # ECC stopping increment of the correlation
+    contrast_sigma: float = 2.0  # local contrast normalisation first (0: raw intensities);
     #                              finer than the shadows: 6 left sunlit pairs 0.57 px off, 2 0.44
     min_rho: float = setting(0.7, lo=-1, hi=1)  # accept only with correlation (of the
     #                              normalised images) at least this
@@ -68,10 +69,10 @@ class Features:
 class PairMatch:
     """The outcome of matching a reference to an image."""
 
-    H: np.ndarray | None   # reference -> image, full resolution
+    H: np.ndarray | None  # reference -> image, full resolution
     inliers: int
     matches: int
-    sad: float | None      # SAD(H/H[2,2], I) in normalised coordinates (resolution-free)
+    sad: float | None  # SAD(H/H[2,2], I) in normalised coordinates (resolution-free)
     corner_px: float | None  # mean displacement of the image corners, full-res pixels
 
 
@@ -82,15 +83,16 @@ class Refinement:
     ok: bool
     H: np.ndarray | None
     rho: float | None
-    shift_px: float | None   # mean corner movement from the feature homography
-    reason: str              # why it failed ("" when ok)
+    shift_px: float | None  # mean corner movement from the feature homography
+    reason: str  # why it failed ("" when ok)
 
 
 EXCLUDE_MARGIN = 8  # px at the detection size: a keypoint's descriptor support (~6 sigma)
 
 
-def sift_features(gray: np.ndarray, cfg: FeatureConfig = FeatureConfig(),
-                  exclude: np.ndarray | None = None) -> Features:
+def sift_features(
+    gray: np.ndarray, cfg: FeatureConfig = FeatureConfig(), exclude: np.ndarray | None = None
+) -> Features:
     """Detect SIFT (RootSIFT) on a `long_side` copy of a full-resolution grayscale image;
     no keypoint on or within a descriptor's reach of `exclude` (non-zero: a burnt-in
     overlay, full resolution)."""
@@ -101,8 +103,11 @@ def sift_features(gray: np.ndarray, cfg: FeatureConfig = FeatureConfig(),
         small = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)).apply(small)
     allowed = None
     if exclude is not None and exclude.any():
-        near = cv2.resize(exclude.astype(np.uint8), (small.shape[1], small.shape[0]),
-                          interpolation=cv2.INTER_NEAREST)
+        near = cv2.resize(
+            exclude.astype(np.uint8),
+            (small.shape[1], small.shape[0]),
+            interpolation=cv2.INTER_NEAREST,
+        )
         near = cv2.dilate(near, np.ones((2 * EXCLUDE_MARGIN + 1,) * 2, np.uint8))
         allowed = np.where(near > 0, 0, 255).astype(np.uint8)
     kps, desc = cv2.SIFT_create(nfeatures=cfg.n_features).detectAndCompute(small, allowed)
@@ -132,8 +137,11 @@ def corner_displacement(A: np.ndarray, B: np.ndarray, size: tuple[int, int]) -> 
     """Mean distance between the image corners mapped by A and by B (pixels)."""
     w, h = size
     c = np.float32([[0, 0], [w, 0], [w, h], [0, h]]).reshape(-1, 1, 2)
-    return float(np.linalg.norm(cv2.perspectiveTransform(c, A) - cv2.perspectiveTransform(c, B),
-                                axis=2).mean())
+    return float(
+        np.linalg.norm(
+            cv2.perspectiveTransform(c, A) - cv2.perspectiveTransform(c, B), axis=2
+        ).mean()
+    )
 
 
 def match_pair(ref: Features, img: Features, cfg: MatchConfig = MatchConfig()) -> PairMatch:
@@ -144,8 +152,7 @@ def match_pair(ref: Features, img: Features, cfg: MatchConfig = MatchConfig()) -
         # FLANN draws its KD-trees from OpenCV's RNG: seed it so results never depend on
         # what ran before in this process.
         cv2.setRNGSeed(0)
-        matcher = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4},
-                                        {"checks": cfg.flann_checks})
+        matcher = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": cfg.flann_checks})
     else:
         matcher = cv2.BFMatcher(cv2.NORM_L2)
     knn = matcher.knnMatch(ref.desc, img.desc, k=2)
@@ -154,12 +161,18 @@ def match_pair(ref: Features, img: Features, cfg: MatchConfig = MatchConfig()) -
         return PairMatch(None, 0, len(good), None, None)
     src = ref.xy[[m.queryIdx for m in good]]
     dst = img.xy[[m.trainIdx for m in good]]
-    H, mask = cv2.findHomography(src, dst, cv2.USAC_MAGSAC, cfg.ransac_px,
-                                 maxIters=cfg.max_iters, confidence=cfg.confidence)
+    H, mask = cv2.findHomography(
+        src, dst, cv2.USAC_MAGSAC, cfg.ransac_px, maxIters=cfg.max_iters, confidence=cfg.confidence
+    )
     if H is None:
         return PairMatch(None, 0, len(good), None, None)
-    return PairMatch(H, int(mask.sum()), len(good), sad_to_identity(H, ref.size),
-                     corner_displacement(H, np.eye(3), ref.size))
+    return PairMatch(
+        H,
+        int(mask.sum()),
+        len(good),
+        sad_to_identity(H, ref.size),
+        corner_displacement(H, np.eye(3), ref.size),
+    )
 
 
 def scale_homography(H: np.ndarray, s: float) -> np.ndarray:
@@ -208,18 +221,29 @@ def resize_by(img, s, interp=cv2.INTER_AREA):
     return cv2.resize(img, (round(img.shape[1] * s), round(img.shape[0] * s)), interpolation=interp)
 
 
-def prepare_reference(ref: np.ndarray, mask: np.ndarray | None = None,
-                      cfg: EccConfig = EccConfig()) -> EccTarget:
+def prepare_reference(
+    ref: np.ndarray, mask: np.ndarray | None = None, cfg: EccConfig = EccConfig()
+) -> EccTarget:
     """Normalise and downscale the reference (and its mask) for `refine_pair`."""
-    f = local_contrast(ref, cfg.contrast_sigma) if cfg.contrast_sigma > 0 \
+    f = (
+        local_contrast(ref, cfg.contrast_sigma)
+        if cfg.contrast_sigma > 0
         else ref.astype(np.float32)
-    levels = [(s, resize_by(f, s), None if mask is None else resize_by(mask, s, cv2.INTER_NEAREST))
-              for s in cfg.scales]
+    )
+    levels = [
+        (s, resize_by(f, s), None if mask is None else resize_by(mask, s, cv2.INTER_NEAREST))
+        for s in cfg.scales
+    ]
     return EccTarget((ref.shape[1], ref.shape[0]), levels)
 
 
-def refine_pair(ref: np.ndarray | EccTarget, img: np.ndarray, H0: np.ndarray,
-                mask: np.ndarray | None = None, cfg: EccConfig = EccConfig()) -> Refinement:
+def refine_pair(
+    ref: np.ndarray | EccTarget,
+    img: np.ndarray,
+    H0: np.ndarray,
+    mask: np.ndarray | None = None,
+    cfg: EccConfig = EccConfig(),
+) -> Refinement:
     """ECC (MOTION_HOMOGRAPHY) from coarse to fine, started at the feature homography H0.
 
     `ref`: full-resolution grayscale (or an `EccTarget` shared by a view's pairs); `img`:
@@ -230,8 +254,11 @@ def refine_pair(ref: np.ndarray | EccTarget, img: np.ndarray, H0: np.ndarray,
     target = ref if isinstance(ref, EccTarget) else prepare_reference(ref, mask, cfg)
     H = H0 / H0[2, 2]
     rho = None
-    f = local_contrast(img, cfg.contrast_sigma) if cfg.contrast_sigma > 0 \
+    f = (
+        local_contrast(img, cfg.contrast_sigma)
+        if cfg.contrast_sigma > 0
         else img.astype(np.float32)
+    )
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, cfg.iterations, cfg.eps)
     try:
         for s, r, m in target.levels:
@@ -242,14 +269,35 @@ def refine_pair(ref: np.ndarray | EccTarget, img: np.ndarray, H0: np.ndarray,
     except cv2.error as exc:
         msg = "did not converge" if "converge" in str(exc) else str(exc).strip().splitlines()[-1]
         return Refinement(False, None, None, None, f"ECC failed: {msg}")
-    return judge(H, float(rho), H0 / H0[2, 2], target.size, img.shape, min_rho=cfg.min_rho,
-                 max_move=cfg.max_shift_px, det_range=cfg.det_range,
-                 min_overlap=cfg.min_overlap, what="correlation", start="the feature warp")
+    return judge(
+        H,
+        float(rho),
+        H0 / H0[2, 2],
+        target.size,
+        img.shape,
+        min_rho=cfg.min_rho,
+        max_move=cfg.max_shift_px,
+        det_range=cfg.det_range,
+        min_overlap=cfg.min_overlap,
+        what="correlation",
+        start="the feature warp",
+    )
 
 
-def judge(H: np.ndarray, rho: float, H0: np.ndarray, ref_size: tuple[int, int], img_shape,
-          *, min_rho: float, max_move: float, det_range: tuple[float, float],
-          min_overlap: float, what: str, start: str) -> Refinement:
+def judge(
+    H: np.ndarray,
+    rho: float,
+    H0: np.ndarray,
+    ref_size: tuple[int, int],
+    img_shape,
+    *,
+    min_rho: float,
+    max_move: float,
+    det_range: tuple[float, float],
+    min_overlap: float,
+    what: str,
+    start: str,
+) -> Refinement:
     """The acceptance tests of a converged alignment (converging is not success: unrelated
     pairs converge too): correlation, corner movement from the start `H0`, a sane scale
     change and overlap with the image (`img_shape`: its array shape)."""
@@ -257,10 +305,11 @@ def judge(H: np.ndarray, rho: float, H0: np.ndarray, ref_size: tuple[int, int], 
     N = normalise(ref_size)
     Hn = np.linalg.inv(N) @ H @ N
     det = float(np.linalg.det(Hn[:2, :2] / Hn[2, 2]))
-    checks = [(rho >= min_rho, f"{what} {rho:.3f} < {min_rho}"),
-              (move <= max_move, f"moved {move:.1f} px from {start}"),
-              (det_range[0] <= det <= det_range[1], f"scale change {det:.2f}"),
-              (overlap(H, ref_size, (img_shape[1], img_shape[0])) >= min_overlap,
-               "too little overlap")]
+    checks = [
+        (rho >= min_rho, f"{what} {rho:.3f} < {min_rho}"),
+        (move <= max_move, f"moved {move:.1f} px from {start}"),
+        (det_range[0] <= det <= det_range[1], f"scale change {det:.2f}"),
+        (overlap(H, ref_size, (img_shape[1], img_shape[0])) >= min_overlap, "too little overlap"),
+    ]
     failed = [why for ok, why in checks if not ok]
     return Refinement(not failed, H, rho, move, "; ".join(failed))

@@ -21,6 +21,7 @@ frame — lamps already on, sun low — it lands within 0.55 px, and dusk agains
 members whose structure is most like its own at the prior, and the result is composed with
 that member's homography.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -42,7 +43,7 @@ from pipeline.register import (
 class RobustConfig:
     """Settings of the illumination-robust registration (structure-image ECC from a prior)."""
 
-    enabled: bool = True          # try it for frames the daylight path refuses
+    enabled: bool = True  # try it for frames the daylight path refuses
     min_rho: float = setting(0.35, lo=0, hi=1)  # accept with a structure correlation of at
     #                              least this (wrong alignments measured below 0.16)
     max_move_px: float = setting(8.0, lo=0)  # and corners moving at most this far from the
@@ -58,8 +59,9 @@ class RobustConfig:
 _PYRAMIDS = ((0.25, 0.5, 1.0), (0.5, 1.0), (0.125, 0.25, 0.5, 1.0))
 
 
-def structure_image(gray: np.ndarray, cfg: RobustConfig = RobustConfig(),
-                    exclude: np.ndarray | None = None) -> np.ndarray:
+def structure_image(
+    gray: np.ndarray, cfg: RobustConfig = RobustConfig(), exclude: np.ndarray | None = None
+) -> np.ndarray:
     """Edges without their polarity or brightness: gradient magnitude of the denoised image,
     divided by its local mean (float32, same size). `exclude` (non-zero: a burnt-in overlay)
     is set to the image's mean, so it adds nothing to a correlation at any alignment (a
@@ -88,16 +90,22 @@ def _ecc(ref_s: np.ndarray, img_s: np.ndarray, H0: np.ndarray, scales, cfg, fine
     H, rho = H0 / H0[2, 2], None
     for s in [s for s in scales if s <= finest] or [min(scales)]:
         W = scale_homography(H, s).astype(np.float32)
-        rho, W = cv2.findTransformECC(resize_by(ref_s, s), resize_by(img_s, s), W,
-                                      cv2.MOTION_HOMOGRAPHY, crit, None, 3)
+        rho, W = cv2.findTransformECC(
+            resize_by(ref_s, s), resize_by(img_s, s), W, cv2.MOTION_HOMOGRAPHY, crit, None, 3
+        )
         H = scale_homography(W.astype(float), 1 / s)
         H /= H[2, 2]
     return float(rho), H
 
 
-def register_by_prior(ref_s: np.ndarray, img: np.ndarray, priors: list[np.ndarray],
-                      cfg: RobustConfig = RobustConfig(), img_s: np.ndarray | None = None,
-                      finest: float = 1.0) -> Refinement:
+def register_by_prior(
+    ref_s: np.ndarray,
+    img: np.ndarray,
+    priors: list[np.ndarray],
+    cfg: RobustConfig = RobustConfig(),
+    img_s: np.ndarray | None = None,
+    finest: float = 1.0,
+) -> Refinement:
     """Align `img` (full-resolution grayscale) to a reference given as its structure image
     `ref_s`, starting from each prior homography in turn (reference -> image); the first
     accepted alignment wins, else the refusal of the best-correlated try. `img_s`: the
@@ -117,10 +125,19 @@ def register_by_prior(ref_s: np.ndarray, img: np.ndarray, priors: list[np.ndarra
                 rho, H = _ecc(ref_s, img_s, H0, scales, cfg, finest)
             except cv2.error:
                 continue
-            result = judge(H, rho, H0, size, img.shape, min_rho=cfg.min_rho,
-                           max_move=cfg.max_move_px, det_range=cfg.det_range,
-                           min_overlap=cfg.min_overlap, what="structure correlation",
-                           start="the prior")
+            result = judge(
+                H,
+                rho,
+                H0,
+                size,
+                img.shape,
+                min_rho=cfg.min_rho,
+                max_move=cfg.max_move_px,
+                det_range=cfg.det_range,
+                min_overlap=cfg.min_overlap,
+                what="structure correlation",
+                start="the prior",
+            )
             if result.ok:
                 return result
             if best.rho is None or rho > best.rho:
@@ -128,14 +145,19 @@ def register_by_prior(ref_s: np.ndarray, img: np.ndarray, priors: list[np.ndarra
     return best
 
 
-def structure_similarity(a_s: np.ndarray, b_s: np.ndarray, H: np.ndarray,
-                         scale: float = 0.25) -> float:
+def structure_similarity(
+    a_s: np.ndarray, b_s: np.ndarray, H: np.ndarray, scale: float = 0.25
+) -> float:
     """Correlation of structure image `a_s` with `b_s` seen through H (a's pixels -> b's),
     on a `scale` copy: how alike two frames' edges are where the prior puts them."""
     a = resize_by(a_s, scale)
     Hs = scale_homography(H, scale)
-    b = cv2.warpPerspective(resize_by(b_s, scale), Hs, (a.shape[1], a.shape[0]),
-                            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+    b = cv2.warpPerspective(
+        resize_by(b_s, scale),
+        Hs,
+        (a.shape[1], a.shape[0]),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+    )
     x, y = a - a.mean(), b - b.mean()
     den = float(np.sqrt((x * x).sum() * (y * y).sum()))
     return float((x * y).sum() / den) if den > 0 else 0.0
@@ -151,10 +173,16 @@ class Bridge:
     label: str
 
 
-def register_by_bridges(img: np.ndarray, H0: np.ndarray, bridges: list[Bridge],
-                        ref_size: tuple[int, int], cfg: RobustConfig = RobustConfig(),
-                        tries: int = 2, img_s: np.ndarray | None = None, finest: float = 1.0
-                        ) -> tuple[Refinement, Bridge | None]:
+def register_by_bridges(
+    img: np.ndarray,
+    H0: np.ndarray,
+    bridges: list[Bridge],
+    ref_size: tuple[int, int],
+    cfg: RobustConfig = RobustConfig(),
+    tries: int = 2,
+    img_s: np.ndarray | None = None,
+    finest: float = 1.0,
+) -> tuple[Refinement, Bridge | None]:
     """Align `img` to the view's reference through the `tries` registered members whose
     edges are most like its own at the prior `H0` (reference -> image): structure ECC
     against each (from H0 composed with the inverse of its homography), the accepted result
@@ -170,8 +198,9 @@ def register_by_bridges(img: np.ndarray, H0: np.ndarray, bridges: list[Bridge],
     best, used, refused = None, None, None
     for i in np.argsort(sims)[::-1][:tries]:
         # from the prior, else from where the bridge is (a static camera's frames are)
-        r = register_by_prior(bridges[i].structure, img, [prior[i], np.eye(3)], cfg,
-                              img_s=img_s, finest=finest)
+        r = register_by_prior(
+            bridges[i].structure, img, [prior[i], np.eye(3)], cfg, img_s=img_s, finest=finest
+        )
         if r.ok and (best is None or r.rho > best.rho):
             best, used = r, bridges[i]
         elif not r.ok and (refused is None or (r.rho or -1) > (refused.rho or -1)):

@@ -23,6 +23,7 @@ Where it fails (documented, and why a per-view vote over many frames is used lat
   haze, frames smaller than `texture_long_side`, whose texture is not resolved) count as sky;
 - strongly textured cloud edges may split the sky, so some clouds are missed.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -75,8 +76,9 @@ def _top_regions(cand: np.ndarray, bright: np.ndarray, cfg: SkyConfig) -> np.nda
     bright cells."""
     cand = cand.astype(np.uint8)
     if cfg.close_px > 1:
-        cand = cv2.morphologyEx(cand, cv2.MORPH_CLOSE, np.ones((cfg.close_px, cfg.close_px),
-                                                               np.uint8))
+        cand = cv2.morphologyEx(
+            cand, cv2.MORPH_CLOSE, np.ones((cfg.close_px, cfg.close_px), np.uint8)
+        )
     n, labels = cv2.connectedComponents(cand, connectivity=4)
     if n <= 1:
         return np.zeros(cand.shape, bool)

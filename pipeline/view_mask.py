@@ -5,6 +5,7 @@ view's registered frames at a small size, which is far more stable than any sing
 sky = detected by the per-frame sky rule in at least `sky_vote` of the daylight frames;
 dynamic = moving (temporal residual, `pipeline.dynamic`) in at least `dyn_vote` of the frames.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -21,17 +22,18 @@ from pipeline.sky import SkyConfig, sky_mask
 class MaskConfig:
     """Settings of the per-view usable-pixel mask."""
 
-    long_side: int = 100        # votes are taken on copies with this long side
-    sky_vote: float = 0.5       # sky in at least this share of daylight frames
+    long_side: int = 100  # votes are taken on copies with this long side
+    sky_vote: float = 0.5  # sky in at least this share of daylight frames
     daylight_luma: float = 60.0  # frames brighter than this vote on sky
-    dyn_vote: float = 0.2       # moving in at least this share of the frames
-    margin_px: int = 8          # unusable regions grow by this much at full resolution
+    dyn_vote: float = 0.2  # moving in at least this share of the frames
+    margin_px: int = 8  # unusable regions grow by this much at full resolution
     sky: SkyConfig = field(default_factory=SkyConfig)
     dynamic: DynamicConfig = field(default_factory=DynamicConfig)
 
 
-def view_mask(warped: list[np.ndarray], valid: list[np.ndarray],
-              cfg: MaskConfig = MaskConfig()) -> np.ndarray:
+def view_mask(
+    warped: list[np.ndarray], valid: list[np.ndarray], cfg: MaskConfig = MaskConfig()
+) -> np.ndarray:
     """uint8 mask (255 usable, 0 not) at the reference's full resolution.
 
     `warped`: the view's grayscale images warped into the reference frame (reference first);
@@ -44,9 +46,14 @@ def view_mask(warped: list[np.ndarray], valid: list[np.ndarray],
     day = [g for g, s in zip(warped, small) if s.mean() > cfg.daylight_luma]
     sky = np.zeros(size[::-1], bool)
     if day:  # the detector sees each frame at its texture resolution, votes at ours
-        votes = [cv2.resize(sky_mask(shrink(g, cfg.sky.texture_long_side), cfg.sky)
-                            .astype(np.uint8), size, interpolation=cv2.INTER_NEAREST)
-                 for g in day]
+        votes = [
+            cv2.resize(
+                sky_mask(shrink(g, cfg.sky.texture_long_side), cfg.sky).astype(np.uint8),
+                size,
+                interpolation=cv2.INTER_NEAREST,
+            )
+            for g in day
+        ]
         sky = np.mean(votes, axis=0) >= cfg.sky_vote
     moving = [m for m in moving_pixels(small, cfg.dynamic) if m is not None]
     dynamic = np.mean(moving, axis=0) >= cfg.dyn_vote if moving else np.zeros_like(sky)

@@ -12,11 +12,12 @@ most typical remaining image (highest `priority`, e.g. nearest to the camera's m
 descriptor), so a night, foggy, rainy or snowy frame does not anchor a view; ECC against an
 unusual reference fails for the whole view.
 """
+
 from __future__ import annotations
 
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
@@ -45,7 +46,7 @@ class ViewpointConfig:
     """Settings of the greedy viewpoint clustering."""
 
     min_inliers: int = setting(50, lo=0)  # a view member has more inliers than this (thesis: 50)
-    max_sad: float = 0.15        # and SAD(H, I) below this in normalised units (~50 px at 700)
+    max_sad: float = 0.15  # and SAD(H, I) below this in normalised units (~50 px at 700)
     min_view_frac: float = setting(0.42, lo=0, hi=1)  # keep the largest view if it has more
     #                              than this share of the
     #                              camera's images (thesis: 50 of K = 120; scales with K)
@@ -54,13 +55,14 @@ class ViewpointConfig:
     medoid_reference: bool = True  # the kept view's reference becomes the member whose edges
     #                              are most typical of the view (`structure_medoid`); False:
     #                              the clustering's seed stays the reference
-    seed: int = 0                # seed of the random reduction
+    seed: int = 0  # seed of the random reduction
     match: MatchConfig = field(default_factory=MatchConfig)
 
     def sizes(self, n_images: int) -> tuple[int, int]:
         """(minimum view size, reduced view size) for a camera with `n_images` images."""
-        return max(2, round(self.min_view_frac * n_images)), \
-            max(2, round(self.view_size_frac * n_images))
+        return max(2, round(self.min_view_frac * n_images)), max(
+            2, round(self.view_size_frac * n_images)
+        )
 
 
 @dataclass
@@ -71,8 +73,11 @@ class ViewCluster:
     members: dict[int, PairMatch]  # index -> match (the reference maps to itself)
 
 
-def greedy_viewpoints(features: list[Features], priority: np.ndarray | None = None,
-                      cfg: ViewpointConfig = ViewpointConfig()) -> list[ViewCluster]:
+def greedy_viewpoints(
+    features: list[Features],
+    priority: np.ndarray | None = None,
+    cfg: ViewpointConfig = ViewpointConfig(),
+) -> list[ViewCluster]:
     """All viewpoint clusters of one camera's images, largest first.
 
     `priority`: per image, how suitable it is as a reference (default: keypoint count).
@@ -115,9 +120,12 @@ def typicality(descriptors: np.ndarray) -> np.ndarray:
 JOIN_FINEST = 0.5
 
 
-def join_by_prior(views: list[ViewCluster], load_gray: Callable[[int], np.ndarray | None],
-                  cfg: RobustConfig = RobustConfig(), exclude: np.ndarray | None = None
-                  ) -> tuple[list[ViewCluster], int]:
+def join_by_prior(
+    views: list[ViewCluster],
+    load_gray: Callable[[int], np.ndarray | None],
+    cfg: RobustConfig = RobustConfig(),
+    exclude: np.ndarray | None = None,
+) -> tuple[list[ViewCluster], int]:
     """Move frames that feature matching left out (night, dusk, fog) into the largest view
     when they register to it on structure images: first through the members lit most like
     them (`register_by_bridges`, from the homography of the time-nearest member), else to
@@ -138,8 +146,7 @@ def join_by_prior(views: list[ViewCluster], load_gray: Callable[[int], np.ndarra
     for j in kept:
         gray = load_gray(j)
         if gray is not None:
-            bridges.append(Bridge(structure_image(gray, cfg, exclude), main.members[j].H,
-                                  str(j)))
+            bridges.append(Bridge(structure_image(gray, cfg, exclude), main.members[j].H, str(j)))
     joined = 0
     rest = []
     for view in views[1:]:
@@ -150,14 +157,21 @@ def join_by_prior(views: list[ViewCluster], load_gray: Callable[[int], np.ndarra
             near = sorted(kept, key=lambda j: (abs(j - i), j))[:2]
             priors = [np.eye(3)] + [main.members[j].H for j in near]
             gray_s = structure_image(gray, cfg, exclude)
-            r, _ = register_by_bridges(gray, priors[1] if near else priors[0], bridges, size,
-                                       cfg, img_s=gray_s, finest=JOIN_FINEST)
+            r, _ = register_by_bridges(
+                gray,
+                priors[1] if near else priors[0],
+                bridges,
+                size,
+                cfg,
+                img_s=gray_s,
+                finest=JOIN_FINEST,
+            )
             if not r.ok:
-                r = register_by_prior(ref_s, gray, priors, cfg, img_s=gray_s,
-                                      finest=JOIN_FINEST)
+                r = register_by_prior(ref_s, gray, priors, cfg, img_s=gray_s, finest=JOIN_FINEST)
             if r.ok:
-                main.members[i] = PairMatch(r.H, 0, 0, sad_to_identity(r.H, size),
-                                            corner_displacement(r.H, np.eye(3), size))
+                main.members[i] = PairMatch(
+                    r.H, 0, 0, sad_to_identity(r.H, size), corner_displacement(r.H, np.eye(3), size)
+                )
                 joined += 1
         left = {i: m for i, m in view.members.items() if i not in main.members}
         if view.reference in left:
@@ -167,9 +181,15 @@ def join_by_prior(views: list[ViewCluster], load_gray: Callable[[int], np.ndarra
     return sorted([main] + rest, key=lambda v: -len(v.members)), joined
 
 
-def reduce_view(view: ViewCluster, size: int, camera_id: str, seed: int,
-                descriptors: np.ndarray | None = None, brightness: np.ndarray | None = None,
-                strata: int = 4) -> list[int]:
+def reduce_view(
+    view: ViewCluster,
+    size: int,
+    camera_id: str,
+    seed: int,
+    descriptors: np.ndarray | None = None,
+    brightness: np.ndarray | None = None,
+    strata: int = 4,
+) -> list[int]:
     """Member indices kept when reducing `view` to `size` images (reference included).
 
     Without `descriptors`: a seeded uniform draw (the thesis). With them (per image index,
@@ -190,11 +210,16 @@ def reduce_view(view: ViewCluster, size: int, camera_id: str, seed: int,
         keep = rng.choice(len(others), size=size - 1, replace=False)
         return sorted([view.reference] + [others[k] for k in keep])
     from sklearn.cluster import KMeans  # only the stratified path needs it
+
     d = np.asarray(descriptors, np.float64)
-    by = d[others] if brightness is None else \
-        np.log2(1.0 + np.asarray(brightness, np.float64)[others])[:, None]
-    labels = KMeans(n_clusters=min(strata, len(set(map(tuple, by)))), random_state=seed,
-                    n_init=3).fit_predict(by)
+    by = (
+        d[others]
+        if brightness is None
+        else np.log2(1.0 + np.asarray(brightness, np.float64)[others])[:, None]
+    )
+    labels = KMeans(
+        n_clusters=min(strata, len(set(map(tuple, by)))), random_state=seed, n_init=3
+    ).fit_predict(by)
     groups = [[o for o, lab in zip(others, labels) if lab == g] for g in range(labels.max() + 1)]
     # distance of every member to the nearest chosen one (the reference first)
     near = dict(zip(others, np.linalg.norm(d[others] - d[view.reference], axis=1)))
@@ -214,10 +239,14 @@ MEDOID_SCALE = 0.25  # edges compared on a quarter-size copy: the feature warps 
 #                     a pixel or two, which a quarter of that blurs away
 
 
-def structure_medoid(view: ViewCluster, chosen: list[int],
-                     load_gray: Callable[[int], np.ndarray | None], size: tuple[int, int],
-                     cfg: RobustConfig = RobustConfig(), exclude: np.ndarray | None = None
-                     ) -> int:
+def structure_medoid(
+    view: ViewCluster,
+    chosen: list[int],
+    load_gray: Callable[[int], np.ndarray | None],
+    size: tuple[int, int],
+    cfg: RobustConfig = RobustConfig(),
+    exclude: np.ndarray | None = None,
+) -> int:
     """The member of `chosen` (feature-matched members only: the frames ECC aligns best)
     whose structure image, seen through its homography in the reference's frame (`size`),
     correlates best on average with those of all `chosen` members.
@@ -237,8 +266,9 @@ def structure_medoid(view: ViewCluster, chosen: list[int],
         s = s - s.mean()
         mats.append((s / (np.linalg.norm(s) or 1.0)).ravel())
         idx.append(i)
-    candidates = [k for k, i in enumerate(idx)
-                  if i == view.reference or view.members[i].inliers > 0]  # 0: joined
+    candidates = [
+        k for k, i in enumerate(idx) if i == view.reference or view.members[i].inliers > 0
+    ]  # 0: joined
     if len(idx) < 3 or not candidates:
         return view.reference
     F = np.stack(mats)
@@ -246,8 +276,13 @@ def structure_medoid(view: ViewCluster, chosen: list[int],
     return idx[max(candidates, key=lambda k: (mean_sim[k], -idx[k]))]
 
 
-def reanchor(view: ViewCluster, chosen: list[int], anchor: int, features: list[Features],
-             cfg: ViewpointConfig) -> ViewCluster:
+def reanchor(
+    view: ViewCluster,
+    chosen: list[int],
+    anchor: int,
+    features: list[Features],
+    cfg: ViewpointConfig,
+) -> ViewCluster:
     """The `chosen` members of `view` with `anchor` (one of them) as their reference:
     feature-matched members matched again to it
     (their inliers and SAD are then about the new reference), the others (joined on
@@ -269,6 +304,11 @@ def reanchor(view: ViewCluster, chosen: list[int], anchor: int, features: list[F
                 continue
         H = old.H @ A_inv
         H = H / H[2, 2]
-        members[i] = PairMatch(H, old.inliers, old.matches, sad_to_identity(H, size),
-                               corner_displacement(H, np.eye(3), size))
+        members[i] = PairMatch(
+            H,
+            old.inliers,
+            old.matches,
+            sad_to_identity(H, size),
+            corner_displacement(H, np.eye(3), size),
+        )
     return ViewCluster(anchor, members)

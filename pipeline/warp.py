@@ -1,13 +1,15 @@
 """Warping a view member into the reference frame and the review previews built on it:
 difference, checkerboard, blend and mask overlay (all BGR uint8)."""
+
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
 
-def warp_to_reference(img: np.ndarray, H: np.ndarray, ref_size: tuple[int, int]
-                      ) -> tuple[np.ndarray, np.ndarray]:
+def warp_to_reference(
+    img: np.ndarray, H: np.ndarray, ref_size: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
     """(image resampled in the reference frame, boolean map of covered reference pixels).
 
     `H` maps reference pixels to image pixels, so each reference pixel x reads img(H x).
@@ -15,8 +17,12 @@ def warp_to_reference(img: np.ndarray, H: np.ndarray, ref_size: tuple[int, int]
     w, h = ref_size
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
     warped = cv2.warpPerspective(img, H, (w, h), flags=flags, borderMode=cv2.BORDER_CONSTANT)
-    cover = cv2.warpPerspective(np.full(img.shape[:2], 255, np.uint8), H, (w, h),
-                                flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+    cover = cv2.warpPerspective(
+        np.full(img.shape[:2], 255, np.uint8),
+        H,
+        (w, h),
+        flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
+    )
     return warped, cover > 0
 
 

@@ -1,4 +1,5 @@
 """Shared fixtures: a small seeded synthetic archive (generated once per session)."""
+
 from __future__ import annotations
 
 import json
@@ -32,8 +33,14 @@ def small_archive(tmp_path_factory):
 def run_cli(*args, **kw):
     """Run `python -m curator ARGS` in a subprocess; returns CompletedProcess."""
     import subprocess
-    return subprocess.run([sys.executable, "-m", "curator", *map(str, args)], cwd=REPO,
-                          capture_output=True, text=True, **kw)
+
+    return subprocess.run(
+        [sys.executable, "-m", "curator", *map(str, args)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        **kw,
+    )
 
 
 def jpeg_bytes(w=64, h=48, seed=0) -> bytes:
@@ -54,13 +61,18 @@ def _close(a, b, tol: float) -> bool:
     return a == b
 
 
-def assert_same_stores(db_a: str, db_b: str, tol: float = 1e-9,
-                       skip=("stage_runs",), tables=None) -> None:
+def assert_same_stores(
+    db_a: str, db_b: str, tol: float = 1e-9, skip=("stage_runs",), tables=None
+) -> None:
     """Two stores hold the same rows (in key order), floats equal within `tol` (the stages
     are deterministic: a resumed run repeats a clean one to the last digit stored)."""
     ca, cb = sqlite3.connect(db_a), sqlite3.connect(db_b)
-    tables = tables or [r[0] for r in ca.execute(
-        "SELECT name FROM sqlite_master WHERE type='table' AND name NOT LIKE 'sqlite_%'")]
+    tables = tables or [
+        r[0]
+        for r in ca.execute(
+            "SELECT name FROM sqlite_master WHERE type='table' AND name NOT LIKE 'sqlite_%'"
+        )
+    ]
     for t in tables:
         if t in skip:
             continue
@@ -68,8 +80,9 @@ def assert_same_stores(db_a: str, db_b: str, tol: float = 1e-9,
         rb = cb.execute(f"SELECT * FROM [{t}] ORDER BY 1, 2").fetchall()
         assert len(ra) == len(rb), f"{t}: {len(ra)} rows != {len(rb)}"
         for x, y in zip(ra, rb):
-            assert len(x) == len(y) and all(_close(a, b, tol) for a, b in zip(x, y)), \
+            assert len(x) == len(y) and all(_close(a, b, tol) for a, b in zip(x, y)), (
                 f"{t}: {x} != {y}"
+            )
     ca.close()
     cb.close()
 
@@ -115,8 +128,9 @@ def pipeline_runs(small_archive, tmp_path_factory):
         for stage in PIPELINE:
             before[stage] = str(folder / f"before-{stage}.db")
             store.backup(before[stage])
-            run_stage(store, stage, executor=ex, **({"archive": archive}
-                                                     if stage == "ingest" else {}))
+            run_stage(
+                store, stage, executor=ex, **({"archive": archive} if stage == "ingest" else {})
+            )
     before["end"] = str(folder / "after-register.db")  # tests may change the live store
     store.backup(before["end"])
     return store, before
@@ -131,14 +145,21 @@ def real_kinds(tmp_path_factory):
     small one does not: burnt-in overlays (logo, clock, a camera moved with its clock), a
     duplicate stream and a neighbouring camera of one static camera, and a jittering one."""
     tmp = tmp_path_factory.mktemp("real-kinds")
-    truth = generate_archive(str(tmp / "a"), SynthConfig(
-        cameras=len(REAL_KINDS), images_per_camera=24, seed=2, corrupt_rate=0,
-        kinds=REAL_KINDS))
+    truth = generate_archive(
+        str(tmp / "a"),
+        SynthConfig(
+            cameras=len(REAL_KINDS), images_per_camera=24, seed=2, corrupt_rate=0, kinds=REAL_KINDS
+        ),
+    )
     store = Store(str(tmp / "s.db"))
     with ProcessExecutor(2) as ex:
         for stage in (*PIPELINE, "places"):
-            run_stage(store, stage, executor=ex,
-                      **({"archive": str(tmp / "a")} if stage == "ingest" else {}))
+            run_stage(
+                store,
+                stage,
+                executor=ex,
+                **({"archive": str(tmp / "a")} if stage == "ingest" else {}),
+            )
     return store, truth
 
 
@@ -155,13 +176,27 @@ def register_strictly(store: Store, **settings) -> set[int]:
     from curator.stages.register import RegisterConfig
     from pipeline.register import EccConfig
     from pipeline.register_robust import RobustConfig
-    rhos = [r["ecc_rho"] for r in query(store, "SELECT ecc_rho FROM view_images WHERE "
-                                               "status = 'ok' AND ecc_rho IS NOT NULL")]
+
+    rhos = [
+        r["ecc_rho"]
+        for r in query(
+            store, "SELECT ecc_rho FROM view_images WHERE status = 'ok' AND ecc_rho IS NOT NULL"
+        )
+    ]
     strict = float(np.quantile(rhos, 0.1))
-    run_stage(store, "register", RegisterConfig(ecc=EccConfig(min_rho=strict),
-                                                robust=RobustConfig(enabled=False), **settings))
-    return {r["view_id"] for r in query(store, "SELECT view_id FROM view_images WHERE "
-                                               "status IN ('failed', 'dropped')")}
+    run_stage(
+        store,
+        "register",
+        RegisterConfig(
+            ecc=EccConfig(min_rho=strict), robust=RobustConfig(enabled=False), **settings
+        ),
+    )
+    return {
+        r["view_id"]
+        for r in query(
+            store, "SELECT view_id FROM view_images WHERE status IN ('failed', 'dropped')"
+        )
+    }
 
 
 @pytest.fixture
@@ -178,6 +213,7 @@ def exported(views_store, tmp_path_factory):
     """(store, truth, export result) of `run_export` on a copy of the registered store,
     one view held out as test."""
     from curator.stages.export.stage import ExportConfig
+
     src, truth = views_store
     tmp = tmp_path_factory.mktemp("export")
     store = copy_store(src, str(tmp / "s.db"))

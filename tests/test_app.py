@@ -1,4 +1,5 @@
 """The review app: handlers without a browser, then the real thing in Chromium."""
+
 import os
 import shutil
 import socket
@@ -46,7 +47,7 @@ def test_review_handlers(sv):
     first = review.neighbour(sv, None, 1, "to review")
     second = review.neighbour(sv, first, 1, "to review")
     assert first < second and review.neighbour(sv, second, -1, "to review") == first
-    assert "View %d" % first in review.view_header(sv, first)
+    assert f"View {first}" in review.view_header(sv, first)
     sheet, n = cv2.imread(review.strip(sv, first)), len(sv.store.view_members(first))
     w, h = strip_cell(review.STRIP_THUMB)
     assert sheet.shape[:2] == (-(-n // STRIP_COLUMNS) * h, min(n, STRIP_COLUMNS) * w)
@@ -79,14 +80,25 @@ def test_app_has_its_screens_and_unique_shortcut_targets(sv):
     """Every screen is there, and every element id is used once: the keyboard shortcuts
     click by id, so a shared id would let a key press act on another screen."""
     from curator.app import build_app
+
     comps = build_app(sv).config["components"]
     tabs = [c["props"].get("label") for c in comps if c["type"] == "tabitem"]
     assert tabs == ["Overview", "Cameras", "Views", "Review", "Jobs", "Train"]
     ids = [c["props"]["elem_id"] for c in comps if c["props"].get("elem_id")]
     assert len(ids) == len(set(ids)), sorted(i for i in ids if ids.count(i) > 1)
-    shortcut_targets = {"btn-accept", "btn-reject", "btn-train", "btn-test", "btn-undo",
-                        "btn-next-view", "btn-prev-view", "btn-next-img", "btn-prev-img",
-                        "btn-cycle", "btn-drop"}
+    shortcut_targets = {
+        "btn-accept",
+        "btn-reject",
+        "btn-train",
+        "btn-test",
+        "btn-undo",
+        "btn-next-view",
+        "btn-prev-view",
+        "btn-next-img",
+        "btn-prev-img",
+        "btn-cycle",
+        "btn-drop",
+    }
     assert shortcut_targets <= set(ids)
 
 
@@ -111,14 +123,17 @@ def require_browser() -> None:
 
 def launch_browser(playwright):
     """Headless Debian chromium (no Playwright browser download)."""
-    return playwright.chromium.launch(executable_path=CHROMIUM, args=[
-        "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"])
+    return playwright.chromium.launch(
+        executable_path=CHROMIUM,
+        args=["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"],
+    )
 
 
 @pytest.fixture
 def server(sv, monkeypatch):
     require_browser()
     from curator.app import serve
+
     monkeypatch.setattr(grid, "PAGE", 2)  # several pages even on a small store
     demo, url = serve(sv, port=free_port(), block=False)
     yield sv, url
@@ -127,6 +142,7 @@ def server(sv, monkeypatch):
 
 def test_review_in_the_browser(server, tmp_path):
     from playwright.sync_api import expect, sync_playwright
+
     sv, url = server
     first, second = [v["id"] for v in sv.store.view_page("to review", limit=2)]
     with sync_playwright() as p:
@@ -177,9 +193,12 @@ def test_review_in_the_browser(server, tmp_path):
 
 def test_files_outside_allowed_folders_are_refused(server):
     sv, url = server
-    inside = review.overlay(sv, review.neighbour(sv, None, 1, "to review"),
-                            sv.store.view_members(review.neighbour(sv, None, 1, "to review"))[1]
-                            .image_id, "blend")[1]
+    inside = review.overlay(
+        sv,
+        review.neighbour(sv, None, 1, "to review"),
+        sv.store.view_members(review.neighbour(sv, None, 1, "to review"))[1].image_id,
+        "blend",
+    )[1]
     with urllib.request.urlopen(f"{url}gradio_api/file={inside}") as r:
         assert r.status == 200
     for path in ("/etc/passwd", os.path.join(sv.workspace.cache, "..", "app.db")):
@@ -190,6 +209,7 @@ def test_files_outside_allowed_folders_are_refused(server):
 
 def test_cameras_handlers(sv):
     from curator.app import cameras
+
     items, cams, last = cameras.camera_grid(sv)
     assert items and len(items) == len(cams) and last is None
     th = cameras.current_thresholds(sv)
@@ -209,6 +229,7 @@ def test_cameras_handlers(sv):
 
 def test_overview_says_what_to_do_next_and_labels_every_bar(sv):
     from curator.app import overview
+
     todo = overview.next_step(sv)
     n = sv.store.view_count("to review")
     first = sv.store.view_page("to review", limit=1)[0]["id"]
@@ -235,14 +256,18 @@ def test_grid_sorts_by_quality_both_ways_with_unregistered_views_last(sv, monkey
     q = [r["quality"] for r in seen]
     known = [x for x in q if x is not None]
     assert known == sorted(known, reverse=order.endswith("↓"))
-    assert q[len(known):] == [None] * (len(q) - len(known))  # never registered: last
+    assert q[len(known) :] == [None] * (len(q) - len(known))  # never registered: last
 
 
 def test_the_strip_and_header_show_which_images_were_registered_on_edges(sv):
     """Night/dusk/fog members (the structure-ECC path) get their own strip colour and count."""
-    hard = [(v.id, i) for v in sv.store.views() if v.usable
-            for i, m in enumerate(sv.store.view_members(v.id))
-            if m.status == "ok" and (m.reason or "").startswith("structure ECC")]
+    hard = [
+        (v.id, i)
+        for v in sv.store.views()
+        if v.usable
+        for i, m in enumerate(sv.store.view_members(v.id))
+        if m.status == "ok" and (m.reason or "").startswith("structure ECC")
+    ]
     assert hard, "the small archive's night frames register on edges"
     vid, i = hard[0]
     w, h = strip_cell(review.STRIP_THUMB)
@@ -257,9 +282,14 @@ def test_the_strip_and_header_show_each_images_light(sv):
     """The condition mix of a view: a badge on night / dim / fog thumbnails (none on day)
     and the counts in the header."""
     from pipeline.conditions import of_members
-    vid, members, light = next((v.id, ms, of_members(ms)) for v in sv.store.views()
-                               if v.usable for ms in [sv.store.view_members(v.id)]
-                               if "night" in of_members(ms))
+
+    vid, members, light = next(
+        (v.id, ms, of_members(ms))
+        for v in sv.store.views()
+        if v.usable
+        for ms in [sv.store.view_members(v.id)]
+        if "night" in of_members(ms)
+    )
     sheet = cv2.imread(review.strip(sv, vid))
     w, h = strip_cell(review.STRIP_THUMB)
     for i, lt in enumerate(light):
@@ -275,6 +305,7 @@ def test_the_strip_and_header_show_each_images_light(sv):
 
 def test_a_missing_image_never_breaks_the_review_page(sv, monkeypatch):
     from pipeline.imageio import ImageError
+
     vid = review.neighbour(sv, None, 1, "to review")
     monkeypatch.setattr(thumbnails, "thumbnail", lambda *a, **k: None)  # every file unreadable
     sheet = cv2.imread(review.strip(sv, vid))
@@ -292,11 +323,11 @@ def test_overview_shows_the_per_condition_funnel_when_truth_is_loaded(sv, views_
     """`serve --truth`: the Overview's table, one row per condition, the recall last; none
     without truth."""
     from curator.app import overview
+
     assert overview.conditions_table(sv).empty
     sv.truth = views_store[1]
     table = overview.conditions_table(sv)
-    assert list(table["condition"]) == ["clear", "overcast", "rain", "snow", "fog", "dusk",
-                                        "night"]
+    assert list(table["condition"]) == ["clear", "overcast", "rain", "snow", "fog", "dusk", "night"]
     assert table.columns[-1] == "recall" and "no view" in table.columns
     night = table.set_index("condition").loc["night"]
     assert night["frames"] > 0 and night["recall"] > 0
@@ -305,6 +336,7 @@ def test_overview_shows_the_per_condition_funnel_when_truth_is_loaded(sv, views_
 def test_serve_refuses_a_truth_file_that_is_not_one(tmp_path):
     from curator.cli.commands import _load_truth
     from pipeline.config import ConfigError
+
     bad = tmp_path / "t.json"
     bad.write_text("[1, 2]")
     with pytest.raises(ConfigError, match="not a synthetic archive"):

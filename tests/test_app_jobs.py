@@ -1,5 +1,6 @@
 """Jobs and training from the UI: handlers, then the real thing in Chromium with a real
 worker process."""
+
 import json
 import os
 import subprocess
@@ -32,13 +33,25 @@ def test_forms_and_tables(sv):
     assert t.iloc[0]["state"] == "queued" and t.iloc[0]["kind"] == "export"
     assert "cancelled" in h.cancel(sv, 1)
     with pytest.raises(ValueError, match="positives must be at least 2"):
-        h.compose_train("demo-cpu", [], combine="batch", model="HardNet", sampler="uniform",
-                        positives=1)
-    composed = json.loads(h.compose_train("demo-cpu", ["/x/train_patches.pt"], combine="epoch",
-                                          model="HardNet8", sampler="pairs", positives=3))
+        h.compose_train(
+            "demo-cpu", [], combine="batch", model="HardNet", sampler="uniform", positives=1
+        )
+    composed = json.loads(
+        h.compose_train(
+            "demo-cpu",
+            ["/x/train_patches.pt"],
+            combine="epoch",
+            model="HardNet8",
+            sampler="pairs",
+            positives=3,
+        )
+    )
     assert composed["datasets"][0]["path"] == "/x/train_patches.pt"
-    assert (composed["model"], composed["sampler"], composed["positives"]) == \
-        ("HardNet8", "pairs", 3)
+    assert (composed["model"], composed["sampler"], composed["positives"]) == (
+        "HardNet8",
+        "pairs",
+        3,
+    )
 
 
 @pytest.mark.parametrize("preset", ["final-onecycle", "thesis-sgd", "demo-cpu"])
@@ -66,10 +79,21 @@ def test_stage_forms_come_from_the_registry(sv):
 
 def _short_training(train_file: str) -> str:
     test = os.path.join(os.path.dirname(train_file), "test_patches.pt")
-    return json.dumps({"datasets": [train_file], "test": [test], "batch_size": 16,
-                       "pairs_per_epoch": 16 * 30, "epochs": 2, "lr": 0.1, "augment": False,
-                       "sampler": "uniform", "threads": 1, "eval_max_sets": 30,
-                       "log_every": 2})
+    return json.dumps(
+        {
+            "datasets": [train_file],
+            "test": [test],
+            "batch_size": 16,
+            "pairs_per_epoch": 16 * 30,
+            "epochs": 2,
+            "lr": 0.1,
+            "augment": False,
+            "sampler": "uniform",
+            "threads": 1,
+            "eval_max_sets": 30,
+            "log_every": 2,
+        }
+    )
 
 
 @pytest.fixture
@@ -77,9 +101,12 @@ def live(sv, tmp_path):
     """The app on a private store plus a real worker process."""
     require_browser()
     from curator.app import serve
-    worker = subprocess.Popen([sys.executable, "-m", "curator", "worker", "--db",
-                               sv.store.path], cwd=str(tmp_path),
-                              env={**os.environ, "PYTHONPATH": REPO})
+
+    worker = subprocess.Popen(
+        [sys.executable, "-m", "curator", "worker", "--db", sv.store.path],
+        cwd=str(tmp_path),
+        env={**os.environ, "PYTHONPATH": REPO},
+    )
     demo, url = serve(sv, port=free_port(), block=False)
     yield sv, url
     demo.close()
@@ -97,6 +124,7 @@ def _fill_code(page, selector, text):
 
 def test_jobs_and_training_in_the_browser(live, tmp_path):
     from playwright.sync_api import expect, sync_playwright
+
     sv, url = live
     with sync_playwright() as p:
         browser = launch_browser(p)
@@ -170,8 +198,7 @@ def test_the_export_form_starts_from_the_last_export(exported_store):
 HOSTILE = '<img src=x onerror="window.__xss=1;alert(1)">'
 
 
-def test_a_hostile_view_name_is_shown_as_text_in_the_train_tab(exported, exported_store,
-                                                              tmp_path):
+def test_a_hostile_view_name_is_shown_as_text_in_the_train_tab(exported, exported_store, tmp_path):
     """A camera folder named like markup, exported and trained on, reaches the loss list as
     its name: shown literally, never run (it once executed in every reviewer's browser)."""
     require_browser()
@@ -184,6 +211,7 @@ def test_a_hostile_view_name_is_shown_as_text_in_the_train_tab(exported, exporte
     from curator.runs import mirror_run
     from trainer.config import DatasetSpec
     from trainer.train import train
+
     out = tmp_path / "export"
     shutil.copytree(exported[2].summary["path"], out)
     data = torch.load(out / "train_patches.pt", weights_only=True)
@@ -193,10 +221,18 @@ def test_a_hostile_view_name_is_shown_as_text_in_the_train_tab(exported, exporte
     manifest = json.loads((out / "manifest.json").read_text())
     manifest["views"][HOSTILE] = manifest["views"].pop(old)
     (out / "manifest.json").write_text(json.dumps(manifest))
-    cfg = TrainConfig(datasets=(DatasetSpec(str(out / "train_patches.pt")),),
-                      test=(str(out / "test_patches.pt"),), batch_size=32,
-                      pairs_per_epoch=32 * 3, epochs=1, lr=1.0, augment=False, threads=2,
-                      sampler="uniform", eval_max_sets=20)
+    cfg = TrainConfig(
+        datasets=(DatasetSpec(str(out / "train_patches.pt")),),
+        test=(str(out / "test_patches.pt"),),
+        batch_size=32,
+        pairs_per_epoch=32 * 3,
+        epochs=1,
+        lr=1.0,
+        augment=False,
+        threads=2,
+        sampler="uniform",
+        eval_max_sets=20,
+    )
     train(cfg, str(tmp_path / "run"))
     mirror_run(exported_store, str(tmp_path / "run"))
     assert HOSTILE in h.heatmap_views(open_services(exported_store.path), 1)[0]

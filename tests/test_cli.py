@@ -1,4 +1,5 @@
 """The command line: configs, overrides, errors, reports, and the executor behind --workers."""
+
 import json
 
 import cv2
@@ -17,8 +18,9 @@ def test_config_round_trip_and_overrides():
     new = override(cfg, ["thresholds.min_lap_var=150", "stats.sky.min_luma=80"])
     assert new.thresholds.min_lap_var == 150.0 and new.stats.sky.min_luma == 80.0
     assert new.stats.fingerprint() != cfg.stats.fingerprint()
-    assert override(cfg, ["thresholds.min_lap_var=1"]).stats.fingerprint() == \
-        cfg.stats.fingerprint()  # thresholds do not invalidate statistics
+    assert (
+        override(cfg, ["thresholds.min_lap_var=1"]).stats.fingerprint() == cfg.stats.fingerprint()
+    )  # thresholds do not invalidate statistics
     with pytest.raises(ValueError, match="unknown setting"):
         override(cfg, ["thresholds.nope=1"])
     with pytest.raises(ValueError, match="name=value"):
@@ -44,8 +46,18 @@ def test_cli_run_all_and_report(small_archive, pipeline_runs, tmp_path):
     db = tmp_path / "s.db"
     copy_store(pipeline_runs[0], str(db))
     sheet = tmp_path / "sheet.png"
-    r = run_cli("run-all", archive, "--db", db, "--truth", f"{archive}/truth.json",
-                "--workers", "2", "--sheet", sheet)
+    r = run_cli(
+        "run-all",
+        archive,
+        "--db",
+        db,
+        "--truth",
+        f"{archive}/truth.json",
+        "--workers",
+        "2",
+        "--sheet",
+        sheet,
+    )
     assert r.returncode == 0, r.stderr
     assert "precision" in r.stdout and "kept" in r.stdout
     lines: dict[str, str] = {}  # each stage's own line comes first (then the report's)
@@ -58,11 +70,20 @@ def test_cli_run_all_and_report(small_archive, pipeline_runs, tmp_path):
     green = np.all(img == (60, 170, 60), axis=2).sum()
     red = np.all(img == (50, 50, 210), axis=2).sum()
     assert green > 0 and red > 0  # kept and rejected cameras are both drawn
-    r = run_cli("filter", "--db", db, "--rethreshold", "--set", "thresholds.min_width=100",
-                "--set", "thresholds.min_height=100")
+    r = run_cli(
+        "filter",
+        "--db",
+        db,
+        "--rethreshold",
+        "--set",
+        "thresholds.min_width=100",
+        "--set",
+        "thresholds.min_height=100",
+    )
     assert r.returncode == 0 and "0 measured now" in r.stdout
-    rep = json.loads(run_cli("report", "--db", db, "--truth", f"{archive}/truth.json",
-                             "--json").stdout)["accuracy"]
+    rep = json.loads(
+        run_cli("report", "--db", db, "--truth", f"{archive}/truth.json", "--json").stdout
+    )["accuracy"]
     assert rep["wrongly_kept"] and all(e["kind"] == "lowres" for e in rep["wrongly_kept"])
 
 
@@ -103,6 +124,7 @@ def test_process_executor_keeps_input_order():
 def test_auth_option(tmp_path):
     from curator.cli.commands import parse_auth
     from pipeline.config import ConfigError
+
     assert parse_auth("ana:s3cret:x") == ("ana", "s3cret:x")
     f = tmp_path / "pw"
     f.write_text("bo:pw\n")

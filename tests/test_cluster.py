@@ -1,5 +1,6 @@
 """Stages on a Dask cluster: the same stores as on the local pool, through worker deaths,
 a scheduler that goes away, and workers that cannot see the files."""
+
 import hashlib
 import os
 import signal
@@ -28,8 +29,10 @@ STAGES = ("ingest", "filter", "cluster", "embed", "views", "register", "places")
 @pytest.fixture(scope="module")
 def archive(tmp_path_factory):
     out = str(tmp_path_factory.mktemp("cluster") / "archive")
-    generate_archive(out, SynthConfig(cameras=3, images_per_camera=24, seed=5,
-                                      kinds=("static", "jitter", "broken")))
+    generate_archive(
+        out,
+        SynthConfig(cameras=3, images_per_camera=24, seed=5, kinds=("static", "jitter", "broken")),
+    )
     return out
 
 
@@ -50,8 +53,13 @@ def pool(archive, tmp_path_factory):
 def _pipeline(archive, folder, ex, progress=None, stages=STAGES) -> Store:
     store = Store(str(folder / "s.db"))
     for name in stages:
-        run_stage(store, name, executor=ex, progress=progress,
-                  **({"archive": archive} if name == "ingest" else {}))
+        run_stage(
+            store,
+            name,
+            executor=ex,
+            progress=progress,
+            **({"archive": archive} if name == "ingest" else {}),
+        )
     return store
 
 
@@ -59,8 +67,10 @@ def _export_hashes(store, folder) -> dict:
     r = run_stage(store, "export", ExportConfig(test_views=1), out=str(folder / "out"))
     pa = load_patches(os.path.join(r.summary["path"], "train_patches.pt"))
     assert len(pa["patch_sets"]) > 0
-    return {k: hashlib.sha256(np.ascontiguousarray(pa[k]).tobytes()).hexdigest()
-            for k in ("patch_sets", "LAFs")}
+    return {
+        k: hashlib.sha256(np.ascontiguousarray(pa[k]).tobytes()).hexdigest()
+        for k in ("patch_sets", "LAFs")
+    }
 
 
 SKIP = ("stage_runs", "exports")  # timestamps and output paths
@@ -76,13 +86,13 @@ def test_dask_cluster_gives_the_local_pools_store(archive, pool, tmp_path):
         dask = _pipeline(archive, tmp_path / "dask", ex)
     assert len(dask.usable_views()) >= 2
     assert_same_stores(pool[0].path, dask.path, skip=SKIP)
-    assert _export_hashes(pool[0], tmp_path / "pool") == \
-        _export_hashes(dask, tmp_path / "dask")
+    assert _export_hashes(pool[0], tmp_path / "pool") == _export_hashes(dask, tmp_path / "dask")
 
 
 def _kill_a_busy_worker(ex: DaskExecutor, killed: list) -> threading.Thread:
     """Beside the stage: as soon as a worker runs a unit, SIGKILL its process (the nanny
     starts a new one)."""
+
     def watch():
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and not killed:
@@ -92,6 +102,7 @@ def _kill_a_busy_worker(ex: DaskExecutor, killed: list) -> threading.Thread:
                 os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
             time.sleep(0.05)
+
     thread = threading.Thread(target=watch, daemon=True)
     thread.start()
     return thread
@@ -114,8 +125,13 @@ def test_a_killed_worker_changes_nothing(archive, pool, tmp_path):
 
 def test_scheduler_gone_stops_the_stage_and_a_rerun_resumes(archive, pool, tmp_path):
     (tmp_path / "cut").mkdir()
-    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                                       host="127.0.0.1", dashboard_address="127.0.0.1:0")
+    cluster = distributed.LocalCluster(
+        n_workers=1,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address="127.0.0.1:0",
+    )
     try:
         spec = parse_executor("dask://" + cluster.scheduler_address.removeprefix("tcp://"))
         ex = DaskExecutor(spec, window=1)
@@ -125,6 +141,7 @@ def test_scheduler_gone_stops_the_stage_and_a_rerun_resumes(archive, pool, tmp_p
                 if i == 0:
                     cluster.close()
                 yield r
+
         store = _pipeline(archive, tmp_path / "cut", ex, stages=STAGES[:1])
         with pytest.raises(ClusterLost, match="rerun the stage"):
             _pipeline(archive, tmp_path / "cut", ex, cut, stages=("filter",))
@@ -163,20 +180,40 @@ def test_workers_that_cannot_see_the_files_are_refused_before_the_stage(tmp_path
             os.chmod(tmp_path / "s.cache", 0o700)
 
 
-@pytest.mark.parametrize("text, spec", [
-    (None, ExecutorSpec("local", None)), ("local", ExecutorSpec("local", None)),
-    ("local:3", ExecutorSpec("local", 3)), ("dask-local:2", ExecutorSpec("dask-local", 2)),
-    ("dask://sched.example.org:8786", ExecutorSpec("dask", None, "tcp://sched.example.org:8786")),
-])
+@pytest.mark.parametrize(
+    "text, spec",
+    [
+        (None, ExecutorSpec("local", None)),
+        ("local", ExecutorSpec("local", None)),
+        ("local:3", ExecutorSpec("local", 3)),
+        ("dask-local:2", ExecutorSpec("dask-local", 2)),
+        (
+            "dask://sched.example.org:8786",
+            ExecutorSpec("dask", None, "tcp://sched.example.org:8786"),
+        ),
+    ],
+)
 def test_executor_specs(text, spec):
     assert parse_executor(text) == spec
     assert parse_executor(str(spec)) == spec
 
 
-@pytest.mark.parametrize("text", [
-    "local:0", "local:9999", "local:two", "dask-local", "dask://host", "dask://host:0",
-    "dask://host:99999", "dask://ho st:8786", "dask://;rm -rf /:8786", "ray://x:1", "x" * 400,
-])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "local:0",
+        "local:9999",
+        "local:two",
+        "dask-local",
+        "dask://host",
+        "dask://host:0",
+        "dask://host:99999",
+        "dask://ho st:8786",
+        "dask://;rm -rf /:8786",
+        "ray://x:1",
+        "x" * 400,
+    ],
+)
 def test_bad_executor_specs_are_clear_errors(text):
     with pytest.raises(ConfigError, match="executor|workers"):
         parse_executor(text)
@@ -185,6 +222,7 @@ def test_bad_executor_specs_are_clear_errors(text):
 def test_jobs_choose_an_executor_but_never_a_scheduler_address(archive, tmp_path):
     from curator.jobs import run_worker, submit
     from curator.roots import DataRoots
+
     store = Store(str(tmp_path / "s.db"))
     roots = DataRoots.of(store, [os.path.dirname(archive)])
     for bad in ("dask://evil.example:1", "dask-local:64"):  # no address, no new cluster
@@ -202,14 +240,19 @@ def test_jobs_choose_an_executor_but_never_a_scheduler_address(archive, tmp_path
     assert "without --executor dask://" in jobs[jid]["message"]
     assert jobs[local]["state"] == "done" and jobs[local]["executor"] == "local:2"
     jid = submit(store, "ingest", roots=roots, archive=archive, executor="cluster")
-    assert run_worker(store.path, once=True, data_roots=(os.path.dirname(archive),),
-                      executor="dask-local:2") == 1
+    assert (
+        run_worker(
+            store.path, once=True, data_roots=(os.path.dirname(archive),), executor="dask-local:2"
+        )
+        == 1
+    )
     job = {j["id"]: j for j in store.jobs()}[jid]
     assert job["state"] == "done" and job["executor"] == "dask-local:2"
 
 
 def test_the_jobs_tab_links_only_well_formed_dashboards(tmp_path):
     from curator.app import jobs as app_jobs
+
     store = Store(str(tmp_path / "s.db"))
     good, bad = store.enqueue_job("filter", {}), store.enqueue_job("views", {})
     for _ in range(2):
@@ -218,7 +261,8 @@ def test_the_jobs_tab_links_only_well_formed_dashboards(tmp_path):
     store.job_runs_on(bad, "dask://sched:8786", "javascript:alert(1)")
     sv = type("Sv", (), {"store": store})()
     md = app_jobs.dashboards(sv)
-    assert md == ("Watch the cluster (`dask://sched:8786`): "
-                  "[Dask dashboard](http://sched:8787/status)")
+    assert md == (
+        "Watch the cluster (`dask://sched:8786`): [Dask dashboard](http://sched:8787/status)"
+    )
     table = app_jobs.jobs_table(sv)
     assert list(table["runs on"]) == ["dask://sched:8786"] * 2

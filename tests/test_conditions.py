@@ -1,4 +1,5 @@
 """The light a frame was taken in, measured without truth (`pipeline.conditions`)."""
+
 import cv2
 import numpy as np
 import pytest
@@ -10,10 +11,13 @@ from .test_register import scene
 
 def test_night_fog_and_dim_frames_of_a_static_view():
     day = scene(3, (120, 160)).astype(np.float32)
-    frames = {"day": [day * g for g in (0.95, 1.0, 1.05, 1.0, 0.98, 1.02)],
-              "night": [day * 0.15], "dim": [day * 0.65],
-              # fog: airlight over a blurred, faded scene; as bright as daylight or brighter
-              "fog": [0.35 * cv2.GaussianBlur(day, (0, 0), 2.5) + 0.65 * 200]}
+    frames = {
+        "day": [day * g for g in (0.95, 1.0, 1.05, 1.0, 0.98, 1.02)],
+        "night": [day * 0.15],
+        "dim": [day * 0.65],
+        # fog: airlight over a blurred, faded scene; as bright as daylight or brighter
+        "fog": [0.35 * cv2.GaussianBlur(day, (0, 0), 2.5) + 0.65 * 200],
+    }
     names, stats = [], []
     for name, imgs in frames.items():
         for img in imgs:
@@ -34,6 +38,7 @@ def test_median_ncc_of_corresponding_patches():
     """1 for patches that differ by a gain and an offset; ~0 for unrelated ones; padding
     (masked images) is left out."""
     from pipeline.patches import median_ncc
+
     rng = np.random.default_rng(0)
     base = rng.integers(0, 200, (50, 1, 96, 96)).astype(np.float32)
     sets = np.concatenate([base, 0.5 * base + 20, rng.integers(0, 200, (50, 1, 96, 96))], 1)

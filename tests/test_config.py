@@ -1,5 +1,6 @@
 """The one config dialect (pipeline/config.py) as every layer uses it: typed from-dict,
 `--set` overrides, limits, presets, describe and the metadata UI controls read."""
+
 import json
 import math
 
@@ -22,16 +23,19 @@ from tests.conftest import run_cli
 from trainer.config import DatasetSpec, TrainConfig
 
 
-@pytest.mark.parametrize("data, message", [
-    ({"thresholds": {"min_lap_var": math.nan}}, "thresholds.min_lap_var must be a finite"),
-    ({"thresholds": {"min_lap_var": "high"}}, "thresholds.min_lap_var must be a number"),
-    ({"thresholds": {"max_sky_frac": 1.5}}, "thresholds.max_sky_frac must be at most 1"),
-    ({"thresholds": {"min_passed": 2.5}}, "thresholds.min_passed must be a whole number"),
-    ({"thresholds": {"min_passed": True}}, "thresholds.min_passed must be a whole number"),
-    ({"thresholds": "abc"}, "thresholds must be a section"),
-    ({"thresholds": {"nope": 1}}, "unknown setting.*thresholds.nope"),
-    ({"stats": {"sample_size": 10}, "thresholds": {"min_passed": 14}}, "min_passed .14."),
-])
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"thresholds": {"min_lap_var": math.nan}}, "thresholds.min_lap_var must be a finite"),
+        ({"thresholds": {"min_lap_var": "high"}}, "thresholds.min_lap_var must be a number"),
+        ({"thresholds": {"max_sky_frac": 1.5}}, "thresholds.max_sky_frac must be at most 1"),
+        ({"thresholds": {"min_passed": 2.5}}, "thresholds.min_passed must be a whole number"),
+        ({"thresholds": {"min_passed": True}}, "thresholds.min_passed must be a whole number"),
+        ({"thresholds": "abc"}, "thresholds must be a section"),
+        ({"thresholds": {"nope": 1}}, "unknown setting.*thresholds.nope"),
+        ({"stats": {"sample_size": 10}, "thresholds": {"min_passed": 14}}, "min_passed .14."),
+    ],
+)
 def test_bad_filter_settings_name_the_setting(data, message):
     with pytest.raises(ConfigError, match=message):
         from_dict(FilterConfig, data)
@@ -46,8 +50,10 @@ def test_every_stage_config_round_trips_and_every_setting_is_explained():
 
 
 def test_overrides_are_typed_by_the_setting():
-    cfg = override(ExportConfig(), ["detector.k_range=[0,2]", "method=sampling",
-                                    "collisions=yes", "detector.threshold=1e-5"])
+    cfg = override(
+        ExportConfig(),
+        ["detector.k_range=[0,2]", "method=sampling", "collisions=yes", "detector.threshold=1e-5"],
+    )
     assert cfg.detector.k_range == (0, 2) and cfg.method == "sampling" and cfg.collisions
     with pytest.raises(ConfigError, match="method must be one of hessian, sampling"):
         override(ExportConfig(), ["method=random"])
@@ -58,8 +64,13 @@ def test_overrides_are_typed_by_the_setting():
 
 
 def test_trainer_speaks_the_same_dialect():
-    cfg = TrainConfig.from_dict({"datasets": ["a.pt", {"path": "b.pt", "kind": "brown"}],
-                                 "lr": 3, "_about": "comments are ignored"})
+    cfg = TrainConfig.from_dict(
+        {
+            "datasets": ["a.pt", {"path": "b.pt", "kind": "brown"}],
+            "lr": 3,
+            "_about": "comments are ignored",
+        }
+    )
     assert cfg.datasets == (DatasetSpec("a.pt"), DatasetSpec("b.pt", "brown")) and cfg.lr == 3.0
     assert override(cfg, ["model=HardNet8", "epochs=2"]).model == "HardNet8"
     with pytest.raises(ConfigError, match="datasets\\[0\\].kind must be one of amos, brown"):
@@ -81,8 +92,12 @@ def test_stage_presets_are_configs_not_makefile_strings():
     export = STAGES["export"]
     assert "demo" in export.presets()
     cfg = resolve_config(export, "demo", ["seed=3"])
-    assert (cfg.test_views, cfg.detector.base_scale, cfg.detector.k_range, cfg.seed) == \
-        (3, 16.0, (0, 2), 3)
+    assert (cfg.test_views, cfg.detector.base_scale, cfg.detector.k_range, cfg.seed) == (
+        3,
+        16.0,
+        (0, 2),
+        3,
+    )
     assert fingerprint(cfg) != fingerprint(ExportConfig())
     with pytest.raises(ConfigError, match="no preset or file 'nope'; presets: demo"):
         resolve_config(export, "nope")

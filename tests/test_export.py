@@ -1,4 +1,5 @@
 """The export: correspondence against truth, the file formats, refusals, atomicity."""
+
 import json
 import os
 import subprocess
@@ -25,7 +26,7 @@ def test_files_and_manifest(exported):
     m = json.load(open(os.path.join(r.summary["path"], "manifest.json")))
     assert m["counts"]["train_sets"] > 0 and m["counts"]["test_sets"] > 0
     assert "nothing was reviewed" in m["note"]
-    for rel, digest in m["files"].items():
+    for rel, _digest in m["files"].items():
         assert os.path.exists(os.path.join(r.summary["path"], rel))
     assert "train_patches.pt" in m["files"] and "test_patches.pt" in m["files"]
     for name, v in m["views"].items():
@@ -41,18 +42,27 @@ def test_files_and_manifest(exported):
     n_sets = query(store, "SELECT COUNT(*) AS n FROM patch_sets")[0]["n"]
     assert n_sets == m["counts"]["train_sets"] + m["counts"]["test_sets"]
     # the light mix: images registered on edges (night, dusk, fog), per split and view
-    assert m["counts"]["train_images_on_edges"] + m["counts"]["test_images_on_edges"] == \
-        sum(v["on_edges"] for v in m["views"].values()) > 0
+    assert (
+        m["counts"]["train_images_on_edges"] + m["counts"]["test_images_on_edges"]
+        == sum(v["on_edges"] for v in m["views"].values())
+        > 0
+    )
     # patches by the light of their image: every patch counted once, night among them
-    sets = {r["view_id"]: r["n"] for r in query(
-        store, "SELECT view_id, COUNT(*) AS n FROM patch_sets GROUP BY view_id")}
+    sets = {
+        r["view_id"]: r["n"]
+        for r in query(store, "SELECT view_id, COUNT(*) AS n FROM patch_sets GROUP BY view_id")
+    }
     for split in ("train", "test"):
         views = [v for v in m["views"].values() if v["split"] == split]
         assert all(sum(v["light"].values()) == v["images"] for v in views)
         assert sum(m["counts"][f"{split}_patches_by_light"].values()) == sum(
-            sets[v["view_id"]] * v["images"] for v in views)
-    assert m["counts"]["train_patches_by_light"]["night"] + \
-        m["counts"]["test_patches_by_light"]["night"] > 0
+            sets[v["view_id"]] * v["images"] for v in views
+        )
+    assert (
+        m["counts"]["train_patches_by_light"]["night"]
+        + m["counts"]["test_patches_by_light"]["night"]
+        > 0
+    )
     assert "patches by light (day / dim / fog / night / unknown)" in r.line
     assert 0 < m["counts"]["train_median_ncc"] <= 1 and 0 < m["counts"]["test_median_ncc"] <= 1
     assert "median NCC of corresponding patches" in r.line
@@ -82,18 +92,24 @@ def test_sets_correspond_under_the_true_homographies(exported):
 
 def test_loads_in_a_fresh_python_with_documented_types(exported):
     _, _, r = exported
-    code = ("import sys, torch\n"
-            "d = torch.load(sys.argv[1], weights_only=True)\n"
-            "p = d['patch_sets']\n"
-            "assert p.dtype == torch.uint8 and p.ndim == 5 and tuple(p.shape[2:]) == (1, 96, 96)\n"
-            "assert d['LAFs'].shape == (p.shape[0], 2, 3) and d['cam_idxs'].dtype == torch.int64\n"
-            "assert d['patches_mask'].dtype == torch.bool\n"
-            "assert d['patches_mask'].shape == p.shape[:2]\n"
-            "assert isinstance(d['view_names'], list)\n"
-            "print(p.shape[0])")
+    code = (
+        "import sys, torch\n"
+        "d = torch.load(sys.argv[1], weights_only=True)\n"
+        "p = d['patch_sets']\n"
+        "assert p.dtype == torch.uint8 and p.ndim == 5 and tuple(p.shape[2:]) == (1, 96, 96)\n"
+        "assert d['LAFs'].shape == (p.shape[0], 2, 3) and d['cam_idxs'].dtype == torch.int64\n"
+        "assert d['patches_mask'].dtype == torch.bool\n"
+        "assert d['patches_mask'].shape == p.shape[:2]\n"
+        "assert isinstance(d['view_names'], list)\n"
+        "print(p.shape[0])"
+    )
     for f in ("train_patches.pt", "test_patches.pt"):
-        out = subprocess.run([sys.executable, "-c", code, os.path.join(r.summary["path"], f)],
-                             capture_output=True, text=True, cwd="/")
+        out = subprocess.run(
+            [sys.executable, "-c", code, os.path.join(r.summary["path"], f)],
+            capture_output=True,
+            text=True,
+            cwd="/",
+        )
         assert out.returncode == 0, out.stderr
         assert int(out.stdout) > 0
 
@@ -103,26 +119,46 @@ def test_round_trip_is_byte_identical(exported, tmp_path):
     src = os.path.join(r.summary["path"], "train_patches.pt")
     d = load_patches(src)
     again = str(tmp_path / "again.pt")
-    save_patches(again, d["patch_sets"].numpy(), d["LAFs"].numpy(), d["cam_idxs"].numpy(),
-                 d["view_names"], d["patches_mask"].numpy(), d.get("collisions"))
+    save_patches(
+        again,
+        d["patch_sets"].numpy(),
+        d["LAFs"].numpy(),
+        d["cam_idxs"].numpy(),
+        d["view_names"],
+        d["patches_mask"].numpy(),
+        d.get("collisions"),
+    )
     assert open(again, "rb").read() == open(src, "rb").read()
 
 
 def test_bad_patch_files_are_refused(tmp_path):
     import torch
+
     bad = tmp_path / "bad.pt"
     torch.save({"patch_sets": torch.zeros(2, 3, 96, 96, dtype=torch.uint8)}, bad)
     with pytest.raises(PatchFileError, match="missing"):
         load_patches(str(bad))
     with pytest.raises(PatchFileError, match="uint8"):
-        save_patches(str(bad), np.zeros((2, 3, 1, 96, 96), np.float32), np.zeros((2, 2, 3)),
-                     np.zeros(2), ["a"], np.ones((2, 3), bool))
+        save_patches(
+            str(bad),
+            np.zeros((2, 3, 1, 96, 96), np.float32),
+            np.zeros((2, 2, 3)),
+            np.zeros(2),
+            ["a"],
+            np.ones((2, 3), bool),
+        )
     (tmp_path / "text.pt").write_text("hello")
     with pytest.raises(PatchFileError, match="cannot read"):
         load_patches(str(tmp_path / "text.pt"))
     old = tmp_path / "2019.pt"
-    torch.save((torch.zeros(4, 5, 1, 96, 96, dtype=torch.uint8), torch.zeros(4, 2, 3),
-                torch.tensor([0, 0, 1, 1])), old)
+    torch.save(
+        (
+            torch.zeros(4, 5, 1, 96, 96, dtype=torch.uint8),
+            torch.zeros(4, 2, 3),
+            torch.tensor([0, 0, 1, 1]),
+        ),
+        old,
+    )
     d = load_patches(str(old))
     assert d["format"] == "amos-patches/2019" and d["patches_mask"].all()
 
@@ -176,8 +212,9 @@ def test_reviewed_views_and_padding(views_store, tmp_path):
     assert m["decisions_used"] and m["note"].startswith("reviewed")
 
 
-def test_an_export_that_rewrites_the_same_content_keeps_its_files_times(exported_store,
-                                                                        exported, tmp_path):
+def test_an_export_that_rewrites_the_same_content_keeps_its_files_times(
+    exported_store, exported, tmp_path
+):
     """`train` reuses a finished run only on data older than the run: an export rewritten
     with the same content must not look new (and a changed one must)."""
     out = str(tmp_path / "out")
@@ -186,8 +223,7 @@ def test_an_export_that_rewrites_the_same_content_keeps_its_files_times(exported
     os.utime(train, (1_000_000, 1_000_000))
     run_stage(exported_store, "export", CFG, out=out, overwrite=True)
     assert os.path.getmtime(train) == 1_000_000  # same sets, same bytes: the old time
-    run_stage(exported_store, "export", ExportConfig(test_views=1, seed=5), out=out,
-              overwrite=True)
+    run_stage(exported_store, "export", ExportConfig(test_views=1, seed=5), out=out, overwrite=True)
     assert os.path.getmtime(train) > 1_000_000  # other sets: new data
 
 
@@ -197,6 +233,7 @@ def test_default_holds_out_a_tenth_of_the_views_whole_cameras_at_a_time():
 
     def view(i, cam):
         return View(i, cam, 0, "auto", "none", None, 10, 10, 1, None, 0.9)
+
     one_each = [view(i, f"c{i}") for i in range(25)]
     assert len(held_out(one_each, -1, 0)) == 2  # 10 % of 25, rounded
     assert held_out(one_each, -1, 0) == held_out(one_each, -1, 0) != held_out(one_each, -1, 1)

@@ -1,6 +1,7 @@
 """Hostile and unlucky files, reruns after an export, read-only stores and store-path
 mistakes: each is an error row or a clear message, never a hung or failed stage, and nothing
 is lost."""
+
 import json
 import os
 import stat
@@ -37,8 +38,9 @@ def hostile(tmp_path):
 
 
 def test_hostile_files_are_error_rows_and_the_stage_completes(hostile, tmp_path):
-    r = run_cli("ingest", hostile, "--db", tmp_path / "s.db", "--set", "max_bytes=30000",
-                timeout=120)  # a FIFO once hung ingest forever
+    r = run_cli(
+        "ingest", hostile, "--db", tmp_path / "s.db", "--set", "max_bytes=30000", timeout=120
+    )  # a FIFO once hung ingest forever
     assert r.returncode == 0, r.stderr
     assert "skipped loopcam: a link to the archive itself" in r.stdout
     assert "skipped again: a link to camera good1's folder" in r.stdout
@@ -53,17 +55,18 @@ def test_hostile_files_are_error_rows_and_the_stage_completes(hostile, tmp_path)
 
 def test_a_file_that_breaks_opencv_is_an_error_row(tmp_path):
     from pipeline.filters import StatsConfig, camera_statistics
+
     (tmp_path / "c").mkdir()
     (tmp_path / "c" / "bad.png").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 64 + b"IEND")
     (tmp_path / "c" / "ok.jpg").write_bytes(jpeg_bytes(800, 720))
-    stats = camera_statistics(str(tmp_path / "c"), [(1, "bad.png"), (2, "ok.jpg")],
-                              StatsConfig())
+    stats = camera_statistics(str(tmp_path / "c"), [(1, "bad.png"), (2, "ok.jpg")], StatsConfig())
     assert stats[0].error and stats[1].error is None and stats[1].lap_var > 0
 
 
 def test_reruns_after_an_export_work_and_the_export_stays_valid(exported, tmp_path):
     from curator.stages.views import ViewsConfig
     from pipeline.viewpoints import ViewpointConfig
+
     src, _, r = exported
     store = copy_store(src, str(tmp_path / "s.db"))
     manifest = json.load(open(os.path.join(r.summary["path"], "manifest.json")))
@@ -73,7 +76,7 @@ def test_reruns_after_an_export_work_and_the_export_stays_valid(exported, tmp_pa
         run_stage(store, "register", executor=ex)
     assert views_report(store)["funnel"]["views_registered"] > 0
     assert query(store, "SELECT COUNT(*) AS n FROM patch_sets")[0]["n"] > 0  # kept
-    for rel, digest in manifest["files"].items():  # the export folder is untouched
+    for rel, _digest in manifest["files"].items():  # the export folder is untouched
         assert os.path.exists(os.path.join(r.summary["path"], rel)), rel
 
 

@@ -1,4 +1,5 @@
 """Per-image statistics, the verdict rules and the camera-selection rule."""
+
 import cv2
 import numpy as np
 import pytest
@@ -41,8 +42,15 @@ def test_sample_is_reproducible_and_depends_on_camera_and_seed():
 
 
 def test_repeated_frames():
-    assert repeated_frames(["a", "a", "b", None, None, "b", "b"]) == \
-        [False, True, False, False, False, False, True]
+    assert repeated_frames(["a", "a", "b", None, None, "b", "b"]) == [
+        False,
+        True,
+        False,
+        False,
+        False,
+        False,
+        True,
+    ]
 
 
 def stats(**kw):
@@ -50,19 +58,22 @@ def stats(**kw):
     return ImageStats(**{**base, **kw})
 
 
-@pytest.mark.parametrize("kw, size, fails", [
-    ({}, (800, 720), []),
-    ({"sky_frac": 0.5}, (800, 720), ["sky"]),            # f1: sky < 50 %, strictly
-    ({"sky_frac": 0.499}, (800, 720), []),
-    ({"dyn_score": 0.2}, (800, 720), ["dynamic"]),
-    ({"dyn_score": None}, (800, 720), []),               # no score is not "dynamic"
-    ({"lap_var": 179.9}, (800, 720), ["blur"]),           # f3: >= 180
-    ({"lap_var": 180.0}, (800, 720), []),
-    ({"mean_luma": 30.0, "lap_var": 20.0}, (800, 720), ["dark"]),  # dark, not also blurry
-    ({}, (700, 720), ["size"]),                           # f5: > 700 x 700, strictly
-    ({}, (701, 701), []),
-    ({"error": "cannot decode"}, (800, 720), ["unreadable"]),
-])
+@pytest.mark.parametrize(
+    "kw, size, fails",
+    [
+        ({}, (800, 720), []),
+        ({"sky_frac": 0.5}, (800, 720), ["sky"]),  # f1: sky < 50 %, strictly
+        ({"sky_frac": 0.499}, (800, 720), []),
+        ({"dyn_score": 0.2}, (800, 720), ["dynamic"]),
+        ({"dyn_score": None}, (800, 720), []),  # no score is not "dynamic"
+        ({"lap_var": 179.9}, (800, 720), ["blur"]),  # f3: >= 180
+        ({"lap_var": 180.0}, (800, 720), []),
+        ({"mean_luma": 30.0, "lap_var": 20.0}, (800, 720), ["dark"]),  # dark, not also blurry
+        ({}, (700, 720), ["size"]),  # f5: > 700 x 700, strictly
+        ({}, (701, 701), []),
+        ({"error": "cannot decode"}, (800, 720), ["unreadable"]),
+    ],
+)
 def test_image_verdict(kw, size, fails):
     assert image_verdict(stats(**kw), *size, TH) == fails
 
@@ -118,14 +129,14 @@ def test_sky_detector_on_real_photographs():
     as smooth as an overcast sky at the detector's 100 px: only its pixel-scale texture
     tells them apart)."""
     import skimage.data
+
     frac, mask = sky_fraction(skimage.data.camera())
     assert 0.2 < frac < 0.4
     assert mask[:15, :25].all() and mask[:15, -25:].all()  # the sky above the skyline
-    assert not mask[50:].any()                              # the lawn below it
+    assert not mask[50:].any()  # the lawn below it
     for side, quality in ((320, 50), (240, 30)):  # small webcam frames, blocky JPEG skies
         small = cv2.resize(skimage.data.camera(), (side, side), interpolation=cv2.INTER_AREA)
-        small = cv2.imdecode(cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY,
-                                                          quality])[1], 0)
+        small = cv2.imdecode(cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, quality])[1], 0)
         assert abs(sky_fraction(small)[0] - frac) < 0.03
     for name in ("gravel", "grass"):
         tex = getattr(skimage.data, name)().astype(np.float32)
@@ -141,9 +152,9 @@ def test_dynamic_score_separates_moving_objects_from_light_and_shadows():
     rng = np.random.default_rng(0)
     size = (150, 200)  # frames at the score's resolution (DynamicConfig.long_side)
     base = textured(2, size).astype(np.float32)
-    ys, xs = np.mgrid[0:size[0], 0:size[1]]
+    ys, xs = np.mgrid[0 : size[0], 0 : size[1]]
     static, shadowed, moving = [], [], []
-    for i in range(12):
+    for _i in range(12):
         gain = rng.uniform(0.5, 1.3)
         static.append(np.clip(base * gain + 10, 0, 255).astype(np.uint8))
         # a cast shadow whose edge sweeps across the scene from frame to frame
@@ -154,9 +165,9 @@ def test_dynamic_score_separates_moving_objects_from_light_and_shadows():
         for _ in range(9):  # cars at random places: bodies with parts (roof, windows, wheels)
             x, y = rng.integers(0, 170), rng.integers(80, 135)
             for k in range(3):
-                frame[y + 4 * k:y + 4 * k + 4, x:x + 28] = rng.uniform(0, 255)
-            frame[y + 1:y + 5, x + 6:x + 22] = 20
-            frame[y + 12:y + 16, x + 4:x + 8] = frame[y + 12:y + 16, x + 20:x + 24] = 5
+                frame[y + 4 * k : y + 4 * k + 4, x : x + 28] = rng.uniform(0, 255)
+            frame[y + 1 : y + 5, x + 6 : x + 22] = 20
+            frame[y + 12 : y + 16, x + 4 : x + 8] = frame[y + 12 : y + 16, x + 20 : x + 24] = 5
         moving.append(np.clip(frame * gain, 0, 255).astype(np.uint8))
     assert np.nanmax(dynamic_scores(static)) < 0.01
     assert np.nanmax(dynamic_scores(shadowed)) < TH.max_dyn_score / 2
@@ -187,6 +198,7 @@ def test_a_camera_with_solid_frames_is_filtered_in_seconds(tmp_path):
     """Grey, white and blue frames among a camera's images (what webcams show when the
     stream is down): the filter stage ends and gives them verdicts, as CLI and stage."""
     from tests.conftest import run_cli
+
     cam = tmp_path / "arch" / "cam"
     cam.mkdir(parents=True)
     base = cv2.cvtColor(textured(5, (736, 832)), cv2.COLOR_GRAY2BGR)
@@ -205,8 +217,11 @@ def test_a_camera_with_solid_frames_is_filtered_in_seconds(tmp_path):
     assert r.returncode == 0, r.stderr
     from curator.store import Store
     from tests.conftest import query
-    rows = query(Store(str(db)), "SELECT i.path, s.dyn_score, s.error FROM image_stats s "
-                                 "JOIN images i ON i.id = s.image_id")
+
+    rows = query(
+        Store(str(db)),
+        "SELECT i.path, s.dyn_score, s.error FROM image_stats s JOIN images i ON i.id = s.image_id",
+    )
     assert len(rows) == 12 and not any(r["error"] for r in rows)
     scored = {r["path"][:8]: r["dyn_score"] for r in rows}
     assert scored["20190101"] is not None and scored["20190101"] < 0.05  # the scene is still judged

@@ -1,4 +1,5 @@
 """Ingest: layouts, timestamps, every kind of bad file, idempotent reruns, new files."""
+
 import json
 import os
 import shutil
@@ -34,8 +35,10 @@ def bad_archive(root):
     write(f"{root}/00000001/2019.03/20190301_120000.jpg", jpeg_bytes(64, 48, 1))
     write(f"{root}/00000001/2019.03/20190301_123000.JPG", jpeg_bytes(64, 48, 2))
     write(f"{root}/00000001/2019.03/notes.txt", b"not an image")
-    write(f"{root}/00000002/20190301_120000.png",
-          cv2.imencode(".png", np.zeros((8, 8), np.uint8))[1].tobytes())
+    write(
+        f"{root}/00000002/20190301_120000.png",
+        cv2.imencode(".png", np.zeros((8, 8), np.uint8))[1].tobytes(),
+    )
     write(f"{root}/00000003/2019.03/20190301_120000.jpg", b"")
     write(f"{root}/00000003/2019.03/20190301_121000.jpg", jpeg_bytes(200, 150)[:4000])
     write(f"{root}/00000003/2019.03/20190301_122000.jpg", b"<html>503 Service Unavailable</html>")
@@ -65,7 +68,9 @@ def test_every_bad_file_is_a_row_with_a_clear_error(tmp_path):
     assert cams["00000003"]["n_unreadable"] == 5
     good = store.camera_images("00000001")
     assert [(g["taken_at"], g["width"], g["height"], g["format"]) for g in good] == [
-        ("2019-03-01T18:00:00Z", 64, 48, "JPEG"), ("2019-03-01T18:30:00Z", 64, 48, "JPEG")]
+        ("2019-03-01T18:00:00Z", 64, 48, "JPEG"),
+        ("2019-03-01T18:30:00Z", 64, 48, "JPEG"),
+    ]
     flat = store.camera_images("00000002")
     assert flat[0]["path"] == "20190301_120000.png" and flat[0]["format"] == "PNG"
 
@@ -101,6 +106,7 @@ def test_changed_file_is_reprobed(tmp_path):
 
 def test_missing_archive_is_a_clear_cli_error(tmp_path):
     from tests.conftest import run_cli
+
     r = run_cli("ingest", tmp_path / "nope", "--db", tmp_path / "s.db")
     assert r.returncode == 2
     assert "archive folder not found" in r.stderr and "Traceback" not in r.stderr
@@ -119,14 +125,20 @@ def test_unreadable_permissions(tmp_path):
     # root ignores permission bits, so the scan runs as `nobody` when the tests run as root
     # (after importing everything: the interpreter itself may live in root's home).
     drop = "os.setgid(65534); os.setuid(65534); " if os.geteuid() == 0 else ""
-    code = ("import json, os, sys; from PIL import Image; Image.init(); "
-            "from pipeline.archive import parse_timestamp, scan_camera; "
-            "parse_timestamp('20190101_000000'); " + drop +
-            "s = scan_camera('cam', sys.argv[1]); "
-            "print(json.dumps({r.path: r.error for r in s.records}))")
+    code = (
+        "import json, os, sys; from PIL import Image; Image.init(); "
+        "from pipeline.archive import parse_timestamp, scan_camera; "
+        "parse_timestamp('20190101_000000'); " + drop + "s = scan_camera('cam', sys.argv[1]); "
+        "print(json.dumps({r.path: r.error for r in s.records}))"
+    )
     try:
-        out = subprocess.run([sys.executable, "-c", code, f"{root}/cam"], cwd=REPO,
-                             capture_output=True, text=True, check=True).stdout
+        out = subprocess.run(
+            [sys.executable, "-c", code, f"{root}/cam"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
     finally:
         shutil.rmtree(root)
     errors = json.loads(out)

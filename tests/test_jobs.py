@@ -1,6 +1,7 @@
 """The job queue: atomic claims across processes, cancel, orphaned jobs after SIGKILL of the
 worker (failed or requeued, nothing else touched, never two attempts at once), and the
 mirroring of training runs into the store with loss heatmaps."""
+
 import json
 import multiprocessing as mp
 import os
@@ -74,8 +75,17 @@ def test_cancel_queued_and_unknown_kinds(tmp_path):
 
 
 def _train_cfg(path, steps, **kw):
-    return TrainConfig(datasets=(DatasetSpec(path),), batch_size=8, pairs_per_epoch=8 * steps,
-                       epochs=1, lr=0.5, augment=False, threads=1, log_every=1, **kw).to_dict()
+    return TrainConfig(
+        datasets=(DatasetSpec(path),),
+        batch_size=8,
+        pairs_per_epoch=8 * steps,
+        epochs=1,
+        lr=0.5,
+        augment=False,
+        threads=1,
+        log_every=1,
+        **kw,
+    ).to_dict()
 
 
 def _wait(pred, timeout=120, what="condition"):
@@ -120,9 +130,12 @@ def test_sigkill_of_the_worker_mid_job(tmp_path, on_orphan):
     later = submit(store, "filter", {})
     env = {**os.environ, "PYTHONPATH": REPO}
     # a worker that only takes training jobs, so `later` stays queued
-    code = ("import sys; from curator.store import Store; from curator.jobs import execute;"
-            "s = Store(sys.argv[1]); j = s.claim_job('%s:' + str(__import__('os').getpid()),"
-            " __import__('os').getpid(), ('train',)); execute(s, j)" % socket.gethostname())
+    code = (
+        "import sys; from curator.store import Store; from curator.jobs import execute;"
+        "s = Store(sys.argv[1]); "
+        f"j = s.claim_job('{socket.gethostname()}:' + str(__import__('os').getpid()),"
+        " __import__('os').getpid(), ('train',)); execute(s, j)"
+    )
     w = subprocess.Popen([sys.executable, "-c", code, db], env=env, cwd=str(tmp_path))
     _wait(lambda: store.job(jid)["progress"] > 0.1, what="training progress")
     run_dir = store.job(jid)["log_path"].rsplit("/", 1)[0]
@@ -132,8 +145,9 @@ def test_sigkill_of_the_worker_mid_job(tmp_path, on_orphan):
     _wait(lambda: not _alive(trainer_pid), 30, "the orphaned trainer to stop")
     before = {j["id"]: (j["state"], j["message"]) for j in store.jobs() if j["id"] != jid}
     assert store.reap_orphans(orphan_test(socket.gethostname())) == [jid]
-    assert {j["id"]: (j["state"], j["message"]) for j in store.jobs()
-            if j["id"] != jid} == before  # no other job changed
+    assert {
+        j["id"]: (j["state"], j["message"]) for j in store.jobs() if j["id"] != jid
+    } == before  # no other job changed
     job = store.job(jid)
     if on_orphan == "fail":
         assert job["state"] == "failed" and "died" in job["message"]
@@ -141,6 +155,7 @@ def test_sigkill_of_the_worker_mid_job(tmp_path, on_orphan):
     assert job["state"] == "queued"
     j = store.claim_job(f"{socket.gethostname()}:{os.getpid()}", os.getpid(), ("train",))
     from curator.jobs import execute
+
     execute(store, j)  # resumes the same run directory from its last checkpoint
     job = store.job(jid)
     assert job["state"] == "done" and job["attempts"] == 2
@@ -163,24 +178,36 @@ def _alive(pid):
 
 def test_runs_are_mirrored_with_loss_heatmaps(exported, exported_store, tmp_path):
     store, r = exported_store, exported[2]
-    cfg = TrainConfig(datasets=(DatasetSpec(os.path.join(r.summary["path"], "train_patches.pt")),),
-                      test=(os.path.join(r.summary["path"], "test_patches.pt"),), batch_size=32,
-                      pairs_per_epoch=32 * 3, epochs=1, lr=1.0, augment=False, threads=2,
-                      sampler="uniform", eval_max_sets=20)
+    cfg = TrainConfig(
+        datasets=(DatasetSpec(os.path.join(r.summary["path"], "train_patches.pt")),),
+        test=(os.path.join(r.summary["path"], "test_patches.pt"),),
+        batch_size=32,
+        pairs_per_epoch=32 * 3,
+        epochs=1,
+        lr=1.0,
+        augment=False,
+        threads=2,
+        sampler="uniform",
+        eval_max_sets=20,
+    )
     run_dir = str(tmp_path / "run")
     train(cfg, run_dir)
     run_id = mirror_run(store, run_dir)
     n = len(store.run_metrics(run_id))
     assert mirror_run(store, run_dir) == run_id and len(store.run_metrics(run_id)) == n
     keys = {m["key"] for m in store.run_metrics(run_id)}
-    assert {"loss", "lr", "pairs_per_s", "eval/sift/amos_map/test_patches.pt",
-            "eval/model/amos_map/test_patches.pt"} <= keys
+    assert {
+        "loss",
+        "lr",
+        "pairs_per_s",
+        "eval/sift/amos_map/test_patches.pt",
+        "eval/model/amos_map/test_patches.pt",
+    } <= keys
     run = store.run(run_id)
     assert run["state"] == "done" and "sift" in run["summary"]["eval"]
     rows = view_losses(store, run_id)
     assert rows and all(r["view_id"] for r in rows)
-    assert [r["high_share"] for r in rows] == sorted((r["high_share"] for r in rows),
-                                                     reverse=True)
+    assert [r["high_share"] for r in rows] == sorted((r["high_share"] for r in rows), reverse=True)
     img = heatmap(store, run_id, rows[0]["view"])
     assert img.ndim == 3 and img.shape[1] > img.shape[0] * 0.5
     assert (img[:, -50:-40] != 255).any()  # the colour bar
@@ -189,13 +216,27 @@ def test_runs_are_mirrored_with_loss_heatmaps(exported, exported_store, tmp_path
     assert np.isfinite([r["mean_loss"] for r in rows]).all()
 
 
-def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, exported_store, tmp_path,
-                                                         capsys):
+def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, exported_store, tmp_path, capsys):
     from curator.cli.main import main
+
     db, r = exported_store.path, exported[2]
-    args = ["train", "--db", db, "--data", os.path.join(r.summary["path"], "train_patches.pt"),
-            "--set", "batch_size=16", "--set", "pairs_per_epoch=32", "--set", "epochs=1",
-            "--set", "eval_max_sets=20", "--set", "threads=1"]
+    args = [
+        "train",
+        "--db",
+        db,
+        "--data",
+        os.path.join(r.summary["path"], "train_patches.pt"),
+        "--set",
+        "batch_size=16",
+        "--set",
+        "pairs_per_epoch=32",
+        "--set",
+        "epochs=1",
+        "--set",
+        "eval_max_sets=20",
+        "--set",
+        "threads=1",
+    ]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "job #1 done" in out and "sift" in out and "model" in out

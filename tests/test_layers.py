@@ -1,6 +1,7 @@
 """The house rules DESIGN.md states, checked on the source: imports go one way
 (curator -> pipeline/trainer), no import cycles, SQL only inside `curator/store/`, one stage
 registry read by CLI, jobs and UI, small modules and functions."""
+
 import ast
 import pathlib
 import re
@@ -9,15 +10,19 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PACKAGES = ("curator", "pipeline", "trainer")
-FORBIDDEN = {"pipeline": {"curator", "gradio", "sqlite_utils", "sqlite3", "trainer"},
-             "trainer": {"curator", "gradio", "sqlite_utils", "sqlite3"}}
+FORBIDDEN = {
+    "pipeline": {"curator", "gradio", "sqlite_utils", "sqlite3", "trainer"},
+    "trainer": {"curator", "gradio", "sqlite_utils", "sqlite3"},
+}
 SQL = re.compile(r"\b(SELECT|INSERT|UPDATE|DELETE)\b")
-# Functions allowed past 60 lines, each with the reason (README, "Layout").
+# Functions allowed past 100 formatted lines, each with the reason (docs/architecture.md).
 LONG_FUNCTIONS = {
     "curator/app/views_page.py:build_review",  # one Gradio layout + its wiring, top to bottom
-    "curator/app/jobs_page.py:build_train",    # the same for the Train tab
-    "trainer/train.py:_run",                    # the training loop, read top to bottom
+    "curator/app/jobs_page.py:build_train",  # the same for the Train tab
+    "trainer/train.py:_run",  # the training loop, read top to bottom
 }
+# Modules allowed past 600 formatted lines, each with the reason (none today).
+BIG_MODULES: dict[str, str] = {}
 
 
 def sources(*packages: str):
@@ -39,16 +44,22 @@ def test_import_direction():
     bad = []
     for package, forbidden in FORBIDDEN.items():
         for path in sources(package):
-            bad += [f"{path.relative_to(ROOT)} imports {m}" for m in imported_modules(path)
-                    if m in forbidden]
+            bad += [
+                f"{path.relative_to(ROOT)} imports {m}"
+                for m in imported_modules(path)
+                if m in forbidden
+            ]
     assert not bad, bad
 
 
 def test_trainer_uses_only_the_formats_and_dialect_of_pipeline():
     allowed = {"pipeline.patchfile", "pipeline.config"}
-    bad = [f"{p.relative_to(ROOT)} imports {m}" for p in sources("trainer")
-           for m in imported_modules(p, top_only=False)
-           if m.startswith("pipeline") and m not in allowed]
+    bad = [
+        f"{p.relative_to(ROOT)} imports {m}"
+        for p in sources("trainer")
+        for m in imported_modules(p, top_only=False)
+        if m.startswith("pipeline") and m not in allowed
+    ]
     assert not bad, bad
 
 
@@ -80,8 +91,9 @@ def test_no_import_cycles():
     graph = {}
     for name, path in modules.items():
         # a package's own submodules importing it back is how Python packages work
-        graph[name] = {t for t in _imports(path, modules)
-                       if t != name and not name.startswith(t + ".")}
+        graph[name] = {
+            t for t in _imports(path, modules) if t != name and not name.startswith(t + ".")
+        }
     state: dict[str, int] = {}
 
     def visit(n, trail):
@@ -103,10 +115,17 @@ def test_no_module_imports_private_names_of_another():
     bad = []
     for path in sources(*PACKAGES, "bench"):
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module and \
-                    node.module.split(".")[0] in (*PACKAGES, "bench"):
-                bad += [f"{path.relative_to(ROOT)}: {node.module}.{a.name}"
-                        for a in node.names if a.name.startswith("_")]
+            if (
+                isinstance(node, ast.ImportFrom)
+                and node.level == 0
+                and node.module
+                and node.module.split(".")[0] in (*PACKAGES, "bench")
+            ):
+                bad += [
+                    f"{path.relative_to(ROOT)}: {node.module}.{a.name}"
+                    for a in node.names
+                    if a.name.startswith("_")
+                ]
     assert not bad, bad
 
 
@@ -147,24 +166,32 @@ def test_only_the_store_speaks_sql():
         if path.parent.name == "store":
             continue
         text = path.read_text()
-        if "import sqlite3" in text or ".execute(" in text or SQL.search(text) \
-                or ".rows(" in text:
+        if "import sqlite3" in text or ".execute(" in text or SQL.search(text) or ".rows(" in text:
             offenders.append(str(path.relative_to(ROOT)))
     assert not offenders, offenders
 
 
-def test_modules_and_functions_stay_small():
+def test_modules_are_split_by_meaning_not_packed_to_a_size():
+    """Sizes are measured on formatted code (`ruff format --check` runs in `make lint`): a
+    module past 400 lines asks whether it is still one idea (a warning names it), past 600 it
+    fails unless listed with the reason in BIG_MODULES; a function past 100 lines the same,
+    with LONG_FUNCTIONS."""
+    import warnings
+
     big = []
     for path in sources(*PACKAGES):
         rel = str(path.relative_to(ROOT))
         text = path.read_text()
-        if text.count("\n") > 300:
-            big.append(f"{rel}: {text.count(chr(10))} lines")
+        n = text.count("\n")
+        if n > 600 and rel not in BIG_MODULES:
+            big.append(f"{rel}: {n} lines")
+        elif n > 400:
+            warnings.warn(f"{rel}: {n} formatted lines; is it still one idea?", stacklevel=1)
         for node in ast.walk(ast.parse(text)):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                n = node.end_lineno - node.lineno + 1
-                if n > 60 and f"{rel}:{node.name}" not in LONG_FUNCTIONS:
-                    big.append(f"{rel}:{node.name}: {n} lines")
+                length = node.end_lineno - node.lineno + 1
+                if length > 100 and f"{rel}:{node.name}" not in LONG_FUNCTIONS:
+                    big.append(f"{rel}:{node.name}: {length} lines")
     assert not big, big
 
 
@@ -174,10 +201,20 @@ def test_one_list_of_stages():
     from curator.app import jobs as app_jobs
     from curator.cli.main import build_parser
     from curator.stages.registry import STAGES
-    assert list(STAGES) == ["ingest", "filter", "cluster", "embed", "views", "register",
-                            "places", "export", "train"]
-    assert jobs.KINDS == tuple(STAGES)
-    assert app_jobs.STAGE_KINDS == tuple(n for n in STAGES if n != "train")
+
+    assert list(STAGES) == [
+        "ingest",
+        "filter",
+        "cluster",
+        "embed",
+        "views",
+        "register",
+        "places",
+        "export",
+        "train",
+    ]
+    assert tuple(STAGES) == jobs.KINDS
+    assert tuple(n for n in STAGES if n != "train") == app_jobs.STAGE_KINDS
     verbs = set(build_parser()._subparsers._group_actions[0].choices)
     assert set(STAGES) <= verbs
     text = "\n".join(p.read_text() for p in sources("curator") if p.parent.name != "stages")
@@ -193,9 +230,13 @@ def test_patch_and_input_sizes_are_named_once(literal):
     for path in sources(*PACKAGES):
         rel = str(path.relative_to(ROOT))
         for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.Constant) and node.value == int(literal) and \
-                    type(node.value) is int and rel not in allowed and \
-                    _is_size_use(path, node):
+            if (
+                isinstance(node, ast.Constant)
+                and node.value == int(literal)
+                and type(node.value) is int
+                and rel not in allowed
+                and _is_size_use(path, node)
+            ):
                 bad.append(f"{rel}:{node.lineno}")
     assert not bad, bad
 

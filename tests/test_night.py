@@ -2,6 +2,7 @@
 registers within 1.5 px of the truth (the registration target's p95) through its view's dusk
 frames; another camera's night frame, or a night frame of another
 viewpoint of a switching camera, is refused."""
+
 import cv2
 import numpy as np
 import pytest
@@ -28,12 +29,12 @@ def camera(seed: int, kind: str = "static"):
     rng = np.random.default_rng(seed)
     margin = (int(W * 0.15), int(H * 0.15))
     scene = build_scene(rng, H + 2 * margin[1], W + 2 * margin[0], horizon_frac=0.55)
-    views = [ViewRenderer(scene, m, (W, H), rng) for m in view_matrices(rng, kind, W, H,
-                                                                           margin)]
+    views = [ViewRenderer(scene, m, (W, H), rng) for m in view_matrices(rng, kind, W, H, margin)]
     style = CameraStyle(noise_sigma=2.0)
 
     def frame(view: int, cond: Conditions) -> np.ndarray:
         return cv2.cvtColor(views[view].render(cond, style, rng), cv2.COLOR_BGR2GRAY)
+
     return views, frame
 
 
@@ -42,8 +43,10 @@ def test_a_night_frame_registers_through_the_views_dusk(seed):
     _, frame = camera(seed)
     night = frame(0, NIGHT)  # no daylight at all: street lamps and windows
     # the view's registered members (a static camera: H = I), from noon to late dusk
-    bridges = [Bridge(structure_image(frame(0, Conditions(h, 6, "clear"))), np.eye(3), str(h))
-               for h in (12.0, 15.0, 17.0, 17.8, 18.4)]
+    bridges = [
+        Bridge(structure_image(frame(0, Conditions(h, 6, "clear"))), np.eye(3), str(h))
+        for h in (12.0, 15.0, 17.0, 17.8, 18.4)
+    ]
     shaken, H_true = jitter_frame(night, np.random.default_rng(3))
     r, used = register_by_bridges(shaken, np.eye(3), bridges, (W, H))
     assert r.ok, r.reason

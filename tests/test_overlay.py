@@ -1,4 +1,5 @@
 """Burnt-in overlays: found per camera, masked out of matching, ECC and the view mask."""
+
 import cv2
 import numpy as np
 
@@ -41,12 +42,16 @@ def test_overlays_are_masked_out_of_the_view_mask_and_features(real_kinds):
 def test_no_decision_from_frames_under_one_light():
     rng = np.random.default_rng(0)
     scene = rng.integers(0, 255, (120, 160)).astype(np.uint8)
-    frames = [np.clip(scene.astype(int) + rng.integers(-1, 2, scene.shape), 0, 255)
-              .astype(np.uint8) for _ in range(8)]
+    frames = [
+        np.clip(scene.astype(int) + rng.integers(-1, 2, scene.shape), 0, 255).astype(np.uint8)
+        for _ in range(8)
+    ]
     mask, boxes, note = overlay_mask(frames)
     assert mask is None and boxes == [] and "too alike" in note
-    lit = [np.clip(f.astype(int) * g, 0, 255).astype(np.uint8)
-           for f, g in zip(frames, np.linspace(0.3, 1.2, 8))]
+    lit = [
+        np.clip(f.astype(int) * g, 0, 255).astype(np.uint8)
+        for f, g in zip(frames, np.linspace(0.3, 1.2, 8))
+    ]
     for f in lit:
         f[5:20, 10:70] = 0
         f[8:16, 14:66:4] = 230  # constant text on a bar

@@ -1,5 +1,6 @@
 """One place on two cameras: duplicate streams and neighbouring cameras are linked, shown
 on both views, and never split between train and test."""
+
 import json
 import os
 
@@ -20,8 +21,9 @@ def test_duplicate_streams_and_neighbours_are_linked_and_nothing_else(real_kinds
     rep = places_report(store, truth)
     assert rep["true_pairs"] == 3 and rep["missed"] == [] and rep["false"] == []
     (dup,) = [c for c, t in truth["cameras"].items() if t["kind"] == "duplicate"]
-    assert rep["duplicates_flagged"] == ["-".join(sorted((dup, truth["cameras"][dup]
-                                                           ["duplicate_of"])))]
+    assert rep["duplicates_flagged"] == [
+        "-".join(sorted((dup, truth["cameras"][dup]["duplicate_of"])))
+    ]
     same = [r for r in store.places() if r["kind"] == "same place"]
     assert same and all(r["inliers"] >= 60 and r["image_a"] and r["image_b"] for r in same)
     assert "3 of 3 true camera pairs linked" in format_places_report(rep)

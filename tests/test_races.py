@@ -1,6 +1,7 @@
 """Stages racing with reviewers: a `views` or `register` run reads the reviewed views when it
 starts, and a decision may land while it computes. Whatever the interleaving, every view's
 state stays the replay of its decision log, and the stage finishes."""
+
 import threading
 import time
 
@@ -90,8 +91,7 @@ def test_a_views_run_keeps_cameras_decided_on_while_it_ran(store):
         return True
 
     fired = decide_during_first_save(store, "save_views", review)
-    changed = ViewsConfig(viewpoints=ViewpointConfig(min_inliers=ViewpointConfig().min_inliers
-                                                     + 1))
+    changed = ViewsConfig(viewpoints=ViewpointConfig(min_inliers=ViewpointConfig().min_inliers + 1))
     with ProcessExecutor(2) as ex:  # used to fail: FOREIGN KEY constraint failed
         run_stage(store, "views", changed, executor=ex)
     assert fired
@@ -111,8 +111,13 @@ def test_decisions_in_a_loop_beside_a_register_run(store):
         k = 0
         while not stop.is_set() and k < 5000:
             try:
-                decide(other, usable[k % len(usable)], ("accept", "reject")[k % 2],
-                       "sky" if k % 2 else None, client="loop")
+                decide(
+                    other,
+                    usable[k % len(usable)],
+                    ("accept", "reject")[k % 2],
+                    "sky" if k % 2 else None,
+                    client="loop",
+                )
             except Exception as exc:  # noqa: BLE001 - the test reports any failure
                 errors.append(exc)
             k += 1

@@ -1,6 +1,7 @@
 """The real-photograph check: pairs built from scikit-image's bundled photographs
 (`pipeline.real_pairs`, `amos-curator real-pairs`), correspondences that are right, targets
 that are hard, and the scores per pair (`python -m trainer evaluate --real FILE`)."""
+
 import numpy as np
 import pytest
 
@@ -65,13 +66,13 @@ def test_relight_and_jitter_are_seeded_and_bounded():
 
 def test_the_pairs_file_is_scored_pair_by_pair(pairs, tmp_path, monkeypatch):
     import pipeline.real_pairs as rp
+
     few = [type(p)(p.name, p.sets[:150], p.points[:150]) for p in pairs[:3] + pairs[-1:]]
     monkeypatch.setattr(rp, "real_pairs", lambda seed=0: few)
     path = str(tmp_path / "real.pt")
     write_real_pairs(path)
     d = load_patches(path)
-    assert d["view_names"] == [p.name for p in few] and d["patch_sets"].shape[1:] == (
-        2, 1, 96, 96)
+    assert d["view_names"] == [p.name for p in few] and d["patch_sets"].shape[1:] == (2, 1, 96, 96)
     res, counts = real_check({"SIFT": sift_describe, "pixels": pixels_describe}, path)
     assert counts == {p.name: 150 for p in few}
     for r in res.values():
@@ -87,7 +88,14 @@ def test_the_pairs_file_is_scored_pair_by_pair(pairs, tmp_path, monkeypatch):
 def three_image_file(tmp_path):
     """An AMOS file with three images per set: not a pairs file."""
     from pipeline.patchfile import save_patches
+
     path = str(tmp_path / "three.pt")
-    save_patches(path, np.zeros((4, 3, 1, 96, 96), np.uint8), np.zeros((4, 2, 3), np.float32),
-                 np.zeros(4, np.int64), ["v"], np.ones((4, 3), bool))
+    save_patches(
+        path,
+        np.zeros((4, 3, 1, 96, 96), np.uint8),
+        np.zeros((4, 2, 3), np.float32),
+        np.zeros(4, np.int64),
+        ["v"],
+        np.ones((4, 3), bool),
+    )
     return path

@@ -1,4 +1,5 @@
 """Two-view registration: SAD, features, ECC acceptance tests on wrong and unrelated pairs."""
+
 import cv2
 import numpy as np
 import pytest
@@ -21,15 +22,16 @@ def scene(seed=0, shape=(480, 640)):
     img = np.zeros(shape, np.float32)
     for cell in (4, 16, 64):
         g = rng.random((shape[0] // cell + 2, shape[1] // cell + 2)).astype(np.float32)
-        img += cv2.resize(g, shape[::-1], interpolation=cv2.INTER_CUBIC) * cell ** 0.5
+        img += cv2.resize(g, shape[::-1], interpolation=cv2.INTER_CUBIC) * cell**0.5
     img = (img - img.min()) / (img.max() - img.min()) * 220 + 15
     return img.astype(np.uint8)
 
 
 def shifted(img, H):
     """The image seen through H (reference -> image)."""
-    return cv2.warpPerspective(img, H, img.shape[::-1], flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_REFLECT)
+    return cv2.warpPerspective(
+        img, H, img.shape[::-1], flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT
+    )
 
 
 H_TRUE = np.array([[1.002, 0.001, 3.2], [-0.001, 0.999, -2.1], [1e-6, 0, 1]])
@@ -122,8 +124,7 @@ def test_reduction_by_appearance_keeps_a_rare_condition():
     rng = np.random.default_rng(0)
     day, night = rng.normal(size=16), rng.normal(size=16)
     rare = {5, 12, 33, 58}
-    desc = np.array([(night if i in rare else day) + 0.05 * rng.normal(size=16)
-                     for i in range(60)])
+    desc = np.array([(night if i in rare else day) + 0.05 * rng.normal(size=16) for i in range(60)])
     v = ViewCluster(0, {i: None for i in range(60)})
     kept = reduce_view(v, 24, "00000001", 0, desc)
     assert len(kept) == 24 and 0 in kept and rare <= set(kept)
@@ -156,8 +157,7 @@ def test_reduction_by_illumination_level_keeps_dusk_the_descriptor_does_not_see(
     rng = np.random.default_rng(1)
     day, night = rng.normal(size=16), rng.normal(size=16)
     dusk, dark = set(range(3, 60, 10)), {7, 29, 41, 55}
-    desc = np.array([(night if i in dark else day) + 0.05 * rng.normal(size=16)
-                     for i in range(60)])
+    desc = np.array([(night if i in dark else day) + 0.05 * rng.normal(size=16) for i in range(60)])
     grey = np.array([20.0 if i in dark else 60.0 if i in dusk else 120.0 for i in range(60)])
     grey += rng.uniform(-5, 5, 60)
     v = ViewCluster(0, {i: None for i in range(60)})
@@ -173,6 +173,7 @@ def test_the_reference_becomes_the_frame_with_the_most_typical_edges():
     never chosen however typical it looks."""
     from pipeline.register import PairMatch
     from pipeline.viewpoints import ViewpointConfig, reanchor, structure_medoid
+
     base = scene(3)
     shifts = [(0, 0), (2.0, -1.0), (-1.5, 2.5), (3.0, 1.0), (-2.0, -2.0), (1.0, 3.0)]
     Hs = [np.array([[1, 0, dx], [0, 1, dy], [0, 0, 1]], float) for dx, dy in shifts]

@@ -1,4 +1,5 @@
 """`report` without truth: what a real archive's store holds, as text, JSON and HTML."""
+
 import json
 
 from curator.decisions import decide
@@ -12,8 +13,17 @@ def test_report_without_truth_summarises_the_store(exported, tmp_path):
     decide(store, view.id, "reject", "misregistered", client="ann")
     r = run_cli("report", "--db", store.path, "--html", tmp_path / "r.html")
     assert r.returncode == 0, r.stderr
-    for line in ("files:", "cameras:", "rejected by reason:", "views:", "registration:",
-                 "ECC correlation (intensity):", "review:", "export ", "html report:"):
+    for line in (
+        "files:",
+        "cameras:",
+        "rejected by reason:",
+        "views:",
+        "registration:",
+        "ECC correlation (intensity):",
+        "review:",
+        "export ",
+        "html report:",
+    ):
         assert line in r.stdout, line
     s = json.loads(run_cli("report", "--db", store.path, "--json").stdout)["summary"]
     counts = Store(store.path).counts()

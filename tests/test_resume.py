@@ -1,5 +1,6 @@
 """A stage killed with SIGKILL at a random moment and run again gives the same store as an
 uninterrupted run: no duplicates, nothing lost."""
+
 import random
 import signal
 import sqlite3
@@ -17,10 +18,14 @@ SESSION_ONLY = ("stage_runs",)  # when and how long: differs between any two run
 STAGES = {
     "ingest": ((), "SELECT COUNT(DISTINCT camera_id) FROM images"),
     "filter": (("ingest",), "SELECT COUNT(*) FROM camera_verdicts"),
-    "views": (("ingest", "filter", "cluster"),
-              "SELECT COUNT(*) FROM stage_state WHERE stage = 'views'"),
-    "register": (("ingest", "filter", "cluster", "views"),
-                 "SELECT COUNT(*) FROM stage_state WHERE stage = 'register'"),
+    "views": (
+        ("ingest", "filter", "cluster"),
+        "SELECT COUNT(*) FROM stage_state WHERE stage = 'views'",
+    ),
+    "register": (
+        ("ingest", "filter", "cluster", "views"),
+        "SELECT COUNT(*) FROM stage_state WHERE stage = 'register'",
+    ),
 }
 
 
@@ -40,8 +45,12 @@ def stage_args(stage, archive):
 
 def kill_midway(args, db, sql, rng):
     """Start the CLI, SIGKILL it soon after its first commit; the progress it had made."""
-    p = subprocess.Popen([sys.executable, "-m", "curator", *args], cwd=REPO,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "curator", *args],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 120
     while p.poll() is None and progress(db, sql) == 0 and time.time() < deadline:
         time.sleep(0.002)
@@ -70,8 +79,9 @@ def test_sigkill_then_rerun_equals_clean_run(stage, small_archive, pipeline_runs
         killed = str(tmp_path / f"killed{attempt}.db")
         if before:
             copy_db(base, killed)
-        was_killed, done = kill_midway([*stage_args(stage, archive), "--db", killed,
-                                        "--workers", "1"], killed, sql, rng)
+        was_killed, done = kill_midway(
+            [*stage_args(stage, archive), "--db", killed, "--workers", "1"], killed, sql, rng
+        )
         if was_killed and 0 < done < total:
             break
     else:

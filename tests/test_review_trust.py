@@ -1,6 +1,7 @@
 """Review a person can trust, in a real browser: keys act only on the Review screen and only
 on the view that is painted, decisions are bound to the version a reviewer saw, undo is
 mine, reviewers are named, and the address bar holds the view (reload, Back, Forward)."""
+
 import re
 
 import pytest
@@ -15,6 +16,7 @@ from tests.test_app import free_port, launch_browser, require_browser
 def live(views_copy):
     require_browser()
     from curator.app import serve
+
     sv = open_services(views_copy)
     demo, url = serve(sv, port=free_port(), block=False)
     yield sv, url
@@ -24,6 +26,7 @@ def live(views_copy):
 def _open(page, url, view):
     page.goto(f"{url}?view={view}")
     from playwright.sync_api import expect
+
     expect(page.locator("#view-header")).to_contain_text(f"View {view} ", timeout=30_000)
     expect(page.locator("#amos-keys")).to_contain_text("keys on")
     page.locator("#view-header").click()  # focus the page, not a field
@@ -31,6 +34,7 @@ def _open(page, url, view):
 
 def test_t_on_the_train_tab_starts_nothing(live):
     from playwright.sync_api import sync_playwright
+
     sv, url = live
     with sync_playwright() as p:
         page = launch_browser(p).new_page(viewport={"width": 1440, "height": 900})
@@ -46,6 +50,7 @@ def test_t_on_the_train_tab_starts_nothing(live):
 
 def test_keys_pressed_while_a_view_loads_decide_only_the_view_on_screen(live):
     from playwright.sync_api import expect, sync_playwright
+
     sv, url = live
     first = review.neighbour(sv, None, 1, "to review")
     following = review.neighbour(sv, first, 1, "to review")
@@ -63,6 +68,7 @@ def test_keys_pressed_while_a_view_loads_decide_only_the_view_on_screen(live):
 
 def test_a_stale_tab_is_refused_and_undo_never_undoes_another_reviewer(live):
     from playwright.sync_api import expect, sync_playwright
+
     sv, url = live
     vid = review.neighbour(sv, None, 1, "to review")
     with sync_playwright() as p:
@@ -90,6 +96,7 @@ def test_a_stale_tab_is_refused_and_undo_never_undoes_another_reviewer(live):
 
 def test_the_address_bar_holds_the_view_for_reload_back_and_forward(live):
     from playwright.sync_api import expect, sync_playwright
+
     sv, url = live
     first = review.neighbour(sv, None, 1, "all")
     second = review.neighbour(sv, first, 1, "to review")
@@ -112,6 +119,7 @@ def test_the_address_bar_holds_the_view_for_reload_back_and_forward(live):
 
 def test_triage_grid_selects_a_range_and_decides_it_in_bulk(live):
     from playwright.sync_api import expect, sync_playwright
+
     sv, url = live
     ids = [r["id"] for r in sv.store.view_page("to review", limit=3)]
     with sync_playwright() as p:
@@ -137,6 +145,7 @@ def test_triage_grid_selects_a_range_and_decides_it_in_bulk(live):
 
 def test_at_1440_and_1280_the_image_and_decisions_are_in_the_first_screen(live):
     from playwright.sync_api import expect, sync_playwright
+
     sv, url = live
     vid = review.neighbour(sv, None, 1, "to review")
     with sync_playwright() as p:
@@ -144,12 +153,15 @@ def test_at_1440_and_1280_the_image_and_decisions_are_in_the_first_screen(live):
         for w, h in ((1440, 900), (1280, 720)):
             page = browser.new_page(viewport={"width": w, "height": h})
             page.goto(f"{url}?view={vid}")
-            expect(page.locator("#view-header")).to_contain_text(f"View {vid} ",
-                                                                 timeout=30_000)
+            expect(page.locator("#view-header")).to_contain_text(f"View {vid} ", timeout=30_000)
             for sel in ("#slider", "#btn-accept", "#btn-reject", "#view-header"):
                 box = page.locator(sel).bounding_box()
-                assert box and box["y"] >= 0 and box["y"] + min(box["height"], 60) <= h, \
-                    (w, h, sel, box)
+                assert box and box["y"] >= 0 and box["y"] + min(box["height"], 60) <= h, (
+                    w,
+                    h,
+                    sel,
+                    box,
+                )
             slider = page.locator("#slider").bounding_box()
             page.locator("#overlay input[value=difference]").click()
             expect(page.locator("#single")).to_be_visible()
@@ -161,10 +173,14 @@ def test_the_embedding_map_opens_an_image_in_its_view(live):
     from playwright.sync_api import expect, sync_playwright
 
     from curator.stages.registry import run_stage
+
     sv, url = live
     assert run_stage(sv.store, "embed").n_computed > 0
-    cam = next(c["id"] for c in sv.store.cameras("kept")
-               if any(p["view_id"] for p in sv.store.embedding(c["id"])))
+    cam = next(
+        c["id"]
+        for c in sv.store.cameras("kept")
+        if any(p["view_id"] for p in sv.store.embedding(c["id"]))
+    )
     point = next(p for p in sv.store.embedding(cam) if p["view_id"])
     assert len(sv.store.embedding(cam)) == len(sv.store.descriptors(cam))  # every image
     with sync_playwright() as p:
@@ -179,7 +195,8 @@ def test_the_embedding_map_opens_an_image_in_its_view(live):
         expect(page.locator("#camera-map .amos-legend")).to_contain_text("cluster")
         # points overlap where images look alike: click this one whatever lies on top
         page.locator(f'#camera-map .amos-pt[data-image="{point["image_id"]}"]').dispatch_event(
-            "click")
+            "click"
+        )
         expect(page.locator("#view-header")).to_contain_text(f"View {point['view_id']} ")
         expect(page.locator("#figures")).to_contain_text(f"{point['image_id']} (")
 
@@ -188,6 +205,7 @@ def test_a_dropped_view_offers_restore_and_the_strip_picks_an_image(live):
     from playwright.sync_api import expect, sync_playwright
 
     from curator.decisions import restorable
+
     sv, url = live
     register_strictly(sv.store)  # views dropped for a failed member
     dropped = next(v.id for v in sv.store.views(status="dropped") if restorable(sv.store, v))
@@ -206,5 +224,6 @@ def test_a_dropped_view_offers_restore_and_the_strip_picks_an_image(live):
         cell_w = box["width"] / min(10, len(sv.store.view_members(dropped)))
         page.mouse.click(box["x"] + 2.5 * cell_w, box["y"] + 10)
         expect(page.locator("#view-url [data-q]")).to_have_attribute(
-            "data-q", re.compile(rf"view={dropped}&image=2&"))
+            "data-q", re.compile(rf"view={dropped}&image=2&")
+        )
     assert sv.store.view(dropped).usable

@@ -2,6 +2,7 @@
 inputs that widen what is served or delete what must survive, DNS rebinding and cross-site
 calls, password guessing, a frozen worker finishing a job another worker took over, and
 settings that are not what they claim to be."""
+
 import http.client
 import json
 import os
@@ -35,6 +36,7 @@ def store(views_store, tmp_path):
 
 # -- 1. an ingest job widens nothing -------------------------------------------------------
 
+
 def test_an_ingest_job_outside_the_data_folders_is_refused(store):
     with pytest.raises(ConfigError, match="archive /etc is outside the allowed data folders"):
         submit(store, "ingest", archive="/etc")
@@ -46,20 +48,32 @@ def test_an_ingest_job_outside_the_data_folders_is_refused(store):
 
 def test_rows_a_job_wrote_never_widen_what_is_served(store):
     store.add_cameras([("etc", "/etc/ssl")])  # as a (pre-fix) malicious ingest would leave
-    sv = open_services(store.path)            # ... and a restarted server
+    sv = open_services(store.path)  # ... and a restarted server
     assert not is_allowed(sv, "/etc/shadow") and not is_allowed(sv, "/etc/ssl/x")
     assert all(not a.startswith("/etc") for a in sv.allowed)
 
 
 # -- 2. an export job deletes nothing it must not --------------------------------------------
 
-@pytest.mark.parametrize("target", ["{store}", "{store}/..", "/etc/amos", "../../x",
-                                    "{cache}/export", "{archive}", "{archive}/new"])
+
+@pytest.mark.parametrize(
+    "target",
+    [
+        "{store}",
+        "{store}/..",
+        "/etc/amos",
+        "../../x",
+        "{cache}/export",
+        "{archive}",
+        "{archive}/new",
+    ],
+)
 def test_export_targets_that_could_destroy_data_are_refused(store, target):
     folder = os.path.dirname(store.path)
     archive = os.path.dirname(store.cameras()[0]["root"])
-    out = target.format(store=folder, cache=os.path.splitext(store.path)[0] + ".cache",
-                        archive=archive)
+    out = target.format(
+        store=folder, cache=os.path.splitext(store.path)[0] + ".cache", archive=archive
+    )
     before = sorted(os.listdir(folder))
     with pytest.raises(ConfigError, match="refused|must lie inside|outside"):
         submit(store, "export", out=out, overwrite=True)
@@ -88,11 +102,14 @@ def test_overwrite_replaces_only_an_export(store, tmp_path):
 
 # -- 3. DNS rebinding, cross-site calls, password guessing -----------------------------------
 
+
 @pytest.fixture
 def live(store):
     from curator.app import serve
-    demo, url = serve(open_services(store.path), port=free_port(), block=False,
-                      auth=("ana", "s3cret"))
+
+    demo, url = serve(
+        open_services(store.path), port=free_port(), block=False, auth=("ana", "s3cret")
+    )
     yield urllib.parse.urlsplit(url)
     demo.close()
 
@@ -114,23 +131,29 @@ def test_foreign_hosts_and_origins_are_refused(live):
     assert _request(live, "GET", "/gradio_api/info", {"Host": f"evil.example:{live.port}"}) == 403
     form = "username=ana&password=s3cret"
     headers = {"Host": own, "Content-Type": "application/x-www-form-urlencoded"}
-    assert _request(live, "POST", "/login", {**headers, "Origin": "http://evil.example"},
-                    form) == 403
+    assert (
+        _request(live, "POST", "/login", {**headers, "Origin": "http://evil.example"}, form) == 403
+    )
     assert _request(live, "POST", "/login", {**headers, "Origin": "null"}, form) == 403
     assert _request(live, "POST", "/login", {**headers, "Origin": f"http://{own}"}, form) == 200
 
 
 def test_logins_are_rate_limited_per_client(live):
-    headers = {"Host": f"127.0.0.1:{live.port}",
-               "Content-Type": "application/x-www-form-urlencoded"}
-    codes = [_request(live, "POST", "/login", headers, f"username=ana&password=guess{i}")
-             for i in range(8)]
+    headers = {
+        "Host": f"127.0.0.1:{live.port}",
+        "Content-Type": "application/x-www-form-urlencoded",
+    }
+    codes = [
+        _request(live, "POST", "/login", headers, f"username=ana&password=guess{i}")
+        for i in range(8)
+    ]
     assert codes[:5] == [400] * 5 and set(codes[5:]) == {429}
     # even the right password waits out the window: guessing gains nothing
     assert _request(live, "POST", "/login", headers, "username=ana&password=s3cret") == 429
 
 
 # -- 4. a frozen worker is fenced ------------------------------------------------------------
+
 
 def _stop_outside_a_transaction(proc, db):
     """SIGSTOP `proc` at a moment it holds no write lock (else the test would only measure
@@ -156,9 +179,13 @@ def test_a_frozen_worker_cannot_finish_a_job_taken_over(views_store, tmp_path):
     redo = {"ecc": {"iterations": 29}}  # new settings: every view is registered again
     run_stage(Store(clean), "register", from_dict(RegisterConfig, redo))  # uninterrupted
     jid = submit(store, "register", redo, on_orphan="requeue")
-    a = subprocess.Popen([sys.executable, "-m", "curator", "worker", "--db", db, "--once",
-                          "--stale", "1000"], cwd=REPO, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+    a = subprocess.Popen(
+        [sys.executable, "-m", "curator", "worker", "--db", db, "--once", "--stale", "1000"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         t0 = time.time()
         while not store.job(jid)["progress"]:  # A has registered a view or more
@@ -176,8 +203,9 @@ def test_a_frozen_worker_cannot_finish_a_job_taken_over(views_store, tmp_path):
     assert a.returncode == 0, out
     assert "taken over" in out
     runs = query(store, "SELECT * FROM stage_runs WHERE stage = 'register'")
-    assert len(runs) == len(query(Store(clean), "SELECT * FROM stage_runs WHERE stage = "
-                                                "'register'"))  # A added no row of its own
+    assert len(runs) == len(
+        query(Store(clean), "SELECT * FROM stage_runs WHERE stage = 'register'")
+    )  # A added no row of its own
     job = store.job(jid)
     assert job["state"] == "done" and job["worker"].endswith(f":{os.getpid()}")  # B's
     assert_same_stores(db, clean, tables=("views", "view_images", "stage_state"))
@@ -185,15 +213,19 @@ def test_a_frozen_worker_cannot_finish_a_job_taken_over(views_store, tmp_path):
 
 # -- 5. settings are what they claim to be ---------------------------------------------------
 
-@pytest.mark.parametrize("config, inputs, message", [
-    ({"thresholds": {"min_lap_var": float("nan")}}, {}, "min_lap_var must be a finite"),
-    ({"thresholds": {"min_lap_var": "150"}}, {}, "min_lap_var must be a number"),
-    ({"thresholds": "abc"}, {}, "thresholds must be a section"),
-    ({}, {"workers": -5}, "workers must be a whole number from 1"),
-    ({}, {"workers": 10**9}, "workers must be a whole number from 1"),
-    ({}, {"workers": "2"}, "workers must be a whole number"),
-    ({}, {"archive": "/tmp"}, "filter takes no input.*archive"),
-])
+
+@pytest.mark.parametrize(
+    "config, inputs, message",
+    [
+        ({"thresholds": {"min_lap_var": float("nan")}}, {}, "min_lap_var must be a finite"),
+        ({"thresholds": {"min_lap_var": "150"}}, {}, "min_lap_var must be a number"),
+        ({"thresholds": "abc"}, {}, "thresholds must be a section"),
+        ({}, {"workers": -5}, "workers must be a whole number from 1"),
+        ({}, {"workers": 10**9}, "workers must be a whole number from 1"),
+        ({}, {"workers": "2"}, "workers must be a whole number"),
+        ({}, {"archive": "/tmp"}, "filter takes no input.*archive"),
+    ],
+)
 def test_job_settings_are_checked_at_submit(store, config, inputs, message):
     with pytest.raises(ConfigError, match=message):
         submit(store, "filter", config, **inputs)

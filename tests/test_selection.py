@@ -1,4 +1,5 @@
 """Camera selection end to end on a small seeded synthetic archive, against its truth."""
+
 import pytest
 
 import pipeline.filters
@@ -33,14 +34,23 @@ def test_rejected_cameras_are_rejected_for_their_true_reason(selected):
     store, truth, _ = selected
     cams = {c["id"]: c for c in store.cameras()}
     verdicts = {v["camera_id"]: v for v in query(store, "SELECT * FROM camera_verdicts")}
-    expected = {"sky": "sky", "blurry": "blur", "dark": "dark", "lowres": "size",
-                "traffic": "dynamic", "water": "dynamic", "frozen": "frozen",
-                "broken": "corrupt"}
+    expected = {
+        "sky": "sky",
+        "blurry": "blur",
+        "dark": "dark",
+        "lowres": "size",
+        "traffic": "dynamic",
+        "water": "dynamic",
+        "frozen": "frozen",
+        "broken": "corrupt",
+    }
     for cam, t in truth["cameras"].items():
         if t["kind"] in expected:
             assert cams[cam]["status"] == "rejected"
-            assert expected[t["kind"]] in verdicts[cam]["codes"].split(","), (t["kind"],
-                                                                            cams[cam]["reason"])
+            assert expected[t["kind"]] in verdicts[cam]["codes"].split(","), (
+                t["kind"],
+                cams[cam]["reason"],
+            )
 
 
 def test_every_broken_file_is_recorded(selected):
@@ -63,8 +73,7 @@ def test_rethreshold_uses_stored_statistics_only(selected, monkeypatch):
         raise AssertionError("rethreshold must not decode images")
 
     monkeypatch.setattr(pipeline.filters, "read_gray", no_decoding)
-    loose = override(FilterConfig(), ["thresholds.min_width=100",
-                                             "thresholds.min_height=100"])
+    loose = override(FilterConfig(), ["thresholds.min_width=100", "thresholds.min_height=100"])
     kept_loose = rethreshold(store, loose).summary["kept"]
     strict = override(FilterConfig(), ["thresholds.min_lap_var=100000"])
     assert rethreshold(store, strict).summary["kept"] == 0
@@ -82,6 +91,7 @@ def test_apply_in_the_cameras_tab_changes_only_what_was_moved(selected, tmp_path
 
     from curator.app import cameras
     from curator.app.services import open_services
+
     path = str(tmp_path / "s.db")
     selected[0].backup(path)
     store = Store(path)
@@ -89,9 +99,14 @@ def test_apply_in_the_cameras_tab_changes_only_what_was_moved(selected, tmp_path
     run_stage(store, "filter", cfg)
 
     def state():
-        return (query(store, "SELECT camera_id, kept, reason, config_json FROM camera_verdicts "
-                             "ORDER BY camera_id"),
-                query(store, "SELECT image_id, fails FROM image_verdicts ORDER BY image_id"))
+        return (
+            query(
+                store,
+                "SELECT camera_id, kept, reason, config_json FROM camera_verdicts "
+                "ORDER BY camera_id",
+            ),
+            query(store, "SELECT image_id, fails FROM image_verdicts ORDER BY image_id"),
+        )
 
     before = state()
     assert any(r["kept"] for r in before[0])
@@ -103,8 +118,10 @@ def test_apply_in_the_cameras_tab_changes_only_what_was_moved(selected, tmp_path
     cameras.apply_thresholds(sv, {**values, "max_sky_frac": 1.0})  # one slider moved
     cams, images = state()
     for old, new in zip(before[1], images):  # only the sky test's verdicts changed
-        assert set(old["fails"].split(",")) - {"sky", ""} == \
-            set(new["fails"].split(",")) - {"sky", ""}
+        assert set(old["fails"].split(",")) - {"sky", ""} == set(new["fails"].split(",")) - {
+            "sky",
+            "",
+        }
     old_cfg, new_cfg = json.loads(before[0][0]["config_json"]), json.loads(cams[0]["config_json"])
     assert new_cfg["thresholds"].pop("max_sky_frac") == 1.0
     old_cfg["thresholds"].pop("max_sky_frac")

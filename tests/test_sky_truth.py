@@ -1,4 +1,5 @@
 """The sky detector against the synthetic truth: per-image sky fractions and decisions."""
+
 from curator.report.sky import format_sky_report, sky_report
 from curator.stages.registry import run_stage
 from curator.store import Store
@@ -6,11 +7,20 @@ from pipeline.synth.archive import SynthConfig, generate_archive
 
 
 def test_sky_error_is_measured_per_image_and_per_kind(tmp_path):
-    truth = generate_archive(str(tmp_path / "a"), SynthConfig(
-        cameras=4, images_per_camera=20, seed=6, corrupt_rate=0,
-        kinds=("static", "plaza", "overhead", "snowfield")))
-    fracs = {t["kind"]: [im["sky_frac"] for im in t["images"].values()]
-             for t in truth["cameras"].values()}
+    truth = generate_archive(
+        str(tmp_path / "a"),
+        SynthConfig(
+            cameras=4,
+            images_per_camera=20,
+            seed=6,
+            corrupt_rate=0,
+            kinds=("static", "plaza", "overhead", "snowfield"),
+        ),
+    )
+    fracs = {
+        t["kind"]: [im["sky_frac"] for im in t["images"].values()]
+        for t in truth["cameras"].values()
+    }
     assert all(0 < f < 0.5 for k, v in fracs.items() if k != "overhead" for f in v)
     assert fracs["overhead"] == [0.0] * 20  # looking down: no sky at all
     store = Store(str(tmp_path / "s.db"))

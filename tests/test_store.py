@@ -1,4 +1,5 @@
 """The store: schema versioning, WAL, foreign keys, and two writers at once."""
+
 import multiprocessing as mp
 import sqlite3
 import threading
@@ -18,9 +19,8 @@ def test_new_store_is_migrated_with_wal_and_foreign_keys(tmp_path):
     assert s.schema_version() == len(MIGRATIONS)
     assert s.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     assert s.db.execute("PRAGMA foreign_keys").fetchone()[0] == 1
-    with pytest.raises(sqlite3.IntegrityError):
-        with s.write() as db:
-            db.execute("INSERT INTO images (camera_id, path) VALUES ('nope', 'a.jpg')")
+    with pytest.raises(sqlite3.IntegrityError), s.write() as db:
+        db.execute("INSERT INTO images (camera_id, path) VALUES ('nope', 'a.jpg')")
     Store(str(tmp_path / "s.db"))  # reopening does not re-run migrations
     assert s.schema_version() == len(MIGRATIONS)
 
@@ -28,10 +28,9 @@ def test_new_store_is_migrated_with_wal_and_foreign_keys(tmp_path):
 def test_failed_write_group_leaves_nothing(tmp_path):
     s = Store(str(tmp_path / "s.db"))
     s.add_cameras([("c1", "/x")])
-    with pytest.raises(RuntimeError):
-        with s.write() as db:
-            db.execute("INSERT INTO images (camera_id, path) VALUES ('c1', 'a.jpg')")
-            raise RuntimeError("killed halfway")
+    with pytest.raises(RuntimeError), s.write() as db:
+        db.execute("INSERT INTO images (camera_id, path) VALUES ('c1', 'a.jpg')")
+        raise RuntimeError("killed halfway")
     assert s.counts()["images"] == 0
 
 

@@ -1,6 +1,7 @@
 """The renderer's light is physical enough that corresponding patches change in more than a
 gain and an offset: the sun follows the solar geometry, relief casts shadows toward the
 side away from it, and the same static scene at two hours differs non-affinely."""
+
 import cv2
 import numpy as np
 import pytest
@@ -37,8 +38,7 @@ def test_the_row_across_the_street_shades_more_as_the_sun_sinks():
     rng = np.random.default_rng(2)
     m = (int(W * 0.15), int(H * 0.15))
     scene = build_scene(rng, H + 2 * m[1], W + 2 * m[0], horizon_frac=0.55)
-    view = ViewRenderer(scene, np.array([[1, 0, m[0]], [0, 1, m[1]], [0, 0, 1.0]]), (W, H),
-                        rng)
+    view = ViewRenderer(scene, np.array([[1, 0, m[0]], [0, 1, m[1]], [0, 0, 1.0]]), (W, H), rng)
     shaded = []
     for elevation in (60, 35, 15):  # the sun in front of the facades, ever lower
         e = np.deg2rad(elevation)
@@ -54,15 +54,18 @@ def test_two_hours_of_one_static_scene_differ_non_affinely():
     rng = np.random.default_rng(4)
     m = (int(W * 0.15), int(H * 0.15))
     scene = build_scene(rng, H + 2 * m[1], W + 2 * m[0], horizon_frac=0.55)
-    view = ViewRenderer(scene, np.array([[1, 0, m[0]], [0, 1, m[1]], [0, 0, 1.0]]), (W, H),
-                        rng)
+    view = ViewRenderer(scene, np.array([[1, 0, m[0]], [0, 1, m[1]], [0, 0, 1.0]]), (W, H), rng)
     style = CameraStyle(noise_sigma=0.0, facing_deg=20.0)
-    a, b = (cv2.cvtColor(view.render(Conditions(h, 6, "clear"), style, rng),
-                         cv2.COLOR_BGR2GRAY).astype(np.float32) for h in (8.5, 16.5))
+    a, b = (
+        cv2.cvtColor(view.render(Conditions(h, 6, "clear"), style, rng), cv2.COLOR_BGR2GRAY).astype(
+            np.float32
+        )
+        for h in (8.5, 16.5)
+    )
     nccs = []
     for y in range(0, view.horizon - 32, 16):  # 32 x 32 windows of the facades
         for x in range(0, W - 32, 16):
-            p, q = a[y:y + 32, x:x + 32].ravel(), b[y:y + 32, x:x + 32].ravel()
+            p, q = a[y : y + 32, x : x + 32].ravel(), b[y : y + 32, x : x + 32].ravel()
             if p.std() > 3 and q.std() > 3:
                 nccs.append(np.corrcoef(p, q)[0, 1])
     assert len(nccs) > 50 and np.median(nccs) < 0.9
@@ -78,13 +81,20 @@ def test_window_glass_mirrors_the_sky_so_panes_and_walls_change_apart(monkeypatc
     def pane_to_wall(weather):
         rng = np.random.default_rng(5)
         m = (int(W * 0.15), int(H * 0.15))
-        scene = build_scene(rng, H + 2 * m[1], W + 2 * m[0], horizon_frac=0.55,
-                            building_frac=1.6, trees=0, layout="white")
-        view = ViewRenderer(scene, np.array([[1, 0, m[0]], [0, 1, m[1]], [0, 0, 1.0]]),
-                            (W, H), rng)
+        scene = build_scene(
+            rng,
+            H + 2 * m[1],
+            W + 2 * m[0],
+            horizon_frac=0.55,
+            building_frac=1.6,
+            trees=0,
+            layout="white",
+        )
+        view = ViewRenderer(scene, np.array([[1, 0, m[0]], [0, 1, m[1]], [0, 0, 1.0]]), (W, H), rng)
         wall = (view.vert > 0) & ~view.window & (view.up > 0)
-        img = view.render(Conditions(12.0, 6, weather), CameraStyle(noise_sigma=0.0),
-                          np.random.default_rng(0))
+        img = view.render(
+            Conditions(12.0, 6, weather), CameraStyle(noise_sigma=0.0), np.random.default_rng(0)
+        )
         grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
         panes = grey[view.window]
         return np.median(panes) / np.median(grey[wall]), np.ptp(np.percentile(panes, [10, 90]))

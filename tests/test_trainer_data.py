@@ -1,5 +1,6 @@
 """Trainer inputs: config, datasets, samplers (reproducible, thesis semantics), batched
 augmentation, schedules and PCA. Tiny hand-made patch files, no pipeline run needed."""
+
 import json
 
 import numpy as np
@@ -17,8 +18,9 @@ from trainer.samplers import Mixture, make_sampler, split_batch
 from trainer.session import lr_at
 
 
-def amos_file(path, n_views=4, sets_per_view=12, n_imgs=5, short_view=None, seed=0,
-              collisions=False):
+def amos_file(
+    path, n_views=4, sets_per_view=12, n_imgs=5, short_view=None, seed=0, collisions=False
+):
     """A small AMOS Patches file: textured sets, per-image brightness/contrast changes."""
     rng = np.random.default_rng(seed)
     n = n_views * sets_per_view
@@ -28,15 +30,21 @@ def amos_file(path, n_views=4, sets_per_view=12, n_imgs=5, short_view=None, seed
     cams = np.repeat(np.arange(n_views), sets_per_view)
     mask = np.ones((n, n_imgs), bool)
     if short_view is not None:
-        mask[cams == short_view, n_imgs - 2:] = False
+        mask[cams == short_view, n_imgs - 2 :] = False
     lafs = np.zeros((n, 2, 3), np.float32)
     lafs[:, 0, 0] = lafs[:, 1, 1] = 30
     lafs[:, 0, 2] = np.tile(np.arange(sets_per_view) * 20.0, n_views)
     lafs[:, 1, 2] = 50
     coll = None
     if collisions:  # neighbours along x (squares of 40 px, 20 px apart) collide
-        coll = [[j for j in range(n) if j != i and cams[j] == cams[i]
-                 and abs(lafs[j, 0, 2] - lafs[i, 0, 2]) < 40] for i in range(n)]
+        coll = [
+            [
+                j
+                for j in range(n)
+                if j != i and cams[j] == cams[i] and abs(lafs[j, 0, 2] - lafs[i, 0, 2]) < 40
+            ]
+            for i in range(n)
+        ]
     save_patches(str(path), ps, lafs, cams, [f"v{i}" for i in range(n_views)], mask, coll)
     return str(path)
 
@@ -76,8 +84,12 @@ def test_amos_table_follows_the_mask(amos):
 
 def test_brown_groups_by_label_and_bad_files_are_refused(tmp_path):
     labels = np.array([5, 1, 5, 1, 1, 9])
-    save_brown(str(tmp_path / "b.pt"), np.arange(6, dtype=np.uint8)[:, None, None]
-               .repeat(64, 1).repeat(64, 2), labels, np.zeros((0, 3)))
+    save_brown(
+        str(tmp_path / "b.pt"),
+        np.arange(6, dtype=np.uint8)[:, None, None].repeat(64, 1).repeat(64, 2),
+        labels,
+        np.zeros((0, 3)),
+    )
     b = load_brown(str(tmp_path / "b.pt"))
     assert b.n_sets == 3 and sorted(b.valid.sum(1).tolist()) == [1, 2, 3]
     assert set(b.usable(2).tolist()) == {0, 1}  # label 9 has one patch: no positive
@@ -104,13 +116,13 @@ def test_samplers_are_reproducible_distinct_and_valid(tmp_path, kind):
     assert any(not np.array_equal(x[0], y[0]) for x, y in zip(a, draws(s, 8)))
     for sets, cols in a:
         assert len(sets) == 8 and len(set(sets.tolist())) == 8  # distinct sets
-        assert (data.table[sets[:, None], cols] >= 0).all()     # existing patches
-        assert (cols[:, 0] != cols[:, 1]).all()                  # two different images
+        assert (data.table[sets[:, None], cols] >= 0).all()  # existing patches
+        assert (cols[:, 0] != cols[:, 1]).all()  # two different images
         if kind in ("views", "pairs"):  # one image pair per view per batch
             for g in np.unique(data.groups[sets]):
                 assert len({tuple(c) for c in cols[data.groups[sets] == g]}) == 1
         if kind in ("uniform", "pairs", "collisions"):
-            assert len(np.unique(data.groups[sets])) <= 2   # 12 sets per view cover B = 8
+            assert len(np.unique(data.groups[sets])) <= 2  # 12 sets per view cover B = 8
         if kind == "collisions":
             assert not any(j in data.collisions[i] for i in sets for j in sets)
 
@@ -182,8 +194,10 @@ def test_augmentation_strength_scales_the_geometry_down_to_flips_only():
     for i in range(64):
         assert any(torch.allclose(flips_only[i], v, atol=1e-3) for v in variants(centre[i]))
     # the geometric change grows with the strength
-    diff = [(prepare(p, "amos", True, g(0), strength=s) - flips_only).abs().mean().item()
-            for s in (0.3, 1.0)]
+    diff = [
+        (prepare(p, "amos", True, g(0), strength=s) - flips_only).abs().mean().item()
+        for s in (0.3, 1.0)
+    ]
     assert 0 < diff[0] < diff[1]
 
 
@@ -226,6 +240,7 @@ def test_schedules():
 
 def test_pca_matches_sklearn_and_loads_into_kornia():
     from sklearn.decomposition import PCA
+
     torch.manual_seed(0)
     x = torch.randn(500, 16) @ torch.randn(16, 16)
     mean, comps = fit_pca(x, 4)

@@ -1,5 +1,6 @@
 """Evaluation measures against hand-computed cases and an independent plain implementation;
 losses against hand-computed cases."""
+
 import numpy as np
 import pytest
 import torch
@@ -28,8 +29,7 @@ def plain_ap(q, db):
 def test_perfect_and_reversed_rankings():
     x = np.arange(5, dtype=float)[:, None]
     assert matching_ap(x, x) == pytest.approx(1.0)
-    assert matching_ap(x, x[::-1].copy() + 0.0) == pytest.approx(
-        plain_ap(x, x[::-1].copy()))
+    assert matching_ap(x, x[::-1].copy() + 0.0) == pytest.approx(plain_ap(x, x[::-1].copy()))
     wrong = np.array([[0.0], [10.0]]), np.array([[10.0], [0.0]])
     assert matching_ap(*wrong) == pytest.approx(0.0)
 
@@ -64,7 +64,8 @@ def test_duplicated_descriptors_rank_like_hpatches_benchmark():
         b = a.copy()
         b[rng.random(60) < 0.3] = base[rng.integers(0, 20)]
         assert matching_ap(a, b) == pytest.approx(
-            plain_ap(a.astype(np.float64), b.astype(np.float64)), abs=1e-12)
+            plain_ap(a.astype(np.float64), b.astype(np.float64)), abs=1e-12
+        )
 
 
 def test_amos_test_map_averages_pairs():

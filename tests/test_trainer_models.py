@@ -1,4 +1,5 @@
 """The HardNet family: shapes, unit outputs, parameter counts of the thesis table, keys."""
+
 import pytest
 import torch
 

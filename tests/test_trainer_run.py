@@ -1,6 +1,7 @@
 """Training runs end to end on the export of the small synthetic archive: the run-directory
 contract, learning, determinism, resume after cancel, bad input, the CLI, evaluation and
 dataset reduction."""
+
 import dataclasses
 import json
 import os
@@ -41,10 +42,21 @@ def files(exported):
 
 def small(files, **kw):
     train_file, test_file = files
-    base = dict(datasets=(DatasetSpec(train_file),), test=(test_file,), batch_size=32,
-                pairs_per_epoch=32 * 4, epochs=2, optimizer="adamw", lr=1e-3,
-                weight_decay=0.01, augment=False, log_every=1, threads=2,
-                eval_max_sets=300, sampler="uniform")
+    base = dict(
+        datasets=(DatasetSpec(train_file),),
+        test=(test_file,),
+        batch_size=32,
+        pairs_per_epoch=32 * 4,
+        epochs=2,
+        optimizer="adamw",
+        lr=1e-3,
+        weight_decay=0.01,
+        augment=False,
+        log_every=1,
+        threads=2,
+        eval_max_sets=300,
+        sampler="uniform",
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -70,8 +82,15 @@ def test_run_directory_contract(finished, files):
     assert status["state"] == "done" and status["progress"] == 1.0
     assert json.load(open(os.path.join(run, "status.json")))["state"] == "done"
     assert TrainConfig.from_dict(json.load(open(os.path.join(run, "config.json")))) == cfg
-    for name in ("model.pt", "model.ts", "set_losses.npz", "train.log", "untrained.pt",
-                 "checkpoints/last.pt", "checkpoints/epoch_3.pt"):
+    for name in (
+        "model.pt",
+        "model.ts",
+        "set_losses.npz",
+        "train.log",
+        "untrained.pt",
+        "checkpoints/last.pt",
+        "checkpoints/epoch_3.pt",
+    ):
         assert os.path.exists(os.path.join(run, name)), name
     rows = read_metrics(run)
     steps = [r for r in rows if "loss" in r]
@@ -82,8 +101,9 @@ def test_run_directory_contract(finished, files):
     # the two untrained baselines: the same weights, BatchNorm statistics fresh / measured
     fresh, calibrated = (m.state_dict() for m in load_untrained(run).values())
     stats = ("running_mean", "running_var", "num_batches_tracked")
-    assert all(torch.equal(fresh[k], calibrated[k]) for k in fresh
-               if k.rsplit(".", 1)[-1] not in stats)
+    assert all(
+        torch.equal(fresh[k], calibrated[k]) for k in fresh if k.rsplit(".", 1)[-1] not in stats
+    )
     assert fresh["features.1.running_var"].eq(1).all()
     assert not torch.equal(fresh["features.1.running_var"], calibrated["features.1.running_var"])
     # the TorchScript file and the state dict give the same descriptors
@@ -107,8 +127,15 @@ def test_training_reduces_the_loss_and_beats_the_untrained_model(finished):
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
 def test_same_seed_same_losses_and_resume_after_cancel(files, tmp_path, precision):
-    cfg = small(files, epochs=2, pairs_per_epoch=32 * 3, test=(), dropout=0.3,
-                augment=True, precision=precision)
+    cfg = small(
+        files,
+        epochs=2,
+        pairs_per_epoch=32 * 3,
+        test=(),
+        dropout=0.3,
+        augment=True,
+        precision=precision,
+    )
     a, b = str(tmp_path / "a"), str(tmp_path / "b")
     train(cfg, a)
     os.makedirs(b)
@@ -129,6 +156,7 @@ def test_mixed_precision_computes_the_same_loss(files):
     """bf16 autocast is a faster way to the same function: from the same weights and batch
     the loss and the per-pair edges stay within bf16 rounding of fp32, in fp32 dtype."""
     from trainer.session import Session, native_bf16, resolve_precision
+
     cfg = small(files, dropout=0.0)
     a, b = Session(cfg), Session(dataclasses.replace(cfg, precision="bf16"))
     b.model.load_state_dict(a.model.state_dict())
@@ -142,16 +170,21 @@ def test_mixed_precision_computes_the_same_loss(files):
     assert abs(la.item() - lb.item()) < 0.02 and (ea - eb).abs().max().item() < 0.05
     assert resolve_precision("fp32", a.device) is None
     assert resolve_precision("bf16", a.device) is torch.bfloat16
-    assert resolve_precision("auto", a.device) is (torch.bfloat16 if native_bf16(a.device)
-                                                    else None)
+    assert resolve_precision("auto", a.device) is (
+        torch.bfloat16 if native_bf16(a.device) else None
+    )
     with pytest.raises(ConfigError, match="precision must be one of"):
         TrainConfig.from_dict({"precision": "fp16"})
 
 
 def test_non_finite_loss_fails_clearly(files, tmp_path, monkeypatch):
     from trainer import session as session_mod
-    monkeypatch.setattr(session_mod.Session, "loss",
-                        lambda self, x: (torch.tensor(float("nan"), requires_grad=True), None))
+
+    monkeypatch.setattr(
+        session_mod.Session,
+        "loss",
+        lambda self, x: (torch.tensor(float("nan"), requires_grad=True), None),
+    )
     run = str(tmp_path / "nan")
     with pytest.raises(NonFiniteLoss, match="5 consecutive non-finite losses"):
         train(small(files, test=()), run)
@@ -164,8 +197,9 @@ def test_bad_input_errors(files, tmp_path):
         train(small(files, batch_size=100000, test=()), str(tmp_path / "big"))
     wrong = tmp_path / "wrong.pt"
     torch.save({"format": "amos-patches/2031", "patch_sets": torch.zeros(1)}, wrong)
-    code = trainer_main(["train", "--config", str(_cfg_file(tmp_path, str(wrong))),
-                         "--out", str(tmp_path / "w")])
+    code = trainer_main(
+        ["train", "--config", str(_cfg_file(tmp_path, str(wrong))), "--out", str(tmp_path / "w")]
+    )
     assert code == 2
     st = json.load(open(tmp_path / "w" / "status.json"))
     assert st["state"] == "failed" and "wrong.pt" in st["message"]
@@ -173,33 +207,84 @@ def test_bad_input_errors(files, tmp_path):
 
 def _cfg_file(tmp_path, data):
     p = tmp_path / "cfg.json"
-    p.write_text(json.dumps({"datasets": [data], "batch_size": 8, "pairs_per_epoch": 16,
-                             "epochs": 1}))
+    p.write_text(
+        json.dumps({"datasets": [data], "batch_size": 8, "pairs_per_epoch": 16, "epochs": 1})
+    )
     return p
 
 
 def test_cli_train_and_evaluate_in_a_fresh_process(files, tmp_path):
     cfg = tmp_path / "c.json"
-    cfg.write_text(json.dumps({"datasets": [files[0]], "batch_size": 16,
-                               "pairs_per_epoch": 32, "epochs": 1, "threads": 1}))
+    cfg.write_text(
+        json.dumps(
+            {
+                "datasets": [files[0]],
+                "batch_size": 16,
+                "pairs_per_epoch": 32,
+                "epochs": 1,
+                "threads": 1,
+            }
+        )
+    )
     run = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": REPO}
-    r = subprocess.run([sys.executable, "-m", "trainer", "train", "--config", str(cfg),
-                        "--out", str(run), "--set", "augment=false"], capture_output=True,
-                       text=True, env=env, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "trainer",
+            "train",
+            "--config",
+            str(cfg),
+            "--out",
+            str(run),
+            "--set",
+            "augment=false",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     assert json.load(open(run / "config.json"))["augment"] is False
-    r = subprocess.run([sys.executable, "-m", "trainer", "evaluate", "--model", str(run),
-                        "--amos", files[1], "--max-sets", "30", "--pixels", "--untrained"],
-                       capture_output=True, text=True, env=env, timeout=300)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "trainer",
+            "evaluate",
+            "--model",
+            str(run),
+            "--amos",
+            files[1],
+            "--max-sets",
+            "30",
+            "--pixels",
+            "--untrained",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stderr
     lines = r.stdout.splitlines()
     assert lines[0].split()[:2] == ["descriptor", "amos_map/test_patches.pt"]
     assert [ln.split()[0] for ln in lines[1:]] == [
-        "SIFT", "pixels", "untrained_fresh", "untrained_calibrated", "run"]
-    r = subprocess.run([sys.executable, "-m", "trainer", "train", "--config",
-                        str(tmp_path / "missing.json")], capture_output=True, text=True,
-                       env=env, timeout=120)
+        "SIFT",
+        "pixels",
+        "untrained_fresh",
+        "untrained_calibrated",
+        "run",
+    ]
+    r = subprocess.run(
+        [sys.executable, "-m", "trainer", "train", "--config", str(tmp_path / "missing.json")],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     assert r.returncode == 2 and "no config file" in r.stderr
 
 
@@ -209,8 +294,9 @@ def test_sift_baseline_and_brown_fpr95(files, tmp_path):
     assert 0.3 < sift <= 1.0
     data = load_patches(test)
     ps = data["patch_sets"][:60, :, 0].numpy()
-    patches, labels, matches = to_brown(ps, data["patches_mask"][:60].numpy(), 200,
-                                        np.random.default_rng(0))
+    patches, labels, matches = to_brown(
+        ps, data["patches_mask"][:60].numpy(), 200, np.random.default_rng(0)
+    )
     save_brown(str(tmp_path / "b.pt"), patches, labels, matches)
     f_sift = brown_fpr95(str(tmp_path / "b.pt"), sift_describe)
     torch.manual_seed(0)
@@ -237,6 +323,7 @@ def test_pixel_baseline_ignores_gain_and_offset(files):
 
 def test_hpatches_protocol_on_a_tiny_release(tmp_path):
     import cv2
+
     rng = np.random.default_rng(0)
     for seq in ("i_a", "v_b"):
         os.makedirs(tmp_path / seq)
@@ -251,8 +338,9 @@ def test_hpatches_protocol_on_a_tiny_release(tmp_path):
     res = hpatches(str(tmp_path), sift_describe)
     assert res["hpatches_illum_e"] == pytest.approx(1.0)
     assert res["hpatches_view_t"] < 0.6 < res["hpatches_view_e"]
-    assert res["hpatches_full"] == pytest.approx(np.mean([res[f"hpatches_full_{lv}"]
-                                                          for lv in "eht"]))
+    assert res["hpatches_full"] == pytest.approx(
+        np.mean([res[f"hpatches_full_{lv}"] for lv in "eht"])
+    )
     with pytest.raises(FileNotFoundError):
         hpatches(str(tmp_path / "i_a"), sift_describe)
 
@@ -266,8 +354,26 @@ def test_reduction_orders_and_writes_a_valid_file(finished, files, tmp_path):
     assert choose_sets(edges, count, per, "medium", 10).tolist() == [2]  # mean 0.175
     run, _, _ = finished
     out = tmp_path / "reduced.pt"
-    assert trainer_main(["reduce", "--run", run, "--data", files[0], "--out", str(out),
-                         "--order", "high", "--patches", "500", "--batches", "3"]) == 0
+    assert (
+        trainer_main(
+            [
+                "reduce",
+                "--run",
+                run,
+                "--data",
+                files[0],
+                "--out",
+                str(out),
+                "--order",
+                "high",
+                "--patches",
+                "500",
+                "--batches",
+                "3",
+            ]
+        )
+        == 0
+    )
     red, src = load_patches(str(out)), load_patches(files[0])
     assert 0 < int(red["patches_mask"].sum()) <= 500
     assert red["view_names"] == src["view_names"]
@@ -275,13 +381,24 @@ def test_reduction_orders_and_writes_a_valid_file(finished, files, tmp_path):
 
 def test_in_batch_combination_with_brown_data(files, tmp_path):
     data = load_patches(files[0])
-    patches, labels, matches = to_brown(data["patch_sets"][:, :, 0].numpy(),
-                                        data["patches_mask"].numpy(), 10,
-                                        np.random.default_rng(0))
+    patches, labels, matches = to_brown(
+        data["patch_sets"][:, :, 0].numpy(),
+        data["patches_mask"].numpy(),
+        10,
+        np.random.default_rng(0),
+    )
     save_brown(str(tmp_path / "brown.pt"), patches, labels, matches)
-    cfg = small(files, datasets=(DatasetSpec(files[0], frequency=3),
-                                 DatasetSpec(str(tmp_path / "brown.pt"), "brown", 1)),
-                combine="in_batch", test=(), epochs=1, augment=True)
+    cfg = small(
+        files,
+        datasets=(
+            DatasetSpec(files[0], frequency=3),
+            DatasetSpec(str(tmp_path / "brown.pt"), "brown", 1),
+        ),
+        combine="in_batch",
+        test=(),
+        epochs=1,
+        augment=True,
+    )
     run = str(tmp_path / "mix")
     assert train(cfg, run)["state"] == "done"
     sl = np.load(os.path.join(run, "set_losses.npz"))
@@ -290,9 +407,17 @@ def test_in_batch_combination_with_brown_data(files, tmp_path):
 
 def test_amos_file_helper_trains_with_generalised_loss(tmp_path):
     path = amos_file(tmp_path / "g.pt", n_views=3, sets_per_view=10, n_imgs=4)
-    cfg = TrainConfig(datasets=(DatasetSpec(path),), positives=3, batch_size=12,
-                      pairs_per_epoch=24, epochs=1, lr=1.0, sampler="uniform", threads=1,
-                      log_every=1)
+    cfg = TrainConfig(
+        datasets=(DatasetSpec(path),),
+        positives=3,
+        batch_size=12,
+        pairs_per_epoch=24,
+        epochs=1,
+        lr=1.0,
+        sampler="uniform",
+        threads=1,
+        log_every=1,
+    )
     run = str(tmp_path / "gen")
     assert train(cfg, run)["state"] == "done"
     losses = [r["loss"] for r in read_metrics(run) if "loss" in r]

@@ -1,5 +1,6 @@
 """Views end to end on the small seeded archive, against its truth: purity, the split of
 switching cameras, registration accuracy, and idempotent reruns."""
+
 import os
 
 import numpy as np
@@ -55,8 +56,10 @@ def test_registered_views_are_complete(views_store):
         assert v.registered == 1 and v.mask_path
         # each member passed one of the two tests: intensity ECC ρ >= 0.7, or (night, fog)
         # the structure ECC, whose row says so
-        assert all(m.status == "ok" and (m.ecc_rho >= 0.7 or m.reason.startswith(
-            "structure ECC ρ")) for m in members)
+        assert all(
+            m.status == "ok" and (m.ecc_rho >= 0.7 or m.reason.startswith("structure ECC ρ"))
+            for m in members
+        )
         assert members[0].image_id == v.reference_image_id
 
 
@@ -77,8 +80,7 @@ def test_previews_are_rendered_once(views_store):
     paths = {k: preview(store, ws, v.id, m.image_id, k) for k in KINDS}
     assert len(set(paths.values())) == len(KINDS)
     mtimes = {k: os.path.getmtime(p) for k, p in paths.items()}
-    assert {k: os.path.getmtime(preview(store, ws, v.id, m.image_id, k))
-            for k in KINDS} == mtimes
+    assert {k: os.path.getmtime(preview(store, ws, v.id, m.image_id, k)) for k in KINDS} == mtimes
     with pytest.raises(KeyError):
         preview(store, ws, v.id, -1, "blend")
 
@@ -93,6 +95,7 @@ def test_view_members_carry_their_homographies(views_store):
 
 def test_a_failed_image_drops_the_view_or_only_itself(views_store, tmp_path):
     from curator.store import Store
+
     store, _ = views_store
     strict = Store(str(tmp_path / "strict.db"))
     store.backup(strict.path)
@@ -111,14 +114,16 @@ def test_a_failed_image_drops_the_view_or_only_itself(views_store, tmp_path):
         ok = sum(m.status == "ok" for m in members)
         assert any(m.status == "dropped" for m in members) and v.n_images == ok
         # kept without its failed images, unless too few are left
-        assert (v.status, v.reason) == (("auto", None) if ok >= 5 else
-                                        ("dropped", f"only {ok} images registered"))
+        assert (v.status, v.reason) == (
+            ("auto", None) if ok >= 5 else ("dropped", f"only {ok} images registered")
+        )
 
 
 def test_night_and_fog_frames_reach_the_registered_views(views_store):
     """The per-condition funnel on the small archive: every step only loses frames, and the
     night frames of kept cameras end in registered views within the registration targets."""
     from curator.report.conditions import STEPS, condition_funnel, format_condition_funnel
+
     store, truth = views_store
     rows = condition_funnel(store, truth)
     for r in rows.values():
@@ -135,11 +140,11 @@ def test_night_and_fog_frames_reach_the_registered_views(views_store):
 def test_measured_light_agrees_with_the_truth(views_store):
     """Without truth, the views stage's light numbers tell night and fog frames apart."""
     from curator.report.conditions import format_light_table, light_table
+
     store, truth = views_store
     t = light_table(store, truth)
     # lamps light some night frames to dim (on the demo 50 of 57 measure night), never day
     assert t["night"]["night"] >= 0.5 * sum(t["night"].values()) > 0
     assert t["night"]["day"] + t["night"]["fog"] == 0
     assert t["day"]["night"] + t["day"]["fog"] <= 0.05 * sum(t["day"].values())
-    assert format_light_table(t).splitlines()[1].split() == ["truth", "day", "dim", "fog",
-                                                             "night"]
+    assert format_light_table(t).splitlines()[1].split() == ["truth", "day", "dim", "fog", "night"]

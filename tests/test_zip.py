@@ -1,4 +1,5 @@
 """AMOS as distributed: one zip per camera and month, read in place; the file names' clock."""
+
 import hashlib
 import os
 import zipfile
@@ -31,16 +32,20 @@ def zip_month(path, members):
 
 def troubled_zips(root):
     """A camera whose month zips hold every kind of trouble AMOS downloads have."""
-    zip_month(f"{root}/00000001/2019.03.zip", [
-        ("20190301_120000.jpg", jpeg_bytes(64, 48, 1)),
-        ("20190301_123000.jpg", jpeg_bytes(64, 48, 2)),
-        ("20190301_124000.jpg", b""),                            # zero-byte member
-        ("20190301_125000.jpg", jpeg_bytes(200, 150)[:4000]),    # cut off by the server
-        ("../../20190301_130000.jpg", jpeg_bytes(64, 48, 3)),    # hostile name
-        ("readme.txt", b"not an image"),
-        ("20190301_131000.jpg", b"\xff\xd8" + bytes(2**22) + b"\xff\xd9")])  # a bomb
+    zip_month(
+        f"{root}/00000001/2019.03.zip",
+        [
+            ("20190301_120000.jpg", jpeg_bytes(64, 48, 1)),
+            ("20190301_123000.jpg", jpeg_bytes(64, 48, 2)),
+            ("20190301_124000.jpg", b""),  # zero-byte member
+            ("20190301_125000.jpg", jpeg_bytes(200, 150)[:4000]),  # cut off by the server
+            ("../../20190301_130000.jpg", jpeg_bytes(64, 48, 3)),  # hostile name
+            ("readme.txt", b"not an image"),
+            ("20190301_131000.jpg", b"\xff\xd8" + bytes(2**22) + b"\xff\xd9"),
+        ],
+    )  # a bomb
     good = open(f"{root}/00000001/2019.03.zip", "rb").read()
-    with open(f"{root}/00000001/2019.04.zip", "wb") as f:      # download cut short
+    with open(f"{root}/00000001/2019.04.zip", "wb") as f:  # download cut short
         f.write(good[: len(good) // 2])
 
 
@@ -59,7 +64,8 @@ def test_zip_members_are_rows_and_bad_zips_are_error_rows(tmp_path):
     good = [g for g in store.camera_images("00000001") if not g["error"]]
     assert [(g["path"], g["taken_at"], g["width"]) for g in good] == [
         ("2019.03.zip/20190301_120000.jpg", "2019-03-01T18:00:00Z", 64),  # CST = UTC-6
-        ("2019.03.zip/20190301_123000.jpg", "2019-03-01T18:30:00Z", 64)]
+        ("2019.03.zip/20190301_123000.jpg", "2019-03-01T18:30:00Z", 64),
+    ]
     # a member reads like a file, through the zip, nothing extracted
     member = os.path.join(root, "00000001", good[0]["path"])
     assert read_gray(member, 0).shape == (48, 64)
@@ -77,8 +83,10 @@ def test_reads_through_a_zip_never_leave_it(tmp_path):
     zip_month(f"{root}/cam/2019.03.zip", [("a.jpg", jpeg_bytes())])
     with open(f"{root}/secret.jpg", "wb") as f:
         f.write(jpeg_bytes())
-    for path, why in ((f"{root}/cam/2019.03.zip/../../secret.jpg", "cannot read"),
-                      (f"{root}/cam/2019.03.zip/b.jpg", "no member b.jpg")):
+    for path, why in (
+        (f"{root}/cam/2019.03.zip/../../secret.jpg", "cannot read"),
+        (f"{root}/cam/2019.03.zip/b.jpg", "no member b.jpg"),
+    ):
         with pytest.raises(ImageError, match=why):
             read_file(path)
     # the app serves a member as a copy in the cache (the browser cannot open a zip)
@@ -97,19 +105,34 @@ def test_amos_file_names_are_us_central_with_daylight_saving(tmp_path):
     assert parse_timestamp("20191103_011000.jpg", CHICAGO, after=first) == "2019-11-03T07:10:00Z"
     assert parse_timestamp("20191103_011000.jpg", CHICAGO) == "2019-11-03T06:10:00Z"
     assert parse_timestamp("20190301_120000.jpg") == "2019-03-01T12:00:00Z"  # UTC
-    zip_month(f"{tmp_path}/a/cam/2019.11.zip", [(n, jpeg_bytes(seed=i)) for i, n in enumerate(
-        ("20191103_013000.jpg", "20191103_015000.jpg", "20191103_011000.jpg"))])
+    zip_month(
+        f"{tmp_path}/a/cam/2019.11.zip",
+        [
+            (n, jpeg_bytes(seed=i))
+            for i, n in enumerate(
+                ("20191103_013000.jpg", "20191103_015000.jpg", "20191103_011000.jpg")
+            )
+        ],
+    )
     store = Store(str(tmp_path / "s.db"))
     run_stage(store, "ingest", archive=str(tmp_path / "a"))
     times = [r["taken_at"] for r in store.camera_images("cam")]
     assert times == sorted(times) and times[-1] == "2019-11-03T07:10:00Z"  # after 01:50 CDT
     utc = Store(str(tmp_path / "u.db"))
-    run_stage(utc, "ingest", IngestConfig(archive=ArchiveConfig(timezone="UTC")),
-              archive=str(tmp_path / "a"))
+    run_stage(
+        utc,
+        "ingest",
+        IngestConfig(archive=ArchiveConfig(timezone="UTC")),
+        archive=str(tmp_path / "a"),
+    )
     assert utc.camera_images("cam")[0]["taken_at"] == "2019-11-03T01:10:00Z"
     with pytest.raises(ConfigError, match="unknown time zone 'Mars/Olympus'"):
-        run_stage(utc, "ingest", IngestConfig(archive=ArchiveConfig(timezone="Mars/Olympus")),
-                  archive=str(tmp_path / "a"))
+        run_stage(
+            utc,
+            "ingest",
+            IngestConfig(archive=ArchiveConfig(timezone="Mars/Olympus")),
+            archive=str(tmp_path / "a"),
+        )
 
 
 STAGES = ("ingest", "filter", "cluster", "views", "register")
@@ -126,24 +149,40 @@ def _through_export(archive: str, folder) -> tuple[Store, dict]:
 def _rows(store: Store) -> dict:
     """What the pipeline decided, keyed by camera and frame name (not by where it lies)."""
     name = "substr(i.path, length(rtrim(i.path, replace(i.path, '/', ''))) + 1)"
-    out = {"cameras": query(store, "SELECT camera_id, n_images, n_unreadable, n_passed, kept, "
-                                   "reason FROM camera_verdicts ORDER BY camera_id")}
-    out["images"] = query(store, f"SELECT i.camera_id, {name} AS name, i.taken_at, i.width, "
-                                 "i.sha1, i.error, v.passed, v.fails FROM images i LEFT JOIN "
-                                 "image_verdicts v ON v.image_id = i.id ORDER BY 1, 2")
-    out["views"] = query(store, f"SELECT w.camera_id, {name} AS ref, w.status, w.quality "
-                                "FROM views w JOIN images i ON i.id = w.reference_image_id "
-                                "ORDER BY 1, 2")
-    out["members"] = query(store, f"SELECT i.camera_id, {name} AS name, m.status, "
-                                  "m.h_refined FROM view_images m JOIN images i ON "
-                                  "i.id = m.image_id ORDER BY 1, 2")
+    out = {
+        "cameras": query(
+            store,
+            "SELECT camera_id, n_images, n_unreadable, n_passed, kept, "
+            "reason FROM camera_verdicts ORDER BY camera_id",
+        )
+    }
+    out["images"] = query(
+        store,
+        f"SELECT i.camera_id, {name} AS name, i.taken_at, i.width, "
+        "i.sha1, i.error, v.passed, v.fails FROM images i LEFT JOIN "
+        "image_verdicts v ON v.image_id = i.id ORDER BY 1, 2",
+    )
+    out["views"] = query(
+        store,
+        f"SELECT w.camera_id, {name} AS ref, w.status, w.quality "
+        "FROM views w JOIN images i ON i.id = w.reference_image_id "
+        "ORDER BY 1, 2",
+    )
+    out["members"] = query(
+        store,
+        f"SELECT i.camera_id, {name} AS name, m.status, "
+        "m.h_refined FROM view_images m JOIN images i ON "
+        "i.id = m.image_id ORDER BY 1, 2",
+    )
     return out
 
 
 def test_a_zipped_archive_gives_the_same_store_as_unpacked(tmp_path):
     loose = str(tmp_path / "loose")
-    generate_archive(loose, SynthConfig(cameras=3, images_per_camera=24, seed=5,
-                                        kinds=("static", "jitter", "broken")))
+    generate_archive(
+        loose,
+        SynthConfig(cameras=3, images_per_camera=24, seed=5, kinds=("static", "jitter", "broken")),
+    )
     zipped = str(tmp_path / "zipped")
     assert pack_like_amos(loose, zipped) == 72
     (tmp_path / "a").mkdir()
@@ -159,8 +198,10 @@ def test_a_zipped_archive_gives_the_same_store_as_unpacked(tmp_path):
     pb = load_patches(os.path.join(export_b["path"], "train_patches.pt"))
     assert len(pa["patch_sets"]) > 0
     for k in ("patch_sets", "LAFs"):
-        assert hashlib.sha256(np.ascontiguousarray(pa[k]).tobytes()).hexdigest() == \
-            hashlib.sha256(np.ascontiguousarray(pb[k]).tobytes()).hexdigest(), k
+        assert (
+            hashlib.sha256(np.ascontiguousarray(pa[k]).tobytes()).hexdigest()
+            == hashlib.sha256(np.ascontiguousarray(pb[k]).tobytes()).hexdigest()
+        ), k
 
 
 def test_a_month_zip_that_is_a_device_or_a_fifo_is_an_error_row(tmp_path):
@@ -169,6 +210,7 @@ def test_a_month_zip_that_is_a_device_or_a_fifo_is_an_error_row(tmp_path):
     rows, found in well under a second, and the good month beside them is ingested."""
     import resource
     import time
+
     root = tmp_path / "archive"
     zip_month(f"{root}/cam/2019.03.zip", [("20190301_120000.jpg", jpeg_bytes(64, 48, 1))])
     os.symlink("/dev/zero", root / "cam" / "2019.04.zip")
@@ -182,6 +224,5 @@ def test_a_month_zip_that_is_a_device_or_a_fifo_is_an_error_row(tmp_path):
     errors = {e["path"]: e["error"] for e in store.image_errors()}
     assert "a character device" in errors["2019.04.zip"]
     assert "a FIFO" in errors["2019.05.zip"]
-    assert r.n_computed == 3 and len([g for g in store.camera_images("cam")
-                                      if not g["error"]]) == 1
+    assert r.n_computed == 3 and len([g for g in store.camera_images("cam") if not g["error"]]) == 1
     assert run_stage(store, "ingest", archive=str(root)).n_computed == 0  # reruns too

@@ -21,6 +21,7 @@ frames and a per-patch normalisation cannot undo: a tone curve (gamma e^+-0.5 at
 multiplicative shading ramp across the patch (log-gain slope up to +-0.3 per half-width,
 any direction), clipped at white as a sensor saturates.
 """
+
 from __future__ import annotations
 
 import math
@@ -30,16 +31,16 @@ import torch.nn.functional as F
 
 from trainer.architectures import INPUT
 
-CROP = 64    # the central window (of a 96-px AMOS patch) the network sees
+CROP = 64  # the central window (of a 96-px AMOS patch) the network sees
 
-ROTATION = 25.0      # degrees, +-
+ROTATION = 25.0  # degrees, +-
 SCALE = (0.8, 1.4)
-SHEAR = 25.0         # degrees, +- (x shear)
-AREA = (0.7, 1.0)    # random resized crop: share of the 64 x 64 window
+SHEAR = 25.0  # degrees, +- (x shear)
+AREA = (0.7, 1.0)  # random resized crop: share of the 64 x 64 window
 ASPECT = (0.9, 1.1)
 
-LOG_GAMMA = 0.5      # photometric: tone curve x^g, log g uniform in +-LOG_GAMMA
-RAMP = 0.3           # photometric: log-gain slope per half-width of the patch, at most
+LOG_GAMMA = 0.5  # photometric: tone curve x^g, log g uniform in +-LOG_GAMMA
+RAMP = 0.3  # photometric: log-gain slope per half-width of the patch, at most
 
 
 def _uniform(n: int, lo: float, hi: float, gen: torch.Generator, device) -> torch.Tensor:
@@ -57,22 +58,23 @@ def _flips(n_sets: int, gen: torch.Generator, device) -> torch.Tensor:
     return torch.where(h[:, None, None], m @ flip, m)
 
 
-def _amos_matrices(k: int, gen: torch.Generator, device, strength: float = 1.0
-                   ) -> tuple[torch.Tensor, torch.Tensor]:
+def _amos_matrices(
+    k: int, gen: torch.Generator, device, strength: float = 1.0
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per patch: (k, 2, 2) linear part and (k, 2) shift mapping output pixels (centred) to
     source pixels (centred) of the patch, before the shared flips; `strength` scales the
     ranges (1: the thesis')."""
     a = torch.deg2rad(_uniform(k, -ROTATION * strength, ROTATION * strength, gen, device))
     s = _uniform(k, SCALE[0] ** strength, SCALE[1] ** strength, gen, device)
-    sh = torch.tan(torch.deg2rad(_uniform(k, -SHEAR * strength, SHEAR * strength, gen,
-                                          device)))
+    sh = torch.tan(torch.deg2rad(_uniform(k, -SHEAR * strength, SHEAR * strength, gen, device)))
     c, si, z, o = torch.cos(a), torch.sin(a), torch.zeros_like(a), torch.ones_like(a)
     R = torch.stack([torch.stack([c, -si], 1), torch.stack([si, c], 1)], 1)
     Sh = torch.stack([torch.stack([o, sh], 1), torch.stack([z, o], 1)], 1)
     A_inv = torch.linalg.inv(R @ Sh * s[:, None, None])  # output of the affine -> its input
     area = _uniform(k, 1.0 - (1.0 - AREA[0]) * strength, AREA[1], gen, device) * CROP * CROP
-    ratio = torch.exp(_uniform(k, math.log(ASPECT[0]) * strength, math.log(ASPECT[1]) * strength,
-                               gen, device))
+    ratio = torch.exp(
+        _uniform(k, math.log(ASPECT[0]) * strength, math.log(ASPECT[1]) * strength, gen, device)
+    )
     w = torch.sqrt(area * ratio).clamp(max=CROP)
     h = torch.sqrt(area / ratio).clamp(max=CROP)
     x0 = torch.rand(k, generator=gen, device=device) * (CROP - w)
@@ -90,15 +92,21 @@ def _photometric(x: torch.Tensor, gen: torch.Generator, strength: float) -> torc
     angle = _uniform(N, 0.0, 2 * math.pi, gen, dev)
     slope = _uniform(N, 0.0, RAMP * strength, gen, dev)
     c = torch.linspace(-1.0, 1.0, s, device=dev)
-    ramp = (slope * torch.cos(angle))[:, None, None, None] * c \
-        + (slope * torch.sin(angle))[:, None, None, None] * c[:, None]  # (N, 1, s, s)
+    ramp = (slope * torch.cos(angle))[:, None, None, None] * c + (slope * torch.sin(angle))[
+        :, None, None, None
+    ] * c[:, None]  # (N, 1, s, s)
     y = (x / 255.0).clamp(0.0, 1.0) ** gamma[:, None, None, None]
     return (255.0 * y * torch.exp(ramp)).clamp(max=255.0)
 
 
-def prepare(patches: torch.Tensor, kind: str, augment: bool,
-            gen: torch.Generator | None = None, strength: float = 1.0,
-            photometric: float = 0.0) -> torch.Tensor:
+def prepare(
+    patches: torch.Tensor,
+    kind: str,
+    augment: bool,
+    gen: torch.Generator | None = None,
+    strength: float = 1.0,
+    photometric: float = 0.0,
+) -> torch.Tensor:
     """uint8 (B, n, S, S) sets -> float (B, n, 1, 32, 32) network input in [0, 255].
 
     `kind` "amos" (S = 96: centre 64 window, full augmentation) or "brown" (S = 64: whole
@@ -109,8 +117,9 @@ def prepare(patches: torch.Tensor, kind: str, augment: bool,
     B, n, S, _ = patches.shape
     device = patches.device
     x = F.avg_pool2d(patches.reshape(B * n, 1, S, S).float(), 2)
-    lin = torch.eye(2, device=device).expand(B * n, 2, 2) * (CROP / INPUT if kind == "amos"
-                                                            else S / INPUT)
+    lin = torch.eye(2, device=device).expand(B * n, 2, 2) * (
+        CROP / INPUT if kind == "amos" else S / INPUT
+    )
     shift = torch.zeros(B * n, 2, device=device)
     if augment:
         if gen is None:
@@ -121,8 +130,7 @@ def prepare(patches: torch.Tensor, kind: str, augment: bool,
     # centred full-resolution pixels -> grid_sample's [-1, 1] (align_corners=False)
     theta = torch.cat([lin * (INPUT / 2) / (S / 2), (shift / (S / 2))[:, :, None]], 2)
     grid = F.affine_grid(theta, (B * n, 1, INPUT, INPUT), align_corners=False)
-    out = F.grid_sample(x, grid, mode="bilinear", padding_mode="reflection",
-                        align_corners=False)
+    out = F.grid_sample(x, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
     if augment and photometric > 0:
         out = _photometric(out, gen, photometric)
     return out.reshape(B, n, 1, INPUT, INPUT)

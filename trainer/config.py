@@ -5,6 +5,7 @@
 A run directory's `config.json` is `TrainConfig.to_json()` of the resolved config, so a run
 can be repeated from its own directory.
 """
+
 from __future__ import annotations
 
 import json
@@ -29,7 +30,7 @@ PRECISIONS = ("fp32", "bf16", "auto")
 class DatasetSpec:
     shorthand: ClassVar[str] = "path"  # a dataset may be given as its path alone
 
-    path: str                      # an AMOS Patches file (.pt) or a Brown/PhotoTour tuple file
+    path: str  # an AMOS Patches file (.pt) or a Brown/PhotoTour tuple file
     kind: str = setting("amos", choices=KINDS)  # amos: sets of views; brown: 64x64 + labels
     frequency: float = setting(1.0, lo=1e-6)  # share of batches (batch/epoch) or of a batch
     #                                           (in_batch)
@@ -38,16 +39,16 @@ class DatasetSpec:
 @dataclass(frozen=True)
 class TrainConfig:
     datasets: tuple[DatasetSpec, ...] = ()  # training data; several are combined by `combine`
-    test: tuple[str, ...] = ()     # AMOS Patches test files evaluated after every epoch
+    test: tuple[str, ...] = ()  # AMOS Patches test files evaluated after every epoch
     model: str = setting("HardNet", choices=tuple(ARCHITECTURES))  # a HardNet-family network
     pca_dim: int = setting(0, lo=0)  # fit PCA to this many outputs at the end (0: none)
     sampler: str = setting("views", choices=SAMPLERS)  # views (public default), uniform, ...
     views_per_batch: int = setting(0, lo=0)  # uniform/pairs/collisions: views per batch (0: all)
     positives: int = setting(2, lo=2, hi=64)  # images per set in a batch; > 2: generalised loss
     loss_margin: float = setting(1.0, lo=0.0)  # triplet margin M (thesis: ~0.5 best on IMW)
-    anchor_swap: bool = True       # hardest negative over both the row and the column
+    anchor_swap: bool = True  # hardest negative over both the row and the column
     combine: str = setting("batch", choices=COMBINE)  # how several datasets share batches
-    augment: bool = True           # the thesis' AMOS augmentation (Brown: shared flips only)
+    augment: bool = True  # the thesis' AMOS augmentation (Brown: shared flips only)
     augment_strength: float = setting(1.0, lo=0.0, hi=1.0)  # scales its geometric ranges
     #                                (1: rotation/shear +-25 deg, scale 0.8-1.4, crop area 0.7-1)
     photometric: float = setting(0.0, lo=0.0, hi=1.0)  # per-patch tone curve and shading ramp
@@ -62,8 +63,8 @@ class TrainConfig:
     weight_decay: float = setting(1e-4, lo=0.0)  # SGD: 1e-4 (HardNet); adamw: 0.01 (decoupled)
     momentum: float = setting(0.9, lo=0.0, hi=1.0)  # SGD momentum
     dropout: float = setting(0.3, lo=0.0, hi=1.0)  # before the final 8x8 convolution
-    seed: int = setting(0, lo=0)   # sampling, augmentation, dropout and initialisation
-    device: str = "auto"           # auto (CUDA when present, else CPU), cpu, cuda, cuda:1
+    seed: int = setting(0, lo=0)  # sampling, augmentation, dropout and initialisation
+    device: str = "auto"  # auto (CUDA when present, else CPU), cpu, cuda, cuda:1
     threads: int = setting(0, lo=0, hi=1024)  # CPU threads for torch (0: all cores)
     precision: str = setting("fp32", choices=PRECISIONS)  # fp32, bf16 autocast, or auto
     #   bf16: bf16 convolutions, fp32 loss and weights; auto: bf16 where the device computes it
@@ -71,7 +72,7 @@ class TrainConfig:
     log_every: int = setting(10, lo=1)  # steps between metrics.jsonl lines
     eval_max_sets: int = setting(0, lo=0)  # per test view, evaluate the first N sets (0: all)
     eval_batch: int = setting(1024, lo=1)  # patches per forward pass during evaluation
-    sift_baseline: bool = True     # evaluate OpenCV SIFT on the same test patches
+    sift_baseline: bool = True  # evaluate OpenCV SIFT on the same test patches
     max_nonfinite: int = setting(5, lo=0)  # consecutive NaN/inf losses skipped, then fail
 
     def steps_per_epoch(self) -> int:
@@ -87,12 +88,12 @@ class TrainConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "TrainConfig":
+    def from_dict(cls, data: dict) -> TrainConfig:
         """Build from a (partial) dict, checked by type and range (`pipeline.config`)."""
         return dialect.from_dict(cls, data)
 
     @classmethod
-    def load(cls, path: str, overrides: typing.Sequence[str] = ()) -> "TrainConfig":
+    def load(cls, path: str, overrides: typing.Sequence[str] = ()) -> TrainConfig:
         """A preset by name (see `presets()`) or a JSON config file, then `key=value`
         overrides (typed by the setting: JSON for lists, bare text for names)."""
         return dialect.load(cls, path, presets(), overrides)
@@ -109,6 +110,6 @@ def presets() -> dict[str, str]:
 
 def default_config_text() -> str:
     """The defaults as a JSON file a user can edit (`python -m trainer config`)."""
-    return TrainConfig(datasets=(DatasetSpec("export/train_patches.pt"),),
-                       test=("export/test_patches.pt",)).to_json()
-
+    return TrainConfig(
+        datasets=(DatasetSpec("export/train_patches.pt"),), test=("export/test_patches.pt",)
+    ).to_json()

@@ -6,6 +6,7 @@ set has no patch: padding); a Brown/PhotoTour tuple becomes the same with one ro
 point (label). Samplers draw rows and columns of the table; the patches stay on the training
 device and are gathered there.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -19,11 +20,11 @@ from trainer.architectures import INPUT
 
 @dataclass
 class PatchData:
-    name: str                 # the file it came from
-    kind: str                 # "amos" (96 x 96 patch sets of views) or "brown" (64 x 64)
-    patches: torch.Tensor     # uint8 (P, S, S), on the training device
-    table: np.ndarray         # int64 (N_sets, m): index into `patches`, -1 where absent
-    groups: np.ndarray        # int64 (N_sets,): source view of each set (Brown: all 0)
+    name: str  # the file it came from
+    kind: str  # "amos" (96 x 96 patch sets of views) or "brown" (64 x 64)
+    patches: torch.Tensor  # uint8 (P, S, S), on the training device
+    table: np.ndarray  # int64 (N_sets, m): index into `patches`, -1 where absent
+    groups: np.ndarray  # int64 (N_sets,): source view of each set (Brown: all 0)
     view_names: list[str]
     collisions: list[list[int]] | None = None
 
@@ -57,13 +58,20 @@ def load_amos(path: str, device: torch.device | str = "cpu") -> PatchData:
     if n == 0:
         raise PatchFileError(f"{path} holds no patch sets")
     if ps.shape[-1] != ps.shape[-2] or ps.shape[-1] < INPUT:
-        raise PatchFileError(f"{path}: patches must be square and at least {INPUT} px, got "
-                             f"{tuple(ps.shape[-2:])}")
+        raise PatchFileError(
+            f"{path}: patches must be square and at least {INPUT} px, got {tuple(ps.shape[-2:])}"
+        )
     mask = data["patches_mask"].numpy()
     table = np.where(mask, np.arange(n * m).reshape(n, m), -1)
-    return PatchData(path, "amos", ps.reshape(n * m, *ps.shape[-2:]).to(device), table,
-                     data["cam_idxs"].numpy().astype(np.int64), list(data["view_names"]),
-                     data.get("collisions"))
+    return PatchData(
+        path,
+        "amos",
+        ps.reshape(n * m, *ps.shape[-2:]).to(device),
+        table,
+        data["cam_idxs"].numpy().astype(np.int64),
+        list(data["view_names"]),
+        data.get("collisions"),
+    )
 
 
 def load_brown(path: str, device: torch.device | str = "cpu") -> PatchData:
@@ -77,8 +85,10 @@ def load_brown(path: str, device: torch.device | str = "cpu") -> PatchData:
         raise PatchFileError(f"{path}: not a Brown tuple (patches, labels[, matches])")
     patches, labels = obj[0], obj[1]
     if patches.dtype != torch.uint8 or patches.ndim != 3 or len(labels) != len(patches):
-        raise PatchFileError(f"{path}: Brown patches must be uint8 (N, H, W) with one label "
-                             f"each, got {patches.dtype} {tuple(patches.shape)}")
+        raise PatchFileError(
+            f"{path}: Brown patches must be uint8 (N, H, W) with one label "
+            f"each, got {patches.dtype} {tuple(patches.shape)}"
+        )
     if len(patches) == 0:
         raise PatchFileError(f"{path} holds no patches")
     labels = labels.numpy().astype(np.int64)
@@ -87,8 +97,9 @@ def load_brown(path: str, device: torch.device | str = "cpu") -> PatchData:
     table = np.full((len(uniq), int(count.max())), -1, np.int64)
     col = np.arange(len(order)) - np.repeat(start, count)
     table[np.repeat(np.arange(len(uniq)), count), col] = order
-    return PatchData(path, "brown", patches.to(device), table, np.zeros(len(uniq), np.int64),
-                     ["brown"])
+    return PatchData(
+        path, "brown", patches.to(device), table, np.zeros(len(uniq), np.int64), ["brown"]
+    )
 
 
 def load_dataset(path: str, kind: str, device: torch.device | str = "cpu") -> PatchData:

@@ -2,11 +2,12 @@
 standard HPatches folder, FPR95 on Brown-format pairs — each for the model and for an OpenCV
 SIFT descriptor computed on the same patches (the baseline row of the thesis' final table).
 """
+
 from __future__ import annotations
 
 import glob
 import os
-from typing import Callable
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -23,17 +24,20 @@ HPATCHES_LEVELS = ("e", "h", "t")  # easy, hard, tough
 HPATCHES_SPLITS = {"illum": "i_", "view": "v_", "full": ""}
 
 
-def model_describer(model: torch.nn.Module, device: torch.device | str = "cpu",
-                    batch: int = 1024) -> Describe:
+def model_describer(
+    model: torch.nn.Module, device: torch.device | str = "cpu", batch: int = 1024
+) -> Describe:
     """Descriptors of uint8 patches from `model` in eval mode, `batch` patches at a time."""
+
     def describe(patches: torch.Tensor, kind: str) -> np.ndarray:
         model.eval()
         out = []
         with torch.no_grad():
             for i in range(0, len(patches), batch):
-                x = to_input(patches[i:i + batch].to(device), kind)
+                x = to_input(patches[i : i + batch].to(device), kind)
                 out.append(model(x).float().cpu().numpy())
         return np.concatenate(out) if out else np.zeros((0, 128), np.float32)
+
     return describe
 
 
@@ -84,8 +88,11 @@ def hpatches(root: str, describe: Describe) -> dict[str, float]:
     """HPatches matching mAP per split (illum / view / full) and level (e / h / t) for a
     standard HPatches release folder (`<seq>/ref.png, e1..e5.png, h1..h5, t1..t5`, 65-px
     patches stacked vertically). Sequences x 5 images per level, then the mean over levels."""
-    seqs = sorted(d for d in glob.glob(os.path.join(root, "*")) if os.path.isdir(d)
-                  and os.path.exists(os.path.join(d, "ref.png")))
+    seqs = sorted(
+        d
+        for d in glob.glob(os.path.join(root, "*"))
+        if os.path.isdir(d) and os.path.exists(os.path.join(d, "ref.png"))
+    )
     if not seqs:
         raise FileNotFoundError(f"no HPatches sequences (folders with ref.png) under {root}")
 
@@ -103,14 +110,14 @@ def hpatches(root: str, describe: Describe) -> dict[str, float]:
         for level in HPATCHES_LEVELS:
             for k in range(1, 6):
                 other = describe(stack(os.path.join(seq, f"{level}{k}.png")), "brown")
-                aps.setdefault((os.path.basename(seq), level), []).append(
-                    matching_ap(ref, other))
+                aps.setdefault((os.path.basename(seq), level), []).append(matching_ap(ref, other))
     out = {}
     for split, prefix in HPATCHES_SPLITS.items():
         per_level = []
         for level in HPATCHES_LEVELS:
-            vals = [v for (s, lv), ap in aps.items() if lv == level and s.startswith(prefix)
-                    for v in ap]
+            vals = [
+                v for (s, lv), ap in aps.items() if lv == level and s.startswith(prefix) for v in ap
+            ]
             if vals:
                 out[f"hpatches_{split}_{level}"] = float(np.mean(vals))
                 per_level.append(float(np.mean(vals)))
@@ -136,8 +143,13 @@ def brown_fpr95(path: str, describe: Describe) -> float:
     return fpr95(dist, m[:, 2])
 
 
-def evaluate_all(describe: Describe, amos: list[str] = (), hpatches_dir: str | None = None,
-                 brown: list[str] = (), max_sets: int = 0) -> dict[str, float]:
+def evaluate_all(
+    describe: Describe,
+    amos: list[str] = (),
+    hpatches_dir: str | None = None,
+    brown: list[str] = (),
+    max_sets: int = 0,
+) -> dict[str, float]:
     """Every benchmark given, as {name: value}: `amos_map/<file>`, `hpatches_*`,
     `fpr95/<file>`."""
     out: dict[str, float] = {}
@@ -157,7 +169,6 @@ def format_table(rows: dict[str, dict[str, float]]) -> str:
     first = max([14] + [len(n) + 2 for n in rows])
     lines = ["descriptor".ljust(first) + "".join(k.rjust(width + 2) for k in keys)]
     for name, res in rows.items():
-        cells = "".join((f"{100 * res[k]:.2f}" if k in res else "-").rjust(width + 2)
-                        for k in keys)
+        cells = "".join((f"{100 * res[k]:.2f}" if k in res else "-").rjust(width + 2) for k in keys)
         lines.append(name.ljust(first) + cells)
     return "\n".join(lines)

@@ -2,6 +2,7 @@
 with anchor swap and the near-duplicate mask, and the generalised loss for n positives per
 class. Each returns the loss and the per-pair (per-class) edge e = d_pos - d_neg, which the
 trainer averages per patch set for dataset reduction and loss heatmaps."""
+
 from __future__ import annotations
 
 import torch
@@ -15,8 +16,9 @@ def pairwise(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.sqrt(d2.clamp_min(0) + 1e-8)
 
 
-def hardest_triplet(anchors: torch.Tensor, positives: torch.Tensor, margin: float = 1.0,
-                    anchor_swap: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+def hardest_triplet(
+    anchors: torch.Tensor, positives: torch.Tensor, margin: float = 1.0, anchor_swap: bool = True
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(mean of max(0, margin + d_pos - d_neg), edge per pair (n,)).
 
     anchors[i] and positives[i] are the same point; the hardest negative of pair i is the
@@ -24,8 +26,10 @@ def hardest_triplet(anchors: torch.Tensor, positives: torch.Tensor, margin: floa
     non-matching anchor to positive i), ignoring near duplicates.
     """
     if anchors.shape != positives.shape or anchors.ndim != 2 or len(anchors) < 2:
-        raise ValueError(f"need two (n >= 2, d) batches of equal shape, got "
-                         f"{tuple(anchors.shape)} and {tuple(positives.shape)}")
+        raise ValueError(
+            f"need two (n >= 2, d) batches of equal shape, got "
+            f"{tuple(anchors.shape)} and {tuple(positives.shape)}"
+        )
     D = pairwise(anchors, positives)
     pos = D.diagonal()
     blocked = torch.eye(len(D), dtype=torch.bool, device=D.device) | (D <= NEAR_DUPLICATE)
@@ -49,7 +53,10 @@ def generalised(desc: torch.Tensor, margin: float = 1.0) -> tuple[torch.Tensor, 
     label = torch.arange(c, device=desc.device).repeat_interleave(n)
     same = label[:, None] == label[None]
     d_pos = D.masked_fill(~same, float("-inf")).reshape(c, n, c * n).amax(dim=(1, 2))
-    d_neg = D.masked_fill(same | (D <= NEAR_DUPLICATE), float("inf")).reshape(
-        c, n, c * n).amin(dim=(1, 2))
+    d_neg = (
+        D.masked_fill(same | (D <= NEAR_DUPLICATE), float("inf"))
+        .reshape(c, n, c * n)
+        .amin(dim=(1, 2))
+    )
     edge = d_pos - d_neg
     return (margin + edge).clamp_min(0).mean(), edge.detach()

@@ -1,6 +1,7 @@
 """The LR range test (Smith) used to pick the 1-cycle peak: train with the learning rate
 growing exponentially from `lr_min` to `lr_max`, record the smoothed loss, stop when it
 explodes, and suggest the rate of steepest descent (the thesis' final models: lr 3)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -14,11 +15,16 @@ from trainer.config import TrainConfig
 from trainer.session import Session
 
 
-def lr_range_test(cfg: TrainConfig, out: str | None = None, steps: int = 100,
-                  lr_min: float = 1e-3, lr_max: float = 100.0, smooth: float = 0.9) -> dict:
+def lr_range_test(
+    cfg: TrainConfig,
+    out: str | None = None,
+    steps: int = 100,
+    lr_min: float = 1e-3,
+    lr_max: float = 100.0,
+    smooth: float = 0.9,
+) -> dict:
     """Run the test; returns (and writes to `out`/lr_find.json) {lrs, losses, suggested}."""
-    session = Session(dataclasses.replace(cfg, pairs_per_epoch=steps * cfg.batch_size,
-                                          epochs=1))
+    session = Session(dataclasses.replace(cfg, pairs_per_epoch=steps * cfg.batch_size, epochs=1))
     rng = session.rng(0)
     session.mixture.start_epoch(rng)
     lrs, losses = [], []

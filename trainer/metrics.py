@@ -1,24 +1,27 @@
 """Evaluation measures (thesis: "Evaluation"): HPatches-protocol matching AP / mAP, the AMOS
 Patches test mAP, and FPR at 95 % recall for Brown-format pairs. numpy only."""
+
 from __future__ import annotations
 
 import numpy as np
 
 
-def nearest(query: np.ndarray, database: np.ndarray, block: int = 1024
-            ) -> tuple[np.ndarray, np.ndarray]:
+def nearest(
+    query: np.ndarray, database: np.ndarray, block: int = 1024
+) -> tuple[np.ndarray, np.ndarray]:
     """Per query row, the index of its nearest database row (the first on ties) and the
     Euclidean distance to it, computed exactly as sqrt(sum((q - d)^2)) like
     hpatches-benchmark's cdist: the a² + b² - 2ab shortcut turns exact zeros (duplicated
     descriptors) into ~1e-8 noise that re-orders tied queries. In row blocks, so memory stays
     block x N."""
     from scipy.spatial.distance import cdist  # scikit-learn's dependency
+
     nn = np.empty(len(query), np.int64)
     dist = np.empty(len(query), np.float64)
     for s in range(0, len(query), block):
-        D = cdist(query[s:s + block], database, "euclidean")
-        nn[s:s + block] = D.argmin(axis=1)
-        dist[s:s + block] = D[np.arange(len(D)), nn[s:s + block]]
+        D = cdist(query[s : s + block], database, "euclidean")
+        nn[s : s + block] = D.argmin(axis=1)
+        dist[s : s + block] = D[np.arange(len(D)), nn[s : s + block]]
     return nn, dist
 
 
@@ -28,8 +31,9 @@ def matching_ap(query: np.ndarray, database: np.ndarray) -> float:
     queries count as positives, AP = trapezoidal area under precision-recall from (0, 1)."""
     n = len(query)
     if n == 0 or query.shape != database.shape:
-        raise ValueError(f"need two (N > 0, d) arrays of equal shape, got {query.shape} and "
-                         f"{database.shape}")
+        raise ValueError(
+            f"need two (N > 0, d) arrays of equal shape, got {query.shape} and {database.shape}"
+        )
     nn, dist = nearest(query.astype(np.float64), database.astype(np.float64))
     order = np.argsort(dist, kind="stable")
     correct = (nn == np.arange(n))[order]
@@ -48,8 +52,7 @@ def amos_test_map(descriptors: np.ndarray, cam_idxs: np.ndarray, n_images: int =
     for v in np.unique(cam_idxs):
         desc = descriptors[cam_idxs == v][:, :n_images]
         m = desc.shape[1]
-        aps += [matching_ap(desc[:, a], desc[:, b]) for a in range(m) for b in range(m)
-                if a != b]
+        aps += [matching_ap(desc[:, a], desc[:, b]) for a in range(m) for b in range(m) if a != b]
     return float(np.mean(aps)) if aps else float("nan")
 
 

@@ -6,6 +6,7 @@ L2-normalised. Input: 32x32 grayscale patches, normalised per patch (zero mean, 
 Layers live in an `nn.Sequential` named `features` in kornia's order, so state dicts keep
 kornia's keys (`features.0.weight`, ...).
 """
+
 from __future__ import annotations
 
 import torch
@@ -27,11 +28,17 @@ class HardNetFamily(nn.Module):
         layers: list[nn.Module] = []
         channels = 1
         for width, stride in convs:
-            layers += [nn.Conv2d(channels, width, 3, stride=stride, padding=1, bias=False),
-                       nn.BatchNorm2d(width, affine=False), nn.ReLU()]
+            layers += [
+                nn.Conv2d(channels, width, 3, stride=stride, padding=1, bias=False),
+                nn.BatchNorm2d(width, affine=False),
+                nn.ReLU(),
+            ]
             channels = width
-        layers += [nn.Dropout(dropout), nn.Conv2d(channels, out, kernel_size=8, bias=False),
-                   nn.BatchNorm2d(out, affine=False)]
+        layers += [
+            nn.Dropout(dropout),
+            nn.Conv2d(channels, out, kernel_size=8, bias=False),
+            nn.BatchNorm2d(out, affine=False),
+        ]
         self.features = nn.Sequential(*layers)
         self.dim = out
         for m in self.modules():
@@ -54,8 +61,14 @@ class HardNetFamily(nn.Module):
         """(B, 1, 32, 32) float patches -> (B, features) unit descriptors."""
         side = self.input_size
         if x.ndim != 4 or x.shape[1] != 1 or x.shape[2] != side or x.shape[3] != side:
-            raise ValueError("expected (B, 1, " + str(side) + ", " + str(side) +
-                             ") patches, got " + str(list(x.shape)))
+            raise ValueError(
+                "expected (B, 1, "
+                + str(side)
+                + ", "
+                + str(side)
+                + ") patches, got "
+                + str(list(x.shape))
+            )
         y = self.features(self.normalise_input(x)).flatten(1)
         return nn.functional.normalize(y, dim=1)
 

@@ -1,5 +1,6 @@
 """PCA compression of descriptors (thesis: "Compression"): fit on the model's outputs over
 training patches, stored as buffers like kornia's HardNet8 (`mean`, `components`)."""
+
 from __future__ import annotations
 
 import torch

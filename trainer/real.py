@@ -1,9 +1,10 @@
 """Scoring a real-photograph pairs file (`pipeline.real_pairs` writes it; `amos-curator
 real-pairs OUT` or `make demo` makes one): per pair, HPatches matching AP of the reference
 patches against the target patches, for every descriptor, and the mean."""
+
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -14,8 +15,9 @@ from trainer.metrics import matching_ap
 Describe = Callable[[torch.Tensor, str], np.ndarray]
 
 
-def real_check(describers: dict[str, Describe], path: str
-               ) -> tuple[dict[str, dict[str, float]], dict[str, int]]:
+def real_check(
+    describers: dict[str, Describe], path: str
+) -> tuple[dict[str, dict[str, float]], dict[str, int]]:
     """({descriptor: {pair name: AP, ..., "mean": mean AP}}, {pair name: patch sets}) for
     the pairs file at `path` (views of two images: reference, target)."""
     data = load_patches(path)
@@ -44,6 +46,9 @@ def format_real(results: dict[str, dict[str, float]], counts: dict[str, int]) ->
     rows = [(p, str(n)) for p, n in counts.items()] + [("mean", "")]
     lines = ["pair".ljust(24) + "sets".rjust(6) + "".join(n.rjust(width) for n in names)]
     for pair, n in rows:
-        lines.append(pair.ljust(24) + n.rjust(6) + "".join(
-            f"{100 * results[d][pair]:.2f}".rjust(width) for d in names))
+        lines.append(
+            pair.ljust(24)
+            + n.rjust(6)
+            + "".join(f"{100 * results[d][pair]:.2f}".rjust(width) for d in names)
+        )
     return "\n".join(lines)

@@ -6,6 +6,7 @@ and keep sets in one order up to a patch budget:
   high    hardest first (e_i descending)
 Sets never drawn are left out. The reduced file keeps the source's format and view names.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -21,12 +22,18 @@ from trainer.session import Session
 ORDERS = ("low", "medium", "high")
 
 
-def set_edges(cfg: TrainConfig, state_dict: dict, data_path: str, n_batches: int = 100
-              ) -> tuple[np.ndarray, np.ndarray]:
+def set_edges(
+    cfg: TrainConfig, state_dict: dict, data_path: str, n_batches: int = 100
+) -> tuple[np.ndarray, np.ndarray]:
     """(mean edge per set, times drawn) of the AMOS file `data_path` under the model, with
     batches drawn as `cfg`'s sampler draws them (no augmentation, no update: lr 0)."""
-    cfg = dataclasses.replace(cfg, datasets=(DatasetSpec(data_path),), augment=False,
-                              pairs_per_epoch=n_batches * cfg.batch_size, epochs=1)
+    cfg = dataclasses.replace(
+        cfg,
+        datasets=(DatasetSpec(data_path),),
+        augment=False,
+        pairs_per_epoch=n_batches * cfg.batch_size,
+        epochs=1,
+    )
     session = Session(cfg)
     session.model.load_state_dict(state_dict, strict=False)  # a PCA head is not needed here
     session.model.eval()
@@ -45,8 +52,13 @@ def set_edges(cfg: TrainConfig, state_dict: dict, data_path: str, n_batches: int
         return total / count, count
 
 
-def choose_sets(mean_edge: np.ndarray, count: np.ndarray, patches_per_set: np.ndarray,
-                order: str, max_patches: int) -> np.ndarray:
+def choose_sets(
+    mean_edge: np.ndarray,
+    count: np.ndarray,
+    patches_per_set: np.ndarray,
+    order: str,
+    max_patches: int,
+) -> np.ndarray:
     """Indices of the sets kept (sorted), in `order`, until `max_patches` are used."""
     if order not in ORDERS:
         raise ConfigError(f"order must be one of {', '.join(ORDERS)}, got {order!r}")
@@ -68,8 +80,14 @@ def write_reduced(src: str, kept: np.ndarray, out: str) -> dict:
     if data.get("collisions") is not None:
         new = {int(old): i for i, old in enumerate(kept)}
         collisions = [[new[c] for c in data["collisions"][int(k)] if c in new] for k in kept]
-    save_patches(out, data["patch_sets"][idx].numpy(), data["LAFs"][idx].numpy(),
-                 data["cam_idxs"][idx].numpy(), data["view_names"],
-                 data["patches_mask"][idx].numpy(), collisions)
+    save_patches(
+        out,
+        data["patch_sets"][idx].numpy(),
+        data["LAFs"][idx].numpy(),
+        data["cam_idxs"][idx].numpy(),
+        data["view_names"],
+        data["patches_mask"][idx].numpy(),
+        collisions,
+    )
     mask = data["patches_mask"][idx]
     return {"sets": len(kept), "patches": int(mask.sum()), "of_sets": len(data["cam_idxs"])}

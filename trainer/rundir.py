@@ -18,6 +18,7 @@
 
 No other module spells these names: readers and writers go through `RunDir`.
 """
+
 from __future__ import annotations
 
 import json
@@ -30,10 +31,19 @@ STATES = ("starting", "running", "done", "failed", "cancelled")
 class RunDir:
     """A run directory; `create=False` only reads (nothing is made on disk)."""
 
-    CONFIG, STATUS, METRICS, LOSSES = "config.json", "status.json", "metrics.jsonl", \
-        "set_losses.npz"
-    MODEL, LOG, STDOUT, JOB_CONFIG, CANCEL = "model.pt", "train.log", "stdout.log", \
-        "job-config.json", "cancel"
+    CONFIG, STATUS, METRICS, LOSSES = (
+        "config.json",
+        "status.json",
+        "metrics.jsonl",
+        "set_losses.npz",
+    )
+    MODEL, LOG, STDOUT, JOB_CONFIG, CANCEL = (
+        "model.pt",
+        "train.log",
+        "stdout.log",
+        "job-config.json",
+        "cancel",
+    )
     UNTRAINED = "untrained.pt"
 
     def __init__(self, path: str, create: bool = True):
@@ -62,6 +72,7 @@ class RunDir:
     def read_losses(self) -> dict | None:
         """set_losses.npz as {name: array}, or None before the run finished an epoch."""
         import numpy as np  # numpy only where losses are read
+
         try:
             with np.load(self.file(self.LOSSES)) as z:
                 return {k: z[k] for k in z.files}

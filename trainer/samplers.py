@@ -13,6 +13,7 @@ epoch's draws up to its step (the public code's batch generation was not reprodu
   random image pair ("as few source images as possible").
 - collisions: uniform, but a set whose square overlaps one already taken is skipped.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -33,26 +34,29 @@ class Sampler:
 
     shared_images = False  # one image tuple per view and batch: views need n common images
 
-    def __init__(self, data: PatchData, batch_size: int, positives: int,
-                 views_per_batch: int = 0):
+    def __init__(self, data: PatchData, batch_size: int, positives: int, views_per_batch: int = 0):
         self.data, self.batch_size, self.n = data, batch_size, positives
         self.views_per_batch = views_per_batch
         usable = data.usable(positives)
         if len(usable) < batch_size:
             raise ConfigError(
                 f"batch size {batch_size} is larger than the {len(usable)} sets of {data.name} "
-                f"that have {positives} or more patches (hardest-in-batch needs distinct sets)")
+                f"that have {positives} or more patches (hardest-in-batch needs distinct sets)"
+            )
         groups = data.groups[usable]
         self.group_ids = np.unique(groups)
         self.sets_of = {int(g): usable[groups == g] for g in self.group_ids}
         # columns every set of a view has (AMOS pads a short view at the end)
         self.common = {g: np.nonzero(data.valid[s].all(0))[0] for g, s in self.sets_of.items()}
         if self.shared_images:
-            self.group_ids = np.array([g for g in self.group_ids
-                                       if len(self.common[int(g)]) >= positives])
+            self.group_ids = np.array(
+                [g for g in self.group_ids if len(self.common[int(g)]) >= positives]
+            )
             if sum(len(self.sets_of[int(g)]) for g in self.group_ids) < batch_size:
-                raise ConfigError(f"{data.name}: not enough views with {positives} "
-                                       f"shared images for batches of {batch_size}")
+                raise ConfigError(
+                    f"{data.name}: not enough views with {positives} "
+                    f"shared images for batches of {batch_size}"
+                )
 
     def start_epoch(self, rng: np.random.Generator) -> None:
         """Reset any per-epoch state (only the streaming sampler has some)."""
@@ -86,8 +90,10 @@ class UniformSampler(Sampler):
 class CollisionSampler(Sampler):
     def __init__(self, data, batch_size, positives, views_per_batch=0):
         if data.collisions is None:
-            raise ConfigError(f"{data.name} has no collision lists: export it with "
-                                   "--set collisions=true to use the collisions sampler")
+            raise ConfigError(
+                f"{data.name} has no collision lists: export it with "
+                "--set collisions=true to use the collisions sampler"
+            )
         super().__init__(data, batch_size, positives, views_per_batch)
 
     def next(self, rng):
@@ -104,8 +110,10 @@ class CollisionSampler(Sampler):
                     if len(taken) == self.batch_size:
                         sets = np.array(taken)
                         return sets, random_cols(self.data.valid[sets], self.n, rng)
-        raise ConfigError(f"{self.data.name}: fewer than {self.batch_size} sets that do "
-                               "not collide; lower the batch size")
+        raise ConfigError(
+            f"{self.data.name}: fewer than {self.batch_size} sets that do "
+            "not collide; lower the batch size"
+        )
 
 
 class PairsSampler(Sampler):
@@ -147,7 +155,7 @@ class ViewStreamSampler(Sampler):
     def next(self, rng):
         if len(self.stream) < self.batch_size:
             self._refill(rng, self.stream)
-        sets, self.stream = self.stream[:self.batch_size], self.stream[self.batch_size:]
+        sets, self.stream = self.stream[: self.batch_size], self.stream[self.batch_size :]
         cols = np.empty((len(sets), self.n), np.int64)
         groups = self.data.groups[sets]
         for g in np.unique(groups):
@@ -155,12 +163,17 @@ class ViewStreamSampler(Sampler):
         return sets, cols
 
 
-SAMPLER_CLASSES = {"views": ViewStreamSampler, "uniform": UniformSampler,
-                   "pairs": PairsSampler, "collisions": CollisionSampler}
+SAMPLER_CLASSES = {
+    "views": ViewStreamSampler,
+    "uniform": UniformSampler,
+    "pairs": PairsSampler,
+    "collisions": CollisionSampler,
+}
 
 
-def make_sampler(kind: str, data: PatchData, batch_size: int, positives: int,
-                 views_per_batch: int = 0) -> Sampler:
+def make_sampler(
+    kind: str, data: PatchData, batch_size: int, positives: int, views_per_batch: int = 0
+) -> Sampler:
     """The named sampler over one dataset; Brown data (one view) always samples uniformly."""
     if data.kind == "brown":
         kind = "uniform"
@@ -171,7 +184,7 @@ def split_batch(batch_size: int, freqs: list[float]) -> list[int]:
     """Sub-batch sizes proportional to `freqs` summing to `batch_size` (largest remainder)."""
     share = np.array(freqs) / sum(freqs) * batch_size
     sizes = np.floor(share).astype(int)
-    for i in np.argsort(-(share - sizes))[:batch_size - sizes.sum()]:
+    for i in np.argsort(-(share - sizes))[: batch_size - sizes.sum()]:
         sizes[i] += 1
     return sizes.tolist()
 
@@ -181,33 +194,48 @@ class Mixture:
     frequencies), per epoch (contiguous blocks of an epoch's steps) or in batch (every batch
     concatenates a sub-batch of each dataset)."""
 
-    def __init__(self, datas: list[PatchData], kind: str, mode: str, batch_size: int,
-                 positives: int, views_per_batch: int, freqs: list[float],
-                 steps_per_epoch: int):
+    def __init__(
+        self,
+        datas: list[PatchData],
+        kind: str,
+        mode: str,
+        batch_size: int,
+        positives: int,
+        views_per_batch: int,
+        freqs: list[float],
+        steps_per_epoch: int,
+    ):
         if not datas:
             raise ConfigError("no training datasets given")
         self.mode, self.steps_per_epoch = mode, steps_per_epoch
         self.p = np.array(freqs) / sum(freqs)
         sizes = split_batch(batch_size, freqs) if mode == "in_batch" else [batch_size] * len(datas)
         if min(sizes) < 2:
-            raise ConfigError(f"in-batch combination leaves sub-batches of {sizes}; raise "
-                                   "the batch size or even out the frequencies")
-        self.samplers = [make_sampler(kind, d, b, positives, views_per_batch)
-                         for d, b in zip(datas, sizes)]
+            raise ConfigError(
+                f"in-batch combination leaves sub-batches of {sizes}; raise "
+                "the batch size or even out the frequencies"
+            )
+        self.samplers = [
+            make_sampler(kind, d, b, positives, views_per_batch) for d, b in zip(datas, sizes)
+        ]
 
     def start_epoch(self, rng: np.random.Generator) -> None:
         for s in self.samplers:
             s.start_epoch(rng)
 
-    def next(self, rng: np.random.Generator, step_in_epoch: int
-             ) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    def next(
+        self, rng: np.random.Generator, step_in_epoch: int
+    ) -> list[tuple[int, np.ndarray, np.ndarray]]:
         """[(dataset index, sets, cols)] for one training step."""
         if len(self.samplers) == 1 or self.mode == "in_batch":
             return [(i, *s.next(rng)) for i, s in enumerate(self.samplers)]
         if self.mode == "batch":
             i = int(rng.choice(len(self.samplers), p=self.p))
         else:  # epoch: dataset i owns a contiguous block of the epoch's steps
-            i = int(np.searchsorted(np.cumsum(self.p) * self.steps_per_epoch, step_in_epoch,
-                                    side="right"))
+            i = int(
+                np.searchsorted(
+                    np.cumsum(self.p) * self.steps_per_epoch, step_in_epoch, side="right"
+                )
+            )
             i = min(i, len(self.samplers) - 1)
         return [(i, *self.samplers[i].next(rng))]

@@ -1,6 +1,7 @@
 """One training session's moving parts — data on the device, samplers, model, optimiser,
 loss — and the single training step that `train`, the LR range test, the dataset reduction
 and the benchmark all share."""
+
 from __future__ import annotations
 
 import math
@@ -65,8 +66,8 @@ def lr_at(cfg: TrainConfig, step: int, total: int) -> float:
 
 @dataclass
 class Batch:
-    x: torch.Tensor                                    # (B, n, 1, 32, 32) network input
-    parts: list[tuple[int, np.ndarray]]                # (dataset index, set indices) in order
+    x: torch.Tensor  # (B, n, 1, 32, 32) network input
+    parts: list[tuple[int, np.ndarray]]  # (dataset index, set indices) in order
 
 
 class Session:
@@ -75,18 +76,31 @@ class Session:
         self.device = device or resolve_device(cfg.device, cfg.threads)
         if not cfg.datasets:
             raise ConfigError("no training datasets in the config (datasets: [...])")
-        self.datas: list[PatchData] = [load_dataset(d.path, d.kind, self.device)
-                                       for d in cfg.datasets]
-        self.mixture = Mixture(self.datas, cfg.sampler, cfg.combine, cfg.batch_size,
-                               cfg.positives, cfg.views_per_batch,
-                               [d.frequency for d in cfg.datasets], cfg.steps_per_epoch())
+        self.datas: list[PatchData] = [
+            load_dataset(d.path, d.kind, self.device) for d in cfg.datasets
+        ]
+        self.mixture = Mixture(
+            self.datas,
+            cfg.sampler,
+            cfg.combine,
+            cfg.batch_size,
+            cfg.positives,
+            cfg.views_per_batch,
+            [d.frequency for d in cfg.datasets],
+            cfg.steps_per_epoch(),
+        )
         torch.manual_seed(cfg.seed)
         self.model = build_model(cfg.model, 0, cfg.dropout).to(self.device)
         self.amp = resolve_precision(cfg.precision, self.device)
         params = self.model.parameters()
         if cfg.optimizer == "sgd":
-            self.opt = torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum,
-                                       dampening=cfg.momentum, weight_decay=cfg.weight_decay)
+            self.opt = torch.optim.SGD(
+                params,
+                lr=cfg.lr,
+                momentum=cfg.momentum,
+                dampening=cfg.momentum,
+                weight_decay=cfg.weight_decay,
+            )
         else:
             self.opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
 
@@ -99,29 +113,40 @@ class Session:
         torch.manual_seed(self.cfg.seed * 1_000_003 + step)
         return torch.Generator(device=self.device).manual_seed(self.cfg.seed * 7_919 + step)
 
-    def batch(self, rng: np.random.Generator, step: int, step_in_epoch: int,
-              augment: bool | None = None) -> Batch:
+    def batch(
+        self, rng: np.random.Generator, step: int, step_in_epoch: int, augment: bool | None = None
+    ) -> Batch:
         """Sample, gather on the device and augment one batch."""
         gen = self.generator(step)
         aug = self.cfg.augment if augment is None else augment
         xs, parts = [], []
         for i, sets, cols in self.mixture.next(rng, step_in_epoch):
             data = self.datas[i]
-            xs.append(prepare(data.gather(sets, cols), data.kind, aug, gen,
-                              self.cfg.augment_strength, self.cfg.photometric))
+            xs.append(
+                prepare(
+                    data.gather(sets, cols),
+                    data.kind,
+                    aug,
+                    gen,
+                    self.cfg.augment_strength,
+                    self.cfg.photometric,
+                )
+            )
             parts.append((i, sets))
         return Batch(torch.cat(xs), parts)
 
     def loss(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(loss, edge per set) of a (B, n, 1, 32, 32) batch."""
         B, n = x.shape[:2]
-        with torch.autocast(self.device.type, dtype=self.amp or torch.bfloat16,
-                            enabled=self.amp is not None):
+        with torch.autocast(
+            self.device.type, dtype=self.amp or torch.bfloat16, enabled=self.amp is not None
+        ):
             desc = self.model(x.reshape(B * n, 1, INPUT, INPUT))
         desc = desc.float().reshape(B, n, -1)  # distances and the loss in fp32
         if n == 2:
-            return hardest_triplet(desc[:, 0], desc[:, 1], self.cfg.loss_margin,
-                                   self.cfg.anchor_swap)
+            return hardest_triplet(
+                desc[:, 0], desc[:, 1], self.cfg.loss_margin, self.cfg.anchor_swap
+            )
         return generalised(desc, self.cfg.loss_margin)
 
     def step(self, x: torch.Tensor, lr: float) -> tuple[float, torch.Tensor | None]:

@@ -1,6 +1,7 @@
 """The training loop: reads top to bottom (nanoGPT-style), writes the run directory
 (`trainer.rundir`), stops cleanly on a cancel file or SIGTERM, resumes from its last
 checkpoint with the same losses as an uninterrupted run."""
+
 from __future__ import annotations
 
 import copy
@@ -31,8 +32,11 @@ class NonFiniteLoss(RuntimeError):
 
 def _evaluate(session: Session, model: torch.nn.Module) -> dict[str, float]:
     cfg = session.cfg
-    return evaluate_all(model_describer(model, session.device, cfg.eval_batch), list(cfg.test),
-                        max_sets=cfg.eval_max_sets)
+    return evaluate_all(
+        model_describer(model, session.device, cfg.eval_batch),
+        list(cfg.test),
+        max_sets=cfg.eval_max_sets,
+    )
 
 
 def _calibrated_copy(session: Session, n_batches: int = 20) -> torch.nn.Module:
@@ -65,8 +69,12 @@ def _features(session: Session, n_batches: int = 8) -> torch.Tensor:
 
 
 def _save_checkpoint(run: RunDir, session: Session, step: int, acc: dict, name: str) -> None:
-    state = {"model": session.model.state_dict(), "opt": session.opt.state_dict(),
-             "step": step, "acc": acc}
+    state = {
+        "model": session.model.state_dict(),
+        "opt": session.opt.state_dict(),
+        "step": step,
+        "acc": acc,
+    }
     tmp = run.file(f"checkpoints/.{name}.tmp")
     torch.save(state, tmp)
     os.replace(tmp, run.file(f"checkpoints/{name}"))
@@ -136,23 +144,29 @@ def _run(cfg: TrainConfig, run: RunDir, resume: bool, stop: dict) -> dict:
         session.opt.load_state_dict(state["opt"])
         step, acc = state["step"], state["acc"]
         run.log(f"resumed at step {step}")
-    run.log(f"device {session.device}, {total} steps of {cfg.batch_size} pairs, model "
-            f"{cfg.model}, sampler {cfg.sampler}, " +
-            ", ".join(f"{d.name}: {d.n_sets} sets" for d in session.datas))
+    run.log(
+        f"device {session.device}, {total} steps of {cfg.batch_size} pairs, model "
+        f"{cfg.model}, sampler {cfg.sampler}, "
+        + ", ".join(f"{d.name}: {d.n_sets} sets" for d in session.datas)
+    )
     if step == 0:
         calibrated = _calibrated_copy(session)
         _save_untrained(run, session.model, calibrated)
     if step == 0 and cfg.test:
         if cfg.sift_baseline:
-            run.metric(step=0, epoch=0, descriptor="sift",
-                       eval=evaluate_all(sift_describe, list(cfg.test),
-                                         max_sets=cfg.eval_max_sets))
+            run.metric(
+                step=0,
+                epoch=0,
+                descriptor="sift",
+                eval=evaluate_all(sift_describe, list(cfg.test), max_sets=cfg.eval_max_sets),
+            )
         # Two untrained baselines, named for what they are: the network as initialised
         # (BatchNorm's running statistics 0 / 1: a random projection of the normalised
         # pixels) and the same weights with statistics measured on data, which is the
         # network training starts from (the curve's first point, the thesis' baseline).
-        run.metric(step=0, epoch=0, descriptor="untrained_fresh",
-                   eval=_evaluate(session, session.model))
+        run.metric(
+            step=0, epoch=0, descriptor="untrained_fresh", eval=_evaluate(session, session.model)
+        )
         run.metric(step=0, epoch=0, descriptor="model", eval=_evaluate(session, calibrated))
     nonfinite, window, t_log, last_beat = 0, [], time.perf_counter(), 0.0
     while step < total:
@@ -162,8 +176,7 @@ def _run(cfg: TrainConfig, run: RunDir, resume: bool, stop: dict) -> dict:
         for k in range(k0):  # replay this epoch's draws up to the resumed step
             session.mixture.next(rng, k)
         if k0 == 0 and epoch == cfg.epochs - 1:  # per-set edges come from the last epoch
-            acc = {k: (np.zeros(d.n_sets), np.zeros(d.n_sets))
-                   for k, d in enumerate(session.datas)}
+            acc = {k: (np.zeros(d.n_sets), np.zeros(d.n_sets)) for k, d in enumerate(session.datas)}
         for k in range(k0, spe):
             batch = session.batch(rng, step, k)
             loss, edge = session.step(batch.x, lr_at(cfg, step, total))
@@ -172,46 +185,66 @@ def _run(cfg: TrainConfig, run: RunDir, resume: bool, stop: dict) -> dict:
                 nonfinite += 1
                 run.metric(step=step, epoch=epoch, nonfinite_loss=loss)
                 if nonfinite >= cfg.max_nonfinite:
-                    raise NonFiniteLoss(f"{nonfinite} consecutive non-finite losses at step "
-                                        f"{step}: lower lr ({cfg.lr}) or check the data")
+                    raise NonFiniteLoss(
+                        f"{nonfinite} consecutive non-finite losses at step "
+                        f"{step}: lower lr ({cfg.lr}) or check the data"
+                    )
                 continue
             nonfinite = 0
             window.append(loss)
             if epoch == cfg.epochs - 1:
                 e, off = edge.cpu().numpy(), 0
                 for i, sets in batch.parts:
-                    np.add.at(acc[i][0], sets, e[off:off + len(sets)])
+                    np.add.at(acc[i][0], sets, e[off : off + len(sets)])
                     np.add.at(acc[i][1], sets, 1)
                     off += len(sets)
             now = time.perf_counter()
             if step % cfg.log_every == 0 or step == total:
-                run.metric(step=step, epoch=epoch, loss=float(np.mean(window)),
-                           lr=lr_at(cfg, step - 1, total),
-                           pairs_per_s=len(window) * cfg.batch_size / (now - t_log))
+                run.metric(
+                    step=step,
+                    epoch=epoch,
+                    loss=float(np.mean(window)),
+                    lr=lr_at(cfg, step - 1, total),
+                    pairs_per_s=len(window) * cfg.batch_size / (now - t_log),
+                )
                 window, t_log = [], now
             if now - last_beat > 1.0 or step == total:
-                run.status("running", step=step, total_steps=total, epoch=epoch,
-                           progress=step / total, loss=loss, message=f"epoch {epoch + 1}")
+                run.status(
+                    "running",
+                    step=step,
+                    total_steps=total,
+                    epoch=epoch,
+                    progress=step / total,
+                    loss=loss,
+                    message=f"epoch {epoch + 1}",
+                )
                 last_beat = now
             if stop["signal"] or run.cancel_requested():
                 _save_checkpoint(run, session, step, acc, "last.pt")
                 run.log(f"cancelled at step {step}")
-                return run.status("cancelled", step=step, progress=step / total,
-                                  message=f"cancelled at step {step}; --resume continues")
+                return run.status(
+                    "cancelled",
+                    step=step,
+                    progress=step / total,
+                    message=f"cancelled at step {step}; --resume continues",
+                )
             if k == spe - 1:
                 _save_checkpoint(run, session, step, acc, f"epoch_{epoch + 1}.pt")
                 _save_checkpoint(run, session, step, acc, "last.pt")
                 if cfg.test:
                     res = _evaluate(session, session.model)
                     run.metric(step=step, epoch=epoch + 1, descriptor="model", eval=res)
-                    run.log(f"epoch {epoch + 1}: " + ", ".join(f"{n} {100 * v:.2f}"
-                                                               for n, v in res.items()))
+                    run.log(
+                        f"epoch {epoch + 1}: "
+                        + ", ".join(f"{n} {100 * v:.2f}" for n, v in res.items())
+                    )
     model = session.model
     if cfg.pca_dim:
         model = with_pca(model, _features(session), cfg.pca_dim)
         if cfg.test:
-            run.metric(step=step, epoch=cfg.epochs, descriptor="model+pca",
-                       eval=_evaluate(session, model))
+            run.metric(
+                step=step, epoch=cfg.epochs, descriptor="model+pca", eval=_evaluate(session, model)
+            )
     model.eval()
     torch.save(model.state_dict(), run.file(RunDir.MODEL))
     with warnings.catch_warnings():

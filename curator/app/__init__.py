@@ -31,6 +31,7 @@ Modules:
 - `views_page`: The view-review screens (grid and view page) as Gradio components wired to the
   handlers of `curator.app.review`.
 """
+
 from __future__ import annotations
 
 import os
@@ -45,8 +46,9 @@ from curator.app.jobs_page import build_jobs, build_train
 from curator.app.services import Services
 from curator.app.views_page import build_review
 
-STATIC = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
-    os.path.abspath(__file__)))), "static")
+STATIC = os.path.join(
+    os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), "static"
+)
 
 
 def build_app(sv: Services) -> gr.Blocks:
@@ -63,21 +65,28 @@ def build_app(sv: Services) -> gr.Blocks:
                     with gr.Column(scale=1):
                         counts = gr.Markdown(elem_id="counts")
                         refresh = gr.Button("Refresh", size="sm")
-                runs = gr.Dataframe(label="What ran when, how long, with which settings",
-                                    wrap=True, max_height=320)
-                outputs = gr.Dataframe(label="Exports and training runs", wrap=True,
-                                       max_height=240)
+                runs = gr.Dataframe(
+                    label="What ran when, how long, with which settings", wrap=True, max_height=320
+                )
+                outputs = gr.Dataframe(label="Exports and training runs", wrap=True, max_height=240)
                 conditions = gr.Dataframe(
                     label="Per condition against the synthetic truth (serve --truth): frames "
                     "of kept cameras -> registered kept views; recall = registered / frames "
-                    "of the kept viewpoint", visible=sv.truth is not None,
-                    elem_id="conditions")
+                    "of the kept viewpoint",
+                    visible=sv.truth is not None,
+                    elem_id="conditions",
+                )
                 parts = [todo, plot, counts, runs, outputs, conditions]
 
                 def show_overview():
-                    return (overview.next_step(sv), overview.funnel_html(sv),
-                            overview.counts_markdown(sv), overview.runs_table(sv),
-                            overview.outputs_table(sv), overview.conditions_table(sv))
+                    return (
+                        overview.next_step(sv),
+                        overview.funnel_html(sv),
+                        overview.counts_markdown(sv),
+                        overview.runs_table(sv),
+                        overview.outputs_table(sv),
+                        overview.conditions_table(sv),
+                    )
 
                 refresh.click(show_overview, None, parts)
                 overview_tab.select(show_overview, None, parts)  # fresh whenever it is shown
@@ -94,15 +103,28 @@ def _read(name: str) -> str:
         return f.read()
 
 
-def serve(sv: Services, host: str = "127.0.0.1", port: int | None = None,
-          auth: tuple[str, str] | None = None, block: bool = True,
-          allowed_hosts: list[str] | tuple[str, ...] = ()):
+def serve(
+    sv: Services,
+    host: str = "127.0.0.1",
+    port: int | None = None,
+    auth: tuple[str, str] | None = None,
+    block: bool = True,
+    allowed_hosts: list[str] | tuple[str, ...] = (),
+):
     """Launch the app; returns (app, local url). Binds to 127.0.0.1 unless told otherwise;
     answers only to the bound address, localhost and `allowed_hosts` (`RequestGuard`)."""
     demo = build_app(sv)
     guard = Middleware(RequestGuard, allowed=allowed_names(host, allowed_hosts))
-    app, url, _ = demo.launch(server_name=host, server_port=port, auth=auth,
-                              allowed_paths=sv.allowed, prevent_thread_lock=not block,
-                              css=_read("app.css"), head=f"<script>{_read('app.js')}</script>",
-                              footer_links=[], quiet=True, app_kwargs={"middleware": [guard]})
+    app, url, _ = demo.launch(
+        server_name=host,
+        server_port=port,
+        auth=auth,
+        allowed_paths=sv.allowed,
+        prevent_thread_lock=not block,
+        css=_read("app.css"),
+        head=f"<script>{_read('app.js')}</script>",
+        footer_links=[],
+        quiet=True,
+        app_kwargs={"middleware": [guard]},
+    )
     return demo, url

@@ -1,6 +1,7 @@
 """Handlers of the cameras screen: the camera grid, the filter statistics with thresholds
 that can be tried live (re-thresholding stored numbers, never pixels), and one camera's
 sampled images with why each passed or failed."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -16,10 +17,12 @@ from pipeline.filters import FilterConfig, Thresholds
 from pipeline.plots import histogram
 
 # statistic -> (threshold field, title, log scale)
-STATS = {"lap_var": ("min_lap_var", "Var(Laplacian) - f3 sharp", True),
-         "mean_luma": ("min_mean_luma", "mean intensity - f4 not black", False),
-         "sky_frac": ("max_sky_frac", "sky fraction - f1 not empty", False),
-         "dyn_score": ("max_dyn_score", "moving pixels - f2 not dynamic", False)}
+STATS = {
+    "lap_var": ("min_lap_var", "Var(Laplacian) - f3 sharp", True),
+    "mean_luma": ("min_mean_luma", "mean intensity - f4 not black", False),
+    "sky_frac": ("max_sky_frac", "sky fraction - f1 not empty", False),
+    "dyn_score": ("max_dyn_score", "moving pixels - f2 not dynamic", False),
+}
 SLIDERS = ("min_lap_var", "min_mean_luma", "max_sky_frac", "max_dyn_score", "min_passed")
 PAGE = 200
 
@@ -55,11 +58,15 @@ def try_thresholds(sv: Services, values: dict) -> tuple[list, str]:
     kept_now = {c["id"] for c in sv.store.cameras("kept")}
     kept_new = {cam for cam, _, v in results if v["kept"]}
     stats = [s for _, rows in inputs for s in rows]
-    plots = [histogram([s[k] for s in stats], getattr(cfg.thresholds, f), title, log)
-             for k, (f, title, log) in STATS.items()]
-    text = (f"With these thresholds **{len(kept_new)}** of {len(results)} cameras are kept "
-            f"(now {len(kept_now)}): **+{len(kept_new - kept_now)}** come back, "
-            f"**−{len(kept_now - kept_new)}** would be rejected.")
+    plots = [
+        histogram([s[k] for s in stats], getattr(cfg.thresholds, f), title, log)
+        for k, (f, title, log) in STATS.items()
+    ]
+    text = (
+        f"With these thresholds **{len(kept_new)}** of {len(results)} cameras are kept "
+        f"(now {len(kept_now)}): **+{len(kept_new - kept_now)}** come back, "
+        f"**−{len(kept_now - kept_new)}** would be rejected."
+    )
     return plots, text
 
 
@@ -77,8 +84,11 @@ def camera_grid(sv: Services, after: str | None = None):
     rows = sv.store.camera_page(after, PAGE)
     items, ids = [], []
     for r in rows:
-        thumb = thumbnail(sv.workspace, os.path.join(r["root"], r["sample_path"]), None) \
-            if r["sample_path"] else None
+        thumb = (
+            thumbnail(sv.workspace, os.path.join(r["root"], r["sample_path"]), None)
+            if r["sample_path"]
+            else None
+        )
         if thumb is None:  # no readable sample: nothing to show (items and ids stay aligned)
             continue
         mark = {"kept": "✔", "rejected": "✖"}.get(r["status"], "○")
@@ -91,17 +101,23 @@ def camera_grid(sv: Services, after: str | None = None):
 def camera_detail(sv: Services, camera_id: str):
     """(markdown summary, gallery of the sampled images with their numbers and verdicts)."""
     cam = next(c for c in sv.store.cameras() if c["id"] == camera_id)
-    text = (f"### Camera {md_text(camera_id)}: {cam['status']}\n"
-            f"{md_text(cam['reason'] or '')}  \n"
-            f"{cam['n_images']} images, {cam['n_unreadable']} unreadable")
+    text = (
+        f"### Camera {md_text(camera_id)}: {cam['status']}\n"
+        f"{md_text(cam['reason'] or '')}  \n"
+        f"{cam['n_images']} images, {cam['n_unreadable']} unreadable"
+    )
     items = []
     for im in sv.store.sampled_images(camera_id):
         if im["stats_error"]:
             continue
         verdict = "✔ pass" if im["passed"] else f"✖ {im['fails']}"
         dyn = "—" if im["dyn_score"] is None else f"{im['dyn_score']:.3f}"
-        items.append((thumbnail(sv.workspace, os.path.join(cam["root"], im["path"]),
-                                im["sha1"]) or missing(sv.workspace),
-                      f"{verdict} · lap {im['lap_var']:.0f} · luma {im['mean_luma']:.0f} · "
-                      f"sky {im['sky_frac']:.2f} · dyn {dyn}"))
+        items.append(
+            (
+                thumbnail(sv.workspace, os.path.join(cam["root"], im["path"]), im["sha1"])
+                or missing(sv.workspace),
+                f"{verdict} · lap {im['lap_var']:.0f} · luma {im['mean_luma']:.0f} · "
+                f"sky {im['sky_frac']:.2f} · dyn {dyn}",
+            )
+        )
     return text, items

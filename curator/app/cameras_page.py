@@ -1,4 +1,5 @@
 """The cameras screen as Gradio components wired to `curator.app.cameras`."""
+
 from __future__ import annotations
 
 import gradio as gr
@@ -16,23 +17,36 @@ def build_cameras(sv: Services, demo: gr.Blocks) -> None:
             sliders = {}
             for info in cameras.slider_settings():
                 lo, hi, step = info.slider
-                sliders[info.path] = gr.Slider(lo, hi, getattr(th, info.path), step=step,
-                                               label=info.about)
+                sliders[info.path] = gr.Slider(
+                    lo, hi, getattr(th, info.path), step=step, label=info.about
+                )
         with gr.Row():
             plots = [gr.Image(show_label=False, height=200, format="png") for _ in cameras.STATS]
         with gr.Row():
             effect = gr.Markdown(elem_id="threshold-effect")
             apply = gr.Button("Apply these thresholds", variant="primary", elem_id="btn-apply")
         applied = gr.Markdown()
-        grid = gr.Gallery(columns=8, height=420, allow_preview=False, object_fit="cover",
-                          show_label=False, elem_id="camera-grid")
+        grid = gr.Gallery(
+            columns=8,
+            height=420,
+            allow_preview=False,
+            object_fit="cover",
+            show_label=False,
+            elem_id="camera-grid",
+        )
         detail = gr.Markdown(elem_id="camera-detail")
-        samples = gr.Gallery(columns=5, height=460, allow_preview=True, object_fit="contain",
-                             label="sampled images and why each passed or failed")
+        samples = gr.Gallery(
+            columns=5,
+            height=460,
+            allow_preview=True,
+            object_fit="contain",
+            label="sampled images and why each passed or failed",
+        )
         with gr.Row():
             gr.Markdown("**Map of the camera's images** by their global descriptor")
-            colour = gr.Radio(list(maps.COLOUR_BY), value="view", label="colour by",
-                              elem_id="map-colour")
+            colour = gr.Radio(
+                list(maps.COLOUR_BY), value="view", label="colour by", elem_id="map-colour"
+            )
         cam_map = gr.HTML(elem_id="camera-map")
         chosen = gr.State(None)
 
@@ -62,7 +76,11 @@ def build_cameras(sv: Services, demo: gr.Blocks) -> None:
         return (*cameras.camera_detail(sv, cam), maps.camera_map(sv, cam, by), cam)
 
     grid.select(open_camera, [ids, colour], [detail, samples, cam_map, chosen])
-    colour.change(lambda cam, by: maps.camera_map(sv, cam, by) if cam else "", [chosen, colour],
-                  cam_map)
-    demo.load(lambda *v: (*try_them(*v), *load_grid()), list(sliders.values()),
-              plots + [effect, grid, ids])
+    colour.change(
+        lambda cam, by: maps.camera_map(sv, cam, by) if cam else "", [chosen, colour], cam_map
+    )
+    demo.load(
+        lambda *v: (*try_them(*v), *load_grid()),
+        list(sliders.values()),
+        plots + [effect, grid, ids],
+    )

@@ -1,6 +1,7 @@
 """Handlers of the Views grid (triage): one page of views as one HTML payload with status
 badges, reasons and selection boxes, and bulk decisions on the selection. Plain functions of
 `Services`, testable without a browser."""
+
 from __future__ import annotations
 
 import base64
@@ -15,28 +16,34 @@ from curator.workspace.thumbnails import thumbnail
 PAGE = 200  # views per grid page
 GRID_THUMB = 160  # long side of the grid's inlined thumbnails
 
+
 def _key(row: dict, order: str):
     return (row["sort_key"], row["id"]) if order.startswith("quality") else (row["id"],)
 
 
 def _rows(sv: Services, status: str, split: str, order: str, after, size: int) -> list[dict]:
-    rows = sv.store.view_page(status, None if split == "any" else split, order,
-                              tuple(after) if after else None, PAGE)
+    rows = sv.store.view_page(
+        status, None if split == "any" else split, order, tuple(after) if after else None, PAGE
+    )
     for r in rows:
-        r["thumb"] = thumbnail(sv.workspace, os.path.join(r["root"], r["ref_path"]),
-                               r["ref_sha1"], size)
+        r["thumb"] = thumbnail(
+            sv.workspace, os.path.join(r["root"], r["ref_path"]), r["ref_sha1"], size
+        )
         q = "—" if r["quality"] is None else f"{r['quality']:.2f}"
         split_ = {"train": " · train", "test": " · test"}.get(r["split"], "")
         r["caption"] = f"#{r['id']} · {r['n_images']} img · ρ {q}{split_}"
     return rows
 
 
-def grid_page(sv: Services, status: str, split: str, order: str, after=None,
-              size: int = GRID_THUMB):
+def grid_page(
+    sv: Services, status: str, split: str, order: str, after=None, size: int = GRID_THUMB
+):
     """(gallery items, view ids, key of the last row) of one page, fetched by key."""
     rows = _rows(sv, status, split, order, after, size)
-    items = [(r["thumb"], f"{review.STATUS_LABELS.get(r['status'], r['status'])} {r['caption']}")
-             for r in rows]
+    items = [
+        (r["thumb"], f"{review.STATUS_LABELS.get(r['status'], r['status'])} {r['caption']}")
+        for r in rows
+    ]
     return items, [r["id"] for r in rows], (list(_key(rows[-1], order)) if rows else None)
 
 
@@ -47,14 +54,17 @@ def _tile(r: dict) -> str:
             src = "data:image/jpeg;base64," + base64.b64encode(f.read()).decode()
     label = review.STATUS_LABELS.get(r["status"], r["status"])
     why = html.escape(r["reason"] or "")
-    return (f'<div class="amos-tile st-{r["status"]}" tabindex="0" data-view="{r["id"]}" '
-            f'data-version="{r["version"] or 0}" title="{html.escape(r["caption"])} {why}">'
-            f'<label class="amos-pick" title="select (shift: a range)"><input type="checkbox" '
-            f'aria-label="select view {r["id"]}"></label>'
-            f'<img src="{src}" alt="view {r["id"]}" loading="lazy">'
-            f'<span class="amos-badge">{label}</span>'
-            f'<span class="amos-cap">{html.escape(r["caption"])}</span>'
-            + (f'<span class="amos-why">{why}</span>' if why else "") + "</div>")
+    return (
+        f'<div class="amos-tile st-{r["status"]}" tabindex="0" data-view="{r["id"]}" '
+        f'data-version="{r["version"] or 0}" title="{html.escape(r["caption"])} {why}">'
+        f'<label class="amos-pick" title="select (shift: a range)"><input type="checkbox" '
+        f'aria-label="select view {r["id"]}"></label>'
+        f'<img src="{src}" alt="view {r["id"]}" loading="lazy">'
+        f'<span class="amos-badge">{label}</span>'
+        f'<span class="amos-cap">{html.escape(r["caption"])}</span>'
+        + (f'<span class="amos-why">{why}</span>' if why else "")
+        + "</div>"
+    )
 
 
 def grid_html(sv: Services, status: str, split: str, order: str, after=None):
@@ -68,8 +78,14 @@ def grid_html(sv: Services, status: str, split: str, order: str, after=None):
     return f'<div class="amos-grid">{body}</div>', [r["id"] for r in rows], last
 
 
-def bulk(sv: Services, selection: str, action: str, value: str | None = None,
-         note: str | None = None, client: str | None = None) -> str:
+def bulk(
+    sv: Services,
+    selection: str,
+    action: str,
+    value: str | None = None,
+    note: str | None = None,
+    client: str | None = None,
+) -> str:
     """One decision on every selected view (`selection`: JSON [[view id, version], ...] as
     the grid showed them); views that changed since are refused and named."""
     try:

@@ -10,11 +10,12 @@
 
 It runs before Gradio sees the request and costs a dictionary lookup per request.
 """
+
 from __future__ import annotations
 
 import time
 from collections import defaultdict, deque
-from typing import Iterable
+from collections.abc import Iterable
 from urllib.parse import urlsplit
 
 SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
@@ -26,7 +27,7 @@ def host_name(host: str) -> str:
     """The name part of a Host header: `[::1]:7860` -> `::1`, `Example.org:80` -> `example.org`."""
     host = host.strip().lower()
     if host.startswith("["):
-        return host[1:host.find("]")] if "]" in host else host
+        return host[1 : host.find("]")] if "]" in host else host
     return host.rsplit(":", 1)[0] if host.count(":") == 1 else host
 
 
@@ -49,17 +50,23 @@ class RequestGuard:
     async def __call__(self, scope, receive, send):
         if scope["type"] not in ("http", "websocket"):
             return await self.app(scope, receive, send)
-        headers = {k.decode("latin-1").lower(): v.decode("latin-1")
-                   for k, v in scope.get("headers", [])}
+        headers = {
+            k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])
+        }
         host = headers.get("host", "")
         if host_name(host) not in self.allowed:
-            return await _refuse(scope, send, 403, f"host {host!r} is not served here "
-                                 "(see `serve --allowed-host`)")
+            return await _refuse(
+                scope, send, 403, f"host {host!r} is not served here (see `serve --allowed-host`)"
+            )
         method = scope.get("method", "GET")
         origin = headers.get("origin")
-        if origin is not None and (scope["type"] == "websocket" or method not in SAFE_METHODS):
-            if origin == "null" or urlsplit(origin).netloc.lower() != host.lower():
-                return await _refuse(scope, send, 403, "cross-site request refused")
+        unsafe = scope["type"] == "websocket" or method not in SAFE_METHODS
+        if (
+            origin is not None
+            and unsafe
+            and (origin == "null" or urlsplit(origin).netloc.lower() != host.lower())
+        ):
+            return await _refuse(scope, send, 403, "cross-site request refused")
         if scope["type"] == "http" and method == "POST" and scope.get("path") in LOGIN_PATHS:
             return await self._login(scope, receive, send)
         return await self.app(scope, receive, send)
@@ -72,8 +79,13 @@ class RequestGuard:
             recent.popleft()
         if len(recent) >= self.limit:
             wait = int(self.window_s - (now - recent[0])) + 1
-            return await _refuse(scope, send, 429, f"too many failed logins; retry in {wait} s",
-                                 [(b"retry-after", str(wait).encode())])
+            return await _refuse(
+                scope,
+                send,
+                429,
+                f"too many failed logins; retry in {wait} s",
+                [(b"retry-after", str(wait).encode())],
+            )
         status = {}
 
         async def watch(message):
@@ -93,7 +105,15 @@ async def _refuse(scope, send, code: int, text: str, headers: list | None = None
         await send({"type": "websocket.close", "code": 1008})
         return
     body = text.encode()
-    await send({"type": "http.response.start", "status": code,
-                "headers": [(b"content-type", b"text/plain; charset=utf-8"),
-                            (b"content-length", str(len(body)).encode()), *(headers or [])]})
+    await send(
+        {
+            "type": "http.response.start",
+            "status": code,
+            "headers": [
+                (b"content-type", b"text/plain; charset=utf-8"),
+                (b"content-length", str(len(body)).encode()),
+                *(headers or []),
+            ],
+        }
+    )
     await send({"type": "http.response.body", "body": body})

@@ -2,6 +2,7 @@
 a run's curves, evaluations, heatmaps and model file. Plain functions of `Services` that
 return what the components show; the state lives in the store, so a reload or a server
 restart shows the same."""
+
 from __future__ import annotations
 
 import html
@@ -48,11 +49,16 @@ def settings_table(cls: type) -> str:
     """Every setting of a config as a markdown table: name, default, limits, meaning."""
     rows = ["| setting | default | allowed | what it does |", "|---|---|---|---|"]
     for f in fields_of(cls):
-        allowed = ", ".join(map(str, f.choices)) if f.choices else " – ".join(
-            "" if v is None else str(v) for v in (f.lo, f.hi)) if (f.lo, f.hi) != (None, None) \
+        allowed = (
+            ", ".join(map(str, f.choices))
+            if f.choices
+            else " – ".join("" if v is None else str(v) for v in (f.lo, f.hi))
+            if (f.lo, f.hi) != (None, None)
             else ""
-        rows.append(f"| `{f.path}` | `{json.dumps(f.default)}` | {allowed} | "
-                    f"{f.about.replace('|', '/')} |")
+        )
+        rows.append(
+            f"| `{f.path}` | `{json.dumps(f.default)}` | {allowed} | {f.about.replace('|', '/')} |"
+        )
     return "\n".join(rows)
 
 
@@ -69,12 +75,16 @@ def stage_form(sv: Services, kind: str) -> tuple[str, str, str]:
     the export the settings of the last export."""
     inputs = "\n".join(f"- `{i.name}`: {i.about}" for i in STAGES[kind].inputs)
     if STAGES[kind].parallel:
-        inputs += ("\n- `workers`, `executor`: where the units run: empty, the worker's own "
-                   "(`worker --executor`; else `workers` local processes); `local:N`; "
-                   "`cluster` (the Dask cluster the worker was started with)")
-    about = (f"**{kind}**: {STAGES[kind].about}.\n\n" + (f"Inputs:\n{inputs}\n\n" if inputs
-                                                            else "")
-             + settings_table(STAGES[kind].config))
+        inputs += (
+            "\n- `workers`, `executor`: where the units run: empty, the worker's own "
+            "(`worker --executor`; else `workers` local processes); `local:N`; "
+            "`cluster` (the Dask cluster the worker was started with)"
+        )
+    about = (
+        f"**{kind}**: {STAGES[kind].about}.\n\n"
+        + (f"Inputs:\n{inputs}\n\n" if inputs else "")
+        + settings_table(STAGES[kind].config)
+    )
     return _json(_last_settings(sv, kind)), _json(_default_inputs(sv, kind)), about
 
 
@@ -98,8 +108,18 @@ def _age(t: float | None) -> str:
     return f"{s:.0f} s ago" if s < 120 else f"{s / 60:.0f} min ago"
 
 
-JOB_COLUMNS = ["id", "kind", "state", "progress", "result", "took", "started", "runs on",
-               "message", "log"]
+JOB_COLUMNS = [
+    "id",
+    "kind",
+    "state",
+    "progress",
+    "result",
+    "took",
+    "started",
+    "runs on",
+    "message",
+    "log",
+]
 _DASHBOARD = re.compile(r"^https?://[A-Za-z0-9.\-\[\]:]+(/[A-Za-z0-9._/\-]*)?$")
 
 
@@ -107,8 +127,11 @@ def _result(job: dict) -> str:
     res = job.get("result") or {}
     if job["state"] != "done" or not isinstance(res, dict):
         return ""
-    return ", ".join(f"{k} {v}" for k, v in res.items() if not isinstance(v, (dict, list))
-                     and k not in ("path", "note", "run_dir"))[:160]
+    return ", ".join(
+        f"{k} {v}"
+        for k, v in res.items()
+        if not isinstance(v, (dict, list)) and k not in ("path", "note", "run_dir")
+    )[:160]
 
 
 def jobs_table(sv: Services, limit: int = 30) -> pd.DataFrame:
@@ -118,22 +141,36 @@ def jobs_table(sv: Services, limit: int = 30) -> pd.DataFrame:
     for j in sv.store.jobs(limit):
         end = j["finished_at"] or (time.time() if j["state"] == "running" else None)
         took = f"{end - j['started_at']:.0f} s" if end and j["started_at"] else ""
-        rows.append({"id": j["id"], "kind": j["kind"], "state": j["state"],
-                     "progress": f"{100 * (j['progress'] or 0):.0f} %", "result": _result(j),
-                     "took": took, "started": _age(j["started_at"]),
-                     "runs on": j.get("executor") or "", "message": j["message"],
-                     "log": j["log_path"] or ""})
+        rows.append(
+            {
+                "id": j["id"],
+                "kind": j["kind"],
+                "state": j["state"],
+                "progress": f"{100 * (j['progress'] or 0):.0f} %",
+                "result": _result(j),
+                "took": took,
+                "started": _age(j["started_at"]),
+                "runs on": j.get("executor") or "",
+                "message": j["message"],
+                "log": j["log_path"] or "",
+            }
+        )
     return pd.DataFrame(rows, columns=JOB_COLUMNS)
 
 
 def dashboards(sv: Services, limit: int = 30) -> str:
     """Markdown links to the Dask dashboards of running jobs (only well-formed http(s)
     addresses the worker recorded; nothing else of a job is rendered as markdown)."""
-    links = sorted({(j["dashboard"], j["executor"]) for j in sv.store.jobs(limit)
-                    if j["state"] == "running" and j.get("dashboard")
-                    and _DASHBOARD.match(j["dashboard"])})
-    return " · ".join(f"Watch the cluster (`{on.replace('`', '')}`): [Dask dashboard]({url})"
-                      for url, on in links)
+    links = sorted(
+        {
+            (j["dashboard"], j["executor"])
+            for j in sv.store.jobs(limit)
+            if j["state"] == "running" and j.get("dashboard") and _DASHBOARD.match(j["dashboard"])
+        }
+    )
+    return " · ".join(
+        f"Watch the cluster (`{on.replace('`', '')}`): [Dask dashboard]({url})" for url, on in links
+    )
 
 
 def cancel(sv: Services, job_id) -> str:
@@ -150,6 +187,7 @@ def cancel(sv: Services, job_id) -> str:
 
 # -- training ----------------------------------------------------------------------------
 
+
 def export_choices(sv: Services) -> list[str]:
     """Train files of the recorded exports (newest first) that still exist."""
     return runs_mod.train_files(sv.store)
@@ -157,8 +195,11 @@ def export_choices(sv: Services) -> list[str]:
 
 def train_choices() -> dict[str, list]:
     """The values the Train tab's dropdowns offer (from the config's declared choices)."""
-    return {k: list(field_info(TrainConfig, k).choices) for k in TRAIN_CHOICES
-            if field_info(TrainConfig, k).choices}
+    return {
+        k: list(field_info(TrainConfig, k).choices)
+        for k in TRAIN_CHOICES
+        if field_info(TrainConfig, k).choices
+    }
 
 
 def preset_values(preset: str) -> dict:
@@ -197,29 +238,46 @@ def runs_table(sv: Services) -> pd.DataFrame:
     if not runs:
         return pd.DataFrame(columns=["run", "state"])
     keys = sorted({k for r in runs for k in r["config"]})
-    differing = [k for k in keys if len({json.dumps(r["config"].get(k), sort_keys=True)
-                                         for r in runs}) > 1 or len(runs) == 1 and k in
-                 ("model", "sampler", "batch_size", "epochs", "lr")]
+    differing = [
+        k
+        for k in keys
+        if len({json.dumps(r["config"].get(k), sort_keys=True) for r in runs}) > 1
+        or len(runs) == 1
+        and k in ("model", "sampler", "batch_size", "epochs", "lr")
+    ]
     rows = []
     for r in runs:
         row = {"run": r["id"], "state": r["state"]}
-        row.update({k: json.dumps(r["config"].get(k)) if isinstance(r["config"].get(k),
-                    (list, dict)) else r["config"].get(k) for k in differing})
+        row.update(
+            {
+                k: json.dumps(r["config"].get(k))
+                if isinstance(r["config"].get(k), (list, dict))
+                else r["config"].get(k)
+                for k in differing
+            }
+        )
         row["last loss"] = round((r["summary"] or {}).get("loss", float("nan")), 4)
         for name, v in _eval_of(r["summary"], "model").items():
             row[f"{name} (mAP %)"] = round(100 * v, 2)
         rows.append(row)
-    sift = next((_eval_of(r["summary"], "sift") for r in runs if _eval_of(r["summary"],
-                                                                           "sift")), {})
+    sift = next(
+        (_eval_of(r["summary"], "sift") for r in runs if _eval_of(r["summary"], "sift")), {}
+    )
     if sift:
-        rows.append({"run": "SIFT", "state": "baseline",
-                     **{f"{n} (mAP %)": round(100 * v, 2) for n, v in sift.items()}})
+        rows.append(
+            {
+                "run": "SIFT",
+                "state": "baseline",
+                **{f"{n} (mAP %)": round(100 * v, 2) for n, v in sift.items()},
+            }
+        )
     return pd.DataFrame(rows)
 
 
 def run_choices(sv: Services) -> list[tuple[str, int]]:
-    return [(f"#{r['id']} {r['config'].get('model')} · {r['state']}", r["id"])
-            for r in sv.store.runs()]
+    return [
+        (f"#{r['id']} {r['config'].get('model')} · {r['state']}", r["id"]) for r in sv.store.runs()
+    ]
 
 
 def run_state(sv: Services, run_id: int | None) -> str | None:
@@ -246,14 +304,24 @@ def run_detail(sv: Services, run_id: int | None) -> tuple[str, pd.DataFrame, str
         return f"No run #{run_id}.", pd.DataFrame(), "", None
     st = (run["summary"] or {}).get("status", {})
     rate = sv.store.run_metrics(run["id"], "pairs_per_s")
-    line = (f"**Run #{run['id']}** · {run['state']} · step {st.get('step', 0)} of "
-            f"{st.get('total_steps', '?')} ({100 * st.get('progress', 0):.0f} %)"
-            + (f" · {rate[-1]['value']:.0f} pairs/s" if rate else "")
-            + f" · `{run['run_dir']}`")
+    line = (
+        f"**Run #{run['id']}** · {run['state']} · step {st.get('step', 0)} of "
+        f"{st.get('total_steps', '?')} ({100 * st.get('progress', 0):.0f} %)"
+        + (f" · {rate[-1]['value']:.0f} pairs/s" if rate else "")
+        + f" · `{run['run_dir']}`"
+    )
     evals = [m for m in sv.store.run_metrics(run["id"]) if m["key"].startswith("eval/")]
-    table = pd.DataFrame([{"step": m["step"], "descriptor": m["key"].split("/")[1],
-                           "benchmark": "/".join(m["key"].split("/")[2:]),
-                           "mAP %": round(100 * m["value"], 2)} for m in evals])
+    table = pd.DataFrame(
+        [
+            {
+                "step": m["step"],
+                "descriptor": m["key"].split("/")[1],
+                "benchmark": "/".join(m["key"].split("/")[2:]),
+                "mAP %": round(100 * m["value"], 2),
+            }
+            for m in evals
+        ]
+    )
     rundir = RunDir(run["run_dir"], create=False)
     model = rundir.file(RunDir.MODEL)
     return line, table, rundir.log_tail(), model if os.path.exists(model) else None
@@ -272,13 +340,18 @@ def heatmap_views(sv: Services, run_id: int | None) -> tuple[list[str], str]:
     rows = heatmaps.view_losses(sv.store, int(run_id)) if run_id else []
     items = "".join(
         f'<div class="amos-loss-row" data-view="{r["view_id"]}">'
-        f'<b>{html.escape(str(r["view"]))}</b> · '
-        f'{100 * r["high_share"]:.0f} % of {r["sets"]} sets above '
-        f'{r["margin"]:.1f} · '
+        f"<b>{html.escape(str(r['view']))}</b> · "
+        f"{100 * r['high_share']:.0f} % of {r['sets']} sets above "
+        f"{r['margin']:.1f} · "
         f'mean {r["mean_loss"]:.3f} <span class="amos-open">review →</span></div>'
-        for r in rows if r["view_id"])
-    body = (f'<div class="amos-loss-list">{items}</div>' if items else
-            "<p>No per-set losses yet: they are written when a run finishes.</p>")
+        for r in rows
+        if r["view_id"]
+    )
+    body = (
+        f'<div class="amos-loss-list">{items}</div>'
+        if items
+        else "<p>No per-set losses yet: they are written when a run finishes.</p>"
+    )
     return [r["view"] for r in rows], body
 
 

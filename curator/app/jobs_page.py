@@ -1,4 +1,5 @@
 """The Jobs and Train tabs as Gradio components wired to `curator.app.jobs`."""
+
 from __future__ import annotations
 
 import gradio as gr
@@ -14,17 +15,30 @@ def build_jobs(sv: Services, demo: gr.Blocks) -> None:
     """Add the Jobs tab: any stage as a job from its config, the live queue, cancel."""
     with gr.Tab("Jobs", id="jobs"):
         with gr.Row():
-            kind = gr.Dropdown(list(jobs.STAGE_KINDS), value=jobs.STAGE_KINDS[0], label="Stage",
-                               scale=1, elem_id="job-kind")
+            kind = gr.Dropdown(
+                list(jobs.STAGE_KINDS),
+                value=jobs.STAGE_KINDS[0],
+                label="Stage",
+                scale=1,
+                elem_id="job-kind",
+            )
             start = gr.Button("Start job", variant="primary", scale=1, elem_id="btn-start-job")
         said = gr.Markdown(elem_id="job-said")
         with gr.Row():
-            config = gr.Code(language="json", label="Settings (the stage's config; edit)",
-                             elem_id="job-config", max_lines=14)
+            config = gr.Code(
+                language="json",
+                label="Settings (the stage's config; edit)",
+                elem_id="job-config",
+                max_lines=14,
+            )
             inputs = gr.Code(language="json", label="Inputs", elem_id="job-inputs")
         clusters = gr.Markdown(elem_id="jobs-dashboards")
-        table = gr.Dataframe(label="Jobs (live; select a row to cancel it)", interactive=False,
-                             elem_id="jobs-table", max_height=420)
+        table = gr.Dataframe(
+            label="Jobs (live; select a row to cancel it)",
+            interactive=False,
+            elem_id="jobs-table",
+            max_height=420,
+        )
         with gr.Row():
             job_id = gr.Number(label="Job id", precision=0, scale=1, elem_id="cancel-id")
             cancel = gr.Button("Cancel job", scale=1, elem_id="btn-cancel-job")
@@ -37,12 +51,16 @@ def build_jobs(sv: Services, demo: gr.Blocks) -> None:
 
     table.select(pick, None, job_id)
     kind.change(lambda k: jobs.stage_form(sv, k), kind, [config, inputs, about])
-    start.click(lambda k, c, i: jobs.start_job(sv, k, c, i), [kind, config, inputs], said) \
-        .then(lambda: jobs.jobs_table(sv), None, table)
+    start.click(lambda k, c, i: jobs.start_job(sv, k, c, i), [kind, config, inputs], said).then(
+        lambda: jobs.jobs_table(sv), None, table
+    )
     cancel.click(lambda j: jobs.cancel(sv, j), job_id, said)
     timer.tick(lambda: (jobs.jobs_table(sv), jobs.dashboards(sv)), None, [table, clusters])
-    demo.load(lambda k: (*jobs.stage_form(sv, k), jobs.jobs_table(sv)), kind,
-              [config, inputs, about, table])
+    demo.load(
+        lambda k: (*jobs.stage_form(sv, k), jobs.jobs_table(sv)),
+        kind,
+        [config, inputs, about, table],
+    )
 
 
 def build_train(sv: Services, demo: gr.Blocks) -> None:
@@ -53,36 +71,60 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
     with gr.Tab("Train", id="train"):
         run_id, shown = gr.State(None), gr.State(None)  # the run shown, and its state
         with gr.Row():
-            exports = gr.Dropdown([], multiselect=True, label="Training data (exports)",
-                                  scale=3, elem_id="train-exports")
-            combine = gr.Dropdown(choices["combine"], value=shown_preset["combine"],
-                                  label="Combine several", scale=1, elem_id="train-combine")
-            preset = gr.Dropdown(names, value=first, label="Schedule preset", scale=1,
-                                 elem_id="train-preset")
+            exports = gr.Dropdown(
+                [],
+                multiselect=True,
+                label="Training data (exports)",
+                scale=3,
+                elem_id="train-exports",
+            )
+            combine = gr.Dropdown(
+                choices["combine"],
+                value=shown_preset["combine"],
+                label="Combine several",
+                scale=1,
+                elem_id="train-combine",
+            )
+            preset = gr.Dropdown(
+                names, value=first, label="Schedule preset", scale=1, elem_id="train-preset"
+            )
         with gr.Row():
-            model = gr.Dropdown(choices["model"], value=shown_preset["model"], label="Model",
-                                elem_id="train-model")
-            sampler = gr.Dropdown(choices["sampler"], value=shown_preset["sampler"],
-                                  label="Sampler", elem_id="train-sampler")
-            positives = gr.Number(shown_preset["positives"], precision=0,
-                                  label="Positives per set (>2: generalised loss)",
-                                  minimum=TrainConfig.__dataclass_fields__["positives"]
-                                  .metadata["lo"])
+            model = gr.Dropdown(
+                choices["model"], value=shown_preset["model"], label="Model", elem_id="train-model"
+            )
+            sampler = gr.Dropdown(
+                choices["sampler"],
+                value=shown_preset["sampler"],
+                label="Sampler",
+                elem_id="train-sampler",
+            )
+            positives = gr.Number(
+                shown_preset["positives"],
+                precision=0,
+                label="Positives per set (>2: generalised loss)",
+                minimum=TrainConfig.__dataclass_fields__["positives"].metadata["lo"],
+            )
             start = gr.Button("Start training", variant="primary", elem_id="btn-start-training")
-        with gr.Accordion("Training config (from the preset and the choices above; edit)",
-                          open=False):
+        with gr.Accordion(
+            "Training config (from the preset and the choices above; edit)", open=False
+        ):
             config = gr.Code(language="json", elem_id="train-config")
         said = gr.Markdown(elem_id="train-said")
-        runs = gr.Dataframe(label="Runs compared (settings that differ, loss, test mAP; SIFT "
-                            "on the same test patches)", interactive=False,
-                            elem_id="runs-table", max_height=300)
+        runs = gr.Dataframe(
+            label="Runs compared (settings that differ, loss, test mAP; SIFT "
+            "on the same test patches)",
+            interactive=False,
+            elem_id="runs-table",
+            max_height=300,
+        )
         with gr.Row():
             pick = gr.Dropdown([], label="Run", scale=3, elem_id="run-pick")
             cancel = gr.Button("Cancel run", scale=1, elem_id="btn-cancel-run")
         status = gr.Markdown(elem_id="run-status")
         with gr.Row():
-            loss_plot = gr.LinePlot(x="step", y="value", title="Training loss", height=260,
-                                    elem_id="loss-plot")
+            loss_plot = gr.LinePlot(
+                x="step", y="value", title="Training loss", height=260, elem_id="loss-plot"
+            )
             lr_plot = gr.LinePlot(x="step", y="value", title="Learning rate", height=260)
         with gr.Row():
             evals = gr.Dataframe(label="Evaluations", interactive=False, max_height=260)
@@ -109,8 +151,10 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
     def choose_preset(p, e):
         """A new preset shows its own values in the widgets, and its config."""
         values = jobs.preset_values(p)
-        return (*[values[k] for k in jobs.TRAIN_CHOICES],
-                *compose(p, e, *[values[k] for k in jobs.TRAIN_CHOICES]))
+        return (
+            *[values[k] for k in jobs.TRAIN_CHOICES],
+            *compose(p, e, *[values[k] for k in jobs.TRAIN_CHOICES]),
+        )
 
     preset.change(choose_preset, [preset, exports], [*widgets, config, said])
     for c in [exports, *widgets]:
@@ -118,17 +162,26 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
 
     def refresh_runs(current):
         choices = jobs.run_choices(sv)
-        value = current if current in [v for _, v in choices] else \
-            (choices[0][1] if choices else None)
+        value = (
+            current if current in [v for _, v in choices] else (choices[0][1] if choices else None)
+        )
         return jobs.runs_table(sv), gr.Dropdown(choices=choices, value=value), value
 
     def show_run(rid):
         line, table, text, path = jobs.run_detail(sv, rid)
         loss, lr = jobs.curves(sv, rid)
         names_, html = jobs.heatmap_views(sv, rid)
-        return (line, table, text, path, loss, lr, html,
-                gr.Dropdown(choices=names_, value=names_[0] if names_ else None),
-                jobs.heatmap_scale(sv, rid))
+        return (
+            line,
+            table,
+            text,
+            path,
+            loss,
+            lr,
+            html,
+            gr.Dropdown(choices=names_, value=names_[0] if names_ else None),
+            jobs.heatmap_scale(sv, rid),
+        )
 
     detail = [status, evals, log, model_file, loss_plot, lr_plot, view_list, view, scale]
 
@@ -147,8 +200,7 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
         if rid is None:
             choices = jobs.run_choices(sv)
             if not choices:
-                return (jobs.runs_table(sv), gr.skip(), None, None,
-                        *[gr.skip()] * len(detail))
+                return (jobs.runs_table(sv), gr.skip(), None, None, *[gr.skip()] * len(detail))
             rid = choices[0][1]
             pick_out = gr.Dropdown(choices=choices, value=rid)
         state = jobs.run_state(sv, rid)
@@ -156,16 +208,29 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
             return (jobs.runs_table(sv), pick_out, rid, state, *show_run(rid))
         line, table, text, _ = jobs.run_detail(sv, rid)
         loss, lr = jobs.curves(sv, rid)
-        return (jobs.runs_table(sv), pick_out, rid, state, line, table, text, gr.skip(),
-                loss, lr, gr.skip(), gr.skip(), gr.skip())
+        return (
+            jobs.runs_table(sv),
+            pick_out,
+            rid,
+            state,
+            line,
+            table,
+            text,
+            gr.skip(),
+            loss,
+            lr,
+            gr.skip(),
+            gr.skip(),
+            gr.skip(),
+        )
 
     timer.tick(tick, [run_id, shown], [runs, pick, run_id, shown, *detail])
 
     def on_load(*values):
         choices = jobs.export_choices(sv)
         composed = compose(values[0], choices[:1], *values[2:])
-        return (gr.Dropdown(choices=choices, value=choices[:1]), *composed,
-                *refresh_runs(None))
+        return (gr.Dropdown(choices=choices, value=choices[:1]), *composed, *refresh_runs(None))
 
-    demo.load(on_load, form, [exports, config, said, runs, pick, run_id]) \
-        .then(show_run, run_id, detail)
+    demo.load(on_load, form, [exports, config, said, runs, pick, run_id]).then(
+        show_run, run_id, detail
+    )

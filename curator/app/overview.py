@@ -1,5 +1,6 @@
 """Handlers of the overview screen: what to do next, the pipeline funnel with its numbers,
 counts per status and per reviewer, and what ran when (stages, exports, training runs)."""
+
 from __future__ import annotations
 
 import datetime as dt
@@ -20,8 +21,13 @@ def funnel_values(sv: Services) -> list[tuple[str, int]]:
     accepted."""
     f = funnel(sv.store)
     counts = sv.store.status_counts()
-    values = (f["cameras"], f["kept_cameras"], f["views_kept"], f["views_registered"],
-              counts["views"].get("accepted", 0))
+    values = (
+        f["cameras"],
+        f["kept_cameras"],
+        f["views_kept"],
+        f["views_registered"],
+        counts["views"].get("accepted", 0),
+    )
     return list(zip(FUNNEL, values))
 
 
@@ -33,7 +39,9 @@ def funnel_html(sv: Services) -> str:
         f'<div class="amos-bar"><span class="amos-bar-label">{html.escape(name)}</span>'
         f'<span class="amos-bar-track"><span class="amos-bar-fill" '
         f'style="width:{max(0.5, 100 * n / top):.1f}%"></span></span>'
-        f'<b class="amos-bar-n">{n}</b></div>' for name, n in rows)
+        f'<b class="amos-bar-n">{n}</b></div>'
+        for name, n in rows
+    )
     return f'<div class="amos-funnel">{bars}</div>'
 
 
@@ -43,11 +51,19 @@ def conditions_table(sv: Services) -> pd.DataFrame:
     if not sv.truth or not sv.store.views():
         return pd.DataFrame()
     rows = condition_funnel(sv.store, sv.truth)
-    return pd.DataFrame([{"condition": c, **{k.replace("_", " "): r[k] for k in COLUMNS},
-                          "error px (median / p95)": "—" if r["err_median_px"] is None else
-                          f"{r['err_median_px']:.3f} / {r['err_p95_px']:.3f}",
-                          "recall": None if r["recall"] is None else round(r["recall"], 2)}
-                         for c, r in rows.items()])
+    return pd.DataFrame(
+        [
+            {
+                "condition": c,
+                **{k.replace("_", " "): r[k] for k in COLUMNS},
+                "error px (median / p95)": "—"
+                if r["err_median_px"] is None
+                else f"{r['err_median_px']:.3f} / {r['err_p95_px']:.3f}",
+                "recall": None if r["recall"] is None else round(r["recall"], 2),
+            }
+            for c, r in rows.items()
+        ]
+    )
 
 
 def next_step(sv: Services) -> str:
@@ -56,23 +72,35 @@ def next_step(sv: Services) -> str:
     cams, views = counts["cameras"], counts["views"]
     to_review = sv.store.view_count("to review")
     if not cams:
-        return "**Start:** ingest an archive (`amos-curator run-all ARCHIVE --db DB`, or the " \
-               "[Jobs tab](?tab=jobs))."
+        return (
+            "**Start:** ingest an archive (`amos-curator run-all ARCHIVE --db DB`, or the "
+            "[Jobs tab](?tab=jobs))."
+        )
     if cams.get("pending"):
-        return f"**Next:** {cams['pending']} cameras are not filtered yet: run `filter` " \
-               "([Jobs tab](?tab=jobs))."
+        return (
+            f"**Next:** {cams['pending']} cameras are not filtered yet: run `filter` "
+            "([Jobs tab](?tab=jobs))."
+        )
     if not views:
-        return "**Next:** cluster and register the kept cameras (`cluster`, `views`, " \
-               "`register` in the [Jobs tab](?tab=jobs))."
+        return (
+            "**Next:** cluster and register the kept cameras (`cluster`, `views`, "
+            "`register` in the [Jobs tab](?tab=jobs))."
+        )
     if to_review:
         first = sv.store.view_page("to review", limit=1)[0]["id"]
-        return (f"**Next: {to_review} views to review** — [open the first one](?view={first})"
-                " and press `a` to accept or `r` to reject (`?` lists every key).")
+        return (
+            f"**Next: {to_review} views to review** — [open the first one](?view={first})"
+            " and press `a` to accept or `r` to reject (`?` lists every key)."
+        )
     if not sv.store.exports():
-        return "**Next:** every view is decided: export AMOS Patches ([Jobs tab](?tab=jobs), " \
-               "`export`)."
-    return "**Next:** every view is decided and exported: train a descriptor " \
-           "([Train tab](?tab=train))."
+        return (
+            "**Next:** every view is decided: export AMOS Patches ([Jobs tab](?tab=jobs), "
+            "`export`)."
+        )
+    return (
+        "**Next:** every view is decided and exported: train a descriptor "
+        "([Train tab](?tab=train))."
+    )
 
 
 def counts_markdown(sv: Services) -> str:
@@ -80,10 +108,11 @@ def counts_markdown(sv: Services) -> str:
     c = sv.store.status_counts()
     cams = " · ".join(f"{k} **{v}**" for k, v in sorted(c["cameras"].items()))
     views = " · ".join(f"{k} **{v}**" for k, v in sorted(c["views"].items()))
-    people = " · ".join(f"{html.escape(k)} **{v}**" for k, v in
-                        sv.store.reviewer_counts().items())
-    return (f"**Cameras:** {cams or 'none'}  \n**Views:** {views or 'none'}  \n"
-            f"**Decisions by reviewer:** {people or 'none yet'}")
+    people = " · ".join(f"{html.escape(k)} **{v}**" for k, v in sv.store.reviewer_counts().items())
+    return (
+        f"**Cameras:** {cams or 'none'}  \n**Views:** {views or 'none'}  \n"
+        f"**Decisions by reviewer:** {people or 'none yet'}"
+    )
 
 
 def _seconds(start: str | None, end: str | None) -> str:
@@ -99,24 +128,41 @@ def runs_table(sv: Services) -> pd.DataFrame:
     rows = []
     for r in sv.store.stage_runs():
         summary = json.loads(r["summary_json"] or "{}")
-        rows.append({"stage": r["stage"], "finished": r["finished_at"],
-                     "took": _seconds(r["started_at"], r["finished_at"]),
-                     "result": ", ".join(f"{k} {v}" for k, v in summary.items()),
-                     "config": _short(r["config_json"])})
+        rows.append(
+            {
+                "stage": r["stage"],
+                "finished": r["finished_at"],
+                "took": _seconds(r["started_at"], r["finished_at"]),
+                "result": ", ".join(f"{k} {v}" for k, v in summary.items()),
+                "config": _short(r["config_json"]),
+            }
+        )
     return pd.DataFrame(rows, columns=["stage", "finished", "took", "result", "config"])
 
 
 def outputs_table(sv: Services) -> pd.DataFrame:
     """Exports and training runs, newest first: where they are and what they hold."""
-    rows = [{"what": "export", "when": e["created_at"], "where": e["path"],
-             "result": ", ".join(f"{k} {v}" for k, v in e["counts"].items())}
-            for e in sv.store.exports()]
+    rows = [
+        {
+            "what": "export",
+            "when": e["created_at"],
+            "where": e["path"],
+            "result": ", ".join(f"{k} {v}" for k, v in e["counts"].items()),
+        }
+        for e in sv.store.exports()
+    ]
     for r in sv.store.runs():
         ev = ((r["summary"] or {}).get("eval") or {}).get("model") or {}
-        rows.append({"what": f"training run #{r['id']} ({r['state']})",
-                     "when": dt.datetime.fromtimestamp(r["updated_at"] or 0).isoformat(
-                         timespec="seconds"), "where": r["run_dir"],
-                     "result": ", ".join(f"{k} {100 * v:.2f}" for k, v in ev.items())})
+        rows.append(
+            {
+                "what": f"training run #{r['id']} ({r['state']})",
+                "when": dt.datetime.fromtimestamp(r["updated_at"] or 0).isoformat(
+                    timespec="seconds"
+                ),
+                "where": r["run_dir"],
+                "result": ", ".join(f"{k} {100 * v:.2f}" for k, v in ev.items()),
+            }
+        )
     return pd.DataFrame(rows, columns=["what", "when", "where", "result"])
 
 

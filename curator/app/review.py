@@ -1,5 +1,6 @@
 """Handlers of the view-review screens: plain functions of `Services` and widget values,
 testable without a browser. No SQL and no image algorithm here."""
+
 from __future__ import annotations
 
 import json
@@ -19,8 +20,12 @@ from pipeline.conditions import CLASSES, of_members
 from pipeline.imageio import ImageError
 
 STRIP_THUMB = 120  # long side of the review strip's thumbnails
-STATUS_LABELS = {"auto": "to review", "accepted": "accepted", "rejected": "rejected",
-                 "dropped": "dropped"}
+STATUS_LABELS = {
+    "auto": "to review",
+    "accepted": "accepted",
+    "rejected": "rejected",
+    "dropped": "dropped",
+}
 OVERLAYS = ("slider", "difference", "checkerboard", "blend", "flicker")
 
 
@@ -41,15 +46,20 @@ def view_header(sv: Services, view_id: int) -> str:
     hard = sum(_bar(m) == "structure" for m in members)
     on_edges = f"; {hard} registered on edges: night, dusk, fog" if hard else ""
     n = Counter(of_members(members))
-    mix = " · light: " + ", ".join(f"{n[c]} {c}" for c in CLASSES if n[c]) if any(
-        n[c] for c in CLASSES) else ""
-    return (f"### View {v.id} · camera {md_text(v.camera_id)}\n"
-            f"**{STATUS_LABELS.get(v.status, v.status)}**{reason} · split **{v.split}** · "
-            f"{v.n_images} images "
-            f"(of {v.n_found} found{on_edges})"
-            f" · worst ρ {_fmt(worst, '.3f')}{mix} · "
-            f"{n_dec} decision(s) in effect" + "".join(
-                f"  \n{line}" for line in same_place(sv, v.camera_id)[0]))
+    mix = (
+        " · light: " + ", ".join(f"{n[c]} {c}" for c in CLASSES if n[c])
+        if any(n[c] for c in CLASSES)
+        else ""
+    )
+    return (
+        f"### View {v.id} · camera {md_text(v.camera_id)}\n"
+        f"**{STATUS_LABELS.get(v.status, v.status)}**{reason} · split **{v.split}** · "
+        f"{v.n_images} images "
+        f"(of {v.n_found} found{on_edges})"
+        f" · worst ρ {_fmt(worst, '.3f')}{mix} · "
+        f"{n_dec} decision(s) in effect"
+        + "".join(f"  \n{line}" for line in same_place(sv, v.camera_id)[0])
+    )
 
 
 def same_place(sv: Services, camera_id: str) -> tuple[list[str], str | None]:
@@ -59,19 +69,22 @@ def same_place(sv: Services, camera_id: str) -> tuple[list[str], str | None]:
     for link in sv.store.places(camera_id):
         side = "b" if link["camera_a"] == camera_id else "a"
         other, view = link[f"camera_{side}"], link[f"view_{side}"]
-        why = (f"duplicate stream: {link['shared_frames']} identical frames"
-               if link["kind"] == DUPLICATE else
-               f"same scene: {link['inliers']} of {link['matches']} matches agree")
-        lines.append(f"⚠ **Same place as camera {md_text(other)}** ({why})"
-                     + (f" · [open its view {view}](?view={view})" if view else "")
-                     + " — reject one (`same place`) or keep both in one split")
+        why = (
+            f"duplicate stream: {link['shared_frames']} identical frames"
+            if link["kind"] == DUPLICATE
+            else f"same scene: {link['inliers']} of {link['matches']} matches agree"
+        )
+        lines.append(
+            f"⚠ **Same place as camera {md_text(other)}** ({why})"
+            + (f" · [open its view {view}](?view={view})" if view else "")
+            + " — reject one (`same place`) or keep both in one split"
+        )
         if picture is None:
             try:
                 picture = place_pair(sv.store, sv.workspace, link)
             except ImageError:
                 picture = None
     return lines, picture
-
 
 
 def dropped_note(sv: Services, view_id: int) -> tuple[str, bool]:
@@ -83,11 +96,15 @@ def dropped_note(sv: Services, view_id: int) -> tuple[str, bool]:
         return "", False
     n = restorable(sv.store, v)
     if n:
-        fix = (f"**Restore view** keeps its {n} registered images (the failed ones stay out) "
-               "and puts it back in the queue to review")
+        fix = (
+            f"**Restore view** keeps its {n} registered images (the failed ones stay out) "
+            "and puts it back in the queue to review"
+        )
     elif v.registered == 0:
-        fix = ("none of its images registered; rerun `register` with other settings "
-               "(`--set on_failure=image`, `--set ecc.min_rho=...`)")
+        fix = (
+            "none of its images registered; rerun `register` with other settings "
+            "(`--set on_failure=image`, `--set ecc.min_rho=...`)"
+        )
     else:
         fix = "it was never registered: it is not the largest view of its camera, or too small"
     why = md_text(v.reason) if v.reason else "no reason recorded"
@@ -108,8 +125,11 @@ def strip(sv: Services, view_id: int, size: int = STRIP_THUMB) -> str:
     members = sv.store.view_members(view_id)
     for m, light in zip(members, of_members(members)):
         bar = "ref" if m.image_id == ref_id else _bar(m)
-        label = "ref" if bar == "ref" else \
-            f"{'edges' if bar == 'structure' else m.status} {_fmt(m.ecc_rho)}"
+        label = (
+            "ref"
+            if bar == "ref"
+            else f"{'edges' if bar == 'structure' else m.status} {_fmt(m.ecc_rho)}"
+        )
         cells.append((m.file, m.sha1, bar, label, light))
     return strip_sheet(sv.workspace, view_id, cells, size)
 
@@ -117,8 +137,7 @@ def strip(sv: Services, view_id: int, size: int = STRIP_THUMB) -> str:
 def _bar(m) -> str:
     """A member's strip colour: its status, or "structure" for one registered on edges
     (the illumination-robust path: night, dusk, fog), so a view's condition mix shows."""
-    return "structure" if m.status == "ok" and (m.reason or "").startswith(STRUCTURE) \
-        else m.status
+    return "structure" if m.status == "ok" and (m.reason or "").startswith(STRUCTURE) else m.status
 
 
 def strip_member(sv: Services, view_id: int, click_xy, size: int = STRIP_THUMB) -> int:
@@ -130,12 +149,16 @@ def member_figures(sv: Services, view_id: int, index: int) -> tuple[int, str]:
     """(image id, markdown table of its registration figures)."""
     members = sv.store.view_members(view_id)
     m = members[max(0, min(index, len(members) - 1))]
-    rows = [("image", f"{m.image_id} ({m.path})"), ("taken", m.taken_at or "—"),
-            ("inliers", m.inliers), ("SAD(H, I)", _fmt(m.sad, ".4f")),
-            ("corner displacement", f"{_fmt(m.corner_px)} px"),
-            ("ECC ρ", _fmt(m.ecc_rho, ".3f")),
-            ("ECC moved corners", f"{_fmt(m.corner_err)} px"),
-            ("status", m.status + (f" — {m.reason}" if m.reason else ""))]
+    rows = [
+        ("image", f"{m.image_id} ({m.path})"),
+        ("taken", m.taken_at or "—"),
+        ("inliers", m.inliers),
+        ("SAD(H, I)", _fmt(m.sad, ".4f")),
+        ("corner displacement", f"{_fmt(m.corner_px)} px"),
+        ("ECC ρ", _fmt(m.ecc_rho, ".3f")),
+        ("ECC moved corners", f"{_fmt(m.corner_err)} px"),
+        ("status", m.status + (f" — {m.reason}" if m.reason else "")),
+    ]
     table = "| registration | |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
     return m.image_id, table
 
@@ -145,8 +168,10 @@ def overlay(sv: Services, view_id: int, image_id: int, mode: str):
     members = sv.store.view_members(view_id)
     ref = members[0]
     if mode == "slider":
-        return "slider", (original(sv.workspace, ref.file, ref.sha1),
-                          preview(sv.store, sv.workspace, view_id, image_id, "warped"))
+        return "slider", (
+            original(sv.workspace, ref.file, ref.sha1),
+            preview(sv.store, sv.workspace, view_id, image_id, "warped"),
+        )
     return "image", preview(sv.store, sv.workspace, view_id, image_id, mode)
 
 
@@ -168,16 +193,29 @@ def view_page(sv: Services, view_id: int, index: int, mode: str) -> dict:
     except ImageError as exc:  # a file gone or broken since it was registered
         kind, value, mask_path = "image", None, None
         table = f"⚠ cannot draw this image: {exc}\n\n" + table
-    return {"header": view_header(sv, view_id), "strip": strip(sv, view_id), "figures": table,
-            "slider": value if kind == "slider" else None,
-            "image": value if kind == "image" else None, "mask": mask_path,
-            "place": same_place(sv, sv.store.view(view_id).camera_id)[1],
-            "log": decision_log(sv, view_id), "index": index}
+    return {
+        "header": view_header(sv, view_id),
+        "strip": strip(sv, view_id),
+        "figures": table,
+        "slider": value if kind == "slider" else None,
+        "image": value if kind == "image" else None,
+        "mask": mask_path,
+        "place": same_place(sv, sv.store.view(view_id).camera_id)[1],
+        "log": decision_log(sv, view_id),
+        "index": index,
+    }
 
 
-def act(sv: Services, view_id: int | None, action: str, value: str | None = None,
-        note: str | None = None, image_id: int | None = None,
-        client: str | None = None, expected: int | None = None) -> str:
+def act(
+    sv: Services,
+    view_id: int | None,
+    action: str,
+    value: str | None = None,
+    note: str | None = None,
+    image_id: int | None = None,
+    client: str | None = None,
+    expected: int | None = None,
+) -> str:
     """Apply one decision as `client`, on the version `expected` of the view the reviewer
     saw (None: whatever it is now); returns a one-line message for the user."""
     if view_id is None:
@@ -185,18 +223,22 @@ def act(sv: Services, view_id: int | None, action: str, value: str | None = None
     try:
         if action == "undo":
             state = undo(sv.store, view_id, client)
-            return f"Nothing of yours to undo on view {view_id}." if state is None else \
-                f"Undone: view {view_id} is {state.status}, split {state.split}."
+            return (
+                f"Nothing of yours to undo on view {view_id}."
+                if state is None
+                else f"Undone: view {view_id} is {state.status}, split {state.split}."
+            )
         state = decide(sv.store, view_id, action, value, note, image_id, client, expected)
     except (DecisionError, StoreError) as exc:  # StoreError: a read-only store
         return f"⚠ {exc}"
-    return {"accept": f"View {view_id} accepted.",
-            "reject": f"View {view_id} rejected ({md_text(state.reason)}).",
-            "split": f"View {view_id} is in the {state.split} split.",
-            "drop_image": f"Image {image_id} dropped from view {view_id}.",
-            "restore_image": f"Image {image_id} restored to view {view_id}.",
-            "restore_view": f"View {view_id} restored; it is back in the queue to review."
-            }[action]
+    return {
+        "accept": f"View {view_id} accepted.",
+        "reject": f"View {view_id} rejected ({md_text(state.reason)}).",
+        "split": f"View {view_id} is in the {state.split} split.",
+        "drop_image": f"Image {image_id} dropped from view {view_id}.",
+        "restore_image": f"Image {image_id} restored to view {view_id}.",
+        "restore_view": f"View {view_id} restored; it is back in the queue to review.",
+    }[action]
 
 
 def member_index(sv: Services, view_id: int, image: str | int | None) -> int:
@@ -230,8 +272,7 @@ def deep_link(sv: Services, query: dict) -> dict | None:
     except ValueError:
         image = 1
     overlay = query.get("overlay")
-    return {"view": vid, "image": image,
-            "overlay": overlay if overlay in OVERLAYS else "slider"}
+    return {"view": vid, "image": image, "overlay": overlay if overlay in OVERLAYS else "slider"}
 
 
 def my_last_view(sv: Services, client: str) -> int | None:
@@ -243,14 +284,16 @@ def my_last_view(sv: Services, client: str) -> int | None:
     return None
 
 
-def neighbour(sv: Services, view_id: int | None, step: int, status: str,
-              client: str | None = None) -> int | None:
+def neighbour(
+    sv: Services, view_id: int | None, step: int, status: str, client: str | None = None
+) -> int | None:
     """The next/previous view within the current filter (or the first one). With leases on
     (`serve --lease`) and a `client`, views handed to another reviewer are skipped and the
     one returned is leased to `client`."""
     if sv.lease_s > 0 and client and not sv.read_only:
-        got = sv.store.claim_view(0 if view_id is None else view_id, step, status, client,
-                                  time.time(), sv.lease_s)
+        got = sv.store.claim_view(
+            0 if view_id is None else view_id, step, status, client, time.time(), sv.lease_s
+        )
         return got or view_id
     if view_id is None:
         page = sv.store.view_page(status, limit=1)
@@ -265,6 +308,15 @@ def view_choices() -> list[str]:
 
 def decision_log(sv: Services, view_id: int) -> str:
     """The view's decisions as JSON lines (newest first), for the audit panel."""
-    return "\n".join(json.dumps({k: d[k] for k in ("id", "action", "value", "note", "image_id",
-                                                   "undoes", "at", "client")})
-                     for d in reversed(sv.store.decisions(view_id))) or "no decisions yet"
+    return (
+        "\n".join(
+            json.dumps(
+                {
+                    k: d[k]
+                    for k in ("id", "action", "value", "note", "image_id", "undoes", "at", "client")
+                }
+            )
+            for d in reversed(sv.store.decisions(view_id))
+        )
+        or "no decisions yet"
+    )

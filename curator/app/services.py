@@ -1,5 +1,6 @@
 """What the app's handlers need: the store, its workspace, the allowed folders, and the folders
 it may serve files from (fixed when the server starts: rows a job writes never widen them)."""
+
 from __future__ import annotations
 
 import os
@@ -27,9 +28,12 @@ class Services:
         return self.store.read_only
 
 
-def open_services(db_path: str, export_dir: str | None = None,
-                  data_roots: list[str] | tuple[str, ...] = (),
-                  read_only: bool = False) -> Services:
+def open_services(
+    db_path: str,
+    export_dir: str | None = None,
+    data_roots: list[str] | tuple[str, ...] = (),
+    read_only: bool = False,
+) -> Services:
     """Services for the store at `db_path`: its data folders (recorded, plus `data_roots`),
     cache, runs, the exports that lie in allowed places, and `export_dir`."""
     if not os.path.exists(db_path):

@@ -1,5 +1,6 @@
 """Text that comes from files and people (camera folder names, reasons, notes, reviewer
 names), made safe to show: markup in it is displayed as written, never rendered."""
+
 from __future__ import annotations
 
 import html

@@ -2,6 +2,7 @@
 (`synth`, `serve`, `train`, `worker`, `config`, `report`). A thin layer over the stage
 functions: it parses arguments, builds typed configs, shows progress and prints results.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -22,24 +23,39 @@ from pipeline.synth.archive import REAL_WORLD_KINDS, SynthConfig
 
 
 def _db(p: argparse.ArgumentParser, create: bool = False) -> None:
-    p.add_argument("--db", required=True, help="the SQLite store" +
-                   (" (created if missing)" if create else " (must exist)"))
+    p.add_argument(
+        "--db",
+        required=True,
+        help="the SQLite store" + (" (created if missing)" if create else " (must exist)"),
+    )
 
 
 def _workers(p: argparse.ArgumentParser, executor: bool = True) -> None:
-    p.add_argument("--workers", type=int, default=None,
-                   help="parallel processes, one unit per task (default: one per core)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="parallel processes, one unit per task (default: one per core)",
+    )
     if executor:
         commands.executor_option(p)
 
 
 def _settings(p: argparse.ArgumentParser, stage: Stage | None = None) -> None:
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
-                   help="override a setting, e.g. thresholds.min_lap_var=150 "
-                        "(see `amos-curator config`)")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a setting, e.g. thresholds.min_lap_var=150 (see `amos-curator config`)",
+    )
     if stage is not None and stage.presets():
-        p.add_argument("--preset", default=None, help="named settings: " +
-                       ", ".join(stage.presets()) + " (or a JSON file)")
+        p.add_argument(
+            "--preset",
+            default=None,
+            help="named settings: " + ", ".join(stage.presets()) + " (or a JSON file)",
+        )
     elif stage is not None:
         p.add_argument("--preset", default=None, help="settings from a JSON file")
 
@@ -68,16 +84,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cameras", type=int, default=SynthConfig.cameras)
     p.add_argument("--images-per-camera", type=int, default=SynthConfig.images_per_camera)
     p.add_argument("--seed", type=int, default=SynthConfig.seed)
-    p.add_argument("--extra-kinds", default=",".join(REAL_WORLD_KINDS),
-                   help="comma-separated camera kinds appended after --cameras (default: "
-                   "overlays, one place on two cameras, what looks like sky; '' for none)")
+    p.add_argument(
+        "--extra-kinds",
+        default=",".join(REAL_WORLD_KINDS),
+        help="comma-separated camera kinds appended after --cameras (default: "
+        "overlays, one place on two cameras, what looks like sky; '' for none)",
+    )
     _workers(p, executor=False)
     for st in STAGES.values():
         if st.cli:  # training has its own command (it watches the job it submits)
             _stage_parser(sub, st)
-    p = sub.add_parser("run-all", help="every pipeline stage in order (" + ", ".join(
-        s.name for s in STAGES.values() if s.in_run_all) + "), then (with --truth/--sheet) "
-        "the report")
+    p = sub.add_parser(
+        "run-all",
+        help="every pipeline stage in order ("
+        + ", ".join(s.name for s in STAGES.values() if s.in_run_all)
+        + "), then (with --truth/--sheet) "
+        "the report",
+    )
     p.add_argument("archive")
     p.add_argument("--truth", default=None)
     p.add_argument("--sheet", default=None, metavar="PNG")
@@ -110,23 +133,40 @@ def cmd_run_all(a) -> int:
     store = open_store(a.db, create=True)
     with make_executor(spec=spec) as ex:
         ex.check_sees(Workspace(a.db).cache, store.archive_roots(a.archive))
-        run_all(store, a.archive, ex, lambda st: progress_bar(st.name, st.unit), a.overrides,
-                lambda st, r: print(f"{st.name}: {r.line}", flush=True))
+        run_all(
+            store,
+            a.archive,
+            ex,
+            lambda st: progress_bar(st.name, st.unit),
+            a.overrides,
+            lambda st, r: print(f"{st.name}: {r.line}", flush=True),
+        )
     if a.truth or a.sheet:
-        commands.cmd_report(argparse.Namespace(db=a.db, truth=a.truth, json=False,
-                                               sheet=a.sheet, html=None))
+        commands.cmd_report(
+            argparse.Namespace(db=a.db, truth=a.truth, json=False, sheet=a.sheet, html=None)
+        )
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `amos-curator` / `python -m curator`; returns the exit status."""
     a = build_parser().parse_args(argv)
-    handler = cmd_stage if a.command in STAGES and STAGES[a.command].cli else \
-        cmd_run_all if a.command == "run-all" else commands.HANDLERS[a.command]
+    handler = (
+        cmd_stage
+        if a.command in STAGES and STAGES[a.command].cli
+        else cmd_run_all
+        if a.command == "run-all"
+        else commands.HANDLERS[a.command]
+    )
     try:
         return handler(a)
-    except (FileNotFoundError, FileExistsError, ConfigError, StoreError,
-            json.JSONDecodeError) as exc:
+    except (
+        FileNotFoundError,
+        FileExistsError,
+        ConfigError,
+        StoreError,
+        json.JSONDecodeError,
+    ) as exc:
         print(f"amos-curator {a.command}: error: {exc}", file=sys.stderr)
         return 2
     except ClusterLost as exc:  # what arrived is stored; the rerun resumes

@@ -1,6 +1,7 @@
 """`amos-curator train`: a training job submitted to the store and run in this process, as
 a worker would run it (so it shows in the app), watched with a progress bar; a finished run
 of the same config on the same data is reused."""
+
 from __future__ import annotations
 
 import json
@@ -22,30 +23,47 @@ def cmd_train(a, store: Store) -> int:
     """Train on the store's latest export (or `a.data`) with `a.config` and `a.overrides`."""
     from curator.jobs import execute, submit
     from curator.runs import test_file_of, train_files
+
     data = a.data or next(iter(train_files(store)), None)
     if not data:
         raise ConfigError("no export to train on: run `amos-curator export` first or --data")
     test = test_file_of(data)
-    cfg = TrainConfig.load(a.config, [f"datasets={json.dumps([data])}",
-                                      f"test={json.dumps([test] if test else [])}",
-                                      *a.overrides])
+    cfg = TrainConfig.load(
+        a.config,
+        [
+            f"datasets={json.dumps([data])}",
+            f"test={json.dumps([test] if test else [])}",
+            *a.overrides,
+        ],
+    )
     wanted = json.loads(cfg.to_json())  # as the run directory stores it (lists, not tuples)
     # the same config on the same data: a re-export to the same folder is new data
     if not os.path.exists(data):
         raise ConfigError(f"no training data at {data}")
     # (an export that rewrote the same content keeps the files' times: see export)
     newest = max(os.path.getmtime(p) for p in (data, test) if p and os.path.exists(p))
-    same = [r for r in store.runs() if r["state"] == "done" and r["config"] == wanted
-            and r["created_at"] > newest]
+    same = [
+        r
+        for r in store.runs()
+        if r["state"] == "done" and r["config"] == wanted and r["created_at"] > newest
+    ]
     if same and not a.again:  # a rerun of `make demo` reuses the finished run
-        print(f"train: run #{same[0]['id']} already trained this config "
-              f"({same[0]['run_dir']}); --again trains anew")
+        print(
+            f"train: run #{same[0]['id']} already trained this config "
+            f"({same[0]['run_dir']}); --again trains anew"
+        )
         _print_run(same[0])
         return 0
     inputs = {"run_dir": os.path.abspath(a.out)} if a.out else {}
     # the command line is the operator's own hand: the folders it names are allowed here
-    roots = DataRoots.of(store, [os.path.dirname(os.path.abspath(p)) for p in
-                                 (data, test, a.out and os.path.abspath(a.out)) if p])
+    roots = DataRoots.of(
+        store,
+        [
+            os.path.dirname(os.path.abspath(p))
+            for p in (data, test, a.out and os.path.abspath(a.out))
+            if p
+        ],
+    )
     jid = submit(store, "train", cfg.to_dict(), roots=roots, **inputs)
     # run it here, in this process's thread, as a worker would (it shows in the app)
     job = store.claim_job(f"{socket.gethostname()}:{os.getpid()}", os.getpid(), job_id=jid)
@@ -53,8 +71,7 @@ def cmd_train(a, store: Store) -> int:
     if runner:  # else a worker beside the app claimed it first: just watch
         runner.start()
     with tqdm(total=100, desc="train", unit="%", file=sys.stderr) as bar:
-        while (runner and runner.is_alive()) or store.job(jid)["state"] in ("queued",
-                                                                            "running"):
+        while (runner and runner.is_alive()) or store.job(jid)["state"] in ("queued", "running"):
             time.sleep(1.0)
             j = store.job(jid)
             bar.n = round(100 * (j["progress"] or 0))

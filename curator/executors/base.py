@@ -7,12 +7,14 @@ depend on scheduling. Which one a command uses is an executor spec (`--executor`
 `dask://HOST:PORT` (an existing Dask scheduler) or `dask-local:N` (a Dask `LocalCluster` of
 N one-thread worker processes, started and stopped by the command).
 """
+
 from __future__ import annotations
 
 import re
 import sys
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
-from typing import Callable, Iterable, Iterator, Protocol
+from typing import Protocol
 
 from pipeline.config import ConfigError
 
@@ -59,6 +61,7 @@ def one_thread() -> None:
     """Parallelism comes from processes; OpenCV's and torch's own threads would only
     oversubscribe the cores."""
     import cv2
+
     cv2.setNumThreads(1)
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)
@@ -69,8 +72,8 @@ class ExecutorSpec:
     """A parsed `--executor`: kind `local`, `dask` (an existing scheduler) or `dask-local`."""
 
     kind: str
-    workers: int | None = None   # local / dask-local: processes (None: one per core)
-    address: str | None = None   # dask: tcp://HOST:PORT
+    workers: int | None = None  # local / dask-local: processes (None: one per core)
+    address: str | None = None  # dask: tcp://HOST:PORT
 
     def __str__(self) -> str:
         if self.kind == "dask":
@@ -81,10 +84,12 @@ class ExecutorSpec:
 def parse_executor(spec: str | None, workers: int | None = None) -> ExecutorSpec:
     """`local[:N]`, `dask://HOST:PORT` or `dask-local:N` checked (ConfigError otherwise);
     None or "" is `local` with `workers` processes (the older `--workers N`)."""
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or not 1 <= workers <= MAX_WORKERS):
-        raise ConfigError(f"workers must be a whole number from 1 to {MAX_WORKERS}, "
-                          f"got {workers!r}")
+    if workers is not None and (
+        isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= MAX_WORKERS
+    ):
+        raise ConfigError(
+            f"workers must be a whole number from 1 to {MAX_WORKERS}, got {workers!r}"
+        )
     if spec is not None and not isinstance(spec, str):
         raise ConfigError(f"executor must be a string, got {spec!r}")
     text = (spec or "").strip()
@@ -93,19 +98,23 @@ def parse_executor(spec: str | None, workers: int | None = None) -> ExecutorSpec
     if len(text) > 300:
         raise ConfigError("executor must be local[:N], dask://HOST:PORT or dask-local:N")
     if text.startswith("dask://"):
-        host, sep, port = text[len("dask://"):].rpartition(":")
-        if not sep or not _HOST.fullmatch(host) or not _NUMBER.fullmatch(port) or \
-                not 1 <= int(port) <= 65535:
+        host, sep, port = text[len("dask://") :].rpartition(":")
+        if (
+            not sep
+            or not _HOST.fullmatch(host)
+            or not _NUMBER.fullmatch(port)
+            or not 1 <= int(port) <= 65535
+        ):
             raise ConfigError(f"executor {text!r}: a Dask scheduler is dask://HOST:PORT")
         return ExecutorSpec("dask", address=f"tcp://{host}:{int(port)}")
     kind, sep, n = text.partition(":")
-    if kind not in ("local", "dask-local") or (sep and not _NUMBER.fullmatch(n)) or \
-            (kind == "dask-local" and not sep):
-        raise ConfigError(f"executor {text!r}: use local[:N], dask://HOST:PORT or "
-                          "dask-local:N")
+    if (
+        kind not in ("local", "dask-local")
+        or (sep and not _NUMBER.fullmatch(n))
+        or (kind == "dask-local" and not sep)
+    ):
+        raise ConfigError(f"executor {text!r}: use local[:N], dask://HOST:PORT or dask-local:N")
     count = int(n) if sep else workers
     if count is not None and not 1 <= count <= MAX_WORKERS:
         raise ConfigError(f"executor {text!r}: from 1 to {MAX_WORKERS} workers")
     return ExecutorSpec(kind, count)
-
-

@@ -21,15 +21,17 @@ What holds on a cluster (and why):
 
 Needs the optional extra: `pip install amos-curator[cluster]`.
 """
+
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import logging
 import os
 import secrets
 import time
 from collections import deque
-from typing import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 
 from curator.executors.base import Closing, ClusterLost, ExecutorSpec, one_thread
 from pipeline.config import ConfigError
@@ -40,16 +42,17 @@ try:  # the optional extra
 except ImportError:
     distributed, WorkerPlugin = None, object
 
-CONNECT_TIMEOUT_S = 10   # a scheduler that does not answer in this time is an error
-WORKERS_TIMEOUT_S = 60   # a cluster with no worker after this long is an error
-WINDOW_PER_WORKER = 4    # units in flight per worker
-POLL_S = 5.0             # how often a wait for a unit looks at the cluster
+CONNECT_TIMEOUT_S = 10  # a scheduler that does not answer in this time is an error
+WORKERS_TIMEOUT_S = 60  # a cluster with no worker after this long is an error
+WINDOW_PER_WORKER = 4  # units in flight per worker
+POLL_S = 5.0  # how often a wait for a unit looks at the cluster
 
 
 def _dask():
     if distributed is None:
-        raise ConfigError("a Dask executor needs the cluster extra: "
-                          "pip install 'amos-curator[cluster]'")
+        raise ConfigError(
+            "a Dask executor needs the cluster extra: pip install 'amos-curator[cluster]'"
+        )
     return distributed
 
 
@@ -91,23 +94,30 @@ class DaskExecutor(Closing):
             if spec.kind == "dask-local":
                 # this machine only: the scheduler and dashboard listen on loopback
                 self._cluster = distributed.LocalCluster(
-                    n_workers=spec.workers or os.cpu_count() or 1, threads_per_worker=1,
-                    processes=True, host="127.0.0.1", dashboard_address="127.0.0.1:0",
+                    n_workers=spec.workers or os.cpu_count() or 1,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address="127.0.0.1:0",
                     silence_logs=logging.ERROR,
-                    env={"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
+                    env={"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"},
+                )
             address = self._cluster.scheduler_address if self._cluster else spec.address
             try:
-                self.client = distributed.Client(address, timeout=CONNECT_TIMEOUT_S,
-                                                 set_as_default=False)
+                self.client = distributed.Client(
+                    address, timeout=CONNECT_TIMEOUT_S, set_as_default=False
+                )
             except (OSError, TimeoutError) as exc:
                 raise ConfigError(f"cannot reach the Dask scheduler at {spec}: {exc}") from exc
             self.client.register_plugin(_OneThread())
             try:  # an adaptive cluster may start empty: wait for its first worker
-                self.client.wait_for_workers(spec.workers if self._cluster else 1,
-                                             timeout=WORKERS_TIMEOUT_S)
+                self.client.wait_for_workers(
+                    spec.workers if self._cluster else 1, timeout=WORKERS_TIMEOUT_S
+                )
             except TimeoutError as exc:
-                raise ConfigError(f"no Dask worker joined the scheduler at {spec} in "
-                                  f"{WORKERS_TIMEOUT_S} s") from exc
+                raise ConfigError(
+                    f"no Dask worker joined the scheduler at {spec} in {WORKERS_TIMEOUT_S} s"
+                ) from exc
             self._sized = 0.0
             self._size()
             self.dashboard = self._dashboard()
@@ -133,6 +143,7 @@ class DaskExecutor(Closing):
         """`fn` over `items` on the cluster; results lazily, in input order."""
         from distributed import KilledWorker  # noqa: I001 (the extra's)
         from distributed.client import FutureCancelledError
+
         todo, running = iter(items), deque()
 
         def fill() -> None:
@@ -155,12 +166,15 @@ class DaskExecutor(Closing):
                         if self.client.status != "running":
                             raise ClusterLost(self._lost("no answer")) from None
                     except KilledWorker as exc:
-                        raise ClusterLost("a unit killed every Dask worker it ran on (out of "
-                                          f"memory? {exc}); the stage stopped, a rerun "
-                                          "continues where it stopped") from exc
+                        raise ClusterLost(
+                            "a unit killed every Dask worker it ran on (out of "
+                            f"memory? {exc}); the stage stopped, a rerun "
+                            "continues where it stopped"
+                        ) from exc
                     except (FutureCancelledError, OSError) as exc:
-                        if self.client.status == "running" and \
-                                not isinstance(exc, FutureCancelledError):
+                        if self.client.status == "running" and not isinstance(
+                            exc, FutureCancelledError
+                        ):
                             raise
                         raise ClusterLost(self._lost(type(exc).__name__)) from exc
                 future.release()
@@ -168,14 +182,15 @@ class DaskExecutor(Closing):
                 yield result
         finally:
             if running and self.client.status in ("running", "connecting"):
-                try:  # a stopped stage leaves nothing queued on the cluster
+                # a stopped stage leaves nothing queued on the cluster (which may be gone)
+                with contextlib.suppress(Exception):
                     self.client.cancel(list(running))
-                except Exception:  # noqa: BLE001 - the cluster may be gone already
-                    pass
 
     def _lost(self, why: str) -> str:
-        return (f"the Dask scheduler at {self.spec} went away mid-stage ({why}); rerun the "
-                "stage to continue where it stopped")
+        return (
+            f"the Dask scheduler at {self.spec} went away mid-stage ({why}); rerun the "
+            "stage to continue where it stopped"
+        )
 
     def check_sees(self, cache: str, reads: list[str]) -> None:
         """ConfigError unless every worker reads, at the same path, a token written here
@@ -193,10 +208,12 @@ class DaskExecutor(Closing):
             os.remove(probe)
         blind = {w: missing for w, missing in seen.items() if missing}
         if blind:
-            raise ConfigError("Dask workers cannot see the store's files: " + "; ".join(
-                f"{w} misses {', '.join(m)}" for w, m in sorted(blind.items()))
+            raise ConfigError(
+                "Dask workers cannot see the store's files: "
+                + "; ".join(f"{w} misses {', '.join(m)}" for w, m in sorted(blind.items()))
                 + ". The archive and the store's cache must be on storage every worker "
-                "mounts at the same path.")
+                "mounts at the same path."
+            )
 
     def close(self) -> None:
         """Disconnect, and stop the cluster this executor started (a `dask-local` one)."""

@@ -3,13 +3,14 @@
 a threaded server). `make_executor` builds the executor of any spec, the Dask one
 (`curator.executors.dask_cluster`) only when the spec asks for it.
 """
+
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Executor as _Futures
 from concurrent.futures import ProcessPoolExecutor
-from typing import Callable, Iterable, Iterator
 
 from curator.executors.base import Closing, Executor, ExecutorSpec, one_thread, parse_executor
 
@@ -31,8 +32,9 @@ class ProcessExecutor(Closing):
 
     def __init__(self, workers: int, pool: _Futures | None = None):
         self.workers = workers
-        self._pool = pool or ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"),
-                                                 initializer=one_thread)
+        self._pool = pool or ProcessPoolExecutor(
+            workers, mp_context=mp.get_context("spawn"), initializer=one_thread
+        )
 
     def map(self, fn: Callable, items: Iterable) -> Iterator:
         return self._pool.map(fn, items)
@@ -41,13 +43,13 @@ class ProcessExecutor(Closing):
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
-def make_executor(workers: int | None = None, spec: str | ExecutorSpec | None = None
-                  ) -> Executor:
+def make_executor(workers: int | None = None, spec: str | ExecutorSpec | None = None) -> Executor:
     """The executor of a spec (`parse_executor`); without one, `workers` <= 1: serial,
     None: one process per core, otherwise a process pool of that size."""
     sp = spec if isinstance(spec, ExecutorSpec) else parse_executor(spec, workers)
     if sp.kind != "local":
         from curator.executors.dask_cluster import DaskExecutor  # dask only when asked for
+
         return DaskExecutor(sp)
     n = sp.workers if sp.workers is not None else os.cpu_count() or 1
     return SerialExecutor() if n <= 1 else ProcessExecutor(n)

@@ -1,5 +1,6 @@
 """What `amos-curator report --truth` adds: every accuracy section against a synthetic
 archive's `truth.json`, as data (`accuracy`) and as text (`format_accuracy`)."""
+
 from __future__ import annotations
 
 from curator.report.conditions import (
@@ -40,8 +41,14 @@ def format_accuracy(acc: dict) -> str:
     """The accuracy sections as the report prints them."""
     parts = [format_report(acc)]
     if acc["views"]:
-        parts += [format_views_report(acc["views"]), format_condition_funnel(acc["conditions"]),
-                  format_light_table(acc["light"])]
-    parts += [format_overlay_report(acc["overlays"]), format_places_report(acc["places"]),
-              format_sky_report(acc["sky"])]
+        parts += [
+            format_views_report(acc["views"]),
+            format_condition_funnel(acc["conditions"]),
+            format_light_table(acc["light"]),
+        ]
+    parts += [
+        format_overlay_report(acc["overlays"]),
+        format_places_report(acc["places"]),
+        format_sky_report(acc["sky"]),
+    ]
     return "\n".join(parts)

@@ -2,6 +2,7 @@
 appearance representatives -> members of their camera's kept view -> registered -> in views
 of the latest export. AMOS Patches exist for illumination and weather change, so a pipeline
 that keeps only daylight shows up here as a night row with a recall of 0."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -26,9 +27,14 @@ def conditions_of(flags: list[str]) -> list[str]:
 def _camera(store: Store, camera_id: str, timgs: dict, exported: dict) -> dict:
     """For one kept camera: the image ids at each funnel step, the true viewpoint of its kept
     view, and per registered image its corner error against the true homography."""
-    out = {"representatives": {r["id"] for r in store.representatives(camera_id)},
-           "in_kept_view": set(), "registered": set(), "exported": set(), "view": None,
-           "err": {}}
+    out = {
+        "representatives": {r["id"] for r in store.representatives(camera_id)},
+        "in_kept_view": set(),
+        "registered": set(),
+        "exported": set(),
+        "view": None,
+        "err": {},
+    }
     for v in store.views(camera_id=camera_id):
         if v.registered is None and v.status == "dropped":
             continue  # a cluster the views stage did not keep
@@ -66,8 +72,11 @@ def condition_funnel(store: Store, truth: dict) -> dict[str, dict]:
         sets = _camera(store, cam["id"], timgs, exported)
         for im in store.camera_images(cam["id"]):
             t = timgs.get(im["path"])
-            if t is None or not t.get("visible", True) or any(
-                    f.startswith("corrupt") for f in t["flags"]):
+            if (
+                t is None
+                or not t.get("visible", True)
+                or any(f.startswith("corrupt") for f in t["flags"])
+            ):
                 continue
             for c in conditions_of(t["flags"]):
                 row = rows[c]
@@ -89,16 +98,26 @@ def condition_funnel(store: Store, truth: dict) -> dict[str, dict]:
 
 def format_condition_funnel(rows: dict[str, dict]) -> str:
     """The funnel as a table, one row per condition, the recall last."""
-    head = "condition " + " ".join(f"{c.replace('_', ' '):>15}" for c in COLUMNS) + \
-        "  error px (median / p95)  recall"
-    lines = ["per condition (kept cameras, visible frames; a frame counts under its weather "
-             "and its time of day; recall = registered / frames of the kept viewpoint):", head]
+    head = (
+        "condition "
+        + " ".join(f"{c.replace('_', ' '):>15}" for c in COLUMNS)
+        + "  error px (median / p95)  recall"
+    )
+    lines = [
+        "per condition (kept cameras, visible frames; a frame counts under its weather "
+        "and its time of day; recall = registered / frames of the kept viewpoint):",
+        head,
+    ]
     for c, r in rows.items():
         rec = "   —" if r["recall"] is None else f"{r['recall']:.2f}"
-        err = "—" if r["err_median_px"] is None else \
-            f"{r['err_median_px']:.3f} / {r['err_p95_px']:.3f}"
-        lines.append(f"{c:<9} " + " ".join(f"{r[k]:>15}" for k in COLUMNS) +
-                     f"  {err:>24}  {rec:>6}")
+        err = (
+            "—"
+            if r["err_median_px"] is None
+            else f"{r['err_median_px']:.3f} / {r['err_p95_px']:.3f}"
+        )
+        lines.append(
+            f"{c:<9} " + " ".join(f"{r[k]:>15}" for k in COLUMNS) + f"  {err:>24}  {rec:>6}"
+        )
     return "\n".join(lines)
 
 
@@ -128,7 +147,9 @@ def light_table(store: Store, truth: dict) -> dict[str, dict[str, int]]:
 
 def format_light_table(table: dict[str, dict[str, int]]) -> str:
     """The light table, truth in rows, measured classes in columns."""
-    lines = ["measured light of kept views' members (rows: truth; columns: "
-             "pipeline.conditions):", "truth   " + "".join(f"{c:>8}" for c in CLASSES)]
+    lines = [
+        "measured light of kept views' members (rows: truth; columns: pipeline.conditions):",
+        "truth   " + "".join(f"{c:>8}" for c in CLASSES),
+    ]
     lines += [f"{t:<8}" + "".join(f"{row[c]:>8}" for c in CLASSES) for t, row in table.items()]
     return "\n".join(lines)

@@ -1,5 +1,6 @@
 """The `cluster` stage: global descriptors and K-means per kept camera; the images nearest
 to the centroids become the camera's representatives."""
+
 from __future__ import annotations
 
 import os
@@ -31,20 +32,23 @@ def _describe_camera(root: str, images: list[tuple[int, str]], cfg: ClusterConfi
     model = None
     if cfg.model_path:
         from trainer.global_model import load_global_model  # torch only when asked for
+
         model = load_global_model(cfg.model_path)
     ids, frames, failed = [], [], 0
     for image_id, rel in images:
         try:
-            frames.append(read_gray(os.path.join(root, rel), 2 * cfg.appearance.size,
-                                    color=True))
+            frames.append(read_gray(os.path.join(root, rel), 2 * cfg.appearance.size, color=True))
             ids.append(image_id)
         except (ImageError, cv2.error):
             failed += 1
     if model is not None and frames:
         desc = model(frames)
     else:
-        desc = np.stack([describe_image(f, cfg.appearance) for f in frames]) if frames \
+        desc = (
+            np.stack([describe_image(f, cfg.appearance) for f in frames])
+            if frames
             else np.zeros((0, 1), np.float32)
+        )
     labels, reps = cluster_representatives(desc, cfg.appearance)
     return ids, desc.astype(np.float32), labels, set(reps), failed
 
@@ -61,19 +65,31 @@ def run_cluster(store: Store, cfg: ClusterConfig, ctx: StageContext) -> StageRes
         if cam["id"] in reviewed:
             continue
         images = store.camera_images(cam["id"])
-        usable = [(im["id"], im["path"]) for im, rep in
-                  zip(images, repeated_frames([im["sha1"] for im in images]))
-                  if not rep and not im["error"]]
+        usable = [
+            (im["id"], im["path"])
+            for im, rep in zip(images, repeated_frames([im["sha1"] for im in images]))
+            if not rep and not im["error"]
+        ]
         units.append((cam["id"], str(len(usable)), (cam["root"], usable, cfg)))
 
     def save(camera_id, result, version):
         ids, desc, labels, reps, failed = result
-        rows = [{"image_id": i, "camera_id": camera_id, "cluster": int(lab),
-                 "is_representative": int(k in reps), "descriptor": d.tobytes()}
-                for k, (i, d, lab) in enumerate(zip(ids, desc, labels))]
-        store.save_appearance(camera_id, rows, version,
-                              {"images": len(ids), "representatives": len(reps),
-                               "undecodable": failed})
+        rows = [
+            {
+                "image_id": i,
+                "camera_id": camera_id,
+                "cluster": int(lab),
+                "is_representative": int(k in reps),
+                "descriptor": d.tobytes(),
+            }
+            for k, (i, d, lab) in enumerate(zip(ids, desc, labels))
+        ]
+        store.save_appearance(
+            camera_id,
+            rows,
+            version,
+            {"images": len(ids), "representatives": len(reps), "undecodable": failed},
+        )
 
     def summarize():
         s = store.stage_summaries("cluster")
@@ -82,6 +98,11 @@ def run_cluster(store: Store, cfg: ClusterConfig, ctx: StageContext) -> StageRes
     return run_units(store, STAGE, VERSION, cfg, units, _describe_camera, save, ctx, summarize)
 
 
-STAGE = Stage("cluster", 30, ClusterConfig, run_cluster, "appearance clustering (global "
-              "descriptor + K-means) of kept cameras",
-              reads=lambda cfg: [("model_path", cfg.model_path)] if cfg.model_path else [])
+STAGE = Stage(
+    "cluster",
+    30,
+    ClusterConfig,
+    run_cluster,
+    "appearance clustering (global descriptor + K-means) of kept cameras",
+    reads=lambda cfg: [("model_path", cfg.model_path)] if cfg.model_path else [],
+)

@@ -1,6 +1,7 @@
 """The `embed` stage: a 2-D map of every image of each clustered camera by its global
 descriptor (the one appearance clustering used), computed once and stored, so the app can
 show what the K-means saw and where night, fog and the views lie (FiftyOne-style)."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -55,5 +56,10 @@ def run_embed(store: Store, cfg: EmbedConfig, ctx: StageContext) -> StageResult:
     return run_units(store, STAGE, VERSION, cfg, units, project, save, ctx, summarize)
 
 
-STAGE = Stage("embed", 35, EmbedConfig, run_embed, "a 2-D map of every image by its global "
-              "descriptor, per camera (for the app's map)")
+STAGE = Stage(
+    "embed",
+    35,
+    EmbedConfig,
+    run_embed,
+    "a 2-D map of every image by its global descriptor, per camera (for the app's map)",
+)

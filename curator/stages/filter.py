@@ -3,6 +3,7 @@
 Statistics are computed once per camera and settings fingerprint; `rethreshold` re-derives
 every verdict from the stored numbers without touching a pixel.
 """
+
 from __future__ import annotations
 
 import json
@@ -33,29 +34,57 @@ def _plan(store: Store, camera: dict, cfg: FilterConfig):
     images = store.camera_images(camera["id"])
     repeated = repeated_frames([im["sha1"] for im in images])
     usable = [im for im, rep in zip(images, repeated) if not rep and not im["error"]]
-    ids = sample_images([im["id"] for im in usable], camera["id"], cfg.stats.sample_size,
-                        cfg.stats.seed)
+    ids = sample_images(
+        [im["id"] for im in usable], camera["id"], cfg.stats.sample_size, cfg.stats.seed
+    )
     chosen = set(ids)
-    counts = {"n_images": len(images), "n_unreadable": sum(1 for im in images if im["error"]),
-              "n_repeated": sum(repeated)}
-    return [(im["id"], im["path"]) for im in usable if im["id"] in chosen], counts, \
-        {im["id"]: im for im in images}
+    counts = {
+        "n_images": len(images),
+        "n_unreadable": sum(1 for im in images if im["error"]),
+        "n_repeated": sum(repeated),
+    }
+    return (
+        [(im["id"], im["path"]) for im in usable if im["id"] in chosen],
+        counts,
+        {im["id"]: im for im in images},
+    )
 
 
 def _verdicts(stats: list[ImageStats | dict], sizes: dict, counts: dict, cfg: FilterConfig):
     th = cfg.thresholds
     rows, fails = [], []
     for s in stats:
-        s = s if isinstance(s, ImageStats) else ImageStats(**{k: s[k] for k in (
-            "image_id", "lap_var", "mean_luma", "sky_frac", "dyn_score", "error")})
+        s = (
+            s
+            if isinstance(s, ImageStats)
+            else ImageStats(
+                **{
+                    k: s[k]
+                    for k in ("image_id", "lap_var", "mean_luma", "sky_frac", "dyn_score", "error")
+                }
+            )
+        )
         w, h = sizes[s.image_id]
         f = image_verdict(s, w, h, th)
         fails.append(f)
         rows.append({"image_id": s.image_id, "passed": int(not f), "fails": ",".join(f)})
-    v = camera_verdict(fails, counts["n_images"], counts["n_unreadable"], counts["n_repeated"],
-                       th, cfg.stats.sample_size)
-    cam = {**counts, "n_sampled": v.n_sampled, "n_passed": v.n_passed, "kept": int(v.kept),
-           "reason": v.reason, "codes": v.codes, "config_json": _config_json(cfg)}
+    v = camera_verdict(
+        fails,
+        counts["n_images"],
+        counts["n_unreadable"],
+        counts["n_repeated"],
+        th,
+        cfg.stats.sample_size,
+    )
+    cam = {
+        **counts,
+        "n_sampled": v.n_sampled,
+        "n_passed": v.n_passed,
+        "kept": int(v.kept),
+        "reason": v.reason,
+        "codes": v.codes,
+        "config_json": _config_json(cfg),
+    }
     return rows, cam
 
 
@@ -83,8 +112,9 @@ def run_filter(store: Store, cfg: FilterConfig, ctx: StageContext) -> StageResul
         sizes = {i: (by_id[i]["width"], by_id[i]["height"]) for i in by_id}
         verdict_rows, cam = _verdicts(stats, sizes, counts, cfg)
         stat_rows = [{**asdict(s), "stats_version": version} for s in stats]
-        store.save_camera_selection(camera_id, stat_rows, verdict_rows,
-                                    {**cam, "stats_version": version})
+        store.save_camera_selection(
+            camera_id, stat_rows, verdict_rows, {**cam, "stats_version": version}
+        )
         ctx.check_cancel()
     rethreshold(store, cfg)  # cameras measured earlier may have been judged by other thresholds
     result = _summary(store, len(cameras), len(jobs))
@@ -112,12 +142,21 @@ def rethreshold(store: Store, cfg: FilterConfig) -> StageResult:
 
 def _summary(store: Store, n_cameras: int, n_computed: int) -> StageResult:
     kept, rejected = len(store.cameras("kept")), len(store.cameras("rejected"))
-    return StageResult(n_cameras, n_computed, {"cameras": n_cameras, "kept": kept,
-                                               "rejected": rejected},
-                       f"{n_cameras} cameras, {n_computed} measured now; "
-                       f"kept {kept}, rejected {rejected}")
+    return StageResult(
+        n_cameras,
+        n_computed,
+        {"cameras": n_cameras, "kept": kept, "rejected": rejected},
+        f"{n_cameras} cameras, {n_computed} measured now; kept {kept}, rejected {rejected}",
+    )
 
 
-STAGE = Stage("filter", 20, FilterConfig, run_filter, "automatic filters f1..f5 and camera "
-              "selection", inputs=(Input("rethreshold", "flag", "only re-apply thresholds to "
-                                         "stored statistics (no decoding)"),))
+STAGE = Stage(
+    "filter",
+    20,
+    FilterConfig,
+    run_filter,
+    "automatic filters f1..f5 and camera selection",
+    inputs=(
+        Input("rethreshold", "flag", "only re-apply thresholds to stored statistics (no decoding)"),
+    ),
+)

@@ -5,6 +5,7 @@ Re-running is idempotent: files already known with the same size and modificatio
 skipped, new files are added, changed files are re-probed. Each camera is written in one
 transaction, so a killed run resumes without duplicates.
 """
+
 from __future__ import annotations
 
 import os
@@ -56,8 +57,18 @@ def run_ingest(store: Store, cfg: IngestConfig, ctx: StageContext) -> StageResul
     # ingest inside a folder already allowed, so this never widens what jobs can reach.
     store.add_data_root(os.path.realpath(archive), "ingest")
     store.add_cameras(cameras)
-    jobs = [(cam, root, store.image_index(cam), cfg.max_pixels, cfg.max_bytes, cfg.file_seconds,
-             cfg.archive.timezone) for cam, root in cameras]
+    jobs = [
+        (
+            cam,
+            root,
+            store.image_index(cam),
+            cfg.max_pixels,
+            cfg.max_bytes,
+            cfg.file_seconds,
+            cfg.archive.timezone,
+        )
+        for cam, root in cameras
+    ]
     n_new = n_err = n_ign = 0
     for scan in ctx.progress(ctx.executor.map(_scan, jobs), len(jobs)):
         store.add_images(scan.camera_id, scan.records)
@@ -65,16 +76,38 @@ def run_ingest(store: Store, cfg: IngestConfig, ctx: StageContext) -> StageResul
         n_err += sum(1 for r in scan.records if r.error)
         n_ign += scan.n_ignored
         ctx.check_cancel()
-    summary = {"cameras": len(cameras), "new": n_new, "errors": n_err, "ignored": n_ign,
-               "skipped_folders": dict(skipped)}
+    summary = {
+        "cameras": len(cameras),
+        "new": n_new,
+        "errors": n_err,
+        "ignored": n_ign,
+        "skipped_folders": dict(skipped),
+    }
     store.record_stage_run("ingest", {"archive": archive, **to_dict(cfg)}, started, summary)
     why = "".join(f"\n  skipped {name}: {reason}" for name, reason in skipped)
-    return StageResult(len(cameras), n_new, summary,
-                       f"{len(cameras)} cameras, {n_new} new or changed files "
-                       f"({n_err} unreadable, {n_ign} other files ignored){why}")
+    return StageResult(
+        len(cameras),
+        n_new,
+        summary,
+        f"{len(cameras)} cameras, {n_new} new or changed files "
+        f"({n_err} unreadable, {n_ign} other files ignored){why}",
+    )
 
 
-STAGE = Stage("ingest", 10, IngestConfig, run_ingest, "record the cameras and image files of "
-              "an archive", inputs=(Input("archive", "dir", "the archive folder (one folder "
-                                          "per camera)", required=True, positional=True),),
-              creates_store=True)
+STAGE = Stage(
+    "ingest",
+    10,
+    IngestConfig,
+    run_ingest,
+    "record the cameras and image files of an archive",
+    inputs=(
+        Input(
+            "archive",
+            "dir",
+            "the archive folder (one folder per camera)",
+            required=True,
+            positional=True,
+        ),
+    ),
+    creates_store=True,
+)

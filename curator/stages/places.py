@@ -7,6 +7,7 @@ table: the app shows them on both views and the export keeps a place out of both
 One unit for the whole store (the links are pairs): it reruns when the usable views or
 the settings change, and a killed run leaves the previous links in place.
 """
+
 from __future__ import annotations
 
 from curator.stages.base import Stage, StageContext, StageResult
@@ -46,7 +47,8 @@ def run_places(store: Store, cfg: PlacesConfig, ctx: StageContext) -> StageResul
     views = store.view_descriptors()
     overlays = store.overlays()
     version = f"v{VERSION}-{fingerprint(cfg)}/" + fingerprint(
-        [[v["view_id"], [m["image_id"] for m in v["members"]]] for v in views])
+        [[v["view_id"], [m["image_id"] for m in v["members"]]] for v in views]
+    )
     if store.stage_version("places", "all") == version:
         summary = store.stage_summaries("places")[0]
         return StageResult(len(views), 0, summary, _line(summary, 0))
@@ -55,54 +57,86 @@ def run_places(store: Store, cfg: PlacesConfig, ctx: StageContext) -> StageResul
         smaller = min(r["readable_a"], r["readable_b"])
         if smaller and r["shared"] >= cfg.duplicate_share * smaller:
             links[r["camera_a"], r["camera_b"]] = {
-                "camera_a": r["camera_a"], "camera_b": r["camera_b"], "kind": DUPLICATE,
-                "shared_frames": r["shared"]}
+                "camera_a": r["camera_a"],
+                "camera_b": r["camera_b"],
+                "kind": DUPLICATE,
+                "shared_frames": r["shared"],
+            }
     by_id = {v["view_id"]: v for v in views}
     view_of = {v["camera_id"]: v["view_id"] for v in views}
     for link in links.values():
         link.update(view_a=view_of.get(link["camera_a"]), view_b=view_of.get(link["camera_b"]))
-    pairs = candidate_pairs([v["view_id"] for v in views], [v["camera_id"] for v in views],
-                            [sum(m["descriptor"] for m in v["members"]) for v in views],
-                            cfg.neighbours)
+    pairs = candidate_pairs(
+        [v["view_id"] for v in views],
+        [v["camera_id"] for v in views],
+        [sum(m["descriptor"] for m in v["members"]) for v in views],
+        cfg.neighbours,
+    )
     jobs, meta = [], []
     for va, vb in pairs:
         a, b = by_id[va], by_id[vb]
         if tuple(sorted((a["camera_id"], b["camera_id"]))) in links:
             continue
-        alike = most_alike(*[[m["descriptor"] for m in x["members"]] for x in (a, b)],
-                           cfg.frame_pairs)
-        jobs.append(([(a["members"][i]["file"], b["members"][j]["file"]) for i, j in alike],
-                     overlays.get(a["camera_id"], []), overlays.get(b["camera_id"], []), cfg))
+        alike = most_alike(
+            *[[m["descriptor"] for m in x["members"]] for x in (a, b)], cfg.frame_pairs
+        )
+        jobs.append(
+            (
+                [(a["members"][i]["file"], b["members"][j]["file"]) for i, j in alike],
+                overlays.get(a["camera_id"], []),
+                overlays.get(b["camera_id"], []),
+                cfg,
+            )
+        )
         meta.append((a, b, alike))
-    for (a, b, alike), out in zip(meta, ctx.progress(ctx.executor.map(_verify, jobs),
-                                                      len(jobs))):
+    for (a, b, alike), out in zip(meta, ctx.progress(ctx.executor.map(_verify, jobs), len(jobs))):
         ctx.check_cancel()
         if not out or not out[0]["same"]:
             continue
         res, k = out
         ia, ib = a["members"][alike[k][0]]["image_id"], b["members"][alike[k][1]]["image_id"]
-        (ca, va, ia), (cb, vb, ib) = sorted([(a["camera_id"], a["view_id"], ia),
-                                             (b["camera_id"], b["view_id"], ib)])
+        (ca, va, ia), (cb, vb, ib) = sorted(
+            [(a["camera_id"], a["view_id"], ia), (b["camera_id"], b["view_id"], ib)]
+        )
         old = links.get((ca, cb))
         if old is None or res["inliers"] > old["inliers"]:
-            links[ca, cb] = {"camera_a": ca, "camera_b": cb, "kind": SAME, "view_a": va,
-                             "view_b": vb, "image_a": ia, "image_b": ib,
-                             "inliers": res["inliers"], "matches": res["matches"],
-                             "sad": res["sad"]}
+            links[ca, cb] = {
+                "camera_a": ca,
+                "camera_b": cb,
+                "kind": SAME,
+                "view_a": va,
+                "view_b": vb,
+                "image_a": ia,
+                "image_b": ib,
+                "inliers": res["inliers"],
+                "matches": res["matches"],
+                "sad": res["sad"],
+            }
     rows = sorted(links.values(), key=lambda r: (r["camera_a"], r["camera_b"]))
-    summary = {"views": len(views), "pairs_verified": len(jobs),
-               "duplicates": sum(r["kind"] == DUPLICATE for r in rows),
-               "same_place": sum(r["kind"] == SAME for r in rows)}
+    summary = {
+        "views": len(views),
+        "pairs_verified": len(jobs),
+        "duplicates": sum(r["kind"] == DUPLICATE for r in rows),
+        "same_place": sum(r["kind"] == SAME for r in rows),
+    }
     store.save_places(rows, version, summary)
     store.record_stage_run("places", to_dict(cfg), started, summary)
     return StageResult(len(views), 1, summary, _line(summary, 1))
 
 
 def _line(s: dict, computed: int) -> str:
-    return (f"{s['views']} views, {s['pairs_verified']} candidate pairs verified"
-            f"{'' if computed else ' before (unchanged)'}; {s['duplicates']} duplicate "
-            f"streams, {s['same_place']} same-place links")
+    return (
+        f"{s['views']} views, {s['pairs_verified']} candidate pairs verified"
+        f"{'' if computed else ' before (unchanged)'}; {s['duplicates']} duplicate "
+        f"streams, {s['same_place']} same-place links"
+    )
 
 
-STAGE = Stage("places", 55, PlacesConfig, run_places, "find cameras filming one place "
-              "(duplicate streams, neighbouring cameras)", unit="view")
+STAGE = Stage(
+    "places",
+    55,
+    PlacesConfig,
+    run_places,
+    "find cameras filming one place (duplicate streams, neighbouring cameras)",
+    unit="view",
+)

@@ -1,6 +1,7 @@
 """The `register` stage: ECC refinement of every (reference, image) pair of each kept view,
 the acceptance tests, and the view's usable-pixel mask. As in the thesis a view with any
 failed image is dropped; `on_failure="image"` drops only the failed images instead."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -61,8 +62,16 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file, overlays=()
         # so also the pixels it lands on in a frame moved by up to the ECC's allowed shift
         r = int(np.ceil(cfg.ecc.max_shift_px))
         mask[cv2.dilate(exclude.astype(np.uint8), np.ones((2 * r + 1,) * 2, np.uint8)) > 0] = 0
-    results = [{"image_id": members[0].image_id, "H_refined": np.eye(3),
-                "ecc_rho": 1.0, "corner_err": 0.0, "status": "ok", "reason": None}]
+    results = [
+        {
+            "image_id": members[0].image_id,
+            "H_refined": np.eye(3),
+            "ecc_rho": 1.0,
+            "corner_err": 0.0,
+            "status": "ok",
+            "reason": None,
+        }
+    ]
     target = prepare_reference(ref, mask, cfg.ecc)
     refined = [refine_pair(target, g, H0, cfg=cfg.ecc) for g, H0 in zip(grays[1:], Hs[1:])]
     how: dict[int, str] = {}
@@ -70,31 +79,48 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file, overlays=()
     if failed and cfg.robust.enabled:
         _climb_ladder(failed, refined, grays, Hs, members, size, cfg.robust, how, exclude)
     for i, (m, r) in enumerate(zip(members[1:], refined), 1):
-        results.append({"image_id": m.image_id, "H_refined": r.H, "ecc_rho": r.rho,
-                        "corner_err": r.shift_px, "status": "ok" if r.ok else "failed",
-                        "reason": how.get(i) or r.reason or None})
+        results.append(
+            {
+                "image_id": m.image_id,
+                "H_refined": r.H,
+                "ecc_rho": r.rho,
+                "corner_err": r.shift_px,
+                "status": "ok" if r.ok else "failed",
+                "reason": how.get(i) or r.reason or None,
+            }
+        )
     write_png(mask_file, mask)
     return results, None, mask_file
 
 
-def _climb_ladder(failed, refined, grays, Hs, members, size, cfg: RobustConfig, how,
-                  exclude=None):
+def _climb_ladder(failed, refined, grays, Hs, members, size, cfg: RobustConfig, how, exclude=None):
     """Frames the intensity ECC refuses (night, fog), aligned on structure images through
     the registered members most like them (`register_by_bridges`), those most like a
     registered member first; each one registered becomes a bridge for the darker rest.
     Updates `refined` and `how` (index -> reason) in place. `exclude`: overlays."""
     bridges = [Bridge(structure_image(grays[0], cfg, exclude), np.eye(3), "the reference")]
-    bridges += [Bridge(structure_image(grays[i], cfg, exclude), refined[i - 1].H,
-                       f"image {members[i].image_id}")
-                for i in range(1, len(grays)) if refined[i - 1].ok]
+    bridges += [
+        Bridge(
+            structure_image(grays[i], cfg, exclude),
+            refined[i - 1].H,
+            f"image {members[i].image_id}",
+        )
+        for i in range(1, len(grays))
+        if refined[i - 1].ok
+    ]
     img_s = {i: structure_image(grays[i], cfg, exclude) for i in failed}
-    closeness = {i: max(structure_similarity(b.structure, img_s[i], Hs[i] @ np.linalg.inv(b.H))
-                        for b in bridges) for i in failed}
+    closeness = {
+        i: max(
+            structure_similarity(b.structure, img_s[i], Hs[i] @ np.linalg.inv(b.H)) for b in bridges
+        )
+        for i in failed
+    }
     for i in sorted(failed, key=lambda i: -closeness[i]):
         r, bridge = register_by_bridges(grays[i], Hs[i], bridges, size, cfg, img_s=img_s[i])
         if r.ok:  # the figure kept says which test it passed, and through which member
-            how[i] = (f"{STRUCTURE} ρ {r.rho:.3f} via {bridge.label} "
-                      f"(intensity: {refined[i - 1].reason})")
+            how[i] = (
+                f"{STRUCTURE} ρ {r.rho:.3f} via {bridge.label} (intensity: {refined[i - 1].reason})"
+            )
             refined[i - 1] = r
             bridges.append(Bridge(img_s[i], r.H, f"image {members[i].image_id}"))
 
@@ -105,18 +131,29 @@ def _outcome(results, error, mask_file, cfg: RegisterConfig):
     failed = [r for r in results if r["status"] == "failed"]
     # quality: the worst intensity correlation (structure correlations are on another scale)
     rhos = [r["ecc_rho"] for r in results if r["status"] == "ok" and not r["reason"]]
-    view = {"status": "auto", "reason": None, "registered": 1, "mask_path": mask_file,
-            "n_images": len(results) - len(failed), "quality": min(rhos) if rhos else None}
+    view = {
+        "status": "auto",
+        "reason": None,
+        "registered": 1,
+        "mask_path": mask_file,
+        "n_images": len(results) - len(failed),
+        "quality": min(rhos) if rhos else None,
+    }
     if failed and cfg.on_failure == "view":
-        view.update(status="dropped", registered=0, n_images=len(results),
-                    reason=f"registration failed for {len(failed)} of {len(results)} images "
-                           f"({failed[0]['reason']})")
+        view.update(
+            status="dropped",
+            registered=0,
+            n_images=len(results),
+            reason=f"registration failed for {len(failed)} of {len(results)} images "
+            f"({failed[0]['reason']})",
+        )
     elif failed:
         for r in failed:
             r["status"] = "dropped"
         if view["n_images"] < cfg.min_images:
-            view.update(status="dropped", registered=0,
-                        reason=f"only {view['n_images']} images registered")
+            view.update(
+                status="dropped", registered=0, reason=f"only {view['n_images']} images registered"
+            )
     return results, view
 
 
@@ -132,8 +169,7 @@ def run_register(store: Store, cfg: RegisterConfig, ctx: StageContext) -> StageR
         members = store.view_members(v.id)
         boxes = overlays.get(v.camera_id, [])
         tag = ",".join(str(m.image_id) for m in members) + (f"/{boxes}" if boxes else "")
-        units.append((str(v.id), tag, (v.id, members, cfg, ws.ensure(ws.mask_file(v.id)),
-                                       boxes)))
+        units.append((str(v.id), tag, (v.id, members, cfg, ws.ensure(ws.mask_file(v.id)), boxes)))
 
     def save(key, result, version):
         results, error, mask_file = result
@@ -143,12 +179,19 @@ def run_register(store: Store, cfg: RegisterConfig, ctx: StageContext) -> StageR
 
     def summarize():
         views = store.views()
-        return {"registered": sum(1 for v in views if v.usable),
-                "dropped": sum(1 for v in views if v.status == "dropped" and
-                               v.registered == 0)}
+        return {
+            "registered": sum(1 for v in views if v.usable),
+            "dropped": sum(1 for v in views if v.status == "dropped" and v.registered == 0),
+        }
 
     return run_units(store, STAGE, VERSION, cfg, units, _register_view, save, ctx, summarize)
 
 
-STAGE = Stage("register", 50, RegisterConfig, run_register, "precise registration (ECC) of "
-              "every kept view, and its mask", unit="view")
+STAGE = Stage(
+    "register",
+    50,
+    RegisterConfig,
+    run_register,
+    "precise registration (ECC) of every kept view, and its mask",
+    unit="view",
+)

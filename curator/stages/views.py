@@ -1,8 +1,10 @@
 """The `views` stage: SIFT features (cached) of each camera's representatives and the greedy
 viewpoint clustering; the largest view is kept (status `auto`), the others are stored as
 `dropped` with the reason, so the split of a switching camera stays visible."""
+
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass
 
@@ -48,10 +50,8 @@ def _light(paths: list[str], members) -> tuple[np.ndarray, np.ndarray]:
     export and the app say which light each image shows."""
     means, details = np.full(len(paths), np.nan), np.full(len(paths), np.nan)
     for i in members:
-        try:
+        with contextlib.suppress(ImageError):  # the register stage will report it
             means[i], details[i] = light_stats(read_gray(paths[i], STATS_SIDE))
-        except ImageError:
-            pass  # the register stage will report it
     return means, details
 
 
@@ -66,8 +66,7 @@ def _num(values: np.ndarray | None, i: int) -> float | None:
     return None if values is None or not np.isfinite(values[i]) else float(values[i])
 
 
-def _overlay(root: str, images: list[tuple[int, str]], descriptors, cfg: OverlayConfig
-             ) -> dict:
+def _overlay(root: str, images: list[tuple[int, str]], descriptors, cfg: OverlayConfig) -> dict:
     """The camera's burnt-in overlays, from the `cfg.frames` representatives that look
     least alike (farthest-point order on the global descriptors: day, dusk, night, fog)."""
     picks: list[int] = []
@@ -87,8 +86,11 @@ def _overlay(root: str, images: list[tuple[int, str]], descriptors, cfg: Overlay
         except ImageError:
             continue
     _, boxes, note = overlay_mask(frames, cfg)
-    return {"boxes": boxes, "note": note,
-            "size": [frames[0].shape[1], frames[0].shape[0]] if frames else None}
+    return {
+        "boxes": boxes,
+        "note": note,
+        "size": [frames[0].shape[1], frames[0].shape[0]] if frames else None,
+    }
 
 
 def _medoid_reference(cl, chosen, load, feats, cfg: ViewsConfig, exclude):
@@ -111,8 +113,7 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
         f = load_features(path)
         if f is None:
             try:
-                f = sift_features(read_gray(os.path.join(root, rel), FULL), cfg.features,
-                                  exclude)
+                f = sift_features(read_gray(os.path.join(root, rel), FULL), cfg.features, exclude)
             except (ImageError, cv2.error):
                 continue
             f = save_features(path, f)  # as a rerun will read them
@@ -120,8 +121,9 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
         feats.append(f)
         desc.append(d)
         paths.append(os.path.join(root, rel))
-    clusters = greedy_viewpoints(feats, typicality(np.array(desc)) if desc else None,
-                                 cfg.viewpoints)
+    clusters = greedy_viewpoints(
+        feats, typicality(np.array(desc)) if desc else None, cfg.viewpoints
+    )
 
     def load(i):
         try:
@@ -138,25 +140,59 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
         keep = rank == 0 and len(cl.members) > min_size
         found = len(cl.members)
         means, details = _light(paths, cl.members) if keep else (None, None)
-        chosen = reduce_view(cl, size, camera_id, cfg.viewpoints.seed, np.array(desc),
-                             _fill(means, cl.members)) if keep else sorted(cl.members)
+        chosen = (
+            reduce_view(
+                cl, size, camera_id, cfg.viewpoints.seed, np.array(desc), _fill(means, cl.members)
+            )
+            if keep
+            else sorted(cl.members)
+        )
         if keep and cfg.viewpoints.medoid_reference:
             cl = _medoid_reference(cl, chosen, load, feats, cfg, exclude)
-        reason = None if keep else (
-            f"not the largest view of its camera ({found} images)" if rank else
-            f"only {found} images (needs more than {min_size})")
-        views.append({"reference_image_id": ids[cl.reference], "status": "auto" if keep
-                      else "dropped", "reason": reason, "n_found": found,
-                      "n_images": len(chosen), "members": [
-                          {"image_id": ids[i], "H_initial": cl.members[i].H,
-                           "inliers": cl.members[i].inliers, "sad": cl.members[i].sad,
-                           "corner_px": cl.members[i].corner_px, "status": "pending",
-                           "mean_grey": _num(means, i), "detail": _num(details, i)}
-                          for i in chosen]})
+        reason = (
+            None
+            if keep
+            else (
+                f"not the largest view of its camera ({found} images)"
+                if rank
+                else f"only {found} images (needs more than {min_size})"
+            )
+        )
+        views.append(
+            {
+                "reference_image_id": ids[cl.reference],
+                "status": "auto" if keep else "dropped",
+                "reason": reason,
+                "n_found": found,
+                "n_images": len(chosen),
+                "members": [
+                    {
+                        "image_id": ids[i],
+                        "H_initial": cl.members[i].H,
+                        "inliers": cl.members[i].inliers,
+                        "sad": cl.members[i].sad,
+                        "corner_px": cl.members[i].corner_px,
+                        "status": "pending",
+                        "mean_grey": _num(means, i),
+                        "detail": _num(details, i),
+                    }
+                    for i in chosen
+                ],
+            }
+        )
     singletons = sum(1 for cl in clusters if len(cl.members) == 1)
-    return views, {"images": len(ids), "clusters": len(clusters), "singletons": singletons,
-                   "kept": sum(v["status"] == "auto" for v in views), "joined": joined,
-                   "overlays": len(overlay["boxes"])}, overlay
+    return (
+        views,
+        {
+            "images": len(ids),
+            "clusters": len(clusters),
+            "singletons": singletons,
+            "kept": sum(v["status"] == "auto" for v in views),
+            "joined": joined,
+            "overlays": len(overlay["boxes"]),
+        },
+        overlay,
+    )
 
 
 def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
@@ -172,8 +208,13 @@ def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
         reps = [(r["id"], r["path"]) for r in rows]
         desc = [np.frombuffer(r["descriptor"], np.float32) for r in rows]
         folder = ctx.workspace.feature_dir(settings, camera_id)
-        units.append((camera_id, fingerprint(reps),
-                      (camera_id, cams[camera_id]["root"], reps, desc, cfg, folder)))
+        units.append(
+            (
+                camera_id,
+                fingerprint(reps),
+                (camera_id, cams[camera_id]["root"], reps, desc, cfg, folder),
+            )
+        )
 
     def save(camera_id, result, version):
         views, summary, overlay = result
@@ -181,14 +222,22 @@ def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
 
     def summarize():
         s = store.stage_summaries("views")
-        return {"cameras": len(s), "clusters": sum(x["clusters"] for x in s),
-                "joined_by_prior": sum(x.get("joined", 0) for x in s),
-                "singletons": sum(x["singletons"] for x in s),
-                "views_kept": sum(x["kept"] for x in s),
-                "cameras_with_overlays": sum(bool(x.get("overlays")) for x in s)}
+        return {
+            "cameras": len(s),
+            "clusters": sum(x["clusters"] for x in s),
+            "joined_by_prior": sum(x.get("joined", 0) for x in s),
+            "singletons": sum(x["singletons"] for x in s),
+            "views_kept": sum(x["kept"] for x in s),
+            "cameras_with_overlays": sum(bool(x.get("overlays")) for x in s),
+        }
 
     return run_units(store, STAGE, VERSION, cfg, units, _camera_views, save, ctx, summarize)
 
 
-STAGE = Stage("views", 40, ViewsConfig, run_views, "viewpoint clustering (SIFT + MAGSAC, "
-              "greedy) of each camera's representatives")
+STAGE = Stage(
+    "views",
+    40,
+    ViewsConfig,
+    run_views,
+    "viewpoint clustering (SIFT + MAGSAC, greedy) of each camera's representatives",
+)

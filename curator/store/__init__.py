@@ -18,6 +18,7 @@ Modules:
 - `types`: What the store hands out where callers need structure: views and their members, with
   homographies as arrays.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -27,7 +28,7 @@ import os
 import sqlite3
 import threading
 import time
-from typing import Iterable, Iterator
+from collections.abc import Iterable, Iterator
 
 import sqlite_utils
 
@@ -39,8 +40,17 @@ from curator.store.review import ReviewQueries
 from curator.store.schema import MIGRATIONS
 from curator.store.types import View, ViewMember, decode_h, encode_h
 
-__all__ = ["Fenced", "ReadOnlyStore", "Store", "StoreError", "View", "ViewMember", "decode_h",
-           "encode_h", "now"]
+__all__ = [
+    "Fenced",
+    "ReadOnlyStore",
+    "Store",
+    "StoreError",
+    "View",
+    "ViewMember",
+    "decode_h",
+    "encode_h",
+    "now",
+]
 
 
 class StoreError(RuntimeError):
@@ -56,7 +66,7 @@ class Fenced(StoreError):
 
 
 def _now() -> str:
-    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+    return dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
 
 
 class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries):
@@ -92,8 +102,12 @@ class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries
         # cannot write has no -shm to share: then read it as immutable (a snapshot).
         for query in ("mode=ro", "immutable=1"):
             try:
-                conn = sqlite3.connect(f"file:{os.path.abspath(self.path)}?{query}", uri=True,
-                                       timeout=30, check_same_thread=False)
+                conn = sqlite3.connect(
+                    f"file:{os.path.abspath(self.path)}?{query}",
+                    uri=True,
+                    timeout=30,
+                    check_same_thread=False,
+                )
                 conn.execute("SELECT 1 FROM sqlite_master LIMIT 1")
                 return conn
             except sqlite3.OperationalError:
@@ -115,8 +129,10 @@ class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries
         still claimed with that token, so a worker that was frozen while another took its job
         over can write nothing more for it (`Fenced`)."""
         if self.read_only:
-            raise ReadOnlyStore(f"the store {self.path} is open read-only; nothing can be "
-                                "changed (restart without --read-only, on a writable copy)")
+            raise ReadOnlyStore(
+                f"the store {self.path} is open read-only; nothing can be "
+                "changed (restart without --read-only, on a writable copy)"
+            )
         db = self.db
         for attempt in range(retries):
             try:
@@ -128,8 +144,9 @@ class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries
                 time.sleep(0.2 * (attempt + 1))
         try:
             if self.fence is not None:
-                row = db.execute("SELECT claim_token FROM jobs WHERE id = ?",
-                                 [self.fence[0]]).fetchone()
+                row = db.execute(
+                    "SELECT claim_token FROM jobs WHERE id = ?", [self.fence[0]]
+                ).fetchone()
                 if row is None or row[0] != self.fence[1]:
                     raise Fenced(f"job {self.fence[0]} is no longer claimed by this worker")
             yield db
@@ -141,8 +158,10 @@ class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries
     def _check_current(self) -> None:
         version = self.schema_version()
         if version < len(MIGRATIONS):
-            raise StoreError(f"the store {self.path} is at schema {version} and needs "
-                             f"migrating to {len(MIGRATIONS)}: open it once writable")
+            raise StoreError(
+                f"the store {self.path} is at schema {version} and needs "
+                f"migrating to {len(MIGRATIONS)}: open it once writable"
+            )
 
     def _migrate(self) -> None:
         with self.write() as db:
@@ -177,9 +196,15 @@ class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries
     def record_stage_run(self, stage: str, config: dict, started_at: str, summary: dict) -> None:
         """Remember that a stage ran, when, with which resolved config and what it did."""
         with self.write() as db:
-            db["stage_runs"].insert({"stage": stage, "config_json": json.dumps(config),
-                                     "started_at": started_at, "finished_at": _now(),
-                                     "summary_json": json.dumps(summary)})
+            db["stage_runs"].insert(
+                {
+                    "stage": stage,
+                    "config_json": json.dumps(config),
+                    "started_at": started_at,
+                    "finished_at": _now(),
+                    "summary_json": json.dumps(summary),
+                }
+            )
 
     def counts(self) -> dict[str, int]:
         """Row count of every table."""

@@ -1,4 +1,5 @@
 """Store queries of the embedding maps (mixed into Store)."""
+
 from __future__ import annotations
 
 
@@ -7,24 +8,29 @@ class MapQueries:
 
     def descriptors(self, camera_id: str) -> list[dict]:
         """Every image of a camera with a global descriptor: {image_id, descriptor}."""
-        return self._rows("SELECT image_id, descriptor FROM appearance WHERE camera_id = ? "
-                          "ORDER BY image_id", (camera_id,))
+        return self._rows(
+            "SELECT image_id, descriptor FROM appearance WHERE camera_id = ? ORDER BY image_id",
+            (camera_id,),
+        )
 
-    def save_embedding(self, camera_id: str, points: list[tuple[int, float, float]],
-                       version: str, summary: dict) -> None:
+    def save_embedding(
+        self, camera_id: str, points: list[tuple[int, float, float]], version: str, summary: dict
+    ) -> None:
         """Replace a camera's map atomically."""
         with self.write() as db:
             db.execute("DELETE FROM embedding WHERE camera_id = ?", (camera_id,))
-            db["embedding"].insert_all([{"image_id": i, "camera_id": camera_id, "x": x,
-                                         "y": y} for i, x, y in points])
+            db["embedding"].insert_all(
+                [{"image_id": i, "camera_id": camera_id, "x": x, "y": y} for i, x, y in points]
+            )
             self._mark_done(db, "embed", camera_id, version, summary)
 
     def embedding(self, camera_id: str, limit: int = 20_000) -> list[dict]:
         """A camera's map points (evenly subsampled to at most `limit`) with what colours
         them: the appearance cluster, the view the image is a member of (and that view's
         status), the filter verdict of sampled images, the time."""
-        n = self.db.execute("SELECT COUNT(*) FROM embedding WHERE camera_id = ?",
-                            (camera_id,)).fetchone()[0]
+        n = self.db.execute(
+            "SELECT COUNT(*) FROM embedding WHERE camera_id = ?", (camera_id,)
+        ).fetchone()[0]
         step = max(1, -(-n // limit))
         return self._rows(
             "SELECT e.image_id, e.x, e.y, i.taken_at, i.path, a.cluster, "
@@ -39,4 +45,5 @@ class MapQueries:
             "LEFT JOIN appearance a ON a.image_id = e.image_id "
             "LEFT JOIN image_verdicts iv ON iv.image_id = e.image_id "
             "WHERE e.camera_id = ? AND e.image_id % ? = 0 ORDER BY e.image_id",
-            (camera_id, step))
+            (camera_id, step),
+        )

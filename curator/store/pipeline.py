@@ -1,9 +1,10 @@
 """Store queries of the pipeline stages (ingest, filter, cluster, views, register)."""
+
 from __future__ import annotations
 
 import json
 import os
-from typing import Iterable
+from collections.abc import Iterable
 
 from curator.store.types import View, ViewMember, encode_h
 from pipeline.config import ConfigError, from_dict
@@ -17,13 +18,17 @@ class PipelineQueries:
     def add_cameras(self, cameras: list[tuple[str, str]]) -> None:
         """Register (camera_id, root) pairs; existing cameras keep their state."""
         with self.write() as db:
-            db.conn.executemany("INSERT INTO cameras (id, root) VALUES (?, ?) "
-                           "ON CONFLICT(id) DO UPDATE SET root = excluded.root", cameras)
+            db.conn.executemany(
+                "INSERT INTO cameras (id, root) VALUES (?, ?) "
+                "ON CONFLICT(id) DO UPDATE SET root = excluded.root",
+                cameras,
+            )
 
     def image_index(self, camera_id: str) -> dict[str, tuple[int, int]]:
         """path -> (bytes, mtime_ns) of the images already known for a camera."""
-        cur = self.db.execute("SELECT path, bytes, mtime_ns FROM images WHERE camera_id = ?",
-                              (camera_id,))
+        cur = self.db.execute(
+            "SELECT path, bytes, mtime_ns FROM images WHERE camera_id = ?", (camera_id,)
+        )
         return {p: (b, m) for p, b, m in cur}
 
     def add_images(self, camera_id: str, records: Iterable) -> None:
@@ -31,28 +36,51 @@ class PipelineQueries:
 
         One transaction per camera: a killed ingest keeps whole cameras only.
         """
-        rows = [(camera_id, r.path, r.taken_at, r.width, r.height, r.format, r.bytes,
-                 r.mtime_ns, r.sha1, r.error) for r in records]
+        rows = [
+            (
+                camera_id,
+                r.path,
+                r.taken_at,
+                r.width,
+                r.height,
+                r.format,
+                r.bytes,
+                r.mtime_ns,
+                r.sha1,
+                r.error,
+            )
+            for r in records
+        ]
         with self.write() as db:
             # A changed file invalidates what was measured on it.
             keys = [(camera_id, r[1]) for r in rows]
             for table in ("image_verdicts", "image_stats"):
-                db.conn.executemany(f"DELETE FROM {table} WHERE image_id IN (SELECT id FROM "
-                                    "images WHERE camera_id = ? AND path = ?)", keys)
+                db.conn.executemany(
+                    f"DELETE FROM {table} WHERE image_id IN (SELECT id FROM "
+                    "images WHERE camera_id = ? AND path = ?)",
+                    keys,
+                )
             db.conn.executemany(
                 "INSERT INTO images (camera_id, path, taken_at, width, height, format, bytes, "
                 "mtime_ns, sha1, error) VALUES (?,?,?,?,?,?,?,?,?,?) "
                 "ON CONFLICT(camera_id, path) DO UPDATE SET taken_at=excluded.taken_at, "
                 "width=excluded.width, height=excluded.height, format=excluded.format, "
                 "bytes=excluded.bytes, mtime_ns=excluded.mtime_ns, sha1=excluded.sha1, "
-                "error=excluded.error", rows)
-            n, bad = db.execute("SELECT COUNT(*), COUNT(error) FROM images WHERE camera_id = ?",
-                                (camera_id,)).fetchone()
-            db.execute("UPDATE cameras SET n_images = ?, n_unreadable = ? WHERE id = ?",
-                       (n, bad, camera_id))
+                "error=excluded.error",
+                rows,
+            )
+            n, bad = db.execute(
+                "SELECT COUNT(*), COUNT(error) FROM images WHERE camera_id = ?", (camera_id,)
+            ).fetchone()
+            db.execute(
+                "UPDATE cameras SET n_images = ?, n_unreadable = ? WHERE id = ?",
+                (n, bad, camera_id),
+            )
             if n == 0:
-                db.execute("UPDATE cameras SET reason = ? WHERE id = ? AND status = 'pending'",
-                           ("camera folder contains no images", camera_id))
+                db.execute(
+                    "UPDATE cameras SET reason = ? WHERE id = ? AND status = 'pending'",
+                    ("camera folder contains no images", camera_id),
+                )
 
     def data_roots(self) -> list[str]:
         """The folders a person allowed as data (archives, export targets), sorted."""
@@ -62,8 +90,9 @@ class PipelineQueries:
         """Allow a folder as data; only the CLI and `serve --data-root` call this, never a
         job (a job may only use folders that are already allowed)."""
         with self.write() as db:
-            db.execute("INSERT OR IGNORE INTO data_roots (path, source) VALUES (?, ?)",
-                       (path, source))
+            db.execute(
+                "INSERT OR IGNORE INTO data_roots (path, source) VALUES (?, ?)", (path, source)
+            )
 
     def cameras(self, status: str | None = None) -> list[dict]:
         """Camera rows, optionally only those with a given status."""
@@ -79,23 +108,29 @@ class PipelineQueries:
 
     def camera_images(self, camera_id: str) -> list[dict]:
         """All image rows of a camera in time order (file name order when untimed)."""
-        return self._rows("SELECT * FROM images WHERE camera_id = ? "
-                         "ORDER BY taken_at IS NULL, taken_at, path", (camera_id,))
+        return self._rows(
+            "SELECT * FROM images WHERE camera_id = ? ORDER BY taken_at IS NULL, taken_at, path",
+            (camera_id,),
+        )
 
     def image_errors(self) -> list[dict]:
         """Every image recorded with an error, with its camera."""
-        return self._rows("SELECT camera_id, path, error FROM images WHERE error IS NOT NULL "
-                         "ORDER BY camera_id, path")
+        return self._rows(
+            "SELECT camera_id, path, error FROM images WHERE error IS NOT NULL "
+            "ORDER BY camera_id, path"
+        )
 
     # -- camera selection (filter) ---------------------------------------------------------
     def filter_is_current(self, camera_id: str, stats_version: str, n_images: int) -> bool:
         """True if the camera's statistics were computed with these settings on these files."""
-        row = self.db.execute("SELECT stats_version, n_images FROM camera_verdicts "
-                              "WHERE camera_id = ?", (camera_id,)).fetchone()
+        row = self.db.execute(
+            "SELECT stats_version, n_images FROM camera_verdicts WHERE camera_id = ?", (camera_id,)
+        ).fetchone()
         return row is not None and row[0] == stats_version and row[1] == n_images
 
-    def save_camera_selection(self, camera_id: str, stats: list[dict], verdicts: list[dict],
-                              camera_verdict: dict) -> None:
+    def save_camera_selection(
+        self, camera_id: str, stats: list[dict], verdicts: list[dict], camera_verdict: dict
+    ) -> None:
         """Replace a camera's statistics and verdicts in one transaction."""
         with self.write() as db:
             self._clear_selection(db, camera_id)
@@ -107,8 +142,10 @@ class PipelineQueries:
         """New verdicts for many cameras (statistics untouched), atomically."""
         with self.write() as db:
             for camera_id, verdicts, camera_verdict in results:
-                db.conn.executemany("DELETE FROM image_verdicts WHERE image_id = ?",
-                               [(v["image_id"],) for v in verdicts])
+                db.conn.executemany(
+                    "DELETE FROM image_verdicts WHERE image_id = ?",
+                    [(v["image_id"],) for v in verdicts],
+                )
                 db["image_verdicts"].insert_all(verdicts)
                 self._save_camera_verdict(db, camera_id, camera_verdict)
 
@@ -123,46 +160,63 @@ class PipelineQueries:
     def _save_camera_verdict(db, camera_id, v):
         row = {**v, "camera_id": camera_id, "codes": ",".join(v.get("codes") or ())}
         db["camera_verdicts"].upsert(row, pk="camera_id")
-        db.execute("UPDATE cameras SET status = ?, reason = ? WHERE id = ?",
-                   ("kept" if v["kept"] else "rejected", v["reason"], camera_id))
+        db.execute(
+            "UPDATE cameras SET status = ?, reason = ? WHERE id = ?",
+            ("kept" if v["kept"] else "rejected", v["reason"], camera_id),
+        )
 
     def selection_inputs(self) -> list[tuple[dict, list[dict]]]:
         """Per filtered camera: its verdict row and its sampled images' stats with sizes."""
         out = []
         for cv in self._rows("SELECT * FROM camera_verdicts ORDER BY camera_id"):
-            stats = self._rows("SELECT s.*, i.width, i.height FROM image_stats s "
-                              "JOIN images i ON i.id = s.image_id WHERE i.camera_id = ? "
-                              "ORDER BY s.image_id", (cv["camera_id"],))
+            stats = self._rows(
+                "SELECT s.*, i.width, i.height FROM image_stats s "
+                "JOIN images i ON i.id = s.image_id WHERE i.camera_id = ? "
+                "ORDER BY s.image_id",
+                (cv["camera_id"],),
+            )
             out.append((cv, stats))
         return out
 
     def sampled_images(self, camera_id: str) -> list[dict]:
         """A camera's sampled images with their statistics and verdicts (passing first)."""
-        return self._rows("SELECT i.*, s.lap_var, s.mean_luma, s.sky_frac, s.dyn_score, "
-                         "s.error AS stats_error, v.passed, v.fails FROM image_stats s "
-                         "JOIN images i ON i.id = s.image_id "
-                         "LEFT JOIN image_verdicts v ON v.image_id = s.image_id "
-                         "WHERE i.camera_id = ? ORDER BY v.passed DESC, i.taken_at, i.path",
-                         (camera_id,))
+        return self._rows(
+            "SELECT i.*, s.lap_var, s.mean_luma, s.sky_frac, s.dyn_score, "
+            "s.error AS stats_error, v.passed, v.fails FROM image_stats s "
+            "JOIN images i ON i.id = s.image_id "
+            "LEFT JOIN image_verdicts v ON v.image_id = s.image_id "
+            "WHERE i.camera_id = ? ORDER BY v.passed DESC, i.taken_at, i.path",
+            (camera_id,),
+        )
 
     # -- stage progress ----------------------------------------------------------------------
     def stage_version(self, stage: str, key: str) -> str | None:
         """The settings fingerprint a unit of a stage (a camera, a view) was done with."""
-        row = self.db.execute("SELECT version FROM stage_state WHERE stage = ? AND key = ?",
-                              (stage, key)).fetchone()
+        row = self.db.execute(
+            "SELECT version FROM stage_state WHERE stage = ? AND key = ?", (stage, key)
+        ).fetchone()
         return row[0] if row else None
 
     def stage_summaries(self, stage: str) -> list[dict]:
         """The per-unit summaries a stage left (e.g. singletons per camera)."""
-        return [{"key": r["key"], **json.loads(r["summary_json"] or "{}")}
-                for r in self._rows("SELECT key, summary_json FROM stage_state WHERE stage = ? "
-                                   "ORDER BY key", (stage,))]
+        return [
+            {"key": r["key"], **json.loads(r["summary_json"] or "{}")}
+            for r in self._rows(
+                "SELECT key, summary_json FROM stage_state WHERE stage = ? ORDER BY key", (stage,)
+            )
+        ]
 
     @staticmethod
     def _mark_done(db, stage, key, version, summary=None):
-        db["stage_state"].upsert({"stage": stage, "key": key, "version": version,
-                                  "summary_json": json.dumps(summary or {})},
-                                 pk=("stage", "key"))
+        db["stage_state"].upsert(
+            {
+                "stage": stage,
+                "key": key,
+                "version": version,
+                "summary_json": json.dumps(summary or {}),
+            },
+            pk=("stage", "key"),
+        )
 
     @staticmethod
     def _decided(db, camera_id: str | None = None, view_id: int | None = None) -> bool:
@@ -172,24 +226,30 @@ class PipelineQueries:
         if view_id is not None:
             sql, arg = "SELECT 1 FROM decisions WHERE view_id = ? LIMIT 1", view_id
         else:
-            sql = ("SELECT 1 FROM decisions d JOIN views v ON v.id = d.view_id "
-                   "WHERE v.camera_id = ? LIMIT 1")
+            sql = (
+                "SELECT 1 FROM decisions d JOIN views v ON v.id = d.view_id "
+                "WHERE v.camera_id = ? LIMIT 1"
+            )
             arg = camera_id
         return db.execute(sql, (arg,)).fetchone() is not None
 
     @staticmethod
     def _drop_views(db, camera_id):
         views = "SELECT id FROM views WHERE camera_id = ?"
-        db.execute("DELETE FROM stage_state WHERE stage = 'register' AND key IN "
-                   "(SELECT CAST(id AS TEXT) FROM views WHERE camera_id = ?)", (camera_id,))
+        db.execute(
+            "DELETE FROM stage_state WHERE stage = 'register' AND key IN "
+            "(SELECT CAST(id AS TEXT) FROM views WHERE camera_id = ?)",
+            (camera_id,),
+        )
         db.execute(f"DELETE FROM view_images WHERE view_id IN ({views})", (camera_id,))
         db.execute("DELETE FROM views WHERE camera_id = ?", (camera_id,))
         db.execute("DELETE FROM stage_state WHERE stage = 'views' AND key = ?", (camera_id,))
         db.execute("DELETE FROM overlays WHERE camera_id = ?", (camera_id,))
 
     # -- appearance clustering ---------------------------------------------------------------
-    def save_appearance(self, camera_id: str, rows: list[dict], version: str,
-                        summary: dict) -> bool:
+    def save_appearance(
+        self, camera_id: str, rows: list[dict], version: str, summary: dict
+    ) -> bool:
         """Replace a camera's clusters (and everything computed from them) atomically;
         False (nothing written) when a person decided on one of its views meanwhile."""
         with self.write() as db:
@@ -210,24 +270,37 @@ class PipelineQueries:
             self._drop_views(db, camera_id)
             db.execute("DELETE FROM embedding WHERE camera_id = ?", (camera_id,))
             db.execute("DELETE FROM appearance WHERE camera_id = ?", (camera_id,))
-            db.execute("DELETE FROM stage_state WHERE stage IN ('cluster', 'embed') AND key = ?",
-                       (camera_id,))
+            db.execute(
+                "DELETE FROM stage_state WHERE stage IN ('cluster', 'embed') AND key = ?",
+                (camera_id,),
+            )
 
     def clustered_cameras(self) -> list[str]:
         """Cameras that have appearance clusters."""
-        return [r["camera_id"] for r in
-                self._rows("SELECT DISTINCT camera_id FROM appearance ORDER BY camera_id")]
+        return [
+            r["camera_id"]
+            for r in self._rows("SELECT DISTINCT camera_id FROM appearance ORDER BY camera_id")
+        ]
 
     def representatives(self, camera_id: str) -> list[dict]:
         """The representative images of a camera (time order), with their descriptors."""
-        return self._rows("SELECT i.*, a.descriptor FROM appearance a "
-                         "JOIN images i ON i.id = a.image_id "
-                         "WHERE a.camera_id = ? AND a.is_representative = 1 "
-                         "ORDER BY i.taken_at, i.path", (camera_id,))
+        return self._rows(
+            "SELECT i.*, a.descriptor FROM appearance a "
+            "JOIN images i ON i.id = a.image_id "
+            "WHERE a.camera_id = ? AND a.is_representative = 1 "
+            "ORDER BY i.taken_at, i.path",
+            (camera_id,),
+        )
 
     # -- viewpoint clustering ----------------------------------------------------------------
-    def save_views(self, camera_id: str, views: list[dict], version: str,
-                   summary: dict, overlay: dict | None = None) -> bool:
+    def save_views(
+        self,
+        camera_id: str,
+        views: list[dict],
+        version: str,
+        summary: dict,
+        overlay: dict | None = None,
+    ) -> bool:
         """Replace a camera's views; each dict has the view columns plus `members` rows
         (with `H_initial` as an array); `overlay`: its overlays ({boxes, note}). False
         (nothing written) when a person decided on one of its views meanwhile."""
@@ -236,12 +309,22 @@ class PipelineQueries:
                 return False
             self._drop_views(db, camera_id)
             if overlay is not None:
-                db["overlays"].insert({"camera_id": camera_id, "note": overlay.get("note"),
-                                       "boxes_json": json.dumps(overlay["boxes"])})
+                db["overlays"].insert(
+                    {
+                        "camera_id": camera_id,
+                        "note": overlay.get("note"),
+                        "boxes_json": json.dumps(overlay["boxes"]),
+                    }
+                )
             for v in views:
                 v = dict(v)
-                members = [{**{k: x for k, x in m.items() if k != "H_initial"},
-                            "h_initial": encode_h(m["H_initial"])} for m in v.pop("members")]
+                members = [
+                    {
+                        **{k: x for k, x in m.items() if k != "H_initial"},
+                        "h_initial": encode_h(m["H_initial"]),
+                    }
+                    for m in v.pop("members")
+                ]
                 view_id = db["views"].insert({**v, "camera_id": camera_id}).last_pk
                 db["view_images"].insert_all([{**m, "view_id": view_id} for m in members])
             self._mark_done(db, "views", camera_id, version, summary)
@@ -255,8 +338,9 @@ class PipelineQueries:
         if camera_id:
             where.append("camera_id = ?"), args.append(camera_id)
         clause = f"WHERE {' AND '.join(where)}" if where else ""
-        return [View.from_row(r) for r in self._rows(f"SELECT * FROM views {clause} ORDER BY id",
-                                                     args)]
+        return [
+            View.from_row(r) for r in self._rows(f"SELECT * FROM views {clause} ORDER BY id", args)
+        ]
 
     def usable_views(self) -> list[View]:
         """Registered views that were not dropped (`View.usable`), in id order."""
@@ -269,24 +353,41 @@ class PipelineQueries:
 
     def views_by_id(self, ids: list[int]) -> list[View]:
         """Views for the given ids (in that order; missing ids are skipped)."""
-        rows = {r["id"]: r for r in self._rows(
-            f"SELECT * FROM views WHERE id IN ({','.join('?' * len(ids))})", ids)} if ids else {}
+        rows = (
+            {
+                r["id"]: r
+                for r in self._rows(
+                    f"SELECT * FROM views WHERE id IN ({','.join('?' * len(ids))})", ids
+                )
+            }
+            if ids
+            else {}
+        )
         return [View.from_row(rows[i]) for i in ids if i in rows]
 
     def views_to_register(self) -> list[View]:
         """Views the register stage works on: kept ones, and ones it dropped itself (so a
         new setting can take them back); views dropped as too small are left alone."""
-        return [View.from_row(r) for r in self._rows(
-            "SELECT * FROM views WHERE status = 'auto' OR registered IS NOT NULL ORDER BY id")]
+        return [
+            View.from_row(r)
+            for r in self._rows(
+                "SELECT * FROM views WHERE status = 'auto' OR registered IS NOT NULL ORDER BY id"
+            )
+        ]
 
     def view_members(self, view_id: int) -> list[ViewMember]:
         """A view's images with their registration figures, the reference first."""
-        return [ViewMember.from_row(r) for r in self._rows(
-            "SELECT vi.*, i.path, i.taken_at, i.width, i.height, i.sha1, c.root "
-            "FROM view_images vi JOIN images i ON i.id = vi.image_id "
-            "JOIN views v ON v.id = vi.view_id JOIN cameras c ON c.id = v.camera_id "
-            "WHERE vi.view_id = ? ORDER BY vi.image_id != v.reference_image_id, "
-            "i.taken_at, i.path", (view_id,))]
+        return [
+            ViewMember.from_row(r)
+            for r in self._rows(
+                "SELECT vi.*, i.path, i.taken_at, i.width, i.height, i.sha1, c.root "
+                "FROM view_images vi JOIN images i ON i.id = vi.image_id "
+                "JOIN views v ON v.id = vi.view_id JOIN cameras c ON c.id = v.camera_id "
+                "WHERE vi.view_id = ? ORDER BY vi.image_id != v.reference_image_id, "
+                "i.taken_at, i.path",
+                (view_id,),
+            )
+        ]
 
     def registration_rows(self) -> list[dict]:
         """Every non-reference member of every view: view id and status, the member's
@@ -294,17 +395,22 @@ class PipelineQueries:
         return self._rows(
             "SELECT vi.view_id, v.status AS view_status, vi.status, vi.reason, vi.ecc_rho, "
             "vi.corner_err FROM view_images vi JOIN views v ON v.id = vi.view_id "
-            "WHERE vi.image_id != v.reference_image_id ORDER BY vi.view_id, vi.image_id")
+            "WHERE vi.image_id != v.reference_image_id ORDER BY vi.view_id, vi.image_id"
+        )
 
     def image_error_counts(self) -> dict[str, int]:
         """How many image rows carry each error message, most frequent first."""
-        return dict(self.db.execute(
-            "SELECT error, COUNT(*) AS n FROM images WHERE error IS NOT NULL GROUP BY error "
-            "ORDER BY n DESC, error"))
+        return dict(
+            self.db.execute(
+                "SELECT error, COUNT(*) AS n FROM images WHERE error IS NOT NULL GROUP BY error "
+                "ORDER BY n DESC, error"
+            )
+        )
 
     # -- precise registration ----------------------------------------------------------------
-    def save_registration(self, view_id: int, members: list[dict], view: dict,
-                          version: str) -> bool:
+    def save_registration(
+        self, view_id: int, members: list[dict], view: dict, version: str
+    ) -> bool:
         """Store per-image refinement results (`H_refined` as an array or None) and the
         view's outcome atomically. False (nothing written) when a person decided on the
         view meanwhile: their decision stands, the replay of its log stays its state."""
@@ -330,10 +436,15 @@ class PipelineQueries:
             return from_dict(FilterConfig, json.loads(rows[0]["config_json"]))
         except (ConfigError, ValueError) as exc:
             from curator.store import StoreError
-            raise StoreError(f"the stored filter settings cannot be read ({exc}); run "
-                             "`amos-curator filter` again") from None
+
+            raise StoreError(
+                f"the stored filter settings cannot be read ({exc}); run "
+                "`amos-curator filter` again"
+            ) from None
 
     def verdict_codes(self) -> dict[str, str]:
         """camera id -> the machine-readable reasons of its verdict (comma-separated)."""
-        return {r["camera_id"]: r["codes"] or "" for r in
-                self._rows("SELECT camera_id, codes FROM camera_verdicts")}
+        return {
+            r["camera_id"]: r["codes"] or ""
+            for r in self._rows("SELECT camera_id, codes FROM camera_verdicts")
+        }

@@ -1,5 +1,6 @@
 """Store queries of what concerns a camera beyond its own views: the burnt-in overlays the
 views stage found, and the cameras that film one place (the `places` stage)."""
+
 from __future__ import annotations
 
 import json
@@ -16,8 +17,10 @@ class PlaceQueries:
     def overlays(self) -> dict[str, list[list[int]]]:
         """camera id -> boxes ([x0, y0, x1, y1], image pixels) of its burnt-in overlays, for
         every camera the views stage looked at (no boxes: none found)."""
-        return {r["camera_id"]: json.loads(r["boxes_json"] or "[]")
-                for r in self._rows("SELECT camera_id, boxes_json FROM overlays")}
+        return {
+            r["camera_id"]: json.loads(r["boxes_json"] or "[]")
+            for r in self._rows("SELECT camera_id, boxes_json FROM overlays")
+        }
 
     def overlay(self, camera_id: str) -> list[list[int]]:
         """Boxes of one camera's burnt-in overlays ([] when none were found)."""
@@ -34,28 +37,44 @@ class PlaceQueries:
             "a.descriptor FROM views v JOIN view_images vi ON vi.view_id = v.id "
             "JOIN images i ON i.id = vi.image_id JOIN cameras c ON c.id = v.camera_id "
             "JOIN appearance a ON a.image_id = i.id WHERE v.registered = 1 AND "
-            "v.status != 'dropped' AND vi.status = 'ok' ORDER BY v.id, i.taken_at, i.path")
+            "v.status != 'dropped' AND vi.status = 'ok' ORDER BY v.id, i.taken_at, i.path"
+        )
         out: dict[int, dict] = {}
         for r in rows:
-            v = out.setdefault(r["view_id"], {"view_id": r["view_id"],
-                                              "camera_id": r["camera_id"], "members": []})
-            v["members"].append({"image_id": r["image_id"],
-                                 "file": os.path.join(r["root"], r["path"]),
-                                 "descriptor": np.frombuffer(r["descriptor"], np.float32)})
+            v = out.setdefault(
+                r["view_id"], {"view_id": r["view_id"], "camera_id": r["camera_id"], "members": []}
+            )
+            v["members"].append(
+                {
+                    "image_id": r["image_id"],
+                    "file": os.path.join(r["root"], r["path"]),
+                    "descriptor": np.frombuffer(r["descriptor"], np.float32),
+                }
+            )
         return list(out.values())
 
     def shared_frames(self) -> list[dict]:
         """Pairs of cameras with byte-identical readable frames: {camera_a, camera_b,
         shared, readable_a, readable_b} (camera_a < camera_b)."""
-        readable = dict(self.db.execute("SELECT camera_id, COUNT(*) FROM images WHERE error "
-                                        "IS NULL GROUP BY camera_id"))
+        readable = dict(
+            self.db.execute(
+                "SELECT camera_id, COUNT(*) FROM images WHERE error IS NULL GROUP BY camera_id"
+            )
+        )
         rows = self._rows(
             "SELECT a.camera_id AS camera_a, b.camera_id AS camera_b, "
             "COUNT(DISTINCT a.sha1) AS shared FROM images a JOIN images b ON b.sha1 = a.sha1 "
             "AND b.camera_id > a.camera_id WHERE a.error IS NULL AND b.error IS NULL "
-            "GROUP BY a.camera_id, b.camera_id")
-        return [{**r, "readable_a": readable.get(r["camera_a"], 0),
-                 "readable_b": readable.get(r["camera_b"], 0)} for r in rows]
+            "GROUP BY a.camera_id, b.camera_id"
+        )
+        return [
+            {
+                **r,
+                "readable_a": readable.get(r["camera_a"], 0),
+                "readable_b": readable.get(r["camera_b"], 0),
+            }
+            for r in rows
+        ]
 
     def save_places(self, links: list[dict], version: str, summary: dict) -> None:
         """Replace every same-place link (rows of the `places` table) in one transaction."""
@@ -67,5 +86,7 @@ class PlaceQueries:
     def places(self, camera_id: str | None = None) -> list[dict]:
         """Same-place links (of one camera, when given), strongest evidence first."""
         where = "WHERE camera_a = ? OR camera_b = ?" if camera_id else ""
-        return self._rows(f"SELECT * FROM places {where} ORDER BY kind, inliers DESC, "
-                          "camera_a, camera_b", (camera_id, camera_id) if camera_id else ())
+        return self._rows(
+            f"SELECT * FROM places {where} ORDER BY kind, inliers DESC, camera_a, camera_b",
+            (camera_id, camera_id) if camera_id else (),
+        )

@@ -1,28 +1,41 @@
 """Store queries of the review app: paged grids by key, view pages, and the append-only
 decisions log with the view state derived from it."""
+
 from __future__ import annotations
 
 import datetime as dt
 import json
-from typing import Callable
+from collections.abc import Callable
 
 # grid orders: name -> (the sort value, ORDER BY, the key expression, how the next page
 # compares). Views without a quality (never registered) sort last in both directions.
 _UP, _DOWN = "COALESCE(v.quality, 2.0)", "COALESCE(v.quality, -2.0)"
-ORDERS = {"id": ("v.id", "v.id", "v.id", ">"),
-          "quality ↑": (_UP, f"{_UP}, v.id", f"({_UP}, v.id)", ">"),
-          "quality ↓": (_DOWN, f"{_DOWN} DESC, v.id DESC", f"({_DOWN}, v.id)", "<")}
+ORDERS = {
+    "id": ("v.id", "v.id", "v.id", ">"),
+    "quality ↑": (_UP, f"{_UP}, v.id", f"({_UP}, v.id)", ">"),
+    "quality ↓": (_DOWN, f"{_DOWN} DESC, v.id DESC", f"({_DOWN}, v.id)", "<"),
+}
 ORDERS["quality"] = ORDERS["quality ↑"]
-FILTERS = {"to review": "v.status = 'auto' AND v.registered = 1",
-           "accepted": "v.status = 'accepted'", "rejected": "v.status = 'rejected'",
-           "dropped": "v.status = 'dropped'", "all": "1"}
+FILTERS = {
+    "to review": "v.status = 'auto' AND v.registered = 1",
+    "accepted": "v.status = 'accepted'",
+    "rejected": "v.status = 'rejected'",
+    "dropped": "v.status = 'dropped'",
+    "all": "1",
+}
 
 
 class ReviewQueries:
     """Mixed into `Store`: needs `self.db`, `self.write()` and `self._rows()`."""
 
-    def view_page(self, status: str = "to review", split: str | None = None,
-                  order: str = "id", after: tuple | None = None, limit: int = 200) -> list[dict]:
+    def view_page(
+        self,
+        status: str = "to review",
+        split: str | None = None,
+        order: str = "id",
+        after: tuple | None = None,
+        limit: int = 200,
+    ) -> list[dict]:
         """One page of the views grid, by key (`after` = the last row's key), never OFFSET."""
         where, args = [FILTERS[status]], []
         if split:
@@ -38,7 +51,9 @@ class ReviewQueries:
             "(SELECT MAX(d.id) FROM decisions d WHERE d.view_id = v.id) AS version, "
             "i.path AS ref_path, i.sha1 AS ref_sha1, c.root FROM views v "
             "JOIN images i ON i.id = v.reference_image_id JOIN cameras c ON c.id = v.camera_id "
-            f"WHERE {' AND '.join(where)} ORDER BY {cols} LIMIT ?", args + [limit])
+            f"WHERE {' AND '.join(where)} ORDER BY {cols} LIMIT ?",
+            args + [limit],
+        )
 
     def camera_page(self, after: str | None = None, limit: int = 200) -> list[dict]:
         """One page of the cameras grid by id, each with its verdict and a sample image."""
@@ -49,29 +64,41 @@ class ReviewQueries:
             " WHERE i.camera_id = c.id AND s.error IS NULL "
             " ORDER BY v.passed DESC, i.id LIMIT 1) AS sample_path "
             "FROM cameras c LEFT JOIN camera_verdicts cv ON cv.camera_id = c.id "
-            "WHERE c.id > ? ORDER BY c.id LIMIT ?", (after or "", limit))
+            "WHERE c.id > ? ORDER BY c.id LIMIT ?",
+            (after or "", limit),
+        )
 
     def view_count(self, status: str = "to review") -> int:
         """How many views a grid filter holds."""
-        return self.db.execute(f"SELECT COUNT(*) FROM views v WHERE {FILTERS[status]}"
-                               ).fetchone()[0]
+        return self.db.execute(f"SELECT COUNT(*) FROM views v WHERE {FILTERS[status]}").fetchone()[
+            0
+        ]
 
-    def view_neighbour(self, view_id: int, step: int, status: str = "to review",
-                       free_for: str | None = None, at: float = 0.0) -> int | None:
+    def view_neighbour(
+        self,
+        view_id: int,
+        step: int,
+        status: str = "to review",
+        free_for: str | None = None,
+        at: float = 0.0,
+    ) -> int | None:
         """The id of the next (step > 0) or previous view in id order within a filter; with
         `free_for`, skipping views another reviewer holds a lease on at time `at`."""
         op, direction = (">", "ASC") if step > 0 else ("<", "DESC")
         where, args = f"{FILTERS[status]} AND v.id {op} ?", [view_id]
         if free_for is not None:
-            where += (" AND v.id NOT IN (SELECT view_id FROM view_leases "
-                      "WHERE client != ? AND until > ?)")
+            where += (
+                " AND v.id NOT IN (SELECT view_id FROM view_leases WHERE client != ? AND until > ?)"
+            )
             args += [free_for, at]
-        row = self.db.execute(f"SELECT v.id FROM views v WHERE {where} "
-                              f"ORDER BY v.id {direction} LIMIT 1", args).fetchone()
+        row = self.db.execute(
+            f"SELECT v.id FROM views v WHERE {where} ORDER BY v.id {direction} LIMIT 1", args
+        ).fetchone()
         return row[0] if row else None
 
-    def claim_view(self, after: int, step: int, status: str, client: str, at: float,
-                   seconds: float) -> int | None:
+    def claim_view(
+        self, after: int, step: int, status: str, client: str, at: float, seconds: float
+    ) -> int | None:
         """The next (previous) view after `after` in a filter that no other reviewer holds,
         leased to `client` for `seconds` from `at` (epoch seconds); one transaction, so two
         reviewers asking at once are handed different views. A client holds one lease."""
@@ -79,8 +106,9 @@ class ReviewQueries:
             db.execute("DELETE FROM view_leases WHERE client = ? OR until <= ?", (client, at))
             vid = self.view_neighbour(after, step, status, free_for=client, at=at)
             if vid is not None:
-                db["view_leases"].upsert({"view_id": vid, "client": client,
-                                          "until": at + seconds}, pk="view_id")
+                db["view_leases"].upsert(
+                    {"view_id": vid, "client": client, "until": at + seconds}, pk="view_id"
+                )
             return vid
 
     def status_counts(self) -> dict[str, dict[str, int]]:
@@ -100,18 +128,28 @@ class ReviewQueries:
 
     def decided_views(self, client: str, limit: int = 200) -> list[int]:
         """Views `client` decided on, the most recent decision first (each view once)."""
-        rows = self._rows("SELECT view_id, MAX(id) AS last FROM decisions WHERE client = ? "
-                          "AND action != 'undo' GROUP BY view_id ORDER BY last DESC LIMIT ?",
-                          (client, limit))
+        rows = self._rows(
+            "SELECT view_id, MAX(id) AS last FROM decisions WHERE client = ? "
+            "AND action != 'undo' GROUP BY view_id ORDER BY last DESC LIMIT ?",
+            (client, limit),
+        )
         return [r["view_id"] for r in rows]
 
     def reviewer_counts(self) -> dict[str, int]:
         """Decisions per reviewer (undos included: they are work too)."""
-        return dict(self.db.execute("SELECT COALESCE(client, '?'), COUNT(*) FROM decisions "
-                                    "GROUP BY client ORDER BY 2 DESC").fetchall())
+        return dict(
+            self.db.execute(
+                "SELECT COALESCE(client, '?'), COUNT(*) FROM decisions "
+                "GROUP BY client ORDER BY 2 DESC"
+            ).fetchall()
+        )
 
-    def record_decision(self, view_id: int, make_row: Callable[[list[dict]], dict | None],
-                        fold: Callable[[list[dict]], dict]) -> dict | None:
+    def record_decision(
+        self,
+        view_id: int,
+        make_row: Callable[[list[dict]], dict | None],
+        fold: Callable[[list[dict]], dict],
+    ) -> dict | None:
         """Append a decision and apply the view state it leads to, in one transaction.
 
         `make_row(history)` builds the new row from the view's decisions so far (None: no-op);
@@ -127,53 +165,90 @@ class ReviewQueries:
             row = {**row, "view_id": view_id}
             row["id"] = db["decisions"].insert(row).last_pk
             state = fold(history + [row])
-            db.execute("UPDATE views SET status = ?, reason = ?, split = ?, "
-                       "registered = COALESCE(?, registered) WHERE id = ?",
-                       (state["status"], state["reason"], state["split"],
-                        state.get("registered"), view_id))
+            db.execute(
+                "UPDATE views SET status = ?, reason = ?, split = ?, "
+                "registered = COALESCE(?, registered) WHERE id = ?",
+                (
+                    state["status"],
+                    state["reason"],
+                    state["split"],
+                    state.get("registered"),
+                    view_id,
+                ),
+            )
             excluded = sorted(state["excluded"])
             marks = ",".join("?" * len(excluded)) or "NULL"
-            db.execute(f"UPDATE view_images SET status = CASE WHEN image_id IN ({marks}) "
-                       "THEN 'excluded' ELSE 'ok' END WHERE view_id = ? "
-                       "AND status IN ('ok', 'excluded')", (*excluded, view_id))
-            db.execute("UPDATE views SET n_images = (SELECT COUNT(*) FROM view_images "
-                       "WHERE view_id = ? AND status = 'ok') WHERE id = ?", (view_id, view_id))
+            db.execute(
+                f"UPDATE view_images SET status = CASE WHEN image_id IN ({marks}) "
+                "THEN 'excluded' ELSE 'ok' END WHERE view_id = ? "
+                "AND status IN ('ok', 'excluded')",
+                (*excluded, view_id),
+            )
+            db.execute(
+                "UPDATE views SET n_images = (SELECT COUNT(*) FROM view_images "
+                "WHERE view_id = ? AND status = 'ok') WHERE id = ?",
+                (view_id, view_id),
+            )
             return row
 
     def reviewed(self) -> tuple[set[str], set[int]]:
         """(cameras, views) a person has decided on: the pipeline never recomputes them."""
-        rows = self._rows("SELECT DISTINCT v.camera_id, v.id FROM decisions d "
-                         "JOIN views v ON v.id = d.view_id")
+        rows = self._rows(
+            "SELECT DISTINCT v.camera_id, v.id FROM decisions d JOIN views v ON v.id = d.view_id"
+        )
         return {r["camera_id"] for r in rows}, {r["id"] for r in rows}
 
     # -- exports -----------------------------------------------------------------------------
     def record_export(self, path: str, params: dict, counts: dict, sets: list[dict]) -> int:
         """Remember an export and the patch sets it wrote (for loss heatmaps later)."""
         with self.write() as db:
-            export_id = db["exports"].insert({"path": path, "params_json": json.dumps(params),
-                                              "counts_json": json.dumps(counts),
-                                              "created_at": dt.datetime.now(dt.timezone.utc)
-                                              .isoformat(timespec="seconds")}).last_pk
-            db["patch_sets"].insert_all([{**s, "export_id": export_id} for s in sets],
-                                        batch_size=5000)
+            export_id = (
+                db["exports"]
+                .insert(
+                    {
+                        "path": path,
+                        "params_json": json.dumps(params),
+                        "counts_json": json.dumps(counts),
+                        "created_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+                    }
+                )
+                .last_pk
+            )
+            db["patch_sets"].insert_all(
+                [{**s, "export_id": export_id} for s in sets], batch_size=5000
+            )
             return export_id
 
     def exports(self) -> list[dict]:
         """Recorded exports, newest first ({id, path, params, counts, created_at})."""
-        return [{"id": r["id"], "path": r["path"], "created_at": r["created_at"],
-                 "params": json.loads(r["params_json"] or "{}"),
-                 "counts": json.loads(r["counts_json"] or "{}")}
-                for r in self._rows("SELECT * FROM exports ORDER BY id DESC")]
+        return [
+            {
+                "id": r["id"],
+                "path": r["path"],
+                "created_at": r["created_at"],
+                "params": json.loads(r["params_json"] or "{}"),
+                "counts": json.loads(r["counts_json"] or "{}"),
+            }
+            for r in self._rows("SELECT * FROM exports ORDER BY id DESC")
+        ]
 
     def exported_views(self, export_id: int) -> dict[int, int]:
         """Patch sets per view of one export ({view id: sets})."""
-        return dict(self.db.execute("SELECT view_id, COUNT(*) FROM patch_sets WHERE "
-                                    "export_id = ? GROUP BY view_id", (export_id,)).fetchall())
+        return dict(
+            self.db.execute(
+                "SELECT view_id, COUNT(*) FROM patch_sets WHERE export_id = ? GROUP BY view_id",
+                (export_id,),
+            ).fetchall()
+        )
 
     def decision_ids(self, view_ids: list[int]) -> list[int]:
         """Ids of the decisions on these views (what an export was based on)."""
         if not view_ids:
             return []
         marks = ",".join("?" * len(view_ids))
-        return [r["id"] for r in self._rows(
-            f"SELECT id FROM decisions WHERE view_id IN ({marks}) ORDER BY id", view_ids)]
+        return [
+            r["id"]
+            for r in self._rows(
+                f"SELECT id FROM decisions WHERE view_id IN ({marks}) ORDER BY id", view_ids
+            )
+        ]

@@ -1,6 +1,7 @@
 """What the store hands out where callers need structure: views and their members, with
 homographies as arrays. The homography text coding and the "registered kept view" rule live
 here and nowhere else."""
+
 from __future__ import annotations
 
 import json
@@ -27,14 +28,14 @@ class View:
     id: int
     camera_id: str
     reference_image_id: int
-    status: str           # auto / accepted / rejected / dropped
-    split: str            # train / test / none
+    status: str  # auto / accepted / rejected / dropped
+    split: str  # train / test / none
     reason: str | None
     n_found: int | None
     n_images: int | None
     registered: int | None  # 1 registered, 0 registration failed, None not tried
-    mask_path: str | None   # relative to the workspace cache
-    quality: float | None   # worst ECC correlation of its members
+    mask_path: str | None  # relative to the workspace cache
+    quality: float | None  # worst ECC correlation of its members
 
     @property
     def usable(self) -> bool:
@@ -42,7 +43,7 @@ class View:
         return self.registered == 1 and self.status != "dropped"
 
     @classmethod
-    def from_row(cls, row: dict) -> "View":
+    def from_row(cls, row: dict) -> View:
         return cls(**{f.name: row.get(f.name) for f in fields(cls)})
 
 
@@ -52,13 +53,13 @@ class ViewMember:
 
     view_id: int
     image_id: int
-    path: str             # relative to the camera root
-    root: str             # the camera folder
+    path: str  # relative to the camera root
+    root: str  # the camera folder
     taken_at: str | None
     width: int | None
     height: int | None
     sha1: str | None
-    status: str           # pending / ok / failed / dropped / excluded
+    status: str  # pending / ok / failed / dropped / excluded
     inliers: int | None
     sad: float | None
     corner_px: float | None
@@ -66,7 +67,7 @@ class ViewMember:
     corner_err: float | None
     reason: str | None
     mean_grey: float | None  # light numbers of the views stage (`pipeline.conditions`);
-    detail: float | None     # None for members of views it did not keep
+    detail: float | None  # None for members of views it did not keep
     H_initial: np.ndarray | None  # reference -> image, from feature matching
     H_refined: np.ndarray | None  # after ECC (None until registered or when it failed)
 
@@ -85,7 +86,10 @@ class ViewMember:
         return (self.width, self.height)
 
     @classmethod
-    def from_row(cls, row: dict) -> "ViewMember":
+    def from_row(cls, row: dict) -> ViewMember:
         names = {f.name for f in fields(cls)} - {"H_initial", "H_refined"}
-        return cls(**{k: row.get(k) for k in names}, H_initial=decode_h(row.get("h_initial")),
-                   H_refined=decode_h(row.get("h_refined")))
+        return cls(
+            **{k: row.get(k) for k in names},
+            H_initial=decode_h(row.get("h_initial")),
+            H_refined=decode_h(row.get("h_refined")),
+        )

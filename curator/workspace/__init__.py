@@ -16,6 +16,7 @@ Modules:
 - `thumbnails`: Thumbnails, made once per distinct file (keyed by its content hash) into the
   cache and served as static files by the app.
 """
+
 from __future__ import annotations
 
 import os
@@ -88,8 +89,7 @@ def load_features(path: str) -> Features | None:
     """Cached features, or None when absent or unreadable (a killed write)."""
     try:
         with np.load(path) as z:
-            return Features(z["xy"], z["desc"].astype(np.float32),
-                            tuple(int(v) for v in z["size"]))
+            return Features(z["xy"], z["desc"].astype(np.float32), tuple(int(v) for v in z["size"]))
     except (OSError, ValueError, KeyError):
         return None
 

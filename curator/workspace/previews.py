@@ -1,5 +1,6 @@
 """Registration previews for review (warped, difference, checkerboard, blend, mask overlay),
 rendered once per (view, image, homography) and cached on disk as files the app can serve."""
+
 from __future__ import annotations
 
 import os
@@ -43,23 +44,36 @@ def preview(store: Store, ws: Workspace, view_id: int, image_id: int, kind: str)
     ref_img = read_gray(ref.file, FULL, color=True)
     if kind == "mask":
         view = store.view(view_id)
-        mask = cv2.imread(ws.resolve(view.mask_path), cv2.IMREAD_GRAYSCALE) \
-            if view.mask_path else None
-        img = mask_overlay(ref_img, mask if mask is not None else
-                           np.full(ref_img.shape[:2], 255, np.uint8))
+        mask = (
+            cv2.imread(ws.resolve(view.mask_path), cv2.IMREAD_GRAYSCALE) if view.mask_path else None
+        )
+        img = mask_overlay(
+            ref_img, mask if mask is not None else np.full(ref_img.shape[:2], 255, np.uint8)
+        )
         for x0, y0, x1, y1 in boxes:  # its own layer: the reviewer checks what was found
             cv2.rectangle(img, (x0, y0), (x1 - 1, y1 - 1), OVERLAY_BGR, 2)
-            cv2.putText(img, "burnt-in overlay", (x0, min(y1 + 16, img.shape[0] - 4)),
-                        cv2.FONT_HERSHEY_SIMPLEX, 0.5, OVERLAY_BGR, 1, cv2.LINE_AA)
+            cv2.putText(
+                img,
+                "burnt-in overlay",
+                (x0, min(y1 + 16, img.shape[0] - 4)),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.5,
+                OVERLAY_BGR,
+                1,
+                cv2.LINE_AA,
+            )
     else:
         src = read_gray(m.file, FULL, color=True)
         warped, _ = warp_to_reference(src, m.H, (ref_img.shape[1], ref_img.shape[0]))
         if kind == "flicker":  # reference and warped image alternating twice a second
             _write_gif(out, [ref_img, warped], 500)
             return out
-        img = {"warped": lambda: warped, "difference": lambda: difference(ref_img, warped),
-               "checkerboard": lambda: checkerboard(ref_img, warped),
-               "blend": lambda: blend(ref_img, warped)}[kind]()
+        img = {
+            "warped": lambda: warped,
+            "difference": lambda: difference(ref_img, warped),
+            "checkerboard": lambda: checkerboard(ref_img, warped),
+            "blend": lambda: blend(ref_img, warped),
+        }[kind]()
     tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp.jpg"
     cv2.imwrite(tmp, img, [cv2.IMWRITE_JPEG_QUALITY, 90])
     os.replace(tmp, out)
@@ -70,24 +84,37 @@ def place_pair(store: Store, ws: Workspace, link: dict, long_side: int = 360) ->
     """Path of a side-by-side of the two frames a `places` link matched (for a duplicate
     stream: the two views' references), each captioned with its camera; None if
     unreadable."""
-    out = ws.preview_file(link["view_a"] or 0, f"place-{link['camera_a']}-{link['camera_b']}"
-                          f"-{link['image_a']}-{link['image_b']}.jpg")
+    out = ws.preview_file(
+        link["view_a"] or 0,
+        f"place-{link['camera_a']}-{link['camera_b']}-{link['image_a']}-{link['image_b']}.jpg",
+    )
     if os.path.exists(out):
         return out
     tiles = []
     for side in ("a", "b"):
         view = store.view(link[f"view_{side}"]) if link[f"view_{side}"] else None
         image_id = link[f"image_{side}"] or (view.reference_image_id if view else None)
-        member = next((m for m in store.view_members(view.id) if m.image_id == image_id),
-                      None) if view else None
+        member = (
+            next((m for m in store.view_members(view.id) if m.image_id == image_id), None)
+            if view
+            else None
+        )
         if member is None:
             return None
         try:
             img = shrink(read_gray(member.file, FULL, color=True), long_side)
         except ImageError:
             return None
-        cv2.putText(img, f"camera {link[f'camera_{side}']}", (8, 22),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2, cv2.LINE_AA)
+        cv2.putText(
+            img,
+            f"camera {link[f'camera_{side}']}",
+            (8, 22),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.6,
+            (255, 255, 255),
+            2,
+            cv2.LINE_AA,
+        )
         tiles.append(img)
     h = max(t.shape[0] for t in tiles)
     tiles = [cv2.copyMakeBorder(t, 0, h - t.shape[0], 0, 4, cv2.BORDER_CONSTANT) for t in tiles]

@@ -1,5 +1,6 @@
 """Thumbnails, made once per distinct file (keyed by its content hash) into the cache and
 served as static files by the app."""
+
 from __future__ import annotations
 
 import hashlib
@@ -57,8 +58,16 @@ def missing(ws: Workspace, size: int = SIZE) -> str:
     out = ws.thumb_file("missing", size)
     if not os.path.exists(out):
         img = np.full((size * 3 // 4, size, 3), 200, np.uint8)
-        cv2.putText(img, "unreadable", (size // 8, size * 3 // 8), cv2.FONT_HERSHEY_SIMPLEX,
-                    size / 400, (90, 90, 90), 1, cv2.LINE_AA)
+        cv2.putText(
+            img,
+            "unreadable",
+            (size // 8, size * 3 // 8),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            size / 400,
+            (90, 90, 90),
+            1,
+            cv2.LINE_AA,
+        )
         tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp.jpg"
         cv2.imwrite(tmp, img)
         os.replace(tmp, out)
@@ -67,16 +76,24 @@ def missing(ws: Workspace, size: int = SIZE) -> str:
 
 STRIP_COLUMNS = 10  # members per row of a view's strip sheet
 _BAR = 18  # px of the status bar under each strip cell
-_STATUS_BGR = {"ok": (60, 170, 60), "ref": (200, 120, 30), "failed": (50, 50, 210),
-               "dropped": (50, 50, 210), "excluded": (0, 170, 240),
-               "structure": (150, 60, 130)}  # registered on edges: night, dusk, fog
+_STATUS_BGR = {
+    "ok": (60, 170, 60),
+    "ref": (200, 120, 30),
+    "failed": (50, 50, 210),
+    "dropped": (50, 50, 210),
+    "excluded": (0, 170, 240),
+    "structure": (150, 60, 130),
+}  # registered on edges: night, dusk, fog
 _LIGHT_BGR = {"night": (90, 30, 20), "dim": (0, 110, 200), "fog": (140, 140, 140)}  # no
 #                                      badge for day: the mix shows at a glance
 
 
-def strip_sheet(ws: Workspace, view_id: int,
-                cells: list[tuple[str, str | None, str, str, str | None]],
-                size: int = 120) -> str:
+def strip_sheet(
+    ws: Workspace,
+    view_id: int,
+    cells: list[tuple[str, str | None, str, str, str | None]],
+    size: int = 120,
+) -> str:
     """One JPEG holding every member of a view in a grid of `STRIP_COLUMNS` columns: per
     cell (file, sha1, status, label, light) the thumbnail with a badge for its light
     (night, dim, fog; none for day), a bar coloured by status and the label.
@@ -98,16 +115,38 @@ def strip_sheet(ws: Workspace, view_id: int,
                 wh = (max(1, int(img.shape[1] * s)), max(1, int(img.shape[0] * s)))
                 img = cv2.resize(img, wh, interpolation=cv2.INTER_AREA)
                 oy, ox = (ch - img.shape[0]) // 2, (cw - img.shape[1]) // 2
-                sheet[y + oy:y + oy + img.shape[0], x + ox:x + ox + img.shape[1]] = img
+                sheet[y + oy : y + oy + img.shape[0], x + ox : x + ox + img.shape[1]] = img
             if light in _LIGHT_BGR:
-                cv2.rectangle(sheet, (x + 2, y + 2), (x + 8 + 8 * len(light), y + 17),
-                              _LIGHT_BGR[light], -1)
-                cv2.putText(sheet, light, (x + 5, y + 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                            (255, 255, 255), 1, cv2.LINE_AA)
-            cv2.rectangle(sheet, (x, y + ch), (x + cw - 2, y + cell_h - 2),
-                          _STATUS_BGR.get(status, (150, 150, 150)), -1)
-            cv2.putText(sheet, label[:18], (x + 4, y + ch + 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
-                        (255, 255, 255), 1, cv2.LINE_AA)
+                cv2.rectangle(
+                    sheet, (x + 2, y + 2), (x + 8 + 8 * len(light), y + 17), _LIGHT_BGR[light], -1
+                )
+                cv2.putText(
+                    sheet,
+                    light,
+                    (x + 5, y + 14),
+                    cv2.FONT_HERSHEY_SIMPLEX,
+                    0.4,
+                    (255, 255, 255),
+                    1,
+                    cv2.LINE_AA,
+                )
+            cv2.rectangle(
+                sheet,
+                (x, y + ch),
+                (x + cw - 2, y + cell_h - 2),
+                _STATUS_BGR.get(status, (150, 150, 150)),
+                -1,
+            )
+            cv2.putText(
+                sheet,
+                label[:18],
+                (x + 4, y + ch + 13),
+                cv2.FONT_HERSHEY_SIMPLEX,
+                0.4,
+                (255, 255, 255),
+                1,
+                cv2.LINE_AA,
+            )
         tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp.jpg"
         cv2.imwrite(tmp, sheet, [cv2.IMWRITE_JPEG_QUALITY, 85])
         os.replace(tmp, out)

@@ -10,14 +10,15 @@ Truth homographies: `H` maps pixel coordinates of the view's canonical frame to 
 coordinates of the image (`x_img ~ H @ x_view`); between two images a, b of one view the
 homography a -> b is `H_b @ inv(H_a)`.
 """
+
 from __future__ import annotations
 
 import datetime as dt
 import json
 import os
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
-from typing import Callable, Iterable
 
 import cv2
 import numpy as np
@@ -44,23 +45,32 @@ KINDS: dict[str, tuple[float, bool, tuple[str, ...]]] = {
     "frozen": (1, False, ("frozen",)),
     "broken": (1, False, ("corrupt",)),
     # burnt-in overlays (pipeline/synth_overlay.py); weight 0: only where asked for by name
-    "logo": (0, True, ()),    # a static camera with a station logo
-    "clock": (0, True, ()),   # a static camera with a clock (date and time on a bar)
-    "moved": (0, True, ()),   # turned to a new viewpoint half-way through, clock kept
+    "logo": (0, True, ()),  # a static camera with a station logo
+    "clock": (0, True, ()),  # a static camera with a clock (date and time on a bar)
+    "moved": (0, True, ()),  # turned to a new viewpoint half-way through, clock kept
     # one place on two cameras (a static camera of the archive is the partner): kept by the
     # filters, linked by the `places` stage
     "duplicate": (0, True, ()),  # the partner's stream again, frame for frame
     "neighbour": (0, True, ()),  # the partner's scene from a nearby viewpoint, its own times
     # what looks like sky and is not (pipeline/synth_scene.py layouts): still good cameras
-    "plaza": (0, True, ()),      # a bright, smooth paved square in front
-    "white": (0, True, ()),      # white plaster facades, some up to the top border
-    "overhead": (0, True, ()),   # looking down on a bright square: no sky at all
+    "plaza": (0, True, ()),  # a bright, smooth paved square in front
+    "white": (0, True, ()),  # white plaster facades, some up to the top border
+    "overhead": (0, True, ()),  # looking down on a bright square: no sky at all
     "snowfield": (0, True, ()),  # the ground under deep snow
 }
 # What a real archive holds beyond the thesis' camera kinds (issue 15): appended to the demo
 # archive (`amos-curator synth`'s default) after its 32 cameras.
-REAL_WORLD_KINDS = ("logo", "clock", "moved", "duplicate", "neighbour", "plaza", "white",
-                    "overhead", "snowfield")
+REAL_WORLD_KINDS = (
+    "logo",
+    "clock",
+    "moved",
+    "duplicate",
+    "neighbour",
+    "plaza",
+    "white",
+    "overhead",
+    "snowfield",
+)
 LAYOUT = {"plaza": "plaza", "overhead": "plaza", "white": "white", "snowfield": "snowfield"}
 PARTNERED = ("duplicate", "neighbour")
 OVERLAYS = {"logo": ("logo",), "clock": ("clock",), "moved": ("clock",)}
@@ -75,9 +85,9 @@ class SynthConfig:
 
     cameras: int = setting(32, lo=1)  # number of camera folders
     images_per_camera: int = setting(60, lo=1)  # frames per camera, spread over `YEARS`
-    seed: int = 0                 # everything is deterministic for a seed
+    seed: int = 0  # everything is deterministic for a seed
     corrupt_rate: float = setting(0.015, lo=0, hi=1)  # share of broken files in ordinary cameras
-    kinds: tuple[str, ...] = ()   # explicit kind per camera (overrides the proportions)
+    kinds: tuple[str, ...] = ()  # explicit kind per camera (overrides the proportions)
     extra_kinds: tuple[str, ...] = ()  # cameras appended after those (own ids, own seeds:
     #                                    the others stay byte-identical)
 
@@ -90,7 +100,7 @@ class CameraSpec:
     kind: str
     index: int
     config: SynthConfig = field(default_factory=SynthConfig)
-    partner: "CameraSpec | None" = None  # duplicate / neighbour: the camera it copies
+    partner: CameraSpec | None = None  # duplicate / neighbour: the camera it copies
 
 
 def allocate_kinds(n: int) -> list[str]:
@@ -110,17 +120,21 @@ def camera_specs(cfg: SynthConfig) -> list[CameraSpec]:
     kinds = list(cfg.kinds) if cfg.kinds else allocate_kinds(cfg.cameras)
     unknown = set(kinds + list(cfg.extra_kinds)) - set(KINDS)
     if unknown:
-        raise ConfigError(f"unknown camera kinds {sorted(unknown)}; known: "
-                          + ", ".join(sorted(KINDS)))
+        raise ConfigError(
+            f"unknown camera kinds {sorted(unknown)}; known: " + ", ".join(sorted(KINDS))
+        )
     order = rng.permutation(len(kinds))
     ids = sorted(rng.choice(np.arange(1, 40000), size=len(kinds), replace=False))
-    specs = [CameraSpec(f"{cam:08d}", kinds[j], i, cfg)
-             for i, (cam, j) in enumerate(zip(ids, order))]
+    specs = [
+        CameraSpec(f"{cam:08d}", kinds[j], i, cfg) for i, (cam, j) in enumerate(zip(ids, order))
+    ]
     if cfg.extra_kinds:  # a stream of their own, so the cameras above do not change
         free = np.setdiff1d(np.arange(1, 40000), ids)
         extra = np.random.default_rng([cfg.seed, 1]).choice(free, len(cfg.extra_kinds), False)
-        specs += [CameraSpec(f"{cam:08d}", kind, len(specs) + i, cfg)
-                  for i, (cam, kind) in enumerate(zip(extra, cfg.extra_kinds))]
+        specs += [
+            CameraSpec(f"{cam:08d}", kind, len(specs) + i, cfg)
+            for i, (cam, kind) in enumerate(zip(extra, cfg.extra_kinds))
+        ]
     statics = [s for s in specs if s.kind == "static"]
     for s in specs:
         if s.kind in PARTNERED:
@@ -131,14 +145,15 @@ def camera_specs(cfg: SynthConfig) -> list[CameraSpec]:
 
 
 def _style(rng, kind):
-    return CameraStyle(gain=rng.uniform(0.10, 0.17) if kind == "dark" else 1.0,
-                       blur_sigma=rng.uniform(2.5, 3.5) if kind == "blurry" else 0.0,
-                       noise_sigma=rng.uniform(1.0, 2.5),
-                       traffic=int(rng.integers(8, 14)) if kind == "traffic" else
-                       int(rng.integers(0, 2)),
-                       water=kind == "water",
-                       facing_deg=float(rng.uniform(0, 360)),
-                       lamp_bgr=(0.25, 0.62, 1.0) if rng.random() < 0.6 else (0.95, 0.93, 0.88))
+    return CameraStyle(
+        gain=rng.uniform(0.10, 0.17) if kind == "dark" else 1.0,
+        blur_sigma=rng.uniform(2.5, 3.5) if kind == "blurry" else 0.0,
+        noise_sigma=rng.uniform(1.0, 2.5),
+        traffic=int(rng.integers(8, 14)) if kind == "traffic" else int(rng.integers(0, 2)),
+        water=kind == "water",
+        facing_deg=float(rng.uniform(0, 360)),
+        lamp_bgr=(0.25, 0.62, 1.0) if rng.random() < 0.6 else (0.95, 0.93, 0.88),
+    )
 
 
 def _corrupt(rng, data: bytes) -> tuple[bytes, str]:
@@ -161,11 +176,16 @@ def _camera_world(spec: CameraSpec):
     margin = (int(w * 0.15), int(h * 0.15))
     sky = kind == "sky"
     horizon = rng.uniform(0.8, 0.86) if sky else rng.uniform(0.5, 0.6)
-    scene = build_scene(rng, h + 2 * margin[1], w + 2 * margin[0],
-                        horizon_frac=0.0 if kind == "overhead" else horizon,
-                        building_frac=0.35 if sky else 1.6 if kind == "white" else 0.85,
-                        water=kind == "water", trees=0 if kind == "overhead" else 6,
-                        layout=LAYOUT.get(kind, "street"))
+    scene = build_scene(
+        rng,
+        h + 2 * margin[1],
+        w + 2 * margin[0],
+        horizon_frac=0.0 if kind == "overhead" else horizon,
+        building_frac=0.35 if sky else 1.6 if kind == "white" else 0.85,
+        water=kind == "water",
+        trees=0 if kind == "overhead" else 6,
+        layout=LAYOUT.get(kind, "street"),
+    )
     if spec.partner is not None:  # from here on its own camera: viewpoint, times, light
         rng = np.random.default_rng([cfg.seed, spec.index, 7])
     views = [ViewRenderer(scene, m, (w, h), rng) for m in view_matrices(rng, kind, w, h, margin)]
@@ -188,7 +208,8 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
     kind = spec.kind
     if kind == "duplicate":  # the partner's stream frame for frame: the same draws
         seconds, entry = generate_camera(
-            CameraSpec(spec.camera_id, spec.partner.kind, spec.partner.index, cfg), out_dir)
+            CameraSpec(spec.camera_id, spec.partner.kind, spec.partner.index, cfg), out_dir
+        )
         return seconds, {**entry, "kind": kind, "duplicate_of": spec.partner.camera_id}
     rng, (w, h), views = _camera_world(spec)
     style = _style(rng, kind)
@@ -198,17 +219,22 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
     block = max(3, cfg.images_per_camera // (3 * len(views)))
     if kind == "moved":  # one turn, half-way: every frame after it shows the new viewpoint
         block = -(-cfg.images_per_camera // 2)
-    overlays = camera_overlays(rng, OVERLAYS[kind], w, h, f"CAM {spec.camera_id[-4:]}") \
-        if kind in OVERLAYS else []
+    overlays = (
+        camera_overlays(rng, OVERLAYS[kind], w, h, f"CAM {spec.camera_id[-4:]}")
+        if kind in OVERLAYS
+        else []
+    )
     images, prev, render_s = {}, None, 0.0
     cam_dir = os.path.join(out_dir, spec.camera_id)
     for i, t in enumerate(stamps):
         view = (i // block) % len(views)
-        cond = Conditions(hour=t.hour + t.minute / 60, month=t.month,
-                          weather=draw_weather(rng, t.month))
+        cond = Conditions(
+            hour=t.hour + t.minute / 60, month=t.month, weather=draw_weather(rng, t.month)
+        )
         flags = frame_flags(cond, kind)
-        frozen = kind == "frozen" and prev is not None and i > len(stamps) * 0.2 \
-            and rng.random() < 0.9  # ~70 % of the stream repeats: clearly frozen
+        frozen = (
+            kind == "frozen" and prev is not None and i > len(stamps) * 0.2 and rng.random() < 0.9
+        )  # ~70 % of the stream repeats: clearly frozen
         if frozen:
             data, view, H, visible = prev["data"], prev["view"], prev["H"], prev["visible"]
             sky_frac = prev["sky_frac"]
@@ -226,26 +252,49 @@ def generate_camera(spec: CameraSpec, out_dir: str) -> tuple[float, dict]:
             for overlay in overlays:
                 overlay.draw(frame, t)
             data = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, quality])[1].tobytes()
-        prev = {"data": data, "view": view, "H": H, "flags": flags, "visible": visible,
-                "sky_frac": sky_frac}
+        prev = {
+            "data": data,
+            "view": view,
+            "H": H,
+            "flags": flags,
+            "visible": visible,
+            "sky_frac": sky_frac,
+        }
         rate = 0.65 if kind == "broken" else cfg.corrupt_rate
         if not frozen and rng.random() < rate:
             data, how = _corrupt(rng, data)
             flags = flags + ["corrupt:" + how]
         rel = _write(cam_dir, t, data)
-        images[rel] = {"view": view, "H": np.round(H, 8).tolist(), "taken_at": t.isoformat(),
-                       "flags": flags, "visible": visible, "sky_frac": sky_frac}
+        images[rel] = {
+            "view": view,
+            "H": np.round(H, 8).tolist(),
+            "taken_at": t.isoformat(),
+            "flags": flags,
+            "visible": visible,
+            "sky_frac": sky_frac,
+        }
     keep = KINDS[kind][1]
     place = {"same_place_as": spec.partner.camera_id} if spec.partner is not None else {}
-    return render_s, {"kind": kind, "keep": keep, "reasons": list(KINDS[kind][2]), **place,
-                      "size": [w, h], "jpeg_quality": quality, "n_views": len(views),
-                      "overlays": [o.box() for o in overlays], "images": images}
+    return render_s, {
+        "kind": kind,
+        "keep": keep,
+        "reasons": list(KINDS[kind][2]),
+        **place,
+        "size": [w, h],
+        "jpeg_quality": quality,
+        "n_views": len(views),
+        "overlays": [o.box() for o in overlays],
+        "images": images,
+    }
 
 
-def generate_archive(out_dir: str, cfg: SynthConfig,
-                     map_fn: Callable[[Callable, Iterable], Iterable] = map,
-                     progress: Callable[[Iterable], Iterable] = lambda it: it,
-                     stats: dict | None = None) -> dict:
+def generate_archive(
+    out_dir: str,
+    cfg: SynthConfig,
+    map_fn: Callable[[Callable, Iterable], Iterable] = map,
+    progress: Callable[[Iterable], Iterable] = lambda it: it,
+    stats: dict | None = None,
+) -> dict:
     """Write the whole archive and `truth.json` into `out_dir` (which must be empty or new).
 
     `map_fn` runs cameras in parallel (an executor's map); `progress` wraps the result
@@ -262,10 +311,21 @@ def generate_archive(out_dir: str, cfg: SynthConfig,
         cams[spec.camera_id] = entry
         render_s += seconds
     if stats is not None:  # frozen repeats and corrupt files are not rendered twice
-        stats.update(render_s=render_s, frames=sum(
-            1 for c in cams.values() for im in c["images"].values() if "frozen" not in im["flags"]))
-    truth = {"format": "amos-curator-synth/1", "config": asdict(cfg),
-             "homography": "H maps view-frame pixels to image pixels", "cameras": cams}
+        stats.update(
+            render_s=render_s,
+            frames=sum(
+                1
+                for c in cams.values()
+                for im in c["images"].values()
+                if "frozen" not in im["flags"]
+            ),
+        )
+    truth = {
+        "format": "amos-curator-synth/1",
+        "config": asdict(cfg),
+        "homography": "H maps view-frame pixels to image pixels",
+        "cameras": cams,
+    }
     tmp = os.path.join(out_dir, ".truth.json.tmp")
     with open(tmp, "w") as f:
         json.dump(truth, f)

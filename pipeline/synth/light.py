@@ -2,6 +2,7 @@
 geometry of the hour and the month (latitude 45° N, the camera facing a per-camera azimuth),
 shadows cast by relief (a march over a height map toward the light), the sky, street lamps,
 and the exposure a webcam's auto-gain picks for a frame. Used by `pipeline.synth.render`."""
+
 from __future__ import annotations
 
 import datetime as dt
@@ -14,9 +15,9 @@ import numpy as np
 class Conditions:
     """What a frame was taken under."""
 
-    hour: float    # local time of day, 0..24
-    month: int     # 1..12
-    weather: str   # clear / overcast / fog / rain / snow
+    hour: float  # local time of day, 0..24
+    month: int  # 1..12
+    weather: str  # clear / overcast / fog / rain / snow
 
 
 def daylight(hour: float) -> float:
@@ -47,8 +48,15 @@ def sun_direction(hour: float, month: int, facing_deg: float) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def relief_light(height: np.ndarray, ux: float, uy: float, rise: float, steps: int = 10,
-                 stride: int = 1, soft: float = 0.5) -> np.ndarray:
+def relief_light(
+    height: np.ndarray,
+    ux: float,
+    uy: float,
+    rise: float,
+    steps: int = 10,
+    stride: int = 1,
+    soft: float = 0.5,
+) -> np.ndarray:
     """1 where a point of the height map sees the light, 0 in the shadow of relief that
     stands higher toward it: (ux, uy) is the image direction toward the light, `rise` the
     height the ray gains per pixel; `steps` samples `stride` px apart; a soft edge of `soft`
@@ -59,8 +67,9 @@ def relief_light(height: np.ndarray, ux: float, uy: float, rise: float, steps: i
     occ = np.full(height.shape, -np.inf, np.float32)
     for t in range(stride, steps * stride + 1, stride):
         dx, dy = int(round(ux * t)), int(round(uy * t))
-        np.maximum(occ, padded[p + dy:p + dy + h, p + dx:p + dx + w] - np.float32(t * rise),
-                   out=occ)
+        np.maximum(
+            occ, padded[p + dy : p + dy + h, p + dx : p + dx + w] - np.float32(t * rise), out=occ
+        )
     return np.clip(1.0 - (occ - height) / soft, 0.0, 1.0)
 
 
@@ -115,8 +124,9 @@ GLASS_MIN, GLASS_SPAN = 0.15, 0.45
 def glass_reflectance(window: np.ndarray, phase: np.ndarray) -> np.ndarray:
     """Per pixel, the share of the sky its window pane mirrors (0 off the `window` mask):
     one draw per window, from its random `phase`."""
-    return np.where(window, GLASS_MIN + GLASS_SPAN * ((phase * 97.13) % 1.0),
-                    0.0).astype(np.float32)
+    return np.where(window, GLASS_MIN + GLASS_SPAN * ((phase * 97.13) % 1.0), 0.0).astype(
+        np.float32
+    )
 
 
 def lamp_irradiance(lamps, horizon: int, world: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -125,12 +135,11 @@ def lamp_irradiance(lamps, horizon: int, world: np.ndarray, normal: np.ndarray) 
     ground line is row `horizon`: N·L over a softened inverse square."""
     out = np.zeros(normal.shape[:2], np.float32)
     for lx, head, foot in lamps:
-        lamp = np.array([lx, -horizon + (foot - head), FORESHORTEN * (foot - horizon)],
-                        np.float32)
+        lamp = np.array([lx, -horizon + (foot - head), FORESHORTEN * (foot - horizon)], np.float32)
         v = lamp - world
         r2 = (v * v).sum(-1) + 1.0
         cos = np.clip((normal * v).sum(-1) / np.sqrt(r2), 0, None)
-        out += 1.6 * cos / (1.0 + r2 / 90.0 ** 2)
+        out += 1.6 * cos / (1.0 + r2 / 90.0**2)
     return out
 
 
@@ -146,15 +155,16 @@ def sky_colours(weather: str, light: FrameLight) -> tuple[np.ndarray, np.ndarray
     return zenith, horizon
 
 
-def sky_light(weather: str, light: FrameLight, grad: np.ndarray, sky: np.ndarray,
-              clouds: np.ndarray) -> np.ndarray:
+def sky_light(
+    weather: str, light: FrameLight, grad: np.ndarray, sky: np.ndarray, clouds: np.ndarray
+) -> np.ndarray:
     """Sky pixels (zero elsewhere) of the top rows: a zenith-to-horizon gradient (`grad`,
     (rows, 1, 1), 0 at the top), orange near the horizon at dusk, grey under cloud, and
     clouds where the noise `clouds` (rows, W) exceeds the weather's coverage; `sky` (rows,
     W) is 1 on sky pixels."""
     day, gain = light.day, light.gain
     zenith, horizon = sky_colours(weather, light)
-    base = (zenith * (1 - grad) + horizon * grad) * min(gain, 1.2)      # (rows, 1, 3)
+    base = (zenith * (1 - grad) + horizon * grad) * min(gain, 1.2)  # (rows, 1, 3)
     cloud = np.float32([0.93, 0.93, 0.93]) * (0.08 + 0.92 * day) * min(gain, 1.2)
     coverage = {"clear": 0.35, "overcast": 0.9}.get(weather, 0.6)
     alpha = np.clip((clouds - (1 - coverage)) / 0.3, 0, 1) * sky

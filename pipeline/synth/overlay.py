@@ -6,6 +6,7 @@ are drawn after the camera's optics and noise, as the camera's firmware does, so
 not follow the scene's light, its jitter or its viewpoint. The truth records each overlay's
 box in image pixels (`[x0, y0, x1, y1]`, end exclusive).
 """
+
 from __future__ import annotations
 
 import datetime as dt
@@ -45,12 +46,21 @@ class Overlay:
         cv2.rectangle(img, (x0, y0), (x1 - 1, y1 - 1), self.plate_bgr, -1)
         pad = max(3, int(4 * self.scale))
         (_, th), _ = cv2.getTextSize("0", FONT, self.scale, 1)
-        cv2.putText(img, self._text(t), (x0 + pad, y0 + pad + th), FONT, self.scale,
-                    (235, 235, 235), 1 + (self.scale > 0.6), cv2.LINE_AA)
+        cv2.putText(
+            img,
+            self._text(t),
+            (x0 + pad, y0 + pad + th),
+            FONT,
+            self.scale,
+            (235, 235, 235),
+            1 + (self.scale > 0.6),
+            cv2.LINE_AA,
+        )
 
 
-def camera_overlays(rng: np.random.Generator, kinds: tuple[str, ...], w: int, h: int,
-                    station: str) -> list[Overlay]:
+def camera_overlays(
+    rng: np.random.Generator, kinds: tuple[str, ...], w: int, h: int, station: str
+) -> list[Overlay]:
     """The overlays of a camera of size `w` x `h`: a clock at the top left and / or a logo
     naming `station` at the bottom right, sized to the frame."""
     scale = float(np.clip(w / 1100, 0.35, 0.9)) * rng.uniform(0.9, 1.15)
@@ -59,10 +69,18 @@ def camera_overlays(rng: np.random.Generator, kinds: tuple[str, ...], w: int, h:
         out.append(Overlay("clock", int(rng.integers(4, 16)), int(rng.integers(4, 14)), scale))
     if "logo" in kinds:
         text = f"{station} TV"
-        logo = Overlay("logo", 0, 0, scale * 1.1, text,
-                       tuple(int(c) for c in rng.integers(20, 140, 3)))
+        logo = Overlay(
+            "logo", 0, 0, scale * 1.1, text, tuple(int(c) for c in rng.integers(20, 140, 3))
+        )
         x0, y0, x1, y1 = logo.box()
-        out.append(Overlay("logo", w - (x1 - x0) - int(rng.integers(6, 20)),
-                           h - (y1 - y0) - int(rng.integers(6, 20)), logo.scale, text,
-                           logo.plate_bgr))
+        out.append(
+            Overlay(
+                "logo",
+                w - (x1 - x0) - int(rng.integers(6, 20)),
+                h - (y1 - y0) - int(rng.integers(6, 20)),
+                logo.scale,
+                text,
+                logo.plate_bgr,
+            )
+        )
     return out

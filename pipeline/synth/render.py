@@ -5,6 +5,7 @@ night), window glass mirroring the sky by day, seasonal foliage, rain that wets 
 into a blurred mirror of what stands above it, snow settling on horizontal surfaces and
 ledges, haze and fog, moving content (`pipeline.synth.moving`) and camera defects (blur,
 sensor noise), so corresponding patches change in more than gain and offset."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -43,25 +44,34 @@ from pipeline.synth.scene import (
 class CameraStyle:
     """Properties of the camera rather than the world."""
 
-    gain: float = 1.0          # < 1: an underexposed ("mostly dark") camera
-    facing_deg: float = 0.0    # azimuth the camera looks toward (0 north: facades face south)
+    gain: float = 1.0  # < 1: an underexposed ("mostly dark") camera
+    facing_deg: float = 0.0  # azimuth the camera looks toward (0 north: facades face south)
     lamp_bgr: tuple[float, float, float] = (0.25, 0.62, 1.0)  # street lamps (sodium)
-    blur_sigma: float = 0.0    # > 0: out of focus, in output pixels
-    noise_sigma: float = 2.0   # sensor noise, gray levels
-    traffic: int = 0           # cars on the road per frame
-    water: bool = False        # waves on the water band
+    blur_sigma: float = 0.0  # > 0: out of focus, in output pixels
+    noise_sigma: float = 2.0  # sensor noise, gray levels
+    traffic: int = 0  # cars on the road per frame
+    water: bool = False  # waves on the water band
 
 
 class ViewRenderer:
     """Scene layers warped into one viewpoint (output frame), ready to light per frame."""
 
-    def __init__(self, scene: Scene, view_to_canvas: np.ndarray, size: tuple[int, int],
-                 rng: np.random.Generator):
+    def __init__(
+        self,
+        scene: Scene,
+        view_to_canvas: np.ndarray,
+        size: tuple[int, int],
+        rng: np.random.Generator,
+    ):
         w, h = size
         self.size = size
         warp = lambda a, interp: cv2.warpPerspective(  # noqa: E731
-            a, view_to_canvas, (w, h), flags=interp | cv2.WARP_INVERSE_MAP,
-            borderMode=cv2.BORDER_REPLICATE)
+            a,
+            view_to_canvas,
+            (w, h),
+            flags=interp | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
         self.albedo = warp(scene.albedo, cv2.INTER_LINEAR)
         self.veg = warp(scene.veg_texture, cv2.INTER_LINEAR)
         self.height = warp(scene.height, cv2.INTER_LINEAR)
@@ -69,8 +79,9 @@ class ViewRenderer:
         gx = cv2.Sobel(self.height, cv2.CV_32F, 1, 0, ksize=3) / 8
         gy = cv2.Sobel(self.height, cv2.CV_32F, 0, 1, ksize=3) / 8
         # ambient occlusion: recesses see less sky
-        self.ao = np.clip(1.0 - 0.15 * (cv2.GaussianBlur(self.height, (0, 0), 4) - self.height),
-                          0.45, 1.0)
+        self.ao = np.clip(
+            1.0 - 0.15 * (cv2.GaussianBlur(self.height, (0, 0), 4) - self.height), 0.45, 1.0
+        )
         self.depth = warp(scene.depth, cv2.INTER_LINEAR)
         self._geometry(scene, view_to_canvas, warp, gx, gy)
         self._textures(rng)
@@ -103,34 +114,42 @@ class ViewRenderer:
         nfx, nfy, nfz = -gx, gy, np.ones_like(gx)
         nfx, nfz = nfx * np.cos(rot) + nfz * np.sin(rot), -nfx * np.sin(rot) + nfz * np.cos(rot)
         ngx, ngy, ngz = -gx, np.ones_like(gx), gy / FORESHORTEN
-        n = np.where(horiz[..., None] > 0, np.stack([ngx, ngy, ngz], -1),
-                     np.stack([nfx, nfy, nfz], -1))
+        n = np.where(
+            horiz[..., None] > 0, np.stack([ngx, ngy, ngz], -1), np.stack([nfx, nfy, nfz], -1)
+        )
         self.normal = (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
         self.sky_vis = self.ao * (0.6 + 0.4 * self.normal[..., 1])  # how much sky it sees
         ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
         below = ys >= horizon
-        self.world = np.stack([xs, np.where(below, -float(horizon), -ys),
-                               np.where(below, FORESHORTEN * (ys - horizon), 0.0)], -1)
+        self.world = np.stack(
+            [
+                xs,
+                np.where(below, -float(horizon), -ys),
+                np.where(below, FORESHORTEN * (ys - horizon), 0.0),
+            ],
+            -1,
+        )
         to_view = np.linalg.inv(view_to_canvas)
         self.lamps, self._lamp_light = [], None
         for lx, head, foot in scene.lamps:
             hx, hy, hw = to_view @ np.array([lx, head, 1.0])
             _, fy, fw = to_view @ np.array([lx, foot, 1.0])
             self.lamps.append((hx / hw, hy / hw, fy / fw))
-        cols = (view_to_canvas @ np.stack([np.arange(w), np.full(w, horizon), np.ones(w)]))
+        cols = view_to_canvas @ np.stack([np.arange(w), np.full(w, horizon), np.ones(w)])
         cx = np.clip(np.round(cols[0] / cols[2]).astype(int), 0, len(scene.skyline) - 1)
         self.skyline = scene.skyline[cx].astype(np.float32)
         self.opposite_x = (cols[0] / cols[2]).astype(np.float32)  # canvas x of each column
         self.opposite, self.street = scene.opposite, scene.street
         # height above the ground line (facades) and distance to the row across the street
         self.up = np.where(below, 0.0, horizon - ys).astype(np.float32)
-        self.across = np.where(below, scene.street - FORESHORTEN * (ys - horizon),
-                               scene.street).astype(np.float32)
+        self.across = np.where(
+            below, scene.street - FORESHORTEN * (ys - horizon), scene.street
+        ).astype(np.float32)
         self.sky_grad = np.clip(rows / max(horizon, 1), 0, 1) * np.ones((1, w), np.float32)
-        self.fog_depth = np.clip(1.0 - (rows - horizon) / max(h - horizon, 1), 0.35, 1.0) \
-            * np.ones((1, w), np.float32)
-        self.sky_rows = int(np.nonzero(self.sky.any(axis=1))[0].max() + 1) if self.sky.any() \
-            else 0
+        self.fog_depth = np.clip(1.0 - (rows - horizon) / max(h - horizon, 1), 0.35, 1.0) * np.ones(
+            (1, w), np.float32
+        )
+        self.sky_rows = int(np.nonzero(self.sky.any(axis=1))[0].max() + 1) if self.sky.any() else 0
 
     def _textures(self, rng: np.random.Generator):
         """Textures that move from frame to frame, cut from larger precomputed ones."""
@@ -158,22 +177,36 @@ class ViewRenderer:
         if self.sky_rows:
             # Sky albedo is zero, so the sky is added rather than blended in.
             rows = self.sky_rows
-            img[:rows] += sky_light(cond.weather, L, self.sky_grad[:rows, :1, None],
-                                    self.sky_f[:rows], self._cut(self.clouds, rng)[:rows])
+            img[:rows] += sky_light(
+                cond.weather,
+                L,
+                self.sky_grad[:rows, :1, None],
+                self.sky_f[:rows],
+                self._cut(self.clouds, rng)[:rows],
+            )
         if L.day < 0.6:  # lit windows at dusk and night
             p_lit = 0.55 * (1.0 - L.day)
             lit = (self.phase < p_lit) & self.window
             img[lit] += np.float32([0.35, 0.75, 0.95]) * style.gain
         if L.day < 0.7:
             for lx, ly, _ in self.lamps:  # the lamp heads glow
-                cv2.circle(img, (int(lx), int(ly)), 4, tuple(
-                    float(c) * 1.5 * style.gain for c in style.lamp_bgr), -1)
+                cv2.circle(
+                    img,
+                    (int(lx), int(ly)),
+                    4,
+                    tuple(float(c) * 1.5 * style.gain for c in style.lamp_bgr),
+                    -1,
+                )
         if cond.weather == "rain":  # the wet ground mirrors what stands above it, blurred
             img = self._reflect(img)
         if cond.weather == "clear" and L.day > 0 and abs(cond.hour - 13) > 3.5:
             haze = (0.12 + 0.1 * float(rng.random())) * self.fog_depth  # morning / evening
-            img = img * (1 - haze[..., None]) + np.float32([0.80, 0.78, 0.74]) * \
-                min(1.0, L.gain * L.ambient * 1.2) * haze[..., None]
+            img = (
+                img * (1 - haze[..., None])
+                + np.float32([0.80, 0.78, 0.74])
+                * min(1.0, L.gain * L.ambient * 1.2)
+                * haze[..., None]
+            )
         level = L.gain * (L.ambient + L.direct)
         if style.water:
             img = self._waves(img, rng, level)
@@ -186,8 +219,9 @@ class ViewRenderer:
         img += (style.noise_sigma * self._cut(self.noise, rng))[..., None]
         return np.clip(img, 0, 255, out=img).astype(np.uint8)
 
-    def _lit(self, cond: Conditions, style: CameraStyle, L: FrameLight,
-             rng: np.random.Generator) -> np.ndarray:
+    def _lit(
+        self, cond: Conditions, style: CameraStyle, L: FrameLight, rng: np.random.Generator
+    ) -> np.ndarray:
         """The scene's surfaces (float BGR) under the season, the sky, the sun (with cloud
         shadows on a fair day) and the street lamps, exposed with the frame's gain."""
         albedo = self.albedo + self.veg[..., None] * VEG_BY_MONTH[cond.month - 1][::-1]
@@ -201,24 +235,28 @@ class ViewRenderer:
             sunlit = self._sun(L.sun)
             if cond.weather == "clear" and rng.random() < 0.4:  # fair-weather clouds
                 cover = float(rng.uniform(0.45, 0.7))
-                sunlit = sunlit * (1.0 - 0.85 * np.clip(
-                    (self._cut(self.cloud_shade, rng) - cover) / 0.12, 0, 1))
+                sunlit = sunlit * (
+                    1.0 - 0.85 * np.clip((self._cut(self.cloud_shade, rng) - cover) / 0.12, 0, 1)
+                )
             light = light + L.sun_col * (L.direct * 1.1 * sunlit)[..., None]
         if L.day < 0.7:  # street lamps light their surroundings from where they stand
-            light = light + np.float32(style.lamp_bgr) * \
-                (self._lamps() * (0.7 - L.day) / 0.7)[..., None] / max(L.gain, 1e-3)
+            light = light + np.float32(style.lamp_bgr) * (self._lamps() * (0.7 - L.day) / 0.7)[
+                ..., None
+            ] / max(L.gain, 1e-3)
         img = albedo * (light * L.gain)
         if cond.weather == "rain":
             img *= (1.0 - 0.3 * self.road)[..., None]  # wet asphalt
         return img
 
-    def _weather(self, img: np.ndarray, cond: Conditions, L: FrameLight,
-                 rng: np.random.Generator) -> np.ndarray:
+    def _weather(
+        self, img: np.ndarray, cond: Conditions, L: FrameLight, rng: np.random.Generator
+    ) -> np.ndarray:
         """What the air adds in front of the scene: fog with depth, rain streaks, flakes."""
         if cond.weather == "fog":
             density = float(rng.uniform(0.75, 0.92)) * self.fog_depth
             fog = np.float32([0.78, 0.78, 0.76]) * np.clip(
-                L.gain * (L.ambient + 0.3 * L.direct), 0, 1)
+                L.gain * (L.ambient + 0.3 * L.direct), 0, 1
+            )
             img = img * (1 - density[..., None]) + fog * density[..., None]
         elif cond.weather == "rain":
             img = img * 0.85 + 0.12 * self._cut(self.streaks, rng)[..., None]
@@ -237,13 +275,15 @@ class ViewRenderer:
         sx, sy, sz = (float(v) for v in sun)
         flat = np.hypot(sx, sy)  # facades: toward the sun is (sx, -sy) in the image
         if hz > 0 and flat > 1e-3:
-            lit[:hz] = relief_light(self.height[:hz], sx / flat, -sy / flat,
-                                    max(sz, 0.0) / flat + 1e-3)
+            lit[:hz] = relief_light(
+                self.height[:hz], sx / flat, -sy / flat, max(sz, 0.0) / flat + 1e-3
+            )
         if hz > 0 and sz > 0.05 and flat > 1e-3:
             # the sun in front: what stands forward (a building set forward, tree crowns)
             # shades what stands back, the ray rising sz / flat per image px toward the sun
-            lit[:hz] *= relief_light(self.depth[:hz], sx / flat, -sy / flat, sz / flat,
-                                     steps=24, stride=6, soft=3.0)
+            lit[:hz] *= relief_light(
+                self.depth[:hz], sx / flat, -sy / flat, sz / flat, steps=24, stride=6, soft=3.0
+            )
         flat = np.hypot(sx, sz)  # ground: toward the sun is (sx, sz) in the image
         if hz < h and flat > 1e-3:
             lit[hz:] = relief_light(self.height[hz:], sx / flat, sz / flat, sy / flat)
@@ -268,8 +308,7 @@ class ViewRenderer:
     def _lamps(self) -> np.ndarray:
         """The street lamps' irradiance, computed once per view (the lamps do not move)."""
         if self._lamp_light is None:
-            self._lamp_light = lamp_irradiance(self.lamps, self.horizon, self.world,
-                                               self.normal)
+            self._lamp_light = lamp_irradiance(self.lamps, self.horizon, self.world, self.normal)
         return self._lamp_light
 
     def _reflect(self, img: np.ndarray) -> np.ndarray:
@@ -289,11 +328,12 @@ class ViewRenderer:
         w, h = self.size
         y = int(rng.integers(0, tex.shape[0] - h + 1))
         x = int(rng.integers(0, tex.shape[1] - w + 1))
-        return tex[y:y + h, x:x + w]
+        return tex[y : y + h, x : x + w]
 
     def _waves(self, img, rng, level):
         """Water with a swell and ripples cut from this view's textures."""
         if not hasattr(self, "ripples"):  # made on first use: only water cameras need it
             self.ripples = value_noise(rng, self.waves.shape, 8, 2)
-        return draw_water(img, self.water, self._cut(self.waves, rng),
-                          self._cut(self.ripples, rng), level)
+        return draw_water(
+            img, self.water, self._cut(self.waves, rng), self._cut(self.ripples, rng), level
+        )

@@ -9,10 +9,11 @@ the sun moves, so corresponding patches change in more than gain and offset. Pho
 textures come only from scikit-image's bundled `brick`, `grass` and `gravel` images.
 Frames are lit and weathered from these layers by `pipeline.synth.render`.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cache
 
 import cv2
 import numpy as np
@@ -20,9 +21,22 @@ import numpy as np
 # Material ids of the `material` layer.
 SKY, FACADE, WINDOW, ROOF, ROAD, VEGETATION, GROUND, WATER = range(8)
 # Vegetation colour per month (Jan..Dec), northern hemisphere.
-VEG_BY_MONTH = np.float32([[.33, .29, .22], [.33, .30, .22], [.34, .45, .20], [.30, .55, .18],
-                           [.24, .50, .15], [.22, .46, .14], [.24, .44, .14], [.28, .43, .14],
-                           [.36, .42, .14], [.55, .40, .12], [.45, .32, .16], [.34, .29, .22]])
+VEG_BY_MONTH = np.float32(
+    [
+        [0.33, 0.29, 0.22],
+        [0.33, 0.30, 0.22],
+        [0.34, 0.45, 0.20],
+        [0.30, 0.55, 0.18],
+        [0.24, 0.50, 0.15],
+        [0.22, 0.46, 0.14],
+        [0.24, 0.44, 0.14],
+        [0.28, 0.43, 0.14],
+        [0.36, 0.42, 0.14],
+        [0.55, 0.40, 0.12],
+        [0.45, 0.32, 0.16],
+        [0.34, 0.29, 0.22],
+    ]
+)
 TREE_DEPTH = 60.0  # px tree crowns stand in front of the street's back plane
 
 
@@ -30,53 +44,56 @@ TREE_DEPTH = 60.0  # px tree crowns stand in front of the street's back plane
 class Scene:
     """Static layers of one camera's world, all (H, W) or (H, W, 3) float32 on the canvas."""
 
-    albedo: np.ndarray        # (H, W, 3) in [0, 1], vegetation excluded (it changes with season)
-    material: np.ndarray      # (H, W) uint8 material id
-    orientation: np.ndarray   # (H, W) -1 facade faces left (east), +1 right (west), 0 frontal
+    albedo: np.ndarray  # (H, W, 3) in [0, 1], vegetation excluded (it changes with season)
+    material: np.ndarray  # (H, W) uint8 material id
+    orientation: np.ndarray  # (H, W) -1 facade faces left (east), +1 right (west), 0 frontal
     window_phase: np.ndarray  # (H, W) per-window random number in [0, 1), 2 outside windows
-    veg_texture: np.ndarray   # (H, W) luminance texture of vegetation (0 outside)
-    horizon: int              # canvas row of the ground line
-    road: tuple[int, int]     # canvas rows (top, bottom) of the road band
+    veg_texture: np.ndarray  # (H, W) luminance texture of vegetation (0 outside)
+    horizon: int  # canvas row of the ground line
+    road: tuple[int, int]  # canvas rows (top, bottom) of the road band
     height: np.ndarray = None  # (H, W) relief in pixels (+ out of the surface)
-    ledge: np.ndarray = None   # (H, W) 1 on upward-facing ledges (sills, cornices): snow
+    ledge: np.ndarray = None  # (H, W) 1 on upward-facing ledges (sills, cornices): snow
     skyline: np.ndarray = None  # (W,) height in px above the ground line of what stands
     #                              there (buildings, tree crowns): cast shadows on the ground
     lamps: list = field(default_factory=list)  # (x, head row, foot row) of street lamps
     opposite: np.ndarray = None  # (3W,) heights in px of the buildings across the street,
     #                              behind the camera (canvas x - W .. 2W): unseen, but their
     #                              shadows sweep the street and the facades
-    street: float = 300.0        # px from the facades to the buildings across the street
-    depth: np.ndarray = None   # (H, W) px a surface stands in front of the street's back
+    street: float = 300.0  # px from the facades to the buildings across the street
+    depth: np.ndarray = None  # (H, W) px a surface stands in front of the street's back
     #                            plane (facade setbacks, tree crowns): their cast shadows
 
 
-@lru_cache(maxsize=None)
+@cache
 def texture(name: str) -> np.ndarray:
     """A bundled scikit-image texture (`brick`, `grass`, `gravel`) as float32 in [0, 1],
     high-passed to remove its uneven lighting and rescaled to its 1st-99th percentiles."""
     import skimage.data  # the textures ship with the package: no download
+
     img = getattr(skimage.data, name)().astype(np.float32)
     img = img - cv2.GaussianBlur(img, (0, 0), 24) + img.mean()
     lo, hi = np.percentile(img, (1, 99))
     return np.clip((img - lo) / max(hi - lo, 1e-6), 0, 1)
 
 
-def tiled(name: str, rng: np.random.Generator, shape: tuple[int, int], scale: float
-          ) -> np.ndarray:
+def tiled(name: str, rng: np.random.Generator, shape: tuple[int, int], scale: float) -> np.ndarray:
     """`shape` cut from texture `name` resized by `scale`, tiled with mirroring, random
     offset."""
     tex = texture(name)
     th, tw = max(8, int(tex.shape[0] * scale)), max(8, int(tex.shape[1] * scale))
     tex = cv2.resize(tex, (tw, th), interpolation=cv2.INTER_AREA)
     reps = (shape[0] // th + 2, shape[1] // tw + 2)
-    big = np.tile(np.block([[tex, tex[:, ::-1]], [tex[::-1], tex[::-1, ::-1]]]),
-                  (reps[0] // 2 + 1, reps[1] // 2 + 1))
+    big = np.tile(
+        np.block([[tex, tex[:, ::-1]], [tex[::-1], tex[::-1, ::-1]]]),
+        (reps[0] // 2 + 1, reps[1] // 2 + 1),
+    )
     y, x = int(rng.integers(0, th)), int(rng.integers(0, tw))
-    return np.ascontiguousarray(big[y:y + shape[0], x:x + shape[1]])
+    return np.ascontiguousarray(big[y : y + shape[0], x : x + shape[1]])
 
 
-def value_noise(rng: np.random.Generator, shape: tuple[int, int], cell: float,
-                octaves: int = 4) -> np.ndarray:
+def value_noise(
+    rng: np.random.Generator, shape: tuple[int, int], cell: float, octaves: int = 4
+) -> np.ndarray:
     """Smooth multi-octave noise in [0, 1] (resized random grids, cheap and seedable)."""
     h, w = shape
     out = np.zeros(shape, np.float32)
@@ -107,9 +124,19 @@ def _add_building(rng, sc, x0, x1, top, base, white=False):
     """Paint one building (facade, windows, roof edge) into the scene layers; `white`: a
     white plaster facade (bright and smooth: what a sky detector confuses with sky)."""
     h, w = base - top, x1 - x0
-    colour = np.array(rng.choice([[0.62, 0.45, 0.36], [0.72, 0.68, 0.60], [0.55, 0.55, 0.58],
-                                  [0.80, 0.74, 0.62], [0.45, 0.36, 0.30], [0.66, 0.60, 0.52]]),
-                      np.float32) * rng.uniform(0.85, 1.1)
+    colour = np.array(
+        rng.choice(
+            [
+                [0.62, 0.45, 0.36],
+                [0.72, 0.68, 0.60],
+                [0.55, 0.55, 0.58],
+                [0.80, 0.74, 0.62],
+                [0.45, 0.36, 0.30],
+                [0.66, 0.60, 0.52],
+            ]
+        ),
+        np.float32,
+    ) * rng.uniform(0.85, 1.1)
     tex, relief = _facade_texture(rng, h, w)
     if white:
         colour = np.float32([0.9, 0.9, 0.88])
@@ -128,22 +155,22 @@ def _add_building(rng, sc, x0, x1, top, base, white=False):
     for y in range(top + 12, base - wh - 8, gy):
         for x in range(x0 + 8, x1 - ww - 6, gx):
             pane = glass * rng.uniform(0.6, 1.6)
-            sc.albedo[y:y + wh, x:x + ww] = pane
-            sc.albedo[y + wh // 2, x:x + ww] = colour * 0.9  # transom
-            sc.albedo[y:y + wh, x + ww // 2] = colour * 0.9  # mullion
+            sc.albedo[y : y + wh, x : x + ww] = pane
+            sc.albedo[y + wh // 2, x : x + ww] = colour * 0.9  # transom
+            sc.albedo[y : y + wh, x + ww // 2] = colour * 0.9  # mullion
             if rng.random() < 0.25:
-                sc.albedo[y:y + wh // 2, x:x + ww] = np.float32([0.78, 0.74, 0.62])
-            sc.material[y:y + wh, x:x + ww] = WINDOW
-            sc.window_phase[y:y + wh, x:x + ww] = rng.random()
-            sc.height[y:y + wh, x:x + ww] = -depth  # the recess: its reveals cast shadows
+                sc.albedo[y : y + wh // 2, x : x + ww] = np.float32([0.78, 0.74, 0.62])
+            sc.material[y : y + wh, x : x + ww] = WINDOW
+            sc.window_phase[y : y + wh, x : x + ww] = rng.random()
+            sc.height[y : y + wh, x : x + ww] = -depth  # the recess: its reveals cast shadows
             sill = slice(max(x - 3, x0), min(x + ww + 3, x1))
-            sc.height[y + wh:y + wh + 3, sill] = 3.0  # the sill sticks out
-            sc.albedo[y + wh:y + wh + 3, sill] = colour * 1.1
+            sc.height[y + wh : y + wh + 3, sill] = 3.0  # the sill sticks out
+            sc.albedo[y + wh : y + wh + 3, sill] = colour * 1.1
             sc.ledge[y + wh, sill] = 1.0
-            sc.height[y - 2:y, x:x + ww] = 1.0  # lintel
-    sc.albedo[top:top + 4, x0:x1] = colour * 0.5  # roof edge
-    sc.material[top:top + 4, x0:x1] = ROOF
-    sc.height[top + 4:top + 9, x0:x1] = 4.0  # cornice under the roof edge
+            sc.height[y - 2 : y, x : x + ww] = 1.0  # lintel
+    sc.albedo[top : top + 4, x0:x1] = colour * 0.5  # roof edge
+    sc.material[top : top + 4, x0:x1] = ROOF
+    sc.height[top + 4 : top + 9, x0:x1] = 4.0  # cornice under the roof edge
     sc.ledge[top + 4, x0:x1] = 1.0
     sc.skyline[x0:x1] = np.maximum(sc.skyline[x0:x1], base - top)
 
@@ -170,9 +197,17 @@ def _add_trees(rng, sc, n, ground):
 LAYOUTS = ("street", "plaza", "white", "snowfield")
 
 
-def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_frac: float,
-                building_frac: float = 0.85, water: bool = False, trees: int = 6,
-                layout: str = "street") -> Scene:
+def build_scene(
+    rng: np.random.Generator,
+    height: int,
+    width: int,
+    *,
+    horizon_frac: float,
+    building_frac: float = 0.85,
+    water: bool = False,
+    trees: int = 6,
+    layout: str = "street",
+) -> Scene:
     """Build a street scene: sky above `horizon_frac` of the height, buildings, trees, road.
 
     `horizon_frac` is the share of the canvas above the ground line; buildings rise up to
@@ -183,13 +218,19 @@ def build_scene(rng: np.random.Generator, height: int, width: int, *, horizon_fr
     facades; "snowfield", the ground under deep snow all year.
     """
     h, w = height, width
-    sc = Scene(albedo=np.zeros((h, w, 3), np.float32), material=np.zeros((h, w), np.uint8),
-               orientation=np.zeros((h, w), np.float32),
-               window_phase=np.full((h, w), 2.0, np.float32),
-               veg_texture=np.zeros((h, w), np.float32),
-               horizon=int(h * horizon_frac), road=(0, 0),
-               height=np.zeros((h, w), np.float32), ledge=np.zeros((h, w), np.float32),
-               skyline=np.zeros(w, np.float32), depth=np.zeros((h, w), np.float32))
+    sc = Scene(
+        albedo=np.zeros((h, w, 3), np.float32),
+        material=np.zeros((h, w), np.uint8),
+        orientation=np.zeros((h, w), np.float32),
+        window_phase=np.full((h, w), 2.0, np.float32),
+        veg_texture=np.zeros((h, w), np.float32),
+        horizon=int(h * horizon_frac),
+        road=(0, 0),
+        height=np.zeros((h, w), np.float32),
+        ledge=np.zeros((h, w), np.float32),
+        skyline=np.zeros(w, np.float32),
+        depth=np.zeros((h, w), np.float32),
+    )
     ground = sc.horizon
     # Buildings stand on the ground line with varied heights and widths.
     x = int(-rng.integers(0, 60))
@@ -239,8 +280,8 @@ def _pave_over(rng, sc: Scene, top: int, bottom: int, layout: str) -> None:
         sc.albedo[top:bottom] = slabs[..., None] * np.float32([0.97, 0.96, 0.93])
         step = int(rng.integers(60, 90))
         for k in range(0, max(h, w), step):  # joints every few metres, both ways
-            sc.albedo[top + k:top + k + 1] *= 0.93
-            sc.albedo[top:bottom, k:k + 1] *= 0.93
+            sc.albedo[top + k : top + k + 1] *= 0.93
+            sc.albedo[top:bottom, k : k + 1] *= 0.93
         sc.height[top:bottom] = 0.8 * (cv2.GaussianBlur(grain, (0, 0), 1.0) - 0.5)
     else:
         drift = 0.93 + 0.03 * value_noise(rng, (h, w), 20, 2)
@@ -258,7 +299,7 @@ def _add_opposite_row(rng, sc: Scene, w: int, ground: int) -> None:
     while x < 3 * w:  # the row across the street, with gaps
         bw = int(rng.integers(w // 8, w // 3))
         if rng.random() < 0.8:
-            opposite[x:x + bw] = rng.uniform(0.3, 1.1) * ground
+            opposite[x : x + bw] = rng.uniform(0.3, 1.1) * ground
         x += bw
     sc.opposite, sc.street = opposite, float(rng.uniform(220, 420))
 
@@ -278,8 +319,9 @@ def _add_sidewalk(rng, sc: Scene, w: int, ground: int, road_top: int) -> None:
         post = int(min(ground * 0.45, 120))
         foot = ground + (road_top - ground) // 2
         cv2.line(sc.albedo, (xx, foot), (xx, foot - post), (0.12, 0.12, 0.13), 3)
-        cv2.rectangle(sc.albedo, (xx - 7, foot - post - 4), (xx + 7, foot - post + 2),
-                      (0.2, 0.2, 0.22), -1)
+        cv2.rectangle(
+            sc.albedo, (xx - 7, foot - post - 4), (xx + 7, foot - post + 2), (0.2, 0.2, 0.22), -1
+        )
         sc.lamps.append((xx, foot - post, foot))
 
 
@@ -295,6 +337,6 @@ def _add_road(rng, sc: Scene, w: int, road_top: int, road_bot: int, water: bool)
         mid = road_top + band // 2
         dash, gap = int(rng.integers(30, 50)), int(rng.integers(30, 60))
         for xx in range(-int(rng.integers(0, dash + gap)), w, dash + gap):  # lane markings
-            sc.albedo[mid - 2:mid + 2, max(xx, 0):max(xx + dash, 0)] = 0.9
+            sc.albedo[mid - 2 : mid + 2, max(xx, 0) : max(xx + dash, 0)] = 0.9
         sc.material[road_top:road_bot] = ROAD
         sc.height[road_top:road_bot] = 0.8 * (value_noise(rng, (band, w), 2, 2) - 0.5)

@@ -1,6 +1,7 @@
 """Where a synthetic camera looks and how it shakes: its views' homographies into the
 scene canvas (one, a switching camera's presets, a moved camera's two, a neighbouring
 camera's own), and the per-frame jitter of a shaking camera."""
+
 from __future__ import annotations
 
 import cv2
@@ -14,8 +15,10 @@ def view_matrices(rng, kind, w, h, margin):
         return [nearby(rng, w, h, margin, 0.3, 0.5)]
     if kind not in ("switching", "moved"):
         return [centre]
-    return [centre] + [nearby(rng, w, h, margin, 0.5, 0.95)
-                       for _ in range(1 if kind == "moved" else int(rng.integers(1, 3)))]
+    return [centre] + [
+        nearby(rng, w, h, margin, 0.5, 0.95)
+        for _ in range(1 if kind == "moved" else int(rng.integers(1, 3)))
+    ]
 
 
 def nearby(rng, w, h, margin, lo, hi):
@@ -43,7 +46,12 @@ def jitter_frame(frame: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarra
     shift = rng.normal(0, 1.2, 2)
     dst = src + np.clip(shift + rng.normal(0, 0.6, (4, 2)), -4, 4).astype(np.float32)
     to_view = cv2.getPerspectiveTransform(src, dst).astype(float)  # image -> view frame
-    img = cv2.warpPerspective(frame, to_view, (w, h), flags=cv2.INTER_LINEAR |
-                              cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+    img = cv2.warpPerspective(
+        frame,
+        to_view,
+        (w, h),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
     H = np.linalg.inv(to_view)
     return img, H / H[2, 2]

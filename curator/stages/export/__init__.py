@@ -6,6 +6,7 @@ Modules:
   places).
 - `mix`: the light conditions (day, dusk, night ...) an export holds, counted and reported.
 """
+
 from curator.stages.export.stage import STAGE  # the registry finds the stage here
 
 __all__ = ["STAGE"]

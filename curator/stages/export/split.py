@@ -1,9 +1,10 @@
 """Which views an export puts in training and which in test: the reviewer's split, or
 (nothing reviewed) a seeded hold-out of whole places; a place never straddles the split.
 """
+
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -25,6 +26,7 @@ def place_of(links: list[dict]) -> dict[str, str]:
         while parent.get(c, c) != c:
             c = parent[c]
         return c
+
     for link in links:
         a, b = find(link["camera_a"]), find(link["camera_b"])
         if a != b:
@@ -48,8 +50,10 @@ def select_views(store: Store, cfg) -> tuple[list[View], list[View], str]:
         held = held_out(views, cfg.test_views, cfg.seed, cfg.test_share, place)
         train = [v for v in views if v.id not in held]
         test = [v for v in views if v.id in held]
-        note = (f"nothing was reviewed: all {len(views)} registered views exported "
-                f"({len(held)} held out as test by seed {cfg.seed})")
+        note = (
+            f"nothing was reviewed: all {len(views)} registered views exported "
+            f"({len(held)} held out as test by seed {cfg.seed})"
+        )
     trained = {place(v.camera_id): v for v in train}
     leaks = [(v, trained[place(v.camera_id)]) for v in test if place(v.camera_id) in trained]
     if leaks and not cfg.allow_leak:
@@ -58,12 +62,18 @@ def select_views(store: Store, cfg) -> tuple[list[View], list[View], str]:
             f"{len(leaks)} test view(s) film a place that is also in training: view {t.id} "
             f"(camera {t.camera_id}) and train view {v.id} (camera {v.camera_id}) "
             f"{'are one camera' if t.camera_id == v.camera_id else 'are linked by places'}; "
-            "put both in one split or reject one in the app, or --set allow_leak=true")
+            "put both in one split or reject one in the app, or --set allow_leak=true"
+        )
     return train, test, note + (f"; {len(leaks)} test views leak (allow_leak)" if leaks else "")
 
 
-def held_out(views: list[View], n: int, seed: int, share: float = 0.1,
-             place: Callable[[str], str] = lambda camera_id: camera_id) -> set[int]:
+def held_out(
+    views: list[View],
+    n: int,
+    seed: int,
+    share: float = 0.1,
+    place: Callable[[str], str] = lambda camera_id: camera_id,
+) -> set[int]:
     """Ids of the views held out as test when nothing was reviewed: about `n` (-1: `share`
     of them, at least 1 of 2 or more) drawn by `seed`, each with every other view of its
     place (its camera, and cameras linked to it: `place` maps a camera to it; split
@@ -73,8 +83,11 @@ def held_out(views: list[View], n: int, seed: int, share: float = 0.1,
         n = max(1, round(share * len(views))) if len(views) >= 2 else 0
     if not views or not n:
         return set()
-    picked = np.random.default_rng(seed).choice([v.id for v in views], min(n, len(views)),
-                                                replace=False).tolist()
+    picked = (
+        np.random.default_rng(seed)
+        .choice([v.id for v in views], min(n, len(views)), replace=False)
+        .tolist()
+    )
     where = {v.id: place(v.camera_id) for v in views}
     groups: dict[str, set[int]] = {}
     for v in views:

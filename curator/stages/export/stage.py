@@ -8,6 +8,7 @@ count: views with fewer images are padded with empty patches marked False in `pa
 Everything is written into `<out>.partial-<pid>` and renamed at the end, so a killed export
 never leaves a folder that looks complete.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -47,8 +48,12 @@ from pipeline.patches import (
 )
 from pipeline.patchfile import save_brown, save_patches, to_brown
 
-FILES = {"train": "train_patches.pt", "test": "test_patches.pt", "brown": "train_brown.pt",
-         "manifest": "manifest.json"}  # the export's file names, here and nowhere else
+FILES = {
+    "train": "train_patches.pt",
+    "test": "test_patches.pt",
+    "brown": "train_brown.pt",
+    "manifest": "manifest.json",
+}  # the export's file names, here and nowhere else
 MANIFEST_FORMAT = "amos-curator-export/1"
 
 
@@ -70,10 +75,10 @@ class ExportConfig:
     #                              views as test, whole cameras at a time (-1: `test_share`
     #                              of them, at least 1 of 2 or more; 0: none)
     test_share: float = setting(0.1, lo=0, hi=1)  # with test_views=-1: this share
-    collisions: bool = False     # also store, per set, the colliding sets of its view
+    collisions: bool = False  # also store, per set, the colliding sets of its view
     brown_pairs: int = setting(0, lo=0)  # > 0: also write train_brown.pt with this many pairs
     seed: int = setting(0, lo=0)  # angles, sampling and held-out views
-    allow_leak: bool = False     # export even when a test view's place is also in training
+    allow_leak: bool = False  # export even when a test view's place is also in training
     #                              (a `places` link: duplicate stream or same place)
 
 
@@ -82,8 +87,11 @@ def view_names(views: list[View]) -> dict[int, str]:
     per_cam: dict[str, list[int]] = {}
     for v in sorted(views, key=lambda v: v.id):
         per_cam.setdefault(v.camera_id, []).append(v.id)
-    return {vid: cam if len(ids) == 1 else f"{cam}_{k}" for cam, ids in per_cam.items()
-            for k, vid in enumerate(ids)}
+    return {
+        vid: cam if len(ids) == 1 else f"{cam}_{k}"
+        for cam, ids in per_cam.items()
+        for k, vid in enumerate(ids)
+    }
 
 
 def _members(store: Store, view: View, limit: int | None) -> list[ViewMember]:
@@ -96,8 +104,7 @@ def load_view(store: Store, ws: Workspace, view: View, limit: int | None):
     members = _members(store, view, limit)
     grays = [read_gray(m.file, FULL) for m in members]
     Hs = [m.H_refined for m in members]
-    mask = cv2.imread(ws.resolve(view.mask_path), cv2.IMREAD_GRAYSCALE) \
-        if view.mask_path else None
+    mask = cv2.imread(ws.resolve(view.mask_path), cv2.IMREAD_GRAYSCALE) if view.mask_path else None
     return members, grays, Hs, mask
 
 
@@ -105,8 +112,9 @@ def _cut(grays, Hs, mask, cfg: ExportConfig, rng, test: bool, n_sample: int):
     if test:
         pts, angles = sift_points(representative_image(grays, "mean", rng), mask)
     elif cfg.method == "hessian":
-        pts = hessian_points(representative_image(grays, cfg.detector.representative, rng), mask,
-                             cfg.detector)
+        pts = hessian_points(
+            representative_image(grays, cfg.detector.representative, rng), mask, cfg.detector
+        )
         angles = rng.uniform(-180, 180, len(pts))
     elif cfg.method == "sampling":
         pts = sample_points(grays, mask, n_sample, rng, cfg.sampling)
@@ -132,34 +140,54 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
     for cam_idx, v in enumerate(progress(views, len(views))):
         members, grays, Hs, mask = load_view(store, ws, v, limit)
         name = names[v.id]
-        sets, pts, angles = _cut(grays, Hs, mask, cfg, rng, test,
-                                 round(cfg.sets_total * grays[0].size / area))
-        padded = np.zeros((len(sets), n_imgs, 1, *sets.shape[2:]) if len(sets) else
-                          (0, n_imgs, 1, PATCH, PATCH), np.uint8)
-        padded[:, :len(grays), 0] = sets
+        sets, pts, angles = _cut(
+            grays, Hs, mask, cfg, rng, test, round(cfg.sets_total * grays[0].size / area)
+        )
+        padded = np.zeros(
+            (len(sets), n_imgs, 1, *sets.shape[2:]) if len(sets) else (0, n_imgs, 1, PATCH, PATCH),
+            np.uint8,
+        )
+        padded[:, : len(grays), 0] = sets
         blocks.append(padded)
         lafs.append(laf(pts))
         cams.append(np.full(len(sets), cam_idx, np.int64))
         m = np.zeros((len(sets), n_imgs), bool)
-        m[:, :len(grays)] = True
+        m[:, : len(grays)] = True
         masks.append(m)
         base = len(coll)
         if cfg.collisions:
             coll += [[base + j for j in c] for c in collisions(pts)]
-        sets_rows += [{"view_id": v.id, "split": "test" if test else "train", "x": float(x),
-                       "y": float(y), "scale": float(s), "angle": float(a),
-                       "method": "sift" if test else cfg.method}
-                      for (x, y, s), a in zip(pts, angles)]
+        sets_rows += [
+            {
+                "view_id": v.id,
+                "split": "test" if test else "train",
+                "x": float(x),
+                "y": float(y),
+                "scale": float(s),
+                "angle": float(a),
+                "method": "sift" if test else cfg.method,
+            }
+            for (x, y, s), a in zip(pts, angles)
+        ]
         _write_view_folder(out, "Test" if test else "Train", name, members, Hs, mask)
         write_png(os.path.join(out, "sheets", f"{name}_sets.png"), patch_sheet(sets))
         write_png(os.path.join(out, "sheets", f"{name}_points.png"), draw_points(grays[0], pts))
     path = os.path.join(out, FILES["test" if test else "train"])
     ps, masks_all = np.concatenate(blocks), np.concatenate(masks)
-    save_patches(path, ps, np.concatenate(lafs), np.concatenate(cams), all_names, masks_all,
-                 coll if cfg.collisions else None)
+    save_patches(
+        path,
+        ps,
+        np.concatenate(lafs),
+        np.concatenate(cams),
+        all_names,
+        masks_all,
+        coll if cfg.collisions else None,
+    )
     if cfg.brown_pairs and not test:
-        save_brown(os.path.join(out, FILES["brown"]),
-                   *to_brown(ps[:, :, 0], masks_all, cfg.brown_pairs, rng))
+        save_brown(
+            os.path.join(out, FILES["brown"]),
+            *to_brown(ps[:, :, 0], masks_all, cfg.brown_pairs, rng),
+        )
     return len(ps), median_ncc(ps[:, :, 0], masks_all)
 
 
@@ -197,42 +225,63 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
     except LeakError as exc:
         raise ExportError(str(exc)) from None
     if not train and not test:
-        raise ExportError("nothing to export: no accepted or registered views "
-                          "(run the pipeline up to `register`, or accept views in the app)")
+        raise ExportError(
+            "nothing to export: no accepted or registered views "
+            "(run the pipeline up to `register`, or accept views in the app)"
+        )
     names = view_names(train + test)
     partial = f"{out}.partial-{os.getpid()}"
     shutil.rmtree(partial, ignore_errors=True)
     os.makedirs(partial)
     rng = np.random.default_rng(cfg.seed)
     sets_rows: list[dict] = []
-    n_train, ncc_train = _write_split(store, ctx.workspace, train, names, cfg, rng, False,
-                                      partial, sets_rows, ctx.progress)
-    n_test, ncc_test = _write_split(store, ctx.workspace, test, names, cfg, rng, True, partial,
-                                    sets_rows, ctx.progress)
-    mix = {v.id: light_mix(store, v, _members(store, v, cfg.test_images if v in test else None))
-           for v in train + test}
-    counts = {"train_views": len(train), "test_views": len(test), "train_sets": n_train,
-              "test_sets": n_test, **mix_counts(train, test, mix, sets_rows, ncc_train,
-                                                ncc_test)}
-    manifest = {"format": MANIFEST_FORMAT, "note": note, "config": to_dict(cfg),
-                "counts": counts,
-                "views": {names[v.id]: {"view_id": v.id, "camera": v.camera_id,
-                                        "split": "test" if v in test else "train",
-                                        **mix[v.id]}
-                          for v in train + test},
-                "decisions_used": store.decision_ids([v.id for v in train + test]),
-                "places": store.places(),
-                "files": {os.path.relpath(p, partial): _sha256(p)
-                          for p in sorted(_walk(partial))}}
+    n_train, ncc_train = _write_split(
+        store, ctx.workspace, train, names, cfg, rng, False, partial, sets_rows, ctx.progress
+    )
+    n_test, ncc_test = _write_split(
+        store, ctx.workspace, test, names, cfg, rng, True, partial, sets_rows, ctx.progress
+    )
+    mix = {
+        v.id: light_mix(store, v, _members(store, v, cfg.test_images if v in test else None))
+        for v in train + test
+    }
+    counts = {
+        "train_views": len(train),
+        "test_views": len(test),
+        "train_sets": n_train,
+        "test_sets": n_test,
+        **mix_counts(train, test, mix, sets_rows, ncc_train, ncc_test),
+    }
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "note": note,
+        "config": to_dict(cfg),
+        "counts": counts,
+        "views": {
+            names[v.id]: {
+                "view_id": v.id,
+                "camera": v.camera_id,
+                "split": "test" if v in test else "train",
+                **mix[v.id],
+            }
+            for v in train + test
+        },
+        "decisions_used": store.decision_ids([v.id for v in train + test]),
+        "places": store.places(),
+        "files": {os.path.relpath(p, partial): _sha256(p) for p in sorted(_walk(partial))},
+    }
     with open(os.path.join(partial, FILES["manifest"]), "w") as f:
         json.dump(manifest, f, indent=2)
     _keep_times(partial, out, manifest["files"])
     _replace(partial, out)
     store.record_export(out, to_dict(cfg), counts, sets_rows)
-    return StageResult(len(train) + len(test), len(train) + len(test),
-                       {"path": out, **counts, "note": note},
-                       f"{n_train} train sets from {len(train)} views, {n_test} test sets "
-                       f"from {len(test)} views -> {out}\n{mix_lines(counts)}\n  {note}")
+    return StageResult(
+        len(train) + len(test),
+        len(train) + len(test),
+        {"path": out, **counts, "note": note},
+        f"{n_train} train sets from {len(train)} views, {n_test} test sets "
+        f"from {len(test)} views -> {out}\n{mix_lines(counts)}\n  {note}",
+    )
 
 
 def _check_target(store: Store, out: str, overwrite: bool) -> None:
@@ -244,10 +293,15 @@ def _check_target(store: Store, out: str, overwrite: bool) -> None:
         return
     if not overwrite:
         raise ExportError(f"{out} exists; pass --overwrite to replace it")
-    if os.path.islink(out) or not os.path.isdir(out) or \
-            (read_manifest(out) or {}).get("format") != MANIFEST_FORMAT:
-        raise ExportError(f"{out} exists and is not an export of this tool (no {FILES['manifest']}"
-                          f" of format {MANIFEST_FORMAT}); --overwrite only replaces exports")
+    if (
+        os.path.islink(out)
+        or not os.path.isdir(out)
+        or (read_manifest(out) or {}).get("format") != MANIFEST_FORMAT
+    ):
+        raise ExportError(
+            f"{out} exists and is not an export of this tool (no {FILES['manifest']}"
+            f" of format {MANIFEST_FORMAT}); --overwrite only replaces exports"
+        )
 
 
 def _replace(partial: str, out: str) -> None:
@@ -287,8 +341,17 @@ def _walk(root: str):
             yield os.path.join(d, f)
 
 
-STAGE = Stage("export", 60, ExportConfig, run_export, "AMOS Patches files, AMOS Views folders "
-              "and manifest", unit="view", in_run_all=False,
-              parallel=False,
-              inputs=(Input("out", "path", "export folder (default: export/ beside the store)"),
-                      Input("overwrite", "flag", "replace an existing export")))
+STAGE = Stage(
+    "export",
+    60,
+    ExportConfig,
+    run_export,
+    "AMOS Patches files, AMOS Views folders and manifest",
+    unit="view",
+    in_run_all=False,
+    parallel=False,
+    inputs=(
+        Input("out", "path", "export folder (default: export/ beside the store)"),
+        Input("overwrite", "flag", "replace an existing export"),
+    ),
+)
