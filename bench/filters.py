@@ -145,7 +145,7 @@ def _measure(archive: str, tmp: str, repeats: int, worker_counts) -> list[Figure
         with make_executor(workers) as ex:
             run_stage(store, "filter", executor=ex)
         dt = time.perf_counter() - t0
-        n_sampled = store.db["image_stats"].count
+        n_sampled = store.counts()["image_stats"]
         print(
             f"filter stage, {workers} worker(s): {n_sampled / dt:7.1f} images/s "
             f"({n_sampled} images in {dt:.2f} s, store writes included); "
@@ -175,7 +175,7 @@ def _measure(archive: str, tmp: str, repeats: int, worker_counts) -> list[Figure
     return (
         figs
         + engine_overhead(
-            base, "filter", "images", lambda st: st.db["image_stats"].count, tmp, NAME
+            base, "filter", "images", lambda st: st.counts()["image_stats"], tmp, NAME
         )
         + _zips(archive, tmp, cfg)
     )
@@ -196,7 +196,7 @@ def _zips(archive: str, tmp: str, cfg: StatsConfig) -> list[Figure]:
         with make_executor(1) as ex:
             run_stage(store, "filter", executor=ex)
         t_filter = time.perf_counter() - t0
-        rates[kind] = n / t_ingest, store.db["image_stats"].count / t_filter
+        rates[kind] = n / t_ingest, store.counts()["image_stats"] / t_filter
     figs = []
     for i, what in enumerate(("ingest", "filter stage, 1 worker")):
         loose, zips = rates["loose"][i], rates["zips"][i]

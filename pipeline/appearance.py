@@ -27,10 +27,12 @@ from pipeline.config import setting
 class AppearanceConfig:
     """Settings of appearance clustering."""
 
-    k: int = setting(120, lo=1)  # clusters per camera (thesis: K = 120)
-    size: int = setting(128, lo=16)  # descriptors are computed on a copy with this long side
-    minibatch_above: int = 5000  # cameras with more images use MiniBatchKMeans (much faster)
-    seed: int = 0  # K-means initialisation seed
+    k: int = setting(120, lo=1, about="clusters per camera (thesis: K = 120)")
+    size: int = setting(128, lo=16, about="descriptors are computed on a copy with this long side")
+    minibatch_above: int = setting(
+        5000, about="cameras with more images use MiniBatchKMeans (much faster)"
+    )
+    seed: int = setting(0, about="K-means initialisation seed")
 
 
 @lru_cache(maxsize=1)

@@ -20,11 +20,9 @@ from __future__ import annotations
 import dataclasses
 import glob
 import hashlib
-import inspect
 import json
 import math
 import os
-import re
 import typing
 from dataclasses import dataclass
 from typing import Any
@@ -42,22 +40,30 @@ def setting(
     choices: tuple | None = None,
     slider: tuple[float, float, float] | None = None,
     factory: Any = dataclasses.MISSING,
+    about: str = "",
 ) -> Any:
     """A dataclass field with limits: `lo <= value <= hi`, `value in choices`; `slider`
-    (min, max, step) is the range a UI offers when it differs from the valid one."""
+    (min, max, step) is the range a UI offers when it differs from the valid one; `about`
+    is the one line that `config`, the Jobs tab and docs/settings.md show beside it."""
     meta = {
         k: v
         for k, v in (("lo", lo), ("hi", hi), ("choices", choices), ("slider", slider))
         if v is not None
     }
+    meta["about"] = about
     if factory is not dataclasses.MISSING:
         return dataclasses.field(default_factory=factory, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
 
 
-def section(cls: type) -> Any:
-    """A nested config section with its own defaults."""
-    return dataclasses.field(default_factory=cls)
+def section(cls: type, about: str = "") -> Any:
+    """A nested config section with its own defaults (`about`: what it is for here)."""
+    return dataclasses.field(default_factory=cls, metadata={"about": about})
+
+
+def about(f: dataclasses.Field) -> str:
+    """The one-line description declared with a field (`setting(..., about=...)`)."""
+    return f.metadata.get("about", "")
 
 
 @dataclass(frozen=True)
@@ -67,34 +73,11 @@ class FieldInfo:
     path: str  # dotted name, e.g. thresholds.min_lap_var
     kind: Any  # the annotated type
     default: Any
-    about: str  # the one-line comment written beside the default
+    about: str  # the one line declared with the setting
     lo: float | None = None
     hi: float | None = None
     choices: tuple | None = None
     slider: tuple | None = None
-
-
-_COMMENT = re.compile(r"^\s+(\w+)\s*:[^=]+=.*?#\s*(.+)$")
-_MORE = re.compile(r"^\s+#\s*(.+)$")
-
-
-def comments(cls: type) -> dict[str, str]:
-    """The `# comment` written after each field default in the class source."""
-    try:
-        source = inspect.getsource(cls)
-    except (OSError, TypeError):
-        return {}
-    out: dict[str, str] = {}
-    last = None  # a comment may go on below its field, on lines holding only a comment
-    for line in source.splitlines():
-        m = _COMMENT.match(line)
-        if m:
-            last, out[m.group(1)] = m.group(1), m.group(2).strip()
-        elif last and (more := _MORE.match(line)):
-            out[last] += " " + more.group(1).strip()
-        else:
-            last = None
-    return out
 
 
 def to_dict(cfg: Any) -> dict:
@@ -238,7 +221,7 @@ def override(cfg: Any, items: typing.Sequence[str]) -> Any:
 
 def fields_of(cls: type, prefix: str = "") -> list[FieldInfo]:
     """Every leaf setting of `cls` (nested sections flattened, dotted)."""
-    notes, hints, out = comments(cls), typing.get_type_hints(cls), []
+    hints, out = typing.get_type_hints(cls), []
     defaults = cls()
     for f in dataclasses.fields(cls):
         kind = hints[f.name]
@@ -250,8 +233,8 @@ def fields_of(cls: type, prefix: str = "") -> list[FieldInfo]:
                     prefix + f.name,
                     kind,
                     getattr(defaults, f.name),
-                    notes.get(f.name, ""),
-                    **dict(f.metadata),
+                    about(f),
+                    **{k: v for k, v in f.metadata.items() if k != "about"},
                 )
             )
     return out
@@ -266,14 +249,14 @@ def field_info(cls: type, path: str) -> FieldInfo:
 
 
 def describe(cfg: Any, prefix: str = "") -> list[str]:
-    """Lines `name = value  # comment` for every field, nested sections dotted."""
-    notes, lines = comments(type(cfg)), []
+    """Lines `name = value  # about` for every field, nested sections dotted."""
+    lines = []
     for f in dataclasses.fields(cfg):
         value = getattr(cfg, f.name)
         if dataclasses.is_dataclass(value):
             lines += describe(value, f"{prefix}{f.name}.")
         else:
-            note = f"  # {notes[f.name]}" if f.name in notes else ""
+            note = f"  # {about(f)}" if about(f) else ""
             shown = json.dumps(
                 to_dict(value)
                 if dataclasses.is_dataclass(value)

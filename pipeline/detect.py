@@ -19,13 +19,18 @@ from pipeline.config import setting
 class HessianConfig:
     """The deterministic multiscale Hessian detector (2020 default)."""
 
-    base_scale: float = setting(30.0, lo=1)  # bs: patch scale s = bs * sigma
-    sigma_step: float = setting(1.8, lo=1.01)  # sigma = 1.8^k
-    k_range: tuple[int, int] = (0, 4)  # k in [0, 4): s from 30 to 175 (thesis; public code: (0, 5))
-    threshold: float = setting(0.00016, lo=0)  # keep maxima >= this, doubled while too many remain
-    max_points: int = setting(2000, lo=1)  # per view at most
-    representative: str = setting("mean", choices=("mean", "median", "random"))  # image the
-    #                                 detector runs on
+    base_scale: float = setting(30.0, lo=1, about="bs: patch scale s = bs * sigma")
+    sigma_step: float = setting(1.8, lo=1.01, about="sigma = 1.8^k")
+    k_range: tuple[int, int] = setting(
+        (0, 4), about="k in [0, 4): s from 30 to 175 (thesis; public code: (0, 5))"
+    )
+    threshold: float = setting(
+        0.00016, lo=0, about="keep maxima >= this, doubled while too many remain"
+    )
+    max_points: int = setting(2000, lo=1, about="per view at most")
+    representative: str = setting(
+        "mean", choices=("mean", "median", "random"), about="image the detector runs on"
+    )
 
 
 RESPONSES = ("uniform", "hessian", "sqrt_hessian", "nms_sqrt_hessian")
@@ -35,11 +40,14 @@ RESPONSES = ("uniform", "hessian", "sqrt_hessian", "nms_sqrt_hessian")
 class SamplingConfig:
     """Probability-map sampling (2019 variants)."""
 
-    response: str = setting("sqrt_hessian", choices=RESPONSES)  # the sampling density
-    representative: str = setting("mean", choices=("random", "mean", "median"))  # thesis
-    #                                 best: sqrt Hessian on the mean image
-    min_scale: float = 16.0  # scales log-uniform in [16, min(h, w) / 4 - 10]
-    base_scale: float = 30.0  # response level for a scale s: sigma = s / base_scale
+    response: str = setting("sqrt_hessian", choices=RESPONSES, about="the sampling density")
+    representative: str = setting(
+        "mean",
+        choices=("random", "mean", "median"),
+        about="thesis best: sqrt Hessian on the mean image",
+    )
+    min_scale: float = setting(16.0, about="scales log-uniform in [16, min(h, w) / 4 - 10]")
+    base_scale: float = setting(30.0, about="response level for a scale s: sigma = s / base_scale")
 
 
 def representative_image(grays: list[np.ndarray], how: str, rng: np.random.Generator) -> np.ndarray:

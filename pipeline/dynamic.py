@@ -29,25 +29,43 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from pipeline.config import setting
+
 
 @dataclass(frozen=True)
 class DynamicConfig:
     """Parameters of the temporal-residual score."""
 
-    long_side: int = 200  # frames are compared at this long side (a car is 20-30 px,
-    #                              enough for the ratio test to see its parts)
-    box_px: int = 9  # local-mean window of the high-pass, pixels at that size
-    k: float = 2.5  # residual threshold in robust standard deviations
-    structure_frac: float = 1.0  # plus |median|: light may remove an edge, not create one
-    min_luma: float = 30.0  # darker frames are not compared (night lighting differs)
-    group_min_corr: float = 0.45  # frames with at least this correlation share a viewpoint
-    min_group: int = 3  # a median needs at least this many frames
-    twins: int = 2  # a pixel must also differ from the frame's most similar ones
-    min_blob: int = 4  # changed blobs of fewer pixels are noise
-    seed_share: float = 0.4  # a changed blob counts when this share of it has texture
-    ratio_size: int = 5  # the median window of that test (odd), pixels
-    ratio_texture: float = 0.08  # and the frame / median ratio has texture there (log units):
-    #                              a shadow or a light scales what is under it, smoothly
+    long_side: int = setting(
+        200,
+        about=(
+            "frames are compared at this long side (a car is 20-30 px, "
+            "enough for the ratio test to see its parts)"
+        ),
+    )
+    box_px: int = setting(9, about="local-mean window of the high-pass, pixels at that size")
+    k: float = setting(2.5, about="residual threshold in robust standard deviations")
+    structure_frac: float = setting(
+        1.0, about="plus |median|: light may remove an edge, not create one"
+    )
+    min_luma: float = setting(30.0, about="darker frames are not compared (night lighting differs)")
+    group_min_corr: float = setting(
+        0.45, about="frames with at least this correlation share a viewpoint"
+    )
+    min_group: int = setting(3, about="a median needs at least this many frames")
+    twins: int = setting(2, about="a pixel must also differ from the frame's most similar ones")
+    min_blob: int = setting(4, about="changed blobs of fewer pixels are noise")
+    seed_share: float = setting(
+        0.4, about="a changed blob counts when this share of it has texture"
+    )
+    ratio_size: int = setting(5, about="the median window of that test (odd), pixels")
+    ratio_texture: float = setting(
+        0.08,
+        about=(
+            "and the frame / median ratio has texture there (log units): "
+            "a shadow or a light scales what is under it, smoothly"
+        ),
+    )
 
 
 def median_of_frames(stack: np.ndarray) -> np.ndarray:

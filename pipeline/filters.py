@@ -27,12 +27,12 @@ STATS_VERSION = 3  # bump when a statistic changes meaning; stored with every ro
 class StatsConfig:
     """What is measured, and how (changing it means recomputing pixels)."""
 
-    sample_size: int = setting(20, lo=1, hi=1000)  # images sampled per camera (thesis: 20)
-    seed: int = setting(0, lo=0)  # seed of the per-camera random sample
-    work_long_side: int = setting(400, lo=32, hi=4096)  # working resolution of f3 and f4
-    sky: SkyConfig = section(SkyConfig)  # f1 detector
-    dynamic: DynamicConfig = section(DynamicConfig)  # f2 score
-    max_pixels: int = setting(DEFAULT_MAX_PIXELS, lo=1)  # decompression-bomb guard
+    sample_size: int = setting(20, lo=1, hi=1000, about="images sampled per camera (thesis: 20)")
+    seed: int = setting(0, lo=0, about="seed of the per-camera random sample")
+    work_long_side: int = setting(400, lo=32, hi=4096, about="working resolution of f3 and f4")
+    sky: SkyConfig = section(SkyConfig, about="f1 detector")
+    dynamic: DynamicConfig = section(DynamicConfig, about="f2 score")
+    max_pixels: int = setting(DEFAULT_MAX_PIXELS, lo=1, about="decompression-bomb guard")
 
     def fingerprint(self) -> str:
         """Short hash identifying these settings (and the statistics' code version)."""
@@ -44,23 +44,46 @@ class Thresholds:
     """Pass/fail rules (changing them only re-thresholds the stored statistics)."""
 
     # Each comment is also the label of the setting's slider on the app's Cameras screen.
-    max_sky_frac: float = setting(0.5, lo=0, hi=1, slider=(0, 1, 0.01))  # f1 not empty: sky
-    #                                     fraction below this (thesis: 50 %)
-    max_dyn_score: float = setting(0.05, lo=0, hi=1, slider=(0, 0.3, 0.005))  # f2 not dynamic:
-    #                                     moving non-sky pixels at most this share (static
-    #                                     scenes under moving sun shadows, lamps and wet
-    #                                     reflections stay under it on 13+ of 20 frames,
-    #                                     most on 16+; traffic and water exceed it on 8+)
-    min_lap_var: float = setting(180.0, lo=0, slider=(0, 2000, 10))  # f3 sharp: Var(Laplacian)
-    #                                     at least this (at the working resolution)
-    min_mean_luma: float = setting(30.0, lo=0, hi=255, slider=(0, 255, 1))  # f4 not black:
-    #                                     mean intensity above this
-    min_width: int = setting(700, lo=0)  # f5 large: width above this
-    min_height: int = setting(700, lo=0)  # f5 large: height above this
-    min_passed: int = setting(14, lo=1, slider=(1, 20, 1))  # camera kept with at least this
-    #                                     many passing sampled images (thesis: 14 of 20)
-    max_corrupt_frac: float = setting(0.2, lo=0, hi=1)  # more unreadable files: rejected
-    max_frozen_frac: float = setting(0.5, lo=0, hi=1)  # more repeated frames: frozen, rejected
+    max_sky_frac: float = setting(
+        0.5,
+        lo=0,
+        hi=1,
+        slider=(0, 1, 0.01),
+        about="f1 not empty: sky fraction below this (thesis: 50 %)",
+    )
+    max_dyn_score: float = setting(
+        0.05,
+        lo=0,
+        hi=1,
+        slider=(0, 0.3, 0.005),
+        about=(
+            "f2 not dynamic: moving non-sky pixels at most this share "
+            "(static scenes under moving sun shadows, lamps and wet "
+            "reflections stay under it on 13+ of 20 frames, most on 16+; "
+            "traffic and water exceed it on 8+)"
+        ),
+    )
+    min_lap_var: float = setting(
+        180.0,
+        lo=0,
+        slider=(0, 2000, 10),
+        about=("f3 sharp: Var(Laplacian) at least this (at the working resolution)"),
+    )
+    min_mean_luma: float = setting(
+        30.0, lo=0, hi=255, slider=(0, 255, 1), about="f4 not black: mean intensity above this"
+    )
+    min_width: int = setting(700, lo=0, about="f5 large: width above this")
+    min_height: int = setting(700, lo=0, about="f5 large: height above this")
+    min_passed: int = setting(
+        14,
+        lo=1,
+        slider=(1, 20, 1),
+        about=("camera kept with at least this many passing sampled images (thesis: 14 of 20)"),
+    )
+    max_corrupt_frac: float = setting(0.2, lo=0, hi=1, about="more unreadable files: rejected")
+    max_frozen_frac: float = setting(
+        0.5, lo=0, hi=1, about="more repeated frames: frozen, rejected"
+    )
 
 
 @dataclass(frozen=True)

@@ -35,19 +35,35 @@ from pipeline.imageio import shrink
 class OverlayConfig:
     """Settings of the overlay detector."""
 
-    enabled: bool = True  # look for burnt-in overlays (clocks, logos) per camera
-    long_side: int = setting(400, lo=64)  # detection resolution (px)
-    frames: int = setting(12, lo=3)  # looked at per camera: the representatives that look
-    #                                  least alike (day, dusk, night, fog)
-    min_frames: int = setting(6, lo=3)  # fewer readable frames: no decision
-    max_std: float = setting(4.0, lo=0)  # a pixel whose value moves less than this over
-    #                                  the frames (grey levels) is overlay-like
-    min_edge: float = setting(60.0, lo=0)  # text: gradient above this in every frame
-    min_edge_px: int = setting(6, lo=1)  # constant edge pixels a region needs
-    min_light_spread: float = setting(12.0, lo=0)  # the frames' median brightness must
-    #                                  spread this much (grey levels, max - min) to decide
-    max_area: float = setting(0.15, lo=0, hi=1)  # larger constant regions are no overlay
-    pad_px: int = setting(1, lo=0)  # the boxes grow by this (at full resolution)
+    enabled: bool = setting(True, about="look for burnt-in overlays (clocks, logos) per camera")
+    long_side: int = setting(400, lo=64, about="detection resolution (px)")
+    frames: int = setting(
+        12,
+        lo=3,
+        about=(
+            "looked at per camera: the representatives that look least "
+            "alike (day, dusk, night, fog)"
+        ),
+    )
+    min_frames: int = setting(6, lo=3, about="fewer readable frames: no decision")
+    max_std: float = setting(
+        4.0,
+        lo=0,
+        about=(
+            "a pixel whose value moves less than this over the frames (grey levels) is overlay-like"
+        ),
+    )
+    min_edge: float = setting(60.0, lo=0, about="text: gradient above this in every frame")
+    min_edge_px: int = setting(6, lo=1, about="constant edge pixels a region needs")
+    min_light_spread: float = setting(
+        12.0,
+        lo=0,
+        about=(
+            "the frames' median brightness must spread this much (grey levels, max - min) to decide"
+        ),
+    )
+    max_area: float = setting(0.15, lo=0, hi=1, about="larger constant regions are no overlay")
+    pad_px: int = setting(1, lo=0, about="the boxes grow by this (at full resolution)")
 
 
 def overlay_mask(

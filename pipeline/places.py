@@ -23,14 +23,31 @@ from pipeline.register import FeatureConfig, MatchConfig, match_pair, sift_featu
 class PlacesConfig:
     """Settings of the same-place search."""
 
-    neighbours: int = setting(3, lo=1)  # per view, verify the views of this many nearest
-    #                                   other cameras (global descriptors)
-    frame_pairs: int = setting(4, lo=1)  # per view pair, match this many pairs of members
-    #                                   (the most alike first); the best one decides
-    min_inliers: int = setting(60, lo=8)  # MAGSAC inliers for "same place"
-    min_inlier_share: float = setting(0.25, lo=0, hi=1)  # of the ratio-test matches
-    duplicate_share: float = setting(0.5, lo=0, hi=1)  # identical frames (of the smaller
-    #                                   camera's readable ones) that make a duplicate stream
+    neighbours: int = setting(
+        3,
+        lo=1,
+        about=(
+            "per view, verify the views of this many nearest other cameras (global descriptors)"
+        ),
+    )
+    frame_pairs: int = setting(
+        4,
+        lo=1,
+        about=(
+            "per view pair, match this many pairs of members (the most "
+            "alike first); the best one decides"
+        ),
+    )
+    min_inliers: int = setting(60, lo=8, about='MAGSAC inliers for "same place"')
+    min_inlier_share: float = setting(0.25, lo=0, hi=1, about="of the ratio-test matches")
+    duplicate_share: float = setting(
+        0.5,
+        lo=0,
+        hi=1,
+        about=(
+            "identical frames (of the smaller camera's readable ones) that make a duplicate stream"
+        ),
+    )
     features: FeatureConfig = section(FeatureConfig)
     match: MatchConfig = section(MatchConfig)
 

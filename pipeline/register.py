@@ -20,40 +20,61 @@ from pipeline.imageio import shrink
 class FeatureConfig:
     """SIFT features, computed once per image and cached."""
 
-    long_side: int = setting(400, lo=32)  # features are detected on a copy with this long side
-    n_features: int = setting(2000, lo=4)  # SIFT keypoints per image at most
-    clahe_below: float = 70.0  # dark frames (mean below this) get CLAHE first
-    root_sift: bool = True  # Hellinger-normalised descriptors (RootSIFT)
+    long_side: int = setting(
+        400, lo=32, about="features are detected on a copy with this long side"
+    )
+    n_features: int = setting(2000, lo=4, about="SIFT keypoints per image at most")
+    clahe_below: float = setting(70.0, about="dark frames (mean below this) get CLAHE first")
+    root_sift: bool = setting(True, about="Hellinger-normalised descriptors (RootSIFT)")
 
 
 @dataclass(frozen=True)
 class MatchConfig:
     """Matching and homography estimation of one pair."""
 
-    ratio: float = setting(0.8, lo=0, hi=1)  # Lowe's ratio test
-    flann_checks: int = 32  # approximate NN (KD-trees): 2x faster than brute force here
-    #                              at ~1 % fewer matches; 0 = exact brute force
-    ransac_px: float = 3.0  # MAGSAC threshold, full-resolution pixels
-    max_iters: int = 10000  # MAGSAC iterations at most
-    confidence: float = setting(0.999, lo=0, hi=1)  # MAGSAC confidence
+    ratio: float = setting(0.8, lo=0, hi=1, about="Lowe's ratio test")
+    flann_checks: int = setting(
+        32,
+        about=(
+            "approximate NN (KD-trees): 2x faster than brute force here "
+            "at ~1 % fewer matches; 0 = exact brute force"
+        ),
+    )
+    ransac_px: float = setting(3.0, about="MAGSAC threshold, full-resolution pixels")
+    max_iters: int = setting(10000, about="MAGSAC iterations at most")
+    confidence: float = setting(0.999, lo=0, hi=1, about="MAGSAC confidence")
 
 
 @dataclass(frozen=True)
 class EccConfig:
     """Precise registration and its acceptance tests."""
 
-    scales: tuple[float, ...] = (0.25, 1.0)  # pyramid, coarse to fine (full resolution last)
-    iterations: int = setting(30, lo=1)  # ECC iterations per level at most
-    eps: float = 1e-4  # ECC stopping increment of the correlation
-    contrast_sigma: float = 2.0  # local contrast normalisation first (0: raw intensities);
-    #                              finer than the shadows: 6 left sunlit pairs 0.57 px off, 2 0.44
-    min_rho: float = setting(0.7, lo=-1, hi=1)  # accept only with correlation (of the
-    #                              normalised images) at least this
-    max_shift_px: float = setting(4.0, lo=0)  # and corners moving at most this far from the
-    #                              feature warp
-    det_range: tuple[float, float] = (0.8, 1.25)  # and a sane scale change
-    min_overlap: float = setting(0.8, lo=0, hi=1)  # and the reference covering this share of
-    #                              the image
+    scales: tuple[float, ...] = setting(
+        (0.25, 1.0), about="pyramid, coarse to fine (full resolution last)"
+    )
+    iterations: int = setting(30, lo=1, about="ECC iterations per level at most")
+    eps: float = setting(1e-4, about="ECC stopping increment of the correlation")
+    contrast_sigma: float = setting(
+        2.0,
+        about=(
+            "local contrast normalisation first (0: raw intensities); "
+            "finer than the shadows: 6 left sunlit pairs 0.57 px off, 2 "
+            "0.44"
+        ),
+    )
+    min_rho: float = setting(
+        0.7,
+        lo=-1,
+        hi=1,
+        about=("accept only with correlation (of the normalised images) at least this"),
+    )
+    max_shift_px: float = setting(
+        4.0, lo=0, about="and corners moving at most this far from the feature warp"
+    )
+    det_range: tuple[float, float] = setting((0.8, 1.25), about="and a sane scale change")
+    min_overlap: float = setting(
+        0.8, lo=0, hi=1, about="and the reference covering this share of the image"
+    )
 
 
 @dataclass

@@ -43,15 +43,28 @@ from pipeline.register import (
 class RobustConfig:
     """Settings of the illumination-robust registration (structure-image ECC from a prior)."""
 
-    enabled: bool = True  # try it for frames the daylight path refuses
-    min_rho: float = setting(0.35, lo=0, hi=1)  # accept with a structure correlation of at
-    #                              least this (wrong alignments measured below 0.16)
-    max_move_px: float = setting(8.0, lo=0)  # and corners moving at most this far from the
-    #                              prior (another viewpoint is tens of pixels away)
-    smooth_sigma: float = setting(1.5, lo=0.3, hi=8)  # Gaussian before the gradient
-    iterations: int = setting(50, lo=1)  # ECC iterations per level at most
-    det_range: tuple[float, float] = (0.8, 1.25)  # a sane scale change
-    min_overlap: float = setting(0.8, lo=0, hi=1)  # share of the reference inside the image
+    enabled: bool = setting(True, about="try it for frames the daylight path refuses")
+    min_rho: float = setting(
+        0.35,
+        lo=0,
+        hi=1,
+        about=(
+            "accept with a structure correlation of at least this (wrong "
+            "alignments measured below 0.16)"
+        ),
+    )
+    max_move_px: float = setting(
+        8.0,
+        lo=0,
+        about=(
+            "and corners moving at most this far from the prior (another "
+            "viewpoint is tens of pixels away)"
+        ),
+    )
+    smooth_sigma: float = setting(1.5, lo=0.3, hi=8, about="Gaussian before the gradient")
+    iterations: int = setting(50, lo=1, about="ECC iterations per level at most")
+    det_range: tuple[float, float] = setting((0.8, 1.25), about="a sane scale change")
+    min_overlap: float = setting(0.8, lo=0, hi=1, about="share of the reference inside the image")
 
 
 # Pyramids tried in turn: a dark frame's coarse level sometimes diverges where a finer start

@@ -39,17 +39,27 @@ from pipeline.imageio import shrink
 class SkyConfig:
     """Parameters of the per-frame sky rule."""
 
-    long_side: int = setting(100, lo=16, hi=1024)  # the detector runs on a copy this long
-    min_luma: float = setting(95.0, lo=0, hi=255)  # sky is brighter than this (0..255)
-    max_gradient: float = setting(9.0, lo=0, hi=255)  # and smoother than this (gray levels
-    #                             per pixel at long_side)
-    close_px: int = setting(3, lo=0, hi=15)  # closing kernel that bridges cloud edges
-    texture_long_side: int = setting(400, lo=32, hi=4096)  # pixel-scale texture is measured
-    #                             on a copy this large
-    max_texture: float = setting(2.5, lo=0, hi=255)  # and sky has less of it (mean gradient,
-    #                             gray levels per pixel at texture_long_side, 3x3 cells)
-    grow_cells: int = setting(2, lo=0, hi=10)  # the found sky grows back this many cells
-    #                             into bright ones
+    long_side: int = setting(100, lo=16, hi=1024, about="the detector runs on a copy this long")
+    min_luma: float = setting(95.0, lo=0, hi=255, about="sky is brighter than this (0..255)")
+    max_gradient: float = setting(
+        9.0, lo=0, hi=255, about="and smoother than this (gray levels per pixel at long_side)"
+    )
+    close_px: int = setting(3, lo=0, hi=15, about="closing kernel that bridges cloud edges")
+    texture_long_side: int = setting(
+        400, lo=32, hi=4096, about="pixel-scale texture is measured on a copy this large"
+    )
+    max_texture: float = setting(
+        2.5,
+        lo=0,
+        hi=255,
+        about=(
+            "and sky has less of it (mean gradient, gray levels per pixel "
+            "at texture_long_side, 3x3 cells)"
+        ),
+    )
+    grow_cells: int = setting(
+        2, lo=0, hi=10, about="the found sky grows back this many cells into bright ones"
+    )
 
 
 def sky_mask(gray: np.ndarray, cfg: SkyConfig = SkyConfig()) -> np.ndarray:

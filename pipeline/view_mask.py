@@ -8,11 +8,12 @@ dynamic = moving (temporal residual, `pipeline.dynamic`) in at least `dyn_vote` 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
+from pipeline.config import section, setting
 from pipeline.dynamic import DynamicConfig, moving_pixels
 from pipeline.imageio import shrink
 from pipeline.sky import SkyConfig, sky_mask
@@ -22,13 +23,13 @@ from pipeline.sky import SkyConfig, sky_mask
 class MaskConfig:
     """Settings of the per-view usable-pixel mask."""
 
-    long_side: int = 100  # votes are taken on copies with this long side
-    sky_vote: float = 0.5  # sky in at least this share of daylight frames
-    daylight_luma: float = 60.0  # frames brighter than this vote on sky
-    dyn_vote: float = 0.2  # moving in at least this share of the frames
-    margin_px: int = 8  # unusable regions grow by this much at full resolution
-    sky: SkyConfig = field(default_factory=SkyConfig)
-    dynamic: DynamicConfig = field(default_factory=DynamicConfig)
+    long_side: int = setting(100, about="votes are taken on copies with this long side")
+    sky_vote: float = setting(0.5, about="sky in at least this share of daylight frames")
+    daylight_luma: float = setting(60.0, about="frames brighter than this vote on sky")
+    dyn_vote: float = setting(0.2, about="moving in at least this share of the frames")
+    margin_px: int = setting(8, about="unusable regions grow by this much at full resolution")
+    sky: SkyConfig = section(SkyConfig)
+    dynamic: DynamicConfig = section(DynamicConfig)
 
 
 def view_mask(

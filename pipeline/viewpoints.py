@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import zlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.config import setting
+from pipeline.config import section, setting
 from pipeline.register import (
     Features,
     MatchConfig,
@@ -45,18 +45,34 @@ from pipeline.warp import warp_to_reference
 class ViewpointConfig:
     """Settings of the greedy viewpoint clustering."""
 
-    min_inliers: int = setting(50, lo=0)  # a view member has more inliers than this (thesis: 50)
-    max_sad: float = 0.15  # and SAD(H, I) below this in normalised units (~50 px at 700)
-    min_view_frac: float = setting(0.42, lo=0, hi=1)  # keep the largest view if it has more
-    #                              than this share of the
-    #                              camera's images (thesis: 50 of K = 120; scales with K)
-    view_size_frac: float = setting(0.42, lo=0, hi=1)  # and reduce it to this share
-    #                              (thesis: 50 of 120)
-    medoid_reference: bool = True  # the kept view's reference becomes the member whose edges
-    #                              are most typical of the view (`structure_medoid`); False:
-    #                              the clustering's seed stays the reference
-    seed: int = 0  # seed of the random reduction
-    match: MatchConfig = field(default_factory=MatchConfig)
+    min_inliers: int = setting(
+        50, lo=0, about="a view member has more inliers than this (thesis: 50)"
+    )
+    max_sad: float = setting(
+        0.15, about="and SAD(H, I) below this in normalised units (~50 px at 700)"
+    )
+    min_view_frac: float = setting(
+        0.42,
+        lo=0,
+        hi=1,
+        about=(
+            "keep the largest view if it has more than this share of the "
+            "camera's images (thesis: 50 of K = 120; scales with K)"
+        ),
+    )
+    view_size_frac: float = setting(
+        0.42, lo=0, hi=1, about="and reduce it to this share (thesis: 50 of 120)"
+    )
+    medoid_reference: bool = setting(
+        True,
+        about=(
+            "the kept view's reference becomes the member whose edges are "
+            "most typical of the view (`structure_medoid`); False: the "
+            "clustering's seed stays the reference"
+        ),
+    )
+    seed: int = setting(0, about="seed of the random reduction")
+    match: MatchConfig = section(MatchConfig)
 
     def sizes(self, n_images: int) -> tuple[int, int]:
         """(minimum view size, reduced view size) for a camera with `n_images` images."""

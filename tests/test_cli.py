@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from curator.executors.local import ProcessExecutor, SerialExecutor
-from pipeline.config import comments, describe, from_dict, override, to_dict
-from pipeline.filters import FilterConfig, Thresholds
+from pipeline.config import describe, from_dict, override, to_dict
+from pipeline.filters import FilterConfig
 from tests.conftest import copy_store, run_cli
 
 
@@ -27,8 +27,30 @@ def test_config_round_trip_and_overrides():
         override(cfg, ["thresholds.min_lap_var"])
 
 
-def test_every_default_has_a_comment():
-    assert set(comments(Thresholds)) == set(Thresholds.__dataclass_fields__)
+def _leaf_settings():
+    from curator.stages.registry import STAGES
+    from pipeline.config import fields_of
+    from pipeline.synth.archive import SynthConfig
+    from trainer.config import TrainConfig
+
+    classes = {"synth": SynthConfig, "train": TrainConfig}
+    classes.update({n: s.config for n, s in STAGES.items()})
+    return {n: fields_of(c) for n, c in classes.items()}
+
+
+def test_every_setting_declares_its_own_description():
+    """Descriptions are declared with the setting (`setting(..., about=...)`), not parsed
+    from comments: a comment's continuation line once described `views.overlay` with
+    `views.robust`'s text in `amos-curator config` and the Jobs tab."""
+    for stage, infos in _leaf_settings().items():
+        missing = [i.path for i in infos if not i.about.strip()]
+        assert not missing, (stage, missing)
+        seen: dict[str, str] = {}
+        for i in infos:  # one text, one setting
+            assert i.about not in seen, (stage, i.path, seen.get(i.about))
+            seen[i.about] = i.path
+    views = {i.path: i.about for i in _leaf_settings()["views"]}
+    assert "largest view" not in views["overlay.enabled"]
     assert "thresholds.min_lap_var = 180.0  # f3 sharp" in "\n".join(describe(FilterConfig()))
 
 

@@ -4,6 +4,7 @@ is lost."""
 
 import json
 import os
+import sqlite3
 import stat
 
 import cv2
@@ -100,7 +101,10 @@ def test_a_read_only_store_reports_and_refuses_decisions(views_store, tmp_path):
 
 def test_an_old_store_opened_read_only_says_it_needs_migrating(tmp_path):
     path = str(tmp_path / "old.db")
-    Store(path).db.execute("PRAGMA user_version=3")
+    Store(path)
+    conn = sqlite3.connect(path)
+    conn.execute("PRAGMA user_version=3")
+    conn.close()
     with pytest.raises(StoreError, match="needs migrating"):
         Store(path, read_only=True)
 

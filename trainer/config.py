@@ -28,52 +28,94 @@ PRECISIONS = ("fp32", "bf16", "auto")
 
 @dataclass(frozen=True)
 class DatasetSpec:
-    shorthand: ClassVar[str] = "path"  # a dataset may be given as its path alone
+    shorthand: ClassVar[str] = dialect.setting(
+        "path", about="a dataset may be given as its path alone"
+    )
 
-    path: str  # an AMOS Patches file (.pt) or a Brown/PhotoTour tuple file
-    kind: str = setting("amos", choices=KINDS)  # amos: sets of views; brown: 64x64 + labels
-    frequency: float = setting(1.0, lo=1e-6)  # share of batches (batch/epoch) or of a batch
-    #                                           (in_batch)
+    path: str = dialect.setting(about="an AMOS Patches file (.pt) or a Brown/PhotoTour tuple file")
+    kind: str = setting("amos", choices=KINDS, about="amos: sets of views; brown: 64x64 + labels")
+    frequency: float = setting(
+        1.0, lo=1e-6, about="share of batches (batch/epoch) or of a batch (in_batch)"
+    )
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    datasets: tuple[DatasetSpec, ...] = ()  # training data; several are combined by `combine`
-    test: tuple[str, ...] = ()  # AMOS Patches test files evaluated after every epoch
-    model: str = setting("HardNet", choices=tuple(ARCHITECTURES))  # a HardNet-family network
-    pca_dim: int = setting(0, lo=0)  # fit PCA to this many outputs at the end (0: none)
-    sampler: str = setting("views", choices=SAMPLERS)  # views (public default), uniform, ...
-    views_per_batch: int = setting(0, lo=0)  # uniform/pairs/collisions: views per batch (0: all)
-    positives: int = setting(2, lo=2, hi=64)  # images per set in a batch; > 2: generalised loss
-    loss_margin: float = setting(1.0, lo=0.0)  # triplet margin M (thesis: ~0.5 best on IMW)
-    anchor_swap: bool = True  # hardest negative over both the row and the column
-    combine: str = setting("batch", choices=COMBINE)  # how several datasets share batches
-    augment: bool = True  # the thesis' AMOS augmentation (Brown: shared flips only)
-    augment_strength: float = setting(1.0, lo=0.0, hi=1.0)  # scales its geometric ranges
-    #                                (1: rotation/shear +-25 deg, scale 0.8-1.4, crop area 0.7-1)
-    photometric: float = setting(0.0, lo=0.0, hi=1.0)  # per-patch tone curve and shading ramp
-    #                                (0: none, the thesis'; 1: gamma e^+-0.5, ramp +-0.3)
-    batch_size: int = setting(1024, lo=2)  # pairs (sets) per batch; negatives come from it
-    pairs_per_epoch: int = setting(5_000_000, lo=1)  # an "epoch" is this many generated pairs
-    epochs: int = setting(10, lo=1)  # thesis experiments: 10 epochs of 5 M pairs
-    optimizer: str = setting("sgd", choices=OPTIMIZERS)  # sgd (momentum 0.9) or adamw (2020)
-    lr: float = setting(20.0, lo=1e-12)  # peak learning rate (thesis SGD: 20; 1-cycle: 3)
-    schedule: str = setting("linear", choices=SCHEDULES)  # linear to 0, onecycle, constant
-    warmup: float = setting(0.25, lo=0.0, hi=0.99)  # onecycle: share of steps warming up
-    weight_decay: float = setting(1e-4, lo=0.0)  # SGD: 1e-4 (HardNet); adamw: 0.01 (decoupled)
-    momentum: float = setting(0.9, lo=0.0, hi=1.0)  # SGD momentum
-    dropout: float = setting(0.3, lo=0.0, hi=1.0)  # before the final 8x8 convolution
-    seed: int = setting(0, lo=0)  # sampling, augmentation, dropout and initialisation
-    device: str = "auto"  # auto (CUDA when present, else CPU), cpu, cuda, cuda:1
-    threads: int = setting(0, lo=0, hi=1024)  # CPU threads for torch (0: all cores)
-    precision: str = setting("fp32", choices=PRECISIONS)  # fp32, bf16 autocast, or auto
-    #   bf16: bf16 convolutions, fp32 loss and weights; auto: bf16 where the device computes it
-    #   natively (CPUs with AMX / AVX512-BF16, CUDA with bf16), else fp32
-    log_every: int = setting(10, lo=1)  # steps between metrics.jsonl lines
-    eval_max_sets: int = setting(0, lo=0)  # per test view, evaluate the first N sets (0: all)
-    eval_batch: int = setting(1024, lo=1)  # patches per forward pass during evaluation
-    sift_baseline: bool = True  # evaluate OpenCV SIFT on the same test patches
-    max_nonfinite: int = setting(5, lo=0)  # consecutive NaN/inf losses skipped, then fail
+    datasets: tuple[DatasetSpec, ...] = dialect.setting(
+        (), about="training data; several are combined by `combine`"
+    )
+    test: tuple[str, ...] = dialect.setting(
+        (), about="AMOS Patches test files evaluated after every epoch"
+    )
+    model: str = setting("HardNet", choices=tuple(ARCHITECTURES), about="a HardNet-family network")
+    pca_dim: int = setting(0, lo=0, about="fit PCA to this many outputs at the end (0: none)")
+    sampler: str = setting("views", choices=SAMPLERS, about="views (public default), uniform, ...")
+    views_per_batch: int = setting(
+        0, lo=0, about="uniform/pairs/collisions: views per batch (0: all)"
+    )
+    positives: int = setting(
+        2, lo=2, hi=64, about="images per set in a batch; > 2: generalised loss"
+    )
+    loss_margin: float = setting(1.0, lo=0.0, about="triplet margin M (thesis: ~0.5 best on IMW)")
+    anchor_swap: bool = dialect.setting(
+        True, about="hardest negative over both the row and the column"
+    )
+    combine: str = setting("batch", choices=COMBINE, about="how several datasets share batches")
+    augment: bool = dialect.setting(
+        True, about="the thesis' AMOS augmentation (Brown: shared flips only)"
+    )
+    augment_strength: float = setting(
+        1.0,
+        lo=0.0,
+        hi=1.0,
+        about=(
+            "scales its geometric ranges (1: rotation/shear +-25 deg, "
+            "scale 0.8-1.4, crop area 0.7-1)"
+        ),
+    )
+    photometric: float = setting(
+        0.0,
+        lo=0.0,
+        hi=1.0,
+        about=(
+            "per-patch tone curve and shading ramp (0: none, the thesis'; "
+            "1: gamma e^+-0.5, ramp +-0.3)"
+        ),
+    )
+    batch_size: int = setting(1024, lo=2, about="pairs (sets) per batch; negatives come from it")
+    pairs_per_epoch: int = setting(5_000_000, lo=1, about='an "epoch" is this many generated pairs')
+    epochs: int = setting(10, lo=1, about="thesis experiments: 10 epochs of 5 M pairs")
+    optimizer: str = setting("sgd", choices=OPTIMIZERS, about="sgd (momentum 0.9) or adamw (2020)")
+    lr: float = setting(20.0, lo=1e-12, about="peak learning rate (thesis SGD: 20; 1-cycle: 3)")
+    schedule: str = setting("linear", choices=SCHEDULES, about="linear to 0, onecycle, constant")
+    warmup: float = setting(0.25, lo=0.0, hi=0.99, about="onecycle: share of steps warming up")
+    weight_decay: float = setting(
+        1e-4, lo=0.0, about="SGD: 1e-4 (HardNet); adamw: 0.01 (decoupled)"
+    )
+    momentum: float = setting(0.9, lo=0.0, hi=1.0, about="SGD momentum")
+    dropout: float = setting(0.3, lo=0.0, hi=1.0, about="before the final 8x8 convolution")
+    seed: int = setting(0, lo=0, about="sampling, augmentation, dropout and initialisation")
+    device: str = dialect.setting(
+        "auto", about="auto (CUDA when present, else CPU), cpu, cuda, cuda:1"
+    )
+    threads: int = setting(0, lo=0, hi=1024, about="CPU threads for torch (0: all cores)")
+    precision: str = setting(
+        "fp32",
+        choices=PRECISIONS,
+        about=(
+            "fp32, bf16 autocast, or auto bf16: bf16 convolutions, fp32 "
+            "loss and weights; auto: bf16 where the device computes it "
+            "natively (CPUs with AMX / AVX512-BF16, CUDA with bf16), else "
+            "fp32"
+        ),
+    )
+    log_every: int = setting(10, lo=1, about="steps between metrics.jsonl lines")
+    eval_max_sets: int = setting(0, lo=0, about="per test view, evaluate the first N sets (0: all)")
+    eval_batch: int = setting(1024, lo=1, about="patches per forward pass during evaluation")
+    sift_baseline: bool = dialect.setting(
+        True, about="evaluate OpenCV SIFT on the same test patches"
+    )
+    max_nonfinite: int = setting(5, lo=0, about="consecutive NaN/inf losses skipped, then fail")
 
     def steps_per_epoch(self) -> int:
         return max(1, self.pairs_per_epoch // self.batch_size)

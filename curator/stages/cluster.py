@@ -12,7 +12,7 @@ import numpy as np
 from curator.stages.base import Stage, StageContext, StageResult, run_units
 from curator.store import Store
 from pipeline.appearance import AppearanceConfig, cluster_representatives, describe_image
-from pipeline.config import section
+from pipeline.config import section, setting
 from pipeline.filters import repeated_frames
 from pipeline.imageio import ImageError, read_gray
 
@@ -24,7 +24,7 @@ class ClusterConfig:
     """Settings of the cluster stage."""
 
     appearance: AppearanceConfig = section(AppearanceConfig)
-    model_path: str = ""  # optional TorchScript global-descriptor model (local file)
+    model_path: str = setting("", about="optional TorchScript global-descriptor model (local file)")
 
 
 def _describe_camera(root: str, images: list[tuple[int, str]], cfg: ClusterConfig):

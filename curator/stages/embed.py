@@ -20,8 +20,10 @@ VERSION = 1  # bump when a code change alters this stage's results
 class EmbedConfig:
     """Settings of the embed stage."""
 
-    method: str = setting("pca", choices=("pca",))  # 2-D projection of the descriptors
-    whiten: bool = True  # scale both axes to unit variance (a round cloud, easier to read)
+    method: str = setting("pca", choices=("pca",), about="2-D projection of the descriptors")
+    whiten: bool = setting(
+        True, about=("scale both axes to unit variance (a round cloud, easier to read)")
+    )
 
 
 def project(ids: list[int], descriptors: list[bytes], cfg: EmbedConfig):

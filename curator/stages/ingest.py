@@ -22,9 +22,14 @@ from pipeline.imageio import DEFAULT_FILE_SECONDS, DEFAULT_MAX_BYTES, DEFAULT_MA
 class ArchiveConfig:
     """How the archive names its frames."""
 
-    timezone: str = AMOS_TIMEZONE  # the clock of the file names' times (AMOS: the download
-    #                                server's US Central time, with daylight saving; UTC for
-    #                                others); stored as UTC, the raw name kept as the path
+    timezone: str = setting(
+        AMOS_TIMEZONE,
+        about=(
+            "the clock of the file names' times (AMOS: the download "
+            "server's US Central time, with daylight saving; UTC for "
+            "others); stored as UTC, the raw name kept as the path"
+        ),
+    )
 
 
 @dataclass(frozen=True)
@@ -33,11 +38,16 @@ class IngestConfig:
 
     archive: ArchiveConfig = section(ArchiveConfig)
 
-    max_pixels: int = setting(DEFAULT_MAX_PIXELS, lo=1)  # larger images are error rows
-    #                                                        (decompression-bomb guard)
-    max_bytes: int = setting(DEFAULT_MAX_BYTES, lo=1)  # larger files are error rows, unread
-    file_seconds: float = setting(DEFAULT_FILE_SECONDS, lo=0.1, hi=3600)  # a file whose read
-    #                                                        takes longer is an error row
+    max_pixels: int = setting(
+        DEFAULT_MAX_PIXELS, lo=1, about="larger images are error rows (decompression-bomb guard)"
+    )
+    max_bytes: int = setting(DEFAULT_MAX_BYTES, lo=1, about="larger files are error rows, unread")
+    file_seconds: float = setting(
+        DEFAULT_FILE_SECONDS,
+        lo=0.1,
+        hi=3600,
+        about="a file whose read takes longer is an error row",
+    )
 
 
 def _scan(args):

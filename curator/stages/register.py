@@ -36,11 +36,19 @@ class RegisterConfig:
 
     ecc: EccConfig = section(EccConfig)
     mask: MaskConfig = section(MaskConfig)
-    robust: RobustConfig = section(RobustConfig)  # a pair the intensity ECC refuses (night,
-    #                              fog) is tried on structure images from its feature warp
-    on_failure: str = setting("view", choices=("view", "image"))  # "view": drop the whole
-    #                              view (thesis); "image": drop only the failed images
-    min_images: int = setting(10, lo=1)  # with on_failure="image", a view keeps at least this
+    robust: RobustConfig = section(
+        RobustConfig,
+        about=(
+            "a pair the intensity ECC refuses (night, fog) is tried on "
+            "structure images from its feature warp"
+        ),
+    )
+    on_failure: str = setting(
+        "view",
+        choices=("view", "image"),
+        about=('"view": drop the whole view (thesis); "image": drop only the failed images'),
+    )
+    min_images: int = setting(10, lo=1, about='with on_failure="image", a view keeps at least this')
 
 
 def _register_view(view_id, members, cfg: RegisterConfig, mask_file, overlays=()):

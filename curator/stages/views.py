@@ -39,9 +39,12 @@ class ViewsConfig:
 
     features: FeatureConfig = section(FeatureConfig)
     viewpoints: ViewpointConfig = section(ViewpointConfig)
-    robust: RobustConfig = section(RobustConfig)  # frames SIFT cannot match (night, fog)
-    overlay: OverlayConfig = section(OverlayConfig)  # burnt-in clocks and logos: masked
-    #                              join the largest view from a static-camera prior
+    robust: RobustConfig = section(
+        RobustConfig,
+        about="frames SIFT cannot match (night, fog) join the largest view from a "
+        "static-camera prior",
+    )
+    overlay: OverlayConfig = section(OverlayConfig, about="burnt-in clocks and logos: masked")
 
 
 def _light(paths: list[str], members) -> tuple[np.ndarray, np.ndarray]:

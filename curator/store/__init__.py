@@ -84,7 +84,7 @@ class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries
 
     # -- connections and transactions ------------------------------------------------------
     @property
-    def db(self) -> sqlite_utils.Database:
+    def _db(self) -> sqlite_utils.Database:
         """This thread's sqlite-utils Database (created on first use)."""
         db = getattr(self._local, "db", None)
         if db is None:
@@ -133,7 +133,7 @@ class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries
                 f"the store {self.path} is open read-only; nothing can be "
                 "changed (restart without --read-only, on a writable copy)"
             )
-        db = self.db
+        db = self._db
         for attempt in range(retries):
             try:
                 db.execute("BEGIN IMMEDIATE")
@@ -172,23 +172,23 @@ class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries
 
     def checkpoint(self) -> None:
         """Move the write-ahead log into the database file (its size is then the store's)."""
-        self.db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
 
     def backup(self, path: str) -> None:
         """A consistent copy of the whole store at `path` (safe while others write)."""
         dst = sqlite3.connect(path)
         try:
-            self.db.conn.backup(dst)
+            self._db.conn.backup(dst)
         finally:
             dst.close()
 
     def schema_version(self) -> int:
         """The migration number this store is at."""
-        return self.db.execute("PRAGMA user_version").fetchone()[0]
+        return self._db.execute("PRAGMA user_version").fetchone()[0]
 
     def _rows(self, sql: str, params: Iterable = ()) -> list[dict]:
         """Rows of a query as dicts (for the query mixins only)."""
-        cur = self.db.execute(sql, tuple(params))
+        cur = self._db.execute(sql, tuple(params))
         cols = [c[0] for c in cur.description]
         return [dict(zip(cols, r)) for r in cur.fetchall()]
 
@@ -208,7 +208,7 @@ class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries
 
     def counts(self) -> dict[str, int]:
         """Row count of every table."""
-        return {t: self.db[t].count for t in self.db.table_names()}
+        return {t: self._db[t].count for t in self._db.table_names()}
 
 
 now = _now

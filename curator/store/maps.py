@@ -28,7 +28,7 @@ class MapQueries:
         """A camera's map points (evenly subsampled to at most `limit`) with what colours
         them: the appearance cluster, the view the image is a member of (and that view's
         status), the filter verdict of sampled images, the time."""
-        n = self.db.execute(
+        n = self._db.execute(
             "SELECT COUNT(*) FROM embedding WHERE camera_id = ?", (camera_id,)
         ).fetchone()[0]
         step = max(1, -(-n // limit))

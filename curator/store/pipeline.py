@@ -12,7 +12,7 @@ from pipeline.filters import FilterConfig
 
 
 class PipelineQueries:
-    """Mixed into `Store`: needs `self.db`, `self.write()` and `self._rows()`."""
+    """Mixed into `Store`: needs `self._db`, `self.write()` and `self._rows()`."""
 
     # -- cameras and images (ingest) ---------------------------------------------------------
     def add_cameras(self, cameras: list[tuple[str, str]]) -> None:
@@ -26,7 +26,7 @@ class PipelineQueries:
 
     def image_index(self, camera_id: str) -> dict[str, tuple[int, int]]:
         """path -> (bytes, mtime_ns) of the images already known for a camera."""
-        cur = self.db.execute(
+        cur = self._db.execute(
             "SELECT path, bytes, mtime_ns FROM images WHERE camera_id = ?", (camera_id,)
         )
         return {p: (b, m) for p, b, m in cur}
@@ -123,7 +123,7 @@ class PipelineQueries:
     # -- camera selection (filter) ---------------------------------------------------------
     def filter_is_current(self, camera_id: str, stats_version: str, n_images: int) -> bool:
         """True if the camera's statistics were computed with these settings on these files."""
-        row = self.db.execute(
+        row = self._db.execute(
             "SELECT stats_version, n_images FROM camera_verdicts WHERE camera_id = ?", (camera_id,)
         ).fetchone()
         return row is not None and row[0] == stats_version and row[1] == n_images
@@ -192,7 +192,7 @@ class PipelineQueries:
     # -- stage progress ----------------------------------------------------------------------
     def stage_version(self, stage: str, key: str) -> str | None:
         """The settings fingerprint a unit of a stage (a camera, a view) was done with."""
-        row = self.db.execute(
+        row = self._db.execute(
             "SELECT version FROM stage_state WHERE stage = ? AND key = ?", (stage, key)
         ).fetchone()
         return row[0] if row else None
@@ -401,7 +401,7 @@ class PipelineQueries:
     def image_error_counts(self) -> dict[str, int]:
         """How many image rows carry each error message, most frequent first."""
         return dict(
-            self.db.execute(
+            self._db.execute(
                 "SELECT error, COUNT(*) AS n FROM images WHERE error IS NOT NULL GROUP BY error "
                 "ORDER BY n DESC, error"
             )

@@ -10,7 +10,7 @@ import numpy as np
 
 
 class PlaceQueries:
-    """Mixed into `Store`: needs `self.db`, `self.write()`, `self._rows()` and
+    """Mixed into `Store`: needs `self._db`, `self.write()`, `self._rows()` and
     `self._mark_done()`."""
 
     # -- burnt-in overlays -------------------------------------------------------------------
@@ -57,7 +57,7 @@ class PlaceQueries:
         """Pairs of cameras with byte-identical readable frames: {camera_a, camera_b,
         shared, readable_a, readable_b} (camera_a < camera_b)."""
         readable = dict(
-            self.db.execute(
+            self._db.execute(
                 "SELECT camera_id, COUNT(*) FROM images WHERE error IS NULL GROUP BY camera_id"
             )
         )

@@ -26,7 +26,7 @@ FILTERS = {
 
 
 class ReviewQueries:
-    """Mixed into `Store`: needs `self.db`, `self.write()` and `self._rows()`."""
+    """Mixed into `Store`: needs `self._db`, `self.write()` and `self._rows()`."""
 
     def view_page(
         self,
@@ -70,7 +70,7 @@ class ReviewQueries:
 
     def view_count(self, status: str = "to review") -> int:
         """How many views a grid filter holds."""
-        return self.db.execute(f"SELECT COUNT(*) FROM views v WHERE {FILTERS[status]}").fetchone()[
+        return self._db.execute(f"SELECT COUNT(*) FROM views v WHERE {FILTERS[status]}").fetchone()[
             0
         ]
 
@@ -91,7 +91,7 @@ class ReviewQueries:
                 " AND v.id NOT IN (SELECT view_id FROM view_leases WHERE client != ? AND until > ?)"
             )
             args += [free_for, at]
-        row = self.db.execute(
+        row = self._db.execute(
             f"SELECT v.id FROM views v WHERE {where} ORDER BY v.id {direction} LIMIT 1", args
         ).fetchone()
         return row[0] if row else None
@@ -113,8 +113,8 @@ class ReviewQueries:
 
     def status_counts(self) -> dict[str, dict[str, int]]:
         """Counts per status of cameras and views (for the overview)."""
-        cams = dict(self.db.execute("SELECT status, COUNT(*) FROM cameras GROUP BY status"))
-        views = dict(self.db.execute("SELECT status, COUNT(*) FROM views GROUP BY status"))
+        cams = dict(self._db.execute("SELECT status, COUNT(*) FROM cameras GROUP BY status"))
+        views = dict(self._db.execute("SELECT status, COUNT(*) FROM views GROUP BY status"))
         return {"cameras": cams, "views": views}
 
     def stage_runs(self, limit: int = 50) -> list[dict]:
@@ -138,7 +138,7 @@ class ReviewQueries:
     def reviewer_counts(self) -> dict[str, int]:
         """Decisions per reviewer (undos included: they are work too)."""
         return dict(
-            self.db.execute(
+            self._db.execute(
                 "SELECT COALESCE(client, '?'), COUNT(*) FROM decisions "
                 "GROUP BY client ORDER BY 2 DESC"
             ).fetchall()
@@ -235,7 +235,7 @@ class ReviewQueries:
     def exported_views(self, export_id: int) -> dict[int, int]:
         """Patch sets per view of one export ({view id: sets})."""
         return dict(
-            self.db.execute(
+            self._db.execute(
                 "SELECT view_id, COUNT(*) FROM patch_sets WHERE export_id = ? GROUP BY view_id",
                 (export_id,),
             ).fetchall()

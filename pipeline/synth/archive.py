@@ -83,13 +83,19 @@ CORRUPTIONS = ("empty", "truncated", "html")
 class SynthConfig:
     """Size and randomness of a synthetic archive."""
 
-    cameras: int = setting(32, lo=1)  # number of camera folders
-    images_per_camera: int = setting(60, lo=1)  # frames per camera, spread over `YEARS`
-    seed: int = 0  # everything is deterministic for a seed
-    corrupt_rate: float = setting(0.015, lo=0, hi=1)  # share of broken files in ordinary cameras
-    kinds: tuple[str, ...] = ()  # explicit kind per camera (overrides the proportions)
-    extra_kinds: tuple[str, ...] = ()  # cameras appended after those (own ids, own seeds:
-    #                                    the others stay byte-identical)
+    cameras: int = setting(32, lo=1, about="number of camera folders")
+    images_per_camera: int = setting(60, lo=1, about="frames per camera, spread over `YEARS`")
+    seed: int = setting(0, about="everything is deterministic for a seed")
+    corrupt_rate: float = setting(
+        0.015, lo=0, hi=1, about="share of broken files in ordinary cameras"
+    )
+    kinds: tuple[str, ...] = setting(
+        (), about="explicit kind per camera (overrides the proportions)"
+    )
+    extra_kinds: tuple[str, ...] = setting(
+        (),
+        about=("cameras appended after those (own ids, own seeds: the others stay byte-identical)"),
+    )
 
 
 @dataclass

@@ -65,21 +65,39 @@ class ExportError(ConfigError):
 class ExportConfig:
     """Settings of the export stage."""
 
-    method: str = setting("hessian", choices=("hessian", "sampling"))  # train centres:
-    #                              hessian (2020, deterministic) or sampling (2019)
+    method: str = setting(
+        "hessian",
+        choices=("hessian", "sampling"),
+        about=("train centres: hessian (2020, deterministic) or sampling (2019)"),
+    )
     detector: HessianConfig = section(HessianConfig)
     sampling: SamplingConfig = section(SamplingConfig)
-    sets_total: int = setting(30000, lo=1)  # with method=sampling: sets over all views, by area
-    test_images: int = setting(10, lo=2)  # the test file uses the first 10 images of a test view
-    test_views: int = setting(-1, lo=-1)  # when nothing was reviewed: hold out this many
-    #                              views as test, whole cameras at a time (-1: `test_share`
-    #                              of them, at least 1 of 2 or more; 0: none)
-    test_share: float = setting(0.1, lo=0, hi=1)  # with test_views=-1: this share
-    collisions: bool = False  # also store, per set, the colliding sets of its view
-    brown_pairs: int = setting(0, lo=0)  # > 0: also write train_brown.pt with this many pairs
-    seed: int = setting(0, lo=0)  # angles, sampling and held-out views
-    allow_leak: bool = False  # export even when a test view's place is also in training
-    #                              (a `places` link: duplicate stream or same place)
+    sets_total: int = setting(
+        30000, lo=1, about="with method=sampling: sets over all views, by area"
+    )
+    test_images: int = setting(
+        10, lo=2, about="the test file uses the first 10 images of a test view"
+    )
+    test_views: int = setting(
+        -1,
+        lo=-1,
+        about=(
+            "when nothing was reviewed: hold out this many views as test, "
+            "whole cameras at a time (-1: `test_share` of them, at least "
+            "1 of 2 or more; 0: none)"
+        ),
+    )
+    test_share: float = setting(0.1, lo=0, hi=1, about="with test_views=-1: this share")
+    collisions: bool = setting(False, about="also store, per set, the colliding sets of its view")
+    brown_pairs: int = setting(0, lo=0, about="> 0: also write train_brown.pt with this many pairs")
+    seed: int = setting(0, lo=0, about="angles, sampling and held-out views")
+    allow_leak: bool = setting(
+        False,
+        about=(
+            "export even when a test view's place is also in training (a "
+            "`places` link: duplicate stream or same place)"
+        ),
+    )
 
 
 def view_names(views: list[View]) -> dict[int, str]:
