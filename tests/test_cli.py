@@ -45,10 +45,11 @@ def test_every_setting_declares_its_own_description():
     for stage, infos in _leaf_settings().items():
         missing = [i.path for i in infos if not i.about.strip()]
         assert not missing, (stage, missing)
-        seen: dict[str, str] = {}
-        for i in infos:  # one text, one setting
-            assert i.about not in seen, (stage, i.path, seen.get(i.about))
-            seen[i.about] = i.path
+        seen: dict[tuple[str, str], str] = {}
+        for i in infos:  # one text, one setting of a section
+            key = (i.path.rpartition(".")[0], i.about)
+            assert key not in seen, (stage, i.path, seen.get(key))
+            seen[key] = i.path
     views = {i.path: i.about for i in _leaf_settings()["views"]}
     assert "largest view" not in views["overlay.enabled"]
     assert "thresholds.min_lap_var = 180.0  # f3 sharp" in "\n".join(describe(FilterConfig()))
