@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         path = write_results(figures, failures, m, a.results, quick=a.quick)
         print(
             f"results: {os.path.relpath(path)}; `python -m bench.readme` puts them in the "
-            "README, `make bench-compare` compares them with the previous file"
+            "docs/benchmarks.md, `make bench-compare` compares them with the previous file"
         )
     return 1 if failures else 0
 

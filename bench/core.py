@@ -156,7 +156,7 @@ def verdict(meets: bool | None) -> str:
 
 
 def table_rows(figures: list[Figure]) -> list[list[str]]:
-    """Header + one row of cells per figure (the summary and the README share them)."""
+    """Header + one row of cells per figure (the summary and docs/benchmarks.md share them)."""
     rows = [["bench", "figure", "value", "against", "ratio", "target", "meets"]]
     for f in figures:
         rows.append(
@@ -195,7 +195,7 @@ def format_summary(figures: list[Figure], failures: dict[str, str], machine: dic
 
 def results_name(when: dt.datetime, host: str, quick: bool = False) -> str:
     """`<YYYY-MM-DD>-<host>.json`; quick runs (written only when asked) end in -quick so the
-    README and the comparison never take them for full results."""
+    docs/benchmarks.md and the comparison never take them for full results."""
     host = re.sub(r"[^A-Za-z0-9_.-]", "_", host)
     return f"{when:%Y-%m-%d}-{host}{'-quick' if quick else ''}.json"
 

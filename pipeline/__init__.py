@@ -8,9 +8,9 @@ Modules:
 - `conditions`: The light a frame was taken in, measured without truth: night, dim (dusk, dawn,
   storm).
 - `config`: The one config dialect of every layer (pipeline, trainer, curator).
-- `contact_sheet`: Contact sheets: a grid of labelled thumbnails, e.g.
+- `contact_sheet`: Contact sheets: a grid of labelled thumbnails (camera selection, exports).
 - `detect`: Patch-centre selection on a registered view (thesis: "Sampling of Feature Points",
-  "Deterministic Selection of Feature Points".
+  "Deterministic Selection of Feature Points").
 - `dynamic`: Dynamic-content score from temporal residuals (replaces the thesis' car/boat
   detector).
 - `filters`: Automatic per-image filters f1..f5 of the thesis and the camera-selection rule.

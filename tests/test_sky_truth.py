@@ -33,6 +33,8 @@ def test_sky_error_is_measured_per_image_and_per_kind(tmp_path):
     # sky (the one-scale detector called 76 % of the overhead view sky)
     assert rep["median_abs_error"] <= 0.05 and rep["flipped"] == []
     overhead = rep["by_kind"]["overhead"]
-    assert overhead["median_abs_error"] < 0.02  # fresh snow on it is still "sky" (README)
+    assert (
+        overhead["median_abs_error"] < 0.02
+    )  # fresh snow on it is still "sky" (docs/stages/filter.md)
     assert overhead["max"] < 0.3
     assert "median abs error" in format_sky_report(rep)

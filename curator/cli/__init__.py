@@ -5,4 +5,5 @@ Modules:
 - `commands`: the commands that are not stages (`synth`, `serve`, `worker`, `config`,
   `report`, `real-pairs`) and what every command shares (opening a store, progress bars).
 - `train`: `amos-curator train`, a training job run in this process and watched.
+- `docs`: the generated pages of `docs/` (settings reference, architecture), `--check`ed.
 """
