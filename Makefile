@@ -19,17 +19,19 @@ venv: $(BIN)/.installed
 
 PORT    ?= 7860
 # The main job on the embedded demo archive: generate it (once), run every stage, report,
-# export AMOS Patches (with pictures in demo/export/sheets), train HardNet on it for ~10 CPU
-# minutes (curves, SIFT baseline and loss heatmaps land in the app), then open the app on the
-# demo store with a job worker beside it (Ctrl-C stops both).
+# export AMOS Patches (with pictures in demo/export/sheets), queue HardNet's training on them
+# (~10 CPU minutes, run by the app's job worker: curves, SIFT baseline and loss heatmaps fill in
+# the Train tab as it goes), then open the app on the demo store at once (Ctrl-C stops both;
+# a later `make demo` reuses the finished run, or resumes the queued one).
 demo: venv
 	test -f $(DEMO)/archive/truth.json || $(BIN)/amos-curator synth $(DEMO)/archive --workers $(WORKERS)
 	$(BIN)/amos-curator run-all $(DEMO)/archive --db $(DEMO)/store.db --workers $(WORKERS) \
 		--truth $(DEMO)/archive/truth.json --sheet $(DEMO)/selection.png
 	$(BIN)/amos-curator export --db $(DEMO)/store.db --out $(DEMO)/export --overwrite \
 		--preset demo  # curator/stages/presets/export-demo.json says why these settings
-	$(BIN)/amos-curator train --db $(DEMO)/store.db --config demo-cpu
 	test -f $(DEMO)/real_pairs.pt || $(BIN)/amos-curator real-pairs $(DEMO)/real_pairs.pt
+	$(BIN)/amos-curator train --db $(DEMO)/store.db --config demo-cpu --queue
+	@echo "demo: the app opens at http://127.0.0.1:$(PORT); training runs in its Train tab"
 	$(BIN)/amos-curator serve --db $(DEMO)/store.db --port $(PORT) --truth $(DEMO)/archive/truth.json
 
 lint: venv

@@ -266,7 +266,7 @@ def test_the_strip_and_header_show_which_images_were_registered_on_edges(sv):
         for v in sv.store.views()
         if v.usable
         for i, m in enumerate(sv.store.view_members(v.id))
-        if m.status == "ok" and (m.reason or "").startswith("structure ECC")
+        if m.status == "ok" and m.method == "structure"
     ]
     assert hard, "the small archive's night frames register on edges"
     vid, i = hard[0]

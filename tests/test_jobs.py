@@ -251,3 +251,18 @@ def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, exported_store
     os.utime(data, (time.time() + 1, time.time() + 1))
     assert main(args) == 0
     assert "already trained" not in capsys.readouterr().out and len(store.runs()) == 2
+
+
+def test_train_queue_only_queues_once_for_the_worker(exported_store):
+    """`make demo` queues its training for the app's worker and opens the app at once; a
+    second `make demo` before it ran queues nothing more."""
+    from tests.conftest import run_cli
+
+    db = exported_store.path
+    r = run_cli("train", "--db", db, "--queue", "--set", "epochs=1", timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "queued as job #1" in r.stdout
+    r = run_cli("train", "--db", db, "--queue", "--set", "epochs=1", timeout=120)
+    assert r.returncode == 0 and "job #1 with this config is already queued" in r.stdout
+    jobs = exported_store.jobs(kind="train")
+    assert [(j["id"], j["state"]) for j in jobs] == [(1, "queued")]

@@ -57,8 +57,7 @@ def test_registered_views_are_complete(views_store):
         # each member passed one of the two tests: intensity ECC ρ >= 0.7, or (night, fog)
         # the structure ECC, whose row says so
         assert all(
-            m.status == "ok" and (m.ecc_rho >= 0.7 or m.reason.startswith("structure ECC ρ"))
-            for m in members
+            m.status == "ok" and (m.ecc_rho >= 0.7 or m.method == "structure") for m in members
         )
         assert members[0].image_id == v.reference_image_id
 

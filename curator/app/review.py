@@ -11,9 +11,8 @@ from collections import Counter
 from curator.app.services import Services
 from curator.app.text import md_text
 from curator.decisions import REASONS, DecisionError, decide, live, restorable, undo, version
-from curator.stages.places import DUPLICATE
-from curator.stages.register import STRUCTURE
 from curator.store import StoreError
+from curator.store.types import DUPLICATE, STRUCTURE
 from curator.workspace.previews import place_pair, preview, timelapse
 from curator.workspace.thumbnails import original, strip_index, strip_sheet
 from pipeline.conditions import CLASSES, of_members
@@ -137,7 +136,7 @@ def strip(sv: Services, view_id: int, size: int = STRIP_THUMB) -> str:
 def _bar(m) -> str:
     """A member's strip colour: its status, or "structure" for one registered on edges
     (the illumination-robust path: night, dusk, fog), so a view's condition mix shows."""
-    return "structure" if m.status == "ok" and (m.reason or "").startswith(STRUCTURE) else m.status
+    return "structure" if m.status == "ok" and m.method == STRUCTURE else m.status
 
 
 def strip_member(sv: Services, view_id: int, click_xy, size: int = STRIP_THUMB) -> int:

@@ -174,6 +174,11 @@ def _other_parsers(sub, db, stage_names: list[str]) -> None:
     p.add_argument(
         "--again", action="store_true", help="train even if a finished run has exactly this config"
     )
+    p.add_argument(
+        "--queue",
+        action="store_true",
+        help="only queue the job (a worker runs it: `serve` starts one) and return",
+    )
 
     p = sub.add_parser("worker", help="run queued jobs (stages, exports, training)")
     db(p)

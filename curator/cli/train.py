@@ -1,6 +1,7 @@
 """`amos-curator train`: a training job submitted to the store and run in this process, as
 a worker would run it (so it shows in the app), watched with a progress bar; a finished run
-of the same config on the same data is reused."""
+of the same config on the same data is reused. With `--queue` the job is only queued, for
+the worker beside the app (`make demo` opens the app while it trains)."""
 
 from __future__ import annotations
 
@@ -64,7 +65,21 @@ def cmd_train(a, store: Store) -> int:
             if p
         ],
     )
+    waiting = [
+        j
+        for j in store.jobs(kind="train")
+        if j["state"] in ("queued", "running") and j["params"].get("config") == cfg.to_dict()
+    ]
+    if waiting and a.queue:  # a `make demo` stopped before its training ran
+        print(f"train: job #{waiting[0]['id']} with this config is already {waiting[0]['state']}")
+        return 0
     jid = submit(store, "train", cfg.to_dict(), roots=roots, **inputs)
+    if a.queue:
+        print(
+            f"train: queued as job #{jid}; a worker runs it (`amos-curator serve` starts one): "
+            "watch it in the app's Train tab"
+        )
+        return 0
     # run it here, in this process's thread, as a worker would (it shows in the app)
     job = store.claim_job(f"{socket.gethostname()}:{os.getpid()}", os.getpid(), job_id=jid)
     runner = threading.Thread(target=execute, args=(store, job, roots)) if job else None

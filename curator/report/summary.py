@@ -16,9 +16,8 @@ from collections import Counter
 import cv2
 import numpy as np
 
-from curator.stages.places import DUPLICATE
-from curator.stages.register import STRUCTURE
 from curator.store import Store
+from curator.store.types import DUPLICATE, STRUCTURE
 from pipeline.plots import histogram
 from pipeline.register import EccConfig
 
@@ -44,7 +43,7 @@ def registered(store: Store) -> tuple[list[dict], list[dict], list[dict]]:
     plain, edges = [], []
     for r in rows:
         if r["status"] == "ok":
-            (edges if (r["reason"] or "").startswith(STRUCTURE) else plain).append(r)
+            (edges if r["method"] == STRUCTURE else plain).append(r)
     return rows, plain, edges
 
 

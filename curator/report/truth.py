@@ -7,8 +7,8 @@ import os
 import numpy as np
 
 from curator.report.summary import funnel
-from curator.stages.places import DUPLICATE
 from curator.store import Store
+from curator.store.types import DUPLICATE
 from pipeline.contact_sheet import Tile, contact_sheet, write_png
 from pipeline.overlay import boxes_mask, iou
 from pipeline.register import corner_displacement

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 from curator.stages.base import Stage, StageContext, StageResult
 from curator.store import Store, now
+from curator.store.types import DUPLICATE, SAME_PLACE
 from pipeline.config import fingerprint, to_dict
 from pipeline.imageio import FULL, ImageError, read_gray
 from pipeline.overlay import boxes_mask
 from pipeline.places import PlacesConfig, candidate_pairs, most_alike, verify
 
 VERSION = 1  # bump when a code change alters this stage's results
-DUPLICATE, SAME = "duplicate stream", "same place"
 
 
 def _verify(args):
@@ -103,7 +103,7 @@ def run_places(store: Store, cfg: PlacesConfig, ctx: StageContext) -> StageResul
             links[ca, cb] = {
                 "camera_a": ca,
                 "camera_b": cb,
-                "kind": SAME,
+                "kind": SAME_PLACE,
                 "view_a": va,
                 "view_b": vb,
                 "image_a": ia,
@@ -117,7 +117,7 @@ def run_places(store: Store, cfg: PlacesConfig, ctx: StageContext) -> StageResul
         "views": len(views),
         "pairs_verified": len(jobs),
         "duplicates": sum(r["kind"] == DUPLICATE for r in rows),
-        "same_place": sum(r["kind"] == SAME for r in rows),
+        "same_place": sum(r["kind"] == SAME_PLACE for r in rows),
     }
     store.save_places(rows, version, summary)
     store.record_stage_run("places", to_dict(cfg), started, summary)

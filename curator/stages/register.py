@@ -11,6 +11,7 @@ import numpy as np
 
 from curator.stages.base import Stage, StageContext, StageResult, run_units
 from curator.store import Store
+from curator.store.types import INTENSITY, REFERENCE, STRUCTURE
 from pipeline.config import section, setting
 from pipeline.contact_sheet import write_png
 from pipeline.imageio import FULL, ImageError, read_gray
@@ -27,7 +28,8 @@ from pipeline.view_mask import MaskConfig, view_mask
 from pipeline.warp import warp_to_reference
 
 VERSION = 9  # bump when a code change alters this stage's results
-STRUCTURE = "structure ECC"  # how a member registered on edges (night, dusk, fog) is marked
+# the reason text of a member registered on edges (night, dusk, fog); its method is STRUCTURE
+STRUCTURE_REASON = "structure ECC"
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,7 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file, overlays=()
             "corner_err": 0.0,
             "status": "ok",
             "reason": None,
+            "method": REFERENCE,
         }
     ]
     target = prepare_reference(ref, mask, cfg.ecc)
@@ -95,6 +98,7 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file, overlays=()
                 "corner_err": r.shift_px,
                 "status": "ok" if r.ok else "failed",
                 "reason": how.get(i) or r.reason or None,
+                "method": (STRUCTURE if i in how else INTENSITY) if r.ok else None,
             }
         )
     write_png(mask_file, mask)
@@ -127,7 +131,8 @@ def _climb_ladder(failed, refined, grays, Hs, members, size, cfg: RobustConfig, 
         r, bridge = register_by_bridges(grays[i], Hs[i], bridges, size, cfg, img_s=img_s[i])
         if r.ok:  # the figure kept says which test it passed, and through which member
             how[i] = (
-                f"{STRUCTURE} ρ {r.rho:.3f} via {bridge.label} (intensity: {refined[i - 1].reason})"
+                f"{STRUCTURE_REASON} ρ {r.rho:.3f} via {bridge.label} "
+                f"(intensity: {refined[i - 1].reason})"
             )
             refined[i - 1] = r
             bridges.append(Bridge(img_s[i], r.H, f"image {members[i].image_id}"))

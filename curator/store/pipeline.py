@@ -393,7 +393,8 @@ class PipelineQueries:
         """Every non-reference member of every view: view id and status, the member's
         status, reason, ECC correlation and ECC corner movement (for the summary report)."""
         return self._rows(
-            "SELECT vi.view_id, v.status AS view_status, vi.status, vi.reason, vi.ecc_rho, "
+            "SELECT vi.view_id, v.status AS view_status, vi.status, vi.reason, vi.method, "
+            "vi.ecc_rho, "
             "vi.corner_err FROM view_images vi JOIN views v ON v.id = vi.view_id "
             "WHERE vi.image_id != v.reference_image_id ORDER BY vi.view_id, vi.image_id"
         )

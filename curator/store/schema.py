@@ -307,6 +307,18 @@ def _m12_job_executor(db: sqlite_utils.Database) -> None:
     db["jobs"].add_column("dashboard", str)
 
 
+def _m13_registration_method(db: sqlite_utils.Database) -> None:
+    # how each member registered, as a field (it was read off the start of `reason`)
+    db["view_images"].add_column("method", str)
+    db.execute(
+        "UPDATE view_images SET method = CASE "
+        "WHEN image_id = (SELECT reference_image_id FROM views v WHERE v.id = view_id) "
+        "AND h_refined IS NOT NULL THEN 'reference' "
+        "WHEN status IN ('ok', 'excluded') AND reason LIKE 'structure ECC%' THEN 'structure' "
+        "WHEN status IN ('ok', 'excluded') AND h_refined IS NOT NULL THEN 'intensity' END"
+    )
+
+
 # Append only; a migration's index + 1 is the schema version it brings the store to.
 MIGRATIONS = [
     _m1_foundation,
@@ -321,4 +333,5 @@ MIGRATIONS = [
     _m10_overlays,
     _m11_places,
     _m12_job_executor,
+    _m13_registration_method,
 ]

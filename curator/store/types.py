@@ -10,6 +10,18 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+# The stored vocabulary: fields, never prefixes of a free-text reason.
+VIEW_STATUSES = ("auto", "accepted", "rejected", "dropped")
+MEMBER_STATUSES = ("pending", "ok", "failed", "dropped", "excluded")
+# how a member of a view was registered: the reference itself, ECC on intensities, or ECC on
+# structure images (night, dusk, fog: the illumination-robust path, its correlation on
+# another scale)
+REFERENCE, INTENSITY, STRUCTURE = "reference", "intensity", "structure"
+REGISTRATION_METHODS = (REFERENCE, INTENSITY, STRUCTURE)
+# what links two cameras in `places`: a duplicate stream, or one place from two viewpoints
+DUPLICATE, SAME_PLACE = "duplicate stream", "same place"
+PLACE_KINDS = (DUPLICATE, SAME_PLACE)
+
 
 def encode_h(H: np.ndarray | None) -> str | None:
     """A homography as the store keeps it: JSON text of 9 numbers, row-major."""
@@ -66,6 +78,7 @@ class ViewMember:
     ecc_rho: float | None
     corner_err: float | None
     reason: str | None
+    method: str | None  # REGISTRATION_METHODS; None until registered, or when it failed
     mean_grey: float | None  # light numbers of the views stage (`pipeline.conditions`);
     detail: float | None  # None for members of views it did not keep
     H_initial: np.ndarray | None  # reference -> image, from feature matching

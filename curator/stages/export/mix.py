@@ -6,8 +6,8 @@ from __future__ import annotations
 
 from collections import Counter
 
-from curator.stages.register import STRUCTURE
 from curator.store import Store, View, ViewMember
+from curator.store.types import STRUCTURE
 from pipeline.conditions import CLASSES, of_members
 
 LIGHT = CLASSES + ("unknown",)
@@ -23,7 +23,7 @@ def light_mix(store: Store, view: View, ok: list[ViewMember]) -> dict:
     n = Counter(light[m.image_id] or "unknown" for m in ok)
     return {
         "images": len(ok),
-        "on_edges": sum((m.reason or "").startswith(STRUCTURE) for m in ok),
+        "on_edges": sum(m.method == STRUCTURE for m in ok),
         "light": {c: n[c] for c in LIGHT},
     }
 
