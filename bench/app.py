@@ -221,7 +221,7 @@ def _measure(demo_db: str, big: str, size: Size) -> list[Figure]:
     if not os.path.exists(big_cache):
         os.symlink(cache, big_cache)
     # the big store reuses the demo's camera folder: allow its archive to be served
-    demo_root = Store(demo_db).cameras("kept")[0]["root"]
+    demo_root = Store(demo_db).cameras("kept")[0].root
     Store(big).add_data_root(os.path.realpath(os.path.dirname(demo_root)), "bench")
     sv = open_services(big)
     counts = sv.store.counts()

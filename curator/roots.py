@@ -50,7 +50,7 @@ class DataRoots:
         """The roots of `store`: its recorded data folders plus `extra` (this process's
         `--data-root`s)."""
         ws = Workspace(store.path)
-        cams = sorted({real(c["root"]) for c in store.cameras()})
+        cams = sorted({real(c.root) for c in store.cameras()})
         return cls(
             real(ws.folder),
             real(ws.cache),

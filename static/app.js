@@ -135,8 +135,28 @@ document.addEventListener("click", function (ev) {
   const pt = ev.target.closest && ev.target.closest(".amos-pt[data-view]");
   if (pt) { openView(pt.dataset.view, 0, pt.dataset.image); return; }
   const tile = ev.target.closest && ev.target.closest(".amos-tile, .amos-loss-row");
-  if (tile) openView(tile.dataset.view, 0);
+  if (tile) { openView(tile.dataset.view, 0); return; }
+  // an in-app link (`?view=N[&image=M]`, the Overview's "open the first one", a same-place
+  // link) opens that view in this tab: a new tab would be a full app load
+  const a = ev.target.closest && ev.target.closest("a[href]");
+  const href = a && a.getAttribute("href");
+  const link = href && href.match(/^\?view=(\d+)(?:&image=(\d+))?/);
+  if (link && !ev.ctrlKey && !ev.metaKey && !ev.shiftKey && ev.button === 0) {
+    ev.preventDefault();
+    openView(link[1], 0, link[2]);
+  }
 });
+
+// The reviewer's name lives in this browser (localStorage, shared by its tabs and kept over
+// reloads and server restarts): read when the app loads, written when it changes.
+const REVIEWER_KEY = "amos-reviewer";
+function storedReviewer() {
+  try { return localStorage.getItem(REVIEWER_KEY) || ""; } catch (e) { return ""; }
+}
+function keepReviewer(name) {
+  try { if (name && name.trim()) localStorage.setItem(REVIEWER_KEY, name.trim().slice(0, 40)); }
+  catch (e) { /* storage refused (private mode): the name lasts for this page only */ }
+}
 
 // Grid triage: the ticked tiles are the selection the bulk buttons act on. Each tile carries
 // the version it was drawn at, so a bulk decision never overrides a newer one unseen.

@@ -148,7 +148,7 @@ def test_scheduler_gone_stops_the_stage_and_a_rerun_resumes(archive, pool, tmp_p
         ex.close()
     finally:
         cluster.close()
-    done = [r for r in store.cameras() if r["status"] != "pending"]
+    done = [r for r in store.cameras() if r.status != "pending"]
     assert 0 < len(done) < 3  # stopped mid-stage, what arrived is kept
     _pipeline(archive, tmp_path / "cut", make_executor(1), stages=("filter",))
     assert_same_stores(pool[1]["filter"], store.path, skip=SKIP)

@@ -62,10 +62,10 @@ def test_every_bad_file_is_a_row_with_a_clear_error(tmp_path):
         "2019.03/caf\\xe9_20190301_124000.jpg": "file name is not valid UTF-8; rename the file",
     }
     assert "too large" in errors["2019.03/20190301_123000.jpg"]
-    cams = {c["id"]: c for c in store.cameras()}
-    assert cams["00000004"]["n_images"] == 0
-    assert cams["00000004"]["reason"] == "camera folder contains no images"
-    assert cams["00000003"]["n_unreadable"] == 5
+    cams = {c.id: c for c in store.cameras()}
+    assert cams["00000004"].n_images == 0
+    assert cams["00000004"].reason == "camera folder contains no images"
+    assert cams["00000003"].n_unreadable == 5
     good = store.camera_images("00000001")
     assert [(g["taken_at"], g["width"], g["height"], g["format"]) for g in good] == [
         ("2019-03-01T18:00:00Z", 64, 48, "JPEG"),
@@ -87,8 +87,8 @@ def test_rerun_is_idempotent_and_picks_up_new_files(tmp_path):
     write(f"{root}/00000005/2019.04/20190401_080000.jpg", jpeg_bytes())
     r = run_stage(store, "ingest", archive=root)
     assert (r.n_units, r.n_computed) == (5, 2)
-    cams = {c["id"]: c for c in store.cameras()}
-    assert cams["00000004"]["n_images"] == 1 and cams["00000005"]["n_images"] == 1
+    cams = {c.id: c for c in store.cameras()}
+    assert cams["00000004"].n_images == 1 and cams["00000005"].n_images == 1
 
 
 def test_changed_file_is_reprobed(tmp_path):

@@ -177,9 +177,9 @@ def test_the_embedding_map_opens_an_image_in_its_view(live):
     sv, url = live
     assert run_stage(sv.store, "embed").n_computed > 0
     cam = next(
-        c["id"]
+        c.id
         for c in sv.store.cameras("kept")
-        if any(p["view_id"] for p in sv.store.embedding(c["id"]))
+        if any(p["view_id"] for p in sv.store.embedding(c.id))
     )
     point = next(p for p in sv.store.embedding(cam) if p["view_id"])
     assert len(sv.store.embedding(cam)) == len(sv.store.descriptors(cam))  # every image
@@ -227,3 +227,43 @@ def test_a_dropped_view_offers_restore_and_the_strip_picks_an_image(live):
             "data-q", re.compile(rf"view={dropped}&image=2&")
         )
     assert sv.store.view(dropped).usable
+
+
+def test_a_reviewer_keeps_their_name_across_reloads_and_tabs_and_links_stay_in_the_tab(live):
+    """The name lives in the browser (localStorage): a reload, a second tab and a restart
+    keep it, so `u` finds one's own decision after a reload and counts do not splinter; an
+    in-app link opens its view in the same tab (a new tab was a full app load)."""
+    from playwright.sync_api import expect, sync_playwright
+
+    sv, url = live
+    vid = review.neighbour(sv, None, 1, "to review")
+    with sync_playwright() as p:
+        ctx = launch_browser(p).new_context(viewport={"width": 1440, "height": 900})
+        page = ctx.new_page()
+        _open(page, url, vid)
+        name = page.locator("#reviewer input, #reviewer textarea").first
+        expect(name).to_have_value(re.compile(r"reviewer-[0-9a-f]{4}"))
+        first_name = name.input_value()
+        page.keyboard.press("a")
+        expect(page.locator("#message")).to_contain_text(f"View {vid} accepted")
+        page.reload()
+        _open(page, url, vid)
+        expect(name).to_have_value(first_name)
+        page.keyboard.press("u")
+        expect(page.locator("#message")).to_contain_text(f"Undone: view {vid}")
+        other = ctx.new_page()  # a second tab is the same reviewer
+        _open(other, url, vid)
+        expect(other.locator("#reviewer input, #reviewer textarea").first).to_have_value(first_name)
+        name.fill("ana")
+        name.press("Tab")
+        page.wait_for_timeout(500)
+        page.reload()
+        _open(page, url, vid)
+        expect(name).to_have_value("ana")
+        other.close()
+        page.get_by_role("tab", name="Overview").click()
+        page.get_by_role("link", name="open the first one").click()
+        expect(page.locator("#view-header")).to_contain_text("View ", timeout=30_000)
+        page.wait_for_timeout(500)
+        assert len(ctx.pages) == 1
+    assert {d["client"] for d in sv.store.decisions(vid)} == {first_name}

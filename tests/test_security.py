@@ -70,7 +70,7 @@ def test_rows_a_job_wrote_never_widen_what_is_served(store):
 )
 def test_export_targets_that_could_destroy_data_are_refused(store, target):
     folder = os.path.dirname(store.path)
-    archive = os.path.dirname(store.cameras()[0]["root"])
+    archive = os.path.dirname(store.cameras()[0].root)
     out = target.format(
         store=folder, cache=os.path.splitext(store.path)[0] + ".cache", archive=archive
     )

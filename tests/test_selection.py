@@ -32,7 +32,7 @@ def test_selection_precision_and_recall(selected):
 
 def test_rejected_cameras_are_rejected_for_their_true_reason(selected):
     store, truth, _ = selected
-    cams = {c["id"]: c for c in store.cameras()}
+    cams = {c.id: c for c in store.cameras()}
     verdicts = {v["camera_id"]: v for v in query(store, "SELECT * FROM camera_verdicts")}
     expected = {
         "sky": "sky",
@@ -46,10 +46,10 @@ def test_rejected_cameras_are_rejected_for_their_true_reason(selected):
     }
     for cam, t in truth["cameras"].items():
         if t["kind"] in expected:
-            assert cams[cam]["status"] == "rejected"
+            assert cams[cam].status == "rejected"
             assert expected[t["kind"]] in verdicts[cam]["codes"].split(","), (
                 t["kind"],
-                cams[cam]["reason"],
+                cams[cam].reason,
             )
 
 

@@ -17,8 +17,8 @@ def rec(path, error=None):
 def test_new_store_is_migrated_with_wal_and_foreign_keys(tmp_path):
     s = Store(str(tmp_path / "s.db"))
     assert s.schema_version() == len(MIGRATIONS)
-    assert s.db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-    assert s.db.execute("PRAGMA foreign_keys").fetchone()[0] == 1
+    assert s._db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    assert s._db.execute("PRAGMA foreign_keys").fetchone()[0] == 1
     with pytest.raises(sqlite3.IntegrityError), s.write() as db:
         db.execute("INSERT INTO images (camera_id, path) VALUES ('nope', 'a.jpg')")
     Store(str(tmp_path / "s.db"))  # reopening does not re-run migrations
@@ -40,7 +40,7 @@ def test_add_images_counts_and_unique_paths(tmp_path):
     s.add_images("c1", [rec("a.jpg"), rec("b.jpg", "empty file (0 bytes)")])
     s.add_images("c1", [rec("a.jpg")])  # same path again: updated, not duplicated
     (cam,) = s.cameras()
-    assert (cam["n_images"], cam["n_unreadable"]) == (2, 1)
+    assert (cam.n_images, cam.n_unreadable) == (2, 1)
     assert s.image_index("c1") == {"a.jpg": (10, 1), "b.jpg": (10, 1)}
 
 
@@ -61,7 +61,7 @@ def test_two_writer_processes_lose_nothing(tmp_path):
     for p in procs:
         p.join(60)
         assert p.exitcode == 0
-    assert {c["id"]: c["n_images"] for c in s.cameras()} == {"c1": 60, "c2": 60}
+    assert {c.id: c.n_images for c in s.cameras()} == {"c1": 60, "c2": 60}
 
 
 def test_threads_share_a_store_with_a_connection_each(tmp_path):

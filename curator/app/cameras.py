@@ -55,7 +55,7 @@ def try_thresholds(sv: Services, values: dict) -> tuple[list, str]:
     inputs = sv.store.selection_inputs()
     cfg = _config(sv, values)
     results = judge(inputs, cfg)
-    kept_now = {c["id"] for c in sv.store.cameras("kept")}
+    kept_now = {c.id for c in sv.store.cameras("kept")}
     kept_new = {cam for cam, _, v in results if v["kept"]}
     stats = [s for _, rows in inputs for s in rows]
     plots = [
@@ -100,11 +100,11 @@ def camera_grid(sv: Services, after: str | None = None):
 
 def camera_detail(sv: Services, camera_id: str):
     """(markdown summary, gallery of the sampled images with their numbers and verdicts)."""
-    cam = next(c for c in sv.store.cameras() if c["id"] == camera_id)
+    cam = sv.store.camera(camera_id)
     text = (
-        f"### Camera {md_text(camera_id)}: {cam['status']}\n"
-        f"{md_text(cam['reason'] or '')}  \n"
-        f"{cam['n_images']} images, {cam['n_unreadable']} unreadable"
+        f"### Camera {md_text(camera_id)}: {cam.status}\n"
+        f"{md_text(cam.reason or '')}  \n"
+        f"{cam.n_images} images, {cam.n_unreadable} unreadable"
     )
     items = []
     for im in sv.store.sampled_images(camera_id):
@@ -114,7 +114,7 @@ def camera_detail(sv: Services, camera_id: str):
         dyn = "—" if im["dyn_score"] is None else f"{im['dyn_score']:.3f}"
         items.append(
             (
-                thumbnail(sv.workspace, os.path.join(cam["root"], im["path"]), im["sha1"])
+                thumbnail(sv.workspace, os.path.join(cam.root, im["path"]), im["sha1"])
                 or missing(sv.workspace),
                 f"{verdict} · lap {im['lap_var']:.0f} · luma {im['mean_luma']:.0f} · "
                 f"sky {im['sky_frac']:.2f} · dyn {dyn}",

@@ -38,7 +38,7 @@ def _default_inputs(sv: Services, kind: str) -> dict:
         if i.kind == "flag":
             inputs[i.name] = False  # nothing destructive is a default (overwrite included)
         elif i.name == "archive":
-            roots = sorted({os.path.dirname(c["root"]) for c in sv.store.cameras()})
+            roots = sorted({os.path.dirname(c.root) for c in sv.store.cameras()})
             inputs[i.name] = roots[0] if roots else ""
         elif i.name == "out":
             inputs[i.name] = sv.workspace.default_export()

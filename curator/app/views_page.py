@@ -24,7 +24,7 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         # view_id: the view asked for; shown: the view (and version) on screen, which is what
         # every decision acts on; seen: the views shown so far (k walks back through them)
         view_id, index, shown, seen = gr.State(None), gr.State(1), gr.State(None), gr.State([])
-        who = gr.BrowserState("", storage_key="amos-reviewer")
+        who = gr.State("")  # the reviewer's name; app.js keeps it in localStorage
         pages, last, ids = gr.State([None]), gr.State(None), gr.State([])
         with gr.Row():
             status = gr.Dropdown(
@@ -397,7 +397,8 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     def keep_name(name):
         return name.strip()[:40]
 
-    reviewer.change(keep_name, reviewer, who)
+    # the name is kept by this browser (app.js: localStorage, shared by its tabs)
+    reviewer.change(keep_name, reviewer, who, js="(n) => { keepReviewer(n); return n; }")
 
     def on_load(st, sp, od, name, request: gr.Request):
         """The first grid page, the reviewer's name, and the view a link asks for
@@ -418,7 +419,11 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         )
 
     demo.load(
-        on_load, [status, split, order, who], grid_out + [view_id, index, mode, who, reviewer, tabs]
+        on_load,
+        [status, split, order, who],
+        grid_out + [view_id, index, mode, who, reviewer, tabs],
+        # the name this browser keeps (app.js) replaces the empty one before the server sees it
+        js="(st, sp, od, name) => [st, sp, od, storedReviewer()]",
     ).then(show, show_in, shown_out)
 
 

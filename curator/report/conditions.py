@@ -68,9 +68,9 @@ def condition_funnel(store: Store, truth: dict) -> dict[str, dict]:
     exports = store.exports()
     exported = store.exported_views(exports[0]["id"]) if exports else {}
     for cam in store.cameras("kept"):
-        timgs = truth["cameras"].get(cam["id"], {}).get("images", {})
-        sets = _camera(store, cam["id"], timgs, exported)
-        for im in store.camera_images(cam["id"]):
+        timgs = truth["cameras"].get(cam.id, {}).get("images", {})
+        sets = _camera(store, cam.id, timgs, exported)
+        for im in store.camera_images(cam.id):
             t = timgs.get(im["path"])
             if (
                 t is None

@@ -55,7 +55,7 @@ def funnel(store: Store) -> dict:
     summaries = {s["key"]: s for s in store.stage_summaries("views")}
     return {
         "cameras": len(cams),
-        "kept_cameras": sum(c["status"] == "kept" for c in cams),
+        "kept_cameras": sum(c.status == "kept" for c in cams),
         "clustered_cameras": len(store.clustered_cameras()),
         "viewpoint_clusters": sum(s["clusters"] for s in summaries.values()),
         "singletons": sum(s["singletons"] for s in summaries.values()),
@@ -73,8 +73,8 @@ def summary(store: Store) -> dict:
     rejected = Counter(
         code
         for c in cams
-        if c["status"] == "rejected"
-        for code in (codes.get(c["id"]) or "other").split(",")
+        if c.status == "rejected"
+        for code in (codes.get(c.id) or "other").split(",")
     )
     views = store.views()
     rows, plain, edges = registered(store)

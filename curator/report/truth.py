@@ -20,10 +20,10 @@ def _ratio(a: int, b: int) -> float | None:
 
 def selection_report(store: Store, truth: dict) -> dict:
     """Camera-selection precision/recall ("kept" is the positive class) and the mistakes."""
-    cams = {c["id"]: c for c in store.cameras()}
+    cams = {c.id: c for c in store.cameras()}
     tcams = truth["cameras"]
     both = sorted(set(cams) & set(tcams))
-    kept = {c for c in both if cams[c]["status"] == "kept"}
+    kept = {c for c in both if cams[c].status == "kept"}
     good = {c for c in both if tcams[c]["keep"]}
     tp, fp, fn = len(kept & good), len(kept - good), len(good - kept)
 
@@ -32,7 +32,7 @@ def selection_report(store: Store, truth: dict) -> dict:
             "camera": c,
             "kind": tcams[c]["kind"],
             "truth_reasons": tcams[c]["reasons"],
-            "status": cams[c]["status"],
+            "status": cams[c].status,
             "reason": cams[c]["reason"],
         }
 
@@ -57,7 +57,7 @@ def selection_report(store: Store, truth: dict) -> dict:
         "wrongly_kept": [entry(c) for c in sorted(kept - good)],
         "wrongly_rejected": [entry(c) for c in sorted(good - kept)],
         "by_kind": dict(sorted(by_kind.items())),
-        "pending": sorted(c for c in both if cams[c]["status"] == "pending"),
+        "pending": sorted(c for c in both if cams[c].status == "pending"),
         "not_in_truth": sorted(set(cams) - set(tcams)),
         "broken_files": {
             "in_truth": len(broken),
@@ -102,20 +102,20 @@ def selection_sheet(store: Store, out_png: str, truth: dict | None = None) -> st
     tcams = (truth or {}).get("cameras", {})
     tiles, codes = [], store.verdict_codes()
     for cam in store.cameras():
-        sample = store.sampled_images(cam["id"])
+        sample = store.sampled_images(cam.id)
         readable = [im for im in sample if not im["stats_error"]]
-        path = os.path.join(cam["root"], readable[0]["path"]) if readable else None
-        kept = cam["status"] == "kept"
-        status = "good" if kept else "bad" if cam["status"] == "rejected" else None
-        kind = tcams.get(cam["id"], {}).get("kind")
-        if cam["id"] in tcams and tcams[cam["id"]]["keep"] != kept:
+        path = os.path.join(cam.root, readable[0]["path"]) if readable else None
+        kept = cam.status == "kept"
+        status = "good" if kept else "bad" if cam.status == "rejected" else None
+        kind = tcams.get(cam.id, {}).get("kind")
+        if cam.id in tcams and tcams[cam.id]["keep"] != kept:
             status = "warn"
-        why = "kept" if kept else (codes.get(cam["id"]) or cam["reason"] or cam["status"])
+        why = "kept" if kept else (codes.get(cam.id) or cam.reason or cam.status)
         tiles.append(
             Tile(
                 path,
-                f"{cam['id']}" + (f"  [{kind}]" if kind else ""),
-                f"{why}  ({cam['n_images']} images)",
+                f"{cam.id}" + (f"  [{kind}]" if kind else ""),
+                f"{why}  ({cam.n_images} images)",
                 status,
             )
         )

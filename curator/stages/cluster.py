@@ -55,22 +55,22 @@ def _describe_camera(root: str, images: list[tuple[int, str]], cfg: ClusterConfi
 
 def run_cluster(store: Store, cfg: ClusterConfig, ctx: StageContext) -> StageResult:
     """Cluster every kept camera not yet clustered with these settings on these files."""
-    kept = {c["id"]: c for c in store.cameras("kept")}
+    kept = {c.id: c for c in store.cameras("kept")}
     reviewed, _ = store.reviewed()  # a person's decisions are never recomputed away
     for camera_id in store.clustered_cameras():
         if camera_id not in kept and camera_id not in reviewed:  # rejected since: stale
             store.forget_clusters(camera_id)
     units = []
     for cam in kept.values():
-        if cam["id"] in reviewed:
+        if cam.id in reviewed:
             continue
-        images = store.camera_images(cam["id"])
+        images = store.camera_images(cam.id)
         usable = [
             (im["id"], im["path"])
             for im, rep in zip(images, repeated_frames([im["sha1"] for im in images]))
             if not rep and not im["error"]
         ]
-        units.append((cam["id"], str(len(usable)), (cam["root"], usable, cfg)))
+        units.append((cam.id, str(len(usable)), (cam.root, usable, cfg)))
 
     def save(camera_id, result, version):
         ids, desc, labels, reps, failed = result

@@ -11,6 +11,7 @@ from dataclasses import asdict
 
 from curator.stages.base import Input, Stage, StageContext, StageResult
 from curator.store import Store, now
+from curator.store.types import Camera
 from pipeline.config import to_dict
 from pipeline.filters import (
     FilterConfig,
@@ -29,13 +30,13 @@ def measure_camera(args):
     return camera_id, camera_statistics(root, sample, stats_cfg)
 
 
-def _plan(store: Store, camera: dict, cfg: FilterConfig):
+def _plan(store: Store, camera: Camera, cfg: FilterConfig):
     """Which images a camera samples, and the counts its verdict needs."""
-    images = store.camera_images(camera["id"])
+    images = store.camera_images(camera.id)
     repeated = repeated_frames([im["sha1"] for im in images])
     usable = [im for im, rep in zip(images, repeated) if not rep and not im["error"]]
     ids = sample_images(
-        [im["id"] for im in usable], camera["id"], cfg.stats.sample_size, cfg.stats.seed
+        [im["id"] for im in usable], camera.id, cfg.stats.sample_size, cfg.stats.seed
     )
     chosen = set(ids)
     counts = {
@@ -103,10 +104,10 @@ def run_filter(store: Store, cfg: FilterConfig, ctx: StageContext) -> StageResul
     plans, jobs = {}, []
     for cam in cameras:
         sample, counts, by_id = _plan(store, cam, cfg)
-        if store.filter_is_current(cam["id"], version, counts["n_images"]):
+        if store.filter_is_current(cam.id, version, counts["n_images"]):
             continue
-        plans[cam["id"]] = (counts, by_id)
-        jobs.append((cam["id"], cam["root"], sample, cfg.stats))
+        plans[cam.id] = (counts, by_id)
+        jobs.append((cam.id, cam.root, sample, cfg.stats))
     for camera_id, stats in ctx.progress(ctx.executor.map(measure_camera, jobs), len(jobs)):
         counts, by_id = plans[camera_id]
         sizes = {i: (by_id[i]["width"], by_id[i]["height"]) for i in by_id}

@@ -62,7 +62,7 @@ def run_ingest(store: Store, cfg: IngestConfig, ctx: StageContext) -> StageResul
         timezone(cfg.archive.timezone)
     except ValueError as exc:
         raise ConfigError(f"archive.timezone: {exc}") from None
-    cameras, skipped = camera_dirs(archive, {c["id"]: c["root"] for c in store.cameras()})
+    cameras, skipped = camera_dirs(archive, {c.id: c.root for c in store.cameras()})
     # The archive becomes an allowed data folder (served, readable by jobs). A job may only
     # ingest inside a folder already allowed, so this never widens what jobs can reach.
     store.add_data_root(os.path.realpath(archive), "ingest")

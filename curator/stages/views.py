@@ -201,7 +201,7 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
 def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
     """Cluster the representatives of every clustered camera into viewpoints."""
     settings = fingerprint(cfg.features)
-    cams = {c["id"]: c for c in store.cameras("kept")}
+    cams = {c.id: c for c in store.cameras("kept")}
     reviewed, _ = store.reviewed()  # a person's decisions are never recomputed away
     units = []
     for camera_id in store.clustered_cameras():
@@ -215,7 +215,7 @@ def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
             (
                 camera_id,
                 fingerprint(reps),
-                (camera_id, cams[camera_id]["root"], reps, desc, cfg, folder),
+                (camera_id, cams[camera_id].root, reps, desc, cfg, folder),
             )
         )
 

@@ -6,7 +6,7 @@ import json
 import os
 from collections.abc import Iterable
 
-from curator.store.types import View, ViewMember, encode_h
+from curator.store.types import Camera, View, ViewMember, encode_h
 from pipeline.config import ConfigError, from_dict
 from pipeline.filters import FilterConfig
 
@@ -94,11 +94,18 @@ class PipelineQueries:
                 "INSERT OR IGNORE INTO data_roots (path, source) VALUES (?, ?)", (path, source)
             )
 
-    def cameras(self, status: str | None = None) -> list[dict]:
-        """Camera rows, optionally only those with a given status."""
+    def cameras(self, status: str | None = None) -> list[Camera]:
+        """Cameras in id order, optionally only those with a given status."""
         if status is None:
-            return self._rows("SELECT * FROM cameras ORDER BY id")
-        return self._rows("SELECT * FROM cameras WHERE status = ? ORDER BY id", (status,))
+            rows = self._rows("SELECT * FROM cameras ORDER BY id")
+        else:
+            rows = self._rows("SELECT * FROM cameras WHERE status = ? ORDER BY id", (status,))
+        return [Camera.from_row(r) for r in rows]
+
+    def camera(self, camera_id: str) -> Camera | None:
+        """One camera, or None."""
+        rows = self._rows("SELECT * FROM cameras WHERE id = ?", (camera_id,))
+        return Camera.from_row(rows[0]) if rows else None
 
     def archive_roots(self, extra: str | None = None) -> list[str]:
         """The folders the store's cameras (and `extra`, about to be ingested) lie in,

@@ -34,6 +34,22 @@ def decode_h(text: str | None) -> np.ndarray | None:
 
 
 @dataclass(frozen=True, slots=True)
+class Camera:
+    """One camera folder of the archive and the filter stage's verdict on it."""
+
+    id: str
+    root: str  # the camera folder
+    n_images: int
+    n_unreadable: int
+    status: str  # pending / kept / rejected
+    reason: str | None  # why it was rejected (or kept with a note)
+
+    @classmethod
+    def from_row(cls, row: dict) -> Camera:
+        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
+
+
+@dataclass(frozen=True, slots=True)
 class View:
     """One viewpoint cluster of a camera and its review state."""
 
