@@ -17,6 +17,7 @@ from curator.heatmaps import write_heatmaps
 from curator.stages.base import Cancelled, StageContext, StageResult
 from curator.stages.export.stage import FILES
 from curator.store import Store
+from curator.store.types import Export
 from trainer.config import TrainConfig
 from trainer.rundir import RunDir, read_metrics
 
@@ -66,7 +67,7 @@ def train_files(store: Store) -> list[str]:
     """Train files of the recorded exports (newest first) that still exist."""
     out = []
     for e in store.exports():
-        p = os.path.join(e["path"], FILES["train"])
+        p = os.path.join(e.path, FILES["train"])
         if os.path.exists(p) and p not in out:
             out.append(p)
     return out
@@ -78,10 +79,10 @@ def test_file_of(train_file: str) -> str | None:
     return p if os.path.exists(p) else None
 
 
-def export_of(store: Store, train_file: str) -> dict | None:
+def export_of(store: Store, train_file: str) -> Export | None:
     """The recorded export that wrote `train_file`, if any."""
     folder = os.path.abspath(os.path.dirname(train_file))
-    return next((e for e in store.exports() if os.path.abspath(e["path"]) == folder), None)
+    return next((e for e in store.exports() if os.path.abspath(e.path) == folder), None)
 
 
 def mirror_run(store: Store, run_dir: str, job_id: int | None = None) -> int | None:
@@ -102,7 +103,7 @@ def mirror_run(store: Store, run_dir: str, job_id: int | None = None) -> int | N
         exp = export_of(store, TrainConfig.from_dict(cfg).datasets[0].path)
         store.set_run_losses(
             run_id,
-            exp["id"] if exp else None,
+            exp.id if exp else None,
             [(i, float(edge[i]), int(count[i])) for i in range(len(edge)) if count[i] > 0],
         )
     return run_id

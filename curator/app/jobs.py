@@ -67,7 +67,7 @@ def _last_settings(sv: Services, kind: str) -> dict:
     newcomer's first click repeats the export, it does not change it)."""
     if kind != "export" or not sv.store.exports():
         return jobq.default_config(kind)
-    return jobq.default_config(kind) | sv.store.exports()[0]["params"]
+    return jobq.default_config(kind) | sv.store.exports()[0].params
 
 
 def stage_form(sv: Services, kind: str) -> tuple[str, str, str]:

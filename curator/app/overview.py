@@ -145,9 +145,9 @@ def outputs_table(sv: Services) -> pd.DataFrame:
     rows = [
         {
             "what": "export",
-            "when": e["created_at"],
-            "where": e["path"],
-            "result": ", ".join(f"{k} {v}" for k, v in e["counts"].items()),
+            "when": e.created_at,
+            "where": e.path,
+            "result": ", ".join(f"{k} {v}" for k, v in e.counts.items()),
         }
         for e in sv.store.exports()
     ]

@@ -42,7 +42,7 @@ def open_services(
     if not read_only:
         ws.create_folders()
     roots = DataRoots.of(store, data_roots)
-    allowed = roots.served(e["path"] for e in store.exports())
+    allowed = roots.served(e.path for e in store.exports())
     if export_dir:
         allowed.append(real(export_dir))
     return Services(store, ws, roots, sorted(set(allowed)))

@@ -66,7 +66,7 @@ def condition_funnel(store: Store, truth: dict) -> dict[str, dict]:
     rows = {c: dict.fromkeys(COLUMNS, 0) for c in CONDITIONS}
     errors = {c: [] for c in CONDITIONS}
     exports = store.exports()
-    exported = store.exported_views(exports[0]["id"]) if exports else {}
+    exported = store.exported_views(exports[0].id) if exports else {}
     for cam in store.cameras("kept"):
         timgs = truth["cameras"].get(cam.id, {}).get("images", {})
         sets = _camera(store, cam.id, timgs, exported)

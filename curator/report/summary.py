@@ -120,10 +120,10 @@ def summary(store: Store) -> dict:
         },
         "exports": [
             {
-                "path": e["path"],
-                "created_at": e["created_at"],
+                "path": e.path,
+                "created_at": e.created_at,
                 **{
-                    k: e["counts"].get(k)
+                    k: e.counts.get(k)
                     for k in ("train_views", "test_views", "train_sets", "test_sets")
                 },
             }

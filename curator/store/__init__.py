@@ -6,24 +6,24 @@ a 30 s busy timeout plus retries for two writers at once, and numbered migration
 leaves either all or nothing of a unit of work (one camera).
 
 Modules:
-- `jobs`: Job queue and training-run queries (mixed into Store).
-- `maps`: Store queries of the embedding maps (mixed into Store).
-- `pipeline`: Store queries of the pipeline stages (ingest, filter, cluster, views, register).
-- `places`: Store queries of what concerns a camera beyond its own views: the burnt-in overlays
-  the views stage found.
-- `review`: Store queries of the review app: paged grids by key, view pages, and the append-only
-  decisions log with the view state derived from it.
-- `schema`: The store's schema: numbered migrations, applied in order and tracked in `PRAGMA
-  user_version`.
-- `types`: What the store hands out where callers need structure: views and their members, with
-  homographies as arrays.
+- `pipeline`: what the pipeline stages write and read (cameras, images, filter verdicts,
+  appearance clusters, views and their members, overlays).
+- `places`: the cameras that film one place (the `places` stage).
+- `review`: the review app's pages by key, the append-only decisions log with the view state
+  derived from it, and view leases.
+- `exports`: each export and the patch sets it wrote.
+- `progress`: which unit of which stage was done with which settings (resume), and which
+  stage ran when.
+- `jobs`: the job queue and the mirrored training runs.
+- `maps`: the embedding maps.
+- `schema`: the numbered migrations, tracked in `PRAGMA user_version`.
+- `types`: the frozen dataclasses that cross the boundary (`Camera`, `View`, `ViewMember`,
+  `Export`) and the stored vocabulary (statuses, registration methods, place kinds).
 """
 
 from __future__ import annotations
 
 import contextlib
-import datetime as dt
-import json
 import os
 import sqlite3
 import threading
@@ -32,10 +32,12 @@ from collections.abc import Iterable, Iterator
 
 import sqlite_utils
 
+from curator.store.exports import ExportQueries
 from curator.store.jobs import JobQueries
 from curator.store.maps import MapQueries
 from curator.store.pipeline import PipelineQueries
 from curator.store.places import PlaceQueries
+from curator.store.progress import ProgressQueries, now
 from curator.store.review import ReviewQueries
 from curator.store.schema import MIGRATIONS
 from curator.store.types import View, ViewMember, decode_h, encode_h
@@ -65,11 +67,15 @@ class Fenced(StoreError):
     """A write for a job whose claim this worker no longer holds (another worker took it)."""
 
 
-def _now() -> str:
-    return dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
-
-
-class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries):
+class Store(
+    PipelineQueries,
+    PlaceQueries,
+    ReviewQueries,
+    ExportQueries,
+    ProgressQueries,
+    JobQueries,
+    MapQueries,
+):
     """A handle on one store file; safe to share between threads (one connection each)."""
 
     def __init__(self, path: str, read_only: bool = False):
@@ -192,23 +198,6 @@ class Store(PipelineQueries, PlaceQueries, ReviewQueries, JobQueries, MapQueries
         cols = [c[0] for c in cur.description]
         return [dict(zip(cols, r)) for r in cur.fetchall()]
 
-    # -- bookkeeping -------------------------------------------------------------------------
-    def record_stage_run(self, stage: str, config: dict, started_at: str, summary: dict) -> None:
-        """Remember that a stage ran, when, with which resolved config and what it did."""
-        with self.write() as db:
-            db["stage_runs"].insert(
-                {
-                    "stage": stage,
-                    "config_json": json.dumps(config),
-                    "started_at": started_at,
-                    "finished_at": _now(),
-                    "summary_json": json.dumps(summary),
-                }
-            )
-
     def counts(self) -> dict[str, int]:
         """Row count of every table."""
         return {t: self._db[t].count for t in self._db.table_names()}
-
-
-now = _now

@@ -1,4 +1,6 @@
-"""Store queries of the pipeline stages (ingest, filter, cluster, views, register)."""
+"""Store queries of the pipeline stages (ingest, filter, cluster, views, register): the
+tables they write (`cameras`, `images`, `data_roots`, `image_stats`, `image_verdicts`,
+`camera_verdicts`, `appearance`, `views`, `view_images`, `overlays`) and what they read."""
 
 from __future__ import annotations
 
@@ -196,35 +198,6 @@ class PipelineQueries:
             (camera_id,),
         )
 
-    # -- stage progress ----------------------------------------------------------------------
-    def stage_version(self, stage: str, key: str) -> str | None:
-        """The settings fingerprint a unit of a stage (a camera, a view) was done with."""
-        row = self._db.execute(
-            "SELECT version FROM stage_state WHERE stage = ? AND key = ?", (stage, key)
-        ).fetchone()
-        return row[0] if row else None
-
-    def stage_summaries(self, stage: str) -> list[dict]:
-        """The per-unit summaries a stage left (e.g. singletons per camera)."""
-        return [
-            {"key": r["key"], **json.loads(r["summary_json"] or "{}")}
-            for r in self._rows(
-                "SELECT key, summary_json FROM stage_state WHERE stage = ? ORDER BY key", (stage,)
-            )
-        ]
-
-    @staticmethod
-    def _mark_done(db, stage, key, version, summary=None):
-        db["stage_state"].upsert(
-            {
-                "stage": stage,
-                "key": key,
-                "version": version,
-                "summary_json": json.dumps(summary or {}),
-            },
-            pk=("stage", "key"),
-        )
-
     @staticmethod
     def _decided(db, camera_id: str | None = None, view_id: int | None = None) -> bool:
         """Whether a person has decided on a view (of the camera): checked inside the write
@@ -298,6 +271,19 @@ class PipelineQueries:
             "ORDER BY i.taken_at, i.path",
             (camera_id,),
         )
+
+    def overlays(self) -> dict[str, list[list[int]]]:
+        """camera id -> boxes ([x0, y0, x1, y1], image pixels) of its burnt-in overlays, for
+        every camera the views stage looked at (no boxes: none found)."""
+        return {
+            r["camera_id"]: json.loads(r["boxes_json"] or "[]")
+            for r in self._rows("SELECT camera_id, boxes_json FROM overlays")
+        }
+
+    def overlay(self, camera_id: str) -> list[list[int]]:
+        """Boxes of one camera's burnt-in overlays ([] when none were found)."""
+        rows = self._rows("SELECT boxes_json FROM overlays WHERE camera_id = ?", (camera_id,))
+        return json.loads(rows[0]["boxes_json"] or "[]") if rows else []
 
     # -- viewpoint clustering ----------------------------------------------------------------
     def save_views(

@@ -1,9 +1,8 @@
-"""Store queries of what concerns a camera beyond its own views: the burnt-in overlays the
-views stage found, and the cameras that film one place (the `places` stage)."""
+"""Store queries of the cameras that film one place (the `places` stage): the candidates'
+descriptors and shared frames it reads, and the links it writes (`places`)."""
 
 from __future__ import annotations
 
-import json
 import os
 
 import numpy as np
@@ -12,20 +11,6 @@ import numpy as np
 class PlaceQueries:
     """Mixed into `Store`: needs `self._db`, `self.write()`, `self._rows()` and
     `self._mark_done()`."""
-
-    # -- burnt-in overlays -------------------------------------------------------------------
-    def overlays(self) -> dict[str, list[list[int]]]:
-        """camera id -> boxes ([x0, y0, x1, y1], image pixels) of its burnt-in overlays, for
-        every camera the views stage looked at (no boxes: none found)."""
-        return {
-            r["camera_id"]: json.loads(r["boxes_json"] or "[]")
-            for r in self._rows("SELECT camera_id, boxes_json FROM overlays")
-        }
-
-    def overlay(self, camera_id: str) -> list[list[int]]:
-        """Boxes of one camera's burnt-in overlays ([] when none were found)."""
-        rows = self._rows("SELECT boxes_json FROM overlays WHERE camera_id = ?", (camera_id,))
-        return json.loads(rows[0]["boxes_json"] or "[]") if rows else []
 
     # -- same place --------------------------------------------------------------------------
     def view_descriptors(self) -> list[dict]:

@@ -3,8 +3,6 @@ decisions log with the view state derived from it."""
 
 from __future__ import annotations
 
-import datetime as dt
-import json
 from collections.abc import Callable
 
 # grid orders: name -> (the sort value, ORDER BY, the key expression, how the next page
@@ -117,10 +115,6 @@ class ReviewQueries:
         views = dict(self._db.execute("SELECT status, COUNT(*) FROM views GROUP BY status"))
         return {"cameras": cams, "views": views}
 
-    def stage_runs(self, limit: int = 50) -> list[dict]:
-        """The most recent stage runs."""
-        return self._rows("SELECT * FROM stage_runs ORDER BY id DESC LIMIT ?", (limit,))
-
     # -- decisions ---------------------------------------------------------------------------
     def decisions(self, view_id: int) -> list[dict]:
         """Every decision on a view, oldest first."""
@@ -197,49 +191,6 @@ class ReviewQueries:
             "SELECT DISTINCT v.camera_id, v.id FROM decisions d JOIN views v ON v.id = d.view_id"
         )
         return {r["camera_id"] for r in rows}, {r["id"] for r in rows}
-
-    # -- exports -----------------------------------------------------------------------------
-    def record_export(self, path: str, params: dict, counts: dict, sets: list[dict]) -> int:
-        """Remember an export and the patch sets it wrote (for loss heatmaps later)."""
-        with self.write() as db:
-            export_id = (
-                db["exports"]
-                .insert(
-                    {
-                        "path": path,
-                        "params_json": json.dumps(params),
-                        "counts_json": json.dumps(counts),
-                        "created_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
-                    }
-                )
-                .last_pk
-            )
-            db["patch_sets"].insert_all(
-                [{**s, "export_id": export_id} for s in sets], batch_size=5000
-            )
-            return export_id
-
-    def exports(self) -> list[dict]:
-        """Recorded exports, newest first ({id, path, params, counts, created_at})."""
-        return [
-            {
-                "id": r["id"],
-                "path": r["path"],
-                "created_at": r["created_at"],
-                "params": json.loads(r["params_json"] or "{}"),
-                "counts": json.loads(r["counts_json"] or "{}"),
-            }
-            for r in self._rows("SELECT * FROM exports ORDER BY id DESC")
-        ]
-
-    def exported_views(self, export_id: int) -> dict[int, int]:
-        """Patch sets per view of one export ({view id: sets})."""
-        return dict(
-            self._db.execute(
-                "SELECT view_id, COUNT(*) FROM patch_sets WHERE export_id = ? GROUP BY view_id",
-                (export_id,),
-            ).fetchall()
-        )
 
     def decision_ids(self, view_ids: list[int]) -> list[int]:
         """Ids of the decisions on these views (what an export was based on)."""

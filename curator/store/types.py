@@ -49,6 +49,17 @@ class Camera:
         return cls(**{f.name: row.get(f.name) for f in fields(cls)})
 
 
+@dataclass(frozen=True)
+class Export:
+    """One export: its folder, the resolved settings it ran with and what it wrote."""
+
+    id: int
+    path: str
+    params: dict  # the export's config (and inputs) as JSON
+    counts: dict  # what it wrote: views, sets, patches per split ...
+    created_at: str
+
+
 @dataclass(frozen=True, slots=True)
 class View:
     """One viewpoint cluster of a camera and its review state."""
