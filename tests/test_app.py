@@ -343,3 +343,14 @@ def test_serve_refuses_a_truth_file_that_is_not_one(tmp_path):
         _load_truth(str(bad))
     with pytest.raises(ConfigError, match="cannot read"):
         _load_truth(str(tmp_path / "missing.json"))
+
+
+def test_a_hostile_deep_link_is_ignored_not_an_error(sv):
+    """`?view=` beyond SQLite's 64-bit integers once broke the first load of the app."""
+    from curator.app.review import deep_link
+
+    for bad in ("99999999999999999999", "-1", "0", "1e9", "x" * 10_000, ""):
+        assert deep_link(sv, {"view": bad}) is None
+    first = sv.store.views()[0].id
+    link = deep_link(sv, {"view": str(first), "image": "9" * 40, "overlay": "<script>"})
+    assert link == {"view": first, "image": 10**6, "overlay": "slider"}  # the page clamps it

@@ -266,3 +266,34 @@ def test_train_queue_only_queues_once_for_the_worker(exported_store):
     assert r.returncode == 0 and "job #1 with this config is already queued" in r.stdout
     jobs = exported_store.jobs(kind="train")
     assert [(j["id"], j["state"]) for j in jobs] == [(1, "queued")]
+
+
+def test_stopping_serve_stops_its_worker(tmp_path):
+    """SIGTERM to `serve` (a service manager, `kill`) once left its job worker running."""
+    from tests.test_app import free_port
+
+    db = str(tmp_path / "s.db")
+    Store(db)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "curator", "serve", "--db", db, "--port", str(free_port())],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env={**os.environ, "PYTHONPATH": REPO},
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while "running at" not in p.stdout.readline():
+            assert time.monotonic() < deadline and p.poll() is None, "serve did not start"
+        with open(f"/proc/{p.pid}/task/{p.pid}/children") as f:
+            children = [int(c) for c in f.read().split()]
+        assert children, "serve starts a worker"
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=60) == 0
+        deadline = time.monotonic() + 30
+        while any(_alive(c) for c in children) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(c) for c in children)
+    finally:
+        p.kill()

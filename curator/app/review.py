@@ -225,7 +225,8 @@ def act(
             return (
                 f"Nothing of yours to undo on view {view_id}."
                 if state is None
-                else f"Undone: view {view_id} is {state.status}, split {state.split}."
+                else f"Undone: view {view_id} is "
+                f"{STATUS_LABELS.get(state.status, state.status)}, split {state.split}."
             )
         state = decide(sv.store, view_id, action, value, note, image_id, client, expected)
     except (DecisionError, StoreError) as exc:  # StoreError: a read-only store
@@ -261,13 +262,13 @@ def deep_link(sv: Services, query: dict) -> dict | None:
     {view, image, overlay}, or None when the link names no existing view (bad values are
     ignored, never an error page)."""
     try:
-        vid = int(query.get("view", ""))
+        vid = int(str(query.get("view", ""))[:20])
     except ValueError:
         return None
-    if sv.store.view(vid) is None:
+    if not 0 < vid < 2**63 or sv.store.view(vid) is None:  # SQLite's integers are 64-bit
         return None
     try:
-        image = max(0, int(query.get("image", "1")))
+        image = min(max(0, int(str(query.get("image", "1"))[:20])), 10**6)
     except ValueError:
         image = 1
     overlay = query.get("overlay")

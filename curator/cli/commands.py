@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -302,6 +303,10 @@ def cmd_serve(a) -> int:
         or not os.access(os.path.dirname(os.path.abspath(a.db)), os.W_OK)
     )
     open_store(a.db, read_only=read_only)
+    # SIGTERM and SIGHUP (a service manager, a closed terminal) stop it as Ctrl-C does, so
+    # the worker beside it is stopped too instead of left running
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _interrupt)
     worker = None
     if not a.no_worker and not read_only:  # its own process: jobs never run in the server
         roots = [arg for d in a.data_roots for arg in ("--data-root", d)]
@@ -309,24 +314,32 @@ def cmd_serve(a) -> int:
         worker = subprocess.Popen(
             [sys.executable, "-m", "curator", "worker", "--db", a.db, *roots, *on]
         )
-    sv = open_services(a.db, a.export, a.data_roots, read_only)
-    sv.lease_s = a.lease
-    sv.truth = _load_truth(a.truth) if a.truth else None
-    _, url = serve(sv, a.host, a.port, auth, block=False, allowed_hosts=a.allowed_hosts)
-    print(
-        f"AMOS Curator is running at {url}"
-        + (" (read-only)" if read_only else "")
-        + " (Ctrl-C to stop)",
-        flush=True,
-    )
     try:
+        sv = open_services(a.db, a.export, a.data_roots, read_only)
+        sv.lease_s = a.lease
+        sv.truth = _load_truth(a.truth) if a.truth else None
+        _, url = serve(sv, a.host, a.port, auth, block=False, allowed_hosts=a.allowed_hosts)
+        print(
+            f"AMOS Curator is running at {url}"
+            + (" (read-only)" if read_only else "")
+            + " (Ctrl-C to stop)",
+            flush=True,
+        )
         while True:
             time.sleep(3600)
     except KeyboardInterrupt:
         return 0
     finally:
         if worker is not None:
-            worker.terminate()
+            worker.terminate()  # the worker requeues or fails its running job (orphan rule)
+            try:
+                worker.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                worker.kill()
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def cmd_train(a) -> int:
