@@ -23,6 +23,7 @@ import hashlib
 import json
 import math
 import os
+import stat
 import typing
 from dataclasses import dataclass
 from typing import Any
@@ -283,15 +284,33 @@ def presets_in(folder: str) -> dict[str, str]:
     }
 
 
-def read_json(path: str) -> dict:
-    """A JSON config file as a dict (a ConfigError when missing or not JSON)."""
+CONFIG_MAX_BYTES = 1 << 20  # a config file is a few kB; more is not one
+
+
+def read_json(path: str, max_bytes: int = CONFIG_MAX_BYTES, what: str = "config file") -> dict:
+    """A JSON file (a config, by default) as a dict; a ConfigError, never a traceback or a
+    hang, when it is missing, no regular file (a FIFO, `/dev/zero`), larger than
+    `max_bytes`, not UTF-8, not JSON, nested too deep, or holds an integer too long."""
     try:
-        with open(path) as f:
-            data = json.load(f)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except FileNotFoundError:
-        raise ConfigError(f"no config file {path}") from None
+        raise ConfigError(f"no {what} {path}") from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read the {what} {path}: {exc.strerror}") from None
+    with os.fdopen(fd, "rb") as f:
+        if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+            raise ConfigError(f"the {what} {path} is not a regular file")
+        raw = f.read(max_bytes + 1)
+    if len(raw) > max_bytes:
+        raise ConfigError(f"the {what} {path} is larger than {max_bytes} bytes")
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ConfigError(f"the {what} {path} is not UTF-8 text") from None
     except json.JSONDecodeError as exc:
         raise ConfigError(f"{path} is not JSON: {exc}") from None
+    except (RecursionError, ValueError) as exc:  # nesting too deep; an integer too long
+        raise ConfigError(f"the {what} {path} cannot be read: {str(exc)[:200]}") from None
     if not isinstance(data, dict):
         raise ConfigError(f"{path} must hold a JSON object")
     return data

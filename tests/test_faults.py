@@ -115,3 +115,29 @@ def test_commands_on_a_missing_store_are_one_line_errors(tmp_path, args):
     r = run_cli(*args, "--db", db)
     assert r.returncode == 2 and "no store at" in r.stderr and "Traceback" not in r.stderr
     assert not db.parent.exists()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "zero", "deep", "huge_int", "latin1", "big"])
+def test_hostile_preset_and_truth_files_are_one_line_errors(tmp_path, kind):
+    """A --preset or --truth file that is a FIFO, /dev/zero, nested 100 000 deep, holds a
+    100 000-digit integer, is not UTF-8 or is huge: a clear error at once, no traceback,
+    no hang, no memory blow-up."""
+    path = tmp_path / "f.json"
+    if kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "zero":
+        os.symlink("/dev/zero", path)
+    elif kind == "deep":
+        path.write_text("[" * 100_000 + "]" * 100_000)
+    elif kind == "huge_int":
+        path.write_text('{"stats": {"seed": ' + "9" * 100_000 + "}}")
+    elif kind == "latin1":
+        path.write_bytes('{"note": "caf\xe9"}'.encode("latin-1"))
+    else:
+        path.write_text('{"x": "' + "a" * (2 << 20) + '"}')
+    db = tmp_path / "s.db"
+    Store(str(db))
+    for args in (("filter", "--db", db, "--preset", path), ("report", "--db", db, "--truth", path)):
+        r = run_cli(*args, timeout=60)
+        assert r.returncode == 2, (args, r.stdout, r.stderr)
+        assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr

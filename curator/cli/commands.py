@@ -20,7 +20,7 @@ from curator.report.summary import format_summary, summary, write_html
 from curator.report.truth import selection_sheet
 from curator.stages.registry import STAGES
 from curator.store import Store
-from pipeline.config import ConfigError, describe, override, to_dict
+from pipeline.config import ConfigError, describe, override, read_json, to_dict
 from pipeline.synth.archive import SynthConfig, camera_specs, generate_archive
 from trainer.config import presets
 
@@ -267,12 +267,9 @@ def parse_auth(text: str | None) -> tuple[str, str] | None:
 
 def _load_truth(path: str) -> dict:
     """A truth.json, or a clear error (the operator's own file, named on the command line)."""
-    try:
-        with open(path) as f:
-            truth = json.load(f)
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"cannot read the truth file {path}: {exc}") from None
-    if not isinstance(truth, dict) or not isinstance(truth.get("cameras"), dict):
+    # a truth.json holds every image of the archive: 1 GB is a billion-image archive's
+    truth = read_json(path, max_bytes=1 << 30, what="truth file")
+    if not isinstance(truth.get("cameras"), dict):
         raise ConfigError(f"{path} is not a synthetic archive's truth.json (no 'cameras')")
     return truth
 
