@@ -1,5 +1,6 @@
 """The review app: handlers without a browser, then the real thing in Chromium."""
 
+import json
 import os
 import shutil
 import socket
@@ -221,8 +222,17 @@ def test_cameras_handlers(sv):
     _, loose = cameras.try_thresholds(sv, {"min_width": 100, "min_height": 100})
     assert "come back" in loose and "+0" not in loose  # the low-res cameras would return
     assert query(sv.store, "SELECT * FROM camera_verdicts ORDER BY camera_id") == before
+    assert sv.store.view_count("to review") > 0
     assert "kept" in cameras.apply_thresholds(sv, {"min_lap_var": 10**6})
     assert len(sv.store.cameras("kept")) == 0 and th.min_lap_var == 180.0
+    # what the Apply did is what every other place starts from: the sliders after a reload,
+    # the Jobs tab's filter form; the rejected cameras' views leave the queue
+    assert cameras.current_thresholds(sv).min_lap_var == 10**6
+    from curator.app import jobs as app_jobs
+
+    form = json.loads(app_jobs.stage_form(sv, "filter")[0])
+    assert form["thresholds"]["min_lap_var"] == 10**6
+    assert sv.store.view_count("to review") == 0
     text, samples = cameras.camera_detail(sv, cams[0])
     assert "Camera" in text and samples and all(os.path.exists(p) for p, _ in samples)
 

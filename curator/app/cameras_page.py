@@ -67,9 +67,10 @@ def build_cameras(sv: Services, demo: gr.Blocks) -> None:
         return items, cams
 
     def do_apply(*values):
-        return cameras.apply_thresholds(sv, dict(zip(names, values))), *load_grid()
+        said = cameras.apply_thresholds(sv, dict(zip(names, values)))
+        return said, *try_them(*values), *load_grid()  # the effect line says "now" anew
 
-    apply.click(do_apply, list(sliders.values()), [applied, grid, ids])
+    apply.click(do_apply, list(sliders.values()), [applied, *plots, effect, grid, ids])
 
     def open_camera(cams, by, evt: gr.SelectData):
         cam = cams[evt.index]
@@ -79,8 +80,12 @@ def build_cameras(sv: Services, demo: gr.Blocks) -> None:
     colour.change(
         lambda cam, by: maps.camera_map(sv, cam, by) if cam else "", [chosen, colour], cam_map
     )
-    demo.load(
-        lambda *v: (*try_them(*v), *load_grid()),
-        list(sliders.values()),
-        plots + [effect, grid, ids],
-    )
+
+    def on_load():
+        """The thresholds in effect now (an Apply since the server started included), their
+        histograms and effect, and the grid."""
+        th = cameras.current_thresholds(sv)
+        values = [getattr(th, n) for n in names]
+        return (*values, *try_them(*values), *load_grid())
+
+    demo.load(on_load, None, [*sliders.values(), *plots, effect, grid, ids])

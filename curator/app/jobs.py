@@ -19,7 +19,7 @@ from curator import runs as runs_mod
 from curator.app.services import Services
 from curator.stages.registry import STAGES
 from curator.store import StoreError
-from pipeline.config import field_info, fields_of, read_json
+from pipeline.config import field_info, fields_of, read_json, to_dict
 from trainer.config import TrainConfig, presets
 from trainer.rundir import RunDir
 
@@ -63,8 +63,11 @@ def settings_table(cls: type) -> str:
 
 
 def _last_settings(sv: Services, kind: str) -> dict:
-    """The settings the last export was made with (the export form starts from them: a
-    newcomer's first click repeats the export, it does not change it)."""
+    """The settings the last export (or filter run, an Apply in the Cameras tab included)
+    was made with: the form starts from them, so a newcomer's first click repeats what is in
+    effect instead of silently undoing it."""
+    if kind == "filter" and (stored := sv.store.verdict_config()) is not None:
+        return to_dict(stored)
     if kind != "export" or not sv.store.exports():
         return jobq.default_config(kind)
     return jobq.default_config(kind) | sv.store.exports()[0].params
