@@ -118,9 +118,19 @@ def _check_view(store: Store, view_id: int, action: str = "") -> View:
                 f"was registered ({view.reason})"
             )
     elif view.status == "dropped":
-        raise DecisionError(
-            f"view {view_id} was dropped by the pipeline ({view.reason}); restore it first"
-        )
+        if restorable(store, view):
+            fix = "restore it first"
+        elif view.registered == 0:
+            fix = (
+                "nothing can be decided on it: none of its images registered, so it cannot "
+                "be restored (rerun `register` with other settings)"
+            )
+        else:
+            fix = (
+                "nothing can be decided on it: it was never registered (not the largest view "
+                "of its camera, or too small)"
+            )
+        raise DecisionError(f"view {view_id} was dropped by the pipeline ({view.reason}); {fix}")
     return view
 
 

@@ -105,6 +105,8 @@ def test_only_dropped_registered_views_can_be_restored(store):
     assert never, "the seeded archive has views the views stage dropped"
     with pytest.raises(DecisionError, match="cannot be restored"):
         decide(store, never[0].id, "restore_view")
+    with pytest.raises(DecisionError, match="nothing can be decided on it"):  # no dead end
+        decide(store, never[0].id, "drop_image", image_id=never[0].reference_image_id)
     with pytest.raises(DecisionError, match="not dropped"):
         decide(store, reviewable(store)[0], "restore_view")
 

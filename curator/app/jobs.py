@@ -307,8 +307,11 @@ def run_detail(sv: Services, run_id: int | None) -> tuple[str, pd.DataFrame, str
         return f"No run #{run_id}.", pd.DataFrame(), "", None
     st = (run["summary"] or {}).get("status", {})
     rate = sv.store.run_metrics(run["id"], "pairs_per_s")
+    subset = int(run["config"].get("eval_max_sets") or 0)
+    scope = f"first {subset} sets per test view" if subset else "every test set"
     line = (
-        f"**Run #{run['id']}** · {run['state']} · step {st.get('step', 0)} of "
+        f"**Run #{run['id']}** · {run['state']} · evaluated on {scope} · "
+        f"step {st.get('step', 0)} of "
         f"{st.get('total_steps', '?')} ({100 * st.get('progress', 0):.0f} %)"
         + (f" · {rate[-1]['value']:.0f} pairs/s" if rate else "")
         + f" · `{run['run_dir']}`"

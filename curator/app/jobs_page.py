@@ -111,8 +111,9 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
             config = gr.Code(language="json", elem_id="train-config")
         said = gr.Markdown(elem_id="train-said")
         runs = gr.Dataframe(
-            label="Runs compared (settings that differ, loss, test mAP; SIFT "
-            "on the same test patches)",
+            label="Runs compared (settings that differ, loss, the last epoch's test mAP: on "
+            "the first eval_max_sets sets per test view when that is set, so it can differ "
+            "from `python -m trainer evaluate` on the full file; SIFT on the same patches)",
             interactive=False,
             elem_id="runs-table",
             max_height=300,
