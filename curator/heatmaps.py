@@ -10,6 +10,7 @@ import numpy as np
 
 from curator.stages.export.stage import read_manifest
 from curator.store import Store
+from curator.store.types import Run
 from pipeline.contact_sheet import write_png
 from pipeline.heatmap import draw_heatmap, loss_scale
 from pipeline.imageio import FULL, read_gray
@@ -34,8 +35,8 @@ def _train_sets(cfg: dict) -> dict:
     }
 
 
-def _margin(run: dict) -> float:
-    return float(run["config"].get("loss_margin", 1.0))
+def _margin(run: Run) -> float:
+    return float(run.config.get("loss_margin", 1.0))
 
 
 def view_losses(store: Store, run_id: int) -> list[dict]:
@@ -45,7 +46,7 @@ def view_losses(store: Store, run_id: int) -> list[dict]:
     rows = store.run_losses(run_id) if run else []
     if not rows:
         return []
-    margin, sets = _margin(run), _train_sets(run["config"])
+    margin, sets = _margin(run), _train_sets(run.config)
     idx = np.array([r["set_index"] for r in rows])
     loss = np.array([r["mean_edge"] for r in rows]) + margin
     out = []
@@ -71,7 +72,7 @@ def heatmap(store: Store, run_id: int, view_name: str) -> np.ndarray | None:
     run = store.run(run_id)
     if run is None:
         return None
-    margin, sets = _margin(run), _train_sets(run["config"])
+    margin, sets = _margin(run), _train_sets(run.config)
     if view_name not in sets["names"]:
         return None
     losses = np.full(len(sets["cams"]), np.nan)
@@ -97,7 +98,7 @@ def scale_text(margin: float) -> str:
 def write_heatmaps(store: Store, run_id: int) -> list[str]:
     """Write `heatmaps/<view>.png` in the run directory for every training view."""
     run = store.run(run_id)
-    rundir, out = RunDir(run["run_dir"], create=False), []
+    rundir, out = RunDir(run.run_dir, create=False), []
     for row in view_losses(store, run_id):
         img = heatmap(store, run_id, row["view"])
         if img is not None:

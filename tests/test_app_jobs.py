@@ -162,12 +162,12 @@ def test_jobs_and_training_in_the_browser(live, tmp_path):
         # progress moves; a reload mid-run still shows the run
         page.get_by_role("tab", name="Train").click()
         expect(page.locator("#run-status")).to_contain_text("running", timeout=120_000)
-        first = sv.store.runs()[0]["summary"]["status"].get("step", 0)
+        first = sv.store.runs()[0].summary["status"].get("step", 0)
         page.reload()
         page.get_by_role("tab", name="Train").click()
         expect(page.locator("#run-status")).to_contain_text("Run #1", timeout=30_000)
         expect(page.locator("#run-status")).to_contain_text("done", timeout=180_000)
-        assert sv.store.runs()[0]["summary"]["status"]["step"] > first
+        assert sv.store.runs()[0].summary["status"]["step"] > first
         # 3. the finished run: curves, evaluations with SIFT, a heatmap, the loss list
         page.reload()
         page.get_by_role("tab", name="Train").click()
@@ -182,8 +182,8 @@ def test_jobs_and_training_in_the_browser(live, tmp_path):
     states = {j["id"]: j["state"] for j in sv.store.jobs()}
     assert states == {1: "done", 2: "done", 3: "cancelled"}
     run = sv.store.runs()[0]
-    assert os.path.exists(os.path.join(run["run_dir"], "heatmaps"))
-    assert sv.store.run_metrics(run["id"], "loss")
+    assert os.path.exists(os.path.join(run.run_dir, "heatmaps"))
+    assert sv.store.run_metrics(run.id, "loss")
 
 
 def test_the_export_form_starts_from_the_last_export(exported_store):

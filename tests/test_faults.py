@@ -141,3 +141,23 @@ def test_hostile_preset_and_truth_files_are_one_line_errors(tmp_path, kind):
         r = run_cli(*args, timeout=60)
         assert r.returncode == 2, (args, r.stdout, r.stderr)
         assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_a_store_on_a_read_only_disk_still_shows_thumbnails_and_views(
+    views_store, tmp_path, monkeypatch
+):
+    """Thumbnails and previews are made on demand; on a read-only disk (EROFS, which root
+    meets too) they go to a scratch folder the app serves, so every tab still shows."""
+    from curator.app import cameras
+    from curator.workspace import Workspace
+
+    path = str(tmp_path / "ro.db")
+    views_store[0].backup(path)
+    monkeypatch.setattr(Workspace, "cache_writable", lambda self: False)
+    sv = open_services(path, read_only=True)
+    assert sv.workspace.scratch and any(sv.workspace.scratch.startswith(a) for a in sv.allowed)
+    items, cams, _ = cameras.camera_grid(sv)
+    assert items and all(p.startswith(sv.workspace.scratch) for p, _ in items)
+    first = review.neighbour(sv, None, 1, "to review")
+    page = review.view_page(sv, first, 1, "difference")
+    assert page["image"] is not None and not os.path.exists(Workspace(path).cache + "/thumbs")

@@ -112,7 +112,7 @@ def test_a_running_training_job_cancels_within_seconds(tmp_path):
         _wait(lambda: store.job(jid)["state"] == "cancelled", 30, "cancel")
         assert time.time() - t0 < 15
         run = store.runs()[0]
-        assert run["state"] == "cancelled" and run["job_id"] == jid
+        assert run.state == "cancelled" and run.job_id == jid
     finally:
         stop.set()
         t.join(timeout=60)
@@ -204,7 +204,7 @@ def test_runs_are_mirrored_with_loss_heatmaps(exported, exported_store, tmp_path
         "eval/model/amos_map/test_patches.pt",
     } <= keys
     run = store.run(run_id)
-    assert run["state"] == "done" and "sift" in run["summary"]["eval"]
+    assert run.state == "done" and "sift" in run.summary["eval"]
     rows = view_losses(store, run_id)
     assert rows and all(r["view_id"] for r in rows)
     assert [r["high_share"] for r in rows] == sorted((r["high_share"] for r in rows), reverse=True)
@@ -242,7 +242,7 @@ def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, exported_store
     assert "job #1 done" in out and "sift" in out and "model" in out
     store = Store(db)
     run = store.runs()[0]
-    assert run["state"] == "done" and os.path.isdir(os.path.join(run["run_dir"], "heatmaps"))
+    assert run.state == "done" and os.path.isdir(os.path.join(run.run_dir, "heatmaps"))
     assert main(args) == 0
     assert "already trained this config" in capsys.readouterr().out
     assert len(store.runs()) == 1

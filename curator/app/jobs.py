@@ -240,32 +240,30 @@ def runs_table(sv: Services) -> pd.DataFrame:
     runs = sv.store.runs()
     if not runs:
         return pd.DataFrame(columns=["run", "state"])
-    keys = sorted({k for r in runs for k in r["config"]})
+    keys = sorted({k for r in runs for k in r.config})
     differing = [
         k
         for k in keys
-        if len({json.dumps(r["config"].get(k), sort_keys=True) for r in runs}) > 1
+        if len({json.dumps(r.config.get(k), sort_keys=True) for r in runs}) > 1
         or len(runs) == 1
         and k in ("model", "sampler", "batch_size", "epochs", "lr")
     ]
     rows = []
     for r in runs:
-        row = {"run": r["id"], "state": r["state"]}
+        row = {"run": r.id, "state": r.state}
         row.update(
             {
-                k: json.dumps(r["config"].get(k))
-                if isinstance(r["config"].get(k), (list, dict))
-                else r["config"].get(k)
+                k: json.dumps(r.config.get(k))
+                if isinstance(r.config.get(k), (list, dict))
+                else r.config.get(k)
                 for k in differing
             }
         )
-        row["last loss"] = round((r["summary"] or {}).get("loss", float("nan")), 4)
-        for name, v in _eval_of(r["summary"], "model").items():
+        row["last loss"] = round((r.summary or {}).get("loss", float("nan")), 4)
+        for name, v in _eval_of(r.summary, "model").items():
             row[f"{name} (mAP %)"] = round(100 * v, 2)
         rows.append(row)
-    sift = next(
-        (_eval_of(r["summary"], "sift") for r in runs if _eval_of(r["summary"], "sift")), {}
-    )
+    sift = next((_eval_of(r.summary, "sift") for r in runs if _eval_of(r.summary, "sift")), {})
     if sift:
         rows.append(
             {
@@ -278,14 +276,12 @@ def runs_table(sv: Services) -> pd.DataFrame:
 
 
 def run_choices(sv: Services) -> list[tuple[str, int]]:
-    return [
-        (f"#{r['id']} {r['config'].get('model')} · {r['state']}", r["id"]) for r in sv.store.runs()
-    ]
+    return [(f"#{r.id} {r.config.get('model')} · {r.state}", r.id) for r in sv.store.runs()]
 
 
 def run_state(sv: Services, run_id: int | None) -> str | None:
     run = sv.store.run(int(run_id)) if run_id else None
-    return run["state"] if run else None
+    return run.state if run else None
 
 
 def curves(sv: Services, run_id: int | None) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -305,18 +301,18 @@ def run_detail(sv: Services, run_id: int | None) -> tuple[str, pd.DataFrame, str
     run = sv.store.run(int(run_id))
     if run is None:
         return f"No run #{run_id}.", pd.DataFrame(), "", None
-    st = (run["summary"] or {}).get("status", {})
-    rate = sv.store.run_metrics(run["id"], "pairs_per_s")
-    subset = int(run["config"].get("eval_max_sets") or 0)
+    st = (run.summary or {}).get("status", {})
+    rate = sv.store.run_metrics(run.id, "pairs_per_s")
+    subset = int(run.config.get("eval_max_sets") or 0)
     scope = f"first {subset} sets per test view" if subset else "every test set"
     line = (
-        f"**Run #{run['id']}** · {run['state']} · evaluated on {scope} · "
+        f"**Run #{run.id}** · {run.state} · evaluated on {scope} · "
         f"step {st.get('step', 0)} of "
         f"{st.get('total_steps', '?')} ({100 * st.get('progress', 0):.0f} %)"
         + (f" · {rate[-1]['value']:.0f} pairs/s" if rate else "")
-        + f" · `{run['run_dir']}`"
+        + f" · `{run.run_dir}`"
     )
-    evals = [m for m in sv.store.run_metrics(run["id"]) if m["key"].startswith("eval/")]
+    evals = [m for m in sv.store.run_metrics(run.id) if m["key"].startswith("eval/")]
     table = pd.DataFrame(
         [
             {
@@ -328,16 +324,16 @@ def run_detail(sv: Services, run_id: int | None) -> tuple[str, pd.DataFrame, str
             for m in evals
         ]
     )
-    rundir = RunDir(run["run_dir"], create=False)
+    rundir = RunDir(run.run_dir, create=False)
     model = rundir.file(RunDir.MODEL)
     return line, table, rundir.log_tail(), model if os.path.exists(model) else None
 
 
 def cancel_run(sv: Services, run_id: int | None) -> str:
     run = sv.store.run(int(run_id)) if run_id else None
-    if not run or not run["job_id"]:
+    if not run or not run.job_id:
         return "This run was not started as a job here."
-    return cancel(sv, run["job_id"])
+    return cancel(sv, run.job_id)
 
 
 def heatmap_views(sv: Services, run_id: int | None) -> tuple[list[str], str]:
@@ -372,5 +368,5 @@ def heatmap_image(sv: Services, run_id: int | None, view: str | None):
 def heatmap_scale(sv: Services, run_id: int | None) -> str:
     """The heading of the heatmap panel with the run's colour scale."""
     run = sv.store.run(int(run_id)) if run_id else None
-    margin = float(run["config"].get("loss_margin", 1.0)) if run else 1.0
+    margin = float(run.config.get("loss_margin", 1.0)) if run else 1.0
     return f"### Loss per set (mean edge + margin): {heatmaps.scale_text(margin)}"

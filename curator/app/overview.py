@@ -152,14 +152,12 @@ def outputs_table(sv: Services) -> pd.DataFrame:
         for e in sv.store.exports()
     ]
     for r in sv.store.runs():
-        ev = ((r["summary"] or {}).get("eval") or {}).get("model") or {}
+        ev = ((r.summary or {}).get("eval") or {}).get("model") or {}
         rows.append(
             {
-                "what": f"training run #{r['id']} ({r['state']})",
-                "when": dt.datetime.fromtimestamp(r["updated_at"] or 0).isoformat(
-                    timespec="seconds"
-                ),
-                "where": r["run_dir"],
+                "what": f"training run #{r.id} ({r.state})",
+                "when": dt.datetime.fromtimestamp(r.updated_at or 0).isoformat(timespec="seconds"),
+                "where": r.run_dir,
                 "result": ", ".join(f"{k} {100 * v:.2f}" for k, v in ev.items()),
             }
         )

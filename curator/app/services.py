@@ -4,6 +4,7 @@ it may serve files from (fixed when the server starts: rows a job writes never w
 from __future__ import annotations
 
 import os
+import tempfile
 from dataclasses import dataclass, field
 
 from curator.roots import DataRoots, real
@@ -41,8 +42,12 @@ def open_services(
     store, ws = Store(db_path, read_only=read_only), Workspace(db_path)
     if not read_only:
         ws.create_folders()
+    elif not ws.cache_writable():  # a store on a read-only disk: thumbnails go elsewhere
+        ws.use_scratch(tempfile.mkdtemp(prefix="amos-curator-scratch-"))
     roots = DataRoots.of(store, data_roots)
     allowed = roots.served(e.path for e in store.exports())
+    if ws.scratch:
+        allowed.append(real(ws.scratch))
     if export_dir:
         allowed.append(real(export_dir))
     return Services(store, ws, roots, sorted(set(allowed)))

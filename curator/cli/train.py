@@ -16,6 +16,7 @@ from tqdm import tqdm
 
 from curator.roots import DataRoots
 from curator.store import Store
+from curator.store.types import Run
 from pipeline.config import ConfigError
 from trainer.config import TrainConfig
 
@@ -46,12 +47,12 @@ def cmd_train(a, store: Store) -> int:
     same = [
         r
         for r in store.runs()
-        if r["state"] == "done" and r["config"] == wanted and r["created_at"] > newest
+        if r.state == "done" and r.config == wanted and r.created_at > newest
     ]
     if same and not a.again:  # a rerun of `make demo` reuses the finished run
         print(
-            f"train: run #{same[0]['id']} already trained this config "
-            f"({same[0]['run_dir']}); --again trains anew"
+            f"train: run #{same[0].id} already trained this config "
+            f"({same[0].run_dir}); --again trains anew"
         )
         _print_run(same[0])
         return 0
@@ -93,14 +94,14 @@ def cmd_train(a, store: Store) -> int:
             bar.set_postfix_str(j["message"] or "")
             bar.refresh()
     j = store.job(jid)
-    run = next((r for r in store.runs() if r["job_id"] == jid), None)
+    run = next((r for r in store.runs() if r.job_id == jid), None)
     print(f"train: job #{jid} {j['state']}: {j['message']}")
     if run:
         _print_run(run)
     return 0 if j["state"] == "done" else 1
 
 
-def _print_run(run: dict) -> None:
-    for name, res in ((run["summary"] or {}).get("eval") or {}).items():
+def _print_run(run: Run) -> None:
+    for name, res in ((run.summary or {}).get("eval") or {}).items():
         print(f"  {name:10s} " + ", ".join(f"{k} {100 * v:.2f}" for k, v in res.items()))
-    print(f"  run directory: {run['run_dir']}")
+    print(f"  run directory: {run.run_dir}")

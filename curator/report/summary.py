@@ -131,10 +131,10 @@ def summary(store: Store) -> dict:
         ],
         "runs": [
             {
-                "id": r["id"],
-                "state": r["state"],
-                "run_dir": r["run_dir"],
-                "mAP": ((r["summary"] or {}).get("eval") or {}).get("model"),
+                "id": r.id,
+                "state": r.state,
+                "run_dir": r.run_dir,
+                "mAP": ((r.summary or {}).get("eval") or {}).get("model"),
             }
             for r in store.runs()
         ],

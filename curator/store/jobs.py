@@ -12,6 +12,8 @@ import secrets
 import time
 from collections.abc import Callable
 
+from curator.store.types import Run
+
 JOB_STATES = ("queued", "running", "done", "failed", "cancelled")
 FINAL_STATES = JOB_STATES[2:]
 
@@ -23,6 +25,19 @@ def _job(row: dict | None) -> dict | None:
     row["params"] = json.loads(row.pop("params_json") or "{}")
     row["result"] = json.loads(row.pop("result_json") or "null")
     return row
+
+
+def _run(row: dict) -> Run:
+    return Run(
+        row["id"],
+        row["job_id"],
+        row["run_dir"],
+        row["state"],
+        json.loads(row["config_json"] or "{}"),
+        json.loads(row["summary_json"] or "null"),
+        row["created_at"],
+        row["updated_at"],
+    )
 
 
 class JobQueries:
@@ -234,16 +249,14 @@ class JobQueries:
                 ]
             )
 
-    def runs(self, limit: int = 100) -> list[dict]:
-        rows = self._rows("SELECT * FROM runs ORDER BY id DESC LIMIT ?", [limit])
-        for r in rows:
-            r["config"] = json.loads(r.pop("config_json") or "{}")
-            r["summary"] = json.loads(r.pop("summary_json") or "null")
-        return rows
+    def runs(self, limit: int = 100) -> list[Run]:
+        """Training runs, newest first."""
+        return [_run(r) for r in self._rows("SELECT * FROM runs ORDER BY id DESC LIMIT ?", [limit])]
 
-    def run(self, run_id: int) -> dict | None:
-        rows = [r for r in self.runs(10_000) if r["id"] == run_id]
-        return rows[0] if rows else None
+    def run(self, run_id: int) -> Run | None:
+        """One training run, or None."""
+        rows = self._rows("SELECT * FROM runs WHERE id = ?", [run_id])
+        return _run(rows[0]) if rows else None
 
     def run_metrics(self, run_id: int, key: str | None = None) -> list[dict]:
         if key:

@@ -50,6 +50,20 @@ class Camera:
 
 
 @dataclass(frozen=True)
+class Run:
+    """A training run mirrored from its run directory (`curator.runs.mirror_run`)."""
+
+    id: int
+    job_id: int | None  # the job that ran it (None: mirrored from a directory)
+    run_dir: str
+    state: str  # starting / running / done / failed / cancelled
+    config: dict  # the resolved TrainConfig as JSON
+    summary: dict | None  # status, last loss, evaluations
+    created_at: float
+    updated_at: float
+
+
+@dataclass(frozen=True)
 class Export:
     """One export: its folder, the resolved settings it ran with and what it wrote."""
 

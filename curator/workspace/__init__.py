@@ -20,6 +20,7 @@ Modules:
 from __future__ import annotations
 
 import os
+import tempfile
 
 import numpy as np
 
@@ -34,6 +35,19 @@ class Workspace:
         self.folder = os.path.dirname(self.db_path)
         self.cache = os.path.splitext(self.db_path)[0] + ".cache"
         self.runs = os.path.join(self.folder, "runs")
+        # where files made on demand for the app (thumbnails, previews) go when the cache
+        # cannot be written (a store on a read-only disk): `use_scratch`
+        self.scratch: str | None = None
+
+    def use_scratch(self, folder: str) -> None:
+        """Make thumbnails and previews that the cache lacks in `folder` instead."""
+        self.scratch = folder
+
+    def _on_demand(self, *parts: str) -> str:
+        made = os.path.join(self.cache, *parts)
+        if self.scratch is None or os.path.exists(made):
+            return made
+        return os.path.join(self.scratch, *parts)
 
     @staticmethod
     def ensure(path: str) -> str:
@@ -59,11 +73,11 @@ class Workspace:
 
     def preview_file(self, view_id: int, name: str) -> str:
         """A rendered preview of a view (folder created)."""
-        return self.ensure(os.path.join(self.cache, "previews", str(view_id), name))
+        return self.ensure(self._on_demand("previews", str(view_id), name))
 
     def thumb_file(self, key: str, size: int) -> str:
         """The thumbnail of a file with content key `key` at `size` px (folder created)."""
-        return self.ensure(os.path.join(self.cache, "thumbs", key[:2], f"{key}_{size}.jpg"))
+        return self.ensure(self._on_demand("thumbs", key[:2], f"{key}_{size}.jpg"))
 
     def run_dir(self, job_id: int) -> str:
         """The run directory of a training job."""
@@ -72,6 +86,17 @@ class Workspace:
     def default_export(self) -> str:
         """Where an export goes unless told otherwise."""
         return os.path.join(self.folder, "export")
+
+    def cache_writable(self) -> bool:
+        """Whether files can be made in the cache (tried: a read-only disk refuses root too)."""
+        try:
+            os.makedirs(self.cache, exist_ok=True)
+            fd, probe = tempfile.mkstemp(dir=self.cache, prefix=".probe-")
+        except OSError:
+            return False
+        os.close(fd)
+        os.remove(probe)
+        return True
 
     def create_folders(self) -> None:
         """Create the cache and runs folders (the app serves files from them)."""
