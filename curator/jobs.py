@@ -25,6 +25,7 @@ from curator.roots import DataRoots
 from curator.stages.base import Cancelled, StageContext
 from curator.stages.registry import STAGES, stage
 from curator.store import Fenced, Store
+from curator.store.types import Job
 from curator.workspace import Workspace
 from pipeline.config import ConfigError, from_dict, to_dict
 
@@ -37,7 +38,7 @@ class JobContext:
     """What a running job reports through; a background thread keeps the heartbeat fresh
     (long units included) and notices the cancel flag."""
 
-    def __init__(self, store: Store, job: dict):
+    def __init__(self, store: Store, job: Job):
         self.store, self.job = store, job
         self.fraction, self.message = 0.0, "started"
         self.cancelled = self.fenced = False
@@ -48,7 +49,7 @@ class JobContext:
     def _beat(self) -> None:
         while not self._stop.wait(HEARTBEAT_S):
             try:
-                if self.store.heartbeat_job(self.job["id"], self.fraction, self.message):
+                if self.store.heartbeat_job(self.job.id, self.fraction, self.message):
                     self.cancelled = True
             except Fenced:  # another worker took the job over: stop at once
                 self.fenced = self.cancelled = True
@@ -70,7 +71,7 @@ class JobContext:
             yield item
             self.update((i + 1) / max(n, 1), f"{i + 1}/{n}")
             if self.fenced:
-                raise Fenced(f"job {self.job['id']} was taken over by another worker")
+                raise Fenced(f"job {self.job.id} was taken over by another worker")
             if self.cancelled:
                 raise Cancelled()
 
@@ -158,21 +159,21 @@ def submit(
 
 
 def execute(
-    store: Store, job: dict, roots: DataRoots | None = None, executor: ExecutorSpec | None = None
+    store: Store, job: Job, roots: DataRoots | None = None, executor: ExecutorSpec | None = None
 ) -> None:
     """Run one claimed job to its end state (done / failed / cancelled). Everything the job
     writes goes through a store fenced with its claim token: if another worker took the job
     over meanwhile (this one was frozen), nothing more is written and the job is left to it.
     `executor`: the worker's own (`worker --executor`), for jobs that do not choose one."""
     own = Store(store.path)
-    own.fence = (job["id"], job["claim_token"])
+    own.fence = (job.id, job.claim_token)
     jc = JobContext(own, job)
     try:
-        params = dict(job["params"])
+        params = dict(job.params)
         cfg, inputs = check_job(
-            job["kind"], params.pop("config", {}), params, roots or DataRoots.of(own)
+            job.kind, params.pop("config", {}), params, roots or DataRoots.of(own)
         )
-        st = stage(job["kind"])
+        st = stage(job.kind)
         chosen, workers = inputs.pop("executor"), inputs.pop("workers")
         spec = (
             resolve_executor(chosen, workers, executor)
@@ -183,19 +184,19 @@ def execute(
         with make_executor(spec=spec) as ex:
             if st.parallel:
                 ex.check_sees(ws.cache, own.archive_roots(inputs.get("archive")))
-                own.job_runs_on(job["id"], str(spec), ex.dashboard)
+                own.job_runs_on(job.id, str(spec), ex.dashboard)
             ctx = StageContext(
                 ws,
                 ex,
                 jc.progress,
-                {**inputs, "job_id": job["id"]},
+                {**inputs, "job_id": job.id},
                 lambda: jc.cancelled,
                 jc.update,
             )
             result = st.run(own, cfg, ctx).record()
         state, message = "done", "done"
     except Fenced:
-        log.warning("job %s: taken over by another worker; this worker stops it", job["id"])
+        log.warning("job %s: taken over by another worker; this worker stops it", job.id)
         return
     except Cancelled:
         state, message, result = "cancelled", "cancelled", None
@@ -205,9 +206,9 @@ def execute(
     finally:
         jc.close()
     try:
-        own.finish_job(job["id"], state, message, result)
+        own.finish_job(job.id, state, message, result)
     except Fenced:
-        log.warning("job %s: taken over before it could finish here", job["id"])
+        log.warning("job %s: taken over before it could finish here", job.id)
 
 
 def _pid_alive(pid: int | None) -> bool:
@@ -222,14 +223,14 @@ def _pid_alive(pid: int | None) -> bool:
     return True
 
 
-def orphan_test(host: str, stale_s: float = STALE_S) -> Callable[[dict], bool]:
+def orphan_test(host: str, stale_s: float = STALE_S) -> Callable[[Job], bool]:
     """A job's worker is dead when its process is gone (same host) or it stopped beating."""
 
-    def is_dead(job: dict) -> bool:
-        worker = job.get("worker") or ""
-        if worker.startswith(host + ":") and not _pid_alive(job.get("pid")):
+    def is_dead(job: Job) -> bool:
+        worker = job.worker or ""
+        if worker.startswith(host + ":") and not _pid_alive(job.pid):
             return True
-        return time.time() - (job.get("heartbeat_at") or 0) > stale_s
+        return time.time() - (job.heartbeat_at or 0) > stale_s
 
     return is_dead
 

@@ -142,7 +142,7 @@ def test_jobs_and_training_in_the_browser(live, tmp_path):
         expect(page.locator("#job-said")).to_contain_text("Queued export job #1")
         expect(page.locator("#jobs-table")).to_contain_text("done", timeout=120_000)
         page.screenshot(path=str(tmp_path / "jobs.png"))
-        export = sv.store.job(1)["result"]["path"]
+        export = sv.store.job(1).result["path"]
         train_file = os.path.join(export, "train_patches.pt")
         # 2. a short training from the Train tab, watched, across a reload
         page.reload()
@@ -179,7 +179,7 @@ def test_jobs_and_training_in_the_browser(live, tmp_path):
         page.locator("#loss-views .amos-loss-row").first.click()
         expect(page.locator("#view-header")).to_contain_text("View", timeout=30_000)
         browser.close()
-    states = {j["id"]: j["state"] for j in sv.store.jobs()}
+    states = {j.id: j.state for j in sv.store.jobs()}
     assert states == {1: "done", 2: "done", 3: "cancelled"}
     run = sv.store.runs()[0]
     assert os.path.exists(os.path.join(run.run_dir, "heatmaps"))

@@ -235,7 +235,7 @@ def test_jobs_choose_an_executor_but_never_a_scheduler_address(archive, tmp_path
     jid = submit(store, "ingest", roots=roots, archive=archive, executor="cluster")
     local = submit(store, "filter", executor="local", workers=2)
     assert run_worker(store.path, once=True, data_roots=(os.path.dirname(archive),)) == 2
-    jobs = {j["id"]: j for j in store.jobs()}
+    jobs = {j.id: j for j in store.jobs()}
     assert jobs[jid]["state"] == "failed"  # this worker has no cluster
     assert "without --executor dask://" in jobs[jid]["message"]
     assert jobs[local]["state"] == "done" and jobs[local]["executor"] == "local:2"
@@ -246,8 +246,8 @@ def test_jobs_choose_an_executor_but_never_a_scheduler_address(archive, tmp_path
         )
         == 1
     )
-    job = {j["id"]: j for j in store.jobs()}[jid]
-    assert job["state"] == "done" and job["executor"] == "dask-local:2"
+    job = {j.id: j for j in store.jobs()}[jid]
+    assert job.state == "done" and job.executor == "dask-local:2"
 
 
 def test_the_jobs_tab_links_only_well_formed_dashboards(tmp_path):

@@ -31,7 +31,7 @@ def _claimer(db, out, barrier):
     barrier.wait()
     got = []
     while (job := store.claim_job(f"w{os.getpid()}", os.getpid())) is not None:
-        got.append(job["id"])
+        got.append(job.id)
         time.sleep(0.003)  # a little work between claims, so the claimers interleave
     out.put(got)
 
@@ -51,13 +51,13 @@ def test_two_workers_never_claim_the_same_job(tmp_path):
     flat = [i for c in claimed for i in c]
     assert sorted(flat) == ids  # every job once, none twice
     assert sum(1 for c in claimed if c) >= 2  # they really competed
-    assert {j["state"] for j in store.jobs(300)} == {"running"}
+    assert {j.state for j in store.jobs(300)} == {"running"}
 
 
 def test_cancel_queued_and_unknown_kinds(tmp_path):
     store = Store(str(tmp_path / "q.db"))
     jid = submit(store, "export", {"test_views": 1}, out=str(tmp_path / "e"))
-    assert store.job(jid)["params"]["config"]["test_views"] == 1
+    assert store.job(jid).params["config"]["test_views"] == 1
     assert store.cancel_job(jid) == "cancelled"
     assert store.claim_job("w", 1) is None
     with pytest.raises(ValueError, match="unknown stage 'paint'"):
@@ -106,10 +106,10 @@ def test_a_running_training_job_cancels_within_seconds(tmp_path):
     t = threading.Thread(target=run_worker, args=(db,), kwargs={"stop": stop, "poll_s": 0.1})
     t.start()
     try:
-        _wait(lambda: store.job(jid)["progress"] > 0, what="progress")
+        _wait(lambda: store.job(jid).progress > 0, what="progress")
         t0 = time.time()
         store.cancel_job(jid)
-        _wait(lambda: store.job(jid)["state"] == "cancelled", 30, "cancel")
+        _wait(lambda: store.job(jid).state == "cancelled", 30, "cancel")
         assert time.time() - t0 < 15
         run = store.runs()[0]
         assert run.state == "cancelled" and run.job_id == jid
@@ -137,30 +137,30 @@ def test_sigkill_of_the_worker_mid_job(tmp_path, on_orphan):
         " __import__('os').getpid(), ('train',)); execute(s, j)"
     )
     w = subprocess.Popen([sys.executable, "-c", code, db], env=env, cwd=str(tmp_path))
-    _wait(lambda: store.job(jid)["progress"] > 0.1, what="training progress")
-    run_dir = store.job(jid)["log_path"].rsplit("/", 1)[0]
+    _wait(lambda: store.job(jid).progress > 0.1, what="training progress")
+    run_dir = store.job(jid).log_path.rsplit("/", 1)[0]
     trainer_pid = json.load(open(os.path.join(run_dir, "status.json")))["pid"]
     w.send_signal(signal.SIGKILL)
     w.wait()
     _wait(lambda: not _alive(trainer_pid), 30, "the orphaned trainer to stop")
-    before = {j["id"]: (j["state"], j["message"]) for j in store.jobs() if j["id"] != jid}
+    before = {j.id: (j.state, j.message) for j in store.jobs() if j.id != jid}
     assert store.reap_orphans(orphan_test(socket.gethostname())) == [jid]
     assert {
-        j["id"]: (j["state"], j["message"]) for j in store.jobs() if j["id"] != jid
+        j.id: (j.state, j.message) for j in store.jobs() if j.id != jid
     } == before  # no other job changed
     job = store.job(jid)
     if on_orphan == "fail":
-        assert job["state"] == "failed" and "died" in job["message"]
+        assert job.state == "failed" and "died" in job.message
         return
-    assert job["state"] == "queued"
+    assert job.state == "queued"
     j = store.claim_job(f"{socket.gethostname()}:{os.getpid()}", os.getpid(), ("train",))
     from curator.jobs import execute
 
     execute(store, j)  # resumes the same run directory from its last checkpoint
     job = store.job(jid)
-    assert job["state"] == "done" and job["attempts"] == 2
+    assert job.state == "done" and job.attempts == 2
     assert "resumed at step" in open(os.path.join(run_dir, "train.log")).read()
-    assert store.job(later)["state"] == "queued"
+    assert store.job(later).state == "queued"
 
 
 def _alive(pid):
@@ -265,7 +265,7 @@ def test_train_queue_only_queues_once_for_the_worker(exported_store):
     r = run_cli("train", "--db", db, "--queue", "--set", "epochs=1", timeout=120)
     assert r.returncode == 0 and "job #1 with this config is already queued" in r.stdout
     jobs = exported_store.jobs(kind="train")
-    assert [(j["id"], j["state"]) for j in jobs] == [(1, "queued")]
+    assert [(j.id, j.state) for j in jobs] == [(1, "queued")]
 
 
 def test_stopping_serve_stops_its_worker(tmp_path):

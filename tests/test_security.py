@@ -97,7 +97,7 @@ def test_overwrite_replaces_only_an_export(store, tmp_path):
     run_stage(store, "export", out=out, overwrite=True)  # an export may replace an export
     assert os.path.exists(os.path.join(out, "manifest.json"))
     jid = submit(store, "export", out=out, overwrite=True)  # inside the store's folder: ok
-    assert store.job(jid)["params"]["out"] == out
+    assert store.job(jid).params["out"] == out
 
 
 # -- 3. DNS rebinding, cross-site calls, password guessing -----------------------------------
@@ -188,15 +188,15 @@ def test_a_frozen_worker_cannot_finish_a_job_taken_over(views_store, tmp_path):
     )
     try:
         t0 = time.time()
-        while not store.job(jid)["progress"]:  # A has registered a view or more
-            assert store.job(jid)["state"] in ("queued", "running"), store.job(jid)
+        while not store.job(jid).progress:  # A has registered a view or more
+            assert store.job(jid).state in ("queued", "running"), store.job(jid)
             assert time.time() - t0 < 120, "worker A never made progress"
             time.sleep(0.1)
         _stop_outside_a_transaction(a, db)
         time.sleep(3)  # A's heartbeat goes stale
         assert run_worker(db, once=True, stale_s=2) == 1  # B reaps, reclaims and finishes
         job = store.job(jid)
-        assert (job["state"], job["attempts"]) == ("done", 2)
+        assert (job.state, job.attempts) == ("done", 2)
     finally:
         os.kill(a.pid, signal.SIGCONT)
     out, _ = a.communicate(timeout=120)
@@ -207,7 +207,7 @@ def test_a_frozen_worker_cannot_finish_a_job_taken_over(views_store, tmp_path):
         query(Store(clean), "SELECT * FROM stage_runs WHERE stage = 'register'")
     )  # A added no row of its own
     job = store.job(jid)
-    assert job["state"] == "done" and job["worker"].endswith(f":{os.getpid()}")  # B's
+    assert job.state == "done" and job.worker.endswith(f":{os.getpid()}")  # B's
     assert_same_stores(db, clean, tables=("views", "view_images", "stage_state"))
 
 

@@ -19,6 +19,7 @@ from curator import runs as runs_mod
 from curator.app.services import Services
 from curator.stages.registry import STAGES
 from curator.store import StoreError
+from curator.store.types import Job
 from pipeline.config import field_info, fields_of, read_json, to_dict
 from trainer.config import TrainConfig, presets
 from trainer.rundir import RunDir
@@ -126,9 +127,9 @@ JOB_COLUMNS = [
 _DASHBOARD = re.compile(r"^https?://[A-Za-z0-9.\-\[\]:]+(/[A-Za-z0-9._/\-]*)?$")
 
 
-def _result(job: dict) -> str:
-    res = job.get("result") or {}
-    if job["state"] != "done" or not isinstance(res, dict):
+def _result(job: Job) -> str:
+    res = job.result or {}
+    if job.state != "done" or not isinstance(res, dict):
         return ""
     return ", ".join(
         f"{k} {v}"
@@ -142,20 +143,20 @@ def jobs_table(sv: Services, limit: int = 30) -> pd.DataFrame:
     Selecting a row offers to cancel that job."""
     rows = []
     for j in sv.store.jobs(limit):
-        end = j["finished_at"] or (time.time() if j["state"] == "running" else None)
-        took = f"{end - j['started_at']:.0f} s" if end and j["started_at"] else ""
+        end = j.finished_at or (time.time() if j.state == "running" else None)
+        took = f"{end - j.started_at:.0f} s" if end and j.started_at else ""
         rows.append(
             {
-                "id": j["id"],
-                "kind": j["kind"],
-                "state": j["state"],
-                "progress": f"{100 * (j['progress'] or 0):.0f} %",
+                "id": j.id,
+                "kind": j.kind,
+                "state": j.state,
+                "progress": f"{100 * (j.progress or 0):.0f} %",
                 "result": _result(j),
                 "took": took,
-                "started": _age(j["started_at"]),
-                "runs on": j.get("executor") or "",
-                "message": j["message"],
-                "log": j["log_path"] or "",
+                "started": _age(j.started_at),
+                "runs on": j.executor or "",
+                "message": j.message,
+                "log": j.log_path or "",
             }
         )
     return pd.DataFrame(rows, columns=JOB_COLUMNS)
@@ -166,9 +167,9 @@ def dashboards(sv: Services, limit: int = 30) -> str:
     addresses the worker recorded; nothing else of a job is rendered as markdown)."""
     links = sorted(
         {
-            (j["dashboard"], j["executor"])
+            (j.dashboard, j.executor)
             for j in sv.store.jobs(limit)
-            if j["state"] == "running" and j.get("dashboard") and _DASHBOARD.match(j["dashboard"])
+            if j.state == "running" and j.dashboard and _DASHBOARD.match(j.dashboard)
         }
     )
     return " · ".join(

@@ -69,10 +69,10 @@ def cmd_train(a, store: Store) -> int:
     waiting = [
         j
         for j in store.jobs(kind="train")
-        if j["state"] in ("queued", "running") and j["params"].get("config") == cfg.to_dict()
+        if j.state in ("queued", "running") and j.params.get("config") == cfg.to_dict()
     ]
     if waiting and a.queue:  # a `make demo` stopped before its training ran
-        print(f"train: job #{waiting[0]['id']} with this config is already {waiting[0]['state']}")
+        print(f"train: job #{waiting[0].id} with this config is already {waiting[0].state}")
         return 0
     jid = submit(store, "train", cfg.to_dict(), roots=roots, **inputs)
     if a.queue:
@@ -87,18 +87,18 @@ def cmd_train(a, store: Store) -> int:
     if runner:  # else a worker beside the app claimed it first: just watch
         runner.start()
     with tqdm(total=100, desc="train", unit="%", file=sys.stderr) as bar:
-        while (runner and runner.is_alive()) or store.job(jid)["state"] in ("queued", "running"):
+        while (runner and runner.is_alive()) or store.job(jid).state in ("queued", "running"):
             time.sleep(1.0)
             j = store.job(jid)
-            bar.n = round(100 * (j["progress"] or 0))
-            bar.set_postfix_str(j["message"] or "")
+            bar.n = round(100 * (j.progress or 0))
+            bar.set_postfix_str(j.message or "")
             bar.refresh()
     j = store.job(jid)
     run = next((r for r in store.runs() if r.job_id == jid), None)
-    print(f"train: job #{jid} {j['state']}: {j['message']}")
+    print(f"train: job #{jid} {j.state}: {j.message}")
     if run:
         _print_run(run)
-    return 0 if j["state"] == "done" else 1
+    return 0 if j.state == "done" else 1
 
 
 def _print_run(run: Run) -> None:

@@ -11,20 +11,21 @@ import json
 import secrets
 import time
 from collections.abc import Callable
+from dataclasses import fields
 
-from curator.store.types import Run
+from curator.store.types import Job, Run
 
 JOB_STATES = ("queued", "running", "done", "failed", "cancelled")
 FINAL_STATES = JOB_STATES[2:]
 
 
-def _job(row: dict | None) -> dict | None:
+def _job(row: dict | None) -> Job | None:
     if row is None:
         return None
     row = dict(row)
     row["params"] = json.loads(row.pop("params_json") or "{}")
     row["result"] = json.loads(row.pop("result_json") or "null")
-    return row
+    return Job(**{f.name: row.get(f.name) for f in fields(Job)})
 
 
 def _run(row: dict) -> Run:
@@ -67,7 +68,7 @@ class JobQueries:
 
     def claim_job(
         self, worker: str, pid: int, kinds: tuple[str, ...] | None = None, job_id: int | None = None
-    ) -> dict | None:
+    ) -> Job | None:
         """Atomically take the oldest queued job (of `kinds`, or exactly `job_id`, if given)
         for this worker. The job comes with a fresh `claim_token`: a worker writes for the job
         through a store whose `fence` is (job id, token), so after a takeover it cannot."""
@@ -155,36 +156,36 @@ class JobQueries:
             row = db.execute("SELECT state FROM jobs WHERE id = ?", [job_id]).fetchone()
         return row[0] if row else None
 
-    def reap_orphans(self, is_dead: Callable[[dict], bool]) -> list[int]:
+    def reap_orphans(self, is_dead: Callable[[Job], bool]) -> list[int]:
         """Settle running jobs whose worker `is_dead(job)`: failed, or queued again when the
         job was enqueued with on_orphan='requeue'. Returns their ids."""
         reaped = []
         with self.write() as db:
             rows = self._rows("SELECT * FROM jobs WHERE state = 'running'")
-            for job in rows:
+            for job in map(_job, rows):
                 if not is_dead(job):
                     continue
-                if job["on_orphan"] == "requeue" and not job["cancel_requested"]:
+                if job.on_orphan == "requeue" and not job.cancel_requested:
                     db.execute(
                         "UPDATE jobs SET state = 'queued', worker = NULL, pid = NULL, "
                         "claim_token = NULL, message = 'requeued: its worker died' "
                         "WHERE id = ?",
-                        [job["id"]],
+                        [job.id],
                     )
                 else:
                     db.execute(
                         "UPDATE jobs SET state = 'failed', finished_at = ?, "
                         "claim_token = NULL, message = 'its worker died' WHERE id = ?",
-                        [time.time(), job["id"]],
+                        [time.time(), job.id],
                     )
-                reaped.append(job["id"])
+                reaped.append(job.id)
         return reaped
 
-    def job(self, job_id: int) -> dict | None:
+    def job(self, job_id: int) -> Job | None:
         rows = self._rows("SELECT * FROM jobs WHERE id = ?", [job_id])
         return _job(rows[0]) if rows else None
 
-    def jobs(self, limit: int = 50, kind: str | None = None) -> list[dict]:
+    def jobs(self, limit: int = 50, kind: str | None = None) -> list[Job]:
         """Newest first."""
         if kind:
             rows = self._rows(

@@ -50,6 +50,32 @@ class Camera:
 
 
 @dataclass(frozen=True)
+class Job:
+    """One job of the queue: a stage (or a training) with its settings, and where it is."""
+
+    id: int
+    kind: str  # a stage name of the registry
+    params: dict  # {"config": the stage's config, **its inputs}
+    state: str  # queued / running / done / failed / cancelled
+    progress: float | None
+    message: str | None
+    pid: int | None  # the worker process running it
+    worker: str | None  # host:pid of that worker
+    heartbeat_at: float | None
+    cancel_requested: int | None
+    on_orphan: str  # fail / requeue: what happens when its worker dies
+    attempts: int | None
+    log_path: str | None
+    result: dict | None
+    created_at: float | None
+    started_at: float | None
+    finished_at: float | None
+    claim_token: str | None  # only the holder of the current claim may write for it
+    executor: str | None  # where its units ran (an executor spec)
+    dashboard: str | None  # the Dask dashboard to watch them on
+
+
+@dataclass(frozen=True)
 class Run:
     """A training run mirrored from its run directory (`curator.runs.mirror_run`)."""
 
