@@ -143,14 +143,14 @@ def test_triage_grid_selects_a_range_and_decides_it_in_bulk(live):
     assert all(sv.store.view(v).status == "accepted" for v in ids)
 
 
-def test_at_1440_and_1280_the_image_and_decisions_are_in_the_first_screen(live):
+def test_at_1440_1280_and_800_the_image_and_decisions_are_in_the_first_screen(live):
     from playwright.sync_api import expect, sync_playwright
 
     sv, url = live
     vid = review.neighbour(sv, None, 1, "to review")
     with sync_playwright() as p:
         browser = launch_browser(p)
-        for w, h in ((1440, 900), (1280, 720)):
+        for w, h in ((1440, 900), (1280, 720), (800, 900)):  # 800: the decisions stack
             page = browser.new_page(viewport={"width": w, "height": h})
             page.goto(f"{url}?view={vid}")
             expect(page.locator("#view-header")).to_contain_text(f"View {vid} ", timeout=30_000)
