@@ -287,14 +287,16 @@ def presets_in(folder: str) -> dict[str, str]:
 CONFIG_MAX_BYTES = 1 << 20  # a config file is a few kB; more is not one
 
 
-def read_json(path: str, max_bytes: int = CONFIG_MAX_BYTES, what: str = "config file") -> dict:
+def read_json(
+    path: str, max_bytes: int = CONFIG_MAX_BYTES, what: str = "config file", expect: str = ""
+) -> dict:
     """A JSON file (a config, by default) as a dict; a ConfigError, never a traceback or a
     hang, when it is missing, no regular file (a FIFO, `/dev/zero`), larger than
     `max_bytes`, not UTF-8, not JSON, nested too deep, or holds an integer too long."""
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    except FileNotFoundError:
-        raise ConfigError(f"no {what} {path}") from None
+    except FileNotFoundError:  # "no config file X": the message people grep for
+        raise ConfigError(f"no {what} {path} (cannot read it)") from None
     except OSError as exc:
         raise ConfigError(f"cannot read the {what} {path}: {exc.strerror}") from None
     with os.fdopen(fd, "rb") as f:
@@ -312,7 +314,7 @@ def read_json(path: str, max_bytes: int = CONFIG_MAX_BYTES, what: str = "config 
     except (RecursionError, ValueError) as exc:  # nesting too deep; an integer too long
         raise ConfigError(f"the {what} {path} cannot be read: {str(exc)[:200]}") from None
     if not isinstance(data, dict):
-        raise ConfigError(f"{path} must hold a JSON object")
+        raise ConfigError(f"{path} must hold a JSON object{expect}")
     return data
 
 

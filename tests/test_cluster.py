@@ -236,9 +236,9 @@ def test_jobs_choose_an_executor_but_never_a_scheduler_address(archive, tmp_path
     local = submit(store, "filter", executor="local", workers=2)
     assert run_worker(store.path, once=True, data_roots=(os.path.dirname(archive),)) == 2
     jobs = {j.id: j for j in store.jobs()}
-    assert jobs[jid]["state"] == "failed"  # this worker has no cluster
-    assert "without --executor dask://" in jobs[jid]["message"]
-    assert jobs[local]["state"] == "done" and jobs[local]["executor"] == "local:2"
+    assert jobs[jid].state == "failed"  # this worker has no cluster
+    assert "without --executor dask://" in jobs[jid].message
+    assert jobs[local].state == "done" and jobs[local].executor == "local:2"
     jid = submit(store, "ingest", roots=roots, archive=archive, executor="cluster")
     assert (
         run_worker(

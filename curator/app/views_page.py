@@ -420,7 +420,7 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
 
     demo.load(
         on_load,
-        [status, split, order, who],
+        [status, split, order, reviewer],  # a textbox: the browser sends it (a State it would not)
         grid_out + [view_id, index, mode, who, reviewer, tabs],
         # the name this browser keeps (app.js) replaces the empty one before the server sees it
         js="(st, sp, od, name) => [st, sp, od, storedReviewer()]",

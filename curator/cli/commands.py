@@ -268,7 +268,7 @@ def parse_auth(text: str | None) -> tuple[str, str] | None:
 def _load_truth(path: str) -> dict:
     """A truth.json, or a clear error (the operator's own file, named on the command line)."""
     # a truth.json holds every image of the archive: 1 GB is a billion-image archive's
-    truth = read_json(path, max_bytes=1 << 30, what="truth file")
+    truth = read_json(path, 1 << 30, "truth file", " (not a synthetic archive's truth.json)")
     if not isinstance(truth.get("cameras"), dict):
         raise ConfigError(f"{path} is not a synthetic archive's truth.json (no 'cameras')")
     return truth

@@ -69,7 +69,7 @@ def cmd_train(a, store: Store) -> int:
     waiting = [
         j
         for j in store.jobs(kind="train")
-        if j.state in ("queued", "running") and j.params.get("config") == cfg.to_dict()
+        if j.state in ("queued", "running") and j.params.get("config") == wanted
     ]
     if waiting and a.queue:  # a `make demo` stopped before its training ran
         print(f"train: job #{waiting[0].id} with this config is already {waiting[0].state}")

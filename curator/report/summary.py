@@ -89,7 +89,7 @@ def summary(store: Store) -> dict:
         },
         "cameras": {
             "total": len(cams),
-            **Counter(c["status"] for c in cams),
+            **Counter(c.status for c in cams),
             "rejected_by_reason": dict(rejected.most_common()),
         },
         "views": {

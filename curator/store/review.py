@@ -18,7 +18,7 @@ FILTERS = {
     # a camera rejected since its views were made (an Apply in the Cameras tab) leaves the
     # queue with them: nobody reviews what will not be exported
     "to review": "v.status = 'auto' AND v.registered = 1 AND "
-    "(SELECT status FROM cameras c WHERE c.id = v.camera_id) = 'kept'",
+    "(SELECT status FROM cameras c WHERE c.id = v.camera_id) != 'rejected'",
     "accepted": "v.status = 'accepted'",
     "rejected": "v.status = 'rejected'",
     "dropped": "v.status = 'dropped'",

@@ -48,8 +48,8 @@ def select_views(store: Store, cfg) -> tuple[list[View], list[View], str]:
         note = f"reviewed: {len(train)} accepted train views, {len(test)} test views"
     else:
         # a camera rejected since its views were made (an Apply) is out, as in the queue
-        kept = {c.id for c in store.cameras("kept")}
-        views = [v for v in views if v.camera_id in kept]
+        rejected = {c.id for c in store.cameras("rejected")}
+        views = [v for v in views if v.camera_id not in rejected]
         held = held_out(views, cfg.test_views, cfg.seed, cfg.test_share, place)
         train = [v for v in views if v.id not in held]
         test = [v for v in views if v.id in held]
