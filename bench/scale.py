@@ -206,7 +206,9 @@ def _measure(n_images: int, folder: str) -> dict:
     t0 = time.perf_counter()
     s = summary(store)
     t_report = time.perf_counter() - t0
-    assert s["files"]["images"] == n_cams * PER_CAMERA and len(first) == min(200, n_views)
+    # (views of cameras the filter rejected are not in the queue)
+    assert s["files"]["images"] == n_cams * PER_CAMERA
+    assert len(first) == min(200, store.view_count("to review"))
     n_kept = len(range(0, n_cams, WITH_VIEWS)) * PER_CAMERA
     out = {
         "images": n_cams * PER_CAMERA,

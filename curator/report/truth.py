@@ -33,7 +33,7 @@ def selection_report(store: Store, truth: dict) -> dict:
             "kind": tcams[c]["kind"],
             "truth_reasons": tcams[c]["reasons"],
             "status": cams[c].status,
-            "reason": cams[c]["reason"],
+            "reason": cams[c].reason,
         }
 
     by_kind: dict[str, dict] = {}
