@@ -140,10 +140,10 @@ document.addEventListener("click", function (ev) {
   // link) opens that view in this tab: a new tab would be a full app load
   const a = ev.target.closest && ev.target.closest("a[href]");
   const href = a && a.getAttribute("href");
-  const link = href && href.match(/^\?view=(\d+)(?:&image=(\d+))?/);
+  const link = href && href.match(/^\?view=(\d+)/);
   if (link && !ev.ctrlKey && !ev.metaKey && !ev.shiftKey && ev.button === 0) {
     ev.preventDefault();
-    openView(link[1], 0, link[2]);
+    openView(link[1], 0);
   }
 });
 

@@ -344,15 +344,15 @@ def test_overview_shows_the_per_condition_funnel_when_truth_is_loaded(sv, views_
 
 
 def test_serve_refuses_a_truth_file_that_is_not_one(tmp_path):
-    from curator.cli.commands import _load_truth
+    from curator.cli.commands import load_truth
     from pipeline.config import ConfigError
 
     bad = tmp_path / "t.json"
     bad.write_text("[1, 2]")
     with pytest.raises(ConfigError, match="not a synthetic archive"):
-        _load_truth(str(bad))
+        load_truth(str(bad))
     with pytest.raises(ConfigError, match="cannot read"):
-        _load_truth(str(tmp_path / "missing.json"))
+        load_truth(str(tmp_path / "missing.json"))
 
 
 def test_a_hostile_deep_link_is_ignored_not_an_error(sv):

@@ -10,6 +10,7 @@ import json
 import pandas as pd
 
 from curator.app.services import Services
+from curator.app.text import md_text
 from curator.report.conditions import COLUMNS, condition_funnel
 from curator.report.summary import funnel
 
@@ -108,7 +109,7 @@ def counts_markdown(sv: Services) -> str:
     c = sv.store.status_counts()
     cams = " · ".join(f"{k} **{v}**" for k, v in sorted(c["cameras"].items()))
     views = " · ".join(f"{k} **{v}**" for k, v in sorted(c["views"].items()))
-    people = " · ".join(f"{html.escape(k)} **{v}**" for k, v in sv.store.reviewer_counts().items())
+    people = " · ".join(f"{md_text(k)} **{v}**" for k, v in sv.store.reviewer_counts().items())
     return (
         f"**Cameras:** {cams or 'none'}  \n**Views:** {views or 'none'}  \n"
         f"**Decisions by reviewer:** {people or 'none yet'}"

@@ -149,14 +149,14 @@ def member_figures(sv: Services, view_id: int, index: int) -> tuple[int, str]:
     members = sv.store.view_members(view_id)
     m = members[max(0, min(index, len(members) - 1))]
     rows = [
-        ("image", f"{m.image_id} ({m.path})"),
+        ("image", f"{m.image_id} ({md_text(m.path)})"),
         ("taken", m.taken_at or "—"),
         ("inliers", m.inliers),
         ("SAD(H, I)", _fmt(m.sad, ".4f")),
         ("corner displacement", f"{_fmt(m.corner_px)} px"),
         ("ECC ρ", _fmt(m.ecc_rho, ".3f")),
         ("ECC moved corners", f"{_fmt(m.corner_err)} px"),
-        ("status", m.status + (f" — {m.reason}" if m.reason else "")),
+        ("status", m.status + (f" — {md_text(m.reason)}" if m.reason else "")),
     ]
     table = "| registration | |\n|---|---|\n" + "\n".join(f"| {k} | {v} |" for k, v in rows)
     return m.image_id, table
@@ -230,7 +230,7 @@ def act(
             )
         state = decide(sv.store, view_id, action, value, note, image_id, client, expected)
     except (DecisionError, StoreError) as exc:  # StoreError: a read-only store
-        return f"⚠ {exc}"
+        return f"⚠ {md_text(exc)}"  # it may quote a reason or another reviewer's name
     return {
         "accept": f"View {view_id} accepted.",
         "reject": f"View {view_id} rejected ({md_text(state.reason)}).",

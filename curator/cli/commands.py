@@ -265,7 +265,7 @@ def parse_auth(text: str | None) -> tuple[str, str] | None:
     return user, password
 
 
-def _load_truth(path: str) -> dict:
+def load_truth(path: str) -> dict:
     """A truth.json, or a clear error (the operator's own file, named on the command line)."""
     # a truth.json holds every image of the archive: 1 GB is a billion-image archive's
     truth = read_json(path, 1 << 30, "truth file", " (not a synthetic archive's truth.json)")
@@ -305,16 +305,16 @@ def cmd_serve(a) -> int:
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _interrupt)
     worker = None
-    if not a.no_worker and not read_only:  # its own process: jobs never run in the server
-        roots = [arg for d in a.data_roots for arg in ("--data-root", d)]
-        on = ["--executor", a.executor] if a.executor else []
-        worker = subprocess.Popen(
-            [sys.executable, "-m", "curator", "worker", "--db", a.db, *roots, *on]
-        )
     try:
+        if not a.no_worker and not read_only:  # its own process: jobs never run in the server
+            roots = [arg for d in a.data_roots for arg in ("--data-root", d)]
+            on = ["--executor", a.executor] if a.executor else []
+            worker = subprocess.Popen(
+                [sys.executable, "-m", "curator", "worker", "--db", a.db, *roots, *on]
+            )
         sv = open_services(a.db, a.export, a.data_roots, read_only)
         sv.lease_s = a.lease
-        sv.truth = _load_truth(a.truth) if a.truth else None
+        sv.truth = load_truth(a.truth) if a.truth else None
         _, url = serve(sv, a.host, a.port, auth, block=False, allowed_hosts=a.allowed_hosts)
         print(
             f"AMOS Curator is running at {url}"
@@ -327,6 +327,8 @@ def cmd_serve(a) -> int:
     except KeyboardInterrupt:
         return 0
     finally:
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # a second one waits
+            signal.signal(sig, signal.SIG_IGN)
         if worker is not None:
             worker.terminate()  # the worker requeues or fails its running job (orphan rule)
             try:
@@ -373,7 +375,7 @@ def cmd_config(a) -> int:
 
 
 def cmd_report(a) -> int:
-    truth = _load_truth(a.truth) if a.truth else None
+    truth = load_truth(a.truth) if a.truth else None
     store = open_store(a.db, read_only=True)
     out = {"summary": summary(store)}
     if a.html:

@@ -130,6 +130,8 @@ def cmd_run_all(a) -> int:
     if not os.path.isdir(a.archive):
         raise ConfigError(f"no archive folder {a.archive}")
     spec = parse_executor(a.executor, a.workers)
+    if a.truth:
+        commands.load_truth(a.truth)  # a bad one is refused before hours of stages
     store = open_store(a.db, create=True)
     with make_executor(spec=spec) as ex:
         ex.check_sees(Workspace(a.db).cache, store.archive_roots(a.archive))

@@ -58,14 +58,12 @@ def cmd_train(a, store: Store) -> int:
         return 0
     inputs = {"run_dir": os.path.abspath(a.out)} if a.out else {}
     # the command line is the operator's own hand: the folders it names are allowed here
-    roots = DataRoots.of(
-        store,
-        [
-            os.path.dirname(os.path.abspath(p))
-            for p in (data, test, a.out and os.path.abspath(a.out))
-            if p
-        ],
-    )
+    named = [
+        os.path.dirname(os.path.abspath(p))
+        for p in (data, test, a.out and os.path.abspath(a.out))
+        if p
+    ]
+    roots = DataRoots.of(store, named)
     waiting = [
         j
         for j in store.jobs(kind="train")
@@ -75,7 +73,9 @@ def cmd_train(a, store: Store) -> int:
         print(f"train: job #{waiting[0].id} with this config is already {waiting[0].state}")
         return 0
     jid = submit(store, "train", cfg.to_dict(), roots=roots, **inputs)
-    if a.queue:
+    if a.queue:  # another process runs it: it must be allowed those folders too
+        for folder in dict.fromkeys(named):
+            store.add_data_root(os.path.realpath(folder), "train")
         print(
             f"train: queued as job #{jid}; a worker runs it (`amos-curator serve` starts one): "
             "watch it in the app's Train tab"

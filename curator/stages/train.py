@@ -1,6 +1,6 @@
 """The `train` job kind: a descriptor trained on an export, in a child process, mirrored
 into the store (curves, evaluations, loss heatmaps). Not part of `run-all`; the CLI's
-`amos-curator train` submits it and watches (`curator.cli.commands`)."""
+`amos-curator train` submits it and watches (`curator.cli.train`)."""
 
 from __future__ import annotations
 

@@ -44,7 +44,7 @@ KINDS: dict[str, tuple[float, bool, tuple[str, ...]]] = {
     "water": (1.5, False, ("dynamic",)),
     "frozen": (1, False, ("frozen",)),
     "broken": (1, False, ("corrupt",)),
-    # burnt-in overlays (pipeline/synth_overlay.py); weight 0: only where asked for by name
+    # burnt-in overlays (pipeline/synth/overlay.py); weight 0: only where asked for by name
     "logo": (0, True, ()),  # a static camera with a station logo
     "clock": (0, True, ()),  # a static camera with a clock (date and time on a bar)
     "moved": (0, True, ()),  # turned to a new viewpoint half-way through, clock kept
@@ -52,7 +52,7 @@ KINDS: dict[str, tuple[float, bool, tuple[str, ...]]] = {
     # filters, linked by the `places` stage
     "duplicate": (0, True, ()),  # the partner's stream again, frame for frame
     "neighbour": (0, True, ()),  # the partner's scene from a nearby viewpoint, its own times
-    # what looks like sky and is not (pipeline/synth_scene.py layouts): still good cameras
+    # what looks like sky and is not (pipeline/synth/scene.py layouts): still good cameras
     "plaza": (0, True, ()),  # a bright, smooth paved square in front
     "white": (0, True, ()),  # white plaster facades, some up to the top border
     "overhead": (0, True, ()),  # looking down on a bright square: no sky at all
