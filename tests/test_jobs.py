@@ -282,12 +282,13 @@ def test_stopping_serve_stops_its_worker(tmp_path):
         text=True,
         env={**os.environ, "PYTHONPATH": REPO},
     )
+    children: list[int] = []
     try:
         deadline = time.monotonic() + 120
         while "running at" not in p.stdout.readline():
             assert time.monotonic() < deadline and p.poll() is None, "serve did not start"
         with open(f"/proc/{p.pid}/task/{p.pid}/children") as f:
-            children = [int(c) for c in f.read().split()]
+            children += [int(c) for c in f.read().split()]
         assert children, "serve starts a worker"
         p.send_signal(signal.SIGTERM)
         assert p.wait(timeout=60) == 0
@@ -297,3 +298,6 @@ def test_stopping_serve_stops_its_worker(tmp_path):
         assert not any(_alive(c) for c in children)
     finally:
         p.kill()
+        for c in children:  # never leave one behind
+            if _alive(c):
+                os.kill(c, signal.SIGKILL)
