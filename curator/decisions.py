@@ -105,6 +105,16 @@ def restorable(store: Store, view: View) -> int:
     return len(ok) if len(ok) >= 2 else 0
 
 
+def why_unrestorable(view: View) -> str:
+    """Why a dropped view cannot be restored, and what would bring it back."""
+    if view.registered == 0:
+        return (
+            "none of its images registered; rerun `register` with other settings "
+            "(`--set on_failure=image`, `--set ecc.min_rho=...`)"
+        )
+    return "it was never registered: it is not the largest view of its camera, or too small"
+
+
 def _check_view(store: Store, view_id: int, action: str = "") -> View:
     view = store.view(view_id)
     if view is None:
@@ -118,18 +128,11 @@ def _check_view(store: Store, view_id: int, action: str = "") -> View:
                 f"was registered ({view.reason})"
             )
     elif view.status == "dropped":
-        if restorable(store, view):
-            fix = "restore it first"
-        elif view.registered == 0:
-            fix = (
-                "nothing can be decided on it: none of its images registered, so it cannot "
-                "be restored (rerun `register` with other settings)"
-            )
-        else:
-            fix = (
-                "nothing can be decided on it: it was never registered (not the largest view "
-                "of its camera, or too small)"
-            )
+        fix = (
+            "restore it first"
+            if restorable(store, view)
+            else f"nothing can be decided on it: {why_unrestorable(view)}"
+        )
         raise DecisionError(f"view {view_id} was dropped by the pipeline ({view.reason}); {fix}")
     return view
 

@@ -10,7 +10,16 @@ from collections import Counter
 
 from curator.app.services import Services
 from curator.app.text import md_text
-from curator.decisions import REASONS, DecisionError, decide, live, restorable, undo, version
+from curator.decisions import (
+    REASONS,
+    DecisionError,
+    decide,
+    live,
+    restorable,
+    undo,
+    version,
+    why_unrestorable,
+)
 from curator.store import StoreError
 from curator.store.types import DUPLICATE, STRUCTURE
 from curator.workspace.previews import place_pair, preview, timelapse
@@ -99,13 +108,8 @@ def dropped_note(sv: Services, view_id: int) -> tuple[str, bool]:
             f"**Restore view** keeps its {n} registered images (the failed ones stay out) "
             "and puts it back in the queue to review"
         )
-    elif v.registered == 0:
-        fix = (
-            "none of its images registered; rerun `register` with other settings "
-            "(`--set on_failure=image`, `--set ecc.min_rho=...`)"
-        )
     else:
-        fix = "it was never registered: it is not the largest view of its camera, or too small"
+        fix = why_unrestorable(v)
     why = md_text(v.reason) if v.reason else "no reason recorded"
     return f"**Dropped by the pipeline** — {why}. {fix}.", n > 0
 
