@@ -30,6 +30,7 @@ matching AP of reference patches against target patches (`trainer.real`).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
@@ -148,19 +149,43 @@ def _warp(gray: np.ndarray, H: np.ndarray) -> np.ndarray:
     )
 
 
-def photo_pairs(seed: int = 0) -> list[RealPair]:
-    """The three targets of every photograph (see the module docstring)."""
-    out = []
+@dataclass
+class PhotoTarget:
+    """One photograph and one of its targets: the grey reference, the target image, the
+    true homography reference -> target and the pair's generator (its later draws jitter
+    the target's keypoints)."""
+
+    name: str
+    target: str
+    ref: np.ndarray
+    img: np.ndarray
+    H: np.ndarray
+    rng: np.random.Generator
+
+
+def photo_targets(seed: int = 0) -> Iterator[PhotoTarget]:
+    """The three targets of every photograph (see the module docstring), in order."""
     for k, name in enumerate(PHOTOS):
         rgb = _photo(name)
         ref = _gray(rgb)
         h, w = ref.shape
-        pts, angles = sift_points(ref, max_points=MAX_POINTS)
         for j, target in enumerate(TARGETS):
             rng = np.random.default_rng([seed, k, j])
             H = np.eye(3) if target == "illum" else random_homography(w, h, rng)
             img = _warp(relight(rgb, rng, strong=target != "view"), H)
-            out.append(RealPair(f"{name}/{target}", *_cut_pair(ref, img, H, pts, angles, rng)))
+            yield PhotoTarget(name, target, ref, img, H, rng)
+
+
+def photo_pairs(seed: int = 0) -> list[RealPair]:
+    """The patch sets of every photograph's targets, cut at the reference's SIFT keypoints."""
+    out, points = [], {}
+    for t in photo_targets(seed):
+        if t.name not in points:
+            points[t.name] = sift_points(t.ref, max_points=MAX_POINTS)
+        pts, angles = points[t.name]
+        out.append(
+            RealPair(f"{t.name}/{t.target}", *_cut_pair(t.ref, t.img, t.H, pts, angles, t.rng))
+        )
     return out
 
 

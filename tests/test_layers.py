@@ -53,7 +53,9 @@ def test_import_direction():
 
 
 def test_trainer_uses_only_the_formats_and_dialect_of_pipeline():
-    allowed = {"pipeline.patchfile", "pipeline.config"}
+    from trainer import PIPELINE_IMPORTS
+
+    allowed = set(PIPELINE_IMPORTS)
     bad = [
         f"{p.relative_to(ROOT)} imports {m}"
         for p in sources("trainer")

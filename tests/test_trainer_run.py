@@ -424,3 +424,43 @@ def test_amos_file_helper_trains_with_generalised_loss(tmp_path):
     assert len(losses) == 2 and all(np.isfinite(losses))  # 24 sets / 12 per batch
     sl = np.load(os.path.join(run, "set_losses.npz"))
     assert sl["count_0"].sum() == 24  # every drawn set of 3 images has its loss
+
+
+def test_matching_evaluation_of_a_run_and_its_torchscript_export(finished, tmp_path):
+    """`evaluate --matching` puts the run beside SIFT, RootSIFT, pixels and its untrained
+    network on image pairs; `export` writes TorchScript equal to the run's model."""
+    from tests.test_matching import write_hpatches
+
+    run = finished[0]
+    write_hpatches(str(tmp_path / "hp"))
+    env = {**os.environ, "PYTHONPATH": REPO}
+    out = str(tmp_path / "m.json")
+    r = subprocess.run(
+        [sys.executable, "-m", "trainer", "evaluate", "--model", run, "--untrained", "--pixels"]
+        + ["--matching", str(tmp_path / "hp"), "--max-keypoints", "300", "--json", out],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
+    )
+    assert r.returncode == 0, r.stderr
+    res = json.load(open(out))["matching"]["hpatches"]
+    assert list(res) == ["illum", "view", "all"]
+    names = ["SIFT", "RootSIFT", "pixels", "untrained_fresh", "untrained_calibrated", "r1"]
+    assert list(res["all"]) == names
+    for row in res["all"].values():
+        assert row["pairs"] == 10 and 0 <= row["mma@3"] <= 1 and row["matches"] > 0
+    assert res["all"]["SIFT"]["mma@3"] > 0.8  # small shifts of one photograph: easy
+    assert "illum (5 pairs)" in r.stdout
+    ts = str(tmp_path / "model.ts")
+    r = subprocess.run(
+        [sys.executable, "-m", "trainer", "export", "--model", run, "--torchscript", ts],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr
+    x = torch.rand(16, 1, 32, 32) * 255
+    with torch.no_grad():
+        assert (torch.jit.load(ts)(x) - load_run_model(run)(x)).abs().max() <= 1e-5

@@ -10,15 +10,21 @@ Modules:
 - `config`: The training configuration: one frozen dataclass whose defaults are the thesis'
   values (chapters "HardNet Descriptor" and "Improving HardNet").
 - `data`: Training data as one shape for every source: patch sets with an index table.
+- `describe`: Descriptors of whole images: DoG keypoints, one keypoint -> patch convention,
+  batched inference (`python -m trainer describe`).
 - `evaluate`: Evaluation (thesis: "Evaluation"): AMOS Patches test mAP, HPatches matching mAP
   for a standard HPatches folder.
 - `global_model`: A global image descriptor from a TorchScript model in a local file.
 - `losses`: Descriptor losses: the hard-in-batch triplet margin loss and its variants.
 - `lr_find`: The LR range test (Smith) used to pick the 1-cycle peak: train with the learning
   rate growing exponentially from `lr_min` to `lr_max`.
+- `matching`: Image-level matching evaluation: keypoints, descriptors, mutual nearest
+  neighbours, a RANSAC homography, MMA and corner-error AUC against the true homography.
 - `metrics`: Evaluation measures (thesis: "Evaluation"): HPatches-protocol matching AP / mAP,
   the AMOS Patches test mAP.
 - `models`: The HardNet family (thesis table "Variants of the HardNet architecture").
+- `pairs`: Image pairs with a true homography for the matching evaluation: photographs,
+  a synthetic archive's conditions, HPatches sequences.
 - `pca`: PCA compression of descriptors (thesis: "Compression"): fit on the model's outputs over
   training patches.
 - `real`: Scoring a real-photograph pairs file (`pipeline.real_pairs` writes it; `amos-curator
@@ -34,3 +40,13 @@ Modules:
 - `train`: The training loop: reads top to bottom (nanoGPT-style), writes the run directory
   (`trainer.rundir`), stops cleanly on a cancel file or SIGTERM.
 """
+
+# The only pipeline modules the trainer imports (tests/test_layers.py checks it): formats and
+# conventions, no curator and no store, so it runs on its own on a GPU machine.
+PIPELINE_IMPORTS = {
+    "pipeline.config": "the config dialect",
+    "pipeline.patchfile": "the patch-file formats",
+    "pipeline.imageio": "the guarded image-file reader (describe, the matching pairs)",
+    "pipeline.patches": "the patch pyramid (describe cuts patches as the exporter does)",
+    "pipeline.real_pairs": "the photograph pairs (the matching evaluation's `real` source)",
+}

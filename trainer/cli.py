@@ -1,6 +1,6 @@
-"""`python -m trainer {train,evaluate,lr-find,reduce,config}`: the trainer on its own, on
-any machine with torch (a GPU box included); it reads exported files and writes a run
-directory, never the curator's store."""
+"""`python -m trainer {train,evaluate,describe,export,lr-find,reduce,config}`: the trainer
+on its own, on any machine with torch (a GPU box included); it reads exported files and
+images and writes run directories and feature files, never the curator's store."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import os
 import sys
 import time
 
+import numpy as np
 import torch
 
 from pipeline.config import ConfigError
@@ -99,8 +100,11 @@ def _evaluate(args) -> int:
         k: evaluate_all(d, args.amos, args.hpatches, args.brown, args.max_sets)
         for k, d in describers.items()
     }
-    if not any(rows.values()) and not args.real:
-        print("nothing to evaluate: give --amos, --hpatches, --brown or --real", file=sys.stderr)
+    if not any(rows.values()) and not args.real and not args.matching:
+        print(
+            "nothing to evaluate: give --amos, --hpatches, --brown, --real or --matching",
+            file=sys.stderr,
+        )
         return 2
     if any(rows.values()):
         print(format_table(rows))
@@ -111,9 +115,115 @@ def _evaluate(args) -> int:
         print(format_real(real, counts))
         for k, res in real.items():
             rows[k].update({f"real/{name}": v for name, v in res.items()})
+    out = {k: v for k, v in rows.items() if v}
+    if args.matching:
+        out["matching"] = _matching(args)
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=2)
+        _write_json(args.json, out)
+    return 0
+
+
+def _write_json(path: str, obj) -> None:
+    with open(path, "w") as f:
+        json.dump(obj, f, indent=2)
+
+
+def _matching_describers(args) -> dict:
+    """The matching evaluation's rows: SIFT and RootSIFT (their own descriptors at the same
+    keypoints), raw pixels, the untrained network, the model."""
+    from trainer.describe import (
+        at_keypoints,
+        network_describer,
+        pixels_describer,
+        rootsift_features,
+        sift_features,
+    )
+
+    mag = args.magnification
+    out = {}
+    if not args.no_sift:
+        out.update({"SIFT": sift_features, "RootSIFT": rootsift_features})
+    if args.pixels:
+        out["pixels"] = at_keypoints(pixels_describer, mag)
+    if args.untrained:
+        for k, m in load_untrained(args.model).items():
+            out[k] = at_keypoints(network_describer(m), mag)
+    if args.model:
+        name = os.path.basename(os.path.normpath(args.model))
+        out[name] = at_keypoints(network_describer(load_run_model(args.model)), mag)
+    return out
+
+
+def _matching(args) -> dict:
+    """`--matching SOURCE...`: {source: {group: {descriptor: figures}}}, printed as tables."""
+    from functools import partial
+
+    from tqdm import tqdm
+
+    from trainer.matching import evaluate_pairs, format_matching
+    from trainer.pairs import source_pairs
+
+    describers = _matching_describers(args)
+    out = {}
+    for spec in args.matching:
+        name, pairs = source_pairs(spec, args.per_group)
+        if not pairs:
+            raise FileNotFoundError(f"{spec}: no pairs with a true homography")
+        res = evaluate_pairs(
+            describers,
+            pairs,
+            args.max_keypoints,
+            args.ratio,
+            progress=partial(tqdm, total=len(pairs), desc=name, unit="pair"),
+        )
+        print(f"== matching: {name} ({spec}), magnification {args.magnification}")
+        print(format_matching(res))
+        out[name] = res
+    return out
+
+
+def _describe(args) -> int:
+    """`describe`: one .npz of keypoints and descriptors per image (trainer.describe)."""
+    from tqdm import tqdm
+
+    from pipeline.imageio import ImageError
+    from trainer.describe import (
+        Keypoints,
+        describe_image,
+        network_describer,
+        read_image,
+        save_features,
+    )
+
+    describe = network_describer(load_run_model(args.model), args.device)
+    os.makedirs(args.out, exist_ok=True)
+    failed = 0
+    for path in tqdm(args.images, desc="describe", unit="image"):
+        stem = os.path.splitext(os.path.basename(path))[0]
+        try:
+            kps = None
+            if args.keypoints:
+                rows = np.load(os.path.join(args.keypoints, stem + ".npy"), allow_pickle=False)
+                kps = Keypoints.from_array(rows)
+            feats = describe_image(
+                describe, read_image(path), kps, args.magnification, args.max_keypoints
+            )
+        except (ImageError, OSError, ValueError) as exc:
+            print(f"error: {path}: {exc}", file=sys.stderr)
+            failed += 1
+            continue
+        save_features(os.path.join(args.out, stem + ".npz"), feats)
+    print(f"described {len(args.images) - failed} of {len(args.images)} images -> {args.out}")
+    return 1 if failed else 0
+
+
+def _export(args) -> int:
+    """`export`: the run's model as TorchScript, checked against the model on random
+    patches before it is written."""
+    from trainer.models import export_torchscript
+
+    diff = export_torchscript(load_run_model(args.model), args.torchscript)
+    print(f"{args.torchscript}: TorchScript, max |difference| to the model {diff:.2e}")
     return 0
 
 
@@ -150,21 +260,20 @@ def _reduce(args) -> int:
     return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m trainer", description=__doc__)
-    sub = p.add_subparsers(dest="cmd", required=True)
-    t = sub.add_parser("train", help="train a descriptor into a run directory")
-    t.add_argument("--config", help="JSON config (python -m trainer config prints one)")
-    t.add_argument("--out", help="run directory (default runs/<time>)")
-    t.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a setting (JSON value), e.g. --set batch_size=256",
+def _describe_options(p: argparse.ArgumentParser) -> None:
+    from trainer.describe import MAGNIFICATION, MAX_KEYPOINTS
+
+    p.add_argument(
+        "--magnification",
+        type=float,
+        default=MAGNIFICATION,
+        help="patch side in image pixels per keypoint size (docs/describe.md)",
     )
-    t.add_argument("--resume", action="store_true", help="continue the run in --out")
-    e = sub.add_parser("evaluate", help="evaluate a model and the SIFT baseline")
+    p.add_argument("--max-keypoints", type=int, default=MAX_KEYPOINTS, help="per image")
+
+
+def _evaluate_parser(sub) -> None:
+    e = sub.add_parser("evaluate", help="evaluate a model against SIFT (patches, matching)")
     e.add_argument("--model", help="run directory or TorchScript file")
     e.add_argument("--amos", action="append", default=[], help="AMOS Patches test file")
     e.add_argument("--hpatches", help="HPatches release folder")
@@ -188,7 +297,36 @@ def main(argv: list[str] | None = None) -> int:
         "scikit-image's photographs relit, warped, and a real stereo pair), "
         "scored per pair and as the mean",
     )
+    e.add_argument(
+        "--matching",
+        action="append",
+        default=[],
+        metavar="SOURCE",
+        help="image-level matching (keypoints, descriptors, mutual NN, RANSAC homography) "
+        "on `real` (scikit-image's photographs), a synthetic archive folder (its truth.json) "
+        "or an hpatches-sequences-release folder",
+    )
+    _describe_options(e)
+    e.add_argument("--ratio", type=float, default=0.0, help="Lowe's ratio test (0: off)")
+    e.add_argument("--per-group", type=int, default=4, help="synthetic pairs per view and group")
     e.add_argument("--json", help="also write the results here")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m trainer", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("train", help="train a descriptor into a run directory")
+    t.add_argument("--config", help="JSON config (python -m trainer config prints one)")
+    t.add_argument("--out", help="run directory (default runs/<time>)")
+    t.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a setting (JSON value), e.g. --set batch_size=256",
+    )
+    t.add_argument("--resume", action="store_true", help="continue the run in --out")
+    _evaluate_parser(sub)
     f = sub.add_parser("lr-find", help="LR range test for the 1-cycle peak")
     f.add_argument("--config", required=True)
     f.add_argument("--out")
@@ -203,6 +341,20 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--order", default="medium", choices=("low", "medium", "high"))
     r.add_argument("--patches", type=int, required=True, help="patch budget X")
     r.add_argument("--batches", type=int, default=100, help="batches to average edges over")
+    d = sub.add_parser("describe", help="keypoints and descriptors of images (.npz each)")
+    d.add_argument("--model", required=True, help="run directory or TorchScript file")
+    d.add_argument("images", nargs="+", metavar="IMAGE")
+    d.add_argument("--out", required=True, help="folder for <image name>.npz")
+    d.add_argument(
+        "--keypoints",
+        metavar="DIR",
+        help="the caller's keypoints: DIR/<image name>.npy, (n, 4) rows x, y, size, angle",
+    )
+    d.add_argument("--device", default="cpu")
+    _describe_options(d)
+    x = sub.add_parser("export", help="a run's model as a TorchScript file")
+    x.add_argument("--model", required=True, help="run directory")
+    x.add_argument("--torchscript", required=True, metavar="OUT")
     sub.add_parser("config", help="print a config file with every default")
     args = p.parse_args(argv)
     if args.cmd == "train" and not args.resume and not args.config:
@@ -213,9 +365,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "config":
             print(default_config_text())
             return 0
-        return {"train": _train, "evaluate": _evaluate, "lr-find": _lr_find, "reduce": _reduce}[
-            args.cmd
-        ](args)
-    except (ConfigError, PatchFileError, FileNotFoundError) as exc:
+        commands = {
+            "train": _train,
+            "evaluate": _evaluate,
+            "lr-find": _lr_find,
+            "reduce": _reduce,
+            "describe": _describe,
+            "export": _export,
+        }
+        return commands[args.cmd](args)
+    except (ConfigError, PatchFileError, FileNotFoundError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -15,6 +15,12 @@ from torch import nn
 from trainer.architectures import ARCHITECTURES, INPUT
 
 
+def unit_rows(y: torch.Tensor) -> torch.Tensor:
+    """Rows scaled to unit L2 norm, in float32 whatever `y`'s precision (half precision's
+    epsilon is 0: a zero row, as a flat patch gives, would become NaN), returned in it."""
+    return nn.functional.normalize(y.float(), dim=1).to(y.dtype)
+
+
 class HardNetFamily(nn.Module):
     """One member of the family; `HardNetFamily("HardNet8")`."""
 
@@ -51,11 +57,13 @@ class HardNetFamily(nn.Module):
 
     @staticmethod
     def normalise_input(x: torch.Tensor) -> torch.Tensor:
-        """Zero mean, unit standard deviation per patch."""
-        flat = x.flatten(1)
+        """Zero mean, unit standard deviation per patch, computed in float32 whatever the
+        input's precision (a flat patch in half precision would be 0 / 0) and returned in it."""
+        xf = x.float()
+        flat = xf.flatten(1)
         mean = flat.mean(1)[:, None, None, None]
         std = flat.std(1)[:, None, None, None]
-        return (x - mean) / (std + 1e-7)
+        return ((xf - mean) / (std + 1e-7)).to(x.dtype)
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
         """(B, 1, 32, 32) float patches -> (B, features) unit descriptors."""
@@ -70,7 +78,7 @@ class HardNetFamily(nn.Module):
                 + str(list(x.shape))
             )
         y = self.features(self.normalise_input(x)).flatten(1)
-        return nn.functional.normalize(y, dim=1)
+        return unit_rows(y)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(B, 1, 32, 32) float patches -> (B, dim) unit descriptors."""
@@ -91,8 +99,8 @@ class HardNetPCA(HardNetFamily):
         self.dim = dim
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        y = (self.embed(x) - self.mean) @ self.components
-        return nn.functional.normalize(y, dim=1)
+        y = (self.embed(x) - self.mean.to(x.dtype)) @ self.components.to(x.dtype)
+        return unit_rows(y)
 
 
 def build_model(name: str, pca_dim: int = 0, dropout: float = 0.3) -> HardNetFamily:
@@ -103,3 +111,27 @@ def build_model(name: str, pca_dim: int = 0, dropout: float = 0.3) -> HardNetFam
 def n_parameters(model: nn.Module) -> int:
     """Number of trainable parameters."""
     return sum(p.numel() for p in model.parameters() if p.requires_grad)
+
+
+def export_torchscript(model: nn.Module, path: str, tolerance: float = 1e-5) -> float:
+    """Write `model` (eval mode, on the CPU) as TorchScript at `path` after checking that
+    the script gives the model's descriptors on seeded random and flat patches (max
+    |difference| <= `tolerance`, else ValueError); returns the difference."""
+    import os
+    import warnings
+
+    model = model.eval().cpu()
+    gen = torch.Generator().manual_seed(0)
+    x = torch.rand(64, 1, INPUT, INPUT, generator=gen) * 255
+    x[:4] = torch.tensor([0.0, 1.0, 128.0, 255.0])[:, None, None, None]  # flat patches
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # TorchScript's deprecation notice
+        script = torch.jit.script(model)
+    with torch.no_grad():
+        diff = float((script(x) - model(x)).abs().max())
+    if not diff <= tolerance:
+        raise ValueError(f"TorchScript differs from the model by {diff:.2e} (> {tolerance})")
+    tmp = f"{path}.tmp-{os.getpid()}"
+    script.save(tmp)
+    os.replace(tmp, path)
+    return diff

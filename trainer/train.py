@@ -9,7 +9,6 @@ import json
 import os
 import signal
 import time
-import warnings
 
 import numpy as np
 import torch
@@ -18,6 +17,7 @@ from pipeline.config import ConfigError
 from trainer.architectures import INPUT
 from trainer.config import TrainConfig
 from trainer.evaluate import evaluate_all, model_describer, sift_describe
+from trainer.models import export_torchscript
 from trainer.pca import with_pca
 from trainer.rundir import RunDir
 from trainer.session import Session, lr_at
@@ -247,9 +247,10 @@ def _run(cfg: TrainConfig, run: RunDir, resume: bool, stop: dict) -> dict:
             )
     model.eval()
     torch.save(model.state_dict(), run.file(RunDir.MODEL))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # TorchScript's deprecation notice
-        torch.jit.script(model.cpu()).save(run.file("model.ts"))
+    # 1e-3: a model trained for a handful of steps has near-zero outputs, whose unit rows
+    # amplify float rounding; `python -m trainer export` checks at 1e-5.
+    diff = export_torchscript(model, run.file("model.ts"), tolerance=1e-3)
+    run.log(f"model.ts: TorchScript, max |difference| to the model {diff:.1e}")
     _save_set_losses(run, session, acc)
     run.log(f"done: {run.file('model.pt')}")
     return run.status("done", step=step, total_steps=total, progress=1.0, message="done")

@@ -16,6 +16,7 @@ import sys
 from curator.stages.registry import STAGES
 from pipeline.config import fields_of
 from pipeline.synth.archive import SynthConfig
+from trainer import PIPELINE_IMPORTS
 from trainer.config import TrainConfig, presets
 
 REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -97,8 +98,12 @@ def architecture_page() -> str:
         GENERATED,
         "",
         "Imports go one way: `curator` → `pipeline` and `trainer`; the trainer uses only",
-        "`pipeline.patchfile` and `pipeline.config`, so it runs on a GPU machine without the",
-        "store. SQL appears only in `curator/store/`. Stages are listed once, by the registry",
+        "these pipeline modules (`trainer.PIPELINE_IMPORTS`), so it runs on a GPU machine",
+        "without the curator or the store:",
+        "",
+        *(f"- `{m}`: {why}" for m, why in PIPELINE_IMPORTS.items()),
+        "",
+        "SQL appears only in `curator/store/`. Stages are listed once, by the registry",
         "(`curator/stages/registry.py`); adding a stage is adding one module that declares",
         "`STAGE = Stage(...)`: the CLI verb, the job kind, the Jobs-tab form and `run-all`",
         "follow from it. One config dialect (`pipeline/config.py`) serves pipeline, stages and",
