@@ -3,4 +3,4 @@
 benchmark's file can shadow the packages it measures (`bench/training.py`, not `trainer.py`).
 """
 
-BENCHES = ("filters", "register", "patches", "app", "training", "peers", "scale")
+BENCHES = ("filters", "register", "patches", "app", "training", "matching", "peers", "scale")

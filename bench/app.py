@@ -545,6 +545,8 @@ def start_training(demo_db: str) -> subprocess.Popen:
             "test=[]",
             "--set",
             "epochs=50",
+            "--set",
+            "matching=[]",
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.STDOUT,

@@ -53,11 +53,14 @@ def metric_rows(rows: list[dict]) -> list[tuple[int, str, float]]:
 
 
 def summary_of(rows: list[dict]) -> dict:
-    """Last evaluation per descriptor ({descriptor: {benchmark: value}}) and last loss."""
+    """Last evaluation per descriptor ({descriptor: {benchmark: value}}), last loss, and the
+    image-matching results when the run has them ({source: {group: {descriptor: figures}}})."""
     out: dict = {"eval": {}}
     for r in rows:
         if "eval" in r:
             out["eval"][r.get("descriptor", "model")] = r["eval"]
+        if isinstance(r.get("matching"), dict):
+            out["matching"] = r["matching"]
         if "loss" in r:
             out["loss"], out["step"] = r["loss"], r["step"]
     return out

@@ -11,10 +11,12 @@ import subprocess
 import sys
 import threading
 import time
+import types
 
 import numpy as np
 import pytest
 
+from curator.app import jobs as app_jobs
 from curator.heatmaps import heatmap, view_losses, write_heatmaps
 from curator.jobs import orphan_test, run_worker, submit
 from curator.runs import mirror_run
@@ -23,6 +25,7 @@ from trainer.config import DatasetSpec, TrainConfig
 from trainer.train import train
 
 from .conftest import REPO
+from .test_matching import write_hpatches
 from .test_trainer_data import amos_file
 
 
@@ -189,7 +192,9 @@ def test_runs_are_mirrored_with_loss_heatmaps(exported, exported_store, tmp_path
         threads=2,
         sampler="uniform",
         eval_max_sets=20,
+        matching=(str(tmp_path / "hp"),),  # image matching of the finished model
     )
+    write_hpatches(str(tmp_path / "hp"), names=("i_one", "v_two"))
     run_dir = str(tmp_path / "run")
     train(cfg, run_dir)
     run_id = mirror_run(store, run_dir)
@@ -214,6 +219,21 @@ def test_runs_are_mirrored_with_loss_heatmaps(exported, exported_store, tmp_path
     paths = write_heatmaps(store, run_id)
     assert len(paths) == len(rows) and all(os.path.exists(p) for p in paths)
     assert np.isfinite([r["mean_loss"] for r in rows]).all()
+    # the matching results reach the Train tab: a table per group, MMA against the threshold
+    sv = types.SimpleNamespace(store=store)
+    table = app_jobs.matching_table(sv, run_id)
+    assert list(table["descriptor"][:3]) == ["sift", "rootsift", "model"]
+    assert set(table["pairs"]) == {
+        "hpatches: illum (5)",
+        "hpatches: view (5)",
+        "hpatches: all (10)",
+    }
+    assert table["MMA@3 %"].between(0, 100).all() and (table["matches"] > 0).all()
+    curves = app_jobs.mma_curves(sv, run_id)
+    assert len(curves) == 3 * 10 and curves["threshold (px)"].max() == 10
+    sift = curves[curves["descriptor"] == "sift · hpatches"]["MMA %"]
+    assert sift.is_monotonic_increasing and sift.iloc[-1] > 80
+    assert json.load(open(os.path.join(run_dir, "matching.json")))["hpatches"]["all"]["model"]
 
 
 def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, exported_store, tmp_path, capsys):

@@ -13,11 +13,13 @@ import torch
 from tests.conftest import REPO
 from trainer.describe import (
     Keypoints,
+    at_keypoints,
     describe_image,
     detect,
     keypoint_patches,
     load_features,
     network_describer,
+    pixels_describer,
     rootsift_features,
     save_features,
     sift_features,
@@ -140,6 +142,7 @@ def test_describe_handles_no_texture_bad_keypoints_and_saves_features(tmp_path):
     f = describe_image(describe, flat)
     assert len(f.keypoints) == 0 and f.descriptors.shape == (0, 128)
     assert sift_features(flat, f.keypoints).shape == (0, 128)
+    assert at_keypoints(pixels_describer)(flat, f.keypoints).shape == (0, 1024)
     with pytest.raises(ValueError):
         Keypoints.from_array([[10, 10, -1, 0]])
     img = photo()
@@ -206,16 +209,19 @@ def test_hpatches_sequences_reader_skips_the_oversized_sequences(tmp_path):
 
 def test_synthetic_pairs_by_condition(small_archive):
     root, truth = small_archive
-    pairs = synthetic_pairs(root, per_group=2)
+    pairs = synthetic_pairs(root, per_group=3)
     groups = {p.group for p in pairs}
     assert {"day-day", "day-night"} <= groups
+    for g in groups:  # at most 3 per group, from different scenes first
+        names = [p.name for p in pairs if p.group == g]
+        assert len(names) <= 3 and len({n.rsplit("/", 1)[0] for n in names}) == len(names)
     for p in pairs:
-        cam, view = p.name.split("/")[:2]
-        entry = truth["cameras"][cam]
-        assert entry["keep"] and p.a.shape == p.b.shape
-    jittered = [p for p in pairs if truth["cameras"][p.name.split("/")[0]]["kind"] == "jitter"]
+        assert truth["cameras"][p.name.split("/")[0]]["keep"] and p.a.shape == p.b.shape
+    every = synthetic_pairs(root, per_group=1000)
+    jittered = [p for p in every if truth["cameras"][p.name.split("/")[0]]["kind"] == "jitter"]
     assert jittered and not all(np.allclose(p.H, np.eye(3)) for p in jittered)
-    res = evaluate_pairs({"SIFT": sift_features}, [p for p in jittered if p.group == "day-day"])
+    day = [p for p in jittered if p.group == "day-day"][:4]
+    res = evaluate_pairs({"SIFT": sift_features}, day)
     assert res["day-day"]["SIFT"]["mma@3"] > 0.5  # the truth's homography is the right one
 
 

@@ -2,6 +2,8 @@
 apart from torch so that configs can name the models without importing it."""
 
 INPUT = 32  # network input: 32 x 32 grayscale patches
+# On whole images (trainer.describe): a keypoint's patch spans MAGNIFICATION x its OpenCV size
+MAGNIFICATION = 12.0
 
 # name -> (3x3 layers as (channels, stride), output channels of the final 8x8 convolution)
 ARCHITECTURES: dict[str, tuple[tuple[tuple[int, int], ...], int]] = {

@@ -308,7 +308,7 @@ def _evaluate_parser(sub) -> None:
     )
     _describe_options(e)
     e.add_argument("--ratio", type=float, default=0.0, help="Lowe's ratio test (0: off)")
-    e.add_argument("--per-group", type=int, default=4, help="synthetic pairs per view and group")
+    e.add_argument("--per-group", type=int, default=10, help="synthetic pairs per group")
     e.add_argument("--json", help="also write the results here")
 
 

@@ -16,7 +16,7 @@ from typing import ClassVar
 
 import pipeline.config as dialect
 from pipeline.config import setting
-from trainer.architectures import ARCHITECTURES
+from trainer.architectures import ARCHITECTURES, MAGNIFICATION
 
 SAMPLERS = ("views", "uniform", "pairs", "collisions")
 COMBINE = ("batch", "epoch", "in_batch")
@@ -114,6 +114,14 @@ class TrainConfig:
     eval_batch: int = setting(1024, lo=1, about="patches per forward pass during evaluation")
     sift_baseline: bool = dialect.setting(
         True, about="evaluate OpenCV SIFT on the same test patches"
+    )
+    matching: tuple[str, ...] = dialect.setting(
+        (),
+        about="after training, image matching on these sources (`real`, a synthetic archive, "
+        "HPatches sequences) for the model, SIFT and RootSIFT (docs/matching.md)",
+    )
+    magnification: float = setting(
+        MAGNIFICATION, lo=0.5, hi=64.0, about="matching: patch side per keypoint size"
     )
     max_nonfinite: int = setting(5, lo=0, about="consecutive NaN/inf losses skipped, then fail")
 

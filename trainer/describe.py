@@ -29,9 +29,8 @@ import numpy as np
 import torch
 
 from pipeline.patches import pyramid
-from trainer.architectures import INPUT
+from trainer.architectures import INPUT, MAGNIFICATION
 
-MAGNIFICATION = 12.0  # patch side = MAGNIFICATION * keypoint size (the module docstring)
 MAX_KEYPOINTS = 2000
 MAX_LEVEL = 6
 
@@ -163,7 +162,7 @@ def network_describer(
 def pixels_describer(patches: np.ndarray) -> np.ndarray:
     """The network's input itself (32 x 32, zero mean, unit std per patch), L2-normalised:
     the floor a learned descriptor must clear."""
-    x = patches.reshape(len(patches), -1).astype(np.float32)
+    x = patches.reshape(len(patches), INPUT * INPUT).astype(np.float32)
     x = x - x.mean(1, keepdims=True)
     return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-6)
 

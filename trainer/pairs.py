@@ -46,7 +46,7 @@ def photo_pairs(seed: int = 0) -> list[Pair]:
     return [Pair(f"{t.name}/{t.target}", t.target, t.ref, t.img, t.H) for t in photo_targets(seed)]
 
 
-def _frame_group(flags: list[str], month: int) -> str | None:
+def _frame_group(flags: list[str]) -> str | None:
     """What a frame is compared to a clear day frame: the group's name, or None."""
     if any(f in DEFECTS or f.startswith("corrupt") for f in flags):
         return None
@@ -63,49 +63,53 @@ def _frame_group(flags: list[str], month: int) -> str | None:
     return None  # overcast, rain: not a group of its own
 
 
-def synthetic_pairs(root: str, per_group: int = 4, max_cameras: int = 0) -> list[Pair]:
+def synthetic_pairs(root: str, per_group: int = 10) -> list[Pair]:
     """Pairs from a synthetic archive (module docstring): per kept camera and view, its first
-    clear day frame (a summer one for `summer-snow`) against up to `per_group` frames per
-    group; `max_cameras` > 0 reads only the first cameras."""
+    clear day frame (a summer one for `summer-snow`) against the frames of each group; at
+    most `per_group` pairs per group, taken from the cameras in turn (one pair per camera
+    and view, then a second, ...) so that a group spans as many scenes as it can."""
     from pipeline.imageio import FULL, ImageError, read_gray
 
     truth = read_json(os.path.join(root, "truth.json"), 1 << 30, "truth file")
     cams = truth.get("cameras") if isinstance(truth, dict) else None
     if not isinstance(cams, dict):
         raise ValueError(f"{root}/truth.json: not a synthetic archive's truth (no cameras)")
-    out: list[Pair] = []
-    kept = [(c, e) for c, e in sorted(cams.items()) if e.get("keep") and e.get("kind") != "moved"]
-    for cam, entry in kept[: max_cameras or None]:
+    # per group, per (camera, view): [(reference frame, other frame), ...]
+    found: dict[str, dict[tuple[str, int], list]] = {g: {} for g in SYNTH_GROUPS}
+    for cam, entry in sorted(cams.items()):
+        if not entry.get("keep") or entry.get("kind") == "moved":
+            continue
         by_view: dict[int, list[tuple[str, dict]]] = {}
         for rel, im in sorted(entry["images"].items()):
             if im.get("visible", True):
                 by_view.setdefault(int(im["view"]), []).append((rel, im))
         for view, frames in by_view.items():
-            groups: dict[str, list[tuple[str, dict]]] = {}
-            refs: dict[str, tuple[str, dict]] = {}
-            for rel, im in frames:
-                month = int(im["taken_at"][5:7])
-                g = _frame_group(im["flags"], month)
-                if g is None:
-                    continue
-                if g == "day-day":
-                    refs.setdefault("day", (rel, im))
-                    if month in SUMMER:
-                        refs.setdefault("summer", (rel, im))
-                groups.setdefault(g, []).append((rel, im))
+            grouped = [(f, _frame_group(f[1]["flags"])) for f in frames]
+            day = [f for f, g in grouped if g == "day-day"]
+            summer = [f for f in day if int(f[1]["taken_at"][5:7]) in SUMMER]
             for g in SYNTH_GROUPS:
-                ref = refs.get("summer" if g == "summer-snow" else "day")
-                if ref is None:
+                ref = (summer if g == "summer-snow" else day)[:1]
+                if ref:
+                    others = [f for f, fg in grouped if fg == g and f[0] != ref[0][0]]
+                    found[g][(cam, view)] = [(ref[0], o) for o in others]
+    out: list[Pair] = []
+    for g in SYNTH_GROUPS:
+        queues = list(found[g].items())
+        taken, depth = 0, 0
+        while taken < per_group and any(len(q) > depth for _, q in queues):
+            for (cam, view), q in queues:
+                if depth >= len(q) or taken >= per_group:
                     continue
-                others = [f for f in groups.get(g, []) if f[0] != ref[0]][:per_group]
-                for rel, im in others:
-                    try:
-                        a = read_gray(os.path.join(root, cam, ref[0]), FULL)
-                        b = read_gray(os.path.join(root, cam, rel), FULL)
-                    except ImageError:
-                        continue
-                    H = np.asarray(im["H"], np.float64) @ np.linalg.inv(ref[1]["H"])
-                    out.append(Pair(f"{cam}/{view}/{rel}", g, a, b, H))
+                (ref_rel, ref_im), (rel, im) = q[depth]
+                try:
+                    a = read_gray(os.path.join(root, cam, ref_rel), FULL)
+                    b = read_gray(os.path.join(root, cam, rel), FULL)
+                except ImageError:
+                    continue
+                H = np.asarray(im["H"], np.float64) @ np.linalg.inv(ref_im["H"])
+                out.append(Pair(f"{cam}/{view}/{rel}", g, a, b, H))
+                taken += 1
+            depth += 1
     return out
 
 
@@ -156,17 +160,29 @@ def is_hpatches_sequences(root: str) -> bool:
     )
 
 
-def source_pairs(spec: str, per_group: int = 4, seed: int = 0) -> tuple[str, list[Pair]]:
+def source_kind(spec: str) -> str:
+    """ "real", "synthetic" or "hpatches" for a source spec; FileNotFoundError for a spec
+    that is none of them (checked before a run trains, not after)."""
+    if spec == "real":
+        return "real"
+    if not os.path.isdir(spec):
+        raise FileNotFoundError(f"matching source {spec}: not `real` and not a folder")
+    if os.path.isfile(os.path.join(spec, "truth.json")):
+        return "synthetic"
+    if is_hpatches_sequences(spec):
+        return "hpatches"
+    raise FileNotFoundError(
+        f"matching source {spec}: neither a synthetic archive (truth.json) nor HPatches "
+        "sequences (folders with H_1_2)"
+    )
+
+
+def source_pairs(spec: str, per_group: int = 10, seed: int = 0) -> tuple[str, list[Pair]]:
     """(source name, pairs) for `real`, a synthetic archive folder or an HPatches sequences
     folder."""
-    if spec == "real":
-        return "real", photo_pairs(seed)
-    if not os.path.isdir(spec):
-        raise FileNotFoundError(f"{spec}: not `real` and not a folder")
-    if os.path.isfile(os.path.join(spec, "truth.json")):
-        return "synthetic", synthetic_pairs(spec, per_group)
-    if is_hpatches_sequences(spec):
-        return "hpatches", hpatches_sequences(spec)
-    raise FileNotFoundError(
-        f"{spec}: neither a synthetic archive (truth.json) nor HPatches sequences (H_1_2)"
-    )
+    kind = source_kind(spec)
+    if kind == "real":
+        return kind, photo_pairs(seed)
+    if kind == "synthetic":
+        return kind, synthetic_pairs(spec, per_group)
+    return kind, hpatches_sequences(spec)

@@ -15,6 +15,9 @@
   train.log       human-readable log lines
   job-config.json the config a job asked for;  stdout.log  the trainer process's output
   heatmaps/       <view>.png loss heatmaps (written by the curator when a run is done)
+  matching.json   image matching of the final model, SIFT and RootSIFT (config `matching`):
+                  {source: {group: {descriptor: {pairs, keypoints, matches, mma@1..10,
+                  auc@1/3/5}}}}; also a metrics line {"step", "epoch", "matching": ...}
 
 No other module spells these names: readers and writers go through `RunDir`.
 """
@@ -45,6 +48,7 @@ class RunDir:
         "cancel",
     )
     UNTRAINED = "untrained.pt"
+    MATCHING = "matching.json"
 
     def __init__(self, path: str, create: bool = True):
         self.path = path

@@ -18,6 +18,7 @@ from trainer.architectures import INPUT
 from trainer.config import TrainConfig
 from trainer.evaluate import evaluate_all, model_describer, sift_describe
 from trainer.models import export_torchscript
+from trainer.pairs import source_kind
 from trainer.pca import with_pca
 from trainer.rundir import RunDir
 from trainer.session import Session, lr_at
@@ -37,6 +38,34 @@ def _evaluate(session: Session, model: torch.nn.Module) -> dict[str, float]:
         list(cfg.test),
         max_sets=cfg.eval_max_sets,
     )
+
+
+def _matching(run: RunDir, cfg: TrainConfig, model: torch.nn.Module, step: int) -> None:
+    """The image-matching evaluation of the finished model beside SIFT and RootSIFT on
+    `cfg.matching`'s sources: matching.json ({source: {group: {descriptor: figures}}}) and
+    one metrics line `{"step", "matching": ...}`."""
+    from trainer.describe import at_keypoints, network_describer, rootsift_features, sift_features
+    from trainer.matching import evaluate_pairs
+    from trainer.pairs import source_pairs
+
+    describers = {
+        "sift": sift_features,
+        "rootsift": rootsift_features,
+        "model": at_keypoints(network_describer(model.cpu()), cfg.magnification),
+    }
+    out = {}
+    for spec in cfg.matching:
+        name, pairs = source_pairs(spec, seed=cfg.seed)
+        out[name] = evaluate_pairs(describers, pairs, seed=cfg.seed)
+        a = out[name]["all" if "all" in out[name] else next(iter(out[name]))]
+        run.log(
+            f"matching on {name} ({len(pairs)} pairs), MMA@3 / AUC@3: "
+            + ", ".join(
+                f"{d} {100 * r['mma@3']:.1f} / {100 * r['auc@3']:.1f}" for d, r in a.items()
+            )
+        )
+    run.write_json(RunDir.MATCHING, out)
+    run.metric(step=step, epoch=cfg.epochs, matching=out)
 
 
 def _calibrated_copy(session: Session, n_batches: int = 20) -> torch.nn.Module:
@@ -104,6 +133,8 @@ def train(cfg: TrainConfig, out: str, resume: bool = False) -> dict:
     A new run refuses a directory that already holds a run; `resume=True` continues the run
     in `out` from its last checkpoint with the config saved there.
     """
+    for spec in cfg.matching if cfg else ():
+        source_kind(spec)  # a wrong source fails now, not after the training
     run = RunDir(out)
     if resume:
         try:
@@ -252,5 +283,7 @@ def _run(cfg: TrainConfig, run: RunDir, resume: bool, stop: dict) -> dict:
     diff = export_torchscript(model, run.file("model.ts"), tolerance=1e-3)
     run.log(f"model.ts: TorchScript, max |difference| to the model {diff:.1e}")
     _save_set_losses(run, session, acc)
+    if cfg.matching:
+        _matching(run, cfg, model, step)
     run.log(f"done: {run.file('model.pt')}")
     return run.status("done", step=step, total_steps=total, progress=1.0, message="done")

@@ -330,6 +330,50 @@ def run_detail(sv: Services, run_id: int | None) -> tuple[str, pd.DataFrame, str
     return line, table, rundir.log_tail(), model if os.path.exists(model) else None
 
 
+MATCHING_COLUMNS = (("mma@1", "MMA@1 %"), ("mma@3", "MMA@3 %"), ("mma@5", "MMA@5 %"))
+AUC_COLUMNS = (("auc@1", "AUC@1 %"), ("auc@3", "AUC@3 %"), ("auc@5", "AUC@5 %"))
+
+
+def _matching_of(sv: Services, run_id: int | None) -> dict:
+    run = sv.store.run(int(run_id)) if run_id else None
+    found = (run.summary or {}).get("matching") if run else None
+    return found if isinstance(found, dict) else {}
+
+
+def matching_table(sv: Services, run_id: int | None) -> pd.DataFrame:
+    """The run's image matching (config `matching`, docs/matching.md): per source and group
+    of pairs, the model beside SIFT and RootSIFT at the same keypoints — MMA (with the
+    matches it counts), corner-error AUC."""
+    rows = []
+    for source, groups in _matching_of(sv, run_id).items():
+        for group, descs in groups.items():
+            for name, r in descs.items():
+                row = {"pairs": f"{source}: {group} ({r.get('pairs', 0)})", "descriptor": name}
+                row.update({label: round(100 * r.get(k, 0.0), 1) for k, label in MATCHING_COLUMNS})
+                row["matches"] = round(r.get("matches", 0.0), 1)
+                row.update({label: round(100 * r.get(k, 0.0), 1) for k, label in AUC_COLUMNS})
+                rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def mma_curves(sv: Services, run_id: int | None) -> pd.DataFrame:
+    """MMA against the threshold (1..10 px) per descriptor, over all pairs of each source."""
+    rows = []
+    for source, groups in _matching_of(sv, run_id).items():
+        descs = groups.get("all") or next(iter(groups.values()), {})
+        for name, r in descs.items():
+            for t in range(1, 11):
+                if f"mma@{t}" in r:
+                    rows.append(
+                        {
+                            "threshold (px)": t,
+                            "MMA %": round(100 * r[f"mma@{t}"], 2),
+                            "descriptor": f"{name} · {source}",
+                        }
+                    )
+    return pd.DataFrame(rows, columns=["threshold (px)", "MMA %", "descriptor"])
+
+
 def cancel_run(sv: Services, run_id: int | None) -> str:
     run = sv.store.run(int(run_id)) if run_id else None
     if not run or not run.job_id:

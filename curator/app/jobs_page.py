@@ -130,6 +130,23 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
         with gr.Row():
             evals = gr.Dataframe(label="Evaluations", interactive=False, max_height=260)
             log = gr.Textbox(label="train.log (tail)", lines=10, max_lines=10)
+        with gr.Row():
+            matching = gr.Dataframe(
+                label="Image matching of the finished model (config `matching`): the model "
+                "beside SIFT and RootSIFT at the same keypoints; MMA with the matches it "
+                "counts, corner-error AUC (docs/matching.md)",
+                interactive=False,
+                max_height=300,
+                elem_id="matching-table",
+            )
+            mma_plot = gr.LinePlot(
+                x="threshold (px)",
+                y="MMA %",
+                color="descriptor",
+                title="Mean matching accuracy against the threshold",
+                height=280,
+                elem_id="mma-plot",
+            )
         model_file = gr.File(label="Model (state dict)", interactive=False)
         scale = gr.Markdown(jobs.heatmap_scale(sv, None))
         with gr.Row():
@@ -182,9 +199,14 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
             html,
             gr.Dropdown(choices=names_, value=names_[0] if names_ else None),
             jobs.heatmap_scale(sv, rid),
+            jobs.matching_table(sv, rid),
+            jobs.mma_curves(sv, rid),
         )
 
-    detail = [status, evals, log, model_file, loss_plot, lr_plot, view_list, view, scale]
+    detail = [
+        *(status, evals, log, model_file, loss_plot, lr_plot),
+        *(view_list, view, scale, matching, mma_plot),
+    ]
 
     def started(text):
         return jobs.start_training(sv, text)
@@ -220,9 +242,7 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
             gr.skip(),
             loss,
             lr,
-            gr.skip(),
-            gr.skip(),
-            gr.skip(),
+            *[gr.skip()] * 5,  # heatmaps and matching change only with the state
         )
 
     timer.tick(tick, [run_id, shown], [runs, pick, run_id, shown, *detail])

@@ -5,6 +5,7 @@ the worker beside the app (`make demo` opens the app while it trains)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import socket
@@ -38,6 +39,9 @@ def cmd_train(a, store: Store) -> int:
             *a.overrides,
         ],
     )
+    if cfg.matching:  # folders as the worker will read them, whatever its working folder
+        matching = [m if m == "real" else os.path.abspath(m) for m in cfg.matching]
+        cfg = dataclasses.replace(cfg, matching=tuple(matching))
     wanted = json.loads(cfg.to_json())  # as the run directory stores it (lists, not tuples)
     # the same config on the same data: a re-export to the same folder is new data
     if not os.path.exists(data):
@@ -62,7 +66,7 @@ def cmd_train(a, store: Store) -> int:
         os.path.dirname(os.path.abspath(p))
         for p in (data, test, a.out and os.path.abspath(a.out))
         if p
-    ]
+    ] + [m for m in cfg.matching if m != "real"]
     roots = DataRoots.of(store, named)
     waiting = [
         j

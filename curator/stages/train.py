@@ -22,5 +22,6 @@ STAGE = Stage(
     reads=lambda cfg: [
         *((f"datasets[{i}].path", d.path) for i, d in enumerate(cfg.datasets)),
         *((f"test[{i}]", t) for i, t in enumerate(cfg.test)),
+        *((f"matching[{i}]", m) for i, m in enumerate(cfg.matching) if m != "real"),
     ],
 )
