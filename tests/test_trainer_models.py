@@ -1,8 +1,11 @@
 """The HardNet family: shapes, unit outputs, parameter counts of the thesis table, keys."""
 
+import math
+
 import pytest
 import torch
 
+from trainer.architectures import THESIS_PARAMETERS_M
 from trainer.models import ARCHITECTURES, HardNetFamily, n_parameters
 
 
@@ -15,9 +18,21 @@ def test_outputs_are_unit_descriptors(name):
     assert next(iter(m.state_dict())) == "features.0.weight"
 
 
-def test_parameter_counts_match_the_thesis():
-    assert n_parameters(HardNetFamily("HardNet")) == pytest.approx(1.33e6, rel=0.02)
-    assert n_parameters(HardNetFamily("HardNet8")) == pytest.approx(4.7e6, rel=0.03)
+@pytest.mark.parametrize("name", list(THESIS_PARAMETERS_M))
+def test_parameter_counts_match_the_thesis_table(name):
+    """Table "Variants of the HardNet architecture" prints counts cut after one decimal."""
+    printed = THESIS_PARAMETERS_M[name]
+    decimals = len(printed.partition(".")[2])
+    n = n_parameters(HardNetFamily(name))
+    assert math.floor(n / 1e6 * 10**decimals) == round(float(printed) * 10**decimals), n
+
+
+def test_hardnet9_is_the_thesis_layout():
+    m = HardNetFamily("HardNet9")
+    widths = [c.out_channels for c in m.features if isinstance(c, torch.nn.Conv2d)]
+    strides = [c.stride[0] for c in m.features if isinstance(c, torch.nn.Conv2d)]
+    assert widths == [32, 32, 64, 64, 128, 128, 256, 256, 256] and m.dim == 256
+    assert strides == [1, 1, 2, 1, 1, 2, 1, 1, 1]
     assert HardNetFamily("HardNet8-512").dim == 512
 
 
