@@ -119,7 +119,7 @@ def build(
                 for i in range(per_camera)
             ],
         )
-        ids = [im["id"] for im in store.camera_images(cam)][:view_size]
+        ids = [im.id for im in store.camera_images(cam)][:view_size]
         rows = [
             {
                 "image_id": i,

@@ -100,7 +100,7 @@ def _measure(n_images: int, folder: str) -> dict:
     version, rng, ids = FilterConfig().stats.fingerprint(), np.random.default_rng(0), {}
     t0 = time.perf_counter()
     for cam in cams:
-        ids[cam] = [im["id"] for im in store.camera_images(cam)]  # as the stage plans
+        ids[cam] = [im.id for im in store.camera_images(cam)]  # as the stage plans
         sample = ids[cam][:SAMPLED]
         lap = rng.uniform(50, 900, len(sample))
         stats = [

@@ -67,12 +67,12 @@ def test_every_bad_file_is_a_row_with_a_clear_error(tmp_path):
     assert cams["00000004"].reason == "camera folder contains no images"
     assert cams["00000003"].n_unreadable == 5
     good = store.camera_images("00000001")
-    assert [(g["taken_at"], g["width"], g["height"], g["format"]) for g in good] == [
+    assert [(g.taken_at, g.width, g.height, g.format) for g in good] == [
         ("2019-03-01T18:00:00Z", 64, 48, "JPEG"),
         ("2019-03-01T18:30:00Z", 64, 48, "JPEG"),
     ]
     flat = store.camera_images("00000002")
-    assert flat[0]["path"] == "20190301_120000.png" and flat[0]["format"] == "PNG"
+    assert flat[0].path == "20190301_120000.png" and flat[0].format == "PNG"
 
 
 def test_rerun_is_idempotent_and_picks_up_new_files(tmp_path):
@@ -101,7 +101,7 @@ def test_changed_file_is_reprobed(tmp_path):
     os.utime(path, ns=(1, 10**18))
     assert run_stage(store, "ingest", archive=root).n_computed == 1
     (row,) = store.camera_images("00000001")
-    assert row["error"] is None and row["width"] == 64
+    assert row.error is None and row.width == 64
 
 
 def test_missing_archive_is_a_clear_cli_error(tmp_path):

@@ -61,13 +61,13 @@ def test_zip_members_are_rows_and_bad_zips_are_error_rows(tmp_path):
     assert "unsafe name" in errors["2019.03.zip/#4"] and "../../" in errors["2019.03.zip/#4"]
     assert errors["2019.04.zip"].startswith("corrupt or truncated zip")
     assert "inflates" in errors["2019.03.zip/20190301_131000.jpg"]
-    good = [g for g in store.camera_images("00000001") if not g["error"]]
-    assert [(g["path"], g["taken_at"], g["width"]) for g in good] == [
+    good = [g for g in store.camera_images("00000001") if not g.error]
+    assert [(g.path, g.taken_at, g.width) for g in good] == [
         ("2019.03.zip/20190301_120000.jpg", "2019-03-01T18:00:00Z", 64),  # CST = UTC-6
         ("2019.03.zip/20190301_123000.jpg", "2019-03-01T18:30:00Z", 64),
     ]
     # a member reads like a file, through the zip, nothing extracted
-    member = os.path.join(root, "00000001", good[0]["path"])
+    member = os.path.join(root, "00000001", good[0].path)
     assert read_gray(member, 0).shape == (48, 64)
     assert not any(n.endswith(".jpg") for _, _, f in os.walk(root) for n in f)
     # rerun: nothing new; the month's zip grows on the server: only the new member is read
@@ -116,7 +116,7 @@ def test_amos_file_names_are_us_central_with_daylight_saving(tmp_path):
     )
     store = Store(str(tmp_path / "s.db"))
     run_stage(store, "ingest", archive=str(tmp_path / "a"))
-    times = [r["taken_at"] for r in store.camera_images("cam")]
+    times = [r.taken_at for r in store.camera_images("cam")]
     assert times == sorted(times) and times[-1] == "2019-11-03T07:10:00Z"  # after 01:50 CDT
     utc = Store(str(tmp_path / "u.db"))
     run_stage(
@@ -125,7 +125,7 @@ def test_amos_file_names_are_us_central_with_daylight_saving(tmp_path):
         IngestConfig(archive=ArchiveConfig(timezone="UTC")),
         archive=str(tmp_path / "a"),
     )
-    assert utc.camera_images("cam")[0]["taken_at"] == "2019-11-03T01:10:00Z"
+    assert utc.camera_images("cam")[0].taken_at == "2019-11-03T01:10:00Z"
     with pytest.raises(ConfigError, match="unknown time zone 'Mars/Olympus'"):
         run_stage(
             utc,
@@ -224,5 +224,5 @@ def test_a_month_zip_that_is_a_device_or_a_fifo_is_an_error_row(tmp_path):
     errors = {e["path"]: e["error"] for e in store.image_errors()}
     assert "a character device" in errors["2019.04.zip"]
     assert "a FIFO" in errors["2019.05.zip"]
-    assert r.n_computed == 3 and len([g for g in store.camera_images("cam") if not g["error"]]) == 1
+    assert r.n_computed == 3 and len([g for g in store.camera_images("cam") if not g.error]) == 1
     assert run_stage(store, "ingest", archive=str(root)).n_computed == 0  # reruns too

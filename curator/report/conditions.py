@@ -71,7 +71,7 @@ def condition_funnel(store: Store, truth: dict) -> dict[str, dict]:
         timgs = truth["cameras"].get(cam.id, {}).get("images", {})
         sets = _camera(store, cam.id, timgs, exported)
         for im in store.camera_images(cam.id):
-            t = timgs.get(im["path"])
+            t = timgs.get(im.path)
             if (
                 t is None
                 or not t.get("visible", True)
@@ -84,9 +84,9 @@ def condition_funnel(store: Store, truth: dict) -> dict[str, dict]:
                 row["no_view"] += sets["view"] is None
                 row["other_viewpoint"] += sets["view"] is not None and t["view"] != sets["view"]
                 for col in STEPS:
-                    row[col] += im["id"] in sets[col]
-                if im["id"] in sets["err"]:
-                    errors[c].append(sets["err"][im["id"]])
+                    row[col] += im.id in sets[col]
+                if im.id in sets["err"]:
+                    errors[c].append(sets["err"][im.id])
     for c, row in rows.items():
         n = row["frames"] - row["no_view"] - row["other_viewpoint"]
         row["recall"] = row["registered"] / n if n else None

@@ -66,9 +66,9 @@ def run_cluster(store: Store, cfg: ClusterConfig, ctx: StageContext) -> StageRes
             continue
         images = store.camera_images(cam.id)
         usable = [
-            (im["id"], im["path"])
-            for im, rep in zip(images, repeated_frames([im["sha1"] for im in images]))
-            if not rep and not im["error"]
+            (im.id, im.path)
+            for im, rep in zip(images, repeated_frames([im.sha1 for im in images]))
+            if not rep and not im.error
         ]
         units.append((cam.id, str(len(usable)), (cam.root, usable, cfg)))
 

@@ -33,21 +33,19 @@ def measure_camera(args):
 def _plan(store: Store, camera: Camera, cfg: FilterConfig):
     """Which images a camera samples, and the counts its verdict needs."""
     images = store.camera_images(camera.id)
-    repeated = repeated_frames([im["sha1"] for im in images])
-    usable = [im for im, rep in zip(images, repeated) if not rep and not im["error"]]
-    ids = sample_images(
-        [im["id"] for im in usable], camera.id, cfg.stats.sample_size, cfg.stats.seed
-    )
+    repeated = repeated_frames([im.sha1 for im in images])
+    usable = [im for im, rep in zip(images, repeated) if not rep and not im.error]
+    ids = sample_images([im.id for im in usable], camera.id, cfg.stats.sample_size, cfg.stats.seed)
     chosen = set(ids)
     counts = {
         "n_images": len(images),
-        "n_unreadable": sum(1 for im in images if im["error"]),
+        "n_unreadable": sum(1 for im in images if im.error),
         "n_repeated": sum(repeated),
     }
     return (
-        [(im["id"], im["path"]) for im in usable if im["id"] in chosen],
+        [(im.id, im.path) for im in usable if im.id in chosen],
         counts,
-        {im["id"]: im for im in images},
+        {im.id: im for im in images},
     )
 
 
@@ -110,7 +108,7 @@ def run_filter(store: Store, cfg: FilterConfig, ctx: StageContext) -> StageResul
         jobs.append((cam.id, cam.root, sample, cfg.stats))
     for camera_id, stats in ctx.progress(ctx.executor.map(measure_camera, jobs), len(jobs)):
         counts, by_id = plans[camera_id]
-        sizes = {i: (by_id[i]["width"], by_id[i]["height"]) for i in by_id}
+        sizes = {i: (by_id[i].width, by_id[i].height) for i in by_id}
         verdict_rows, cam = _verdicts(stats, sizes, counts, cfg)
         stat_rows = [{**asdict(s), "stats_version": version} for s in stats]
         store.save_camera_selection(

@@ -8,7 +8,7 @@ import json
 import os
 from collections.abc import Iterable
 
-from curator.store.types import Camera, View, ViewMember, encode_h
+from curator.store.types import Camera, Image, View, ViewMember, encode_h
 from pipeline.config import ConfigError, from_dict
 from pipeline.filters import FilterConfig
 
@@ -115,12 +115,13 @@ class PipelineQueries:
         roots = [os.path.dirname(r["root"]) for r in self._rows("SELECT root FROM cameras")]
         return sorted({os.path.abspath(p) for p in (*roots, extra) if p})
 
-    def camera_images(self, camera_id: str) -> list[dict]:
-        """All image rows of a camera in time order (file name order when untimed)."""
-        return self._rows(
+    def camera_images(self, camera_id: str) -> list[Image]:
+        """All images of a camera in time order (file name order when untimed)."""
+        rows = self._rows(
             "SELECT * FROM images WHERE camera_id = ? ORDER BY taken_at IS NULL, taken_at, path",
             (camera_id,),
         )
+        return [Image.from_row(r) for r in rows]
 
     def image_errors(self) -> list[dict]:
         """Every image recorded with an error, with its camera."""

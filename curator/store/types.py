@@ -49,6 +49,28 @@ class Camera:
         return cls(**{f.name: row.get(f.name) for f in fields(cls)})
 
 
+@dataclass(frozen=True, slots=True)
+class Image:
+    """One file of a camera as ingest found it: its size and format from the header, or why
+    it could not be read."""
+
+    id: int
+    camera_id: str
+    path: str  # relative to the camera root (a zip member: `<month>.zip/<name>`)
+    taken_at: str | None  # ISO time from the file name (UTC), None when it has none
+    width: int | None
+    height: int | None
+    format: str | None
+    bytes: int | None
+    mtime_ns: int | None
+    sha1: str | None  # of the file's bytes: repeated frames share it
+    error: str | None  # why it cannot be read; None for a readable image
+
+    @classmethod
+    def from_row(cls, row: dict) -> Image:
+        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
+
+
 @dataclass(frozen=True)
 class Job:
     """One job of the queue: a stage (or a training) with its settings, and where it is."""
