@@ -47,8 +47,8 @@ def view_losses(store: Store, run_id: int) -> list[dict]:
     if not rows:
         return []
     margin, sets = _margin(run), _train_sets(run.config)
-    idx = np.array([r["set_index"] for r in rows])
-    loss = np.array([r["mean_edge"] for r in rows]) + margin
+    idx = np.array([r.set_index for r in rows])
+    loss = np.array([r.mean_edge for r in rows]) + margin
     out = []
     for v, name in enumerate(sets["names"]):
         sel = sets["cams"][idx] == v
@@ -77,7 +77,7 @@ def heatmap(store: Store, run_id: int, view_name: str) -> np.ndarray | None:
         return None
     losses = np.full(len(sets["cams"]), np.nan)
     for r in store.run_losses(run_id):
-        losses[r["set_index"]] = r["mean_edge"] + margin
+        losses[r.set_index] = r.mean_edge + margin
     sel = np.nonzero(sets["cams"] == sets["names"].index(view_name))[0]
     view_id = sets["view_ids"].get(view_name)
     members = store.view_members(view_id) if view_id else []

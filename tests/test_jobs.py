@@ -200,7 +200,7 @@ def test_runs_are_mirrored_with_loss_heatmaps(exported, exported_store, tmp_path
     run_id = mirror_run(store, run_dir)
     n = len(store.run_metrics(run_id))
     assert mirror_run(store, run_dir) == run_id and len(store.run_metrics(run_id)) == n
-    keys = {m["key"] for m in store.run_metrics(run_id)}
+    keys = {m.key for m in store.run_metrics(run_id)}
     assert {
         "loss",
         "lr",

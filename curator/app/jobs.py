@@ -10,6 +10,7 @@ import json
 import os
 import re
 import time
+from dataclasses import asdict
 
 import pandas as pd
 
@@ -290,8 +291,8 @@ def curves(sv: Services, run_id: int | None) -> tuple[pd.DataFrame, pd.DataFrame
     empty = pd.DataFrame({"step": [], "value": []})
     if not run_id:
         return empty, empty
-    loss = pd.DataFrame(sv.store.run_metrics(int(run_id), "loss"))
-    lr = pd.DataFrame(sv.store.run_metrics(int(run_id), "lr"))
+    loss = pd.DataFrame([asdict(m) for m in sv.store.run_metrics(int(run_id), "loss")])
+    lr = pd.DataFrame([asdict(m) for m in sv.store.run_metrics(int(run_id), "lr")])
     return (loss if len(loss) else empty), (lr if len(lr) else empty)
 
 
@@ -310,17 +311,17 @@ def run_detail(sv: Services, run_id: int | None) -> tuple[str, pd.DataFrame, str
         f"**Run #{run.id}** · {run.state} · evaluated on {scope} · "
         f"step {st.get('step', 0)} of "
         f"{st.get('total_steps', '?')} ({100 * st.get('progress', 0):.0f} %)"
-        + (f" · {rate[-1]['value']:.0f} pairs/s" if rate else "")
+        + (f" · {rate[-1].value:.0f} pairs/s" if rate else "")
         + f" · `{run.run_dir}`"
     )
-    evals = [m for m in sv.store.run_metrics(run.id) if m["key"].startswith("eval/")]
+    evals = [m for m in sv.store.run_metrics(run.id) if m.key.startswith("eval/")]
     table = pd.DataFrame(
         [
             {
-                "step": m["step"],
-                "descriptor": m["key"].split("/")[1],
-                "benchmark": "/".join(m["key"].split("/")[2:]),
-                "mAP %": round(100 * m["value"], 2),
+                "step": m.step,
+                "descriptor": m.key.split("/")[1],
+                "benchmark": "/".join(m.key.split("/")[2:]),
+                "mAP %": round(100 * m.value, 2),
             }
             for m in evals
         ]

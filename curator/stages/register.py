@@ -11,6 +11,7 @@ import numpy as np
 
 from curator.stages.base import Stage, StageContext, StageResult, run_units
 from curator.store import Store
+from curator.store.progress import REGISTER_STAGE
 from curator.store.types import INTENSITY, REFERENCE, STRUCTURE
 from pipeline.config import section, setting
 from pipeline.contact_sheet import write_png
@@ -201,7 +202,7 @@ def run_register(store: Store, cfg: RegisterConfig, ctx: StageContext) -> StageR
 
 
 STAGE = Stage(
-    "register",
+    REGISTER_STAGE,
     50,
     RegisterConfig,
     run_register,

@@ -13,6 +13,7 @@ import numpy as np
 
 from curator.stages.base import Stage, StageContext, StageResult, run_units
 from curator.store import Store
+from curator.store.progress import VIEWS_STAGE
 from curator.workspace import load_features, save_features
 from pipeline.conditions import STATS_SIDE, light_stats
 from pipeline.config import fingerprint, section
@@ -224,7 +225,7 @@ def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
         store.save_views(camera_id, views, version, summary, overlay)
 
     def summarize():
-        s = store.stage_summaries("views")
+        s = store.stage_summaries(VIEWS_STAGE)
         return {
             "cameras": len(s),
             "clusters": sum(x["clusters"] for x in s),
@@ -238,7 +239,7 @@ def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
 
 
 STAGE = Stage(
-    "views",
+    VIEWS_STAGE,
     40,
     ViewsConfig,
     run_views,

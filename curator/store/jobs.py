@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import fields
 
-from curator.store.types import Job, Run
+from curator.store.types import Job, Metric, Run, SetLoss
 
 JOB_STATES = ("queued", "running", "done", "failed", "cancelled")
 FINAL_STATES = JOB_STATES[2:]
@@ -259,20 +259,26 @@ class JobQueries:
         rows = self._rows("SELECT * FROM runs WHERE id = ?", [run_id])
         return _run(rows[0]) if rows else None
 
-    def run_metrics(self, run_id: int, key: str | None = None) -> list[dict]:
+    def run_metrics(self, run_id: int, key: str | None = None) -> list[Metric]:
+        """A run's metric values by step (one key, or all of them by step and key)."""
         if key:
-            return self._rows(
+            rows = self._rows(
                 "SELECT step, key, value FROM run_metrics WHERE run_id = ? AND "
                 "key = ? ORDER BY step",
                 [run_id, key],
             )
-        return self._rows(
-            "SELECT step, key, value FROM run_metrics WHERE run_id = ? ORDER BY step, key", [run_id]
-        )
+        else:
+            rows = self._rows(
+                "SELECT step, key, value FROM run_metrics WHERE run_id = ? ORDER BY step, key",
+                [run_id],
+            )
+        return [Metric(r["step"], r["key"], r["value"]) for r in rows]
 
-    def run_losses(self, run_id: int) -> list[dict]:
-        return self._rows(
+    def run_losses(self, run_id: int) -> list[SetLoss]:
+        """A finished run's per-set losses, by set index."""
+        rows = self._rows(
             "SELECT set_index, mean_edge, count, export_id FROM set_losses "
             "WHERE run_id = ? ORDER BY set_index",
             [run_id],
         )
+        return [SetLoss(r["set_index"], r["mean_edge"], r["count"], r["export_id"]) for r in rows]

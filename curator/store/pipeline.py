@@ -8,6 +8,7 @@ import json
 import os
 from collections.abc import Iterable
 
+from curator.store.progress import REGISTER_STAGE, VIEWS_STAGE
 from curator.store.types import Camera, Image, View, ViewMember, encode_h
 from pipeline.config import ConfigError, from_dict
 from pipeline.filters import FilterConfig
@@ -218,13 +219,13 @@ class PipelineQueries:
     def _drop_views(db, camera_id):
         views = "SELECT id FROM views WHERE camera_id = ?"
         db.execute(
-            "DELETE FROM stage_state WHERE stage = 'register' AND key IN "
+            "DELETE FROM stage_state WHERE stage = ? AND key IN "
             "(SELECT CAST(id AS TEXT) FROM views WHERE camera_id = ?)",
-            (camera_id,),
+            (REGISTER_STAGE, camera_id),
         )
         db.execute(f"DELETE FROM view_images WHERE view_id IN ({views})", (camera_id,))
         db.execute("DELETE FROM views WHERE camera_id = ?", (camera_id,))
-        db.execute("DELETE FROM stage_state WHERE stage = 'views' AND key = ?", (camera_id,))
+        db.execute("DELETE FROM stage_state WHERE stage = ? AND key = ?", (VIEWS_STAGE, camera_id))
         db.execute("DELETE FROM overlays WHERE camera_id = ?", (camera_id,))
 
     # -- appearance clustering ---------------------------------------------------------------
@@ -321,7 +322,7 @@ class PipelineQueries:
                 ]
                 view_id = db["views"].insert({**v, "camera_id": camera_id}).last_pk
                 db["view_images"].insert_all([{**m, "view_id": view_id} for m in members])
-            self._mark_done(db, "views", camera_id, version, summary)
+            self._mark_done(db, VIEWS_STAGE, camera_id, version, summary)
             return True
 
     def views(self, status: str | None = None, camera_id: str | None = None) -> list[View]:
@@ -417,7 +418,7 @@ class PipelineQueries:
                 row["h_refined"] = encode_h(m["H_refined"])
                 db["view_images"].update((view_id, m["image_id"]), row)
             db["views"].update(view_id, view)
-            self._mark_done(db, "register", str(view_id), version)
+            self._mark_done(db, REGISTER_STAGE, str(view_id), version)
             return True
 
     def verdict_config(self) -> FilterConfig | None:

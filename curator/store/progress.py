@@ -6,6 +6,11 @@ from __future__ import annotations
 import datetime as dt
 import json
 
+# The two stages whose progress rows the store writes and clears itself (a camera's views
+# replaced drops their registration state with them); their modules take their names from
+# here, so the name is written once.
+VIEWS_STAGE, REGISTER_STAGE = "views", "register"
+
 
 def now() -> str:
     """The time now, UTC, to the second (ISO 8601): how the store stamps rows."""

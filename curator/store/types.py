@@ -111,6 +111,27 @@ class Run:
     updated_at: float
 
 
+@dataclass(frozen=True, slots=True)
+class Metric:
+    """One value of a training run's curves or evaluations at a step (`curator.runs` names
+    the keys: loss, lr, pairs_per_s, eval/<descriptor>/<benchmark>)."""
+
+    step: int
+    key: str
+    value: float
+
+
+@dataclass(frozen=True, slots=True)
+class SetLoss:
+    """A training patch set's mean hardest-negative edge over a run's last epoch (loss minus
+    the margin), and how often the set was drawn."""
+
+    set_index: int
+    mean_edge: float
+    count: int
+    export_id: int | None  # the export whose patch file the set is in
+
+
 @dataclass(frozen=True)
 class Export:
     """One export: its folder, the resolved settings it ran with and what it wrote."""
