@@ -5,7 +5,9 @@ Prints, in one run, on one core (cv2.setNumThreads(1)):
   - matching + USAC_MAGSAC per pair with cached features (target <= 25 ms);
   - ECC refinement per pair (target <= 120 ms);
   - a night frame registered on structure images from a prior, against the daylight ECC;
-and the wall time of `views` + `register` per camera of 120 images for 1 and 2 workers.
+and the wall time of `views` + `register` per camera of 120 images for 1 and 2 workers; then
+the recall of dusk, night and fog frames into registered kept views on the demo store (target
+>= 0.8 each: a change that loses the rare conditions shows).
 
 Usage: python -m bench.register [ARCHIVE] [--quick]  (default: demo/archive; a 2 x 120-image
 bench archive is generated in a temporary folder for the per-camera figure; --quick: a
@@ -85,7 +87,46 @@ def run(quick: bool = False, archive: str | None = None) -> list[Figure]:
         if not quick:
             generate_archive(small, STAGES)
         per_camera = (QUICK if quick else STAGES).images_per_camera
-        return figs + _stages(small, tmp, per_camera, (1,) if quick else (1, 2))
+        figs += _stages(small, tmp, per_camera, (1,) if quick else (1, 2))
+        if not quick:
+            figs += condition_recall(DEMO_STORE, os.path.join(archive or DEFAULT, "truth.json"))
+        return figs
+
+
+DEMO_STORE = "demo/store.db"  # `make bench` runs the demo's stages first where it is missing
+RARE_CONDITIONS = ("dusk", "night", "fog")  # the light and weather AMOS Patches exist for
+MIN_RECALL = 0.8
+
+
+def condition_recall(db: str, truth_path: str) -> list[Figure]:
+    """Recall of the rare conditions into registered kept views on the demo store (`report
+    --truth`'s funnel: registered / frames of the kept viewpoint), each with its target: a
+    change to the views stage or the archive that loses dusk, night or fog frames shows."""
+    from curator.report.conditions import condition_funnel
+
+    if not (os.path.exists(db) and os.path.exists(truth_path)):
+        print(f"condition recall: no demo store at {db} (make demo); skipped")
+        return []
+    with open(truth_path) as f:
+        rows = condition_funnel(Store(db), json.load(f))
+    figs = []
+    for c in RARE_CONDITIONS:
+        r = rows[c]
+        n = r["frames"] - r["no_view"] - r["other_viewpoint"]
+        print(
+            f"recall into registered kept views, {c}: {r['recall']:.3f} ({r['registered']} of {n})"
+        )
+        figs.append(
+            Figure(
+                NAME,
+                f"recall into registered kept views, {c}",
+                r["recall"] or 0.0,
+                "",
+                f"{r['registered']} of {n} {c} frames of the kept viewpoints (demo)",
+                target=f"value >= {MIN_RECALL}",
+            )
+        )
+    return figs
 
 
 def _pairs(archive: str, per_camera: int) -> list[Figure]:
