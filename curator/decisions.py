@@ -5,9 +5,8 @@ the replay of that log, so an undo is just another row and nothing is ever overw
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from curator.store import Store, View, now
+from curator.store.types import Decision, ViewState
 
 REASONS = ("dynamic", "sky", "duplicate", "same place", "misregistered", "other")
 SPLITS = ("train", "test", "none")
@@ -21,24 +20,24 @@ class StaleDecision(DecisionError):
     """The view changed since the reviewer saw it; the message says who did what."""
 
 
-def version(history: list[dict]) -> int:
+def version(history: list[Decision]) -> int:
     """A view's version: the id of its latest decision (0 before any). A decision made on
     what a reviewer saw carries the version they saw."""
-    return history[-1]["id"] if history else 0
+    return history[-1].id if history else 0
 
 
-def live(history: list[dict]) -> list[dict]:
+def live(history: list[Decision]) -> list[Decision]:
     """The decisions still in effect (not undos, not undone), oldest first."""
-    undone = {d["undoes"] for d in history if d["action"] == "undo"}
-    return [d for d in history if d["action"] != "undo" and d["id"] not in undone]
+    undone = {d.undoes for d in history if d.action == "undo"}
+    return [d for d in history if d.action != "undo" and d.id not in undone]
 
 
-def _describe(d: dict) -> str:
-    what = d["action"] + (f" {d['value']}" if d.get("value") else "")
-    return f"{d.get('client') or 'someone'} {what} at {d['at']}"
+def _describe(d: Decision) -> str:
+    what = d.action + (f" {d.value}" if d.value else "")
+    return f"{d.client or 'someone'} {what} at {d.at}"
 
 
-def _check_version(history: list[dict], expected: int | None) -> None:
+def _check_version(history: list[Decision], expected: int | None) -> None:
     if expected is not None and version(history) != expected:
         raise StaleDecision(
             f"the view changed since you opened it: {_describe(history[-1])}; "
@@ -46,54 +45,32 @@ def _check_version(history: list[dict], expected: int | None) -> None:
         )
 
 
-@dataclass(frozen=True)
-class ViewState:
-    """What the decisions of a view add up to."""
-
-    status: str  # auto / accepted / rejected / dropped (a restore undone)
-    reason: str | None
-    split: str
-    excluded: frozenset[int]
-    registered: int | None = None  # set when a restore (or its undo) changes it
-
-
-def replay(history: list[dict]) -> ViewState:
+def replay(history: list[Decision]) -> ViewState:
     """Fold a view's decisions (oldest first) into its state; undone rows are skipped.
 
     A view the pipeline dropped starts from that drop (its reason is kept in the restore row),
     so undoing the restore drops it again."""
-    restores = [d for d in history if d["action"] == "restore_view"]
+    restores = [d for d in history if d.action == "restore_view"]
     status, reason, split, excluded = "auto", None, "none", set()
     registered = None
     if restores:
-        status, reason, registered = "dropped", restores[0]["value"], 0
+        status, reason, registered = "dropped", restores[0].value, 0
     for d in live(history):
-        if d["action"] == "restore_view":
+        if d.action == "restore_view":
             status, reason, registered = "auto", None, 1
         elif status == "dropped":
             continue  # nothing else counts on a dropped view
-        elif d["action"] == "accept":
+        elif d.action == "accept":
             status, reason = "accepted", None
-        elif d["action"] == "reject":
-            status, reason = "rejected", d["value"] + (f": {d['note']}" if d["note"] else "")
-        elif d["action"] == "split":
-            split = d["value"]
-        elif d["action"] == "drop_image":
-            excluded.add(d["image_id"])
-        elif d["action"] == "restore_image":
-            excluded.discard(d["image_id"])
+        elif d.action == "reject":
+            status, reason = "rejected", d.value + (f": {d.note}" if d.note else "")
+        elif d.action == "split":
+            split = d.value
+        elif d.action == "drop_image":
+            excluded.add(d.image_id)
+        elif d.action == "restore_image":
+            excluded.discard(d.image_id)
     return ViewState(status, reason, split, frozenset(excluded), registered)
-
-
-def _fold(history):
-    s = replay(history)
-    return {
-        "status": s.status,
-        "reason": s.reason,
-        "split": s.split,
-        "excluded": s.excluded,
-        "registered": s.registered,
-    }
 
 
 def restorable(store: Store, view: View) -> int:
@@ -164,20 +141,22 @@ def decide(
             raise DecisionError(f"image {image_id} is not in view {view_id}")
     if action not in ("accept", "reject", "split", "drop_image", "restore_image", "restore_view"):
         raise DecisionError(f"unknown action {action!r}")
-    row = {
-        "action": action,
-        "value": value,
-        "note": (note or "").strip() or None,
-        "image_id": image_id,
-        "at": now(),
-        "client": client,
-    }
+    row = Decision(
+        None,
+        view_id,
+        action,
+        value=value,
+        note=(note or "").strip() or None,
+        image_id=image_id,
+        at=now(),
+        client=client,
+    )
 
     def make_row(history):
         _check_version(history, expected)  # under the write lock: no race
         return row
 
-    store.record_decision(view_id, make_row, _fold)
+    store.record_decision(view_id, make_row, replay)
     return replay(store.decisions(view_id))
 
 
@@ -193,17 +172,17 @@ def undo(
     def make_row(history):
         _check_version(history, expected)
         effective = live(history)
-        mine = [d for d in effective if d.get("client") == client]
+        mine = [d for d in effective if d.client == client]
         if not mine:
             return None
-        later = [d for d in effective if d["id"] > mine[-1]["id"]]
+        later = [d for d in effective if d.id > mine[-1].id]
         if later:
             raise DecisionError(
                 f"not undone: {_describe(later[-1])} after your "
-                f"{mine[-1]['action']}; undo theirs first or decide again"
+                f"{mine[-1].action}; undo theirs first or decide again"
             )
-        return {"action": "undo", "undoes": mine[-1]["id"], "at": now(), "client": client}
+        return Decision(None, view_id, "undo", undoes=mine[-1].id, at=now(), client=client)
 
-    if store.record_decision(view_id, make_row, _fold) is None:
+    if store.record_decision(view_id, make_row, replay) is None:
         return None
     return replay(store.decisions(view_id))

@@ -189,7 +189,7 @@ def test_review_in_the_browser(server, tmp_path):
     fresh = Store(sv.store.path)  # what survived, read from the file by a new connection
     assert fresh.view(first).status == "accepted"
     assert fresh.view(second).status == "auto"
-    assert [d["action"] for d in fresh.decisions(second)] == ["reject", "undo"]
+    assert [d.action for d in fresh.decisions(second)] == ["reject", "undo"]
 
 
 def test_files_outside_allowed_folders_are_refused(server):

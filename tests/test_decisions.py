@@ -32,7 +32,7 @@ def test_accept_reject_split_and_undo(store):
     assert undo(store, v) is None  # nothing left to undo
     row = store.view(v)
     assert (row.status, row.split) == ("auto", "none")
-    actions = [d["action"] for d in store.decisions(v)]
+    actions = [d.action for d in store.decisions(v)]
     assert actions == ["accept", "reject", "split", "undo", "undo", "undo"]  # append-only
 
 
@@ -139,8 +139,8 @@ def test_two_threads_deciding_at_once_lose_nothing(store):
     assert not errors
     total = sum(len(store.decisions(v)) for v in views)
     assert total == 80  # 2 tabs x 20 x (split + accept)
-    assert [d["id"] for d in store.decisions(views[0])] == sorted(
-        d["id"] for d in store.decisions(views[0])
+    assert [d.id for d in store.decisions(views[0])] == sorted(
+        d.id for d in store.decisions(views[0])
     )
 
 
@@ -162,7 +162,7 @@ def test_a_decision_on_a_stale_view_is_refused_with_who_decided(store):
     with pytest.raises(StaleDecision, match="bo reject sky at"):
         decide(store, v, "accept", client="ana", expected=seen)
     assert store.view(v).status == "rejected"  # B's decision stands
-    assert [d["client"] for d in store.decisions(v)] == ["bo"]
+    assert [d.client for d in store.decisions(v)] == ["bo"]
 
 
 def test_undo_is_mine_only_and_refuses_to_undo_under_someone_else(store):
@@ -174,7 +174,7 @@ def test_undo_is_mine_only_and_refuses_to_undo_under_someone_else(store):
     assert undo(store, v, client="carl") is None  # carl decided nothing here
     assert undo(store, v, client="bo").split == "none"  # bo undoes bo's own
     assert undo(store, v, client="ana").status == "auto"  # now ana's is the latest
-    assert [d["client"] for d in store.decisions(v)] == ["ana", "bo", "bo", "ana"]
+    assert [d.client for d in store.decisions(v)] == ["ana", "bo", "bo", "ana"]
 
 
 def test_leases_hand_two_reviewers_different_views(views_copy):

@@ -89,7 +89,7 @@ def test_a_stale_tab_is_refused_and_undo_never_undoes_another_reviewer(live):
         a.locator("#view-header").click()
         a.keyboard.press("u")
         expect(a.locator("#message")).to_contain_text("Nothing of yours to undo")
-        names = {d["client"] for d in sv.store.decisions(vid)}
+        names = {d.client for d in sv.store.decisions(vid)}
         assert len(names) == 1 and re.fullmatch(r"reviewer-[0-9a-f]{4}", names.pop())
     assert sv.store.view(vid).status == "rejected"  # B's decision stands
 
@@ -266,4 +266,4 @@ def test_a_reviewer_keeps_their_name_across_reloads_and_tabs_and_links_stay_in_t
         expect(page.locator("#view-header")).to_contain_text("View ", timeout=30_000)
         page.wait_for_timeout(500)
         assert len(ctx.pages) == 1
-    assert {d["client"] for d in sv.store.decisions(vid)} == {first_name}
+    assert {d.client for d in sv.store.decisions(vid)} == {first_name}

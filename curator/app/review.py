@@ -283,7 +283,7 @@ def my_last_view(sv: Services, client: str) -> int | None:
     """The view of `client`'s latest decision still in effect (what `u` undoes), or None;
     read from the store, so it survives a reload."""
     for vid in sv.store.decided_views(client):
-        if any(d.get("client") == client for d in live(sv.store.decisions(vid))):
+        if any(d.client == client for d in live(sv.store.decisions(vid))):
             return vid
     return None
 
@@ -316,7 +316,7 @@ def decision_log(sv: Services, view_id: int) -> str:
         "\n".join(
             json.dumps(
                 {
-                    k: d[k]
+                    k: getattr(d, k)
                     for k in ("id", "action", "value", "note", "image_id", "undoes", "at", "client")
                 }
             )

@@ -4,6 +4,9 @@ decisions log with the view state derived from it."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import fields, replace
+
+from curator.store.types import Decision, ViewState
 
 # grid orders: name -> (the sort value, ORDER BY, the key expression, how the next page
 # compares). Views without a quality (never registered) sort last in both directions.
@@ -119,9 +122,10 @@ class ReviewQueries:
         return {"cameras": cams, "views": views}
 
     # -- decisions ---------------------------------------------------------------------------
-    def decisions(self, view_id: int) -> list[dict]:
+    def decisions(self, view_id: int) -> list[Decision]:
         """Every decision on a view, oldest first."""
-        return self._rows("SELECT * FROM decisions WHERE view_id = ? ORDER BY id", (view_id,))
+        rows = self._rows("SELECT * FROM decisions WHERE view_id = ? ORDER BY id", (view_id,))
+        return [Decision.from_row(r) for r in rows]
 
     def decided_views(self, client: str, limit: int = 200) -> list[int]:
         """Views `client` decided on, the most recent decision first (each view once)."""
@@ -144,36 +148,30 @@ class ReviewQueries:
     def record_decision(
         self,
         view_id: int,
-        make_row: Callable[[list[dict]], dict | None],
-        fold: Callable[[list[dict]], dict],
-    ) -> dict | None:
+        make_row: Callable[[list[Decision]], Decision | None],
+        fold: Callable[[list[Decision]], ViewState],
+    ) -> Decision | None:
         """Append a decision and apply the view state it leads to, in one transaction.
 
-        `make_row(history)` builds the new row from the view's decisions so far (None: no-op);
-        `fold(history)` derives {status, reason, split, excluded, registered (None: leave
-        it)} from all of them. Because both run under the write lock, two tabs deciding at
-        once cannot lose a decision.
+        `make_row(history)` builds the new decision from the view's decisions so far (None:
+        no-op); `fold(history)` derives the view's state from all of them. Because both run
+        under the write lock, two tabs deciding at once cannot lose a decision.
         """
         with self.write() as db:
             history = self.decisions(view_id)
             row = make_row(history)
             if row is None:
                 return None
-            row = {**row, "view_id": view_id}
-            row["id"] = db["decisions"].insert(row).last_pk
-            state = fold(history + [row])
+            values = {f.name: getattr(row, f.name) for f in fields(Decision) if f.name != "id"}
+            values["view_id"] = view_id
+            row = replace(row, view_id=view_id, id=db["decisions"].insert(values).last_pk)
+            state = fold([*history, row])
             db.execute(
                 "UPDATE views SET status = ?, reason = ?, split = ?, "
                 "registered = COALESCE(?, registered) WHERE id = ?",
-                (
-                    state["status"],
-                    state["reason"],
-                    state["split"],
-                    state.get("registered"),
-                    view_id,
-                ),
+                (state.status, state.reason, state.split, state.registered, view_id),
             )
-            excluded = sorted(state["excluded"])
+            excluded = sorted(state.excluded)
             marks = ",".join("?" * len(excluded)) or "NULL"
             db.execute(
                 f"UPDATE view_images SET status = CASE WHEN image_id IN ({marks}) "

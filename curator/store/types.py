@@ -112,6 +112,37 @@ class Run:
 
 
 @dataclass(frozen=True, slots=True)
+class Decision:
+    """One row of a view's decision log (never changed once written; an undo is a row)."""
+
+    id: int | None  # None until the store appends it
+    view_id: int | None
+    action: str  # accept / reject / split / drop_image / restore_image / restore_view / undo
+    value: str | None = None  # reject: the reason; split: train / test / none
+    note: str | None = None
+    image_id: int | None = None  # drop_image / restore_image
+    undoes: int | None = None  # undo: the id of the decision it undoes
+    at: str | None = None  # when (ISO 8601, UTC)
+    client: str | None = None  # the reviewer
+
+    @classmethod
+    def from_row(cls, row: dict) -> Decision:
+        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
+
+
+@dataclass(frozen=True)
+class ViewState:
+    """What the decisions of a view add up to (`curator.decisions.replay`), which the store
+    writes onto the view in the same transaction as the decision."""
+
+    status: str  # auto / accepted / rejected / dropped (a restore undone)
+    reason: str | None
+    split: str
+    excluded: frozenset[int]
+    registered: int | None = None  # set when a restore (or its undo) changes it
+
+
+@dataclass(frozen=True, slots=True)
 class Metric:
     """One value of a training run's curves or evaluations at a step (`curator.runs` names
     the keys: loss, lr, pairs_per_s, eval/<descriptor>/<benchmark>)."""
