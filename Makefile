@@ -30,7 +30,8 @@ demo: venv
 	$(BIN)/amos-curator export --db $(DEMO)/store.db --out $(DEMO)/export --overwrite \
 		--preset demo  # curator/stages/presets/export-demo.json says why these settings
 	test -f $(DEMO)/real_pairs.pt || $(BIN)/amos-curator real-pairs $(DEMO)/real_pairs.pt
-	$(BIN)/amos-curator train --db $(DEMO)/store.db --config demo-cpu --queue
+	$(BIN)/amos-curator train --db $(DEMO)/store.db --config demo-cpu --queue \
+		--set 'matching=["real", "$(DEMO)/archive"]'  # image matching after training
 	@echo "demo: the app opens at http://127.0.0.1:$(PORT); training runs in its Train tab"
 	$(BIN)/amos-curator serve --db $(DEMO)/store.db --port $(PORT) --truth $(DEMO)/archive/truth.json
 

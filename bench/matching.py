@@ -68,9 +68,10 @@ def run(quick: bool, model: str | None, archive: str) -> list[Figure]:
         dt = time.perf_counter() - t0
         total, n_pairs = total + dt, n_pairs + len(pairs)
         stderr(f"matching: {source}: {len(pairs)} pairs in {dt:.1f} s")
-        figures.append(
-            Figure(NAME, f"matching evaluation per pair ({source})", dt / len(pairs), "s")
-        )
+        if pairs:
+            figures.append(
+                Figure(NAME, f"matching evaluation per pair ({source})", dt / len(pairs), "s")
+            )
     figures.append(
         Figure(
             NAME,

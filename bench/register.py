@@ -114,7 +114,8 @@ def condition_recall(db: str, truth_path: str) -> list[Figure]:
         r = rows[c]
         n = r["frames"] - r["no_view"] - r["other_viewpoint"]
         print(
-            f"recall into registered kept views, {c}: {r['recall']:.3f} ({r['registered']} of {n})"
+            f"recall into registered kept views, {c}: {r['recall'] or 0:.3f} "
+            f"({r['registered']} of {n})"
         )
         figs.append(
             Figure(

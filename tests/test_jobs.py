@@ -224,16 +224,16 @@ def test_runs_are_mirrored_with_loss_heatmaps(exported, exported_store, tmp_path
     table = app_jobs.matching_table(sv, run_id)
     assert list(table["descriptor"][:3]) == ["sift", "rootsift", "model"]
     assert set(table["pairs"]) == {
-        "hpatches: illum (5)",
-        "hpatches: view (5)",
-        "hpatches: all (10)",
+        "hpatches: hp: illum (5)",
+        "hpatches: hp: view (5)",
+        "hpatches: hp: all (10)",
     }
     assert table["MMA@3 %"].between(0, 100).all() and (table["matches"] > 0).all()
     curves = app_jobs.mma_curves(sv, run_id)
     assert len(curves) == 3 * 10 and curves["threshold (px)"].max() == 10
-    sift = curves[curves["descriptor"] == "sift · hpatches"]["MMA %"]
+    sift = curves[curves["descriptor"] == "sift · hpatches: hp"]["MMA %"]
     assert sift.is_monotonic_increasing and sift.iloc[-1] > 80
-    assert json.load(open(os.path.join(run_dir, "matching.json")))["hpatches"]["all"]["model"]
+    assert json.load(open(os.path.join(run_dir, "matching.json")))["hpatches: hp"]["all"]["model"]
 
 
 def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, exported_store, tmp_path, capsys):

@@ -444,7 +444,7 @@ def test_matching_evaluation_of_a_run_and_its_torchscript_export(finished, tmp_p
         timeout=600,
     )
     assert r.returncode == 0, r.stderr
-    res = json.load(open(out))["matching"]["hpatches"]
+    res = json.load(open(out))["matching"]["hpatches: hp"]
     assert list(res) == ["illum", "view", "all"]
     names = ["SIFT", "RootSIFT", "pixels", "untrained_fresh", "untrained_calibrated", "r1"]
     assert list(res["all"]) == names

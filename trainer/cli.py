@@ -161,12 +161,13 @@ def _matching(args) -> dict:
     from tqdm import tqdm
 
     from trainer.matching import evaluate_pairs, format_matching
-    from trainer.pairs import source_pairs
+    from trainer.pairs import source_label, source_pairs
 
     describers = _matching_describers(args)
     out = {}
     for spec in args.matching:
-        name, pairs = source_pairs(spec, args.per_group)
+        name = source_label(spec, out)
+        _, pairs = source_pairs(spec, args.per_group)
         if not pairs:
             raise FileNotFoundError(f"{spec}: no pairs with a true homography")
         res = evaluate_pairs(
@@ -195,6 +196,10 @@ def _describe(args) -> int:
         save_features,
     )
 
+    stems = [os.path.splitext(os.path.basename(p))[0] for p in args.images]
+    twice = sorted({s for s in stems if stems.count(s) > 1})
+    if twice:
+        raise ValueError(f"images with the same name would share one .npz: {', '.join(twice)}")
     describe = network_describer(load_run_model(args.model), args.device)
     os.makedirs(args.out, exist_ok=True)
     failed = 0

@@ -39,12 +39,15 @@ MAX_LEVEL = 6
 class Keypoints:
     """Keypoints of one image: `xy` (n, 2) pixels (x right, y down, pixel centres at
     integers), `size` (n,) diameters in pixels, `angle` (n,) degrees as OpenCV gives them,
-    `response` (n,) detector strength (0 for given keypoints)."""
+    `response` (n,) detector strength (0 for given keypoints), `octave` (n,) OpenCV's packed
+    octave (0 for given keypoints): SIFT's own descriptor reads its pyramid level from it, so
+    the SIFT baseline at detected keypoints is exactly OpenCV's `detectAndCompute`."""
 
     xy: np.ndarray
     size: np.ndarray
     angle: np.ndarray
     response: np.ndarray
+    octave: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.xy)
@@ -52,7 +55,7 @@ class Keypoints:
     @classmethod
     def empty(cls) -> Keypoints:
         z = np.zeros(0, np.float32)
-        return cls(np.zeros((0, 2), np.float32), z, z, z)
+        return cls(np.zeros((0, 2), np.float32), z, z, z, np.zeros(0, np.int32))
 
     @classmethod
     def from_array(cls, rows: np.ndarray) -> Keypoints:
@@ -60,7 +63,8 @@ class Keypoints:
         a = np.asarray(rows, np.float32).reshape(-1, 4)
         if not np.isfinite(a).all() or (a[:, 2] <= 0).any():
             raise ValueError("keypoints need finite x, y, angle and a positive size")
-        return cls(a[:, :2].copy(), a[:, 2].copy(), a[:, 3].copy(), np.zeros(len(a), np.float32))
+        z = np.zeros(len(a), np.float32)
+        return cls(a[:, :2].copy(), a[:, 2].copy(), a[:, 3].copy(), z, np.zeros(len(a), np.int32))
 
     @classmethod
     def from_cv(cls, kps) -> Keypoints:
@@ -71,12 +75,14 @@ class Keypoints:
             np.array([k.size for k in kps], np.float32),
             np.array([k.angle for k in kps], np.float32),
             np.array([k.response for k in kps], np.float32),
+            np.array([k.octave for k in kps], np.int32),
         )
 
     def to_cv(self) -> list:
+        octave = np.zeros(len(self), np.int32) if self.octave is None else self.octave
         return [
-            cv2.KeyPoint(float(x), float(y), float(s), float(a), float(r))
-            for (x, y), s, a, r in zip(self.xy, self.size, self.angle, self.response)
+            cv2.KeyPoint(float(x), float(y), float(s), float(a), float(r), int(o))
+            for (x, y), s, a, r, o in zip(self.xy, self.size, self.angle, self.response, octave)
         ]
 
 
@@ -144,7 +150,7 @@ def network_describer(
 ) -> PatchDescribe:
     """Descriptors of 32 x 32 uint8 patches from `model` (eval mode, no gradients), `batch`
     at a time; zero patches give a (0, d) array."""
-    model = model.eval()
+    model = model.eval().to(device)
 
     def describe(patches: np.ndarray) -> np.ndarray:
         out = []
@@ -227,6 +233,7 @@ def save_features(path: str, feats: Features) -> None:
         scales=feats.keypoints.size,
         angles=feats.keypoints.angle,
         responses=feats.keypoints.response,
+        octaves=feats.keypoints.octave if feats.keypoints.octave is not None else 0,
         descriptors=feats.descriptors.astype(np.float32),
     )
     os.replace(tmp, path)
@@ -235,16 +242,27 @@ def save_features(path: str, feats: Features) -> None:
 def load_features(path: str) -> Features:
     """What `save_features` wrote."""
     with np.load(path) as z:
-        kps = Keypoints(z["keypoints"], z["scales"], z["angles"], z["responses"])
+        octave = z["octaves"] if "octaves" in z.files and z["octaves"].ndim else None
+        kps = Keypoints(z["keypoints"], z["scales"], z["angles"], z["responses"], octave)
         return Features(kps, z["descriptors"])
 
 
-def read_image(path: str) -> np.ndarray:
+def read_image(path: str, max_pixels: int = 100_000_000) -> np.ndarray:
     """A grayscale uint8 image at full resolution from a file, with the curator's guards
-    (regular files only, bounded size and pixel count): `pipeline.imageio.ImageError` else."""
-    from pipeline.imageio import FULL, read_gray
+    (regular files only, bounded size): JPEG and PNG through the archive reader (header and
+    pixel count checked first), anything else OpenCV reads (PPM, as HPatches ships) after the
+    same file guards; `pipeline.imageio.ImageError` for what is not an image."""
+    from pipeline.imageio import FULL, ImageError, decode_gray, read_file
 
-    return read_gray(path, FULL)
+    data = read_file(path)
+    if data[:3] == b"\xff\xd8\xff" or data[:8] == b"\x89PNG\r\n\x1a\n":
+        return decode_gray(data, FULL, max_pixels)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ImageError(f"{path}: not an image OpenCV can read")
+    if img.size > max_pixels:
+        raise ImageError(f"{path}: {img.size} pixels (limit {max_pixels})")
+    return img
 
 
 def footprint_sketch(

@@ -16,7 +16,7 @@ One convention throughout (docs/matching.md):
 - **AUC@t**: the area under the cumulative corner-error curve up to t pixels, divided by t
   (glue-factory's `AUC`); failures count as errors above every threshold.
 - RANSAC: OpenCV's `findHomography` (RANSAC, 3 px reprojection threshold, 10 000 iterations,
-  confidence 0.9999) with OpenCV's random generator seeded first, so a run repeats exactly.
+  confidence 0.9999), which draws from its own fixed-seed generator: a run repeats exactly.
 """
 
 from __future__ import annotations
@@ -96,14 +96,11 @@ def error_auc(errors: Iterable[float], thresholds=AUC_THRESHOLDS) -> dict[int, f
     return out
 
 
-def estimate_homography(
-    xy1: np.ndarray, xy2: np.ndarray, matches: np.ndarray, seed: int = 0
-) -> np.ndarray | None:
+def estimate_homography(xy1: np.ndarray, xy2: np.ndarray, matches: np.ndarray) -> np.ndarray | None:
     """A -> B homography by RANSAC over the matches (the module's settings), None when there
     are fewer than 4 matches or no model was found."""
     if len(matches) < 4:
         return None
-    cv2.setRNGSeed(seed)
     H, _ = cv2.findHomography(
         xy1[matches[:, 0]].astype(np.float64),
         xy2[matches[:, 1]].astype(np.float64),
@@ -137,14 +134,14 @@ class PairResult:
     corner_error: float
 
 
-def score_pair(xy1, d1, xy2, d2, pair: Pair, ratio: float = 0.0, seed: int = 0) -> PairResult:
+def score_pair(xy1, d1, xy2, d2, pair: Pair, ratio: float = 0.0) -> PairResult:
     """Match two images' features and score the matches and the homography against
     `pair.H` (the module's convention)."""
     m = mutual_nn(d1, d2, ratio)
     err = match_errors(xy1, xy2, m, pair.H)
     mma = tuple(float((err <= t).mean()) if len(err) else 0.0 for t in THRESHOLDS)
     h, w = pair.a.shape[:2]
-    H = estimate_homography(xy1, xy2, m, seed)
+    H = estimate_homography(xy1, xy2, m)
     return PairResult((len(xy1), len(xy2)), len(m), mma, corner_error(H, pair.H, w, h))
 
 
@@ -187,7 +184,6 @@ def evaluate_pairs(
     pairs: Iterable[Pair],
     max_keypoints: int = MAX_KEYPOINTS,
     ratio: float = 0.0,
-    seed: int = 0,
     progress: Callable[[Iterable], Iterable] = lambda it: it,
 ) -> dict[str, dict[str, dict]]:
     """{group: {descriptor: Summary.as_dict()}} over `pairs`, then "all" (of several). Each
@@ -198,7 +194,7 @@ def evaluate_pairs(
         ka, kb = detect(pair.a, max_keypoints), detect(pair.b, max_keypoints)
         for name, describe in describers.items():
             d1, d2 = describe(pair.a, ka), describe(pair.b, kb)
-            r = score_pair(ka.xy, d1, kb.xy, d2, pair, ratio, seed)
+            r = score_pair(ka.xy, d1, kb.xy, d2, pair, ratio)
             per.setdefault(pair.group, {}).setdefault(name, []).append(r)
     if len(per) > 1:
         per["all"] = {n: [r for d in per.values() for r in d[n]] for n in describers}

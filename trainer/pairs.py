@@ -22,6 +22,7 @@ import os
 import numpy as np
 
 from pipeline.config import read_json
+from trainer.describe import read_image
 from trainer.matching import Pair
 
 SYNTH_GROUPS = ("day-day", "day-night", "day-dusk", "clear-fog", "summer-snow")
@@ -63,6 +64,16 @@ def _frame_group(flags: list[str]) -> str | None:
     return None  # overcast, rain: not a group of its own
 
 
+def _inside(root: str, *parts: str) -> str:
+    """`root/parts...`, refused (ImageError) when the truth file's names lead outside it."""
+    from pipeline.imageio import ImageError
+
+    path = os.path.realpath(os.path.join(root, *parts))
+    if os.path.commonpath([path, os.path.realpath(root)]) != os.path.realpath(root):
+        raise ImageError(f"{os.path.join(*parts)}: outside the archive {root}")
+    return path
+
+
 def synthetic_pairs(root: str, per_group: int = 10) -> list[Pair]:
     """Pairs from a synthetic archive (module docstring): per kept camera and view, its first
     clear day frame (a summer one for `summer-snow`) against the frames of each group; at
@@ -102,8 +113,8 @@ def synthetic_pairs(root: str, per_group: int = 10) -> list[Pair]:
                     continue
                 (ref_rel, ref_im), (rel, im) = q[depth]
                 try:
-                    a = read_gray(os.path.join(root, cam, ref_rel), FULL)
-                    b = read_gray(os.path.join(root, cam, rel), FULL)
+                    a = read_gray(_inside(root, cam, ref_rel), FULL)
+                    b = read_gray(_inside(root, cam, rel), FULL)
                 except ImageError:
                     continue
                 H = np.asarray(im["H"], np.float64) @ np.linalg.inv(ref_im["H"])
@@ -120,19 +131,6 @@ def _read_h(path: str) -> np.ndarray:
     return H
 
 
-def _read_ppm(path: str) -> np.ndarray:
-    """A grey image from an HPatches file (PPM, which the archive reader refuses), read with
-    the archive reader's file guards (regular file, bounded size)."""
-    import cv2
-
-    from pipeline.imageio import ImageError, read_file
-
-    img = cv2.imdecode(np.frombuffer(read_file(path), np.uint8), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise ImageError(f"{path}: not an image OpenCV can read")
-    return img
-
-
 def hpatches_sequences(root: str, excluded=HPATCHES_EXCLUDED) -> list[Pair]:
     """The pairs (1, k), k = 2..6, of every sequence in an hpatches-sequences-release folder."""
     seqs = sorted(
@@ -145,9 +143,9 @@ def hpatches_sequences(root: str, excluded=HPATCHES_EXCLUDED) -> list[Pair]:
     out = []
     for seq in seqs:
         folder = os.path.join(root, seq)
-        a = _read_ppm(os.path.join(folder, "1.ppm"))
+        a = read_image(os.path.join(folder, "1.ppm"))
         for k in range(2, 7):
-            b = _read_ppm(os.path.join(folder, f"{k}.ppm"))
+            b = read_image(os.path.join(folder, f"{k}.ppm"))
             H = _read_h(os.path.join(folder, f"H_1_{k}"))
             group = "illum" if seq.startswith("i_") else "view"
             out.append(Pair(f"{seq}/1-{k}", group, a, b, H))
@@ -175,6 +173,17 @@ def source_kind(spec: str) -> str:
         f"matching source {spec}: neither a synthetic archive (truth.json) nor HPatches "
         "sequences (folders with H_1_2)"
     )
+
+
+def source_label(spec: str, taken=()) -> str:
+    """How results name a source: `real`, or its kind and folder name (`synthetic: archive`),
+    made unique against the labels `taken` already."""
+    kind = "real" if spec == "real" else source_kind(spec)
+    label = kind if kind == "real" else f"{kind}: {os.path.basename(os.path.normpath(spec))}"
+    k, unique = 2, label
+    while unique in taken:
+        unique, k = f"{label} ({k})", k + 1
+    return unique
 
 
 def source_pairs(spec: str, per_group: int = 10, seed: int = 0) -> tuple[str, list[Pair]]:

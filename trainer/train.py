@@ -40,26 +40,48 @@ def _evaluate(session: Session, model: torch.nn.Module) -> dict[str, float]:
     )
 
 
-def _matching(run: RunDir, cfg: TrainConfig, model: torch.nn.Module, step: int) -> None:
+def _matching(run: RunDir, cfg: TrainConfig, model: torch.nn.Module, step: int, stop) -> None:
     """The image-matching evaluation of the finished model beside SIFT and RootSIFT on
     `cfg.matching`'s sources: matching.json ({source: {group: {descriptor: figures}}}) and
-    one metrics line `{"step", "matching": ...}`."""
+    one metrics line `{"step", "matching": ...}`. The model is already saved: a source that
+    cannot be read is logged and left out (`{"error": ...}`), a cancel stops the evaluation,
+    and the run is done either way."""
     from trainer.describe import at_keypoints, network_describer, rootsift_features, sift_features
     from trainer.matching import evaluate_pairs
-    from trainer.pairs import source_pairs
+    from trainer.pairs import source_label, source_pairs
 
     describers = {
         "sift": sift_features,
         "rootsift": rootsift_features,
-        "model": at_keypoints(network_describer(model.cpu()), cfg.magnification),
+        "model": at_keypoints(network_describer(model), cfg.magnification),
     }
+
+    def watched(pairs, label):
+        for k, pair in enumerate(pairs):
+            if stop["signal"] or run.cancel_requested():
+                raise InterruptedError
+            if k % 5 == 0:
+                run.status("running", message=f"matching on {label}: pair {k + 1} of {len(pairs)}")
+            yield pair
+
     out = {}
     for spec in cfg.matching:
-        name, pairs = source_pairs(spec, seed=cfg.seed)
-        out[name] = evaluate_pairs(describers, pairs, seed=cfg.seed)
-        a = out[name]["all" if "all" in out[name] else next(iter(out[name]))]
+        label = source_label(spec, out)
+        try:
+            _, pairs = source_pairs(spec)  # the sources' own seed: every run scores the same
+            out[label] = evaluate_pairs(
+                describers, pairs, progress=lambda ps, lb=label: watched(ps, lb)
+            )
+        except InterruptedError:
+            run.log(f"matching cancelled during {label}; the model is saved")
+            break
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            out[label] = {"error": f"{type(exc).__name__}: {exc}"}
+            run.log(f"matching on {label} failed: {exc}")
+            continue
+        a = out[label].get("all") or next(iter(out[label].values()), {})
         run.log(
-            f"matching on {name} ({len(pairs)} pairs), MMA@3 / AUC@3: "
+            f"matching on {label} ({len(pairs)} pairs), MMA@3 / AUC@3: "
             + ", ".join(
                 f"{d} {100 * r['mma@3']:.1f} / {100 * r['auc@3']:.1f}" for d, r in a.items()
             )
@@ -284,6 +306,6 @@ def _run(cfg: TrainConfig, run: RunDir, resume: bool, stop: dict) -> dict:
     run.log(f"model.ts: TorchScript, max |difference| to the model {diff:.1e}")
     _save_set_losses(run, session, acc)
     if cfg.matching:
-        _matching(run, cfg, model, step)
+        _matching(run, cfg, model, step, stop)
     run.log(f"done: {run.file('model.pt')}")
     return run.status("done", step=step, total_steps=total, progress=1.0, message="done")

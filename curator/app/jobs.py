@@ -347,6 +347,9 @@ def matching_table(sv: Services, run_id: int | None) -> pd.DataFrame:
     matches it counts), corner-error AUC."""
     rows = []
     for source, groups in _matching_of(sv, run_id).items():
+        if "error" in groups:  # a source the trainer could not read: said, not tabulated
+            rows.append({"pairs": f"{source}: {groups['error']}", "descriptor": "-"})
+            continue
         for group, descs in groups.items():
             for name, r in descs.items():
                 row = {"pairs": f"{source}: {group} ({r.get('pairs', 0)})", "descriptor": name}
@@ -361,6 +364,8 @@ def mma_curves(sv: Services, run_id: int | None) -> pd.DataFrame:
     """MMA against the threshold (1..10 px) per descriptor, over all pairs of each source."""
     rows = []
     for source, groups in _matching_of(sv, run_id).items():
+        if "error" in groups:
+            continue
         descs = groups.get("all") or next(iter(groups.values()), {})
         for name, r in descs.items():
             for t in range(1, 11):

@@ -66,8 +66,11 @@ def cmd_train(a, store: Store) -> int:
         os.path.dirname(os.path.abspath(p))
         for p in (data, test, a.out and os.path.abspath(a.out))
         if p
-    ] + [m for m in cfg.matching if m != "real"]
-    roots = DataRoots.of(store, named)
+    ]
+    # matching sources are only read: allowed for this run, never recorded as data roots
+    # (a data root is a place jobs from the app may write to); the worker allows the
+    # store's own folder, where `make demo`'s archive lies
+    roots = DataRoots.of(store, named + [m for m in cfg.matching if m != "real"])
     waiting = [
         j
         for j in store.jobs(kind="train")
