@@ -256,6 +256,8 @@ def test_cli_train_runs_a_job_and_reuses_a_finished_run(exported, exported_store
         "eval_max_sets=20",
         "--set",
         "threads=1",
+        "--set",
+        "matching=[]",  # the demo preset's matching on photographs: tested elsewhere
     ]
     assert main(args) == 0
     out = capsys.readouterr().out

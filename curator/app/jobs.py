@@ -335,10 +335,32 @@ MATCHING_COLUMNS = (("mma@1", "MMA@1 %"), ("mma@3", "MMA@3 %"), ("mma@5", "MMA@5
 AUC_COLUMNS = (("auc@1", "AUC@1 %"), ("auc@3", "AUC@3 %"), ("auc@5", "AUC@5 %"))
 
 
+BASELINES = ("sift", "rootsift")  # shown first: the rows the model must beat
+
+
 def _matching_of(sv: Services, run_id: int | None) -> dict:
+    """The run's matching results in reading order (the run directory stores its JSON with
+    sorted keys): per source, the groups with "all" last, the baselines before the model."""
     run = sv.store.run(int(run_id)) if run_id else None
     found = (run.summary or {}).get("matching") if run else None
-    return found if isinstance(found, dict) else {}
+    if not isinstance(found, dict):
+        return {}
+    out = {}
+    for source, groups in found.items():
+        if not isinstance(groups, dict) or "error" in groups:
+            out[source] = groups if isinstance(groups, dict) else {"error": str(groups)}
+            continue
+        order = sorted(groups, key=lambda g: g == "all")
+        out[source] = {
+            g: dict(
+                sorted(
+                    groups[g].items(),
+                    key=lambda kv: BASELINES.index(kv[0]) if kv[0] in BASELINES else 9,
+                )
+            )
+            for g in order
+        }
+    return out
 
 
 def matching_table(sv: Services, run_id: int | None) -> pd.DataFrame:
