@@ -16,7 +16,7 @@ import types
 import numpy as np
 import pytest
 
-from curator.app import jobs as app_jobs
+from curator.app import matching as app_matching
 from curator.heatmaps import heatmap, view_losses, write_heatmaps
 from curator.jobs import orphan_test, run_worker, submit
 from curator.runs import mirror_run
@@ -221,7 +221,7 @@ def test_runs_are_mirrored_with_loss_heatmaps(exported, exported_store, tmp_path
     assert np.isfinite([r["mean_loss"] for r in rows]).all()
     # the matching results reach the Train tab: a table per group, MMA against the threshold
     sv = types.SimpleNamespace(store=store)
-    table = app_jobs.matching_table(sv, run_id)
+    table = app_matching.matching_table(sv, run_id)
     assert list(table["descriptor"][:3]) == ["sift", "rootsift", "model"]
     assert set(table["pairs"]) == {
         "hpatches: hp: illum (5)",
@@ -229,7 +229,7 @@ def test_runs_are_mirrored_with_loss_heatmaps(exported, exported_store, tmp_path
         "hpatches: hp: all (10)",
     }
     assert table["MMA@3 %"].between(0, 100).all() and (table["matches"] > 0).all()
-    curves = app_jobs.mma_curves(sv, run_id)
+    curves = app_matching.mma_curves(sv, run_id)
     assert len(curves) == 3 * 10 and curves["threshold (px)"].max() == 10
     sift = curves[curves["descriptor"] == "sift · hpatches: hp"]["MMA %"]
     assert sift.is_monotonic_increasing and sift.iloc[-1] > 80

@@ -19,7 +19,6 @@ The convention (drawn in docs/describe.md):
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -282,9 +281,3 @@ def footprint_sketch(
         tip = (m @ [e, c, 1]).round().astype(int)  # the patch's +x axis: the orientation
         cv2.line(img, tuple(centre.tolist()), tuple(tip.tolist()), (0, 0, 255), 1, cv2.LINE_AA)
     return img
-
-
-def n_levels_for(size: float, magnification: float = MAGNIFICATION) -> int:
-    """The pyramid level a keypoint of `size` is cut from (for the docs and tests)."""
-    step = magnification * size / INPUT
-    return int(min(MAX_LEVEL, max(0, math.floor(math.log2(max(step, 1.0))))))

@@ -16,6 +16,8 @@ Modules:
 - `jobs`: Handlers of the Jobs and Train pages: queue jobs from config forms, list jobs and
   runs, a run's curves, evaluations, heatmaps and model file.
 - `jobs_page`: The Jobs and Train tabs as Gradio components wired to `curator.app.jobs`.
+- `matching`: Handlers of the Train tab's image-matching section: a run's matching results as
+  a table per source and group, and MMA against the threshold.
 - `maps`: The embedding map of a camera (the `embed` stage's 2-D projection of every image's
   global descriptor) drawn as one SVG: a point per image.
 - `overview`: Handlers of the overview screen: what to do next, the pipeline funnel with its

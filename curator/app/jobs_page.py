@@ -5,6 +5,7 @@ from __future__ import annotations
 import gradio as gr
 
 from curator.app import jobs
+from curator.app import matching as matching_view
 from curator.app.services import Services
 from trainer.config import TrainConfig, presets
 
@@ -199,8 +200,8 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
             html,
             gr.Dropdown(choices=names_, value=names_[0] if names_ else None),
             jobs.heatmap_scale(sv, rid),
-            jobs.matching_table(sv, rid),
-            jobs.mma_curves(sv, rid),
+            matching_view.matching_table(sv, rid),
+            matching_view.mma_curves(sv, rid),
         )
 
     detail = [
