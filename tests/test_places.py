@@ -24,8 +24,8 @@ def test_duplicate_streams_and_neighbours_are_linked_and_nothing_else(real_kinds
     assert rep["duplicates_flagged"] == [
         "-".join(sorted((dup, truth["cameras"][dup]["duplicate_of"])))
     ]
-    same = [r for r in store.places() if r["kind"] == "same place"]
-    assert same and all(r["inliers"] >= 60 and r["image_a"] and r["image_b"] for r in same)
+    same = [r for r in store.places() if r.kind == "same place"]
+    assert same and all(r.inliers >= 60 and r.image_a and r.image_b for r in same)
     assert "3 of 3 true camera pairs linked" in format_places_report(rep)
     # a rerun with nothing changed verifies nothing again
     assert run_stage(store, "places").n_computed == 0

@@ -108,16 +108,16 @@ def camera_detail(sv: Services, camera_id: str):
     )
     items = []
     for im in sv.store.sampled_images(camera_id):
-        if im["stats_error"]:
+        if im.stats_error:
             continue
-        verdict = "✔ pass" if im["passed"] else f"✖ {im['fails']}"
-        dyn = "—" if im["dyn_score"] is None else f"{im['dyn_score']:.3f}"
+        verdict = "✔ pass" if im.passed else f"✖ {','.join(im.fails)}"
+        dyn = "—" if im.dyn_score is None else f"{im.dyn_score:.3f}"
         items.append(
             (
-                thumbnail(sv.workspace, os.path.join(cam.root, im["path"]), im["sha1"])
+                thumbnail(sv.workspace, os.path.join(cam.root, im.image.path), im.image.sha1)
                 or missing(sv.workspace),
-                f"{verdict} · lap {im['lap_var']:.0f} · luma {im['mean_luma']:.0f} · "
-                f"sky {im['sky_frac']:.2f} · dyn {dyn}",
+                f"{verdict} · lap {im.lap_var:.0f} · luma {im.mean_luma:.0f} · "
+                f"sky {im.sky_frac:.2f} · dyn {dyn}",
             )
         )
     return text, items

@@ -75,12 +75,12 @@ def same_place(sv: Services, camera_id: str) -> tuple[list[str], str | None]:
     and a link to its view; the side-by-side of the strongest link, or None)."""
     lines, picture = [], None
     for link in sv.store.places(camera_id):
-        side = "b" if link["camera_a"] == camera_id else "a"
-        other, view = link[f"camera_{side}"], link[f"view_{side}"]
+        side = "b" if link.end(camera_id) == "a" else "a"
+        other, view = link.camera(side), link.view(side)
         why = (
-            f"duplicate stream: {link['shared_frames']} identical frames"
-            if link["kind"] == DUPLICATE
-            else f"same scene: {link['inliers']} of {link['matches']} matches agree"
+            f"duplicate stream: {link.shared_frames} identical frames"
+            if link.kind == DUPLICATE
+            else f"same scene: {link.inliers} of {link.matches} matches agree"
         )
         lines.append(
             f"⚠ **Same place as camera {md_text(other)}** ({why})"

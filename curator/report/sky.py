@@ -21,19 +21,19 @@ def sky_report(store: Store, truth: dict) -> dict:
         rows = [
             r
             for r in store.sampled_images(cam)
-            if r["sky_frac"] is not None
-            and t["images"].get(r["path"], {}).get("sky_frac") is not None
+            if r.sky_frac is not None
+            and t["images"].get(r.image.path, {}).get("sky_frac") is not None
         ]
         if not rows:
             continue
         passed = passed_true = 0
         for r in rows:
-            true = t["images"][r["path"]]["sky_frac"]
-            err = abs(r["sky_frac"] - true)
+            true = t["images"][r.image.path]["sky_frac"]
+            err = abs(r.sky_frac - true)
             errors.append(err)
             by_kind.setdefault(t["kind"], []).append(err)
-            others = [f for f in (r["fails"] or "").split(",") if f and f != "sky"]
-            passed += bool(r["passed"])
+            others = [f for f in r.fails if f != "sky"]
+            passed += bool(r.passed)
             passed_true += not others and true < limit
         if (passed >= need) != (passed_true >= need):
             flipped.append(

@@ -110,7 +110,13 @@ def summary(store: Store) -> dict:
             "corner_move_px": _quantiles([r["corner_err"] for r in ok]),
         },
         "places": [
-            {k: r[k] for k in ("camera_a", "camera_b", "kind", "inliers", "shared_frames")}
+            {
+                "camera_a": r.camera_a,
+                "camera_b": r.camera_b,
+                "kind": r.kind,
+                "inliers": r.inliers,
+                "shared_frames": r.shared_frames,
+            }
             for r in store.places()
         ],
         "review": {

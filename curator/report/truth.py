@@ -103,8 +103,8 @@ def selection_sheet(store: Store, out_png: str, truth: dict | None = None) -> st
     tiles, codes = [], store.verdict_codes()
     for cam in store.cameras():
         sample = store.sampled_images(cam.id)
-        readable = [im for im in sample if not im["stats_error"]]
-        path = os.path.join(cam.root, readable[0]["path"]) if readable else None
+        readable = [im for im in sample if not im.stats_error]
+        path = os.path.join(cam.root, readable[0].image.path) if readable else None
         kept = cam.status == "kept"
         status = "good" if kept else "bad" if cam.status == "rejected" else None
         kind = tcams.get(cam.id, {}).get("kind")
@@ -306,7 +306,7 @@ def places_report(store: Store, truth: dict) -> dict:
         if partner:
             groups.setdefault(partner, {partner}).add(cam)
     true = {tuple(sorted((a, b))) for g in groups.values() for a in g for b in g if a < b}
-    found = {(r["camera_a"], r["camera_b"]): r["kind"] for r in store.places()}
+    found = {(r.camera_a, r.camera_b): r.kind for r in store.places()}
     return {
         "true_pairs": len(true),
         "found": sorted(f"{a}-{b}" for a, b in set(found) & true),

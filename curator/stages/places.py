@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from curator.stages.base import Stage, StageContext, StageResult
 from curator.store import Store, now
-from curator.store.types import DUPLICATE, SAME_PLACE
+from curator.store.types import DUPLICATE, SAME_PLACE, Place
 from pipeline.config import fingerprint, to_dict
 from pipeline.imageio import FULL, ImageError, read_gray
 from pipeline.overlay import boxes_mask
@@ -52,20 +52,16 @@ def run_places(store: Store, cfg: PlacesConfig, ctx: StageContext) -> StageResul
     if store.stage_version("places", "all") == version:
         summary = store.stage_summaries("places")[0]
         return StageResult(len(views), 0, summary, _line(summary, 0))
-    links: dict[tuple[str, str], dict] = {}
+    view_of = {v["camera_id"]: v["view_id"] for v in views}
+    links: dict[tuple[str, str], Place] = {}
     for r in store.shared_frames():
         smaller = min(r["readable_a"], r["readable_b"])
         if smaller and r["shared"] >= cfg.duplicate_share * smaller:
-            links[r["camera_a"], r["camera_b"]] = {
-                "camera_a": r["camera_a"],
-                "camera_b": r["camera_b"],
-                "kind": DUPLICATE,
-                "shared_frames": r["shared"],
-            }
+            ca, cb = r["camera_a"], r["camera_b"]
+            links[ca, cb] = Place(
+                ca, cb, DUPLICATE, view_of.get(ca), view_of.get(cb), *[None] * 5, r["shared"]
+            )
     by_id = {v["view_id"]: v for v in views}
-    view_of = {v["camera_id"]: v["view_id"] for v in views}
-    for link in links.values():
-        link.update(view_a=view_of.get(link["camera_a"]), view_b=view_of.get(link["camera_b"]))
     pairs = candidate_pairs(
         [v["view_id"] for v in views],
         [v["camera_id"] for v in views],
@@ -99,25 +95,16 @@ def run_places(store: Store, cfg: PlacesConfig, ctx: StageContext) -> StageResul
             [(a["camera_id"], a["view_id"], ia), (b["camera_id"], b["view_id"], ib)]
         )
         old = links.get((ca, cb))
-        if old is None or res["inliers"] > old["inliers"]:
-            links[ca, cb] = {
-                "camera_a": ca,
-                "camera_b": cb,
-                "kind": SAME_PLACE,
-                "view_a": va,
-                "view_b": vb,
-                "image_a": ia,
-                "image_b": ib,
-                "inliers": res["inliers"],
-                "matches": res["matches"],
-                "sad": res["sad"],
-            }
-    rows = sorted(links.values(), key=lambda r: (r["camera_a"], r["camera_b"]))
+        if old is None or res["inliers"] > old.inliers:
+            links[ca, cb] = Place(
+                ca, cb, SAME_PLACE, va, vb, ia, ib, res["inliers"], res["matches"], res["sad"], None
+            )
+    rows = sorted(links.values(), key=lambda r: (r.camera_a, r.camera_b))
     summary = {
         "views": len(views),
         "pairs_verified": len(jobs),
-        "duplicates": sum(r["kind"] == DUPLICATE for r in rows),
-        "same_place": sum(r["kind"] == SAME_PLACE for r in rows),
+        "duplicates": sum(r.kind == DUPLICATE for r in rows),
+        "same_place": sum(r.kind == SAME_PLACE for r in rows),
     }
     store.save_places(rows, version, summary)
     store.record_stage_run("places", to_dict(cfg), started, summary)

@@ -9,7 +9,7 @@ import os
 from collections.abc import Iterable
 
 from curator.store.progress import REGISTER_STAGE, VIEWS_STAGE
-from curator.store.types import Camera, Image, View, ViewMember, encode_h
+from curator.store.types import Camera, Image, SampledImage, View, ViewMember, encode_h
 from pipeline.config import ConfigError, from_dict
 from pipeline.filters import FilterConfig
 
@@ -189,9 +189,9 @@ class PipelineQueries:
             out.append((cv, stats))
         return out
 
-    def sampled_images(self, camera_id: str) -> list[dict]:
+    def sampled_images(self, camera_id: str) -> list[SampledImage]:
         """A camera's sampled images with their statistics and verdicts (passing first)."""
-        return self._rows(
+        rows = self._rows(
             "SELECT i.*, s.lap_var, s.mean_luma, s.sky_frac, s.dyn_score, "
             "s.error AS stats_error, v.passed, v.fails FROM image_stats s "
             "JOIN images i ON i.id = s.image_id "
@@ -199,6 +199,7 @@ class PipelineQueries:
             "WHERE i.camera_id = ? ORDER BY v.passed DESC, i.taken_at, i.path",
             (camera_id,),
         )
+        return [SampledImage.from_row(r) for r in rows]
 
     @staticmethod
     def _decided(db, camera_id: str | None = None, view_id: int | None = None) -> bool:

@@ -4,8 +4,11 @@ descriptors and shared frames it reads, and the links it writes (`places`)."""
 from __future__ import annotations
 
 import os
+from dataclasses import asdict
 
 import numpy as np
+
+from curator.store.types import Place
 
 
 class PlaceQueries:
@@ -61,17 +64,18 @@ class PlaceQueries:
             for r in rows
         ]
 
-    def save_places(self, links: list[dict], version: str, summary: dict) -> None:
-        """Replace every same-place link (rows of the `places` table) in one transaction."""
+    def save_places(self, links: list[Place], version: str, summary: dict) -> None:
+        """Replace every same-place link in one transaction."""
         with self.write() as db:
             db.execute("DELETE FROM places")
-            db["places"].insert_all(links)
+            db["places"].insert_all(asdict(p) for p in links)
             self._mark_done(db, "places", "all", version, summary)
 
-    def places(self, camera_id: str | None = None) -> list[dict]:
+    def places(self, camera_id: str | None = None) -> list[Place]:
         """Same-place links (of one camera, when given), strongest evidence first."""
         where = "WHERE camera_a = ? OR camera_b = ?" if camera_id else ""
-        return self._rows(
+        rows = self._rows(
             f"SELECT * FROM places {where} ORDER BY kind, inliers DESC, camera_a, camera_b",
             (camera_id, camera_id) if camera_id else (),
         )
+        return [Place.from_row(r) for r in rows]

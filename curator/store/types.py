@@ -71,6 +71,68 @@ class Image:
         return cls(**{f.name: row.get(f.name) for f in fields(cls)})
 
 
+@dataclass(frozen=True, slots=True)
+class SampledImage:
+    """An image of a camera's filter sample: the file, its statistics and its verdict."""
+
+    image: Image
+    lap_var: float | None  # sharpness (variance of the Laplacian)
+    mean_luma: float | None
+    sky_frac: float | None
+    dyn_score: float | None  # dynamic content; None when the camera's sample was too short
+    stats_error: str | None  # why its statistics could not be computed
+    passed: bool | None  # None until a verdict was made
+    fails: tuple[str, ...]  # the thresholds it fails (filter codes)
+
+    @classmethod
+    def from_row(cls, row: dict) -> SampledImage:
+        return cls(
+            Image.from_row(row),
+            row["lap_var"],
+            row["mean_luma"],
+            row["sky_frac"],
+            row["dyn_score"],
+            row["stats_error"],
+            None if row["passed"] is None else bool(row["passed"]),
+            tuple(f for f in (row["fails"] or "").split(",") if f),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Place:
+    """Two cameras filming one place (`places` stage), with the evidence: a duplicate
+    stream (identical frames) or one scene verified by matching two of their images."""
+
+    camera_a: str  # camera_a < camera_b
+    camera_b: str
+    kind: str  # PLACE_KINDS
+    view_a: int | None
+    view_b: int | None
+    image_a: int | None  # the frames that matched (None: the views' references)
+    image_b: int | None
+    inliers: int | None
+    matches: int | None
+    sad: float | None
+    shared_frames: int | None  # duplicate streams: how many frames are identical
+
+    def end(self, camera_id: str) -> str:
+        """Which end of the link `camera_id` is: "a" or "b"."""
+        return "a" if camera_id == self.camera_a else "b"
+
+    def camera(self, end: str) -> str:
+        return self.camera_a if end == "a" else self.camera_b
+
+    def view(self, end: str) -> int | None:
+        return self.view_a if end == "a" else self.view_b
+
+    def image(self, end: str) -> int | None:
+        return self.image_a if end == "a" else self.image_b
+
+    @classmethod
+    def from_row(cls, row: dict) -> Place:
+        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
+
+
 @dataclass(frozen=True)
 class Job:
     """One job of the queue: a stage (or a training) with its settings, and where it is."""

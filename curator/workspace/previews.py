@@ -11,6 +11,7 @@ import numpy as np
 from PIL import Image
 
 from curator.store import Store
+from curator.store.types import Place
 from curator.workspace import Workspace
 from pipeline.config import fingerprint
 from pipeline.imageio import FULL, ImageError, read_gray, shrink
@@ -80,20 +81,20 @@ def preview(store: Store, ws: Workspace, view_id: int, image_id: int, kind: str)
     return out
 
 
-def place_pair(store: Store, ws: Workspace, link: dict, long_side: int = 360) -> str | None:
+def place_pair(store: Store, ws: Workspace, link: Place, long_side: int = 360) -> str | None:
     """Path of a side-by-side of the two frames a `places` link matched (for a duplicate
     stream: the two views' references), each captioned with its camera; None if
     unreadable."""
     out = ws.preview_file(
-        link["view_a"] or 0,
-        f"place-{link['camera_a']}-{link['camera_b']}-{link['image_a']}-{link['image_b']}.jpg",
+        link.view_a or 0,
+        f"place-{link.camera_a}-{link.camera_b}-{link.image_a}-{link.image_b}.jpg",
     )
     if os.path.exists(out):
         return out
     tiles = []
     for side in ("a", "b"):
-        view = store.view(link[f"view_{side}"]) if link[f"view_{side}"] else None
-        image_id = link[f"image_{side}"] or (view.reference_image_id if view else None)
+        view = store.view(link.view(side)) if link.view(side) else None
+        image_id = link.image(side) or (view.reference_image_id if view else None)
         member = (
             next((m for m in store.view_members(view.id) if m.image_id == image_id), None)
             if view
@@ -107,7 +108,7 @@ def place_pair(store: Store, ws: Workspace, link: dict, long_side: int = 360) ->
             return None
         cv2.putText(
             img,
-            f"camera {link[f'camera_{side}']}",
+            f"camera {link.camera(side)}",
             (8, 22),
             cv2.FONT_HERSHEY_SIMPLEX,
             0.6,

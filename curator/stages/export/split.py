@@ -9,7 +9,7 @@ from collections.abc import Callable
 import numpy as np
 
 from curator.store import Store
-from curator.store.types import View
+from curator.store.types import Place, View
 from pipeline.config import ConfigError
 
 
@@ -17,7 +17,7 @@ class LeakError(ConfigError):
     """A test view films a place that is also in training."""
 
 
-def place_of(links: list[dict]) -> dict[str, str]:
+def place_of(links: list[Place]) -> Callable[[str], str]:
     """camera id -> its place (a function): the smallest camera id it is linked to through
     `places` links, directly or not (a camera without links is its own place)."""
     parent: dict[str, str] = {}
@@ -28,7 +28,7 @@ def place_of(links: list[dict]) -> dict[str, str]:
         return c
 
     for link in links:
-        a, b = find(link["camera_a"]), find(link["camera_b"])
+        a, b = find(link.camera_a), find(link.camera_b)
         if a != b:
             parent[max(a, b)] = min(a, b)
     root = {c: find(c) for c in parent}
