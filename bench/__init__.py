@@ -3,4 +3,14 @@
 benchmark's file can shadow the packages it measures (`bench/training.py`, not `trainer.py`).
 """
 
-BENCHES = ("filters", "register", "patches", "app", "training", "matching", "peers", "scale")
+BENCHES = (
+    "filters",
+    "register",
+    "patches",
+    "app",
+    "training",
+    "large_patches",
+    "matching",
+    "peers",
+    "scale",
+)

@@ -14,17 +14,17 @@ from curator.store.types import Run
 from pipeline.contact_sheet import write_png
 from pipeline.heatmap import draw_heatmap, loss_scale
 from pipeline.imageio import FULL, read_gray
+from pipeline.patchfile import load_patches
 from trainer.config import TrainConfig
 from trainer.rundir import RunDir
 
 
 def _train_sets(cfg: dict) -> dict:
-    """LAFs, cam_idxs and view_names of a run's first training file (memory-mapped: the
-    patches themselves are not read), and its export's view ids by name."""
-    import torch  # only here: the rest of the curator never needs torch
-
+    """LAFs, cam_idxs and view_names of a run's first training file or folder
+    (memory-mapped: the patches themselves are not read), and its export's view ids by
+    name."""
     path = TrainConfig.from_dict(cfg).datasets[0].path
-    data = torch.load(path, mmap=True, weights_only=True)
+    data = load_patches(path)
     manifest = read_manifest(os.path.dirname(path)) or {}
     ids = {name: v.get("view_id") for name, v in manifest.get("views", {}).items()}
     return {

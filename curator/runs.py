@@ -18,6 +18,7 @@ from curator.stages.base import Cancelled, StageContext, StageResult
 from curator.stages.export.stage import FILES
 from curator.store import Store
 from curator.store.types import Export
+from pipeline.patchfolder import is_patch_folder
 from trainer.config import TrainConfig
 from trainer.rundir import RunDir, read_metrics
 
@@ -66,20 +67,29 @@ def summary_of(rows: list[dict]) -> dict:
     return out
 
 
+def _patches(folder: str, split: str) -> str | None:
+    """The patch file, or patch folder, an export wrote for `split`, if it still exists."""
+    p = os.path.join(folder, FILES[split])
+    if os.path.isfile(p):
+        return p
+    p = os.path.join(folder, FILES[f"{split}_folder"])
+    return p if is_patch_folder(p) else None
+
+
 def train_files(store: Store) -> list[str]:
-    """Train files of the recorded exports (newest first) that still exist."""
+    """Train files (or patch folders) of the recorded exports (newest first) that still
+    exist."""
     out = []
     for e in store.exports():
-        p = os.path.join(e.path, FILES["train"])
-        if os.path.exists(p) and p not in out:
+        p = _patches(e.path, "train")
+        if p and p not in out:
             out.append(p)
     return out
 
 
 def test_file_of(train_file: str) -> str | None:
-    """The test file written beside a train file by the same export, if there is one."""
-    p = os.path.join(os.path.dirname(train_file), FILES["test"])
-    return p if os.path.exists(p) else None
+    """The test file (or folder) written beside a train file by the same export, if any."""
+    return _patches(os.path.dirname(os.path.abspath(train_file)), "test")
 
 
 def export_of(store: Store, train_file: str) -> Export | None:

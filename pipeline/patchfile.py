@@ -9,7 +9,9 @@ read by the trainer.
   patches_mask  bool (N, n_imgs): False where a view has fewer images than n_imgs (padding)
   collisions    optional list[list[int]]: per set, colliding sets of the same view
   format        "amos-patches/2020"
-The 2019 release was a tuple (patch_sets, LAFs, cam_idxs); `load_patches` reads it too.
+The 2019 release was a tuple (patch_sets, LAFs, cam_idxs); `load_patches` reads it too,
+and the patch folder (`pipeline.patchfolder`: the same arrays as `.npy` files, for sets larger
+than memory). `to_folder` and `to_file` convert between a file and a folder.
 Brown / PhotoTour: a tuple (patches uint8 (N, 64, 64), labels int64 (N,), matches int64
 (M, 3) rows (i, j, is_same)), as torchvision's PhotoTour keeps it.
 
@@ -18,34 +20,36 @@ torch is imported inside the functions: the rest of `pipeline` does not need it.
 
 from __future__ import annotations
 
-import io
 import os
 
 import numpy as np
+
+from pipeline.patchfolder import PatchFileError, PatchFolderWriter, is_patch_folder, load_folder
 
 FORMAT = "amos-patches/2020"
 REQUIRED = ("patch_sets", "LAFs", "cam_idxs", "view_names", "patches_mask")
 
 
-class PatchFileError(ValueError):
-    """A patch file of the wrong shape, dtype or version."""
-
-
 def _atomic_save(obj, path: str) -> None:
-    """torch.save through memory, then temporary name + rename.
+    """torch.save streamed into a temporary name, then one rename.
 
-    Saving to a file names the zip's inner folder after that file, so saving straight to a
-    temporary name would make equal data give different bytes; a buffer always uses
-    "archive".
+    Saving to a path names the zip's inner folder after that file, so saving to a temporary
+    *path* would make equal data give different bytes; an open file object always uses
+    "archive", and torch streams into it record by record, so peak memory stays the data
+    itself (a BytesIO in between doubled it). A reader that has the old file mapped keeps
+    its pages: the rename replaces the name, never the bytes under it.
     """
     import torch
 
-    buf = io.BytesIO()
-    torch.save(obj, buf)
     tmp = f"{path}.tmp-{os.getpid()}"
-    with open(tmp, "wb") as f:
-        f.write(buf.getvalue())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def save_patches(
@@ -100,14 +104,33 @@ def validate(data: dict) -> dict:
     return data
 
 
-def load_patches(path: str) -> dict:
-    """Read a 2020 dict or a 2019 tuple (upgraded to the 2020 keys, mask all True)."""
+def load_mapped(path: str):
+    """`torch.load(path, weights_only=True)` with the tensors memory-mapped; files in the
+    pre-zip format (torch < 1.6) cannot be mapped and are read whole. PatchFileError for
+    anything torch cannot read."""
     import torch
 
     try:
-        obj = torch.load(path, weights_only=True)
+        try:
+            return torch.load(path, weights_only=True, mmap=True)
+        except RuntimeError as exc:
+            if "zipfile" not in str(exc):
+                raise
+            return torch.load(path, weights_only=True)
     except Exception as exc:  # torch raises several kinds for non-torch files
         raise PatchFileError(f"cannot read {path}: {exc}") from None
+
+
+def load_patches(path: str) -> dict:
+    """Read a 2020 dict or a 2019 tuple (upgraded to the 2020 keys, mask all True).
+
+    The tensors are memory-mapped, not read: a file larger than memory opens at once, and
+    only the pages a reader touches (the sets a batch gathers) come from disk."""
+    import torch
+
+    if is_patch_folder(path):
+        return validate(load_folder(path))
+    obj = load_mapped(path)
     if isinstance(obj, (tuple, list)) and len(obj) == 3:  # the 2019 release
         ps, lafs, cams = obj
         n_views = int(cams.max()) + 1 if len(cams) else 0
@@ -124,6 +147,99 @@ def load_patches(path: str) -> dict:
     if obj.get("format", FORMAT) not in (FORMAT, "amos-patches/2019"):
         raise PatchFileError(f"{path}: unsupported version {obj.get('format')!r}")
     return validate(obj)
+
+
+class PatchSink:
+    """The sets of one file, added block by block: held and saved as one `.pt` file while
+    they fit `budget` bytes, written into a patch folder once they do not (or always, with
+    `mode="folder"`; never, with `mode="file"`). `close` returns the path written."""
+
+    def __init__(
+        self,
+        file: str,
+        folder: str,
+        n_imgs: int,
+        patch: int,
+        view_names: list[str],
+        mode: str = "auto",
+        budget: int = 4 << 30,
+    ):
+        if mode not in ("auto", "file", "folder"):
+            raise ValueError(f"mode must be auto, file or folder, not {mode!r}")
+        self.file, self.folder, self.mode, self.budget = file, folder, mode, budget
+        self.shape, self.view_names = (n_imgs, patch), list(view_names)
+        self.blocks: list[tuple] = []
+        self.held = 0  # bytes of patches held
+        self.writer: PatchFolderWriter | None = None
+
+    def _spill(self) -> None:
+        self.writer = PatchFolderWriter(self.folder, *self.shape, self.view_names)
+        for block in self.blocks:
+            self.writer.add(*block)
+        self.blocks, self.held = [], 0
+
+    def add(self, patch_sets, lafs, cam_idxs, patches_mask) -> None:
+        """Append a block of sets."""
+        if self.writer is not None:
+            self.writer.add(patch_sets, lafs, cam_idxs, patches_mask)
+            return
+        self.blocks.append((patch_sets, lafs, cam_idxs, patches_mask))
+        self.held += patch_sets.nbytes
+        if self.mode == "folder" or (self.mode == "auto" and self.held > self.budget):
+            self._spill()
+
+    def close(self, collisions: list[list[int]] | None = None) -> str:
+        if self.writer is None and self.mode == "folder":
+            self._spill()  # no block at all
+        if self.writer is not None:
+            return self.writer.close(collisions)
+        n_imgs, patch = self.shape
+        parts = list(zip(*self.blocks)) or [
+            [np.zeros((0, n_imgs, 1, patch, patch), np.uint8)],
+            [np.zeros((0, 2, 3), np.float32)],
+            [np.zeros(0, np.int64)],
+            [np.zeros((0, n_imgs), bool)],
+        ]
+        ps, lafs, cams, mask = (np.concatenate(p) for p in parts)
+        self.blocks = []
+        save_patches(self.file, ps, lafs, cams, self.view_names, mask, collisions)
+        return self.file
+
+    def abort(self) -> None:
+        if self.writer is not None:
+            self.writer.abort()
+        self.blocks = []
+
+
+def to_folder(src: str, dst: str, chunk: int = 1024) -> str:
+    """Convert an AMOS Patches file (or folder) into a patch folder, `chunk` sets at a
+    time: memory stays one chunk whatever the file's size."""
+    data = load_patches(src)
+    ps = data["patch_sets"]
+    with PatchFolderWriter(dst, ps.shape[1], ps.shape[-1], data["view_names"]) as w:
+        for start in range(0, len(ps), chunk):
+            part = slice(start, start + chunk)
+            w.add(
+                *(data[k][part].numpy() for k in ("patch_sets", "LAFs", "cam_idxs", "patches_mask"))
+            )
+        return w.close(data.get("collisions"))
+
+
+def to_file(src: str, dst: str) -> str:
+    """Convert a patch folder (or file) into a 2020 AMOS Patches file. The arrays are
+    streamed from the mapped folder into the file: memory stays small, and the file is the
+    one `save_patches` writes for the same data, byte for byte."""
+    data = load_patches(src)
+    save_patches(
+        dst,
+        data["patch_sets"].numpy(),
+        data["LAFs"].numpy(),
+        data["cam_idxs"].numpy(),
+        data["view_names"],
+        data["patches_mask"].numpy(),
+        data.get("collisions"),
+    )
+    return dst
 
 
 def save_brown(path: str, patches: np.ndarray, labels: np.ndarray, matches: np.ndarray) -> None:

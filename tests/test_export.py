@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 
-import curator.stages.export.stage as export_mod
+import pipeline.patchfile as patchfile
 from curator.decisions import decide
 from curator.stages.export.stage import ExportConfig, ExportError
 from curator.stages.registry import run_stage
@@ -186,7 +186,7 @@ def test_refusals_and_atomicity(exported, tmp_path, monkeypatch):
     def killed(*a, **k):
         raise KeyboardInterrupt("killed halfway")
 
-    monkeypatch.setattr(export_mod, "save_patches", killed)
+    monkeypatch.setattr(patchfile, "save_patches", killed)
     out = str(tmp_path / "half")
     with pytest.raises(KeyboardInterrupt):
         run_stage(store, "export", CFG, out=out)
@@ -225,6 +225,31 @@ def test_an_export_that_rewrites_the_same_content_keeps_its_files_times(
     assert os.path.getmtime(train) == 1_000_000  # same sets, same bytes: the old time
     run_stage(exported_store, "export", ExportConfig(test_views=1, seed=5), out=out, overwrite=True)
     assert os.path.getmtime(train) > 1_000_000  # other sets: new data
+
+
+def test_a_split_over_the_memory_budget_is_written_as_a_patch_folder(
+    exported_store, exported, tmp_path
+):
+    """Sets that would not fit the budget go to a memory-mapped patch folder instead of the
+    .pt file: the same sets, found by the trainer's and the app's readers."""
+    from curator.runs import test_file_of, train_files
+    from trainer.data import load_amos
+
+    out = str(tmp_path / "out")
+    cfg = ExportConfig(test_views=1, memory_budget_mb=1)  # the small archive's are ~20 MB
+    r = run_stage(exported_store, "export", cfg, out=out)
+    assert not os.path.exists(os.path.join(out, "train_patches.pt"))
+    folder = os.path.join(out, "train_patches")
+    want = load_patches(os.path.join(exported[2].summary["path"], "train_patches.pt"))
+    got = load_patches(folder)
+    for k in ("patch_sets", "LAFs", "cam_idxs", "patches_mask"):
+        assert np.array_equal(want[k].numpy(), got[k].numpy()), k
+    assert r.summary["train_sets"] == len(want["patch_sets"])
+    assert train_files(exported_store)[0] == folder
+    assert test_file_of(folder) == os.path.join(out, "test_patches")
+    assert load_amos(folder).n_sets == len(want["patch_sets"])
+    m = json.load(open(os.path.join(out, "manifest.json")))
+    assert "train_patches/patch_sets.npy" in m["files"]  # checksummed like the files
 
 
 def test_default_holds_out_a_tenth_of_the_views_whole_cameras_at_a_time():

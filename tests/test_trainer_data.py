@@ -101,6 +101,42 @@ def test_brown_groups_by_label_and_bad_files_are_refused(tmp_path):
         load_amos(str(tmp_path / "junk.pt"))
 
 
+def mapping_of(tensor: torch.Tensor) -> str:
+    """The file behind the memory mapping that holds `tensor`'s bytes ("" for anonymous
+    memory), from /proc/self/maps."""
+    ptr = tensor.untyped_storage().data_ptr()
+    with open("/proc/self/maps") as f:
+        for line in f:
+            fields = line.split()
+            lo, hi = (int(x, 16) for x in fields[0].split("-"))
+            if lo <= ptr < hi:
+                return fields[5] if len(fields) > 5 else ""
+    return ""
+
+
+def test_patch_files_are_mapped_not_read(tmp_path):
+    """A patch file larger than memory must open: its patches stay in the file (mapped),
+    a batch reads only its own, and the result equals reading the file whole."""
+    path = amos_file(tmp_path / "a.pt", short_view=3)
+    amos = load_amos(path)
+    assert mapping_of(amos.patches) == path
+    whole = torch.load(path, weights_only=True)["patch_sets"]
+    sets, cols = np.array([0, 7, 40]), np.array([[0, 2], [1, 4], [2, 0]])
+    want = torch.stack([whole[s, c, 0] for s, c in zip(sets, cols)])
+    assert torch.equal(amos.gather(sets, cols), want)
+    assert mapping_of(amos.gather(sets, cols)) != path  # a batch is a copy, not the file
+    # a file of torch's pre-zip format cannot be mapped: it is read whole, same content
+    legacy = tmp_path / "legacy.pt"
+    torch.save(
+        tuple(torch.load(path, weights_only=True)[k] for k in ("patch_sets", "LAFs", "cam_idxs")),
+        legacy,
+        _use_new_zipfile_serialization=False,
+    )
+    old = load_amos(str(legacy))
+    assert old.patches.shape == amos.patches.shape
+    assert torch.equal(old.gather(sets, cols[:, :1]), want[:, :1])
+
+
 def draws(sampler, seed, n=5):
     rng = np.random.default_rng(seed)
     sampler.start_epoch(rng)

@@ -265,6 +265,23 @@ def _reduce(args) -> int:
     return 0
 
 
+def _convert(args) -> int:
+    """A patch file into a patch folder or back (`pipeline.patchfolder`)."""
+    from pipeline.patchfile import load_patches, to_file, to_folder
+    from pipeline.patchfolder import is_patch_folder, verify_folder
+
+    if os.path.exists(args.dst):
+        raise ConfigError(f"{args.dst} exists: remove it or name another")
+    if is_patch_folder(args.src):
+        verify_folder(args.src)  # every byte against its checksum before it is copied
+        out = to_file(args.src, args.dst)
+    else:
+        out = to_folder(args.src, args.dst)
+    n = len(load_patches(out)["patch_sets"])
+    print(f"{n} patch sets: {args.src} -> {out}")
+    return 0
+
+
 def _describe_options(p: argparse.ArgumentParser) -> None:
     from trainer.describe import MAGNIFICATION, MAX_KEYPOINTS
 
@@ -360,6 +377,11 @@ def main(argv: list[str] | None = None) -> int:
     x = sub.add_parser("export", help="a run's model as a TorchScript file")
     x.add_argument("--model", required=True, help="run directory")
     x.add_argument("--torchscript", required=True, metavar="OUT")
+    c = sub.add_parser(
+        "convert", help="an AMOS Patches .pt file into a patch folder (.npy, mapped), or back"
+    )
+    c.add_argument("src", help="a .pt patch file, or a patch folder")
+    c.add_argument("dst", help="the folder (from a file) or the .pt file (from a folder)")
     sub.add_parser("config", help="print a config file with every default")
     args = p.parse_args(argv)
     if args.cmd == "train" and not args.resume and not args.config:
@@ -377,6 +399,7 @@ def main(argv: list[str] | None = None) -> int:
             "reduce": _reduce,
             "describe": _describe,
             "export": _export,
+            "convert": _convert,
         }
         return commands[args.cmd](args)
     except (ConfigError, PatchFileError, FileNotFoundError, ValueError) as exc:

@@ -3,18 +3,22 @@
 An AMOS Patches file (read through `pipeline.patchfile`, the format's single source of truth)
 becomes flat uint8 patches plus a table (N_sets, n_imgs) of indices into them (-1 where the
 set has no patch: padding); a Brown/PhotoTour tuple becomes the same with one row per 3D
-point (label). Samplers draw rows and columns of the table; the patches stay on the training
-device and are gathered there.
+point (label). Samplers draw rows and columns of the table.
+
+The patches are never read whole nor moved whole to the device: the file is memory-mapped
+(`pipeline.patchfile.load_mapped`), each batch's patches are gathered on the host — only their
+pages come from disk — into a reused buffer (pinned when the device is CUDA) and copied to the
+device asynchronously. A patch file larger than memory trains as one that fits.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-from pipeline.patchfile import PatchFileError, load_patches
+from pipeline.patchfile import PatchFileError, load_mapped, load_patches
 from trainer.architectures import INPUT
 
 
@@ -22,11 +26,14 @@ from trainer.architectures import INPUT
 class PatchData:
     name: str  # the file it came from
     kind: str  # "amos" (96 x 96 patch sets of views) or "brown" (64 x 64)
-    patches: torch.Tensor  # uint8 (P, S, S), on the training device
+    patches: torch.Tensor  # uint8 (P, S, S) on the host, memory-mapped from the file
     table: np.ndarray  # int64 (N_sets, m): index into `patches`, -1 where absent
     groups: np.ndarray  # int64 (N_sets,): source view of each set (Brown: all 0)
     view_names: list[str]
     collisions: list[list[int]] | None = None
+    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
+    _buffer: torch.Tensor | None = field(default=None, repr=False)
+    _copied: object = field(default=None, repr=False)  # CUDA event: last copy out of _buffer
 
     @property
     def n_sets(self) -> int:
@@ -42,12 +49,29 @@ class PatchData:
         return np.nonzero(self.valid.sum(1) >= positives)[0]
 
     def gather(self, sets: np.ndarray, cols: np.ndarray) -> torch.Tensor:
-        """uint8 (B, n, S, S) patches of `sets` (B,) in columns `cols` (B, n)."""
+        """uint8 (B, n, S, S) patches of `sets` (B,) in columns `cols` (B, n), on the device."""
         idx = self.table[sets[:, None], cols]
         if (idx < 0).any():
             raise IndexError("a sampler chose a column where a set has no patch")
-        flat = torch.from_numpy(idx.reshape(-1)).to(self.patches.device)
-        return self.patches[flat].reshape(*idx.shape, *self.patches.shape[1:])
+        flat = torch.from_numpy(np.ascontiguousarray(idx.reshape(-1)))
+        shape = (len(flat), *self.patches.shape[1:])
+        if self.device.type == "cpu":
+            return self.patches[flat].reshape(*idx.shape, *shape[1:])
+        cuda = self.device.type == "cuda"
+        if self._copied is not None:
+            self._copied.synchronize()  # the last batch's copy has left the buffer
+        buf = self._buffer
+        if buf is None or buf.shape[0] < shape[0]:
+            # pinned, so that the copy below is asynchronous
+            buf = torch.empty(shape, dtype=torch.uint8, pin_memory=cuda)
+            self._buffer = buf
+        out = buf[: shape[0]]
+        torch.index_select(self.patches, 0, flat, out=out)
+        moved = out.to(self.device, non_blocking=cuda)
+        if cuda:
+            self._copied = torch.cuda.Event()
+            self._copied.record()
+        return moved.reshape(*idx.shape, *shape[1:])
 
 
 def load_amos(path: str, device: torch.device | str = "cpu") -> PatchData:
@@ -66,21 +90,19 @@ def load_amos(path: str, device: torch.device | str = "cpu") -> PatchData:
     return PatchData(
         path,
         "amos",
-        ps.reshape(n * m, *ps.shape[-2:]).to(device),
+        ps.reshape(n * m, *ps.shape[-2:]),  # a view of the mapped file: nothing read yet
         table,
         data["cam_idxs"].numpy().astype(np.int64),
         list(data["view_names"]),
         data.get("collisions"),
+        torch.device(device),
     )
 
 
 def load_brown(path: str, device: torch.device | str = "cpu") -> PatchData:
     """A Brown/PhotoTour tuple (patches uint8 (N, 64, 64), labels (N,), matches) as
     PatchData: one set per label."""
-    try:
-        obj = torch.load(path, weights_only=True)
-    except Exception as exc:
-        raise PatchFileError(f"cannot read {path}: {exc}") from None
+    obj = load_mapped(path)
     if not isinstance(obj, (tuple, list)) or len(obj) < 2:
         raise PatchFileError(f"{path}: not a Brown tuple (patches, labels[, matches])")
     patches, labels = obj[0], obj[1]
@@ -98,7 +120,13 @@ def load_brown(path: str, device: torch.device | str = "cpu") -> PatchData:
     col = np.arange(len(order)) - np.repeat(start, count)
     table[np.repeat(np.arange(len(uniq)), count), col] = order
     return PatchData(
-        path, "brown", patches.to(device), table, np.zeros(len(uniq), np.int64), ["brown"]
+        path,
+        "brown",
+        patches,
+        table,
+        np.zeros(len(uniq), np.int64),
+        ["brown"],
+        device=torch.device(device),
     )
 
 

@@ -15,7 +15,7 @@ import hashlib
 import json
 import os
 import shutil
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
@@ -46,11 +46,14 @@ from pipeline.patches import (
     median_ncc,
     patch_sheet,
 )
-from pipeline.patchfile import save_brown, save_patches, to_brown
+from pipeline.patchfile import PatchSink, load_patches, save_brown, to_brown
 
 FILES = {
     "train": "train_patches.pt",
     "test": "test_patches.pt",
+    # the same sets as a patch folder (`pipeline.patchfolder`), when they exceed the budget
+    "train_folder": "train_patches",
+    "test_folder": "test_patches",
     "brown": "train_brown.pt",
     "manifest": "manifest.json",
 }  # the export's file names, here and nowhere else
@@ -89,6 +92,17 @@ class ExportConfig:
     )
     test_share: float = setting(0.1, lo=0, hi=1, about="with test_views=-1: this share")
     collisions: bool = setting(False, about="also store, per set, the colliding sets of its view")
+    patch_format: str = setting(
+        "auto",
+        choices=("auto", "file", "folder"),
+        about=(
+            "file: one .pt per split; folder: .npy arrays, memory-mapped when read; auto: "
+            "file while a split's patches fit `memory_budget_mb`, else folder"
+        ),
+    )
+    memory_budget_mb: int = setting(
+        4096, lo=1, about="with patch_format=auto: the patches one split may hold in memory"
+    )
     brown_pairs: int = setting(0, lo=0, about="> 0: also write train_brown.pt with this many pairs")
     seed: int = setting(0, lo=0, about="angles, sampling and held-out views")
     allow_leak: bool = setting(
@@ -154,7 +168,17 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
     area = sum(r[0].width * r[0].height for r in rows.values())
     views = sorted(views, key=lambda v: names[v.id])
     all_names = [names[v.id] for v in views]
-    blocks, lafs, cams, masks, coll = [], [], [], [], []
+    split = "test" if test else "train"
+    sink = PatchSink(
+        os.path.join(out, FILES[split]),
+        os.path.join(out, FILES[f"{split}_folder"]),
+        n_imgs,
+        PATCH,
+        all_names,
+        cfg.patch_format,
+        cfg.memory_budget_mb << 20,
+    )
+    coll = []
     for cam_idx, v in enumerate(progress(views, len(views))):
         members, grays, Hs, mask = load_view(store, ws, v, limit)
         name = names[v.id]
@@ -166,12 +190,9 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
             np.uint8,
         )
         padded[:, : len(grays), 0] = sets
-        blocks.append(padded)
-        lafs.append(laf(pts))
-        cams.append(np.full(len(sets), cam_idx, np.int64))
         m = np.zeros((len(sets), n_imgs), bool)
         m[:, : len(grays)] = True
-        masks.append(m)
+        sink.add(padded, laf(pts), np.full(len(sets), cam_idx, np.int64), m)
         base = len(coll)
         if cfg.collisions:
             coll += [[base + j for j in c] for c in collisions(pts)]
@@ -190,17 +211,8 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
         _write_view_folder(out, "Test" if test else "Train", name, members, Hs, mask)
         write_png(os.path.join(out, "sheets", f"{name}_sets.png"), patch_sheet(sets))
         write_png(os.path.join(out, "sheets", f"{name}_points.png"), draw_points(grays[0], pts))
-    path = os.path.join(out, FILES["test" if test else "train"])
-    ps, masks_all = np.concatenate(blocks), np.concatenate(masks)
-    save_patches(
-        path,
-        ps,
-        np.concatenate(lafs),
-        np.concatenate(cams),
-        all_names,
-        masks_all,
-        coll if cfg.collisions else None,
-    )
+    data = load_patches(sink.close(coll if cfg.collisions else None))  # mapped, not read
+    ps, masks_all = data["patch_sets"].numpy(), data["patches_mask"].numpy()
     if cfg.brown_pairs and not test:
         save_brown(
             os.path.join(out, FILES["brown"]),
@@ -285,7 +297,7 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
             for v in train + test
         },
         "decisions_used": store.decision_ids([v.id for v in train + test]),
-        "places": store.places(),
+        "places": [asdict(p) for p in store.places()],
         "files": {os.path.relpath(p, partial): _sha256(p) for p in sorted(_walk(partial))},
     }
     with open(os.path.join(partial, FILES["manifest"]), "w") as f:

@@ -1,0 +1,241 @@
+"""The AMOS Patches folder: the 2020 dict's arrays as `.npy` files, for patch sets larger
+than memory. `pipeline.patchfile` reads it as it reads a `.pt` file (`load_patches` takes
+either), so every reader accepts both.
+
+    <name>/manifest.json     format, counts, view names, and per array file its shape,
+                             dtype, size and SHA-256
+    <name>/patch_sets.npy    uint8 (N, n_imgs, 1, S, S), set by set: a set is contiguous
+    <name>/LAFs.npy          float32 (N, 2, 3)
+    <name>/cam_idxs.npy      int64 (N,)
+    <name>/patches_mask.npy  bool (N, n_imgs)
+    <name>/collisions.json   optional: per set, its colliding sets
+
+`PatchFolderWriter` appends blocks of sets to the files as they are cut (nothing is held:
+the counts are known only at the end, so each `.npy` header is written last, into room kept
+for it), into `<name>.tmp-<pid>/`, made final by one rename; a reader never sees half a folder,
+and one that has the old folder mapped keeps its files (they are replaced, never rewritten).
+The arrays are memory-mapped when read: only the pages a reader touches come from disk.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import stat
+
+import numpy as np
+
+FOLDER_FORMAT = "amos-patches-folder/1"
+MANIFEST = "manifest.json"
+COLLISIONS = "collisions.json"
+# array name -> its dtype
+ARRAYS = {
+    "patch_sets": np.dtype(np.uint8),
+    "LAFs": np.dtype(np.float32),
+    "cam_idxs": np.dtype(np.int64),
+    "patches_mask": np.dtype(np.bool_),
+}
+_HEADER = 256  # bytes kept for each .npy header (magic, version, length, dict): ample
+_MAX_MANIFEST = 64 << 20  # a manifest larger than this is not one
+
+
+class PatchFileError(ValueError):
+    """A patch file or folder of the wrong shape, dtype or version, or incomplete
+    (`pipeline.patchfile` raises it too)."""
+
+
+def is_patch_folder(path: str) -> bool:
+    """Whether `path` is a folder with a patch-folder manifest."""
+    return os.path.isdir(path) and os.path.isfile(os.path.join(path, MANIFEST))
+
+
+def _npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
+    """A version-1.0 .npy header of exactly `_HEADER` bytes (the format pads with spaces)."""
+    text = repr({"descr": dtype.str, "fortran_order": False, "shape": tuple(shape)})
+    room = _HEADER - 10  # magic (6) + version (2) + header length (2)
+    body = text.encode("latin1").ljust(room - 1) + b"\n"
+    if len(body) != room:
+        raise PatchFileError(f"an array of shape {shape} does not fit a .npy header")
+    return b"\x93NUMPY\x01\x00" + (room).to_bytes(2, "little") + body
+
+
+def _sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 22), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class PatchFolderWriter:
+    """Write a patch folder block by block: `add` appends sets, `close` makes it final.
+
+    Used as a context manager, an exception removes the half-written temporary folder."""
+
+    def __init__(self, path: str, n_imgs: int, patch: int, view_names: list[str]):
+        self.path = os.path.abspath(path)
+        self.tmp = f"{self.path}.tmp-{os.getpid()}"
+        if os.path.exists(self.tmp):
+            shutil.rmtree(self.tmp)
+        os.makedirs(self.tmp)
+        self.n_imgs, self.patch, self.view_names = n_imgs, patch, list(view_names)
+        self.n = 0
+        self._files = {}
+        for name in ARRAYS:
+            # open across `add` calls; closed by `close` or `abort`
+            f = open(os.path.join(self.tmp, f"{name}.npy"), "wb")  # noqa: SIM115
+            f.write(b"\0" * _HEADER)  # the header goes here once N is known
+            self._files[name] = f
+
+    def _row_shape(self, name: str) -> tuple[int, ...]:
+        return {
+            "patch_sets": (self.n_imgs, 1, self.patch, self.patch),
+            "LAFs": (2, 3),
+            "cam_idxs": (),
+            "patches_mask": (self.n_imgs,),
+        }[name]
+
+    def add(self, patch_sets, lafs, cam_idxs, patches_mask) -> None:
+        """Append a block of sets (the 2020 dict's arrays for those sets)."""
+        block = dict(zip(ARRAYS, (patch_sets, lafs, cam_idxs, patches_mask)))
+        k = len(patch_sets)
+        for name, arr in block.items():
+            arr = np.asarray(arr)
+            want = (k, *self._row_shape(name))
+            if arr.shape != want:
+                raise PatchFileError(f"{name}: block of shape {arr.shape}, expected {want}")
+            if name == "cam_idxs" and k and (arr.min() < 0 or arr.max() >= len(self.view_names)):
+                raise PatchFileError("cam_idxs point outside view_names")
+            self._files[name].write(np.ascontiguousarray(arr, ARRAYS[name]).tobytes())
+        self.n += k
+
+    def close(self, collisions: list[list[int]] | None = None) -> str:
+        """Write the headers and the manifest, then rename into place; returns the path."""
+        files = {}
+        for name, f in self._files.items():
+            shape = (self.n, *self._row_shape(name))
+            f.seek(0)
+            f.write(_npy_header(ARRAYS[name], shape))
+            f.close()
+            file = f"{name}.npy"
+            files[file] = {
+                "shape": list(shape),
+                "dtype": ARRAYS[name].str,
+                "bytes": os.path.getsize(os.path.join(self.tmp, file)),
+            }
+        self._files = {}
+        if collisions is not None:
+            if len(collisions) != self.n:
+                raise PatchFileError(f"{len(collisions)} collision lists for {self.n} sets")
+            with open(os.path.join(self.tmp, COLLISIONS), "w") as f:
+                json.dump([list(map(int, c)) for c in collisions], f)
+            files[COLLISIONS] = {"bytes": os.path.getsize(os.path.join(self.tmp, COLLISIONS))}
+        for file, meta in files.items():
+            meta["sha256"] = _sha256(os.path.join(self.tmp, file))
+        manifest = {
+            "format": FOLDER_FORMAT,
+            "n_sets": self.n,
+            "n_imgs": self.n_imgs,
+            "patch": self.patch,
+            "view_names": self.view_names,
+            "files": files,
+        }
+        with open(os.path.join(self.tmp, MANIFEST), "w") as f:
+            json.dump(manifest, f, indent=1)
+        old = f"{self.path}.old-{os.getpid()}"
+        if os.path.exists(self.path):  # a folder cannot be replaced by one rename
+            os.replace(self.path, old)
+        os.replace(self.tmp, self.path)
+        if os.path.exists(old):
+            shutil.rmtree(old) if os.path.isdir(old) else os.unlink(old)
+        return self.path
+
+    def abort(self) -> None:
+        """Drop what was written."""
+        for f in self._files.values():
+            f.close()
+        self._files = {}
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+    def __enter__(self) -> PatchFolderWriter:
+        return self
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if kind is not None:
+            self.abort()
+        elif self._files:
+            self.close()
+
+
+def read_manifest(path: str) -> dict:
+    """The checked manifest of a patch folder (PatchFileError when it is not one)."""
+    file = os.path.join(path, MANIFEST)
+    try:
+        if not stat.S_ISREG(os.stat(file).st_mode) or os.path.getsize(file) > _MAX_MANIFEST:
+            raise PatchFileError(f"{file}: not a regular file of at most 64 MB")
+        with open(file, "rb") as f:
+            manifest = json.loads(f.read(_MAX_MANIFEST + 1).decode("utf-8"))
+    except (OSError, ValueError, RecursionError) as exc:
+        if isinstance(exc, PatchFileError):
+            raise
+        raise PatchFileError(f"cannot read {file}: {exc}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FOLDER_FORMAT:
+        raise PatchFileError(f"{path}: not an AMOS Patches folder ({FOLDER_FORMAT})")
+    files = manifest.get("files")
+    if not isinstance(files, dict) or not all(f"{n}.npy" in files for n in ARRAYS):
+        raise PatchFileError(f"{path}: the manifest does not list every array")
+    names = manifest.get("view_names")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise PatchFileError(f"{path}: view_names must be a list of names")
+    return manifest
+
+
+def _mapped(path: str, name: str, meta: dict):
+    """One array file, memory-mapped copy-on-write (writable views, the file untouched)."""
+    file = os.path.join(path, f"{name}.npy")
+    try:
+        if not stat.S_ISREG(os.stat(file).st_mode):
+            raise PatchFileError(f"{file}: not a regular file")
+        arr = np.load(file, mmap_mode="c", allow_pickle=False)
+    except PatchFileError:
+        raise
+    except (OSError, ValueError) as exc:
+        raise PatchFileError(f"cannot read {file}: {exc}") from None
+    if list(arr.shape) != meta.get("shape") or arr.dtype != ARRAYS[name]:
+        raise PatchFileError(
+            f"{file}: {arr.dtype} {arr.shape}, but the manifest says "
+            f"{meta.get('dtype')} {meta.get('shape')}"
+        )
+    return arr
+
+
+def load_folder(path: str) -> dict:
+    """A patch folder as the 2020 dict (`pipeline.patchfile`), tensors memory-mapped.
+
+    The files' sizes and shapes are checked against the manifest; their SHA-256 only by
+    `verify_folder` (it reads every byte)."""
+    import torch
+
+    manifest = read_manifest(path)
+    data = {"format": "amos-patches/2020", "view_names": manifest["view_names"]}
+    for name in ARRAYS:
+        meta = manifest["files"][f"{name}.npy"]
+        data[name] = torch.from_numpy(_mapped(path, name, meta))
+    if COLLISIONS in manifest["files"]:
+        try:
+            with open(os.path.join(path, COLLISIONS)) as f:
+                data["collisions"] = json.load(f)
+        except (OSError, ValueError, RecursionError) as exc:
+            raise PatchFileError(f"cannot read {path}/{COLLISIONS}: {exc}") from None
+    return data
+
+
+def verify_folder(path: str) -> None:
+    """Check every file of a patch folder against the SHA-256 its manifest records."""
+    manifest = read_manifest(path)
+    for file, meta in manifest["files"].items():
+        got = _sha256(os.path.join(path, os.path.basename(file)))
+        if got != meta.get("sha256"):
+            raise PatchFileError(f"{path}/{file}: SHA-256 differs from the manifest")
