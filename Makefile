@@ -39,8 +39,10 @@ lint: venv
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# two workers, a test file to one worker (its module fixtures are built once); the session
+# fixtures are built once for both (tests/conftest.py)
 test: venv lint
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 # Every benchmark at full size, then one summary; writes bench/results/<date>-<host>.json
 # (`python -m bench.readme` then regenerates the table in docs/benchmarks.md). They measure

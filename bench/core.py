@@ -308,7 +308,8 @@ def engine_overhead(
         return []
     specs, times, n = ["local:2", "dask-local:2"], {}, 0
     for rnd in range(repeats):
-        for spec in specs if rnd % 2 == 0 else specs[::-1]:
+        order = specs if rnd % 2 == 0 else specs[::-1]
+        for spec in order:
             with make_executor(spec=spec) as ex:
                 # every worker up with the stage's modules imported (what a first unit pays)
                 list(ex.map(_import, [f"curator.stages.{stage}"] * 2 * ex.workers))
@@ -319,7 +320,8 @@ def engine_overhead(
                 run_stage(store, stage, executor=ex)
                 times.setdefault(spec, []).append(time.perf_counter() - t0)
             n = count(store)
-            time.sleep(3)
+            if rnd < repeats - 1 or spec != order[-1]:
+                time.sleep(3)  # not after the last
     med = {spec: statistics.median(t) for spec, t in times.items()}
     for spec in specs:
         print(

@@ -175,7 +175,13 @@ def _measure(archive: str, tmp: str, repeats: int, worker_counts) -> list[Figure
     return (
         figs
         + engine_overhead(
-            base, "filter", "images", lambda st: st.counts()["image_stats"], tmp, NAME
+            base,
+            "filter",
+            "images",
+            lambda st: st.counts()["image_stats"],
+            tmp,
+            NAME,
+            repeats=repeats,  # quick: one round of each, only to show the path runs
         )
         + _zips(archive, tmp, cfg)
     )

@@ -12,8 +12,10 @@ either), so every reader accepts both.
 
 `PatchFolderWriter` appends blocks of sets to the files as they are cut (nothing is held:
 the counts are known only at the end, so each `.npy` header is written last, into room kept
-for it), into `<name>.tmp-<pid>/`, made final by one rename; a reader never sees half a folder,
-and one that has the old folder mapped keeps its files (they are replaced, never rewritten).
+for it), into `<name>.tmp-<pid>/`, made final by a rename (an existing folder is first renamed
+aside, then removed: a folder cannot be swapped in one step); a reader never sees half a
+folder, and one that has the old folder mapped keeps its pages (files are replaced, never
+rewritten).
 The arrays are memory-mapped when read: only the pages a reader touches come from disk.
 """
 

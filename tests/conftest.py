@@ -1,9 +1,17 @@
-"""Shared fixtures: a small seeded synthetic archive (generated once per session)."""
+"""Shared fixtures: a small seeded synthetic archive (generated once per session) and the
+stores made from it.
+
+`make test` runs the suite on two xdist workers; the expensive session fixtures are built
+once for both (`shared`: the first worker to ask builds, under a file lock, into the run's
+common temporary folder, the other waits and reuses the files), and each worker then works
+on private copies of the stores.
+"""
 
 from __future__ import annotations
 
 import json
 import os
+import pickle
 import sqlite3
 import sys
 
@@ -21,13 +29,38 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SMALL = SynthConfig(cameras=16, images_per_camera=24, seed=3)
 
 
+def shared(tmp_path_factory, name: str, build):
+    """`build(folder)`'s value, built once per test run: alone, into a new temporary folder;
+    under xdist, by the first worker to ask, into a folder all workers share (the others
+    wait on its lock and read the pickled value). What `build` writes must then only be read,
+    or copied first: every worker sees the same files."""
+    from filelock import FileLock
+
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        return build(tmp_path_factory.mktemp(name))
+    folder = tmp_path_factory.getbasetemp().parent / f"shared-{name}"
+    with FileLock(f"{folder}.lock"):
+        done = folder / "value.pickle"
+        if not done.exists():
+            folder.mkdir(exist_ok=True)
+            value = build(folder)
+            with open(f"{done}.tmp", "wb") as f:
+                pickle.dump(value, f)
+            os.replace(f"{done}.tmp", done)
+        with open(done, "rb") as f:
+            return pickle.load(f)
+
+
 @pytest.fixture(scope="session")
 def small_archive(tmp_path_factory):
     """(archive folder, truth dict) of a 16-camera archive covering every camera kind."""
-    out = str(tmp_path_factory.mktemp("synth") / "archive")
-    with ProcessExecutor(2) as ex:
-        truth = generate_archive(out, SMALL, ex.map)
-    return out, truth
+
+    def build(folder):
+        out = str(folder / "archive")
+        with ProcessExecutor(2) as ex:
+            return out, generate_archive(out, SMALL, ex.map)
+
+    return shared(tmp_path_factory, "synth", build)
 
 
 def run_cli(*args, **kw):
@@ -121,19 +154,24 @@ def pipeline_runs(small_archive, tmp_path_factory):
     (final store, {stage: path of a copy of the store just before that stage, "end": a copy
     after the last one})."""
     archive, _ = small_archive
-    folder = tmp_path_factory.mktemp("views")
-    store = Store(str(folder / "store.db"))
-    before = {}
-    with ProcessExecutor(2) as ex:
-        for stage in PIPELINE:
-            before[stage] = str(folder / f"before-{stage}.db")
-            store.backup(before[stage])
-            run_stage(
-                store, stage, executor=ex, **({"archive": archive} if stage == "ingest" else {})
-            )
-    before["end"] = str(folder / "after-register.db")  # tests may change the live store
-    store.backup(before["end"])
-    return store, before
+
+    def build(folder):
+        store = Store(str(folder / "store.db"))
+        before = {}
+        with ProcessExecutor(2) as ex:
+            for stage in PIPELINE:
+                before[stage] = str(folder / f"before-{stage}.db")
+                store.backup(before[stage])
+                run_stage(
+                    store, stage, executor=ex, **({"archive": archive} if stage == "ingest" else {})
+                )
+        before["end"] = str(folder / "after-register.db")
+        store.backup(before["end"])
+        return store.path, before
+
+    path, before = shared(tmp_path_factory, "views", build)
+    # tests may change the live store: this worker's own copy
+    return copy_store(Store(path), str(tmp_path_factory.mktemp("live") / "store.db")), before
 
 
 REAL_KINDS = ("static", "duplicate", "neighbour", "logo", "clock", "moved", "jitter")
@@ -144,23 +182,31 @@ def real_kinds(tmp_path_factory):
     """(store through `places`, truth) of an archive of what real archives hold and the
     small one does not: burnt-in overlays (logo, clock, a camera moved with its clock), a
     duplicate stream and a neighbouring camera of one static camera, and a jittering one."""
-    tmp = tmp_path_factory.mktemp("real-kinds")
-    truth = generate_archive(
-        str(tmp / "a"),
-        SynthConfig(
-            cameras=len(REAL_KINDS), images_per_camera=24, seed=2, corrupt_rate=0, kinds=REAL_KINDS
-        ),
-    )
-    store = Store(str(tmp / "s.db"))
-    with ProcessExecutor(2) as ex:
-        for stage in (*PIPELINE, "places"):
-            run_stage(
-                store,
-                stage,
-                executor=ex,
-                **({"archive": str(tmp / "a")} if stage == "ingest" else {}),
-            )
-    return store, truth
+
+    def build(tmp):
+        truth = generate_archive(
+            str(tmp / "a"),
+            SynthConfig(
+                cameras=len(REAL_KINDS),
+                images_per_camera=24,
+                seed=2,
+                corrupt_rate=0,
+                kinds=REAL_KINDS,
+            ),
+        )
+        store = Store(str(tmp / "s.db"))
+        with ProcessExecutor(2) as ex:
+            for stage in (*PIPELINE, "places"):
+                run_stage(
+                    store,
+                    stage,
+                    executor=ex,
+                    **({"archive": str(tmp / "a")} if stage == "ingest" else {}),
+                )
+        return store.path, truth
+
+    path, truth = shared(tmp_path_factory, "real-kinds", build)
+    return copy_store(Store(path), str(tmp_path_factory.mktemp("real-kinds") / "s.db")), truth
 
 
 @pytest.fixture(scope="session")
@@ -215,10 +261,16 @@ def exported(views_store, tmp_path_factory):
     from curator.stages.export.stage import ExportConfig
 
     src, truth = views_store
-    tmp = tmp_path_factory.mktemp("export")
-    store = copy_store(src, str(tmp / "s.db"))
-    r = run_stage(store, "export", ExportConfig(test_views=1), out=str(tmp / "out"))
-    return store, truth, r
+
+    def build(tmp):
+        store = copy_store(src, str(tmp / "s.db"))
+        return store.path, run_stage(
+            store, "export", ExportConfig(test_views=1), out=str(tmp / "out")
+        )
+
+    path, r = shared(tmp_path_factory, "export", build)
+    # the export folder is shared (read it only); the store is this worker's copy
+    return copy_store(Store(path), str(tmp_path_factory.mktemp("export") / "s.db")), truth, r
 
 
 @pytest.fixture

@@ -57,9 +57,9 @@ def try_thresholds(sv: Services, values: dict) -> tuple[list, str]:
     results = judge(inputs, cfg)
     kept_now = {c.id for c in sv.store.cameras("kept")}
     kept_new = {cam for cam, _, v in results if v["kept"]}
-    stats = [s for _, rows in inputs for s in rows]
+    stats = [s for c in inputs for s in c.stats]
     plots = [
-        histogram([s[k] for s in stats], getattr(cfg.thresholds, f), title, log)
+        histogram([getattr(s, k) for s in stats], getattr(cfg.thresholds, f), title, log)
         for k, (f, title, log) in STATS.items()
     ]
     text = (

@@ -28,7 +28,7 @@ def _camera(store: Store, camera_id: str, timgs: dict, exported: dict) -> dict:
     """For one kept camera: the image ids at each funnel step, the true viewpoint of its kept
     view, and per registered image its corner error against the true homography."""
     out = {
-        "representatives": {r["id"] for r in store.representatives(camera_id)},
+        "representatives": {r.image.id for r in store.representatives(camera_id)},
         "in_kept_view": set(),
         "registered": set(),
         "exported": set(),

@@ -11,7 +11,7 @@ from dataclasses import asdict
 
 from curator.stages.base import Input, Stage, StageContext, StageResult
 from curator.store import Store, now
-from curator.store.types import Camera
+from curator.store.types import Camera, CameraSample
 from pipeline.config import to_dict
 from pipeline.filters import (
     FilterConfig,
@@ -49,20 +49,10 @@ def _plan(store: Store, camera: Camera, cfg: FilterConfig):
     )
 
 
-def _verdicts(stats: list[ImageStats | dict], sizes: dict, counts: dict, cfg: FilterConfig):
+def _verdicts(stats: list[ImageStats], sizes: dict, counts: dict, cfg: FilterConfig):
     th = cfg.thresholds
     rows, fails = [], []
     for s in stats:
-        s = (
-            s
-            if isinstance(s, ImageStats)
-            else ImageStats(
-                **{
-                    k: s[k]
-                    for k in ("image_id", "lap_var", "mean_luma", "sky_frac", "dyn_score", "error")
-                }
-            )
-        )
         w, h = sizes[s.image_id]
         f = image_verdict(s, w, h, th)
         fails.append(f)
@@ -121,15 +111,13 @@ def run_filter(store: Store, cfg: FilterConfig, ctx: StageContext) -> StageResul
     return result
 
 
-def judge(inputs: list[tuple[dict, list[dict]]], cfg: FilterConfig) -> list[tuple]:
+def judge(inputs: list[CameraSample], cfg: FilterConfig) -> list[tuple]:
     """Verdicts for stored statistics (`Store.selection_inputs()`) under `cfg.thresholds`:
     [(camera_id, image verdict rows, camera verdict)] - pure, nothing is written."""
     results = []
-    for cv, stats in inputs:
-        sizes = {s["image_id"]: (s["width"], s["height"]) for s in stats}
-        counts = {k: cv[k] for k in ("n_images", "n_unreadable", "n_repeated")}
-        rows, cam = _verdicts(stats, sizes, counts, cfg)
-        results.append((cv["camera_id"], rows, {**cam, "stats_version": cv["stats_version"]}))
+    for c in inputs:
+        rows, cam = _verdicts(c.stats, c.sizes, c.counts, cfg)
+        results.append((c.camera_id, rows, {**cam, "stats_version": c.stats_version}))
     return results
 
 

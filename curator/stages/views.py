@@ -209,8 +209,8 @@ def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
         if camera_id in reviewed or camera_id not in cams:
             continue
         rows = store.representatives(camera_id)
-        reps = [(r["id"], r["path"]) for r in rows]
-        desc = [np.frombuffer(r["descriptor"], np.float32) for r in rows]
+        reps = [(r.image.id, r.image.path) for r in rows]
+        desc = [r.descriptor for r in rows]
         folder = ctx.workspace.feature_dir(settings, camera_id)
         units.append(
             (

@@ -17,8 +17,10 @@ Modules:
 - `jobs`: the job queue and the mirrored training runs.
 - `maps`: the embedding maps.
 - `schema`: the numbered migrations, tracked in `PRAGMA user_version`.
-- `types`: the frozen dataclasses that cross the boundary (`Camera`, `View`, `ViewMember`,
-  `Export`) and the stored vocabulary (statuses, registration methods, place kinds).
+- `types`: the frozen dataclasses that cross the boundary (`Camera`, `Image`,
+  `SampledImage`, `CameraSample`, `Representative`, `View`, `ViewMember`, `Place`,
+  `Decision`, `Job`, `Run`, `Export` ...) and the stored vocabulary (statuses, registration
+  methods, place kinds).
 """
 
 from __future__ import annotations

@@ -7,11 +7,21 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterable
+from dataclasses import fields
 
 from curator.store.progress import REGISTER_STAGE, VIEWS_STAGE
-from curator.store.types import Camera, Image, SampledImage, View, ViewMember, encode_h
+from curator.store.types import (
+    Camera,
+    CameraSample,
+    Image,
+    Representative,
+    SampledImage,
+    View,
+    ViewMember,
+    encode_h,
+)
 from pipeline.config import ConfigError, from_dict
-from pipeline.filters import FilterConfig
+from pipeline.filters import FilterConfig, ImageStats
 
 
 class PipelineQueries:
@@ -176,17 +186,28 @@ class PipelineQueries:
             ("kept" if v["kept"] else "rejected", v["reason"], camera_id),
         )
 
-    def selection_inputs(self) -> list[tuple[dict, list[dict]]]:
-        """Per filtered camera: its verdict row and its sampled images' stats with sizes."""
+    def selection_inputs(self) -> list[CameraSample]:
+        """Per filtered camera: its counts and its sampled images' statistics and sizes."""
         out = []
         for cv in self._rows("SELECT * FROM camera_verdicts ORDER BY camera_id"):
-            stats = self._rows(
+            rows = self._rows(
                 "SELECT s.*, i.width, i.height FROM image_stats s "
                 "JOIN images i ON i.id = s.image_id WHERE i.camera_id = ? "
                 "ORDER BY s.image_id",
                 (cv["camera_id"],),
             )
-            out.append((cv, stats))
+            names = [f.name for f in fields(ImageStats)]
+            out.append(
+                CameraSample(
+                    cv["camera_id"],
+                    cv["stats_version"],
+                    cv["n_images"],
+                    cv["n_unreadable"],
+                    cv["n_repeated"],
+                    tuple(ImageStats(**{k: r[k] for k in names}) for r in rows),
+                    {r["image_id"]: (r["width"], r["height"]) for r in rows},
+                )
+            )
         return out
 
     def sampled_images(self, camera_id: str) -> list[SampledImage]:
@@ -265,15 +286,16 @@ class PipelineQueries:
             for r in self._rows("SELECT DISTINCT camera_id FROM appearance ORDER BY camera_id")
         ]
 
-    def representatives(self, camera_id: str) -> list[dict]:
+    def representatives(self, camera_id: str) -> list[Representative]:
         """The representative images of a camera (time order), with their descriptors."""
-        return self._rows(
+        rows = self._rows(
             "SELECT i.*, a.descriptor FROM appearance a "
             "JOIN images i ON i.id = a.image_id "
             "WHERE a.camera_id = ? AND a.is_representative = 1 "
             "ORDER BY i.taken_at, i.path",
             (camera_id,),
         )
+        return [Representative.from_row(r) for r in rows]
 
     def overlays(self) -> dict[str, list[list[int]]]:
         """camera id -> boxes ([x0, y0, x1, y1], image pixels) of its burnt-in overlays, for

@@ -10,6 +10,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from pipeline.filters import ImageStats
+
 # The stored vocabulary: fields, never prefixes of a free-text reason.
 VIEW_STATUSES = ("auto", "accepted", "rejected", "dropped")
 MEMBER_STATUSES = ("pending", "ok", "failed", "dropped", "excluded")
@@ -96,6 +98,42 @@ class SampledImage:
             None if row["passed"] is None else bool(row["passed"]),
             tuple(f for f in (row["fails"] or "").split(",") if f),
         )
+
+
+@dataclass(frozen=True)
+class CameraSample:
+    """What a camera's verdict is derived from, as the filter stage stored it: its counts
+    and its sampled images' statistics and sizes (deciding again needs no pixel)."""
+
+    camera_id: str
+    stats_version: str  # the statistics settings' fingerprint
+    n_images: int
+    n_unreadable: int
+    n_repeated: int
+    stats: tuple[ImageStats, ...]
+    sizes: dict[int, tuple[int, int]]  # image id -> (width, height)
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """The counts a camera verdict is made from (`pipeline.filters.camera_verdict`)."""
+        return {
+            "n_images": self.n_images,
+            "n_unreadable": self.n_unreadable,
+            "n_repeated": self.n_repeated,
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class Representative:
+    """A camera's image that stands for its appearance cluster, with its global descriptor
+    (the appearance clustering's, float32)."""
+
+    image: Image
+    descriptor: np.ndarray
+
+    @classmethod
+    def from_row(cls, row: dict) -> Representative:
+        return cls(Image.from_row(row), np.frombuffer(row["descriptor"], np.float32))
 
 
 @dataclass(frozen=True, slots=True)
