@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -96,7 +97,7 @@ def write_png(path: str, img: np.ndarray) -> None:
     if not ok:
         raise OSError(f"cannot encode {path}")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp"
+    tmp = f"{path}.{os.getpid()}-{threading.get_ident()}.tmp"  # writers may share a folder
     with open(tmp, "wb") as f:
         f.write(buf.tobytes())
     os.replace(tmp, path)

@@ -46,9 +46,16 @@ def _atomic_save(obj, path: str) -> None:
         with open(tmp, "wb") as f:
             torch.save(obj, f)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        # torch reports a failed write of its writer as a RuntimeError ("unexpected pos");
+        # the OSError (a full disk) is in the chain: raise that, so callers can say so
+        cause = exc
+        while cause is not None and not isinstance(cause, OSError):
+            cause = cause.__cause__ or cause.__context__
+        if cause is not None and cause is not exc:
+            raise cause from None
         raise
 
 
@@ -107,16 +114,26 @@ def validate(data: dict) -> dict:
 def load_mapped(path: str):
     """`torch.load(path, weights_only=True)` with the tensors memory-mapped; files in the
     pre-zip format (torch < 1.6) cannot be mapped and are read whole. PatchFileError for
-    anything torch cannot read."""
+    anything torch cannot read.
+
+    torch maps copy-on-write, which the kernel charges against its commit limit: a file
+    larger than memory is refused (ENOMEM) and is then mapped shared instead. Nothing writes
+    into patch tensors (a batch is a copy); a shared mapping would carry such a write into
+    the file, which is why it is only the fallback — patch folders map read-only."""
+    import mmap
+
     import torch
 
     try:
         try:
             return torch.load(path, weights_only=True, mmap=True)
         except RuntimeError as exc:
-            if "zipfile" not in str(exc):
+            if "zipfile" in str(exc):
+                return torch.load(path, weights_only=True)
+            if "Cannot allocate memory" not in str(exc):
                 raise
-            return torch.load(path, weights_only=True)
+            with torch.serialization.set_default_mmap_options(mmap.MAP_SHARED):
+                return torch.load(path, weights_only=True, mmap=True)
     except Exception as exc:  # torch raises several kinds for non-torch files
         raise PatchFileError(f"cannot read {path}: {exc}") from None
 

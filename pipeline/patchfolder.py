@@ -26,6 +26,7 @@ import json
 import os
 import shutil
 import stat
+import warnings
 
 import numpy as np
 
@@ -82,7 +83,7 @@ class PatchFolderWriter:
         if os.path.exists(self.tmp):
             shutil.rmtree(self.tmp)
         os.makedirs(self.tmp)
-        self.n_imgs, self.patch, self.view_names = n_imgs, patch, list(view_names)
+        self.n_imgs, self.patch, self.view_names = int(n_imgs), int(patch), list(view_names)
         self.n = 0
         self._files = {}
         for name in ARRAYS:
@@ -101,15 +102,16 @@ class PatchFolderWriter:
 
     def add(self, patch_sets, lafs, cam_idxs, patches_mask) -> None:
         """Append a block of sets (the 2020 dict's arrays for those sets)."""
-        block = dict(zip(ARRAYS, (patch_sets, lafs, cam_idxs, patches_mask)))
+        block = dict(zip(ARRAYS, map(np.asarray, (patch_sets, lafs, cam_idxs, patches_mask))))
         k = len(patch_sets)
-        for name, arr in block.items():
-            arr = np.asarray(arr)
+        for name, arr in block.items():  # every array checked before any is written
             want = (k, *self._row_shape(name))
             if arr.shape != want:
                 raise PatchFileError(f"{name}: block of shape {arr.shape}, expected {want}")
-            if name == "cam_idxs" and k and (arr.min() < 0 or arr.max() >= len(self.view_names)):
-                raise PatchFileError("cam_idxs point outside view_names")
+        cams = block["cam_idxs"]
+        if k and (cams.min() < 0 or cams.max() >= len(self.view_names)):
+            raise PatchFileError("cam_idxs point outside view_names")
+        for name, arr in block.items():
             self._files[name].write(np.ascontiguousarray(arr, ARRAYS[name]).tobytes())
         self.n += k
 
@@ -188,23 +190,42 @@ def read_manifest(path: str) -> dict:
     files = manifest.get("files")
     if not isinstance(files, dict) or not all(f"{n}.npy" in files for n in ARRAYS):
         raise PatchFileError(f"{path}: the manifest does not list every array")
+    if not all(isinstance(m, dict) and isinstance(m.get("bytes"), int) for m in files.values()):
+        raise PatchFileError(f"{path}: every file of the manifest needs its size in bytes")
     names = manifest.get("view_names")
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         raise PatchFileError(f"{path}: view_names must be a list of names")
     return manifest
 
 
-def _mapped(path: str, name: str, meta: dict):
-    """One array file, memory-mapped copy-on-write (writable views, the file untouched)."""
-    file = os.path.join(path, f"{name}.npy")
+def _regular(file: str, meta: dict) -> None:
+    """A regular file of the size the manifest records (never a FIFO, a device or a link
+    to one: those would hang a read or never end)."""
     try:
-        if not stat.S_ISREG(os.stat(file).st_mode):
-            raise PatchFileError(f"{file}: not a regular file")
-        arr = np.load(file, mmap_mode="c", allow_pickle=False)
-    except PatchFileError:
-        raise
+        st = os.stat(file)
+    except OSError as exc:
+        raise PatchFileError(f"cannot read {file}: {exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise PatchFileError(f"{file}: not a regular file")
+    if st.st_size != meta["bytes"]:
+        raise PatchFileError(
+            f"{file}: {st.st_size} bytes, but the manifest says {meta['bytes']} (cut short?)"
+        )
+
+
+def _mapped(path: str, name: str, meta: dict):
+    """One array file, memory-mapped read-only. Read-only and shared, not copy-on-write: a
+    private writable mapping is charged against the kernel's commit limit, so one larger than
+    memory is refused (ENOMEM) — the very case the folder is for. Nothing writes into patch
+    arrays (a batch is a copy); a write would fault, never change the file."""
+    file = os.path.join(path, f"{name}.npy")
+    _regular(file, meta)
+    try:
+        arr = np.load(file, mmap_mode="r", allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise PatchFileError(f"cannot read {file}: {exc}") from None
+    if not arr.flags.c_contiguous:  # a Fortran-order file would be copied whole on reshape
+        raise PatchFileError(f"{file}: arrays must be in C order")
     if list(arr.shape) != meta.get("shape") or arr.dtype != ARRAYS[name]:
         raise PatchFileError(
             f"{file}: {arr.dtype} {arr.shape}, but the manifest says "
@@ -216,28 +237,47 @@ def _mapped(path: str, name: str, meta: dict):
 def load_folder(path: str) -> dict:
     """A patch folder as the 2020 dict (`pipeline.patchfile`), tensors memory-mapped.
 
-    The files' sizes and shapes are checked against the manifest; their SHA-256 only by
-    `verify_folder` (it reads every byte)."""
+    The files' sizes, shapes and dtypes are checked against the manifest (and the collision
+    lists' contents); their SHA-256 only by `verify_folder` (it reads every byte)."""
     import torch
 
     manifest = read_manifest(path)
     data = {"format": "amos-patches/2020", "view_names": manifest["view_names"]}
     for name in ARRAYS:
         meta = manifest["files"][f"{name}.npy"]
-        data[name] = torch.from_numpy(_mapped(path, name, meta))
+        with warnings.catch_warnings():  # "not writable": by design (see `_mapped`)
+            warnings.simplefilter("ignore", UserWarning)
+            data[name] = torch.from_numpy(_mapped(path, name, meta))
     if COLLISIONS in manifest["files"]:
-        try:
-            with open(os.path.join(path, COLLISIONS)) as f:
-                data["collisions"] = json.load(f)
-        except (OSError, ValueError, RecursionError) as exc:
-            raise PatchFileError(f"cannot read {path}/{COLLISIONS}: {exc}") from None
+        data["collisions"] = _collisions(path, manifest["files"][COLLISIONS], len(data["LAFs"]))
     return data
+
+
+def _collisions(path: str, meta: dict, n: int) -> list[list[int]]:
+    """The checked collision lists: one per set, of set indices."""
+    file = os.path.join(path, COLLISIONS)
+    _regular(file, meta)
+    if meta["bytes"] > _MAX_MANIFEST:
+        raise PatchFileError(f"{file}: larger than 64 MB")
+    try:
+        with open(file, "rb") as f:
+            coll = json.loads(f.read().decode("utf-8"))
+    except (OSError, ValueError, RecursionError) as exc:
+        raise PatchFileError(f"cannot read {file}: {exc}") from None
+    ok = isinstance(coll, list) and len(coll) == n
+    ok = ok and all(
+        isinstance(c, list) and all(isinstance(j, int) and 0 <= j < n for j in c) for c in coll
+    )
+    if not ok:
+        raise PatchFileError(f"{file}: must hold one list of set indices (< {n}) per set")
+    return coll
 
 
 def verify_folder(path: str) -> None:
     """Check every file of a patch folder against the SHA-256 its manifest records."""
     manifest = read_manifest(path)
     for file, meta in manifest["files"].items():
+        _regular(os.path.join(path, os.path.basename(file)), meta)
         got = _sha256(os.path.join(path, os.path.basename(file)))
         if got != meta.get("sha256"):
             raise PatchFileError(f"{path}/{file}: SHA-256 differs from the manifest")

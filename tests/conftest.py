@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import shutil
 import sqlite3
 import sys
 
@@ -42,7 +43,8 @@ def shared(tmp_path_factory, name: str, build):
     with FileLock(f"{folder}.lock"):
         done = folder / "value.pickle"
         if not done.exists():
-            folder.mkdir(exist_ok=True)
+            shutil.rmtree(folder, ignore_errors=True)  # what a failed build left
+            folder.mkdir()
             value = build(folder)
             with open(f"{done}.tmp", "wb") as f:
                 pickle.dump(value, f)

@@ -195,6 +195,38 @@ def test_refusals_and_atomicity(exported, tmp_path, monkeypatch):
     assert partial and not os.path.exists(os.path.join(tmp_path, partial[0], "manifest.json"))
 
 
+def test_a_full_disk_is_a_clear_error_and_leaves_nothing(exported_store, tmp_path, monkeypatch):
+    import builtins
+    import errno
+
+    class Full:
+        """A file on a disk that fills after 1 MB (torch.save writes through it)."""
+
+        def __init__(self, path, mode):
+            self.f, self.n = builtins.open(path, mode), 0
+
+        def write(self, b):
+            self.n += len(b)
+            if self.n > 1 << 20:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return self.f.write(b)
+
+        def __getattr__(self, name):
+            return getattr(self.f, name)
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.f.close()
+
+    monkeypatch.setattr(patchfile, "open", Full, raising=False)  # the .pt file's writer
+    out = str(tmp_path / "x")
+    with pytest.raises(ExportError, match="out of disk space .* nothing was written"):
+        run_stage(exported_store, "export", CFG, out=out)
+    assert not [p for p in os.listdir(tmp_path) if p.startswith("x")]  # no partial folder
+
+
 def test_reviewed_views_and_padding(views_store, tmp_path):
     store = copy_store(views_store[0], str(tmp_path / "r.db"))
     views = [v["id"] for v in store.view_page("to review")]

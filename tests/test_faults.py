@@ -65,18 +65,22 @@ def test_a_file_that_breaks_opencv_is_an_error_row(tmp_path):
 
 
 def test_reruns_after_an_export_work_and_the_export_stays_valid(exported, tmp_path):
-    from curator.stages.views import ViewsConfig
-    from pipeline.viewpoints import ViewpointConfig
-
+    """An exported camera's views replaced by a rerun (its clusters forgotten, as when it is
+    rejected and later kept again: cluster, views and register then redo it) used to fail on
+    the exported sets' foreign key to the views."""
     src, _, r = exported
     store = copy_store(src, str(tmp_path / "s.db"))
     manifest = json.load(open(os.path.join(r.summary["path"], "manifest.json")))
-    other = ViewsConfig(viewpoints=ViewpointConfig(seed=1))  # every camera is redone
+    camera = store.usable_views()[0].camera_id  # exported: its sets point at its views
+    exported_sets = query(store, "SELECT COUNT(*) AS n FROM patch_sets")[0]["n"]
+    store.forget_clusters(camera)
+    assert not store.views(camera_id=camera)  # used to fail here: FOREIGN KEY constraint
     with ProcessExecutor(2) as ex:
-        run_stage(store, "views", other, executor=ex)  # used to fail: FOREIGN KEY constraint
-        run_stage(store, "register", executor=ex)
+        for stage in ("cluster", "views", "register"):
+            assert run_stage(store, stage, executor=ex).n_computed >= 1, stage
+    assert any(v.registered == 1 for v in store.views(camera_id=camera))
     assert views_report(store)["funnel"]["views_registered"] > 0
-    assert query(store, "SELECT COUNT(*) AS n FROM patch_sets")[0]["n"] > 0  # kept
+    assert query(store, "SELECT COUNT(*) AS n FROM patch_sets")[0]["n"] == exported_sets  # kept
     for rel, _digest in manifest["files"].items():  # the export folder is untouched
         assert os.path.exists(os.path.join(r.summary["path"], rel)), rel
 

@@ -88,12 +88,33 @@ def test_a_broken_or_hostile_folder_is_refused(pair, tmp_path):
     size = os.path.getsize(patches)
     with open(patches, "r+b") as f:
         f.truncate(size - 100)  # a copy cut short
-    expect("cannot read")
+    expect("cut short")
     os.remove(patches)
     os.symlink("/dev/zero", patches)
     expect("not a regular file")
     os.remove(patches)
     expect("cannot read")
+    m = json.loads(good)
+    m["files"]["LAFs.npy"] = "big"
+    open(manifest, "w").write(json.dumps(m))
+    expect("size in bytes")
+
+
+def test_hostile_collision_lists_are_refused(pair):
+    _, folder = pair
+    coll = os.path.join(folder, "collisions.json")
+    size = os.path.getsize(coll)
+    os.remove(coll)
+    os.mkfifo(coll)  # a reader would wait forever
+    with pytest.raises(PatchFileError, match="not a regular file"):
+        load_patches(folder)
+    with pytest.raises(PatchFileError, match="not a regular file"):
+        verify_folder(folder)
+    os.remove(coll)
+    bad = json.dumps([[999]] * 48)  # an index past the 48 sets
+    open(coll, "w").write(bad.ljust(size))
+    with pytest.raises(PatchFileError, match="one list of set indices"):
+        load_patches(folder)
 
 
 def test_a_failed_write_leaves_nothing_and_a_checksum_catches_a_flipped_byte(pair, tmp_path):

@@ -70,7 +70,7 @@ class PatchData:
         moved = out.to(self.device, non_blocking=cuda)
         if cuda:
             self._copied = torch.cuda.Event()
-            self._copied.record()
+            self._copied.record(torch.cuda.current_stream(self.device))  # where the copy runs
         return moved.reshape(*idx.shape, *shape[1:])
 
 

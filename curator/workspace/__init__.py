@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import threading
 
 import numpy as np
 
@@ -105,7 +106,7 @@ class Workspace:
 
 
 def _atomic_npz(path: str, **arrays) -> None:
-    tmp = f"{path}.tmp.npz"
+    tmp = f"{path}.{os.getpid()}-{threading.get_ident()}.tmp.npz"  # writers may share a cache
     np.savez(tmp, **arrays)
     os.replace(tmp, path)
 

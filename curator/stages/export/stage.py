@@ -11,6 +11,7 @@ never leaves a folder that looks complete.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
@@ -211,7 +212,13 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
         _write_view_folder(out, "Test" if test else "Train", name, members, Hs, mask)
         write_png(os.path.join(out, "sheets", f"{name}_sets.png"), patch_sheet(sets))
         write_png(os.path.join(out, "sheets", f"{name}_points.png"), draw_points(grays[0], pts))
-    data = load_patches(sink.close(coll if cfg.collisions else None))  # mapped, not read
+    path = sink.close(coll if cfg.collisions else None)
+    if cfg.brown_pairs and not test and path != sink.file:
+        raise ExportError(
+            f"brown_pairs needs the train sets in memory, and they are over memory_budget_mb "
+            f"({cfg.memory_budget_mb}): export with brown_pairs 0 or a larger budget"
+        )
+    data = load_patches(path)  # mapped, not read
     ps, masks_all = data["patch_sets"].numpy(), data["patches_mask"].numpy()
     if cfg.brown_pairs and not test:
         save_brown(
@@ -259,8 +266,27 @@ def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResul
             "nothing to export: no accepted or registered views "
             "(run the pipeline up to `register`, or accept views in the app)"
         )
-    names = view_names(train + test)
     partial = f"{out}.partial-{os.getpid()}"
+    try:
+        return _export(store, cfg, ctx, out, partial, train, test, note)
+    except ExportError:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    except OSError as exc:
+        if exc.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        # a full disk is the user's to fix, not a crash: nothing half-written stays behind
+        shutil.rmtree(partial, ignore_errors=True)
+        free = shutil.disk_usage(os.path.dirname(out)).free
+        raise ExportError(
+            f"out of disk space writing the export to {out} ({free / 1e9:.1f} GB free now); "
+            "nothing was written and an earlier export there is untouched: free space, or "
+            "export elsewhere (--out)"
+        ) from None
+
+
+def _export(store, cfg, ctx, out, partial, train, test, note) -> StageResult:
+    names = view_names(train + test)
     shutil.rmtree(partial, ignore_errors=True)
     os.makedirs(partial)
     rng = np.random.default_rng(cfg.seed)
