@@ -114,7 +114,21 @@ def mapping_of(tensor: torch.Tensor) -> str:
     return ""
 
 
-def test_patch_files_are_mapped_not_read(tmp_path):
+def resident(tensor: torch.Tensor) -> int:
+    """Bytes of the mapping holding `tensor` that are in this process's page tables."""
+    ptr, inside = tensor.untyped_storage().data_ptr(), False
+    with open("/proc/self/smaps") as f:
+        for line in f:
+            head = line.split()[0]
+            if "-" in head and not head.endswith(":"):
+                lo, hi = (int(x, 16) for x in head.split("-"))
+                inside = lo <= ptr < hi
+            elif inside and head == "Rss:":
+                return int(line.split()[1]) * 1024
+    return 0
+
+
+def test_patch_files_are_mapped_not_read(tmp_path, monkeypatch):
     """A patch file larger than memory must open: its patches stay in the file (mapped),
     a batch reads only its own, and the result equals reading the file whole."""
     path = amos_file(tmp_path / "a.pt", short_view=3)
@@ -125,6 +139,14 @@ def test_patch_files_are_mapped_not_read(tmp_path):
     want = torch.stack([whole[s, c, 0] for s, c in zip(sets, cols)])
     assert torch.equal(amos.gather(sets, cols), want)
     assert mapping_of(amos.gather(sets, cols)) != path  # a batch is a copy, not the file
+    # what a batch touched is let go again past the budget: RSS stays bounded, data intact
+    everything = amos.gather(np.arange(48), np.zeros((48, 1), int))
+    assert resident(amos.patches) >= everything.numel()
+    monkeypatch.setattr("trainer.data.RESIDENT_BUDGET", 1)
+    amos._read(1)  # what `gather` does first: over budget, so every page is let go
+    assert resident(amos.patches) == 0
+    assert torch.equal(amos.gather(sets, cols), want)  # read again from the file
+    assert torch.equal(amos.gather(np.arange(48), np.zeros((48, 1), int)), everything)
     # a file of torch's pre-zip format cannot be mapped: it is read whole, same content
     legacy = tmp_path / "legacy.pt"
     torch.save(

@@ -13,6 +13,9 @@ device asynchronously. A patch file larger than memory trains as one that fits.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import mmap
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,6 +23,42 @@ import torch
 
 from pipeline.patchfile import PatchFileError, load_mapped, load_patches
 from trainer.architectures import INPUT
+
+# pages of the mapped file a process keeps in its page tables before it lets them go again
+# (`PatchData.gather`): they stay in the page cache, so this bounds the process's RSS only
+RESIDENT_BUDGET = 512 << 20
+MADV_DONTNEED = 4  # Linux and macOS
+FAULT_AROUND = 64 << 10  # Linux's default fault_around_bytes
+
+
+def file_backed(tensor: torch.Tensor) -> bool:
+    """Whether a tensor's bytes lie in a mapping of a file (Linux: /proc/self/maps); False
+    where that cannot be told. Only such memory may be unmapped and read again: dropping
+    anonymous memory would zero it."""
+    ptr = tensor.untyped_storage().data_ptr()
+    try:
+        with open("/proc/self/maps") as f:
+            for line in f:
+                fields = line.split()
+                lo, hi = (int(x, 16) for x in fields[0].split("-"))
+                if lo <= ptr < hi:
+                    return len(fields) > 5 and fields[5].startswith("/")
+    except OSError:
+        pass
+    return False
+
+
+def _unmap(tensor: torch.Tensor) -> None:
+    """Drop a file-mapped tensor's pages from this process's page tables (MADV_DONTNEED):
+    the next touch reads them again, from the page cache when they are still there."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    except OSError:
+        return
+    storage = tensor.untyped_storage()
+    start = storage.data_ptr() - storage.data_ptr() % mmap.PAGESIZE
+    length = storage.data_ptr() + storage.nbytes() - start
+    libc.madvise(ctypes.c_void_p(start), ctypes.c_size_t(length), MADV_DONTNEED)
 
 
 @dataclass
@@ -34,6 +73,23 @@ class PatchData:
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
     _buffer: torch.Tensor | None = field(default=None, repr=False)
     _copied: object = field(default=None, repr=False)  # CUDA event: last copy out of _buffer
+    # file-backed patches: their touched pages are let go every RESIDENT_BUDGET bytes read,
+    # so that training on a set larger than memory keeps a bounded RSS
+    _mapped: bool | None = field(default=None, repr=False)
+    _touched: int = field(default=0, repr=False)
+
+    def _read(self, n: int) -> None:
+        if self._mapped is None:
+            self._mapped = file_backed(self.patches)
+        if not self._mapped:
+            return
+        # a fault maps its neighbours too when they are cached ("fault-around", 64 KB by
+        # default on Linux), so a 9 KB patch can cost 64 KB of RSS: count that
+        per = max(FAULT_AROUND, (self.patches[0].nbytes // mmap.PAGESIZE + 2) * mmap.PAGESIZE)
+        self._touched += n * per
+        if self._touched > RESIDENT_BUDGET:
+            _unmap(self.patches)
+            self._touched = 0
 
     @property
     def n_sets(self) -> int:
@@ -55,6 +111,7 @@ class PatchData:
             raise IndexError("a sampler chose a column where a set has no patch")
         flat = torch.from_numpy(np.ascontiguousarray(idx.reshape(-1)))
         shape = (len(flat), *self.patches.shape[1:])
+        self._read(len(flat))
         if self.device.type == "cpu":
             return self.patches[flat].reshape(*idx.shape, *shape[1:])
         cuda = self.device.type == "cuda"
