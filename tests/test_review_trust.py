@@ -187,7 +187,7 @@ def test_the_embedding_map_opens_an_image_in_its_view(live):
         page = launch_browser(p).new_page(viewport={"width": 1440, "height": 900})
         page.goto(url)
         page.get_by_role("tab", name="Cameras").click()
-        ids = [c["id"] for c in sv.store.camera_page()]
+        ids = [c.id for c in sv.store.camera_page()]
         page.locator("#camera-grid .thumbnail-item").nth(ids.index(cam)).click()
         dot = page.locator(f'#camera-map .amos-pt[data-image="{point["image_id"]}"]')
         expect(dot).to_have_count(1, timeout=30_000)

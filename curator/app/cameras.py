@@ -85,17 +85,17 @@ def camera_grid(sv: Services, after: str | None = None):
     items, ids = [], []
     for r in rows:
         thumb = (
-            thumbnail(sv.workspace, os.path.join(r["root"], r["sample_path"]), None)
-            if r["sample_path"]
+            thumbnail(sv.workspace, os.path.join(r.root, r.sample_path), None)
+            if r.sample_path
             else None
         )
         if thumb is None:  # no readable sample: nothing to show (items and ids stay aligned)
             continue
-        mark = {"kept": "✔", "rejected": "✖"}.get(r["status"], "○")
-        passed = f"{r['n_passed']}/{r['n_sampled']}" if r["n_sampled"] is not None else "—"
-        items.append((thumb, f"{mark} {r['id']} · {passed}"))
-        ids.append(r["id"])
-    return items, ids, (rows[-1]["id"] if len(rows) == PAGE else None)
+        mark = {"kept": "✔", "rejected": "✖"}.get(r.status, "○")
+        passed = f"{r.n_passed}/{r.n_sampled}" if r.n_sampled is not None else "—"
+        items.append((thumb, f"{mark} {r.id} · {passed}"))
+        ids.append(r.id)
+    return items, ids, (rows[-1].id if len(rows) == PAGE else None)
 
 
 def camera_detail(sv: Services, camera_id: str):

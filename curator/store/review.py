@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import fields, replace
 
-from curator.store.types import Decision, ViewState
+from curator.store.types import CameraTile, Decision, ViewState
 
 # grid orders: name -> (the sort value, ORDER BY, the key expression, how the next page
 # compares). Views without a quality (never registered) sort last in both directions.
@@ -59,9 +59,9 @@ class ReviewQueries:
             args + [limit],
         )
 
-    def camera_page(self, after: str | None = None, limit: int = 200) -> list[dict]:
+    def camera_page(self, after: str | None = None, limit: int = 200) -> list[CameraTile]:
         """One page of the cameras grid by id, each with its verdict and a sample image."""
-        return self._rows(
+        rows = self._rows(
             "SELECT c.id, c.status, c.reason, c.n_images, c.root, cv.n_sampled, cv.n_passed, "
             "(SELECT i.path FROM image_stats s JOIN images i ON i.id = s.image_id "
             " LEFT JOIN image_verdicts v ON v.image_id = s.image_id "
@@ -71,6 +71,7 @@ class ReviewQueries:
             "WHERE c.id > ? ORDER BY c.id LIMIT ?",
             (after or "", limit),
         )
+        return [CameraTile.from_row(r) for r in rows]
 
     def view_count(self, status: str = "to review") -> int:
         """How many views a grid filter holds."""

@@ -74,6 +74,24 @@ class Image:
 
 
 @dataclass(frozen=True, slots=True)
+class CameraTile:
+    """One camera of the Cameras grid: its verdict and the image that stands for it."""
+
+    id: str
+    root: str
+    status: str  # pending / kept / rejected
+    reason: str | None
+    n_images: int
+    n_sampled: int | None  # None before the filter stage measured it
+    n_passed: int | None
+    sample_path: str | None  # a readable sampled image, a passing one first (None: none)
+
+    @classmethod
+    def from_row(cls, row: dict) -> CameraTile:
+        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
+
+
+@dataclass(frozen=True, slots=True)
 class SampledImage:
     """An image of a camera's filter sample: the file, its statistics and its verdict."""
 
