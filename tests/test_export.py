@@ -282,6 +282,28 @@ def test_a_split_over_the_memory_budget_is_written_as_a_patch_folder(
     assert load_amos(folder).n_sets == len(want["patch_sets"])
     m = json.load(open(os.path.join(out, "manifest.json")))
     assert "train_patches/patch_sets.npy" in m["files"]  # checksummed like the files
+    # and training on it goes exactly as on the .pt file, step for step, for the same seed
+    from trainer.config import DatasetSpec, TrainConfig
+    from trainer.rundir import read_metrics
+    from trainer.train import train
+
+    losses = []
+    for name, data in (
+        ("file", os.path.join(exported[2].summary["path"], "train_patches.pt")),
+        ("dir", folder),
+    ):
+        cfg = TrainConfig(
+            datasets=(DatasetSpec(data),),
+            batch_size=8,
+            pairs_per_epoch=16,
+            epochs=1,
+            sampler="uniform",
+            threads=1,
+            log_every=1,
+        )
+        assert train(cfg, str(tmp_path / name))["state"] == "done"
+        losses.append([r["loss"] for r in read_metrics(str(tmp_path / name)) if "loss" in r])
+    assert len(losses[0]) == 2 and losses[0] == losses[1]
 
 
 def test_default_holds_out_a_tenth_of_the_views_whole_cameras_at_a_time():

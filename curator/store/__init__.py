@@ -18,7 +18,7 @@ Modules:
 - `maps`: the embedding maps.
 - `schema`: the numbered migrations, tracked in `PRAGMA user_version`.
 - `types`: the frozen dataclasses that cross the boundary (`Camera`, `Image`,
-  `SampledImage`, `CameraSample`, `Representative`, `View`, `ViewMember`, `Place`,
+  `CameraTile`, `SampledImage`, `CameraSample`, `Representative`, `View`, `ViewMember`, `Place`,
   `Decision`, `Job`, `Run`, `Export` ...) and the stored vocabulary (statuses, registration
   methods, place kinds).
 """
