@@ -64,7 +64,8 @@ def _npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
     return b"\x93NUMPY\x01\x00" + (room).to_bytes(2, "little") + body
 
 
-def _sha256(path: str) -> str:
+def sha256_file(path: str) -> str:
+    """SHA-256 of a file's bytes (hex), read 4 MB at a time."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 22), b""):
@@ -137,7 +138,7 @@ class PatchFolderWriter:
                 json.dump([list(map(int, c)) for c in collisions], f)
             files[COLLISIONS] = {"bytes": os.path.getsize(os.path.join(self.tmp, COLLISIONS))}
         for file, meta in files.items():
-            meta["sha256"] = _sha256(os.path.join(self.tmp, file))
+            meta["sha256"] = sha256_file(os.path.join(self.tmp, file))
         manifest = {
             "format": FOLDER_FORMAT,
             "n_sets": self.n,
@@ -278,6 +279,6 @@ def verify_folder(path: str) -> None:
     manifest = read_manifest(path)
     for file, meta in manifest["files"].items():
         _regular(os.path.join(path, os.path.basename(file)), meta)
-        got = _sha256(os.path.join(path, os.path.basename(file)))
+        got = sha256_file(os.path.join(path, os.path.basename(file)))
         if got != meta.get("sha256"):
             raise PatchFileError(f"{path}/{file}: SHA-256 differs from the manifest")

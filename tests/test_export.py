@@ -283,26 +283,10 @@ def test_a_split_over_the_memory_budget_is_written_as_a_patch_folder(
     m = json.load(open(os.path.join(out, "manifest.json")))
     assert "train_patches/patch_sets.npy" in m["files"]  # checksummed like the files
     # and training on it goes exactly as on the .pt file, step for step, for the same seed
-    from trainer.config import DatasetSpec, TrainConfig
-    from trainer.rundir import read_metrics
-    from trainer.train import train
+    from tests.test_patchfolder import training_losses
 
-    losses = []
-    for name, data in (
-        ("file", os.path.join(exported[2].summary["path"], "train_patches.pt")),
-        ("dir", folder),
-    ):
-        cfg = TrainConfig(
-            datasets=(DatasetSpec(data),),
-            batch_size=8,
-            pairs_per_epoch=16,
-            epochs=1,
-            sampler="uniform",
-            threads=1,
-            log_every=1,
-        )
-        assert train(cfg, str(tmp_path / name))["state"] == "done"
-        losses.append([r["loss"] for r in read_metrics(str(tmp_path / name)) if "loss" in r])
+    pt = os.path.join(exported[2].summary["path"], "train_patches.pt")
+    losses = [training_losses(d, str(tmp_path / n), 16) for n, d in (("f", pt), ("d", folder))]
     assert len(losses[0]) == 2 and losses[0] == losses[1]
 
 

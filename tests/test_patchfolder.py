@@ -46,23 +46,25 @@ def test_folder_reads_as_the_file_and_converts_back_byte_for_byte(pair, tmp_path
     assert score[0] == score[1] and 0 < score[0] <= 1
 
 
+def training_losses(data: str, run: str, pairs: int = 24) -> list[float]:
+    """The per-step losses of a short, seeded training run on `data` (a file or a folder)."""
+    cfg = TrainConfig(
+        datasets=(DatasetSpec(data),),
+        batch_size=8,
+        pairs_per_epoch=pairs,
+        epochs=1,
+        sampler="uniform",
+        threads=1,
+        log_every=1,
+        augment=True,
+    )
+    assert train(cfg, run)["state"] == "done"
+    return [r["loss"] for r in read_metrics(run) if "loss" in r]
+
+
 def test_training_on_a_folder_gives_the_losses_of_the_file(pair, tmp_path):
     src, folder = pair
-    runs = []
-    for name, path in (("file", src), ("folder", folder)):
-        cfg = TrainConfig(
-            datasets=(DatasetSpec(path),),
-            batch_size=8,
-            pairs_per_epoch=24,
-            epochs=1,
-            sampler="uniform",
-            threads=1,
-            log_every=1,
-            augment=True,
-        )
-        run = str(tmp_path / name)
-        assert train(cfg, run)["state"] == "done"
-        runs.append([r["loss"] for r in read_metrics(run) if "loss" in r])
+    runs = [training_losses(p, str(tmp_path / name)) for name, p in (("f", src), ("d", folder))]
     assert len(runs[0]) == 3 and runs[0] == runs[1]
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import mmap
 from dataclasses import dataclass, field
 
@@ -48,12 +49,20 @@ def file_backed(tensor: torch.Tensor) -> bool:
     return False
 
 
+@functools.cache
+def _libc():
+    """The C library (for madvise), looked up once: `find_library` runs ldconfig."""
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+    except OSError:
+        return None
+
+
 def _unmap(tensor: torch.Tensor) -> None:
     """Drop a file-mapped tensor's pages from this process's page tables (MADV_DONTNEED):
     the next touch reads them again, from the page cache when they are still there."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
-    except OSError:
+    libc = _libc()
+    if libc is None:
         return
     storage = tensor.untyped_storage()
     start = storage.data_ptr() - storage.data_ptr() % mmap.PAGESIZE

@@ -12,7 +12,6 @@ never leaves a folder that looks complete.
 from __future__ import annotations
 
 import errno
-import hashlib
 import json
 import os
 import shutil
@@ -48,6 +47,7 @@ from pipeline.patches import (
     patch_sheet,
 )
 from pipeline.patchfile import PatchSink, load_patches, save_brown, to_brown
+from pipeline.patchfolder import sha256_file
 
 FILES = {
     "train": "train_patches.pt",
@@ -245,14 +245,6 @@ def _write_view_folder(out, split, name, members, Hs, mask):
         cv2.imwrite(os.path.join(out, "Masks", f"{name}.png"), mask)
 
 
-def _sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def run_export(store: Store, cfg: ExportConfig, ctx: StageContext) -> StageResult:
     """Write the AMOS Patches export of the store's views into the folder `out` (input)."""
     out = os.path.abspath(ctx.inputs.get("out") or ctx.workspace.default_export())
@@ -324,7 +316,7 @@ def _export(store, cfg, ctx, out, partial, train, test, note) -> StageResult:
         },
         "decisions_used": store.decision_ids([v.id for v in train + test]),
         "places": [asdict(p) for p in store.places()],
-        "files": {os.path.relpath(p, partial): _sha256(p) for p in sorted(_walk(partial))},
+        "files": {os.path.relpath(p, partial): sha256_file(p) for p in sorted(_walk(partial))},
     }
     with open(os.path.join(partial, FILES["manifest"]), "w") as f:
         json.dump(manifest, f, indent=2)
