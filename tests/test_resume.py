@@ -1,6 +1,7 @@
 """A stage killed with SIGKILL at a random moment and run again gives the same store as an
 uninterrupted run: no duplicates, nothing lost."""
 
+import os
 import random
 import signal
 import sqlite3
@@ -10,6 +11,7 @@ import time
 
 import pytest
 
+from curator.workspace import Workspace
 from tests.conftest import REPO, assert_same_stores, copy_db, run_cli
 
 SESSION_ONLY = ("stage_runs",)  # when and how long: differs between any two runs
@@ -60,6 +62,19 @@ def kill_midway(args, db, sql, rng):
     return p.returncode == -signal.SIGKILL, progress(db, sql)
 
 
+def with_features(db: str, store) -> str:
+    """`db` reading the session store's SIFT features (`features/`, keyed by settings,
+    camera and image: the same ids in every copy), as a rerun reads what its killed run
+    cached: the views stage then measures resuming, not SIFT."""
+    cache = Workspace(db).cache
+    os.makedirs(cache, exist_ok=True)
+    os.symlink(
+        os.path.join(os.path.realpath(Workspace(store.path).cache), "features"),
+        os.path.join(cache, "features"),
+    )
+    return db
+
+
 @pytest.mark.parametrize("stage", list(STAGES))
 def test_sigkill_then_rerun_equals_clean_run(stage, small_archive, pipeline_runs, tmp_path):
     archive, _ = small_archive
@@ -79,6 +94,7 @@ def test_sigkill_then_rerun_equals_clean_run(stage, small_archive, pipeline_runs
         killed = str(tmp_path / f"killed{attempt}.db")
         if before:
             copy_db(base, killed)
+            with_features(killed, pipeline_runs[0])
         was_killed, done = kill_midway(
             [*stage_args(stage, archive), "--db", killed, "--workers", "1"], killed, sql, rng
         )

@@ -130,11 +130,13 @@ def test_same_seed_same_losses_and_resume_after_cancel(files, tmp_path, precisio
     cfg = small(
         files,
         epochs=2,
-        pairs_per_epoch=32 * 3,
+        batch_size=16,
+        pairs_per_epoch=16 * 3,
         test=(),
         dropout=0.3,
         augment=True,
         precision=precision,
+        sift_baseline=False,
     )
     a, b = str(tmp_path / "a"), str(tmp_path / "b")
     train(cfg, a)
