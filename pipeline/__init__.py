@@ -5,6 +5,8 @@ Modules:
   clustering by K-means").
 - `archive`: Walking a webcam archive: AMOS as distributed (`<camera>/<YYYY.MM>.zip` holding
   `<YYYYMMDD_HHMMSS>.jpg` members, read in place).
+- `colmap`: COLMAP sparse models as patch sets (thesis: IMW Phototourism patches; its public
+  `extract_patches`), for the trainer's Brown-kind data with source image ids.
 - `conditions`: The light a frame was taken in, measured without truth: night, dim (dusk, dawn,
   storm).
 - `config`: The one config dialect of every layer (pipeline, trainer, curator).

@@ -259,20 +259,37 @@ def to_file(src: str, dst: str) -> str:
     return dst
 
 
-def save_brown(path: str, patches: np.ndarray, labels: np.ndarray, matches: np.ndarray) -> None:
-    """Write a Brown/PhotoTour-style tuple (64x64 patches, labels, matches) atomically."""
+def save_brown(
+    path: str,
+    patches: np.ndarray,
+    labels: np.ndarray,
+    matches: np.ndarray,
+    images: np.ndarray | None = None,
+) -> None:
+    """Write a Brown/PhotoTour-style tuple (64x64 patches, labels, matches) atomically; with
+    `images` (the source image id of each patch: Brown's interest.txt, a COLMAP image id, an
+    AMOS view's image) as a fourth element, which the "images" sampler needs."""
     import torch
 
     if patches.dtype != np.uint8 or patches.ndim != 3:
         raise PatchFileError("Brown patches must be uint8 (N, 64, 64)")
-    _atomic_save(
-        (
-            torch.from_numpy(patches),
-            torch.from_numpy(labels.astype(np.int64)),
-            torch.from_numpy(matches.astype(np.int64)),
-        ),
-        path,
-    )
+    parts = [
+        torch.from_numpy(patches),
+        torch.from_numpy(labels.astype(np.int64)),
+        torch.from_numpy(matches.astype(np.int64)),
+    ]
+    if images is not None:
+        if len(images) != len(patches):
+            raise PatchFileError(f"{len(images)} image ids for {len(patches)} patches")
+        parts.append(torch.from_numpy(np.asarray(images, np.int64)))
+    _atomic_save(tuple(parts), path)
+
+
+def brown_images(mask: np.ndarray, cams: np.ndarray) -> np.ndarray:
+    """The source image id of each patch `to_brown` writes (same order): view x images per
+    set + column, so the patches of one AMOS image share an id."""
+    sets, cols = np.nonzero(mask)
+    return np.asarray(cams, np.int64)[sets] * mask.shape[1] + cols
 
 
 def to_brown(

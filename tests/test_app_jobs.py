@@ -54,7 +54,7 @@ def test_forms_and_tables(sv):
     )
 
 
-@pytest.mark.parametrize("preset", ["final-onecycle", "thesis-sgd", "demo-cpu"])
+@pytest.mark.parametrize("preset", ["hardnet8-univ", "hardnet8-pt", "thesis-sgd", "demo-cpu"])
 def test_a_preset_composed_from_the_train_tab_is_the_preset(preset):
     """The widgets show the preset's values when it is chosen; composing then gives exactly
     the preset, and a changed widget changes only its own setting."""
@@ -64,7 +64,7 @@ def test_a_preset_composed_from_the_train_tab_is_the_preset(preset):
     other = next(m for m in h.train_choices()["model"] if m != shown["model"])
     changed = json.loads(h.compose_train(preset, [], **{**shown, "model": other}))
     assert changed == {**want, "model": other}
-    assert h.preset_values("final-onecycle")["model"] == "HardNet8-512"
+    assert h.preset_values("hardnet8-pt")["model"] == "HardNet8-512"
     assert h.preset_values("thesis-sgd")["sampler"] == "views"
 
 

@@ -312,3 +312,40 @@ def test_pca_matches_sklearn_and_loads_into_kornia():
     theirs.load_state_dict(ours.state_dict(), strict=True)
     patches = torch.rand(3, 1, 32, 32)
     assert torch.allclose(ours(patches), theirs(patches), atol=1e-5)
+
+
+def _centroids(out):
+    side = out.shape[-1]
+    ys, xs = torch.meshgrid(torch.arange(float(side)), torch.arange(float(side)), indexing="ij")
+    w = out[:, :, 0]
+    return (
+        torch.stack([(w * xs).sum((-1, -2)), (w * ys).sum((-1, -2))], -1)
+        / w.sum((-1, -2))[..., None]
+    )
+
+
+def test_deregistration_shifts_each_image_of_a_set_on_its_own():
+    """The thesis' registration study: every patch moved by exactly `deregister` pixels of
+    the stored patch (half that at the 32-px input), each in its own direction."""
+    dot = torch.zeros(6, 3, 96, 96, dtype=torch.uint8)
+    dot[:, :, 40:56, 40:56] = 255
+    g = torch.Generator().manual_seed(0)
+    centre = _centroids(prepare(dot, "amos", False))
+    moved = _centroids(prepare(dot, "amos", False, g, deregister=6.0))
+    step = (moved - centre).norm(dim=-1)
+    assert torch.allclose(step, torch.full_like(step, 3.0), atol=0.05)
+    assert (moved[:, 0] - moved[:, 1]).norm(dim=-1).min() > 0.1  # not the set's shift alike
+    with pytest.raises(ValueError, match="Generator"):
+        prepare(dot, "amos", False, deregister=1.0)
+
+
+def test_larger_inputs_see_the_same_window_at_their_side():
+    """Table "isize": a 64-px input is the 64-px centre window of an AMOS patch, unreduced;
+    a 48-px one the same window resampled."""
+    p = torch.randint(0, 256, (3, 96, 96), dtype=torch.uint8)
+    assert torch.allclose(to_input(p, side=64), p[:, None, 16:80, 16:80].float(), atol=0.1)
+    dot = torch.zeros(1, 1, 96, 96, dtype=torch.uint8)
+    dot[..., 30:40, 50:60] = 255  # off-centre: the same place in every input size
+    for side in (32, 48, 64):
+        c = (_centroids(prepare(dot, "amos", False, side=side))[0, 0] + 0.5) / side
+        assert torch.allclose(c, torch.tensor([(55 - 16) / 64, (35 - 16) / 64]), atol=0.005)

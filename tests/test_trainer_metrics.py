@@ -117,3 +117,38 @@ def test_generalised_loss_and_bad_shapes():
         hardest_triplet(torch.zeros(1, 4), torch.zeros(1, 4))
     with pytest.raises(ValueError):
         generalised(torch.zeros(3, 1, 4))
+
+
+def test_generalised_loss_with_two_positives_sees_anchor_anchor_negatives():
+    """HardNet8-Univ's loss: 2 positives, but the hardest negative may be another set's
+    *first* patch, which the triplet loss (anchors against positives) never looks at."""
+    x = torch.tensor(
+        [
+            [[1.0, 0.0], [0.6, 0.8]],  # set 0
+            [[0.96, 0.28], [-1.0, 0.0]],  # set 1: its first patch is near set 0's first
+            [[0.0, -1.0], [0.28, -0.96]],  # set 2
+        ]
+    )
+    loss, edge = generalised(x, margin=1.0)
+    d = lambda u, v: float(torch.dist(u, v))  # noqa: E731
+    hand = [
+        d(x[0, 0], x[0, 1]) - d(x[0, 0], x[1, 0]),  # 0.894 - 0.283
+        d(x[1, 0], x[1, 1]) - d(x[1, 0], x[0, 0]),  # 1.980 - 0.283
+        d(x[2, 0], x[2, 1]) - min(d(u, v) for u in x[2] for v in x[:2].reshape(4, 2)),
+    ]
+    assert edge.tolist() == pytest.approx(hand, abs=1e-4)
+    assert float(loss) == pytest.approx(sum(max(0.0, 1 + e) for e in hand) / 3, abs=1e-4)
+    _, triplet = hardest_triplet(x[:, 0], x[:, 1])
+    # the triplet loss misses that negative: its hardest is p0 to a1 (0.632), edge 0.262
+    assert float(edge[0]) > float(triplet[0]) + 0.3
+
+
+def test_loss_setting():
+    from pipeline.config import ConfigError
+    from trainer.config import TrainConfig
+
+    assert TrainConfig().loss_kind() == "triplet"
+    assert TrainConfig(positives=3).loss_kind() == "generalised"
+    assert TrainConfig.from_dict({"loss": "generalised"}).loss_kind() == "generalised"
+    with pytest.raises(ConfigError, match="2 positives"):
+        TrainConfig.from_dict({"loss": "triplet", "positives": 3})

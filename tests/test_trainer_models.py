@@ -1,6 +1,7 @@
 """The HardNet family: shapes, unit outputs, parameter counts of the thesis table, keys."""
 
 import math
+import os
 
 import pytest
 import torch
@@ -13,7 +14,7 @@ from trainer.models import ARCHITECTURES, HardNetFamily, n_parameters
 def test_outputs_are_unit_descriptors(name):
     torch.manual_seed(0)
     m = HardNetFamily(name).eval()
-    y = m(torch.rand(3, 1, 32, 32) * 255)
+    y = m(torch.rand(3, 1, m.input_size, m.input_size) * 255)
     assert y.shape == (3, m.dim) and torch.allclose(y.norm(dim=1), torch.ones(3), atol=1e-5)
     assert next(iter(m.state_dict())) == "features.0.weight"
 
@@ -34,6 +35,35 @@ def test_hardnet9_is_the_thesis_layout():
     assert widths == [32, 32, 64, 64, 128, 128, 256, 256, 256] and m.dim == 256
     assert strides == [1, 1, 2, 1, 1, 2, 1, 1, 1]
     assert HardNetFamily("HardNet8-512").dim == 512
+
+
+def test_input_size_and_final_pooling_variants_are_the_thesis_tables():
+    """Tables "isize" (stride 2 in HardNet8's penultimate layer; a 6x6 head for 48 px) and
+    "finalpool" (the 8x8x256 head replaced)."""
+
+    def layers(name):
+        convs = [c for c in HardNetFamily(name).features if isinstance(c, torch.nn.Conv2d)]
+        return [(c.out_channels, c.kernel_size[0], c.stride[0], c.padding[0]) for c in convs]
+
+    h8 = layers("HardNet8")
+    assert h8[-1] == (256, 8, 1, 0) and h8[-2] == (256, 3, 1, 1)
+    assert layers("HardNet8-in64") == h8[:-2] + [(256, 3, 2, 1), (256, 8, 1, 0)]
+    assert layers("HardNet8-in48") == h8[:-2] + [(256, 3, 2, 1), (256, 6, 1, 0)]
+    assert [HardNetFamily(n).input_size for n in ("HardNet8-in48", "HardNet8-in64")] == [48, 64]
+    assert layers("HardNet8-local4")[-1] == (16, 4, 4, 0)  # 2 x 2 cells of 16
+    assert layers("HardNet8-local3")[-1] == (16, 3, 2, 1)  # 4 x 4 cells of 16
+    assert layers("HardNet8-rf1")[-2:] == [(256, 3, 2, 1), (256, 4, 1, 0)]
+    assert layers("HardNet8-rf2")[-3:] == [(256, 3, 2, 1)] * 2 + [(256, 2, 1, 0)]
+    assert layers("HardNet8-rf3")[-4:] == [(256, 3, 1, 0)] * 3 + [(256, 2, 1, 0)]
+    assert layers("HardNet8-maxpool") == h8[:-1]  # no learned head at all
+    dims = {n: HardNetFamily(n).dim for n in ("HardNet8-local4", "HardNet8-local3")}
+    assert dims == {"HardNet8-local4": 64, "HardNet8-local3": 256}
+    pool = HardNetFamily("HardNet8-maxpool").eval()
+    body = torch.nn.Sequential(*list(pool.features)[:-2])  # up to the ReLU before Dropout
+    x = torch.rand(2, 1, 32, 32) * 255
+    with torch.no_grad():
+        want = body(pool.normalise_input(x)).amax(dim=(2, 3))
+        assert torch.allclose(pool(x), torch.nn.functional.normalize(want, dim=1), atol=1e-5)
 
 
 def test_input_normalisation_makes_brightness_irrelevant():
@@ -62,3 +92,38 @@ def test_state_dicts_round_trip_with_kornia():
     h8 = KF.HardNet8(pretrained=False)
     missing = h8.load_state_dict(HardNetFamily("HardNet8-512").state_dict(), strict=False)
     assert set(missing.missing_keys) == {"components", "mean"} and not missing.unexpected_keys
+
+
+VARIANTS = [n for n in ARCHITECTURES if n.startswith("HardNet8-") and n != "HardNet8-512"]
+
+
+def test_every_variant_trains_saves_reloads_and_scripts(tmp_path):
+    """Each model of tables "isize" and "finalpool" trains a step on AMOS patches cut at
+    its own input size, and its run's model, reloaded, is its TorchScript export."""
+    from tests.test_trainer_data import amos_file
+    from trainer.cli import load_run_model
+    from trainer.config import DatasetSpec, TrainConfig
+    from trainer.train import train
+
+    path = amos_file(tmp_path / "a.pt", n_views=2, sets_per_view=6, n_imgs=3)
+    for name in VARIANTS:
+        run = str(tmp_path / name)
+        cfg = TrainConfig(
+            datasets=(DatasetSpec(path),),
+            model=name,
+            batch_size=6,
+            pairs_per_epoch=6,
+            epochs=1,
+            sampler="uniform",
+            threads=1,
+            log_every=1,
+            sift_baseline=False,
+        )
+        assert train(cfg, run)["state"] == "done", name
+        model, side = load_run_model(run), HardNetFamily(name).input_size
+        x = torch.rand(5, 1, side, side) * 255
+        with torch.no_grad():
+            y = model(x)
+            assert y.shape == (5, model.dim) and torch.isfinite(y).all(), name
+            script = torch.jit.load(os.path.join(run, "model.ts"))
+            assert (script(x) - y).abs().max() <= 1e-3, name

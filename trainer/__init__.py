@@ -50,4 +50,5 @@ PIPELINE_IMPORTS = {
     "pipeline.imageio": "the guarded image-file reader (describe, the matching pairs)",
     "pipeline.patches": "the patch pyramid (describe cuts patches as the exporter does)",
     "pipeline.real_pairs": "the photograph pairs (the matching evaluation's `real` source)",
+    "pipeline.colmap": "COLMAP models as Brown-kind patch files (`python -m trainer colmap`)",
 }

@@ -4,6 +4,7 @@ The thesis' chain per patch of an AMOS pair, drawn independently: reflect-pad 10
 affine (rotation +-25 deg, scale 0.8-1.4, x-shear +-25 deg), centre crop 64, random resized
 crop to 32 (area 0.7-1.0, aspect 0.9-1.1); then, shared by the patches of a set, transpose
 and horizontal flip with p = 0.5 each. Brown data: 64 -> 32 and the shared flips only.
+A network with a larger input (table "isize": 48, 64) sees the same windows at its own side.
 
 `strength` (0..1, thesis 1) scales the geometric ranges together — rotation, shear, the logs
 of the scale and aspect ranges and the crop's missing area — for data whose test-time
@@ -11,15 +12,21 @@ geometry is milder than the thesis' (e.g. detector jitter as in HPatches: streng
 
 All of it is one 2x3 matrix per patch, applied by a single `affine_grid` + `grid_sample`
 over the whole batch on the training device (reflection padding stands for the reflect
-pad). Patches are first halved by 2x2 averaging, so the final bilinear sampling runs near
-1:1 and does not alias. Without augmentation the same path yields the centre 64 px of an
-AMOS patch (or all of a Brown one) at 32 x 32, the input used for evaluation.
+pad). Patches are first reduced by block averaging (2x2 for a 32-px input, none for 48 or
+64), so the final bilinear sampling runs near 1:1 and does not alias. Without augmentation
+the same path yields the centre 64 px of an AMOS patch (or all of a Brown one) at the
+network's input size, the input used for evaluation.
 
 `photometric` (0..1, thesis 0: its AMOS data alone supplied the illumination changes) adds,
 per patch and drawn independently, what a webcam's response does to a surface between two
 frames and a per-patch normalisation cannot undo: a tone curve (gamma e^+-0.5 at 1) and a
 multiplicative shading ramp across the patch (log-gain slope up to +-0.3 per half-width,
 any direction), clipped at white as a sensor saturates.
+
+`deregister` (pixels of the stored patch, thesis figure "The Importance of View
+Registration") shifts every patch by that distance in its own random direction, so the
+images of a set are no longer registered to each other (shifting a whole set alike, as the
+public code's option does, keeps them registered).
 """
 
 from __future__ import annotations
@@ -59,7 +66,7 @@ def _flips(n_sets: int, gen: torch.Generator, device) -> torch.Tensor:
 
 
 def _amos_matrices(
-    k: int, gen: torch.Generator, device, strength: float = 1.0
+    k: int, gen: torch.Generator, device, strength: float = 1.0, side: int = INPUT
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Per patch: (k, 2, 2) linear part and (k, 2) shift mapping output pixels (centred) to
     source pixels (centred) of the patch, before the shared flips; `strength` scales the
@@ -79,7 +86,7 @@ def _amos_matrices(
     h = torch.sqrt(area / ratio).clamp(max=CROP)
     x0 = torch.rand(k, generator=gen, device=device) * (CROP - w)
     y0 = torch.rand(k, generator=gen, device=device) * (CROP - h)
-    crop = torch.diag_embed(torch.stack([w / INPUT, h / INPUT], 1))
+    crop = torch.diag_embed(torch.stack([w / side, h / side], 1))
     shift = torch.stack([x0 + w / 2 - CROP / 2, y0 + h / 2 - CROP / 2], 1)
     return A_inv @ crop, (A_inv @ shift[:, :, None])[:, :, 0]
 
@@ -106,37 +113,47 @@ def prepare(
     gen: torch.Generator | None = None,
     strength: float = 1.0,
     photometric: float = 0.0,
+    side: int = INPUT,
+    deregister: float = 0.0,
 ) -> torch.Tensor:
-    """uint8 (B, n, S, S) sets -> float (B, n, 1, 32, 32) network input in [0, 255].
+    """uint8 (B, n, S, S) sets -> float (B, n, 1, side, side) network input in [0, 255].
 
     `kind` "amos" (S = 96: centre 64 window, full augmentation) or "brown" (S = 64: whole
     patch, shared flips only). Random draws come from `gen` (on the patches' device);
     `strength` scales the AMOS ranges (1: the thesis'), `photometric` the per-patch tone
-    curve and shading ramp (0: none, the thesis').
+    curve and shading ramp (0: none, the thesis'); `side`: the network's input size;
+    `deregister`: every patch shifted on its own by that many pixels (needs `gen`).
     """
     B, n, S, _ = patches.shape
     device = patches.device
-    x = F.avg_pool2d(patches.reshape(B * n, 1, S, S).float(), 2)
-    lin = torch.eye(2, device=device).expand(B * n, 2, 2) * (
-        CROP / INPUT if kind == "amos" else S / INPUT
-    )
+    window = CROP if kind == "amos" else S
+    block = max(1, window // side)  # source pixels per output pixel, whole
+    x = patches.reshape(B * n, 1, S, S).float()
+    if block > 1:
+        x = F.avg_pool2d(x, block)
+    lin = torch.eye(2, device=device).expand(B * n, 2, 2) * (window / side)
     shift = torch.zeros(B * n, 2, device=device)
     if augment:
         if gen is None:
             raise ValueError("augmentation needs a torch.Generator")
         if kind == "amos":
-            lin, shift = _amos_matrices(B * n, gen, device, strength)
+            lin, shift = _amos_matrices(B * n, gen, device, strength, side)
         lin = lin @ _flips(B, gen, device).repeat_interleave(n, 0)
+    if deregister > 0:
+        if gen is None:
+            raise ValueError("de-registration needs a torch.Generator")
+        a = _uniform(B * n, 0.0, 2 * math.pi, gen, device)
+        shift = shift + deregister * torch.stack([torch.cos(a), torch.sin(a)], 1)
     # centred full-resolution pixels -> grid_sample's [-1, 1] (align_corners=False)
-    theta = torch.cat([lin * (INPUT / 2) / (S / 2), (shift / (S / 2))[:, :, None]], 2)
-    grid = F.affine_grid(theta, (B * n, 1, INPUT, INPUT), align_corners=False)
+    theta = torch.cat([lin * (side / 2) / (S / 2), (shift / (S / 2))[:, :, None]], 2)
+    grid = F.affine_grid(theta, (B * n, 1, side, side), align_corners=False)
     out = F.grid_sample(x, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
     if augment and photometric > 0:
         out = _photometric(out, gen, photometric)
-    return out.reshape(B, n, 1, INPUT, INPUT)
+    return out.reshape(B, n, 1, side, side)
 
 
-def to_input(patches: torch.Tensor, kind: str = "amos") -> torch.Tensor:
-    """uint8 (N, S, S) or (N, 1, S, S) patches -> float (N, 1, 32, 32), no augmentation."""
+def to_input(patches: torch.Tensor, kind: str = "amos", side: int = INPUT) -> torch.Tensor:
+    """uint8 (N, S, S) or (N, 1, S, S) patches -> float (N, 1, side, side), no augmentation."""
     p = patches.reshape(len(patches), 1, *patches.shape[-2:])
-    return prepare(p, kind, augment=False)[:, 0]
+    return prepare(p, kind, augment=False, side=side)[:, 0]

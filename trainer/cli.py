@@ -282,6 +282,32 @@ def _convert(args) -> int:
     return 0
 
 
+def _colmap(args) -> int:
+    """A COLMAP sparse model's patches as a Brown-kind file (`pipeline.colmap`)."""
+    from tqdm import tqdm
+
+    from pipeline.colmap import cut_patches, read_model
+
+    if os.path.exists(args.out):
+        raise ConfigError(f"{args.out} exists: remove it or name another")
+    model = read_model(args.model)
+    with tqdm(total=len(model.images), unit="image", desc="cutting") as bar:
+        info = cut_patches(
+            model,
+            args.images,
+            args.out,
+            args.side,
+            args.min_track,
+            lambda done, total: bar.update(done - bar.n),
+        )
+    print(
+        f"{info['patches']} patches of {info['points']} points from {info['images']} images "
+        f"-> {args.out} (skipped: {info['skipped_border']} at the border, "
+        f"{info['skipped_track']} of points with fewer than {args.min_track} crops)"
+    )
+    return 0
+
+
 def _describe_options(p: argparse.ArgumentParser) -> None:
     from trainer.describe import MAGNIFICATION, MAX_KEYPOINTS
 
@@ -382,6 +408,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     c.add_argument("src", help="a .pt patch file, or a patch folder")
     c.add_argument("dst", help="the folder (from a file) or the .pt file (from a folder)")
+    m = sub.add_parser(
+        "colmap",
+        help="cut a COLMAP model's patches (IMW Phototourism) into a Brown-kind file",
+    )
+    m.add_argument("model", help="the sparse model folder (cameras, images, points3D)")
+    m.add_argument("images", help="the folder its image names are relative to")
+    m.add_argument("out", help="the .pt file to write (labels: point ids; image ids kept)")
+    m.add_argument("--side", type=int, default=64, help="patch side in pixels")
+    m.add_argument("--min-track", type=int, default=2, help="crops a point needs to be kept")
     sub.add_parser("config", help="print a config file with every default")
     args = p.parse_args(argv)
     if args.cmd == "train" and not args.resume and not args.config:
@@ -400,6 +435,7 @@ def main(argv: list[str] | None = None) -> int:
             "describe": _describe,
             "export": _export,
             "convert": _convert,
+            "colmap": _colmap,
         }
         return commands[args.cmd](args)
     except (ConfigError, PatchFileError, FileNotFoundError, ValueError) as exc:

@@ -18,12 +18,13 @@ import pipeline.config as dialect
 from pipeline.config import setting
 from trainer.architectures import ARCHITECTURES, MAGNIFICATION
 
-SAMPLERS = ("views", "uniform", "pairs", "collisions")
+SAMPLERS = ("views", "uniform", "pairs", "collisions", "images")
 COMBINE = ("batch", "epoch", "in_batch")
 OPTIMIZERS = ("sgd", "adamw")
 SCHEDULES = ("linear", "onecycle", "constant")
 KINDS = ("amos", "brown")
 PRECISIONS = ("fp32", "bf16", "auto")
+LOSSES = ("auto", "triplet", "generalised")
 
 
 @dataclass(frozen=True)
@@ -37,6 +38,17 @@ class DatasetSpec:
     frequency: float = setting(
         1.0, lo=1e-6, about="share of batches (batch/epoch) or of a batch (in_batch)"
     )
+    images: str = dialect.setting(
+        "",
+        about=(
+            "brown: a text file whose first column is each patch's source image id (UBC's "
+            "interest.txt), for the images sampler when the file itself has none"
+        ),
+    )
+
+    def __post_init__(self):
+        if self.images and self.kind != "brown":
+            raise ValueError(f"{self.path}: image ids are given for brown data only")
 
 
 @dataclass(frozen=True)
@@ -49,12 +61,34 @@ class TrainConfig:
     )
     model: str = setting("HardNet", choices=tuple(ARCHITECTURES), about="a HardNet-family network")
     pca_dim: int = setting(0, lo=0, about="fit PCA to this many outputs at the end (0: none)")
-    sampler: str = setting("views", choices=SAMPLERS, about="views (public default), uniform, ...")
+    pca_dataset: int = setting(
+        -1,
+        lo=-1,
+        hi=63,
+        about=(
+            "fit the PCA on this dataset alone (its place in `datasets`, from 0; "
+            "HardNet8-PT: Liberty); -1: on batches mixed as in training"
+        ),
+    )
+    sampler: str = setting(
+        "views",
+        choices=SAMPLERS,
+        about="views (public default), uniform, ...; images: few source images per batch",
+    )
     views_per_batch: int = setting(
         0, lo=0, about="uniform/pairs/collisions: views per batch (0: all)"
     )
     positives: int = setting(
         2, lo=2, hi=64, about="images per set in a batch; > 2: generalised loss"
+    )
+    loss: str = setting(
+        "auto",
+        choices=LOSSES,
+        about=(
+            "triplet: hardest-in-batch with anchor swap (2 positives only); generalised: "
+            "negatives among all patches of other sets (HardNet8-Univ: with 2); auto: "
+            "triplet for 2 positives, else generalised"
+        ),
     )
     loss_margin: float = setting(1.0, lo=0.0, about="triplet margin M (thesis: ~0.5 best on IMW)")
     anchor_swap: bool = dialect.setting(
@@ -80,6 +114,15 @@ class TrainConfig:
         about=(
             "per-patch tone curve and shading ramp (0: none, the thesis'; "
             "1: gamma e^+-0.5, ramp +-0.3)"
+        ),
+    )
+    deregister: float = setting(
+        0.0,
+        lo=0.0,
+        hi=32.0,
+        about=(
+            "the thesis' registration study: every patch of a set shifted on its own by this "
+            "many pixels of the stored patch, in a random direction (0: none)"
         ),
     )
     batch_size: int = setting(1024, lo=2, about="pairs (sets) per batch; negatives come from it")
@@ -124,6 +167,19 @@ class TrainConfig:
         MAGNIFICATION, lo=0.5, hi=64.0, about="matching: patch side per keypoint size"
     )
     max_nonfinite: int = setting(5, lo=0, about="consecutive NaN/inf losses skipped, then fail")
+
+    def __post_init__(self):
+        if self.loss == "triplet" and self.positives != 2:
+            raise ValueError(
+                f"loss=triplet takes 2 positives, got {self.positives}: use "
+                "loss=generalised (or auto)"
+            )
+
+    def loss_kind(self) -> str:
+        """The loss a batch gets: "triplet" or "generalised"."""
+        if self.loss == "auto":
+            return "triplet" if self.positives == 2 else "generalised"
+        return self.loss
 
     def steps_per_epoch(self) -> int:
         return max(1, self.pairs_per_epoch // self.batch_size)

@@ -80,6 +80,7 @@ class PatchData:
     view_names: list[str]
     collisions: list[list[int]] | None = None
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
+    images: np.ndarray | None = None  # int64 (P,): source image of each patch, where known
     _buffer: torch.Tensor | None = field(default=None, repr=False)
     _copied: object = field(default=None, repr=False)  # CUDA event: last copy out of _buffer
     # file-backed patches: their touched pages are let go every RESIDENT_BUDGET bytes read,
@@ -165,20 +166,54 @@ def load_amos(path: str, device: torch.device | str = "cpu") -> PatchData:
     )
 
 
-def load_brown(path: str, device: torch.device | str = "cpu") -> PatchData:
-    """A Brown/PhotoTour tuple (patches uint8 (N, 64, 64), labels (N,), matches) as
-    PatchData: one set per label."""
+MAX_ID_FILE = 1 << 30  # bytes: UBC's largest interest.txt is ~20 MB
+
+
+def read_image_ids(path: str, n: int) -> np.ndarray:
+    """int64 (n,): the first column of a text file of one line per patch (UBC's
+    interest.txt: image id, x, y, orientation, scale)."""
+    import os
+
+    if not os.path.isfile(path):
+        raise PatchFileError(f"{path}: no such file (the source image ids)")
+    if os.path.getsize(path) > MAX_ID_FILE:
+        raise PatchFileError(f"{path}: over {MAX_ID_FILE >> 20} MB, not an id list")
+    try:
+        ids = np.loadtxt(path, usecols=0, dtype=np.int64, ndmin=1)
+    except ValueError as exc:
+        raise PatchFileError(f"{path}: not one integer image id per line ({exc})") from None
+    if len(ids) != n:
+        raise PatchFileError(f"{path}: {len(ids)} image ids for {n} patches")
+    return ids
+
+
+def load_brown(path: str, device: torch.device | str = "cpu", images: str = "") -> PatchData:
+    """A Brown/PhotoTour tuple (patches uint8 (N, 64, 64), labels (N,), matches[, source
+    image ids (N,)]) as PatchData: one set per label; `images`: the ids from a text file
+    instead (`read_image_ids`)."""
     obj = load_mapped(path)
     if not isinstance(obj, (tuple, list)) or len(obj) < 2:
-        raise PatchFileError(f"{path}: not a Brown tuple (patches, labels[, matches])")
+        raise PatchFileError(f"{path}: not a Brown tuple (patches, labels[, matches[, images]])")
     patches, labels = obj[0], obj[1]
     if patches.dtype != torch.uint8 or patches.ndim != 3 or len(labels) != len(patches):
         raise PatchFileError(
             f"{path}: Brown patches must be uint8 (N, H, W) with one label "
             f"each, got {patches.dtype} {tuple(patches.shape)}"
         )
+    ids = None
+    if len(obj) > 3:
+        ids = obj[3]
+        if (
+            not isinstance(ids, torch.Tensor)
+            or ids.shape != (len(patches),)
+            or ids.is_floating_point()
+        ):
+            raise PatchFileError(f"{path}: the image ids must be one integer per patch")
+        ids = ids.numpy().astype(np.int64)
     if len(patches) == 0:
         raise PatchFileError(f"{path} holds no patches")
+    if images:
+        ids = read_image_ids(images, len(patches))
     labels = labels.numpy().astype(np.int64)
     order = np.argsort(labels, kind="stable")
     uniq, start, count = np.unique(labels[order], return_index=True, return_counts=True)
@@ -193,9 +228,13 @@ def load_brown(path: str, device: torch.device | str = "cpu") -> PatchData:
         np.zeros(len(uniq), np.int64),
         ["brown"],
         device=torch.device(device),
+        images=ids,
     )
 
 
-def load_dataset(path: str, kind: str, device: torch.device | str = "cpu") -> PatchData:
-    """Load one training dataset of the given kind ("amos" or "brown")."""
-    return load_amos(path, device) if kind == "amos" else load_brown(path, device)
+def load_dataset(
+    path: str, kind: str, device: torch.device | str = "cpu", images: str = ""
+) -> PatchData:
+    """Load one training dataset of the given kind ("amos" or "brown"; `images`: a Brown
+    set's source image ids, `read_image_ids`)."""
+    return load_amos(path, device) if kind == "amos" else load_brown(path, device, images)

@@ -141,14 +141,21 @@ def keypoint_patches(
     return out
 
 
-PatchDescribe = Callable[[np.ndarray], np.ndarray]  # uint8 (n, 32, 32) -> float32 (n, d)
+# uint8 (n, S, S) -> float32 (n, d); S is the describer's `input_size` attribute where it has
+# one (a network's input side), else INPUT
+PatchDescribe = Callable[[np.ndarray], np.ndarray]
+
+
+def input_side(describe: PatchDescribe) -> int:
+    """The patch side `describe` takes."""
+    return int(getattr(describe, "input_size", INPUT))
 
 
 def network_describer(
     model: torch.nn.Module, device: torch.device | str = "cpu", batch: int = 512
 ) -> PatchDescribe:
-    """Descriptors of 32 x 32 uint8 patches from `model` (eval mode, no gradients), `batch`
-    at a time; zero patches give a (0, d) array."""
+    """Descriptors of uint8 patches of the model's input size from `model` (eval mode, no
+    gradients), `batch` at a time; zero patches give a (0, d) array."""
     model = model.eval().to(device)
 
     def describe(patches: np.ndarray) -> np.ndarray:
@@ -161,6 +168,7 @@ def network_describer(
             return np.concatenate(out)
         return np.zeros((0, int(getattr(model, "dim", 128))), np.float32)
 
+    describe.input_size = int(getattr(model, "input_size", INPUT))
     return describe
 
 
@@ -204,7 +212,7 @@ def at_keypoints(describe: PatchDescribe, magnification: float = MAGNIFICATION):
     """A patch descriptor as a descriptor of an image at keypoints: cut, then describe."""
 
     def describe_at(gray: np.ndarray, kps: Keypoints) -> np.ndarray:
-        return describe(keypoint_patches(gray, kps, magnification))
+        return describe(keypoint_patches(gray, kps, magnification, input_side(describe)))
 
     return describe_at
 
@@ -219,7 +227,7 @@ def describe_image(
     """Detect (unless `keypoints` are given), cut and describe one image."""
     gray = to_gray(image)
     kps = detect(gray, max_keypoints) if keypoints is None else keypoints
-    return Features(kps, describe(keypoint_patches(gray, kps, magnification)))
+    return Features(kps, describe(keypoint_patches(gray, kps, magnification, input_side(describe))))
 
 
 def save_features(path: str, feats: Features) -> None:

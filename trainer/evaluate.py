@@ -34,7 +34,7 @@ def model_describer(
         out = []
         with torch.no_grad():
             for i in range(0, len(patches), batch):
-                x = to_input(patches[i : i + batch].to(device), kind)
+                x = to_input(patches[i : i + batch].to(device), kind, model.input_size)
                 out.append(model(x).float().cpu().numpy())
         return np.concatenate(out) if out else np.zeros((0, 128), np.float32)
 
@@ -129,9 +129,9 @@ def hpatches(root: str, describe: Describe) -> dict[str, float]:
 def brown_fpr95(path: str, describe: Describe) -> float:
     """FPR at 95 % recall over the (i, j, is_same) pairs of a Brown-format file."""
     obj = torch.load(path, weights_only=True)
-    if not isinstance(obj, (tuple, list)) or len(obj) != 3:
-        raise PatchFileError(f"{path}: not a Brown tuple (patches, labels, matches)")
-    patches, _, matches = obj
+    if not isinstance(obj, (tuple, list)) or len(obj) not in (3, 4):
+        raise PatchFileError(f"{path}: not a Brown tuple (patches, labels, matches[, images])")
+    patches, matches = obj[0], obj[2]
     m = matches.numpy()
     if m.ndim != 2 or m.shape[1] != 3 or not len(m):
         raise PatchFileError(f"{path}: matches must be (M, 3) rows (i, j, is_same)")

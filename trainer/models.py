@@ -1,10 +1,12 @@
-"""The HardNet family (thesis table "Variants of the HardNet architecture").
+"""The HardNet family (thesis tables "Variants of the HardNet architecture", "isize" and
+"finalpool"; the layer tables are `trainer.architectures`).
 
 Every 3x3 convolution has no bias and is followed by BatchNorm2d(affine=False) and ReLU;
-Dropout(0.3) precedes the final 8x8 convolution + BatchNorm; the output is flattened and
-L2-normalised. Input: 32x32 grayscale patches, normalised per patch (zero mean, unit std).
-Layers live in an `nn.Sequential` named `features` in kornia's order, so state dicts keep
-kornia's keys (`features.0.weight`, ...).
+Dropout(0.3) precedes the head (originally one 8x8 convolution + BatchNorm); the output is
+flattened and L2-normalised. Input: square grayscale patches of the model's `input_size`
+(32 px for the original family), normalised per patch (zero mean, unit std). Layers live in
+an `nn.Sequential` named `features` in kornia's order, so state dicts keep kornia's keys
+(`features.0.weight`, ...).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from trainer.architectures import ARCHITECTURES, INPUT
+from trainer.architectures import ARCHITECTURES, Pool
 
 
 def unit_rows(y: torch.Tensor) -> torch.Tensor:
@@ -29,24 +31,33 @@ class HardNetFamily(nn.Module):
         if name not in ARCHITECTURES:
             raise ValueError(f"unknown model {name!r}; one of {', '.join(ARCHITECTURES)}")
         self.name = name
-        self.input_size = INPUT  # an attribute: TorchScript cannot read a module global
-        convs, out = ARCHITECTURES[name]
+        arch = ARCHITECTURES[name]
+        self.input_size = arch.input  # an attribute: TorchScript cannot read a module global
         layers: list[nn.Module] = []
         channels = 1
-        for width, stride in convs:
+        for width, stride in arch.convs:
             layers += [
                 nn.Conv2d(channels, width, 3, stride=stride, padding=1, bias=False),
                 nn.BatchNorm2d(width, affine=False),
                 nn.ReLU(),
             ]
             channels = width
-        layers += [
-            nn.Dropout(dropout),
-            nn.Conv2d(channels, out, kernel_size=8, bias=False),
-            nn.BatchNorm2d(out, affine=False),
-        ]
+        layers.append(nn.Dropout(dropout))
+        for k, layer in enumerate(arch.head):
+            if isinstance(layer, Pool):
+                pool = nn.MaxPool2d if layer.kind == "max" else nn.AvgPool2d
+                layers.append(pool(layer.kernel))
+                continue
+            width = layer.channels or arch.out
+            layers += [
+                nn.Conv2d(channels, width, layer.kernel, layer.stride, layer.padding, bias=False),
+                nn.BatchNorm2d(width, affine=False),
+            ]
+            if k < len(arch.head) - 1:
+                layers.append(nn.ReLU())
+            channels = width
         self.features = nn.Sequential(*layers)
-        self.dim = out
+        self.dim = arch.dim
         for m in self.modules():
             if isinstance(m, nn.Conv2d):
                 nn.init.orthogonal_(m.weight, gain=0.6)
@@ -66,7 +77,7 @@ class HardNetFamily(nn.Module):
         return ((xf - mean) / (std + 1e-7)).to(x.dtype)
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 1, 32, 32) float patches -> (B, features) unit descriptors."""
+        """(B, 1, S, S) float patches (S: `input_size`) -> (B, features) unit descriptors."""
         side = self.input_size
         if x.ndim != 4 or x.shape[1] != 1 or x.shape[2] != side or x.shape[3] != side:
             raise ValueError(
@@ -81,7 +92,7 @@ class HardNetFamily(nn.Module):
         return unit_rows(y)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 1, 32, 32) float patches -> (B, dim) unit descriptors."""
+        """(B, 1, S, S) float patches (S: `input_size`) -> (B, dim) unit descriptors."""
         return self.embed(x)
 
 
@@ -122,7 +133,8 @@ def export_torchscript(model: nn.Module, path: str, tolerance: float = 1e-5) -> 
 
     model = model.eval().cpu()
     gen = torch.Generator().manual_seed(0)
-    x = torch.rand(64, 1, INPUT, INPUT, generator=gen) * 255
+    side = model.input_size
+    x = torch.rand(64, 1, side, side, generator=gen) * 255
     x[:4] = torch.tensor([0.0, 1.0, 128.0, 255.0])[:, None, None, None]  # flat patches
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # TorchScript's deprecation notice

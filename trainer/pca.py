@@ -28,7 +28,8 @@ def fit_pca(features: torch.Tensor, dim: int) -> tuple[torch.Tensor, torch.Tenso
 def with_pca(model: HardNetFamily, features: torch.Tensor, dim: int) -> HardNetPCA:
     """A HardNetPCA with `model`'s weights and a PCA fitted on `features` (the model's
     L2-normalised outputs over training data)."""
-    out = HardNetPCA(model.name, dim, model.features[-3].p)  # [-3]: the Dropout
+    dropout = next(m.p for m in model.features if isinstance(m, torch.nn.Dropout))
+    out = HardNetPCA(model.name, dim, dropout)
     out.load_state_dict(model.state_dict(), strict=False)
     out.mean, out.components = fit_pca(features.cpu(), dim)
     return out.to(next(model.parameters()).device)

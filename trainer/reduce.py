@@ -26,11 +26,13 @@ def set_edges(
     cfg: TrainConfig, state_dict: dict, data_path: str, n_batches: int = 100
 ) -> tuple[np.ndarray, np.ndarray]:
     """(mean edge per set, times drawn) of the AMOS file `data_path` under the model, with
-    batches drawn as `cfg`'s sampler draws them (no augmentation, no update: lr 0)."""
+    batches drawn as `cfg`'s sampler draws them (no augmentation or de-registration, no
+    update: lr 0)."""
     cfg = dataclasses.replace(
         cfg,
         datasets=(DatasetSpec(data_path),),
         augment=False,
+        deregister=0.0,
         pairs_per_epoch=n_batches * cfg.batch_size,
         epochs=1,
     )

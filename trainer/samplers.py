@@ -12,6 +12,10 @@ epoch's draws up to its step (the public code's batch generation was not reprodu
 - pairs: views in random order, each giving up to B / views_per_batch sets all from one
   random image pair ("as few source images as possible").
 - collisions: uniform, but a set whose square overlaps one already taken is skipped.
+- images: Brown-kind data with source image ids (table "fewimgs", HardNet8-PT): the batch is
+  filled image by image, in random order; each set seen in an image gives that image's patch
+  and the rest from its other images, so the batch comes from as few source images as
+  possible. On AMOS data this is `pairs` (a view's images are its sources).
 """
 
 from __future__ import annotations
@@ -163,20 +167,59 @@ class ViewStreamSampler(Sampler):
         return sets, cols
 
 
+class ImagesSampler(Sampler):
+    """Batches from as few source images as possible (Brown-kind data with image ids)."""
+
+    def __init__(self, data, batch_size, positives, views_per_batch=0):
+        if data.images is None:
+            raise ConfigError(
+                f"{data.name} has no source image ids: the images sampler needs them "
+                "(a Brown tuple's fourth element)"
+            )
+        super().__init__(data, batch_size, positives, views_per_batch)
+        usable = data.usable(positives)
+        sets, cols = np.nonzero(data.valid[usable])
+        sets = usable[sets]
+        image = data.images[data.table[sets, cols]]
+        order = np.argsort(image, kind="stable")
+        self.image_ids, starts = np.unique(image[order], return_index=True)
+        self.entries = np.split(np.stack([sets[order], cols[order]], 1), starts[1:])
+
+    def next(self, rng):
+        taken: dict[int, int] = {}  # set -> the column of the image it was found in
+        for k in rng.permutation(len(self.image_ids)).tolist():
+            for s, c in rng.permutation(self.entries[k]).tolist():
+                taken.setdefault(s, c)
+                if len(taken) == self.batch_size:
+                    break
+            if len(taken) == self.batch_size:
+                break
+        sets = np.fromiter(taken, np.int64, len(taken))
+        first = np.fromiter(taken.values(), np.int64, len(taken))
+        valid = self.data.valid[sets].copy()
+        valid[np.arange(len(sets)), first] = False
+        rest = random_cols(valid, self.n - 1, rng)
+        return sets, np.concatenate([first[:, None], rest], 1)
+
+
 SAMPLER_CLASSES = {
     "views": ViewStreamSampler,
     "uniform": UniformSampler,
     "pairs": PairsSampler,
     "collisions": CollisionSampler,
+    "images": ImagesSampler,
 }
 
 
 def make_sampler(
     kind: str, data: PatchData, batch_size: int, positives: int, views_per_batch: int = 0
 ) -> Sampler:
-    """The named sampler over one dataset; Brown data (one view) always samples uniformly."""
-    if data.kind == "brown":
+    """The named sampler over one dataset. Brown data (one view) samples uniformly unless
+    the images sampler is asked for; on AMOS data that is the pairs sampler."""
+    if data.kind == "brown" and kind != "images":
         kind = "uniform"
+    elif data.kind != "brown" and kind == "images":
+        kind = "pairs"
     return SAMPLER_CLASSES[kind](data, batch_size, positives, views_per_batch)
 
 

@@ -12,13 +12,12 @@ import numpy as np
 import torch
 
 from pipeline.config import ConfigError
-from trainer.architectures import INPUT
 from trainer.augment import prepare
 from trainer.config import TrainConfig
 from trainer.data import PatchData, load_dataset
 from trainer.losses import generalised, hardest_triplet
 from trainer.models import build_model
-from trainer.samplers import Mixture
+from trainer.samplers import Mixture, make_sampler
 
 
 def resolve_device(name: str = "auto", threads: int = 0) -> torch.device:
@@ -77,7 +76,7 @@ class Session:
         if not cfg.datasets:
             raise ConfigError("no training datasets in the config (datasets: [...])")
         self.datas: list[PatchData] = [
-            load_dataset(d.path, d.kind, self.device) for d in cfg.datasets
+            load_dataset(d.path, d.kind, self.device, d.images) for d in cfg.datasets
         ]
         self.mixture = Mixture(
             self.datas,
@@ -89,6 +88,12 @@ class Session:
             [d.frequency for d in cfg.datasets],
             cfg.steps_per_epoch(),
         )
+        if cfg.pca_dataset >= len(self.datas):
+            raise ConfigError(
+                f"pca_dataset {cfg.pca_dataset}: there are {len(self.datas)} datasets "
+                "(counted from 0)"
+            )
+        self._plain = None  # (dataset, sampler) of `plain_batch`
         torch.manual_seed(cfg.seed)
         self.model = build_model(cfg.model, 0, cfg.dropout).to(self.device)
         self.amp = resolve_precision(cfg.precision, self.device)
@@ -116,7 +121,8 @@ class Session:
     def batch(
         self, rng: np.random.Generator, step: int, step_in_epoch: int, augment: bool | None = None
     ) -> Batch:
-        """Sample, gather on the device and augment one batch."""
+        """Sample, gather on the device and augment one batch (`augment` None: as training
+        does, de-registration included; False: the plain patches, for fitting the PCA)."""
         gen = self.generator(step)
         aug = self.cfg.augment if augment is None else augment
         xs, parts = [], []
@@ -130,20 +136,34 @@ class Session:
                     gen,
                     self.cfg.augment_strength,
                     self.cfg.photometric,
+                    self.model.input_size,
+                    self.cfg.deregister if augment is None else 0.0,
                 )
             )
             parts.append((i, sets))
         return Batch(torch.cat(xs), parts)
 
+    def plain_batch(self, rng: np.random.Generator, dataset: int) -> torch.Tensor:
+        """An unaugmented batch (B, n, 1, S, S) of one dataset alone, drawn by the configured
+        sampler (at most as many sets as the dataset has)."""
+        cfg, data = self.cfg, self.datas[dataset]
+        if self._plain is None or self._plain[0] != dataset:
+            size = min(cfg.batch_size, len(data.usable(cfg.positives)))
+            sampler = make_sampler(cfg.sampler, data, size, cfg.positives, cfg.views_per_batch)
+            sampler.start_epoch(rng)
+            self._plain = (dataset, sampler)
+        sets, cols = self._plain[1].next(rng)
+        return prepare(data.gather(sets, cols), data.kind, False, side=self.model.input_size)
+
     def loss(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(loss, edge per set) of a (B, n, 1, 32, 32) batch."""
-        B, n = x.shape[:2]
+        """(loss, edge per set) of a (B, n, 1, S, S) batch."""
+        B, n, side = x.shape[0], x.shape[1], x.shape[-1]
         with torch.autocast(
             self.device.type, dtype=self.amp or torch.bfloat16, enabled=self.amp is not None
         ):
-            desc = self.model(x.reshape(B * n, 1, INPUT, INPUT))
+            desc = self.model(x.reshape(B * n, 1, side, side))
         desc = desc.float().reshape(B, n, -1)  # distances and the loss in fp32
-        if n == 2:
+        if self.cfg.loss_kind() == "triplet":
             return hardest_triplet(
                 desc[:, 0], desc[:, 1], self.cfg.loss_margin, self.cfg.anchor_swap
             )

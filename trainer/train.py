@@ -14,7 +14,6 @@ import numpy as np
 import torch
 
 from pipeline.config import ConfigError
-from trainer.architectures import INPUT
 from trainer.config import TrainConfig
 from trainer.evaluate import evaluate_all, model_describer, sift_describe
 from trainer.models import export_torchscript
@@ -103,19 +102,23 @@ def _calibrated_copy(session: Session, n_batches: int = 20) -> torch.nn.Module:
     rng = np.random.default_rng([session.cfg.seed, CALIBRATION_STREAM])
     with torch.no_grad():
         for k in range(n_batches):
-            model(session.batch(rng, k, k).x.reshape(-1, 1, INPUT, INPUT))
+            model(session.batch(rng, k, k).x.flatten(0, 1))
     return model.eval()
 
 
 def _features(session: Session, n_batches: int = 8) -> torch.Tensor:
-    """The model's (pre-PCA) outputs over sampled, unaugmented training batches."""
+    """The model's (pre-PCA) outputs over sampled, unaugmented training batches: of every
+    dataset as training mixes them, or of `pca_dataset` alone (HardNet8-PT: Liberty)."""
     feats = []
     rng = np.random.default_rng([session.cfg.seed, PCA_STREAM])
     session.model.eval()
     with torch.no_grad():
         for k in range(n_batches):
-            x = session.batch(rng, k, k, augment=False).x
-            feats.append(session.model.embed(x.reshape(-1, 1, INPUT, INPUT)))
+            if session.cfg.pca_dataset < 0:
+                x = session.batch(rng, k, k, augment=False).x
+            else:
+                x = session.plain_batch(rng, session.cfg.pca_dataset)
+            feats.append(session.model.embed(x.flatten(0, 1)))
     return torch.cat(feats)
 
 

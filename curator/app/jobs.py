@@ -214,12 +214,19 @@ def preset_values(preset: str) -> dict:
 
 
 def compose_train(preset: str, exports: list[str], **choices) -> str:
-    """The training config the Train form describes, as JSON (validated): the preset, the
-    chosen exports, and the widget values (`combine`, `model`, `sampler`, `positives`) where
-    they differ from the preset's, so a preset is never replaced by widget defaults."""
+    """The training config the Train form describes, as JSON (validated): the preset with
+    the chosen exports in place of its AMOS datasets (its other datasets, e.g. Liberty, stay),
+    and the widget values (`combine`, `model`, `sampler`, `positives`) where they differ from
+    the preset's, so a preset is never replaced by widget defaults."""
     data = read_json(presets()[preset])
     if exports:
+        others = [
+            d
+            for d in data.get("datasets", [])
+            if isinstance(d, dict) and d.get("kind", "amos") != "amos"
+        ]
         data["datasets"] = [{"path": p, "kind": "amos", "frequency": 1.0} for p in exports]
+        data["datasets"] += others
         data["test"] = [t for t in map(runs_mod.test_file_of, exports) if t]
     base = preset_values(preset)
     changed = {k: v for k, v in choices.items() if k in TRAIN_CHOICES and v != base[k]}

@@ -21,6 +21,7 @@ STAGE = Stage(
     inputs=(Input("run_dir", "path", "run directory (default: runs/job-N beside the store)"),),
     reads=lambda cfg: [
         *((f"datasets[{i}].path", d.path) for i, d in enumerate(cfg.datasets)),
+        *((f"datasets[{i}].images", d.images) for i, d in enumerate(cfg.datasets) if d.images),
         *((f"test[{i}]", t) for i, t in enumerate(cfg.test)),
         *((f"matching[{i}]", m) for i, m in enumerate(cfg.matching) if m != "real"),
     ],

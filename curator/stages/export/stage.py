@@ -46,7 +46,7 @@ from pipeline.patches import (
     median_ncc,
     patch_sheet,
 )
-from pipeline.patchfile import PatchSink, load_patches, save_brown, to_brown
+from pipeline.patchfile import PatchSink, brown_images, load_patches, save_brown, to_brown
 from pipeline.patchfolder import sha256_file
 
 FILES = {
@@ -224,6 +224,7 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
         save_brown(
             os.path.join(out, FILES["brown"]),
             *to_brown(ps[:, :, 0], masks_all, cfg.brown_pairs, rng),
+            brown_images(masks_all, data["cam_idxs"].numpy()),
         )
     return len(ps), median_ncc(ps[:, :, 0], masks_all)
 
