@@ -229,7 +229,7 @@ def _measure(demo_db: str, big: str, size: Size) -> list[Figure]:
         f"store: {counts['views']} views, {counts['images']} images, "
         f"{counts['view_images']} view images"
     )
-    mid = sv.store.view_page("to review", limit=1, after=(size.cameras // 2,))[0]["id"]
+    mid = sv.store.view_page("to review", limit=1, after=(size.cameras // 2,))[0].id
     grid.grid_page(sv, "to review", "any", "id")  # thumbnails exist from here on
     t_first = timed(lambda: grid.grid_page(sv, "to review", "any", "id"), size.handler)
     t_mid = timed(lambda: grid.grid_page(sv, "to review", "any", "id", [mid]), size.handler)
@@ -294,7 +294,7 @@ def _measure(demo_db: str, big: str, size: Size) -> list[Figure]:
                     size.page,
                 )
                 busy_views = iter(
-                    v["id"] for v in sv.store.view_page("to review", limit=40, after=(mid + 100,))
+                    v.id for v in sv.store.view_page("to review", limit=40, after=(mid + 100,))
                 )
                 t_acc_busy = timed(lambda: accept_next(sv, busy_views), size.accept)
                 load = (cpu_seconds(trainer.pid) - cpu0) / (time.perf_counter() - w0)
@@ -349,7 +349,7 @@ def _measure(demo_db: str, big: str, size: Size) -> list[Figure]:
         ),
     ]
 
-    views = iter(v["id"] for v in sv.store.view_page("to review", limit=40, after=(mid,)))
+    views = iter(v.id for v in sv.store.view_page("to review", limit=40, after=(mid,)))
     t_acc = timed(lambda: accept_next(sv, views), size.accept)
     print(
         f"accept + show next view                  {t_acc:7.1f} ms  (target < 150; "

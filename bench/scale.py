@@ -201,7 +201,7 @@ def _measure(n_images: int, folder: str) -> dict:
     t_page = time.perf_counter() - t0
     mid = store.view_page("all", None, "quality", None, 1)[0]
     t0 = time.perf_counter()
-    store.view_page("to review", None, "quality", (mid["sort_key"] + 0.05, mid["id"]), 200)
+    store.view_page("to review", None, "quality", (mid.sort_key + 0.05, mid.id), 200)
     t_deep = time.perf_counter() - t0
     t0 = time.perf_counter()
     s = summary(store)

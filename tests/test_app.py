@@ -145,7 +145,7 @@ def test_review_in_the_browser(server, tmp_path):
     from playwright.sync_api import expect, sync_playwright
 
     sv, url = server
-    first, second = [v["id"] for v in sv.store.view_page("to review", limit=2)]
+    first, second = [v.id for v in sv.store.view_page("to review", limit=2)]
     with sync_playwright() as p:
         browser = launch_browser(p)
         page = browser.new_page(viewport={"width": 1400, "height": 1000})
@@ -242,7 +242,7 @@ def test_overview_says_what_to_do_next_and_labels_every_bar(sv):
 
     todo = overview.next_step(sv)
     n = sv.store.view_count("to review")
-    first = sv.store.view_page("to review", limit=1)[0]["id"]
+    first = sv.store.view_page("to review", limit=1)[0].id
     assert f"{n} views to review" in todo and f"(?view={first})" in todo
     bars = overview.funnel_html(sv)
     for name, value in overview.funnel_values(sv):
@@ -261,9 +261,9 @@ def test_grid_sorts_by_quality_both_ways_with_unregistered_views_last(sv, monkey
         seen += rows
         if len(rows) < 3:
             break
-        after = grid._key(rows[-1], order)
+        after = rows[-1].key(order)
     assert len(seen) == len(sv.store.views())  # every view once, paged by key
-    q = [r["quality"] for r in seen]
+    q = [r.quality for r in seen]
     known = [x for x in q if x is not None]
     assert known == sorted(known, reverse=order.endswith("↓"))
     assert q[len(known) :] == [None] * (len(q) - len(known))  # never registered: last

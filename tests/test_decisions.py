@@ -17,7 +17,7 @@ def store(views_copy):
 
 
 def reviewable(store):
-    return [v["id"] for v in store.view_page("to review")]
+    return [v.id for v in store.view_page("to review")]
 
 
 def test_accept_reject_split_and_undo(store):
@@ -69,7 +69,7 @@ def test_bad_decisions_are_refused_and_leave_no_row(store, kw, message):
 
 
 def test_dropped_and_missing_views_cannot_be_decided(store):
-    dropped = store.view_page("dropped")[0]["id"]
+    dropped = store.view_page("dropped")[0].id
     with pytest.raises(DecisionError, match="dropped by the pipeline"):
         decide(store, dropped, "accept")
     with pytest.raises(DecisionError, match="no view"):
@@ -183,7 +183,7 @@ def test_leases_hand_two_reviewers_different_views(views_copy):
 
     sv = open_services(views_copy)
     sv.lease_s = 120
-    queue = [v["id"] for v in sv.store.view_page("to review")]
+    queue = [v.id for v in sv.store.view_page("to review")]
     ann = review.neighbour(sv, None, 1, "to review", "ann")
     bob = review.neighbour(sv, None, 1, "to review", "bob")
     assert (ann, bob) == (queue[0], queue[1])  # bob skips the view ann holds

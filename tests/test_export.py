@@ -229,7 +229,7 @@ def test_a_full_disk_is_a_clear_error_and_leaves_nothing(exported_store, tmp_pat
 
 def test_reviewed_views_and_padding(views_store, tmp_path):
     store = copy_store(views_store[0], str(tmp_path / "r.db"))
-    views = [v["id"] for v in store.view_page("to review")]
+    views = [v.id for v in store.view_page("to review")]
     for v in views:
         decide(store, v, "accept")
     decide(store, views[-1], "split", "test")

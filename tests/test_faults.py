@@ -97,7 +97,7 @@ def test_a_read_only_store_reports_and_refuses_decisions(views_store, tmp_path):
     r = run_cli("report", "--db", path, "--sheet", sheet)  # reading never writes the store
     assert r.returncode == 0 and sheet.exists(), r.stderr
     sv = open_services(path, read_only=True)
-    first = sv.store.view_page("to review", limit=1)[0]["id"]
+    first = sv.store.view_page("to review", limit=1)[0].id
     said = review.act(sv, first, "accept")
     assert said.startswith("⚠") and "read-only" in said
     assert Store(path, read_only=True).view(first).status == "auto"

@@ -53,7 +53,7 @@ def test_every_bad_file_is_a_row_with_a_clear_error(tmp_path):
     store = Store(str(tmp_path / "s.db"))
     r = run_stage(store, "ingest", archive=root)
     assert (r.n_units, r.n_computed, r.summary["errors"], r.summary["ignored"]) == (4, 8, 5, 1)
-    errors = {e["path"]: e["error"] for e in store.image_errors()}
+    errors = {e.path: e.error for e in store.image_errors()}
     assert errors == {
         "2019.03/20190301_120000.jpg": "empty file (0 bytes)",
         "2019.03/20190301_121000.jpg": "truncated JPEG: no end-of-image marker",

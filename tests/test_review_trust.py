@@ -121,7 +121,7 @@ def test_triage_grid_selects_a_range_and_decides_it_in_bulk(live):
     from playwright.sync_api import expect, sync_playwright
 
     sv, url = live
-    ids = [r["id"] for r in sv.store.view_page("to review", limit=3)]
+    ids = [r.id for r in sv.store.view_page("to review", limit=3)]
     with sync_playwright() as p:
         page = launch_browser(p).new_page(viewport={"width": 1440, "height": 900})
         page.goto(url)
@@ -177,11 +177,9 @@ def test_the_embedding_map_opens_an_image_in_its_view(live):
     sv, url = live
     assert run_stage(sv.store, "embed").n_computed > 0
     cam = next(
-        c.id
-        for c in sv.store.cameras("kept")
-        if any(p["view_id"] for p in sv.store.embedding(c.id))
+        c.id for c in sv.store.cameras("kept") if any(p.view_id for p in sv.store.embedding(c.id))
     )
-    point = next(p for p in sv.store.embedding(cam) if p["view_id"])
+    point = next(p for p in sv.store.embedding(cam) if p.view_id)
     assert len(sv.store.embedding(cam)) == len(sv.store.descriptors(cam))  # every image
     with sync_playwright() as p:
         page = launch_browser(p).new_page(viewport={"width": 1440, "height": 900})
@@ -189,16 +187,14 @@ def test_the_embedding_map_opens_an_image_in_its_view(live):
         page.get_by_role("tab", name="Cameras").click()
         ids = [c.id for c in sv.store.camera_page()]
         page.locator("#camera-grid .thumbnail-item").nth(ids.index(cam)).click()
-        dot = page.locator(f'#camera-map .amos-pt[data-image="{point["image_id"]}"]')
+        dot = page.locator(f'#camera-map .amos-pt[data-image="{point.image_id}"]')
         expect(dot).to_have_count(1, timeout=30_000)
         page.locator("#map-colour input[value=cluster]").click()
         expect(page.locator("#camera-map .amos-legend")).to_contain_text("cluster")
         # points overlap where images look alike: click this one whatever lies on top
-        page.locator(f'#camera-map .amos-pt[data-image="{point["image_id"]}"]').dispatch_event(
-            "click"
-        )
-        expect(page.locator("#view-header")).to_contain_text(f"View {point['view_id']} ")
-        expect(page.locator("#figures")).to_contain_text(f"{point['image_id']} (")
+        page.locator(f'#camera-map .amos-pt[data-image="{point.image_id}"]').dispatch_event("click")
+        expect(page.locator("#view-header")).to_contain_text(f"View {point.view_id} ")
+        expect(page.locator("#figures")).to_contain_text(f"{point.image_id} (")
 
 
 def test_a_dropped_view_offers_restore_and_the_strip_picks_an_image(live):

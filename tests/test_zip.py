@@ -55,7 +55,7 @@ def test_zip_members_are_rows_and_bad_zips_are_error_rows(tmp_path):
     store = Store(str(tmp_path / "s.db"))
     r = run_stage(store, "ingest", archive=root)
     assert (r.n_computed, r.summary["errors"], r.summary["ignored"]) == (7, 5, 1)
-    errors = {e["path"]: e["error"] for e in store.image_errors()}
+    errors = {e.path: e.error for e in store.image_errors()}
     assert errors["2019.03.zip/20190301_124000.jpg"] == "empty file (0 bytes)"
     assert errors["2019.03.zip/20190301_125000.jpg"] == "truncated JPEG: no end-of-image marker"
     assert "unsafe name" in errors["2019.03.zip/#4"] and "../../" in errors["2019.03.zip/#4"]
@@ -221,7 +221,7 @@ def test_a_month_zip_that_is_a_device_or_a_fifo_is_an_error_row(tmp_path):
     r = run_stage(store, "ingest", archive=str(root))
     assert time.monotonic() - start < 20
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 200_000  # KiB
-    errors = {e["path"]: e["error"] for e in store.image_errors()}
+    errors = {e.path: e.error for e in store.image_errors()}
     assert "a character device" in errors["2019.04.zip"]
     assert "a FIFO" in errors["2019.05.zip"]
     assert r.n_computed == 3 and len([g for g in store.camera_images("cam") if not g.error]) == 1

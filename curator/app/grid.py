@@ -8,31 +8,35 @@ import base64
 import html
 import json
 import os
+from dataclasses import dataclass
 
 from curator.app import review
 from curator.app.services import Services
+from curator.store.types import ViewTile
 from curator.workspace.thumbnails import thumbnail
 
 PAGE = 200  # views per grid page
 GRID_THUMB = 160  # long side of the grid's inlined thumbnails
 
 
-def _key(row: dict, order: str):
-    return (row["sort_key"], row["id"]) if order.startswith("quality") else (row["id"],)
+@dataclass(frozen=True)
+class _Tile:
+    view: ViewTile
+    thumb: str | None  # the reference image's thumbnail file
+    caption: str
 
 
-def _rows(sv: Services, status: str, split: str, order: str, after, size: int) -> list[dict]:
+def _rows(sv: Services, status: str, split: str, order: str, after, size: int) -> list[_Tile]:
     rows = sv.store.view_page(
         status, None if split == "any" else split, order, tuple(after) if after else None, PAGE
     )
-    for r in rows:
-        r["thumb"] = thumbnail(
-            sv.workspace, os.path.join(r["root"], r["ref_path"]), r["ref_sha1"], size
-        )
-        q = "—" if r["quality"] is None else f"{r['quality']:.2f}"
-        split_ = {"train": " · train", "test": " · test"}.get(r["split"], "")
-        r["caption"] = f"#{r['id']} · {r['n_images']} img · ρ {q}{split_}"
-    return rows
+    tiles = []
+    for v in rows:
+        thumb = thumbnail(sv.workspace, os.path.join(v.root, v.ref_path), v.ref_sha1, size)
+        q = "—" if v.quality is None else f"{v.quality:.2f}"
+        split_ = {"train": " · train", "test": " · test"}.get(v.split, "")
+        tiles.append(_Tile(v, thumb, f"#{v.id} · {v.n_images} img · ρ {q}{split_}"))
+    return tiles
 
 
 def grid_page(
@@ -41,27 +45,28 @@ def grid_page(
     """(gallery items, view ids, key of the last row) of one page, fetched by key."""
     rows = _rows(sv, status, split, order, after, size)
     items = [
-        (r["thumb"], f"{review.STATUS_LABELS.get(r['status'], r['status'])} {r['caption']}")
-        for r in rows
+        (t.thumb, f"{review.STATUS_LABELS.get(t.view.status, t.view.status)} {t.caption}")
+        for t in rows
     ]
-    return items, [r["id"] for r in rows], (list(_key(rows[-1], order)) if rows else None)
+    return items, [t.view.id for t in rows], (list(rows[-1].view.key(order)) if rows else None)
 
 
-def _tile(r: dict) -> str:
+def _tile(t: _Tile) -> str:
+    v = t.view
     src = ""
-    if r["thumb"]:
-        with open(r["thumb"], "rb") as f:
+    if t.thumb:
+        with open(t.thumb, "rb") as f:
             src = "data:image/jpeg;base64," + base64.b64encode(f.read()).decode()
-    label = review.STATUS_LABELS.get(r["status"], r["status"])
-    why = html.escape(r["reason"] or "")
+    label = review.STATUS_LABELS.get(v.status, v.status)
+    why = html.escape(v.reason or "")
     return (
-        f'<div class="amos-tile st-{r["status"]}" tabindex="0" data-view="{r["id"]}" '
-        f'data-version="{r["version"] or 0}" title="{html.escape(r["caption"])} {why}">'
+        f'<div class="amos-tile st-{v.status}" tabindex="0" data-view="{v.id}" '
+        f'data-version="{v.version or 0}" title="{html.escape(t.caption)} {why}">'
         f'<label class="amos-pick" title="select (shift: a range)"><input type="checkbox" '
-        f'aria-label="select view {r["id"]}"></label>'
-        f'<img src="{src}" alt="view {r["id"]}" loading="lazy">'
+        f'aria-label="select view {v.id}"></label>'
+        f'<img src="{src}" alt="view {v.id}" loading="lazy">'
         f'<span class="amos-badge">{label}</span>'
-        f'<span class="amos-cap">{html.escape(r["caption"])}</span>'
+        f'<span class="amos-cap">{html.escape(t.caption)}</span>'
         + (f'<span class="amos-why">{why}</span>' if why else "")
         + "</div>"
     )
@@ -74,8 +79,8 @@ def grid_html(sv: Services, status: str, split: str, order: str, after=None):
     it. Returns (html, view ids, key of the last row)."""
     rows = _rows(sv, status, split, order, after, GRID_THUMB)
     body = "".join(map(_tile, rows)) or '<p class="amos-empty">No views with this filter.</p>'
-    last = list(_key(rows[-1], order)) if rows else None
-    return f'<div class="amos-grid">{body}</div>', [r["id"] for r in rows], last
+    last = list(rows[-1].view.key(order)) if rows else None
+    return f'<div class="amos-grid">{body}</div>', [t.view.id for t in rows], last
 
 
 def bulk(

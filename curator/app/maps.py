@@ -8,6 +8,7 @@ import html
 import os
 
 from curator.app.services import Services
+from curator.store.types import MapPoint
 from pipeline.archive import parse_timestamp
 
 COLOUR_BY = ("view", "cluster", "verdict", "hour")
@@ -26,27 +27,27 @@ PALETTE = (
 W, H, PAD = 640, 420, 14
 
 
-def _colour(p: dict, by: str) -> tuple[str, str]:
+def _colour(p: MapPoint, by: str) -> tuple[str, str]:
     """(colour, legend label) of one point."""
     if by == "cluster":
-        c = p["cluster"] if p["cluster"] is not None else -1
+        c = p.cluster if p.cluster is not None else -1
         return (PALETTE[c % len(PALETTE)] if c >= 0 else "#cccccc"), f"cluster {c % 10}…"
     if by == "verdict":
         return {1: ("#15803d", "sampled, passed"), 0: ("#b91c1c", "sampled, failed")}.get(
-            p["passed"], ("#9ca3af", "not sampled")
+            p.passed, ("#9ca3af", "not sampled")
         )
     if by == "hour":
         # the hour its file name shows (the clock that named it), not the stored UTC time:
         # for a camera that clock is its own, or at least a fixed offset from it
-        stamp = parse_timestamp(os.path.basename(p["path"] or "")) or "T12"
+        stamp = parse_timestamp(os.path.basename(p.path or "")) or "T12"
         hour = int(stamp[11:13] or 12)
         night = hour < 6 or hour >= 20
         return ("#1e3a8a", "night (20–6 h)") if night else ("#f59e0b", "day (6–20 h)")
-    if p["view_id"] is None:
+    if p.view_id is None:
         return "#cccccc", "in no view"
-    if p["view_status"] == "dropped":
+    if p.view_status == "dropped":
         return "#6b7280", "in a dropped view"
-    return PALETTE[p["view_id"] % len(PALETTE)], f"view {p['view_id']}"
+    return PALETTE[p.view_id % len(PALETTE)], f"view {p.view_id}"
 
 
 def camera_map(sv: Services, camera_id: str, by: str = "view") -> str:
@@ -58,7 +59,7 @@ def camera_map(sv: Services, camera_id: str, by: str = "view") -> str:
             "stage (Jobs tab, or <code>amos-curator embed --db DB</code>).</p>"
         )
     by = by if by in COLOUR_BY else "view"
-    xs, ys = [p["x"] for p in points], [p["y"] for p in points]
+    xs, ys = [p.x for p in points], [p.y for p in points]
     x0, x1, y0, y1 = min(xs), max(xs), min(ys), max(ys)
 
     def sx(x):
@@ -72,13 +73,12 @@ def camera_map(sv: Services, camera_id: str, by: str = "view") -> str:
         colour, label = _colour(p, by)
         legend.setdefault(label, colour)
         title = html.escape(
-            f"image {p['image_id']} · {p['taken_at'] or p['path']} · "
-            f"cluster {p['cluster']} · "
-            + (f"view {p['view_id']}" if p["view_id"] else "in no view")
+            f"image {p.image_id} · {p.taken_at or p.path} · "
+            f"cluster {p.cluster} · " + (f"view {p.view_id}" if p.view_id else "in no view")
         )
-        link = f' data-view="{p["view_id"]}" data-image="{p["image_id"]}"' if p["view_id"] else ""
+        link = f' data-view="{p.view_id}" data-image="{p.image_id}"' if p.view_id else ""
         dots.append(
-            f'<circle class="amos-pt" cx="{sx(p["x"]):.1f}" cy="{sy(p["y"]):.1f}" '
+            f'<circle class="amos-pt" cx="{sx(p.x):.1f}" cy="{sy(p.y):.1f}" '
             f'r="4.5" fill="{colour}"{link}><title>{title}</title></circle>'
         )
     keys = "".join(

@@ -88,7 +88,7 @@ def next_step(sv: Services) -> str:
             "`register` in the [Jobs tab](?tab=jobs))."
         )
     if to_review:
-        first = sv.store.view_page("to review", limit=1)[0]["id"]
+        first = sv.store.view_page("to review", limit=1)[0].id
         return (
             f"**Next: {to_review} views to review** — [open the first one](?view={first})"
             " and press `a` to accept or `r` to reject (`?` lists every key)."
@@ -128,14 +128,13 @@ def runs_table(sv: Services) -> pd.DataFrame:
     """The latest stage runs with when, how long, what they did, and the settings used."""
     rows = []
     for r in sv.store.stage_runs():
-        summary = json.loads(r["summary_json"] or "{}")
         rows.append(
             {
-                "stage": r["stage"],
-                "finished": r["finished_at"],
-                "took": _seconds(r["started_at"], r["finished_at"]),
-                "result": ", ".join(f"{k} {v}" for k, v in summary.items()),
-                "config": _short(r["config_json"]),
+                "stage": r.stage,
+                "finished": r.finished_at,
+                "took": _seconds(r.started_at, r.finished_at),
+                "result": ", ".join(f"{k} {v}" for k, v in r.summary.items()),
+                "config": _short(json.dumps(r.config)),
             }
         )
     return pd.DataFrame(rows, columns=["stage", "finished", "took", "result", "config"])

@@ -301,7 +301,7 @@ def neighbour(
         return got or view_id
     if view_id is None:
         page = sv.store.view_page(status, limit=1)
-        return page[0]["id"] if page else None
+        return page[0].id if page else None
     return sv.store.view_neighbour(view_id, step, status) or view_id
 
 

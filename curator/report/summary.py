@@ -39,11 +39,11 @@ def registered(store: Store) -> tuple[list[dict], list[dict], list[dict]]:
     """(members the register stage tried, those registered on intensity, those registered
     on edges): an edge (structure) correlation is on another scale than an intensity one.
     Members of views it never tried (dropped by the views stage) are left out."""
-    rows = [r for r in store.registration_rows() if r["status"] != "pending"]
+    rows = [r for r in store.registration_rows() if r.status != "pending"]
     plain, edges = [], []
     for r in rows:
-        if r["status"] == "ok":
-            (edges if r["method"] == STRUCTURE else plain).append(r)
+        if r.status == "ok":
+            (edges if r.method == STRUCTURE else plain).append(r)
     return rows, plain, edges
 
 
@@ -100,13 +100,13 @@ def summary(store: Store) -> dict:
             ),
         },
         "registration": {
-            "members": dict(sorted(Counter(r["status"] for r in rows).items())),
+            "members": dict(sorted(Counter(r.status for r in rows).items())),
             "not_registered_by_reason": dict(
-                Counter(_kind(r["reason"]) for r in rows if r["status"] != "ok").most_common(8)
+                Counter(_kind(r.reason) for r in rows if r.status != "ok").most_common(8)
             ),
             "on_edges": len(edges),
-            "ecc_rho": _quantiles([r["ecc_rho"] for r in plain]),
-            "structure_rho": _quantiles([r["ecc_rho"] for r in edges]),
+            "ecc_rho": _quantiles([r.ecc_rho for r in plain]),
+            "structure_rho": _quantiles([r.ecc_rho for r in edges]),
             "corner_move_px": _quantiles([r["corner_err"] for r in ok]),
         },
         "places": [
@@ -211,8 +211,8 @@ def _png(img: np.ndarray) -> str:
 def write_html(store: Store, s: dict, path: str) -> str:
     """One self-contained HTML page: the text report and the distributions as pictures."""
     _, plain, edges = registered(store)
-    rho = [x["ecc_rho"] for x in plain]
-    move = [x["corner_err"] for x in plain + edges]
+    rho = [x.ecc_rho for x in plain]
+    move = [x.corner_err for x in plain + edges]
     ecc = EccConfig()  # the red lines: the default acceptance limits
     plots = [
         histogram(np.array(rho, float), ecc.min_rho, "ECC correlation (intensity)"),

@@ -41,7 +41,7 @@ def selection_report(store: Store, truth: dict) -> dict:
         k = by_kind.setdefault(tcams[c]["kind"], {"cameras": 0, "kept": 0})
         k["cameras"] += 1
         k["kept"] += c in kept
-    errors = {(e["camera_id"], e["path"]) for e in store.image_errors()}
+    errors = {(e.camera_id, e.path) for e in store.image_errors()}
     broken = {
         (c, p)
         for c in both

@@ -43,10 +43,10 @@ def run_embed(store: Store, cfg: EmbedConfig, ctx: StageContext) -> StageResult:
     units = []
     for camera_id in store.clustered_cameras():
         rows = store.descriptors(camera_id)
-        ids = [r["image_id"] for r in rows]
+        ids = [image_id for image_id, _ in rows]
         # redone whenever the camera's descriptors were recomputed (the cluster stage's mark)
         tag = fingerprint([store.stage_version("cluster", camera_id), ids])
-        units.append((camera_id, tag, (ids, [r["descriptor"] for r in rows], cfg)))
+        units.append((camera_id, tag, (ids, [d for _, d in rows], cfg)))
 
     def save(camera_id, points, version):
         store.save_embedding(camera_id, points, version, {"points": len(points)})

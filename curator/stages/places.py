@@ -47,40 +47,38 @@ def run_places(store: Store, cfg: PlacesConfig, ctx: StageContext) -> StageResul
     views = store.view_descriptors()
     overlays = store.overlays()
     version = f"v{VERSION}-{fingerprint(cfg)}/" + fingerprint(
-        [[v["view_id"], [m["image_id"] for m in v["members"]]] for v in views]
+        [[v.view_id, [m.image_id for m in v.members]] for v in views]
     )
     if store.stage_version("places", "all") == version:
         summary = store.stage_summaries("places")[0]
         return StageResult(len(views), 0, summary, _line(summary, 0))
-    view_of = {v["camera_id"]: v["view_id"] for v in views}
+    view_of = {v.camera_id: v.view_id for v in views}
     links: dict[tuple[str, str], Place] = {}
     for r in store.shared_frames():
-        smaller = min(r["readable_a"], r["readable_b"])
-        if smaller and r["shared"] >= cfg.duplicate_share * smaller:
-            ca, cb = r["camera_a"], r["camera_b"]
+        smaller = min(r.readable_a, r.readable_b)
+        if smaller and r.shared >= cfg.duplicate_share * smaller:
+            ca, cb = r.camera_a, r.camera_b
             links[ca, cb] = Place(
-                ca, cb, DUPLICATE, view_of.get(ca), view_of.get(cb), *[None] * 5, r["shared"]
+                ca, cb, DUPLICATE, view_of.get(ca), view_of.get(cb), *[None] * 5, r.shared
             )
-    by_id = {v["view_id"]: v for v in views}
+    by_id = {v.view_id: v for v in views}
     pairs = candidate_pairs(
-        [v["view_id"] for v in views],
-        [v["camera_id"] for v in views],
-        [sum(m["descriptor"] for m in v["members"]) for v in views],
+        [v.view_id for v in views],
+        [v.camera_id for v in views],
+        [sum(m.descriptor for m in v.members) for v in views],
         cfg.neighbours,
     )
     jobs, meta = [], []
     for va, vb in pairs:
         a, b = by_id[va], by_id[vb]
-        if tuple(sorted((a["camera_id"], b["camera_id"]))) in links:
+        if tuple(sorted((a.camera_id, b.camera_id))) in links:
             continue
-        alike = most_alike(
-            *[[m["descriptor"] for m in x["members"]] for x in (a, b)], cfg.frame_pairs
-        )
+        alike = most_alike(*[[m.descriptor for m in x.members] for x in (a, b)], cfg.frame_pairs)
         jobs.append(
             (
-                [(a["members"][i]["file"], b["members"][j]["file"]) for i, j in alike],
-                overlays.get(a["camera_id"], []),
-                overlays.get(b["camera_id"], []),
+                [(a.members[i].file, b.members[j].file) for i, j in alike],
+                overlays.get(a.camera_id, []),
+                overlays.get(b.camera_id, []),
                 cfg,
             )
         )
@@ -90,9 +88,9 @@ def run_places(store: Store, cfg: PlacesConfig, ctx: StageContext) -> StageResul
         if not out or not out[0]["same"]:
             continue
         res, k = out
-        ia, ib = a["members"][alike[k][0]]["image_id"], b["members"][alike[k][1]]["image_id"]
+        ia, ib = a.members[alike[k][0]].image_id, b.members[alike[k][1]].image_id
         (ca, va, ia), (cb, vb, ib) = sorted(
-            [(a["camera_id"], a["view_id"], ia), (b["camera_id"], b["view_id"], ib)]
+            [(a.camera_id, a.view_id, ia), (b.camera_id, b.view_id, ib)]
         )
         old = links.get((ca, cb))
         if old is None or res["inliers"] > old.inliers:

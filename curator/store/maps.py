@@ -2,16 +2,22 @@
 
 from __future__ import annotations
 
+from curator.store.types import MapPoint
+
 
 class MapQueries:
     """Mixed into `Store`: needs `self.write()` and `self._rows()`."""
 
-    def descriptors(self, camera_id: str) -> list[dict]:
-        """Every image of a camera with a global descriptor: {image_id, descriptor}."""
-        return self._rows(
-            "SELECT image_id, descriptor FROM appearance WHERE camera_id = ? ORDER BY image_id",
-            (camera_id,),
-        )
+    def descriptors(self, camera_id: str) -> list[tuple[int, bytes]]:
+        """Every image of a camera with a global descriptor: (image id, the descriptor as
+        stored: float32 bytes), in id order."""
+        return [
+            (r["image_id"], r["descriptor"])
+            for r in self._rows(
+                "SELECT image_id, descriptor FROM appearance WHERE camera_id = ? ORDER BY image_id",
+                (camera_id,),
+            )
+        ]
 
     def save_embedding(
         self, camera_id: str, points: list[tuple[int, float, float]], version: str, summary: dict
@@ -24,7 +30,7 @@ class MapQueries:
             )
             self._mark_done(db, "embed", camera_id, version, summary)
 
-    def embedding(self, camera_id: str, limit: int = 20_000) -> list[dict]:
+    def embedding(self, camera_id: str, limit: int = 20_000) -> list[MapPoint]:
         """A camera's map points (evenly subsampled to at most `limit`) with what colours
         them: the appearance cluster, the view the image is a member of (and that view's
         status), the filter verdict of sampled images, the time."""
@@ -32,7 +38,7 @@ class MapQueries:
             "SELECT COUNT(*) FROM embedding WHERE camera_id = ?", (camera_id,)
         ).fetchone()[0]
         step = max(1, -(-n // limit))
-        return self._rows(
+        rows = self._rows(
             "SELECT e.image_id, e.x, e.y, i.taken_at, i.path, a.cluster, "
             "a.is_representative, iv.passed, "
             "(SELECT vi.view_id FROM view_images vi JOIN views v ON v.id = vi.view_id "
@@ -47,3 +53,4 @@ class MapQueries:
             "WHERE e.camera_id = ? AND e.image_id % ? = 0 ORDER BY e.image_id",
             (camera_id, step),
         )
+        return [MapPoint.from_row(r) for r in rows]

@@ -13,7 +13,9 @@ from curator.store.progress import REGISTER_STAGE, VIEWS_STAGE
 from curator.store.types import (
     Camera,
     CameraSample,
+    FailedImage,
     Image,
+    MemberRegistration,
     Representative,
     SampledImage,
     View,
@@ -134,12 +136,13 @@ class PipelineQueries:
         )
         return [Image.from_row(r) for r in rows]
 
-    def image_errors(self) -> list[dict]:
+    def image_errors(self) -> list[FailedImage]:
         """Every image recorded with an error, with its camera."""
-        return self._rows(
+        rows = self._rows(
             "SELECT camera_id, path, error FROM images WHERE error IS NOT NULL "
             "ORDER BY camera_id, path"
         )
+        return [FailedImage.from_row(r) for r in rows]
 
     # -- camera selection (filter) ---------------------------------------------------------
     def filter_is_current(self, camera_id: str, stats_version: str, n_images: int) -> bool:
@@ -407,15 +410,16 @@ class PipelineQueries:
             )
         ]
 
-    def registration_rows(self) -> list[dict]:
+    def registration_rows(self) -> list[MemberRegistration]:
         """Every non-reference member of every view: view id and status, the member's
         status, reason, ECC correlation and ECC corner movement (for the summary report)."""
-        return self._rows(
+        rows = self._rows(
             "SELECT vi.view_id, v.status AS view_status, vi.status, vi.reason, vi.method, "
             "vi.ecc_rho, "
             "vi.corner_err FROM view_images vi JOIN views v ON v.id = vi.view_id "
             "WHERE vi.image_id != v.reference_image_id ORDER BY vi.view_id, vi.image_id"
         )
+        return [MemberRegistration.from_row(r) for r in rows]
 
     def image_error_counts(self) -> dict[str, int]:
         """How many image rows carry each error message, most frequent first."""

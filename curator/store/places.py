@@ -8,7 +8,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from curator.store.types import Place
+from curator.store.types import MemberDescriptor, Place, SharedFrames, ViewDescriptors
 
 
 class PlaceQueries:
@@ -16,10 +16,9 @@ class PlaceQueries:
     `self._mark_done()`."""
 
     # -- same place --------------------------------------------------------------------------
-    def view_descriptors(self) -> list[dict]:
+    def view_descriptors(self) -> list[ViewDescriptors]:
         """Per usable view (registered, not dropped): its camera and its registered members
-        with their global descriptors ({view_id, camera_id, members: [{image_id, file,
-        descriptor}]}), in view order."""
+        with their global descriptors, in view order."""
         rows = self._rows(
             "SELECT v.id AS view_id, v.camera_id, i.id AS image_id, i.path, c.root, "
             "a.descriptor FROM views v JOIN view_images vi ON vi.view_id = v.id "
@@ -27,23 +26,20 @@ class PlaceQueries:
             "JOIN appearance a ON a.image_id = i.id WHERE v.registered = 1 AND "
             "v.status != 'dropped' AND vi.status = 'ok' ORDER BY v.id, i.taken_at, i.path"
         )
-        out: dict[int, dict] = {}
+        out: dict[int, tuple[str, list[MemberDescriptor]]] = {}
         for r in rows:
-            v = out.setdefault(
-                r["view_id"], {"view_id": r["view_id"], "camera_id": r["camera_id"], "members": []}
+            _, members = out.setdefault(r["view_id"], (r["camera_id"], []))
+            members.append(
+                MemberDescriptor(
+                    r["image_id"],
+                    os.path.join(r["root"], r["path"]),
+                    np.frombuffer(r["descriptor"], np.float32),
+                )
             )
-            v["members"].append(
-                {
-                    "image_id": r["image_id"],
-                    "file": os.path.join(r["root"], r["path"]),
-                    "descriptor": np.frombuffer(r["descriptor"], np.float32),
-                }
-            )
-        return list(out.values())
+        return [ViewDescriptors(v, cam, tuple(m)) for v, (cam, m) in out.items()]
 
-    def shared_frames(self) -> list[dict]:
-        """Pairs of cameras with byte-identical readable frames: {camera_a, camera_b,
-        shared, readable_a, readable_b} (camera_a < camera_b)."""
+    def shared_frames(self) -> list[SharedFrames]:
+        """Pairs of cameras with byte-identical readable frames (camera_a < camera_b)."""
         readable = dict(
             self._db.execute(
                 "SELECT camera_id, COUNT(*) FROM images WHERE error IS NULL GROUP BY camera_id"
@@ -56,11 +52,13 @@ class PlaceQueries:
             "GROUP BY a.camera_id, b.camera_id"
         )
         return [
-            {
-                **r,
-                "readable_a": readable.get(r["camera_a"], 0),
-                "readable_b": readable.get(r["camera_b"], 0),
-            }
+            SharedFrames(
+                r["camera_a"],
+                r["camera_b"],
+                r["shared"],
+                readable.get(r["camera_a"], 0),
+                readable.get(r["camera_b"], 0),
+            )
             for r in rows
         ]
 

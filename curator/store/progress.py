@@ -6,6 +6,8 @@ from __future__ import annotations
 import datetime as dt
 import json
 
+from curator.store.types import StageRun
+
 # The two stages whose progress rows the store writes and clears itself (a camera's views
 # replaced drops their registration state with them); their modules take their names from
 # here, so the name is written once.
@@ -61,6 +63,7 @@ class ProgressQueries:
                 }
             )
 
-    def stage_runs(self, limit: int = 50) -> list[dict]:
+    def stage_runs(self, limit: int = 50) -> list[StageRun]:
         """The most recent stage runs."""
-        return self._rows("SELECT * FROM stage_runs ORDER BY id DESC LIMIT ?", (limit,))
+        rows = self._rows("SELECT * FROM stage_runs ORDER BY id DESC LIMIT ?", (limit,))
+        return [StageRun.from_row(r) for r in rows]

@@ -6,7 +6,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import fields, replace
 
-from curator.store.types import CameraTile, Decision, ViewState
+from curator.store.types import CameraTile, Decision, ViewState, ViewTile
 
 # grid orders: name -> (the sort value, ORDER BY, the key expression, how the next page
 # compares). Views without a quality (never registered) sort last in both directions.
@@ -39,8 +39,9 @@ class ReviewQueries:
         order: str = "id",
         after: tuple | None = None,
         limit: int = 200,
-    ) -> list[dict]:
-        """One page of the views grid, by key (`after` = the last row's key), never OFFSET."""
+    ) -> list[ViewTile]:
+        """One page of the views grid, by key (`after` = the last row's `key(order)`), never
+        OFFSET."""
         where, args = [FILTERS[status]], []
         if split:
             where.append("v.split = ?"), args.append(split)
@@ -49,7 +50,7 @@ class ReviewQueries:
             marks = ", ".join("?" * len(after))
             where.append(f"{key} {cmp} ({marks})" if len(after) > 1 else f"{key} {cmp} ?")
             args += list(after)
-        return self._rows(
+        rows = self._rows(
             "SELECT v.id, v.camera_id, v.status, v.split, v.reason, v.n_images, v.quality, "
             f"{sort_key} AS sort_key, "
             "(SELECT MAX(d.id) FROM decisions d WHERE d.view_id = v.id) AS version, "
@@ -58,6 +59,7 @@ class ReviewQueries:
             f"WHERE {' AND '.join(where)} ORDER BY {cols} LIMIT ?",
             args + [limit],
         )
+        return [ViewTile.from_row(r) for r in rows]
 
     def camera_page(self, after: str | None = None, limit: int = 200) -> list[CameraTile]:
         """One page of the cameras grid by id, each with its verdict and a sample image."""

@@ -92,6 +92,138 @@ class CameraTile:
 
 
 @dataclass(frozen=True, slots=True)
+class ViewTile:
+    """One view of the Views grid: its state, the value it is sorted by, the latest
+    decision on it, and where its reference image is."""
+
+    id: int
+    camera_id: str
+    status: str
+    split: str | None
+    reason: str | None
+    n_images: int
+    quality: float | None
+    sort_key: float  # the grid order's value (the id for "id", a quality with a sentinel)
+    version: int | None  # the id of its latest decision (None: never decided)
+    ref_path: str  # the reference image, relative to `root`
+    ref_sha1: str | None
+    root: str
+
+    @classmethod
+    def from_row(cls, row: dict) -> ViewTile:
+        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
+
+    def key(self, order: str) -> tuple:
+        """Its key in grid order `order` (what `view_page`'s `after` takes)."""
+        return (self.sort_key, self.id) if order.startswith("quality") else (self.id,)
+
+
+@dataclass(frozen=True, slots=True)
+class FailedImage:
+    """An image recorded with an error (unreadable, truncated, too large ...)."""
+
+    camera_id: str
+    path: str
+    error: str
+
+    @classmethod
+    def from_row(cls, row: dict) -> FailedImage:
+        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
+
+
+@dataclass(frozen=True, slots=True)
+class MemberRegistration:
+    """How one non-reference member of a view registered (for the summary report)."""
+
+    view_id: int
+    view_status: str
+    status: str  # pending / ok / failed / dropped
+    reason: str | None
+    method: str | None  # the ECC path: intensity, or structure (night, dusk, fog)
+    ecc_rho: float | None
+    corner_err: float | None  # px the ECC refinement moved the corners
+
+    @classmethod
+    def from_row(cls, row: dict) -> MemberRegistration:
+        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
+
+
+@dataclass(frozen=True, slots=True)
+class StageRun:
+    """One recorded run of a stage: when, with which resolved config, what it did."""
+
+    id: int
+    stage: str
+    config: dict
+    started_at: str
+    finished_at: str
+    summary: dict
+
+    @classmethod
+    def from_row(cls, row: dict) -> StageRun:
+        return cls(
+            row["id"],
+            row["stage"],
+            json.loads(row["config_json"] or "{}"),
+            row["started_at"],
+            row["finished_at"],
+            json.loads(row["summary_json"] or "{}"),
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class MapPoint:
+    """One image on a camera's embedding map, with what colours it."""
+
+    image_id: int
+    x: float
+    y: float
+    taken_at: str | None
+    path: str
+    cluster: int | None  # its appearance cluster
+    is_representative: bool | None
+    passed: bool | None  # the filter verdict of a sampled image (None: not sampled)
+    view_id: int | None  # the view it is a member of (a kept one first)
+    view_status: str | None
+
+    @classmethod
+    def from_row(cls, row: dict) -> MapPoint:
+        out = {f.name: row.get(f.name) for f in fields(cls)}
+        for k in ("is_representative", "passed"):
+            out[k] = None if out[k] is None else bool(out[k])
+        return cls(**out)
+
+
+@dataclass(frozen=True, slots=True)
+class MemberDescriptor:
+    """A registered member of a view with its global descriptor (the places stage)."""
+
+    image_id: int
+    file: str  # absolute path of the image
+    descriptor: np.ndarray  # float32 (d,)
+
+
+@dataclass(frozen=True, slots=True)
+class ViewDescriptors:
+    """A usable view (registered, not dropped) and its registered members' descriptors."""
+
+    view_id: int
+    camera_id: str
+    members: tuple[MemberDescriptor, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class SharedFrames:
+    """Two cameras with byte-identical readable frames (camera_a < camera_b)."""
+
+    camera_a: str
+    camera_b: str
+    shared: int  # distinct identical frames
+    readable_a: int  # readable frames of each camera
+    readable_b: int
+
+
+@dataclass(frozen=True, slots=True)
 class SampledImage:
     """An image of a camera's filter sample: the file, its statistics and its verdict."""
 
