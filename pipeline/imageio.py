@@ -276,9 +276,15 @@ def reduction_factor(width: int, height: int, long_side: int) -> int:
 
 
 def decode_gray(
-    data: bytes, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS, color: bool = False
+    data: bytes,
+    long_side: int,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
+    color: bool = False,
+    orientation: bool = True,
 ) -> np.ndarray:
-    """Decode `data` to grayscale (or BGR) uint8 with long side `long_side` (FULL: as is).
+    """Decode `data` to grayscale (or BGR) uint8 with long side `long_side` (FULL: as is),
+    turned as its EXIF orientation says unless `orientation` is False (the stored pixel grid,
+    which is what COLMAP's coordinates refer to).
 
     Uses libjpeg's reduced decoding where it can (cheaper than a full decode, no quality loss
     at the target size), then an area resize to exactly the working resolution. Images smaller
@@ -288,6 +294,8 @@ def decode_gray(
     width, height, _ = check_header(data, max_pixels)
     long_side = long_side or max(width, height)
     flag = _REDUCED[color][reduction_factor(width, height, long_side)]
+    if not orientation:
+        flag |= cv2.IMREAD_IGNORE_ORIENTATION
     try:
         img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
         if img is None:
@@ -306,10 +314,14 @@ def decode_gray(
 
 
 def read_gray(
-    path: str, long_side: int, max_pixels: int = DEFAULT_MAX_PIXELS, color: bool = False
+    path: str,
+    long_side: int,
+    max_pixels: int = DEFAULT_MAX_PIXELS,
+    color: bool = False,
+    orientation: bool = True,
 ) -> np.ndarray:
     """`decode_gray` on a file (`read_file`'s guards); raises ImageError for unreadable files."""
-    return decode_gray(read_file(path), long_side, max_pixels, color)
+    return decode_gray(read_file(path), long_side, max_pixels, color, orientation)
 
 
 def shrink(img: np.ndarray, long_side: int) -> np.ndarray:

@@ -68,6 +68,21 @@ def test_a_preset_composed_from_the_train_tab_is_the_preset(preset):
     assert h.preset_values("thesis-sgd")["sampler"] == "views"
 
 
+def test_exports_chosen_in_the_train_tab_keep_a_presets_other_data_and_its_pca():
+    """hardnet8-pt fits its PCA on Liberty (dataset 0): with an export added, it still does;
+    hardnet8-univ's Liberty stays beside the chosen exports."""
+    pt = TrainConfig.from_dict(json.loads(h.compose_train("hardnet8-pt", ["x/train.pt"])))
+    assert pt.datasets[pt.pca_dataset].path == "data/liberty.pt"
+    assert [d.path for d in pt.datasets][:1] == ["x/train.pt"]
+    univ = json.loads(h.compose_train("hardnet8-univ", ["a/train.pt", "b/train.pt"]))
+    assert [(d["path"], d["kind"]) for d in univ["datasets"]] == [
+        ("a/train.pt", "amos"),
+        ("b/train.pt", "amos"),
+        ("data/liberty.pt", "brown"),
+    ]
+    assert univ["pca_dataset"] == -1
+
+
 def test_stage_forms_come_from_the_registry(sv):
     assert h.STAGE_KINDS[0] == "ingest"  # the first stage in pipeline order, not export
     _, inputs, about = h.stage_form(sv, "export")

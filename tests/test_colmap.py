@@ -199,3 +199,76 @@ def test_colmap_cli_then_training_with_the_images_sampler(tmp_path):
         sift_baseline=False,
     )
     assert train(cfg, str(tmp_path / "run"))["state"] == "done"
+
+
+def _two_views(folder, names, xys):
+    """A model of one point seen at `xys` in two images called `names`."""
+    cams = {1: Camera(1, "PINHOLE", W, H, (F, F, W / 2, H / 2))}
+    images = {
+        i: Image(i, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 1, n, np.array([xy]), np.array([7]))
+        for i, (n, xy) in enumerate(zip(names, xys), start=1)
+    }
+    track = np.array([[1, 0], [2, 0]], np.int64)
+    points = Points(
+        np.array([7]),
+        np.zeros((1, 3)),
+        np.zeros((1, 3), np.uint8),
+        np.zeros(1),
+        track,
+        np.array([0, 2]),
+    )
+    return Model(cams, images, points)
+
+
+def test_a_pixel_at_a_colmap_coordinate_lands_beside_the_crop_centre(tmp_path):
+    """COLMAP's (0.5, 0.5) is the centre of pixel (0, 0): a bright pixel at array (r, c),
+    observed at (c + 0.5, r + 0.5), is pixel (31, 31) of its 64-px crop (the top-left of the
+    four around the centre)."""
+    os.makedirs(tmp_path / "im")
+    spots = [(50, 70), (91, 120)]  # (row, column)
+    for k, (r, c) in enumerate(spots):
+        g = np.zeros((H, W), np.uint8)
+        g[r, c] = 255
+        cv2.imwrite(str(tmp_path / "im" / f"{k}.png"), g)
+    xys = [(c + 0.5, r + 0.5) for r, c in spots]
+    cut_patches(
+        _two_views(tmp_path, ["0.png", "1.png"], xys), str(tmp_path / "im"), str(tmp_path / "p.pt")
+    )
+    patches = torch.load(tmp_path / "p.pt", weights_only=True)[0].numpy()
+    for p in patches:
+        assert p[31, 31] == 255 and p.sum() == 255
+
+
+def test_exif_orientation_is_ignored_as_colmap_ignores_it(tmp_path):
+    """A JPEG tagged "rotate 180" is cut on its stored pixel grid (what COLMAP matched)."""
+    from PIL import Image as PILImage
+
+    os.makedirs(tmp_path / "im")
+    rng = np.random.default_rng(0)
+    stored = []
+    for k in range(2):
+        g = cv2.GaussianBlur(rng.uniform(0, 255, (H, W)).astype(np.float32), (0, 0), 3)
+        g = cv2.normalize(g, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+        exif = PILImage.Exif()
+        exif[0x0112] = 3  # orientation: rotate 180
+        PILImage.fromarray(g).save(tmp_path / "im" / f"{k}.jpg", quality=95, exif=exif)
+        stored.append(np.array(PILImage.open(tmp_path / "im" / f"{k}.jpg").convert("L")))
+    xys = [(60.0, 50.0), (150.0, 100.0)]
+    cut_patches(
+        _two_views(tmp_path, ["0.jpg", "1.jpg"], xys), str(tmp_path / "im"), str(tmp_path / "p.pt")
+    )
+    patches = torch.load(tmp_path / "p.pt", weights_only=True)[0].numpy().astype(float)
+    for p, g, (x, y) in zip(patches, stored, xys):
+        x0, y0 = int(np.floor(x - 32 + 0.5)), int(np.floor(y - 32 + 0.5))
+        assert np.abs(p - g[y0 : y0 + 64, x0 : x0 + 64]).mean() < 2  # decoders may differ by 1
+
+
+def test_image_names_cannot_leave_the_images_folder(tmp_path):
+    os.makedirs(tmp_path / "im")
+    secret = tmp_path / "secret.png"
+    cv2.imwrite(str(secret), np.zeros((H, W), np.uint8))
+    os.symlink(secret, tmp_path / "im" / "link.png")
+    for name in (str(secret), "../secret.png", "link.png"):
+        model = _two_views(tmp_path, [name, name], [(60.0, 50.0), (61.0, 50.0)])
+        with pytest.raises(ColmapError, match="leaves the images folder"):
+            cut_patches(model, str(tmp_path / "im"), str(tmp_path / "x.pt"))

@@ -58,6 +58,16 @@ def test_images_sampler_fills_a_batch_from_as_few_images_as_possible(tmp_path):
     plain, _ = brown_file(tmp_path / "plain.pt", with_ids=False)
     with pytest.raises(ConfigError, match="no source image ids"):
         make_sampler("images", load_brown(plain), 8, 2)
+    # a point with two patches of one image (UBC's ids name reference images): its positive
+    # comes from another image whenever it has one
+    path, ids = brown_file(tmp_path / "dup.pt", n_points=20, per_point=3, images=4, seed=3)
+    data = load_brown(path)
+    data.images[data.table[:, 1]] = data.images[data.table[:, 0]]
+    s = make_sampler("images", data, 8, 2)
+    for k in range(10):
+        sets, cols = s.next(np.random.default_rng(k))
+        imgs = data.images[data.table[sets[:, None], cols]]
+        assert (imgs[:, 0] != imgs[:, 1]).all()
 
 
 def test_image_ids_from_a_text_file_and_bad_ones(tmp_path):
@@ -75,6 +85,8 @@ def test_image_ids_from_a_text_file_and_bad_ones(tmp_path):
         load_brown(plain, images=str(tmp_path / "missing.txt"))
     with pytest.raises(ConfigError, match="brown data only"):
         TrainConfig.from_dict({"datasets": [{"path": "a.pt", "images": str(txt)}]})
+    with pytest.raises(ConfigError, match="pca_dim 128 is more than HardNet8-local4's 64"):
+        TrainConfig.from_dict({"model": "HardNet8-local4", "pca_dim": 128})
     # an AMOS view's images as Brown ids: view x images per set + column
     mask = np.array([[1, 1, 0], [1, 1, 1]], bool)
     assert brown_images(mask, np.array([0, 2])).tolist() == [0, 1, 6, 7, 8]
@@ -85,12 +97,17 @@ def test_final_presets_run_three_steps_on_the_cpu(tmp_path, preset):
     """The thesis' recipes as shipped, only made tiny: their own datasets replaced by small
     files of the same kinds, batches of 8, 3 steps."""
     amos = amos_file(tmp_path / "a.pt", n_views=3, sets_per_view=8, n_imgs=4)
-    lib, _ = brown_file(tmp_path / "lib.pt", seed=1)
+    lib, ids = brown_file(tmp_path / "lib.pt", seed=1, with_ids=False)
+    (tmp_path / "interest.txt").write_text("".join(f"{i} 1 2 0 3\n" for i in ids))
     other, _ = brown_file(tmp_path / "col.pt", seed=2)
     shipped = TrainConfig.load(preset)
-    kinds = [d.kind for d in shipped.datasets]
     files = {"amos": [amos], "brown": [lib, other, other]}
-    datasets = [{"path": files[k].pop(0), "kind": k} for k in kinds]
+    datasets = []
+    for d in shipped.datasets:  # the same kinds, and UBC's ids from a text file as shipped
+        spec = {"path": files[d.kind].pop(0), "kind": d.kind}
+        if d.images:
+            spec["images"] = str(tmp_path / "interest.txt")
+        datasets.append(spec)
     cfg = TrainConfig.load(
         preset,
         [

@@ -291,14 +291,14 @@ def _colmap(args) -> int:
     if os.path.exists(args.out):
         raise ConfigError(f"{args.out} exists: remove it or name another")
     model = read_model(args.model)
-    with tqdm(total=len(model.images), unit="image", desc="cutting") as bar:
+    with tqdm(unit="image", desc="cutting") as bar:
         info = cut_patches(
             model,
             args.images,
             args.out,
             args.side,
             args.min_track,
-            lambda done, total: bar.update(done - bar.n),
+            lambda done, total: (setattr(bar, "total", total), bar.update(done - bar.n)),
         )
     print(
         f"{info['patches']} patches of {info['points']} points from {info['images']} images "

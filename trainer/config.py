@@ -79,7 +79,7 @@ class TrainConfig:
         0, lo=0, about="uniform/pairs/collisions: views per batch (0: all)"
     )
     positives: int = setting(
-        2, lo=2, hi=64, about="images per set in a batch; > 2: generalised loss"
+        2, lo=2, hi=64, about="images per set in a batch (the loss: see `loss`)"
     )
     loss: str = setting(
         "auto",
@@ -169,6 +169,9 @@ class TrainConfig:
     max_nonfinite: int = setting(5, lo=0, about="consecutive NaN/inf losses skipped, then fail")
 
     def __post_init__(self):
+        dim = ARCHITECTURES[self.model].dim if self.model in ARCHITECTURES else 0
+        if self.pca_dim > dim > 0:
+            raise ValueError(f"pca_dim {self.pca_dim} is more than {self.model}'s {dim} outputs")
         if self.loss == "triplet" and self.positives != 2:
             raise ValueError(
                 f"loss=triplet takes 2 positives, got {self.positives}: use "

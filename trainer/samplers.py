@@ -196,9 +196,17 @@ class ImagesSampler(Sampler):
                 break
         sets = np.fromiter(taken, np.int64, len(taken))
         first = np.fromiter(taken.values(), np.int64, len(taken))
-        valid = self.data.valid[sets].copy()
-        valid[np.arange(len(sets)), first] = False
-        rest = random_cols(valid, self.n - 1, rng)
+        rows = np.arange(len(sets))
+        table = self.data.table[sets]
+        valid = self.data.valid[sets]
+        # the others from other images than the first's (UBC's ids are reference images: a
+        # point may have two patches of one image); from any where a set has too few
+        image = np.where(valid, self.data.images[np.maximum(table, 0)], -1)
+        other = valid & (image != image[rows, first][:, None])
+        short = other.sum(1) < self.n - 1
+        other[short] = valid[short]
+        other[rows, first] = False
+        rest = random_cols(other, self.n - 1, rng)
         return sets, np.concatenate([first[:, None], rest], 1)
 
 

@@ -213,6 +213,27 @@ def preset_values(preset: str) -> dict:
     return {k: getattr(cfg, k) for k in TRAIN_CHOICES}
 
 
+def _with_exports(datasets: list, exports: list[str], pca: int) -> tuple[list, int]:
+    """A preset's datasets with `exports` where its first AMOS dataset was (its other AMOS
+    datasets dropped, the rest kept in order), and the index of the dataset the PCA is fitted
+    on moved with it (-1 stays -1; a PCA on a replaced AMOS dataset goes to the first
+    export)."""
+    out, moved, placed = [], -1, False
+    for i, d in enumerate(datasets):
+        amos = not isinstance(d, dict) or d.get("kind", "amos") == "amos"
+        if amos and not placed:
+            start, placed = len(out), True
+            out += [{"path": p, "kind": "amos", "frequency": 1.0} for p in exports]
+        if i == pca:
+            moved = start if amos else len(out)
+        if not amos:
+            out.append(d)
+    if not placed:
+        out = [{"path": p, "kind": "amos", "frequency": 1.0} for p in exports] + out
+        moved = pca + len(exports) if pca >= 0 else -1
+    return out, moved if pca >= 0 else -1
+
+
 def compose_train(preset: str, exports: list[str], **choices) -> str:
     """The training config the Train form describes, as JSON (validated): the preset with
     the chosen exports in place of its AMOS datasets (its other datasets, e.g. Liberty, stay),
@@ -220,13 +241,9 @@ def compose_train(preset: str, exports: list[str], **choices) -> str:
     the preset's, so a preset is never replaced by widget defaults."""
     data = read_json(presets()[preset])
     if exports:
-        others = [
-            d
-            for d in data.get("datasets", [])
-            if isinstance(d, dict) and d.get("kind", "amos") != "amos"
-        ]
-        data["datasets"] = [{"path": p, "kind": "amos", "frequency": 1.0} for p in exports]
-        data["datasets"] += others
+        data["datasets"], data["pca_dataset"] = _with_exports(
+            data.get("datasets", []), exports, data.get("pca_dataset", -1)
+        )
         data["test"] = [t for t in map(runs_mod.test_file_of, exports) if t]
     base = preset_values(preset)
     changed = {k: v for k, v in choices.items() if k in TRAIN_CHOICES and v != base[k]}

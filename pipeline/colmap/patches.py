@@ -6,12 +6,14 @@ The cutter follows the thesis: a `side` x `side` crop (64) centred on each 2-D o
 at the image's own resolution (IMW gives no scale or orientation); crops that would leave the
 image are skipped, then points with fewer than `min_track` (2) crops left. COLMAP puts the
 centre of the top-left pixel at (0.5, 0.5), so an observation at (x, y) is array position
-(x - 0.5, y - 0.5), and its crop starts at column floor(x - side / 2 + 0.5): the crop's
-centre is the nearest pixel-grid centre to the point, no resampling.
+(x - 0.5, y - 0.5), and its crop starts at column floor(x - side / 2 + 0.5): for an even side
+the crop's centre falls on the pixel corner nearest to the point, no resampling. Images are
+decoded as stored, EXIF orientation ignored, as COLMAP reads them.
 
 A scene's patches can exceed memory (Colosseum Exterior 32.6 GB, Trevi 65.4 GB): they are cut
 into a memory-mapped `.npy` beside the output, one image decoded at a time, then streamed
-into the `.pt` file (so the disk holds both until the end) and the `.npy` removed.
+into the `.pt` file (so the disk holds both until the end: twice the patches' size, checked
+before anything is written) and the `.npy` removed.
 """
 
 from __future__ import annotations
@@ -75,7 +77,9 @@ def cut_patches(
 ) -> dict:
     """Cut `plan_crops`' patches from the images in `image_dir` into the Brown-kind file
     `out` (patches uint8 (N, side, side), labels = point ids, no test pairs, image ids);
-    returns counts. `progress(done, total)` is called per image."""
+    returns counts. `progress(done, total)` is called per image that has crops."""
+    import shutil
+
     from pipeline.patchfile import save_brown
 
     if not 8 <= side <= 512 or min_track < 2:
@@ -85,15 +89,24 @@ def cut_patches(
     crops = plan_crops(model, side, min_track)
     if not len(crops.point_ids):
         raise ColmapError(f"no point has {min_track} crops inside its images: nothing to cut")
+    need = 2 * len(crops.point_ids) * side * side + (64 << 20)  # the .npy, the .pt, slack
+    free = shutil.disk_usage(os.path.dirname(os.path.abspath(out))).free
+    if free < need:
+        raise ColmapError(
+            f"{len(crops.point_ids)} patches need {need / 1e9:.1f} GB free beside {out} "
+            f"(the cut file and the output), {free / 1e9:.1f} GB are"
+        )
     tmp = f"{out}.cutting-{os.getpid()}.npy"
-    patches = np.lib.format.open_memmap(tmp, "w+", np.uint8, (len(crops.point_ids), side, side))
+    patches = None
     try:
+        shape = (len(crops.point_ids), side, side)
+        patches = np.lib.format.open_memmap(tmp, "w+", np.uint8, shape)
         order = np.argsort(crops.image_ids, kind="stable")
         ids, starts = np.unique(crops.image_ids[order], return_index=True)
         for k, (image_id, rows) in enumerate(zip(ids.tolist(), np.split(order, starts[1:]))):
             im, cam = model.images[image_id], model.cameras[model.images[image_id].camera_id]
             try:
-                gray = read_gray(_image_path(image_dir, im.name), FULL)
+                gray = read_gray(_image_path(image_dir, im.name), FULL, orientation=False)
             except ImageError as exc:
                 raise ColmapError(f"{im.name}: {exc}") from None
             if gray.shape != (cam.height, cam.width):
@@ -110,7 +123,8 @@ def cut_patches(
         save_brown(out, patches, crops.point_ids, np.zeros((0, 3), np.int64), crops.image_ids)
     finally:
         del patches
-        os.remove(tmp)
+        if os.path.exists(tmp):
+            os.remove(tmp)
     return {
         "patches": len(crops.point_ids),
         "points": len(np.unique(crops.point_ids)),
