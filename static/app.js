@@ -1,8 +1,10 @@
 // AMOS Curator keyboard shortcuts: each key clicks a button of the Review screen by its
 // elem_id, and only while that screen is shown (a hidden button is never clicked). Keys typed
 // into text fields and dropdowns are never shortcuts; radios and checkboxes give the keys back
-// at once. While a view is loading, keys wait: a decision can only act on a view that was
-// painted (the server also binds each decision to the view and version on screen).
+// at once. While a view is loading, keys are refused, and visibly (the corner badge turns
+// red and names the key for 2 s): a decision can only act on a view that was painted (the
+// server also binds each decision to the view and version on screen); queueing it would
+// decide a view nobody has seen.
 (function () {
   const KEYS = {
     "a": "btn-accept", "r": "btn-reject", "t": "btn-train", "e": "btn-test",
@@ -13,6 +15,7 @@
   const CHOICE = ["radio", "checkbox", "button", "range"];
   let busyUntil = 0;  // keys are ignored until what is on screen changes (or 3 s pass)
   let busyToken = null;
+  let refused = null, refusedUntil = 0;  // the last key refused while a view loaded
   function typing(el) {
     if (!el) return false;
     const tag = (el.tagName || "").toLowerCase();
@@ -42,10 +45,16 @@
       document.body.appendChild(badge);
     }
     const on = reviewShown(), paused = typing(document.activeElement);
+    const now = Date.now();
     badge.style.display = on ? "block" : "none";
-    badge.className = paused ? "paused" : (Date.now() < busyUntil ? "busy" : "armed");
+    if (refused && now < refusedUntil) {
+      badge.className = "refused";
+      badge.textContent = "⌨ “" + refused + "” not taken: the next view is still loading";
+      return;
+    }
+    badge.className = paused ? "paused" : (now < busyUntil ? "busy" : "armed");
     badge.textContent = paused ? "⌨ keys paused (typing)" :
-      (Date.now() < busyUntil ? "⌨ loading…" : "⌨ keys on · ? for help");
+      (now < busyUntil ? "⌨ loading…" : "⌨ keys on · ? for help");
   }
   setInterval(indicator, 250);
   document.addEventListener("click", function (ev) {
@@ -61,7 +70,10 @@
     const id = KEYS[ev.key];
     if (!id || !reviewShown()) return;
     ev.preventDefault();
-    if (Date.now() < busyUntil) return;  // the previous key's view is not painted yet
+    if (Date.now() < busyUntil) {  // the previous key's view is not painted yet: say so
+      refused = ev.key; refusedUntil = Date.now() + 2000; indicator();
+      return;
+    }
     const el = document.getElementById(id);
     const button = el && (el.tagName === "BUTTON" ? el : el.querySelector("button"));
     if (button && button.offsetParent !== null) {

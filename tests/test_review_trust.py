@@ -60,6 +60,7 @@ def test_keys_pressed_while_a_view_loads_decide_only_the_view_on_screen(live):
         page.keyboard.press("a")
         page.wait_for_timeout(80)
         page.keyboard.press("a")  # the next view is not painted yet: this key must not count
+        expect(page.locator("#amos-keys")).to_contain_text("“a” not taken", timeout=1000)
         expect(page.locator("#view-header")).to_contain_text(f"View {following} ")
         page.wait_for_timeout(1500)
     assert sv.store.view(first).status == "accepted"
