@@ -266,23 +266,36 @@ def save_brown(
     matches: np.ndarray,
     images: np.ndarray | None = None,
 ) -> None:
-    """Write a Brown/PhotoTour-style tuple (64x64 patches, labels, matches) atomically; with
-    `images` (the source image id of each patch: Brown's interest.txt, a COLMAP image id, an
-    AMOS view's image) as a fourth element, which the "images" sampler needs."""
+    """Write a Brown/PhotoTour-style tuple (64x64 patches, labels, matches) atomically, the
+    three elements torchvision's PhotoTour and the public HardNet code unpack; with `images`
+    (the source image id of each patch: UBC's interest.txt, a COLMAP image id, an AMOS view's
+    image), those go beside it as `brown_images_path(path)` (int64 .npy), which the trainer
+    reads for the "images" sampler."""
     import torch
 
     if patches.dtype != np.uint8 or patches.ndim != 3:
         raise PatchFileError("Brown patches must be uint8 (N, 64, 64)")
-    parts = [
+    if images is not None and len(images) != len(patches):
+        raise PatchFileError(f"{len(images)} image ids for {len(patches)} patches")
+    parts = (
         torch.from_numpy(patches),
         torch.from_numpy(labels.astype(np.int64)),
         torch.from_numpy(matches.astype(np.int64)),
-    ]
+    )
+    side = brown_images_path(path)
     if images is not None:
-        if len(images) != len(patches):
-            raise PatchFileError(f"{len(images)} image ids for {len(patches)} patches")
-        parts.append(torch.from_numpy(np.asarray(images, np.int64)))
-    _atomic_save(tuple(parts), path)
+        tmp = f"{side}.tmp-{os.getpid()}.npy"
+        np.save(tmp, np.asarray(images, np.int64))
+        os.replace(tmp, side)
+    elif os.path.exists(side):
+        os.remove(side)  # ids of the file this one replaces
+    _atomic_save(parts, path)
+
+
+def brown_images_path(path: str) -> str:
+    """Where a Brown file's source image ids live: `train_brown.pt` ->
+    `train_brown.images.npy`."""
+    return os.path.splitext(path)[0] + ".images.npy"
 
 
 def brown_images(mask: np.ndarray, cams: np.ndarray) -> np.ndarray:

@@ -22,6 +22,7 @@ from pipeline.colmap import (
     read_model,
     write_model,
 )
+from pipeline.patchfile import brown_images_path
 
 from .conftest import REPO
 
@@ -118,7 +119,8 @@ def test_patches_are_the_crops_at_the_projected_points(tmp_path):
     write_model(model, str(tmp_path / "m"), binary=True)
     out = str(tmp_path / "scene.pt")
     info = cut_patches(read_model(str(tmp_path / "m")), images, out)
-    patches, labels, matches, ids = torch.load(out, weights_only=True)
+    patches, labels, matches = torch.load(out, weights_only=True)  # as torchvision reads it
+    ids = np.load(brown_images_path(out))
     assert patches.shape[1:] == (64, 64) and len(matches) == 0
     want, border = {}, 0
     for (i, pid), (x, y) in proj.items():

@@ -87,6 +87,11 @@ def test_image_ids_from_a_text_file_and_bad_ones(tmp_path):
         TrainConfig.from_dict({"datasets": [{"path": "a.pt", "images": str(txt)}]})
     with pytest.raises(ConfigError, match="pca_dim 128 is more than HardNet8-local4's 64"):
         TrainConfig.from_dict({"model": "HardNet8-local4", "pca_dim": 128})
+    # a file rewritten without ids loses the old file's ids
+    with_ids, _ = brown_file(tmp_path / "again.pt", n_points=10)
+    assert load_brown(with_ids).images is not None
+    brown_file(tmp_path / "again.pt", n_points=10, with_ids=False)
+    assert load_brown(with_ids).images is None
     # an AMOS view's images as Brown ids: view x images per set + column
     mask = np.array([[1, 1, 0], [1, 1, 1]], bool)
     assert brown_images(mask, np.array([0, 2])).tolist() == [0, 1, 6, 7, 8]

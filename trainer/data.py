@@ -17,12 +17,13 @@ import ctypes
 import ctypes.util
 import functools
 import mmap
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-from pipeline.patchfile import PatchFileError, load_mapped, load_patches
+from pipeline.patchfile import PatchFileError, brown_images_path, load_mapped, load_patches
 from trainer.architectures import INPUT
 
 # pages of the mapped file a process keeps in its page tables before it lets them go again
@@ -170,16 +171,21 @@ MAX_ID_FILE = 1 << 30  # bytes: UBC's largest interest.txt is ~20 MB
 
 
 def read_image_ids(path: str, n: int) -> np.ndarray:
-    """int64 (n,): the first column of a text file of one line per patch (UBC's
-    interest.txt: image id, x, y, orientation, scale)."""
-    import os
-
+    """int64 (n,): an `.npy` of integers (what `save_brown` writes beside a file), or the
+    first column of a text file of one line per patch (UBC's interest.txt: image id, x, y,
+    orientation, scale)."""
     if not os.path.isfile(path):
         raise PatchFileError(f"{path}: no such file (the source image ids)")
     if os.path.getsize(path) > MAX_ID_FILE:
         raise PatchFileError(f"{path}: over {MAX_ID_FILE >> 20} MB, not an id list")
     try:
-        ids = np.loadtxt(path, usecols=0, dtype=np.int64, ndmin=1)
+        if path.endswith(".npy"):
+            ids = np.load(path, allow_pickle=False)
+            if ids.ndim != 1 or not np.issubdtype(ids.dtype, np.integer):
+                raise ValueError(f"{ids.dtype} {ids.shape}, not integers (N,)")
+            ids = ids.astype(np.int64)
+        else:
+            ids = np.loadtxt(path, usecols=0, dtype=np.int64, ndmin=1)
     except ValueError as exc:
         raise PatchFileError(f"{path}: not one integer image id per line ({exc})") from None
     if len(ids) != n:
@@ -188,9 +194,10 @@ def read_image_ids(path: str, n: int) -> np.ndarray:
 
 
 def load_brown(path: str, device: torch.device | str = "cpu", images: str = "") -> PatchData:
-    """A Brown/PhotoTour tuple (patches uint8 (N, 64, 64), labels (N,), matches[, source
-    image ids (N,)]) as PatchData: one set per label; `images`: the ids from a text file
-    instead (`read_image_ids`)."""
+    """A Brown/PhotoTour tuple (patches uint8 (N, 64, 64), labels (N,), matches) as
+    PatchData: one set per label. Source image ids (for the images sampler) come from
+    `images` (`read_image_ids`), else from the `.images.npy` beside the file where there is
+    one (`pipeline.patchfile.brown_images_path`), else from a fourth tuple element (older files)."""
     obj = load_mapped(path)
     if not isinstance(obj, (tuple, list)) or len(obj) < 2:
         raise PatchFileError(f"{path}: not a Brown tuple (patches, labels[, matches[, images]])")
@@ -212,8 +219,9 @@ def load_brown(path: str, device: torch.device | str = "cpu", images: str = "") 
         ids = ids.numpy().astype(np.int64)
     if len(patches) == 0:
         raise PatchFileError(f"{path} holds no patches")
-    if images:
-        ids = read_image_ids(images, len(patches))
+    beside = brown_images_path(path)
+    if images or os.path.exists(beside):
+        ids = read_image_ids(images or beside, len(patches))
     labels = labels.numpy().astype(np.int64)
     order = np.argsort(labels, kind="stable")
     uniq, start, count = np.unique(labels[order], return_index=True, return_counts=True)

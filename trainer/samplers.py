@@ -174,7 +174,7 @@ class ImagesSampler(Sampler):
         if data.images is None:
             raise ConfigError(
                 f"{data.name} has no source image ids: the images sampler needs them "
-                "(a Brown tuple's fourth element)"
+                "(the .images.npy beside it, or a dataset's `images` file)"
             )
         super().__init__(data, batch_size, positives, views_per_batch)
         usable = data.usable(positives)
