@@ -302,7 +302,8 @@ def _colmap(args) -> int:
         )
     print(
         f"{info['patches']} patches of {info['points']} points from {info['images']} images "
-        f"-> {args.out} (skipped: {info['skipped_border']} at the border, "
+        f"-> {args.out}, their image ids beside it (skipped: {info['skipped_border']} at "
+        "the border, "
         f"{info['skipped_track']} of points with fewer than {args.min_track} crops)"
     )
     return 0
