@@ -214,10 +214,17 @@ def reduce_view(
     the group's member farthest (in descriptor space) from everything chosen so far. The
     groups are illumination levels (1-D K-means on log mean grey) when `brightness` (mean grey
     per image index) is given, appearance clusters (K-means on the descriptors) otherwise.
-    A uniform draw of 24 of 60 drops ~55 % of every rare condition. Measured on the kept
-    views of the demo and of seed 3 (night / dusk / fog frames of the view kept): levels
-    1.00 / 0.83 / 1.00 and 1.00 / 0.83 / 0.98; appearance clusters 0.94 / 0.83 / 0.94 and
-    0.94 / 0.77 / 1.00 (dusk looks like daylight to the descriptor, not to the light meter)."""
+    A uniform draw of 24 of 60 drops ~55 % of every rare condition. Share of each truth
+    condition's members the reduction keeps, on the kept views of the demo archive and of the
+    same archive drawn with seed 1 (day / night / dusk / fog): 0.34 / 0.97 / 0.69 / 0.85 and
+    0.36 / 0.92 / 0.64 / 0.84. The dusk frames it drops (truth daylight 0.7-0.9) are, to every
+    truth-free measure tried, daylight: mean grey 0.83 of the view's daylight level (dropped
+    day frames 0.84), the same detail, warmth (R - B) / (R + G + B) +0.016 against day's
+    -0.010. Strata on brightness x warmth keep 0.69 / 0.71 of dusk but lose fog (0.78 /
+    0.81); 6 or 8 brightness strata, brightness quantiles, brightness x detail, the light
+    classes of `pipeline.conditions`, or time from the camera's solar noon none do better on
+    both archives (one low-sun rule reached 0.83 on the demo and 0.69 on seed 1: tuned, not
+    found)."""
     others = sorted(i for i in view.members if i != view.reference)
     if len(others) + 1 <= size:
         return sorted(view.members)
