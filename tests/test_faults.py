@@ -47,7 +47,7 @@ def test_hostile_files_are_error_rows_and_the_stage_completes(hostile, tmp_path)
     assert "skipped again: a link to camera good1's folder" in r.stdout
     store = Store(str(tmp_path / "s.db"))
     assert [c.id for c in store.cameras()] == ["good1", "good2"]
-    errors = {e["path"]: e["error"] for e in store.image_errors()}
+    errors = {e.path: e.error for e in store.image_errors()}
     assert "a FIFO" in errors["y.jpg"] and "a character device" in errors["z.jpg"]
     assert "too small" in errors["wide.png"] and "too large" in errors["big.jpg"]
     r = run_cli("filter", "--db", tmp_path / "s.db", timeout=120)  # used to fail every rerun

@@ -107,7 +107,7 @@ def summary(store: Store) -> dict:
             "on_edges": len(edges),
             "ecc_rho": _quantiles([r.ecc_rho for r in plain]),
             "structure_rho": _quantiles([r.ecc_rho for r in edges]),
-            "corner_move_px": _quantiles([r["corner_err"] for r in ok]),
+            "corner_move_px": _quantiles([r.corner_err for r in ok]),
         },
         "places": [
             {
