@@ -213,7 +213,7 @@ PRESETS = os.path.join(os.path.dirname(__file__), "presets")
 
 def presets() -> dict[str, str]:
     """Named configs shipped with the trainer (name -> file): demo-cpu, thesis-sgd,
-    final-onecycle; each explains itself in its "_about" entry."""
+    hardnet8-univ, hardnet8-pt; each explains itself in its "_about" entry."""
     return dialect.presets_in(PRESETS)
 
 
