@@ -170,24 +170,13 @@ def test_colmap_cli_then_training_with_the_images_sampler(tmp_path):
     model, images, *_ = scene(tmp_path, n_points=120, seed=1)
     write_model(model, str(tmp_path / "m"))
     out = str(tmp_path / "scene.pt")
+    args = [sys.executable, "-m", "trainer", "colmap", str(tmp_path / "m"), images, out]
     env = {**os.environ, "PYTHONPATH": REPO}
-    r = subprocess.run(
-        [sys.executable, "-m", "trainer", "colmap", str(tmp_path / "m"), images, out],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-    )
+    r = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "patches of" in r.stdout and "from 3 images" in r.stdout
-    r2 = subprocess.run(
-        [sys.executable, "-m", "trainer", "colmap", str(tmp_path / "m"), images, out],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=300,
-    )
-    assert r2.returncode == 2 and "exists" in r2.stderr
+    again = subprocess.run(args, capture_output=True, text=True, env=env, timeout=300)
+    assert again.returncode == 2 and "exists" in again.stderr  # never overwritten
     from trainer.config import DatasetSpec, TrainConfig
     from trainer.train import train
 

@@ -197,7 +197,7 @@ def load_brown(path: str, device: torch.device | str = "cpu", images: str = "") 
     """A Brown/PhotoTour tuple (patches uint8 (N, 64, 64), labels (N,), matches) as
     PatchData: one set per label. Source image ids (for the images sampler) come from
     `images` (`read_image_ids`), else from the `.images.npy` beside the file where there is
-    one (`pipeline.patchfile.brown_images_path`), else from a fourth tuple element (older files)."""
+    one (`pipeline.patchfile.brown_images_path`)."""
     obj = load_mapped(path)
     if not isinstance(obj, (tuple, list)) or len(obj) < 2:
         raise PatchFileError(f"{path}: not a Brown tuple (patches, labels[, matches[, images]])")
@@ -207,19 +207,10 @@ def load_brown(path: str, device: torch.device | str = "cpu", images: str = "") 
             f"{path}: Brown patches must be uint8 (N, H, W) with one label "
             f"each, got {patches.dtype} {tuple(patches.shape)}"
         )
-    ids = None
-    if len(obj) > 3:
-        ids = obj[3]
-        if (
-            not isinstance(ids, torch.Tensor)
-            or ids.shape != (len(patches),)
-            or ids.is_floating_point()
-        ):
-            raise PatchFileError(f"{path}: the image ids must be one integer per patch")
-        ids = ids.numpy().astype(np.int64)
     if len(patches) == 0:
         raise PatchFileError(f"{path} holds no patches")
     beside = brown_images_path(path)
+    ids = None
     if images or os.path.exists(beside):
         ids = read_image_ids(images or beside, len(patches))
     labels = labels.numpy().astype(np.int64)

@@ -182,26 +182,29 @@ class ImagesSampler(Sampler):
         sets = usable[sets]
         image = data.images[data.table[sets, cols]]
         order = np.argsort(image, kind="stable")
-        self.image_ids, starts = np.unique(image[order], return_index=True)
+        _, starts = np.unique(image[order], return_index=True)
+        # per source image, its (set, column) entries
         self.entries = np.split(np.stack([sets[order], cols[order]], 1), starts[1:])
 
-    def next(self, rng):
-        taken: dict[int, int] = {}  # set -> the column of the image it was found in
-        for k in rng.permutation(len(self.image_ids)).tolist():
+    def _first_patches(self, rng) -> dict[int, int]:
+        """Sets in the order random images show them: set -> the column of that image."""
+        taken: dict[int, int] = {}
+        for k in rng.permutation(len(self.entries)).tolist():
             for s, c in rng.permutation(self.entries[k]).tolist():
                 taken.setdefault(s, c)
                 if len(taken) == self.batch_size:
-                    break
-            if len(taken) == self.batch_size:
-                break
+                    return taken
+        return taken  # not reached: the base class checked there are enough sets
+
+    def next(self, rng):
+        taken = self._first_patches(rng)
         sets = np.fromiter(taken, np.int64, len(taken))
         first = np.fromiter(taken.values(), np.int64, len(taken))
         rows = np.arange(len(sets))
-        table = self.data.table[sets]
         valid = self.data.valid[sets]
         # the others from other images than the first's (UBC's ids are reference images: a
         # point may have two patches of one image); from any where a set has too few
-        image = np.where(valid, self.data.images[np.maximum(table, 0)], -1)
+        image = np.where(valid, self.data.images[np.maximum(self.data.table[sets], 0)], -1)
         other = valid & (image != image[rows, first][:, None])
         short = other.sum(1) < self.n - 1
         other[short] = valid[short]

@@ -35,8 +35,19 @@ def decode_h(text: str | None) -> np.ndarray | None:
     return None if text is None else np.array(json.loads(text), float).reshape(3, 3)
 
 
+class Row:
+    """A typed row read straight from a query: `from_row` takes the columns named like its
+    fields (a missing one is None)."""
+
+    __slots__ = ()
+
+    @classmethod
+    def from_row(cls, row: dict):
+        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
+
+
 @dataclass(frozen=True, slots=True)
-class Camera:
+class Camera(Row):
     """One camera folder of the archive and the filter stage's verdict on it."""
 
     id: str
@@ -46,13 +57,9 @@ class Camera:
     status: str  # pending / kept / rejected
     reason: str | None  # why it was rejected (or kept with a note)
 
-    @classmethod
-    def from_row(cls, row: dict) -> Camera:
-        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
-
 
 @dataclass(frozen=True, slots=True)
-class Image:
+class Image(Row):
     """One file of a camera as ingest found it: its size and format from the header, or why
     it could not be read."""
 
@@ -68,13 +75,9 @@ class Image:
     sha1: str | None  # of the file's bytes: repeated frames share it
     error: str | None  # why it cannot be read; None for a readable image
 
-    @classmethod
-    def from_row(cls, row: dict) -> Image:
-        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
-
 
 @dataclass(frozen=True, slots=True)
-class CameraTile:
+class CameraTile(Row):
     """One camera of the Cameras grid: its verdict and the image that stands for it."""
 
     id: str
@@ -86,13 +89,9 @@ class CameraTile:
     n_passed: int | None
     sample_path: str | None  # a readable sampled image, a passing one first (None: none)
 
-    @classmethod
-    def from_row(cls, row: dict) -> CameraTile:
-        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
-
 
 @dataclass(frozen=True, slots=True)
-class ViewTile:
+class ViewTile(Row):
     """One view of the Views grid: its state, the value it is sorted by, the latest
     decision on it, and where its reference image is."""
 
@@ -109,30 +108,22 @@ class ViewTile:
     ref_sha1: str | None
     root: str
 
-    @classmethod
-    def from_row(cls, row: dict) -> ViewTile:
-        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
-
     def key(self, order: str) -> tuple:
         """Its key in grid order `order` (what `view_page`'s `after` takes)."""
         return (self.sort_key, self.id) if order.startswith("quality") else (self.id,)
 
 
 @dataclass(frozen=True, slots=True)
-class FailedImage:
+class FailedImage(Row):
     """An image recorded with an error (unreadable, truncated, too large ...)."""
 
     camera_id: str
     path: str
     error: str
 
-    @classmethod
-    def from_row(cls, row: dict) -> FailedImage:
-        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
-
 
 @dataclass(frozen=True, slots=True)
-class MemberRegistration:
+class MemberRegistration(Row):
     """How one non-reference member of a view registered (for the summary report)."""
 
     view_id: int
@@ -142,10 +133,6 @@ class MemberRegistration:
     method: str | None  # the ECC path: intensity, or structure (night, dusk, fog)
     ecc_rho: float | None
     corner_err: float | None  # px the ECC refinement moved the corners
-
-    @classmethod
-    def from_row(cls, row: dict) -> MemberRegistration:
-        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
 
 
 @dataclass(frozen=True, slots=True)
@@ -287,7 +274,7 @@ class Representative:
 
 
 @dataclass(frozen=True, slots=True)
-class Place:
+class Place(Row):
     """Two cameras filming one place (`places` stage), with the evidence: a duplicate
     stream (identical frames) or one scene verified by matching two of their images."""
 
@@ -315,10 +302,6 @@ class Place:
 
     def image(self, end: str) -> int | None:
         return self.image_a if end == "a" else self.image_b
-
-    @classmethod
-    def from_row(cls, row: dict) -> Place:
-        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
 
 
 @dataclass(frozen=True)
@@ -362,7 +345,7 @@ class Run:
 
 
 @dataclass(frozen=True, slots=True)
-class Decision:
+class Decision(Row):
     """One row of a view's decision log (never changed once written; an undo is a row)."""
 
     id: int | None  # None until the store appends it
@@ -374,10 +357,6 @@ class Decision:
     undoes: int | None = None  # undo: the id of the decision it undoes
     at: str | None = None  # when (ISO 8601, UTC)
     client: str | None = None  # the reviewer
-
-    @classmethod
-    def from_row(cls, row: dict) -> Decision:
-        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
 
 
 @dataclass(frozen=True)
@@ -425,7 +404,7 @@ class Export:
 
 
 @dataclass(frozen=True, slots=True)
-class View:
+class View(Row):
     """One viewpoint cluster of a camera and its review state."""
 
     id: int
@@ -444,10 +423,6 @@ class View:
     def usable(self) -> bool:
         """Registered and not dropped: what review, reports and exports work with."""
         return self.registered == 1 and self.status != "dropped"
-
-    @classmethod
-    def from_row(cls, row: dict) -> View:
-        return cls(**{f.name: row.get(f.name) for f in fields(cls)})
 
 
 @dataclass(frozen=True, slots=True)
