@@ -5,6 +5,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -194,6 +195,10 @@ def test_jobs_and_training_in_the_browser(live, tmp_path):
         page.locator("#loss-views .amos-loss-row").first.click()
         expect(page.locator("#view-header")).to_contain_text("View", timeout=30_000)
         browser.close()
+    # the run directory says done before the worker has mirrored the run and closed its job
+    deadline = time.time() + 120
+    while any(j.state == "running" for j in sv.store.jobs()) and time.time() < deadline:
+        time.sleep(0.5)
     states = {j.id: j.state for j in sv.store.jobs()}
     assert states == {1: "done", 2: "done", 3: "cancelled"}
     run = sv.store.runs()[0]
