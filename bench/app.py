@@ -45,6 +45,8 @@ from curator.app.services import open_services
 from curator.stages.export.stage import FILES
 from curator.stages.registry import run_stage
 from curator.store import Store
+from curator.store.results import MemberRefinement, NewMember, NewView, ViewOutcome
+from curator.store.types import INTENSITY
 from curator.workspace import Workspace
 from pipeline.archive import ImageRecord
 from pipeline.synth.archive import SynthConfig, generate_archive
@@ -120,46 +122,19 @@ def build(
             ],
         )
         ids = [im.id for im in store.camera_images(cam)][:view_size]
-        rows = [
-            {
-                "image_id": i,
-                "H_initial": H,
-                "inliers": 500,
-                "sad": 0.0,
-                "corner_px": 0.0,
-                "status": "pending",
-            }
-            for i in ids
-        ]
+        members = tuple(NewMember(i, H, 500, 0.0, 0.0, None, None) for i in ids)
+        new = NewView(ids[0], "auto", None, view_size, members)
         store.save_views(
-            cam,
-            [
-                {
-                    "reference_image_id": ids[0],
-                    "status": "auto",
-                    "reason": None,
-                    "n_found": view_size,
-                    "n_images": view_size,
-                    "members": rows,
-                }
-            ],
-            "bench",
-            {"clusters": 1, "singletons": 0, "kept": 1, "images": 100},
+            cam, [new], "bench", {"clusters": 1, "singletons": 0, "kept": 1, "images": 100}
         )
         vid = store.views(camera_id=cam)[0].id
         store.save_registration(
             vid,
             [
-                {
-                    "image_id": i,
-                    "H_refined": H,
-                    "ecc_rho": 0.9 + (i % 97) / 1000,
-                    "corner_err": 0.1,
-                    "status": "ok",
-                }
+                MemberRefinement(i, H, 0.9 + (i % 97) / 1000, 0.1, "ok", None, INTENSITY)
                 for i in ids
             ],
-            {"registered": 1, "quality": 0.9 + (c % 89) / 1000, "mask_path": view.mask_path},
+            ViewOutcome("auto", None, True, view.mask_path, view_size, 0.9 + (c % 89) / 1000),
             "bench",
         )
         if c % 1000 == 999:

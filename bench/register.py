@@ -29,6 +29,7 @@ from bench.core import Figure, bench_main, engine_overhead
 from curator.executors.local import make_executor
 from curator.stages.registry import run_stage
 from curator.store import Store
+from curator.store.results import VIEWS_STAGE
 from pipeline.register import match_pair, prepare_reference, refine_pair, sift_features
 from pipeline.register_robust import register_by_prior, structure_image
 from pipeline.synth.archive import SynthConfig, generate_archive
@@ -249,7 +250,7 @@ def _stages(arch: str, tmp: str, per_camera: int, worker_counts) -> list[Figure]
         one = one or total / n_cams
     if len(worker_counts) > 1:
         figs += engine_overhead(
-            base, "views", "cameras", lambda st: len(st.stage_summaries("views")), tmp, NAME
+            base, "views", "cameras", lambda st: len(st.stage_summaries(VIEWS_STAGE)), tmp, NAME
         )
     return figs
 

@@ -40,10 +40,21 @@ import numpy as np
 
 from bench.core import Figure, bench_main
 from curator.report.summary import summary
-from curator.stages.filter import FilterConfig, rethreshold
+from curator.stages.filter import rethreshold
 from curator.store import Store
+from curator.store.results import (
+    CameraSelection,
+    ClusteredImage,
+    ImageVerdict,
+    MemberRefinement,
+    NewMember,
+    NewView,
+    ViewOutcome,
+)
+from curator.store.types import INTENSITY
 from pipeline.appearance import describe_image
 from pipeline.archive import ImageRecord
+from pipeline.filters import CameraVerdict, FilterConfig, ImageStats
 
 NAME = "scale"
 PER_CAMERA = 100  # images per camera
@@ -103,62 +114,32 @@ def _measure(n_images: int, folder: str) -> dict:
         ids[cam] = [im.id for im in store.camera_images(cam)]  # as the stage plans
         sample = ids[cam][:SAMPLED]
         lap = rng.uniform(50, 900, len(sample))
-        stats = [
-            {
-                "image_id": i,
-                "stats_version": version,
-                "lap_var": float(v),
-                "mean_luma": 120.0,
-                "sky_frac": 0.2,
-                "dyn_score": 0.01,
-                "error": None,
-            }
-            for i, v in zip(sample, lap)
-        ]
-        verdicts = [
-            {"image_id": i, "passed": int(v >= 180), "fails": "" if v >= 180 else "blur"}
-            for i, v in zip(sample, lap)
-        ]
-        passed = sum(v["passed"] for v in verdicts)
-        store.save_camera_selection(
-            cam,
-            stats,
-            verdicts,
-            {
-                "stats_version": version,
-                "config_json": "{}",
-                "n_images": PER_CAMERA,
-                "n_unreadable": 0,
-                "n_repeated": 0,
-                "n_sampled": len(sample),
-                "n_passed": passed,
-                "kept": passed >= 14,
-                "reason": f"{passed} of {len(sample)} pass",
-                "codes": () if passed >= 14 else ("blur",),
-            },
+        stats = [ImageStats(i, float(v), 120.0, 0.2, 0.01) for i, v in zip(sample, lap)]
+        verdicts = tuple(
+            ImageVerdict(i, () if v >= 180 else ("blur",)) for i, v in zip(sample, lap)
         )
+        passed = sum(v.passed for v in verdicts)
+        kept = passed >= 14
+        verdict = CameraVerdict(
+            kept, f"{passed} of {len(sample)} pass", () if kept else ("blur",), len(sample), passed
+        )
+        selection = CameraSelection(
+            cam, version, PER_CAMERA, 0, 0, verdict, FilterConfig(), verdicts
+        )
+        store.save_camera_selection(selection, stats)
     t_filter = time.perf_counter() - t0
     t0 = time.perf_counter()
     rethreshold(store, FilterConfig())
     t_rethreshold = time.perf_counter() - t0
     base = _size(store)  # images, statistics and verdicts: what every camera has
     eye = np.eye(3)
-    desc = describe_image(np.zeros((64, 64, 3), np.uint8)).astype(np.float32).tobytes()
+    desc = describe_image(np.zeros((64, 64, 3), np.uint8)).astype(np.float32)
     t0 = time.perf_counter()
     for k, cam in enumerate(cams):  # the cluster stage's writes on the kept cameras
         if k % WITH_VIEWS == 0:
             store.save_appearance(
                 cam,
-                [
-                    {
-                        "image_id": i,
-                        "camera_id": cam,
-                        "cluster": j % 120,
-                        "is_representative": int(j < 60),
-                        "descriptor": desc,
-                    }
-                    for j, i in enumerate(ids[cam])
-                ],
+                [ClusteredImage(i, j % 120, j < 60, desc) for j, i in enumerate(ids[cam])],
                 "bench",
                 {"images": PER_CAMERA, "representatives": 60},
             )
@@ -170,32 +151,27 @@ def _measure(n_images: int, folder: str) -> dict:
             continue
         members = ids[cam]
         views = [
-            {
-                "reference_image_id": m[0],
-                "status": "auto",
-                "n_found": VIEW_MEMBERS,
-                "n_images": VIEW_MEMBERS,
-                "registered": 1,
-                "quality": 0.9 + 0.001 * (k % 97),
-                "members": [
-                    {
-                        "image_id": i,
-                        "H_initial": eye,
-                        "inliers": 200,
-                        "sad": 3.0,
-                        "corner_px": 1.0,
-                        "status": "ok",
-                        "ecc_rho": 0.95,
-                        "corner_err": 0.3,
-                    }
-                    for i in m
-                ],
-            }
+            NewView(
+                m[0],
+                "auto",
+                None,
+                VIEW_MEMBERS,
+                tuple(NewMember(i, eye, 200, 3.0, 1.0, None, None) for i in m),
+            )
             for m in (members[:VIEW_MEMBERS], members[VIEW_MEMBERS : 2 * VIEW_MEMBERS])
         ]
         store.save_views(cam, views, "bench", {"clusters": 2, "singletons": 0, "kept": 2})
         n_views += 2
     t_views = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for k, view in enumerate(store.views()):  # the register stage's writes
+        members = [
+            MemberRefinement(m.image_id, eye, 0.95, 0.3, "ok", None, INTENSITY)
+            for m in store.view_members(view.id)
+        ]
+        outcome = ViewOutcome("auto", None, True, None, VIEW_MEMBERS, 0.9 + 0.001 * (k % 97))
+        store.save_registration(view.id, members, outcome, "bench")
+    t_register = time.perf_counter() - t0
     t0 = time.perf_counter()
     first = store.view_page("to review", None, "quality", None, 200)
     t_page = time.perf_counter() - t0
@@ -219,6 +195,7 @@ def _measure(n_images: int, folder: str) -> dict:
         "rethreshold_s": t_rethreshold,
         "cluster_rows_s": len(range(0, n_cams, WITH_VIEWS)) * PER_CAMERA / t_cluster,
         "views_rows_s": n_views * VIEW_MEMBERS / max(t_views, 1e-9),
+        "register_rows_s": n_views * VIEW_MEMBERS / max(t_register, 1e-9),
         "grid_first_ms": t_page * 1e3,
         "grid_deep_ms": t_deep * 1e3,
         "report_s": t_report,
@@ -238,6 +215,7 @@ ROWS = (
     ("rethreshold_s", "rethreshold (all verdicts again)", "s", True),
     ("cluster_rows_s", "cluster stage's writes (descriptors)", "image rows/s", False),
     ("views_rows_s", "views stage's writes", "member rows/s", False),
+    ("register_rows_s", "register stage's writes (reads the members too)", "member rows/s", False),
     ("grid_first_ms", "Views grid, first page", "ms", True),
     ("grid_deep_ms", "Views grid, a page deep in the order", "ms", True),
     ("report_s", "report summary", "s", True),
@@ -308,7 +286,7 @@ def capacity(rates: dict, costs: dict) -> list[tuple[str, float, float]]:
         (
             "register (50 members per view)",
             large * AMOS["views_per_kept"] * costs["register_per_view"],
-            large * AMOS["views_per_kept"] * VIEW_MEMBERS / rates["views_rows_s"],
+            large * AMOS["views_per_kept"] * VIEW_MEMBERS / rates["register_rows_s"],
         ),
     ]
 

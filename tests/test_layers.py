@@ -224,6 +224,43 @@ def test_one_list_of_stages():
         assert not re.search(rf'\(\s*"{name}",\s*"', text), name
 
 
+PROGRESS_CALLS = ("stage_summaries", "stage_version", "record_stage_run", "_mark_done")
+
+
+def test_stage_names_are_written_once():
+    """A stage's name is spelled once: in its `Stage(...)`, or, for the stages whose progress
+    the store records, in `curator/store/results.py`; every progress call and SQL statement
+    takes the name from there, so renaming a stage cannot silently break resume."""
+    from curator.stages.registry import STAGES
+
+    names = set(STAGES)
+    bad = []
+    for path in [*sources("curator"), *sorted((ROOT / "bench").glob("*.py"))]:
+        rel = str(path.relative_to(ROOT))
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.Call):
+                continue
+            func = node.func
+            name = func.attr if isinstance(func, ast.Attribute) else getattr(func, "id", "")
+            args = node.args[:2] if name == "_mark_done" else node.args[:1]
+            if name in PROGRESS_CALLS and any(
+                isinstance(a, ast.Constant) and a.value in names for a in args
+            ):
+                bad.append(f"{rel}:{node.lineno}: {name}({args[-1].value!r})")
+            if name == "execute" and any(
+                isinstance(a, ast.Constant)
+                and isinstance(a.value, str)
+                and re.search(r"stage\s*(=|IN)\s*\(?\s*'", a.value)
+                for a in node.args[:1]
+            ):
+                bad.append(f"{rel}:{node.lineno}: a stage name inside SQL")
+    assert not bad, bad
+    stored = (ROOT / "curator/store/results.py").read_text()
+    for st in STAGES.values():  # the store's names and the registry's agree
+        if f'"{st.name}"' in stored:
+            assert re.search(rf'^[A-Z]+_STAGE = "{st.name}"$', stored, re.M), st.name
+
+
 @pytest.mark.parametrize("literal", ["96", "32"])
 def test_patch_and_input_sizes_are_named_once(literal):
     """The patch side (96) and the network input (32) are constants, not literals in code."""

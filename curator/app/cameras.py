@@ -56,7 +56,7 @@ def try_thresholds(sv: Services, values: dict) -> tuple[list, str]:
     cfg = _config(sv, values)
     results = judge(inputs, cfg)
     kept_now = {c.id for c in sv.store.cameras("kept")}
-    kept_new = {cam for cam, _, v in results if v["kept"]}
+    kept_new = {c.camera_id for c in results if c.verdict.kept}
     stats = [s for c in inputs for s in c.stats]
     plots = [
         histogram([getattr(s, k) for s in stats], getattr(cfg.thresholds, f), title, log)

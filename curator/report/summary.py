@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from curator.store import Store
+from curator.store.results import VIEWS_STAGE
 from curator.store.types import DUPLICATE, STRUCTURE
 from pipeline.plots import histogram
 from pipeline.register import EccConfig
@@ -52,13 +53,13 @@ def funnel(store: Store) -> dict:
     registered views (no ground truth needed)."""
     cams = store.cameras()
     views = store.views()
-    summaries = {s["key"]: s for s in store.stage_summaries("views")}
+    summaries = [s.values for s in store.stage_summaries(VIEWS_STAGE)]
     return {
         "cameras": len(cams),
         "kept_cameras": sum(c.status == "kept" for c in cams),
         "clustered_cameras": len(store.clustered_cameras()),
-        "viewpoint_clusters": sum(s["clusters"] for s in summaries.values()),
-        "singletons": sum(s["singletons"] for s in summaries.values()),
+        "viewpoint_clusters": sum(s["clusters"] for s in summaries),
+        "singletons": sum(s["singletons"] for s in summaries),
         # kept by the views stage = still auto, or dropped later by registration
         "views_kept": sum(v.status != "dropped" or v.registered is not None for v in views),
         "views_registered": sum(v.usable for v in views),

@@ -87,7 +87,6 @@ class Stage:
     """One stage, declared once: the CLI verb, the job kind and the Jobs-tab form."""
 
     name: str  # the CLI verb and the job kind
-    order: int  # position in the pipeline
     config: type  # a frozen dataclass of the `pipeline.config` dialect
     run: Callable[[Store, Any, StageContext], StageResult]
     about: str

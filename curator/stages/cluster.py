@@ -11,6 +11,7 @@ import numpy as np
 
 from curator.stages.base import Stage, StageContext, StageResult, run_units
 from curator.store import Store
+from curator.store.results import CLUSTER_STAGE, ClusteredImage
 from pipeline.appearance import AppearanceConfig, cluster_representatives, describe_image
 from pipeline.config import section, setting
 from pipeline.filters import repeated_frames
@@ -74,33 +75,26 @@ def run_cluster(store: Store, cfg: ClusterConfig, ctx: StageContext) -> StageRes
 
     def save(camera_id, result, version):
         ids, desc, labels, reps, failed = result
-        rows = [
-            {
-                "image_id": i,
-                "camera_id": camera_id,
-                "cluster": int(lab),
-                "is_representative": int(k in reps),
-                "descriptor": d.tobytes(),
-            }
+        images = [
+            ClusteredImage(i, int(lab), k in reps, d)
             for k, (i, d, lab) in enumerate(zip(ids, desc, labels))
         ]
         store.save_appearance(
             camera_id,
-            rows,
+            images,
             version,
             {"images": len(ids), "representatives": len(reps), "undecodable": failed},
         )
 
     def summarize():
-        s = store.stage_summaries("cluster")
-        return {"cameras": len(s), "representatives": sum(x["representatives"] for x in s)}
+        s = store.stage_summaries(CLUSTER_STAGE)
+        return {"cameras": len(s), "representatives": sum(x.values["representatives"] for x in s)}
 
     return run_units(store, STAGE, VERSION, cfg, units, _describe_camera, save, ctx, summarize)
 
 
 STAGE = Stage(
-    "cluster",
-    30,
+    CLUSTER_STAGE,
     ClusterConfig,
     run_cluster,
     "appearance clustering (global descriptor + K-means) of kept cameras",

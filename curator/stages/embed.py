@@ -11,6 +11,7 @@ from sklearn.decomposition import PCA
 
 from curator.stages.base import Stage, StageContext, StageResult, run_units
 from curator.store import Store
+from curator.store.results import CLUSTER_STAGE, EMBED_STAGE
 from pipeline.config import fingerprint, setting
 
 VERSION = 1  # bump when a code change alters this stage's results
@@ -45,22 +46,21 @@ def run_embed(store: Store, cfg: EmbedConfig, ctx: StageContext) -> StageResult:
         rows = store.descriptors(camera_id)
         ids = [image_id for image_id, _ in rows]
         # redone whenever the camera's descriptors were recomputed (the cluster stage's mark)
-        tag = fingerprint([store.stage_version("cluster", camera_id), ids])
+        tag = fingerprint([store.stage_version(CLUSTER_STAGE, camera_id), ids])
         units.append((camera_id, tag, (ids, [d for _, d in rows], cfg)))
 
     def save(camera_id, points, version):
         store.save_embedding(camera_id, points, version, {"points": len(points)})
 
     def summarize():
-        s = store.stage_summaries("embed")
-        return {"cameras": len(s), "points": sum(x["points"] for x in s)}
+        s = store.stage_summaries(EMBED_STAGE)
+        return {"cameras": len(s), "points": sum(x.values["points"] for x in s)}
 
     return run_units(store, STAGE, VERSION, cfg, units, project, save, ctx, summarize)
 
 
 STAGE = Stage(
-    "embed",
-    35,
+    EMBED_STAGE,
     EmbedConfig,
     run_embed,
     "a 2-D map of every image by its global descriptor, per camera (for the app's map)",

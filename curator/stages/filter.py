@@ -6,11 +6,9 @@ every verdict from the stored numbers without touching a pixel.
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict
-
 from curator.stages.base import Input, Stage, StageContext, StageResult
 from curator.store import Store, now
+from curator.store.results import FILTER_STAGE, CameraSelection, ImageVerdict
 from curator.store.types import Camera, CameraSample
 from pipeline.config import to_dict
 from pipeline.filters import (
@@ -49,36 +47,38 @@ def _plan(store: Store, camera: Camera, cfg: FilterConfig):
     )
 
 
-def _verdicts(stats: list[ImageStats], sizes: dict, counts: dict, cfg: FilterConfig):
+def _judge(
+    camera_id: str,
+    stats_version: str,
+    stats: list[ImageStats],
+    sizes: dict,
+    counts: dict,
+    cfg: FilterConfig,
+) -> CameraSelection:
+    """The verdicts on a camera's sampled images and on the camera, under `cfg.thresholds`."""
     th = cfg.thresholds
-    rows, fails = [], []
+    images = []
     for s in stats:
         w, h = sizes[s.image_id]
-        f = image_verdict(s, w, h, th)
-        fails.append(f)
-        rows.append({"image_id": s.image_id, "passed": int(not f), "fails": ",".join(f)})
-    v = camera_verdict(
-        fails,
+        images.append(ImageVerdict(s.image_id, tuple(image_verdict(s, w, h, th))))
+    verdict = camera_verdict(
+        [list(v.fails) for v in images],
         counts["n_images"],
         counts["n_unreadable"],
         counts["n_repeated"],
         th,
         cfg.stats.sample_size,
     )
-    cam = {
-        **counts,
-        "n_sampled": v.n_sampled,
-        "n_passed": v.n_passed,
-        "kept": int(v.kept),
-        "reason": v.reason,
-        "codes": v.codes,
-        "config_json": _config_json(cfg),
-    }
-    return rows, cam
-
-
-def _config_json(cfg: FilterConfig) -> str:
-    return json.dumps(to_dict(cfg), sort_keys=True)
+    return CameraSelection(
+        camera_id,
+        stats_version,
+        counts["n_images"],
+        counts["n_unreadable"],
+        counts["n_repeated"],
+        verdict,
+        cfg,
+        tuple(images),
+    )
 
 
 def run_filter(store: Store, cfg: FilterConfig, ctx: StageContext) -> StageResult:
@@ -99,26 +99,18 @@ def run_filter(store: Store, cfg: FilterConfig, ctx: StageContext) -> StageResul
     for camera_id, stats in ctx.progress(ctx.executor.map(measure_camera, jobs), len(jobs)):
         counts, by_id = plans[camera_id]
         sizes = {i: (by_id[i].width, by_id[i].height) for i in by_id}
-        verdict_rows, cam = _verdicts(stats, sizes, counts, cfg)
-        stat_rows = [{**asdict(s), "stats_version": version} for s in stats]
-        store.save_camera_selection(
-            camera_id, stat_rows, verdict_rows, {**cam, "stats_version": version}
-        )
+        store.save_camera_selection(_judge(camera_id, version, stats, sizes, counts, cfg), stats)
         ctx.check_cancel()
     rethreshold(store, cfg)  # cameras measured earlier may have been judged by other thresholds
     result = _summary(store, len(cameras), len(jobs))
-    store.record_stage_run("filter", to_dict(cfg), started, result.summary)
+    store.record_stage_run(FILTER_STAGE, to_dict(cfg), started, result.summary)
     return result
 
 
-def judge(inputs: list[CameraSample], cfg: FilterConfig) -> list[tuple]:
-    """Verdicts for stored statistics (`Store.selection_inputs()`) under `cfg.thresholds`:
-    [(camera_id, image verdict rows, camera verdict)] - pure, nothing is written."""
-    results = []
-    for c in inputs:
-        rows, cam = _verdicts(c.stats, c.sizes, c.counts, cfg)
-        results.append((c.camera_id, rows, {**cam, "stats_version": c.stats_version}))
-    return results
+def judge(inputs: list[CameraSample], cfg: FilterConfig) -> list[CameraSelection]:
+    """Verdicts for stored statistics (`Store.selection_inputs()`) under `cfg.thresholds`,
+    one per camera - pure, nothing is written."""
+    return [_judge(c.camera_id, c.stats_version, c.stats, c.sizes, c.counts, cfg) for c in inputs]
 
 
 def rethreshold(store: Store, cfg: FilterConfig) -> StageResult:
@@ -138,8 +130,7 @@ def _summary(store: Store, n_cameras: int, n_computed: int) -> StageResult:
 
 
 STAGE = Stage(
-    "filter",
-    20,
+    FILTER_STAGE,
     FilterConfig,
     run_filter,
     "automatic filters f1..f5 and camera selection",

@@ -93,7 +93,7 @@ def run_ingest(store: Store, cfg: IngestConfig, ctx: StageContext) -> StageResul
         "ignored": n_ign,
         "skipped_folders": dict(skipped),
     }
-    store.record_stage_run("ingest", {"archive": archive, **to_dict(cfg)}, started, summary)
+    store.record_stage_run(STAGE.name, {"archive": archive, **to_dict(cfg)}, started, summary)
     why = "".join(f"\n  skipped {name}: {reason}" for name, reason in skipped)
     return StageResult(
         len(cameras),
@@ -106,7 +106,6 @@ def run_ingest(store: Store, cfg: IngestConfig, ctx: StageContext) -> StageResul
 
 STAGE = Stage(
     "ingest",
-    10,
     IngestConfig,
     run_ingest,
     "record the cameras and image files of an archive",

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from curator.stages.base import Stage, StageContext, StageResult
 from curator.store import Store, now
+from curator.store.results import PLACES_STAGE
 from curator.store.types import DUPLICATE, SAME_PLACE, Place
 from pipeline.config import fingerprint, to_dict
 from pipeline.imageio import FULL, ImageError, read_gray
@@ -49,8 +50,8 @@ def run_places(store: Store, cfg: PlacesConfig, ctx: StageContext) -> StageResul
     version = f"v{VERSION}-{fingerprint(cfg)}/" + fingerprint(
         [[v.view_id, [m.image_id for m in v.members]] for v in views]
     )
-    if store.stage_version("places", "all") == version:
-        summary = store.stage_summaries("places")[0]
+    if store.stage_version(PLACES_STAGE, "all") == version:
+        summary = store.stage_summaries(PLACES_STAGE)[0].values
         return StageResult(len(views), 0, summary, _line(summary, 0))
     view_of = {v.camera_id: v.view_id for v in views}
     links: dict[tuple[str, str], Place] = {}
@@ -105,7 +106,7 @@ def run_places(store: Store, cfg: PlacesConfig, ctx: StageContext) -> StageResul
         "same_place": sum(r.kind == SAME_PLACE for r in rows),
     }
     store.save_places(rows, version, summary)
-    store.record_stage_run("places", to_dict(cfg), started, summary)
+    store.record_stage_run(PLACES_STAGE, to_dict(cfg), started, summary)
     return StageResult(len(views), 1, summary, _line(summary, 1))
 
 
@@ -118,8 +119,7 @@ def _line(s: dict, computed: int) -> str:
 
 
 STAGE = Stage(
-    "places",
-    55,
+    PLACES_STAGE,
     PlacesConfig,
     run_places,
     "find cameras filming one place (duplicate streams, neighbouring cameras)",

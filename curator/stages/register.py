@@ -4,14 +4,14 @@ failed image is dropped; `on_failure="image"` drops only the failed images inste
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from curator.stages.base import Stage, StageContext, StageResult, run_units
 from curator.store import Store
-from curator.store.progress import REGISTER_STAGE
+from curator.store.results import REGISTER_STAGE, MemberRefinement, ViewOutcome
 from curator.store.types import INTENSITY, REFERENCE, STRUCTURE
 from pipeline.config import section, setting
 from pipeline.contact_sheet import write_png
@@ -73,17 +73,7 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file, overlays=()
         # so also the pixels it lands on in a frame moved by up to the ECC's allowed shift
         r = int(np.ceil(cfg.ecc.max_shift_px))
         mask[cv2.dilate(exclude.astype(np.uint8), np.ones((2 * r + 1,) * 2, np.uint8)) > 0] = 0
-    results = [
-        {
-            "image_id": members[0].image_id,
-            "H_refined": np.eye(3),
-            "ecc_rho": 1.0,
-            "corner_err": 0.0,
-            "status": "ok",
-            "reason": None,
-            "method": REFERENCE,
-        }
-    ]
+    results = [MemberRefinement(members[0].image_id, np.eye(3), 1.0, 0.0, "ok", None, REFERENCE)]
     target = prepare_reference(ref, mask, cfg.ecc)
     refined = [refine_pair(target, g, H0, cfg=cfg.ecc) for g, H0 in zip(grays[1:], Hs[1:])]
     how: dict[int, str] = {}
@@ -92,15 +82,15 @@ def _register_view(view_id, members, cfg: RegisterConfig, mask_file, overlays=()
         _climb_ladder(failed, refined, grays, Hs, members, size, cfg.robust, how, exclude)
     for i, (m, r) in enumerate(zip(members[1:], refined), 1):
         results.append(
-            {
-                "image_id": m.image_id,
-                "H_refined": r.H,
-                "ecc_rho": r.rho,
-                "corner_err": r.shift_px,
-                "status": "ok" if r.ok else "failed",
-                "reason": how.get(i) or r.reason or None,
-                "method": (STRUCTURE if i in how else INTENSITY) if r.ok else None,
-            }
+            MemberRefinement(
+                m.image_id,
+                r.H,
+                r.rho,
+                r.shift_px,
+                "ok" if r.ok else "failed",
+                how.get(i) or r.reason or None,
+                (STRUCTURE if i in how else INTENSITY) if r.ok else None,
+            )
         )
     write_png(mask_file, mask)
     return results, None, mask_file
@@ -140,35 +130,25 @@ def _climb_ladder(failed, refined, grays, Hs, members, size, cfg: RobustConfig, 
 
 
 def _outcome(results, error, mask_file, cfg: RegisterConfig):
+    """(member results, the view's outcome) under `cfg.on_failure`."""
     if results is None:
-        return [], {"status": "dropped", "registered": 0, "reason": error}
-    failed = [r for r in results if r["status"] == "failed"]
+        return [], ViewOutcome("dropped", error, registered=False)
+    failed = [r for r in results if r.status == "failed"]
     # quality: the worst intensity correlation (structure correlations are on another scale)
-    rhos = [r["ecc_rho"] for r in results if r["status"] == "ok" and not r["reason"]]
-    view = {
-        "status": "auto",
-        "reason": None,
-        "registered": 1,
-        "mask_path": mask_file,
-        "n_images": len(results) - len(failed),
-        "quality": min(rhos) if rhos else None,
-    }
+    rhos = [r.ecc_rho for r in results if r.status == "ok" and not r.reason]
+    kept = len(results) - len(failed)
+    quality = min(rhos) if rhos else None
     if failed and cfg.on_failure == "view":
-        view.update(
-            status="dropped",
-            registered=0,
-            n_images=len(results),
-            reason=f"registration failed for {len(failed)} of {len(results)} images "
-            f"({failed[0]['reason']})",
+        reason = (
+            f"registration failed for {len(failed)} of {len(results)} images ({failed[0].reason})"
         )
-    elif failed:
-        for r in failed:
-            r["status"] = "dropped"
-        if view["n_images"] < cfg.min_images:
-            view.update(
-                status="dropped", registered=0, reason=f"only {view['n_images']} images registered"
-            )
-    return results, view
+        return results, ViewOutcome("dropped", reason, False, mask_file, len(results), quality)
+    if failed:
+        results = [replace(r, status="dropped") if r.status == "failed" else r for r in results]
+        if kept < cfg.min_images:
+            reason = f"only {kept} images registered"
+            return results, ViewOutcome("dropped", reason, False, mask_file, kept, quality)
+    return results, ViewOutcome("auto", None, True, mask_file, kept, quality)
 
 
 def run_register(store: Store, cfg: RegisterConfig, ctx: StageContext) -> StageResult:
@@ -203,7 +183,6 @@ def run_register(store: Store, cfg: RegisterConfig, ctx: StageContext) -> StageR
 
 STAGE = Stage(
     REGISTER_STAGE,
-    50,
     RegisterConfig,
     run_register,
     "precise registration (ECC) of every kept view, and its mask",

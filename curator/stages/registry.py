@@ -1,36 +1,43 @@
-"""The stage registry: every module of `curator.stages` that declares a `STAGE` is a stage,
-in pipeline order. The CLI, `run-all`, the job kinds and the Jobs tab read `STAGES`; adding
-a stage is adding one module here.
+"""The stage registry: the stages in pipeline order, listed once. The CLI, `run-all`, the
+job kinds and the Jobs tab read `STAGES`; adding a stage is writing its module (one
+`STAGE = Stage(...)`) and naming it in `ORDER` here.
 """
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
 from collections.abc import Callable, Sequence
 
 from curator.executors.base import Executor
 from curator.executors.local import SerialExecutor
+from curator.stages import (
+    cluster,
+    embed,
+    export,
+    filter,
+    ingest,
+    places,
+    register,
+    train,
+    views,
+)
 from curator.stages.base import Stage, StageContext, StageResult
 from curator.store import Store
 from curator.workspace import Workspace
 from pipeline.config import ConfigError, load, override
 
-
-def _discover() -> dict[str, Stage]:
-    import curator.stages as package
-
-    found = []
-    for info in pkgutil.iter_modules(package.__path__):
-        if info.name in ("base", "registry"):
-            continue
-        stage = getattr(importlib.import_module(f"curator.stages.{info.name}"), "STAGE", None)
-        if isinstance(stage, Stage):
-            found.append(stage)
-    return {s.name: s for s in sorted(found, key=lambda s: s.order)}
-
-
-STAGES: dict[str, Stage] = _discover()
+# pipeline order: each stage reads what the ones before it wrote
+ORDER: tuple[Stage, ...] = (
+    ingest.STAGE,
+    filter.STAGE,
+    cluster.STAGE,
+    embed.STAGE,
+    views.STAGE,
+    register.STAGE,
+    places.STAGE,
+    export.STAGE,
+    train.STAGE,
+)
+STAGES: dict[str, Stage] = {s.name: s for s in ORDER}
 
 
 def stage(name: str) -> Stage:

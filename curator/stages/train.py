@@ -10,7 +10,6 @@ from trainer.config import TrainConfig
 
 STAGE = Stage(
     "train",
-    70,
     TrainConfig,
     run_training,
     "train a descriptor on an export",

@@ -13,7 +13,7 @@ import numpy as np
 
 from curator.stages.base import Stage, StageContext, StageResult, run_units
 from curator.store import Store
-from curator.store.progress import VIEWS_STAGE
+from curator.store.results import VIEWS_STAGE, NewMember, NewView, Overlays
 from curator.workspace import load_features, save_features
 from pipeline.conditions import STATS_SIDE, light_stats
 from pipeline.config import fingerprint, section
@@ -163,26 +163,24 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
             )
         )
         views.append(
-            {
-                "reference_image_id": ids[cl.reference],
-                "status": "auto" if keep else "dropped",
-                "reason": reason,
-                "n_found": found,
-                "n_images": len(chosen),
-                "members": [
-                    {
-                        "image_id": ids[i],
-                        "H_initial": cl.members[i].H,
-                        "inliers": cl.members[i].inliers,
-                        "sad": cl.members[i].sad,
-                        "corner_px": cl.members[i].corner_px,
-                        "status": "pending",
-                        "mean_grey": _num(means, i),
-                        "detail": _num(details, i),
-                    }
+            NewView(
+                ids[cl.reference],
+                "auto" if keep else "dropped",
+                reason,
+                found,
+                tuple(
+                    NewMember(
+                        ids[i],
+                        cl.members[i].H,
+                        cl.members[i].inliers,
+                        cl.members[i].sad,
+                        cl.members[i].corner_px,
+                        _num(means, i),
+                        _num(details, i),
+                    )
                     for i in chosen
-                ],
-            }
+                ),
+            )
         )
     singletons = sum(1 for cl in clusters if len(cl.members) == 1)
     return (
@@ -191,11 +189,11 @@ def _camera_views(camera_id, root, images, descriptors, cfg: ViewsConfig, featur
             "images": len(ids),
             "clusters": len(clusters),
             "singletons": singletons,
-            "kept": sum(v["status"] == "auto" for v in views),
+            "kept": sum(v.status == "auto" for v in views),
             "joined": joined,
             "overlays": len(overlay["boxes"]),
         },
-        overlay,
+        Overlays(tuple(tuple(int(x) for x in b) for b in overlay["boxes"]), overlay["note"]),
     )
 
 
@@ -228,11 +226,11 @@ def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
         s = store.stage_summaries(VIEWS_STAGE)
         return {
             "cameras": len(s),
-            "clusters": sum(x["clusters"] for x in s),
-            "joined_by_prior": sum(x.get("joined", 0) for x in s),
-            "singletons": sum(x["singletons"] for x in s),
-            "views_kept": sum(x["kept"] for x in s),
-            "cameras_with_overlays": sum(bool(x.get("overlays")) for x in s),
+            "clusters": sum(x.values["clusters"] for x in s),
+            "joined_by_prior": sum(x.values.get("joined", 0) for x in s),
+            "singletons": sum(x.values["singletons"] for x in s),
+            "views_kept": sum(x.values["kept"] for x in s),
+            "cameras_with_overlays": sum(bool(x.values.get("overlays")) for x in s),
         }
 
     return run_units(store, STAGE, VERSION, cfg, units, _camera_views, save, ctx, summarize)
@@ -240,7 +238,6 @@ def run_views(store: Store, cfg: ViewsConfig, ctx: StageContext) -> StageResult:
 
 STAGE = Stage(
     VIEWS_STAGE,
-    40,
     ViewsConfig,
     run_views,
     "viewpoint clustering (SIFT + MAGSAC, greedy) of each camera's representatives",

@@ -17,6 +17,9 @@ Modules:
 - `jobs`: the job queue and the mirrored training runs.
 - `maps`: the embedding maps.
 - `schema`: the numbered migrations, tracked in `PRAGMA user_version`.
+- `results`: what the stages hand the store to write (`CameraSelection`, `ClusteredImage`,
+  `NewView`, `MemberRefinement`, `ViewOutcome` ...) and the names of the stages whose
+  progress the store records.
 - `types`: the frozen dataclasses that cross the boundary (`Camera`, `Image`,
   `CameraTile`, `SampledImage`, `CameraSample`, `Representative`, `View`, `ViewMember`, `Place`,
   `Decision`, `Job`, `Run`, `Export` ...) and the stored vocabulary (statuses, registration

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from curator.store.results import EMBED_STAGE
 from curator.store.types import MapPoint
 
 
@@ -28,7 +29,7 @@ class MapQueries:
             db["embedding"].insert_all(
                 [{"image_id": i, "camera_id": camera_id, "x": x, "y": y} for i, x, y in points]
             )
-            self._mark_done(db, "embed", camera_id, version, summary)
+            self._mark_done(db, EMBED_STAGE, camera_id, version, summary)
 
     def embedding(self, camera_id: str, limit: int = 20_000) -> list[MapPoint]:
         """A camera's map points (evenly subsampled to at most `limit`) with what colours

@@ -7,9 +7,22 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Iterable
-from dataclasses import fields
+from dataclasses import asdict, fields
 
-from curator.store.progress import REGISTER_STAGE, VIEWS_STAGE
+import numpy as np
+
+from curator.store.results import (
+    CLUSTER_STAGE,
+    EMBED_STAGE,
+    REGISTER_STAGE,
+    VIEWS_STAGE,
+    CameraSelection,
+    ClusteredImage,
+    MemberRefinement,
+    NewView,
+    Overlays,
+    ViewOutcome,
+)
 from curator.store.types import (
     Camera,
     CameraSample,
@@ -22,7 +35,7 @@ from curator.store.types import (
     ViewMember,
     encode_h,
 )
-from pipeline.config import ConfigError, from_dict
+from pipeline.config import ConfigError, from_dict, to_dict
 from pipeline.filters import FilterConfig, ImageStats
 
 
@@ -152,26 +165,25 @@ class PipelineQueries:
         ).fetchone()
         return row is not None and row[0] == stats_version and row[1] == n_images
 
-    def save_camera_selection(
-        self, camera_id: str, stats: list[dict], verdicts: list[dict], camera_verdict: dict
-    ) -> None:
-        """Replace a camera's statistics and verdicts in one transaction."""
+    def save_camera_selection(self, selection: CameraSelection, stats: list[ImageStats]) -> None:
+        """Replace a camera's statistics (measured with `selection.stats_version`) and
+        verdicts in one transaction."""
         with self.write() as db:
-            self._clear_selection(db, camera_id)
-            db["image_stats"].insert_all(stats)
-            db["image_verdicts"].insert_all(verdicts)
-            self._save_camera_verdict(db, camera_id, camera_verdict)
+            self._clear_selection(db, selection.camera_id)
+            db["image_stats"].insert_all(
+                {**asdict(s), "stats_version": selection.stats_version} for s in stats
+            )
+            self._save_verdicts(db, selection)
 
-    def save_rethreshold(self, results: list[tuple[str, list[dict], dict]]) -> None:
+    def save_rethreshold(self, selections: list[CameraSelection]) -> None:
         """New verdicts for many cameras (statistics untouched), atomically."""
         with self.write() as db:
-            for camera_id, verdicts, camera_verdict in results:
+            for selection in selections:
                 db.conn.executemany(
                     "DELETE FROM image_verdicts WHERE image_id = ?",
-                    [(v["image_id"],) for v in verdicts],
+                    [(v.image_id,) for v in selection.images],
                 )
-                db["image_verdicts"].insert_all(verdicts)
-                self._save_camera_verdict(db, camera_id, camera_verdict)
+                self._save_verdicts(db, selection)
 
     @staticmethod
     def _clear_selection(db, camera_id):
@@ -181,12 +193,29 @@ class PipelineQueries:
         db.execute("DELETE FROM camera_verdicts WHERE camera_id = ?", (camera_id,))
 
     @staticmethod
-    def _save_camera_verdict(db, camera_id, v):
-        row = {**v, "camera_id": camera_id, "codes": ",".join(v.get("codes") or ())}
+    def _save_verdicts(db, sel: CameraSelection):
+        db["image_verdicts"].insert_all(
+            {"image_id": v.image_id, "passed": int(v.passed), "fails": ",".join(v.fails)}
+            for v in sel.images
+        )
+        v = sel.verdict
+        row = {
+            "camera_id": sel.camera_id,
+            "stats_version": sel.stats_version,
+            "config_json": json.dumps(to_dict(sel.config), sort_keys=True),
+            "n_images": sel.n_images,
+            "n_unreadable": sel.n_unreadable,
+            "n_repeated": sel.n_repeated,
+            "n_sampled": v.n_sampled,
+            "n_passed": v.n_passed,
+            "kept": int(v.kept),
+            "reason": v.reason,
+            "codes": ",".join(v.codes),
+        }
         db["camera_verdicts"].upsert(row, pk="camera_id")
         db.execute(
             "UPDATE cameras SET status = ?, reason = ? WHERE id = ?",
-            ("kept" if v["kept"] else "rejected", v["reason"], camera_id),
+            ("kept" if v.kept else "rejected", v.reason, sel.camera_id),
         )
 
     def selection_inputs(self) -> list[CameraSample]:
@@ -255,7 +284,7 @@ class PipelineQueries:
 
     # -- appearance clustering ---------------------------------------------------------------
     def save_appearance(
-        self, camera_id: str, rows: list[dict], version: str, summary: dict
+        self, camera_id: str, images: list[ClusteredImage], version: str, summary: dict
     ) -> bool:
         """Replace a camera's clusters (and everything computed from them) atomically;
         False (nothing written) when a person decided on one of its views meanwhile."""
@@ -264,8 +293,17 @@ class PipelineQueries:
                 return False
             self._drop_views(db, camera_id)
             db.execute("DELETE FROM appearance WHERE camera_id = ?", (camera_id,))
-            db["appearance"].insert_all(rows)
-            self._mark_done(db, "cluster", camera_id, version, summary)
+            db["appearance"].insert_all(
+                {
+                    "image_id": im.image_id,
+                    "camera_id": camera_id,
+                    "cluster": im.cluster,
+                    "is_representative": int(im.is_representative),
+                    "descriptor": np.asarray(im.descriptor, np.float32).tobytes(),
+                }
+                for im in images
+            )
+            self._mark_done(db, CLUSTER_STAGE, camera_id, version, summary)
             return True
 
     def forget_clusters(self, camera_id: str) -> None:
@@ -278,8 +316,8 @@ class PipelineQueries:
             db.execute("DELETE FROM embedding WHERE camera_id = ?", (camera_id,))
             db.execute("DELETE FROM appearance WHERE camera_id = ?", (camera_id,))
             db.execute(
-                "DELETE FROM stage_state WHERE stage IN ('cluster', 'embed') AND key = ?",
-                (camera_id,),
+                "DELETE FROM stage_state WHERE stage IN (?, ?) AND key = ?",
+                (CLUSTER_STAGE, EMBED_STAGE, camera_id),
             )
 
     def clustered_cameras(self) -> list[str]:
@@ -317,37 +355,54 @@ class PipelineQueries:
     def save_views(
         self,
         camera_id: str,
-        views: list[dict],
+        views: list[NewView],
         version: str,
         summary: dict,
-        overlay: dict | None = None,
+        overlays: Overlays | None = None,
     ) -> bool:
-        """Replace a camera's views; each dict has the view columns plus `members` rows
-        (with `H_initial` as an array); `overlay`: its overlays ({boxes, note}). False
-        (nothing written) when a person decided on one of its views meanwhile."""
+        """Replace a camera's views (and the overlays found on it). False (nothing written)
+        when a person decided on one of its views meanwhile."""
         with self.write() as db:
             if self._decided(db, camera_id=camera_id):
                 return False
             self._drop_views(db, camera_id)
-            if overlay is not None:
+            if overlays is not None:
                 db["overlays"].insert(
                     {
                         "camera_id": camera_id,
-                        "note": overlay.get("note"),
-                        "boxes_json": json.dumps(overlay["boxes"]),
+                        "note": overlays.note,
+                        "boxes_json": json.dumps([list(b) for b in overlays.boxes]),
                     }
                 )
             for v in views:
-                v = dict(v)
-                members = [
+                view_id = (
+                    db["views"]
+                    .insert(
+                        {
+                            "camera_id": camera_id,
+                            "reference_image_id": v.reference_image_id,
+                            "status": v.status,
+                            "reason": v.reason,
+                            "n_found": v.n_found,
+                            "n_images": v.n_images,
+                        }
+                    )
+                    .last_pk
+                )
+                db["view_images"].insert_all(
                     {
-                        **{k: x for k, x in m.items() if k != "H_initial"},
-                        "h_initial": encode_h(m["H_initial"]),
+                        "view_id": view_id,
+                        "image_id": m.image_id,
+                        "h_initial": encode_h(m.H_initial),
+                        "inliers": m.inliers,
+                        "sad": m.sad,
+                        "corner_px": m.corner_px,
+                        "status": "pending",
+                        "mean_grey": m.mean_grey,
+                        "detail": m.detail,
                     }
-                    for m in v.pop("members")
-                ]
-                view_id = db["views"].insert({**v, "camera_id": camera_id}).last_pk
-                db["view_images"].insert_all([{**m, "view_id": view_id} for m in members])
+                    for m in v.members
+                )
             self._mark_done(db, VIEWS_STAGE, camera_id, version, summary)
             return True
 
@@ -432,19 +487,34 @@ class PipelineQueries:
 
     # -- precise registration ----------------------------------------------------------------
     def save_registration(
-        self, view_id: int, members: list[dict], view: dict, version: str
+        self, view_id: int, members: list[MemberRefinement], view: ViewOutcome, version: str
     ) -> bool:
-        """Store per-image refinement results (`H_refined` as an array or None) and the
-        view's outcome atomically. False (nothing written) when a person decided on the
-        view meanwhile: their decision stands, the replay of its log stays its state."""
+        """Store per-image refinement results and the view's outcome atomically. False
+        (nothing written) when a person decided on the view meanwhile: their decision
+        stands, the replay of its log stays its state."""
         with self.write() as db:
             if self._decided(db, view_id=view_id):
                 return False
             for m in members:
-                row = {k: v for k, v in m.items() if k not in ("image_id", "H_refined")}
-                row["h_refined"] = encode_h(m["H_refined"])
-                db["view_images"].update((view_id, m["image_id"]), row)
-            db["views"].update(view_id, view)
+                row = {
+                    "h_refined": encode_h(m.H_refined),
+                    "ecc_rho": m.ecc_rho,
+                    "corner_err": m.corner_err,
+                    "status": m.status,
+                    "reason": m.reason,
+                    "method": m.method,
+                }
+                db["view_images"].update((view_id, m.image_id), row)
+            outcome = {
+                "status": view.status,
+                "reason": view.reason,
+                "registered": int(view.registered),
+                "mask_path": view.mask_path,
+                "quality": view.quality,
+            }
+            if view.n_images is not None:
+                outcome["n_images"] = view.n_images
+            db["views"].update(view_id, outcome)
             self._mark_done(db, REGISTER_STAGE, str(view_id), version)
             return True
 

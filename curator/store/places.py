@@ -8,6 +8,7 @@ from dataclasses import asdict
 
 import numpy as np
 
+from curator.store.results import PLACES_STAGE
 from curator.store.types import MemberDescriptor, Place, SharedFrames, ViewDescriptors
 
 
@@ -67,7 +68,7 @@ class PlaceQueries:
         with self.write() as db:
             db.execute("DELETE FROM places")
             db["places"].insert_all(asdict(p) for p in links)
-            self._mark_done(db, "places", "all", version, summary)
+            self._mark_done(db, PLACES_STAGE, "all", version, summary)
 
     def places(self, camera_id: str | None = None) -> list[Place]:
         """Same-place links (of one camera, when given), strongest evidence first."""

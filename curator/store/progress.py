@@ -6,12 +6,8 @@ from __future__ import annotations
 import datetime as dt
 import json
 
+from curator.store.results import StageSummary
 from curator.store.types import StageRun
-
-# The two stages whose progress rows the store writes and clears itself (a camera's views
-# replaced drops their registration state with them); their modules take their names from
-# here, so the name is written once.
-VIEWS_STAGE, REGISTER_STAGE = "views", "register"
 
 
 def now() -> str:
@@ -29,10 +25,10 @@ class ProgressQueries:
         ).fetchone()
         return row[0] if row else None
 
-    def stage_summaries(self, stage: str) -> list[dict]:
-        """The per-unit summaries a stage left (e.g. singletons per camera)."""
+    def stage_summaries(self, stage: str) -> list[StageSummary]:
+        """The per-unit summaries a stage left (e.g. singletons per camera), in key order."""
         return [
-            {"key": r["key"], **json.loads(r["summary_json"] or "{}")}
+            StageSummary(r["key"], json.loads(r["summary_json"] or "{}"))
             for r in self._rows(
                 "SELECT key, summary_json FROM stage_state WHERE stage = ? ORDER BY key", (stage,)
             )

@@ -392,7 +392,6 @@ def _walk(root: str):
 
 STAGE = Stage(
     "export",
-    60,
     ExportConfig,
     run_export,
     "AMOS Patches files, AMOS Views folders and manifest",
