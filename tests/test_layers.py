@@ -224,6 +224,35 @@ def test_one_list_of_stages():
         assert not re.search(rf'\(\s*"{name}",\s*"', text), name
 
 
+# tables written by a second store module, and why
+SHARED_TABLES = {
+    # the review module replays the decisions log into a view's review state (status,
+    # split, reason) and its members' drops; the pipeline module writes the rest
+    ("views", "review.py"),
+    ("view_images", "review.py"),
+}
+
+
+def test_one_store_module_writes_each_table():
+    """Each table has one owner in `curator/store/` (migrations aside); another module that
+    must change it calls the owner's helper, so a table's rules live in one place."""
+    writes = {}
+    pattern = re.compile(
+        r'db\["(\w+)"\]\.(?:insert|upsert|update|delete)|'
+        r"(?:INSERT(?: OR \w+)? INTO|UPDATE|DELETE FROM)\s+(\w+)"
+    )
+    for path in sorted((ROOT / "curator/store").glob("*.py")):
+        if path.name == "schema.py":
+            continue
+        for m in pattern.finditer(path.read_text()):
+            table = m.group(1) or m.group(2)
+            if (table, path.name) not in SHARED_TABLES:
+                writes.setdefault(table, set()).add(path.name)
+    shared = {t: sorted(w) for t, w in writes.items() if len(w) > 1}
+    assert not shared, shared
+    assert {"views", "images", "decisions", "stage_state", "jobs"} <= set(writes)
+
+
 PROGRESS_CALLS = ("stage_summaries", "stage_version", "record_stage_run", "_mark_done")
 
 

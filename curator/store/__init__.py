@@ -5,6 +5,9 @@ a 30 s busy timeout plus retries for two writers at once, and numbered migration
 `PRAGMA user_version`. Write groups run in `BEGIN IMMEDIATE` transactions so a killed process
 leaves either all or nothing of a unit of work (one camera).
 
+Each table is written by one module (another calls its helper); the one exception is the
+review module, which replays the decisions log into a view's review state.
+
 Modules:
 - `pipeline`: what the pipeline stages write and read (cameras, images, filter verdicts,
   appearance clusters, views and their members, overlays).

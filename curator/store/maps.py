@@ -7,7 +7,7 @@ from curator.store.types import MapPoint
 
 
 class MapQueries:
-    """Mixed into `Store`: needs `self.write()` and `self._rows()`."""
+    """Mixed into `Store`: needs `self.write()`, `self._rows()` and the progress helpers."""
 
     def descriptors(self, camera_id: str) -> list[tuple[int, bytes]]:
         """Every image of a camera with a global descriptor: (image id, the descriptor as
@@ -25,11 +25,16 @@ class MapQueries:
     ) -> None:
         """Replace a camera's map atomically."""
         with self.write() as db:
-            db.execute("DELETE FROM embedding WHERE camera_id = ?", (camera_id,))
+            self._forget_map(db, camera_id)
             db["embedding"].insert_all(
                 [{"image_id": i, "camera_id": camera_id, "x": x, "y": y} for i, x, y in points]
             )
             self._mark_done(db, EMBED_STAGE, camera_id, version, summary)
+
+    def _forget_map(self, db, camera_id: str) -> None:
+        """Inside a write: a camera's map is gone, as is the embed stage's record of it."""
+        db.execute("DELETE FROM embedding WHERE camera_id = ?", (camera_id,))
+        self._forget_progress(db, EMBED_STAGE, [camera_id])
 
     def embedding(self, camera_id: str, limit: int = 20_000) -> list[MapPoint]:
         """A camera's map points (evenly subsampled to at most `limit`) with what colours

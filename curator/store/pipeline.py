@@ -13,7 +13,6 @@ import numpy as np
 
 from curator.store.results import (
     CLUSTER_STAGE,
-    EMBED_STAGE,
     REGISTER_STAGE,
     VIEWS_STAGE,
     CameraSelection,
@@ -269,17 +268,13 @@ class PipelineQueries:
             arg = camera_id
         return db.execute(sql, (arg,)).fetchone() is not None
 
-    @staticmethod
-    def _drop_views(db, camera_id):
+    def _drop_views(self, db, camera_id):
         views = "SELECT id FROM views WHERE camera_id = ?"
-        db.execute(
-            "DELETE FROM stage_state WHERE stage = ? AND key IN "
-            "(SELECT CAST(id AS TEXT) FROM views WHERE camera_id = ?)",
-            (REGISTER_STAGE, camera_id),
-        )
+        view_ids = [str(r[0]) for r in db.execute(views, (camera_id,))]
+        self._forget_progress(db, REGISTER_STAGE, view_ids)
         db.execute(f"DELETE FROM view_images WHERE view_id IN ({views})", (camera_id,))
         db.execute("DELETE FROM views WHERE camera_id = ?", (camera_id,))
-        db.execute("DELETE FROM stage_state WHERE stage = ? AND key = ?", (VIEWS_STAGE, camera_id))
+        self._forget_progress(db, VIEWS_STAGE, [camera_id])
         db.execute("DELETE FROM overlays WHERE camera_id = ?", (camera_id,))
 
     # -- appearance clustering ---------------------------------------------------------------
@@ -313,12 +308,9 @@ class PipelineQueries:
             if self._decided(db, camera_id=camera_id):
                 return
             self._drop_views(db, camera_id)
-            db.execute("DELETE FROM embedding WHERE camera_id = ?", (camera_id,))
+            self._forget_map(db, camera_id)
             db.execute("DELETE FROM appearance WHERE camera_id = ?", (camera_id,))
-            db.execute(
-                "DELETE FROM stage_state WHERE stage IN (?, ?) AND key = ?",
-                (CLUSTER_STAGE, EMBED_STAGE, camera_id),
-            )
+            self._forget_progress(db, CLUSTER_STAGE, [camera_id])
 
     def clustered_cameras(self) -> list[str]:
         """Cameras that have appearance clusters."""

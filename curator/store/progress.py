@@ -35,6 +35,13 @@ class ProgressQueries:
         ]
 
     @staticmethod
+    def _forget_progress(db, stage: str, keys: list[str]) -> None:
+        """Inside a write: the units `keys` of `stage` are to be done again."""
+        db.conn.executemany(
+            "DELETE FROM stage_state WHERE stage = ? AND key = ?", [(stage, k) for k in keys]
+        )
+
+    @staticmethod
     def _mark_done(db, stage, key, version, summary=None):
         db["stage_state"].upsert(
             {
