@@ -364,3 +364,52 @@ def test_a_hostile_deep_link_is_ignored_not_an_error(sv):
     first = sv.store.views()[0].id
     link = deep_link(sv, {"view": str(first), "image": "9" * 40, "overlay": "<script>"})
     assert link == {"view": first, "image": 10**6, "overlay": "slider"}  # the page clamps it
+
+
+def test_the_next_view_is_rendered_ahead_while_this_one_is_looked_at(sv):
+    """The key that moves on finds the next view's warped preview, mask and strip on disk; a
+    failed guess costs nothing and the thread goes on."""
+    from curator.app.prefetch import Prefetcher
+
+    first = review.neighbour(sv, None, 1, "to review")
+    nxt = review.neighbour(sv, first, 1, "to review")
+    rendered = []
+
+    def render(vid, how):
+        rendered.append(vid)
+        return review.view_page(sv, vid, 1, how)
+
+    folder = os.path.dirname(sv.workspace.preview_file(nxt, "x"))
+    assert not os.listdir(folder)  # nothing of the next view drawn yet
+    ahead = Prefetcher(render)
+    ahead.ask(lambda: 1 / 0, "slider")  # a guess that raises
+    assert ahead.wait_idle()
+    ahead.ask(lambda: review.neighbour(sv, first, 1, "to review"), "slider")
+    assert ahead.wait_idle() and rendered == [nxt]
+    second, ref = sv.store.view_members(nxt)[1].image_id, sv.store.view(nxt).reference_image_id
+    drawn = os.listdir(folder)
+    for prefix in (f"{second}_warped_", f"{ref}_mask_", "strip-"):
+        assert any(f.startswith(prefix) for f in drawn), (prefix, drawn)
+
+
+def test_the_prefetcher_keeps_only_the_latest_guess():
+    """A reviewer who moved on twice while a view was being drawn gets the last one drawn
+    next, not the one in between."""
+    import threading
+
+    from curator.app.prefetch import Prefetcher
+
+    started, release, rendered = threading.Event(), threading.Event(), []
+
+    def render(vid, how):
+        started.set()
+        release.wait(5)
+        rendered.append((vid, how))
+
+    ahead = Prefetcher(render)
+    ahead.ask(lambda: 1, "slider")
+    assert started.wait(5)  # view 1 is being drawn
+    ahead.ask(lambda: 2, "slider")
+    ahead.ask(lambda: 3, "difference")
+    release.set()
+    assert ahead.wait_idle() and rendered == [(1, "slider"), (3, "difference")]

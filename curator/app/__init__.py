@@ -22,6 +22,8 @@ Modules:
   global descriptor) drawn as one SVG: a point per image.
 - `overview`: Handlers of the overview screen: what to do next, the pipeline funnel with its
   numbers, counts per status and per reviewer.
+- `prefetch`: Rendering ahead: while a reviewer looks at a view, one background thread renders
+  what the next one will show, so the key that moves on finds it on disk.
 - `review`: Handlers of the view-review screens: plain functions of `Services` and widget
   values, testable without a browser.
 - `review_layout`: The Review screen's layout: the image being judged and the decisions side by

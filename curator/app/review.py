@@ -21,7 +21,7 @@ from curator.decisions import (
     why_unrestorable,
 )
 from curator.store import StoreError
-from curator.store.types import DUPLICATE, STRUCTURE
+from curator.store.types import DUPLICATE, STRUCTURE, ViewMember
 from curator.workspace.previews import place_pair, preview, timelapse
 from curator.workspace.thumbnails import original, strip_index, strip_sheet
 from pipeline.conditions import CLASSES, of_members
@@ -41,12 +41,13 @@ def _fmt(v, spec=".2f"):
     return "—" if v is None else format(v, spec)
 
 
-def view_header(sv: Services, view_id: int) -> str:
-    """Markdown summary of a view: identity, state, quality, reason, decisions so far."""
+def view_header(sv: Services, view_id: int, members: list[ViewMember] | None = None) -> str:
+    """Markdown summary of a view: identity, state, quality, reason, decisions so far
+    (`members`: the view's, when the caller has them)."""
     v = sv.store.view(view_id)
     n_dec = len(live(sv.store.decisions(view_id)))
     reason = f" — *{md_text(v.reason)}*" if v.reason else ""
-    members = sv.store.view_members(view_id)
+    members = sv.store.view_members(view_id) if members is None else members
     # the worst intensity correlation of all members, failed ones included: the figure that
     # decided (members registered on edges have a correlation of another kind)
     rhos = [m.ecc_rho for m in members if m.ecc_rho is not None and _bar(m) != "structure"]
@@ -119,13 +120,15 @@ def view_version(sv: Services, view_id: int | None) -> int | None:
     return None if view_id is None else version(sv.store.decisions(view_id))
 
 
-def strip(sv: Services, view_id: int, size: int = STRIP_THUMB) -> str:
+def strip(
+    sv: Services, view_id: int, size: int = STRIP_THUMB, members: list[ViewMember] | None = None
+) -> str:
     """Every image of the view in one sheet (reference first), each with a bar coloured by
     its status and its correlation and a badge for its light (a click on it:
     `strip_member`)."""
     ref_id = sv.store.view(view_id).reference_image_id
     cells = []
-    members = sv.store.view_members(view_id)
+    members = sv.store.view_members(view_id) if members is None else members
     for m, light in zip(members, of_members(members)):
         bar = "ref" if m.image_id == ref_id else _bar(m)
         label = (
@@ -148,9 +151,11 @@ def strip_member(sv: Services, view_id: int, click_xy, size: int = STRIP_THUMB) 
     return strip_index(click_xy, size, len(sv.store.view_members(view_id)))
 
 
-def member_figures(sv: Services, view_id: int, index: int) -> tuple[int, str]:
+def member_figures(
+    sv: Services, view_id: int, index: int, members: list[ViewMember] | None = None
+) -> tuple[int, str]:
     """(image id, markdown table of its registration figures)."""
-    members = sv.store.view_members(view_id)
+    members = sv.store.view_members(view_id) if members is None else members
     m = members[max(0, min(index, len(members) - 1))]
     rows = [
         ("image", f"{m.image_id} ({md_text(m.path)})"),
@@ -166,39 +171,46 @@ def member_figures(sv: Services, view_id: int, index: int) -> tuple[int, str]:
     return m.image_id, table
 
 
-def overlay(sv: Services, view_id: int, image_id: int, mode: str):
+def overlay(
+    sv: Services, view_id: int, image_id: int, mode: str, members: list[ViewMember] | None = None
+):
     """What the comparison area shows: ("slider", (ref, warped)) or ("image", path)."""
-    members = sv.store.view_members(view_id)
+    members = sv.store.view_members(view_id) if members is None else members
     ref = members[0]
     if mode == "slider":
         return "slider", (
             original(sv.workspace, ref.file, ref.sha1),
-            preview(sv.store, sv.workspace, view_id, image_id, "warped"),
+            preview(sv.store, sv.workspace, view_id, image_id, "warped", members),
         )
-    return "image", preview(sv.store, sv.workspace, view_id, image_id, mode)
+    return "image", preview(sv.store, sv.workspace, view_id, image_id, mode, members)
 
 
-def mask_and_timelapse(sv: Services, view_id: int, with_timelapse: bool = False):
+def mask_and_timelapse(
+    sv: Services,
+    view_id: int,
+    with_timelapse: bool = False,
+    members: list[ViewMember] | None = None,
+):
     """(mask overlay path, time-lapse GIF path or None)."""
     ref_id = sv.store.view(view_id).reference_image_id
     gif = timelapse(sv.store, sv.workspace, view_id) if with_timelapse else None
-    return preview(sv.store, sv.workspace, view_id, ref_id, "mask"), gif
+    return preview(sv.store, sv.workspace, view_id, ref_id, "mask", members), gif
 
 
 def view_page(sv: Services, view_id: int, index: int, mode: str) -> dict:
     """Everything the view page shows for one view, image and overlay mode."""
-    n = len(sv.store.view_members(view_id))
-    index = max(0, min(index, n - 1))
-    image_id, table = member_figures(sv, view_id, index)
+    members = sv.store.view_members(view_id)  # read once: every part below shows them
+    index = max(0, min(index, len(members) - 1))
+    image_id, table = member_figures(sv, view_id, index, members)
     try:
-        kind, value = overlay(sv, view_id, image_id, mode)
-        mask_path, _ = mask_and_timelapse(sv, view_id)
+        kind, value = overlay(sv, view_id, image_id, mode, members)
+        mask_path, _ = mask_and_timelapse(sv, view_id, members=members)
     except ImageError as exc:  # a file gone or broken since it was registered
         kind, value, mask_path = "image", None, None
         table = f"⚠ cannot draw this image: {exc}\n\n" + table
     return {
-        "header": view_header(sv, view_id),
-        "strip": strip(sv, view_id),
+        "header": view_header(sv, view_id, members),
+        "strip": strip(sv, view_id, members=members),
         "figures": table,
         "slider": value if kind == "slider" else None,
         "image": value if kind == "image" else None,

@@ -9,6 +9,7 @@ import gradio as gr
 
 from curator.app import grid as triage
 from curator.app import review
+from curator.app.prefetch import Prefetcher
 from curator.app.review_layout import review_layout
 from curator.app.services import Services
 
@@ -145,6 +146,13 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
     )
 
     # -- handlers ------------------------------------------------------------------------------
+    # what the next key will most likely open is rendered while the person looks at this one
+    ahead = Prefetcher(lambda vid, how: review.view_page(sv, vid, 1, how))
+
+    def render_next(vid, st, how):
+        if vid is not None:
+            ahead.ask(lambda: review.neighbour(sv, vid, 1, st), how)
+
     def show(vid, idx, how, history):
         if vid is None:
             return (
@@ -280,7 +288,9 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
 
     def forward(v, st, how, history, name, request: gr.Request):
         nxt = review.neighbour(sv, v, 1, st, _client(request, name))
-        return (nxt, *show(nxt, 1, how, history))
+        shown_now = show(nxt, 1, how, history)
+        render_next(nxt, st, how)
+        return (nxt, *shown_now)
 
     def back(v, st, how, history, name, request: gr.Request):
         """k: the view seen before this one, else the previous one in the filter."""
@@ -341,7 +351,10 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
             if ok and adv and action in ("accept", "reject")
             else vid
         )
-        return (msg, nxt, *show(nxt, idx if nxt == vid else 1, how, history))
+        shown_now = show(nxt, idx if nxt == vid else 1, how, history)
+        if nxt != vid:
+            render_next(nxt, st, how)
+        return (msg, nxt, *shown_now)
 
     dec_in, dec_out = (
         [shown, advance, status, who, index, mode, seen],
@@ -408,6 +421,7 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         name = name or review.new_reviewer_name()
         vid = link["view"] if link else review.neighbour(sv, None, 1, st, _client(request, name))
         tab = "review" if link else query.get("tab") if query.get("tab") in TABS else None
+        render_next(vid, st, "slider")
         return (
             *load(st, sp, od, [None]),
             vid,

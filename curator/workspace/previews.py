@@ -11,7 +11,7 @@ import numpy as np
 from PIL import Image
 
 from curator.store import Store
-from curator.store.types import Place
+from curator.store.types import Place, ViewMember
 from curator.workspace import Workspace
 from pipeline.config import fingerprint
 from pipeline.imageio import FULL, ImageError, read_gray, shrink
@@ -28,11 +28,19 @@ def _h_key(H: np.ndarray) -> str:
 OVERLAY_BGR = (255, 0, 255)  # magenta: burnt-in overlays (clocks, logos), masked out
 
 
-def preview(store: Store, ws: Workspace, view_id: int, image_id: int, kind: str) -> str:
-    """Path of the cached preview `kind` of one view member (rendered on first request)."""
+def preview(
+    store: Store,
+    ws: Workspace,
+    view_id: int,
+    image_id: int,
+    kind: str,
+    members: list[ViewMember] | None = None,
+) -> str:
+    """Path of the cached preview `kind` of one view member (rendered on first request;
+    `members`: the view's, when the caller has them)."""
     if kind not in KINDS:
         raise ValueError(f"unknown preview {kind!r}; one of {', '.join(KINDS)}")
-    members = {m.image_id: m for m in store.view_members(view_id)}
+    members = {m.image_id: m for m in (store.view_members(view_id) if members is None else members)}
     if image_id not in members:
         raise KeyError(f"image {image_id} is not in view {view_id}")
     ref, m = next(iter(members.values())), members[image_id]
