@@ -1,7 +1,7 @@
 """Training on a patch set larger than memory, against the same steps on a small one.
 
 Writes a patch folder of `--gb` gigabytes (default 30: more than this machine's 24 GiB) of
-textured 96 x 96 sets block by block (`pipeline.patchfolder`, as the export spills a split over
+textured 96 x 96 sets block by block (`pipeline.patchsets.folder`, as the export spills a split over
 its memory budget), drops it from the page cache, converts its first `--small-gb` (1) into a
 `.pt` file and reads that once (warm), then trains `--steps` (200) steps of HardNet at
 `--batch` (256) pairs on each, each in a fresh process. Figures:
@@ -30,8 +30,8 @@ import time
 import numpy as np
 
 from bench.core import REPO, Figure, bench_main, stderr
-from pipeline.patchfile import load_patches, save_patches
-from pipeline.patchfolder import PatchFolderWriter
+from pipeline.patchsets.file import load_patches, save_patches
+from pipeline.patchsets.folder import PatchFolderWriter
 
 NAME = "large_patches"
 N_IMGS, PATCH, VIEWS = 4, 96, 27  # 4 images a set (36 KB), 27 views as the thesis' AMOS Patches

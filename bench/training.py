@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from bench.core import Figure, bench_main
-from pipeline.patchfile import save_patches
+from pipeline.patchsets.file import save_patches
 from trainer.config import DatasetSpec, TrainConfig
 from trainer.session import Session, lr_at, native_bf16, resolve_device
 

@@ -14,7 +14,7 @@ from curator.store.types import Run
 from pipeline.contact_sheet import write_png
 from pipeline.heatmap import draw_heatmap, loss_scale
 from pipeline.imageio import FULL, read_gray
-from pipeline.patchfile import load_patches
+from pipeline.patchsets.file import load_patches
 from trainer.config import TrainConfig
 from trainer.rundir import RunDir
 

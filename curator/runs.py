@@ -18,7 +18,7 @@ from curator.stages.base import Cancelled, StageContext, StageResult
 from curator.stages.export.stage import FILES
 from curator.store import Store
 from curator.store.types import Export
-from pipeline.patchfolder import is_patch_folder
+from pipeline.patchsets.folder import is_patch_folder
 from trainer.config import TrainConfig
 from trainer.rundir import RunDir, read_metrics
 

@@ -23,10 +23,8 @@ Modules:
   frames.
 - `patches`: Cutting patch sets: one point seen in every image of a registered view (thesis:
   "Extracting AMOS Patches").
-- `patchfile`: The AMOS Patches file formats: the single source of truth, written by the
-  exporter and read by the trainer.
-- `patchfolder`: The AMOS Patches folder: the 2020 dict's arrays as `.npy` files, for patch
-  sets larger than memory.
+- `patchsets`: Patch-set formats: the AMOS Patches and Brown files (`.pt`), and the folders of
+  `.npy` arrays for sets larger than memory.
 - `places`: One place on two cameras: AMOS holds duplicate streams and neighbouring cameras
   filming the same scene.
 - `plots`: Small plots drawn with OpenCV (no plotting library needed): histograms with a

@@ -38,7 +38,7 @@ import numpy as np
 
 from pipeline.detect import sift_points
 from pipeline.patches import COVER, cut_view, laf
-from pipeline.patchfile import save_patches
+from pipeline.patchsets.file import save_patches
 
 PHOTOS = ("astronaut", "camera", "chelsea", "coffee", "coins", "rocket")
 NOT_USED = ("brick", "grass", "gravel")  # the renderer's textures: never evaluated on

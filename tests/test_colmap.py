@@ -22,7 +22,7 @@ from pipeline.colmap import (
     read_model,
     write_model,
 )
-from pipeline.patchfile import brown_images_path
+from pipeline.patchsets.file import brown_images_path
 
 from .conftest import REPO
 

@@ -8,12 +8,12 @@ import sys
 import numpy as np
 import pytest
 
-import pipeline.patchfile as patchfile
+import pipeline.patchsets.file as patchfile
 from curator.decisions import decide
 from curator.stages.export.stage import ExportConfig, ExportError
 from curator.stages.registry import run_stage
 from curator.store import Store
-from pipeline.patchfile import PatchFileError, load_patches, save_brown, save_patches, to_brown
+from pipeline.patchsets.file import PatchFileError, load_patches, save_brown, save_patches, to_brown
 from tests.conftest import query
 
 from .conftest import copy_store
@@ -283,7 +283,7 @@ def test_a_split_over_the_memory_budget_is_written_as_a_patch_folder(
     m = json.load(open(os.path.join(out, "manifest.json")))
     assert "train_patches/patch_sets.npy" in m["files"]  # checksummed like the files
     # and training on it goes exactly as on the .pt file, step for step, for the same seed
-    from tests.test_patchfolder import training_losses
+    from tests.test_patchsets import training_losses
 
     pt = os.path.join(exported[2].summary["path"], "train_patches.pt")
     losses = [training_losses(d, str(tmp_path / n), 16) for n, d in (("f", pt), ("d", folder))]

@@ -5,7 +5,7 @@ that are hard, and the scores per pair (`python -m trainer evaluate --real FILE`
 import numpy as np
 import pytest
 
-from pipeline.patchfile import PatchFileError, load_patches
+from pipeline.patchsets.file import PatchFileError, load_patches
 from pipeline.real_pairs import (
     NOT_USED,
     PHOTOS,
@@ -87,7 +87,7 @@ def test_the_pairs_file_is_scored_pair_by_pair(pairs, tmp_path, monkeypatch):
 
 def three_image_file(tmp_path):
     """An AMOS file with three images per set: not a pairs file."""
-    from pipeline.patchfile import save_patches
+    from pipeline.patchsets.file import save_patches
 
     path = str(tmp_path / "three.pt")
     save_patches(

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from pipeline.config import ConfigError
-from pipeline.patchfile import PatchFileError, brown_images, save_brown
+from pipeline.patchsets.file import PatchFileError, brown_images, save_brown
 from trainer.config import TrainConfig
 from trainer.data import load_brown
 from trainer.rundir import read_metrics

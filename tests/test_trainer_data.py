@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from pipeline.config import ConfigError
-from pipeline.patchfile import PatchFileError, save_brown, save_patches
+from pipeline.patchsets.file import PatchFileError, save_brown, save_patches
 from trainer.augment import prepare, to_input
 from trainer.config import DatasetSpec, TrainConfig
 from trainer.data import load_amos, load_brown

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from pipeline.config import ConfigError
-from pipeline.patchfile import load_patches, save_brown, to_brown
+from pipeline.patchsets.file import load_patches, save_brown, to_brown
 from trainer.cli import load_run_model, load_untrained
 from trainer.cli import main as trainer_main
 from trainer.config import DatasetSpec, TrainConfig

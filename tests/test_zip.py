@@ -16,7 +16,7 @@ from curator.workspace.thumbnails import original
 from pipeline.archive import pack_like_amos, parse_timestamp, timezone
 from pipeline.config import ConfigError
 from pipeline.imageio import ImageError, read_file, read_gray
-from pipeline.patchfile import load_patches
+from pipeline.patchsets.file import load_patches
 from pipeline.synth.archive import SynthConfig, generate_archive
 from tests.conftest import jpeg_bytes, query
 

@@ -45,8 +45,8 @@ Modules:
 # conventions, no curator and no store, so it runs on its own on a GPU machine.
 PIPELINE_IMPORTS = {
     "pipeline.config": "the config dialect",
-    "pipeline.patchfile": "the patch-file formats",
-    "pipeline.patchfolder": "the patch-folder format (sets larger than memory)",
+    "pipeline.patchsets.file": "the patch-file formats",
+    "pipeline.patchsets.folder": "the patch-folder format (sets larger than memory)",
     "pipeline.imageio": "the guarded image-file reader (describe, the matching pairs)",
     "pipeline.patches": "the patch pyramid (describe cuts patches as the exporter does)",
     "pipeline.real_pairs": "the photograph pairs (the matching evaluation's `real` source)",

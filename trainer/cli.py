@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from pipeline.config import ConfigError
-from pipeline.patchfile import PatchFileError
+from pipeline.patchsets.file import PatchFileError
 from trainer.config import TrainConfig, default_config_text
 from trainer.rundir import RunDir
 
@@ -253,7 +253,7 @@ def _reduce(args) -> int:
         RunDir(args.run, create=False).file(RunDir.MODEL), weights_only=True, map_location="cpu"
     )
     mean, count = set_edges(cfg, state, args.data, args.batches)
-    from pipeline.patchfile import load_patches
+    from pipeline.patchsets.file import load_patches
 
     per_set = load_patches(args.data)["patches_mask"].sum(1).numpy()
     kept = choose_sets(mean, count, per_set, args.order, args.patches)
@@ -266,9 +266,9 @@ def _reduce(args) -> int:
 
 
 def _convert(args) -> int:
-    """A patch file into a patch folder or back (`pipeline.patchfolder`)."""
-    from pipeline.patchfile import load_patches, to_file, to_folder
-    from pipeline.patchfolder import is_patch_folder, verify_folder
+    """A patch file into a patch folder or back (`pipeline.patchsets.folder`)."""
+    from pipeline.patchsets.file import load_patches, to_file, to_folder
+    from pipeline.patchsets.folder import is_patch_folder, verify_folder
 
     if os.path.exists(args.dst):
         raise ConfigError(f"{args.dst} exists: remove it or name another")

@@ -1,12 +1,12 @@
 """Training data as one shape for every source: patch sets with an index table.
 
-An AMOS Patches file (read through `pipeline.patchfile`, the format's single source of truth)
+An AMOS Patches file (read through `pipeline.patchsets.file`, the format's single source of truth)
 becomes flat uint8 patches plus a table (N_sets, n_imgs) of indices into them (-1 where the
 set has no patch: padding); a Brown/PhotoTour tuple becomes the same with one row per 3D
 point (label). Samplers draw rows and columns of the table.
 
 The patches are never read whole nor moved whole to the device: the file is memory-mapped
-(`pipeline.patchfile.load_mapped`), each batch's patches are gathered on the host — only their
+(`pipeline.patchsets.file.load_mapped`), each batch's patches are gathered on the host — only their
 pages come from disk — into a reused buffer (pinned when the device is CUDA) and copied to the
 device asynchronously. A patch file larger than memory trains as one that fits.
 """
@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from pipeline.patchfile import PatchFileError, brown_images_path, load_mapped, load_patches
+from pipeline.patchsets.file import PatchFileError, brown_images_path, load_mapped, load_patches
 from trainer.architectures import INPUT
 
 # pages of the mapped file a process keeps in its page tables before it lets them go again
@@ -197,7 +197,7 @@ def load_brown(path: str, device: torch.device | str = "cpu", images: str = "") 
     """A Brown/PhotoTour tuple (patches uint8 (N, 64, 64), labels (N,), matches) as
     PatchData: one set per label. Source image ids (for the images sampler) come from
     `images` (`read_image_ids`), else from the `.images.npy` beside the file where there is
-    one (`pipeline.patchfile.brown_images_path`)."""
+    one (`pipeline.patchsets.file.brown_images_path`)."""
     obj = load_mapped(path)
     if not isinstance(obj, (tuple, list)) or len(obj) < 2:
         raise PatchFileError(f"{path}: not a Brown tuple (patches, labels[, matches[, images]])")

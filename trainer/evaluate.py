@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import torch
 
-from pipeline.patchfile import PatchFileError, load_patches
+from pipeline.patchsets.file import PatchFileError, load_patches
 from trainer.augment import CROP, to_input
 from trainer.metrics import amos_test_map, fpr95, matching_ap
 from trainer.models import HardNetFamily

@@ -9,7 +9,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from pipeline.patchfile import PatchFileError, load_patches
+from pipeline.patchsets.file import PatchFileError, load_patches
 from trainer.metrics import matching_ap
 
 Describe = Callable[[torch.Tensor, str], np.ndarray]

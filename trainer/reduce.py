@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from pipeline.config import ConfigError
-from pipeline.patchfile import load_patches, save_patches
+from pipeline.patchsets.file import load_patches, save_patches
 from trainer.config import DatasetSpec, TrainConfig
 from trainer.session import Session
 

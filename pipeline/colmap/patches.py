@@ -80,7 +80,7 @@ def cut_patches(
     returns counts. `progress(done, total)` is called per image that has crops."""
     import shutil
 
-    from pipeline.patchfile import save_brown
+    from pipeline.patchsets.file import save_brown
 
     if not 8 <= side <= 512 or min_track < 2:
         raise ColmapError(f"side must be 8..512 px and min_track >= 2, got {side}, {min_track}")

@@ -46,13 +46,13 @@ from pipeline.patches import (
     median_ncc,
     patch_sheet,
 )
-from pipeline.patchfile import PatchSink, brown_images, load_patches, save_brown, to_brown
-from pipeline.patchfolder import sha256_file
+from pipeline.patchsets.file import PatchSink, brown_images, load_patches, save_brown, to_brown
+from pipeline.patchsets.folder import sha256_file
 
 FILES = {
     "train": "train_patches.pt",
     "test": "test_patches.pt",
-    # the same sets as a patch folder (`pipeline.patchfolder`), when they exceed the budget
+    # the same sets as a patch folder (`pipeline.patchsets.folder`), when they exceed the budget
     "train_folder": "train_patches",
     "test_folder": "test_patches",
     "brown": "train_brown.pt",

@@ -1,5 +1,5 @@
 """The AMOS Patches folder: the 2020 dict's arrays as `.npy` files, for patch sets larger
-than memory. `pipeline.patchfile` reads it as it reads a `.pt` file (`load_patches` takes
+than memory. `pipeline.patchsets.file` reads it as it reads a `.pt` file (`load_patches` takes
 either), so every reader accepts both.
 
     <name>/manifest.json     format, counts, view names, and per array file its shape,
@@ -46,7 +46,7 @@ _MAX_MANIFEST = 64 << 20  # a manifest larger than this is not one
 
 class PatchFileError(ValueError):
     """A patch file or folder of the wrong shape, dtype or version, or incomplete
-    (`pipeline.patchfile` raises it too)."""
+    (`pipeline.patchsets.file` raises it too)."""
 
 
 def is_patch_folder(path: str) -> bool:
@@ -236,7 +236,7 @@ def _mapped(path: str, name: str, meta: dict):
 
 
 def load_folder(path: str) -> dict:
-    """A patch folder as the 2020 dict (`pipeline.patchfile`), tensors memory-mapped.
+    """A patch folder as the 2020 dict (`pipeline.patchsets.file`), tensors memory-mapped.
 
     The files' sizes, shapes and dtypes are checked against the manifest (and the collision
     lists' contents); their SHA-256 only by `verify_folder` (it reads every byte)."""

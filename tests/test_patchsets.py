@@ -1,4 +1,4 @@
-"""Patch sets larger than memory: the patch folder (`pipeline.patchfolder`) reads as the
+"""Patch sets larger than memory: the patch folder (`pipeline.patchsets.folder`) reads as the
 `.pt` file does, converts both ways byte for byte, trains to the same losses, and refuses a
 broken or hostile folder with a clear error."""
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.patchfile import PatchFileError, load_patches, to_file, to_folder
-from pipeline.patchfolder import PatchFolderWriter, verify_folder
+from pipeline.patchsets.file import PatchFileError, load_patches, to_file, to_folder
+from pipeline.patchsets.folder import PatchFolderWriter, verify_folder
 from trainer.config import DatasetSpec, TrainConfig
 from trainer.data import load_amos
 from trainer.evaluate import amos_test, pixels_describe

@@ -10,7 +10,7 @@ read by the trainer.
   collisions    optional list[list[int]]: per set, colliding sets of the same view
   format        "amos-patches/2020"
 The 2019 release was a tuple (patch_sets, LAFs, cam_idxs); `load_patches` reads it too,
-and the patch folder (`pipeline.patchfolder`: the same arrays as `.npy` files, for sets larger
+and the patch folder (`pipeline.patchsets.folder`: the same arrays as `.npy` files, for sets larger
 than memory). `to_folder` and `to_file` convert between a file and a folder.
 Brown / PhotoTour: a tuple (patches uint8 (N, 64, 64), labels int64 (N,), matches int64
 (M, 3) rows (i, j, is_same)), as torchvision's PhotoTour keeps it.
@@ -24,7 +24,12 @@ import os
 
 import numpy as np
 
-from pipeline.patchfolder import PatchFileError, PatchFolderWriter, is_patch_folder, load_folder
+from pipeline.patchsets.folder import (
+    PatchFileError,
+    PatchFolderWriter,
+    is_patch_folder,
+    load_folder,
+)
 
 FORMAT = "amos-patches/2020"
 REQUIRED = ("patch_sets", "LAFs", "cam_idxs", "view_names", "patches_mask")
