@@ -23,6 +23,7 @@ from pipeline.colmap import (
     write_model,
 )
 from pipeline.patchsets.file import brown_images_path
+from pipeline.patchsets.tracks import load_tracks
 
 from .conftest import REPO
 
@@ -140,6 +141,12 @@ def test_patches_are_the_crops_at_the_projected_points(tmp_path):
     assert labels.tolist() == sorted(labels.tolist())  # a point's patches are contiguous
     assert info["skipped_border"] == border and info["patches"] == len(want)
     assert info["skipped_track"] == sum(1 for v in per_point.values() if v < 2)
+    # cut into a track folder instead: the same patches, one track per point, ids inside
+    folder = str(tmp_path / "scene.tracks")
+    assert cut_patches(read_model(str(tmp_path / "m")), images, folder) == info
+    t = load_tracks(folder)
+    assert np.array_equal(t["patches"], patches.numpy()) and np.array_equal(t["images"], ids)
+    assert np.array_equal(np.repeat(t["labels"], np.diff(t["offsets"])), labels.numpy())
 
 
 def test_hostile_names_and_mismatched_images(tmp_path):

@@ -1,6 +1,6 @@
-"""Patch sets larger than memory: the patch folder (`pipeline.patchsets.folder`) reads as the
-`.pt` file does, converts both ways byte for byte, trains to the same losses, and refuses a
-broken or hostile folder with a clear error."""
+"""Patch sets larger than memory: the patch folder (`pipeline.patchsets.folder`) and the track
+folder (`pipeline.patchsets.tracks`) read as their `.pt` files do, convert both ways, train to
+the same losses, and refuse a broken or hostile folder with a clear error."""
 
 import json
 import os
@@ -9,14 +9,23 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.patchsets.file import PatchFileError, load_patches, to_file, to_folder
+from pipeline.patchsets.file import PatchFileError, load_patches, save_brown, to_file, to_folder
 from pipeline.patchsets.folder import PatchFolderWriter, verify_folder
+from pipeline.patchsets.tracks import (
+    TrackFolderWriter,
+    brown_to_tracks,
+    load_tracks,
+    tracks_to_brown,
+    verify_tracks,
+)
 from trainer.config import DatasetSpec, TrainConfig
-from trainer.data import load_amos
-from trainer.evaluate import amos_test, pixels_describe
+from trainer.data import load_amos, load_brown
+from trainer.evaluate import amos_test, brown_fpr95, pixels_describe
 from trainer.rundir import read_metrics
+from trainer.samplers import make_sampler
 from trainer.train import train
 
+from .test_recipes import brown_file
 from .test_trainer_data import amos_file, mapping_of
 
 
@@ -46,10 +55,10 @@ def test_folder_reads_as_the_file_and_converts_back_byte_for_byte(pair, tmp_path
     assert score[0] == score[1] and 0 < score[0] <= 1
 
 
-def training_losses(data: str, run: str, pairs: int = 24) -> list[float]:
+def training_losses(data: str, run: str, pairs: int = 24, kind: str = "amos") -> list[float]:
     """The per-step losses of a short, seeded training run on `data` (a file or a folder)."""
     cfg = TrainConfig(
-        datasets=(DatasetSpec(data),),
+        datasets=(DatasetSpec(data, kind),),
         batch_size=8,
         pairs_per_epoch=pairs,
         epochs=1,
@@ -160,3 +169,123 @@ def test_cli_converts_both_ways_and_refuses_to_overwrite(tmp_path):
     assert open(src, "rb").read() == open(back, "rb").read()
     r = convert(src, folder)
     assert r.returncode == 2 and "exists" in r.stderr
+    brown, _ = brown_file(tmp_path / "b.pt", n_points=10)
+    tracks, brown_back = str(tmp_path / "b.tracks"), str(tmp_path / "b2.pt")
+    r = convert(brown, tracks)
+    assert r.returncode == 0 and "30 patches of 10 tracks" in r.stdout, r.stderr
+    assert convert(tracks, brown_back).returncode == 0
+    for x, y in zip(*(torch.load(p, weights_only=True) for p in (brown, brown_back))):
+        assert torch.equal(x, y)
+
+
+@pytest.fixture
+def brown_pair(tmp_path):
+    """(a Brown file whose labels are shuffled, with image ids and test pairs; its track
+    folder)."""
+    path, _ = brown_file(tmp_path / "b.pt", n_points=40, per_point=3, images=6)
+    patches, labels, _ = torch.load(path, weights_only=True)
+    ids = np.load(path.replace(".pt", ".images.npy"))
+    rng = np.random.default_rng(5)
+    shuffle = rng.permutation(len(labels))  # a point's patches scattered through the file
+    same = [(i, j, 1) for i, j in rng.integers(0, 40, (30, 1)) * 3 + [[0, 1]]]
+    other = [(i, j, 0) for i, j in rng.integers(0, 120, (30, 2)) if i // 3 != j // 3]
+    where = np.argsort(shuffle)  # old index -> index in the shuffled file
+    matches = np.array([(where[i], where[j], s) for i, j, s in same + other])
+    save_brown(path, patches.numpy()[shuffle], labels.numpy()[shuffle] * 7, matches, ids[shuffle])
+    return path, brown_to_tracks(path, str(tmp_path / "b.tracks"), chunk=17)
+
+
+def test_a_brown_file_and_its_track_folder_sample_score_and_train_alike(brown_pair, tmp_path):
+    path, folder = brown_pair
+    verify_tracks(folder)
+    t = load_tracks(folder)
+    assert len(t["labels"]) == 40 and (np.diff(t["offsets"]) == 3).all()
+    assert mapping_of(torch.from_numpy(t["patches"])) == os.path.join(folder, "patches.npy")
+    a, b = load_brown(path), load_brown(folder)
+    assert np.array_equal(a.index.counts, b.index.counts)
+    for kind in ("uniform", "images"):
+        sa, sb = make_sampler(kind, a, 8, 2), make_sampler(kind, b, 8, 2)
+        for k in range(4):
+            (sets, cols), (sets_b, cols_b) = (s.next(np.random.default_rng(k)) for s in (sa, sb))
+            assert np.array_equal(sets, sets_b) and np.array_equal(cols, cols_b)
+            assert torch.equal(a.gather(sets, cols), b.gather(sets, cols))
+            assert np.array_equal(
+                a.images[a.index.at(sets, cols)], b.images[b.index.at(sets, cols)]
+            )
+    # the test pairs follow their patches into the folder's order
+    assert brown_fpr95(path, pixels_describe) == brown_fpr95(folder, pixels_describe)
+    runs = [
+        training_losses(p, str(tmp_path / name), kind="brown")
+        for name, p in (("f", path), ("d", folder))
+    ]
+    assert len(runs[0]) == 3 and runs[0] == runs[1]
+    # and back: the patches by label, a label each, the pairs and ids carried along
+    back = tracks_to_brown(folder, str(tmp_path / "back.pt"))
+    again = load_tracks(brown_to_tracks(back, str(tmp_path / "again.tracks")))
+    for k in ("patches", "offsets", "labels", "images", "matches"):
+        assert np.array_equal(again[k], t[k]), k
+
+
+def test_a_track_folder_keeps_long_tracks_in_an_index_not_a_table(tmp_path):
+    """One point seen 3 000 times among 2 000 seen twice: 8 bytes per track of index, and a
+    batch draws distinct, existing patches from tracks of any length."""
+    lengths = np.array([3000] + [2] * 2000)
+    with TrackFolderWriter(str(tmp_path / "t"), np.arange(len(lengths)) * 2, lengths, 32) as w:
+        w.patches[:] = (np.arange(len(w.patches)) % 251)[:, None, None]
+        w.close()
+    data = load_brown(str(tmp_path / "t"))
+    assert data.index.offsets.nbytes == 8 * (len(lengths) + 1)
+    assert not hasattr(data.index, "table")
+    s = make_sampler("uniform", data, 64, 2)
+    for k in range(3):
+        sets, cols = s.next(np.random.default_rng(k))
+        idx = data.index.at(sets, cols)
+        assert (idx >= 0).all() and (idx[:, 0] != idx[:, 1]).all()
+        assert (idx >= data.index.offsets[sets][:, None]).all()
+        assert (idx < data.index.offsets[sets + 1][:, None]).all()  # inside its own track
+
+
+def test_a_broken_or_hostile_track_folder_is_refused(brown_pair, tmp_path):
+    _, folder = brown_pair
+    manifest = os.path.join(folder, "manifest.json")
+    good = open(manifest).read()
+
+    def expect(match):
+        with pytest.raises(PatchFileError, match=match):
+            load_tracks(folder)
+
+    def rewrite(name, arr):
+        np.save(os.path.join(folder, f"{name}.npy"), arr)
+        m = json.loads(good)
+        m["files"][f"{name}.npy"].update(
+            shape=list(arr.shape), bytes=os.path.getsize(os.path.join(folder, f"{name}.npy"))
+        )
+        open(manifest, "w").write(json.dumps(m))
+
+    offsets, matches = (load_tracks(folder)[k].copy() for k in ("offsets", "matches"))
+    backwards = offsets.copy()
+    backwards[[5, 6]] = backwards[[6, 5]]
+    rewrite("offsets", backwards)
+    expect("offsets must run from 0")
+    short = offsets.copy()
+    short[-1] -= 1
+    rewrite("offsets", short)
+    expect("offsets must run from 0")
+    rewrite("offsets", offsets)
+    rewrite("matches", np.array([[0, 10**9, 1]]))
+    expect("outside the 120 patches")
+    rewrite("matches", matches)
+    rewrite("images", np.zeros(7, np.int64))
+    expect("7 image ids for 120 patches")
+    m = json.loads(good)
+    m["files"]["../../etc/passwd.npy"] = {"bytes": 1}
+    open(manifest, "w").write(json.dumps(m))
+    expect("another format")
+    open(manifest, "w").write(good)
+    patches = os.path.join(folder, "patches.npy")
+    os.remove(patches)
+    os.mkfifo(patches)  # a reader would wait forever
+    expect("not a regular file")
+    with pytest.raises(PatchFileError, match="labels must increase"):
+        TrackFolderWriter(str(tmp_path / "w"), [3, 1], [2, 2], 32)
+    assert not os.path.exists(f"{tmp_path}/w.tmp-{os.getpid()}")

@@ -48,13 +48,13 @@ def test_images_sampler_fills_a_batch_from_as_few_images_as_possible(tmp_path):
         rng = np.random.default_rng(k)
         sets, cols = s.next(rng)
         assert len(set(sets.tolist())) == 12 and (cols[:, 0] != cols[:, 1]).all()
-        patch = data.table[sets[:, None], cols]
+        patch = data.index.at(sets, cols)
         assert (patch >= 0).all()
         first = data.images[patch[:, 0]]
         assert len(set(first.tolist())) == 1 and per_image[first[0]] >= 12  # one image
     uniform = make_sampler("uniform", data, 12, 2)  # Brown's default: any image
     sets, cols = uniform.next(np.random.default_rng(0))
-    assert len(set(data.images[data.table[sets, cols[:, 0]]].tolist())) > 1
+    assert len(set(data.images[data.index.at(sets, cols[:, :1])[:, 0]].tolist())) > 1
     plain, _ = brown_file(tmp_path / "plain.pt", with_ids=False)
     with pytest.raises(ConfigError, match="no source image ids"):
         make_sampler("images", load_brown(plain), 8, 2)
@@ -62,11 +62,12 @@ def test_images_sampler_fills_a_batch_from_as_few_images_as_possible(tmp_path):
     # comes from another image whenever it has one
     path, ids = brown_file(tmp_path / "dup.pt", n_points=20, per_point=3, images=4, seed=3)
     data = load_brown(path)
-    data.images[data.table[:, 1]] = data.images[data.table[:, 0]]
+    every = data.index.rows(np.arange(data.n_sets))  # 3 patches per point
+    data.images[every[:, 1]] = data.images[every[:, 0]]
     s = make_sampler("images", data, 8, 2)
     for k in range(10):
         sets, cols = s.next(np.random.default_rng(k))
-        imgs = data.images[data.table[sets[:, None], cols]]
+        imgs = data.images[data.index.at(sets, cols)]
         assert (imgs[:, 0] != imgs[:, 1]).all()
 
 

@@ -73,8 +73,8 @@ def test_config_refuses_unknown_and_wrong_settings(tmp_path):
 
 
 def test_amos_table_follows_the_mask(amos):
-    assert amos.table.shape == (48, 5) and amos.patches.shape == (240, 96, 96)
-    assert (amos.valid.sum(1)[amos.groups == 3] == 3).all()
+    assert amos.index.table.shape == (48, 5) and amos.patches.shape == (240, 96, 96)
+    assert (amos.index.counts[amos.groups == 3] == 3).all()
     sets, cols = np.array([0, 40]), np.array([[0, 2], [1, 2]])
     got = amos.gather(sets, cols)
     assert torch.equal(got[1, 0], amos.patches[40 * 5 + 1])
@@ -91,7 +91,7 @@ def test_brown_groups_by_label_and_bad_files_are_refused(tmp_path):
         np.zeros((0, 3)),
     )
     b = load_brown(str(tmp_path / "b.pt"))
-    assert b.n_sets == 3 and sorted(b.valid.sum(1).tolist()) == [1, 2, 3]
+    assert b.n_sets == 3 and sorted(b.index.counts.tolist()) == [1, 2, 3]
     assert set(b.usable(2).tolist()) == {0, 1}  # label 9 has one patch: no positive
     torch.save({"patch_sets": torch.zeros(2, 2, 1, 96, 96)}, tmp_path / "bad.pt")
     with pytest.raises(PatchFileError, match="missing"):
@@ -174,7 +174,7 @@ def test_samplers_are_reproducible_distinct_and_valid(tmp_path, kind):
     assert any(not np.array_equal(x[0], y[0]) for x, y in zip(a, draws(s, 8)))
     for sets, cols in a:
         assert len(sets) == 8 and len(set(sets.tolist())) == 8  # distinct sets
-        assert (data.table[sets[:, None], cols] >= 0).all()  # existing patches
+        assert (data.index.at(sets, cols) >= 0).all()  # existing patches
         assert (cols[:, 0] != cols[:, 1]).all()  # two different images
         if kind in ("views", "pairs"):  # one image pair per view per batch
             for g in np.unique(data.groups[sets]):

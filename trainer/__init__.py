@@ -47,6 +47,7 @@ PIPELINE_IMPORTS = {
     "pipeline.config": "the config dialect",
     "pipeline.patchsets.file": "the patch-file formats",
     "pipeline.patchsets.folder": "the patch-folder format (sets larger than memory)",
+    "pipeline.patchsets.tracks": "the track folder (Brown-kind sets larger than memory)",
     "pipeline.imageio": "the guarded image-file reader (describe, the matching pairs)",
     "pipeline.patches": "the patch pyramid (describe cuts patches as the exporter does)",
     "pipeline.real_pairs": "the photograph pairs (the matching evaluation's `real` source)",

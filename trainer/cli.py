@@ -266,19 +266,38 @@ def _reduce(args) -> int:
 
 
 def _convert(args) -> int:
-    """A patch file into a patch folder or back (`pipeline.patchsets.folder`)."""
-    from pipeline.patchsets.file import load_patches, to_file, to_folder
+    """Between a patch file and its folder of `.npy` arrays, both ways: an AMOS Patches
+    `.pt` and a patch folder (`pipeline.patchsets.folder`), a Brown tuple and a track folder
+    (`pipeline.patchsets.tracks`)."""
+    from pipeline.patchsets.file import is_brown_file, load_patches, to_file, to_folder
     from pipeline.patchsets.folder import is_patch_folder, verify_folder
+    from pipeline.patchsets.tracks import (
+        brown_to_tracks,
+        is_track_folder,
+        load_tracks,
+        tracks_to_brown,
+        verify_tracks,
+    )
 
     if os.path.exists(args.dst):
         raise ConfigError(f"{args.dst} exists: remove it or name another")
-    if is_patch_folder(args.src):
-        verify_folder(args.src)  # every byte against its checksum before it is copied
-        out = to_file(args.src, args.dst)
+    # a folder's every byte is checked against its checksum before it is copied
+    if is_track_folder(args.src) or is_brown_file(args.src):
+        if is_track_folder(args.src):
+            verify_tracks(args.src)
+            tracks_to_brown(args.src, args.dst)
+            t = load_tracks(args.src)
+        else:
+            t = load_tracks(brown_to_tracks(args.src, args.dst))
+        what = f"{len(t['patches'])} patches of {len(t['labels'])} tracks"
     else:
-        out = to_folder(args.src, args.dst)
-    n = len(load_patches(out)["patch_sets"])
-    print(f"{n} patch sets: {args.src} -> {out}")
+        if is_patch_folder(args.src):
+            verify_folder(args.src)
+            to_file(args.src, args.dst)
+        else:
+            to_folder(args.src, args.dst)
+        what = f"{len(load_patches(args.dst)['patch_sets'])} patch sets"
+    print(f"{what}: {args.src} -> {args.dst}")
     return 0
 
 
@@ -302,7 +321,9 @@ def _colmap(args) -> int:
         )
     print(
         f"{info['patches']} patches of {info['points']} points from {info['images']} images "
-        f"-> {args.out}, their image ids beside it (skipped: {info['skipped_border']} at "
+        f"-> {args.out}"
+        + (", their image ids beside it" if args.out.endswith(".pt") else " (a track folder)")
+        + f" (skipped: {info['skipped_border']} at "
         "the border, "
         f"{info['skipped_track']} of points with fewer than {args.min_track} crops)"
     )
@@ -405,9 +426,13 @@ def main(argv: list[str] | None = None) -> int:
     x.add_argument("--model", required=True, help="run directory")
     x.add_argument("--torchscript", required=True, metavar="OUT")
     c = sub.add_parser(
-        "convert", help="an AMOS Patches .pt file into a patch folder (.npy, mapped), or back"
+        "convert",
+        help="a patch file into a folder of mapped .npy arrays, or back (AMOS Patches: a patch "
+        "folder; Brown: a track folder)",
     )
-    c.add_argument("src", help="a .pt patch file, or a patch folder")
+    c.add_argument(
+        "src", help="a .pt patch file (AMOS Patches or Brown), or a patch or track folder"
+    )
     c.add_argument("dst", help="the folder (from a file) or the .pt file (from a folder)")
     m = sub.add_parser(
         "colmap",
@@ -415,7 +440,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     m.add_argument("model", help="the sparse model folder (cameras, images, points3D)")
     m.add_argument("images", help="the folder its image names are relative to")
-    m.add_argument("out", help="the .pt file to write (labels: point ids; image ids kept)")
+    m.add_argument(
+        "out",
+        help="a .pt file to write (labels: point ids; image ids beside it), or any other name: "
+        "a track folder (no second copy on disk, for scenes larger than memory)",
+    )
     m.add_argument("--side", type=int, default=64, help="patch side in pixels")
     m.add_argument("--min-track", type=int, default=2, help="crops a point needs to be kept")
     sub.add_parser("config", help="print a config file with every default")

@@ -33,7 +33,10 @@ class DatasetSpec:
         "path", about="a dataset may be given as its path alone"
     )
 
-    path: str = dialect.setting(about="an AMOS Patches file (.pt) or a Brown/PhotoTour tuple file")
+    path: str = dialect.setting(
+        about="an AMOS Patches file (.pt) or patch folder, or a Brown/PhotoTour tuple file or "
+        "track folder"
+    )
     kind: str = setting("amos", choices=KINDS, about="amos: sets of views; brown: 64x64 + labels")
     frequency: float = setting(
         1.0, lo=1e-6, about="share of batches (batch/epoch) or of a batch (in_batch)"

@@ -1,14 +1,17 @@
-"""Training data as one shape for every source: patch sets with an index table.
+"""Training data as one shape for every source: patch sets behind an index.
 
-An AMOS Patches file (read through `pipeline.patchsets.file`, the format's single source of truth)
-becomes flat uint8 patches plus a table (N_sets, n_imgs) of indices into them (-1 where the
-set has no patch: padding); a Brown/PhotoTour tuple becomes the same with one row per 3D
-point (label). Samplers draw rows and columns of the table.
+An AMOS Patches file (read through `pipeline.patchsets.file`, the format's single source of
+truth) becomes flat uint8 patches plus a dense table (N_sets, n_imgs) of indices into them
+(-1 where the set has no patch: padding, `DenseIndex`); a Brown/PhotoTour tuple or a track
+folder (`pipeline.patchsets.tracks`) becomes the patches plus an offsets index, one set per
+label (3-D point) with any number of patches (`TrackIndex`: 8 bytes per set, where a table
+of labels x longest track would cost 8 bytes per cell). Samplers draw sets and, per set,
+columns: its first, second ... patch.
 
 The patches are never read whole nor moved whole to the device: the file is memory-mapped
-(`pipeline.patchsets.file.load_mapped`), each batch's patches are gathered on the host — only their
-pages come from disk — into a reused buffer (pinned when the device is CUDA) and copied to the
-device asynchronously. A patch file larger than memory trains as one that fits.
+(`pipeline.patchsets.file.load_mapped`), each batch's patches are gathered on the host — only
+their pages come from disk — into a reused buffer (pinned when the device is CUDA) and copied
+to the device asynchronously. A patch file larger than memory trains as one that fits.
 """
 
 from __future__ import annotations
@@ -18,12 +21,14 @@ import ctypes.util
 import functools
 import mmap
 import os
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from pipeline.patchsets.file import PatchFileError, brown_images_path, load_mapped, load_patches
+from pipeline.patchsets.tracks import is_track_folder, load_tracks
 from trainer.architectures import INPUT
 
 # pages of the mapped file a process keeps in its page tables before it lets them go again
@@ -71,12 +76,71 @@ def _unmap(tensor: torch.Tensor) -> None:
     libc.madvise(ctypes.c_void_p(start), ctypes.c_size_t(length), MADV_DONTNEED)
 
 
+class DenseIndex:
+    """Sets as rows of a table (N, m) of patch indices, -1 where a set has no patch (AMOS:
+    a view with fewer images than the file's longest)."""
+
+    def __init__(self, table: np.ndarray):
+        self.table = table
+        self.counts = (table >= 0).sum(1)
+
+    def rows(self, sets: np.ndarray) -> np.ndarray:
+        """int64 (B, w): the patch indices of `sets`, -1 where absent."""
+        return self.table[sets]
+
+    def at(self, sets: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """int64 (B, n): the patches of `sets` (B,) in columns `cols` (B, n), -1 where absent."""
+        return self.table[sets[:, None], cols]
+
+    def common(self, sets: np.ndarray) -> np.ndarray:
+        """The columns every one of `sets` has."""
+        return np.nonzero((self.table[sets] >= 0).all(0))[0]
+
+    def entries(self, sets: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every patch of `sets`: (its set, its column, its index), flat."""
+        rows, cols = np.nonzero(self.table[sets] >= 0)
+        return sets[rows], cols, self.table[sets[rows], cols]
+
+
+class TrackIndex:
+    """Sets as runs of positions: set t is positions offsets[t] : offsets[t + 1], column c of
+    it position offsets[t] + c, whose patch is `order[position]` (`order` None: the patches
+    are stored track by track, as a track folder keeps them)."""
+
+    def __init__(self, offsets: np.ndarray, order: np.ndarray | None = None):
+        self.offsets, self.order = np.asarray(offsets, np.int64), order
+        self.counts = np.diff(self.offsets)
+
+    def _patch(self, position: np.ndarray) -> np.ndarray:
+        return position if self.order is None else self.order[position]
+
+    def rows(self, sets: np.ndarray) -> np.ndarray:
+        # as wide as the longest track, as a table would be: the samplers' random draws
+        # depend on the width, so a file and its track folder train alike
+        cols = np.arange(int(self.counts.max()) if len(self.counts) else 0)
+        return self.at(sets, np.broadcast_to(cols, (len(sets), len(cols))))
+
+    def at(self, sets: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        inside = (cols >= 0) & (cols < self.counts[sets][:, None])
+        position = np.where(inside, self.offsets[sets][:, None] + cols, 0)
+        return np.where(inside, self._patch(position), -1)
+
+    def common(self, sets: np.ndarray) -> np.ndarray:
+        return np.arange(int(self.counts[sets].min()) if len(sets) else 0)
+
+    def entries(self, sets: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        counts = self.counts[sets]
+        rep = np.repeat(sets, counts)
+        cols = np.arange(len(rep)) - np.repeat(np.cumsum(counts) - counts, counts)
+        return rep, cols, self._patch(self.offsets[rep] + cols)
+
+
 @dataclass
 class PatchData:
     name: str  # the file it came from
     kind: str  # "amos" (96 x 96 patch sets of views) or "brown" (64 x 64)
     patches: torch.Tensor  # uint8 (P, S, S) on the host, memory-mapped from the file
-    table: np.ndarray  # int64 (N_sets, m): index into `patches`, -1 where absent
+    index: DenseIndex | TrackIndex  # each set's patches
     groups: np.ndarray  # int64 (N_sets,): source view of each set (Brown: all 0)
     view_names: list[str]
     collisions: list[list[int]] | None = None
@@ -104,20 +168,15 @@ class PatchData:
 
     @property
     def n_sets(self) -> int:
-        return len(self.table)
-
-    @property
-    def valid(self) -> np.ndarray:
-        """bool (N_sets, m): where a set has a patch."""
-        return self.table >= 0
+        return len(self.index.counts)
 
     def usable(self, positives: int) -> np.ndarray:
         """Indices of the sets that have at least `positives` patches."""
-        return np.nonzero(self.valid.sum(1) >= positives)[0]
+        return np.nonzero(self.index.counts >= positives)[0]
 
     def gather(self, sets: np.ndarray, cols: np.ndarray) -> torch.Tensor:
         """uint8 (B, n, S, S) patches of `sets` (B,) in columns `cols` (B, n), on the device."""
-        idx = self.table[sets[:, None], cols]
+        idx = self.index.at(sets, cols)
         if (idx < 0).any():
             raise IndexError("a sampler chose a column where a set has no patch")
         flat = torch.from_numpy(np.ascontiguousarray(idx.reshape(-1)))
@@ -159,7 +218,7 @@ def load_amos(path: str, device: torch.device | str = "cpu") -> PatchData:
         path,
         "amos",
         ps.reshape(n * m, *ps.shape[-2:]),  # a view of the mapped file: nothing read yet
-        table,
+        DenseIndex(table),
         data["cam_idxs"].numpy().astype(np.int64),
         list(data["view_names"]),
         data.get("collisions"),
@@ -194,40 +253,46 @@ def read_image_ids(path: str, n: int) -> np.ndarray:
 
 
 def load_brown(path: str, device: torch.device | str = "cpu", images: str = "") -> PatchData:
-    """A Brown/PhotoTour tuple (patches uint8 (N, 64, 64), labels (N,), matches) as
-    PatchData: one set per label. Source image ids (for the images sampler) come from
-    `images` (`read_image_ids`), else from the `.images.npy` beside the file where there is
-    one (`pipeline.patchsets.file.brown_images_path`)."""
-    obj = load_mapped(path)
-    if not isinstance(obj, (tuple, list)) or len(obj) < 2:
-        raise PatchFileError(f"{path}: not a Brown tuple (patches, labels[, matches[, images]])")
-    patches, labels = obj[0], obj[1]
-    if patches.dtype != torch.uint8 or patches.ndim != 3 or len(labels) != len(patches):
-        raise PatchFileError(
-            f"{path}: Brown patches must be uint8 (N, H, W) with one label "
-            f"each, got {patches.dtype} {tuple(patches.shape)}"
-        )
+    """A Brown/PhotoTour tuple (patches uint8 (N, 64, 64), labels (N,), matches) or a track
+    folder (`pipeline.patchsets.tracks`) as PatchData: one set per label. Source image ids
+    (for the images sampler) come from `images` (`read_image_ids`), else from the folder's
+    `images.npy` or the `.images.npy` beside the file where there is one
+    (`pipeline.patchsets.file.brown_images_path`)."""
+    if is_track_folder(path):
+        t = load_tracks(path)
+        with warnings.catch_warnings():  # "not writable": mapped read-only by design
+            warnings.simplefilter("ignore", UserWarning)
+            patches = torch.from_numpy(t["patches"])
+        index, ids = TrackIndex(t["offsets"]), t["images"]
+    else:
+        obj = load_mapped(path)
+        if not isinstance(obj, (tuple, list)) or len(obj) < 2:
+            raise PatchFileError(f"{path}: not a Brown tuple (patches, labels[, matches])")
+        patches, labels = obj[0], obj[1]
+        if patches.dtype != torch.uint8 or patches.ndim != 3 or len(labels) != len(patches):
+            raise PatchFileError(
+                f"{path}: Brown patches must be uint8 (N, H, W) with one label "
+                f"each, got {patches.dtype} {tuple(patches.shape)}"
+            )
+        labels = labels.numpy().astype(np.int64)
+        order = np.argsort(labels, kind="stable")
+        _, count = np.unique(labels[order], return_counts=True)
+        index = TrackIndex(np.concatenate([[0], np.cumsum(count)]), order)
+        beside = brown_images_path(path)
+        ids = read_image_ids(beside, len(patches)) if os.path.exists(beside) else None
     if len(patches) == 0:
         raise PatchFileError(f"{path} holds no patches")
-    beside = brown_images_path(path)
-    ids = None
-    if images or os.path.exists(beside):
-        ids = read_image_ids(images or beside, len(patches))
-    labels = labels.numpy().astype(np.int64)
-    order = np.argsort(labels, kind="stable")
-    uniq, start, count = np.unique(labels[order], return_index=True, return_counts=True)
-    table = np.full((len(uniq), int(count.max())), -1, np.int64)
-    col = np.arange(len(order)) - np.repeat(start, count)
-    table[np.repeat(np.arange(len(uniq)), count), col] = order
+    if images:
+        ids = read_image_ids(images, len(patches))
     return PatchData(
         path,
         "brown",
         patches,
-        table,
-        np.zeros(len(uniq), np.int64),
+        index,
+        np.zeros(len(index.counts), np.int64),
         ["brown"],
         device=torch.device(device),
-        images=ids,
+        images=None if ids is None else np.asarray(ids),
     )
 
 

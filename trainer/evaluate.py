@@ -7,13 +7,15 @@ from __future__ import annotations
 
 import glob
 import os
+import warnings
 from collections.abc import Callable
 
 import cv2
 import numpy as np
 import torch
 
-from pipeline.patchsets.file import PatchFileError, load_patches
+from pipeline.patchsets.file import PatchFileError, load_mapped, load_patches
+from pipeline.patchsets.tracks import is_track_folder, load_tracks
 from trainer.augment import CROP, to_input
 from trainer.metrics import amos_test_map, fpr95, matching_ap
 from trainer.models import HardNetFamily
@@ -127,20 +129,27 @@ def hpatches(root: str, describe: Describe) -> dict[str, float]:
 
 
 def brown_fpr95(path: str, describe: Describe) -> float:
-    """FPR at 95 % recall over the (i, j, is_same) pairs of a Brown-format file."""
-    obj = torch.load(path, weights_only=True)
-    if not isinstance(obj, (tuple, list)) or len(obj) not in (3, 4):
-        raise PatchFileError(f"{path}: not a Brown tuple (patches, labels, matches[, images])")
-    patches, matches = obj[0], obj[2]
-    m = matches.numpy()
+    """FPR at 95 % recall over the (i, j, is_same) pairs of a Brown-format file or a track
+    folder (`pipeline.patchsets.tracks`); only the patches the pairs name are read."""
+    if is_track_folder(path):
+        t = load_tracks(path)
+        with warnings.catch_warnings():  # "not writable": mapped read-only by design
+            warnings.simplefilter("ignore", UserWarning)
+            patches = torch.from_numpy(t["patches"])
+        m = t["matches"]
+    else:
+        obj = load_mapped(path)
+        if not isinstance(obj, (tuple, list)) or len(obj) != 3:
+            raise PatchFileError(f"{path}: not a Brown tuple (patches, labels, matches)")
+        patches, m = obj[0], obj[2].numpy()
     if m.ndim != 2 or m.shape[1] != 3 or not len(m):
         raise PatchFileError(f"{path}: matches must be (M, 3) rows (i, j, is_same)")
+    if m[:, :2].min() < 0 or m[:, :2].max() >= len(patches):
+        raise PatchFileError(f"{path}: test pairs point outside the {len(patches)} patches")
     used = np.unique(m[:, :2])
     d = describe(patches[torch.from_numpy(used)], "brown")
-    desc = np.zeros((len(patches), d.shape[1]), np.float32)
-    desc[used] = d
-    dist = np.linalg.norm(desc[m[:, 0]] - desc[m[:, 1]], axis=1)
-    return fpr95(dist, m[:, 2])
+    a, b = np.searchsorted(used, m[:, 0]), np.searchsorted(used, m[:, 1])
+    return fpr95(np.linalg.norm(d[a] - d[b], axis=1), m[:, 2])
 
 
 def evaluate_all(

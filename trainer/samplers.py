@@ -1,9 +1,10 @@
 """Batch samplers of the thesis ("Sampling of Patches for a Batch") and dataset combination.
 
-A batch is `sets` (B,) rows of a PatchData table and `cols` (B, n) the n images (positives)
-of each set. Every draw comes from the numpy Generator passed in, which the trainer seeds
-from (seed, epoch): the same seed gives the same batches, and a resumed run replays an
-epoch's draws up to its step (the public code's batch generation was not reproducible).
+A batch is `sets` (B,) of a PatchData's sets and `cols` (B, n) the n images (positives) of
+each set: columns of its index (`trainer.data`). Every draw comes from the numpy Generator
+passed in, which the trainer seeds from (seed, epoch): the same seed gives the same batches,
+and a resumed run replays an epoch's draws up to its step (the public code's batch generation
+was not reproducible).
 
 - views (public default): whole views in random order, the view's sets shuffled, one random
   image tuple per view per batch; a batch is the next B sets of that stream.
@@ -51,7 +52,7 @@ class Sampler:
         self.group_ids = np.unique(groups)
         self.sets_of = {int(g): usable[groups == g] for g in self.group_ids}
         # columns every set of a view has (AMOS pads a short view at the end)
-        self.common = {g: np.nonzero(data.valid[s].all(0))[0] for g, s in self.sets_of.items()}
+        self.common = {g: data.index.common(s) for g, s in self.sets_of.items()}
         if self.shared_images:
             self.group_ids = np.array(
                 [g for g in self.group_ids if len(self.common[int(g)]) >= positives]
@@ -88,7 +89,7 @@ class UniformSampler(Sampler):
     def next(self, rng):
         pool = np.concatenate([self.sets_of[g] for g in self._choose_views(rng)])
         sets = rng.choice(pool, self.batch_size, replace=False)
-        return sets, random_cols(self.data.valid[sets], self.n, rng)
+        return sets, random_cols(self.data.index.rows(sets) >= 0, self.n, rng)
 
 
 class CollisionSampler(Sampler):
@@ -113,7 +114,7 @@ class CollisionSampler(Sampler):
                     blocked.update(self.data.collisions[s])
                     if len(taken) == self.batch_size:
                         sets = np.array(taken)
-                        return sets, random_cols(self.data.valid[sets], self.n, rng)
+                        return sets, random_cols(self.data.index.rows(sets) >= 0, self.n, rng)
         raise ConfigError(
             f"{self.data.name}: fewer than {self.batch_size} sets that do "
             "not collide; lower the batch size"
@@ -178,9 +179,8 @@ class ImagesSampler(Sampler):
             )
         super().__init__(data, batch_size, positives, views_per_batch)
         usable = data.usable(positives)
-        sets, cols = np.nonzero(data.valid[usable])
-        sets = usable[sets]
-        image = data.images[data.table[sets, cols]]
+        sets, cols, patch = data.index.entries(usable)
+        image = data.images[patch]
         order = np.argsort(image, kind="stable")
         _, starts = np.unique(image[order], return_index=True)
         # per source image, its (set, column) entries
@@ -201,10 +201,11 @@ class ImagesSampler(Sampler):
         sets = np.fromiter(taken, np.int64, len(taken))
         first = np.fromiter(taken.values(), np.int64, len(taken))
         rows = np.arange(len(sets))
-        valid = self.data.valid[sets]
+        patch = self.data.index.rows(sets)
+        valid = patch >= 0
         # the others from other images than the first's (UBC's ids are reference images: a
         # point may have two patches of one image); from any where a set has too few
-        image = np.where(valid, self.data.images[np.maximum(self.data.table[sets], 0)], -1)
+        image = np.where(valid, self.data.images[np.maximum(patch, 0)], -1)
         other = valid & (image != image[rows, first][:, None])
         short = other.sum(1) < self.n - 1
         other[short] = valid[short]

@@ -11,9 +11,10 @@ the crop's centre falls on the pixel corner nearest to the point, no resampling.
 decoded as stored, EXIF orientation ignored, as COLMAP reads them.
 
 A scene's patches can exceed memory (Colosseum Exterior 32.6 GB, Trevi 65.4 GB): they are cut
-into a memory-mapped `.npy` beside the output, one image decoded at a time, then streamed
-into the `.pt` file (so the disk holds both until the end: twice the patches' size, checked
-before anything is written) and the `.npy` removed.
+one image decoded at a time into a memory-mapped array — the patches of a track folder
+(`pipeline.patchsets.tracks`, the disk holds them once), or a `.npy` beside a `.pt` output
+that is then streamed into the file (the disk holds both until the end: twice the patches'
+size) and removed. The room needed is checked before anything is written.
 """
 
 from __future__ import annotations
@@ -75,12 +76,15 @@ def _image_path(root: str, name: str) -> str:
 def cut_patches(
     model: Model, image_dir: str, out: str, side: int = 64, min_track: int = 2, progress=None
 ) -> dict:
-    """Cut `plan_crops`' patches from the images in `image_dir` into the Brown-kind file
-    `out` (patches uint8 (N, side, side), labels = point ids, no test pairs, image ids);
-    returns counts. `progress(done, total)` is called per image that has crops."""
+    """Cut `plan_crops`' patches from the images in `image_dir` into `out`: a Brown-kind
+    file when it ends in `.pt` (patches uint8 (N, side, side), labels = point ids, no test
+    pairs, image ids beside it), else a track folder (`pipeline.patchsets.tracks`: one track
+    per point, the image ids inside). Returns counts. `progress(done, total)` is called per
+    image that has crops."""
     import shutil
 
     from pipeline.patchsets.file import save_brown
+    from pipeline.patchsets.tracks import TrackFolderWriter
 
     if not 8 <= side <= 512 or min_track < 2:
         raise ColmapError(f"side must be 8..512 px and min_track >= 2, got {side}, {min_track}")
@@ -89,46 +93,64 @@ def cut_patches(
     crops = plan_crops(model, side, min_track)
     if not len(crops.point_ids):
         raise ColmapError(f"no point has {min_track} crops inside its images: nothing to cut")
-    need = 2 * len(crops.point_ids) * side * side + (64 << 20)  # the .npy, the .pt, slack
+    as_file = out.endswith(".pt")
+    copies = 2 if as_file else 1  # the file is streamed from a cut .npy: both on disk at once
+    need = copies * len(crops.point_ids) * side * side + (64 << 20)
     free = shutil.disk_usage(os.path.dirname(os.path.abspath(out))).free
     if free < need:
         raise ColmapError(
             f"{len(crops.point_ids)} patches need {need / 1e9:.1f} GB free beside {out} "
-            f"(the cut file and the output), {free / 1e9:.1f} GB are"
+            f"({'the cut file and the output' if as_file else 'the track folder'}), "
+            f"{free / 1e9:.1f} GB are"
         )
-    tmp = f"{out}.cutting-{os.getpid()}.npy"
-    patches = None
-    try:
-        shape = (len(crops.point_ids), side, side)
-        patches = np.lib.format.open_memmap(tmp, "w+", np.uint8, shape)
-        order = np.argsort(crops.image_ids, kind="stable")
-        ids, starts = np.unique(crops.image_ids[order], return_index=True)
-        for k, (image_id, rows) in enumerate(zip(ids.tolist(), np.split(order, starts[1:]))):
-            im, cam = model.images[image_id], model.cameras[model.images[image_id].camera_id]
-            try:
-                gray = read_gray(_image_path(image_dir, im.name), FULL, orientation=False)
-            except ImageError as exc:
-                raise ColmapError(f"{im.name}: {exc}") from None
-            if gray.shape != (cam.height, cam.width):
-                raise ColmapError(
-                    f"{im.name} is {gray.shape[1]}x{gray.shape[0]}, its camera "
-                    f"{cam.id} says {cam.width}x{cam.height}"
-                )
-            for r in rows.tolist():
-                y, x = crops.y0[r], crops.x0[r]
-                patches[r] = gray[y : y + side, x : x + side]
-            if progress:
-                progress(k + 1, len(ids))
-        patches.flush()
-        save_brown(out, patches, crops.point_ids, np.zeros((0, 3), np.int64), crops.image_ids)
-    finally:
-        del patches
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    shape = (len(crops.point_ids), side, side)
+    points, lengths = np.unique(crops.point_ids, return_counts=True)  # crops are by point
+    if as_file:
+        tmp = f"{out}.cutting-{os.getpid()}.npy"
+        try:
+            patches = np.lib.format.open_memmap(tmp, "w+", np.uint8, shape)
+            n_images = _cut(model, image_dir, crops, patches, progress)
+            save_brown(out, patches, crops.point_ids, np.zeros((0, 3), np.int64), crops.image_ids)
+            del patches
+        finally:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+    else:
+        with TrackFolderWriter(out, points, lengths, side, images=True) as w:
+            n_images = _cut(model, image_dir, crops, w.patches, progress)
+            w.images[:] = crops.image_ids
+            w.close()
     return {
         "patches": len(crops.point_ids),
-        "points": len(np.unique(crops.point_ids)),
-        "images": len(ids),
+        "points": len(points),
+        "images": n_images,
         "skipped_border": crops.skipped_border,
         "skipped_track": crops.skipped_track,
     }
+
+
+def _cut(model: Model, image_dir: str, crops: Crops, patches: np.ndarray, progress) -> int:
+    """Fill `patches` (a mapped array in crop order) one decoded image at a time; returns
+    the number of images read."""
+    order = np.argsort(crops.image_ids, kind="stable")
+    ids, starts = np.unique(crops.image_ids[order], return_index=True)
+    side = patches.shape[-1]
+    for k, (image_id, rows) in enumerate(zip(ids.tolist(), np.split(order, starts[1:]))):
+        im, cam = model.images[image_id], model.cameras[model.images[image_id].camera_id]
+        try:
+            gray = read_gray(_image_path(image_dir, im.name), FULL, orientation=False)
+        except ImageError as exc:
+            raise ColmapError(f"{im.name}: {exc}") from None
+        if gray.shape != (cam.height, cam.width):
+            raise ColmapError(
+                f"{im.name} is {gray.shape[1]}x{gray.shape[0]}, its camera "
+                f"{cam.id} says {cam.width}x{cam.height}"
+            )
+        for r in rows.tolist():
+            y, x = crops.y0[r], crops.x0[r]
+            patches[r] = gray[y : y + side, x : x + side]
+        if progress:
+            progress(k + 1, len(ids))
+    if hasattr(patches, "flush"):
+        patches.flush()
+    return len(ids)

@@ -297,6 +297,18 @@ def save_brown(
     _atomic_save(parts, path)
 
 
+def is_brown_file(path: str) -> bool:
+    """Whether `path` is a Brown/PhotoTour tuple file (patches (N, S, S), labels, matches),
+    not an AMOS Patches file (whose 2019 tuple holds 5-D patch sets)."""
+    if not os.path.isfile(path):
+        return False
+    try:
+        obj = load_mapped(path)
+    except PatchFileError:
+        return False
+    return isinstance(obj, (tuple, list)) and len(obj) == 3 and getattr(obj[0], "ndim", 0) == 3
+
+
 def brown_images_path(path: str) -> str:
     """Where a Brown file's source image ids live: `train_brown.pt` ->
     `train_brown.images.npy`."""

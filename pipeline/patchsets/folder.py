@@ -149,13 +149,7 @@ class PatchFolderWriter:
         }
         with open(os.path.join(self.tmp, MANIFEST), "w") as f:
             json.dump(manifest, f, indent=1)
-        old = f"{self.path}.old-{os.getpid()}"
-        if os.path.exists(self.path):  # a folder cannot be replaced by one rename
-            os.replace(self.path, old)
-        os.replace(self.tmp, self.path)
-        if os.path.exists(old):
-            shutil.rmtree(old) if os.path.isdir(old) else os.unlink(old)
-        return self.path
+        return swap_in(self.tmp, self.path)
 
     def abort(self) -> None:
         """Drop what was written."""
@@ -174,18 +168,35 @@ class PatchFolderWriter:
             self.close()
 
 
-def read_manifest(path: str) -> dict:
-    """The checked manifest of a patch folder (PatchFileError when it is not one)."""
-    file = os.path.join(path, MANIFEST)
+def swap_in(tmp: str, path: str) -> str:
+    """Make the finished folder `tmp` the folder `path`: an existing one is renamed aside,
+    then removed (a folder cannot be replaced by one rename); returns `path`."""
+    old = f"{path}.old-{os.getpid()}"
+    if os.path.exists(path):
+        os.replace(path, old)
+    os.replace(tmp, path)
+    if os.path.exists(old):
+        shutil.rmtree(old) if os.path.isdir(old) else os.unlink(old)
+    return path
+
+
+def read_json(file: str, limit: int = _MAX_MANIFEST):
+    """A JSON file of at most `limit` bytes, refused (PatchFileError) when it is not a regular
+    file, larger, not UTF-8 or not JSON."""
     try:
-        if not stat.S_ISREG(os.stat(file).st_mode) or os.path.getsize(file) > _MAX_MANIFEST:
-            raise PatchFileError(f"{file}: not a regular file of at most 64 MB")
+        if not stat.S_ISREG(os.stat(file).st_mode) or os.path.getsize(file) > limit:
+            raise PatchFileError(f"{file}: not a regular file of at most {limit >> 20} MB")
         with open(file, "rb") as f:
-            manifest = json.loads(f.read(_MAX_MANIFEST + 1).decode("utf-8"))
+            return json.loads(f.read(limit + 1).decode("utf-8"))
     except (OSError, ValueError, RecursionError) as exc:
         if isinstance(exc, PatchFileError):
             raise
         raise PatchFileError(f"cannot read {file}: {exc}") from None
+
+
+def read_manifest(path: str) -> dict:
+    """The checked manifest of a patch folder (PatchFileError when it is not one)."""
+    manifest = read_json(os.path.join(path, MANIFEST))
     if not isinstance(manifest, dict) or manifest.get("format") != FOLDER_FORMAT:
         raise PatchFileError(f"{path}: not an AMOS Patches folder ({FOLDER_FORMAT})")
     files = manifest.get("files")
@@ -199,7 +210,7 @@ def read_manifest(path: str) -> dict:
     return manifest
 
 
-def _regular(file: str, meta: dict) -> None:
+def check_regular(file: str, meta: dict) -> None:
     """A regular file of the size the manifest records (never a FIFO, a device or a link
     to one: those would hang a read or never end)."""
     try:
@@ -214,20 +225,20 @@ def _regular(file: str, meta: dict) -> None:
         )
 
 
-def _mapped(path: str, name: str, meta: dict):
-    """One array file, memory-mapped read-only. Read-only and shared, not copy-on-write: a
-    private writable mapping is charged against the kernel's commit limit, so one larger than
-    memory is refused (ENOMEM) — the very case the folder is for. Nothing writes into patch
-    arrays (a batch is a copy); a write would fault, never change the file."""
-    file = os.path.join(path, f"{name}.npy")
-    _regular(file, meta)
+def map_array(file: str, meta: dict, dtype: np.dtype):
+    """One array file, memory-mapped read-only, checked against its manifest entry `meta`
+    (size, shape) and `dtype`. Read-only and shared, not copy-on-write: a private writable
+    mapping is charged against the kernel's commit limit, so one larger than memory is
+    refused (ENOMEM) — the very case the folders are for. Nothing writes into patch arrays (a
+    batch is a copy); a write would fault, never change the file."""
+    check_regular(file, meta)
     try:
         arr = np.load(file, mmap_mode="r", allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise PatchFileError(f"cannot read {file}: {exc}") from None
     if not arr.flags.c_contiguous:  # a Fortran-order file would be copied whole on reshape
         raise PatchFileError(f"{file}: arrays must be in C order")
-    if list(arr.shape) != meta.get("shape") or arr.dtype != ARRAYS[name]:
+    if list(arr.shape) != meta.get("shape") or arr.dtype != dtype:
         raise PatchFileError(
             f"{file}: {arr.dtype} {arr.shape}, but the manifest says "
             f"{meta.get('dtype')} {meta.get('shape')}"
@@ -246,9 +257,11 @@ def load_folder(path: str) -> dict:
     data = {"format": "amos-patches/2020", "view_names": manifest["view_names"]}
     for name in ARRAYS:
         meta = manifest["files"][f"{name}.npy"]
-        with warnings.catch_warnings():  # "not writable": by design (see `_mapped`)
+        with warnings.catch_warnings():  # "not writable": by design (see `map_array`)
             warnings.simplefilter("ignore", UserWarning)
-            data[name] = torch.from_numpy(_mapped(path, name, meta))
+            data[name] = torch.from_numpy(
+                map_array(os.path.join(path, f"{name}.npy"), meta, ARRAYS[name])
+            )
     if COLLISIONS in manifest["files"]:
         data["collisions"] = _collisions(path, manifest["files"][COLLISIONS], len(data["LAFs"]))
     return data
@@ -257,7 +270,7 @@ def load_folder(path: str) -> dict:
 def _collisions(path: str, meta: dict, n: int) -> list[list[int]]:
     """The checked collision lists: one per set, of set indices."""
     file = os.path.join(path, COLLISIONS)
-    _regular(file, meta)
+    check_regular(file, meta)
     if meta["bytes"] > _MAX_MANIFEST:
         raise PatchFileError(f"{file}: larger than 64 MB")
     try:
@@ -278,7 +291,7 @@ def verify_folder(path: str) -> None:
     """Check every file of a patch folder against the SHA-256 its manifest records."""
     manifest = read_manifest(path)
     for file, meta in manifest["files"].items():
-        _regular(os.path.join(path, os.path.basename(file)), meta)
+        check_regular(os.path.join(path, os.path.basename(file)), meta)
         got = sha256_file(os.path.join(path, os.path.basename(file)))
         if got != meta.get("sha256"):
             raise PatchFileError(f"{path}/{file}: SHA-256 differs from the manifest")
