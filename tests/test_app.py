@@ -396,6 +396,7 @@ def test_the_prefetcher_keeps_only_the_latest_guess():
     """A reviewer who moved on twice while a view was being drawn gets the last one drawn
     next, not the one in between."""
     import threading
+    import time
 
     from curator.app.prefetch import Prefetcher
 
@@ -413,3 +414,14 @@ def test_the_prefetcher_keeps_only_the_latest_guess():
     ahead.ask(lambda: 3, "difference")
     release.set()
     assert ahead.wait_idle() and rendered == [(1, "slider"), (3, "difference")]
+    # a handler about to show the view being drawn waits for it instead of drawing it too
+    started.clear()
+    release.clear()
+    ahead.ask(lambda: 4, "slider")
+    assert started.wait(5)
+    threading.Timer(0.3, release.set).start()
+    t0 = time.perf_counter()
+    ahead.settle(7)  # another view: no wait
+    assert time.perf_counter() - t0 < 0.2
+    ahead.settle(4)
+    assert time.perf_counter() - t0 >= 0.25 and rendered[-1] == (4, "slider")

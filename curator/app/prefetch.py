@@ -20,6 +20,7 @@ class Prefetcher:
         self._render = render
         self._wanted: tuple[Callable[[], int | None], str] | None = None
         self._busy = False
+        self._current: int | None = None  # the view being rendered now
         self._cond = threading.Condition()
         self._thread: threading.Thread | None = None
 
@@ -32,6 +33,12 @@ class Prefetcher:
                 self._thread = threading.Thread(target=self._loop, name="prefetch", daemon=True)
                 self._thread.start()
             self._cond.notify()
+
+    def settle(self, view_id: int | None, timeout: float = 2.0) -> None:
+        """Wait (at most `timeout` s) while the thread renders `view_id`: the caller is about
+        to show it, and drawing the same files twice at once would make both slower."""
+        with self._cond:
+            self._cond.wait_for(lambda: self._current is None or self._current != view_id, timeout)
 
     def wait_idle(self, timeout: float = 10.0) -> bool:
         """True once nothing is pending (for tests and benchmarks)."""
@@ -47,10 +54,12 @@ class Prefetcher:
             try:
                 view_id = find()
                 if view_id is not None:
+                    with self._cond:
+                        self._current = view_id
                     self._render(view_id, mode)
             except Exception:  # a guess that failed costs nothing: the key renders it itself
                 log.debug("prefetch failed", exc_info=True)
             finally:
                 with self._cond:
-                    self._busy = False
+                    self._busy, self._current = False, None
                     self._cond.notify_all()

@@ -172,6 +172,7 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
                 gr.update(visible=True),
                 gr.update(value=None, visible=False),
             )
+        ahead.settle(vid)  # being drawn ahead: wait for those files rather than draw them again
         p = review.view_page(sv, vid, idx, how)
         history = history if history[-1:] == [vid] else (history + [vid])[-200:]
         version = review.view_version(sv, vid)
