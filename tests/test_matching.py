@@ -103,6 +103,27 @@ def test_sift_matching_recovers_a_known_homography_on_a_non_square_image():
     assert wrong["view"]["SIFT"]["mma@3"] < 0.2 and wrong["view"]["SIFT"]["auc@5"] == 0.0
 
 
+def test_an_image_shared_by_pairs_is_described_once_with_the_same_results():
+    """A reference against several conditions: detected and described once per content, and
+    the figures are those of describing it afresh for every pair."""
+    a = photo()
+    h, w = a.shape
+    pairs = []
+    for k, t in enumerate((6, -9, 14)):
+        H = np.array([[1.0, 0.02 * k, t], [-0.01 * k, 1.0, -t / 2], [0, 0, 1.0]])
+        pairs.append(Pair("cam", f"cond{k}", a.copy(), cv2.warpPerspective(a, H, (w, h)), H))
+    calls = []
+
+    def counted(gray, kps):
+        calls.append(gray.shape)
+        return sift_features(gray, kps)
+
+    shared = evaluate_pairs({"SIFT": counted}, pairs, 500)
+    assert len(calls) == 4  # the reference once, each warped image once
+    apart = [evaluate_pairs({"SIFT": sift_features}, [p], 500)[p.group] for p in pairs]
+    assert [shared[p.group] for p in pairs] == apart
+
+
 def test_patch_convention_follows_the_keypoint_orientation():
     """A picture turned 90 degrees clockwise: its keypoints' OpenCV angles grow by 90 and
     their patches are the same pixels (the sign convention of trainer.describe)."""

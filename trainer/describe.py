@@ -151,12 +151,20 @@ def input_side(describe: PatchDescribe) -> int:
     return int(getattr(describe, "input_size", INPUT))
 
 
+# patches per forward pass: on the CPU a batch that stays in the caches is faster (HardNet,
+# 2 cores: about 1 000-1 250 patches/s at 128, 650-700 at 512); a GPU wants large batches
+CPU_BATCH, DEVICE_BATCH = 128, 1024
+
+
 def network_describer(
-    model: torch.nn.Module, device: torch.device | str = "cpu", batch: int = 512
+    model: torch.nn.Module, device: torch.device | str = "cpu", batch: int | None = None
 ) -> PatchDescribe:
     """Descriptors of uint8 patches of the model's input size from `model` (eval mode, no
-    gradients), `batch` at a time; zero patches give a (0, d) array."""
+    gradients), `batch` at a time (default `CPU_BATCH` or `DEVICE_BATCH`); zero patches give
+    a (0, d) array."""
     model = model.eval().to(device)
+    if batch is None:
+        batch = CPU_BATCH if torch.device(device).type == "cpu" else DEVICE_BATCH
 
     def describe(patches: np.ndarray) -> np.ndarray:
         out = []

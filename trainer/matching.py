@@ -21,6 +21,8 @@ One convention throughout (docs/matching.md):
 
 from __future__ import annotations
 
+import hashlib
+from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
@@ -179,6 +181,13 @@ def summarise(results: list[PairResult]) -> Summary:
 DescribeAt = Callable[[np.ndarray, Keypoints], np.ndarray]
 
 
+def _digest(image: np.ndarray) -> bytes:
+    """What identifies an image's content (a reference shared by several pairs)."""
+    h = hashlib.blake2b(repr((image.shape, image.dtype.str)).encode(), digest_size=16)
+    h.update(np.ascontiguousarray(image).data)
+    return h.digest()
+
+
 def evaluate_pairs(
     describers: dict[str, DescribeAt],
     pairs: Iterable[Pair],
@@ -188,13 +197,29 @@ def evaluate_pairs(
 ) -> dict[str, dict[str, dict]]:
     """{group: {descriptor: Summary.as_dict()}} over `pairs`, then "all" (of several). Each
     image's keypoints are detected once (`trainer.describe.detect`) and every descriptor is
-    computed at the same keypoints, so the rows differ by the descriptor only."""
+    computed at the same keypoints, so the rows differ by the descriptor only. An image in
+    several pairs (one reference against each condition) is detected and described once, and
+    its features are kept only until its last pair."""
+    pairs = list(pairs)
+    keys = [(_digest(p.a), _digest(p.b)) for p in pairs]
+    uses = Counter(k for ab in keys for k in ab)
+    kept: dict[bytes, tuple[Keypoints, dict[str, np.ndarray]]] = {}
+
+    def features(image: np.ndarray, key: bytes) -> tuple[Keypoints, dict[str, np.ndarray]]:
+        if key not in kept:
+            kps = detect(image, max_keypoints)
+            kept[key] = kps, {name: describe(image, kps) for name, describe in describers.items()}
+        got = kept[key]
+        uses[key] -= 1
+        if not uses[key]:
+            del kept[key]
+        return got
+
     per: dict[str, dict[str, list[PairResult]]] = {}
-    for pair in progress(pairs):
-        ka, kb = detect(pair.a, max_keypoints), detect(pair.b, max_keypoints)
-        for name, describe in describers.items():
-            d1, d2 = describe(pair.a, ka), describe(pair.b, kb)
-            r = score_pair(ka.xy, d1, kb.xy, d2, pair, ratio)
+    for pair, (key_a, key_b) in zip(progress(pairs), keys):
+        (ka, da), (kb, db) = features(pair.a, key_a), features(pair.b, key_b)
+        for name in describers:
+            r = score_pair(ka.xy, da[name], kb.xy, db[name], pair, ratio)
             per.setdefault(pair.group, {}).setdefault(name, []).append(r)
     if len(per) > 1:
         per["all"] = {n: [r for d in per.values() for r in d[n]] for n in describers}
