@@ -52,7 +52,10 @@ def _matching(run: RunDir, cfg: TrainConfig, model: torch.nn.Module, step: int, 
     describers = {
         "sift": sift_features,
         "rootsift": rootsift_features,
-        "model": at_keypoints(network_describer(model), cfg.magnification),
+        # on the device it trained on (the CPU's default would move a GPU model off it)
+        "model": at_keypoints(
+            network_describer(model, next(model.parameters()).device), cfg.magnification
+        ),
     }
 
     def watched(pairs, label):
