@@ -347,7 +347,9 @@ def _evaluate_parser(sub) -> None:
     e.add_argument("--model", help="run directory or TorchScript file")
     e.add_argument("--amos", action="append", default=[], help="AMOS Patches test file")
     e.add_argument("--hpatches", help="HPatches release folder")
-    e.add_argument("--brown", action="append", default=[], help="Brown-format pairs file")
+    e.add_argument(
+        "--brown", action="append", default=[], help="Brown-format pairs file, or track folder"
+    )
     e.add_argument("--max-sets", type=int, default=0, help="first N sets per test view")
     e.add_argument("--no-sift", action="store_true", help="skip the SIFT baseline")
     e.add_argument(
