@@ -271,7 +271,14 @@ def test_a_broken_or_hostile_track_folder_is_refused(brown_pair, tmp_path):
     short[-1] -= 1
     rewrite("offsets", short)
     expect("offsets must run from 0")
+    wraps = np.array([0, 2**63 - 1, -(2**63) + 5, *offsets[3:]])  # differences wrap round
+    rewrite("offsets", wraps)
+    expect("offsets must run from 0")
     rewrite("offsets", offsets)
+    labels = load_tracks(folder)["labels"].copy()
+    rewrite("labels", labels[::-1].copy())
+    expect("labels must increase")
+    rewrite("labels", labels)
     rewrite("matches", np.array([[0, 10**9, 1]]))
     expect("outside the 120 patches")
     rewrite("matches", matches)
@@ -288,4 +295,12 @@ def test_a_broken_or_hostile_track_folder_is_refused(brown_pair, tmp_path):
     expect("not a regular file")
     with pytest.raises(PatchFileError, match="labels must increase"):
         TrackFolderWriter(str(tmp_path / "w"), [3, 1], [2, 2], 32)
+    # a Brown file whose test pairs name patches it does not have
+    path, _ = brown_file(tmp_path / "bad.pt", n_points=4)
+    p, lab, _ = torch.load(path, weights_only=True)
+    for bad in ([[0, 12, 1]], [[-1, 0, 1]]):
+        save_brown(path, p.numpy(), lab.numpy(), np.array(bad))
+        with pytest.raises(PatchFileError, match="matches must be"):
+            brown_to_tracks(path, str(tmp_path / "bad.tracks"))
+    assert not os.path.exists(tmp_path / "bad.tracks")
     assert not os.path.exists(f"{tmp_path}/w.tmp-{os.getpid()}")

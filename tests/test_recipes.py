@@ -84,6 +84,10 @@ def test_image_ids_from_a_text_file_and_bad_ones(tmp_path):
         load_brown(plain, images=str(tmp_path / "words.txt"))
     with pytest.raises(PatchFileError, match="no such file"):
         load_brown(plain, images=str(tmp_path / "missing.txt"))
+    # ids given for a file win over a broken file of ids beside it
+    with_beside, _ = brown_file(tmp_path / "beside.pt", n_points=10)
+    np.save(with_beside.replace(".pt", ".images.npy"), np.zeros(3, np.int64))
+    assert np.array_equal(load_brown(with_beside, images=str(txt)).images, ids)
     with pytest.raises(ConfigError, match="brown data only"):
         TrainConfig.from_dict({"datasets": [{"path": "a.pt", "images": str(txt)}]})
     with pytest.raises(ConfigError, match="pca_dim 128 is more than HardNet8-local4's 64"):

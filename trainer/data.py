@@ -21,13 +21,19 @@ import ctypes.util
 import functools
 import mmap
 import os
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
-from pipeline.patchsets.file import PatchFileError, brown_images_path, load_mapped, load_patches
+from pipeline.patchsets.file import (
+    PatchFileError,
+    brown_images_path,
+    group_by_label,
+    load_mapped,
+    load_patches,
+)
+from pipeline.patchsets.folder import mapped_tensor
 from pipeline.patchsets.tracks import is_track_folder, load_tracks
 from trainer.architectures import INPUT
 
@@ -88,6 +94,10 @@ class DenseIndex:
         """int64 (B, w): the patch indices of `sets`, -1 where absent."""
         return self.table[sets]
 
+    def valid(self, sets: np.ndarray) -> np.ndarray:
+        """bool (B, w): where `sets` have a patch (`rows(sets) >= 0`)."""
+        return self.table[sets] >= 0
+
     def at(self, sets: np.ndarray, cols: np.ndarray) -> np.ndarray:
         """int64 (B, n): the patches of `sets` (B,) in columns `cols` (B, n), -1 where absent."""
         return self.table[sets[:, None], cols]
@@ -110,15 +120,19 @@ class TrackIndex:
     def __init__(self, offsets: np.ndarray, order: np.ndarray | None = None):
         self.offsets, self.order = np.asarray(offsets, np.int64), order
         self.counts = np.diff(self.offsets)
+        # rows are as wide as the longest track, as a table's would be: the samplers' random
+        # draws depend on the width, so a file and its track folder train alike
+        self.width = int(self.counts.max()) if len(self.counts) else 0
 
     def _patch(self, position: np.ndarray) -> np.ndarray:
         return position if self.order is None else self.order[position]
 
     def rows(self, sets: np.ndarray) -> np.ndarray:
-        # as wide as the longest track, as a table would be: the samplers' random draws
-        # depend on the width, so a file and its track folder train alike
-        cols = np.arange(int(self.counts.max()) if len(self.counts) else 0)
+        cols = np.arange(self.width)
         return self.at(sets, np.broadcast_to(cols, (len(sets), len(cols))))
+
+    def valid(self, sets: np.ndarray) -> np.ndarray:
+        return np.arange(self.width) < self.counts[sets][:, None]
 
     def at(self, sets: np.ndarray, cols: np.ndarray) -> np.ndarray:
         inside = (cols >= 0) & (cols < self.counts[sets][:, None])
@@ -260,10 +274,8 @@ def load_brown(path: str, device: torch.device | str = "cpu", images: str = "") 
     (`pipeline.patchsets.file.brown_images_path`)."""
     if is_track_folder(path):
         t = load_tracks(path)
-        with warnings.catch_warnings():  # "not writable": mapped read-only by design
-            warnings.simplefilter("ignore", UserWarning)
-            patches = torch.from_numpy(t["patches"])
-        index, ids = TrackIndex(t["offsets"]), t["images"]
+        patches, index = mapped_tensor(t["patches"]), TrackIndex(t["offsets"])
+        ids = None if images else t["images"]
     else:
         obj = load_mapped(path)
         if not isinstance(obj, (tuple, list)) or len(obj) < 2:
@@ -274,12 +286,12 @@ def load_brown(path: str, device: torch.device | str = "cpu", images: str = "") 
                 f"{path}: Brown patches must be uint8 (N, H, W) with one label "
                 f"each, got {patches.dtype} {tuple(patches.shape)}"
             )
-        labels = labels.numpy().astype(np.int64)
-        order = np.argsort(labels, kind="stable")
-        _, count = np.unique(labels[order], return_counts=True)
-        index = TrackIndex(np.concatenate([[0], np.cumsum(count)]), order)
+        order, _, counts = group_by_label(labels.numpy())
+        index = TrackIndex(np.concatenate([[0], np.cumsum(counts)]), order)
         beside = brown_images_path(path)
-        ids = read_image_ids(beside, len(patches)) if os.path.exists(beside) else None
+        ids = None
+        if not images and os.path.exists(beside):
+            ids = read_image_ids(beside, len(patches))
     if len(patches) == 0:
         raise PatchFileError(f"{path} holds no patches")
     if images:

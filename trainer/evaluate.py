@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import glob
 import os
-import warnings
 from collections.abc import Callable
 
 import cv2
@@ -15,6 +14,7 @@ import numpy as np
 import torch
 
 from pipeline.patchsets.file import PatchFileError, load_mapped, load_patches
+from pipeline.patchsets.folder import mapped_tensor
 from pipeline.patchsets.tracks import is_track_folder, load_tracks
 from trainer.augment import CROP, to_input
 from trainer.metrics import amos_test_map, fpr95, matching_ap
@@ -133,15 +133,15 @@ def brown_fpr95(path: str, describe: Describe) -> float:
     folder (`pipeline.patchsets.tracks`); only the patches the pairs name are read."""
     if is_track_folder(path):
         t = load_tracks(path)
-        with warnings.catch_warnings():  # "not writable": mapped read-only by design
-            warnings.simplefilter("ignore", UserWarning)
-            patches = torch.from_numpy(t["patches"])
-        m = t["matches"]
+        patches, m = mapped_tensor(t["patches"]), t["matches"]
     else:
         obj = load_mapped(path)
-        if not isinstance(obj, (tuple, list)) or len(obj) != 3:
+        # a fourth element: the image ids files of an earlier version carried inside
+        if not isinstance(obj, (tuple, list)) or len(obj) not in (3, 4):
             raise PatchFileError(f"{path}: not a Brown tuple (patches, labels, matches)")
         patches, m = obj[0], obj[2].numpy()
+        if patches.dtype != torch.uint8 or patches.ndim != 3:
+            raise PatchFileError(f"{path}: Brown patches must be uint8 (N, S, S)")
     if m.ndim != 2 or m.shape[1] != 3 or not len(m):
         raise PatchFileError(f"{path}: matches must be (M, 3) rows (i, j, is_same)")
     if m[:, :2].min() < 0 or m[:, :2].max() >= len(patches):

@@ -89,7 +89,7 @@ class UniformSampler(Sampler):
     def next(self, rng):
         pool = np.concatenate([self.sets_of[g] for g in self._choose_views(rng)])
         sets = rng.choice(pool, self.batch_size, replace=False)
-        return sets, random_cols(self.data.index.rows(sets) >= 0, self.n, rng)
+        return sets, random_cols(self.data.index.valid(sets), self.n, rng)
 
 
 class CollisionSampler(Sampler):
@@ -114,7 +114,7 @@ class CollisionSampler(Sampler):
                     blocked.update(self.data.collisions[s])
                     if len(taken) == self.batch_size:
                         sets = np.array(taken)
-                        return sets, random_cols(self.data.index.rows(sets) >= 0, self.n, rng)
+                        return sets, random_cols(self.data.index.valid(sets), self.n, rng)
         raise ConfigError(
             f"{self.data.name}: fewer than {self.batch_size} sets that do "
             "not collide; lower the batch size"

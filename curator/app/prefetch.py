@@ -21,6 +21,7 @@ class Prefetcher:
         self._wanted: tuple[Callable[[], int | None], str] | None = None
         self._busy = False
         self._current: int | None = None  # the view being rendered now
+        self._warned = False
         self._cond = threading.Condition()
         self._thread: threading.Thread | None = None
 
@@ -29,10 +30,10 @@ class Prefetcher:
         finding the next view is a query the key's answer should not wait for)."""
         with self._cond:
             self._wanted = (find, mode)
-            if self._thread is None:
+            if self._thread is None or not self._thread.is_alive():
                 self._thread = threading.Thread(target=self._loop, name="prefetch", daemon=True)
                 self._thread.start()
-            self._cond.notify()
+            self._cond.notify_all()
 
     def settle(self, view_id: int | None, timeout: float = 2.0) -> None:
         """Wait (at most `timeout` s) while the thread renders `view_id`: the caller is about
@@ -57,8 +58,10 @@ class Prefetcher:
                     with self._cond:
                         self._current = view_id
                     self._render(view_id, mode)
-            except Exception:  # a guess that failed costs nothing: the key renders it itself
-                log.debug("prefetch failed", exc_info=True)
+            except Exception:  # a failed guess costs nothing: the key draws the view itself
+                # said once: an error here is a bug to see, not a reason to stop guessing
+                (log.debug if self._warned else log.warning)("prefetch failed", exc_info=True)
+                self._warned = True
             finally:
                 with self._cond:
                     self._busy, self._current = False, None

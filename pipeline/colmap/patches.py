@@ -95,7 +95,8 @@ def cut_patches(
         raise ColmapError(f"no point has {min_track} crops inside its images: nothing to cut")
     as_file = out.endswith(".pt")
     copies = 2 if as_file else 1  # the file is streamed from a cut .npy: both on disk at once
-    need = copies * len(crops.point_ids) * side * side + (64 << 20)
+    # the patches, and 8 bytes of image id per patch (beside the file, or in the folder)
+    need = len(crops.point_ids) * (copies * side * side + 8) + (64 << 20)
     free = shutil.disk_usage(os.path.dirname(os.path.abspath(out))).free
     if free < need:
         raise ColmapError(

@@ -309,6 +309,15 @@ def is_brown_file(path: str) -> bool:
     return isinstance(obj, (tuple, list)) and len(obj) == 3 and getattr(obj[0], "ndim", 0) == 3
 
 
+def group_by_label(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Brown patches by label: (order, the labels increasing, patches per label), where
+    `order` lists the patch indices label by label, each label's in file order (stable)."""
+    labels = np.asarray(labels, np.int64)
+    order = np.argsort(labels, kind="stable")
+    uniq, counts = np.unique(labels[order], return_counts=True)
+    return order, uniq, counts
+
+
 def brown_images_path(path: str) -> str:
     """Where a Brown file's source image ids live: `train_brown.pt` ->
     `train_brown.images.npy`."""

@@ -73,6 +73,26 @@ def sha256_file(path: str) -> str:
     return h.hexdigest()
 
 
+def file_entry(file: str, shape: tuple[int, ...], dtype: np.dtype) -> dict:
+    """A finished array file's manifest entry: shape, dtype, size and SHA-256."""
+    return {
+        "shape": list(shape),
+        "dtype": np.dtype(dtype).str,
+        "bytes": os.path.getsize(file),
+        "sha256": sha256_file(file),
+    }
+
+
+def mapped_tensor(arr: np.ndarray):
+    """A read-only mapped array as a torch tensor sharing its pages (torch warns that it is
+    not writable: by design, see `map_array`)."""
+    import torch
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        return torch.from_numpy(arr)
+
+
 class PatchFolderWriter:
     """Write a patch folder block by block: `add` appends sets, `close` makes it final.
 
@@ -124,21 +144,17 @@ class PatchFolderWriter:
             f.seek(0)
             f.write(_npy_header(ARRAYS[name], shape))
             f.close()
-            file = f"{name}.npy"
-            files[file] = {
-                "shape": list(shape),
-                "dtype": ARRAYS[name].str,
-                "bytes": os.path.getsize(os.path.join(self.tmp, file)),
-            }
+            files[f"{name}.npy"] = file_entry(
+                os.path.join(self.tmp, f"{name}.npy"), shape, ARRAYS[name]
+            )
         self._files = {}
         if collisions is not None:
             if len(collisions) != self.n:
                 raise PatchFileError(f"{len(collisions)} collision lists for {self.n} sets")
             with open(os.path.join(self.tmp, COLLISIONS), "w") as f:
                 json.dump([list(map(int, c)) for c in collisions], f)
-            files[COLLISIONS] = {"bytes": os.path.getsize(os.path.join(self.tmp, COLLISIONS))}
-        for file, meta in files.items():
-            meta["sha256"] = sha256_file(os.path.join(self.tmp, file))
+            file = os.path.join(self.tmp, COLLISIONS)
+            files[COLLISIONS] = {"bytes": os.path.getsize(file), "sha256": sha256_file(file)}
         manifest = {
             "format": FOLDER_FORMAT,
             "n_sets": self.n,
@@ -251,17 +267,11 @@ def load_folder(path: str) -> dict:
 
     The files' sizes, shapes and dtypes are checked against the manifest (and the collision
     lists' contents); their SHA-256 only by `verify_folder` (it reads every byte)."""
-    import torch
-
     manifest = read_manifest(path)
     data = {"format": "amos-patches/2020", "view_names": manifest["view_names"]}
     for name in ARRAYS:
         meta = manifest["files"][f"{name}.npy"]
-        with warnings.catch_warnings():  # "not writable": by design (see `map_array`)
-            warnings.simplefilter("ignore", UserWarning)
-            data[name] = torch.from_numpy(
-                map_array(os.path.join(path, f"{name}.npy"), meta, ARRAYS[name])
-            )
+        data[name] = mapped_tensor(map_array(os.path.join(path, f"{name}.npy"), meta, ARRAYS[name]))
     if COLLISIONS in manifest["files"]:
         data["collisions"] = _collisions(path, manifest["files"][COLLISIONS], len(data["LAFs"]))
     return data
@@ -287,11 +297,16 @@ def _collisions(path: str, meta: dict, n: int) -> list[list[int]]:
     return coll
 
 
+def verify_files(path: str, files: dict) -> None:
+    """Check every file a folder's manifest lists (`files`: name -> entry) against the
+    SHA-256 it records."""
+    for file, meta in files.items():
+        full = os.path.join(path, os.path.basename(file))
+        check_regular(full, meta)
+        if sha256_file(full) != meta.get("sha256"):
+            raise PatchFileError(f"{path}/{file}: SHA-256 differs from the manifest")
+
+
 def verify_folder(path: str) -> None:
     """Check every file of a patch folder against the SHA-256 its manifest records."""
-    manifest = read_manifest(path)
-    for file, meta in manifest["files"].items():
-        check_regular(os.path.join(path, os.path.basename(file)), meta)
-        got = sha256_file(os.path.join(path, os.path.basename(file)))
-        if got != meta.get("sha256"):
-            raise PatchFileError(f"{path}/{file}: SHA-256 differs from the manifest")
+    verify_files(path, read_manifest(path)["files"])

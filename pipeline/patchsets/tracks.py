@@ -23,18 +23,17 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import warnings
 
 import numpy as np
 
 from pipeline.patchsets.folder import (
     MANIFEST,
     PatchFileError,
-    check_regular,
+    file_entry,
     map_array,
     read_json,
-    sha256_file,
     swap_in,
+    verify_files,
 )
 
 TRACKS_FORMAT = "patch-tracks/1"
@@ -109,12 +108,7 @@ class TrackFolderWriter:
             file = os.path.join(self.tmp, f"{name}.npy")
             if os.path.exists(file):
                 shape = np.load(file, mmap_mode="r").shape
-                files[f"{name}.npy"] = {
-                    "shape": list(shape),
-                    "dtype": dtype.str,
-                    "bytes": os.path.getsize(file),
-                    "sha256": sha256_file(file),
-                }
+                files[f"{name}.npy"] = file_entry(file, shape, dtype)
         manifest = {
             "format": TRACKS_FORMAT,
             "n_tracks": files["labels.npy"]["shape"][0],
@@ -137,6 +131,8 @@ class TrackFolderWriter:
     def __exit__(self, kind, exc, tb) -> None:
         if kind is not None:
             self.abort()
+        elif os.path.isdir(self.tmp):
+            self.close()
 
 
 def read_tracks_manifest(path: str) -> dict:
@@ -164,26 +160,28 @@ def load_tracks(path: str) -> dict:
     (M, 3), zero rows where absent} as numpy arrays."""
     manifest = read_tracks_manifest(path)
     arrays = {}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        for name, (dtype, _) in ARRAYS.items():
-            meta = manifest["files"].get(f"{name}.npy")
-            if meta is not None:
-                arrays[name] = map_array(os.path.join(path, f"{name}.npy"), meta, dtype)
+    for name, (dtype, _) in ARRAYS.items():
+        meta = manifest["files"].get(f"{name}.npy")
+        if meta is not None:
+            arrays[name] = map_array(os.path.join(path, f"{name}.npy"), meta, dtype)
     patches, offsets, labels = arrays["patches"], arrays["offsets"], arrays["labels"]
     if patches.ndim != 3 or patches.shape[1] != patches.shape[2]:
         raise PatchFileError(f"{path}: patches must be square (P, S, S), got {patches.shape}")
-    offsets = np.asarray(offsets)  # T + 1 integers: read whole, they are the index
+    offsets, labels = np.asarray(offsets), np.asarray(labels)  # the index: read whole
+    # compared, not subtracted: a difference of int64s can wrap round and pass
     if (
-        offsets.shape != (len(labels) + 1,)
+        labels.ndim != 1
+        or offsets.shape != (len(labels) + 1,)
         or offsets[0] != 0
         or offsets[-1] != len(patches)
-        or (np.diff(offsets) < 1).any()
+        or (offsets[1:] <= offsets[:-1]).any()
     ):
         raise PatchFileError(
             f"{path}: offsets must run from 0 to {len(patches)} in steps of at least 1, one "
             f"more than the {len(labels)} labels"
         )
+    if (labels[1:] <= labels[:-1]).any():
+        raise PatchFileError(f"{path}: labels must increase")
     images = arrays.get("images")
     if images is not None and images.shape != (len(patches),):
         raise PatchFileError(f"{path}: {len(images)} image ids for {len(patches)} patches")
@@ -195,7 +193,7 @@ def load_tracks(path: str) -> dict:
     return {
         "patches": patches,
         "offsets": offsets,
-        "labels": np.asarray(labels),
+        "labels": labels,
         "images": images,
         "matches": np.asarray(matches),
     }
@@ -203,18 +201,15 @@ def load_tracks(path: str) -> dict:
 
 def verify_tracks(path: str) -> None:
     """Check every file of a track folder against the SHA-256 its manifest records."""
-    for file, meta in read_tracks_manifest(path)["files"].items():
-        full = os.path.join(path, os.path.basename(file))
-        check_regular(full, meta)
-        if sha256_file(full) != meta.get("sha256"):
-            raise PatchFileError(f"{path}/{file}: SHA-256 differs from the manifest")
+    verify_files(path, read_tracks_manifest(path)["files"])
 
 
 def brown_to_tracks(src: str, dst: str, chunk: int = 4096) -> str:
     """A Brown/PhotoTour tuple file (and its `.images.npy`, where there is one) as a track
     folder: patches regrouped by label (stable: a track keeps its patches' order), test
-    pairs renumbered to the new order. Memory stays one chunk of patches plus the index."""
-    from pipeline.patchsets.file import brown_images_path, load_mapped
+    pairs renumbered to the new order. Patches are copied a chunk at a time; the index (a
+    few integers per patch) is held whole."""
+    from pipeline.patchsets.file import brown_images_path, group_by_label, load_mapped
 
     obj = load_mapped(src)
     if not isinstance(obj, (tuple, list)) or len(obj) != 3:
@@ -227,12 +222,20 @@ def brown_to_tracks(src: str, dst: str, chunk: int = 4096) -> str:
         or len(labels) != len(patches)
     ):
         raise PatchFileError(f"{src}: Brown patches must be uint8 (N, S, S), one label each")
-    order = np.argsort(labels, kind="stable")
-    uniq, lengths = np.unique(labels[order], return_counts=True)
+    if matches.size and (
+        matches.ndim != 2
+        or matches.shape[1] != 3
+        or matches[:, :2].min() < 0
+        or matches[:, :2].max() >= len(patches)
+    ):
+        raise PatchFileError(f"{src}: matches must be (M, 3) rows (i, j, is_same) of patches")
+    order, uniq, lengths = group_by_label(labels)
     side = brown_images_path(src)
-    ids = np.load(side, allow_pickle=False) if os.path.exists(side) else None
-    if ids is not None and ids.shape != (len(patches),):
-        raise PatchFileError(f"{side}: {len(ids)} image ids for {len(patches)} patches")
+    ids = None
+    if os.path.exists(side):
+        ids = np.load(side, mmap_mode="r", allow_pickle=False)
+        if ids.shape != (len(patches),) or not np.issubdtype(ids.dtype, np.integer):
+            raise PatchFileError(f"{side}: not one integer image id for each of {len(patches)}")
     with TrackFolderWriter(dst, uniq, lengths, patches.shape[-1], ids is not None) as w:
         for start in range(0, len(order), chunk):
             part = order[start : start + chunk]
