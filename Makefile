@@ -7,12 +7,14 @@ WORKERS ?= 2
 
 .PHONY: demo test lint bench bench-compare clean venv
 
+# PYTHONWARNINGS=ignore: setuptools' editable install prints a boxed notice about folders
+# named like the package; here they are the package, so it would say nothing
 $(BIN)/.installed: requirements-torch.txt requirements.txt requirements-dev.txt pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip setuptools
 	$(BIN)/pip install -q -r requirements-torch.txt
 	$(BIN)/pip install -q -r requirements.txt -r requirements-dev.txt
-	$(BIN)/pip install -q --no-deps --no-build-isolation -e .
+	PYTHONWARNINGS=ignore $(BIN)/pip install -q --no-deps --no-build-isolation -e .
 	touch $@
 
 venv: $(BIN)/.installed
