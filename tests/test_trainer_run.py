@@ -324,19 +324,9 @@ def test_pixel_baseline_ignores_gain_and_offset(files):
 
 
 def test_hpatches_protocol_on_a_tiny_release(tmp_path):
-    import cv2
+    from tests.test_hpatches import write_release
 
-    rng = np.random.default_rng(0)
-    for seq in ("i_a", "v_b"):
-        os.makedirs(tmp_path / seq)
-        ref = rng.integers(0, 255, (8 * 65, 65), dtype=np.uint8)
-        cv2.imwrite(str(tmp_path / seq / "ref.png"), ref)
-        for level, noise in (("e", 2), ("h", 20), ("t", 60)):
-            for k in range(1, 6):
-                img = np.clip(ref + rng.normal(0, noise, ref.shape), 0, 255).astype(np.uint8)
-                if seq == "v_b" and level == "t":
-                    img = rng.integers(0, 255, ref.shape, dtype=np.uint8)  # unrelated
-                cv2.imwrite(str(tmp_path / seq / f"{level}{k}.png"), img)
+    write_release(tmp_path, np.random.default_rng(0))
     res = hpatches(str(tmp_path), sift_describe)
     assert res["hpatches_illum_e"] == pytest.approx(1.0)
     assert res["hpatches_view_t"] < 0.6 < res["hpatches_view_e"]

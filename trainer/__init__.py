@@ -9,12 +9,14 @@ Modules:
   any machine with torch (a GPU box included).
 - `config`: The training configuration: one frozen dataclass whose defaults are the thesis'
   values (chapters "HardNet Descriptor" and "Improving HardNet").
-- `data`: Training data as one shape for every source: patch sets with an index table.
+- `data`: Training data as one shape for every source: patch sets behind an index.
 - `describe`: Descriptors of whole images: DoG keypoints, one keypoint -> patch convention,
   batched inference (`python -m trainer describe`).
 - `evaluate`: Evaluation (thesis: "Evaluation"): AMOS Patches test mAP, HPatches matching mAP
   for a standard HPatches folder.
 - `global_model`: A global image descriptor from a TorchScript model in a local file.
+- `hpatches`: HPatches' verification and retrieval tasks on the patch release, with the
+  benchmark's protocol and quirks.
 - `losses`: Descriptor losses: the hard-in-batch triplet margin loss and its variants.
 - `lr_find`: The LR range test (Smith) used to pick the 1-cycle peak: train with the learning
   rate growing exponentially from `lr_min` to `lr_max`.

@@ -85,6 +85,9 @@ def _evaluate(args) -> int:
     if args.untrained and not args.model:
         print("--untrained needs --model RUN", file=sys.stderr)
         return 2
+    if args.hpatches_tasks and not args.hpatches:
+        print("--hpatches-tasks needs --hpatches RELEASE", file=sys.stderr)
+        return 2
     describers = {}  # the order of the table: baselines first, the model last
     if not args.no_sift:
         describers["SIFT"] = sift_describe
@@ -97,7 +100,15 @@ def _evaluate(args) -> int:
             load_run_model(args.model)
         )
     rows = {
-        k: evaluate_all(d, args.amos, args.hpatches, args.brown, args.max_sets)
+        k: evaluate_all(
+            d,
+            args.amos,
+            args.hpatches,
+            args.brown,
+            args.max_sets,
+            args.hpatches_tasks,
+            args.hpatches_split,
+        )
         for k, d in describers.items()
     }
     if not any(rows.values()) and not args.real and not args.matching:
@@ -347,6 +358,11 @@ def _evaluate_parser(sub) -> None:
     e.add_argument("--model", help="run directory or TorchScript file")
     e.add_argument("--amos", action="append", default=[], help="AMOS Patches test file")
     e.add_argument("--hpatches", help="HPatches release folder")
+    e.add_argument(
+        "--hpatches-tasks",
+        help="hpatches-benchmark's tasks/ folder: adds verification and retrieval (--hpatches)",
+    )
+    e.add_argument("--hpatches-split", default="a", help="the tasks' split (a, b, c, full …)")
     e.add_argument(
         "--brown", action="append", default=[], help="Brown-format pairs file, or track folder"
     )

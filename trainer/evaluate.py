@@ -17,6 +17,7 @@ from pipeline.patchsets.file import PatchFileError, load_mapped, load_patches
 from pipeline.patchsets.folder import mapped_tensor
 from pipeline.patchsets.tracks import is_track_folder, load_tracks
 from trainer.augment import CROP, to_input
+from trainer.hpatches import read_stack, retrieval, verification
 from trainer.metrics import amos_test_map, fpr95, matching_ap
 from trainer.models import HardNetFamily
 
@@ -98,20 +99,12 @@ def hpatches(root: str, describe: Describe) -> dict[str, float]:
     if not seqs:
         raise FileNotFoundError(f"no HPatches sequences (folders with ref.png) under {root}")
 
-    def stack(path: str) -> torch.Tensor:
-        img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
-        if img is None or img.shape[0] % img.shape[1]:
-            raise PatchFileError(f"{path}: not a stack of square patches")
-        n, side = img.shape[0] // img.shape[1], img.shape[1]
-        pats = img.reshape(n, side, side)  # resized to 64 so it runs the Brown input path
-        return torch.from_numpy(np.stack([cv2.resize(p, (64, 64)) for p in pats]))
-
     aps: dict[tuple[str, str], list[float]] = {}
     for seq in seqs:
-        ref = describe(stack(os.path.join(seq, "ref.png")), "brown")
+        ref = describe(read_stack(os.path.join(seq, "ref.png")), "brown")
         for level in HPATCHES_LEVELS:
             for k in range(1, 6):
-                other = describe(stack(os.path.join(seq, f"{level}{k}.png")), "brown")
+                other = describe(read_stack(os.path.join(seq, f"{level}{k}.png")), "brown")
                 aps.setdefault((os.path.basename(seq), level), []).append(matching_ap(ref, other))
     out = {}
     for split, prefix in HPATCHES_SPLITS.items():
@@ -158,14 +151,20 @@ def evaluate_all(
     hpatches_dir: str | None = None,
     brown: list[str] = (),
     max_sets: int = 0,
+    hpatches_tasks: str | None = None,
+    hpatches_split: str = "a",
 ) -> dict[str, float]:
-    """Every benchmark given, as {name: value}: `amos_map/<file>`, `hpatches_*`,
-    `fpr95/<file>`."""
+    """Every benchmark given, as {name: value}: `amos_map/<file>`, `hpatches_*` (matching),
+    with `hpatches_tasks` (hpatches-benchmark's tasks/ folder) also `verif_*` and `retr_*`
+    on `hpatches_split` (`trainer.hpatches`), and `fpr95/<file>`."""
     out: dict[str, float] = {}
     for path in amos:
         out[f"amos_map/{os.path.basename(path)}"] = amos_test(path, describe, max_sets)
     if hpatches_dir:
         out.update(hpatches(hpatches_dir, describe))
+        if hpatches_tasks:
+            out.update(verification(hpatches_dir, hpatches_tasks, describe, hpatches_split))
+            out.update(retrieval(hpatches_dir, hpatches_tasks, describe, hpatches_split))
     for path in brown:
         out[f"fpr95/{os.path.basename(path)}"] = brown_fpr95(path, describe)
     return out
