@@ -104,14 +104,15 @@ class Sequences:
             path = os.path.join(self.root, seq, f"{name}.png")
             if not os.path.isfile(path):
                 raise FileNotFoundError(f"{path}: the task names a patch the release lacks")
-            self._got[key] = np.asarray(self.describe(read_stack(path), "brown"), np.float64)
+            # float32 kept (the whole release is ~1.2 GB of them), distances in float64
+            self._got[key] = np.asarray(self.describe(read_stack(path), "brown"), np.float32)
         return self._got[key]
 
     def patch(self, seq: str, name: str, idx: int) -> np.ndarray:
         d = self(seq, name)
         if not 0 <= idx < len(d):
             raise PatchFileError(f"{seq}/{name}.png has {len(d)} patches, no patch {idx}")
-        return d[idx]
+        return d[idx].astype(np.float64)
 
 
 def _curve(scores: np.ndarray, labels: np.ndarray):
