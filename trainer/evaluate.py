@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import glob
 import os
-from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -17,11 +16,9 @@ from pipeline.patchsets.file import PatchFileError, load_mapped, load_patches
 from pipeline.patchsets.folder import mapped_tensor
 from pipeline.patchsets.tracks import is_track_folder, load_tracks
 from trainer.augment import CROP, to_input
-from trainer.hpatches import read_stack, retrieval, verification
+from trainer.hpatches import Describe, read_stack, retrieval, verification
 from trainer.metrics import amos_test_map, fpr95, matching_ap
 from trainer.models import HardNetFamily
-
-Describe = Callable[[torch.Tensor, str], np.ndarray]  # (uint8 (N, S, S), kind) -> (N, d)
 
 HPATCHES_LEVELS = ("e", "h", "t")  # easy, hard, tough
 HPATCHES_SPLITS = {"illum": "i_", "view": "v_", "full": ""}

@@ -45,7 +45,7 @@ POOL_SIZES = (100, 500, 1000, 5000, 10000, 15000, 20000)
 IMBALANCE = 0.2  # positives kept in the imbalanced verification, as a share of the negatives
 MAX_ROWS = 10_000_000  # a task file longer than this is not one
 
-Describe = Callable[[torch.Tensor, str], np.ndarray]
+Describe = Callable[[torch.Tensor, str], np.ndarray]  # (uint8 (N, S, S), kind) -> (N, d)
 
 
 def read_stack(path: str) -> torch.Tensor:

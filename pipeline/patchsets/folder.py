@@ -163,9 +163,7 @@ class PatchFolderWriter:
             "view_names": self.view_names,
             "files": files,
         }
-        with open(os.path.join(self.tmp, MANIFEST), "w") as f:
-            json.dump(manifest, f, indent=1)
-        return swap_in(self.tmp, self.path)
+        return publish(self.tmp, self.path, manifest)
 
     def abort(self) -> None:
         """Drop what was written."""
@@ -184,9 +182,12 @@ class PatchFolderWriter:
             self.close()
 
 
-def swap_in(tmp: str, path: str) -> str:
-    """Make the finished folder `tmp` the folder `path`: an existing one is renamed aside,
-    then removed (a folder cannot be replaced by one rename); returns `path`."""
+def publish(tmp: str, path: str, manifest: dict) -> str:
+    """Write `manifest` into the finished folder `tmp` and make it the folder `path`: an
+    existing one is renamed aside, then removed (a folder cannot be replaced by one rename);
+    returns `path`."""
+    with open(os.path.join(tmp, MANIFEST), "w") as f:
+        json.dump(manifest, f, indent=1)
     old = f"{path}.old-{os.getpid()}"
     if os.path.exists(path):
         os.replace(path, old)

@@ -20,7 +20,6 @@ directly. Like the AMOS Patches folder (`pipeline.patchsets.folder`) it is writt
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 
@@ -31,8 +30,8 @@ from pipeline.patchsets.folder import (
     PatchFileError,
     file_entry,
     map_array,
+    publish,
     read_json,
-    swap_in,
     verify_files,
 )
 
@@ -116,9 +115,7 @@ class TrackFolderWriter:
             "patch": self.side,
             "files": files,
         }
-        with open(os.path.join(self.tmp, MANIFEST), "w") as f:
-            json.dump(manifest, f, indent=1)
-        return swap_in(self.tmp, self.path)
+        return publish(self.tmp, self.path, manifest)
 
     def abort(self) -> None:
         """Drop what was written."""
