@@ -5,12 +5,16 @@ A set is a point (x, y) with scale s in the reference frame and one random angle
 all its images. In image i the patch is the local affine approximation of H_i at the point:
 96 x 96 pixels covering 1.333 s reference pixels, rotated by the angle, cut with
 `cv2.warpAffine` from the pyramid level that matches its size (no aliasing, little work).
+Grey images give grey patches; colour images (H, W, 3) give colour patches, channels first,
+cut with the same geometry (thesis "Data Modality").
 """
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
+
+from pipeline.patchsets.file import grey_sets
 
 PATCH = 96  # output patch side, pixels
 COVER = 1.333  # the patch spans COVER * s reference pixels
@@ -44,10 +48,10 @@ def inside(Hs: list[np.ndarray], sizes: list[tuple[int, int]], points: np.ndarra
 
 
 def pyramid(gray: np.ndarray, levels: int = 6) -> list[np.ndarray]:
-    """Gaussian pyramid with `levels` levels at most (level l is 2^-l of the image;
+    """Gaussian pyramid of a grey or colour image, `levels` levels at most (level l is 2^-l of the image;
     x_l = x / 2^l); it stops when the image gets smaller than 32 px."""
     out = [gray]
-    while len(out) < levels and min(out[-1].shape) > 32:
+    while len(out) < levels and min(out[-1].shape[:2]) > 32:
         out.append(cv2.pyrDown(out[-1]))
     return out
 
@@ -75,26 +79,29 @@ def patch_affines(
 
 
 def cut_view(
-    grays: list[np.ndarray],
+    images: list[np.ndarray],
     Hs: list[np.ndarray],
     points: np.ndarray,
     angles: np.ndarray,
     patch: int = PATCH,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Patch sets of one view: (uint8 (n_kept, n_images, patch, patch), kept point indices).
+    """Patch sets of one view: (uint8 (n_kept, n_images, patch, patch), kept point indices),
+    (n_kept, n_images, 3, patch, patch) for colour images.
 
-    `grays`: the view's full-resolution grayscale images (reference first, H = I);
+    `images`: the view's full-resolution images (reference first, H = I), all grey (H, W)
+    or all colour (H, W, 3), channels kept in their order;
     `Hs`: reference -> image homographies; `points`: (n, 3) x, y, s; `angles`: degrees.
     Sets whose square leaves any image are dropped. The geometry of all sets is computed at
     once per image; the loop only calls warpAffine.
     """
-    sizes = [(g.shape[1], g.shape[0]) for g in grays]
+    sizes = [(g.shape[1], g.shape[0]) for g in images]
     kept = np.nonzero(inside(Hs, sizes, points))[0]
-    out = np.zeros((len(kept), len(grays), patch, patch), np.uint8)
+    colour = images[0].shape[2:]  # () for grey, (3,) for colour
+    out = np.zeros((len(kept), len(images), patch, patch, *colour), np.uint8)
     if not len(kept):
-        return out, kept
+        return np.moveaxis(out, -1, 2) if colour else out, kept
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-    for i, (H, gray) in enumerate(zip(Hs, grays)):
+    for i, (H, gray) in enumerate(zip(Hs, images)):
         M = patch_affines(H, points[kept].astype(float), angles[kept].astype(float), patch)
         step = np.sqrt(np.abs(np.linalg.det(M[:, :, :2])))  # image pixels per patch pixel
         levels = np.clip(np.floor(np.log2(np.maximum(step, 1.0))), 0, MAX_LEVEL).astype(int)
@@ -110,7 +117,8 @@ def cut_view(
                 flags=flags,
                 borderMode=cv2.BORDER_REPLICATE,
             )
-    return out, kept
+    # warpAffine writes channels last; the patch files keep them first, as torch does
+    return (np.ascontiguousarray(np.moveaxis(out, -1, 2)) if colour else out), kept
 
 
 def collisions(points: np.ndarray) -> list[list[int]]:
@@ -135,12 +143,15 @@ def laf(points: np.ndarray) -> np.ndarray:
 
 def patch_sheet(sets: np.ndarray, max_sets: int = 8, max_images: int = 12) -> np.ndarray:
     """Rows of corresponding patches (a set per row, an image per column), like the thesis'
-    figure of AMOS Patches. uint8 grayscale."""
+    figure of AMOS Patches. uint8 grey, or (H, W, 3) for colour sets (n, m, 3, p, p), in
+    the sets' channel order."""
     sets = sets[:max_sets, :max_images]
+    if sets.ndim == 5:
+        sets = np.moveaxis(sets, 2, -1)
     if not len(sets):
-        return np.zeros((PATCH, PATCH), np.uint8)
-    n, m, p, _ = sets.shape
-    sheet = np.full((n * (p + 4), m * (p + 4)), 255, np.uint8)
+        return np.zeros((PATCH, PATCH, *sets.shape[4:]), np.uint8)
+    n, m, p = sets.shape[:3]
+    sheet = np.full((n * (p + 4), m * (p + 4), *sets.shape[4:]), 255, np.uint8)
     for r in range(n):
         for c in range(m):
             sheet[r * (p + 4) + 2 : r * (p + 4) + 2 + p, c * (p + 4) + 2 : c * (p + 4) + 2 + p] = (
@@ -171,7 +182,8 @@ def median_ncc(
     differ by little more than a gain and an offset — which per-patch normalisation undoes,
     so raw pixels match them as well as any descriptor. All pairs, not the first image
     against the others: the first image is the view's reference, chosen as its most typical
-    frame, so it is more like each other image than they are to each other."""
+    frame, so it is more like each other image than they are to each other. `sets`: (N, m,
+    S, S) grey, or (N, m, C, S, S) as a patch file holds them (RGB judged on its grey)."""
     sets, mask = sets[:, :images], mask[:, :images]
     if sets.shape[1] < 2 or not len(sets):
         return None
@@ -179,10 +191,8 @@ def median_ncc(
     a, b = np.triu_indices(sets.shape[1], 1)
     values = []
     for start in range(0, len(sets), chunk):
-        part, ok = (
-            sets[start : start + chunk, :, o : o + crop, o : o + crop],
-            mask[start : start + chunk],
-        )
+        part, ok = sets[start : start + chunk], mask[start : start + chunk]
+        part = (grey_sets(part) if part.ndim == 5 else part)[:, :, o : o + crop, o : o + crop]
         x = part.reshape(len(part), sets.shape[1], -1).astype(np.float32)
         x -= x.mean(axis=2, keepdims=True)
         x /= np.linalg.norm(x, axis=2, keepdims=True) + 1e-6

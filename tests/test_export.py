@@ -309,3 +309,34 @@ def test_default_holds_out_a_tenth_of_the_views_whole_cameras_at_a_time():
         assert held and ({0, 1} <= held or not {0, 1} & held) and len(held) < 4
     only = [view(0, "a"), view(1, "a")]  # one camera: it cannot be both train and test
     assert held_out(only, -1, 0) == set()
+
+
+def test_an_rgb_export_holds_the_grey_exports_sets_in_colour(exported_store, exported, tmp_path):
+    """`modality rgb` (thesis "Data Modality"): the same sets as the grey export (points,
+    angles, views, mask), three channels R, G, B whose luminance is the grey patch up to
+    the decoders' rounding; the test file too, and the trainer reads it."""
+    from pipeline.patchsets.file import luminance
+    from trainer.data import load_amos
+
+    out = str(tmp_path / "rgb")
+    run_stage(exported_store, "export", ExportConfig(test_views=1, modality="rgb"), out=out)
+    for name in ("train_patches.pt", "test_patches.pt"):
+        grey = load_patches(os.path.join(exported[2].summary["path"], name))
+        rgb = load_patches(os.path.join(out, name))
+        for k in ("LAFs", "cam_idxs", "patches_mask"):
+            assert np.array_equal(grey[k].numpy(), rgb[k].numpy()), (name, k)
+        ps = rgb["patch_sets"].numpy()
+        assert ps.shape == (*grey["patch_sets"].shape[:2], 3, 96, 96), name
+        mask = rgb["patches_mask"].numpy()
+        diff = np.abs(luminance(ps[mask]).astype(int) - grey["patch_sets"].numpy()[mask][:, 0])
+        assert np.median(diff) <= 1 and np.percentile(diff, 99) <= 4, name
+        # colour, not grey in three channels: the synthetic scenes have coloured surfaces
+        assert np.abs(ps[mask][:, 0].astype(int) - ps[mask][:, 2]).mean() > 3, name
+    assert load_amos(os.path.join(out, "train_patches.pt")).channels == 3
+    import cv2
+
+    sheets = sorted(f for f in os.listdir(os.path.join(out, "sheets")) if f.endswith("_sets.png"))
+    sheet = cv2.imread(os.path.join(out, "sheets", sheets[0]))  # the sets drawn in colour
+    assert np.abs(sheet[:, :, 0].astype(int) - sheet[:, :, 2]).mean() > 1
+    m = json.load(open(os.path.join(out, "manifest.json")))
+    assert m["config"]["modality"] == "rgb"

@@ -283,3 +283,28 @@ def test_describe_cli_writes_features_and_reports_bad_images(tmp_path):
     assert r.returncode == 0, r.stderr
     f = load_features(str(tmp_path / "out" / "coins.npz"))
     assert f.keypoints.xy.tolist() == [[50, 60], [100, 80]] and f.descriptors.shape == (2, 128)
+
+
+def test_an_rgb_model_describes_colour_images_in_colour_and_grey_ones_too():
+    """A model of table "modality" gets R, G, B patches of a colour image, cut with the grey
+    convention's geometry channel by channel; a grey image feeds it grey in three channels;
+    its TorchScript export keeps the channel count."""
+    import skimage.data
+
+    rgb = np.ascontiguousarray(skimage.data.astronaut()[:300, :400])
+    bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+    kps = detect(cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), 60)
+    cut = keypoint_patches(bgr, kps, 12, colour=True)
+    assert cut.shape == (len(kps), 3, 32, 32)
+    for c in range(3):  # channel c is the grey cut of the image's channel c
+        assert np.array_equal(
+            cut[:, c], keypoint_patches(np.ascontiguousarray(rgb[:, :, c]), kps, 12)
+        )
+    torch.manual_seed(0)
+    describe = network_describer(build_model("HardNet8-rgb-learned"))
+    colour = describe_image(describe, bgr, kps)
+    grey = describe_image(describe, cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), kps)
+    assert colour.descriptors.shape == grey.descriptors.shape == (len(kps), 256)
+    assert not np.allclose(colour.descriptors, grey.descriptors, atol=1e-3)
+    same = describe(cut)
+    assert np.allclose(colour.descriptors, same, atol=1e-6)

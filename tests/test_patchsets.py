@@ -55,6 +55,30 @@ def test_folder_reads_as_the_file_and_converts_back_byte_for_byte(pair, tmp_path
     assert score[0] == score[1] and 0 < score[0] <= 1
 
 
+def test_rgb_sets_convert_both_ways_and_other_channel_counts_are_refused(tmp_path):
+    """The RGB form of the format (C = 3) goes file -> folder -> file unchanged; C = 2 is
+    no AMOS Patches file."""
+    from pipeline.patchsets.file import save_patches
+
+    src = amos_file(tmp_path / "rgb.pt", n_views=2, sets_per_view=5, n_imgs=3, channels=3)
+    folder = to_folder(src, str(tmp_path / "rgb.patches"), chunk=3)
+    assert tuple(load_patches(folder)["patch_sets"].shape) == (10, 3, 3, 96, 96)
+    back = to_file(folder, str(tmp_path / "back.pt"))
+    with open(src, "rb") as f, open(back, "rb") as g:
+        assert f.read() == g.read()
+    d = load_patches(src)
+    two = d["patch_sets"].numpy()[:, :, :2]
+    with pytest.raises(PatchFileError, match=r"C 1 \(grey\) or 3 \(RGB\)"):
+        save_patches(
+            str(tmp_path / "two.pt"),
+            two,
+            d["LAFs"].numpy(),
+            d["cam_idxs"].numpy(),
+            d["view_names"],
+            d["patches_mask"].numpy(),
+        )
+
+
 def training_losses(data: str, run: str, pairs: int = 24, kind: str = "amos") -> list[float]:
     """The per-step losses of a short, seeded training run on `data` (a file or a folder)."""
     cfg = TrainConfig(

@@ -19,14 +19,23 @@ from trainer.session import lr_at
 
 
 def amos_file(
-    path, n_views=4, sets_per_view=12, n_imgs=5, short_view=None, seed=0, collisions=False
+    path,
+    n_views=4,
+    sets_per_view=12,
+    n_imgs=5,
+    short_view=None,
+    seed=0,
+    collisions=False,
+    channels=1,
 ):
-    """A small AMOS Patches file: textured sets, per-image brightness/contrast changes."""
+    """A small AMOS Patches file: textured sets, per-image brightness/contrast changes
+    (`channels` 3: RGB, each channel its own texture)."""
     rng = np.random.default_rng(seed)
     n = n_views * sets_per_view
-    base = rng.uniform(0, 255, (n, 1, 1, 96, 96))
+    base = rng.uniform(0, 255, (n, 1, channels, 96, 96))
     gain = rng.uniform(0.6, 1.4, (1, n_imgs, 1, 1, 1))
-    ps = np.clip(base * gain + rng.normal(0, 5, (n, n_imgs, 1, 96, 96)), 0, 255).astype(np.uint8)
+    noise = rng.normal(0, 5, (n, n_imgs, channels, 96, 96))
+    ps = np.clip(base * gain + noise, 0, 255).astype(np.uint8)
     cams = np.repeat(np.arange(n_views), sets_per_view)
     mask = np.ones((n, n_imgs), bool)
     if short_view is not None:
@@ -73,7 +82,7 @@ def test_config_refuses_unknown_and_wrong_settings(tmp_path):
 
 
 def test_amos_table_follows_the_mask(amos):
-    assert amos.index.table.shape == (48, 5) and amos.patches.shape == (240, 96, 96)
+    assert amos.index.table.shape == (48, 5) and amos.patches.shape == (240, 1, 96, 96)
     assert (amos.index.counts[amos.groups == 3] == 3).all()
     sets, cols = np.array([0, 40]), np.array([[0, 2], [1, 2]])
     got = amos.gather(sets, cols)
@@ -136,7 +145,7 @@ def test_patch_files_are_mapped_not_read(tmp_path, monkeypatch):
     assert mapping_of(amos.patches) == path
     whole = torch.load(path, weights_only=True)["patch_sets"]
     sets, cols = np.array([0, 7, 40]), np.array([[0, 2], [1, 4], [2, 0]])
-    want = torch.stack([whole[s, c, 0] for s, c in zip(sets, cols)])
+    want = torch.stack([whole[s, c] for s, c in zip(sets, cols)])
     assert torch.equal(amos.gather(sets, cols), want)
     assert mapping_of(amos.gather(sets, cols)) != path  # a batch is a copy, not the file
     # what a batch touched is let go again past the budget: RSS stays bounded, data intact
@@ -349,3 +358,61 @@ def test_larger_inputs_see_the_same_window_at_their_side():
     for side in (32, 48, 64):
         c = (_centroids(prepare(dot, "amos", False, side=side))[0, 0] + 0.5) / side
         assert torch.allclose(c, torch.tensor([(55 - 16) / 64, (35 - 16) / 64]), atol=0.005)
+
+
+def test_rgb_patch_sets_train_mix_with_grey_and_score_grey_models(tmp_path):
+    """Table "modality": an RGB file trains the learned-colour model beside a grey Brown set
+    (grey repeated into three channels); a grey model scores an RGB test file as its
+    luminance, and an RGB model scores a grey file."""
+    from pipeline.patchsets.file import load_patches, luminance
+    from trainer.augment import to_channels
+    from trainer.evaluate import amos_test, model_describer
+    from trainer.models import HardNetFamily
+    from trainer.train import train
+
+    rgb = amos_file(tmp_path / "rgb.pt", n_views=2, sets_per_view=6, n_imgs=3, channels=3)
+    data = load_amos(rgb)
+    assert data.channels == 3
+    sets, cols = np.array([0, 7]), np.array([[0, 1], [2, 0]])
+    got = data.gather(sets, cols)
+    assert got.shape == (2, 2, 3, 96, 96)
+    x = prepare(got, "amos", False)
+    assert x.shape == (2, 2, 3, 32, 32)
+    # the unaugmented input is linear in the patch: grey of the input = input of the grey
+    grey_in = prepare(torch.from_numpy(luminance(got.numpy())), "amos", False)
+    assert (to_channels(x, 1) - grey_in).abs().max() <= 0.51
+
+    grey_file = str(tmp_path / "grey.pt")
+    raw = load_patches(rgb)
+    save_patches(
+        grey_file,
+        luminance(raw["patch_sets"].numpy())[:, :, None],
+        raw["LAFs"].numpy(),
+        raw["cam_idxs"].numpy(),
+        raw["view_names"],
+        raw["patches_mask"].numpy(),
+    )
+    torch.manual_seed(0)
+    grey_model = HardNetFamily("HardNet").eval()
+    describe = model_describer(grey_model)
+    assert amos_test(rgb, describe) == pytest.approx(amos_test(grey_file, describe), abs=0.02)
+    rgb_model = HardNetFamily("HardNet8-rgb-learned").eval()
+    assert 0 <= amos_test(grey_file, model_describer(rgb_model)) <= 1
+
+    brown = str(tmp_path / "b.pt")
+    p = np.random.default_rng(0).integers(0, 255, (40, 64, 64), dtype=np.uint8)
+    save_brown(brown, p, np.repeat(np.arange(20), 2), np.array([[0, 1, 1], [0, 2, 0]]))
+    cfg = TrainConfig(
+        datasets=(DatasetSpec(rgb), DatasetSpec(brown, kind="brown")),
+        model="HardNet8-rgb-learned",
+        batch_size=4,
+        pairs_per_epoch=8,
+        epochs=1,
+        sampler="uniform",
+        threads=1,
+        log_every=1,
+        sift_baseline=False,
+        test=(rgb,),
+    )
+    status = train(cfg, str(tmp_path / "run"))
+    assert status["state"] == "done"

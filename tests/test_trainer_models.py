@@ -14,9 +14,10 @@ from trainer.models import ARCHITECTURES, HardNetFamily, n_parameters
 def test_outputs_are_unit_descriptors(name):
     torch.manual_seed(0)
     m = HardNetFamily(name).eval()
-    y = m(torch.rand(3, 1, m.input_size, m.input_size) * 255)
+    y = m(torch.rand(3, m.in_channels, m.input_size, m.input_size) * 255)
     assert y.shape == (3, m.dim) and torch.allclose(y.norm(dim=1), torch.ones(3), atol=1e-5)
-    assert next(iter(m.state_dict())) == "features.0.weight"
+    first = "colour.0.weight" if ARCHITECTURES[name].colour else "features.0.weight"
+    assert next(iter(m.state_dict())) == first
 
 
 @pytest.mark.parametrize("name", list(THESIS_PARAMETERS_M))
@@ -121,9 +122,47 @@ def test_every_variant_trains_saves_reloads_and_scripts(tmp_path):
         )
         assert train(cfg, run)["state"] == "done", name
         model, side = load_run_model(run), HardNetFamily(name).input_size
-        x = torch.rand(5, 1, side, side) * 255
+        x = torch.rand(5, model.in_channels, side, side) * 255
         with torch.no_grad():
             y = model(x)
             assert y.shape == (5, model.dim) and torch.isfinite(y).all(), name
             script = torch.jit.load(os.path.join(run, "model.ts"))
             assert (script(x) - y).abs().max() <= 1e-3, name
+
+
+def test_rgb_models_are_the_thesis_modality_table():
+    """Table "modality": HardNet8 on 3 input channels, and HardNet8 behind the learned
+    colour conversion (1x1 3 -> 10, BatchNorm without affine, tanh, 1x1 10 -> 1, tanh)."""
+    plain = HardNetFamily("HardNet8-rgb")
+    assert plain.in_channels == 3 and plain.features[0].in_channels == 3
+    assert len(plain.colour) == 0
+    learned = HardNetFamily("HardNet8-rgb-learned")
+    c = list(learned.colour)
+    assert [type(m).__name__ for m in c] == ["Conv2d", "BatchNorm2d", "Tanh", "Conv2d", "Tanh"]
+    assert (c[0].in_channels, c[0].out_channels, c[0].kernel_size, c[0].bias) == (
+        3,
+        10,
+        (1, 1),
+        None,
+    )
+    assert not c[1].affine and (c[3].in_channels, c[3].out_channels) == (10, 1)
+    assert learned.features[0].in_channels == 1  # HardNet8 itself, unchanged
+    grey = n_parameters(HardNetFamily("HardNet8"))
+    assert n_parameters(learned) - grey == 3 * 10 + 10 + 1
+    assert n_parameters(plain) - grey == 2 * 32 * 9
+
+
+def test_rgb_input_is_normalised_per_channel():
+    """Each channel gets zero mean and unit std on its own: a gain and offset of one channel
+    (a colour cast) changes nothing."""
+    torch.manual_seed(0)
+    m = HardNetFamily("HardNet8-rgb-learned").eval()
+    x = torch.rand(4, 3, 32, 32) * 200
+    cast = (
+        x * torch.tensor([1.3, 1.0, 0.6])[:, None, None]
+        + torch.tensor([10.0, 0, -5])[:, None, None]
+    )
+    with torch.no_grad():
+        assert torch.allclose(m(x), m(cast), atol=1e-4)
+    with pytest.raises(ValueError, match=r"\(B, 3, 32, 32\)"):
+        m(torch.rand(2, 1, 32, 32))

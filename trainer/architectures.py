@@ -8,7 +8,10 @@ one convolution over the whole map (8x8 for a 32-px input: a fully connected lay
 pooling"); table "finalpool" replaces it by local pooling (strided block convolutions whose
 outputs are concatenated, as SIFT's 4x4 cells), by more strided layers (larger receptive
 fields), or by a non-learned max / average pooling. Table "isize" feeds HardNet8 48- and
-64-px inputs by a stride of 2 in its last 3x3 layer (and a 6x6 head for 48).
+64-px inputs by a stride of 2 in its last 3x3 layer (and a 6x6 head for 48). Table
+"modality" feeds HardNet8 RGB patches: as 3 input channels, or through a learned colour
+conversion (two 1x1 convolutions, 3 -> 10 -> 1, each followed by tanh; `COLOUR`) in front of
+the grey network.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 INPUT = 32  # network input of the original family: 32 x 32 grayscale patches
+COLOUR = 10  # the learned colour conversion's hidden width (thesis: 10 filters, then 1)
 # On whole images (trainer.describe): a keypoint's patch spans MAGNIFICATION x its OpenCV size
 MAGNIFICATION = 12.0
 
@@ -47,6 +51,8 @@ class Architecture:
     out: int
     input: int = INPUT
     head: tuple[Conv | Pool, ...] = (Conv(8),)
+    channels: int = 1  # input channels: 1 grey, 3 RGB
+    colour: bool = False  # RGB through the learned colour conversion to one channel
 
     def map_side(self) -> int:
         """Side of the feature map the head receives."""
@@ -102,6 +108,9 @@ ARCHITECTURES: dict[str, Architecture] = {
     # table "finalpool", non-learned: a maximum or mean per channel of the 8x8 map
     "HardNet8-maxpool": Architecture(_H8, 256, head=(Pool("max", 8),)),
     "HardNet8-avgpool": Architecture(_H8, 256, head=(Pool("avg", 8),)),
+    # table "modality": RGB patches as 3 input channels, or through the learned conversion
+    "HardNet8-rgb": Architecture(_H8, 256, channels=3),
+    "HardNet8-rgb-learned": Architecture(_H8, 256, channels=3, colour=True),
 }
 
 # The table's parameter counts in millions, as printed: cut, not rounded, after the digits

@@ -23,6 +23,10 @@ frames and a per-patch normalisation cannot undo: a tone curve (gamma e^+-0.5 at
 multiplicative shading ramp across the patch (log-gain slope up to +-0.3 per half-width,
 any direction), clipped at white as a sensor saturates.
 
+Patches have C channels, 1 (grey) or 3 (RGB); every draw is shared by a patch's channels.
+`to_channels` gives a network the channels it takes: grey repeated for an RGB network, the
+luminance of RGB for a grey one (so grey benchmarks score RGB models and the other way).
+
 `deregister` (pixels of the stored patch, thesis figure "The Importance of View
 Registration") shifts every patch by that distance in its own random direction, so the
 images of a set are no longer registered to each other (shifting a whole set alike, as the
@@ -36,6 +40,7 @@ import math
 import torch
 import torch.nn.functional as F
 
+from pipeline.patchsets.file import LUMA
 from trainer.architectures import INPUT
 
 CROP = 64  # the central window (of a 96-px AMOS patch) the network sees
@@ -92,7 +97,8 @@ def _amos_matrices(
 
 
 def _photometric(x: torch.Tensor, gen: torch.Generator, strength: float) -> torch.Tensor:
-    """(N, 1, s, s) patches in [0, 255], each through its own tone curve and shading ramp."""
+    """(N, C, s, s) patches in [0, 255], each through its own tone curve and shading ramp
+    (the same for its channels)."""
     N, _, s, _ = x.shape
     dev = x.device
     gamma = torch.exp(_uniform(N, -LOG_GAMMA * strength, LOG_GAMMA * strength, gen, dev))
@@ -116,7 +122,8 @@ def prepare(
     side: int = INPUT,
     deregister: float = 0.0,
 ) -> torch.Tensor:
-    """uint8 (B, n, S, S) sets -> float (B, n, 1, side, side) network input in [0, 255].
+    """uint8 (B, n, S, S) or (B, n, C, S, S) sets -> float (B, n, C, side, side) network
+    input in [0, 255] (C = 1 for the first form).
 
     `kind` "amos" (S = 96: centre 64 window, full augmentation) or "brown" (S = 64: whole
     patch, shared flips only). Random draws come from `gen` (on the patches' device);
@@ -124,11 +131,13 @@ def prepare(
     curve and shading ramp (0: none, the thesis'); `side`: the network's input size;
     `deregister`: every patch shifted on its own by that many pixels (needs `gen`).
     """
-    B, n, S, _ = patches.shape
+    if patches.ndim == 4:
+        patches = patches[:, :, None]
+    B, n, C, S, _ = patches.shape
     device = patches.device
     window = CROP if kind == "amos" else S
     block = max(1, window // side)  # source pixels per output pixel, whole
-    x = patches.reshape(B * n, 1, S, S).float()
+    x = patches.reshape(B * n, C, S, S).float()
     if block > 1:
         x = F.avg_pool2d(x, block)
     lin = torch.eye(2, device=device).expand(B * n, 2, 2) * (window / side)
@@ -146,14 +155,31 @@ def prepare(
         shift = shift + deregister * torch.stack([torch.cos(a), torch.sin(a)], 1)
     # centred full-resolution pixels -> grid_sample's [-1, 1] (align_corners=False)
     theta = torch.cat([lin * (side / 2) / (S / 2), (shift / (S / 2))[:, :, None]], 2)
-    grid = F.affine_grid(theta, (B * n, 1, side, side), align_corners=False)
+    grid = F.affine_grid(theta, (B * n, C, side, side), align_corners=False)
     out = F.grid_sample(x, grid, mode="bilinear", padding_mode="reflection", align_corners=False)
     if augment and photometric > 0:
         out = _photometric(out, gen, photometric)
-    return out.reshape(B, n, 1, side, side)
+    return out.reshape(B, n, C, side, side)
 
 
-def to_input(patches: torch.Tensor, kind: str = "amos", side: int = INPUT) -> torch.Tensor:
-    """uint8 (N, S, S) or (N, 1, S, S) patches -> float (N, 1, side, side), no augmentation."""
-    p = patches.reshape(len(patches), 1, *patches.shape[-2:])
-    return prepare(p, kind, augment=False, side=side)[:, 0]
+def to_input(
+    patches: torch.Tensor, kind: str = "amos", side: int = INPUT, channels: int = 1
+) -> torch.Tensor:
+    """uint8 (N, S, S) or (N, C, S, S) patches -> float (N, channels, side, side), no
+    augmentation (`to_channels`)."""
+    p = patches if patches.ndim == 4 else patches[:, None]
+    return to_channels(prepare(p[:, None], kind, augment=False, side=side)[:, 0], channels)
+
+
+def to_channels(x: torch.Tensor, channels: int) -> torch.Tensor:
+    """Float (..., C, S, S) patches with `channels` channels: as they are when C is that,
+    grey repeated (C = 1 -> 3), or the luminance of RGB (3 -> 1, `LUMA`)."""
+    c = x.shape[-3]
+    if c == channels:
+        return x
+    if c == 1:
+        return x.expand(*x.shape[:-3], channels, *x.shape[-2:])
+    if c == 3 and channels == 1:
+        w = torch.tensor(LUMA, dtype=x.dtype, device=x.device)
+        return (x * w[:, None, None]).sum(-3, keepdim=True)
+    raise ValueError(f"patches of {c} channels cannot feed a network of {channels}")

@@ -205,6 +205,7 @@ def _describe(args) -> int:
         network_describer,
         read_image,
         save_features,
+        takes_colour,
     )
 
     stems = [os.path.splitext(os.path.basename(p))[0] for p in args.images]
@@ -212,6 +213,7 @@ def _describe(args) -> int:
     if twice:
         raise ValueError(f"images with the same name would share one .npz: {', '.join(twice)}")
     describe = network_describer(load_run_model(args.model), args.device)
+    colour = takes_colour(describe)  # an RGB model reads the images in colour
     os.makedirs(args.out, exist_ok=True)
     failed = 0
     for path in tqdm(args.images, desc="describe", unit="image"):
@@ -222,7 +224,11 @@ def _describe(args) -> int:
                 rows = np.load(os.path.join(args.keypoints, stem + ".npy"), allow_pickle=False)
                 kps = Keypoints.from_array(rows)
             feats = describe_image(
-                describe, read_image(path), kps, args.magnification, args.max_keypoints
+                describe,
+                read_image(path, colour=colour),
+                kps,
+                args.magnification,
+                args.max_keypoints,
             )
         except (ImageError, OSError, ValueError) as exc:
             print(f"error: {path}: {exc}", file=sys.stderr)

@@ -153,7 +153,7 @@ class TrackIndex:
 class PatchData:
     name: str  # the file it came from
     kind: str  # "amos" (96 x 96 patch sets of views) or "brown" (64 x 64)
-    patches: torch.Tensor  # uint8 (P, S, S) on the host, memory-mapped from the file
+    patches: torch.Tensor  # uint8 (P, C, S, S) on the host, memory-mapped from the file
     index: DenseIndex | TrackIndex  # each set's patches
     groups: np.ndarray  # int64 (N_sets,): source view of each set (Brown: all 0)
     view_names: list[str]
@@ -184,12 +184,18 @@ class PatchData:
     def n_sets(self) -> int:
         return len(self.index.counts)
 
+    @property
+    def channels(self) -> int:
+        """Channels of a patch: 1 grey, 3 RGB."""
+        return int(self.patches.shape[1])
+
     def usable(self, positives: int) -> np.ndarray:
         """Indices of the sets that have at least `positives` patches."""
         return np.nonzero(self.index.counts >= positives)[0]
 
     def gather(self, sets: np.ndarray, cols: np.ndarray) -> torch.Tensor:
-        """uint8 (B, n, S, S) patches of `sets` (B,) in columns `cols` (B, n), on the device."""
+        """uint8 (B, n, C, S, S) patches of `sets` (B,) in columns `cols` (B, n), on the
+        device."""
         idx = self.index.at(sets, cols)
         if (idx < 0).any():
             raise IndexError("a sampler chose a column where a set has no patch")
@@ -231,7 +237,7 @@ def load_amos(path: str, device: torch.device | str = "cpu") -> PatchData:
     return PatchData(
         path,
         "amos",
-        ps.reshape(n * m, *ps.shape[-2:]),  # a view of the mapped file: nothing read yet
+        ps.reshape(n * m, *ps.shape[-3:]),  # a view of the mapped file: nothing read yet
         DenseIndex(table),
         data["cam_idxs"].numpy().astype(np.int64),
         list(data["view_names"]),
@@ -299,7 +305,7 @@ def load_brown(path: str, device: torch.device | str = "cpu", images: str = "") 
     return PatchData(
         path,
         "brown",
-        patches,
+        patches[:, None],  # (P, 1, S, S): a view, nothing read
         index,
         np.zeros(len(index.counts), np.int64),
         ["brown"],

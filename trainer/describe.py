@@ -15,6 +15,8 @@ The convention (drawn in docs/describe.md):
   and kornia's frame (`mr_size=6`); 12 is close to what this project's trained models see
   (the network's 64-px window of an exported 96-px patch spans 0.889 s, s = 30 sigma).
 - Pixels outside the image repeat the border (OpenCV's BORDER_REPLICATE).
+- A model that takes RGB (table "modality") gets colour patches (R, G, B, the same
+  geometry) from a colour image; from a grey image, grey repeated in its three channels.
 """
 
 from __future__ import annotations
@@ -120,17 +122,29 @@ def patch_affines(kps: Keypoints, magnification: float, side: int = INPUT) -> np
 
 
 def keypoint_patches(
-    gray: np.ndarray, kps: Keypoints, magnification: float = MAGNIFICATION, side: int = INPUT
+    gray: np.ndarray,
+    kps: Keypoints,
+    magnification: float = MAGNIFICATION,
+    side: int = INPUT,
+    colour: bool = False,
 ) -> np.ndarray:
-    """uint8 (n, side, side) patches of `kps` by the convention of the module docstring."""
-    gray = to_gray(gray)
-    out = np.zeros((len(kps), side, side), np.uint8)
+    """uint8 (n, side, side) patches of `kps` by the convention of the module docstring;
+    `colour` and a BGR image: (n, 3, side, side) R, G, B patches."""
+    if colour and gray.ndim == 3:
+        rgb = cv2.cvtColor(gray[:, :, :3], cv2.COLOR_BGR2RGB)
+        return np.ascontiguousarray(np.moveaxis(_cut(rgb, kps, magnification, side), -1, 1))
+    return _cut(to_gray(gray), kps, magnification, side)
+
+
+def _cut(image: np.ndarray, kps: Keypoints, magnification: float, side: int) -> np.ndarray:
+    """(n, side, side[, channels]) patches of a grey or colour image, channels last."""
+    out = np.zeros((len(kps), side, side, *image.shape[2:]), np.uint8)
     if not len(kps):
         return out
     M = patch_affines(kps, magnification, side)
     step = magnification * kps.size.astype(np.float64) / side  # image pixels per patch pixel
     levels = np.clip(np.floor(np.log2(np.maximum(step, 1.0))), 0, MAX_LEVEL).astype(int)
-    pyr = pyramid(gray, int(levels.max()) + 1)
+    pyr = pyramid(image, int(levels.max()) + 1)
     levels = np.minimum(levels, len(pyr) - 1)
     M = M / (2.0**levels)[:, None, None]  # pyrDown: x_l = x / 2^l
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
@@ -141,14 +155,20 @@ def keypoint_patches(
     return out
 
 
-# uint8 (n, S, S) -> float32 (n, d); S is the describer's `input_size` attribute where it has
-# one (a network's input side), else INPUT
+# uint8 (n, S, S) (or (n, 3, S, S) where its `channels` attribute is 3) -> float32 (n, d); S
+# is the describer's `input_size` attribute where it has one (a network's input side), else
+# INPUT
 PatchDescribe = Callable[[np.ndarray], np.ndarray]
 
 
 def input_side(describe: PatchDescribe) -> int:
     """The patch side `describe` takes."""
     return int(getattr(describe, "input_size", INPUT))
+
+
+def takes_colour(describe: PatchDescribe) -> bool:
+    """Whether `describe` takes RGB patches (a network of table "modality")."""
+    return int(getattr(describe, "channels", 1)) == 3
 
 
 # patches per forward pass: on the CPU a batch that stays in the caches is faster (HardNet,
@@ -161,8 +181,12 @@ def network_describer(
 ) -> PatchDescribe:
     """Descriptors of uint8 patches of the model's input size from `model` (eval mode, no
     gradients), `batch` at a time (default `CPU_BATCH` or `DEVICE_BATCH`); zero patches give
-    a (0, d) array."""
+    a (0, d) array. Grey (n, S, S) or RGB (n, 3, S, S) patches, given the channels the model
+    takes (`trainer.augment.to_channels`)."""
+    from trainer.augment import to_channels
+
     model = model.eval().to(device)
+    channels = int(getattr(model, "in_channels", 1))
     if batch is None:
         batch = CPU_BATCH if torch.device(device).type == "cpu" else DEVICE_BATCH
 
@@ -170,13 +194,15 @@ def network_describer(
         out = []
         with torch.no_grad():
             for i in range(0, len(patches), batch):
-                x = torch.from_numpy(patches[i : i + batch]).to(device).float()[:, None]
+                x = torch.from_numpy(patches[i : i + batch]).to(device).float()
+                x = to_channels(x[:, None] if x.ndim == 3 else x, channels)
                 out.append(model(x).float().cpu().numpy())
         if out:
             return np.concatenate(out)
         return np.zeros((0, int(getattr(model, "dim", 128))), np.float32)
 
     describe.input_size = int(getattr(model, "input_size", INPUT))
+    describe.channels = channels
     return describe
 
 
@@ -232,10 +258,15 @@ def describe_image(
     magnification: float = MAGNIFICATION,
     max_keypoints: int = MAX_KEYPOINTS,
 ) -> Features:
-    """Detect (unless `keypoints` are given), cut and describe one image."""
+    """Detect (unless `keypoints` are given), cut and describe one image (BGR or grey; an
+    RGB describer gets colour patches of a colour image)."""
     gray = to_gray(image)
     kps = detect(gray, max_keypoints) if keypoints is None else keypoints
-    return Features(kps, describe(keypoint_patches(gray, kps, magnification, input_side(describe))))
+    colour = takes_colour(describe) and image.ndim == 3
+    patches = keypoint_patches(
+        image if colour else gray, kps, magnification, input_side(describe), colour
+    )
+    return Features(kps, describe(patches))
 
 
 def save_features(path: str, feats: Features) -> None:
@@ -262,17 +293,19 @@ def load_features(path: str) -> Features:
         return Features(kps, z["descriptors"])
 
 
-def read_image(path: str, max_pixels: int = 100_000_000) -> np.ndarray:
-    """A grayscale uint8 image at full resolution from a file, with the curator's guards
-    (regular files only, bounded size): JPEG and PNG through the archive reader (header and
-    pixel count checked first), anything else OpenCV reads (PPM, as HPatches ships) after the
-    same file guards; `pipeline.imageio.ImageError` for what is not an image."""
+def read_image(path: str, max_pixels: int = 100_000_000, colour: bool = False) -> np.ndarray:
+    """A grayscale (`colour`: BGR) uint8 image at full resolution from a file, with the
+    curator's guards (regular files only, bounded size): JPEG and PNG through the archive
+    reader (header and pixel count checked first), anything else OpenCV reads (PPM, as
+    HPatches ships) after the same file guards; `pipeline.imageio.ImageError` for what is
+    not an image."""
     from pipeline.imageio import FULL, ImageError, decode_gray, read_file
 
     data = read_file(path)
     if data[:3] == b"\xff\xd8\xff" or data[:8] == b"\x89PNG\r\n\x1a\n":
-        return decode_gray(data, FULL, max_pixels)
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+        return decode_gray(data, FULL, max_pixels, color=colour)
+    flag = cv2.IMREAD_COLOR if colour else cv2.IMREAD_GRAYSCALE
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
     if img is None:
         raise ImageError(f"{path}: not an image OpenCV can read")
     if img.size > max_pixels:

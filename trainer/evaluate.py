@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 import torch
 
-from pipeline.patchsets.file import PatchFileError, load_mapped, load_patches
+from pipeline.patchsets.file import PatchFileError, load_mapped, load_patches, luminance
 from pipeline.patchsets.folder import mapped_tensor
 from pipeline.patchsets.tracks import is_track_folder, load_tracks
 from trainer.augment import CROP, to_input
@@ -27,14 +27,21 @@ HPATCHES_SPLITS = {"illum": "i_", "view": "v_", "full": ""}
 def model_describer(
     model: torch.nn.Module, device: torch.device | str = "cpu", batch: int = 1024
 ) -> Describe:
-    """Descriptors of uint8 patches from `model` in eval mode, `batch` patches at a time."""
+    """Descriptors of uint8 patches ((N, S, S) grey or (N, C, S, S)) from `model` in eval
+    mode, `batch` patches at a time, given the channels the model takes
+    (`trainer.augment.to_channels`)."""
 
     def describe(patches: torch.Tensor, kind: str) -> np.ndarray:
         model.eval()
         out = []
         with torch.no_grad():
             for i in range(0, len(patches), batch):
-                x = to_input(patches[i : i + batch].to(device), kind, model.input_size)
+                x = to_input(
+                    patches[i : i + batch].to(device),
+                    kind,
+                    model.input_size,
+                    getattr(model, "in_channels", 1),
+                )
                 out.append(model(x).float().cpu().numpy())
         return np.concatenate(out) if out else np.zeros((0, 128), np.float32)
 
@@ -43,9 +50,10 @@ def model_describer(
 
 def sift_describe(patches: torch.Tensor, kind: str) -> np.ndarray:
     """OpenCV SIFT descriptors (L2-normalised) of the window the network sees:
-    one keypoint at the patch centre, orientation 0, its 4x4 cells spanning the window."""
+    one keypoint at the patch centre, orientation 0, its 4x4 cells spanning the window (RGB
+    patches: of their luminance)."""
     sift = cv2.SIFT_create()
-    arr = patches.reshape(len(patches), *patches.shape[-2:]).cpu().numpy()
+    arr = _grey(patches)
     side = arr.shape[-1]
     window = CROP if kind == "amos" else side
     c = (side - 1) / 2
@@ -60,14 +68,23 @@ def sift_describe(patches: torch.Tensor, kind: str) -> np.ndarray:
 def pixels_describe(patches: torch.Tensor, kind: str) -> np.ndarray:
     """Raw pixels as a descriptor: the network's input (32 x 32, normalised per patch to zero
     mean and unit std), flattened and L2-normalised — the floor a learned descriptor must
-    clear (normalised cross-correlation in L2 form)."""
-    x = HardNetFamily.normalise_input(to_input(patches, kind)).flatten(1)
+    clear (normalised cross-correlation in L2 form); RGB patches: their luminance."""
+    x = HardNetFamily.normalise_input(to_input(patches, kind, channels=1)).flatten(1)
     return torch.nn.functional.normalize(x, dim=1).numpy()
+
+
+def _grey(patches: torch.Tensor) -> np.ndarray:
+    """uint8 (N, S, S) grey of (N, S, S), (N, 1, S, S) or (N, 3, S, S) RGB patches."""
+    arr = patches.cpu().numpy()
+    if arr.ndim == 4 and arr.shape[1] == 3:
+        return luminance(arr)
+    return arr.reshape(len(arr), *arr.shape[-2:])
 
 
 def amos_test(path: str, describe: Describe, max_sets: int = 0, n_images: int = 10) -> float:
     """AMOS Patches test mAP of a test file (all ordered pairs of the first `n_images`
-    images per view); `max_sets` > 0 keeps the first sets of each view only (faster)."""
+    images per view); `max_sets` > 0 keeps the first sets of each view only (faster).
+    Grey and RGB files alike: the describer gets the patches with their channels."""
     data = load_patches(path)
     ps, cams, mask = data["patch_sets"], data["cam_idxs"].numpy(), data["patches_mask"].numpy()
     m = min(n_images, ps.shape[1])
@@ -79,8 +96,8 @@ def amos_test(path: str, describe: Describe, max_sets: int = 0, n_images: int = 
             idx = np.nonzero(cams == v)[0]
             keep[idx[max_sets:]] = False
     sel = torch.from_numpy(np.nonzero(keep)[0])
-    patches = ps[sel, :m, 0]
-    desc = describe(patches.reshape(-1, *patches.shape[-2:]), "amos")
+    patches = ps[sel, :m]
+    desc = describe(patches.reshape(-1, *patches.shape[-3:]), "amos")
     return amos_test_map(desc.reshape(len(sel), m, -1), cams[keep], m)
 
 

@@ -3,10 +3,11 @@
 
 Every 3x3 convolution has no bias and is followed by BatchNorm2d(affine=False) and ReLU;
 Dropout(0.3) precedes the head (originally one 8x8 convolution + BatchNorm); the output is
-flattened and L2-normalised. Input: square grayscale patches of the model's `input_size`
-(32 px for the original family), normalised per patch (zero mean, unit std). Layers live in
-an `nn.Sequential` named `features` in kornia's order, so state dicts keep kornia's keys
-(`features.0.weight`, ...).
+flattened and L2-normalised. Input: square patches of the model's `input_size` (32 px for
+the original family) with `in_channels` channels (1 grey; 3 R, G, B for table "modality"),
+each channel normalised per patch (zero mean, unit std). Layers live in an `nn.Sequential`
+named `features` in kornia's order, so state dicts keep kornia's keys (`features.0.weight`,
+...); the learned colour conversion is a `colour` Sequential in front of it.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from trainer.architectures import ARCHITECTURES, Pool
+from trainer.architectures import ARCHITECTURES, COLOUR, Pool
 
 
 def unit_rows(y: torch.Tensor) -> torch.Tensor:
@@ -33,8 +34,21 @@ class HardNetFamily(nn.Module):
         self.name = name
         arch = ARCHITECTURES[name]
         self.input_size = arch.input  # an attribute: TorchScript cannot read a module global
+        self.in_channels = arch.channels
+        channels = arch.channels
+        # thesis "Data Modality" (after Mishkin et al. 2017): 1x1 3 -> 10, BatchNorm without
+        # affine, tanh, 1x1 10 -> 1, tanh; the grey network then sees its output
+        self.colour = nn.Sequential()
+        if arch.colour:
+            self.colour = nn.Sequential(
+                nn.Conv2d(channels, COLOUR, 1, bias=False),
+                nn.BatchNorm2d(COLOUR, affine=False),
+                nn.Tanh(),
+                nn.Conv2d(COLOUR, 1, 1),
+                nn.Tanh(),
+            )
+            channels = 1
         layers: list[nn.Module] = []
-        channels = 1
         for width, stride in arch.convs:
             layers += [
                 nn.Conv2d(channels, width, 3, stride=stride, padding=1, bias=False),
@@ -68,31 +82,36 @@ class HardNetFamily(nn.Module):
 
     @staticmethod
     def normalise_input(x: torch.Tensor) -> torch.Tensor:
-        """Zero mean, unit standard deviation per patch, computed in float32 whatever the
-        input's precision (a flat patch in half precision would be 0 / 0) and returned in it."""
+        """Zero mean, unit standard deviation per patch and channel, computed in float32
+        whatever the input's precision (a flat patch in half precision would be 0 / 0) and
+        returned in it."""
         xf = x.float()
-        flat = xf.flatten(1)
-        mean = flat.mean(1)[:, None, None, None]
-        std = flat.std(1)[:, None, None, None]
+        flat = xf.flatten(2)
+        mean = flat.mean(2)[:, :, None, None]
+        std = flat.std(2)[:, :, None, None]
         return ((xf - mean) / (std + 1e-7)).to(x.dtype)
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 1, S, S) float patches (S: `input_size`) -> (B, features) unit descriptors."""
-        side = self.input_size
-        if x.ndim != 4 or x.shape[1] != 1 or x.shape[2] != side or x.shape[3] != side:
+        """(B, C, S, S) float patches (C: `in_channels`, S: `input_size`) -> (B, features)
+        unit descriptors."""
+        side, c = self.input_size, self.in_channels
+        if x.ndim != 4 or x.shape[1] != c or x.shape[2] != side or x.shape[3] != side:
             raise ValueError(
-                "expected (B, 1, "
+                "expected (B, "
+                + str(c)
+                + ", "
                 + str(side)
                 + ", "
                 + str(side)
                 + ") patches, got "
                 + str(list(x.shape))
             )
-        y = self.features(self.normalise_input(x)).flatten(1)
+        y = self.features(self.colour(self.normalise_input(x))).flatten(1)
         return unit_rows(y)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """(B, 1, S, S) float patches (S: `input_size`) -> (B, dim) unit descriptors."""
+        """(B, C, S, S) float patches (C: `in_channels`, S: `input_size`) -> (B, dim) unit
+        descriptors."""
         return self.embed(x)
 
 
@@ -134,7 +153,7 @@ def export_torchscript(model: nn.Module, path: str, tolerance: float = 1e-5) -> 
     model = model.eval().cpu()
     gen = torch.Generator().manual_seed(0)
     side = model.input_size
-    x = torch.rand(64, 1, side, side, generator=gen) * 255
+    x = torch.rand(64, model.in_channels, side, side, generator=gen) * 255
     x[:4] = torch.tensor([0.0, 1.0, 128.0, 255.0])[:, None, None, None]  # flat patches
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # TorchScript's deprecation notice

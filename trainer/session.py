@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from pipeline.config import ConfigError
-from trainer.augment import prepare
+from trainer.augment import prepare, to_channels
 from trainer.config import TrainConfig
 from trainer.data import PatchData, load_dataset
 from trainer.losses import generalised, hardest_triplet
@@ -65,7 +65,7 @@ def lr_at(cfg: TrainConfig, step: int, total: int) -> float:
 
 @dataclass
 class Batch:
-    x: torch.Tensor  # (B, n, 1, 32, 32) network input
+    x: torch.Tensor  # (B, n, C, S, S) network input (C, S: the model's channels and side)
     parts: list[tuple[int, np.ndarray]]  # (dataset index, set indices) in order
 
 
@@ -128,23 +128,22 @@ class Session:
         xs, parts = [], []
         for i, sets, cols in self.mixture.next(rng, step_in_epoch):
             data = self.datas[i]
-            xs.append(
-                prepare(
-                    data.gather(sets, cols),
-                    data.kind,
-                    aug,
-                    gen,
-                    self.cfg.augment_strength,
-                    self.cfg.photometric,
-                    self.model.input_size,
-                    self.cfg.deregister if augment is None else 0.0,
-                )
+            x = prepare(
+                data.gather(sets, cols),
+                data.kind,
+                aug,
+                gen,
+                self.cfg.augment_strength,
+                self.cfg.photometric,
+                self.model.input_size,
+                self.cfg.deregister if augment is None else 0.0,
             )
+            xs.append(to_channels(x, self.model.in_channels))  # RGB and grey sets mix
             parts.append((i, sets))
         return Batch(torch.cat(xs), parts)
 
     def plain_batch(self, rng: np.random.Generator, dataset: int) -> torch.Tensor:
-        """An unaugmented batch (B, n, 1, S, S) of one dataset alone, drawn by the configured
+        """An unaugmented batch (B, n, C, S, S) of one dataset alone, drawn by the configured
         sampler (at most as many sets as the dataset has)."""
         cfg, data = self.cfg, self.datas[dataset]
         if self._plain is None or self._plain[0] != dataset:
@@ -153,15 +152,16 @@ class Session:
             sampler.start_epoch(rng)
             self._plain = (dataset, sampler)
         sets, cols = self._plain[1].next(rng)
-        return prepare(data.gather(sets, cols), data.kind, False, side=self.model.input_size)
+        x = prepare(data.gather(sets, cols), data.kind, False, side=self.model.input_size)
+        return to_channels(x, self.model.in_channels)
 
     def loss(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(loss, edge per set) of a (B, n, 1, S, S) batch."""
-        B, n, side = x.shape[0], x.shape[1], x.shape[-1]
+        """(loss, edge per set) of a (B, n, C, S, S) batch."""
+        B, n = x.shape[:2]
         with torch.autocast(
             self.device.type, dtype=self.amp or torch.bfloat16, enabled=self.amp is not None
         ):
-            desc = self.model(x.reshape(B * n, 1, side, side))
+            desc = self.model(x.flatten(0, 1))
         desc = desc.float().reshape(B, n, -1)  # distances and the loss in fp32
         if self.cfg.loss_kind() == "triplet":
             return hardest_triplet(

@@ -2,7 +2,8 @@
 read by the trainer.
 
 2020 dict (default), saved with `torch.save`, loadable with `torch.load(weights_only=True)`:
-  patch_sets    uint8 (N, n_imgs, 1, 96, 96)
+  patch_sets    uint8 (N, n_imgs, C, 96, 96): C = 1 grey (the release's), 3 RGB (this tool's
+                `modality rgb` export, channels in R, G, B order; thesis "Data Modality")
   LAFs          float32 (N, 2, 3), reference pixels, [[s, 0, x], [0, s, y]]
   cam_idxs      int64 (N,), index into view_names
   view_names    list[str], sorted view folder names
@@ -33,6 +34,22 @@ from pipeline.patchsets.folder import (
 
 FORMAT = "amos-patches/2020"
 REQUIRED = ("patch_sets", "LAFs", "cam_idxs", "view_names", "patches_mask")
+CHANNELS = (1, 3)  # grey, RGB
+# R, G, B weights of the grey an RGB patch stands for where grey is wanted (ITU-R BT.601,
+# what OpenCV's and libjpeg's colour -> grey conversions use)
+LUMA = (0.299, 0.587, 0.114)
+
+
+def luminance(patches: np.ndarray) -> np.ndarray:
+    """uint8 (..., 3, S, S) RGB patches -> uint8 (..., S, S) grey (`LUMA`, rounded)."""
+    w = np.asarray(LUMA, np.float32)
+    grey = np.tensordot(np.moveaxis(patches, -3, -1).astype(np.float32), w, axes=1)
+    return np.clip(np.rint(grey), 0, 255).astype(np.uint8)
+
+
+def grey_sets(patch_sets: np.ndarray) -> np.ndarray:
+    """uint8 (N, n_imgs, S, S) grey sets of (N, n_imgs, C, S, S) ones, C = 1 or 3."""
+    return patch_sets[:, :, 0] if patch_sets.shape[2] == 1 else luminance(patch_sets)
 
 
 def _atomic_save(obj, path: str) -> None:
@@ -98,9 +115,10 @@ def validate(data: dict) -> dict:
     if missing:
         raise PatchFileError(f"not an AMOS Patches file: missing {', '.join(missing)}")
     ps, lafs, cams, mask = (data[k] for k in ("patch_sets", "LAFs", "cam_idxs", "patches_mask"))
-    if ps.dtype != torch.uint8 or ps.ndim != 5 or ps.shape[2] != 1:
+    if ps.dtype != torch.uint8 or ps.ndim != 5 or ps.shape[2] not in CHANNELS:
         raise PatchFileError(
-            f"patch_sets must be uint8 (N, n_imgs, 1, H, W), got {ps.dtype} {tuple(ps.shape)}"
+            "patch_sets must be uint8 (N, n_imgs, C, H, W), C 1 (grey) or 3 (RGB), got "
+            f"{ps.dtype} {tuple(ps.shape)}"
         )
     n, m = ps.shape[:2]
     if tuple(lafs.shape) != (n, 2, 3) or not lafs.is_floating_point():
@@ -185,11 +203,12 @@ class PatchSink:
         view_names: list[str],
         mode: str = "auto",
         budget: int = 4 << 30,
+        channels: int = 1,
     ):
         if mode not in ("auto", "file", "folder"):
             raise ValueError(f"mode must be auto, file or folder, not {mode!r}")
         self.file, self.folder, self.mode, self.budget = file, folder, mode, budget
-        self.shape, self.view_names = (n_imgs, patch), list(view_names)
+        self.shape, self.view_names = (n_imgs, patch, channels), list(view_names)
         self.blocks: list[tuple] = []
         self.held = 0  # bytes of patches held
         self.writer: PatchFolderWriter | None = None
@@ -215,9 +234,9 @@ class PatchSink:
             self._spill()  # no block at all
         if self.writer is not None:
             return self.writer.close(collisions)
-        n_imgs, patch = self.shape
+        n_imgs, patch, channels = self.shape
         parts = list(zip(*self.blocks)) or [
-            [np.zeros((0, n_imgs, 1, patch, patch), np.uint8)],
+            [np.zeros((0, n_imgs, channels, patch, patch), np.uint8)],
             [np.zeros((0, 2, 3), np.float32)],
             [np.zeros(0, np.int64)],
             [np.zeros((0, n_imgs), bool)],
@@ -238,7 +257,9 @@ def to_folder(src: str, dst: str, chunk: int = 1024) -> str:
     time: memory stays one chunk whatever the file's size."""
     data = load_patches(src)
     ps = data["patch_sets"]
-    with PatchFolderWriter(dst, ps.shape[1], ps.shape[-1], data["view_names"]) as w:
+    with PatchFolderWriter(
+        dst, ps.shape[1], ps.shape[-1], data["view_names"], channels=ps.shape[2]
+    ) as w:
         for start in range(0, len(ps), chunk):
             part = slice(start, start + chunk)
             w.add(

@@ -4,7 +4,8 @@ either), so every reader accepts both.
 
     <name>/manifest.json     format, counts, view names, and per array file its shape,
                              dtype, size and SHA-256
-    <name>/patch_sets.npy    uint8 (N, n_imgs, 1, S, S), set by set: a set is contiguous
+    <name>/patch_sets.npy    uint8 (N, n_imgs, C, S, S), set by set: a set is contiguous
+                             (C: 1 grey, 3 RGB, as in the file)
     <name>/LAFs.npy          float32 (N, 2, 3)
     <name>/cam_idxs.npy      int64 (N,)
     <name>/patches_mask.npy  bool (N, n_imgs)
@@ -98,13 +99,16 @@ class PatchFolderWriter:
 
     Used as a context manager, an exception removes the half-written temporary folder."""
 
-    def __init__(self, path: str, n_imgs: int, patch: int, view_names: list[str]):
+    def __init__(
+        self, path: str, n_imgs: int, patch: int, view_names: list[str], channels: int = 1
+    ):
         self.path = os.path.abspath(path)
         self.tmp = f"{self.path}.tmp-{os.getpid()}"
         if os.path.exists(self.tmp):
             shutil.rmtree(self.tmp)
         os.makedirs(self.tmp)
         self.n_imgs, self.patch, self.view_names = int(n_imgs), int(patch), list(view_names)
+        self.channels = int(channels)
         self.n = 0
         self._files = {}
         for name in ARRAYS:
@@ -115,7 +119,7 @@ class PatchFolderWriter:
 
     def _row_shape(self, name: str) -> tuple[int, ...]:
         return {
-            "patch_sets": (self.n_imgs, 1, self.patch, self.patch),
+            "patch_sets": (self.n_imgs, self.channels, self.patch, self.patch),
             "LAFs": (2, 3),
             "cam_idxs": (),
             "patches_mask": (self.n_imgs,),

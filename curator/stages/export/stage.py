@@ -46,7 +46,14 @@ from pipeline.patches import (
     median_ncc,
     patch_sheet,
 )
-from pipeline.patchsets.file import PatchSink, brown_images, load_patches, save_brown, to_brown
+from pipeline.patchsets.file import (
+    PatchSink,
+    brown_images,
+    grey_sets,
+    load_patches,
+    save_brown,
+    to_brown,
+)
 from pipeline.patchsets.folder import sha256_file
 
 FILES = {
@@ -93,6 +100,14 @@ class ExportConfig:
     )
     test_share: float = setting(0.1, lo=0, hi=1, about="with test_views=-1: this share")
     collisions: bool = setting(False, about="also store, per set, the colliding sets of its view")
+    modality: str = setting(
+        "grey",
+        choices=("grey", "rgb"),
+        about=(
+            "grey: 1-channel patches (the AMOS Patches release); rgb: 3 channels, R, G, B, "
+            "the same sets (points and angles come from the grey images either way)"
+        ),
+    )
     patch_format: str = setting(
         "auto",
         choices=("auto", "file", "folder"),
@@ -141,7 +156,14 @@ def load_view(store: Store, ws: Workspace, view: View, limit: int | None):
     return members, grays, Hs, mask
 
 
-def _cut(grays, Hs, mask, cfg: ExportConfig, rng, test: bool, n_sample: int):
+def colour_images(members: list[ViewMember]) -> list[np.ndarray]:
+    """The members' full-size images as RGB (H, W, 3) uint8, in member order."""
+    return [read_gray(m.file, FULL, color=True)[:, :, ::-1] for m in members]
+
+
+def _cut(grays, Hs, mask, cfg: ExportConfig, rng, test: bool, n_sample: int, images=None):
+    """(sets, points, angles) of one view: points found on the grey images, patches cut from
+    `images` (the colour ones) when given, else from the grey ones."""
     if test:
         pts, angles = sift_points(representative_image(grays, "mean", rng), mask)
     elif cfg.method == "hessian":
@@ -154,7 +176,7 @@ def _cut(grays, Hs, mask, cfg: ExportConfig, rng, test: bool, n_sample: int):
         angles = rng.uniform(-180, 180, len(pts))
     else:
         raise ExportError(f"method must be hessian or sampling, not {cfg.method!r}")
-    sets, kept = cut_view(grays, Hs, pts, angles)
+    sets, kept = cut_view(grays if images is None else images, Hs, pts, angles)
     return sets, pts[kept], angles[kept]
 
 
@@ -170,6 +192,7 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
     views = sorted(views, key=lambda v: names[v.id])
     all_names = [names[v.id] for v in views]
     split = "test" if test else "train"
+    rgb = cfg.modality == "rgb"
     sink = PatchSink(
         os.path.join(out, FILES[split]),
         os.path.join(out, FILES[f"{split}_folder"]),
@@ -178,19 +201,19 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
         all_names,
         cfg.patch_format,
         cfg.memory_budget_mb << 20,
+        channels=3 if rgb else 1,
     )
     coll = []
     for cam_idx, v in enumerate(progress(views, len(views))):
         members, grays, Hs, mask = load_view(store, ws, v, limit)
         name = names[v.id]
-        sets, pts, angles = _cut(
-            grays, Hs, mask, cfg, rng, test, round(cfg.sets_total * grays[0].size / area)
-        )
-        padded = np.zeros(
-            (len(sets), n_imgs, 1, *sets.shape[2:]) if len(sets) else (0, n_imgs, 1, PATCH, PATCH),
-            np.uint8,
-        )
-        padded[:, : len(grays), 0] = sets
+        n_sample = round(cfg.sets_total * grays[0].size / area)
+        images = colour_images(members) if rgb else None
+        sets, pts, angles = _cut(grays, Hs, mask, cfg, rng, test, n_sample, images)
+        if not rgb:
+            sets = sets[:, :, None]  # (n, images, 1, S, S): the file's channel axis
+        padded = np.zeros((len(sets), n_imgs, 3 if rgb else 1, PATCH, PATCH), np.uint8)
+        padded[:, : len(grays)] = sets
         m = np.zeros((len(sets), n_imgs), bool)
         m[:, : len(grays)] = True
         sink.add(padded, laf(pts), np.full(len(sets), cam_idx, np.int64), m)
@@ -210,7 +233,10 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
             for (x, y, s), a in zip(pts, angles)
         ]
         _write_view_folder(out, "Test" if test else "Train", name, members, Hs, mask)
-        write_png(os.path.join(out, "sheets", f"{name}_sets.png"), patch_sheet(sets))
+        sheet = patch_sheet(sets if rgb else sets[:, :, 0])
+        write_png(
+            os.path.join(out, "sheets", f"{name}_sets.png"), sheet[..., ::-1] if rgb else sheet
+        )
         write_png(os.path.join(out, "sheets", f"{name}_points.png"), draw_points(grays[0], pts))
     path = sink.close(coll if cfg.collisions else None)
     if cfg.brown_pairs and not test and path != sink.file:
@@ -223,10 +249,10 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
     if cfg.brown_pairs and not test:
         save_brown(
             os.path.join(out, FILES["brown"]),
-            *to_brown(ps[:, :, 0], masks_all, cfg.brown_pairs, rng),
+            *to_brown(grey_sets(ps), masks_all, cfg.brown_pairs, rng),
             brown_images(masks_all, data["cam_idxs"].numpy()),
         )
-    return len(ps), median_ncc(ps[:, :, 0], masks_all)
+    return len(ps), median_ncc(ps, masks_all)
 
 
 def _write_view_folder(out, split, name, members, Hs, mask):
