@@ -67,6 +67,17 @@ def test_rgb_sets_convert_both_ways_and_other_channel_counts_are_refused(tmp_pat
     with open(src, "rb") as f, open(back, "rb") as g:
         assert f.read() == g.read()
     d = load_patches(src)
+    # the export's sink spills RGB sets over its budget into a folder, channels kept
+    from pipeline.patchsets.file import PatchSink
+
+    sink = PatchSink(
+        str(tmp_path / "s.pt"), str(tmp_path / "s"), 3, 96, d["view_names"], budget=1, channels=3
+    )
+    blocks = [d[k].numpy() for k in ("patch_sets", "LAFs", "cam_idxs", "patches_mask")]
+    sink.add(*(b[:4] for b in blocks))
+    sink.add(*(b[4:] for b in blocks))
+    spilled = load_patches(sink.close())
+    assert torch.equal(spilled["patch_sets"], d["patch_sets"])
     two = d["patch_sets"].numpy()[:, :, :2]
     with pytest.raises(PatchFileError, match=r"C 1 \(grey\) or 3 \(RGB\)"):
         save_patches(

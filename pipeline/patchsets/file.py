@@ -214,7 +214,10 @@ class PatchSink:
         self.writer: PatchFolderWriter | None = None
 
     def _spill(self) -> None:
-        self.writer = PatchFolderWriter(self.folder, *self.shape, self.view_names)
+        n_imgs, patch, channels = self.shape
+        self.writer = PatchFolderWriter(
+            self.folder, n_imgs, patch, self.view_names, channels=channels
+        )
         for block in self.blocks:
             self.writer.add(*block)
         self.blocks, self.held = [], 0

@@ -158,7 +158,8 @@ def load_view(store: Store, ws: Workspace, view: View, limit: int | None):
 
 def colour_images(members: list[ViewMember]) -> list[np.ndarray]:
     """The members' full-size images as RGB (H, W, 3) uint8, in member order."""
-    return [read_gray(m.file, FULL, color=True)[:, :, ::-1] for m in members]
+    # converted, not a reversed view: warpAffine would copy a strided image on every call
+    return [cv2.cvtColor(read_gray(m.file, FULL, color=True), cv2.COLOR_BGR2RGB) for m in members]
 
 
 def _cut(grays, Hs, mask, cfg: ExportConfig, rng, test: bool, n_sample: int, images=None):
