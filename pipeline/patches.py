@@ -48,8 +48,8 @@ def inside(Hs: list[np.ndarray], sizes: list[tuple[int, int]], points: np.ndarra
 
 
 def pyramid(gray: np.ndarray, levels: int = 6) -> list[np.ndarray]:
-    """Gaussian pyramid of a grey or colour image, `levels` levels at most (level l is 2^-l of the image;
-    x_l = x / 2^l); it stops when the image gets smaller than 32 px."""
+    """Gaussian pyramid of a grey or colour image, `levels` levels at most (level l is 2^-l
+    of the image; x_l = x / 2^l); it stops when the image gets smaller than 32 px."""
     out = [gray]
     while len(out) < levels and min(out[-1].shape[:2]) > 32:
         out.append(cv2.pyrDown(out[-1]))
@@ -191,8 +191,11 @@ def median_ncc(
     a, b = np.triu_indices(sets.shape[1], 1)
     values = []
     for start in range(0, len(sets), chunk):
-        part, ok = sets[start : start + chunk], mask[start : start + chunk]
-        part = (grey_sets(part) if part.ndim == 5 else part)[:, :, o : o + crop, o : o + crop]
+        part, ok = (
+            sets[start : start + chunk, :, ..., o : o + crop, o : o + crop],
+            mask[start : start + chunk],
+        )
+        part = grey_sets(part) if part.ndim == 5 else part
         x = part.reshape(len(part), sets.shape[1], -1).astype(np.float32)
         x -= x.mean(axis=2, keepdims=True)
         x /= np.linalg.norm(x, axis=2, keepdims=True) + 1e-6

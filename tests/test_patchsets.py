@@ -78,6 +78,13 @@ def test_rgb_sets_convert_both_ways_and_other_channel_counts_are_refused(tmp_pat
     sink.add(*(b[4:] for b in blocks))
     spilled = load_patches(sink.close())
     assert torch.equal(spilled["patch_sets"], d["patch_sets"])
+    # Brown pairs of RGB sets are cut from their luminance, a set at a time
+    from pipeline.patchsets.file import luminance, to_brown
+
+    ps, mask = d["patch_sets"].numpy(), d["patches_mask"].numpy()
+    a = to_brown(ps, mask, 10, np.random.default_rng(0))
+    b = to_brown(luminance(ps), mask, 10, np.random.default_rng(0))
+    assert all(np.array_equal(x, y) for x, y in zip(a, b)) and a[0].shape == (30, 64, 64)
     two = d["patch_sets"].numpy()[:, :, :2]
     with pytest.raises(PatchFileError, match=r"C 1 \(grey\) or 3 \(RGB\)"):
         save_patches(

@@ -416,3 +416,5 @@ def test_rgb_patch_sets_train_mix_with_grey_and_score_grey_models(tmp_path):
     )
     status = train(cfg, str(tmp_path / "run"))
     assert status["state"] == "done"
+    log = (tmp_path / "run" / "train.log").read_text()
+    assert "rgb.pt: 12 sets, RGB" in log and "grey data is repeated into 3 channels" in log

@@ -167,8 +167,17 @@ def to_input(
 ) -> torch.Tensor:
     """uint8 (N, S, S) or (N, C, S, S) patches -> float (N, channels, side, side), no
     augmentation (`to_channels`)."""
-    p = patches if patches.ndim == 4 else patches[:, None]
+    p = fewer_channels(patches if patches.ndim == 4 else patches[:, None], channels)
     return to_channels(prepare(p[:, None], kind, augment=False, side=side)[:, 0], channels)
+
+
+def fewer_channels(patches: torch.Tensor, channels: int) -> torch.Tensor:
+    """Patches (..., C, S, S) reduced to `channels` before `prepare` where that is fewer
+    (RGB for a grey network: its luminance, so that its augmentation runs on grey, as on
+    grey data); unchanged otherwise (repeating grey is done after, on the small input)."""
+    if patches.shape[-3] <= channels:
+        return patches
+    return to_channels(patches.float(), channels)
 
 
 def to_channels(x: torch.Tensor, channels: int) -> torch.Tensor:

@@ -354,7 +354,7 @@ def _describe_options(p: argparse.ArgumentParser) -> None:
         "--magnification",
         type=float,
         default=MAGNIFICATION,
-        help="patch side in image pixels per keypoint size (docs/describe.md)",
+        help="patch side in image pixels per keypoint size (docs/matching.md)",
     )
     p.add_argument("--max-keypoints", type=int, default=MAX_KEYPOINTS, help="per image")
 

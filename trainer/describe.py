@@ -1,7 +1,7 @@
 """Descriptors of whole images: DoG keypoints, one keypoint -> patch convention, batched
 inference (`python -m trainer describe --model RUN IMAGE... --out DIR`).
 
-The convention (drawn in docs/describe.md):
+The convention (drawn in docs/matching.md):
 - Keypoints are OpenCV SIFT's (`cv2.SIFT_create`, its defaults: 3 layers per octave,
   contrast threshold 0.04, edge threshold 10, sigma 1.6), strongest first, or given by the
   caller as (x, y, size, angle) in OpenCV's own meaning: `size` is the keypoint's diameter
@@ -308,8 +308,9 @@ def read_image(path: str, max_pixels: int = 100_000_000, colour: bool = False) -
     img = cv2.imdecode(np.frombuffer(data, np.uint8), flag)
     if img is None:
         raise ImageError(f"{path}: not an image OpenCV can read")
-    if img.size > max_pixels:
-        raise ImageError(f"{path}: {img.size} pixels (limit {max_pixels})")
+    pixels = img.shape[0] * img.shape[1]
+    if pixels > max_pixels:
+        raise ImageError(f"{path}: {pixels} pixels (limit {max_pixels})")
     return img
 
 

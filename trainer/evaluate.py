@@ -43,7 +43,11 @@ def model_describer(
                     getattr(model, "in_channels", 1),
                 )
                 out.append(model(x).float().cpu().numpy())
-        return np.concatenate(out) if out else np.zeros((0, 128), np.float32)
+        return (
+            np.concatenate(out)
+            if out
+            else np.zeros((0, int(getattr(model, "dim", 128))), np.float32)
+        )
 
     return describe
 

@@ -32,7 +32,7 @@ def real_check(
         res = {}
         for k, name in enumerate(names):
             sel = torch.from_numpy(np.nonzero(cams == k)[0])
-            ref, tgt = describe(ps[sel, 0, 0], "amos"), describe(ps[sel, 1, 0], "amos")
+            ref, tgt = describe(ps[sel, 0], "amos"), describe(ps[sel, 1], "amos")
             res[name] = matching_ap(ref, tgt)
         res["mean"] = float(np.mean(list(res.values())))
         out[dname] = res

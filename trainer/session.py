@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from pipeline.config import ConfigError
-from trainer.augment import prepare, to_channels
+from trainer.augment import fewer_channels, prepare, to_channels
 from trainer.config import TrainConfig
 from trainer.data import PatchData, load_dataset
 from trainer.losses import generalised, hardest_triplet
@@ -129,7 +129,7 @@ class Session:
         for i, sets, cols in self.mixture.next(rng, step_in_epoch):
             data = self.datas[i]
             x = prepare(
-                data.gather(sets, cols),
+                fewer_channels(data.gather(sets, cols), self.model.in_channels),
                 data.kind,
                 aug,
                 gen,
@@ -152,7 +152,8 @@ class Session:
             sampler.start_epoch(rng)
             self._plain = (dataset, sampler)
         sets, cols = self._plain[1].next(rng)
-        x = prepare(data.gather(sets, cols), data.kind, False, side=self.model.input_size)
+        patches = fewer_channels(data.gather(sets, cols), self.model.in_channels)
+        x = prepare(patches, data.kind, False, side=self.model.input_size)
         return to_channels(x, self.model.in_channels)
 
     def loss(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -206,8 +206,20 @@ def _run(cfg: TrainConfig, run: RunDir, resume: bool, stop: dict) -> dict:
     run.log(
         f"device {session.device}, {total} steps of {cfg.batch_size} pairs, model "
         f"{cfg.model}, sampler {cfg.sampler}, "
-        + ", ".join(f"{d.name}: {d.n_sets} sets" for d in session.datas)
+        + ", ".join(
+            f"{d.name}: {d.n_sets} sets{', RGB' if d.channels == 3 else ''}" for d in session.datas
+        )
     )
+    channels = session.model.in_channels
+    if any(d.channels != channels for d in session.datas):
+        run.log(
+            f"note: {cfg.model} takes {'RGB' if channels == 3 else 'grey'} patches; "
+            + (
+                "grey data is repeated into 3 channels"
+                if channels == 3
+                else "RGB data is fed as its luminance"
+            )
+        )
     if step == 0:
         calibrated = _calibrated_copy(session)
         _save_untrained(run, session.model, calibrated)

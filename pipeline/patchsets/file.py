@@ -41,10 +41,13 @@ LUMA = (0.299, 0.587, 0.114)
 
 
 def luminance(patches: np.ndarray) -> np.ndarray:
-    """uint8 (..., 3, S, S) RGB patches -> uint8 (..., S, S) grey (`LUMA`, rounded)."""
-    w = np.asarray(LUMA, np.float32)
-    grey = np.tensordot(np.moveaxis(patches, -3, -1).astype(np.float32), w, axes=1)
-    return np.clip(np.rint(grey), 0, 255).astype(np.uint8)
+    """uint8 (..., 3, S, S) RGB patches -> uint8 (..., S, S) grey (`LUMA`, rounded); the
+    temporaries are grey-sized, not three float copies of the patches."""
+    r, g, b = (patches[..., k, :, :] for k in range(3))
+    grey = LUMA[0] * r.astype(np.float32)
+    grey += LUMA[1] * g
+    grey += LUMA[2] * b
+    return np.clip(np.rint(grey, out=grey), 0, 255).astype(np.uint8)
 
 
 def grey_sets(patch_sets: np.ndarray) -> np.ndarray:
@@ -358,13 +361,17 @@ def brown_images(mask: np.ndarray, cams: np.ndarray) -> np.ndarray:
 def to_brown(
     patch_sets: np.ndarray, mask: np.ndarray, n_pairs: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Brown-style data from patch sets: 64x64 patches, label = set index, and `n_pairs`
-    test pairs, half of them positive (same set, two images) and half negative."""
+    """Brown-style data from patch sets ((N, n, S, S), or (N, n, C, S, S) as a file holds
+    them: RGB as its luminance, a set at a time): 64x64 patches, label = set index, and
+    `n_pairs` test pairs, half of them positive (same set, two images) and half negative."""
     import cv2
 
     rows, labels = [], []
     for k, (ps, mk) in enumerate(zip(patch_sets, mask)):
-        for p in ps[mk]:
+        ps = ps[mk]
+        if ps.ndim == 4:
+            ps = ps[:, 0] if ps.shape[1] == 1 else luminance(ps)
+        for p in ps:
             rows.append(cv2.resize(p.reshape(p.shape[-2:]), (64, 64), interpolation=cv2.INTER_AREA))
             labels.append(k)
     patches, labels = np.array(rows, np.uint8).reshape(-1, 64, 64), np.array(labels, np.int64)

@@ -49,7 +49,6 @@ from pipeline.patches import (
 from pipeline.patchsets.file import (
     PatchSink,
     brown_images,
-    grey_sets,
     load_patches,
     save_brown,
     to_brown,
@@ -250,7 +249,7 @@ def _write_split(store, ws, views, names, cfg, rng, test, out, sets_rows, progre
     if cfg.brown_pairs and not test:
         save_brown(
             os.path.join(out, FILES["brown"]),
-            *to_brown(grey_sets(ps), masks_all, cfg.brown_pairs, rng),
+            *to_brown(ps, masks_all, cfg.brown_pairs, rng),
             brown_images(masks_all, data["cam_idxs"].numpy()),
         )
     return len(ps), median_ncc(ps, masks_all)
