@@ -9,6 +9,7 @@ the same grey test file is the floor. A row's spread is the difference between i
 seeds: a margin between rows smaller than their spreads says nothing.
 
 Usage: python -m bench.variants [--rows modality] [--seeds 0,1] [--epochs 2] [--pairs 16384]
+           [--finished-only]
            [--grey demo/export] [--rgb EXPORT_RGB] [--runs DIR] [--json OUT]
 EXPORT_RGB is `amos-curator export --preset demo --set modality=rgb`'s folder (the grey
 export's sets in colour).
@@ -67,6 +68,9 @@ ROWS = {
         _h8("Conv 8x8x256 (HardNet8)", "HardNet8", 43.77, "finalpool"),
         _h8("Conv 4x4x16/4", "HardNet8-local4", 44.50, "finalpool"),
         _h8("Conv 3x3x16/2, p=1", "HardNet8-local3", 44.78, "finalpool"),
+        # the non-learned pools before the larger receptive fields: the cheaper runs first
+        _h8("MaxPool 8x8", "HardNet8-maxpool", 38.58, "finalpool"),
+        _h8("AvgPool 8x8 (thesis: fails to learn)", "HardNet8-avgpool", None, "finalpool"),
         _h8("(Conv 3x3/2, p=1)^1 -> Conv 4x4", "HardNet8-rf1", 42.00, "finalpool"),
         _h8("(Conv 3x3/2, p=1)^2 -> Conv 2x2", "HardNet8-rf2", 39.14, "finalpool"),
         _h8(
@@ -75,8 +79,6 @@ ROWS = {
             None,
             "finalpool",
         ),
-        _h8("MaxPool 8x8", "HardNet8-maxpool", 38.58, "finalpool"),
-        _h8("AvgPool 8x8 (thesis: fails to learn)", "HardNet8-avgpool", None, "finalpool"),
     ),
 }
 
@@ -109,9 +111,11 @@ def same_sets(grey: str, rgb: str) -> None:
                 raise SystemExit(f"{c} does not hold the sets of {g} ({k} differ): re-export")
 
 
-def run_row(v: Variant, seed: int, export: str, runs: str, epochs: int, pairs: int) -> dict:
+def run_row(
+    v: Variant, seed: int, export: str, runs: str, epochs: int, pairs: int, train_new: bool = True
+) -> dict | None:
     """Train one row with one seed (reusing a finished run of the same settings) and score
-    it on the whole test file."""
+    it on the whole test file; None when the run is not there and `train_new` is False."""
     from trainer.cli import load_run_model
     from trainer.evaluate import amos_test, model_describer
     from trainer.train import train
@@ -133,6 +137,8 @@ def run_row(v: Variant, seed: int, export: str, runs: str, epochs: int, pairs: i
     out = os.path.join(runs, f"{v.model}-s{seed}-e{epochs}x{pairs}-{data_key(train_file)}")
     started = time.time()
     done = os.path.exists(os.path.join(out, "model.pt"))
+    if not done and not train_new:
+        return None
     if not done:
         status = train(cfg, out)
         if status["state"] != "done":
@@ -177,6 +183,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--rgb", default="", help="the same export with modality=rgb")
     p.add_argument("--runs", default="demo/runs/variants", help="where the runs go (reused)")
     p.add_argument("--json", help="write the results here too")
+    p.add_argument(
+        "--finished-only",
+        action="store_true",
+        help="train nothing: the table of the runs already there",
+    )
     a = p.parse_args(argv)
     seeds = [int(s) for s in a.seeds.split(",")]
     variants = [v for name in a.rows.split(",") for v in ROWS[name.strip()]]
@@ -189,10 +200,13 @@ def main(argv: list[str] | None = None) -> None:
         export = a.rgb if v.data == "rgb" else a.grey
         seeds_out = []
         for seed in seeds:
-            r = run_row(v, seed, export, a.runs, a.epochs, a.pairs)
+            r = run_row(v, seed, export, a.runs, a.epochs, a.pairs, not a.finished_only)
+            if r is None:
+                continue
             print(f"{v.name}, seed {seed}: AMOS test mAP {100 * r['amos_map']:.2f}", flush=True)
             seeds_out.append(r)
-        rows.append({**v.__dict__, "seeds": seeds_out})
+        if seeds_out:
+            rows.append({**v.__dict__, "seeds": seeds_out})
     sift = _sift(_files(a.grey)[1])
     print()
     print(markdown(rows, sift, a.epochs, a.pairs))
