@@ -56,7 +56,7 @@ def test_review_handlers(sv):
         xy = ((i % STRIP_COLUMNS) * w + w // 2, (i // STRIP_COLUMNS) * h + h // 2)
         assert review.strip_member(sv, first, xy) == i
     image_id, table = review.member_figures(sv, first, 1)
-    assert "ECC ρ" in table
+    assert "ECC ρ" in table and f"| image | 2 of {n}: id {image_id} (" in table
     for mode in review.OVERLAYS:
         kind, value = review.overlay(sv, first, image_id, mode)
         paths = value if kind == "slider" else (value,)

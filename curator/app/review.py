@@ -154,11 +154,13 @@ def strip_member(sv: Services, view_id: int, click_xy, size: int = STRIP_THUMB) 
 def member_figures(
     sv: Services, view_id: int, index: int, members: list[ViewMember] | None = None
 ) -> tuple[int, str]:
-    """(image id, markdown table of its registration figures)."""
+    """(image id, markdown table of its registration figures, headed by its place in the
+    strip: "image 3 of 25")."""
     members = sv.store.view_members(view_id) if members is None else members
-    m = members[max(0, min(index, len(members) - 1))]
+    index = max(0, min(index, len(members) - 1))
+    m = members[index]
     rows = [
-        ("image", f"{m.image_id} ({md_text(m.path)})"),
+        ("image", f"{index + 1} of {len(members)}: id {m.image_id} ({md_text(m.path)})"),
         ("taken", m.taken_at or "—"),
         ("inliers", m.inliers),
         ("SAD(H, I)", _fmt(m.sad, ".4f")),
