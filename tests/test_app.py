@@ -162,7 +162,9 @@ def test_review_in_the_browser(server, tmp_path):
 
         page.locator("#view-header").click()  # focus the page, not a text field
         page.keyboard.press("a")  # accept, then the app moves on to the next view
-        expect(page.locator("#message")).to_contain_text(f"View {first} accepted")
+        expect(page.locator("#message")).to_contain_text(
+            f"View {first} accepted. Now view {second}."  # the line says what is on screen
+        )
         expect(page.locator("#view-header")).to_contain_text(f"View {second}")
 
         page.locator("#note textarea").fill("a typed r is not a shortcut")
@@ -177,6 +179,9 @@ def test_review_in_the_browser(server, tmp_path):
         page.wait_for_function(PAINTED)
         page.keyboard.press("u")  # my last decision, though the next view is on screen
         expect(page.locator("#message")).to_contain_text(f"Undone: view {second}")
+        page.wait_for_function(PAINTED)
+        page.keyboard.press("j")  # moving on: the line about the last view goes
+        expect(page.locator("#message")).to_have_text("")
 
         page.reload()  # the address bar holds the view: the reload reopens it
         expect(page.locator("#view-header")).to_contain_text("View ", timeout=30_000)

@@ -285,20 +285,21 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
 
     strip.select(pick_image, [view_id, mode, seen], shown_out, **quiet)
     # Every key is one round trip: the handler decides or moves and returns the new view.
-    nav_out = [view_id] + shown_out
+    # Moving clears the message line: it spoke of the view left behind.
+    nav_out = [message, view_id] + shown_out
 
     def forward(v, st, how, history, name, request: gr.Request):
         nxt = review.neighbour(sv, v, 1, st, _client(request, name))
         shown_now = show(nxt, 1, how, history)
         render_next(nxt, st, how)
-        return (nxt, *shown_now)
+        return ("", nxt, *shown_now)
 
     def back(v, st, how, history, name, request: gr.Request):
         """k: the view seen before this one, else the previous one in the filter."""
         if len(history) >= 2:
-            return (history[-2], *show(history[-2], 1, how, history[:-2]))
+            return ("", history[-2], *show(history[-2], 1, how, history[:-2]))
         nxt = review.neighbour(sv, v, -1, st, _client(request, name))
-        return (nxt, *show(nxt, 1, how, history))
+        return ("", nxt, *show(nxt, 1, how, history))
 
     next_view.click(forward, [view_id, status, mode, seen, who], nav_out, **quiet)
     prev_view.click(back, [view_id, status, mode, seen, who], nav_out, **quiet)
@@ -355,6 +356,8 @@ def build_review(sv: Services, demo: gr.Blocks, tabs: gr.Tabs) -> None:
         shown_now = show(nxt, idx if nxt == vid else 1, how, history)
         if nxt != vid:
             render_next(nxt, st, how)
+            # the line is about the view just decided: say which one the screen shows now
+            msg = f"{msg} Now view {nxt}." if nxt is not None else msg
         return (msg, nxt, *shown_now)
 
     dec_in, dec_out = (
