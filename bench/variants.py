@@ -144,7 +144,19 @@ def run_row(
         if status["state"] != "done":
             raise RuntimeError(f"{out}: {status}")
     seconds = time.time() - started
-    amos = amos_test(test_file, model_describer(load_run_model(out)))
+    # the score is kept beside the run, for the test file as it is now: a reused run is
+    # not evaluated again (about 40 s each)
+    cache, key = os.path.join(out, "variants_score.json"), data_key(test_file)
+    try:
+        with open(cache) as f:
+            kept = json.load(f)
+        amos = kept["amos_map"] if kept.get("test_key") == key else None
+    except (OSError, ValueError, KeyError):
+        amos = None
+    if amos is None:
+        amos = amos_test(test_file, model_describer(load_run_model(out)))
+        with open(cache, "w") as f:
+            json.dump({"test": test_file, "test_key": key, "amos_map": amos}, f)
     return {"seed": seed, "amos_map": amos, "train_s": None if done else seconds, "run": out}
 
 
