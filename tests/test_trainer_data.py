@@ -396,8 +396,19 @@ def test_rgb_patch_sets_train_mix_with_grey_and_score_grey_models(tmp_path):
     grey_model = HardNetFamily("HardNet").eval()
     describe = model_describer(grey_model)
     assert amos_test(rgb, describe) == pytest.approx(amos_test(grey_file, describe), abs=0.02)
+    # an RGB model reads a grey file as that grey in all three channels
     rgb_model = HardNetFamily("HardNet8-rgb-learned").eval()
-    assert 0 <= amos_test(grey_file, model_describer(rgb_model)) <= 1
+    copied = str(tmp_path / "copied.pt")
+    save_patches(
+        copied,
+        np.repeat(luminance(raw["patch_sets"].numpy())[:, :, None], 3, axis=2),
+        raw["LAFs"].numpy(),
+        raw["cam_idxs"].numpy(),
+        raw["view_names"],
+        raw["patches_mask"].numpy(),
+    )
+    on_rgb = model_describer(rgb_model)
+    assert amos_test(grey_file, on_rgb) == pytest.approx(amos_test(copied, on_rgb), abs=1e-9)
 
     brown = str(tmp_path / "b.pt")
     p = np.random.default_rng(0).integers(0, 255, (40, 64, 64), dtype=np.uint8)
