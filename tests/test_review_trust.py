@@ -48,10 +48,21 @@ def test_t_on_the_train_tab_starts_nothing(live):
         assert all(not sv.store.decisions(v.id) for v in sv.store.views())
 
 
-def test_keys_pressed_while_a_view_loads_decide_only_the_view_on_screen(live):
+def test_keys_pressed_while_a_view_loads_decide_only_the_view_on_screen(live, monkeypatch):
+    import time
+
     from playwright.sync_api import expect, sync_playwright
 
     sv, url = live
+    decide = review.act
+
+    def slow_act(*args, **kwargs):  # the next view cannot paint before this returns
+        time.sleep(0.6)
+        return decide(*args, **kwargs)
+
+    # A fast server paints the next view within the 80 ms below (prefetched images), and the
+    # second key is then rightly taken: slow the decision down so "still loading" is certain.
+    monkeypatch.setattr(review, "act", slow_act)
     first = review.neighbour(sv, None, 1, "to review")
     following = review.neighbour(sv, first, 1, "to review")
     with sync_playwright() as p:
