@@ -139,8 +139,8 @@ def run_row(
     done = os.path.exists(os.path.join(out, "model.pt"))
     if not done and not train_new:
         return None
-    if not done:
-        status = train(cfg, out)
+    if not done:  # an interrupted run of the same settings continues from its checkpoint
+        status = train(cfg, out, resume=os.path.exists(os.path.join(out, "config.json")))
         if status["state"] != "done":
             raise RuntimeError(f"{out}: {status}")
     seconds = time.time() - started

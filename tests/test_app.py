@@ -8,6 +8,7 @@ import urllib.error
 import urllib.request
 
 import cv2
+import numpy as np
 import pytest
 
 from curator.app import grid, review
@@ -55,6 +56,15 @@ def test_review_handlers(sv):
     for i in (0, 1, n - 1):  # a click in a member's cell picks that member
         xy = ((i % STRIP_COLUMNS) * w + w // 2, (i // STRIP_COLUMNS) * h + h // 2)
         assert review.strip_member(sv, first, xy) == i
+    for i in (0, n - 1):  # the image on screen is framed in its cell, and only that one
+        framed = cv2.imread(review.view_page(sv, first, i, "slider")["strip"]).astype(int)
+        x, y = (i % STRIP_COLUMNS) * w, (i // STRIP_COLUMNS) * h
+        edge = framed[y + h // 2, x + 2]
+        assert tuple(edge) == pytest.approx((255, 255, 0), abs=40)  # cyan
+        plain = sheet[y + h // 2, x + 2].astype(int)
+        assert np.abs(plain - (255, 255, 0)).max() > 40
+        other = ((i + 1) % n % STRIP_COLUMNS) * w, ((i + 1) % n // STRIP_COLUMNS) * h
+        assert np.abs(framed[other[1] + h // 2, other[0] + 2] - (255, 255, 0)).max() > 40
     image_id, table = review.member_figures(sv, first, 1)
     assert "ECC ρ" in table and f"| image | 2 of {n}: id {image_id} (" in table
     for mode in review.OVERLAYS:

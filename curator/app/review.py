@@ -121,11 +121,15 @@ def view_version(sv: Services, view_id: int | None) -> int | None:
 
 
 def strip(
-    sv: Services, view_id: int, size: int = STRIP_THUMB, members: list[ViewMember] | None = None
+    sv: Services,
+    view_id: int,
+    size: int = STRIP_THUMB,
+    members: list[ViewMember] | None = None,
+    current: int | None = None,
 ) -> str:
     """Every image of the view in one sheet (reference first), each with a bar coloured by
-    its status and its correlation and a badge for its light (a click on it:
-    `strip_member`)."""
+    its status and its correlation and a badge for its light, the member `current` (the
+    image on screen) framed (a click on it: `strip_member`)."""
     ref_id = sv.store.view(view_id).reference_image_id
     cells = []
     members = sv.store.view_members(view_id) if members is None else members
@@ -137,7 +141,7 @@ def strip(
             else f"{'edges' if bar == 'structure' else m.status} {_fmt(m.ecc_rho)}"
         )
         cells.append((m.file, m.sha1, bar, label, light))
-    return strip_sheet(sv.workspace, view_id, cells, size)
+    return strip_sheet(sv.workspace, view_id, cells, size, current)
 
 
 def _bar(m) -> str:
@@ -212,7 +216,7 @@ def view_page(sv: Services, view_id: int, index: int, mode: str) -> dict:
         table = f"⚠ cannot draw this image: {exc}\n\n" + table
     return {
         "header": view_header(sv, view_id, members),
-        "strip": strip(sv, view_id, members=members),
+        "strip": strip(sv, view_id, members=members, current=index),
         "figures": table,
         "slider": value if kind == "slider" else None,
         "image": value if kind == "image" else None,

@@ -84,6 +84,7 @@ _STATUS_BGR = {
     "excluded": (0, 170, 240),
     "structure": (150, 60, 130),
 }  # registered on edges: night, dusk, fog
+_CURRENT_BGR = (255, 255, 0)  # cyan: the image on screen; no status or light uses it
 _LIGHT_BGR = {"night": (90, 30, 20), "dim": (0, 110, 200), "fog": (140, 140, 140)}  # no
 #                                      badge for day: the mix shows at a glance
 
@@ -93,10 +94,12 @@ def strip_sheet(
     view_id: int,
     cells: list[tuple[str, str | None, str, str, str | None]],
     size: int = 120,
+    current: int | None = None,
 ) -> str:
     """One JPEG holding every member of a view in a grid of `STRIP_COLUMNS` columns: per
     cell (file, sha1, status, label, light) the thumbnail with a badge for its light
-    (night, dim, fog; none for day), a bar coloured by status and the label.
+    (night, dim, fog; none for day), a bar coloured by status and the label; the cell of
+    member `current` (the image on screen) framed in cyan.
     One file per view and content, so the review page fetches one image, not one per member
     (50 requests per key press made the server the bottleneck)."""
     key = hashlib.sha1(repr((size, cells)).encode()).hexdigest()[:16]
@@ -147,6 +150,25 @@ def strip_sheet(
                 1,
                 cv2.LINE_AA,
             )
+        tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp.jpg"
+        cv2.imwrite(tmp, sheet, [cv2.IMWRITE_JPEG_QUALITY, 85])
+        os.replace(tmp, out)
+    if current is not None and 0 <= current < len(cells):
+        return _framed(out, current, len(cells), size)
+    return out
+
+
+def _framed(plain: str, current: int, n: int, size: int) -> str:
+    """The sheet `plain` with a frame around cell `current` of `n`, drawn on a copy (one
+    read and one write per image stepped to, not a new sheet)."""
+    out = plain[: -len(".jpg")] + f"-at{current}.jpg"
+    if not os.path.exists(out):
+        sheet = cv2.imread(plain)
+        cw, cell_h = strip_cell(size)
+        cols = min(STRIP_COLUMNS, max(1, n))
+        x, y = (current % cols) * cw, (current // cols) * cell_h
+        # 3 px inside the cell's edge: the light badge and the bar keep their pixels
+        cv2.rectangle(sheet, (x + 1, y + 1), (x + cw - 3, y + cell_h - 3), _CURRENT_BGR, 3)
         tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp.jpg"
         cv2.imwrite(tmp, sheet, [cv2.IMWRITE_JPEG_QUALITY, 85])
         os.replace(tmp, out)
