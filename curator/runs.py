@@ -122,10 +122,19 @@ def mirror_run(store: Store, run_dir: str, job_id: int | None = None) -> int | N
     return run_id
 
 
-def run_training(store: Store, cfg: TrainConfig, ctx: StageContext) -> StageResult:
-    """The train job: the trainer in a child process, mirrored until it ends."""
-    job_id = ctx.inputs.get("job_id")
-    run = RunDir(ctx.inputs.get("run_dir") or ctx.workspace.run_dir(job_id))
+def train_in_child(
+    store: Store,
+    run: RunDir,
+    cfg: TrainConfig,
+    ctx: StageContext,
+    job_id: int | None,
+    span: tuple[float, float] = (0.0, 1.0),
+    label: str = "",
+) -> int | None:
+    """Train `cfg` into `run` in a child process (continuing the run there, if any),
+    mirrored into the store every second until it ends; the job's progress moves through
+    `span` and its messages start with `label`. Returns the run id; Cancelled or a
+    RuntimeError when the run did not finish."""
     resume = run.has_run()  # a requeued job continues where it stopped
     with open(run.file(RunDir.JOB_CONFIG), "w") as f:
         f.write(cfg.to_json())
@@ -143,7 +152,8 @@ def run_training(store: Store, cfg: TrainConfig, ctx: StageContext) -> StageResu
         time.sleep(1.0)
         mirror_run(store, run.path, job_id)
         st = run.read_status() or {}
-        ctx.report(st.get("progress", 0.0), st.get("message") or st.get("state"))
+        done = span[0] + (span[1] - span[0]) * st.get("progress", 0.0)
+        ctx.report(done, label + (st.get("message") or st.get("state") or ""))
         if ctx.cancelled():
             if asked is None:
                 run.request_cancel()
@@ -158,6 +168,14 @@ def run_training(store: Store, cfg: TrainConfig, ctx: StageContext) -> StageResu
         raise RuntimeError(
             st.get("message") or f"trainer exited with {proc.returncode}; see {log_path}"
         )
+    return run_id
+
+
+def run_training(store: Store, cfg: TrainConfig, ctx: StageContext) -> StageResult:
+    """The train job: the trainer in a child process, mirrored until it ends."""
+    job_id = ctx.inputs.get("job_id")
+    run = RunDir(ctx.inputs.get("run_dir") or ctx.workspace.run_dir(job_id))
+    run_id = train_in_child(store, run, cfg, ctx, job_id)
     written = write_heatmaps(store, run_id)
     summary = {"run_id": run_id, "run_dir": run.path, "heatmaps": len(written)}
     return StageResult(1, 1, summary, f"run #{run_id} in {run.path}")

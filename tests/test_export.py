@@ -30,6 +30,7 @@ def test_files_and_manifest(exported):
         assert os.path.exists(os.path.join(r.summary["path"], rel))
     assert "train_patches.pt" in m["files"] and "test_patches.pt" in m["files"]
     for name, v in m["views"].items():
+        assert v["status"] == "auto"  # nothing was reviewed
         folder = os.path.join(r.summary["path"], "Train" if v["split"] == "train" else "Test", name)
         files = sorted(os.listdir(folder))
         images = [f for f in files if f.endswith(".jpg")]
@@ -242,6 +243,20 @@ def test_reviewed_views_and_padding(views_store, tmp_path):
     assert not mask.all() and mask.any(axis=1).all()  # the short view is padded, marked False
     m = json.load(open(os.path.join(r.summary["path"], "manifest.json")))
     assert m["decisions_used"] and m["note"].startswith("reviewed")
+
+
+def test_train_views_all_adds_the_views_nobody_reviewed(views_store, tmp_path):
+    from curator.stages.export.split import select_views
+
+    store = copy_store(views_store[0], str(tmp_path / "r.db"))
+    views = [v.id for v in store.usable_views()]
+    decide(store, views[0], "accept")
+    decide(store, views[1], "reject", "sky")
+    train, _, note = select_views(store, ExportConfig())
+    assert [v.id for v in train] == [views[0]]  # reviewed: the accepted views only
+    train, _, note = select_views(store, ExportConfig(train_views="all"))
+    assert [v.id for v in train] == [v for v in views if v != views[1]]  # never the rejected
+    assert "nobody reviewed (train_views=all)" in note
 
 
 def test_an_export_that_rewrites_the_same_content_keeps_its_files_times(

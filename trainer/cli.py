@@ -347,6 +347,33 @@ def _colmap(args) -> int:
     return 0
 
 
+def _subsets(args) -> int:
+    from trainer.subsets import StudyConfig, run_study
+
+    given = [f"export={args.export}"] + [
+        f"{k}={json.dumps([int(x) if k != 'rules' else x.strip() for x in v.split(',')])}"
+        for k, v in (("sizes", args.sizes), ("rules", args.rules), ("seeds", args.seeds))
+    ]
+    study = StudyConfig.load(args.config, [*given, *args.set])
+    run_study(study, args.out)
+    print(f"study: {os.path.join(args.out, 'study.md')} and study.png")
+    return 0
+
+
+def _subsets_parser(sub) -> None:
+    s = sub.add_parser(
+        "subsets",
+        help="which views to train on: nested subsets of an export, scored on image matching",
+    )
+    s.add_argument("export", help="an export folder (its manifest names the views)")
+    s.add_argument("--config", required=True, help="the recipe (with `matching` sources)")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    s.add_argument("--sizes", default="4,8", help="views per subset (comma-separated)")
+    s.add_argument("--rules", default="diverse,random,all", help="diverse, random, accepted, all")
+    s.add_argument("--seeds", default="0,1", help="each subset is trained with each seed")
+    s.add_argument("--out", required=True, help="folder of the runs, study.md and study.png")
+
+
 def _describe_options(p: argparse.ArgumentParser) -> None:
     from trainer.describe import MAGNIFICATION, MAX_KEYPOINTS
 
@@ -471,6 +498,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     m.add_argument("--side", type=int, default=64, help="patch side in pixels")
     m.add_argument("--min-track", type=int, default=2, help="crops a point needs to be kept")
+    _subsets_parser(sub)
     sub.add_parser("config", help="print a config file with every default")
     args = p.parse_args(argv)
     if args.cmd == "train" and not args.resume and not args.config:
@@ -490,6 +518,7 @@ def main(argv: list[str] | None = None) -> int:
             "export": _export,
             "convert": _convert,
             "colmap": _colmap,
+            "subsets": _subsets,
         }
         return commands[args.cmd](args)
     except (ConfigError, PatchFileError, FileNotFoundError, ValueError) as exc:

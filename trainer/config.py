@@ -49,9 +49,16 @@ class DatasetSpec:
         ),
     )
 
+    views: tuple[str, ...] = dialect.setting(
+        (),
+        about="amos: train on these views only (names from the file's view_names; empty: all)",
+    )
+
     def __post_init__(self):
         if self.images and self.kind != "brown":
             raise ValueError(f"{self.path}: image ids are given for brown data only")
+        if self.views and self.kind != "amos":
+            raise ValueError(f"{self.path}: views are chosen in amos data only")
 
 
 @dataclass(frozen=True)

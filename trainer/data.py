@@ -21,6 +21,7 @@ import ctypes.util
 import functools
 import mmap
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -221,8 +222,12 @@ class PatchData:
         return moved.reshape(*idx.shape, *shape[1:])
 
 
-def load_amos(path: str, device: torch.device | str = "cpu") -> PatchData:
-    """An AMOS Patches file (2020 dict or 2019 tuple) as PatchData."""
+def load_amos(
+    path: str, device: torch.device | str = "cpu", views: Sequence[str] = ()
+) -> PatchData:
+    """An AMOS Patches file (2020 dict or 2019 tuple) as PatchData; with `views` (names in
+    its view_names), the other views' sets keep their place but no patch, so no sampler
+    draws them and per-set figures still line up with the file."""
     data = load_patches(path)
     ps = data["patch_sets"]
     n, m = ps.shape[:2]
@@ -234,12 +239,22 @@ def load_amos(path: str, device: torch.device | str = "cpu") -> PatchData:
         )
     mask = data["patches_mask"].numpy()
     table = np.where(mask, np.arange(n * m).reshape(n, m), -1)
+    cams = data["cam_idxs"].numpy().astype(np.int64)
+    if views:
+        names = list(data["view_names"])
+        unknown = sorted(set(views) - set(names))
+        if unknown:
+            raise PatchFileError(
+                f"{path} has no view {', '.join(unknown[:5])} (its {len(names)} views: "
+                f"{', '.join(names[:5])}{', ...' if len(names) > 5 else ''})"
+            )
+        table[~np.isin(cams, [names.index(v) for v in views])] = -1
     return PatchData(
         path,
         "amos",
         ps.reshape(n * m, *ps.shape[-3:]),  # a view of the mapped file: nothing read yet
         DenseIndex(table),
-        data["cam_idxs"].numpy().astype(np.int64),
+        cams,
         list(data["view_names"]),
         data.get("collisions"),
         torch.device(device),
@@ -315,8 +330,14 @@ def load_brown(path: str, device: torch.device | str = "cpu", images: str = "") 
 
 
 def load_dataset(
-    path: str, kind: str, device: torch.device | str = "cpu", images: str = ""
+    path: str,
+    kind: str,
+    device: torch.device | str = "cpu",
+    images: str = "",
+    views: Sequence[str] = (),
 ) -> PatchData:
     """Load one training dataset of the given kind ("amos" or "brown"; `images`: a Brown
-    set's source image ids, `read_image_ids`)."""
-    return load_amos(path, device) if kind == "amos" else load_brown(path, device, images)
+    set's source image ids, `read_image_ids`; `views`: the AMOS views to train on)."""
+    if kind == "amos":
+        return load_amos(path, device, views)
+    return load_brown(path, device, images)

@@ -76,7 +76,7 @@ class Session:
         if not cfg.datasets:
             raise ConfigError("no training datasets in the config (datasets: [...])")
         self.datas: list[PatchData] = [
-            load_dataset(d.path, d.kind, self.device, d.images) for d in cfg.datasets
+            load_dataset(d.path, d.kind, self.device, d.images, d.views) for d in cfg.datasets
         ]
         self.mixture = Mixture(
             self.datas,

@@ -92,6 +92,15 @@ def _matching(run: RunDir, cfg: TrainConfig, model: torch.nn.Module, step: int, 
     run.metric(step=step, epoch=cfg.epochs, matching=out)
 
 
+def _described(data, spec) -> str:
+    """One dataset for the log: its sets (of how many views, when some were chosen)."""
+    colour = ", RGB" if data.channels == 3 else ""
+    if not spec.views:
+        return f"{data.name}: {data.n_sets} sets{colour}"
+    used = len(data.usable(1))
+    return f"{data.name}: {used} sets of {len(spec.views)} of {len(data.view_names)} views{colour}"
+
+
 def _calibrated_copy(session: Session, n_batches: int = 20) -> torch.nn.Module:
     """The untrained model as training sees it: a copy whose BatchNorm statistics are
     measured on `n_batches` training batches, weights untouched. (Fresh running statistics
@@ -206,9 +215,7 @@ def _run(cfg: TrainConfig, run: RunDir, resume: bool, stop: dict) -> dict:
     run.log(
         f"device {session.device}, {total} steps of {cfg.batch_size} pairs, model "
         f"{cfg.model}, sampler {cfg.sampler}, "
-        + ", ".join(
-            f"{d.name}: {d.n_sets} sets{', RGB' if d.channels == 3 else ''}" for d in session.datas
-        )
+        + ", ".join(_described(d, spec) for d, spec in zip(session.datas, cfg.datasets))
     )
     channels = session.model.in_channels
     if any(d.channels != channels for d in session.datas):

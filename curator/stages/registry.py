@@ -17,6 +17,7 @@ from curator.stages import (
     ingest,
     places,
     register,
+    subsets,
     train,
     views,
 )
@@ -36,6 +37,7 @@ ORDER: tuple[Stage, ...] = (
     places.STAGE,
     export.STAGE,
     train.STAGE,
+    subsets.STAGE,
 )
 STAGES: dict[str, Stage] = {s.name: s for s in ORDER}
 

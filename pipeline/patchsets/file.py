@@ -391,3 +391,15 @@ def to_brown(
                 j = int(rng.integers(len(labels)))
             pairs.append((i, j, 0))
     return patches, labels, np.array(pairs, np.int64).reshape(-1, 3)
+
+
+# The files of an export folder (the curator writes them, the trainer reads them):
+EXPORT_FILES = {
+    "train": "train_patches.pt",
+    "test": "test_patches.pt",
+    # the same sets as a patch folder (`pipeline.patchsets.folder`), when they exceed the budget
+    "train_folder": "train_patches",
+    "test_folder": "test_patches",
+    "brown": "train_brown.pt",
+    "manifest": "manifest.json",
+}  # here and nowhere else

@@ -46,6 +46,17 @@ def select_views(store: Store, cfg) -> tuple[list[View], list[View], str]:
         test = [v for v in views if v.split == "test" and v.status != "rejected"]
         train = [v for v in views if v.status == "accepted" and v.split != "test"]
         note = f"reviewed: {len(train)} accepted train views, {len(test)} test views"
+        if cfg.train_views == "all":  # and every view nobody reviewed, as the queue has them
+            rejected = {c.id for c in store.cameras("rejected")}
+            more = [
+                v
+                for v in views
+                if v.status not in ("accepted", "rejected")
+                and v.split == "none"
+                and v.camera_id not in rejected
+            ]
+            train = sorted(train + more, key=lambda v: v.id)
+            note += f", and {len(more)} train views nobody reviewed (train_views=all)"
     else:
         # a camera rejected since its views were made (an Apply) is out, as in the queue
         rejected = {c.id for c in store.cameras("rejected")}

@@ -47,6 +47,7 @@ from pipeline.patches import (
     patch_sheet,
 )
 from pipeline.patchsets.file import (
+    EXPORT_FILES,
     PatchSink,
     brown_images,
     load_patches,
@@ -55,15 +56,7 @@ from pipeline.patchsets.file import (
 )
 from pipeline.patchsets.folder import sha256_file
 
-FILES = {
-    "train": "train_patches.pt",
-    "test": "test_patches.pt",
-    # the same sets as a patch folder (`pipeline.patchsets.folder`), when they exceed the budget
-    "train_folder": "train_patches",
-    "test_folder": "test_patches",
-    "brown": "train_brown.pt",
-    "manifest": "manifest.json",
-}  # the export's file names, here and nowhere else
+FILES = EXPORT_FILES  # the export's file names (pipeline.patchsets.file holds them)
 MANIFEST_FORMAT = "amos-curator-export/1"
 
 
@@ -98,6 +91,15 @@ class ExportConfig:
         ),
     )
     test_share: float = setting(0.1, lo=0, hi=1, about="with test_views=-1: this share")
+    train_views: str = setting(
+        "reviewed",
+        choices=("reviewed", "all"),
+        about=(
+            "once views were reviewed: reviewed trains on the accepted ones; all also on "
+            "every registered view nobody reviewed (the manifest gives each view's status: "
+            "`python -m trainer subsets` compares accepted with all)"
+        ),
+    )
     collisions: bool = setting(False, about="also store, per set, the colliding sets of its view")
     modality: str = setting(
         "grey",
@@ -337,6 +339,7 @@ def _export(store, cfg, ctx, out, partial, train, test, note) -> StageResult:
                 "view_id": v.id,
                 "camera": v.camera_id,
                 "split": "test" if v in test else "train",
+                "status": v.status,
                 **mix[v.id],
             }
             for v in train + test
