@@ -8,6 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
+from curator.app import study as app_study
+from curator.app.services import open_services
 from curator.jobs import run_worker, submit
 from curator.store import Store
 from pipeline.config import ConfigError
@@ -127,6 +129,19 @@ def test_a_study_job_trains_each_subset_on_its_views_and_draws_the_study(tmp_pat
     assert "| diverse | 1 | hpatches: hp | illum |" in table and "| all | 3 |" in table
     png = cv2.imread(os.path.join(out, "study.png"))
     assert png is not None and (png < 200).any()
+
+    sv = open_services(db)
+    line, image, rows = app_study.study_view(sv)
+    assert f"Study job **#{jid}** (done): 2 runs" in line and image.shape[2] == 3
+    assert list(rows["subset"]) == ["diverse (1 views)", "all (3 views)"]
+    bad = app_study.start_study(sv, "{}", [os.path.join(export, "x.pt")], "4,x", [], "0")
+    assert bad.startswith("**Not started:** views per subset")
+    queued = app_study.start_study(
+        sv, json.dumps(study), [os.path.join(export, "train_patches.pt")], "1", ["all"], "3"
+    )
+    new = store.jobs(1)[0]
+    assert f"#{new.id}" in queued and new.params["config"]["export"] == os.path.abspath(export)
+    assert new.params["config"]["seeds"] == [3] and new.params["config"]["rules"] == ["all"]
 
     def no_training(*args):
         raise AssertionError("a finished run is trained again")

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import gradio as gr
 
-from curator.app import jobs
+from curator.app import jobs, study
 from curator.app import matching as matching_view
 from curator.app.services import Services
 from trainer.config import TrainConfig, presets
+from trainer.subsets import RULES
 
 POLL_S = 1.0  # gr.Timer period of the live tables and curves
 
@@ -156,6 +157,27 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
             with gr.Column(scale=2):
                 view = gr.Dropdown([], label="View", elem_id="heatmap-view")
                 heat = gr.Image(label="Loss heatmap", format="png", elem_id="heatmap")
+        with gr.Accordion(
+            "Which views to train on? A study: the config above trained on nested subsets "
+            "of the first chosen export's views (each alone), every seed, scored on image "
+            "matching",
+            open=False,
+        ):
+            with gr.Row():
+                sizes = gr.Textbox("4,8", label="Views per subset", scale=1)
+                rules = gr.CheckboxGroup(
+                    list(RULES), value=["diverse", "random", "all"], label="Subsets", scale=2
+                )
+                seeds = gr.Textbox("0,1", label="Seeds", scale=1)
+                study_go = gr.Button("Start study", scale=1, elem_id="btn-start-study")
+            study_said = gr.Markdown(elem_id="study-said")
+            study_plot = gr.Image(
+                label="MMA@3 px against the views trained on (bars: the seeds' range)",
+                interactive=False,
+                elem_id="study-plot",
+            )
+            study_table = gr.Dataframe(interactive=False, elem_id="study-table", max_height=300)
+            study_seen = gr.State("")
         timer = gr.Timer(POLL_S)
 
     form = [preset, exports, combine, model, sampler, positives]
@@ -247,6 +269,21 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
         )
 
     timer.tick(tick, [run_id, shown], [runs, pick, run_id, shown, *detail])
+
+    def study_tick(seen):
+        """The study redrawn when it changed (a run finished, the job's state)."""
+        stamp = study.study_stamp(sv)
+        if stamp == seen:
+            return gr.skip(), gr.skip(), gr.skip(), gr.skip()
+        return (*study.study_view(sv), stamp)
+
+    study_out = [study_said, study_plot, study_table, study_seen]
+    study_go.click(
+        lambda c, e, n, r, s: study.start_study(sv, c, e, n, r, s),
+        [config, exports, sizes, rules, seeds],
+        study_said,
+    )
+    timer.tick(study_tick, study_seen, study_out)
 
     def on_load(*values):
         choices = jobs.export_choices(sv)
