@@ -214,6 +214,7 @@ def test_one_list_of_stages():
         "places",
         "export",
         "train",
+        "subsets",
     ]
     assert tuple(STAGES) == jobs.KINDS
     assert tuple(n for n in STAGES if n != "train") == app_jobs.STAGE_KINDS

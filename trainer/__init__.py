@@ -5,8 +5,8 @@ Modules:
   architecture").
 - `augment`: Batched, on-device preparation of patches for the network (thesis: AMOS
   augmentation).
-- `cli`: `python -m trainer {train,evaluate,lr-find,reduce,config}`: the trainer on its own, on
-  any machine with torch (a GPU box included).
+- `cli`: `python -m trainer {train,evaluate,lr-find,reduce,describe,subsets,config,...}`:
+  the trainer on its own, on any machine with torch (a GPU box included).
 - `config`: The training configuration: one frozen dataclass whose defaults are the thesis'
   values (chapters "HardNet Descriptor" and "Improving HardNet").
 - `data`: Training data as one shape for every source: patch sets behind an index.
@@ -39,6 +39,8 @@ Modules:
   combination.
 - `session`: One training session's moving parts — data on the device, samplers, model,
   optimiser, loss — and the single training step that `train` repeats.
+- `subsets`: Which views to train on: the recipe trained on nested subsets of an export's
+  views, scored on image matching (`python -m trainer subsets`).
 - `train`: The training loop: reads top to bottom (nanoGPT-style), writes the run directory
   (`trainer.rundir`), stops cleanly on a cancel file or SIGTERM.
 """
@@ -54,4 +56,5 @@ PIPELINE_IMPORTS = {
     "pipeline.patches": "the patch pyramid (describe cuts patches as the exporter does)",
     "pipeline.real_pairs": "the photograph pairs (the matching evaluation's `real` source)",
     "pipeline.colmap": "COLMAP models as Brown-kind patch files (`python -m trainer colmap`)",
+    "pipeline.plots": "small OpenCV charts (the subsets study's plot)",
 }

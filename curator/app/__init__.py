@@ -30,6 +30,8 @@ Modules:
   side in the first screen (1280x720 and up), the strip, mask and log below.
 - `services`: What the app's handlers need: the store, its workspace, the allowed folders, and
   the folders it may serve files from (fixed when the server starts).
+- `study`: Handlers of the Train tab's "which views to train on" section: a `subsets` job
+  from the training form, and the newest study's plot and table.
 - `text`: Text that comes from files and people (camera folder names, reasons, notes, reviewer
   names), made safe to show: markup in it is displayed as written.
 - `views_page`: The view-review screens (grid and view page) as Gradio components wired to the
