@@ -148,6 +148,9 @@ def test_a_study_job_trains_each_subset_on_its_views_and_draws_the_study(tmp_pat
 
     again = run_study(StudyConfig.from_dict(study), out, no_training, say=lambda s: None)
     assert again["subsets"] == result["subsets"]
+    other = StudyConfig.from_dict({**study, "epochs": 2})
+    with pytest.raises(ConfigError, match="another recipe \\(epochs differ\\)"):
+        run_study(other, out, no_training, say=lambda s: None)
 
 
 def test_the_table_gives_each_seed_and_the_spread():

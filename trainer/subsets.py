@@ -209,6 +209,23 @@ def train_here(cfg: TrainConfig, run: str) -> None:
         raise RuntimeError(f"{run}: {status.get('message', status['state'])}")
 
 
+def _same_recipe(run: str, cfg: TrainConfig) -> None:
+    """Refuse to reuse (or resume) a run folder that holds a run of another recipe."""
+    try:
+        with open(os.path.join(run, "config.json")) as f:
+            saved = TrainConfig.from_dict(json.load(f))
+    except FileNotFoundError:
+        return
+    except (ValueError, ConfigError) as exc:
+        raise ConfigError(f"{run}: unreadable config.json ({exc}); remove the folder") from None
+    if saved != cfg:
+        differ = sorted(k for k, v in cfg.to_dict().items() if saved.to_dict().get(k) != v)
+        raise ConfigError(
+            f"{run} holds a run of another recipe ({', '.join(differ)} differ): "
+            "give the study another folder"
+        )
+
+
 def plan(study: StudyConfig) -> tuple[str, list[Subset]]:
     """(the export's train file, the subsets to train), checked before anything trains."""
     if not study.matching:
@@ -244,8 +261,9 @@ def run_study(
             run = os.path.join(out, f"{sub.label}-s{seed}")
             names = ", ".join(sub.views[:4]) + (", ..." if len(sub.views) > 4 else "")
             say(f"run {k + 1} of {n}: {sub.label} ({names}), seed {seed} -> {run}")
+            cfg = study.recipe(DatasetSpec(train_file, views=sub.views), seed)
+            _same_recipe(run, cfg)
             if not os.path.exists(os.path.join(run, "matching.json")):
-                cfg = study.recipe(DatasetSpec(train_file, views=sub.views), seed)
                 if train_one is None:
                     train_here(cfg, run)
                 else:
