@@ -70,6 +70,8 @@ def line_chart(
     ys = [v for p in pts for v in p[1:]] + list(refs.values())
     x0, x1 = min(xs), max(xs)
     x1 = x1 if x1 > x0 else x0 + 1
+    margin = 0.06 * (x1 - x0)  # no point on the frame
+    x0, x1 = x0 - margin, x1 + margin
     y0, y1 = min(ys), max(ys)
     pad = max(1.0, 0.08 * (y1 - y0))
     y0, y1 = y0 - pad, y1 + pad
@@ -87,11 +89,14 @@ def line_chart(
     for x in sorted(set(xs)):
         _text(img, f"{x:g}", (at(x, y0)[0] - 6, bottom + 14))
     _text(img, x_label, ((left + right) // 2 - 40, h - 6))
-    for name, y in refs.items():
+    last = -99
+    for name, y in sorted(refs.items(), key=lambda kv: -kv[1]):
         a, b = at(x0, y), at(x1, y)
         for sx in range(a[0], b[0], 10):
             cv2.line(img, (sx, a[1]), (min(sx + 5, b[0]), a[1]), (120, 120, 120), 1)
-        _text(img, f"{name} {y:.1f}", (right + 6, a[1] + 4), 0.38, (100, 100, 100))
+        ty = max(a[1] + 4, last + 13)  # labels of close lines one under the other
+        _text(img, f"{name} {y:.1f}", (right + 6, ty), 0.38, (100, 100, 100))
+        last = ty
     for k, (name, ps) in enumerate(series.items()):
         rgb = _SERIES_RGB[k % len(_SERIES_RGB)]
         ps = sorted(ps)

@@ -173,6 +173,7 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
             study_said = gr.Markdown(elem_id="study-said")
             study_plot = gr.Image(
                 label="MMA@3 px against the views trained on (bars: the seeds' range)",
+                show_label=False,  # the label would cover the plot's own title
                 interactive=False,
                 elem_id="study-plot",
             )

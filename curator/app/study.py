@@ -92,7 +92,11 @@ def study_view(sv: Services) -> tuple[str, np.ndarray | None, pd.DataFrame]:
     if study is None:
         return head + "): no run finished yet.", None, pd.DataFrame()
     runs = sum(len(s["runs"]) for s in study["subsets"])
-    head += f"): {runs} runs on {md_text(study['export'])} ({study['views']} train views)."
+    head += (
+        f"): {runs} runs on {md_text(study['export'])} ({study['views']} train views). "
+        "The plot: the model's MMA@3 px against the number of views it trained on, a line "
+        "per rule, the seeds' range as bars, SIFT and RootSIFT dashed."
+    )
     mma, auc = figures(study, "mma@3"), figures(study, "auc@3")
     rows = [
         {
