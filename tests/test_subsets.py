@@ -22,6 +22,7 @@ from trainer.subsets import (
     diverse_order,
     export_views,
     markdown,
+    plot,
     run_study,
     subsets,
 )
@@ -41,13 +42,15 @@ def test_diverse_order_takes_new_places_and_new_light_first():
     views = [_view("a", "1", HALF), _view("b", "1", HALF), _view("c", "2", DAY)]
     views.append(_view("d", "3", NIGHT))
     assert diverse_order(views) == ["a", "c", "d", "b"]
-    chosen = subsets(views, [2, 3, 9], ["diverse", "random"], seed=0)
+    chosen = subsets(views, [2, 3], ["diverse", "random"], seed=0)
     by = {(s.rule, len(s.views)): s.views for s in chosen}
     assert by[("diverse", 2)] == ("a", "c") and by[("diverse", 3)] == ("a", "c", "d")
     assert by[("random", 3)][:2] == by[("random", 2)]  # nested, in one seeded order
-    assert ("diverse", 9) not in by and ("all", 4) not in by  # no more views than there are
+    assert ("all", 4) not in by  # not asked for
     again = subsets(views, [2], ["random"], seed=0)
     assert again[0].views == by[("random", 2)]
+    with pytest.raises(ConfigError, match="subsets of 4, 9 views: the export has 4"):
+        subsets(views, [2, 4, 9], ["diverse"])
 
 
 def test_accepted_needs_both_kinds_of_view_and_unknown_rules_are_refused():
@@ -64,32 +67,46 @@ def test_accepted_needs_both_kinds_of_view_and_unknown_rules_are_refused():
 
 def _export(folder, n_views=3):
     """An export folder as `amos-curator export` writes one: the train file and a manifest
-    (views v0..v2 at two places, one test view, which the study never trains on)."""
+    (views v0..v3: v0 and v1 duplicate streams of one place, v3 a second view of v2's
+    camera; one test view, which the study never trains on)."""
     os.makedirs(folder)
     amos_file(os.path.join(folder, "train_patches.pt"), n_views=n_views, sets_per_view=24)
-    light = [{"day": 5}, {"day": 5}, {"night": 3, "day": 2}]
+    light = [{"day": 5}, {"day": 5}, {"night": 3, "day": 2}, {"night": 5}]
+    cams = ["c0", "c1", "c2", "c2"]
     views = {
-        f"v{i}": {"view_id": 10 + i, "split": "train", "status": "auto", "light": light[i]}
+        f"v{i}": {
+            "view_id": 10 + i,
+            "camera": cams[i],
+            "split": "train",
+            "status": "auto",
+            "light": light[i],
+        }
         for i in range(n_views)
     }
-    views["t0"] = {"view_id": 99, "split": "test", "status": "auto", "light": {"day": 1}}
-    places = [{"view_a": 10, "view_b": 11, "kind": "duplicate stream"}]
+    views["t0"] = {"view_id": 99, "camera": "c9", "split": "test", "light": {"day": 1}}
+    places = [{"camera_a": "c0", "camera_b": "c1", "view_a": 10, "view_b": 11}]
     with open(os.path.join(folder, "manifest.json"), "w") as f:
         json.dump({"views": views, "places": places}, f)
     return str(folder)
 
 
 def test_export_views_reads_the_manifest(tmp_path):
-    train, views = export_views(_export(tmp_path / "e"))
-    assert train.endswith("train_patches.pt") and [v.name for v in views] == ["v0", "v1", "v2"]
+    train, views = export_views(_export(tmp_path / "e", n_views=4))
+    assert train.endswith("train_patches.pt") and [v.name for v in views] == [
+        "v0",
+        "v1",
+        "v2",
+        "v3",
+    ]
     assert views[0].place == views[1].place != views[2].place  # linked by `places`
+    assert views[2].place == views[3].place  # one camera is one place
     assert views[2].light == pytest.approx((0.4, 0, 0, 0.6))
     with pytest.raises(ConfigError, match="not an export folder"):
         export_views(str(tmp_path))
     with pytest.raises(PatchFileError, match="has no view nope"):
         load_dataset(train, "amos", views=["v1", "nope"])
-    half = load_dataset(train, "amos", views=["v1"])
-    assert half.n_sets == 72 and len(half.usable(2)) == 24  # the others keep their place
+    one = load_dataset(train, "amos", views=["v1"])
+    assert one.n_sets == 96 and len(one.usable(2)) == 24  # the others keep their place
 
 
 def test_a_study_job_trains_each_subset_on_its_views_and_draws_the_study(tmp_path):
@@ -120,11 +137,11 @@ def test_a_study_job_trains_each_subset_on_its_views_and_draws_the_study(tmp_pat
     assert len(store.runs()) == 2 and {r.job_id for r in store.runs()} == {jid}
     result = json.load(open(os.path.join(out, "study.json")))
     first = result["subsets"][0]
-    assert first["rule"] == "diverse" and first["views"] == ["v2"]  # the most even light mix
+    assert first["rule"] == "diverse" and first["runs"][0]["views"] == ["v2"]  # most even light
     losses = RunDir(first["runs"][0]["run"]).read_losses()["count_0"]
     cams = np.repeat(np.arange(3), 24)
     assert losses[cams == 2].sum() > 0 and losses[cams != 2].sum() == 0  # its view only
-    assert result["subsets"][1]["views"] == ["v0", "v1", "v2"]
+    assert result["subsets"][1]["runs"][0]["views"] == ["v0", "v1", "v2"]
     table = open(os.path.join(out, "study.md")).read()
     assert "| diverse | 1 | hpatches: hp | illum |" in table and "| all | 3 |" in table
     png = cv2.imread(os.path.join(out, "study.png"))
@@ -148,12 +165,17 @@ def test_a_study_job_trains_each_subset_on_its_views_and_draws_the_study(tmp_pat
 
     again = run_study(StudyConfig.from_dict(study), out, no_training, say=lambda s: None)
     assert again["subsets"] == result["subsets"]
+    partial = os.path.join(first["runs"][0]["run"], "matching.json")
+    with open(partial, "w") as f:
+        json.dump({}, f)  # as a run cancelled during its matching leaves it
+    rescored = run_study(StudyConfig.from_dict(study), out, say=lambda s: None)
+    assert rescored["subsets"][0]["runs"][0]["matching"] == first["runs"][0]["matching"]
     other = StudyConfig.from_dict({**study, "epochs": 2})
     with pytest.raises(ConfigError, match="another recipe \\(epochs differ\\)"):
         run_study(other, out, no_training, say=lambda s: None)
 
 
-def test_the_table_gives_each_seed_and_the_spread():
+def test_the_table_gives_each_seed_and_the_spread(monkeypatch):
     fig = {"mma@3": 0.5, "auc@3": 0.4}
     refs = {"sift": fig, "rootsift": {"mma@3": 0.6, "auc@3": 0.5}}
 
@@ -164,10 +186,24 @@ def test_the_table_gives_each_seed_and_the_spread():
         "export": "e",
         "views": 5,
         "subsets": [
-            {"rule": "diverse", "views": ["a", "b"], "runs": [run(0.61), run(0.65)]},
-            {"rule": "all", "views": list("abcde"), "runs": [run(0.55)]},
+            {"rule": "diverse", "size": 2, "runs": [run(0.61), run(0.65)]},
+            {"rule": "all", "size": 5, "runs": [run(0.55)]},
         ],
     }
     table = markdown(study)
     assert "| diverse | 2 | real | all | 61.0 / 65.0 | 63.0 | 4.0 | 60.0 |" in table
     assert "| all | 5 | real | all | 55.0 | 55.0 | - | 60.0 |" in table  # one seed: no spread
+    import pipeline.plots
+
+    drawn = []
+
+    def chart(series, *args):
+        drawn.append(series)
+        return np.zeros((10, 10, 3), np.uint8)
+
+    monkeypatch.setattr(pipeline.plots, "line_chart", chart)
+    plot(study)  # a nested rule's line ends at all of the views
+    assert [x for x, *_ in drawn[0]["diverse"]] == [2, 5] and "all" not in drawn[0]
+    study["subsets"][0]["rule"] = "accepted"
+    plot(study)  # accepted against all: both stay
+    assert set(drawn[1]) == {"accepted", "all"}

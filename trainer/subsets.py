@@ -9,7 +9,8 @@ check the claim on their archive before paying for a large training:
   different places (`places` links in the manifest: duplicate streams, the same place seen
   by two cameras) and when their light mixes differ (day / dim / fog / night shares). Each
   next view adds the most that is not there yet.
-- `random`: views in a seeded random order (the control: as many views, no choice).
+- `random`: views in a random order drawn per seed (the control: as many views, no
+  choice; its spread includes the draw).
 - `accepted`: the views a reviewer accepted (an export with `train_views=all` also holds
   the views nobody reviewed; the manifest says which is which), beside `all`.
 - `all`: every train view of the export.
@@ -19,7 +20,7 @@ subset is trained with each seed (the spread between seeds says which margins me
 nothing) into `OUT/<rule>-<k>-s<seed>`; a finished run is reused and an interrupted one
 resumed. The table (`study.md`, `study.json`) and the plot (`study.png`: MMA@3 px against
 the number of views, one line per rule, the seeds' range as bars, RootSIFT dashed) are
-written at the end and after every run.
+written after every subset (all its seeds).
 """
 
 from __future__ import annotations
@@ -105,17 +106,18 @@ def export_views(export: str) -> tuple[str, list[ExportView]]:
         views = manifest["views"]
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise ConfigError(f"{export}: not an export folder ({path}: {exc})") from None
-    parent = {}  # union-find over view ids: one place per linked group
+    parent = {}  # union-find over cameras, as the export's leak check links them
 
-    def root(v):
-        while parent.get(v, v) != v:
-            v = parent[v]
-        return v
+    def root(c):
+        while parent.get(c, c) != c:
+            c = parent[c]
+        return c
 
     for link in manifest.get("places", []):
-        a, b = root(link.get("view_a")), root(link.get("view_b"))
-        if a is not None and b is not None and a != b:
-            parent[max(a, b)] = min(a, b)
+        a, b = link.get("camera_a"), link.get("camera_b")
+        if a is not None and b is not None and root(a) != root(b):
+            ra, rb = sorted((root(a), root(b)))
+            parent[rb] = ra
     out = []
     for name in sorted(views):
         v = views[name]
@@ -126,7 +128,7 @@ def export_views(export: str) -> tuple[str, list[ExportView]]:
         out.append(
             ExportView(
                 name,
-                str(root(v.get("view_id", name))),
+                str(root(v.get("camera", name))),  # views of one camera: one place
                 tuple(light.get(k, 0) / total for k in LIGHTS),
                 v.get("status") == "accepted",
             )
@@ -171,20 +173,27 @@ def random_order(views: Sequence[ExportView], seed: int) -> list[str]:
 def subsets(
     views: Sequence[ExportView], sizes: Sequence[int], rules: Sequence[str], seed: int = 0
 ) -> list[Subset]:
-    """The subsets to train: for `diverse` and `random`, the first k views of their order
-    for each size k smaller than the export; `accepted` when some but not all views were
-    accepted; `all` once. Sizes are checked against the export."""
+    """The subsets to train: for `diverse` and `random` (its order drawn by `seed`), the
+    first k views of their order for each size k; `accepted` when some but not all views
+    were accepted; `all` once. A size that is not smaller than the export is refused."""
     bad = sorted(set(rules) - set(RULES))
     if bad:
         raise ConfigError(f"unknown rule {', '.join(bad)}: choose from {', '.join(RULES)}")
     if any(k < 1 for k in sizes):
         raise ConfigError("subset sizes are numbers of views, at least 1")
     n = len(views)
+    nested = [r for r in rules if r in ("diverse", "random")]
+    too_big = sorted(k for k in set(sizes) if k >= n)
+    if nested and too_big:
+        raise ConfigError(
+            f"subsets of {', '.join(map(str, too_big))} views: the export has {n} train views "
+            f"(sizes below {n}; rule all trains on every view)"
+        )
     out = []
     for rule in rules:
-        if rule in ("diverse", "random"):
+        if rule in nested:
             order = diverse_order(views) if rule == "diverse" else random_order(views, seed)
-            out += [Subset(rule, tuple(order[:k])) for k in sorted(set(sizes)) if k < n]
+            out += [Subset(rule, tuple(order[:k])) for k in sorted(set(sizes))]
         elif rule == "accepted":
             accepted = tuple(v.name for v in views if v.accepted)
             if not accepted or len(accepted) == n:
@@ -209,31 +218,60 @@ def train_here(cfg: TrainConfig, run: str) -> None:
         raise RuntimeError(f"{run}: {status.get('message', status['state'])}")
 
 
+# Settings of where and how fast a run goes, not of what it learns: a study started on one
+# machine may be continued on another.
+_NOT_THE_RECIPE = ("device", "threads", "log_every", "eval_batch")
+
+
 def _same_recipe(run: str, cfg: TrainConfig) -> None:
     """Refuse to reuse (or resume) a run folder that holds a run of another recipe."""
     try:
         with open(os.path.join(run, "config.json")) as f:
-            saved = TrainConfig.from_dict(json.load(f))
+            saved = TrainConfig.from_dict(json.load(f)).to_dict()
     except FileNotFoundError:
         return
     except (ValueError, ConfigError) as exc:
         raise ConfigError(f"{run}: unreadable config.json ({exc}); remove the folder") from None
-    if saved != cfg:
-        differ = sorted(k for k, v in cfg.to_dict().items() if saved.to_dict().get(k) != v)
+    differ = sorted(
+        k for k, v in cfg.to_dict().items() if k not in _NOT_THE_RECIPE and saved.get(k) != v
+    )
+    if differ:
         raise ConfigError(
             f"{run} holds a run of another recipe ({', '.join(differ)} differ): "
             "give the study another folder"
         )
 
 
-def plan(study: StudyConfig) -> tuple[str, list[Subset]]:
-    """(the export's train file, the subsets to train), checked before anything trains."""
+def _scored(run: str, cfg: TrainConfig) -> dict | None:
+    """The run's matching figures when it finished and scored every source of `cfg`; None
+    otherwise (a run cancelled during matching writes the sources it finished)."""
+    from trainer.pairs import source_label
+
+    try:
+        with open(os.path.join(run, "status.json")) as f:
+            done = json.load(f).get("state") == "done"
+        with open(os.path.join(run, "matching.json")) as f:
+            found = json.load(f)
+    except (OSError, ValueError):
+        return None
+    labels: dict = {}
+    for spec in cfg.matching:
+        labels[source_label(spec, labels)] = spec
+    whole = all(isinstance(found.get(k), dict) and "error" not in found[k] for k in labels)
+    return found if done and whole else None
+
+
+def plan(study: StudyConfig) -> tuple[str, int, dict[int, list[Subset]]]:
+    """(the export's train file, its number of train views, the subsets to train per seed:
+    the random order is drawn per seed, so its spread includes the draw), checked before
+    anything trains."""
     if not study.matching:
         raise ConfigError("the study scores runs on image matching: give the config `matching`")
     if not study.export:
         raise ConfigError("the study needs `export`, an export folder")
     train_file, views = export_views(study.export)
-    return train_file, subsets(views, study.sizes, study.rules, seed=min(study.seeds))
+    chosen = {seed: subsets(views, study.sizes, study.rules, seed) for seed in study.seeds}
+    return train_file, len(views), chosen
 
 
 def run_study(
@@ -243,35 +281,38 @@ def run_study(
     say: Callable[[str], None] = print,
 ) -> dict:
     """Train the recipe on every subset of `study.export`'s train views once per seed, into
-    `out/<rule>-<k>-s<seed>` (a run with matching.json is reused), and gather the matching
-    figures; writes and returns the study (`write_study`). `train_one(cfg, run, k, n)`
-    trains the k-th of n runs (default: `train_here`)."""
-    train_file, chosen = plan(study)
+    `out/<rule>-<k>-s<seed>`, and gather the matching figures; writes the study after each
+    subset (`write_study`) and returns it. A run that finished and scored every source is
+    reused; an interrupted one resumed (its matching done again). `train_one(cfg, run, k,
+    n)` trains the k-th of n runs (default: `train_here`)."""
+    train_file, n_views, chosen = plan(study)
     os.makedirs(out, exist_ok=True)
-    result = {
-        "export": study.export,
-        "views": len(export_views(study.export)[1]),
-        "subsets": [],
-        "config": study.to_dict(),
-    }
-    n, k = len(chosen) * len(study.seeds), 0
-    for sub in chosen:
+    result = {"export": study.export, "views": n_views, "subsets": [], "config": study.to_dict()}
+    first = chosen[study.seeds[0]]
+    n, k = len(first) * len(study.seeds), 0
+    for i, sub in enumerate(first):
         runs = []
         for seed in study.seeds:
-            run = os.path.join(out, f"{sub.label}-s{seed}")
-            names = ", ".join(sub.views[:4]) + (", ..." if len(sub.views) > 4 else "")
-            say(f"run {k + 1} of {n}: {sub.label} ({names}), seed {seed} -> {run}")
-            cfg = study.recipe(DatasetSpec(train_file, views=sub.views), seed)
+            mine = chosen[seed][i]  # the same rule and size, views of this seed's draw
+            run = os.path.join(out, f"{mine.label}-s{seed}")
+            names = ", ".join(mine.views[:4]) + (", ..." if len(mine.views) > 4 else "")
+            say(f"run {k + 1} of {n}: {mine.label} ({names}), seed {seed} -> {run}")
+            cfg = study.recipe(DatasetSpec(train_file, views=mine.views), seed)
             _same_recipe(run, cfg)
-            if not os.path.exists(os.path.join(run, "matching.json")):
+            scored = _scored(run, cfg)
+            if scored is None:
+                if os.path.exists(os.path.join(run, "matching.json")):
+                    os.remove(os.path.join(run, "matching.json"))  # partial: done again
                 if train_one is None:
                     train_here(cfg, run)
                 else:
                     train_one(cfg, run, k, n)
-            with open(os.path.join(run, "matching.json")) as f:
-                runs.append({"seed": seed, "run": run, "matching": json.load(f)})
+                scored = _scored(run, cfg)
+                if scored is None:
+                    raise RuntimeError(f"{run}: finished without scoring every source")
+            runs.append({"seed": seed, "run": run, "views": list(mine.views), "matching": scored})
             k += 1
-        result["subsets"].append({"rule": sub.rule, "views": list(sub.views), "runs": runs})
+        result["subsets"].append({"rule": sub.rule, "size": len(sub.views), "runs": runs})
         write_study(result, out)
     return result
 
@@ -293,7 +334,7 @@ def figures(study: dict, metric: str = "mma@3") -> list[dict]:
             rows.append(
                 {
                     "rule": sub["rule"],
-                    "views": len(sub["views"]),
+                    "views": sub["size"],
                     "source": source,
                     "group": group,
                     "model": g["model"],
@@ -305,7 +346,7 @@ def figures(study: dict, metric: str = "mma@3") -> list[dict]:
 
 
 def markdown(study: dict) -> str:
-    """The study as a table: MMA@3 and AUC@3 (%) per subset and condition, two seeds."""
+    """The study as a table: MMA@3 and AUC@3 (%) per subset and condition, each seed."""
     mma, auc = figures(study, "mma@3"), figures(study, "auc@3")
     lines = [
         f"Which views to train on: {study['export']} ({study['views']} train views); model "
@@ -354,12 +395,11 @@ def plot(study: dict, group: str = "all") -> np.ndarray:
                     100 * max(r["model"]),
                 )
             )
-        everything = series.get("all")
-        if everything and len(series) > 1:  # each nested order ends at all of the views
-            del series["all"]
-            for rule in ("diverse", "random"):
-                if rule in series:
-                    series[rule] += everything
+        nested = [r for r in ("diverse", "random") if r in series]
+        if "all" in series and nested:  # each nested order ends at all of the views
+            everything = series.pop("all")
+            for rule in nested:
+                series[rule] += everything
         refs = {"RootSIFT": 100 * mine[0]["rootsift"], "SIFT": 100 * mine[0]["sift"]}
         panels.append(line_chart(series, refs, f"{source} ({g}): MMA@3 px %", "views trained on"))
     return np.concatenate(panels, axis=0) if panels else np.full((60, 480, 3), 255, np.uint8)
@@ -369,8 +409,18 @@ def write_study(study: dict, out: str) -> None:
     """study.json, study.md and study.png in `out`."""
     import cv2
 
-    with open(os.path.join(out, "study.json"), "w") as f:
-        json.dump(study, f, indent=1)
-    with open(os.path.join(out, "study.md"), "w") as f:
-        f.write(markdown(study))
-    cv2.imwrite(os.path.join(out, "study.png"), cv2.cvtColor(plot(study), cv2.COLOR_RGB2BGR))
+    def replace(name, write):  # whole files only: the app reads them while a study runs
+        tmp = os.path.join(out, f".{name}.{os.getpid()}.tmp{os.path.splitext(name)[1]}")
+        write(tmp)
+        os.replace(tmp, os.path.join(out, name))
+
+    def text(content):
+        def write(path):
+            with open(path, "w") as f:
+                f.write(content)
+
+        return write
+
+    replace("study.png", lambda p: cv2.imwrite(p, cv2.cvtColor(plot(study), cv2.COLOR_RGB2BGR)))
+    replace("study.md", text(markdown(study)))
+    replace("study.json", text(json.dumps(study, indent=1)))  # last: it says a subset is in

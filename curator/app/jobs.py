@@ -18,6 +18,7 @@ from curator import heatmaps
 from curator import jobs as jobq
 from curator import runs as runs_mod
 from curator.app.services import Services
+from curator.app.text import md_text
 from curator.stages.registry import STAGES
 from curator.store import StoreError
 from curator.store.types import Job
@@ -102,7 +103,7 @@ def start_job(sv: Services, kind: str, config_text: str, inputs_text: str) -> st
             raise ValueError("the inputs must be a JSON object")
         jid = jobq.submit(sv.store, kind, config, roots=sv.roots, **inputs)
     except (ValueError, TypeError, json.JSONDecodeError, StoreError) as exc:
-        return f"**Not started:** {exc}"
+        return f"**Not started:** {md_text(exc)}"  # it may quote a path or a name
     return f"Queued {kind} job **#{jid}**; a worker picks it up within a second."
 
 

@@ -272,11 +272,13 @@ def build_train(sv: Services, demo: gr.Blocks) -> None:
     timer.tick(tick, [run_id, shown], [runs, pick, run_id, shown, *detail])
 
     def study_tick(seen):
-        """The study redrawn when it changed (a run finished, the job's state)."""
+        """The study's line every tick (which run trains); its plot and table only when a
+        subset or the job's state changed."""
         stamp = study.study_stamp(sv)
+        line, image, table = study.study_view(sv)
         if stamp == seen:
-            return gr.skip(), gr.skip(), gr.skip(), gr.skip()
-        return (*study.study_view(sv), stamp)
+            return line, gr.skip(), gr.skip(), gr.skip()
+        return line, image, table, stamp
 
     study_out = [study_said, study_plot, study_table, study_seen]
     study_go.click(

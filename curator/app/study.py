@@ -70,7 +70,7 @@ def _newest(sv: Services):
 
 
 def study_stamp(sv: Services) -> str:
-    """Changes when the newest study does (the page redraws only then)."""
+    """Changes when the newest study's figures do (its plot and table are sent only then)."""
     found = _newest(sv)
     if found is None:
         return ""
@@ -93,7 +93,7 @@ def study_view(sv: Services) -> tuple[str, np.ndarray | None, pd.DataFrame]:
         return head + "): no run finished yet.", None, pd.DataFrame()
     runs = sum(len(s["runs"]) for s in study["subsets"])
     head += (
-        f"): {runs} runs on {md_text(study['export'])} ({study['views']} train views). "
+        f"): {runs} runs on {md_text(study['export'])} ({int(study['views'])} train views). "
         "The plot: the model's MMA@3 px against the number of views it trained on, a line "
         "per rule, the seeds' range as bars, SIFT and RootSIFT dashed."
     )

@@ -167,7 +167,8 @@ def _framed(plain: str, current: int, n: int, size: int) -> str:
         cw, cell_h = strip_cell(size)
         cols = min(STRIP_COLUMNS, max(1, n))
         x, y = (current % cols) * cw, (current // cols) * cell_h
-        # 3 px inside the cell's edge: the light badge and the bar keep their pixels
+        # the cell's outer 3 px: the thumbnail, the light badge and the bar's label stay
+        # readable inside it
         cv2.rectangle(sheet, (x + 1, y + 1), (x + cw - 3, y + cell_h - 3), _CURRENT_BGR, 3)
         tmp = f"{out}.{os.getpid()}-{threading.get_ident()}.tmp.jpg"
         cv2.imwrite(tmp, sheet, [cv2.IMWRITE_JPEG_QUALITY, 85])
