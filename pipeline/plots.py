@@ -69,7 +69,8 @@ def line_chart(
     xs = [p[0] for p in pts]
     ys = [v for p in pts for v in p[1:]] + list(refs.values())
     x0, x1 = min(xs), max(xs)
-    x1 = x1 if x1 > x0 else x0 + 1
+    if x1 == x0:  # one x: in the middle
+        x0, x1 = x0 - 1, x1 + 1
     margin = 0.06 * (x1 - x0)  # no point on the frame
     x0, x1 = x0 - margin, x1 + margin
     y0, y1 = min(ys), max(ys)
