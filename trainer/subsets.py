@@ -43,6 +43,16 @@ RULES = ("diverse", "random", "accepted", "all")
 LIGHTS = ("day", "dim", "fog", "night")
 
 
+def _check_choice(rules: Sequence[str], sizes: Sequence[int]) -> None:
+    """Known rules and sizes of at least one view, or a ConfigError (a ValueError) naming
+    what is wrong."""
+    bad = sorted(set(rules) - set(RULES))
+    if bad:
+        raise ConfigError(f"unknown rule {', '.join(bad)}: choose from {', '.join(RULES)}")
+    if any(k < 1 for k in sizes):
+        raise ConfigError("subset sizes are numbers of views, at least 1")
+
+
 @dataclass(frozen=True)
 class StudyConfig(TrainConfig):
     """The study: the training recipe (its `datasets` are replaced by each subset of the
@@ -61,13 +71,9 @@ class StudyConfig(TrainConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        bad = sorted(set(self.rules) - set(RULES))
-        if bad:
-            raise ValueError(f"unknown rule {', '.join(bad)}: choose from {', '.join(RULES)}")
+        _check_choice(self.rules, self.sizes)
         if not self.seeds or not self.rules:
             raise ValueError("a study needs at least one rule and one seed")
-        if any(k < 1 for k in self.sizes):
-            raise ValueError("subset sizes are numbers of views, at least 1")
 
     def recipe(self, data: DatasetSpec, seed: int) -> TrainConfig:
         """The training config of one run: this recipe on `data` with `seed`."""
@@ -176,11 +182,7 @@ def subsets(
     """The subsets to train: for `diverse` and `random` (its order drawn by `seed`), the
     first k views of their order for each size k; `accepted` when some but not all views
     were accepted; `all` once. A size that is not smaller than the export is refused."""
-    bad = sorted(set(rules) - set(RULES))
-    if bad:
-        raise ConfigError(f"unknown rule {', '.join(bad)}: choose from {', '.join(RULES)}")
-    if any(k < 1 for k in sizes):
-        raise ConfigError("subset sizes are numbers of views, at least 1")
+    _check_choice(rules, sizes)
     n = len(views)
     nested = [r for r in rules if r in ("diverse", "random")]
     too_big = sorted(k for k in set(sizes) if k >= n)
